@@ -1,0 +1,1 @@
+"""One module per ``longcomp`` verb; each defines ``register(subparsers)``."""

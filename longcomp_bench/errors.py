@@ -1,0 +1,43 @@
+"""The project's exception types. Messages name the file, scenario or agent at fault."""
+
+from __future__ import annotations
+
+
+class LongCompError(Exception):
+    """Base class of every error raised on purpose by longcomp_bench."""
+
+
+class ScenarioFormatError(LongCompError, ValueError):
+    """A scenario file or dict is unreadable or malformed."""
+
+
+class TFRecordError(LongCompError, ValueError):
+    """A TFRecord file is corrupt or truncated."""
+
+
+class SubmissionError(LongCompError, ValueError):
+    """A prediction submission does not follow the documented format."""
+
+
+class ManifestError(LongCompError, ValueError):
+    """A split manifest is missing, tampered with or inconsistent."""
+
+
+class SplitInvariantError(LongCompError, AssertionError):
+    """A compositional split violates one of its invariants."""
+
+
+class ConfigError(LongCompError, ValueError):
+    """A configuration value is out of range or inconsistent."""
+
+
+class MissingDependencyError(LongCompError, ImportError):
+    """An optional dependency (an extra) is needed but not installed."""
+
+    def __init__(self, package: str, extra: str, purpose: str) -> None:
+        super().__init__(
+            f"{purpose} needs the optional package '{package}', which is not installed. "
+            f"Install it with: pip install 'longcomp-bench[{extra}]'"
+        )
+        self.package = package
+        self.extra = extra

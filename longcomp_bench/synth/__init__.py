@@ -1,0 +1,1 @@
+"""longcomp_bench.synth."""
