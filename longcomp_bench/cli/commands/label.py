@@ -1,0 +1,49 @@
+"""``longcomp label FEATURES --out CONTEXTS``: fit the context model and label every agent."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from longcomp_bench.contexts.config import SIZE_PRESETS, ContextConfig
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "label", help="fit per-type autoencoders (DEC) and k-means; write ego/social context labels")
+    parser.add_argument("features", type=Path, help="features folder (longcomp characterize output)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder for contexts.parquet, model, report")
+    parser.add_argument("--k", type=int, default=ContextConfig.n_clusters, help="clusters per space (default 11)")
+    parser.add_argument("--latent", type=int, default=ContextConfig.latent_dim, help="latent size (default 16)")
+    parser.add_argument("--seed", type=int, default=ContextConfig.seed, help="random seed (default 0)")
+    parser.add_argument("--size", choices=SIZE_PRESETS, default=ContextConfig.size,
+                        help="autoencoder widths: paper-sized (full), small, or by data size (auto)")
+    parser.add_argument("--figures", type=Path, default=None, help="write the context figures into this folder")
+    parser.add_argument("--db", type=Path, default=None,
+                        help="scenario database, for the cluster example grid (with --figures)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.contexts.pipeline import REPORT_FILE, label_features
+
+    if args.db is not None and args.figures is None:
+        print("longcomp label: --db is only used with --figures", file=sys.stderr)
+        return 2
+    config = replace(ContextConfig(), n_clusters=args.k, latent_dim=args.latent, seed=args.seed, size=args.size)
+    contexts_path = label_features(args.features, args.out, config)
+    report = json.loads((args.out / REPORT_FILE).read_text())
+    figures = ""
+    if args.figures is not None:
+        from longcomp_bench.viz.contexts import write_context_figures
+
+        written = write_context_figures(contexts_path, args.figures, args.db, seed=args.seed)
+        figures = f"; {len(written)} figures in {args.figures}"
+    silhouettes = ", ".join(f"{key} {value:.2f}" if value is not None else f"{key} n/a"
+                            for key, value in report["silhouettes"].items())
+    print(f"labelled {report['n_agents']} agents into {contexts_path} (model in {args.out / 'model'}, "
+          f"report {args.out / REPORT_FILE}; held-out silhouettes: {silhouettes}){figures}")
+    return 0

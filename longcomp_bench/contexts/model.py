@@ -1,0 +1,443 @@
+"""The fitted context model: one latent space per (axis, object type) and its k-means centres.
+
+``fit_contexts`` trains, for every object type in the fitting set and for each axis (ego,
+social), a standardizer, a DEC-regularised autoencoder and the final k = 11 k-means centres on
+its latents. A type with too few fitting agents gets the PCA fallback instead (see
+``ContextFallbackWarning``). ``ContextModel.encode`` gives the latents z_e, z_s; ``predict`` the
+labels ``"<TYPE>/<cluster>"``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final, Literal
+
+import numpy as np
+import torch
+from sklearn.metrics import silhouette_score
+from tqdm.auto import tqdm
+
+from longcomp_bench.contexts.arrays import load_arrays, save_arrays
+from longcomp_bench.contexts.autoencoder import (
+    MLPAutoencoder,
+    derive_seed,
+    fixed_threads,
+    kmeans_centres,
+    train_dec_autoencoder,
+)
+from longcomp_bench.contexts.config import AXES, ContextConfig
+from longcomp_bench.contexts.scaler import Standardizer
+from longcomp_bench.errors import LongCompError
+from longcomp_bench.features.schema import VectorSchema
+from longcomp_bench.features.table import FeatureTable
+from longcomp_bench.io.atomic import atomic_write_text
+from longcomp_bench.io.scenario import FOCAL_TYPES
+from longcomp_bench.typing import (
+    BoolArray,
+    Float32Array,
+    Float64Array,
+    FloatArray,
+    Int64Array,
+    IntArray,
+    StrArray,
+)
+
+Method = Literal["autoencoder", "pca_fallback"]
+MODEL_FORMAT_VERSION: Final = 1
+_MANIFEST: Final = "spaces.json"
+
+
+class ContextModelError(LongCompError, ValueError):
+    """Features cannot be fitted or labelled by a context model (bad rows, unknown type, schema)."""
+
+
+class ContextFallbackWarning(UserWarning):
+    """A type had too few fitting agents for an autoencoder and got the PCA + k-means fallback."""
+
+
+def context_label(object_type: str, cluster: int) -> str:
+    """The context label of a cluster, e.g. ``"VEHICLE/7"``."""
+    return f"{object_type}/{cluster}"
+
+
+def nearest_centre(z: FloatArray, centres: Float64Array) -> Int64Array:
+    """(N,) index of the closest centre (Euclidean; ties go to the lower index).
+
+    Args:
+        z: (N, L) latents.
+        centres: (K, L) cluster centres.
+    """
+    z64 = np.asarray(z, dtype=np.float64)
+    sq_dist = (z64 ** 2).sum(axis=1, keepdims=True) - 2.0 * z64 @ centres.T + (centres ** 2).sum(axis=1)
+    return np.argmin(sq_dist, axis=1).astype(np.int64)
+
+
+def _pca_fit(x: Float32Array, n_components: int) -> tuple[Float64Array, Float64Array]:
+    """Mean (D,) and sign-normalised principal axes (C, D) of ``x`` (N, D), by SVD."""
+    x64 = np.asarray(x, dtype=np.float64)
+    mean = x64.mean(axis=0)
+    _, _, vt = np.linalg.svd(x64 - mean, full_matrices=False)
+    components = vt[:n_components]
+    # SVD fixes each axis only up to sign; make the largest-magnitude loading positive.
+    signs = np.sign(components[np.arange(components.shape[0]), np.abs(components).argmax(axis=1)])
+    return mean, components * np.where(signs == 0, 1.0, signs)[:, None]
+
+
+@dataclass(eq=False)
+class LatentSpace:
+    """The fitted space of one (axis, object type).
+
+    Attributes:
+        axis: ``ego`` or ``social``.
+        object_type: ``VEHICLE`` / ``PEDESTRIAN`` / ``CYCLIST`` (any type of the fitting set).
+        method: ``autoencoder`` or ``pca_fallback``.
+        scaler: standardization fitted on this type's fitting rows.
+        centres: (K', L) final k-means centres; K' = k unless the fallback had fewer distinct agents.
+        latent_dim: L.
+        autoencoder: the trained model (``autoencoder`` method).
+        pca_mean / pca_components: (D,) and (C, D), C <= L (``pca_fallback`` method).
+        report: n_fit, silhouette, cluster sizes, parameters, training history.
+    """
+
+    axis: str
+    object_type: str
+    method: Method
+    scaler: Standardizer
+    centres: Float64Array
+    latent_dim: int
+    autoencoder: MLPAutoencoder | None = None
+    pca_mean: Float64Array | None = None
+    pca_components: Float64Array | None = None
+    report: dict[str, Any] | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.axis}/{self.object_type}"
+
+    @property
+    def n_clusters(self) -> int:
+        return int(self.centres.shape[0])
+
+    def encode(self, x: FloatArray, block_size: int = 65_536, num_threads: int = 1) -> Float32Array:
+        """(N, D) raw feature vectors -> (N, L) float32 latents.
+
+        ``num_threads`` torch threads are used, fixed so that latents repeat bit for bit.
+        """
+        x_std = self.scaler.transform(x)
+        if self.method == "autoencoder":
+            assert self.autoencoder is not None
+            with fixed_threads(num_threads):
+                return self.autoencoder.encode_array(x_std, block_size)
+        assert self.pca_mean is not None and self.pca_components is not None
+        z = np.zeros((x_std.shape[0], self.latent_dim), dtype=np.float32)
+        z[:, : self.pca_components.shape[0]] = (x_std.astype(np.float64) - self.pca_mean) @ self.pca_components.T
+        return z
+
+    def assign(self, z: FloatArray) -> Int64Array:
+        """(N, L) latents -> (N,) cluster ids."""
+        return nearest_centre(z, self.centres)
+
+
+def _silhouette(z: Float32Array, labels: Int64Array, max_samples: int, seed: int) -> float:
+    """Silhouette of ``labels`` on ``z``; NaN when it is undefined (fewer than 2 clusters or all singletons)."""
+    n_labels = np.unique(labels).size
+    if n_labels < 2 or n_labels >= labels.size:
+        return float("nan")
+    sample = max_samples if labels.size > max_samples else None
+    return float(silhouette_score(z.astype(np.float64), labels, sample_size=sample, random_state=seed))
+
+
+def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, config: ContextConfig) -> LatentSpace:
+    """Fit one (axis, type) space on its fitting rows ``x`` (N, D)."""
+    seed = derive_seed(config.seed, f"{axis}/{object_type}")
+    n = int(x.shape[0])
+    scaler = Standardizer.fit(x, scaled, config.std_floor)
+    x_std = scaler.transform(x)
+    k = config.n_clusters
+
+    if n < config.fallback_threshold:
+        n_components = min(config.latent_dim, n, x.shape[1])
+        pca_mean, pca_components = _pca_fit(x_std, n_components)
+        space = LatentSpace(axis, object_type, "pca_fallback", scaler, np.zeros((1, config.latent_dim)),
+                            config.latent_dim, pca_mean=pca_mean, pca_components=pca_components)
+        z = space.encode(x, config.block_size, config.num_threads)
+        k_eff = min(k, int(np.unique(z, axis=0).shape[0]))
+        space.centres = (kmeans_centres(z, k_eff, seed, config.kmeans_n_init) if k_eff >= 2
+                         else z.astype(np.float64).mean(axis=0, keepdims=True))
+        warnings.warn(
+            f"{axis} contexts of {object_type}: only {n} fitting agents (fewer than k x "
+            f"{config.min_agents_per_cluster} = {config.fallback_threshold}); using k-means with k={k_eff} "
+            f"on the first {n_components} principal components of the standardized features",
+            ContextFallbackWarning, stacklevel=3)
+        labels = space.assign(z)
+        space.report = {
+            "method": "pca_fallback", "n_fit": n, "n_heldout": 0, "n_clusters": k_eff,
+            "silhouette": _silhouette(z, labels, config.silhouette_max_samples, seed), "silhouette_on": "fit",
+            "cluster_sizes": np.bincount(labels, minlength=k_eff).tolist(), "parameters": 0,
+            "hidden": [], "input_dim": int(x.shape[1]), "pca_components": n_components,
+        }
+        return space
+
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = min(max(1, int(round(n * config.val_fraction))), n - k)
+    val_rows, train_rows = np.sort(order[:n_val]), np.sort(order[n_val:])
+    hidden = config.hidden_for(axis, n)
+    model, history = train_dec_autoencoder(x_std[train_rows], x_std[val_rows], hidden, config, seed)
+    space = LatentSpace(axis, object_type, "autoencoder", scaler, np.zeros((1, config.latent_dim)),
+                        config.latent_dim, autoencoder=model)
+    z = space.encode(x, config.block_size, config.num_threads)
+    space.centres = kmeans_centres(z[train_rows], k, seed, config.kmeans_n_init)
+    labels = space.assign(z)
+    space.report = {
+        "method": "autoencoder", "n_fit": n, "n_heldout": int(n_val), "n_clusters": k,
+        "silhouette": _silhouette(z[val_rows], labels[val_rows], config.silhouette_max_samples, seed),
+        "silhouette_on": "heldout", "cluster_sizes": np.bincount(labels, minlength=k).tolist(),
+        "parameters": model.num_parameters(), "hidden": list(hidden), "input_dim": int(x.shape[1]),
+        "training": history.to_dict(),
+    }
+    return space
+
+
+def _ordered_types(types: StrArray) -> list[str]:
+    """Distinct types, focal types first in their canonical order, then any others sorted."""
+    present = set(types.tolist())
+    return [t for t in FOCAL_TYPES if t in present] + sorted(present - set(FOCAL_TYPES))
+
+
+def _subset_rows(features: FeatureTable, subset: BoolArray | IntArray | None) -> Int64Array:
+    n = len(features)
+    if subset is None:
+        return np.arange(n, dtype=np.int64)
+    subset = np.asarray(subset)
+    if subset.dtype == bool:
+        if subset.shape != (n,):
+            raise ContextModelError(f"subset mask has shape {subset.shape}, expected ({n},) for the feature table")
+        return np.flatnonzero(subset).astype(np.int64)
+    if not np.issubdtype(subset.dtype, np.integer) or subset.ndim != 1:
+        raise ContextModelError(f"subset must be a boolean mask or 1-D integer row indices, got {subset.dtype} "
+                                f"with shape {subset.shape}")
+    if subset.size and (subset.min() < 0 or subset.max() >= n):
+        raise ContextModelError(f"subset row indices must lie in [0, {n}), got [{subset.min()}, {subset.max()}]")
+    return np.unique(subset).astype(np.int64)
+
+
+def _check_finite(features: FeatureTable, rows: Int64Array) -> None:
+    for axis, values in (("ego", features.ego), ("social", features.social)):
+        bad = ~np.isfinite(values[rows]).all(axis=1)
+        if bad.any():
+            first = rows[np.flatnonzero(bad)[0]]
+            raise ContextModelError(
+                f"{int(bad.sum())} agents have non-finite {axis} features, e.g. "
+                f"({features.scenario_id[first]}, {int(features.track_id[first])})")
+
+
+def json_safe(value: Any) -> Any:
+    """Replace NaN floats by None, recursively, so reports are strict JSON."""
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class ContextAssignments:
+    """Latents and labels of N agents, in the row order of the feature table.
+
+    Attributes:
+        z_e / z_s: (N, L) float32 ego / social latents.
+        c_e / c_s: (N,) ego / social labels ``"<TYPE>/<cluster>"``.
+    """
+
+    z_e: Float32Array
+    z_s: Float32Array
+    c_e: StrArray
+    c_s: StrArray
+
+
+class ContextModel:
+    """Fitted ego and social latent spaces for every object type of the fitting set."""
+
+    def __init__(self, config: ContextConfig, ego_schema: VectorSchema, social_schema: VectorSchema,
+                 spaces: dict[str, LatentSpace], n_fit: int) -> None:
+        self.config = config
+        self.ego_schema = ego_schema
+        self.social_schema = social_schema
+        self.spaces = spaces
+        self.n_fit = n_fit
+
+    @property
+    def object_types(self) -> list[str]:
+        """Types with fitted spaces, in canonical order."""
+        return _ordered_types(np.array([s.object_type for s in self.spaces.values()]))
+
+    def space(self, axis: str, object_type: str) -> LatentSpace:
+        try:
+            return self.spaces[f"{axis}/{object_type}"]
+        except KeyError:
+            raise ContextModelError(f"the context model has no {axis} space for object type {object_type!r}; "
+                                    f"fitted types: {self.object_types}") from None
+
+    @property
+    def report(self) -> dict[str, Any]:
+        """Per (axis, type): method, silhouette (held-out), cluster sizes on the fitting set, sizes."""
+        return json_safe({
+            "n_fit": self.n_fit,
+            "config": self.config.to_dict(),
+            "spaces": {key: space.report for key, space in self.spaces.items()},
+        })
+
+    def silhouettes(self) -> dict[str, float]:
+        """``{"ego/VEHICLE": 0.41, ...}``; NaN where undefined."""
+        return {key: float(s.report["silhouette"]) if s.report and s.report["silhouette"] is not None
+                else float("nan") for key, s in self.spaces.items()}
+
+    def _check_schema(self, features: FeatureTable) -> None:
+        for axis, mine, theirs in (("ego", self.ego_schema, features.ego_schema),
+                                   ("social", self.social_schema, features.social_schema)):
+            if mine.names != theirs.names:
+                raise ContextModelError(
+                    f"the {axis} schema of the features ({theirs.dim} columns) differs from the one the "
+                    f"context model was fitted on ({mine.dim} columns)")
+
+    def assign(self, features: FeatureTable) -> ContextAssignments:
+        """Latents and labels of every row of ``features``."""
+        self._check_schema(features)
+        n, latent = len(features), self.config.latent_dim
+        z_e = np.zeros((n, latent), dtype=np.float32)
+        z_s = np.zeros((n, latent), dtype=np.float32)
+        c_e = np.empty(n, dtype=object)
+        c_s = np.empty(n, dtype=object)
+        fitted = set(self.object_types)
+        unknown = ~np.isin(features.object_type, list(fitted))
+        if unknown.any():
+            first = int(np.flatnonzero(unknown)[0])
+            raise ContextModelError(
+                f"{int(unknown.sum())} agents have an object type the context model was not fitted on, e.g. "
+                f"({features.scenario_id[first]}, {int(features.track_id[first])}) of type "
+                f"{features.object_type[first]!r}; fitted types: {self.object_types}")
+        _check_finite(features, np.arange(n, dtype=np.int64))
+        for object_type in _ordered_types(features.object_type):
+            rows = np.flatnonzero(features.object_type == object_type)
+            for axis, values, z_out, c_out in (("ego", features.ego, z_e, c_e), ("social", features.social, z_s, c_s)):
+                space = self.space(axis, object_type)
+                z = space.encode(values[rows], self.config.block_size, self.config.num_threads)
+                z_out[rows] = z
+                c_out[rows] = np.char.add(f"{object_type}/", space.assign(z).astype(str))
+        return ContextAssignments(z_e=z_e, z_s=z_s, c_e=c_e.astype(str), c_s=c_s.astype(str))
+
+    def encode(self, features: FeatureTable) -> tuple[Float32Array, Float32Array]:
+        """(N, L) ego latents z_e and (N, L) social latents z_s, float32."""
+        out = self.assign(features)
+        return out.z_e, out.z_s
+
+    def predict(self, features: FeatureTable) -> tuple[StrArray, StrArray]:
+        """(N,) ego labels c_e and (N,) social labels c_s, e.g. ``"VEHICLE/7"``."""
+        out = self.assign(features)
+        return out.c_e, out.c_s
+
+    def save(self, directory: str | os.PathLike[str]) -> Path:
+        """Write the model to ``directory`` (pickle-free: JSON and ``.npz``); returns the folder."""
+        root = Path(directory)
+        root.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(root / "config.json", self.config.to_json() + "\n")
+        atomic_write_text(root / "ego_schema.json", self.ego_schema.to_json() + "\n")
+        atomic_write_text(root / "social_schema.json", self.social_schema.to_json() + "\n")
+        entries = []
+        for i, space in enumerate(self.spaces.values()):
+            folder = f"{i:02d}_{space.axis}_{re.sub(r'[^A-Za-z0-9_]', '_', space.object_type)}"
+            (root / folder).mkdir(exist_ok=True)
+            space.scaler.save(root / folder / "scaler.npz")
+            arrays: dict[str, np.ndarray] = {"centres": space.centres}
+            if space.autoencoder is not None:
+                arrays.update({f"ae.{k}": v.detach().numpy() for k, v in space.autoencoder.state_dict().items()})
+            else:
+                assert space.pca_mean is not None and space.pca_components is not None
+                arrays.update({"pca.mean": space.pca_mean, "pca.components": space.pca_components})
+            save_arrays(root / folder / "weights.npz", arrays)
+            ae = space.autoencoder
+            entries.append({
+                "axis": space.axis, "object_type": space.object_type, "method": space.method, "folder": folder,
+                "input_dim": ae.input_dim if ae else space.scaler.dim, "hidden": list(ae.hidden) if ae else [],
+                "report": json_safe(space.report),
+            })
+        manifest = {"format_version": MODEL_FORMAT_VERSION, "n_fit": self.n_fit, "spaces": entries}
+        atomic_write_text(root / _MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+        atomic_write_text(root / "report.json", json.dumps(self.report, indent=1, sort_keys=True) + "\n")
+        return root
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike[str]) -> ContextModel:
+        """Read a model written by ``save``."""
+        root = Path(directory)
+        manifest_path = root / _MANIFEST
+        if not manifest_path.is_file():
+            raise ContextModelError(f"{root} is not a saved context model: {_MANIFEST} is missing")
+        manifest = json.loads(manifest_path.read_text())
+        if manifest.get("format_version") != MODEL_FORMAT_VERSION:
+            raise ContextModelError(f"{manifest_path}: unsupported format_version {manifest.get('format_version')}")
+        config = ContextConfig.from_dict(json.loads((root / "config.json").read_text()))
+        ego_schema = VectorSchema.from_dict(json.loads((root / "ego_schema.json").read_text()))
+        social_schema = VectorSchema.from_dict(json.loads((root / "social_schema.json").read_text()))
+        spaces: dict[str, LatentSpace] = {}
+        for entry in manifest["spaces"]:
+            folder = root / entry["folder"]
+            arrays = load_arrays(folder / "weights.npz")
+            scaler = Standardizer.load(folder / "scaler.npz")
+            report = {k: float("nan") if k == "silhouette" and v is None else v for k, v in entry["report"].items()}
+            space = LatentSpace(entry["axis"], entry["object_type"], entry["method"], scaler,
+                                arrays["centres"].astype(np.float64), config.latent_dim, report=report)
+            if entry["method"] == "autoencoder":
+                model = MLPAutoencoder(entry["input_dim"], entry["hidden"], config.latent_dim, config.dropout)
+                state = {k[3:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("ae.")}
+                model.load_state_dict(state)
+                space.autoencoder = model.eval()
+            else:
+                space.pca_mean = arrays["pca.mean"]
+                space.pca_components = arrays["pca.components"]
+            spaces[space.key] = space
+        return cls(config, ego_schema, social_schema, spaces, int(manifest["n_fit"]))
+
+
+def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = None,
+                 config: ContextConfig = ContextConfig(), *, progress: bool = False) -> ContextModel:
+    """Fit the ego and social latent spaces and their k-means contexts.
+
+    Args:
+        features: the feature table; only the ``subset`` rows are used for fitting.
+        subset: (N,) boolean mask or integer row indices of the fitting set (e.g. a setting's
+            train split, so that latents z_e', z_s' carry no test information); None = all rows.
+        config: stage configuration.
+        progress: show a progress bar over the (axis, type) spaces on stderr.
+
+    Returns:
+        The fitted model; ``model.predict(features)`` labels every row, fitted or not.
+
+    Raises:
+        ContextModelError: an empty fitting set, a bad subset, or non-finite features.
+
+    Warns:
+        ContextFallbackWarning: for each (axis, type) fitted with the PCA fallback.
+    """
+    rows = _subset_rows(features, subset)
+    if rows.size == 0:
+        raise ContextModelError("the fitting set is empty: no agents to fit the context model on")
+    _check_finite(features, rows)
+    fit_types = features.object_type[rows]
+    jobs = [(axis, t) for t in _ordered_types(fit_types) for axis in AXES]
+    spaces: dict[str, LatentSpace] = {}
+    scaled = {"ego": features.ego_schema.scaled_mask(), "social": features.social_schema.scaled_mask()}
+    for axis, object_type in tqdm(jobs, desc="context spaces", disable=not progress, leave=False):
+        type_rows = rows[fit_types == object_type]
+        values = features.ego if axis == "ego" else features.social
+        space = _fit_space(axis, object_type, values[type_rows], scaled[axis], config)
+        spaces[space.key] = space
+    return ContextModel(config, features.ego_schema, features.social_schema, spaces, int(rows.size))
+

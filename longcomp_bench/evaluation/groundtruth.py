@@ -1,0 +1,502 @@
+"""The ground-truth cache: the futures and labels of a split's agents, so evaluation never reparses scenarios.
+
+``build_gt_cache`` reads each scenario of a manifest once, takes the focal agents' 80 future
+positions in the dataset's global frame, and joins the manifest's labels (object type, Kalman
+difficulty and class, ego and social contexts, split). The cache records the sha256 of the
+manifest it was built from; loading it for a split with another hash fails.
+
+File layout (``.npz``, uncompressed, no pickles): one array per ``GroundTruth`` field and a
+``meta`` JSON string (format_version, manifest_sha256, setting, dataset, version, extra).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Final
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from longcomp_bench.errors import ManifestError
+from longcomp_bench.evaluation.constants import FUTURE_STEPS, GT_FORMAT_VERSION, SPLIT_NAMES
+from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, key_digest
+from longcomp_bench.io.atomic import atomic_path
+from longcomp_bench.io.scenario import Scenario
+from longcomp_bench.typing import BoolArray, Float64Array, Int64Array, StrArray
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from longcomp_bench.parallel import Executor
+
+MANIFEST_COLUMNS: Final = (
+    "scenario_id",
+    "track_id",
+    "object_type",
+    "split",
+    "c_e",
+    "c_s",
+    "kalman_2s",
+    "kalman_4s",
+    "kalman_6s",
+    "kalman_mean",
+    "difficulty_class",
+)
+_STR_FIELDS: Final = ("scenario_id", "object_type", "split", "c_e", "c_s", "difficulty_class")
+SCENARIOS_PER_SHARD: Final = 256  # scenarios per parallel extraction task
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """Futures and labels of ``N`` agents, in manifest order.
+
+    Attributes:
+        scenario_id: (N,) scenario ids.
+        track_id: (N,) int64 track ids.
+        object_type: (N,) ``VEHICLE`` / ``PEDESTRIAN`` / ``CYCLIST``.
+        split: (N,) split of each agent (``test_seen``, ``test_unseen``, ...).
+        c_e: (N,) ego context labels, e.g. ``VEHICLE/7``.
+        c_s: (N,) social context labels.
+        kalman: (N, 3) float64 Kalman difficulty in metres at 2, 4 and 6 s; -1 where undefined.
+        kalman_mean: (N,) float64 mean of the valid horizons; -1 when none.
+        difficulty_class: (N,) ``easy`` / ``medium`` / ``hard`` / ``none``.
+        future: (N, 80, 2) float64 x/y in metres, global frame, future steps 1..80; 0 where invalid.
+        future_valid: (N, 80) validity of each future step.
+        manifest_sha256: hex sha256 of the manifest the cache was built from.
+        setting: setting name (``closed_world`` / ``open_world``), "" when unknown.
+        dataset: dataset name; version: dataset version.
+        extra: further JSON-serialisable facts (e.g. the database fingerprint).
+    """
+
+    scenario_id: StrArray
+    track_id: Int64Array
+    object_type: StrArray
+    split: StrArray
+    c_e: StrArray
+    c_s: StrArray
+    kalman: Float64Array
+    kalman_mean: Float64Array
+    difficulty_class: StrArray
+    future: Float64Array
+    future_valid: BoolArray
+    manifest_sha256: str
+    setting: str = ""
+    dataset: str = ""
+    version: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.scenario_id)
+        expected = {
+            "track_id": (n,),
+            "object_type": (n,),
+            "split": (n,),
+            "c_e": (n,),
+            "c_s": (n,),
+            "kalman": (n, 3),
+            "kalman_mean": (n,),
+            "difficulty_class": (n,),
+            "future": (n, FUTURE_STEPS, 2),
+            "future_valid": (n, FUTURE_STEPS),
+        }
+        for name, shape in expected.items():
+            got = np.shape(getattr(self, name))
+            if got != shape:
+                raise ManifestError(f"ground truth {name} has shape {got}, expected {shape}")
+        if self.future_valid.dtype != np.bool_:
+            raise ManifestError(f"ground truth future_valid has dtype {self.future_valid.dtype}, expected bool")
+
+    def __len__(self) -> int:
+        return len(self.scenario_id)
+
+    @cached_property
+    def index(self) -> AgentIndex:
+        """Row lookup by (scenario_id, track_id)."""
+        try:
+            return AgentIndex(self.scenario_id, self.track_id)
+        except ValueError as exc:
+            raise ManifestError(f"ground truth ({self.manifest_sha256[:16]}...): {exc}") from exc
+
+    @cached_property
+    def has_future(self) -> BoolArray:
+        """(N,) whether an agent has at least one valid future step (others are excluded and counted)."""
+        return self.future_valid.any(axis=1)
+
+    @cached_property
+    def digest(self) -> str:
+        """sha256 over the ordered agent keys; two evaluators merge only over the same ground truth."""
+        return f"{self.manifest_sha256}:{key_digest(self.scenario_id, self.track_id)}"
+
+    def splits(self) -> tuple[str, ...]:
+        """Splits present, the standard ones first in pipeline order."""
+        present = set(np.unique(self.split).tolist())
+        ordered = [s for s in SPLIT_NAMES if s in present]
+        return tuple(ordered + sorted(present - set(ordered)))
+
+    def take(self, rows: np.ndarray) -> GroundTruth:
+        """A new ground truth with the given rows (indices or boolean mask)."""
+        return GroundTruth(
+            **{name: getattr(self, name)[rows] for name in _ARRAY_FIELDS},
+            manifest_sha256=self.manifest_sha256,
+            setting=self.setting,
+            dataset=self.dataset,
+            version=self.version,
+            extra=dict(self.extra),
+        )
+
+    def for_split(self, split: str) -> GroundTruth:
+        """The agents of one split; ``ManifestError`` when it has none."""
+        mask = self.split == split
+        if not mask.any():
+            raise ManifestError(f"ground truth has no agents of split {split!r} (has {', '.join(self.splits())})")
+        return self.take(mask)
+
+    def check_manifest(self, manifest_sha256: str, source: str = "ground truth") -> None:
+        """Raise ``ManifestError`` unless the cache was built from the manifest with this hash."""
+        if self.manifest_sha256 != manifest_sha256:
+            raise ManifestError(
+                f"{source} was built from manifest {self.manifest_sha256[:16]}..., not from this split's "
+                f"manifest {manifest_sha256[:16]}...; rebuild it with `longcomp gt-cache`"
+            )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the cache atomically as an uncompressed ``.npz``; returns the path."""
+        target = Path(path)
+        meta = {
+            "format_version": GT_FORMAT_VERSION,
+            "manifest_sha256": self.manifest_sha256,
+            "setting": self.setting,
+            "dataset": self.dataset,
+            "version": self.version,
+            "extra": self.extra,
+        }
+        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS}
+        for name in _STR_FIELDS:
+            arrays[name] = np.asarray(arrays[name]).astype(str)
+        arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
+        with atomic_path(target) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        return target
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], expected_sha256: str | None = None) -> GroundTruth:
+        """Read a cache written by ``save``.
+
+        Args:
+            path: the ``.npz`` file.
+            expected_sha256: the split's manifest hash; a cache built from another manifest is refused.
+
+        Raises:
+            ManifestError: unreadable or incomplete file, or a manifest hash that differs.
+        """
+        source = Path(path)
+        try:
+            with np.load(source, allow_pickle=False) as archive:
+                missing = [n for n in (*_ARRAY_FIELDS, "meta") if n not in archive.files]
+                if missing:
+                    raise ManifestError(f"{source}: not a ground-truth cache, lacks {', '.join(missing)}")
+                arrays = {name: archive[name] for name in _ARRAY_FIELDS}
+                meta = json.loads(str(archive["meta"].item()))
+        except (OSError, ValueError) as exc:
+            raise ManifestError(f"{source}: not a readable ground-truth cache ({exc})") from exc
+        if meta.get("format_version") != GT_FORMAT_VERSION:
+            raise ManifestError(
+                f"{source}: ground-truth format_version {meta.get('format_version')} is not {GT_FORMAT_VERSION}"
+            )
+        try:
+            gt = cls(
+                **arrays,
+                manifest_sha256=str(meta["manifest_sha256"]),
+                setting=str(meta.get("setting", "")),
+                dataset=str(meta.get("dataset", "")),
+                version=str(meta.get("version", "")),
+                extra=dict(meta.get("extra", {})),
+            )
+        except ManifestError as exc:
+            raise ManifestError(f"{source}: {exc}") from exc
+        if expected_sha256 is not None:
+            gt.check_manifest(expected_sha256, source=f"ground-truth cache {source}")
+        return gt
+
+
+_ARRAY_FIELDS: Final = (
+    "scenario_id",
+    "track_id",
+    "object_type",
+    "split",
+    "c_e",
+    "c_s",
+    "kalman",
+    "kalman_mean",
+    "difficulty_class",
+    "future",
+    "future_valid",
+)
+
+
+def save_gt(gt: GroundTruth, path: str | os.PathLike[str]) -> Path:
+    """Write ``gt`` to ``path`` (see ``GroundTruth.save``)."""
+    return gt.save(path)
+
+
+def load_gt(path: str | os.PathLike[str], expected_sha256: str | None = None) -> GroundTruth:
+    """Read a ground-truth cache (see ``GroundTruth.load``)."""
+    return GroundTruth.load(path, expected_sha256)
+
+
+def manifest_arrays(manifest: pa.Table, source: str = "manifest") -> dict[str, np.ndarray]:
+    """The manifest's columns as numpy arrays: str columns as str, ``track_id`` int64, Kalman float64.
+
+    Raises:
+        ManifestError: a column is missing, or an agent key repeats.
+    """
+    missing = [c for c in MANIFEST_COLUMNS if c not in manifest.column_names]
+    if missing:
+        raise ManifestError(f"{source} lacks the columns {', '.join(missing)} (has {manifest.column_names})")
+    out: dict[str, np.ndarray] = {}
+    for name in MANIFEST_COLUMNS:
+        values = manifest.column(name).to_numpy(zero_copy_only=False)
+        if name in _STR_FIELDS:
+            out[name] = np.asarray(values).astype(str)
+        elif name == "track_id":
+            out[name] = np.asarray(values, dtype=np.int64)
+        else:
+            out[name] = np.asarray(values, dtype=np.float64)
+    try:
+        AgentIndex(out["scenario_id"], out["track_id"])
+    except ValueError as exc:
+        raise ManifestError(f"{source}: {exc}") from exc
+    return out
+
+
+def extract_futures(
+    scenario: Scenario, track_ids: Int64Array, future_steps: int = FUTURE_STEPS
+) -> tuple[Float64Array, BoolArray, StrArray]:
+    """The future positions of some tracks of a scenario.
+
+    Args:
+        scenario: the scenario (a 91-step window for WOMD-like data).
+        track_ids: (M,) int64 track identities to extract.
+        future_steps: steps after the current one (80); a shorter log is padded as invalid.
+
+    Returns:
+        future: (M, future_steps, 2) float64 x/y in metres, 0 at invalid steps.
+        valid: (M, future_steps) validity.
+        object_types: (M,) the tracks' object types.
+
+    Raises:
+        ManifestError: a track is not in the scenario.
+    """
+    ids = scenario.tracks.int_ids()
+    order = np.argsort(ids, kind="stable")
+    pos = np.minimum(np.searchsorted(ids[order], track_ids), max(len(ids) - 1, 0))
+    found = (ids[order][pos] == track_ids) if len(ids) else np.zeros(len(track_ids), dtype=bool)
+    if not found.all():
+        absent = np.asarray(track_ids)[~found]
+        raise ManifestError(
+            f"scenario {scenario.scenario_id}: {len(absent)} manifest agents are not tracks of it, "
+            f"e.g. track ids {absent[:5].tolist()}"
+        )
+    rows = order[pos]
+    start = scenario.current_time_index + 1
+    stop = min(start + future_steps, scenario.num_steps)
+    available = max(stop - start, 0)
+    future = np.zeros((len(rows), future_steps, 2), dtype=np.float64)
+    valid = np.zeros((len(rows), future_steps), dtype=bool)
+    if available:
+        future[:, :available] = scenario.tracks.position[rows, start:stop, :2]
+        valid[:, :available] = scenario.tracks.valid[rows, start:stop]
+    # Values at invalid steps are meaningless (maybe NaN); zeros keep the metric kernel finite.
+    future[~valid] = 0.0
+    if not np.isfinite(future).all():
+        bad = ~np.isfinite(future).all(axis=(1, 2))
+        raise ManifestError(
+            f"scenario {scenario.scenario_id}: non-finite future positions at valid steps for track ids "
+            f"{np.asarray(track_ids)[bad][:5].tolist()}"
+        )
+    return future, valid, scenario.tracks.object_types[rows].astype(str)
+
+
+class _ScenarioLookup:
+    """Uniform ``get(scenario_id)`` over a database path, a ScenarioDatabase, a mapping or scenarios."""
+
+    def __init__(self, db: Any) -> None:
+        self.path: Path | None = None
+        if isinstance(db, (str, os.PathLike)):
+            from longcomp_bench.io.database import read_database
+
+            self.path = Path(db)
+            self._db: Any = read_database(self.path)
+        elif isinstance(db, Mapping) or hasattr(db, "get"):
+            self._db = db
+        else:
+            self._db = {s.scenario_id: s for s in db}
+
+    def get(self, scenario_id: str) -> Scenario:
+        try:
+            scenario = self._db.get(scenario_id)
+        except KeyError:
+            scenario = None
+        if scenario is None:
+            where = f" {self.path}" if self.path else ""
+            raise ManifestError(f"scenario {scenario_id} of the manifest is not in the database{where}")
+        return scenario
+
+
+def _extract_shard(task: tuple[Any, list[str], list[np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    db, scenario_ids, track_lists = task
+    lookup = db if isinstance(db, _ScenarioLookup) else _ScenarioLookup(db)
+    return [extract_futures(lookup.get(sid), tracks) for sid, tracks in zip(scenario_ids, track_lists)]
+
+
+def build_gt_cache(
+    manifest_table: pa.Table,
+    manifest_sha256: str,
+    db: str | os.PathLike[str] | Mapping[str, Scenario] | Iterable[Scenario] | Any,
+    *,
+    setting: str = "",
+    dataset: str = "",
+    version: str = "",
+    executor: Executor | None = None,
+    progress: bool = True,
+) -> GroundTruth:
+    """Extract the futures of a manifest's agents and join their labels.
+
+    Args:
+        manifest_table: pyarrow table with the manifest columns (``MANIFEST_COLUMNS``), one row per
+            agent, any subset of splits; the cache keeps this row order.
+        manifest_sha256: hex sha256 of the setting's manifest file, recorded in the cache.
+        db: a ScenarioNet database folder (read with ``longcomp_bench.io.database.read_database``),
+            an object with ``get(scenario_id)``, a mapping from id to ``Scenario``, or scenarios.
+        setting, dataset, version: recorded in the cache.
+        executor: runs shards of scenarios in parallel; needs ``db`` to be a path (sequential otherwise).
+        progress: show a progress bar on stderr.
+
+    Returns:
+        The ground truth, rows in manifest order.
+
+    Raises:
+        ManifestError: missing columns, repeated agents, a scenario or track absent from the database,
+            or an object type that differs between manifest and scenario.
+    """
+    cols = manifest_arrays(manifest_table)
+    n = len(cols["scenario_id"])
+    order = np.argsort(cols["scenario_id"], kind="stable")
+    unique, starts = np.unique(cols["scenario_id"][order], return_index=True)
+    bounds = np.append(starts, n)
+    row_groups = [order[bounds[i] : bounds[i + 1]] for i in range(len(unique))]
+    track_lists = [cols["track_id"][rows] for rows in row_groups]
+
+    parallel = executor is not None and isinstance(db, (str, os.PathLike))
+    lookup: Any = str(db) if parallel else _ScenarioLookup(db)
+    tasks = [
+        (lookup, unique[i : i + SCENARIOS_PER_SHARD].tolist(), track_lists[i : i + SCENARIOS_PER_SHARD])
+        for i in range(0, len(unique), SCENARIOS_PER_SHARD)
+    ]
+    future = np.zeros((n, FUTURE_STEPS, 2), dtype=np.float64)
+    valid = np.zeros((n, FUTURE_STEPS), dtype=bool)
+    types = np.empty(n, dtype=object)
+    results: Iterable[list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
+    if parallel:
+        assert executor is not None
+        results = executor.map(_extract_shard, tasks, desc="ground truth")
+    else:
+        results = (_extract_shard(task) for task in tqdm(tasks, desc="ground truth", disable=not progress, leave=False))
+    group = 0
+    for shard in results:
+        for fut, val, obj in shard:
+            rows = row_groups[group]
+            future[rows], valid[rows], types[rows] = fut, val, obj
+            group += 1
+    types = types.astype(str)
+    wrong = types != cols["object_type"]
+    if wrong.any():
+        raise ManifestError(
+            f"{int(wrong.sum())} manifest agents have another object type in the database, e.g. "
+            f"{describe_agents(cols['scenario_id'][wrong], cols['track_id'][wrong])} "
+            f"(manifest {cols['object_type'][wrong][0]}, scenario {types[wrong][0]})"
+        )
+    extra: dict[str, Any] = {}
+    if isinstance(db, (str, os.PathLike)):
+        extra["database"] = Path(db).name
+    return GroundTruth(
+        scenario_id=cols["scenario_id"],
+        track_id=cols["track_id"],
+        object_type=cols["object_type"],
+        split=cols["split"],
+        c_e=cols["c_e"],
+        c_s=cols["c_s"],
+        kalman=np.stack([cols["kalman_2s"], cols["kalman_4s"], cols["kalman_6s"]], axis=1),
+        kalman_mean=cols["kalman_mean"],
+        difficulty_class=cols["difficulty_class"],
+        future=future,
+        future_valid=valid,
+        manifest_sha256=manifest_sha256,
+        setting=setting,
+        dataset=dataset,
+        version=version,
+        extra=extra,
+    )
+
+
+def ground_truth_from_arrays(
+    manifest_table: pa.Table,
+    manifest_sha256: str,
+    future: Float64Array,
+    future_valid: BoolArray,
+    *,
+    setting: str = "",
+    dataset: str = "",
+    version: str = "",
+) -> GroundTruth:
+    """A ground truth from a manifest table and futures already in manifest row order.
+
+    Args:
+        manifest_table: the manifest columns, ``N`` rows.
+        manifest_sha256: the manifest hash recorded in the result.
+        future: (N, 80, 2) x/y in metres, global frame.
+        future_valid: (N, 80) validity.
+    """
+    cols = manifest_arrays(manifest_table)
+    future = np.array(future, dtype=np.float64)
+    future_valid = np.asarray(future_valid, dtype=bool)
+    future[~future_valid] = 0.0
+    return GroundTruth(
+        scenario_id=cols["scenario_id"],
+        track_id=cols["track_id"],
+        object_type=cols["object_type"],
+        split=cols["split"],
+        c_e=cols["c_e"],
+        c_s=cols["c_s"],
+        kalman=np.stack([cols["kalman_2s"], cols["kalman_4s"], cols["kalman_6s"]], axis=1),
+        kalman_mean=cols["kalman_mean"],
+        difficulty_class=cols["difficulty_class"],
+        future=future,
+        future_valid=future_valid,
+        manifest_sha256=manifest_sha256,
+        setting=setting,
+        dataset=dataset,
+        version=version,
+    )
+
+
+def concat_gt(parts: Sequence[GroundTruth]) -> GroundTruth:
+    """Stack ground truths of the same manifest (e.g. the test_seen and test_unseen caches)."""
+    if not parts:
+        raise ManifestError("no ground truth to combine")
+    first = parts[0]
+    for part in parts[1:]:
+        part.check_manifest(first.manifest_sha256, source=f"ground truth of {', '.join(part.splits())}")
+    return GroundTruth(
+        **{name: np.concatenate([getattr(p, name) for p in parts]) for name in _ARRAY_FIELDS},
+        manifest_sha256=first.manifest_sha256,
+        setting=first.setting,
+        dataset=first.dataset,
+        version=first.version,
+        extra=dict(first.extra),
+    )

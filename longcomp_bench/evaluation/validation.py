@@ -1,0 +1,215 @@
+"""Checks of a submission at the boundary. Every message names the file and the agents at fault.
+
+Numpy only (no pyarrow, no torch), so a submission can be checked wherever it can be written.
+The checks, in the order they run:
+
+* ``check_meta``: the JSON meta has every field, a known format version, the expected dataset,
+  setting and split, and the manifest sha256 of this split;
+* ``check_batch``: shapes, dtypes, K = 6, finite trajectories, probabilities non-negative and
+  summing to 1 within 1e-3;
+* ``check_keys``: no duplicate agents, no agent missing from the split, no agent outside it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from longcomp_bench.errors import SubmissionError
+from longcomp_bench.evaluation.constants import (
+    FUTURE_STEPS,
+    NUM_MODES,
+    PROBABILITY_TOLERANCE,
+    SUBMISSION_FORMAT_VERSION,
+)
+from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask
+from longcomp_bench.typing import BoolArray, IntArray, StrArray
+
+if TYPE_CHECKING:
+    from longcomp_bench.evaluation.submission import Submission, SubmissionMeta
+
+TRAJECTORY_DTYPES_FILE: tuple[type[np.floating], ...] = (np.float32,)
+TRAJECTORY_DTYPES_MEMORY: tuple[type[np.floating], ...] = (np.float32, np.float64)
+PROBABILITY_DTYPES: tuple[type[np.floating], ...] = (np.float32, np.float64)
+
+
+def _agents(batch: Submission, mask: BoolArray) -> str:
+    return describe_agents(batch.scenario_id[mask], batch.track_id[mask])
+
+
+def check_meta(
+    meta: SubmissionMeta,
+    source: str,
+    *,
+    dataset: str | None = None,
+    setting: str | None = None,
+    split: str | None = None,
+    manifest_sha256: str | None = None,
+) -> None:
+    """Check the JSON meta against what the evaluation expects; ``None`` skips a comparison.
+
+    Raises:
+        SubmissionError: naming ``source``, the field and both values.
+    """
+    if meta.format_version != SUBMISSION_FORMAT_VERSION:
+        raise SubmissionError(
+            f"{source}: meta format_version {meta.format_version} is not supported "
+            f"(this evaluator reads version {SUBMISSION_FORMAT_VERSION})"
+        )
+    for field_name, expected in (("dataset", dataset), ("setting", setting), ("split", split)):
+        got = getattr(meta, field_name)
+        if expected is not None and got != expected:
+            raise SubmissionError(f"{source}: meta {field_name} is {got!r}, but {expected!r} is being evaluated")
+    if manifest_sha256 is not None and meta.manifest_sha256 != manifest_sha256:
+        label = "/".join(x for x in (meta.setting, meta.split) if x) or "the split"
+        raise SubmissionError(
+            f"{source}: meta manifest_sha256 {meta.manifest_sha256[:16]}... is not the manifest hash of "
+            f"{label} ({manifest_sha256[:16]}...); the predictions were made for another version of the split"
+        )
+
+
+def check_batch(
+    batch: Submission,
+    source: str,
+    *,
+    tolerance: float = PROBABILITY_TOLERANCE,
+    trajectory_dtypes: tuple[type[np.floating], ...] = TRAJECTORY_DTYPES_FILE,
+    check_finite: bool = True,
+) -> None:
+    """Check the arrays of a submission (or of one batch of it).
+
+    Args:
+        batch: the agents to check; arrays as stored (no casting has happened).
+        source: file or batch name quoted in messages.
+        tolerance: allowed |sum of probabilities - 1| per agent.
+        trajectory_dtypes: accepted dtypes of ``trajectories`` (files: float32 only).
+        check_finite: whether to scan the trajectories for NaN/inf here; the evaluator skips it
+            because its metric kernel detects non-finite values as a by-product.
+
+    Raises:
+        SubmissionError: naming ``source`` and, for value errors, the agents at fault.
+    """
+    sid, tid = batch.scenario_id, batch.track_id
+    traj, prob = batch.trajectories, batch.probabilities
+    if not isinstance(sid, np.ndarray) or sid.ndim != 1:
+        raise SubmissionError(f"{source}: scenario_id must be a 1-D array of strings, got {type(sid).__name__}")
+    n = len(sid)
+    if sid.dtype.kind not in "UO":
+        raise SubmissionError(f"{source}: scenario_id has dtype {sid.dtype}, expected str (numpy 'U')")
+    if not isinstance(tid, np.ndarray) or tid.shape != (n,):
+        raise SubmissionError(f"{source}: track_id has shape {np.shape(tid)}, expected ({n},)")
+    if tid.dtype != np.int64:
+        raise SubmissionError(f"{source}: track_id has dtype {tid.dtype}, expected int64")
+    if not isinstance(traj, np.ndarray) or traj.ndim != 4:
+        raise SubmissionError(
+            f"{source}: trajectories has shape {np.shape(traj)}, expected ({n}, {NUM_MODES}, {FUTURE_STEPS}, 2)"
+        )
+    if traj.shape[1] != NUM_MODES and traj.shape[0] == n:
+        raise SubmissionError(
+            f"{source}: trajectories has K = {traj.shape[1]} modes per agent, expected K = {NUM_MODES} "
+            f"for every agent, e.g. {describe_agents(sid, tid)}"
+        )
+    if traj.shape != (n, NUM_MODES, FUTURE_STEPS, 2):
+        raise SubmissionError(
+            f"{source}: trajectories has shape {traj.shape}, expected ({n}, {NUM_MODES}, {FUTURE_STEPS}, 2) "
+            f"(agents, modes, future steps 1..{FUTURE_STEPS}, x/y)"
+        )
+    if traj.dtype.type not in trajectory_dtypes:
+        accepted = " or ".join(np.dtype(d).name for d in trajectory_dtypes)
+        raise SubmissionError(f"{source}: trajectories has dtype {traj.dtype}, expected {accepted}")
+    if not isinstance(prob, np.ndarray) or prob.ndim != 2 or prob.shape[0] != n:
+        raise SubmissionError(f"{source}: probabilities has shape {np.shape(prob)}, expected ({n}, {NUM_MODES})")
+    if prob.shape[1] != NUM_MODES:
+        raise SubmissionError(
+            f"{source}: probabilities has K = {prob.shape[1]} modes per agent, expected K = {NUM_MODES}, "
+            f"e.g. {describe_agents(sid, tid)}"
+        )
+    if prob.dtype.type not in PROBABILITY_DTYPES:
+        raise SubmissionError(f"{source}: probabilities has dtype {prob.dtype}, expected float32 or float64")
+    if check_finite:
+        bad = ~np.isfinite(traj).all(axis=(1, 2, 3))
+        if bad.any():
+            raise SubmissionError(
+                f"{source}: {int(bad.sum())} agents have non-finite trajectories (NaN or inf), "
+                f"e.g. {_agents(batch, bad)}"
+            )
+    check_probabilities(batch, source, tolerance=tolerance)
+
+
+def check_probabilities(batch: Submission, source: str, *, tolerance: float = PROBABILITY_TOLERANCE) -> None:
+    """Probabilities finite, non-negative and summing to 1 within ``tolerance``, per agent.
+
+    Raises:
+        SubmissionError: with the count and the first agents at fault.
+    """
+    prob = np.asarray(batch.probabilities, dtype=np.float64)
+    bad = ~np.isfinite(prob).all(axis=1)
+    if bad.any():
+        raise SubmissionError(
+            f"{source}: {int(bad.sum())} agents have non-finite probabilities, e.g. {_agents(batch, bad)}"
+        )
+    bad = (prob < 0).any(axis=1)
+    if bad.any():
+        raise SubmissionError(
+            f"{source}: {int(bad.sum())} agents have negative probabilities, e.g. {_agents(batch, bad)}"
+        )
+    total = prob.sum(axis=1)
+    bad = np.abs(total - 1.0) > tolerance
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise SubmissionError(
+            f"{source}: {int(bad.sum())} agents have probabilities that do not sum to 1 within {tolerance:g}, "
+            f"e.g. {_agents(batch, bad)}; the first sums to {total[first]:.6f}"
+        )
+
+
+def check_keys(
+    scenario_id: StrArray,
+    track_id: IntArray,
+    expected: AgentIndex,
+    expected_scenario_id: StrArray,
+    expected_track_id: IntArray,
+    source: str,
+    label: str,
+    *,
+    allow_missing: bool = False,
+) -> None:
+    """Duplicates, agents outside the split and agents missing from it, with counts and first ids.
+
+    Args:
+        scenario_id, track_id: (M,) the submission's keys, all shards together.
+        expected: index over the split's (N,) agents.
+        expected_scenario_id, expected_track_id: (N,) the same agents, to name the missing ones.
+        source: submission name quoted in messages.
+        label: the split, e.g. ``"closed_world/test_unseen"``.
+        allow_missing: accept a submission that covers only part of the split.
+
+    Raises:
+        SubmissionError: for the first failing check.
+    """
+    scenario_id = np.asarray(scenario_id).astype(str)
+    track_id = np.asarray(track_id, dtype=np.int64)
+    dup = duplicate_mask(scenario_id, track_id)
+    if dup.any():
+        raise SubmissionError(
+            f"{source}: {int(dup.sum())} duplicate agent keys (scenario_id, track_id), "
+            f"e.g. {describe_agents(scenario_id[dup], track_id[dup])}"
+        )
+    rows = expected.lookup(scenario_id, track_id)
+    extra = rows < 0
+    if extra.any():
+        raise SubmissionError(
+            f"{source}: {int(extra.sum())} agents are not in split {label}, "
+            f"e.g. {describe_agents(scenario_id[extra], track_id[extra])}"
+        )
+    if allow_missing:
+        return
+    covered = np.zeros(len(expected), dtype=bool)
+    covered[rows] = True
+    if not covered.all():
+        missing = ~covered
+        raise SubmissionError(
+            f"{source}: {int(missing.sum())} of the {len(expected)} agents of split {label} are missing, "
+            f"e.g. {describe_agents(np.asarray(expected_scenario_id)[missing], np.asarray(expected_track_id)[missing])}"
+        )

@@ -1,0 +1,187 @@
+"""Ego features ``v_e``: kinematics, lane, speed limit, signal state and traffic-control devices.
+
+Everything is computed from the history window only, for all focal agents at once, in each focal
+agent's final frame (origin at its current position, +x along its current heading).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from longcomp_bench.features.config import DEVICE_TYPES, FeatureConfig
+from longcomp_bench.features.geometry import finite_difference, point_to_polygons, rotate, to_frame, wrap_angle
+from longcomp_bench.features.history import AgentHistory
+from longcomp_bench.features.mapindex import MapIndex, PolygonSet
+from longcomp_bench.features.vectors import (
+    DEVICE_AHEAD,
+    DEVICE_CLOSEST,
+    KINEMATICS,
+    LANE,
+    SPEED_LIMIT,
+    TRAFFIC_LIGHT_STATE,
+    assemble_group,
+)
+from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
+
+
+def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
+                config: FeatureConfig) -> Float64Array:
+    """The ego vectors of the focal agents.
+
+    Args:
+        history: history window of every agent of the scenario.
+        focal: (N,) rows of the focal agents.
+        map_index: the scenario's map index.
+        config: characterization constants.
+
+    Returns:
+        (N, D_e) float64 vectors in ``ego_schema()`` column order.
+    """
+    dt = config.step_seconds
+    pos = history.position[focal]
+    head = history.heading[focal]
+    valid = history.valid[focal]
+    vel = history.velocity[focal]
+    vel_valid = history.velocity_valid[focal]
+    speed = history.speed[focal]
+    n = focal.shape[0]
+    current_ok = valid[:, -1] if n else np.zeros(0, dtype=bool)
+    origin = pos[:, -1]
+    h0 = head[:, -1]
+    kin_valid = current_ok & (valid.sum(axis=1) >= 2)
+
+    # Kinematics, in the final frame.
+    local = to_frame(pos, origin[:, None], h0[:, None])
+    local_vel = rotate(vel, -h0[:, None])
+    acc, acc_valid = finite_difference(local_vel, vel_valid, dt)
+    speed_rate, speed_rate_valid = finite_difference(speed, vel_valid, dt)
+    rel_heading = wrap_angle(head - h0[:, None])
+    yaw_rate, yaw_valid = finite_difference(head, valid, dt, angular=True)
+    moving = speed >= config.curvature_min_speed
+    curvature = np.where(moving, yaw_rate / np.where(moving, speed, 1.0), 0.0)
+    steps = np.linalg.norm(np.diff(pos, axis=1), axis=-1)
+    path_length = np.where(valid[:, 1:] & valid[:, :-1], steps, 0.0).sum(axis=1)
+    kinematics = {
+        "x": (local[..., 0], valid), "y": (local[..., 1], valid),
+        "vx": (local_vel[..., 0], vel_valid), "vy": (local_vel[..., 1], vel_valid),
+        "ax": (acc[..., 0], acc_valid), "ay": (acc[..., 1], acc_valid),
+        "speed": (speed, vel_valid), "speed_rate": (speed_rate, speed_rate_valid),
+        "heading": (rel_heading, valid), "yaw_rate": (yaw_rate, yaw_valid),
+        "curvature": (curvature, yaw_valid & vel_valid),
+        "current_speed": speed[:, -1] if n else np.zeros(0),
+        "path_length": path_length,
+        "observed_duration": np.maximum(valid.sum(axis=1) - 1, 0) * dt,
+        "length": history.size[focal, 0], "width": history.size[focal, 1],
+    }
+    blocks = [assemble_group(KINEMATICS, kinematics, kin_valid, dt)]
+
+    # Lane assignment at the final pose, Frenet coordinates of the history along the lane graph.
+    assignment = map_index.assign_lanes(origin, h0)
+    lane_valid = current_ok & (assignment.lane >= 0)
+    lane = np.where(lane_valid, assignment.lane, 0)
+    s_rel = np.zeros(pos.shape[:2])
+    d_lat = np.zeros(pos.shape[:2])
+    frenet_valid = np.zeros(pos.shape[:2], dtype=bool)
+    rows = np.flatnonzero(lane_valid)
+    if rows.size:
+        s_rel[rows], d_lat[rows], frenet_valid[rows] = map_index.frenet(
+            lane[rows], assignment.s[rows], pos[rows], valid[rows], path_length[rows] + config.frenet_margin)
+    has_lanes = map_index.num_lanes > 0
+    lane_data = {
+        "lane_type": map_index.lane_category[lane] if has_lanes else np.full(n, -1),
+        "interpolating": map_index.interpolating[lane] if has_lanes else np.zeros(n, dtype=bool),
+        "s": (s_rel, frenet_valid), "d": (d_lat, frenet_valid),
+        "heading_error": assignment.heading_error,
+        "lateral_offset": assignment.d,
+        "distance_to_lane_end": (map_index.lane_length[lane] - assignment.s) if has_lanes else np.zeros(n),
+        "num_left_neighbors": map_index.num_left[lane] if has_lanes else np.zeros(n),
+        "num_right_neighbors": map_index.num_right[lane] if has_lanes else np.zeros(n),
+    }
+    blocks.append(assemble_group(LANE, lane_data, lane_valid, dt))
+
+    limit = map_index.speed_limit[lane] if has_lanes else np.full(n, np.nan)
+    limit_valid = lane_valid & kin_valid & np.isfinite(limit)
+    limit = np.where(limit_valid, limit, 0.0)
+    compliance = speed - limit[:, None]
+    blocks.append(assemble_group(SPEED_LIMIT, {
+        "limit": limit,
+        "compliance": (compliance, vel_valid),
+        "current_compliance": compliance[:, -1] if n else np.zeros(0),
+    }, limit_valid, dt))
+
+    state = map_index.lane_light_state[lane] if has_lanes else np.full(n, -1)
+    state_valid = lane_valid & (state >= 0)
+    blocks.append(assemble_group(TRAFFIC_LIGHT_STATE, {"state": state}, state_valid, dt))
+
+    closest_blocks = []
+    ahead_blocks = []
+    for device, closest_group, ahead_group in zip(DEVICE_TYPES, DEVICE_CLOSEST, DEVICE_AHEAD):
+        closest, ahead = _device_features(device, map_index, pos, valid, origin, h0, current_ok)
+        closest_blocks.append(assemble_group(closest_group, closest[0], closest[1], dt))
+        ahead_blocks.append(assemble_group(ahead_group, ahead[0], ahead[1], dt))
+    blocks.extend(closest_blocks)
+    blocks.extend(ahead_blocks)
+    return np.concatenate(blocks, axis=1)
+
+
+def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid: BoolArray,
+                     origin: Float64Array, h0: Float64Array, current_ok: BoolArray
+                     ) -> tuple[tuple[dict, BoolArray], tuple[dict, BoolArray]]:
+    """Closest and closest-ahead instance of one device type, for every focal agent.
+
+    Args:
+        device: one of ``DEVICE_TYPES``.
+        map_index: the scenario's map index.
+        pos: (N, T, 2) history positions, m; valid: (N, T).
+        origin: (N, 2) final positions; h0: (N,) final headings; current_ok: (N,) final pose exists.
+
+    Returns:
+        ``(data, valid)`` of the closest instance and of the closest instance ahead.
+    """
+    n, num_steps = valid.shape
+    polygons: PolygonSet | None = None
+    if device == "stop_sign":
+        points = map_index.stop_signs
+    elif device == "traffic_light":
+        points = map_index.light_points
+    else:
+        polygons = map_index.crosswalks if device == "crosswalk" else map_index.speed_bumps
+        points = polygons.centroid
+    count = points.shape[0]
+    if count == 0 or n == 0:
+        empty = _empty_device(n, num_steps)
+        return empty, empty
+    if polygons is None:
+        nearest = np.broadcast_to(points[None], (n, count, 2))
+        dist = np.linalg.norm(nearest - origin[:, None], axis=-1)
+        all_history = np.linalg.norm(pos[:, :, None, :] - points[None, None], axis=-1)
+    else:
+        dist, nearest = point_to_polygons(origin, polygons.vertices, polygons.vertex_valid)
+        flat, _ = point_to_polygons(pos.reshape(-1, 2), polygons.vertices, polygons.vertex_valid)
+        all_history = flat.reshape(n, num_steps, count)
+    centre_x = to_frame(points[None], origin[:, None], h0[:, None])[..., 0]
+    ranked = np.where(np.isfinite(dist), dist, np.inf)
+    rows = np.arange(n)
+    results = []
+    for mask in (np.ones((n, count), dtype=bool), centre_x > 0):
+        score = np.where(mask, ranked, np.inf)
+        choice = score.argmin(axis=1)
+        present = current_ok & np.isfinite(score[rows, choice])
+        local = to_frame(nearest[rows, choice], origin, h0)
+        history_dist = np.where(valid, all_history[rows, :, choice], 0.0)
+        data = {
+            "distance": dist[rows, choice],
+            "bearing": np.arctan2(local[:, 1], local[:, 0]),
+            "x": local[:, 0],
+            "y": local[:, 1],
+            "distance_history": (history_dist, valid),
+        }
+        results.append((data, present))
+    return results[0], results[1]
+
+
+def _empty_device(n: int, num_steps: int) -> tuple[dict, BoolArray]:
+    zeros = np.zeros(n)
+    return ({"distance": zeros, "bearing": zeros, "x": zeros, "y": zeros,
+             "distance_history": (np.zeros((n, num_steps)), np.zeros((n, num_steps), dtype=bool))},
+            np.zeros(n, dtype=bool))

@@ -1,0 +1,201 @@
+"""Vectorized geometry helpers: angles, frames, gap filling, finite differences, masked statistics.
+
+Every function works on whole arrays of agents and steps at once; the only loops are over a
+handful of statistics or polygon vertices.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import numpy as np
+
+from longcomp_bench.typing import BoolArray, FloatArray, IntArray
+
+SERIES_STATISTICS: Final = ("mean", "std", "min", "max", "slope")
+
+
+def wrap_angle(angle: FloatArray) -> FloatArray:
+    """Angles wrapped to [-pi, pi), radians, any shape."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def rotate(vectors: FloatArray, angle: FloatArray) -> FloatArray:
+    """Rotate 2-D vectors counter-clockwise by ``angle``.
+
+    Args:
+        vectors: (..., 2) vectors.
+        angle: angles in radians, broadcastable to ``vectors.shape[:-1]``.
+
+    Returns:
+        (..., 2) rotated vectors.
+    """
+    c = np.cos(angle)
+    s = np.sin(angle)
+    x = vectors[..., 0]
+    y = vectors[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
+
+
+def to_frame(points: FloatArray, origin: FloatArray, heading: FloatArray) -> FloatArray:
+    """Express points in the frame at ``origin`` whose +x axis points along ``heading``.
+
+    Args:
+        points: (..., 2) positions in metres.
+        origin: (..., 2) frame origins, broadcastable to ``points``.
+        heading: frame headings in radians, broadcastable to ``points.shape[:-1]``.
+
+    Returns:
+        (..., 2) longitudinal and lateral coordinates (lateral positive to the left), metres.
+    """
+    return rotate(points - origin, -np.asarray(heading))
+
+
+def fill_gaps(position: FloatArray, heading: FloatArray, valid: BoolArray
+              ) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Interpolate missing steps linearly inside each agent's valid span.
+
+    Steps before an agent's first or after its last valid step stay invalid; gaps between
+    valid steps are filled, headings along the shorter arc.
+
+    Args:
+        position: (A, T, 2) positions, metres; values at invalid steps are ignored.
+        heading: (A, T) yaw, radians.
+        valid: (A, T) validity of each step.
+
+    Returns:
+        (A, T, 2) positions, (A, T) headings and the (A, T) validity of the filled span.
+    """
+    num_agents, num_steps = valid.shape
+    steps = np.arange(num_steps)
+    prev_idx = np.maximum.accumulate(np.where(valid, steps, -1), axis=1)
+    next_idx = np.flip(np.minimum.accumulate(np.flip(np.where(valid, steps, num_steps), axis=1), axis=1), axis=1)
+    span = (prev_idx >= 0) & (next_idx < num_steps)
+    lo = np.clip(prev_idx, 0, num_steps - 1)
+    hi = np.clip(next_idx, 0, num_steps - 1)
+    gap = (hi - lo).astype(np.float64)
+    weight = np.where(gap > 0, (steps[None, :] - lo) / np.where(gap > 0, gap, 1.0), 0.0)
+    rows = np.arange(num_agents)[:, None]
+    pos_lo = position[rows, lo]
+    pos_hi = position[rows, hi]
+    filled_pos = pos_lo + weight[..., None] * (pos_hi - pos_lo)
+    head_lo = heading[rows, lo]
+    filled_head = wrap_angle(head_lo + weight * wrap_angle(heading[rows, hi] - head_lo))
+    filled_pos = np.where(span[..., None], filled_pos, 0.0)
+    filled_head = np.where(span, filled_head, 0.0)
+    return filled_pos, filled_head, span
+
+
+def finite_difference(values: FloatArray, valid: BoolArray, step_seconds: float,
+                      angular: bool = False) -> tuple[FloatArray, BoolArray]:
+    """Time derivative by finite differences: central inside a run, one-sided at its ends.
+
+    Args:
+        values: (A, T) or (A, T, C) series.
+        valid: (A, T) validity; runs are expected contiguous (see ``fill_gaps``).
+        step_seconds: sampling period, s.
+        angular: wrap differences to [-pi, pi) (for headings).
+
+    Returns:
+        The derivative, same shape as ``values`` (units per second, 0 where undefined), and its
+        (A, T) validity (a step needs a valid neighbour).
+    """
+    diff = values[:, 1:] - values[:, :-1]
+    if angular:
+        diff = wrap_angle(diff)
+    pair_valid = valid[:, 1:] & valid[:, :-1]
+    extra = values.ndim - 2
+    pad_shape = (values.shape[0], 1) + values.shape[2:]
+    zeros = np.zeros(pad_shape)
+    fwd = np.concatenate([diff, zeros], axis=1)
+    bwd = np.concatenate([zeros, diff], axis=1)
+    no = np.zeros((valid.shape[0], 1), dtype=bool)
+    has_fwd = np.concatenate([pair_valid, no], axis=1)
+    has_bwd = np.concatenate([no, pair_valid], axis=1)
+    hf = has_fwd.reshape(has_fwd.shape + (1,) * extra)
+    hb = has_bwd.reshape(has_bwd.shape + (1,) * extra)
+    both = hf & hb
+    total = np.where(hf, fwd, 0.0) + np.where(hb, bwd, 0.0)
+    derivative = np.where(both, total / (2.0 * step_seconds), total / step_seconds)
+    return derivative, has_fwd | has_bwd
+
+
+def series_stats(values: FloatArray, valid: BoolArray, step_seconds: float) -> FloatArray:
+    """Mean, std, min, max and least-squares slope over time of masked series.
+
+    Args:
+        values: (..., T) series; values at invalid steps are ignored (may be NaN).
+        valid: (..., T) validity.
+        step_seconds: sampling period, s (the slope is per second).
+
+    Returns:
+        (..., 5) statistics in ``SERIES_STATISTICS`` order; 0 where no step is valid, and a
+        slope of 0 with fewer than two valid steps.
+    """
+    count = valid.sum(axis=-1)
+    safe = np.maximum(count, 1)
+    x = np.where(valid, values, 0.0)
+    mean = x.sum(axis=-1) / safe
+    centred = np.where(valid, values - mean[..., None], 0.0)
+    std = np.sqrt((centred**2).sum(axis=-1) / safe)
+    has = count > 0
+    vmin = np.where(has, np.where(valid, values, np.inf).min(axis=-1), 0.0)
+    vmax = np.where(has, np.where(valid, values, -np.inf).max(axis=-1), 0.0)
+    t = np.arange(values.shape[-1]) * step_seconds
+    t_mean = np.where(valid, t, 0.0).sum(axis=-1) / safe
+    t_centred = np.where(valid, t - t_mean[..., None], 0.0)
+    denom = (t_centred**2).sum(axis=-1)
+    slope = np.where(denom > 0, (t_centred * centred).sum(axis=-1) / np.where(denom > 0, denom, 1.0), 0.0)
+    return np.stack([mean, std, vmin, vmax, slope], axis=-1)
+
+
+def last_true_index(mask: BoolArray) -> IntArray:
+    """(A,) index of the last True along the last axis of an (A, T) mask; -1 when none."""
+    num_steps = mask.shape[-1]
+    rev = np.flip(mask, axis=-1)
+    found = rev.any(axis=-1)
+    return np.where(found, num_steps - 1 - rev.argmax(axis=-1), -1)
+
+
+def point_to_polygons(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray
+                      ) -> tuple[FloatArray, FloatArray]:
+    """Distance from points to filled polygons (0 inside) and the closest point of each polygon.
+
+    Args:
+        points: (Q, 2) query points, metres.
+        vertices: (P, V, 2) polygon vertices, padded; each polygon is implicitly closed.
+        vertex_valid: (P, V) which vertices are real; real vertices come first.
+
+    Returns:
+        (Q, P) distances in metres and (Q, P, 2) closest points (the query itself when inside).
+        Polygons without vertices get an infinite distance.
+    """
+    num_vertices = vertex_valid.sum(axis=1)
+    v_idx = np.arange(vertices.shape[1])
+    nxt = np.where(v_idx[None, :] + 1 < num_vertices[:, None], v_idx[None, :] + 1, 0)
+    a = vertices
+    b = np.take_along_axis(vertices, nxt[..., None], axis=1)
+    edge_valid = vertex_valid
+    ab = b - a
+    q = points[:, None, None, :]
+    aq = q - a[None]
+    len2 = (ab**2).sum(-1)
+    t = np.clip(np.where(len2 > 0, (aq * ab[None]).sum(-1) / np.where(len2 > 0, len2, 1.0), 0.0), 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]
+    dist = np.sqrt(((q - closest) ** 2).sum(-1))
+    dist = np.where(edge_valid[None], dist, np.inf)
+    best = dist.argmin(axis=-1)
+    min_dist = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
+    best_point = np.take_along_axis(closest, best[..., None, None].repeat(2, axis=-1), axis=2)[:, :, 0]
+    qy = points[:, 1][:, None, None]
+    qx = points[:, 0][:, None, None]
+    ay = a[None, :, :, 1]
+    by = b[None, :, :, 1]
+    straddle = (ay > qy) != (by > qy)
+    dy = np.where(straddle, by - ay, 1.0)
+    x_cross = a[None, :, :, 0] + (qy - ay) * (b[None, :, :, 0] - a[None, :, :, 0]) / dy
+    crossings = (straddle & (qx < x_cross) & edge_valid[None]).sum(-1)
+    inside = (crossings % 2 == 1) & (num_vertices[None] >= 3)
+    min_dist = np.where(inside, 0.0, min_dist)
+    best_point = np.where(inside[..., None], points[:, None, :], best_point)
+    return min_dist, best_point

@@ -1,0 +1,72 @@
+"""The history window of every agent of a scenario, gap-filled, with finite-difference kinematics.
+
+This is the only view of the tracks that ego and social features see: it is cut at the current
+step, so the future cannot leak into them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+
+from longcomp_bench.features.config import AGENT_CATEGORIES, FeatureConfig
+from longcomp_bench.features.geometry import fill_gaps, finite_difference
+from longcomp_bench.io.scenario import Scenario
+from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
+
+_CATEGORY_OF: Final = {name: i for i, name in enumerate(AGENT_CATEGORIES)}
+_OTHER: Final = AGENT_CATEGORIES.index("OTHER")
+
+
+@dataclass(frozen=True, eq=False)
+class AgentHistory:
+    """History window ``start..current`` of all ``A`` agents (``T`` steps, the last is the current one).
+
+    Attributes:
+        position: (A, T, 2) positions, gap-filled inside each agent's valid span, m.
+        heading: (A, T) yaw, gap-filled, radians.
+        valid: (A, T) steps inside the agent's valid span.
+        raw_valid: (A, T) steps valid in the data (before gap filling).
+        velocity: (A, T, 2) finite-difference velocity, m/s.
+        velocity_valid: (A, T) where ``velocity`` is defined (span of at least two steps).
+        speed: (A, T) norm of ``velocity``, m/s.
+        category: (A,) index into ``AGENT_CATEGORIES``.
+        size: (A, 2) box length and width at the current step, m (0 when invalid).
+        start: first scenario step of the window.
+    """
+
+    position: Float64Array
+    heading: Float64Array
+    valid: BoolArray
+    raw_valid: BoolArray
+    velocity: Float64Array
+    velocity_valid: BoolArray
+    speed: Float64Array
+    category: Int64Array
+    size: Float64Array
+    start: int
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.valid.shape[1])
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, config: FeatureConfig) -> AgentHistory:
+        tracks = scenario.tracks
+        current = scenario.current_time_index
+        start = 0 if config.history_steps == 0 else max(0, current + 1 - config.history_steps)
+        window = slice(start, current + 1)
+        raw_valid = np.asarray(tracks.valid[:, window], dtype=bool)
+        position = np.asarray(tracks.position[:, window, :2], dtype=np.float64)
+        heading = np.asarray(tracks.heading[:, window], dtype=np.float64)
+        # Values at invalid steps are meaningless (possibly NaN): neutralise them first.
+        position = np.where(raw_valid[..., None], position, 0.0)
+        heading = np.where(raw_valid, heading, 0.0)
+        position, heading, valid = fill_gaps(position, heading, raw_valid)
+        velocity, velocity_valid = finite_difference(position, valid, config.step_seconds)
+        speed = np.sqrt((velocity**2).sum(-1))
+        category = np.array([_CATEGORY_OF.get(str(t), _OTHER) for t in tracks.object_types], dtype=np.int64)
+        size = np.where(raw_valid[:, -1:], np.asarray(tracks.size[:, current, :2], dtype=np.float64), 0.0)
+        return cls(position, heading, valid, raw_valid, velocity, velocity_valid, speed, category, size, start)

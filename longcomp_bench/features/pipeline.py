@@ -1,0 +1,226 @@
+"""Characterization of scenarios and databases: focal agents -> ``v_e``, ``v_s`` and Kalman difficulty."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+from longcomp_bench.errors import ConfigError, LongCompError, ScenarioFormatError
+from longcomp_bench.features.config import AGENT_SELECTIONS, FeatureConfig
+from longcomp_bench.features.difficulty import difficulty_class, kalman_difficulty, kalman_mean
+from longcomp_bench.features.ego import ego_vectors
+from longcomp_bench.features.history import AgentHistory
+from longcomp_bench.features.mapindex import MapIndex
+from longcomp_bench.features.social import social_vectors
+from longcomp_bench.features.store import (
+    DONE_SUFFIX,
+    JOB_FILE,
+    concat_tables,
+    empty_table,
+    part_name,
+    write_part,
+    write_schema,
+)
+from longcomp_bench.features.table import FeatureTable
+from longcomp_bench.features.vectors import ego_schema, social_schema
+from longcomp_bench.io.atomic import atomic_write_text
+from longcomp_bench.io.scenario import FOCAL_TYPES, Scenario, track_id_to_int
+from longcomp_bench.io.validate import validate_scenario
+from longcomp_bench.parallel import Executor, SequentialExecutor
+from longcomp_bench.typing import Int64Array
+
+SCENARIOS_PER_SHARD: Final = 64
+
+
+def select_focal_agents(scenario: Scenario, agents: str = "tracks_to_predict") -> Int64Array:
+    """Rows of the focal agents of a scenario.
+
+    Args:
+        scenario: the scenario.
+        agents: ``tracks_to_predict`` (the dataset's selection, in its order) or ``all`` (every agent
+            valid at the current step with at least one valid future step, by row).
+
+    Returns:
+        (N,) track rows; only VEHICLE, PEDESTRIAN and CYCLIST agents, each once.
+    """
+    if agents not in AGENT_SELECTIONS:
+        raise ConfigError(f"agents must be one of {AGENT_SELECTIONS}, got {agents!r}")
+    tracks = scenario.tracks
+    focal_type = np.isin(tracks.object_types.astype(str), FOCAL_TYPES)
+    if agents == "all":
+        cur = scenario.current_time_index
+        ok = tracks.valid[:, cur] & tracks.valid[:, cur + 1:].any(axis=1) & focal_type
+        return np.flatnonzero(ok).astype(np.int64)
+    rows = np.asarray(scenario.tracks_to_predict, dtype=np.int64)
+    _, first = np.unique(rows, return_index=True)
+    rows = rows[np.sort(first)]
+    return rows[focal_type[rows]]
+
+
+def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureConfig(),
+                          agents: str = "tracks_to_predict", *, validate: bool = True) -> FeatureTable:
+    """Ego and social vectors and Kalman difficulty of the focal agents of one scenario.
+
+    Features read only the history window (``history_steps`` steps ending at the current step);
+    only the Kalman difficulty reads the future.
+
+    Args:
+        scenario: the scenario.
+        config: characterization constants.
+        agents: focal-agent selection, ``tracks_to_predict`` or ``all``.
+        validate: check the scenario's consistency first (``io.validate.validate_scenario``);
+            databases opened with validation on have already done it.
+
+    Returns:
+        One row per focal agent, keyed by ``(scenario_id, track_id)``.
+
+    Raises:
+        ScenarioFormatError: the scenario is malformed; the message names it.
+    """
+    if validate:
+        validate_scenario(scenario)
+    focal = select_focal_agents(scenario, agents)
+    e_schema, s_schema = ego_schema(config), social_schema(config)
+    if focal.size == 0:
+        return empty_table(e_schema, s_schema)
+    try:
+        history = AgentHistory.from_scenario(scenario, config)
+        map_index = MapIndex(scenario, config, history.start)
+        ego = ego_vectors(history, focal, map_index, config)
+        social = social_vectors(history, focal, config)
+    except LongCompError:
+        raise
+    except (ValueError, IndexError, TypeError, KeyError) as exc:
+        raise ScenarioFormatError(f"scenario {scenario.scenario_id!r}: cannot be characterized: "
+                                  f"{type(exc).__name__}: {exc}") from exc
+    for name, vectors in (("ego", ego), ("social", social)):
+        if not np.isfinite(vectors).all():
+            row, col = (int(v) for v in np.argwhere(~np.isfinite(vectors))[0])
+            column = (e_schema if name == "ego" else s_schema).columns[col].name
+            raise ScenarioFormatError(f"scenario {scenario.scenario_id!r}: non-finite {name} feature {column} "
+                                      f"for track {scenario.tracks.ids[focal[row]]!r}")
+    cur = scenario.current_time_index
+    positions = scenario.tracks.position[focal]
+    valid = scenario.tracks.valid[focal]
+    kalman = kalman_difficulty(
+        positions[:, history.start: cur + 1, :2], valid[:, history.start: cur + 1],
+        positions[:, cur + 1:, :2], valid[:, cur + 1:],
+        horizons=config.kalman_horizons, process_noise=config.kalman_process_noise,
+        measurement_noise=config.kalman_measurement_noise)
+    n = focal.size
+    return FeatureTable(
+        scenario_id=np.full(n, scenario.scenario_id, dtype=object).astype(str),
+        track_id=np.array([track_id_to_int(str(t)) for t in scenario.tracks.ids[focal]], dtype=np.int64),
+        object_type=scenario.tracks.object_types[focal].astype(str),
+        ego=ego.astype(np.float32),
+        social=social.astype(np.float32),
+        kalman=kalman,
+        kalman_mean=kalman_mean(kalman),
+        difficulty_class=difficulty_class(kalman, config.difficulty_thresholds),
+        ego_schema=e_schema,
+        social_schema=s_schema,
+    )
+
+
+def characterize_scenarios(scenarios: Sequence[Scenario], config: FeatureConfig = FeatureConfig(),
+                           agents: str = "tracks_to_predict", *, validate: bool = True) -> FeatureTable:
+    """``characterize_scenario`` over several scenarios, rows concatenated in order."""
+    tables = [characterize_scenario(s, config, agents, validate=validate) for s in scenarios]
+    return concat_tables(tables, ego_schema(config), social_schema(config))
+
+
+@dataclass(frozen=True)
+class _ShardTask:
+    db_path: str
+    shard: int
+    indices: tuple[int, ...]
+    out_dir: str
+    config: FeatureConfig
+    agents: str
+
+
+def _run_shard(task: _ShardTask) -> int:
+    """Characterize one shard of a database and write its part file and done marker; returns rows."""
+    from longcomp_bench.io.database import read_database
+
+    db = read_database(task.db_path, check_files=False)
+    tables = []
+    for i in task.indices:
+        scenario = db[i]
+        tables.append(characterize_scenario(scenario, task.config, task.agents, validate=False))
+    table = concat_tables(tables, ego_schema(task.config), social_schema(task.config))
+    out = Path(task.out_dir)
+    write_part(table, out / part_name(task.shard))
+    marker = {"shard": task.shard, "rows": len(table), "scenarios": len(task.indices),
+              "first_index": task.indices[0], "last_index": task.indices[-1]}
+    atomic_write_text(out / (part_name(task.shard) + DONE_SUFFIX), json.dumps(marker, sort_keys=True) + "\n")
+    return len(table)
+
+
+def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+                          config: FeatureConfig = FeatureConfig(), agents: str = "tracks_to_predict",
+                          executor: Executor | None = None, *,
+                          scenarios_per_shard: int = SCENARIOS_PER_SHARD) -> Path:
+    """Characterize every scenario of a database into a sharded feature folder.
+
+    Shards are fixed runs of ``scenarios_per_shard`` scenarios in database order, so the output
+    does not depend on the executor or the worker count. A shard with a done marker is skipped,
+    which makes an interrupted job resumable; rerunning a finished job changes nothing.
+
+    Args:
+        db_path: ScenarioNet database (see ``io.database.read_database``).
+        out_dir: output folder: ``part-*.parquet``, their done markers, ``schema.json`` and
+            ``characterize.json`` (the job: database, selection, config).
+        config: characterization constants.
+        agents: ``tracks_to_predict`` or ``all``.
+        executor: back end mapping shards to workers (default: sequential).
+        scenarios_per_shard: scenarios per part file.
+
+    Returns:
+        ``out_dir``.
+
+    Raises:
+        ConfigError: ``out_dir`` holds a job with another database, selection, config or shard size.
+    """
+    from longcomp_bench.io.database import read_database
+
+    if agents not in AGENT_SELECTIONS:
+        raise ConfigError(f"agents must be one of {AGENT_SELECTIONS}, got {agents!r}")
+    if scenarios_per_shard < 1:
+        raise ConfigError(f"scenarios_per_shard must be positive, got {scenarios_per_shard}")
+    executor = executor or SequentialExecutor()
+    db = read_database(db_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    job = {
+        "database": str(Path(db_path).resolve()),
+        "scenario_files": hashlib.sha256("\n".join(db.file_names).encode("utf-8")).hexdigest(),
+        "num_scenarios": len(db),
+        "agents": agents,
+        "scenarios_per_shard": scenarios_per_shard,
+        "config": config.to_dict(),
+    }
+    job_path = out / JOB_FILE
+    if job_path.exists():
+        previous = json.loads(job_path.read_text(encoding="utf-8"))
+        if previous != json.loads(json.dumps(job)):
+            raise ConfigError(f"{out} holds features of another job ({job_path}); use a new output folder")
+    else:
+        atomic_write_text(job_path, json.dumps(job, indent=1, sort_keys=True) + "\n")
+    write_schema(out, ego_schema(config), social_schema(config), config)
+    tasks = []
+    for shard, first in enumerate(range(0, len(db), scenarios_per_shard)):
+        if (out / (part_name(shard) + DONE_SUFFIX)).exists() and (out / part_name(shard)).exists():
+            continue
+        indices = tuple(range(first, min(first + scenarios_per_shard, len(db))))
+        tasks.append(_ShardTask(str(db_path), shard, indices, str(out), config, agents))
+    for _ in executor.map(_run_shard, tasks, desc="characterize"):
+        pass
+    return out

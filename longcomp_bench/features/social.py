@@ -1,0 +1,203 @@
+"""Social features ``v_s``: density around the focal agent and its closest partner of each geometry type.
+
+For every focal agent ``i`` and every other agent ``k`` that is valid at the current step,
+non-stationary and within the social radius, the geometry of the pair at the current step in
+``i``'s final frame is one of ``GEOMETRY_TYPES``; the closest ``k`` of each type is kept and
+described by its relative kinematics over the history, its conflict point and its type. All of it
+is vectorized over focal agents, candidate partners and history steps.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import numpy as np
+
+from longcomp_bench.features.config import AGENT_CATEGORIES, GEOMETRY_TYPES, FeatureConfig
+from longcomp_bench.features.geometry import rotate, to_frame, wrap_angle
+from longcomp_bench.features.history import AgentHistory
+from longcomp_bench.features.vectors import GEOMETRY_GROUPS, GLOBAL, assemble_group
+from longcomp_bench.typing import Float64Array, Int64Array
+
+HECTARE: Final = 1e4  # m^2
+_TYPE_INDEX: Final = {name: i for i, name in enumerate(GEOMETRY_TYPES)}
+
+
+def geometry_types(rel_x: Float64Array, rel_y: Float64Array, rel_heading: Float64Array,
+                   config: FeatureConfig) -> Int64Array:
+    """Geometry type of agent pairs from the other agent's pose in the focal agent's frame.
+
+    Args:
+        rel_x, rel_y: longitudinal and lateral offset of the other agent, m (any shape).
+        rel_heading: other heading minus focal heading, radians (same shape).
+        config: thresholds (heading tolerance, collinear lateral half-width).
+
+    Returns:
+        Index into ``GEOMETRY_TYPES`` of every pair (same shape).
+    """
+    tol = np.deg2rad(config.geometry_heading_deg)
+    dh = np.abs(wrap_angle(rel_heading))
+    same = dh < tol
+    opposite = (np.pi - dh) < tol
+    lateral_ok = np.abs(rel_y) < config.geometry_lateral
+    left = rel_y > 0
+    t = _TYPE_INDEX
+    return np.select(
+        [same & lateral_ok & (rel_x >= 0), same & lateral_ok, opposite & lateral_ok,
+         same & left, same, opposite & left, opposite, left],
+        [t["leading"], t["trailing"], t["head_on"], t["parallel_left"], t["parallel_right"],
+         t["opposite_left"], t["opposite_right"], t["crossing_left"]],
+        default=t["crossing_right"],
+    ).astype(np.int64)
+
+
+def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k: Float64Array,
+                    config: FeatureConfig) -> dict[str, Float64Array]:
+    """Closest approach of two constant-velocity extrapolations, on the configured time grid.
+
+    The separation ``|r + dv t|`` is a convex function of ``t``; on the grid
+    ``0, step, ..., horizon`` its minimum is at one of the two grid times around the continuous
+    minimiser, so both are evaluated (ties go to the earlier time).
+
+    Args:
+        p_i, v_i: (..., 2) position (m) and velocity (m/s) of the focal agent.
+        p_k, v_k: (..., 2) position and velocity of the other agent.
+        config: horizon, grid step and speed floor.
+
+    Returns:
+        ``separation`` (m), ``time`` (s), ``point`` (..., 2) the midpoint of the two positions at
+        that time (m, same frame as the inputs), and ``delta_ttcp`` (s): the absolute difference of
+        the times each agent needs to reach the point at its own speed (floored at ``ttcp_min_speed``).
+    """
+    r = p_k - p_i
+    dv = v_k - v_i
+    dv2 = (dv**2).sum(-1)
+    n_grid = int(round(config.conflict_horizon / config.conflict_step))
+    t_star = np.where(dv2 > 0, -(r * dv).sum(-1) / np.where(dv2 > 0, dv2, 1.0), 0.0)
+    j0 = np.clip(np.floor(t_star / config.conflict_step), 0, n_grid)
+    j1 = np.minimum(j0 + 1, n_grid)
+    t0 = j0 * config.conflict_step
+    t1 = j1 * config.conflict_step
+    sep0 = np.linalg.norm(r + dv * t0[..., None], axis=-1)
+    sep1 = np.linalg.norm(r + dv * t1[..., None], axis=-1)
+    use1 = sep1 < sep0
+    time = np.where(use1, t1, t0)
+    separation = np.where(use1, sep1, sep0)
+    point = 0.5 * ((p_i + v_i * time[..., None]) + (p_k + v_k * time[..., None]))
+    floor = config.ttcp_min_speed
+    t_i = np.linalg.norm(point - p_i, axis=-1) / np.maximum(np.linalg.norm(v_i, axis=-1), floor)
+    t_k = np.linalg.norm(point - p_k, axis=-1) / np.maximum(np.linalg.norm(v_k, axis=-1), floor)
+    return {"separation": separation, "time": time, "point": point, "delta_ttcp": np.abs(t_i - t_k)}
+
+
+def social_vectors(history: AgentHistory, focal: Int64Array, config: FeatureConfig) -> Float64Array:
+    """The social vectors of the focal agents.
+
+    Args:
+        history: history window of every agent of the scenario.
+        focal: (N,) rows of the focal agents.
+        config: characterization constants.
+
+    Returns:
+        (N, D_s) float64 vectors in ``social_schema()`` column order.
+    """
+    dt = config.step_seconds
+    n = focal.shape[0]
+    num_agents = history.valid.shape[0]
+    cur = history.num_steps - 1
+    pos_now = history.position[:, cur]
+    head_now = history.heading[:, cur]
+    valid_now = history.valid[:, cur]
+    focal_ok = valid_now[focal]
+    origin = pos_now[focal]
+    h0 = head_now[focal]
+
+    rel = to_frame(pos_now[None], origin[:, None], h0[:, None])
+    dist = np.linalg.norm(rel, axis=-1)
+    others = valid_now[None, :] & (np.arange(num_agents)[None, :] != focal[:, None]) & focal_ok[:, None]
+    near = others & (dist <= config.social_radius)
+    category = history.category
+    counts = np.stack([(near & (category[None, :] == c)).sum(axis=1) for c in range(len(AGENT_CATEGORIES))],
+                      axis=1)
+    mean_speed = np.where(history.velocity_valid, history.speed, 0.0).sum(axis=1) / np.maximum(
+        history.velocity_valid.sum(axis=1), 1)
+    moving = history.velocity_valid[:, cur] & (mean_speed > config.stationary_speed)
+    candidate = near & moving[None, :]
+    area_ha = np.pi * config.social_radius**2 / HECTARE
+    blocks = [assemble_group(GLOBAL, {
+        "count_vehicle": counts[:, 0], "count_pedestrian": counts[:, 1],
+        "count_cyclist": counts[:, 2], "count_other": counts[:, 3],
+        "count_moving": candidate.sum(axis=1),
+        "density": near.sum(axis=1) / area_ha,
+        "scene_agents": others.sum(axis=1),
+    }, focal_ok, dt)]
+
+    # Closest candidate of each geometry type; the focal agent needs a velocity for the conflict point.
+    rel_heading = wrap_angle(head_now[None, :] - h0[:, None])
+    types = geometry_types(rel[..., 0], rel[..., 1], rel_heading, config)
+    focal_moving = history.velocity_valid[focal, cur] if n else np.zeros(0, dtype=bool)
+    candidate &= focal_moving[:, None]
+    scores = np.where(candidate[:, None, :] & (types[:, None, :] == np.arange(len(GEOMETRY_TYPES))[None, :, None]),
+                      dist[:, None, :], np.inf)
+    partner = scores.argmin(axis=2)
+    present = np.isfinite(np.take_along_axis(scores, partner[..., None], axis=2)[..., 0])
+    data = _pair_features(history, focal, partner, config)
+    # The geometry groups share one layout, so the (N, G, D) block is G consecutive groups.
+    block = assemble_group(GEOMETRY_GROUPS[0], data, present, dt)
+    blocks.append(block.reshape(n, -1))
+    return np.concatenate(blocks, axis=1)
+
+
+def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array,
+                   config: FeatureConfig) -> dict[str, object]:
+    """Features of every (focal agent, geometry type) pair, shaped (N, G) or (N, G, T).
+
+    Args:
+        history: history window of every agent.
+        focal: (N,) focal rows.
+        partner: (N, G) row of the partner of each geometry type (any row where absent).
+        config: characterization constants.
+    """
+    cur = history.num_steps - 1
+    p_i = history.position[focal][:, None]
+    v_i = history.velocity[focal][:, None]
+    h_i = history.heading[focal][:, None]
+    p_k = history.position[partner]
+    v_k = history.velocity[partner]
+    h_k = history.heading[partner]
+    both = history.valid[focal][:, None] & history.valid[partner]
+    both_vel = history.velocity_valid[focal][:, None] & history.velocity_valid[partner]
+    h0 = h_i[..., cur:cur + 1]
+    r = p_k - p_i
+    dv = v_k - v_i
+    r_final = rotate(r, -h0)
+    dv_final = rotate(dv, -h0)
+    r_local = rotate(r, -h_i)
+    dv_local = rotate(dv, -h_i)
+    dh = wrap_angle(h_k - h_i)
+    distance = np.linalg.norm(r, axis=-1)
+    closing = np.where(distance > 0, -(r * dv).sum(-1) / np.where(distance > 0, distance, 1.0), 0.0)
+    conflict = conflict_points(p_i, v_i, p_k, v_k, config)
+    point_now = to_frame(conflict["point"][..., cur, :], p_i[..., cur, :], h0[..., 0])
+    mttcp = np.where(both_vel, conflict["delta_ttcp"], np.inf).min(axis=-1)
+    return {
+        "x": (r_final[..., 0], both), "y": (r_final[..., 1], both),
+        "vx": (dv_final[..., 0], both_vel), "vy": (dv_final[..., 1], both_vel),
+        "x_local": (r_local[..., 0], both), "y_local": (r_local[..., 1], both),
+        "vx_local": (dv_local[..., 0], both_vel), "vy_local": (dv_local[..., 1], both_vel),
+        "heading_cos": (np.cos(dh), both), "heading_sin": (np.sin(dh), both),
+        "distance": (distance, both), "closing_speed": (closing, both_vel),
+        "current_distance": distance[..., cur],
+        "current_x": r_final[..., cur, 0], "current_y": r_final[..., cur, 1],
+        "current_heading_cos": np.cos(dh[..., cur]), "current_heading_sin": np.sin(dh[..., cur]),
+        "current_speed": history.speed[partner][..., cur],
+        "current_closing_speed": closing[..., cur],
+        "conflict_separation": conflict["separation"][..., cur],
+        "conflict_time": conflict["time"][..., cur],
+        "conflict_x": point_now[..., 0], "conflict_y": point_now[..., 1],
+        "conflict_bearing": np.arctan2(point_now[..., 1], point_now[..., 0]),
+        "delta_ttcp": conflict["delta_ttcp"][..., cur],
+        "mttcp": np.where(np.isfinite(mttcp), mttcp, 0.0),
+        "other_type": history.category[partner],
+    }
+

@@ -1,0 +1,490 @@
+"""ScenarioNet databases on disk: lazy reading, atomic deterministic writing, merging.
+
+Layout (ScenarioNet's): a folder with one pickled SD dict per scenario
+(``sd_{dataset}_{version}_{id}.pkl``, or legacy ``0.pkl``, ``1.pkl``), ``dataset_summary.pkl``
+(``{file_name: metadata}``) and ``dataset_mapping.pkl`` (``{file_name: relative_dir}``, ``""``
+for the same folder). A scenario's path is ``folder / mapping[file] / file``.
+
+How ``read_database`` finds the scenarios of a folder:
+    1. A folder with a summary and/or a mapping is one database: its scenarios are the keys
+       of the summary (in that order; the mapping, ``{f: ""}`` when absent, says where each
+       lives) or, without a summary, the keys of the mapping. Nothing else in it is scanned.
+    2. A folder with neither is scanned: its own scenario files first (numeric order when
+       every name is a number, else by name, as MetaDrive does), then each sub-folder in
+       name order, recursively by the same two rules. Hidden entries are skipped.
+    3. A path to a single scenario file is a database of that one scenario.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import sys
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final, overload
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from longcomp_bench.errors import ScenarioFormatError
+from longcomp_bench.io.atomic import atomic_write_bytes
+from longcomp_bench.io.scenario import Scenario
+from longcomp_bench.io.scenarionet import (
+    PICKLE_PROTOCOL,
+    check_sd,
+    scenario_to_sd,
+    sd_filename,
+    sd_to_scenario,
+)
+from longcomp_bench.io.validate import validate_scenario
+
+__all__ = [
+    "MAPPING_FILE",
+    "SUMMARY_FILE",
+    "ScenarioDatabase",
+    "database_fingerprint",
+    "dumps_sd",
+    "is_scenario_file",
+    "load_sd",
+    "merge_databases",
+    "read_database",
+    "summary_entry",
+    "write_database",
+]
+
+SUMMARY_FILE: Final = "dataset_summary.pkl"
+MAPPING_FILE: Final = "dataset_mapping.pkl"
+_HASH_CHUNK_BYTES: Final = 1 << 20
+_UNPICKLE_ERRORS: Final = (
+    pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError, ValueError,
+    MemoryError,
+)
+
+
+def is_scenario_file(name: str) -> bool:
+    """ScenarioNet's rule: ``*.pkl`` named ``sd_*`` or all digits (legacy ``0.pkl``)."""
+    if not name.endswith(".pkl") or name in (SUMMARY_FILE, MAPPING_FILE):
+        return False
+    stem = name[: -len(".pkl")]
+    return stem.startswith("sd_") or (stem.isdigit() and stem.isascii())
+
+
+def _unpickle(path: Path, what: str) -> Any:
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ScenarioFormatError(f"{path}: cannot read {what}: {exc}") from exc
+    try:
+        return pickle.loads(data)
+    except _UNPICKLE_ERRORS as exc:
+        raise ScenarioFormatError(f"{path}: cannot unpickle {what}: {type(exc).__name__}: {exc}") from exc
+
+
+def load_sd(path: str | os.PathLike[str]) -> dict:
+    """The raw SD dict stored in a scenario file.
+
+    Raises:
+        ScenarioFormatError: unreadable, not a pickle, or not a dict with ``tracks``.
+    """
+    path = Path(path)
+    sd = _unpickle(path, "scenario file")
+    if not isinstance(sd, dict):
+        raise ScenarioFormatError(f"{path}: expected a scenario dict, got {type(sd).__name__}")
+    if "tracks" not in sd:
+        raise ScenarioFormatError(f"{path}: field tracks: missing")
+    return sd
+
+
+def _canonical(value: Any, arrays_seen: set[int]) -> Any:
+    """A rebuilt copy of ``value`` whose object sharing depends only on its values.
+
+    Pickle's memo refers back to objects already written *by identity*, so the bytes of two
+    equal objects differ when their parts are shared differently (an unpickled dict shares
+    strings that a freshly built one does not). Rebuilding every container, interning every
+    string and un-sharing arrays removes that dependence while keeping the memo's savings.
+    Scalar subclasses (``np.float64``, ``np.str_``) become plain Python scalars.
+    """
+    if isinstance(value, str):
+        return sys.intern(str(value))
+    if isinstance(value, bool) or value is None:
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return float(value)
+    if isinstance(value, dict):
+        return {_canonical(k, arrays_seen): _canonical(v, arrays_seen) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_canonical(v, arrays_seen) for v in value]
+    if isinstance(value, tuple):
+        return tuple(_canonical(v, arrays_seen) for v in value)
+    if isinstance(value, np.ndarray):
+        if id(value) in arrays_seen or not value.flags.c_contiguous:
+            value = np.array(value, order="C", copy=True)
+        arrays_seen.add(id(value))
+        return value
+    if isinstance(value, np.generic):
+        return _canonical(value.item(), arrays_seen)
+    return value
+
+
+def dumps_sd(obj: Any) -> bytes:
+    """Pickle bytes (protocol ``PICKLE_PROTOCOL``) that depend only on the values of ``obj``."""
+    arrays_seen: set[int] = set()
+    canonical = _canonical(obj, arrays_seen)
+    return pickle.dumps(canonical, protocol=PICKLE_PROTOCOL)
+
+
+def summary_entry(metadata: Any) -> Any:
+    """A deep copy of SD ``metadata`` with ndarrays turned into lists, as ScenarioNet's summary."""
+    if isinstance(metadata, np.ndarray):
+        return metadata.tolist()
+    if isinstance(metadata, dict):
+        return {k: summary_entry(v) for k, v in metadata.items()}
+    if isinstance(metadata, list):
+        return [summary_entry(v) for v in metadata]
+    if isinstance(metadata, tuple):
+        return tuple(summary_entry(v) for v in metadata)
+    if isinstance(metadata, (set, frozenset)):
+        return tuple(summary_entry(v) for v in metadata)
+    return metadata
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+
+
+@dataclass(frozen=True)
+class _Entry:
+    file_name: str
+    path: Path
+    summary: dict | None  # the summary's metadata; None when the database has no summary
+
+
+def _read_index(folder: Path) -> list[_Entry]:
+    """Entries of a folder that holds a summary and/or a mapping (rule 1)."""
+    summary_path, mapping_path = folder / SUMMARY_FILE, folder / MAPPING_FILE
+    summary = _unpickle(summary_path, "dataset summary") if summary_path.is_file() else None
+    mapping = _unpickle(mapping_path, "dataset mapping") if mapping_path.is_file() else None
+    if summary is not None and not isinstance(summary, dict):
+        raise ScenarioFormatError(f"{summary_path}: expected a dict, got {type(summary).__name__}")
+    if mapping is not None and not isinstance(mapping, dict):
+        raise ScenarioFormatError(f"{mapping_path}: expected a dict, got {type(mapping).__name__}")
+    if not mapping:
+        mapping = {name: "" for name in (summary or {})}
+    names = list(summary) if summary is not None else list(mapping)
+    entries = []
+    for name in names:
+        if not isinstance(name, str) or not is_scenario_file(name):
+            where = summary_path if summary is not None else mapping_path
+            raise ScenarioFormatError(f"{where}: entry {name!r} is not a scenario file name")
+        if name not in mapping:
+            raise ScenarioFormatError(f"{mapping_path}: no entry for {name!r}, which the summary lists")
+        rel = mapping[name]
+        if not isinstance(rel, str):
+            raise ScenarioFormatError(f"{mapping_path}: entry {name!r} maps to {rel!r}, expected a folder str")
+        meta = summary.get(name) if summary is not None else None
+        if meta is not None and not isinstance(meta, dict):
+            raise ScenarioFormatError(f"{summary_path}: entry {name!r} is a {type(meta).__name__}, expected a dict")
+        entries.append(_Entry(name, folder / rel / name, meta))
+    return entries
+
+
+def _sorted_scenario_files(names: list[str]) -> list[str]:
+    stems = [n[: -len(".pkl")] for n in names]
+    if stems and all(s.isdigit() for s in stems):
+        return [n for _, n in sorted(zip((int(s) for s in stems), names))]
+    return sorted(names)
+
+
+def _scan(folder: Path, visited: set[Path]) -> list[_Entry]:
+    real = folder.resolve()
+    if real in visited:  # a symlink loop
+        return []
+    visited.add(real)
+    if (folder / SUMMARY_FILE).is_file() or (folder / MAPPING_FILE).is_file():
+        return _read_index(folder)
+    try:
+        children = sorted(os.scandir(folder), key=lambda e: e.name)
+    except OSError as exc:
+        raise ScenarioFormatError(f"{folder}: cannot list folder: {exc}") from exc
+    visible = [c for c in children if not c.name.startswith(".")]
+    files = _sorted_scenario_files([c.name for c in visible if c.is_file() and is_scenario_file(c.name)])
+    entries = [_Entry(name, folder / name, None) for name in files]
+    for child in visible:
+        if child.is_dir():
+            entries.extend(_scan(folder / child.name, visited))
+    return entries
+
+
+class ScenarioDatabase(Sequence[Scenario]):
+    """A lazy, indexable collection of the scenarios of a ScenarioNet database.
+
+    ``db[i]`` reads and converts one file; nothing is cached, so memory stays bounded.
+    Slicing gives another (lazy) database.
+    """
+
+    def __init__(self, root: Path, entries: Sequence[_Entry], *, validate: bool = True) -> None:
+        self._root = root
+        self._entries = list(entries)
+        self._validate = validate
+        self._ids: list[str] | None = None
+        self._index: dict[str, int] | None = None
+
+    @property
+    def root(self) -> Path:
+        """The folder (or file) the database was read from."""
+        return self._root
+
+    @property
+    def paths(self) -> list[Path]:
+        """Path of every scenario file, in database order."""
+        return [e.path for e in self._entries]
+
+    @property
+    def file_names(self) -> list[str]:
+        """File name of every scenario (the summary keys), in database order."""
+        return [e.file_name for e in self._entries]
+
+    @property
+    def scenario_ids(self) -> list[str]:
+        """Scenario id of every entry: from the summary when it has one, else read from the file."""
+        if self._ids is None:
+            ids = []
+            for entry in self._entries:
+                known = _summary_id(entry.summary)
+                ids.append(known if known is not None else _file_id(entry.path))
+            self._ids = ids
+        return list(self._ids)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @overload
+    def __getitem__(self, index: int) -> Scenario: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> ScenarioDatabase: ...
+
+    def __getitem__(self, index: int | slice) -> Scenario | ScenarioDatabase:
+        if isinstance(index, slice):
+            return ScenarioDatabase(self._root, self._entries[index], validate=self._validate)
+        if not isinstance(index, (int, np.integer)):
+            raise TypeError(f"database indices must be int or slice, not {type(index).__name__}")
+        count = len(self._entries)
+        position = int(index) + count if index < 0 else int(index)
+        if not 0 <= position < count:
+            raise IndexError(f"scenario index {index} out of range for {count} scenarios in {self._root}")
+        return self._load(self._entries[position])
+
+    def __iter__(self) -> Iterator[Scenario]:
+        for entry in self._entries:
+            yield self._load(entry)
+
+    def __repr__(self) -> str:
+        return f"ScenarioDatabase({str(self._root)!r}, {len(self)} scenarios)"
+
+    def _load(self, entry: _Entry) -> Scenario:
+        scenario = sd_to_scenario(load_sd(entry.path), source=str(entry.path), validate=self._validate)
+        expected = _summary_id(entry.summary)
+        if expected is not None and scenario.scenario_id != expected:
+            raise ScenarioFormatError(
+                f"{entry.path}: holds scenario {scenario.scenario_id!r} but the summary lists {expected!r}"
+            )
+        return scenario
+
+    def index_of(self, scenario_id: str) -> int:
+        """Position of ``scenario_id``; ``KeyError`` when absent.
+
+        Raises:
+            ScenarioFormatError: the id appears in two files.
+        """
+        if self._index is None:
+            index: dict[str, int] = {}
+            ids = self.scenario_ids
+            for i, sid in enumerate(ids):
+                if sid in index:
+                    raise ScenarioFormatError(
+                        f"{self._root}: scenario {sid!r} appears in both "
+                        f"{self._entries[index[sid]].path} and {self._entries[i].path}"
+                    )
+                index[sid] = i
+            self._index = index
+        if scenario_id not in self._index:
+            raise KeyError(f"scenario {scenario_id!r} is not in database {self._root}")
+        return self._index[scenario_id]
+
+    def get(self, scenario_id: str) -> Scenario:
+        """The scenario with id ``scenario_id``; ``KeyError`` when absent."""
+        return self._load(self._entries[self.index_of(scenario_id)])
+
+    def load_sd(self, index: int) -> dict:
+        """The raw SD dict of entry ``index``."""
+        return load_sd(self._entries[index].path)
+
+    def summary(self, scenario_id: str) -> dict:
+        """Summary metadata of ``scenario_id`` (from the summary file, else from the scenario file)."""
+        entry = self._entries[self.index_of(scenario_id)]
+        if entry.summary is not None:
+            return entry.summary
+        return summary_entry(load_sd(entry.path).get("metadata", {}))
+
+
+def _summary_id(meta: dict | None) -> str | None:
+    if not meta:
+        return None
+    value = meta.get("id", meta.get("scenario_id"))
+    return None if value is None else str(value)
+
+
+def _file_id(path: Path) -> str:
+    sd = load_sd(path)
+    value = sd.get("id", (sd.get("metadata") or {}).get("id"))
+    if value is None:
+        raise ScenarioFormatError(f"{path}: field id: missing")
+    return str(value)
+
+
+def read_database(
+    path: str | os.PathLike[str], *, validate: bool = True, check_files: bool = True
+) -> ScenarioDatabase:
+    """Open a ScenarioNet database (see the module docstring for how folders are scanned).
+
+    Args:
+        path: database folder, a folder of databases, or one scenario file.
+        validate: run ``validate_scenario`` on every scenario read.
+        check_files: check now that every listed scenario file exists.
+
+    Raises:
+        ScenarioFormatError: no scenario found, unreadable summary/mapping, or a missing file.
+    """
+    root = Path(path)
+    if root.is_file():
+        if not root.name.endswith(".pkl"):
+            raise ScenarioFormatError(f"{root}: not a scenario file (expected *.pkl)")
+        entries = [_Entry(root.name, root, None)]
+    elif root.is_dir():
+        entries = _scan(root, set())
+    else:
+        raise ScenarioFormatError(f"{root}: no such database folder or file")
+    if not entries:
+        raise ScenarioFormatError(f"{root}: no scenario files found")
+    if check_files:
+        for entry in entries:
+            if not entry.path.is_file():
+                raise ScenarioFormatError(f"{entry.path}: scenario file listed in {root} does not exist")
+    return ScenarioDatabase(root, entries, validate=validate)
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+
+
+def write_database(
+    scenarios: Iterable[Scenario],
+    path: str | os.PathLike[str],
+    *,
+    float_dtype: type | np.dtype = np.float64,
+    progress: bool = True,
+    validate: bool = True,
+) -> Path:
+    """Write ``scenarios`` as a ScenarioNet database in folder ``path``.
+
+    Each scenario file, then the mapping, then the summary is written atomically (temporary
+    file + rename), so the summary appears only once every file it lists is complete. The
+    same scenarios always give byte-identical files. Scenario files already in the folder
+    but not written now are left alone and are not listed.
+
+    Args:
+        scenarios: the scenarios, streamed (one in memory at a time, plus its summary).
+        path: output folder, created if needed.
+        float_dtype: dtype of float arrays (``np.float64``: lossless).
+        progress: show a tqdm bar on stderr.
+        validate: run ``validate_scenario`` on each scenario first.
+
+    Returns:
+        ``path`` as a ``Path``.
+
+    Raises:
+        ScenarioFormatError: an invalid scenario, or two scenarios with the same file name.
+    """
+    root = Path(path)
+    root.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, dict] = {}
+    mapping: dict[str, str] = {}
+    for scenario in tqdm(scenarios, desc=f"writing {root.name}", unit="scenario", disable=not progress,
+                         leave=False):
+        if validate:
+            validate_scenario(scenario)
+        name = sd_filename(scenario)
+        if name in summary:
+            raise ScenarioFormatError(f"{root / name}: two scenarios have the file name {name!r}")
+        sd = scenario_to_sd(scenario, float_dtype=float_dtype)
+        check_sd(sd, source=name)
+        atomic_write_bytes(root / name, dumps_sd(sd))
+        summary[name] = summary_entry(sd["metadata"])
+        mapping[name] = ""
+    atomic_write_bytes(root / MAPPING_FILE, dumps_sd(mapping))
+    atomic_write_bytes(root / SUMMARY_FILE, dumps_sd(summary))
+    return root
+
+
+def merge_databases(root: str | os.PathLike[str], sub_dirs: Sequence[str | os.PathLike[str]]) -> None:
+    """Write a root summary and mapping in ``root`` that list the scenarios of ``sub_dirs``.
+
+    ScenarioNet's multi-worker layout: each sub-database keeps its files; the root mapping
+    points into them with paths relative to ``root``. Order: ``sub_dirs`` as given, each in its
+    own summary order, so the same call always writes the same bytes.
+
+    Raises:
+        ScenarioFormatError: a sub-database is unreadable, or a file name appears twice.
+    """
+    root_path = Path(root)
+    root_path.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {}
+    mapping: dict[str, str] = {}
+    origin: dict[str, Path] = {}
+    for sub in sub_dirs:
+        sub_path = Path(sub)
+        if not sub_path.is_dir():
+            raise ScenarioFormatError(f"{sub_path}: sub-database folder does not exist")
+        for entry in _scan(sub_path, set()):
+            if entry.file_name in summary:
+                raise ScenarioFormatError(
+                    f"{entry.path}: file name {entry.file_name!r} is also in {origin[entry.file_name]}"
+                )
+            rel = Path(os.path.relpath(entry.path.parent, root_path)).as_posix()
+            meta = entry.summary if entry.summary is not None else summary_entry(load_sd(entry.path).get("metadata", {}))
+            summary[entry.file_name] = meta
+            mapping[entry.file_name] = "" if rel == "." else rel
+            origin[entry.file_name] = entry.path
+    atomic_write_bytes(root_path / MAPPING_FILE, dumps_sd(mapping))
+    atomic_write_bytes(root_path / SUMMARY_FILE, dumps_sd(summary))
+
+
+def _file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(_HASH_CHUNK_BYTES), b""):
+                digest.update(chunk)
+    except OSError as exc:
+        raise ScenarioFormatError(f"{path}: cannot read scenario file: {exc}") from exc
+    return digest.hexdigest()
+
+
+def database_fingerprint(path: str | os.PathLike[str]) -> str:
+    """Hex sha256 identifying a database's content: over sorted (file name, file sha256).
+
+    Independent of the folder layout (flat or merged sub-databases) and of the summary.
+    """
+    db = read_database(path, validate=False)
+    pairs = sorted((entry.file_name, _file_sha256(entry.path)) for entry in db._entries)
+    digest = hashlib.sha256()
+    for name, file_digest in pairs:
+        digest.update(f"{name}\t{file_digest}\n".encode())
+    return digest.hexdigest()

@@ -1,0 +1,1104 @@
+"""Conversion between ``Scenario`` and ScenarioNet "scenario description" (SD) dicts.
+
+``sd_to_scenario`` accepts every converter variant ScenarioNet and its forks have written:
+float32 or float64 arrays, ``valid`` as bool or 0/1 floats, box sizes of shape ``(T,)`` or
+``(T, 1)``, 2-D or 3-D polylines (z padded with 0), polylines stored as lists of points, integer
+or string lane references, missing ``current_time_index`` (nuScenes) and missing ``ts``.
+
+``scenario_to_sd`` writes the layout of ScenarioNet's WOMD converter: ``(T,)`` sizes, bool
+``valid``, ``(N, 3)`` polylines, integer lane references where the id is a decimal integer, and
+recomputed ``object_summary`` / ``number_summary``. The dict holds only plain Python values and
+ndarrays, so plain ``pickle`` (without this package) loads it.
+
+Fields the model does not interpret survive a round trip:
+    * unknown keys of a map feature or traffic light go to its ``extra`` dict;
+    * unknown ``metadata`` keys go to ``Scenario.extra_metadata`` verbatim;
+    * per-track leftovers (track ``metadata`` keys that cannot be derived, extra ``state``
+      arrays, unknown track keys) go to ``extra_metadata[SD_TRACKS_KEY]`` as
+      ``{track_id: partial SD track dict}``;
+    * unknown top-level keys go to ``extra_metadata[SD_TOP_LEVEL_KEY]``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Final
+
+import numpy as np
+
+from longcomp_bench.errors import ScenarioFormatError
+from longcomp_bench.io.scenario import (
+    SIGNAL_STATES,
+    STEP_SECONDS,
+    WOMD_CURRENT_INDEX,
+    WOMD_NUM_STEPS,
+    BoundarySegment,
+    Lane,
+    LaneNeighbor,
+    MapFeatures,
+    Polygon,
+    Polyline,
+    Scenario,
+    StopSign,
+    Tracks,
+    TrafficLight,
+)
+from longcomp_bench.typing import BoolArray, Float64Array
+
+__all__ = [
+    "CURRENT_INDEX_FLAG_KEY",
+    "GROUP_MARKER_KEY",
+    "KMH_PER_MPH",
+    "NUSCENES_CURRENT_INDEX",
+    "NUSCENES_WINDOW_STEPS",
+    "PICKLE_PROTOCOL",
+    "SD_TOP_LEVEL_KEY",
+    "SD_TRACKS_KEY",
+    "TIMESTAMPS_FLAG_KEY",
+    "check_sd",
+    "plain_copy",
+    "scenario_to_sd",
+    "sd_filename",
+    "sd_to_scenario",
+]
+
+PICKLE_PROTOCOL: Final = 4  # fixed so that bytes do not change with the Python default
+KMH_PER_MPH: Final = 1.609344  # ScenarioNet's mph -> km/h factor
+NUSCENES_WINDOW_STEPS: Final = 81  # nuScenes prediction windows: 2 s history + 6 s future at 10 Hz
+NUSCENES_CURRENT_INDEX: Final = 20  # "now" of such a window (step 20 of 0..80)
+
+SD_TRACKS_KEY: Final = "sd_tracks"  # extra_metadata: {track_id: leftover SD track fields}
+SD_TOP_LEVEL_KEY: Final = "sd_top_level"  # extra_metadata: unknown top-level SD keys
+CURRENT_INDEX_FLAG_KEY: Final = "current_time_index_inferred"  # extra_metadata: rule used
+TIMESTAMPS_FLAG_KEY: Final = "timestamps_inferred"  # extra_metadata: True when ts was missing
+# SD map-feature key naming the model group when type and geometry alone would mislead a reader
+# (e.g. a road edge of type "UNKNOWN"); written only in that case, consumed on read.
+GROUP_MARKER_KEY: Final = "longcomp_group"
+
+_TOP_LEVEL_KEYS: Final = ("id", "version", "length", "tracks", "dynamic_map_states", "map_features", "metadata")
+_STATE_KEYS: Final = ("position", "heading", "velocity", "length", "width", "height", "valid")
+# Metadata keys the model represents; extra_metadata never overrides them on write.
+MODELLED_METADATA_KEYS: Final = frozenset({
+    "id", "dataset", "ts", "track_length", "current_time_index", "sdc_id", "sdc_track_index",
+    "tracks_to_predict", "objects_of_interest", "object_summary", "number_summary",
+})
+_DEFAULT_COORDINATE: Final = {"waymo": "waymo"}  # others: "right-handed" (nuScenes, synthetic)
+_LANE_KEYS: Final = frozenset({
+    "type", "polyline", "speed_limit_mph", "entry_lanes", "exit_lanes", "left_neighbor",
+    "right_neighbor", "left_boundaries", "right_boundaries", "interpolating",
+})
+_POLYGON_GROUPS: Final = {"CROSSWALK": "crosswalk", "SPEED_BUMP": "speed_bump", "DRIVEWAY": "driveway"}
+_ROAD_LINE_BARE_TYPES: Final = frozenset({"UNKNOWN", "UNKNOWN_LINE"})
+_GROUPS: Final = ("lane", "road_line", "road_edge", "stop_sign", "crosswalk", "speed_bump", "driveway", "other")
+_MOVING_DISTANCE_M: Final = 1.0  # MetaDrive's "moving object" threshold, m
+_MAP_HEIGHT_TARGET_M: Final = 10.0  # MetaDrive stops scanning road lines past this height range, m
+_PLAIN_SCALARS: Final = (str, bool, int, float, type(None))
+_ZEROS: Final = object()  # marks a missing optional state array
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+
+
+def _fail(source: str, field: str, problem: str) -> ScenarioFormatError:
+    return ScenarioFormatError(f"{source}: field {field}: {problem}")
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"array of shape {value.shape} and dtype {value.dtype}"
+    return type(value).__name__
+
+
+def _id_out(feature_id: str) -> int | str:
+    """A lane reference as ScenarioNet's WOMD converter writes it: int for decimal ids."""
+    if feature_id.isdigit() and feature_id.isascii() and (feature_id == "0" or feature_id[0] != "0"):
+        value = int(feature_id)
+        if value < 2**63:
+            return value
+    return feature_id
+
+
+def _points(value: Any, source: str, field: str, *, min_points: int = 0) -> Float64Array:
+    """(N, 3) float64 points from an ``(N, 2)``/``(N, 3)`` array or list of points; z padded with 0."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise _fail(source, field, f"expected a list of 2-D or 3-D points, got {_describe(value)}") from exc
+    if arr.ndim == 1 and arr.shape[0] == 0:
+        arr = arr.reshape(0, 3)
+    if arr.ndim != 2 or arr.shape[1] not in (2, 3):
+        raise _fail(source, field, f"expected shape (N, 2) or (N, 3), got {arr.shape}")
+    if arr.shape[0] < min_points:
+        raise _fail(source, field, f"expected at least {min_points} point(s), got {arr.shape[0]}")
+    if arr.shape[1] == 2:
+        arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
+    return np.ascontiguousarray(arr)
+
+
+def _point(value: Any, source: str, field: str) -> Float64Array:
+    """(3,) float64 point from a 2-D or 3-D point; z padded with 0."""
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise _fail(source, field, f"expected a 2-D or 3-D point, got {_describe(value)}") from exc
+    if arr.shape[0] == 2:
+        arr = np.append(arr, 0.0)
+    if arr.shape != (3,):
+        raise _fail(source, field, f"expected 2 or 3 coordinates, got {arr.shape[0]}")
+    return arr
+
+
+def _int_field(value: Any, source: str, field: str) -> int:
+    try:
+        if isinstance(value, bool):
+            raise ValueError
+        if isinstance(value, str):
+            return int(value.strip())
+        as_int = int(value)
+        if as_int != value:
+            raise ValueError
+        return as_int
+    except (TypeError, ValueError) as exc:
+        raise _fail(source, field, f"expected an integer, got {value!r}") from exc
+
+
+def _id_list(value: Any, source: str, field: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, np.ndarray)):
+        raise _fail(source, field, f"expected a list of ids, got {_describe(value)}")
+    return tuple(str(v.item() if isinstance(v, np.generic) else v) for v in value)
+
+
+def plain_copy(value: Any, source: str = "<value>", field: str = "value") -> Any:
+    """A deep copy holding only dict (str keys), list, str, int, float, bool, None and ndarray.
+
+    Tuples and sets become lists (sets sorted, for deterministic bytes), numpy scalars become
+    Python scalars, ``defaultdict`` becomes ``dict``. Anything else raises ``ScenarioFormatError``,
+    so a pickle of the result never references a class of this package.
+    """
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            raise _fail(source, field, "object arrays cannot be written; use lists")
+        return np.array(value, copy=True, order="C")
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Mapping):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise _fail(source, field, f"dict keys must be str, got {key!r}")
+            out[key] = plain_copy(item, source, f"{field}.{key}")
+        return out
+    if isinstance(value, (list, tuple)):
+        return [plain_copy(item, source, f"{field}[{i}]") for i, item in enumerate(value)]
+    if isinstance(value, (set, frozenset)):
+        items = [plain_copy(item, source, f"{field}{{}}") for item in value]
+        return sorted(items, key=lambda item: (type(item).__name__, repr(item)))
+    raise _fail(source, field, f"values of type {type(value).__name__} cannot be written")
+
+
+# --------------------------------------------------------------------------------------------
+# SD -> Scenario
+
+
+def _require_dict(value: Any, source: str, field: str) -> dict:
+    if not isinstance(value, dict):
+        raise _fail(source, field, f"expected a dict, got {_describe(value)}")
+    return value
+
+
+def _num_steps(sd: dict, metadata: dict, tracks: dict, source: str) -> int:
+    length = sd.get("length")
+    if length is not None:
+        steps = _int_field(length, source, "length")
+    elif metadata.get("ts") is not None:
+        steps = len(metadata["ts"])
+    elif tracks:
+        first = next(iter(tracks.values()))
+        try:
+            steps = len(first["state"]["position"])
+        except (KeyError, TypeError) as exc:
+            raise _fail(source, "length", "missing, and no ts or track state to derive it from") from exc
+    else:
+        raise _fail(source, "length", "missing, and no ts or tracks to derive it from")
+    if steps < 1:
+        raise _fail(source, "length", f"expected at least 1 step, got {steps}")
+    return steps
+
+
+def _stack_state(
+    arrays: list[Any], ids: list[str], key: str, steps: int, width: int, source: str
+) -> np.ndarray:
+    """Stack one state field of every track: (A, T) for width 0, else (A, T, width).
+
+    Accepts ``(T,)`` and ``(T, 1)`` for scalars, ``(T, 2)`` positions (z padded with 0).
+    """
+    count = len(arrays)
+    if count == 0:
+        return np.zeros((0, steps) if width == 0 else (0, steps, width))
+    try:
+        stacked = np.asarray(arrays)
+        if stacked.dtype.hasobject:
+            raise ValueError
+    except ValueError:
+        stacked = None
+    if stacked is not None:
+        if width == 0 and stacked.shape == (count, steps, 1):
+            stacked = stacked.reshape(count, steps)
+        if key == "position" and stacked.shape == (count, steps, 2):
+            stacked = np.concatenate([stacked, np.zeros((count, steps, 1), stacked.dtype)], axis=2)
+        expected = (count, steps) if width == 0 else (count, steps, width)
+        if stacked.shape == expected:
+            return stacked
+    # Slow path: mixed shapes across tracks; normalise one by one, naming the first bad track.
+    rows = []
+    for track_id, value in zip(ids, arrays):
+        field = f"tracks[{track_id!r}].state.{key}"
+        try:
+            arr = np.asarray(value)
+            if arr.dtype.hasobject:
+                raise ValueError
+        except ValueError as exc:
+            raise _fail(source, field, f"expected a numeric array, got {_describe(value)}") from exc
+        if width == 0 and arr.shape == (steps, 1):
+            arr = arr.reshape(steps)
+        if key == "position" and arr.shape == (steps, 2):
+            arr = np.concatenate([arr, np.zeros((steps, 1), arr.dtype)], axis=1)
+        expected = (steps,) if width == 0 else (steps, width)
+        if arr.shape != expected:
+            raise _fail(source, field, f"expected shape {expected} (or a listed variant), got {arr.shape}")
+        rows.append(arr)
+    return np.stack(rows)
+
+
+def _as_valid(stacked: np.ndarray, ids: list[str], source: str) -> BoolArray:
+    if stacked.dtype == np.bool_:
+        return stacked
+    if not np.issubdtype(stacked.dtype, np.number):
+        raise _fail(source, "tracks[*].state.valid", f"expected bool or 0/1 numbers, got dtype {stacked.dtype}")
+    bad = ~((stacked == 0) | (stacked == 1))
+    if bad.any():
+        row = int(np.argwhere(bad)[0, 0])
+        raise _fail(source, f"tracks[{ids[row]!r}].state.valid", "expected bool or 0/1 values")
+    return stacked != 0
+
+
+def _read_tracks(
+    tracks_sd: dict, dataset: str, steps: int, source: str
+) -> tuple[Tracks, dict[str, dict[str, Any]]]:
+    ids = [str(k) for k in tracks_sd]
+    types: list[str] = []
+    columns: dict[str, list[Any]] = {key: [] for key in _STATE_KEYS}
+    leftovers: dict[str, dict[str, Any]] = {}
+    for track_id, track in zip(ids, tracks_sd.values()):
+        if not isinstance(track, dict):
+            raise _fail(source, f"tracks[{track_id!r}]", f"expected a dict, got {_describe(track)}")
+        state = track.get("state")
+        if not isinstance(state, dict):
+            raise _fail(source, f"tracks[{track_id!r}].state", f"expected a dict, got {_describe(state)}")
+        track_type = track.get("type")
+        if not isinstance(track_type, str):
+            raise _fail(source, f"tracks[{track_id!r}].type", f"expected a type string, got {track_type!r}")
+        types.append(track_type)
+        for key in ("position", "heading", "valid"):
+            if key not in state:
+                raise _fail(source, f"tracks[{track_id!r}].state.{key}", "missing")
+        for key in _STATE_KEYS:
+            columns[key].append(state.get(key, _ZEROS))
+        leftover = _track_leftover(track, track_id, track_type, dataset, steps)
+        if leftover:
+            leftovers[track_id] = leftover
+    count = len(ids)
+    for key in ("velocity", "length", "width", "height"):
+        # Missing optional state (MetaDrive-recorded logs have no box size): zeros, documented.
+        column = columns[key]
+        if any(value is _ZEROS for value in column):
+            shape = (steps, 2) if key == "velocity" else (steps,)
+            columns[key] = [np.zeros(shape) if value is _ZEROS else value for value in column]
+    position = _stack_state(columns["position"], ids, "position", steps, 3, source)
+    heading = _stack_state(columns["heading"], ids, "heading", steps, 0, source)
+    velocity = _stack_state(columns["velocity"], ids, "velocity", steps, 2, source)
+    size = np.stack(
+        [_stack_state(columns[key], ids, key, steps, 0, source) for key in ("length", "width", "height")],
+        axis=-1,
+    ) if count else np.zeros((0, steps, 3))
+    valid = _as_valid(_stack_state(columns["valid"], ids, "valid", steps, 0, source), ids, source)
+    for key, arr in (("position", position), ("heading", heading), ("velocity", velocity), ("size", size)):
+        if arr.size and not np.issubdtype(arr.dtype, np.number):
+            raise _fail(source, f"tracks[*].state.{key}", f"expected numbers, got dtype {arr.dtype}")
+    tracks = Tracks(
+        ids=np.asarray(ids, dtype=str),
+        object_types=np.asarray(types, dtype=str),
+        position=np.ascontiguousarray(position, dtype=np.float64),
+        heading=np.ascontiguousarray(heading, dtype=np.float64),
+        velocity=np.ascontiguousarray(velocity, dtype=np.float64),
+        size=np.ascontiguousarray(size, dtype=np.float64),
+        valid=np.ascontiguousarray(valid, dtype=bool),
+    )
+    return tracks, leftovers
+
+
+
+def _track_leftover(track: dict, track_id: str, track_type: str, dataset: str, steps: int) -> dict[str, Any]:
+    """The fields of an SD track that the model cannot derive, in SD shape."""
+    leftover: dict[str, Any] = {}
+    meta = track.get("metadata")
+    if isinstance(meta, dict):
+        derived = {"track_length": steps, "type": track_type, "object_id": track_id, "dataset": dataset}
+        rest = {k: v for k, v in meta.items() if not (k in derived and v == derived[k])}
+        if rest:
+            leftover["metadata"] = rest
+    elif meta is not None:
+        leftover["metadata"] = meta
+    state_rest = {k: v for k, v in track["state"].items() if k not in _STATE_KEYS}
+    if state_rest:
+        leftover["state"] = state_rest
+    for key, value in track.items():
+        if key not in ("type", "state", "metadata"):
+            leftover[key] = value
+    return leftover
+
+
+def _boundary(entry: Any, source: str, field: str) -> BoundarySegment:
+    entry = _require_dict(entry, source, field)
+    try:
+        return BoundarySegment(
+            lane_start_index=_int_field(entry["lane_start_index"], source, f"{field}.lane_start_index"),
+            lane_end_index=_int_field(entry["lane_end_index"], source, f"{field}.lane_end_index"),
+            boundary_type=str(entry.get("boundary_type", "UNKNOWN")),
+            boundary_feature_id=str(entry["boundary_feature_id"]),
+        )
+    except KeyError as exc:
+        raise _fail(source, f"{field}.{exc.args[0]}", "missing") from exc
+
+
+def _neighbor(entry: Any, source: str, field: str) -> LaneNeighbor:
+    entry = _require_dict(entry, source, field)
+    try:
+        bounds = entry.get("boundaries") or ()
+        return LaneNeighbor(
+            feature_id=str(entry["feature_id"]),
+            self_start_index=_int_field(entry["self_start_index"], source, f"{field}.self_start_index"),
+            self_end_index=_int_field(entry["self_end_index"], source, f"{field}.self_end_index"),
+            neighbor_start_index=_int_field(entry["neighbor_start_index"], source, f"{field}.neighbor_start_index"),
+            neighbor_end_index=_int_field(entry["neighbor_end_index"], source, f"{field}.neighbor_end_index"),
+            boundaries=tuple(_boundary(b, source, f"{field}.boundaries[{i}]") for i, b in enumerate(bounds)),
+        )
+    except KeyError as exc:
+        raise _fail(source, f"{field}.{exc.args[0]}", "missing") from exc
+
+
+def _entries(feature: dict, key: str, source: str, field: str) -> list[Any]:
+    value = feature.get(key)
+    if value is None:
+        return []
+    if not isinstance(value, (list, tuple)):
+        raise _fail(source, f"{field}.{key}", f"expected a list, got {_describe(value)}")
+    return list(value)
+
+
+def _read_lane(fid: str, feature: dict, source: str) -> Lane:
+    field = f"map_features[{fid!r}]"
+    if "polyline" not in feature:
+        raise _fail(source, f"{field}.polyline", "missing (required for lanes)")
+    extra = {k: v for k, v in feature.items() if k not in _LANE_KEYS}
+    mph_raw = feature.get("speed_limit_mph")
+    mph = float("nan")
+    if mph_raw is not None:
+        try:
+            mph = float(mph_raw)
+        except (TypeError, ValueError) as exc:
+            raise _fail(source, f"{field}.speed_limit_mph", f"expected a number, got {mph_raw!r}") from exc
+        # km/h derived from mph by the converter is dropped; anything else is kept verbatim.
+        kmh = extra.get("speed_limit_kmh")
+        if isinstance(kmh, (int, float)) and not isinstance(kmh, bool) and kmh == mph * KMH_PER_MPH:
+            del extra["speed_limit_kmh"]
+    interpolating = feature.get("interpolating", False)
+    return Lane(
+        id=fid,
+        lane_type=str(feature["type"]),
+        polyline=_points(feature["polyline"], source, f"{field}.polyline"),
+        speed_limit_mph=mph,
+        entry_lanes=_id_list(feature.get("entry_lanes"), source, f"{field}.entry_lanes"),
+        exit_lanes=_id_list(feature.get("exit_lanes"), source, f"{field}.exit_lanes"),
+        left_neighbors=tuple(
+            _neighbor(e, source, f"{field}.left_neighbor[{i}]")
+            for i, e in enumerate(_entries(feature, "left_neighbor", source, field))
+        ),
+        right_neighbors=tuple(
+            _neighbor(e, source, f"{field}.right_neighbor[{i}]")
+            for i, e in enumerate(_entries(feature, "right_neighbor", source, field))
+        ),
+        left_boundaries=tuple(
+            _boundary(e, source, f"{field}.left_boundaries[{i}]")
+            for i, e in enumerate(_entries(feature, "left_boundaries", source, field))
+        ),
+        right_boundaries=tuple(
+            _boundary(e, source, f"{field}.right_boundaries[{i}]")
+            for i, e in enumerate(_entries(feature, "right_boundaries", source, field))
+        ),
+        interpolating=bool(interpolating),
+        extra=extra,
+    )
+
+
+def _default_group(kind: str, feature: dict) -> str | None:
+    """The model group a reader assigns from type and geometry alone; None when it cannot."""
+    if kind.startswith("LANE_"):
+        return "lane"
+    if kind == "STOP_SIGN":
+        return "stop_sign"
+    if kind in _POLYGON_GROUPS:
+        return _POLYGON_GROUPS[kind]
+    has_polyline = feature.get("polyline") is not None
+    if has_polyline and (kind.startswith("ROAD_LINE_") or kind in _ROAD_LINE_BARE_TYPES):
+        return "road_line"
+    if has_polyline and kind.startswith("ROAD_EDGE_"):
+        return "road_edge"
+    if has_polyline or feature.get("polygon") is not None:
+        return "other"
+    return None
+
+
+def _read_map(features_sd: dict, source: str) -> MapFeatures:
+    groups: dict[str, list[Any]] = {name: [] for name in _GROUPS}
+    for raw_id, feature in features_sd.items():
+        fid = str(raw_id)
+        field = f"map_features[{fid!r}]"
+        if not isinstance(feature, dict):
+            raise _fail(source, field, f"expected a dict, got {_describe(feature)}")
+        kind = feature.get("type")
+        if not isinstance(kind, str):
+            raise _fail(source, f"{field}.type", f"expected a type string, got {kind!r}")
+        if GROUP_MARKER_KEY in feature:
+            feature = dict(feature)
+            group = feature.pop(GROUP_MARKER_KEY)
+            if group not in groups:
+                raise _fail(source, f"{field}.{GROUP_MARKER_KEY}", f"unknown group {group!r}")
+        else:
+            group = _default_group(kind, feature)
+            if group is None:
+                raise _fail(source, field, f"feature of type {kind!r} has neither polyline nor polygon")
+        if group == "lane":
+            groups["lane"].append(_read_lane(fid, feature, source))
+        elif group == "stop_sign":
+            if "position" not in feature:
+                raise _fail(source, f"{field}.position", "missing (required for stop signs)")
+            extra = {k: v for k, v in feature.items() if k not in ("type", "position", "lane")}
+            groups["stop_sign"].append(StopSign(
+                id=fid,
+                position=_point(feature["position"], source, f"{field}.position"),
+                lanes=_id_list(feature.get("lane"), source, f"{field}.lane"),
+                extra=extra,
+            ))
+        elif group in ("road_line", "road_edge") or (group == "other" and feature.get("polyline") is not None):
+            if feature.get("polyline") is None:
+                raise _fail(source, f"{field}.polyline", "missing")
+            extra = {k: v for k, v in feature.items() if k not in ("type", "polyline")}
+            groups[group].append(Polyline(
+                id=fid, kind=kind, polyline=_points(feature["polyline"], source, f"{field}.polyline"), extra=extra
+            ))
+        else:
+            if feature.get("polygon") is None:
+                raise _fail(source, f"{field}.polygon", "missing")
+            extra = {k: v for k, v in feature.items() if k not in ("type", "polygon")}
+            groups[group].append(Polygon(
+                id=fid, kind=kind, polygon=_points(feature["polygon"], source, f"{field}.polygon"), extra=extra
+            ))
+    return MapFeatures(
+        lanes=tuple(groups["lane"]),
+        road_lines=tuple(groups["road_line"]),
+        road_edges=tuple(groups["road_edge"]),
+        stop_signs=tuple(groups["stop_sign"]),
+        crosswalks=tuple(groups["crosswalk"]),
+        speed_bumps=tuple(groups["speed_bump"]),
+        driveways=tuple(groups["driveway"]),
+        other=tuple(groups["other"]),
+    )
+
+
+def _light_state(value: Any, source: str, field: str) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and 0 <= int(value) < len(SIGNAL_STATES):
+        return SIGNAL_STATES[int(value)]  # raw WOMD enum value
+    raise _fail(source, field, f"expected a state name or None, got {value!r}")
+
+
+def _read_lights(lights_sd: dict, dataset: str, steps: int, source: str) -> tuple[TrafficLight, ...]:
+    lights = []
+    for raw_key, light in lights_sd.items():
+        key = str(raw_key)
+        field = f"dynamic_map_states[{key!r}]"
+        light = _require_dict(light, source, field)
+        state = _require_dict(light.get("state", {}), source, f"{field}.state")
+        raw_states = state.get("object_state")
+        if raw_states is None or isinstance(raw_states, (str, bytes)) or len(raw_states) != steps:
+            got = "missing" if raw_states is None else f"{len(raw_states)} entries"
+            raise _fail(source, f"{field}.state.object_state", f"expected {steps} entries, got {got}")
+        states = [_light_state(s, source, f"{field}.state.object_state[{t}]") for t, s in enumerate(raw_states)]
+        lane = light.get("lane")
+        lane_id = key if lane is None else str(lane.item() if isinstance(lane, np.generic) else lane)
+        if "stop_point" not in light:
+            raise _fail(source, f"{field}.stop_point", "missing")
+        extra: dict[str, Any] = {
+            k: v for k, v in light.items() if k not in ("type", "lane", "stop_point", "state", "metadata")
+        }
+        if light.get("type", "TRAFFIC_LIGHT") != "TRAFFIC_LIGHT":
+            extra["type"] = light["type"]
+        state_rest = {k: v for k, v in state.items() if k != "object_state"}
+        if state_rest:
+            extra["state"] = state_rest
+        meta = light.get("metadata")
+        if isinstance(meta, dict):
+            derived = {"track_length": steps, "type": "TRAFFIC_LIGHT", "object_id": key, "dataset": dataset}
+            rest = {k: v for k, v in meta.items() if not (k in derived and v == derived[k])}
+            if rest:
+                extra["metadata"] = rest
+        elif meta is not None:
+            extra["metadata"] = meta
+        if key != lane_id:
+            extra["sd_key"] = key
+        lights.append(TrafficLight(
+            lane_id=lane_id,
+            stop_point=_point(light["stop_point"], source, f"{field}.stop_point"),
+            states=np.asarray(states, dtype=str) if states else np.zeros(0, dtype=str),
+            extra=extra,
+        ))
+    return tuple(lights)
+
+
+def _infer_current_index(steps: int, dataset: str) -> tuple[int, str]:
+    """(current_time_index, rule) for an SD dict without ``current_time_index``."""
+    if steps == WOMD_NUM_STEPS:
+        return WOMD_CURRENT_INDEX, "womd_91_step_window"
+    if steps == NUSCENES_WINDOW_STEPS and dataset == "nuscenes":
+        return NUSCENES_CURRENT_INDEX, "nuscenes_81_step_window"
+    return min(WOMD_CURRENT_INDEX, steps - 1), "default_1s_history"
+
+
+def _read_tracks_to_predict(
+    value: Any, tracks: Tracks, source: str
+) -> tuple[np.ndarray, np.ndarray]:
+    if value is None:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    if isinstance(value, (list, tuple)):  # a bare list of ids
+        value = {str(v): {} for v in value}
+    value = _require_dict(value, source, "metadata.tracks_to_predict")
+    rows, difficulty = [], []
+    index = {str(t): i for i, t in enumerate(tracks.ids)}
+    for key, entry in value.items():
+        field = f"metadata.tracks_to_predict[{str(key)!r}]"
+        entry = entry if isinstance(entry, dict) else {}
+        track_id = str(entry.get("track_id", key))
+        if track_id not in index:
+            if "track_index" in entry:
+                row = _int_field(entry["track_index"], source, f"{field}.track_index")
+                if not 0 <= row < tracks.num_tracks:
+                    raise _fail(source, field, f"track {track_id!r} is not in tracks and track_index {row} is out of range")
+            else:
+                raise _fail(source, field, f"track {track_id!r} is not in tracks")
+        else:
+            row = index[track_id]
+        rows.append(row)
+        difficulty.append(_int_field(entry.get("difficulty", 0), source, f"{field}.difficulty"))
+    return np.asarray(rows, dtype=np.int64), np.asarray(difficulty, dtype=np.int64)
+
+
+def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -> Scenario:
+    """Build a ``Scenario`` from a ScenarioNet SD dict of any converter variant.
+
+    Args:
+        sd: the unpickled SD dict. Values the model does not interpret (map-feature ``extra``,
+            ``extra_metadata``) are shared with it, not copied.
+        source: name of the file or object, used in error messages.
+        validate: run ``validate_scenario`` on the result.
+
+    Returns:
+        The scenario; arrays are float64 (``position`` ``(A, T, 3)``, ...), ``valid`` bool.
+
+    Raises:
+        ScenarioFormatError: naming ``source`` and the field at fault.
+    """
+    if not isinstance(sd, dict):
+        raise ScenarioFormatError(f"{source}: expected a scenario dict, got {_describe(sd)}")
+    if "tracks" not in sd:
+        raise _fail(source, "tracks", "missing")
+    tracks_sd = _require_dict(sd["tracks"], source, "tracks")
+    metadata = _require_dict(sd.get("metadata", {}), source, "metadata")
+    steps = _num_steps(sd, metadata, tracks_sd, source)
+
+    scenario_id = sd.get("id", metadata.get("id", metadata.get("scenario_id")))
+    if scenario_id is None:
+        raise _fail(source, "id", "missing")
+    scenario_id = str(scenario_id)
+    dataset = str(metadata.get("dataset", ""))
+    extra_metadata: dict[str, Any] = {}
+
+    ts = metadata.get("ts")
+    if ts is None:
+        rate = metadata.get("sample_rate", STEP_SECONDS)
+        timestamps = np.arange(steps, dtype=np.float64) * float(rate)
+        extra_metadata[TIMESTAMPS_FLAG_KEY] = True
+    else:
+        try:
+            timestamps = np.asarray(ts, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise _fail(source, "metadata.ts", f"expected numbers, got {_describe(ts)}") from exc
+        if timestamps.shape != (steps,):
+            raise _fail(source, "metadata.ts", f"expected {steps} entries (length), got {timestamps.shape[0]}")
+
+    tracks, leftovers = _read_tracks(tracks_sd, dataset, steps, source)
+
+    if "current_time_index" in metadata:
+        current = _int_field(metadata["current_time_index"], source, "metadata.current_time_index")
+    else:
+        current, rule = _infer_current_index(steps, dataset)
+        extra_metadata[CURRENT_INDEX_FLAG_KEY] = rule
+
+    sdc_index = -1
+    if metadata.get("sdc_id") is not None:
+        sdc_id = str(metadata["sdc_id"])
+        hits = np.flatnonzero(tracks.ids == sdc_id)
+        if hits.size == 0:
+            raise _fail(source, "metadata.sdc_id", f"{sdc_id!r} is not a key of tracks")
+        sdc_index = int(hits[0])
+    elif metadata.get("sdc_track_index") is not None:
+        sdc_index = _int_field(metadata["sdc_track_index"], source, "metadata.sdc_track_index")
+        if not 0 <= sdc_index < tracks.num_tracks:
+            raise _fail(source, "metadata.sdc_track_index", f"{sdc_index} is out of range for {tracks.num_tracks} tracks")
+
+    t2p, t2p_difficulty = _read_tracks_to_predict(metadata.get("tracks_to_predict"), tracks, source)
+    objects_of_interest = _id_list(metadata.get("objects_of_interest"), source, "metadata.objects_of_interest")
+
+    for key, value in metadata.items():
+        if key in MODELLED_METADATA_KEYS:
+            continue
+        if key == "scenario_id" and str(value) == scenario_id:
+            continue
+        extra_metadata[key] = value
+    if leftovers:
+        extra_metadata[SD_TRACKS_KEY] = leftovers
+    top_rest = {k: v for k, v in sd.items() if k not in _TOP_LEVEL_KEYS}
+    if top_rest:
+        extra_metadata[SD_TOP_LEVEL_KEY] = top_rest
+
+    map_sd = _require_dict(sd.get("map_features", {}), source, "map_features")
+    lights_sd = _require_dict(sd.get("dynamic_map_states", {}), source, "dynamic_map_states")
+    scenario = Scenario(
+        scenario_id=scenario_id,
+        dataset=dataset,
+        timestamps=timestamps,
+        current_time_index=current,
+        tracks=tracks,
+        map=_read_map(map_sd, source),
+        traffic_lights=_read_lights(lights_sd, dataset, steps, source),
+        version=str(sd.get("version", "")),
+        sdc_index=sdc_index,
+        tracks_to_predict=t2p,
+        tracks_to_predict_difficulty=t2p_difficulty,
+        objects_of_interest=objects_of_interest,
+        extra_metadata=extra_metadata,
+    )
+    if validate:
+        from longcomp_bench.io.validate import validate_scenario
+
+        validate_scenario(scenario, source=source)
+    return scenario
+
+
+# --------------------------------------------------------------------------------------------
+# Scenario -> SD
+
+
+def sd_filename(scenario: Scenario) -> str:
+    """ScenarioNet's file name ``sd_{dataset}_{version}_{scenario_id}.pkl``."""
+    for name, value in (("scenario_id", scenario.scenario_id), ("dataset", scenario.dataset),
+                        ("version", scenario.version)):
+        if "/" in value or "\\" in value or "\0" in value:
+            raise ScenarioFormatError(
+                f"scenario {scenario.scenario_id!r}: {name} {value!r} cannot be part of a file name"
+            )
+    if not scenario.scenario_id:
+        raise ScenarioFormatError("scenario with an empty scenario_id cannot be written")
+    return f"sd_{scenario.dataset}_{scenario.version}_{scenario.scenario_id}.pkl"
+
+
+def _merge_extra(core: dict[str, Any], extra: Mapping[str, Any], source: str, field: str,
+                 overridable: Sequence[str] = ()) -> dict[str, Any]:
+    for key, value in extra.items():
+        if key in core and key not in overridable:
+            continue
+        core[key] = plain_copy(value, source, f"{field}.{key}")
+    return core
+
+
+def _boundary_sd(b: BoundarySegment) -> dict[str, str]:
+    return {
+        "lane_start_index": str(b.lane_start_index),
+        "lane_end_index": str(b.lane_end_index),
+        "boundary_type": b.boundary_type,
+        "boundary_feature_id": b.boundary_feature_id,
+    }
+
+
+def _neighbor_sd(n: LaneNeighbor) -> dict[str, Any]:
+    return {
+        "feature_id": n.feature_id,
+        "self_start_index": str(n.self_start_index),
+        "self_end_index": str(n.self_end_index),
+        "neighbor_start_index": str(n.neighbor_start_index),
+        "neighbor_end_index": str(n.neighbor_end_index),
+        "boundaries": [_boundary_sd(b) for b in n.boundaries],
+    }
+
+
+def _map_sd(scenario: Scenario, dtype: np.dtype, source: str) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+
+    def arr(points: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(points, dtype=dtype)
+
+    def put(fid: str, group: str, feature: dict[str, Any]) -> None:
+        if fid in out:
+            raise ScenarioFormatError(f"{source}: map feature id {fid!r} is used twice")
+        if _default_group(feature["type"], feature) != group:
+            feature[GROUP_MARKER_KEY] = group
+        out[fid] = feature
+
+    for lane in scenario.map.lanes:
+        field = f"map_features[{lane.id!r}]"
+        feature: dict[str, Any] = {"type": lane.lane_type, "polyline": arr(lane.polyline)}
+        if not math.isnan(lane.speed_limit_mph):
+            feature["speed_limit_mph"] = float(lane.speed_limit_mph)
+            if "speed_limit_kmh" not in lane.extra:
+                feature["speed_limit_kmh"] = float(lane.speed_limit_mph) * KMH_PER_MPH
+        feature["interpolating"] = bool(lane.interpolating)
+        feature["entry_lanes"] = [_id_out(i) for i in lane.entry_lanes]
+        feature["exit_lanes"] = [_id_out(i) for i in lane.exit_lanes]
+        feature["left_boundaries"] = [_boundary_sd(b) for b in lane.left_boundaries]
+        feature["right_boundaries"] = [_boundary_sd(b) for b in lane.right_boundaries]
+        feature["left_neighbor"] = [_neighbor_sd(n) for n in lane.left_neighbors]
+        feature["right_neighbor"] = [_neighbor_sd(n) for n in lane.right_neighbors]
+        put(lane.id, "lane", _merge_extra(feature, lane.extra, source, field))
+    for group, lines in (("road_line", scenario.map.road_lines), ("road_edge", scenario.map.road_edges)):
+        for line in lines:
+            feature = {"type": line.kind, "polyline": arr(line.polyline)}
+            put(line.id, group, _merge_extra(feature, line.extra, source, f"map_features[{line.id!r}]"))
+    for sign in scenario.map.stop_signs:
+        feature = {"type": "STOP_SIGN", "lane": [_id_out(i) for i in sign.lanes], "position": arr(sign.position)}
+        put(sign.id, "stop_sign", _merge_extra(feature, sign.extra, source, f"map_features[{sign.id!r}]"))
+    for group, polygons in (("crosswalk", scenario.map.crosswalks), ("speed_bump", scenario.map.speed_bumps),
+                            ("driveway", scenario.map.driveways)):
+        for poly in polygons:
+            feature = {"type": poly.kind, "polygon": arr(poly.polygon)}
+            put(poly.id, group, _merge_extra(feature, poly.extra, source, f"map_features[{poly.id!r}]"))
+    for item in scenario.map.other:
+        field = f"map_features[{item.id!r}]"
+        if isinstance(item, Polyline):
+            feature = {"type": item.kind, "polyline": arr(item.polyline)}
+        else:
+            feature = {"type": item.kind, "polygon": arr(item.polygon)}
+        put(item.id, "other", _merge_extra(feature, item.extra, source, field))
+    return out
+
+
+def _lights_sd(scenario: Scenario, dtype: np.dtype, source: str) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    steps = scenario.num_steps
+    for light in scenario.traffic_lights:
+        extra = dict(light.extra)
+        key = str(extra.pop("sd_key", light.lane_id))
+        field = f"dynamic_map_states[{key!r}]"
+        if key in out:
+            raise ScenarioFormatError(f"{source}: traffic light key {key!r} is used twice")
+        state: dict[str, Any] = {"object_state": [s if s else None for s in light.states.tolist()]}
+        _merge_extra(state, extra.pop("state", {}), source, f"{field}.state")
+        meta = {"track_length": steps, "type": "TRAFFIC_LIGHT", "object_id": key, "dataset": scenario.dataset}
+        _merge_extra(meta, extra.pop("metadata", {}), source, f"{field}.metadata", overridable=tuple(meta))
+        entry: dict[str, Any] = {
+            "type": str(extra.pop("type", "TRAFFIC_LIGHT")),
+            "state": state,
+            "lane": _id_out(light.lane_id),
+            "stop_point": np.ascontiguousarray(light.stop_point, dtype=dtype),
+            "metadata": meta,
+        }
+        out[key] = _merge_extra(entry, extra, source, field)
+    return out
+
+
+def _tracks_sd(scenario: Scenario, dtype: np.dtype, source: str) -> dict[str, dict[str, Any]]:
+    tr = scenario.tracks
+    steps = scenario.num_steps
+    leftovers = scenario.extra_metadata.get(SD_TRACKS_KEY, {})
+    position = np.ascontiguousarray(tr.position, dtype=dtype)
+    heading = np.ascontiguousarray(tr.heading, dtype=dtype)
+    velocity = np.ascontiguousarray(tr.velocity, dtype=dtype)
+    # (3, A, T) so that each track's length/width/height row is contiguous.
+    size = np.ascontiguousarray(np.moveaxis(tr.size, -1, 0), dtype=dtype)
+    valid = np.ascontiguousarray(tr.valid, dtype=bool)
+    out: dict[str, dict[str, Any]] = {}
+    ids = [str(t) for t in tr.ids]
+    types = [str(t) for t in tr.object_types]
+    for row, (track_id, track_type) in enumerate(zip(ids, types)):
+        if track_id in out:
+            raise ScenarioFormatError(f"{source}: track id {track_id!r} is used twice")
+        field = f"tracks[{track_id!r}]"
+        state: dict[str, Any] = {
+            "position": position[row].copy(),
+            "length": size[0, row].copy(),
+            "width": size[1, row].copy(),
+            "height": size[2, row].copy(),
+            "heading": heading[row].copy(),
+            "velocity": velocity[row].copy(),
+            "valid": valid[row].copy(),
+        }
+        meta = {"track_length": steps, "type": track_type, "object_id": track_id, "dataset": scenario.dataset}
+        entry: dict[str, Any] = {"type": track_type, "state": state, "metadata": meta}
+        leftover = leftovers.get(track_id)
+        if leftover:
+            leftover = dict(leftover)
+            _merge_extra(state, leftover.pop("state", {}), source, f"{field}.state")
+            _merge_extra(meta, leftover.pop("metadata", {}), source, f"{field}.metadata", overridable=("type",))
+            _merge_extra(entry, leftover, source, field)
+        out[track_id] = entry
+    return out
+
+
+def _object_summary(scenario: Scenario, position: np.ndarray, valid: np.ndarray) -> dict[str, dict[str, Any]]:
+    """MetaDrive's per-track summary, computed for all tracks at once.
+
+    Args:
+        position: (A, T, 3) positions as written.
+        valid: (A, T) validity.
+    """
+    count, steps = valid.shape
+    xy = position[..., :2].astype(np.float64)
+    arange = np.broadcast_to(np.arange(steps), (count, steps))
+    # Previous valid step of every step (-1 before the first), so that consecutive *valid*
+    # points are differenced, as MetaDrive does on the compressed track.
+    last_valid = np.maximum.accumulate(np.where(valid, arange, -1), axis=1)
+    prev = np.concatenate([np.full((count, 1), -1), last_valid[:, :-1]], axis=1)
+    has_prev = valid & (prev >= 0)
+    prev_xy = np.take_along_axis(xy, np.clip(prev, 0, None)[..., None], axis=1)
+    step_dist = np.where(has_prev, np.linalg.norm(xy - prev_xy, axis=-1), 0.0)
+    moving = step_dist.sum(axis=1)
+    valid_length = valid.sum(axis=1)
+    first = np.where(valid.any(axis=1), valid.argmax(axis=1), steps)
+    after_first = arange >= first[:, None]
+    gap = after_first & ~valid
+    first_gap = np.where(gap.any(axis=1), gap.argmax(axis=1), steps)
+    continuous = np.where(valid_length > 0, first_gap - first, 0)
+    summary = {}
+    for row, (track_id, track_type) in enumerate(zip(scenario.tracks.ids.tolist(), scenario.tracks.object_types.tolist())):
+        summary[str(track_id)] = {
+            "type": str(track_type),
+            "object_id": str(track_id),
+            "track_length": int(steps),
+            "moving_distance": float(moving[row]),
+            "valid_length": int(valid_length[row]),
+            "continuous_valid_length": int(continuous[row]),
+        }
+    return summary
+
+
+def _number_summary(
+    tracks_sd: dict, lights_sd: dict, map_sd: dict, object_summary: dict[str, dict[str, Any]]
+) -> dict[str, Any]:
+    """MetaDrive's ``number_summary`` with sets written as sorted lists (deterministic bytes)."""
+    each_type: dict[str, int] = {}
+    moving_each: dict[str, int] = {}
+    num_moving = 0
+    for track in tracks_sd.values():
+        each_type[track["type"]] = each_type.get(track["type"], 0) + 1
+    for item in object_summary.values():
+        if item["moving_distance"] > _MOVING_DISTANCE_M:
+            num_moving += 1
+            moving_each[item["type"]] = moving_each.get(item["type"], 0) + 1
+    light_counts: dict[str, int] = {}
+    for light in lights_sd.values():
+        for state in light["state"]["object_state"]:
+            if state is not None:
+                light_counts[state] = light_counts.get(state, 0) + 1
+    top, bottom = -math.inf, math.inf
+    for feature in map_sd.values():
+        if not str(feature["type"]).startswith("ROAD_LINE_") or "polyline" not in feature:
+            continue
+        z = np.asarray(feature["polyline"])[..., -1]
+        if z.size:
+            top, bottom = max(top, float(z.max())), min(bottom, float(z.min()))
+        if top - bottom > _MAP_HEIGHT_TARGET_M:
+            break
+    return {
+        "num_objects": len(tracks_sd),
+        "object_types": sorted(each_type),
+        "num_objects_each_type": each_type,
+        "num_moving_objects": num_moving,
+        "num_moving_objects_each_type": moving_each,
+        "num_traffic_lights": len(lights_sd),
+        "num_traffic_light_types": sorted(light_counts),
+        "num_traffic_light_each_step": light_counts,
+        "num_map_features": len(map_sd),
+        "map_height_diff": float(top - bottom),
+    }
+
+
+def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64) -> dict:
+    """A ScenarioNet SD dict for ``scenario`` (only plain Python values and ndarrays).
+
+    Args:
+        scenario: the scenario to convert.
+        float_dtype: dtype of every float array written (``np.float64`` is lossless;
+            ``np.float32`` halves the size, as ScenarioNet's WOMD converter does).
+
+    Returns:
+        A dict with ``id, version, length, tracks, dynamic_map_states, map_features, metadata``;
+        ``metadata`` carries ``ts``, ``coordinate``, ``metadrive_processed`` and freshly computed
+        ``object_summary`` and ``number_summary``.
+
+    Raises:
+        ScenarioFormatError: duplicate ids, or extra values that plain pickle cannot hold.
+    """
+    dtype = np.dtype(float_dtype)
+    if dtype.kind != "f":
+        raise ScenarioFormatError(f"float_dtype must be a float dtype, got {dtype}")
+    source = f"scenario {scenario.scenario_id!r}"
+    steps = scenario.num_steps
+    tracks_sd = _tracks_sd(scenario, dtype, source)
+    lights_sd = _lights_sd(scenario, dtype, source)
+    map_sd = _map_sd(scenario, dtype, source)
+
+    tr = scenario.tracks
+    ids = [str(t) for t in tr.ids]
+    metadata: dict[str, Any] = {
+        "id": scenario.scenario_id,
+        "scenario_id": scenario.scenario_id,
+        "dataset": scenario.dataset,
+        "coordinate": _DEFAULT_COORDINATE.get(scenario.dataset, "right-handed"),
+        "metadrive_processed": False,
+        "ts": np.ascontiguousarray(scenario.timestamps, dtype=dtype),
+        "track_length": steps,
+        "current_time_index": int(scenario.current_time_index),
+    }
+    if scenario.sdc_index >= 0:
+        metadata["sdc_id"] = ids[scenario.sdc_index]
+        metadata["sdc_track_index"] = int(scenario.sdc_index)
+    t2p: dict[str, dict[str, Any]] = {}
+    for row, difficulty in zip(scenario.tracks_to_predict.tolist(), scenario.tracks_to_predict_difficulty.tolist()):
+        t2p[ids[row]] = {
+            "track_index": int(row),
+            "track_id": ids[row],
+            "difficulty": int(difficulty),
+            "object_type": str(tr.object_types[row]),
+        }
+    metadata["tracks_to_predict"] = t2p
+    metadata["objects_of_interest"] = list(scenario.objects_of_interest)
+    extras = {k: v for k, v in scenario.extra_metadata.items()
+              if k not in (SD_TRACKS_KEY, SD_TOP_LEVEL_KEY) and k not in MODELLED_METADATA_KEYS}
+    _merge_extra(metadata, extras, source, "metadata",
+                 overridable=("scenario_id", "coordinate", "metadrive_processed"))
+    object_summary = _object_summary(scenario, np.asarray(tr.position, dtype=dtype), tr.valid)
+    metadata["object_summary"] = object_summary
+    metadata["number_summary"] = _number_summary(tracks_sd, lights_sd, map_sd, object_summary)
+
+    sd: dict[str, Any] = {
+        "id": scenario.scenario_id,
+        "version": scenario.version,
+        "length": steps,
+        "tracks": tracks_sd,
+        "dynamic_map_states": lights_sd,
+        "map_features": map_sd,
+        "metadata": metadata,
+    }
+    _merge_extra(sd, scenario.extra_metadata.get(SD_TOP_LEVEL_KEY, {}), source, "top level")
+    return sd
+
+
+# --------------------------------------------------------------------------------------------
+# MetaDrive's sanity rules
+
+
+def _check_types(value: Any, source: str, field: str) -> None:
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise _fail(source, field, f"dict key {key!r} is not a str")
+            _check_types(item, source, f"{field}.{key}")
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_types(item, source, f"{field}[{i}]")
+    elif isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            raise _fail(source, field, "object arrays are not allowed")
+    elif not isinstance(value, _PLAIN_SCALARS):
+        raise _fail(source, field, f"type {type(value).__name__} is not allowed in a scenario file")
+
+
+def _check_state_dict(obj: Any, steps: int, obj_id: str, source: str, field: str) -> None:
+    obj = _require_dict(obj, source, field)
+    for key in ("type", "state", "metadata"):
+        if key not in obj:
+            raise _fail(source, f"{field}.{key}", "missing")
+    state = _require_dict(obj["state"], source, f"{field}.state")
+    for key, value in state.items():
+        if not isinstance(value, (np.ndarray, list, tuple)) or len(value) != steps:
+            raise _fail(source, f"{field}.state.{key}", f"expected {steps} entries")
+        if isinstance(value, np.ndarray) and (value.ndim not in (1, 2) or (value.ndim == 2 and value.shape[1] == 0)):
+            raise _fail(source, f"{field}.state.{key}", f"expected a 1-D or (T, k>0) array, got {value.shape}")
+    meta = _require_dict(obj["metadata"], source, f"{field}.metadata")
+    for key in ("type", "object_id"):
+        if key not in meta:
+            raise _fail(source, f"{field}.metadata.{key}", "missing")
+    if meta["object_id"] != obj_id:
+        raise _fail(source, f"{field}.metadata.object_id", f"{meta['object_id']!r} differs from the key {obj_id!r}")
+
+
+def check_sd(sd: dict, source: str = "<dict>") -> None:
+    """Check an SD dict against MetaDrive's ``ScenarioDescription.sanity_check`` rules.
+
+    Str dict keys; only plain Python values and ndarrays; every state array of length
+    ``length``; tracks with ``position`` and ``heading``; lanes with a ``polyline``; metadata
+    with ``ts`` of shape ``(length,)``, ``coordinate`` and ``metadrive_processed``. Unlike
+    MetaDrive, track type ``UNSET`` (a valid WOMD object type) is accepted.
+
+    Raises:
+        ScenarioFormatError: naming ``source`` and the field at fault.
+    """
+    if not isinstance(sd, dict):
+        raise ScenarioFormatError(f"{source}: expected a scenario dict, got {_describe(sd)}")
+    for key in _TOP_LEVEL_KEYS:
+        if key not in sd:
+            raise _fail(source, key, "missing")
+    _check_types(sd, source, "sd")
+    steps = sd["length"]
+    for obj_id, track in _require_dict(sd["tracks"], source, "tracks").items():
+        _check_state_dict(track, steps, obj_id, source, f"tracks[{obj_id!r}]")
+        for key in ("position", "heading"):
+            if key not in track["state"]:
+                raise _fail(source, f"tracks[{obj_id!r}].state.{key}", "missing")
+    for obj_id, light in _require_dict(sd["dynamic_map_states"], source, "dynamic_map_states").items():
+        _check_state_dict(light, steps, obj_id, source, f"dynamic_map_states[{obj_id!r}]")
+    for fid, feature in _require_dict(sd["map_features"], source, "map_features").items():
+        feature = _require_dict(feature, source, f"map_features[{fid!r}]")
+        if str(feature.get("type", "")).startswith("LANE_") and not isinstance(
+            feature.get("polyline"), (np.ndarray, list, tuple)
+        ):
+            raise _fail(source, f"map_features[{fid!r}].polyline", "missing (required for lanes)")
+    metadata = _require_dict(sd["metadata"], source, "metadata")
+    for key in ("ts", "coordinate", "metadrive_processed"):
+        if key not in metadata:
+            raise _fail(source, f"metadata.{key}", "missing")
+    if np.shape(metadata["ts"]) != (steps,):
+        raise _fail(source, "metadata.ts", f"expected shape ({steps},), got {np.shape(metadata['ts'])}")
+

@@ -1,0 +1,281 @@
+"""Column-wise decoding of many small, flat protobuf messages at once, with numpy.
+
+A WOMD record holds tens of thousands of tiny messages (``ObjectState``: 91 per track;
+``MapPoint``: one per polyline vertex). Materialising one Python message object per element is
+what makes naive decoding slow, so ``decode_flat`` takes the elements' raw bytes (from a
+``repeated bytes`` view of the field, see ``womd_proto``) and decodes them column by column.
+
+How: a serializer writes the fields of a message in a fixed order, so elements of the same
+byte length nearly always share one *layout* (which field sits at which offset). Elements are
+grouped by length; one element of each group is walked in Python to learn its layout; every
+element of the group is then checked against that layout in one vectorized comparison (each
+tag byte, each length prefix and the continuation bits of each varint must match) and decoded
+with fixed-offset numpy views. An element that matches no layout found in its group is parsed
+by the protobuf runtime itself, so the result always equals the runtime's reading: a known
+field with an unexpected wire type is ignored like an unknown field, a repeated singular
+scalar keeps its last value, and a repeated submessage (which protobuf merges) is left to the
+runtime.
+"""
+
+from __future__ import annotations
+
+import operator
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+
+from longcomp_bench.errors import ScenarioFormatError
+from longcomp_bench.typing import BoolArray
+
+WIRE_VARINT: Final = 0
+WIRE_FIXED64: Final = 1
+WIRE_LENGTH: Final = 2
+WIRE_FIXED32: Final = 5
+KIND_WIRE_TYPE: Final = {"f8": WIRE_FIXED64, "f4": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LENGTH}
+_MAX_VARINT_BYTES: Final = 10
+# Layouts tried per length group before the remaining elements go to the protobuf runtime.
+_MAX_LAYOUTS_PER_LENGTH: Final = 4
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """One field occurrence in a walked element: where its tag, header and value lie."""
+
+    field: int
+    wire_type: int
+    tag_start: int
+    value_start: int  # first value byte (after the length prefix for wire type 2)
+    value_len: int
+
+
+@dataclass
+class FlatColumns:
+    """Decoded columns of ``n`` messages.
+
+    Attributes:
+        values: field number -> (n,) array: float64 for ``f8``, float32 for ``f4``, int64 (raw
+            two's-complement varint) for ``varint``; for ``message`` an object array of the
+            submessage bytes. Absent fields hold the proto2 default (0, or b"").
+        present: field number -> (n,) bool, whether the field was on the wire.
+    """
+
+    values: dict[int, np.ndarray]
+    present: dict[int, BoolArray]
+
+
+def _read_varint(data: bytes, pos: int, end: int) -> tuple[int, int] | None:
+    """(value, position after it), or None when the varint runs past ``end`` or 10 bytes."""
+    value = 0
+    shift = 0
+    for i in range(pos, min(end, pos + _MAX_VARINT_BYTES)):
+        byte = data[i]
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, i + 1
+        shift += 7
+    return None
+
+
+def _walk(data: bytes) -> list[_Entry] | None:
+    """Field occurrences of one serialized message, or None if it is malformed or uses groups."""
+    entries: list[_Entry] = []
+    pos = 0
+    end = len(data)
+    while pos < end:
+        tag = _read_varint(data, pos, end)
+        if tag is None:
+            return None
+        key, value_pos = tag
+        field, wire_type = key >> 3, key & 7
+        if field == 0:
+            return None
+        if wire_type == WIRE_VARINT:
+            item = _read_varint(data, value_pos, end)
+            if item is None:
+                return None
+            entries.append(_Entry(field, wire_type, pos, value_pos, item[1] - value_pos))
+            pos = item[1]
+        elif wire_type in (WIRE_FIXED64, WIRE_FIXED32):
+            size = 8 if wire_type == WIRE_FIXED64 else 4
+            if value_pos + size > end:
+                return None
+            entries.append(_Entry(field, wire_type, pos, value_pos, size))
+            pos = value_pos + size
+        elif wire_type == WIRE_LENGTH:
+            item = _read_varint(data, value_pos, end)
+            if item is None or item[1] + item[0] > end:
+                return None
+            entries.append(_Entry(field, wire_type, pos, item[1], item[0]))
+            pos = item[1] + item[0]
+        else:
+            return None
+    return entries
+
+
+def _effective_entries(entries: list[_Entry], fields: Mapping[int, str]) -> dict[int, _Entry] | None:
+    """The occurrence protobuf would use for each requested field; None if it would merge."""
+    chosen: dict[int, _Entry] = {}
+    for entry in entries:
+        kind = fields.get(entry.field)
+        if kind is None or KIND_WIRE_TYPE[kind] != entry.wire_type:
+            continue  # unknown field, or a wire-type mismatch that the runtime also skips
+        if kind == "message" and entry.field in chosen:
+            return None
+        chosen[entry.field] = entry
+    return chosen
+
+
+def _layout_check(entries: list[_Entry], template: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Columns that fix a layout: (header columns, their bytes, continuation columns, last columns)."""
+    header: list[int] = []
+    cont: list[int] = []
+    last: list[int] = []
+    for e in entries:
+        if e.wire_type == WIRE_VARINT:
+            header.extend(range(e.tag_start, e.value_start))
+            cont.extend(range(e.value_start, e.value_start + e.value_len - 1))
+            last.append(e.value_start + e.value_len - 1)
+        else:
+            # For wire type 2 this includes the length prefix, so equal bytes mean equal lengths.
+            header.extend(range(e.tag_start, e.value_start))
+    header_cols = np.asarray(header, dtype=np.intp)
+    return header_cols, template[header_cols], np.asarray(cont, dtype=np.intp), np.asarray(last, dtype=np.intp)
+
+
+def _varint_values(block: np.ndarray, start: int, length: int) -> np.ndarray:
+    """(M,) int64 values of the varints occupying ``block[:, start:start+length]`` (all same length)."""
+    value = np.zeros(block.shape[0], dtype=np.uint64)
+    for k in range(length):
+        value |= (block[:, start + k].astype(np.uint64) & np.uint64(0x7F)) << np.uint64(7 * k)
+    return value.view(np.int64)
+
+
+def decode_flat(
+    parts: Sequence[bytes],
+    fields: Mapping[int, str],
+    message_class: Any,
+    what: str,
+) -> FlatColumns:
+    """Decode ``len(parts)`` serialized messages of one flat type into columns.
+
+    Args:
+        parts: each element's serialized bytes.
+        fields: field number -> kind (``"f8"`` double, ``"f4"`` float, ``"varint"`` any varint
+            scalar, ``"message"`` a length-delimited submessage kept as bytes).
+        message_class: the protobuf class of the element, for elements no layout covers.
+        what: name of the elements in error messages (e.g. ``"scenario 637f...: track state"``).
+
+    Returns:
+        The decoded columns, in the order of ``parts``.
+
+    Raises:
+        ScenarioFormatError: an element the protobuf runtime cannot parse either, naming
+            ``what`` and the element's position.
+    """
+    n = len(parts)
+    values: dict[int, np.ndarray] = {}
+    present: dict[int, BoolArray] = {}
+    for number, kind in fields.items():
+        if kind == "message":
+            column = np.empty(n, dtype=object)
+            column[:] = b""
+            values[number] = column
+        else:
+            values[number] = np.zeros(n, dtype={"f8": np.float64, "f4": np.float32, "varint": np.int64}[kind])
+        present[number] = np.zeros(n, dtype=bool)
+    if n == 0:
+        return FlatColumns(values, present)
+
+    lengths = np.fromiter(map(len, parts), dtype=np.int64, count=n)
+    order = np.argsort(lengths, kind="stable")
+    sorted_parts = [parts[int(order[0])]] if n == 1 else operator.itemgetter(*order.tolist())(parts)
+    # Sorting by length makes every length group one contiguous block of the joined buffer.
+    buffer = np.frombuffer(b"".join(sorted_parts), dtype=np.uint8)
+    sorted_lengths = lengths[order]
+    group_starts = np.flatnonzero(np.r_[True, sorted_lengths[1:] != sorted_lengths[:-1]])
+    group_ends = np.r_[group_starts[1:], n]
+    offsets = np.r_[0, np.cumsum(sorted_lengths)]
+    leftover: list[np.ndarray] = []
+    for g0, g1 in zip(group_starts.tolist(), group_ends.tolist()):
+        width = int(sorted_lengths[g0])
+        block = buffer[offsets[g0] : offsets[g1]].reshape(g1 - g0, width)
+        rows = order[g0:g1]
+        for _ in range(_MAX_LAYOUTS_PER_LENGTH):
+            entries = _walk(bytes(block[0]))
+            chosen = _effective_entries(entries, fields) if entries is not None else None
+            if chosen is None:
+                break
+            header_cols, header_bytes, cont_cols, last_cols = _layout_check(entries, block[0])
+            match = (block[:, header_cols] == header_bytes).all(axis=1)
+            if cont_cols.size:
+                match &= (block[:, cont_cols] >= 0x80).all(axis=1)
+            if last_cols.size:
+                match &= (block[:, last_cols] < 0x80).all(axis=1)
+            matched = block if match.all() else block[match]
+            matched_rows = rows if match.all() else rows[match]
+            _extract(matched, matched_rows, chosen, fields, values, present)
+            if match.all():
+                block = block[:0]
+                break
+            block = block[~match]
+            rows = rows[~match]
+        if block.shape[0]:
+            leftover.append(rows)
+    if leftover:
+        _decode_with_runtime(parts, np.concatenate(leftover), fields, message_class, what, values, present)
+    return FlatColumns(values, present)
+
+
+def _extract(
+    block: np.ndarray,
+    rows: np.ndarray,
+    chosen: dict[int, _Entry],
+    fields: Mapping[int, str],
+    values: dict[int, np.ndarray],
+    present: dict[int, BoolArray],
+) -> None:
+    """Write the fields of ``block`` (M elements of one layout) into rows ``rows`` of the columns."""
+    for number, entry in chosen.items():
+        kind = fields[number]
+        span = block[:, entry.value_start : entry.value_start + entry.value_len]
+        if kind == "f8":
+            values[number][rows] = np.ascontiguousarray(span).view("<f8")[:, 0]
+        elif kind == "f4":
+            values[number][rows] = np.ascontiguousarray(span).view("<f4")[:, 0]
+        elif kind == "varint":
+            values[number][rows] = _varint_values(block, entry.value_start, entry.value_len)
+        else:
+            contiguous = np.ascontiguousarray(span)
+            column = values[number]
+            for i, row in enumerate(rows.tolist()):
+                column[row] = contiguous[i].tobytes()
+        present[number][rows] = True
+
+
+def _decode_with_runtime(
+    parts: Sequence[bytes],
+    rows: np.ndarray,
+    fields: Mapping[int, str],
+    message_class: Any,
+    what: str,
+    values: dict[int, np.ndarray],
+    present: dict[int, BoolArray],
+) -> None:
+    """Elements no layout covered: parse each with the protobuf runtime (exact semantics)."""
+    from google.protobuf.message import DecodeError
+
+    by_number = message_class.DESCRIPTOR.fields_by_number
+    for row in sorted(rows.tolist()):
+        try:
+            message = message_class.FromString(parts[row])
+        except DecodeError as exc:
+            raise ScenarioFormatError(f"{what} {row}: malformed protobuf ({exc})") from exc
+        for number, kind in fields.items():
+            descriptor = by_number[number]
+            if not message.HasField(descriptor.name):
+                continue
+            value = getattr(message, descriptor.name)
+            values[number][row] = value.SerializeToString() if kind == "message" else value
+            present[number][row] = True

@@ -1,0 +1,267 @@
+"""Building settings end to end: holdout, uniform split, invariants, manifest, card, registry."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from longcomp_bench.errors import ManifestError
+from longcomp_bench.io.atomic import atomic_write_bytes
+from longcomp_bench.splits.agents import SplitAgents, read_agents
+from longcomp_bench.splits.assign import Assignment, assign_splits
+from longcomp_bench.splits.config import DEFAULT_DATASET, SETTINGS, SPLITS, SplitConfig, check_setting
+from longcomp_bench.splits.holdout import Holdout, greedy_holdout
+from longcomp_bench.splits.invariants import check_invariants
+from longcomp_bench.splits.manifest import (
+    CARD_FORMAT,
+    MANIFEST_COLUMNS,
+    content_sha256,
+    manifest_bytes,
+    manifest_table,
+    sha256_bytes,
+    sha256_file,
+    write_card,
+)
+from longcomp_bench.splits.registry import (
+    RegistryEntry,
+    check_dataset_name,
+    lookup,
+    normalize_version,
+    register,
+    relative_paths,
+    versions,
+)
+from longcomp_bench.splits.report import split_statistics
+
+
+@dataclass(frozen=True, eq=False)
+class BuiltSetting:
+    """One setting built in memory.
+
+    Attributes:
+        setting: ``closed_world`` or ``open_world``.
+        table: the manifest table (all four splits, canonical order).
+        holdout: the greedy holdout that produced test_unseen.
+        assignment: the split code of every agent (input row order) and the train repairs.
+        invariants: names of the invariants checked on the result.
+    """
+
+    setting: str
+    table: pa.Table
+    holdout: Holdout
+    assignment: Assignment
+    invariants: tuple[str, ...]
+
+
+def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = SplitConfig()) -> BuiltSetting:
+    """Hold out unseen pairs, deal the seen agents uniformly, check the invariants.
+
+    Args:
+        agents: the N focal agents with labels and Kalman difficulty.
+        setting: ``closed_world`` or ``open_world``.
+        config: fractions and seed.
+
+    Returns:
+        The setting; the result does not depend on the row order of ``agents``.
+
+    Raises:
+        SplitInvariantError: the result violates an invariant (a bug, never expected).
+    """
+    check_setting(setting)
+    # Canonical order first, so the holdout and the draw see the same input whatever the shard order.
+    agents = agents.take(agents.canonical_order())
+    holdout = greedy_holdout(
+        agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction, config.first_axis
+    )
+    assignment = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, holdout.unseen, config)
+    split = assignment.names
+    invariants = check_invariants(setting, agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, split)
+    return BuiltSetting(
+        setting=setting,
+        table=manifest_table(agents, split),
+        holdout=holdout,
+        assignment=assignment,
+        invariants=invariants,
+    )
+
+
+def inputs_sha256(agents: SplitAgents) -> str:
+    """Content hash of the inputs of a build: every manifest column except the split assignment."""
+    blank = manifest_table(agents, np.full(len(agents), "", dtype=object))
+    return content_sha256(blank)
+
+
+def make_card(
+    built: BuiltSetting,
+    *,
+    dataset: str,
+    version: str,
+    config: SplitConfig,
+    sha256: str,
+    source: dict[str, Any],
+    command: str,
+) -> dict[str, Any]:
+    """The JSON card describing one manifest (see ``docs/splits.md`` for every field)."""
+    from longcomp_bench import __version__
+
+    stats = split_statistics(built.table)
+    holdout = built.holdout.summary()
+    holdout["train_repairs"] = int(built.assignment.repaired.size)
+    return {
+        "format": CARD_FORMAT,
+        "dataset": dataset,
+        "setting": built.setting,
+        "version": version,
+        "package_version": __version__,
+        "config": config.to_dict(),
+        "source": source,
+        "manifest": f"{built.setting}.parquet",
+        "columns": list(MANIFEST_COLUMNS),
+        "sha256": sha256,
+        "content_sha256": content_sha256(built.table),
+        "counts": {name: stats["splits"][name]["agents"] for name in SPLITS} | {"total": stats["agents"]},
+        "statistics": stats,
+        "holdout": holdout,
+        "invariants_checked": list(built.invariants),
+        "command": command,
+    }
+
+
+def _choose_version(out_dir: Path, dataset: str, shas: dict[str, str]) -> str:
+    # Reuse the latest version when it holds the same content (or lacks the setting); else a new one.
+    existing = versions(out_dir, dataset)
+    if not existing:
+        return "1"
+    latest = existing[-1]
+    for setting, sha in shas.items():
+        entry = lookup(out_dir, dataset, setting, latest)
+        if entry is not None and entry.sha256 != sha:
+            return str(int(latest) + 1)
+    return latest
+
+
+def write_settings(
+    agents: SplitAgents,
+    out_dir: str | os.PathLike[str],
+    settings: Sequence[str] = SETTINGS,
+    config: SplitConfig = SplitConfig(),
+    db_fingerprint: str | None = None,
+    command: str = "",
+    *,
+    dataset: str = DEFAULT_DATASET,
+    version: int | str | None = None,
+) -> dict[str, Path]:
+    """Build ``settings`` from in-memory agents and register them in the splits folder ``out_dir``.
+
+    Args:
+        agents: the focal agents.
+        out_dir: a splits folder (``registry.json`` at its root).
+        settings: any of ``closed_world``, ``open_world``.
+        config: fractions and seed.
+        db_fingerprint: ``longcomp_bench.io.database.database_fingerprint`` of the source
+            database, recorded in the card (None when unknown).
+        command: the command line that produced the build, recorded in the card.
+        dataset: dataset name of the registry entries.
+        version: the version to write; None reuses the latest version when its content is
+            identical and takes the next version otherwise.
+
+    Returns:
+        ``{setting: manifest path}``.
+
+    Raises:
+        ManifestError: the requested version exists with other content; nothing is written.
+    """
+    out = Path(out_dir)
+    check_dataset_name(dataset)
+    settings = tuple(dict.fromkeys(check_setting(s) for s in settings))
+    if not settings:
+        raise ManifestError("no setting requested; expected closed_world and/or open_world")
+    built = {s: build_setting(agents, s, config) for s in settings}
+    data = {s: manifest_bytes(b.table) for s, b in built.items()}
+    shas = {s: sha256_bytes(d) for s, d in data.items()}
+    v = normalize_version(version) if version is not None else _choose_version(out, dataset, shas)
+
+    # Check every setting before writing any, so a refused build leaves the folder untouched.
+    todo: list[str] = []
+    for s in settings:
+        rel_manifest, _ = relative_paths(dataset, s, v)
+        entry = lookup(out, dataset, s, v)
+        if entry is not None:
+            if entry.sha256 != shas[s]:
+                raise ManifestError(
+                    f"{dataset} {s} version {v} already exists in {out} with other content "
+                    f"(sha256 {entry.sha256}, new {shas[s]}); it is never overwritten: pass a new version"
+                )
+            continue
+        path = out / rel_manifest
+        if path.exists() and sha256_file(path) != shas[s]:
+            raise ManifestError(
+                f"{path} exists (unregistered) with other content; refusing to overwrite it: "
+                "remove it or pass a new version"
+            )
+        todo.append(s)
+
+    source = {
+        "database_fingerprint": db_fingerprint,
+        "inputs_sha256": inputs_sha256(agents),
+        "agents": len(agents),
+        "scenarios": int(np.unique(agents.scenario_id).size),
+    }
+    paths: dict[str, Path] = {}
+    for s in settings:
+        rel_manifest, rel_card = relative_paths(dataset, s, v)
+        paths[s] = out / rel_manifest
+        if s not in todo:
+            continue
+        atomic_write_bytes(out / rel_manifest, data[s])
+        card = make_card(
+            built[s], dataset=dataset, version=v, config=config, sha256=shas[s], source=source, command=command
+        )
+        write_card(card, out / rel_card)
+        register(
+            out,
+            RegistryEntry(
+                dataset=dataset,
+                setting=s,
+                version=v,
+                manifest=rel_manifest,
+                card=rel_card,
+                sha256=shas[s],
+                content_sha256=card["content_sha256"],
+            ),
+        )
+    return paths
+
+
+def build_settings(
+    features_path: str | os.PathLike[str],
+    contexts_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    settings: Sequence[str] = SETTINGS,
+    config: SplitConfig = SplitConfig(),
+    db_fingerprint: str | None = None,
+    command: str = "",
+    *,
+    dataset: str = DEFAULT_DATASET,
+    version: int | str | None = None,
+) -> dict[str, Path]:
+    """Build settings from a feature store and context labels (``longcomp make-splits``).
+
+    Args:
+        features_path: feature store folder (``longcomp characterize`` output).
+        contexts_path: ``contexts.parquet`` or its folder (``longcomp label`` output).
+        out_dir, settings, config, db_fingerprint, command, dataset, version: as in ``write_settings``.
+
+    Returns:
+        ``{setting: manifest path}``.
+    """
+    agents = read_agents(features_path, contexts_path)
+    return write_settings(
+        agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version
+    )

@@ -1,0 +1,92 @@
+"""Names and the configuration of the compositional settings (algorithms sheet, section 6)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Final
+
+from longcomp_bench.errors import ConfigError
+
+CLOSED_WORLD: Final = "closed_world"
+OPEN_WORLD: Final = "open_world"
+SETTINGS: Final = (CLOSED_WORLD, OPEN_WORLD)
+
+TRAIN: Final = "train"
+VAL: Final = "val"
+TEST_SEEN: Final = "test_seen"
+TEST_UNSEEN: Final = "test_unseen"
+SPLITS: Final = (TRAIN, VAL, TEST_SEEN, TEST_UNSEEN)
+SEEN_SPLITS: Final = (TRAIN, VAL, TEST_SEEN)
+
+EGO: Final = "ego"
+SOCIAL: Final = "social"
+AXES: Final = (EGO, SOCIAL)
+
+DEFAULT_DATASET: Final = "longcomp-synth"
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """How a setting is cut. Fractions are of all agents of the input table.
+
+    Attributes:
+        test_unseen_fraction: the greedy holdout stops as soon as the held-out agents reach this
+            share (sheet: about 15%). Whole contexts are held out, so the result overshoots a little.
+        val_fraction: share of all agents drawn uniformly from the seen agents into ``val``
+            (checkpoint selection; sheet: about 10%).
+        test_seen_fraction: share of all agents drawn uniformly from the seen agents into
+            ``test_seen``, the in-distribution test set (sheet: about 10%).
+        seed: seeds the uniform split of the seen agents.
+        first_axis: the axis the alternating greedy holdout starts with; the sheet holds out an
+            ego context first, then a social one.
+    """
+
+    test_unseen_fraction: float = 0.15
+    val_fraction: float = 0.10
+    test_seen_fraction: float = 0.10
+    seed: int = 0
+    first_axis: str = "ego"
+
+    def __post_init__(self) -> None:
+        for name in ("test_unseen_fraction", "val_fraction", "test_seen_fraction"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or not 0.0 < value < 1.0:
+                raise ConfigError(f"SplitConfig.{name} must lie in (0, 1), got {value!r}")
+        total = self.test_unseen_fraction + self.val_fraction + self.test_seen_fraction
+        if total >= 1.0:
+            raise ConfigError(
+                f"SplitConfig fractions sum to {total:.3f}; test_unseen + val + test_seen must leave "
+                "agents for train (sum < 1)"
+            )
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or not 0 <= self.seed < 2**63:
+            raise ConfigError(f"SplitConfig.seed must be an int in [0, 2**63), got {self.seed!r}")
+        if self.first_axis not in AXES:
+            raise ConfigError(f"SplitConfig.first_axis must be one of {AXES}, got {self.first_axis!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready values, as stored in a split card."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> SplitConfig:
+        """The config stored in a card; unknown keys are an error so a card cannot be misread."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown SplitConfig keys {unknown}; expected a subset of {sorted(known)}")
+        return cls(**values)
+
+
+def check_setting(setting: str) -> str:
+    """``setting`` if it names a setting, else a ``ConfigError`` listing the valid ones."""
+    if setting not in SETTINGS:
+        raise ConfigError(f"unknown setting {setting!r}; expected one of {', '.join(SETTINGS)}")
+    return setting
+
+
+def check_split(split: str) -> str:
+    """``split`` if it names a split, else a ``ConfigError`` listing the valid ones."""
+    if split not in SPLITS:
+        raise ConfigError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+    return split

@@ -1,0 +1,107 @@
+"""MLP autoencoder and its DEC training: architecture, sizes, determinism, restored torch state."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from longcomp_bench.contexts.autoencoder import (
+    MLPAutoencoder,
+    derive_seed,
+    deterministic_torch,
+    train_dec_autoencoder,
+)
+from longcomp_bench.contexts.config import ContextConfig
+
+FAST = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=3, batch_size=32, patience=2)
+
+
+def _expected_parameters(widths: list[int], n_hidden_layers: int) -> int:
+    linear = sum(a * b + b for a, b in zip(widths[:-1], widths[1:]))
+    layer_norm = 2 * sum(widths[1:1 + n_hidden_layers])
+    return linear + layer_norm
+
+
+def test_layers_and_parameter_count() -> None:
+    model = MLPAutoencoder(346, (512, 128), 16, 0.1)
+    enc = [m for m in model.encoder if not isinstance(m, nn.ReLU)]
+    assert [type(m) for m in enc] == [nn.Linear, nn.LayerNorm, nn.Dropout, nn.Linear, nn.LayerNorm, nn.Dropout,
+                                      nn.Linear]
+    assert isinstance(model.decoder[-1], nn.Linear) and model.decoder[-1].out_features == 346
+    expected = _expected_parameters([346, 512, 128, 16], 2) + _expected_parameters([16, 128, 512, 346], 2)
+    assert model.num_parameters() == expected
+    # The paper-sized defaults land near the paper's 500k (ego, 346 dims) and 800k (social, 1443 dims).
+    assert 450_000 < model.num_parameters() < 550_000
+    social = MLPAutoencoder(1443, ContextConfig().social_hidden, 16, 0.1)
+    assert 750_000 < social.num_parameters() < 850_000
+
+
+def test_encode_array_is_eval_mode_and_blockwise() -> None:
+    torch.manual_seed(0)
+    model = MLPAutoencoder(10, (8,), 4, 0.5)
+    x = np.random.default_rng(0).normal(size=(37, 10)).astype(np.float32)
+    whole = model.encode_array(x, block_size=100)
+    blocks = model.encode_array(x, block_size=5)
+    np.testing.assert_allclose(whole, blocks, rtol=1e-6, atol=1e-6)
+    assert model.training  # the mode is restored
+    np.testing.assert_array_equal(model.encode_array(x), model.encode_array(x))  # no dropout at encode
+
+
+def test_training_is_deterministic_and_leaves_torch_state_alone() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(120, 12)).astype(np.float32)
+    torch.manual_seed(123)
+    state = torch.get_rng_state()
+    threads = torch.get_num_threads()
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    a, hist_a = train_dec_autoencoder(x[:100], x[100:], (16,), FAST, seed=7)
+    b, hist_b = train_dec_autoencoder(x[:100], x[100:], (16,), FAST, seed=7)
+    assert torch.equal(torch.get_rng_state(), state)
+    assert torch.get_num_threads() == threads
+    assert torch.are_deterministic_algorithms_enabled() == deterministic
+    for (name, pa), (_, pb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(pa, pb), name
+    assert hist_a.to_dict() == hist_b.to_dict()
+    assert not a.training
+    c, _ = train_dec_autoencoder(x[:100], x[100:], (16,), FAST, seed=8)
+    assert not torch.equal(a.encoder[0].weight, c.encoder[0].weight)
+
+
+def test_training_reduces_held_out_reconstruction_error() -> None:
+    rng = np.random.default_rng(1)
+    basis = rng.normal(size=(3, 20))
+    x = (rng.normal(size=(400, 3)) @ basis + 0.05 * rng.normal(size=(400, 20))).astype(np.float32)
+    config = ContextConfig(n_clusters=3, pretrain_epochs=30, dec_epochs=2, patience=5, dropout=0.0)
+    model, history = train_dec_autoencoder(x[:350], x[350:], (32,), config, seed=0)
+    assert history.pretrain_epochs >= 2
+    assert history.pretrain_best_val_mse < 0.5 * history.pretrain_val_mse[0]
+    assert history.target_refreshes >= history.dec_epochs
+
+
+def test_early_stopping_stops_before_the_epoch_budget() -> None:
+    # Pure noise, more dimensions than the latent, few rows: the model can only overfit.
+    x = np.random.default_rng(2).normal(size=(60, 100)).astype(np.float32)
+    config = ContextConfig(n_clusters=3, pretrain_epochs=200, dec_epochs=0, patience=3, dropout=0.0)
+    _, history = train_dec_autoencoder(x[:40], x[40:], (128,), config, seed=0)
+    assert history.pretrain_epochs < 200
+    # The kept state is the best one, up to the relative min_delta that counts as progress.
+    assert history.pretrain_best_val_mse in history.pretrain_val_mse
+    assert history.pretrain_best_val_mse <= min(history.pretrain_val_mse) * (1 + config.min_delta)
+
+
+def test_derive_seed_is_stable_and_distinct() -> None:
+    assert derive_seed(0, "ego/VEHICLE") == derive_seed(0, "ego/VEHICLE")
+    seeds = {derive_seed(s, k) for s in (0, 1) for k in ("ego/VEHICLE", "social/VEHICLE", "ego/CYCLIST")}
+    assert len(seeds) == 6
+
+
+def test_deterministic_torch_restores_on_error() -> None:
+    before = torch.get_rng_state()
+    try:
+        with deterministic_torch(5, 1):
+            torch.rand(3)
+            raise RuntimeError("boom")
+    except RuntimeError:
+        pass
+    assert torch.equal(torch.get_rng_state(), before)
