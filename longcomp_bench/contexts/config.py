@@ -12,15 +12,47 @@ AXES: Final = ("ego", "social")
 SizePreset = Literal["auto", "full", "small"]
 SIZE_PRESETS: Final = ("auto", "full", "small")
 
-# Hidden widths near the paper's model sizes on full WOMD data: with its 346 ego and 1443 social
-# input dimensions, (512, 128) gives about 0.49M ego parameters and (256, 128) about 0.81M social
-# parameters (encoder + decoder).
-FULL_EGO_HIDDEN: Final = (512, 128)
-FULL_SOCIAL_HIDDEN: Final = (256, 128)
-# Small-data widths: about 5x fewer parameters (about 0.1M ego, 0.19M social at the paper's input
-# dimensions), so that a few thousand agents per type do not overfit.
-SMALL_EGO_HIDDEN: Final = (128, 32)
-SMALL_SOCIAL_HIDDEN: Final = (64, 32)
+# Parameter budgets (encoder + decoder) of the paper's autoencoders on full WOMD data.
+FULL_EGO_PARAMETERS: Final = 500_000
+FULL_SOCIAL_PARAMETERS: Final = 800_000
+# Small-data budgets, 5x smaller, so that a few thousand agents per type do not overfit.
+SMALL_EGO_PARAMETERS: Final = 100_000
+SMALL_SOCIAL_PARAMETERS: Final = 160_000
+HIDDEN_STEP: Final = 16  # hidden widths are multiples of this
+HIDDEN_RATIO: Final = 4  # the second hidden layer is this many times narrower than the first
+
+
+def autoencoder_parameters(input_dim: int, hidden: tuple[int, ...], latent_dim: int) -> int:
+    """Trainable parameters of ``MLPAutoencoder(input_dim, hidden, latent_dim)``.
+
+    Linear weights and biases of encoder and decoder, plus the LayerNorm gain and bias of every
+    hidden layer.
+    """
+    def mlp(widths: list[int]) -> int:
+        linear = sum(a * b + b for a, b in zip(widths[:-1], widths[1:]))
+        return linear + 2 * sum(widths[1:-1])
+
+    return mlp([input_dim, *hidden, latent_dim]) + mlp([latent_dim, *reversed(hidden), input_dim])
+
+
+def widths_for_parameters(input_dim: int, latent_dim: int, budget: int) -> tuple[int, int]:
+    """Hidden widths ``(h, h / 4)`` whose autoencoder has the parameter count closest to ``budget``.
+
+    ``h`` is a multiple of 16, at least 32; the second width is at least the latent size.
+    """
+    def widths(h: int) -> tuple[int, int]:
+        return h, max(latent_dim, h // HIDDEN_RATIO)
+
+    best, best_gap = widths(2 * HIDDEN_STEP), None
+    h = 2 * HIDDEN_STEP
+    while True:
+        count = autoencoder_parameters(input_dim, widths(h), latent_dim)
+        gap = abs(count - budget)
+        if best_gap is None or gap < best_gap:
+            best, best_gap = widths(h), gap
+        if count > budget:
+            return best
+        h += HIDDEN_STEP
 
 
 @dataclass(frozen=True)
@@ -33,11 +65,15 @@ class ContextConfig:
         dec_weight: gamma, weight of KL(P || Q) next to the MSE reconstruction loss.
         dec_alpha: degrees of freedom of the Student's t soft assignment.
         seed: seeds weight init, dropout, shuffling, held-out split and every k-means.
-        size: ``full`` uses the paper-sized widths, ``small`` the small-data widths, ``auto``
-            picks ``small`` for a (axis, type) fitted on fewer than ``small_data_agents`` agents.
-        ego_hidden / social_hidden: hidden widths of the encoder (the decoder mirrors them)
-            with ``size="full"``.
-        small_ego_hidden / small_social_hidden: hidden widths with ``size="small"``.
+        size: ``full`` sizes each autoencoder to the paper's parameter budget, ``small`` to the
+            small-data budget, ``auto`` picks ``small`` for an (axis, type) fitted on fewer than
+            ``small_data_agents`` agents.
+        ego_parameters / social_parameters: parameter budgets with ``size="full"`` (paper: about
+            500k ego and 800k social); the encoder's hidden widths ``(h, h / 4)`` are chosen for
+            the schema's input width so that encoder + decoder come closest to the budget.
+        small_ego_parameters / small_social_parameters: budgets with ``size="small"``.
+        ego_hidden / social_hidden: explicit encoder hidden widths (the decoder mirrors them);
+            when non-empty they replace the budget for every size.
         small_data_agents: the ``auto`` threshold on fitting agents per (axis, type).
         dropout: dropout probability after every hidden layer.
         learning_rate: Adam learning rate.
@@ -65,10 +101,12 @@ class ContextConfig:
     dec_alpha: float = 1.0
     seed: int = 0
     size: SizePreset = "auto"
-    ego_hidden: tuple[int, ...] = FULL_EGO_HIDDEN
-    social_hidden: tuple[int, ...] = FULL_SOCIAL_HIDDEN
-    small_ego_hidden: tuple[int, ...] = SMALL_EGO_HIDDEN
-    small_social_hidden: tuple[int, ...] = SMALL_SOCIAL_HIDDEN
+    ego_parameters: int = FULL_EGO_PARAMETERS
+    social_parameters: int = FULL_SOCIAL_PARAMETERS
+    small_ego_parameters: int = SMALL_EGO_PARAMETERS
+    small_social_parameters: int = SMALL_SOCIAL_PARAMETERS
+    ego_hidden: tuple[int, ...] = ()
+    social_hidden: tuple[int, ...] = ()
     small_data_agents: int = 20_000
     dropout: float = 0.1
     learning_rate: float = 1e-3
@@ -89,7 +127,8 @@ class ContextConfig:
 
     def __post_init__(self) -> None:
         positive = ("latent_dim", "n_clusters", "batch_size", "target_update_steps", "min_agents_per_cluster",
-                    "silhouette_max_samples", "num_threads", "block_size", "small_data_agents", "patience")
+                    "silhouette_max_samples", "num_threads", "block_size", "small_data_agents", "patience",
+                    "ego_parameters", "social_parameters", "small_ego_parameters", "small_social_parameters")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"ContextConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -107,7 +146,7 @@ class ContextConfig:
                               "std_floor > 0")
         if self.size not in SIZE_PRESETS:
             raise ConfigError(f"ContextConfig.size must be one of {SIZE_PRESETS}, got {self.size!r}")
-        for name in ("ego_hidden", "social_hidden", "small_ego_hidden", "small_social_hidden"):
+        for name in ("ego_hidden", "social_hidden"):
             widths = getattr(self, name)
             if not isinstance(widths, tuple) or not all(isinstance(w, int) and w >= 1 for w in widths):
                 raise ConfigError(f"ContextConfig.{name} must be a tuple of positive ints, got {widths!r}")
@@ -117,12 +156,17 @@ class ContextConfig:
         """Fewest fitting agents of a type that still get an autoencoder."""
         return self.n_clusters * self.min_agents_per_cluster
 
-    def hidden_for(self, axis: str, n_fit: int) -> tuple[int, ...]:
-        """Hidden widths of the autoencoder of ``axis`` fitted on ``n_fit`` agents."""
+    def hidden_for(self, axis: str, n_fit: int, input_dim: int) -> tuple[int, ...]:
+        """Encoder hidden widths of the ``axis`` autoencoder with ``input_dim`` inputs, fitted on ``n_fit`` agents."""
+        explicit = self.ego_hidden if axis == "ego" else self.social_hidden
+        if explicit:
+            return explicit
         small = self.size == "small" or (self.size == "auto" and n_fit < self.small_data_agents)
         if axis == "ego":
-            return self.small_ego_hidden if small else self.ego_hidden
-        return self.small_social_hidden if small else self.social_hidden
+            budget = self.small_ego_parameters if small else self.ego_parameters
+        else:
+            budget = self.small_social_parameters if small else self.social_parameters
+        return widths_for_parameters(input_dim, self.latent_dim, budget)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -186,7 +186,7 @@ def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, co
     order = np.random.default_rng(seed).permutation(n)
     n_val = min(max(1, int(round(n * config.val_fraction))), n - k)
     val_rows, train_rows = np.sort(order[:n_val]), np.sort(order[n_val:])
-    hidden = config.hidden_for(axis, n)
+    hidden = config.hidden_for(axis, n, int(x.shape[1]))
     model, history = train_dec_autoencoder(x_std[train_rows], x_std[val_rows], hidden, config, seed)
     space = LatentSpace(axis, object_type, "autoencoder", scaler, np.zeros((1, config.latent_dim)),
                         config.latent_dim, autoencoder=model)

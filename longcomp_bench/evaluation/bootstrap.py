@@ -4,7 +4,7 @@ The headline numbers are difficulty-balanced means, so each replicate resamples 
 replacement within each difficulty class (a stratified bootstrap: class sizes stay fixed, as the
 balanced mean's definition needs every non-empty class). A replicate's balanced mean is the mean of
 its class means. Resampling n agents with replacement is drawn as the multiplicity of each agent
-(``bincount`` of n uniform draws), then a (replicates x agents) @ (agents x metrics) product.
+(``bincount`` of n uniform draws), then a (agents,) @ (agents, metrics) product.
 """
 
 from __future__ import annotations
@@ -15,12 +15,11 @@ from typing import Final
 
 import numpy as np
 
-from longcomp_bench.evaluation.constants import DIFFICULTY_CLASSES
+from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES
 from longcomp_bench.typing import Float64Array, StrArray
 
 N_REPLICATES: Final = 1000
 CONFIDENCE: Final = 0.95
-DRAWS_PER_BLOCK: Final = 4_000_000  # uniform draws held at once (32 MB of int64)
 
 
 def bootstrap_rng(seed: int, stream: str) -> np.random.Generator:
@@ -43,13 +42,11 @@ def resampled_means(values: Float64Array, n_replicates: int, rng: np.random.Gene
     out = np.full((n_replicates, m), np.nan)
     if n == 0:
         return out
-    per_block = max(1, DRAWS_PER_BLOCK // n)
-    for start in range(0, n_replicates, per_block):
-        b = min(per_block, n_replicates - start)
-        draws = rng.integers(0, n, size=(b, n))
-        draws += (np.arange(b) * n)[:, None]
-        counts = np.bincount(draws.ravel(), minlength=b * n).reshape(b, n).astype(np.float64)
-        out[start : start + b] = (counts @ values) / n
+    # One replicate at a time keeps the n-sized work arrays in cache; batching replicates into one
+    # large bincount is memory bound and measured 2-4x slower.
+    for b in range(n_replicates):
+        counts = np.bincount(rng.integers(0, n, size=n), minlength=n)
+        out[b] = (counts @ values) / n
     return out
 
 

@@ -15,10 +15,6 @@ SUBMISSION_FORMAT_VERSION: Final = 1
 GT_FORMAT_VERSION: Final = 1
 RESULT_FORMAT_VERSION: Final = 1
 
-# UniTraj difficulty classes, by the 6 s Kalman value: easy [0, 30), medium [30, 60), hard [60, inf) m.
-DIFFICULTY_CLASSES: Final = ("easy", "medium", "hard")
-NO_CLASS: Final = "none"  # agents without a 6 s Kalman value
-
 METRIC_NAMES: Final = ("min_ade", "min_fde", "brier_min_fde", "miss_rate")
 METRIC_LABELS: Final = {
     "min_ade": "minADE6",

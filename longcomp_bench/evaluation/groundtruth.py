@@ -23,7 +23,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from longcomp_bench.errors import ManifestError
-from longcomp_bench.evaluation.constants import FUTURE_STEPS, GT_FORMAT_VERSION, SPLIT_NAMES
+from longcomp_bench.evaluation.constants import (
+    COMPOSITION_SEPARATOR,
+    FUTURE_STEPS,
+    GT_FORMAT_VERSION,
+    SPLIT_NAMES,
+)
 from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, key_digest
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.io.scenario import Scenario
@@ -126,6 +131,11 @@ class GroundTruth:
     def has_future(self) -> BoolArray:
         """(N,) whether an agent has at least one valid future step (others are excluded and counted)."""
         return self.future_valid.any(axis=1)
+
+    @cached_property
+    def composition(self) -> StrArray:
+        """(N,) composition group key ``f"{c_e}|{c_s}"`` of each agent."""
+        return np.char.add(np.char.add(self.c_e.astype(str), COMPOSITION_SEPARATOR), self.c_s.astype(str))
 
     @cached_property
     def digest(self) -> str:

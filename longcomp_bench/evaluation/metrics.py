@@ -67,8 +67,7 @@ def _block(
     # tell which agents submitted non-finite values, without a separate pass over the data.
     ade_sum = r.sum(axis=2)
     finite[:] = np.isfinite(ade_sum).all(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ade = ade_sum / count[:, None]
+    ade = ade_sum / count[:, None]
     best = np.argmin(fde, axis=1)
     min_fde = fde[np.arange(b), best]
     p_best = prob[np.arange(b), best].astype(np.float64)
@@ -116,6 +115,11 @@ def agent_metrics(
     def run(lo: int, hi: int) -> None:
         diff = np.empty((block_agents, k, steps, 2), dtype=np.float64)
         dist = np.empty((block_agents, k, steps), dtype=np.float64)
+        # Non-finite submissions are reported through ``finite``, not through floating-point warnings.
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            _run_blocks(lo, hi, diff, dist)
+
+    def _run_blocks(lo: int, hi: int, diff: Float64Array, dist: Float64Array) -> None:
         for s in range(lo, hi, block_agents):
             e = min(hi, s + block_agents)
             _block(

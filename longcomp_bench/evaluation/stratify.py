@@ -13,9 +13,14 @@ from typing import Final
 
 import numpy as np
 
-from longcomp_bench.evaluation.constants import DIFFICULTY_CLASSES, METRIC_NAMES
+from longcomp_bench.evaluation.constants import METRIC_NAMES
+from longcomp_bench.features.difficulty import DIFFICULTY_CLASSES as CLASS_LABELS
 from longcomp_bench.typing import Float64Array, StrArray
 
+# UniTraj classes by the 6 s Kalman value (easy [0, 30), medium [30, 60), hard [60, inf) m); the
+# features stage lists them in that order, followed by the label of agents without a 6 s value.
+NO_CLASS: Final = CLASS_LABELS[-1]
+DIFFICULTY_CLASSES: Final = tuple(c for c in CLASS_LABELS if c != NO_CLASS)
 MIN_GROUP_SIZE: Final = 10  # agents a composition needs to be eligible as the worst group
 
 

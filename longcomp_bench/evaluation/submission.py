@@ -612,6 +612,7 @@ class SubmissionReader:
         source: readable name of the submission (its path).
         meta: the meta, identical in every shard.
         num_agents: total agents over all shards.
+        in_memory: whether every shard is an in-memory ``Submission`` (files must hold float32).
     """
 
     def __init__(self, shards: Sequence[_Shard], source: str) -> None:
@@ -627,6 +628,7 @@ class SubmissionReader:
                     f"({self.meta.to_json()}); every shard of a submission carries the same meta"
                 )
         self.num_agents = sum(s.num_agents for s in self.shards)
+        self.in_memory = all(isinstance(s, _MemoryShard) for s in self.shards)
 
     def keys(self) -> tuple[StrArray, np.ndarray]:
         """(scenario_id (N,), track_id (N,)) of every agent, shards in order."""

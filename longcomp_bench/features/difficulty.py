@@ -11,7 +11,7 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.features.geometry import last_true_index
-from longcomp_bench.typing import BoolArray, FloatArray, Float64Array, StrArray
+from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, StrArray
 
 HORIZONS_STEPS: Final = (20, 40, 60)  # 2, 4, 6 s at 10 Hz
 PROCESS_NOISE: Final = 1e-5  # Q, m^2

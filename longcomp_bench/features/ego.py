@@ -9,12 +9,20 @@ from __future__ import annotations
 import numpy as np
 
 from longcomp_bench.features.config import DEVICE_TYPES, FeatureConfig
-from longcomp_bench.features.geometry import finite_difference, point_to_polygons, rotate, to_frame, wrap_angle
+from longcomp_bench.features.geometry import (
+    direction,
+    finite_difference,
+    point_to_polygons,
+    rotate,
+    second_difference,
+    to_frame,
+    wrap_angle,
+)
 from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.mapindex import MapIndex, PolygonSet
 from longcomp_bench.features.vectors import (
-    DEVICE_AHEAD,
     DEVICE_CLOSEST,
+    DEVICE_FEATURES,
     KINEMATICS,
     LANE,
     SPEED_LIMIT,
@@ -53,7 +61,7 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     # Kinematics, in the final frame.
     local = to_frame(pos, origin[:, None], h0[:, None])
     local_vel = rotate(vel, -h0[:, None])
-    acc, acc_valid = finite_difference(local_vel, vel_valid, dt)
+    acc, acc_valid = second_difference(local, valid, dt)
     speed_rate, speed_rate_valid = finite_difference(speed, vel_valid, dt)
     rel_heading = wrap_angle(head - h0[:, None])
     yaw_rate, yaw_valid = finite_difference(head, valid, dt, angular=True)
@@ -113,14 +121,19 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     state_valid = lane_valid & (state >= 0)
     blocks.append(assemble_group(TRAFFIC_LIGHT_STATE, {"state": state}, state_valid, dt))
 
-    closest_blocks = []
-    ahead_blocks = []
-    for device, closest_group, ahead_group in zip(DEVICE_TYPES, DEVICE_CLOSEST, DEVICE_AHEAD):
-        closest, ahead = _device_features(device, map_index, pos, valid, origin, h0, current_ok)
-        closest_blocks.append(assemble_group(closest_group, closest[0], closest[1], dt))
-        ahead_blocks.append(assemble_group(ahead_group, ahead[0], ahead[1], dt))
-    blocks.extend(closest_blocks)
-    blocks.extend(ahead_blocks)
+    # The eight device groups share one layout: stack them as (N, 8) and assemble them at once,
+    # closest instances of every type first, then the closest instances ahead.
+    found = [_device_features(device, map_index, pos, valid, origin, h0, current_ok) for device in DEVICE_TYPES]
+    ordered = [f[0] for f in found] + [f[1] for f in found]
+    stacked: dict[str, object] = {}
+    for spec in DEVICE_FEATURES:
+        if spec.kind == "series":
+            stacked[spec.name] = (np.stack([d[spec.name][0] for d, _ in ordered], axis=1),
+                                  np.stack([d[spec.name][1] for d, _ in ordered], axis=1))
+        else:
+            stacked[spec.name] = np.stack([d[spec.name] for d, _ in ordered], axis=1)
+    present = np.stack([v for _, v in ordered], axis=1)
+    blocks.append(assemble_group(DEVICE_CLOSEST[0], stacked, present, dt).reshape(n, -1))
     return np.concatenate(blocks, axis=1)
 
 
@@ -171,7 +184,7 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
         history_dist = np.where(valid, all_history[rows, :, choice], 0.0)
         data = {
             "distance": dist[rows, choice],
-            "bearing": np.arctan2(local[:, 1], local[:, 0]),
+            **direction(local),
             "x": local[:, 0],
             "y": local[:, 1],
             "distance_history": (history_dist, valid),
@@ -182,6 +195,6 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
 
 def _empty_device(n: int, num_steps: int) -> tuple[dict, BoolArray]:
     zeros = np.zeros(n)
-    return ({"distance": zeros, "bearing": zeros, "x": zeros, "y": zeros,
+    return ({"distance": zeros, "bearing_cos": zeros, "bearing_sin": zeros, "x": zeros, "y": zeros,
              "distance_history": (np.zeros((n, num_steps)), np.zeros((n, num_steps), dtype=bool))},
             np.zeros(n, dtype=bool))

@@ -51,6 +51,17 @@ def to_frame(points: FloatArray, origin: FloatArray, heading: FloatArray) -> Flo
     return rotate(points - origin, -np.asarray(heading))
 
 
+def direction(local: FloatArray, prefix: str = "bearing") -> dict[str, FloatArray]:
+    """Cosine and sine of the direction of (N, ..., 2) offsets; (1, 0) for a zero offset.
+
+    A (cos, sin) pair has no jump at +-pi, unlike the angle itself.
+    """
+    norm = np.linalg.norm(local, axis=-1)
+    safe = np.where(norm > 0, norm, 1.0)
+    return {f"{prefix}_cos": np.where(norm > 0, local[..., 0] / safe, 1.0),
+            f"{prefix}_sin": np.where(norm > 0, local[..., 1] / safe, 0.0)}
+
+
 def fill_gaps(position: FloatArray, heading: FloatArray, valid: BoolArray
               ) -> tuple[FloatArray, FloatArray, BoolArray]:
     """Interpolate missing steps linearly inside each agent's valid span.
@@ -118,6 +129,45 @@ def finite_difference(values: FloatArray, valid: BoolArray, step_seconds: float,
     total = np.where(hf, fwd, 0.0) + np.where(hb, bwd, 0.0)
     derivative = np.where(both, total / (2.0 * step_seconds), total / step_seconds)
     return derivative, has_fwd | has_bwd
+
+
+def second_difference(values: FloatArray, valid: BoolArray, step_seconds: float) -> tuple[FloatArray, BoolArray]:
+    """Second time derivative by the central stencil ``(x[t+1] - 2 x[t] + x[t-1]) / dt^2``.
+
+    The first and last steps of a run take the stencil of their inner neighbour (a one-sided
+    second-order stencil). Nesting two first differences instead would halve the value at the
+    ends of every run.
+
+    Args:
+        values: (A, T) or (A, T, C) series.
+        valid: (A, T) validity; runs are expected contiguous (see ``fill_gaps``).
+        step_seconds: sampling period, s.
+
+    Returns:
+        The second derivative, same shape as ``values`` (units per second squared, 0 where
+        undefined), and its (A, T) validity (a run needs at least three steps).
+    """
+    extra = values.ndim - 2
+    centre = np.zeros_like(values, dtype=np.float64)
+    centre[:, 1:-1] = (values[:, 2:] - 2.0 * values[:, 1:-1] + values[:, :-2]) / step_seconds**2
+    has = np.zeros_like(valid)
+    has[:, 1:-1] = valid[:, 2:] & valid[:, 1:-1] & valid[:, :-2]
+    from_next = np.zeros_like(centre)
+    from_next[:, :-1] = centre[:, 1:]
+    has_next = np.zeros_like(has)
+    has_next[:, :-1] = has[:, 1:]
+    from_prev = np.zeros_like(centre)
+    from_prev[:, 1:] = centre[:, :-1]
+    has_prev = np.zeros_like(has)
+    has_prev[:, 1:] = has[:, :-1]
+
+    def expand(mask: BoolArray) -> BoolArray:
+        return mask.reshape(mask.shape + (1,) * extra)
+
+    result = np.where(expand(has), centre, np.where(expand(has_next), from_next,
+                                                     np.where(expand(has_prev), from_prev, 0.0)))
+    ok = valid & (has | has_next | has_prev)
+    return np.where(expand(ok), result, 0.0), ok
 
 
 def series_stats(values: FloatArray, valid: BoolArray, step_seconds: float) -> FloatArray:

@@ -14,12 +14,13 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.features.config import AGENT_CATEGORIES, GEOMETRY_TYPES, FeatureConfig
-from longcomp_bench.features.geometry import rotate, to_frame, wrap_angle
+from longcomp_bench.features.geometry import direction, rotate, to_frame, wrap_angle
 from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.vectors import GEOMETRY_GROUPS, GLOBAL, assemble_group
 from longcomp_bench.typing import Float64Array, Int64Array
 
 HECTARE: Final = 1e4  # m^2
+CONFLICT_TIE: Final = 1e-6  # m: separations this close to the minimum are ties (earliest time wins)
 _TYPE_INDEX: Final = {name: i for i, name in enumerate(GEOMETRY_TYPES)}
 
 
@@ -57,7 +58,9 @@ def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k
 
     The separation ``|r + dv t|`` is a convex function of ``t``; on the grid
     ``0, step, ..., horizon`` its minimum is at one of the two grid times around the continuous
-    minimiser, so both are evaluated (ties go to the earlier time).
+    minimiser. Separations within ``CONFLICT_TIE`` of that minimum count as ties and the earliest
+    such grid time is taken, so that (near-)parallel motion, whose separation barely changes, gets
+    a well-defined time (and one that rounding noise from a rotation cannot move).
 
     Args:
         p_i, v_i: (..., 2) position (m) and velocity (m/s) of the focal agent.
@@ -69,20 +72,33 @@ def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k
         that time (m, same frame as the inputs), and ``delta_ttcp`` (s): the absolute difference of
         the times each agent needs to reach the point at its own speed (floored at ``ttcp_min_speed``).
     """
+    step = config.conflict_step
     r = p_k - p_i
     dv = v_k - v_i
-    dv2 = (dv**2).sum(-1)
-    n_grid = int(round(config.conflict_horizon / config.conflict_step))
-    t_star = np.where(dv2 > 0, -(r * dv).sum(-1) / np.where(dv2 > 0, dv2, 1.0), 0.0)
-    j0 = np.clip(np.floor(t_star / config.conflict_step), 0, n_grid)
+    a = (dv**2).sum(-1)
+    b = 2.0 * (r * dv).sum(-1)
+    c = (r**2).sum(-1)
+    n_grid = int(round(config.conflict_horizon / step))
+    t_star = np.where(a > 0, -b / np.where(a > 0, 2.0 * a, 1.0), 0.0)
+    j0 = np.clip(np.floor(t_star / step), 0, n_grid)
     j1 = np.minimum(j0 + 1, n_grid)
-    t0 = j0 * config.conflict_step
-    t1 = j1 * config.conflict_step
-    sep0 = np.linalg.norm(r + dv * t0[..., None], axis=-1)
-    sep1 = np.linalg.norm(r + dv * t1[..., None], axis=-1)
-    use1 = sep1 < sep0
-    time = np.where(use1, t1, t0)
-    separation = np.where(use1, sep1, sep0)
+
+    def sep2(j: Float64Array) -> Float64Array:
+        t = j * step
+        return np.maximum(c + b * t + a * t * t, 0.0)
+
+    s0, s1 = sep2(j0), sep2(j1)
+    j_min = np.where(s1 < s0, j1, j0)
+    bound = (np.sqrt(np.minimum(s0, s1)) + CONFLICT_TIE) ** 2
+    # Earliest t with sep^2(t) <= bound: the lower root of a t^2 + b t + (c - bound), in the
+    # cancellation-free form 2 (c - bound) / (-b + sqrt(disc)).
+    disc = np.maximum(b * b - 4.0 * a * (c - bound), 0.0)
+    denom = -b + np.sqrt(disc)
+    t_low = np.where((c > bound) & (denom > 0), 2.0 * (c - bound) / np.where(denom > 0, denom, 1.0), 0.0)
+    j_early = np.clip(np.ceil(t_low / step - 1e-9), 0, j_min)
+    j = np.where(sep2(j_early) <= bound, j_early, j_min)
+    time = j * step
+    separation = np.linalg.norm(r + dv * time[..., None], axis=-1)
     point = 0.5 * ((p_i + v_i * time[..., None]) + (p_k + v_k * time[..., None]))
     floor = config.ttcp_min_speed
     t_i = np.linalg.norm(point - p_i, axis=-1) / np.maximum(np.linalg.norm(v_i, axis=-1), floor)
@@ -195,7 +211,7 @@ def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array
         "conflict_separation": conflict["separation"][..., cur],
         "conflict_time": conflict["time"][..., cur],
         "conflict_x": point_now[..., 0], "conflict_y": point_now[..., 1],
-        "conflict_bearing": np.arctan2(point_now[..., 1], point_now[..., 0]),
+        **direction(point_now, "conflict_bearing"),
         "delta_ttcp": conflict["delta_ttcp"][..., cur],
         "mttcp": np.where(np.isfinite(mttcp), mttcp, 0.0),
         "other_type": history.category[partner],

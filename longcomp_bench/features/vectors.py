@@ -13,6 +13,7 @@ concatenated in the order of ``EGO_GROUPS`` / ``SOCIAL_GROUPS``.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Final, Literal
@@ -108,7 +109,8 @@ TRAFFIC_LIGHT_STATE: Final = GroupSpec("traffic_light_state", (
 
 DEVICE_FEATURES: Final = (
     _value("distance", "m", "distance at the current step (0 inside a polygon)"),
-    _value("bearing", "rad", "direction of the closest point in the final frame"),
+    _value("bearing_cos", "", "cosine of the direction of the closest point in the final frame"),
+    _value("bearing_sin", "", "sine of that direction (left positive)"),
     _value("x", "m", "longitudinal coordinate of the closest point in the final frame"),
     _value("y", "m", "lateral coordinate of the closest point in the final frame"),
     _series("distance_history", "m", "distance to the same instance over the history"),
@@ -160,7 +162,8 @@ GEOMETRY_FEATURES: Final = (
     _value("conflict_time", "s", "time of the closest separation"),
     _value("conflict_x", "m", "conflict point, longitudinal, in the final frame"),
     _value("conflict_y", "m", "conflict point, lateral, in the final frame"),
-    _value("conflict_bearing", "rad", "direction of the conflict point in the final frame"),
+    _value("conflict_bearing_cos", "", "cosine of the direction of the conflict point in the final frame"),
+    _value("conflict_bearing_sin", "", "sine of that direction (left positive)"),
     _value("delta_ttcp", "s", "difference of the times to the conflict point at the current step"),
     _value("mttcp", "s", "minimum of delta-TTCP over the history steps"),
     FeatureSpec("other_type", "onehot", "", "type of the other agent", AGENT_CATEGORIES),
@@ -181,6 +184,7 @@ GEOMETRY_GROUPS: Final = tuple(
 SOCIAL_GROUPS: Final = (GLOBAL, *GEOMETRY_GROUPS)
 
 
+@functools.cache
 def group_columns(group: GroupSpec) -> tuple[Column, ...]:
     """The columns of ``group`` in order, valid bit last."""
     columns: list[Column] = []
@@ -199,14 +203,18 @@ def group_columns(group: GroupSpec) -> tuple[Column, ...]:
     return tuple(columns)
 
 
+_EGO_SCHEMA: Final = VectorSchema("ego", tuple(c for g in EGO_GROUPS for c in group_columns(g)))
+_SOCIAL_SCHEMA: Final = VectorSchema("social", tuple(c for g in SOCIAL_GROUPS for c in group_columns(g)))
+
+
 def ego_schema(config: FeatureConfig | None = None) -> VectorSchema:
-    """Schema of ``v_e``. The layout does not depend on ``config`` (kept for a stable signature)."""
-    return VectorSchema("ego", tuple(c for g in EGO_GROUPS for c in group_columns(g)))
+    """Schema of ``v_e``. The layout does not depend on ``config`` (the argument keeps the signature stable)."""
+    return _EGO_SCHEMA
 
 
 def social_schema(config: FeatureConfig | None = None) -> VectorSchema:
-    """Schema of ``v_s``. The layout does not depend on ``config`` (kept for a stable signature)."""
-    return VectorSchema("social", tuple(c for g in SOCIAL_GROUPS for c in group_columns(g)))
+    """Schema of ``v_s``. The layout does not depend on ``config`` (the argument keeps the signature stable)."""
+    return _SOCIAL_SCHEMA
 
 
 def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArray,
@@ -223,22 +231,31 @@ def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArra
     Returns:
         (..., D_g) float64 columns in ``group_columns(group)`` order.
     """
+    missing = [f.name for f in group.features if f.name not in data]
+    if missing:
+        raise KeyError(f"group {group.name!r} is missing features {missing}")
+    # All series of the group are summarised in one call (one pass of array operations).
+    series = [f for f in group.features if f.kind == "series"]
+    stats: Float64Array | None = None
+    if series:
+        values = np.stack(np.broadcast_arrays(*[np.asarray(data[f.name][0], dtype=np.float64)  # type: ignore[index]
+                                                for f in series]), axis=-2)
+        masks = np.stack(np.broadcast_arrays(*[np.asarray(data[f.name][1], dtype=bool)  # type: ignore[index]
+                                               for f in series]), axis=-2)
+        stats = series_stats(values, masks, step_seconds)
     parts: list[Float64Array] = []
+    j = 0
     for f in group.features:
-        if f.name not in data:
-            raise KeyError(f"group {group.name!r} is missing feature {f.name!r}")
         item = data[f.name]
         if f.kind == "series":
-            values, series_valid = item  # type: ignore[misc]
-            parts.append(series_stats(np.asarray(values, dtype=np.float64), np.asarray(series_valid, dtype=bool),
-                                      step_seconds))
-        elif f.kind == "value":
-            parts.append(np.asarray(item, dtype=np.float64)[..., None])
+            assert stats is not None
+            parts.append(stats[..., j, :])
+            j += 1
         elif f.kind == "onehot":
             code = np.asarray(item)
             parts.append((code[..., None] == np.arange(len(f.categories))).astype(np.float64))
         else:
-            parts.append(np.asarray(item, dtype=np.float64)[..., None])
+            parts.append(np.broadcast_to(np.asarray(item, dtype=np.float64), valid.shape)[..., None])
     block = np.concatenate(parts, axis=-1) if parts else np.zeros(valid.shape + (0,))
     block = np.where(valid[..., None], block, 0.0)
     return np.concatenate([block, valid[..., None].astype(np.float64)], axis=-1)
@@ -246,3 +263,11 @@ def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArra
 
 def group_dim(group: GroupSpec) -> int:
     return len(group_columns(group))
+
+
+def schema_markdown(schema: VectorSchema) -> str:
+    """The schema as a Markdown table: index, group, feature, statistic, kind and unit of every column."""
+    lines = ["| # | group | feature | statistic | kind | unit |", "|---:|---|---|---|---|---|"]
+    for i, c in enumerate(schema.columns):
+        lines.append(f"| {i} | {c.group} | {c.feature} | {c.statistic} | {c.kind} | {c.unit} |")
+    return "\n".join(lines)

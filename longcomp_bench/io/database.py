@@ -99,44 +99,55 @@ def load_sd(path: str | os.PathLike[str]) -> dict:
     return sd
 
 
-def _canonical(value: Any, arrays_seen: set[int]) -> Any:
+def _canonical(value: Any, dtypes: dict[np.dtype, np.dtype]) -> Any:
     """A rebuilt copy of ``value`` whose object sharing depends only on its values.
 
     Pickle's memo refers back to objects already written *by identity*, so the bytes of two
     equal objects differ when their parts are shared differently (an unpickled dict shares
-    strings that a freshly built one does not). Rebuilding every container, interning every
-    string and un-sharing arrays removes that dependence while keeping the memo's savings.
+    strings and dtype instances that a freshly built one does not). Rebuilding every
+    container, interning every string, giving every array a fresh view and all arrays of one
+    dtype a single dtype instance removes that dependence while keeping the memo's savings.
     Scalar subclasses (``np.float64``, ``np.str_``) become plain Python scalars.
     """
+    kind = type(value)
+    if kind is str:
+        return sys.intern(value)
+    if kind is dict:
+        return {sys.intern(k) if type(k) is str else _canonical(k, dtypes): _canonical(v, dtypes)
+                for k, v in value.items()}
+    if kind is list:
+        return [_canonical(v, dtypes) for v in value]
+    if kind is float or kind is int or kind is bool or value is None:
+        return value
+    if kind is np.ndarray:
+        if not value.flags.c_contiguous:
+            value = np.ascontiguousarray(value)
+        return value.view(dtypes.setdefault(value.dtype, value.dtype))
+    # Subclasses and numpy scalars: normalise to the plain type, then as above.
     if isinstance(value, str):
         return sys.intern(str(value))
-    if isinstance(value, bool) or value is None:
-        return value
+    if isinstance(value, bool):
+        return bool(value)
     if isinstance(value, int):
         return int(value)
     if isinstance(value, float):
         return float(value)
     if isinstance(value, dict):
-        return {_canonical(k, arrays_seen): _canonical(v, arrays_seen) for k, v in value.items()}
+        return _canonical(dict(value), dtypes)
     if isinstance(value, list):
-        return [_canonical(v, arrays_seen) for v in value]
+        return _canonical(list(value), dtypes)
     if isinstance(value, tuple):
-        return tuple(_canonical(v, arrays_seen) for v in value)
+        return tuple(_canonical(v, dtypes) for v in value)
     if isinstance(value, np.ndarray):
-        if id(value) in arrays_seen or not value.flags.c_contiguous:
-            value = np.array(value, order="C", copy=True)
-        arrays_seen.add(id(value))
-        return value
+        return _canonical(np.asarray(value), dtypes)
     if isinstance(value, np.generic):
-        return _canonical(value.item(), arrays_seen)
+        return _canonical(value.item(), dtypes)
     return value
 
 
 def dumps_sd(obj: Any) -> bytes:
     """Pickle bytes (protocol ``PICKLE_PROTOCOL``) that depend only on the values of ``obj``."""
-    arrays_seen: set[int] = set()
-    canonical = _canonical(obj, arrays_seen)
-    return pickle.dumps(canonical, protocol=PICKLE_PROTOCOL)
+    return pickle.dumps(_canonical(obj, {}), protocol=PICKLE_PROTOCOL)
 
 
 def summary_entry(metadata: Any) -> Any:

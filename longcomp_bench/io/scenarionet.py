@@ -95,13 +95,18 @@ _MOVING_DISTANCE_M: Final = 1.0  # MetaDrive's "moving object" threshold, m
 _MAP_HEIGHT_TARGET_M: Final = 10.0  # MetaDrive stops scanning road lines past this height range, m
 _PLAIN_SCALARS: Final = (str, bool, int, float, type(None))
 _ZEROS: Final = object()  # marks a missing optional state array
+_NO_DEFAULT: Final = object()  # compares unequal to every metadata value
+_STR_OR_NONE: Final = frozenset({str, type(None)})
 
 
 # --------------------------------------------------------------------------------------------
 # small helpers
 
 
-def _fail(source: str, field: str, problem: str) -> ScenarioFormatError:
+def _fail(source: str, field: str | tuple[str, str], problem: str) -> ScenarioFormatError:
+    """The error for ``field`` of ``source``; a ``(feature_id, key)`` field names a map feature's key."""
+    if isinstance(field, tuple):
+        field = f"map_features[{field[0]!r}].{field[1]}"
     return ScenarioFormatError(f"{source}: field {field}: {problem}")
 
 
@@ -120,8 +125,10 @@ def _id_out(feature_id: str) -> int | str:
     return feature_id
 
 
-def _points(value: Any, source: str, field: str, *, min_points: int = 0) -> Float64Array:
+def _points(value: Any, source: str, field: str | tuple[str, str], *, min_points: int = 0) -> Float64Array:
     """(N, 3) float64 points from an ``(N, 2)``/``(N, 3)`` array or list of points; z padded with 0."""
+    if type(value) is np.ndarray and value.ndim == 2 and value.shape[1] == 3 and value.shape[0] >= min_points:
+        return np.ascontiguousarray(value, dtype=np.float64)  # the common case, checked cheaply
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -164,12 +171,13 @@ def _int_field(value: Any, source: str, field: str) -> int:
         raise _fail(source, field, f"expected an integer, got {value!r}") from exc
 
 
-def _id_list(value: Any, source: str, field: str) -> tuple[str, ...]:
+def _id_list(value: Any, source: str, field: str | tuple[str, str]) -> tuple[str, ...]:
+    """Ids as str from a list of int or str ids (numpy scalars included); None: empty."""
     if value is None:
         return ()
-    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple, np.ndarray)):
+    if not isinstance(value, (list, tuple, np.ndarray)):
         raise _fail(source, field, f"expected a list of ids, got {_describe(value)}")
-    return tuple(str(v.item() if isinstance(v, np.generic) else v) for v in value)
+    return tuple(map(str, value))
 
 
 def plain_copy(value: Any, source: str = "<value>", field: str = "value") -> Any:
@@ -397,56 +405,44 @@ def _neighbor(entry: Any, source: str, field: str) -> LaneNeighbor:
         raise _fail(source, f"{field}.{exc.args[0]}", "missing") from exc
 
 
-def _entries(feature: dict, key: str, source: str, field: str) -> list[Any]:
-    value = feature.get(key)
-    if value is None:
-        return []
+def _parse_entries(value: Any, parse: Any, source: str, fid: str, key: str) -> tuple[Any, ...]:
+    """Parse a lane's list of boundary or neighbour dicts (absent or None: empty)."""
+    if value is None or (type(value) is list and not value):
+        return ()
     if not isinstance(value, (list, tuple)):
-        raise _fail(source, f"{field}.{key}", f"expected a list, got {_describe(value)}")
-    return list(value)
+        raise _fail(source, (fid, key), f"expected a list, got {_describe(value)}")
+    field = f"map_features[{fid!r}].{key}"
+    return tuple(parse(entry, source, f"{field}[{i}]") for i, entry in enumerate(value))
 
 
 def _read_lane(fid: str, feature: dict, source: str) -> Lane:
-    field = f"map_features[{fid!r}]"
     if "polyline" not in feature:
-        raise _fail(source, f"{field}.polyline", "missing (required for lanes)")
+        raise _fail(source, (fid, "polyline"), "missing (required for lanes)")
     extra = {k: v for k, v in feature.items() if k not in _LANE_KEYS}
     mph_raw = feature.get("speed_limit_mph")
-    mph = float("nan")
+    mph = math.nan
     if mph_raw is not None:
         try:
             mph = float(mph_raw)
         except (TypeError, ValueError) as exc:
-            raise _fail(source, f"{field}.speed_limit_mph", f"expected a number, got {mph_raw!r}") from exc
+            raise _fail(source, (fid, "speed_limit_mph"), f"expected a number, got {mph_raw!r}") from exc
         # km/h derived from mph by the converter is dropped; anything else is kept verbatim.
         kmh = extra.get("speed_limit_kmh")
         if isinstance(kmh, (int, float)) and not isinstance(kmh, bool) and kmh == mph * KMH_PER_MPH:
             del extra["speed_limit_kmh"]
-    interpolating = feature.get("interpolating", False)
+    get = feature.get
     return Lane(
         id=fid,
-        lane_type=str(feature["type"]),
-        polyline=_points(feature["polyline"], source, f"{field}.polyline"),
+        lane_type=feature["type"],
+        polyline=_points(feature["polyline"], source, (fid, "polyline")),
         speed_limit_mph=mph,
-        entry_lanes=_id_list(feature.get("entry_lanes"), source, f"{field}.entry_lanes"),
-        exit_lanes=_id_list(feature.get("exit_lanes"), source, f"{field}.exit_lanes"),
-        left_neighbors=tuple(
-            _neighbor(e, source, f"{field}.left_neighbor[{i}]")
-            for i, e in enumerate(_entries(feature, "left_neighbor", source, field))
-        ),
-        right_neighbors=tuple(
-            _neighbor(e, source, f"{field}.right_neighbor[{i}]")
-            for i, e in enumerate(_entries(feature, "right_neighbor", source, field))
-        ),
-        left_boundaries=tuple(
-            _boundary(e, source, f"{field}.left_boundaries[{i}]")
-            for i, e in enumerate(_entries(feature, "left_boundaries", source, field))
-        ),
-        right_boundaries=tuple(
-            _boundary(e, source, f"{field}.right_boundaries[{i}]")
-            for i, e in enumerate(_entries(feature, "right_boundaries", source, field))
-        ),
-        interpolating=bool(interpolating),
+        entry_lanes=_id_list(get("entry_lanes"), source, (fid, "entry_lanes")),
+        exit_lanes=_id_list(get("exit_lanes"), source, (fid, "exit_lanes")),
+        left_neighbors=_parse_entries(get("left_neighbor"), _neighbor, source, fid, "left_neighbor"),
+        right_neighbors=_parse_entries(get("right_neighbor"), _neighbor, source, fid, "right_neighbor"),
+        left_boundaries=_parse_entries(get("left_boundaries"), _boundary, source, fid, "left_boundaries"),
+        right_boundaries=_parse_entries(get("right_boundaries"), _boundary, source, fid, "right_boundaries"),
+        interpolating=bool(get("interpolating", False)),
         extra=extra,
     )
 
@@ -547,7 +543,10 @@ def _read_lights(lights_sd: dict, dataset: str, steps: int, source: str) -> tupl
         if raw_states is None or isinstance(raw_states, (str, bytes)) or len(raw_states) != steps:
             got = "missing" if raw_states is None else f"{len(raw_states)} entries"
             raise _fail(source, f"{field}.state.object_state", f"expected {steps} entries, got {got}")
-        states = [_light_state(s, source, f"{field}.state.object_state[{t}]") for t, s in enumerate(raw_states)]
+        if {type(s) for s in raw_states} <= _STR_OR_NONE:
+            states = ["" if s is None else s for s in raw_states]
+        else:
+            states = [_light_state(s, source, f"{field}.state.object_state[{t}]") for t, s in enumerate(raw_states)]
         lane = light.get("lane")
         lane_id = key if lane is None else str(lane.item() if isinstance(lane, np.generic) else lane)
         if "stop_point" not in light:
@@ -577,6 +576,15 @@ def _read_lights(lights_sd: dict, dataset: str, steps: int, source: str) -> tupl
             extra=extra,
         ))
     return tuple(lights)
+
+
+def _default_metadata(key: str, dataset: str) -> Any:
+    """What the writer puts in ``metadata[key]`` when ``extra_metadata`` does not say."""
+    if key == "coordinate":
+        return _DEFAULT_COORDINATE.get(dataset, "right-handed")
+    if key == "metadrive_processed":
+        return False
+    return _NO_DEFAULT
 
 
 def _infer_current_index(steps: int, dataset: str) -> tuple[int, str]:
@@ -686,6 +694,8 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
         if key in MODELLED_METADATA_KEYS:
             continue
         if key == "scenario_id" and str(value) == scenario_id:
+            continue
+        if value == _default_metadata(key, dataset):  # written back as the writer's default
             continue
         extra_metadata[key] = value
     if leftovers:
@@ -985,8 +995,8 @@ def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64
         "id": scenario.scenario_id,
         "scenario_id": scenario.scenario_id,
         "dataset": scenario.dataset,
-        "coordinate": _DEFAULT_COORDINATE.get(scenario.dataset, "right-handed"),
-        "metadrive_processed": False,
+        "coordinate": _default_metadata("coordinate", scenario.dataset),
+        "metadrive_processed": _default_metadata("metadrive_processed", scenario.dataset),
         "ts": np.ascontiguousarray(scenario.timestamps, dtype=dtype),
         "track_length": steps,
         "current_time_index": int(scenario.current_time_index),

@@ -53,12 +53,26 @@ def _check_array(value: Any, shape: tuple[int | None, ...], dtype_kind: str, sou
     return value
 
 
-def _check_points(points: Any, source: str, name: str, *, min_points: int = 0) -> None:
-    arr = _check_array(points, (None, 3), "f", source, name)
-    if arr.shape[0] < min_points:
-        raise _fail(source, f"{name} has {arr.shape[0]} point(s), expected at least {min_points}")
-    if not np.isfinite(arr).all():
-        raise _fail(source, f"{name} has non-finite coordinates")
+def _check_points(points: Any, source: str, name: str, pending: list[tuple[str, np.ndarray]], *,
+                  min_points: int = 0) -> None:
+    """``points`` must be float64 ``(N, 3)``; queued in ``pending`` for one batched finiteness check."""
+    if not (type(points) is np.ndarray and points.ndim == 2 and points.shape[1] == 3
+            and points.dtype == np.float64):
+        _check_array(points, (None, 3), "f", source, name)
+    if points.shape[0] < min_points:
+        raise _fail(source, f"{name} has {points.shape[0]} point(s), expected at least {min_points}")
+    pending.append((name, points))
+
+
+def _check_finite(pending: list[tuple[str, np.ndarray]], source: str) -> None:
+    """All queued point arrays are finite; names the first that is not."""
+    if not pending:
+        return
+    if np.isfinite(np.concatenate([points.reshape(-1) for _, points in pending])).all():
+        return
+    for name, points in pending:
+        if not np.isfinite(points).all():
+            raise _fail(source, f"{name} has non-finite coordinates")
 
 
 def _check_extra(extra: Any, reserved: frozenset[str], source: str, name: str) -> None:
@@ -76,6 +90,7 @@ def _check_index_range(start: int, end: int, source: str, name: str) -> None:
 
 def _check_map(features: MapFeatures, source: str) -> None:
     seen: dict[str, str] = {}
+    pending: list[tuple[str, np.ndarray]] = []
 
     def register(fid: Any, name: str) -> None:
         if not isinstance(fid, str) or not fid:
@@ -89,7 +104,7 @@ def _check_map(features: MapFeatures, source: str) -> None:
         if not isinstance(lane, Lane):
             raise _fail(source, f"map.lanes[{i}] is a {type(lane).__name__}, expected Lane")
         register(lane.id, name)
-        _check_points(lane.polyline, source, f"{name} polyline", min_points=1)
+        _check_points(lane.polyline, source, f"{name} polyline", pending, min_points=1)
         if not (math.isnan(lane.speed_limit_mph) or (math.isfinite(lane.speed_limit_mph) and lane.speed_limit_mph >= 0)):
             raise _fail(source, f"{name} has speed limit {lane.speed_limit_mph} mph")
         for ref in (*lane.entry_lanes, *lane.exit_lanes):
@@ -110,7 +125,7 @@ def _check_map(features: MapFeatures, source: str) -> None:
             if not isinstance(line, Polyline):
                 raise _fail(source, f"{name} is a {type(line).__name__}, expected Polyline")
             register(line.id, name)
-            _check_points(line.polyline, source, f"{name} polyline", min_points=1)
+            _check_points(line.polyline, source, f"{name} polyline", pending, min_points=1)
             _check_extra(line.extra, _POLYLINE_RESERVED, source, name)
     for sign in features.stop_signs:
         name = f"map stop sign {getattr(sign, 'id', '?')!r}"
@@ -128,19 +143,20 @@ def _check_map(features: MapFeatures, source: str) -> None:
             if not isinstance(poly, Polygon):
                 raise _fail(source, f"{name} is a {type(poly).__name__}, expected Polygon")
             register(poly.id, name)
-            _check_points(poly.polygon, source, f"{name} polygon", min_points=1)
+            _check_points(poly.polygon, source, f"{name} polygon", pending, min_points=1)
             _check_extra(poly.extra, _POLYGON_RESERVED, source, name)
     for item in features.other:
         name = f"map feature {getattr(item, 'id', '?')!r}"
         register(item.id, name)
         if isinstance(item, Polyline):
-            _check_points(item.polyline, source, f"{name} polyline")
+            _check_points(item.polyline, source, f"{name} polyline", pending)
             _check_extra(item.extra, _POLYLINE_RESERVED, source, name)
         elif isinstance(item, Polygon):
-            _check_points(item.polygon, source, f"{name} polygon")
+            _check_points(item.polygon, source, f"{name} polygon", pending)
             _check_extra(item.extra, _POLYGON_RESERVED, source, name)
         else:
             raise _fail(source, f"{name} is a {type(item).__name__}, expected Polyline or Polygon")
+    _check_finite(pending, source)
 
 
 def validate_scenario(scenario: Scenario, source: str | None = None) -> None:

@@ -6,8 +6,9 @@ Two schemas for the same bytes live in a private descriptor pool:
   types, lidar and camera fields left out). ``SCENARIO_CLASS`` parses a record into the
   familiar message tree (``msg.tracks[0].states[0].center_x``).
 * ``longcomp_bench.womd_view.*`` is a wire-compatible *view* for fast decoding: the repeated
-  small messages that dominate a record (``ObjectState``, and ``MapPoint`` in polylines and
-  polygons) are declared ``repeated bytes``, so the runtime hands back each element's raw
+  small messages that dominate a record (``ObjectState``, ``MapPoint`` in polylines and
+  polygons, ``TrafficSignalLaneState``, a lane's ``LaneNeighbor`` and ``BoundarySegment``
+  lists) are declared ``repeated bytes``, so the runtime hands back each element's raw
   bytes instead of one Python message object per element. ``longcomp_bench.io.womd`` then
   decodes those bytes column-wise with numpy. A length-delimited submessage and a ``bytes``
   field share wire type 2, so both schemas read every record identically.
@@ -172,7 +173,10 @@ def _view_messages() -> dict[str, tuple[_Field, ...]]:
     off = OFFICIAL_MESSAGES
     return {
         "Track": swap(off["Track"], {"states"}, {}),
-        "LaneCenter": swap(off["LaneCenter"], {"polyline"}, {}),
+        "LaneCenter": swap(
+            off["LaneCenter"],
+            {"polyline", "left_neighbors", "right_neighbors", "left_boundaries", "right_boundaries"}, {},
+        ),
         "RoadLine": swap(off["RoadLine"], {"polyline"}, {}),
         "RoadEdge": swap(off["RoadEdge"], {"polyline"}, {}),
         "Polygon": swap(off["Crosswalk"], {"polygon"}, {}),
@@ -181,7 +185,11 @@ def _view_messages() -> dict[str, tuple[_Field, ...]]:
             {"lane": "LaneCenter", "road_line": "RoadLine", "road_edge": "RoadEdge",
              "crosswalk": "Polygon", "speed_bump": "Polygon", "driveway": "Polygon"},
         ),
-        "Scenario": swap(off["Scenario"], set(), {"tracks": "Track", "map_features": "MapFeature"}),
+        "DynamicMapState": swap(off["DynamicMapState"], {"lane_states"}, {}),
+        "Scenario": swap(
+            off["Scenario"], set(),
+            {"tracks": "Track", "map_features": "MapFeature", "dynamic_map_states": "DynamicMapState"},
+        ),
     }
 
 
@@ -236,4 +244,7 @@ POOL, OFFICIAL, VIEW = _build()
 SCENARIO_CLASS: Final = OFFICIAL["Scenario"]
 SCENARIO_VIEW_CLASS: Final = VIEW["Scenario"]
 OBJECT_STATE_CLASS: Final = OFFICIAL["ObjectState"]
+LANE_NEIGHBOR_CLASS: Final = OFFICIAL["LaneNeighbor"]
+BOUNDARY_SEGMENT_CLASS: Final = OFFICIAL["BoundarySegment"]
 MAP_POINT_CLASS: Final = OFFICIAL["MapPoint"]
+SIGNAL_STATE_CLASS: Final = OFFICIAL["TrafficSignalLaneState"]

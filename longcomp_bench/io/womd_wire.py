@@ -33,7 +33,9 @@ WIRE_VARINT: Final = 0
 WIRE_FIXED64: Final = 1
 WIRE_LENGTH: Final = 2
 WIRE_FIXED32: Final = 5
-KIND_WIRE_TYPE: Final = {"f8": WIRE_FIXED64, "f4": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LENGTH}
+KIND_WIRE_TYPE: Final = {
+    "f8": WIRE_FIXED64, "f4": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LENGTH, "messages": WIRE_LENGTH,
+}
 _MAX_VARINT_BYTES: Final = 10
 # Layouts tried per length group before the remaining elements go to the protobuf runtime.
 _MAX_LAYOUTS_PER_LENGTH: Final = 4
@@ -57,7 +59,8 @@ class FlatColumns:
     Attributes:
         values: field number -> (n,) array: float64 for ``f8``, float32 for ``f4``, int64 (raw
             two's-complement varint) for ``varint``; for ``message`` an object array of the
-            submessage bytes. Absent fields hold the proto2 default (0, or b"").
+            submessage bytes, for ``messages`` (a repeated submessage) an object array of
+            tuples of bytes. Absent fields hold the proto2 default (0, b"" or ()).
         present: field number -> (n,) bool, whether the field was on the wire.
     """
 
@@ -114,16 +117,22 @@ def _walk(data: bytes) -> list[_Entry] | None:
     return entries
 
 
-def _effective_entries(entries: list[_Entry], fields: Mapping[int, str]) -> dict[int, _Entry] | None:
-    """The occurrence protobuf would use for each requested field; None if it would merge."""
-    chosen: dict[int, _Entry] = {}
+def _effective_entries(entries: list[_Entry], fields: Mapping[int, str]) -> dict[int, list[_Entry]] | None:
+    """The occurrences protobuf would use for each requested field; None if it would merge.
+
+    A singular field keeps its last occurrence, a repeated submessage all of them in order.
+    """
+    chosen: dict[int, list[_Entry]] = {}
     for entry in entries:
         kind = fields.get(entry.field)
         if kind is None or KIND_WIRE_TYPE[kind] != entry.wire_type:
             continue  # unknown field, or a wire-type mismatch that the runtime also skips
-        if kind == "message" and entry.field in chosen:
+        if kind == "messages":
+            chosen.setdefault(entry.field, []).append(entry)
+        elif kind == "message" and entry.field in chosen:
             return None
-        chosen[entry.field] = entry
+        else:
+            chosen[entry.field] = [entry]
     return chosen
 
 
@@ -178,9 +187,9 @@ def decode_flat(
     values: dict[int, np.ndarray] = {}
     present: dict[int, BoolArray] = {}
     for number, kind in fields.items():
-        if kind == "message":
+        if kind in ("message", "messages"):
             column = np.empty(n, dtype=object)
-            column[:] = b""
+            column.fill(b"" if kind == "message" else ())
             values[number] = column
         else:
             values[number] = np.zeros(n, dtype={"f8": np.float64, "f4": np.float32, "varint": np.int64}[kind])
@@ -189,8 +198,12 @@ def decode_flat(
         return FlatColumns(values, present)
 
     lengths = np.fromiter(map(len, parts), dtype=np.int64, count=n)
-    order = np.argsort(lengths, kind="stable")
-    sorted_parts = [parts[int(order[0])]] if n == 1 else operator.itemgetter(*order.tolist())(parts)
+    if lengths.min() == lengths.max():
+        order = np.arange(n)
+        sorted_parts = parts
+    else:
+        order = np.argsort(lengths, kind="stable")
+        sorted_parts = [parts[int(order[0])]] if n == 1 else operator.itemgetter(*order.tolist())(parts)
     # Sorting by length makes every length group one contiguous block of the joined buffer.
     buffer = np.frombuffer(b"".join(sorted_parts), dtype=np.uint8)
     sorted_lengths = lengths[order]
@@ -231,14 +244,15 @@ def decode_flat(
 def _extract(
     block: np.ndarray,
     rows: np.ndarray,
-    chosen: dict[int, _Entry],
+    chosen: dict[int, list[_Entry]],
     fields: Mapping[int, str],
     values: dict[int, np.ndarray],
     present: dict[int, BoolArray],
 ) -> None:
     """Write the fields of ``block`` (M elements of one layout) into rows ``rows`` of the columns."""
-    for number, entry in chosen.items():
+    for number, entries in chosen.items():
         kind = fields[number]
+        entry = entries[-1]
         span = block[:, entry.value_start : entry.value_start + entry.value_len]
         if kind == "f8":
             values[number][rows] = np.ascontiguousarray(span).view("<f8")[:, 0]
@@ -247,10 +261,17 @@ def _extract(
         elif kind == "varint":
             values[number][rows] = _varint_values(block, entry.value_start, entry.value_len)
         else:
-            contiguous = np.ascontiguousarray(span)
+            pieces = [
+                [row.tobytes() for row in np.ascontiguousarray(block[:, e.value_start : e.value_start + e.value_len])]
+                for e in entries
+            ]
             column = values[number]
-            for i, row in enumerate(rows.tolist()):
-                column[row] = contiguous[i].tobytes()
+            if kind == "message":
+                for row, piece in zip(rows.tolist(), pieces[0]):
+                    column[row] = piece
+            else:
+                for row, group in zip(rows.tolist(), zip(*pieces)):
+                    column[row] = group
         present[number][rows] = True
 
 
@@ -273,9 +294,14 @@ def _decode_with_runtime(
         except DecodeError as exc:
             raise ScenarioFormatError(f"{what} {row}: malformed protobuf ({exc})") from exc
         for number, kind in fields.items():
-            descriptor = by_number[number]
-            if not message.HasField(descriptor.name):
+            name = by_number[number].name
+            if kind == "messages":
+                items = tuple(item.SerializeToString() for item in getattr(message, name))
+                values[number][row] = items
+                present[number][row] = bool(items)
                 continue
-            value = getattr(message, descriptor.name)
+            if not message.HasField(name):
+                continue
+            value = getattr(message, name)
             values[number][row] = value.SerializeToString() if kind == "message" else value
             present[number][row] = True

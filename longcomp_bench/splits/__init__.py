@@ -42,7 +42,12 @@ from longcomp_bench.splits.holdout import Holdout, HoldoutStep, greedy_holdout
 from longcomp_bench.splits.invariants import check_invariants, check_manifest_invariants
 from longcomp_bench.splits.manifest import MANIFEST_COLUMNS, MANIFEST_SCHEMA, read_manifest
 from longcomp_bench.splits.registry import RegistryEntry, read_registry
-from longcomp_bench.splits.report import plot_composition_matrix, split_statistics, write_report
+from longcomp_bench.splits.report import (
+    compare_manifests,
+    plot_composition_matrix,
+    split_statistics,
+    write_report,
+)
 from longcomp_bench.splits.verify import verify_splits
 
 __all__ = [
@@ -71,6 +76,7 @@ __all__ = [
     "build_settings",
     "check_invariants",
     "check_manifest_invariants",
+    "compare_manifests",
     "greedy_holdout",
     "load_setting",
     "load_split",

@@ -25,7 +25,6 @@ FEATURE_COLUMNS: Final = (
 )
 CONTEXT_COLUMNS: Final = ("scenario_id", "track_id", "object_type", "c_e", "c_s")
 CONTEXTS_FILE: Final = "contexts.parquet"
-FEATURE_PART_GLOB: Final = "part-*.parquet"
 _EXAMPLES: Final = 3  # agents named in an error message
 
 
@@ -143,9 +142,15 @@ def _feature_files(path: Path) -> list[Path]:
         return [path]
     if not path.is_dir():
         raise ManifestError(f"feature store {path} does not exist")
-    files = sorted(path.rglob(FEATURE_PART_GLOB))
+    # Imported here: load_split never needs the features stage. Only the columns needed here are
+    # read (not the vectors), so read_features is not used, but its completeness check applies.
+    from longcomp_bench.features.store import PART_GLOB
+    from longcomp_bench.features.store import _check_complete as check_complete
+
+    check_complete(path)
+    files = sorted(path.glob(PART_GLOB))
     if not files:
-        raise ManifestError(f"feature store {path} holds no {FEATURE_PART_GLOB} files")
+        raise ManifestError(f"feature store {path} holds no {PART_GLOB} files")
     return files
 
 
@@ -168,8 +173,8 @@ def read_agents(features_path: str | os.PathLike[str], contexts_path: str | os.P
     """Join the feature store's Kalman columns with the context labels.
 
     Args:
-        features_path: a feature store folder (``part-*.parquet`` files, searched recursively)
-            or a single parquet file with the feature-store columns.
+        features_path: a feature store folder (``part-*.parquet`` files) or a single parquet file
+            with the feature-store columns.
         contexts_path: ``contexts.parquet`` or the folder holding it.
 
     Returns:

@@ -60,6 +60,15 @@ class ScenarioSource(Protocol):
     def get(self, scenario_id: str) -> Scenario: ...
 
 
+class ScenarioNetSource(ScenarioSource, Protocol):
+    """A scenario database backed by ScenarioNet files, as ``to_scenarionet`` needs it."""
+
+    @property
+    def paths(self) -> list[Path]: ...
+
+    def summary(self, scenario_id: str) -> dict: ...
+
+
 def search_dirs(splits_dir: str | os.PathLike[str] | None = None) -> list[Path]:
     """The folders ``load_split`` searches, in order."""
     if splits_dir is not None:
@@ -265,7 +274,7 @@ class Split:
 
         return SplitAgentDataset(self.manifest, self.check_database(db), transform=transform, cache_size=cache_size)
 
-    def to_scenarionet(self, db: str | os.PathLike[str] | ScenarioSource, out: str | os.PathLike[str]) -> Path:
+    def to_scenarionet(self, db: str | os.PathLike[str] | ScenarioNetSource, out: str | os.PathLike[str]) -> Path:
         """Write a virtual ScenarioNet database of this split's scenarios into ``out``.
 
         ``out`` gets ``dataset_summary.pkl`` and ``dataset_mapping.pkl`` that point at the user's own
@@ -286,27 +295,27 @@ class Split:
         Raises:
             ManifestError: scenarios are missing, or two scenario files share a file name.
         """
-        database = self.check_database(db)
+        database: ScenarioNetSource = self.check_database(db)  # type: ignore[assignment]
         out_dir = Path(out)
         out_dir.mkdir(parents=True, exist_ok=True)
-        path_of = dict(zip(database.scenario_ids, database.paths))  # type: ignore[attr-defined]
+        path_of = dict(zip(database.scenario_ids, database.paths))
         sids = self.manifest.column("scenario_id").to_numpy(zero_copy_only=False).astype(str)
         tids = self.manifest.column("track_id").to_numpy()
-        order_start = np.flatnonzero(np.r_[True, sids[1:] != sids[:-1]])  # rows are sorted by scenario
-        bounds = np.r_[order_start, len(sids)]
+        starts = np.flatnonzero(np.r_[True, sids[1:] != sids[:-1]])  # rows are sorted by scenario
+        bounds = np.r_[starts, len(sids)]
         summary: dict[str, Any] = {}
         mapping: dict[str, str] = {}
         out_resolved = out_dir.resolve()
-        for k, start in enumerate(order_start):
+        for k, start in enumerate(starts):
             sid = str(sids[start])
             file = Path(path_of[sid])
-            name = file.name
+            name = file.name  # ScenarioNet resolves a scenario as root / mapping[name] / name
             if name in summary:
                 raise ManifestError(
                     f"scenario files {path_of[sid]} and another one of database {_database_name(db)} share the "
                     f"name {name}; a ScenarioNet database needs unique file names"
                 )
-            meta = dict(database.summary(sid))  # type: ignore[attr-defined]
+            meta = dict(database.summary(sid))
             track_ids = [int(t) for t in tids[start : bounds[k + 1]]]
             info: dict[str, Any] = {
                 "dataset": self.dataset,

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from longcomp_bench.errors import ManifestError
+from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.splits.agents import SplitAgents, read_agents
 from longcomp_bench.splits.assign import Assignment, assign_splits
@@ -71,6 +71,7 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
         The setting; the result does not depend on the row order of ``agents``.
 
     Raises:
+        ConfigError: no agent can be held out, or too few seen agents remain for the fractions.
         SplitInvariantError: the result violates an invariant (a bug, never expected).
     """
     check_setting(setting)
@@ -79,6 +80,12 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
     holdout = greedy_holdout(
         agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction, config.first_axis
     )
+    if not holdout.unseen.any():
+        raise ConfigError(
+            f"{setting}: the greedy holdout could not hold out any agent of the {len(agents)} given "
+            f"({np.unique(agents.c_e).size} ego x {np.unique(agents.c_s).size} social contexts); "
+            "a compositional setting needs more context combinations"
+        )
     assignment = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, holdout.unseen, config)
     split = assignment.names
     invariants = check_invariants(setting, agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, split)
@@ -250,6 +257,7 @@ def build_settings(
     *,
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
+    db: str | os.PathLike[str] | None = None,
 ) -> dict[str, Path]:
     """Build settings from a feature store and context labels (``longcomp make-splits``).
 
@@ -257,11 +265,29 @@ def build_settings(
         features_path: feature store folder (``longcomp characterize`` output).
         contexts_path: ``contexts.parquet`` or its folder (``longcomp label`` output).
         out_dir, settings, config, db_fingerprint, command, dataset, version: as in ``write_settings``.
+        db: the source ScenarioNet database; when given, every agent's scenario must be in it,
+            and its fingerprint is recorded unless ``db_fingerprint`` is given.
 
     Returns:
         ``{setting: manifest path}``.
+
+    Raises:
+        ManifestError: inputs disagree, the database lacks scenarios of the inputs, or the
+            version exists with other content.
     """
     agents = read_agents(features_path, contexts_path)
+    if db is not None:
+        from longcomp_bench.io.database import database_fingerprint, read_database
+
+        wanted = np.unique(agents.scenario_id)
+        missing = wanted[~np.isin(wanted, np.asarray(read_database(db).scenario_ids, dtype=str))]
+        if missing.size:
+            raise ManifestError(
+                f"{missing.size} of {wanted.size} scenarios of the features {features_path} are not in the "
+                f"database {db}, e.g. {', '.join(missing[:5].tolist())}"
+            )
+        if db_fingerprint is None:
+            db_fingerprint = database_fingerprint(db)
     return write_settings(
         agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version
     )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -151,18 +152,33 @@ def format_statistics(stats: dict[str, Any], title: str = "") -> str:
     return "\n".join(lines)
 
 
+def _natural_key(label: str) -> tuple[tuple[int, int | str], ...]:
+    # "VEHICLE/10" after "VEHICLE/9": digit runs compare as numbers.
+    return tuple((0, int(p)) if p.isdigit() else (1, p) for p in re.split(r"(\d+)", label) if p)
+
+
+def _natural_codes(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique labels in natural order and the (N,) code of every label."""
+    unique, inverse = np.unique(labels, return_inverse=True)
+    order = sorted(range(len(unique)), key=lambda i: _natural_key(str(unique[i])))
+    rank = np.empty(len(unique), dtype=np.int64)
+    rank[order] = np.arange(len(unique))
+    return unique[order], rank[inverse]
+
+
 def composition_matrix(table: pa.Table) -> tuple[list[str], list[str], np.ndarray, np.ndarray]:
     """Agents per ``(c_e, c_s)`` pair and which pairs are unseen.
 
     Returns:
-        ``(ego_labels, social_labels, counts, unseen)``: sorted labels, ``counts`` (E, S) int64
+        ``(ego_labels, social_labels, counts, unseen)``: labels in natural order (``VEHICLE/9``
+        before ``VEHICLE/10``), ``counts`` (E, S) int64
         agents per pair over all splits, ``unseen`` (E, S) bool for the pairs of test_unseen.
     """
     c_e = _col(table, "c_e").astype(str)
     c_s = _col(table, "c_s").astype(str)
     split = _col(table, "split").astype(str)
-    ego, e = np.unique(c_e, return_inverse=True)
-    soc, s = np.unique(c_s, return_inverse=True)
+    ego, e = _natural_codes(c_e)
+    soc, s = _natural_codes(c_s)
     counts = np.zeros((len(ego), len(soc)), dtype=np.int64)
     np.add.at(counts, (e, s), 1)
     unseen = np.zeros_like(counts, dtype=bool)
@@ -232,3 +248,40 @@ def write_report(table: pa.Table, out_dir: str | os.PathLike[str], name: str) ->
         ax.figure.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
     plt.close(ax.figure)
     return stats_path, fig_path
+
+
+def compare_manifests(a: pa.Table, b: pa.Table) -> dict[str, Any]:
+    """How far two manifests of one setting agree, e.g. a rebuild on another machine vs the frozen one.
+
+    Args:
+        a, b: whole-setting manifests.
+
+    Returns:
+        ``same_agents`` (identical key sets), ``agents`` (common agents), and over the common
+        agents the shares with equal ``split``, ``c_e``, ``c_s`` and ``difficulty_class``, and the
+        largest absolute ``kalman_mean`` difference in metres.
+    """
+
+    def keyed(t: pa.Table) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        sid = _col(t, "scenario_id").astype(str)
+        tid = _col(t, "track_id").astype(np.int64)
+        order = np.lexsort((tid, sid))
+        keys = np.char.add(np.char.add(sid[order], "\x1f"), tid[order].astype(str))
+        cols = {c: _col(t, c)[order] for c in ("split", "c_e", "c_s", "difficulty_class", "kalman_mean")}
+        return keys, cols
+
+    ka, ca = keyed(a)
+    kb, cb = keyed(b)
+    common, ia, ib = np.intersect1d(ka, kb, assume_unique=True, return_indices=True)
+    out: dict[str, Any] = {
+        "same_agents": bool(len(ka) == len(kb) == len(common)),
+        "agents": int(len(common)),
+        "only_in_a": int(len(ka) - len(common)),
+        "only_in_b": int(len(kb) - len(common)),
+    }
+    for c in ("split", "c_e", "c_s", "difficulty_class"):
+        equal = ca[c][ia].astype(str) == cb[c][ib].astype(str)
+        out[f"{c}_agreement"] = round(float(equal.mean()), FLOAT_DIGITS) if len(common) else None
+    diff = np.abs(ca["kalman_mean"][ia].astype(np.float64) - cb["kalman_mean"][ib].astype(np.float64))
+    out["kalman_mean_max_abs_diff"] = float(diff.max()) if len(common) else None
+    return out

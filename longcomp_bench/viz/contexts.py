@@ -6,6 +6,7 @@ Every ``plot_*`` function writes one PNG atomically and returns its path; they d
 
 from __future__ import annotations
 
+import inspect
 import io
 import os
 from collections.abc import Sequence
@@ -14,8 +15,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final, Literal, Protocol
 
 import numpy as np
-from matplotlib.colors import LogNorm
+from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from longcomp_bench.contexts.pipeline import Cooccurrence, cooccurrence, label_sort_key, sort_labels
 from longcomp_bench.contexts.store import ContextTable, read_contexts
@@ -23,7 +25,7 @@ from longcomp_bench.errors import MissingDependencyError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.io.scenario import FOCAL_TYPES, Scenario
 from longcomp_bench.typing import Float64Array, FloatArray, Int64Array
-from longcomp_bench.viz.scenario import VizError, plot_scenario
+from longcomp_bench.viz.scenario import VizError, focal_row, plot_scenario
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -94,8 +96,12 @@ def project_latents(z: FloatArray, method: ProjectionMethod = "auto", seed: int 
             import umap
         except ImportError:
             raise MissingDependencyError("umap-learn", "umap", "UMAP projections of context latents") from None
-        n_neighbors = min(15, z64.shape[0] - 1)
-        reducer = umap.UMAP(n_components=2, n_neighbors=n_neighbors, min_dist=0.1, random_state=seed)
+        options: dict[str, Any] = {"n_components": 2, "n_neighbors": min(15, z64.shape[0] - 1), "min_dist": 0.1,
+                                   "random_state": seed, "n_jobs": 1}
+        if "compatibility_layout" in inspect.signature(umap.UMAP).parameters:
+            # umap-learn >= 0.6 warns unless the layout pipeline is chosen; keep the seeded 0.5.x one.
+            options["compatibility_layout"] = True
+        reducer = umap.UMAP(**options)
         return np.asarray(reducer.fit_transform(z64), dtype=np.float64), "umap"
     if method == "umap" and not _umap_available():
         raise MissingDependencyError("umap-learn", "umap", "UMAP projections of context latents")
@@ -118,7 +124,7 @@ def plot_latent_projections(contexts: ContextTable, path: str | os.PathLike[str]
     PCA and the figure says so.
     """
     types = _types_of(contexts)
-    fig = Figure(figsize=(3.4 * max(1, len(types)), 6.6))
+    fig = Figure(figsize=(3.4 * max(1, len(types)), 6.8), layout="constrained")
     axes = np.atleast_2d(fig.subplots(2, max(1, len(types)), squeeze=False))
     rng = np.random.default_rng(seed)
     used: set[str] = set()
@@ -134,39 +140,58 @@ def plot_latent_projections(contexts: ContextTable, path: str | os.PathLike[str]
             clusters = _cluster_ids(labels[rows])
             colours = np.array(_TAB20)[clusters % len(_TAB20)]
             ax.scatter(proj[:, 0], proj[:, 1], c=colours, s=4, linewidths=0, alpha=0.8, rasterized=True)
+            for cluster in np.unique(clusters):
+                centre = np.median(proj[clusters == cluster], axis=0)
+                ax.text(centre[0], centre[1], str(cluster), fontsize=7, fontweight="bold", ha="center",
+                        va="center", bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7,
+                                           "edgecolor": "none"})
             ax.set_title(f"{axis_name} / {object_type} (n={rows.size}, k={np.unique(clusters).size})", fontsize=9)
             ax.set_xticks([])
             ax.set_yticks([])
     name = "UMAP" if used == {"umap"} else "PCA" if used == {"pca"} else "UMAP / PCA"
     note = " (umap-learn not installed; PCA instead)" if method == "auto" and "pca" in used and not _umap_available() else ""
-    fig.suptitle(f"Context latents, {name} projection, coloured by cluster{note}", fontsize=10)
+    fig.suptitle(f"Context latents, {name} projection, coloured and numbered by cluster{note}", fontsize=10)
     return save_figure(fig, path)
 
 
 def plot_cooccurrence(contexts: ContextTable | Cooccurrence, path: str | os.PathLike[str]) -> Path:
-    """The c_e x c_s co-occurrence heatmap, one panel per object type (agent counts, log colour)."""
+    """The c_e x c_s co-occurrence heatmap, one panel per object type.
+
+    Cells hold agent counts (log colour scale once counts span more than two decades); blank
+    cells are combinations never seen.
+    """
     matrix = contexts if isinstance(contexts, Cooccurrence) else cooccurrence(contexts.c_e, contexts.c_s)
-    types = [t for t in dict.fromkeys(label.rpartition("/")[0] for label in matrix.rows)]
-    fig = Figure(figsize=(4.6 * max(1, len(types)), 4.4))
+    types = list(dict.fromkeys(label.rpartition("/")[0] for label in matrix.rows))
+    fig = Figure(figsize=(4.8 * max(1, len(types)), 4.3), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, max(1, len(types)), squeeze=False)[0])
     for ax, object_type in zip(axes, types):
         block = matrix.for_type(object_type)
         counts = block.counts
-        image = ax.imshow(np.where(counts > 0, counts, np.nan), cmap="viridis", origin="upper",
-                          norm=LogNorm(vmin=1, vmax=max(1, int(counts.max()))), aspect="auto")
+        top = max(1, int(counts.max()))
+        norm = LogNorm(vmin=1, vmax=top) if top > 100 else Normalize(vmin=0, vmax=top)
+        image = ax.imshow(np.where(counts > 0, counts, np.nan), cmap="viridis", norm=norm, aspect="auto")
         ax.set_facecolor("#f2f2f2")
         ax.set_xticks(range(len(block.cols)), [c.rpartition("/")[2] for c in block.cols], fontsize=7)
         ax.set_yticks(range(len(block.rows)), [r.rpartition("/")[2] for r in block.rows], fontsize=7)
-        ax.set_xlabel("social context c_s")
-        ax.set_ylabel("ego context c_e")
-        ax.set_title(f"{object_type} (n={int(counts.sum())}, {int((counts > 0).sum())}/{counts.size} pairs seen)",
-                     fontsize=9)
+        ax.set_xlabel("social context c_s", fontsize=8)
+        ax.set_ylabel("ego context c_e", fontsize=8)
+        seen = int((counts > 0).sum())
+        ax.set_title(f"{object_type}: {int(counts.sum())} agents, {seen}/{counts.size} pairs seen", fontsize=9)
         if counts.size <= 16 * 16:
             for (i, j), count in np.ndenumerate(counts):
-                ax.text(j, i, str(count), ha="center", va="center", fontsize=5.5,
-                        color="white" if count and count < counts.max() ** 0.5 else "black")
-        fig.colorbar(image, ax=ax, fraction=0.046, pad=0.03, label="agents")
-    fig.suptitle("Co-occurrence of ego and social contexts (empty = unseen combination)", fontsize=10)
+                if count:
+                    bright = norm(count) > 0.6
+                    ax.text(j, i, str(count), ha="center", va="center", fontsize=5.5,
+                            color="black" if bright else "white")
+        bar = fig.colorbar(image, ax=ax, shrink=0.85, pad=0.02)
+        if isinstance(norm, LogNorm):
+            bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+        else:
+            bar.ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        bar.ax.yaxis.set_minor_formatter(FuncFormatter(lambda value, _: ""))
+        bar.ax.tick_params(labelsize=7)
+        bar.set_label("agents", fontsize=8)
+    fig.suptitle("Co-occurrence of ego and social contexts (blank = combination never seen)", fontsize=10)
     return save_figure(fig, path)
 
 
@@ -189,23 +214,25 @@ def select_cluster_examples(contexts: ContextTable, fixed_axis: str = "ego", n_c
                             n_examples: int = 4, seed: int = 0) -> list[ExampleGroup]:
     """Pick contexts and examples for a Fig. 3-style grid.
 
-    Contexts with the most distinct paired contexts come first, taken round-robin over object
-    types so that each type is shown. Within a context, each example has a different paired
+    Contexts with at least ``n_examples`` distinct paired contexts come first, interleaved over
+    object types so that each type is shown; within a type, more partners and more agents rank higher. Within a context, each example has a different paired
     context (most frequent pairs first); a context with fewer partners than ``n_examples``
     repeats partners with other agents. Selection is deterministic given ``seed``.
     """
     fixed, paired = (contexts.c_e, contexts.c_s) if fixed_axis == "ego" else (contexts.c_s, contexts.c_e)
     rng = np.random.default_rng(seed)
-    by_type: dict[str, list[tuple[int, str]]] = {}
+    by_type: dict[str, list[tuple[int, int, str]]] = {}
     for label in sort_labels(fixed):
-        partners = np.unique(paired[fixed == label]).size
-        by_type.setdefault(label.rpartition("/")[0], []).append((-partners, label))
-    queues = [sorted(v, key=lambda item: (item[0], label_sort_key(item[1]))) for v in by_type.values()]
-    chosen: list[str] = []
-    while len(chosen) < n_contexts and any(queues):
-        for queue in queues:
-            if queue and len(chosen) < n_contexts:
-                chosen.append(queue.pop(0)[1])
+        members = fixed == label
+        by_type.setdefault(label.rpartition("/")[0], []).append(
+            (-np.unique(paired[members]).size, -int(members.sum()), label))
+    ranked = []
+    for type_rank, candidates in enumerate(by_type.values()):
+        candidates.sort(key=lambda c: (c[0], c[1], label_sort_key(c[2])))
+        for rank, (neg_partners, _, label) in enumerate(candidates):
+            # Contexts that fill a whole row come first, interleaved over types by their rank within the type.
+            ranked.append((max(neg_partners, -n_examples), rank, type_rank, label))
+    chosen = [label for *_, label in sorted(ranked)[:n_contexts]]
     groups = []
     for label in chosen:
         members = np.flatnonzero(fixed == label)
@@ -219,6 +246,11 @@ def select_cluster_examples(contexts: ContextTable, fixed_axis: str = "ego", n_c
                     picked.append(int(pool.pop(0)))
         groups.append(ExampleGroup(fixed_axis, label, tuple(picked)))
     return groups
+
+
+def _short(name: str, width: int = 14) -> str:
+    """``name`` cut to ``width`` characters (long ids such as nuScenes tokens), marked with an ellipsis."""
+    return name if len(name) <= width else name[: width - 1] + "\u2026"
 
 
 def _scenario(source: ScenarioSource, scenario_id: str) -> Scenario:
@@ -263,9 +295,11 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, pat
             scenario_id = str(contexts.scenario_id[row])
             if scenario_id not in cache:
                 cache[scenario_id] = _scenario(scenarios, scenario_id)
+            scenario = cache[scenario_id]
+            track = str(scenario.tracks.ids[focal_row(scenario, int(contexts.track_id[row]))])
             other = contexts.c_s[row] if group.fixed_axis == "ego" else contexts.c_e[row]
-            plot_scenario(cache[scenario_id], focal=int(contexts.track_id[row]), ax=ax, view_radius=view_radius,
-                          title=f"{varying} = {other}\n{scenario_id} / {int(contexts.track_id[row])}")
+            plot_scenario(scenario, focal=int(contexts.track_id[row]), ax=ax, view_radius=view_radius,
+                          title=f"{varying} = {other}\n{_short(scenario_id)} / {_short(track)}")
         for ax in axes[len(group.rows):]:
             ax.set_axis_off()
     return save_figure(fig, path, dpi=100)

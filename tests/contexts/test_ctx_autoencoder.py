@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
@@ -12,15 +13,9 @@ from longcomp_bench.contexts.autoencoder import (
     deterministic_torch,
     train_dec_autoencoder,
 )
-from longcomp_bench.contexts.config import ContextConfig
+from longcomp_bench.contexts.config import ContextConfig, autoencoder_parameters
 
 FAST = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=3, batch_size=32, patience=2)
-
-
-def _expected_parameters(widths: list[int], n_hidden_layers: int) -> int:
-    linear = sum(a * b + b for a, b in zip(widths[:-1], widths[1:]))
-    layer_norm = 2 * sum(widths[1:1 + n_hidden_layers])
-    return linear + layer_norm
 
 
 def test_layers_and_parameter_count() -> None:
@@ -29,12 +24,17 @@ def test_layers_and_parameter_count() -> None:
     assert [type(m) for m in enc] == [nn.Linear, nn.LayerNorm, nn.Dropout, nn.Linear, nn.LayerNorm, nn.Dropout,
                                       nn.Linear]
     assert isinstance(model.decoder[-1], nn.Linear) and model.decoder[-1].out_features == 346
-    expected = _expected_parameters([346, 512, 128, 16], 2) + _expected_parameters([16, 128, 512, 346], 2)
-    assert model.num_parameters() == expected
-    # The paper-sized defaults land near the paper's 500k (ego, 346 dims) and 800k (social, 1443 dims).
-    assert 450_000 < model.num_parameters() < 550_000
-    social = MLPAutoencoder(1443, ContextConfig().social_hidden, 16, 0.1)
-    assert 750_000 < social.num_parameters() < 850_000
+    linear = (346 * 512 + 512) + (512 * 128 + 128) + (128 * 16 + 16)
+    linear += (16 * 128 + 128) + (128 * 512 + 512) + (512 * 346 + 346)
+    layer_norm = 2 * (512 + 128) * 2
+    assert model.num_parameters() == linear + layer_norm == autoencoder_parameters(346, (512, 128), 16)
+
+
+@pytest.mark.parametrize(("axis", "input_dim", "budget"), [("ego", 346, 500_000), ("social", 1443, 800_000)])
+def test_full_size_defaults_are_near_the_paper(axis: str, input_dim: int, budget: int) -> None:
+    hidden = ContextConfig(size="full").hidden_for(axis, 10**6, input_dim)
+    model = MLPAutoencoder(input_dim, hidden, 16, 0.1)
+    assert abs(model.num_parameters() - budget) < 0.05 * budget
 
 
 def test_encode_array_is_eval_mode_and_blockwise() -> None:

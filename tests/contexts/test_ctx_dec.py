@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from longcomp_bench.contexts.dec import ClusteringLayer, kl_divergence, student_t_assignment, target_distribution
+from longcomp_bench.contexts.dec import (
+    ClusteringLayer,
+    kl_divergence,
+    student_t_assignment,
+    target_distribution,
+)
 
 
 def _numpy_q(z: np.ndarray, mu: np.ndarray) -> np.ndarray:

@@ -22,8 +22,10 @@ from longcomp_bench.contexts import (
 from longcomp_bench.features.table import FeatureTable
 
 K = 5
-CONFIG = ContextConfig(n_clusters=K, pretrain_epochs=25, dec_epochs=8, patience=4, batch_size=64)
-TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64)
+CONFIG = ContextConfig(n_clusters=K, pretrain_epochs=25, dec_epochs=8, patience=4, batch_size=64,
+                       ego_hidden=(64, 16), social_hidden=(64, 16))
+TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64,
+                     ego_hidden=(32, 16), social_hidden=(32, 16))
 
 
 def _fit_quietly(table: FeatureTable, config: ContextConfig, subset=None) -> ContextModel:

@@ -22,7 +22,8 @@ from longcomp_bench.contexts import (
     sort_labels,
 )
 
-TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64)
+TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64,
+                     ego_hidden=(32, 16), social_hidden=(32, 16))
 
 
 def test_sort_labels_orders_by_type_then_cluster_number() -> None:

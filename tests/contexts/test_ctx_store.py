@@ -9,7 +9,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from longcomp_bench.contexts import CONTEXTS_FILE, ContextModelError, ContextTable, read_contexts, write_contexts
+from longcomp_bench.contexts import (
+    CONTEXTS_FILE,
+    ContextModelError,
+    ContextTable,
+    read_contexts,
+    write_contexts,
+)
 
 
 def _table(n: int = 7, latent: int = 16) -> ContextTable:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import pickle
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from longcomp_bench.io.scenario import Scenario, Tracks
 from longcomp_bench.splits.agents import SplitAgents
 
 TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
@@ -84,3 +87,47 @@ def write_inputs(agents: SplitAgents, root: Path, n_parts: int = 3, shuffle_seed
     ctx.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(contexts, ctx)
     return feats, ctx
+
+
+T, CURRENT = 91, 10
+
+
+def make_scenario(scenario_id: str, track_ids: list[int]) -> Scenario:
+    ids = [str(t) for t in track_ids] + ["5"]
+    a = len(ids)
+    rng = np.random.default_rng(zlib.crc32(scenario_id.encode()))
+    position = np.cumsum(rng.normal(size=(a, T, 3)), axis=1)
+    valid = np.ones((a, T), dtype=bool)
+    valid[0, :3] = False
+    tracks = Tracks(
+        ids=np.array(ids),
+        object_types=np.array(["VEHICLE"] * a),
+        position=position,
+        heading=rng.normal(size=(a, T)),
+        velocity=rng.normal(size=(a, T, 2)),
+        size=np.ones((a, T, 3)),
+        valid=valid,
+    )
+    return Scenario(scenario_id=scenario_id, dataset="toy", timestamps=np.arange(T) * 0.1,
+                    current_time_index=CURRENT, tracks=tracks)
+
+
+class FakeDatabase:
+    """The interface of ``longcomp_bench.io.database.ScenarioDatabase`` that splits use."""
+
+    def __init__(self, root: Path, scenarios: list[Scenario]) -> None:
+        self._by_id = {s.scenario_id: s for s in scenarios}
+        self.scenario_ids = [s.scenario_id for s in scenarios]
+        self.paths = []
+        for i, s in enumerate(scenarios):
+            path = root / f"shard_{i % 2}" / f"sd_toy_v1_{s.scenario_id}.pkl"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(pickle.dumps({"id": s.scenario_id}))
+            self.paths.append(path)
+
+    def get(self, scenario_id: str) -> Scenario:
+        return self._by_id[scenario_id]
+
+    def summary(self, scenario_id: str) -> dict:
+        s = self._by_id[scenario_id]
+        return {"id": scenario_id, "object_summary": {t: {"type": "VEHICLE"} for t in s.tracks.ids.tolist()}}

@@ -48,19 +48,17 @@ def _command(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     config = SplitConfig(test_unseen_fraction=args.test_unseen, val_fraction=args.val,
                          test_seen_fraction=args.test_seen, seed=args.seed)
-    dataset, fingerprint = args.dataset, None
-    if args.db is not None:
-        from longcomp_bench.io.database import database_fingerprint, read_database
+    dataset = args.dataset
+    if dataset is None and args.db is not None:
+        from longcomp_bench.io.database import read_database
 
-        fingerprint = database_fingerprint(args.db)
-        if dataset is None:
-            db = read_database(args.db)
-            dataset = db[0].dataset if len(db) else None
+        db = read_database(args.db)
+        dataset = db[0].dataset if len(db) else None
     if dataset is None:
         raise ConfigError("make-splits needs --dataset NAME, or --db DB to take the name from its scenarios")
     settings = SETTINGS if args.setting == "both" else (args.setting,)
-    paths = build_settings(args.features, args.contexts, args.out, settings, config, fingerprint, _command(args),
-                           dataset=dataset, version=args.version)
+    paths = build_settings(args.features, args.contexts, args.out, settings, config, None, _command(args),
+                           dataset=dataset, version=args.version, db=args.db)
     version = paths[settings[0]].parent.name
     print(f"wrote {', '.join(settings)} manifests of {dataset} {version} to {args.out}")
     return 0

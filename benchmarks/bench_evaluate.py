@@ -1,0 +1,157 @@
+"""Benchmark of the evaluator: agents per second and peak memory, against a memory-bandwidth floor.
+
+Writes a random ground-truth cache and a sharded submission of N agents to a temporary folder, then,
+each in a fresh process (so that peak RSS is the evaluation's own):
+
+* floor: one plain pass reading the prediction arrays from the shards (``np.sum`` per batch);
+* evaluate: ``evaluate(..., gt=cache)`` streaming the shards, without and with 1,000 bootstrap
+  replicates;
+* kernel: the metric kernel alone on in-memory arrays, against ``np.sum`` over the same arrays.
+
+Usage: ``python benchmarks/bench_evaluate.py [--agents 200000] [--shard 25000] [--threads 1]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from longcomp_bench.evaluation.evaluator import EvalConfig
+from longcomp_bench.evaluation.groundtruth import ground_truth_from_arrays
+from longcomp_bench.evaluation.submission import SubmissionMeta, SubmissionWriter, open_submission
+
+SHA = "0" * 64
+CHUNK = 25_000  # agents generated at a time
+
+
+def _manifest(n: int, rng: np.random.Generator) -> pa.Table:
+    kalman = rng.uniform(0, 90, size=(n, 3))
+    cls = np.where(kalman[:, 2] < 30, "easy", np.where(kalman[:, 2] < 60, "medium", "hard"))
+    types = np.array(["VEHICLE", "PEDESTRIAN", "CYCLIST"])[rng.integers(0, 3, n)]
+    ctx = np.char.add(np.char.add(types, "/"), rng.integers(0, 11, n).astype(str))
+    ctx_s = np.char.add(np.char.add(types, "/"), rng.integers(0, 11, n).astype(str))
+    return pa.table({
+        "scenario_id": [f"{i // 8:016x}" for i in range(n)],
+        "track_id": pa.array(np.arange(n, dtype=np.int64) % 8 + 1000),
+        "object_type": types.tolist(),
+        "split": ["test_unseen"] * n,
+        "c_e": ctx.tolist(),
+        "c_s": ctx_s.tolist(),
+        "kalman_2s": kalman[:, 0], "kalman_4s": kalman[:, 1], "kalman_6s": kalman[:, 2],
+        "kalman_mean": kalman.mean(axis=1),
+        "difficulty_class": cls.tolist(),
+    })
+
+
+def prepare(folder: Path, n: int, shard: int) -> None:
+    rng = np.random.default_rng(0)
+    manifest = _manifest(n, rng)
+    origin = rng.uniform(-8000, 8000, size=(n, 1, 2))
+    t = (np.arange(1, 81) * 0.1)[None, :, None]
+    future = origin + rng.normal(0, 8, size=(n, 1, 2)) * t
+    valid = rng.random((n, 80)) > 0.05
+    gt = ground_truth_from_arrays(manifest, SHA, future, valid, setting="closed_world", dataset="longcomp-synth")
+    gt.save(folder / "gt.npz")
+    meta = SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "bench", SHA)
+    sid, tid = gt.scenario_id, gt.track_id
+    with SubmissionWriter(folder / "pred", meta, shard_size=shard, overwrite=True) as writer:
+        for s in range(0, n, CHUNK):
+            e = min(n, s + CHUNK)
+            traj = (future[s:e, None] + rng.normal(0, 2, size=(e - s, 6, 80, 2))).astype(np.float32)
+            prob = np.full((e - s, 6), 1 / 6, dtype=np.float32)
+            writer.add(sid[s:e], tid[s:e], traj, prob)
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+def child(task: str, folder: Path, threads: int) -> dict:
+    start = time.perf_counter()
+    if task.startswith("prepare:"):
+        _, n, shard = task.split(":")
+        prepare(folder, int(n), int(shard))
+        return {"n": int(n), "seconds": time.perf_counter() - start, "peak_mb": _peak_mb()}
+    if task == "floor":
+        reader = open_submission(folder / "pred")
+        total = 0.0
+        for _, batch in reader.iter_batches(EvalConfig().batch_agents):
+            total += float(np.sum(batch.trajectories)) + float(np.sum(batch.probabilities))
+        n = reader.num_agents
+    elif task in ("evaluate", "evaluate_bootstrap"):
+        from longcomp_bench.evaluation.api import evaluate
+
+        config = EvalConfig(n_bootstrap=1000 if task == "evaluate_bootstrap" else 0, threads=threads)
+        result = evaluate(folder / "pred", gt=folder / "gt.npz", config=config)
+        n = result.splits["test_unseen"].n_agents
+    elif task == "kernel":
+        from longcomp_bench.evaluation.groundtruth import GroundTruth
+        from longcomp_bench.evaluation.metrics import agent_metrics
+
+        sub = open_submission(folder / "pred").read()
+        gt = GroundTruth.load(folder / "gt.npz")
+        n = len(sub)
+        t0 = time.perf_counter()
+        np.sum(sub.trajectories)
+        floor = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        agent_metrics(sub.trajectories, sub.probabilities, gt.future, gt.future_valid, threads=threads)
+        kernel = time.perf_counter() - t0
+        return {"n": n, "seconds": kernel, "floor": floor, "peak_mb": _peak_mb()}
+    else:
+        raise SystemExit(f"unknown task {task}")
+    return {"n": n, "seconds": time.perf_counter() - start, "peak_mb": _peak_mb()}
+
+
+def run_child(task: str, folder: Path, threads: int) -> dict:
+    out = subprocess.run(
+        [sys.executable, __file__, "--child", task, "--folder", str(folder), "--threads", str(threads)],
+        check=True, capture_output=True, text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", type=int, default=200_000)
+    parser.add_argument("--shard", type=int, default=25_000, help="agents per submission shard")
+    parser.add_argument("--threads", type=int, default=1, help="metric-kernel threads")
+    parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--folder", type=Path, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(child(args.child, args.folder, args.threads)))
+        return
+    with tempfile.TemporaryDirectory(prefix="bench_evaluate_") as tmp:
+        folder = Path(tmp)
+        # Every step runs in its own process, this one included, so that each peak RSS is that step's.
+        t0 = time.perf_counter()
+        run_child(f"prepare:{args.agents}:{args.shard}", folder, args.threads)
+        shards = len(list((folder / "pred").glob("part-*.npz")))
+        print(f"agents: {args.agents:,} in {shards} shards of <= {args.shard:,} "
+              f"({args.agents * 6 * 80 * 2 * 4 / 1e6:,.0f} MB of float32 trajectories); "
+              f"data written in {time.perf_counter() - t0:.1f} s")
+        floor = run_child("floor", folder, args.threads)
+        print(f"floor    (np.sum over the prediction arrays, streamed from the shards): {floor['seconds']:6.2f} s "
+              f"= {floor['n'] / floor['seconds']:>10,.0f} agents/s, peak RSS {floor['peak_mb']:,.0f} MB")
+        for task, label in (("evaluate", "evaluate (no bootstrap)"), ("evaluate_bootstrap", "evaluate (1,000 bootstrap)")):
+            r = run_child(task, folder, args.threads)
+            print(f"{label:27s} from the shards: {r['seconds']:6.2f} s = {r['n'] / r['seconds']:>10,.0f} agents/s, "
+                  f"{r['seconds'] / floor['seconds']:4.1f}x the floor, peak RSS {r['peak_mb']:,.0f} MB")
+        k = run_child("kernel", folder, args.threads)
+        print(f"kernel only, in memory: {k['seconds']:6.2f} s = {k['n'] / k['seconds']:>10,.0f} agents/s; "
+              f"np.sum in memory {k['floor']:.3f} s; ratio {k['seconds'] / k['floor']:.1f}x "
+              f"(threads = {args.threads})")
+
+
+if __name__ == "__main__":
+    main()

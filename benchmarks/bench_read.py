@@ -1,0 +1,149 @@
+"""Scenarios per second reading a ScenarioNet database, against plain unpickling (the floor).
+
+    python benchmarks/bench_read.py                      # a generated WOMD-sized database
+    python benchmarks/bench_read.py --db PATH [--repeat 3]
+
+Without ``--db`` it writes ``--scenarios`` WOMD-sized scenarios (91 steps, ``--tracks`` tracks,
+``--lanes`` lanes plus road lines, edges, crosswalks, 16 signals) to a temporary folder first
+and also reports the write rate. Printed per database:
+    * unpickle only: ``pickle.load`` of every scenario file (what any reader pays);
+    * read + validate: ``read_database`` iteration, as the pipeline reads;
+    * read, no validate: ``read_database(validate=False)``;
+and the ratio of read + validate to unpickle only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from longcomp_bench.io import (
+    Lane,
+    MapFeatures,
+    Polygon,
+    Polyline,
+    Scenario,
+    Tracks,
+    TrafficLight,
+    read_database,
+    write_database,
+)
+
+
+def womd_sized_scenario(index: int, tracks: int, lanes: int, seed: int = 0) -> Scenario:
+    """A random scenario with the array sizes of a typical WOMD scenario."""
+    rng = np.random.default_rng((seed, index))
+    steps = 91
+    position = rng.normal(0, 50, size=(tracks, steps, 3))
+    valid = rng.random((tracks, steps)) < 0.8
+    track_data = Tracks(
+        ids=np.array([str(1000 + i) for i in range(tracks)]),
+        object_types=rng.choice(["VEHICLE", "PEDESTRIAN", "CYCLIST"], size=tracks),
+        position=position,
+        heading=rng.uniform(-np.pi, np.pi, size=(tracks, steps)),
+        velocity=rng.normal(0, 5, size=(tracks, steps, 2)),
+        size=rng.uniform(0.5, 5, size=(tracks, steps, 3)),
+        valid=valid,
+    )
+
+    def line(points: int) -> np.ndarray:
+        return np.cumsum(rng.normal(0, 1, size=(points, 3)), axis=0)
+
+    lane_items = tuple(
+        Lane(str(i), "LANE_SURFACE_STREET", line(int(rng.integers(5, 60))), speed_limit_mph=25.0,
+             entry_lanes=(str((i + 1) % lanes),), exit_lanes=(str((i + 2) % lanes),))
+        for i in range(lanes)
+    )
+    base = lanes
+    road_lines = tuple(Polyline(str(base + i), "ROAD_LINE_SOLID_SINGLE_WHITE", line(40)) for i in range(lanes // 4))
+    base += lanes // 4
+    road_edges = tuple(Polyline(str(base + i), "ROAD_EDGE_BOUNDARY", line(60)) for i in range(lanes // 6))
+    base += lanes // 6
+    crosswalks = tuple(Polygon(str(base + i), "CROSSWALK", line(4)) for i in range(4))
+    lights = tuple(
+        TrafficLight(str(i), np.zeros(3), rng.choice(["LANE_STATE_GO", "LANE_STATE_STOP", ""], size=steps))
+        for i in range(16)
+    )
+    return Scenario(
+        scenario_id=f"bench{index:06d}",
+        dataset="longcomp-synth",
+        version="bench",
+        timestamps=np.arange(steps) * 0.1,
+        current_time_index=10,
+        tracks=track_data,
+        map=MapFeatures(lanes=lane_items, road_lines=road_lines, road_edges=road_edges, crosswalks=crosswalks),
+        traffic_lights=lights,
+        sdc_index=0,
+        tracks_to_predict=np.arange(min(8, tracks), dtype=np.int64),
+        tracks_to_predict_difficulty=np.zeros(min(8, tracks), dtype=np.int64),
+    )
+
+
+def _rate(fn, count: int, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return count / best
+
+
+def bench(db_path: Path, repeat: int) -> None:
+    db = read_database(db_path)
+    paths = db.paths
+    count = len(paths)
+
+    def unpickle() -> None:
+        for path in paths:
+            with open(path, "rb") as fh:
+                pickle.load(fh)
+
+    def read_validated() -> None:
+        for _ in read_database(db_path):
+            pass
+
+    def read_unvalidated() -> None:
+        for _ in read_database(db_path, validate=False):
+            pass
+
+    floor = _rate(unpickle, count, repeat)
+    validated = _rate(read_validated, count, repeat)
+    unvalidated = _rate(read_unvalidated, count, repeat)
+    size_mb = sum(p.stat().st_size for p in paths) / 1e6
+    print(f"database {db_path} ({count} scenarios, {size_mb:.1f} MB)")
+    print(f"  unpickle only      {floor:9.1f} scenarios/s")
+    print(f"  read + validate    {validated:9.1f} scenarios/s")
+    print(f"  read, no validate  {unvalidated:9.1f} scenarios/s")
+    print(f"  read + validate takes {floor / validated:.2f}x the time of unpickling alone")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--db", type=Path, action="append", help="database to read (repeatable)")
+    parser.add_argument("--scenarios", type=int, default=200, help="generated scenarios (without --db)")
+    parser.add_argument("--tracks", type=int, default=80, help="tracks per generated scenario")
+    parser.add_argument("--lanes", type=int, default=200, help="lanes per generated scenario")
+    parser.add_argument("--repeat", type=int, default=3, help="best of this many passes")
+    args = parser.parse_args(argv)
+    if args.db:
+        for path in args.db:
+            bench(path, args.repeat)
+        return 0
+    with tempfile.TemporaryDirectory() as tmp:
+        items = [womd_sized_scenario(i, args.tracks, args.lanes) for i in range(args.scenarios)]
+        start = time.perf_counter()
+        out = write_database(items, Path(tmp) / "db", progress=False)
+        elapsed = time.perf_counter() - start
+        print(f"write: {len(items) / elapsed:.1f} scenarios/s (float64, validated, atomic)")
+        bench(out, args.repeat)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,665 @@
+"""MTR (Motion Transformer) scaled to about 2.5M parameters, with the paper's generalization modules.
+
+Architecture (after Shi et al., MTR, and its public code; algorithms.md section 7):
+
+* PointNet polyline encoders: agents' 11-step histories (width 256, 3 layers, as MTR) and map pieces
+  (width 64, 5 layers, 3 of them before the pooled-context concatenation) -> tokens of width 96.
+* Transformer encoder over all tokens with local attention: each token attends to its 16 nearest
+  valid tokens (agent: last valid position; map piece: centre), with sine position embeddings
+  added to queries and keys; 4 post-norm layers, width 96, 2 heads, feed-forward 384.
+* The focal agent's token is the bottleneck ``h``; ``mtr_tmn``/``mtr_both`` refine it to ``h'``
+  (``TMNRefiner``), ``mtr_aux``/``mtr_both`` regress its Kalman difficulty (``AuxDifficultyHead``).
+* Motion decoder: 64 queries per object type, placed at the type's intention points (k-means of
+  train-split endpoints, a buffer saved with the weights). Each of 4 layers runs an agent decoder
+  layer (query self-attention, cross-attention to agent tokens, feed-forward) and a map decoder
+  layer (the same over map tokens, its query position being the previous layer's predicted
+  endpoint), fuses ``[h', agent result, map result]`` with an MLP and predicts, per query, a
+  Gaussian-mixture component per step ``(mu_x, mu_y, log sigma_x, log sigma_y, rho)``, a velocity
+  per step and a score.
+* Inference: scores -> softmax, endpoint NMS (2.5 m) to 6 modes, probabilities renormalised.
+
+Our simplifications, recorded in the docs: LayerNorm instead of BatchNorm in the PointNets (keeps
+a sample's output independent of its batch), full map cross-attention in the decoder instead of
+MTR's dynamic collection of nearby polylines, and no dense future prediction of other agents
+(the cache holds the focal agent's future only).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Final
+
+import numpy as np
+import torch
+from torch import nn
+
+from longcomp_bench.baselines.aux_head import AuxConfig, AuxDifficultyHead, masked_mse
+from longcomp_bench.baselines.common import NUM_MODES, T_FUT
+from longcomp_bench.baselines.mtr.data import (
+    AGENT_FEATURE_DIM,
+    LATENT_DIM,
+    MAP_FEATURE_DIM,
+    map_point_features,
+)
+from longcomp_bench.baselines.tmn import TMNConfig, TMNRefiner, count_parameters
+from longcomp_bench.errors import ConfigError
+from longcomp_bench.io.scenario import FOCAL_TYPES
+from longcomp_bench.typing import Float32Array, FloatArray, IntArray
+
+VARIANTS: Final = ("mtr", "mtr_tmn", "mtr_aux", "mtr_both")
+TARGET_PARAMETERS: Final = 2_500_000  # the paper's model size, within 10 %
+_GMM_DIM: Final = 7  # mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y per step
+
+
+@dataclass(frozen=True)
+class MTRConfig:
+    """Hyper-parameters of the model and its loss (defaults: the ~2.5M configuration).
+
+    Attributes:
+        variant: ``mtr``, ``mtr_tmn``, ``mtr_aux`` or ``mtr_both``.
+        d_model: encoder and decoder width.
+        num_heads: attention heads.
+        num_encoder_layers / num_decoder_layers: transformer depths.
+        encoder_ffn_dim / decoder_ffn_dim: feed-forward widths (4 x d_model, as MTR).
+        num_attention_neighbors: k of the encoder's local attention (MTR: 16).
+        agent_hidden / agent_layers / agent_pre_layers: agent PointNet (MTR: 256, 3, 1).
+        map_hidden / map_layers / map_pre_layers: map PointNet (MTR: 64, 5, 3).
+        head_hidden: width of the per-layer regression and score heads.
+        num_intention_points: queries per object type.
+        future_steps: predicted steps (80 = 8 s).
+        dropout: transformer dropout.
+        nms_dist_m: endpoint distance under which NMS suppresses a mode, metres.
+        log_std_range: clamp of the predicted log sigma (MTR: log 0.2 .. 5).
+        rho_limit: clamp of the predicted correlation.
+        loss_weight_reg / loss_weight_vel / loss_weight_cls: MTR's loss weights (1, 0.5, 1).
+        tmn: the refinement's shape (used by ``mtr_tmn`` and ``mtr_both``).
+        aux: the auxiliary head's settings (used by ``mtr_aux`` and ``mtr_both``).
+    """
+
+    variant: str = "mtr"
+    d_model: int = 96
+    num_heads: int = 2
+    num_encoder_layers: int = 4
+    num_decoder_layers: int = 4
+    encoder_ffn_dim: int = 384
+    decoder_ffn_dim: int = 384
+    num_attention_neighbors: int = 16
+    agent_hidden: int = 256
+    agent_layers: int = 3
+    agent_pre_layers: int = 1
+    map_hidden: int = 64
+    map_layers: int = 5
+    map_pre_layers: int = 3
+    head_hidden: int = 96
+    num_intention_points: int = 64
+    future_steps: int = T_FUT
+    dropout: float = 0.1
+    nms_dist_m: float = 2.5
+    log_std_range: tuple[float, float] = (-1.609, 5.0)
+    rho_limit: float = 0.5
+    loss_weight_reg: float = 1.0
+    loss_weight_vel: float = 0.5
+    loss_weight_cls: float = 1.0
+    tmn: TMNConfig = field(default_factory=TMNConfig)
+    aux: AuxConfig = field(default_factory=AuxConfig)
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"unknown model variant {self.variant!r}; expected one of {', '.join(VARIANTS)}")
+        if self.d_model % self.num_heads:
+            raise ConfigError(f"d_model {self.d_model} is not divisible by {self.num_heads} heads")
+        if self.num_intention_points < NUM_MODES:
+            raise ConfigError(f"need at least {NUM_MODES} intention points, got {self.num_intention_points}")
+        if self.tmn.latent_dim != LATENT_DIM:
+            raise ConfigError(f"TMN latent_dim must be {LATENT_DIM} ([z_e', z_s']), got {self.tmn.latent_dim}")
+
+    @property
+    def uses_tmn(self) -> bool:
+        return self.variant in ("mtr_tmn", "mtr_both")
+
+    @property
+    def uses_aux(self) -> bool:
+        return self.variant in ("mtr_aux", "mtr_both")
+
+    def with_variant(self, variant: str) -> MTRConfig:
+        return replace(self, variant=variant)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MTRConfig:
+        data = dict(data)
+        data["tmn"] = TMNConfig(**data.get("tmn", {}))
+        data["aux"] = AuxConfig(**data.get("aux", {}))
+        data["log_std_range"] = tuple(data.get("log_std_range", (-1.609, 5.0)))
+        return cls(**data)
+
+    @classmethod
+    def tiny(cls, variant: str = "mtr", **overrides: Any) -> MTRConfig:
+        """A small configuration for tests and quick CPU checks (same architecture, narrow and shallow)."""
+        base = dict(variant=variant, d_model=32, num_heads=2, num_encoder_layers=1, num_decoder_layers=2,
+                    encoder_ffn_dim=64, decoder_ffn_dim=64, num_attention_neighbors=8, agent_hidden=32,
+                    map_hidden=16, head_hidden=32, num_intention_points=16, dropout=0.0,
+                    tmn=TMNConfig(module_dim=8, gate_hidden=16))
+        base.update(overrides)
+        return cls(**base)
+
+
+# --------------------------------------------------------------------------------------------
+# Building blocks
+# --------------------------------------------------------------------------------------------
+
+
+def mlp(dims: list[int], *, norm: bool = True, last_activation: bool = True) -> nn.Sequential:
+    """Linear layers of widths ``dims`` with LayerNorm + ReLU between (and after the last if asked)."""
+    layers: list[nn.Module] = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2 or last_activation:
+            if norm:
+                layers.append(nn.LayerNorm(dims[i + 1]))
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def sine_embedding(position: torch.Tensor, dim: int) -> torch.Tensor:
+    """MTR's sine embedding of 2-D positions.
+
+    Args:
+        position: (..., 2) positions in metres.
+        dim: embedding width (even; half per axis).
+
+    Returns:
+        (..., dim) embedding (y half first, as MTR's ``gen_sineembed_for_position``).
+    """
+    half = dim // 2
+    scale = 2 * math.pi
+    dim_t = torch.arange(half, dtype=torch.float32, device=position.device)
+    dim_t = 10000 ** (2 * torch.div(dim_t, 2, rounding_mode="floor") / half)
+    x = position[..., 0:1].float() * scale / dim_t
+    y = position[..., 1:2].float() * scale / dim_t
+    x = torch.stack([x[..., 0::2].sin(), x[..., 1::2].cos()], dim=-1).flatten(-2)
+    y = torch.stack([y[..., 0::2].sin(), y[..., 1::2].cos()], dim=-1).flatten(-2)
+    return torch.cat([y, x], dim=-1).to(position.dtype)
+
+
+def _segment_max(values: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
+    """Max of the rows of ``values`` (n, C) per ``segment`` id (n,); (num_segments, C), 0 for empty ones."""
+    out = values.new_zeros(num_segments, values.shape[-1])
+    index = segment[:, None].expand_as(values)
+    return out.scatter_reduce(0, index, values, reduce="amax", include_self=False)
+
+
+class PointNetPolylineEncoder(nn.Module):
+    """MTR's polyline encoder: per-point MLP, concatenation with the max-pooled polyline feature,
+    a second per-point MLP, max-pooling, and an output MLP to the token width."""
+
+    def __init__(self, in_dim: int, hidden: int, num_layers: int, num_pre_layers: int, out_dim: int) -> None:
+        super().__init__()
+        if not 1 <= num_pre_layers < num_layers:
+            raise ConfigError(f"PointNet needs 1 <= pre layers ({num_pre_layers}) < layers ({num_layers})")
+        self.pre = mlp([in_dim] + [hidden] * num_pre_layers)
+        self.post = mlp([hidden * 2] + [hidden] * (num_layers - num_pre_layers))
+        self.out = mlp([hidden, hidden, out_dim], norm=False, last_activation=False)
+
+    def forward(self, points: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Encode polylines.
+
+        Args:
+            points: (B, S, P, C) per-point features.
+            valid: (B, S, P) validity.
+
+        Returns:
+            (B, S, out_dim) polyline tokens; zero for polylines without a valid point.
+        """
+        # As MTR, the MLPs run on the valid points only, stacked: padding is most of a batch of map pieces.
+        polyline_of_point = valid.reshape(-1, valid.shape[-1]).nonzero()[:, 0]  # (n,) flat polyline rows
+        n_polylines = valid.shape[0] * valid.shape[1]
+        y = self.pre(points[valid])
+        pooled = _segment_max(y, polyline_of_point, n_polylines)
+        y = self.post(torch.cat([y, pooled[polyline_of_point]], dim=-1))
+        pooled = _segment_max(y, polyline_of_point, n_polylines)
+        token_valid = valid.any(dim=-1)
+        y = self.out(pooled[token_valid.reshape(-1)])
+        token = y.new_zeros(*token_valid.shape, y.shape[-1])
+        return token.masked_scatter(token_valid[..., None], y)
+
+
+class LocalAttentionLayer(nn.Module):
+    """A post-norm transformer encoder layer in which each token attends to its k nearest tokens only."""
+
+    def __init__(self, d_model: int, num_heads: int, ffn_dim: int, dropout: float) -> None:
+        super().__init__()
+        self.num_heads = num_heads
+        self.q_proj = nn.Linear(d_model, d_model)
+        self.k_proj = nn.Linear(d_model, d_model)
+        self.v_proj = nn.Linear(d_model, d_model)
+        self.out_proj = nn.Linear(d_model, d_model)
+        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(), nn.Dropout(dropout),
+                                 nn.Linear(ffn_dim, d_model))
+        self.norm1 = nn.LayerNorm(d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, neighbor_index: torch.Tensor,
+                neighbor_valid: torch.Tensor) -> torch.Tensor:
+        """Attend locally, over the valid tokens of a whole batch stacked together (as MTR).
+
+        Args:
+            x: (N, D) tokens.
+            pos: (N, D) position embeddings.
+            neighbor_index: (N, k) int64 rows of each token's neighbours.
+            neighbor_valid: (N, k) whether each neighbour slot is used.
+
+        Returns:
+            (N, D) updated tokens.
+        """
+        n, d = x.shape
+        k = neighbor_index.shape[-1]
+        h = self.num_heads
+        qk_in = x + pos
+        q = self.q_proj(qk_in).view(n, 1, h, d // h)
+        flat = neighbor_index.reshape(-1)
+        keys = self.k_proj(qk_in)[flat].view(n, k, h, d // h)
+        values = self.v_proj(x)[flat].view(n, k, h, d // h)
+        scores = (q * keys).sum(-1) / math.sqrt(d // h)  # (N, k, H)
+        scores = scores.masked_fill(~neighbor_valid[:, :, None], float("-inf"))
+        attn = self.dropout(torch.softmax(scores, dim=1))
+        out = (attn[..., None] * values).sum(1).reshape(n, d)
+        x = self.norm1(x + self.dropout(self.out_proj(out)))
+        return self.norm2(x + self.dropout(self.ffn(x)))
+
+
+def knn_neighbors(position: torch.Tensor, valid: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The k nearest valid tokens of every valid token (itself included), as rows of the stacked valid tokens.
+
+    Args:
+        position: (B, L, 2) token positions in metres.
+        valid: (B, L) token validity.
+        k: neighbours per token.
+
+    Returns:
+        indices (N, k) int64 into the N = valid.sum() stacked valid tokens (row-major order) and
+        their validity (N, k).
+    """
+    k = min(k, position.shape[1])
+    dist = torch.cdist(position.float(), position.float())
+    dist = dist.masked_fill(~valid[:, None, :], float("inf"))
+    values, index = torch.topk(dist, k, dim=-1, largest=False, sorted=True)
+    stacked_row = torch.cumsum(valid.reshape(-1).long(), 0).reshape(valid.shape) - 1  # (B, L)
+    rows = torch.gather(stacked_row, 1, index.reshape(index.shape[0], -1)).reshape(index.shape)
+    ok = torch.isfinite(values)
+    return torch.where(ok, rows, torch.zeros_like(rows))[valid], ok[valid]
+
+
+class DecoderLayer(nn.Module):
+    """Query self-attention, cross-attention to a token set, feed-forward (post-norm, as MTR)."""
+
+    def __init__(self, d_model: int, num_heads: int, ffn_dim: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(d_model, num_heads, dropout=dropout, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(d_model, num_heads, dropout=dropout, batch_first=True)
+        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(), nn.Dropout(dropout),
+                                 nn.Linear(ffn_dim, d_model))
+        self.norm1 = nn.LayerNorm(d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        self.norm3 = nn.LayerNorm(d_model)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory: torch.Tensor,
+                memory_pos: torch.Tensor, memory_valid: torch.Tensor) -> torch.Tensor:
+        """(B, Q, D) queries attend to (B, L, D) memory with validity (B, L); returns (B, Q, D)."""
+        q = query + query_pos
+        x = self.norm1(query + self.dropout(self.self_attn(q, q, query, need_weights=False)[0]))
+        attended = self.cross_attn(x + query_pos, memory + memory_pos, memory,
+                                   key_padding_mask=~memory_valid, need_weights=False)[0]
+        x = self.norm2(x + self.dropout(attended))
+        return self.norm3(x + self.dropout(self.ffn(x)))
+
+
+# --------------------------------------------------------------------------------------------
+# The model
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class MTROutput:
+    """Raw outputs of one forward pass.
+
+    Attributes:
+        layers: per decoder layer ``(scores (B, Q) logits, trajectories (B, Q, T, 7))``, the last
+            axis ``(mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y)`` in the focal frame.
+        intention_points: (B, Q, 2) the queries' anchor points, metres.
+        difficulty: (B, 3) auxiliary head output (scaled units) or None.
+    """
+
+    layers: list[tuple[torch.Tensor, torch.Tensor]]
+    intention_points: torch.Tensor
+    difficulty: torch.Tensor | None
+
+
+def trim_padding(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Cut the agent and map axes of a batch after the last slot any sample uses.
+
+    Padding is masked everywhere, so this changes no output; it only spares the work on slots
+    that no sample of this batch fills (most of them when scenes are small).
+    """
+    out = dict(batch)
+    for mask_name, names in (("agent_mask", ("agent_features", "agent_valid", "agent_position", "agent_mask")),
+                             ("map_mask", ("map_points", "map_valid", "map_type", "map_mask"))):
+        used = batch[mask_name].any(dim=0)
+        keep = int(used.nonzero().max()) + 1 if bool(used.any()) else 1
+        for name in names:
+            out[name] = batch[name][:, :keep]
+    return out
+
+
+class MTR(nn.Module):
+    """The motion transformer with optional TMN-inspired refinement and auxiliary difficulty head."""
+
+    def __init__(self, config: MTRConfig = MTRConfig(), intention_points: FloatArray | None = None) -> None:
+        super().__init__()
+        self.config = c = config
+        d = c.d_model
+        self.agent_encoder = PointNetPolylineEncoder(AGENT_FEATURE_DIM, c.agent_hidden, c.agent_layers,
+                                                     c.agent_pre_layers, d)
+        self.map_encoder = PointNetPolylineEncoder(MAP_FEATURE_DIM, c.map_hidden, c.map_layers,
+                                                   c.map_pre_layers, d)
+        self.encoder = nn.ModuleList(
+            LocalAttentionLayer(d, c.num_heads, c.encoder_ffn_dim, c.dropout) for _ in range(c.num_encoder_layers)
+        )
+        self.tmn = TMNRefiner(d, c.tmn) if c.uses_tmn else None
+        self.aux_head = AuxDifficultyHead(d, c.aux) if c.uses_aux else None
+        self.agent_proj = nn.Linear(d, d)
+        self.map_proj = nn.Linear(d, d)
+        self.query_pos_mlp = mlp([d, d, d], norm=False, last_activation=False)
+        self.map_query_pos_mlp = mlp([d, d, d], norm=False, last_activation=False)
+        self.agent_layers = nn.ModuleList(
+            DecoderLayer(d, c.num_heads, c.decoder_ffn_dim, c.dropout) for _ in range(c.num_decoder_layers)
+        )
+        self.map_layers = nn.ModuleList(
+            DecoderLayer(d, c.num_heads, c.decoder_ffn_dim, c.dropout) for _ in range(c.num_decoder_layers)
+        )
+        self.fusion = nn.ModuleList(mlp([3 * d, d, d]) for _ in range(c.num_decoder_layers))
+        self.reg_heads = nn.ModuleList(
+            mlp([d, c.head_hidden, c.head_hidden, c.future_steps * _GMM_DIM], last_activation=False)
+            for _ in range(c.num_decoder_layers)
+        )
+        self.cls_heads = nn.ModuleList(
+            mlp([d, c.head_hidden, c.head_hidden, 1], last_activation=False) for _ in range(c.num_decoder_layers)
+        )
+        points = np.zeros((len(FOCAL_TYPES), c.num_intention_points, 2), np.float32)
+        if intention_points is not None:
+            points = np.asarray(intention_points, dtype=np.float32)
+            expected = (len(FOCAL_TYPES), c.num_intention_points, 2)
+            if points.shape != expected:
+                raise ConfigError(f"intention points have shape {points.shape}, expected {expected}")
+        self.register_buffer("intention_points", torch.from_numpy(points.copy()))
+
+    def num_parameters(self) -> int:
+        """Trainable parameters (the number reported in leaderboard entries)."""
+        return count_parameters(self)
+
+    def encode(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """Encode a batch (see ``AgentCentricDataset``) into agent tokens, map tokens and h.
+
+        Returns:
+            agent tokens (B, A, D), agent positions (B, A, 2), agent validity (B, A), map tokens
+            (B, S, D), map positions (B, S, 2), map validity (B, S), h (B, D).
+        """
+        c = self.config
+        batch = trim_padding(batch)
+        agent_valid = batch["agent_valid"]
+        agent_mask = batch["agent_mask"]
+        agent_tokens = self.agent_encoder(batch["agent_features"], agent_valid)
+        map_valid = batch["map_valid"]
+        map_mask = batch["map_mask"]
+        map_tokens = self.map_encoder(map_point_features(batch["map_points"], map_valid, batch["map_type"]),
+                                      map_valid)
+        map_pos = (batch["map_points"] * map_valid[..., None]).sum(-2) / map_valid.sum(-1, keepdim=True).clamp_min(1)
+        agent_pos = batch["agent_position"]
+        tokens = torch.cat([agent_tokens, map_tokens], dim=1)
+        position = torch.cat([agent_pos, map_pos], dim=1)
+        valid = torch.cat([agent_mask, map_mask], dim=1)
+        index, index_valid = knn_neighbors(position, valid, c.num_attention_neighbors)
+        stacked = tokens[valid]
+        pos_emb = sine_embedding(position[valid], c.d_model).to(stacked.dtype)
+        for layer in self.encoder:
+            stacked = layer(stacked, pos_emb, index, index_valid)
+        tokens = stacked.new_zeros(*valid.shape, stacked.shape[-1]).masked_scatter(valid[..., None], stacked)
+        n_agents = agent_tokens.shape[1]
+        agent_tokens, map_tokens = tokens[:, :n_agents], tokens[:, n_agents:]
+        return agent_tokens, agent_pos, agent_mask, map_tokens, map_pos, map_mask, agent_tokens[:, 0]
+
+    def refine(self, h: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
+        """The bottleneck refinement h -> h' (identity for variants without TMN)."""
+        return self.tmn(h, latent) if self.tmn is not None else h
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> MTROutput:
+        """Predict the focal agents' futures.
+
+        Args:
+            batch: a batch from ``AgentCentricDataset`` (on the model's device).
+
+        Returns:
+            Per-layer mixture outputs, the queries' intention points and the auxiliary output.
+        """
+        c = self.config
+        agent_tokens, agent_pos, agent_mask, map_tokens, map_pos, map_mask, h = self.encode(batch)
+        h = self.refine(h, batch["latent"].to(h.dtype))
+        difficulty = self.aux_head(h) if self.aux_head is not None else None
+        b = h.shape[0]
+        # A sample without any map piece still needs one key to attend to (a zero token).
+        map_mask = map_mask.clone()
+        map_mask[:, 0] |= ~map_mask.any(dim=1)
+        agent_memory = self.agent_proj(agent_tokens)
+        map_memory = self.map_proj(map_tokens)
+        agent_mem_pos = sine_embedding(agent_pos, c.d_model).to(h.dtype)
+        map_mem_pos = sine_embedding(map_pos, c.d_model).to(h.dtype)
+        intention = self.intention_points[batch["focal_type"]]  # (B, Q, 2)
+        query_pos = self.query_pos_mlp(sine_embedding(intention, c.d_model).to(h.dtype))
+        content = torch.zeros(b, intention.shape[1], c.d_model, device=h.device, dtype=h.dtype)
+        anchor = intention
+        layers: list[tuple[torch.Tensor, torch.Tensor]] = []
+        for i in range(c.num_decoder_layers):
+            agent_part = self.agent_layers[i](content, query_pos, agent_memory, agent_mem_pos, agent_mask)
+            map_query_pos = self.map_query_pos_mlp(sine_embedding(anchor, c.d_model).to(h.dtype))
+            map_part = self.map_layers[i](content, map_query_pos, map_memory, map_mem_pos, map_mask)
+            fused = torch.cat([h[:, None, :].expand_as(agent_part), agent_part, map_part], dim=-1)
+            content = self.fusion[i](fused)
+            scores = self.cls_heads[i](content).squeeze(-1)
+            trajectories = self.reg_heads[i](content).view(b, -1, c.future_steps, _GMM_DIM)
+            layers.append((scores, trajectories))
+            anchor = trajectories[:, :, -1, 0:2].detach()
+        return MTROutput(layers=layers, intention_points=intention, difficulty=difficulty)
+
+    @torch.no_grad()
+    def predict(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Six modes per focal agent, in the focal frame.
+
+        Returns:
+            trajectories (B, 6, T, 2) in metres and probabilities (B, 6) summing to 1.
+        """
+        output = self.forward(batch)
+        scores, trajectories = output.layers[-1]
+        return batch_nms(trajectories[..., 0:2].float(), torch.softmax(scores.float(), dim=-1),
+                         self.config.nms_dist_m, NUM_MODES)
+
+
+def batch_nms(trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float,
+              num_modes: int = NUM_MODES) -> tuple[torch.Tensor, torch.Tensor]:
+    """MTR's endpoint NMS, vectorized over agents (the loop runs over the 6 picks).
+
+    Repeatedly takes the highest-scoring query and suppresses those whose endpoint lies within
+    ``dist_thresh_m`` of it; when everything is suppressed the next-best suppressed query fills in.
+
+    Args:
+        trajectories: (B, Q, T, 2) positions in metres.
+        scores: (B, Q) non-negative scores.
+        dist_thresh_m: suppression radius around an endpoint, metres.
+        num_modes: modes to keep.
+
+    Returns:
+        trajectories (B, num_modes, T, 2) and probabilities (B, num_modes) renormalised to sum to 1.
+    """
+    b, q = scores.shape
+    order = scores.argsort(dim=-1, descending=True)
+    rows = torch.arange(b, device=scores.device)[:, None]
+    sorted_scores = scores[rows, order]
+    sorted_traj = trajectories[rows, order]
+    goals = sorted_traj[:, :, -1, :]
+    covered = torch.cdist(goals, goals) < dist_thresh_m  # (B, Q, Q)
+    value = sorted_scores.clone()
+    chosen = torch.zeros(b, num_modes, dtype=torch.long, device=scores.device)
+    picked = torch.zeros(b, q, dtype=torch.bool, device=scores.device)
+    bidx = torch.arange(b, device=scores.device)
+    for k in range(num_modes):
+        # Uncovered queries keep their score, covered ones drop to 0, picked ones to -1.
+        current = torch.where(picked, torch.full_like(value, -1.0), value).argmax(dim=-1)
+        chosen[:, k] = current
+        picked[bidx, current] = True
+        value = value * (~covered[bidx, current]).to(value.dtype)
+    probs = sorted_scores[rows, chosen]
+    probs = probs / probs.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+    # Degenerate all-zero scores: fall back to uniform probabilities.
+    probs = torch.where(probs.sum(-1, keepdim=True) > 0, probs, torch.full_like(probs, 1.0 / num_modes))
+    return sorted_traj[rows, chosen], probs
+
+
+# --------------------------------------------------------------------------------------------
+# Loss
+# --------------------------------------------------------------------------------------------
+
+
+def gmm_nll(trajectory: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+            log_std_range: tuple[float, float], rho_limit: float) -> torch.Tensor:
+    """Bivariate Gaussian negative log-likelihood summed over valid steps (MTR's ``nll_loss_gmm_direct``).
+
+    Args:
+        trajectory: (B, T, 5) ``(mu_x, mu_y, log sigma_x, log sigma_y, rho)`` of the positive query.
+        target: (B, T, 2) ground truth in metres.
+        valid: (B, T) validity.
+        log_std_range: clamp of the log sigmas.
+        rho_limit: clamp of rho.
+
+    Returns:
+        (B,) NLL per agent (without the constant log 2 pi).
+    """
+    dx = target[..., 0] - trajectory[..., 0]
+    dy = target[..., 1] - trajectory[..., 1]
+    log_std1 = trajectory[..., 2].clamp(*log_std_range)
+    log_std2 = trajectory[..., 3].clamp(*log_std_range)
+    std1, std2 = log_std1.exp(), log_std2.exp()
+    rho = trajectory[..., 4].clamp(-rho_limit, rho_limit)
+    one_minus = 1 - rho**2
+    log_coef = log_std1 + log_std2 + 0.5 * torch.log(one_minus)
+    exponent = 0.5 / one_minus * ((dx / std1) ** 2 + (dy / std2) ** 2 - 2 * rho * dx * dy / (std1 * std2))
+    return ((log_coef + exponent) * valid).sum(dim=-1)
+
+
+@dataclass
+class LossBreakdown:
+    """The loss of one batch and its parts (scalars, averaged over decoder layers and agents)."""
+
+    total: torch.Tensor
+    parts: dict[str, float]
+
+
+def mtr_loss(output: MTROutput, batch: dict[str, torch.Tensor], config: MTRConfig) -> LossBreakdown:
+    """MTR's decoder loss plus the auxiliary term.
+
+    The positive query is the one whose intention point is nearest to the ground-truth endpoint
+    (the last valid future step). Per decoder layer: GMM NLL of the positive query's trajectory +
+    0.5 x masked L1 of its velocities + score cross-entropy towards it; the layer losses are
+    averaged. Agents without any valid future step contribute nothing.
+
+    Args:
+        output: the model's forward output.
+        batch: the batch (``future_xy``, ``future_velocity``, ``future_valid``, ``kalman``).
+        config: loss weights and clamps.
+
+    Returns:
+        The total loss and its parts.
+    """
+    target = batch["future_xy"].float()
+    target_vel = batch["future_velocity"].float()
+    valid = batch["future_valid"]
+    weight = valid.float()
+    has_future = valid.any(dim=-1)
+    t = valid.shape[1]
+    last = (t - 1 - torch.flip(valid, dims=[1]).float().argmax(dim=1)).clamp(0, t - 1)
+    rows = torch.arange(target.shape[0], device=target.device)
+    goal = target[rows, last]
+    positive = (output.intention_points.float() - goal[:, None, :]).norm(dim=-1).argmin(dim=-1)
+    count = has_future.float().sum().clamp_min(1.0)
+    reg_sum = vel_sum = cls_sum = torch.zeros((), device=target.device)
+    for scores, trajectories in output.layers:
+        scores = scores.float()
+        chosen = trajectories[rows, positive].float()  # (B, T, 7)
+        nll = gmm_nll(chosen[..., 0:5], target, weight, config.log_std_range, config.rho_limit)
+        vel = ((chosen[..., 5:7] - target_vel).abs() * weight[..., None]).sum(dim=(-1, -2))
+        cls = nn.functional.cross_entropy(scores, positive, reduction="none")
+        reg_sum = reg_sum + (nll * has_future).sum() / count
+        vel_sum = vel_sum + (vel * has_future).sum() / count
+        cls_sum = cls_sum + (cls * has_future).sum() / count
+    n_layers = len(output.layers)
+    reg, vel, cls = reg_sum / n_layers, vel_sum / n_layers, cls_sum / n_layers
+    total = config.loss_weight_reg * reg + config.loss_weight_vel * vel + config.loss_weight_cls * cls
+    parts = {"reg": float(reg.detach()), "vel": float(vel.detach()), "cls": float(cls.detach())}
+    if output.difficulty is not None:
+        kalman = batch["kalman"].float()
+        aux = masked_mse(output.difficulty.float(), kalman / config.aux.target_scale_m, kalman >= 0)
+        total = total + config.aux.weight * aux
+        parts["aux"] = float(aux.detach())
+    parts["total"] = float(total.detach())
+    return LossBreakdown(total=total, parts=parts)
+
+
+# --------------------------------------------------------------------------------------------
+# Intention points
+# --------------------------------------------------------------------------------------------
+
+
+def fit_intention_points(endpoints: FloatArray, types: IntArray, num_points: int = 64,
+                         seed: int = 0) -> Float32Array:
+    """k-means intention points per focal type from ground-truth endpoints in the agent frame.
+
+    A type with fewer distinct endpoints than ``num_points`` borrows the endpoints of all types;
+    if even those are too few, the fitted centres are repeated with small deterministic offsets
+    (0.5 m rings), so every type always has ``num_points`` distinct queries.
+
+    Args:
+        endpoints: (M, 2) endpoints in metres (focal frames).
+        types: (M,) index into ``FOCAL_TYPES``.
+        num_points: centres per type.
+        seed: k-means seed.
+
+    Returns:
+        (3, num_points, 2) float32 centres, each type's sorted by angle then radius.
+    """
+    from sklearn.cluster import KMeans
+
+    endpoints = np.asarray(endpoints, dtype=np.float64)
+    types = np.asarray(types, dtype=np.int64)
+    if len(endpoints) == 0:
+        raise ConfigError("cannot fit intention points: no sample has a valid final future step")
+    out = np.zeros((len(FOCAL_TYPES), num_points, 2), dtype=np.float32)
+    for t in range(len(FOCAL_TYPES)):
+        pts = endpoints[types == t]
+        if len(np.unique(pts, axis=0)) < num_points:
+            pts = endpoints
+        distinct = np.unique(pts, axis=0)
+        k = min(num_points, len(distinct))
+        km = KMeans(n_clusters=k, n_init=4, random_state=seed).fit(pts if k == num_points else distinct)
+        centers = km.cluster_centers_
+        if k < num_points:
+            extra = num_points - k
+            ring = np.arange(extra) // k + 1
+            angle = 2 * np.pi * (np.arange(extra) % k) / max(k, 1) + ring
+            centers = np.concatenate([centers, centers[np.arange(extra) % k]
+                                      + 0.5 * ring[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)])
+        key = np.lexsort((np.hypot(centers[:, 0], centers[:, 1]), np.arctan2(centers[:, 1], centers[:, 0])))
+        out[t] = centers[key]
+    return out

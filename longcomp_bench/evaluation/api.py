@@ -1,0 +1,411 @@
+"""The public entry points: ``evaluate`` (score a submission) and ``validate_submission`` (check only).
+
+Ground truth comes from a ground-truth cache (``gt=``), or is extracted from a scenario database
+(``db=``) for the agents of a manifest: a pyarrow table given as ``manifest=``, or the frozen split
+loaded with ``longcomp_bench.splits.load_split(setting, split)``. A submission is rejected as a
+whole when anything is wrong with it; it is never partially scored unless ``allow_missing`` says so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from longcomp_bench.errors import ConfigError, ManifestError, SubmissionError
+from longcomp_bench.evaluation.constants import SEEN_SPLIT, SPLIT_NAMES, UNSEEN_SPLIT
+from longcomp_bench.evaluation.evaluator import EvalConfig, Evaluator, ReferenceLike
+from longcomp_bench.evaluation.groundtruth import GroundTruth, build_gt_cache, concat_gt, manifest_arrays
+from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask
+from longcomp_bench.evaluation.result import EvalResult
+from longcomp_bench.evaluation.submission import (
+    DEFAULT_BATCH_AGENTS,
+    SubmissionLike,
+    SubmissionMeta,
+    SubmissionReader,
+    open_submission,
+)
+from longcomp_bench.evaluation.validation import (
+    TRAJECTORY_DTYPES_FILE,
+    TRAJECTORY_DTYPES_MEMORY,
+    check_batch,
+    check_keys,
+    check_meta,
+)
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from longcomp_bench.parallel import Executor
+
+PredictionsLike = SubmissionLike | Mapping[str, SubmissionLike] | Sequence[SubmissionLike]
+GroundTruthLike = GroundTruth | str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """Hex sha256 of a file's bytes (how a manifest parquet file is identified)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _split_order(split: str) -> tuple[int, str]:
+    return (SPLIT_NAMES.index(split) if split in SPLIT_NAMES else len(SPLIT_NAMES), split)
+
+
+def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader]:
+    """Open one or several submissions and group them by the split named in their meta.
+
+    Args:
+        predictions: a submission (file, folder or ``Submission``), a sequence of them (shards of one
+            split, or one submission per split), or a mapping split -> submission.
+
+    Returns:
+        split -> reader; files of the same split are read as shards of one submission.
+    """
+    if isinstance(predictions, Mapping):
+        items = list(predictions.items())
+    elif isinstance(predictions, (list, tuple)):
+        items = [(None, p) for p in predictions]
+    else:
+        items = [(None, predictions)]
+    grouped: dict[str, list[SubmissionReader]] = {}
+    for key, item in items:
+        reader = open_submission(item)
+        if key is not None and key != reader.meta.split:
+            raise SubmissionError(f"{reader.source}: given for split {key!r}, but its meta names {reader.meta.split!r}")
+        grouped.setdefault(reader.meta.split, []).append(reader)
+    out: dict[str, SubmissionReader] = {}
+    for split in sorted(grouped, key=_split_order):
+        readers = grouped[split]
+        if len(readers) == 1:
+            out[split] = readers[0]
+        else:
+            out[split] = SubmissionReader([s for r in readers for s in r.shards], " + ".join(r.source for r in readers))
+    return out
+
+
+def _load_split(setting: str, split: str, dataset: str, version: str | None, splits_dir: Any) -> Any:
+    # Imported on use: scoring against a ground-truth cache or a given manifest needs nothing from splits.
+    from longcomp_bench.splits import load_split
+
+    return load_split(setting, split, dataset=dataset, version=version, splits_dir=splits_dir)
+
+
+def _read_manifest(manifest: Any, manifest_sha256: str | None) -> tuple[pa.Table, str]:
+    if isinstance(manifest, (str, os.PathLike)):
+        import pyarrow.parquet as pq
+
+        return pq.read_table(manifest), manifest_sha256 or file_sha256(manifest)
+    if manifest_sha256 is None:
+        raise ConfigError("a manifest table needs its manifest_sha256 (the hash of the setting's manifest file)")
+    return manifest, manifest_sha256
+
+
+def _filter_splits(table: pa.Table, splits: Sequence[str]) -> pa.Table:
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if "split" not in table.column_names:
+        raise ManifestError(f"manifest lacks the split column (has {table.column_names})")
+    return table.filter(pc.is_in(table.column("split"), value_set=pa.array(list(splits), type=pa.string())))
+
+
+def resolve_ground_truth(
+    splits: Sequence[str],
+    *,
+    setting: str | None = None,
+    db: Any = None,
+    gt: GroundTruthLike | None = None,
+    manifest: Any = None,
+    manifest_sha256: str | None = None,
+    dataset: str = "longcomp-synth",
+    version: str | None = None,
+    splits_dir: Any = None,
+    executor: Executor | None = None,
+    progress: bool = False,
+) -> GroundTruth:
+    """The ground truth of ``splits``, from a cache or extracted from a database.
+
+    Args:
+        splits: the splits needed.
+        setting: the setting; with ``gt`` it makes the cache be checked against the frozen split's hash.
+        db: scenario database (path, ScenarioDatabase, mapping or scenarios); used when ``gt`` is None.
+        gt: a ``GroundTruth`` or cache file(s).
+        manifest: manifest table or parquet file, instead of the frozen split of ``setting``.
+        manifest_sha256: the manifest's hash (computed from the file when ``manifest`` is a path).
+        dataset, version, splits_dir: passed to ``load_split``.
+        executor: runs the extraction from a database folder in parallel.
+        progress: progress bar while extracting from a database.
+
+    Raises:
+        ConfigError: neither ``gt`` nor ``db``, or not enough to find the manifest.
+        ManifestError: a cache built from another manifest, or splits absent from it.
+    """
+    if gt is not None:
+        if isinstance(gt, GroundTruth):
+            truth = gt
+        elif isinstance(gt, (str, os.PathLike)):
+            truth = GroundTruth.load(gt)
+        else:
+            truth = concat_gt([GroundTruth.load(p) for p in gt])
+        expected = manifest_sha256
+        if expected is None and setting is not None:
+            expected = _load_split(setting, splits[0], dataset, version, splits_dir).sha256
+        if expected is not None:
+            truth.check_manifest(expected)
+        if setting is not None and truth.setting and truth.setting != setting:
+            raise ManifestError(f"ground truth is of setting {truth.setting!r}, not {setting!r}")
+    elif db is not None:
+        if manifest is not None:
+            table, sha = _read_manifest(manifest, manifest_sha256)
+            truth = build_gt_cache(
+                _filter_splits(table, splits), sha, db, setting=setting or "", dataset=dataset,
+                version=version or "", executor=executor, progress=progress,
+            )
+        elif setting is not None:
+            parts = []
+            for split in splits:
+                frozen = _load_split(setting, split, dataset, version, splits_dir)
+                parts.append(
+                    build_gt_cache(
+                        frozen.manifest, frozen.sha256, db, setting=setting, dataset=frozen.dataset,
+                        version=str(frozen.version or ""), executor=executor, progress=progress,
+                    )
+                )
+            truth = concat_gt(parts)
+        else:
+            raise ConfigError("extracting ground truth from a database needs a setting (or a manifest)")
+    else:
+        raise ConfigError("evaluation needs ground truth: pass db= (a scenario database) or gt= (a cache)")
+    present = set(truth.splits())
+    absent = [s for s in splits if s not in present]
+    if absent:
+        raise ManifestError(f"ground truth has no agents of split(s) {', '.join(absent)} (has {', '.join(truth.splits())})")
+    keep = np.isin(truth.split, list(splits))
+    return truth if keep.all() else truth.take(keep)
+
+
+def _target_splits(split: str | None, setting: str | None, readers: Mapping[str, SubmissionReader]) -> list[str]:
+    if split is not None:
+        return [split]
+    if setting is not None:
+        return [SEEN_SPLIT, UNSEEN_SPLIT]
+    return list(readers)
+
+
+def _split_label(truth: GroundTruth, split: str) -> str:
+    return f"{truth.setting}/{split}" if truth.setting else split
+
+
+def _check_submission_keys(reader: SubmissionReader, truth: GroundTruth, split: str, allow_missing: bool) -> None:
+    sid, tid = reader.keys()
+    if tid.dtype != np.int64:
+        raise SubmissionError(f"{reader.source}: track_id has dtype {tid.dtype}, expected int64")
+    part = truth.for_split(split)
+    check_keys(
+        sid, tid, part.index, part.scenario_id, part.track_id, reader.source, _split_label(truth, split),
+        allow_missing=allow_missing,
+    )
+
+
+def evaluate(
+    predictions: PredictionsLike,
+    setting: str | None = None,
+    split: str | None = None,
+    db: Any = None,
+    gt: GroundTruthLike | None = None,
+    *,
+    manifest: Any = None,
+    manifest_sha256: str | None = None,
+    dataset: str = "longcomp-synth",
+    version: str | None = None,
+    splits_dir: Any = None,
+    reference: ReferenceLike = None,
+    method: str | None = None,
+    config: EvalConfig = EvalConfig(),
+    progress: bool = False,
+) -> EvalResult:
+    """Score predictions: difficulty-stratified metrics per split, and Seen vs Unseen on a setting.
+
+    Args:
+        predictions: a submission (``.npz``/``.parquet`` file, folder of part files, ``Submission``),
+            several (one per split, or shards), or a mapping split -> submission.
+        setting: ``closed_world`` or ``open_world``. With ``split=None`` both test splits are scored
+            side by side.
+        split: the one split to score; default both test splits of ``setting`` (or, without a
+            setting, the splits the submissions name).
+        db: scenario database to extract the ground truth from.
+        gt: ground-truth cache(s) (``longcomp gt-cache``), instead of ``db``.
+        manifest: a manifest table or parquet file to use instead of the frozen split (with ``db``).
+        manifest_sha256: the manifest's hash; checked against the cache and the submission meta.
+        dataset, version, splits_dir: which frozen split to load (``longcomp_bench.splits.load_split``).
+        reference: a reference method's result (or results.json) for the relative changes and the
+            gap; default the evaluated method's own Seen values.
+        method: name shown in results (default: the submission's meta).
+        config: evaluation options (bootstrap replicates, seed, thresholds, streaming batch size).
+        progress: progress bars on stderr.
+
+    Returns:
+        The result, with ``.to_dict()``, ``.to_json()`` and ``.table()``.
+
+    Raises:
+        SubmissionError: anything wrong with the submission (named agents, counts).
+        ManifestError: a ground truth built from another manifest.
+        ConfigError: no ground truth, or inconsistent options.
+    """
+    readers = open_predictions(predictions)
+    targets = _target_splits(split, setting, readers)
+    unexpected = [s for s in readers if s not in targets]
+    if unexpected:
+        raise SubmissionError(
+            f"{readers[unexpected[0]].source}: predictions for split {unexpected[0]!r}, but "
+            f"{', '.join(targets)} is evaluated"
+        )
+    absent = [s for s in targets if s not in readers]
+    if absent:
+        given = ", ".join(f"{s} ({r.source})" for s, r in readers.items()) or "none"
+        raise SubmissionError(f"no predictions for split(s) {', '.join(absent)}; the submissions cover {given}")
+    truth = resolve_ground_truth(
+        targets, setting=setting, db=db, gt=gt, manifest=manifest, manifest_sha256=manifest_sha256,
+        dataset=dataset, version=version, splits_dir=splits_dir, progress=progress,
+    )
+    # Everything that can be checked without reading the predictions is checked first.
+    for name in targets:
+        reader = readers[name]
+        check_meta(
+            reader.meta, reader.source, dataset=truth.dataset or None, setting=truth.setting or setting,
+            split=name, manifest_sha256=truth.manifest_sha256,
+        )
+        _check_submission_keys(reader, truth, name, config.allow_missing)
+    evaluator = Evaluator(truth, config, method=method or "", reference=reference)
+    total = sum(readers[name].num_agents for name in targets)
+    with tqdm(total=total, desc="evaluate", unit="agent", disable=not progress, leave=False) as bar:
+        for name in targets:
+            reader = readers[name]
+            dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
+            for source, batch in reader.iter_batches(config.batch_agents):
+                check_batch(batch, source, tolerance=config.probability_tolerance, trajectory_dtypes=dtypes,
+                            check_finite=False)
+                evaluator.update(batch, source=source)
+                bar.update(len(batch))
+    return evaluator.compute()
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    """What ``validate_submission`` checked.
+
+    Attributes:
+        source: the submission.
+        split: the split it is for.
+        n_agents: agents in it.
+        n_shards: files it spans.
+        meta: its meta.
+        keys_checked: whether its agents were compared with the split's (needs a split or ground truth).
+    """
+
+    source: str
+    split: str
+    n_agents: int
+    n_shards: int
+    meta: SubmissionMeta
+    keys_checked: bool
+
+    def summary(self) -> str:
+        against = "against the split's agents" if self.keys_checked else "format only (no split given)"
+        return (
+            f"{self.source}: valid submission for {self.meta.setting}/{self.split} "
+            f"({self.n_agents} agents, {self.n_shards} file(s), method {self.meta.method!r}; {against})"
+        )
+
+
+def validate_submission(
+    predictions: PredictionsLike,
+    setting: str | None = None,
+    split: str | None = None,
+    *,
+    gt: GroundTruthLike | None = None,
+    manifest: Any = None,
+    manifest_sha256: str | None = None,
+    dataset: str | None = None,
+    version: str | None = None,
+    splits_dir: Any = None,
+    allow_missing: bool = False,
+    batch_agents: int = DEFAULT_BATCH_AGENTS,
+    progress: bool = False,
+) -> list[ValidationReport]:
+    """Check a submission without scoring it.
+
+    The agents are compared with the split's when a ground truth (``gt``), a manifest
+    (``manifest`` table or file) or a ``setting`` (frozen split) is given; otherwise only the
+    format is checked (meta, shapes, dtypes, K, finite values, probabilities, duplicates).
+
+    Returns:
+        One report per split found in the submission(s).
+
+    Raises:
+        SubmissionError: the first problem found, naming the file and the agents at fault.
+    """
+    readers = open_predictions(predictions)
+    if split is not None:
+        for name, reader in readers.items():
+            if name != split:
+                raise SubmissionError(f"{reader.source}: meta split is {name!r}, but {split!r} is being validated")
+    truth: GroundTruth | None = None
+    if gt is not None:
+        truth = resolve_ground_truth(list(readers), setting=setting, gt=gt, manifest_sha256=manifest_sha256,
+                                     dataset=dataset or "longcomp-synth", version=version, splits_dir=splits_dir)
+    reports = []
+    for name, reader in readers.items():
+        expected_sha = manifest_sha256
+        keys: tuple[AgentIndex, np.ndarray, np.ndarray] | None = None
+        label = f"{setting}/{name}" if setting else name
+        if truth is not None:
+            part = truth.for_split(name)
+            keys, expected_sha = (part.index, part.scenario_id, part.track_id), truth.manifest_sha256
+            label = _split_label(truth, name)
+        elif manifest is not None:
+            table, expected_sha = _read_manifest(manifest, manifest_sha256)
+            cols = manifest_arrays(_filter_splits(table, [name]))
+            keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
+        elif setting is not None:
+            frozen = _load_split(setting, name, dataset or reader.meta.dataset, version, splits_dir)
+            cols = manifest_arrays(frozen.manifest)
+            keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
+            expected_sha = frozen.sha256
+        check_meta(reader.meta, reader.source, dataset=dataset, setting=setting, split=split,
+                   manifest_sha256=expected_sha)
+        sid, tid = reader.keys()
+        if tid.dtype != np.int64:
+            raise SubmissionError(f"{reader.source}: track_id has dtype {tid.dtype}, expected int64")
+        if keys is not None:
+            check_keys(sid, tid, keys[0], keys[1], keys[2], reader.source, label, allow_missing=allow_missing)
+        else:
+            dup = duplicate_mask(sid, tid)
+            if dup.any():
+                raise SubmissionError(
+                    f"{reader.source}: {int(dup.sum())} duplicate agent keys (scenario_id, track_id), "
+                    f"e.g. {describe_agents(sid[dup], tid[dup])}"
+                )
+        dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
+        with tqdm(total=reader.num_agents, desc="validate", unit="agent", disable=not progress, leave=False) as bar:
+            for source, batch in reader.iter_batches(batch_agents):
+                check_batch(batch, source, trajectory_dtypes=dtypes)
+                bar.update(len(batch))
+        reports.append(
+            ValidationReport(reader.source, name, reader.num_agents, len(reader.shards), reader.meta, keys is not None)
+        )
+    return reports
+
+
+def with_config(config: EvalConfig, **changes: Any) -> EvalConfig:
+    """A copy of ``config`` with some fields changed (for CLI flags)."""
+    return replace(config, **{k: v for k, v in changes.items() if v is not None})

@@ -1,0 +1,401 @@
+"""The streaming, self-describing evaluator (OGB style): ``update(batch)``, ``merge(other)``, ``compute()``.
+
+The evaluator is bound to a ground truth. It keeps one row of metric values per ground-truth agent,
+filled as batches arrive; ``compute`` aggregates those rows in ground-truth order. So the result is
+the same whatever the order of the agents, the batch sizes, or how the work was split between
+evaluators that are merged at the end.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from longcomp_bench.errors import ConfigError, SubmissionError
+from longcomp_bench.evaluation.bootstrap import (
+    CONFIDENCE,
+    N_REPLICATES,
+    bootstrap_balanced,
+    percentile_interval,
+)
+from longcomp_bench.evaluation.constants import (
+    FUTURE_STEPS,
+    GAP_METRICS,
+    METRIC_NAMES,
+    MISS_THRESHOLD_M,
+    NUM_MODES,
+    PROBABILITY_TOLERANCE,
+    SEEN_SPLIT,
+    UNSEEN_SPLIT,
+)
+from longcomp_bench.evaluation.groundtruth import GroundTruth
+from longcomp_bench.evaluation.keys import describe_agents, duplicate_mask
+from longcomp_bench.evaluation.metrics import BLOCK_AGENTS, agent_metrics
+from longcomp_bench.evaluation.result import (
+    Comparison,
+    EvalResult,
+    SplitResult,
+    generalization_gap,
+    relative_change,
+)
+from longcomp_bench.evaluation.stratify import (
+    MIN_GROUP_SIZE,
+    balanced_means,
+    group_stats,
+    overall_stats,
+    worst_groups,
+)
+from longcomp_bench.evaluation.submission import DEFAULT_BATCH_AGENTS, Submission, SubmissionMeta
+from longcomp_bench.evaluation.validation import TRAJECTORY_DTYPES_MEMORY, check_batch
+from longcomp_bench.typing import Float64Array
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation options; defaults from algorithms.md section 8.
+
+    Attributes:
+        miss_threshold_m: a miss is minFDE above this, metres.
+        probability_tolerance: allowed |sum of an agent's probabilities - 1|.
+        n_bootstrap: bootstrap replicates for the confidence intervals (0 disables them).
+        seed: bootstrap seed.
+        confidence: coverage of the intervals.
+        min_group_size: agents a composition needs to be eligible as the worst group.
+        block_agents: agents per metric-kernel block.
+        threads: metric-kernel threads (results do not depend on it).
+        batch_agents: agents per batch when streaming a submission from disk.
+        allow_missing: score a submission that lacks some agents of the split (counted as missing)
+            instead of rejecting it.
+    """
+
+    miss_threshold_m: float = MISS_THRESHOLD_M
+    probability_tolerance: float = PROBABILITY_TOLERANCE
+    n_bootstrap: int = N_REPLICATES
+    seed: int = 0
+    confidence: float = CONFIDENCE
+    min_group_size: int = MIN_GROUP_SIZE
+    block_agents: int = BLOCK_AGENTS
+    threads: int = 1
+    batch_agents: int = DEFAULT_BATCH_AGENTS
+    allow_missing: bool = False
+
+    def __post_init__(self) -> None:
+        if self.n_bootstrap < 0:
+            raise ConfigError(f"n_bootstrap must be >= 0, got {self.n_bootstrap}")
+        if not 0.0 < self.confidence < 1.0:
+            raise ConfigError(f"confidence must lie in (0, 1), got {self.confidence}")
+        for name in ("block_agents", "threads", "batch_agents", "min_group_size"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+ReferenceLike = EvalResult | str | os.PathLike[str] | None
+
+
+def _as_reference(reference: ReferenceLike) -> EvalResult | None:
+    if reference is None or isinstance(reference, EvalResult):
+        return reference
+    return EvalResult.load(Path(reference))
+
+
+class Evaluator:
+    """Scores predictions against a ground truth, batch by batch.
+
+    Args:
+        gt: the ground truth of the split(s) being evaluated.
+        config: options.
+        method: method name for the result (default: the first submission meta's ``method``).
+        reference: a reference method's result (an ``EvalResult`` or its results.json) whose Seen
+            values the relative changes and the generalization gap are measured against; by default
+            the evaluated method's own Seen values.
+
+    Example:
+        >>> evaluator = Evaluator(gt)
+        >>> print(evaluator.expected_input_format)
+        >>> for batch in batches:
+        ...     evaluator.update(batch)
+        >>> result = evaluator.compute()
+    """
+
+    def __init__(
+        self,
+        gt: GroundTruth,
+        config: EvalConfig = EvalConfig(),
+        *,
+        method: str = "",
+        reference: ReferenceLike = None,
+    ) -> None:
+        self.gt = gt
+        self.config = config
+        self.method = method
+        self.reference = _as_reference(reference)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every batch seen so far."""
+        n = len(self.gt)
+        self._values: Float64Array = np.full((n, len(METRIC_NAMES)), np.nan)
+        self._submitted = np.zeros(n, dtype=bool)
+
+    @property
+    def num_submitted(self) -> int:
+        """Agents scored so far."""
+        return int(self._submitted.sum())
+
+    # ---------------------------------------------------------------------------- self-description
+
+    @property
+    def expected_input_format(self) -> str:
+        """What ``update`` and ``eval`` take."""
+        splits = ", ".join(self.gt.splits())
+        return (
+            "==== Expected input format of longcomp_bench Evaluator\n"
+            "update(batch) / eval(input_dict) take a Submission or a dict:\n"
+            "  {'scenario_id': scenario_id, 'track_id': track_id,\n"
+            "   'trajectories': trajectories, 'probabilities': probabilities}\n"
+            "- scenario_id: numpy array of str, shape (N,)\n"
+            "- track_id: numpy array of int64, shape (N,), the dataset's track id (WOMD Track.id)\n"
+            f"- trajectories: numpy array (or CPU tensor) of float32/float64, shape (N, {NUM_MODES}, "
+            f"{FUTURE_STEPS}, 2): x/y in metres in the dataset's global frame, future steps 1..{FUTURE_STEPS} "
+            "after the current step, one row per mode\n"
+            f"- probabilities: float array of shape (N, {NUM_MODES}), non-negative, each row summing to 1 "
+            f"within {self.config.probability_tolerance:g}\n"
+            f"N agents of split(s) {splits} of setting {self.gt.setting or '?'} ({len(self.gt)} agents in all). "
+            "A batch may hold any subset, in any order; over all batches every agent must come exactly once."
+        )
+
+    @property
+    def expected_output_format(self) -> str:
+        """What ``compute`` and ``eval`` return."""
+        metrics = ", ".join(METRIC_NAMES)
+        return (
+            "==== Expected output format of longcomp_bench Evaluator\n"
+            "compute() returns an EvalResult; eval(input_dict) returns EvalResult.to_dict():\n"
+            "{'method', 'dataset', 'setting', 'manifest_sha256', 'config',\n"
+            " 'splits': {split: {\n"
+            "    'n_agents', 'n_scored', 'n_excluded' (no valid future), 'n_missing',\n"
+            f"    'headline': {{metric: difficulty-balanced mean}} for metric in ({metrics}),\n"
+            f"    'ci': {{metric: [low, high]}} ({self.config.n_bootstrap} bootstrap replicates, "
+            f"{100 * self.config.confidence:g}% percentile interval),\n"
+            "    'overall' / 'by_difficulty' / 'by_object_type' / 'by_composition' (key 'c_e|c_s'):\n"
+            "        {'n', 'n_excluded', metric: mean},\n"
+            "    'worst_group': {metric: {'group', 'value', 'n'}}}},\n"
+            " 'comparison': {'reference', 'reference_seen', 'relative_seen', 'relative_unseen',\n"
+            "    'gap' (mean relative change of Unseen over minADE, minFDE, Brier-minFDE), 'gap_ci'}}\n"
+            "min_ade, min_fde and brier_min_fde are in metres; miss_rate is a fraction (minFDE > "
+            f"{self.config.miss_threshold_m:g} m). Undefined values are None."
+        )
+
+    # -------------------------------------------------------------------------------------- updates
+
+    @staticmethod
+    def _as_batch(batch: Submission | Mapping[str, Any]) -> Submission:
+        if isinstance(batch, Submission):
+            return batch
+        missing = [k for k in ("scenario_id", "track_id", "trajectories", "probabilities") if k not in batch]
+        if missing:
+            raise SubmissionError(f"batch lacks the keys {', '.join(missing)}")
+        return Submission(
+            scenario_id=np.asarray(batch["scenario_id"]).astype(str),
+            track_id=np.asarray(batch["track_id"]),
+            trajectories=np.asarray(batch["trajectories"]),
+            probabilities=np.asarray(batch["probabilities"]),
+            meta=SubmissionMeta("", "", "", str(batch.get("method", "")), ""),
+        )
+
+    def update(self, batch: Submission | Mapping[str, Any], source: str = "batch") -> None:
+        """Score a batch of agents; the evaluator's state changes only if the whole batch is valid.
+
+        Args:
+            batch: a ``Submission`` or a dict as in ``expected_input_format``.
+            source: name quoted in error messages.
+
+        Raises:
+            SubmissionError: bad shapes or dtypes, K != 6, bad probabilities, non-finite
+                trajectories, agents not in the ground truth, or agents already scored.
+        """
+        sub = self._as_batch(batch)
+        check_batch(
+            sub,
+            source,
+            tolerance=self.config.probability_tolerance,
+            trajectory_dtypes=TRAJECTORY_DTYPES_MEMORY,
+            check_finite=False,
+        )
+        sid, tid = sub.scenario_id.astype(str), sub.track_id
+        rows = self.gt.index.lookup(sid, tid)
+        unknown = rows < 0
+        if unknown.any():
+            raise SubmissionError(
+                f"{source}: {int(unknown.sum())} agents are not in the ground truth "
+                f"({', '.join(self.gt.splits())}), e.g. {describe_agents(sid[unknown], tid[unknown])}"
+            )
+        repeated = duplicate_mask(sid, tid) | self._submitted[rows]
+        if repeated.any():
+            raise SubmissionError(
+                f"{source}: {int(repeated.sum())} agents were already scored (duplicate keys), "
+                f"e.g. {describe_agents(sid[repeated], tid[repeated])}"
+            )
+        scores = agent_metrics(
+            sub.trajectories,
+            sub.probabilities,
+            self.gt.future[rows],
+            self.gt.future_valid[rows],
+            miss_threshold_m=self.config.miss_threshold_m,
+            block_agents=self.config.block_agents,
+            threads=self.config.threads,
+        )
+        if not scores.finite.all():
+            bad = ~scores.finite
+            raise SubmissionError(
+                f"{source}: {int(bad.sum())} agents have non-finite trajectories (NaN or inf), "
+                f"e.g. {describe_agents(sid[bad], tid[bad])}"
+            )
+        self._values[rows] = scores.values
+        self._submitted[rows] = True
+        if not self.method and sub.meta.method:
+            self.method = sub.meta.method
+
+    def merge(self, other: Evaluator) -> Evaluator:
+        """Add the agents scored by ``other`` (same ground truth and config); returns ``self``.
+
+        Raises:
+            ConfigError: another ground truth or config.
+            SubmissionError: an agent scored by both.
+        """
+        if other.gt is not self.gt and other.gt.digest != self.gt.digest:
+            raise ConfigError("cannot merge evaluators bound to different ground truths")
+        if other.config != self.config:
+            raise ConfigError(f"cannot merge evaluators with different configs: {self.config} vs {other.config}")
+        both = self._submitted & other._submitted
+        if both.any():
+            raise SubmissionError(
+                f"{int(both.sum())} agents were scored by both evaluators (duplicate keys), "
+                f"e.g. {describe_agents(self.gt.scenario_id[both], self.gt.track_id[both])}"
+            )
+        self._values[other._submitted] = other._values[other._submitted]
+        self._submitted |= other._submitted
+        if not self.method:
+            self.method = other.method
+        return self
+
+    # -------------------------------------------------------------------------------------- results
+
+    def _split_result(self, split: str) -> tuple[SplitResult, Float64Array | None]:
+        gt, cfg = self.gt, self.config
+        in_split = gt.split == split
+        missing = in_split & ~self._submitted
+        if missing.any() and not cfg.allow_missing:
+            label = f"{gt.setting}/{split}" if gt.setting else split
+            raise SubmissionError(
+                f"{int(missing.sum())} of the {int(in_split.sum())} agents of split {label} are missing, "
+                f"e.g. {describe_agents(gt.scenario_id[missing], gt.track_id[missing])}"
+            )
+        submitted = in_split & self._submitted
+        scored = submitted & gt.has_future
+        excluded = submitted & ~gt.has_future
+        values = self._values[scored]
+        composition = gt.composition
+        by_difficulty = group_stats(values, gt.difficulty_class[scored], gt.difficulty_class[excluded])
+        by_composition = group_stats(values, composition[scored], composition[excluded])
+        replicates = None
+        ci = None
+        if cfg.n_bootstrap > 0:
+            replicates = bootstrap_balanced(
+                values, gt.difficulty_class[scored], n_replicates=cfg.n_bootstrap, seed=cfg.seed, stream=split
+            )
+            ci = {m: percentile_interval(replicates[:, i], cfg.confidence) for i, m in enumerate(METRIC_NAMES)}
+        result = SplitResult(
+            split=split,
+            n_agents=int(in_split.sum()),
+            n_scored=int(scored.sum()),
+            n_excluded=int(excluded.sum()),
+            n_missing=int(missing.sum()),
+            headline=balanced_means(by_difficulty),
+            ci=ci,
+            overall=overall_stats(values, int(excluded.sum())),
+            by_difficulty=by_difficulty,
+            by_object_type=group_stats(values, gt.object_type[scored], gt.object_type[excluded]),
+            by_composition=by_composition,
+            worst_group=worst_groups(by_composition, cfg.min_group_size),
+        )
+        return result, replicates
+
+    def _comparison(
+        self, splits: dict[str, SplitResult], replicates: dict[str, Float64Array | None]
+    ) -> Comparison | None:
+        ref = self.reference
+        if ref is not None:
+            if SEEN_SPLIT not in ref.splits:
+                raise ConfigError(f"reference result of {ref.method!r} has no {SEEN_SPLIT} split")
+            if ref.manifest_sha256 and ref.manifest_sha256 != self.gt.manifest_sha256:
+                raise ConfigError(
+                    f"reference result of {ref.method!r} was evaluated on manifest {ref.manifest_sha256[:16]}..., "
+                    f"not on {self.gt.manifest_sha256[:16]}..."
+                )
+            ref_name, ref_seen = ref.method, ref.splits[SEEN_SPLIT].headline
+            ref_reps = None
+        elif SEEN_SPLIT in splits:
+            ref_name, ref_seen = self.method, splits[SEEN_SPLIT].headline
+            ref_reps = replicates.get(SEEN_SPLIT)
+        else:
+            return None
+        rel_seen = relative_change(splits[SEEN_SPLIT].headline, ref_seen) if SEEN_SPLIT in splits else None
+        rel_unseen = relative_change(splits[UNSEEN_SPLIT].headline, ref_seen) if UNSEEN_SPLIT in splits else None
+        gap = generalization_gap(rel_unseen) if rel_unseen is not None else None
+        gap_ci = None
+        unseen_reps = replicates.get(UNSEEN_SPLIT)
+        if gap is not None and unseen_reps is not None and (ref is not None or ref_reps is not None):
+            cols = [METRIC_NAMES.index(m) for m in GAP_METRICS]
+            denominator = (
+                np.array([ref_seen[m] for m in GAP_METRICS])[None, :] if ref_reps is None else ref_reps[:, cols]
+            )
+            with np.errstate(invalid="ignore", divide="ignore"):
+                gap_reps = np.mean(unseen_reps[:, cols] / denominator - 1.0, axis=1)
+            gap_ci = percentile_interval(gap_reps, self.config.confidence)
+        if gap is not None and not math.isfinite(gap):
+            gap_ci = None
+        return Comparison(
+            reference=ref_name,
+            reference_seen=dict(ref_seen),
+            relative_seen=rel_seen,
+            relative_unseen=rel_unseen,
+            gap=gap,
+            gap_ci=gap_ci,
+        )
+
+    def compute(self) -> EvalResult:
+        """Aggregate everything scored so far into an ``EvalResult`` (one entry per split of the ground truth).
+
+        Raises:
+            SubmissionError: agents of a split are missing (unless ``allow_missing``).
+        """
+        splits: dict[str, SplitResult] = {}
+        replicates: dict[str, Float64Array | None] = {}
+        for split in self.gt.splits():
+            splits[split], replicates[split] = self._split_result(split)
+        return EvalResult(
+            method=self.method,
+            dataset=self.gt.dataset,
+            setting=self.gt.setting,
+            manifest_sha256=self.gt.manifest_sha256,
+            splits=splits,
+            comparison=self._comparison(splits, replicates),
+            config=asdict(self.config),
+        )
+
+    def eval(self, input_dict: Submission | Mapping[str, Any]) -> dict[str, Any]:
+        """One-shot evaluation (OGB style) of a complete set of predictions, on a fresh state.
+
+        Returns:
+            ``EvalResult.to_dict()``, as described by ``expected_output_format``.
+        """
+        fresh = Evaluator(self.gt, self.config, method=self.method, reference=self.reference)
+        fresh.update(input_dict, source="input_dict")
+        return fresh.compute().to_dict()

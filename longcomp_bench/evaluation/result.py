@@ -1,0 +1,364 @@
+"""Evaluation results: per split, Seen vs Unseen comparison, JSON round trip and readable tables."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+from longcomp_bench.errors import ConfigError
+from longcomp_bench.evaluation.constants import (
+    GAP_METRICS,
+    METRIC_LABELS,
+    METRIC_NAMES,
+    RESULT_FORMAT_VERSION,
+    SEEN_SPLIT,
+    UNSEEN_SPLIT,
+)
+from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES, NO_CLASS, GroupStats, WorstGroup
+from longcomp_bench.io.atomic import atomic_write_text
+
+TABLE_COMPOSITIONS: Final = 10  # compositions listed in ``table()``, the largest first
+
+
+def _num(value: float | None) -> float | None:
+    """JSON has no NaN: undefined values are written as null."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return None
+    return float(value)
+
+
+def _from_num(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _stats_to_dict(stats: GroupStats) -> dict[str, Any]:
+    return {"n": stats.n, "n_excluded": stats.n_excluded, **{m: _num(stats.means[m]) for m in METRIC_NAMES}}
+
+
+def _stats_from_dict(data: Mapping[str, Any]) -> GroupStats:
+    return GroupStats(
+        n=int(data["n"]),
+        means={m: _from_num(data.get(m)) for m in METRIC_NAMES},
+        n_excluded=int(data.get("n_excluded", 0)),
+    )
+
+
+@dataclass(frozen=True)
+class SplitResult:
+    """Scores of one split.
+
+    Attributes:
+        split: split name.
+        n_agents: agents of the split.
+        n_scored: agents scored (submitted, with a valid future step).
+        n_excluded: submitted agents without a valid future step (excluded, counted).
+        n_missing: agents not submitted (0 unless partial scoring was allowed).
+        headline: metric -> difficulty-balanced mean (the headline numbers).
+        ci: metric -> (low, high) bootstrap interval of the headline, or None without bootstrap.
+        overall: micro means over all scored agents.
+        by_difficulty: ``easy`` / ``medium`` / ``hard`` / ``none`` -> stats.
+        by_object_type: object type -> stats.
+        by_composition: ``"c_e|c_s"`` -> stats.
+        worst_group: metric -> worst composition (at least ``min_group_size`` agents), or None.
+    """
+
+    split: str
+    n_agents: int
+    n_scored: int
+    n_excluded: int
+    n_missing: int
+    headline: dict[str, float]
+    ci: dict[str, tuple[float, float]] | None
+    overall: GroupStats
+    by_difficulty: dict[str, GroupStats]
+    by_object_type: dict[str, GroupStats]
+    by_composition: dict[str, GroupStats]
+    worst_group: dict[str, WorstGroup | None]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "split": self.split,
+            "n_agents": self.n_agents,
+            "n_scored": self.n_scored,
+            "n_excluded": self.n_excluded,
+            "n_missing": self.n_missing,
+            "headline": {m: _num(self.headline[m]) for m in METRIC_NAMES},
+            "ci": None
+            if self.ci is None
+            else {m: [_num(self.ci[m][0]), _num(self.ci[m][1])] for m in METRIC_NAMES},
+            "overall": _stats_to_dict(self.overall),
+            "by_difficulty": {k: _stats_to_dict(v) for k, v in self.by_difficulty.items()},
+            "by_object_type": {k: _stats_to_dict(v) for k, v in self.by_object_type.items()},
+            "by_composition": {k: _stats_to_dict(v) for k, v in self.by_composition.items()},
+            "worst_group": {
+                m: None if w is None else {"group": w.group, "value": _num(w.value), "n": w.n}
+                for m, w in self.worst_group.items()
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> SplitResult:
+        ci = data.get("ci")
+        return cls(
+            split=str(data["split"]),
+            n_agents=int(data["n_agents"]),
+            n_scored=int(data["n_scored"]),
+            n_excluded=int(data["n_excluded"]),
+            n_missing=int(data.get("n_missing", 0)),
+            headline={m: _from_num(data["headline"].get(m)) for m in METRIC_NAMES},
+            ci=None if ci is None else {m: (_from_num(ci[m][0]), _from_num(ci[m][1])) for m in METRIC_NAMES},
+            overall=_stats_from_dict(data["overall"]),
+            by_difficulty={k: _stats_from_dict(v) for k, v in data.get("by_difficulty", {}).items()},
+            by_object_type={k: _stats_from_dict(v) for k, v in data.get("by_object_type", {}).items()},
+            by_composition={k: _stats_from_dict(v) for k, v in data.get("by_composition", {}).items()},
+            worst_group={
+                m: None if w is None else WorstGroup(str(w["group"]), _from_num(w["value"]), int(w["n"]))
+                for m, w in data.get("worst_group", {}).items()
+            },
+        )
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Seen vs Unseen in the paper's Table I layout.
+
+    Relative change of a value = value / reference's Seen value - 1. The generalization gap is the
+    mean relative change of the Unseen values over minADE, minFDE and Brier-minFDE.
+
+    Attributes:
+        reference: method name of the reference (the evaluated method itself when none was given).
+        reference_seen: metric -> the reference's Seen headline value.
+        relative_seen: metric -> relative change of this method's Seen value, or None without Seen.
+        relative_unseen: metric -> relative change of this method's Unseen value, or None without Unseen.
+        gap: the generalization gap (a fraction: 0.05 is 5 %), or None without Unseen.
+        gap_ci: bootstrap interval of the gap, or None.
+    """
+
+    reference: str
+    reference_seen: dict[str, float]
+    relative_seen: dict[str, float] | None
+    relative_unseen: dict[str, float] | None
+    gap: float | None
+    gap_ci: tuple[float, float] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        def rel(d: dict[str, float] | None) -> dict[str, float | None] | None:
+            return None if d is None else {m: _num(d[m]) for m in METRIC_NAMES}
+
+        return {
+            "reference": self.reference,
+            "reference_seen": {m: _num(self.reference_seen[m]) for m in METRIC_NAMES},
+            "relative_seen": rel(self.relative_seen),
+            "relative_unseen": rel(self.relative_unseen),
+            "gap": _num(self.gap),
+            "gap_ci": None if self.gap_ci is None else [_num(self.gap_ci[0]), _num(self.gap_ci[1])],
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Comparison:
+        def rel(d: Mapping[str, Any] | None) -> dict[str, float] | None:
+            return None if d is None else {m: _from_num(d.get(m)) for m in METRIC_NAMES}
+
+        gap_ci = data.get("gap_ci")
+        return cls(
+            reference=str(data["reference"]),
+            reference_seen={m: _from_num(data["reference_seen"].get(m)) for m in METRIC_NAMES},
+            relative_seen=rel(data.get("relative_seen")),
+            relative_unseen=rel(data.get("relative_unseen")),
+            gap=None if data.get("gap") is None else float(data["gap"]),
+            gap_ci=None if gap_ci is None else (_from_num(gap_ci[0]), _from_num(gap_ci[1])),
+        )
+
+
+def relative_change(values: Mapping[str, float], reference: Mapping[str, float]) -> dict[str, float]:
+    """metric -> value / reference - 1 (NaN where the reference is 0 or undefined)."""
+    out = {}
+    for m in METRIC_NAMES:
+        ref = reference[m]
+        out[m] = values[m] / ref - 1.0 if math.isfinite(ref) and ref != 0 else math.nan
+    return out
+
+
+def generalization_gap(relative_unseen: Mapping[str, float]) -> float:
+    """Mean relative change over minADE, minFDE and Brier-minFDE (paper Table I)."""
+    return math.fsum(relative_unseen[m] for m in GAP_METRICS) / len(GAP_METRICS)
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """The result of ``evaluate``: one ``SplitResult`` per split, and Seen vs Unseen when available.
+
+    Attributes:
+        method: method name (from the submission meta unless given).
+        dataset, setting: what was evaluated.
+        manifest_sha256: hash of the manifest the ground truth came from.
+        splits: split name -> result, in pipeline order.
+        comparison: Table I comparison, or None when no Seen reference value exists.
+        config: the evaluation configuration, as a dict.
+    """
+
+    method: str
+    dataset: str
+    setting: str
+    manifest_sha256: str
+    splits: dict[str, SplitResult]
+    comparison: Comparison | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def headline(self) -> dict[str, float]:
+        """Balanced values of the only split; ``ConfigError`` when there are several."""
+        if len(self.splits) != 1:
+            raise ConfigError(f"result has splits {list(self.splits)}; pick one: result.splits[name].headline")
+        return next(iter(self.splits.values())).headline
+
+    def __getitem__(self, split: str) -> SplitResult:
+        return self.splits[split]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready dict (undefined values are None)."""
+        return {
+            "format_version": RESULT_FORMAT_VERSION,
+            "method": self.method,
+            "dataset": self.dataset,
+            "setting": self.setting,
+            "manifest_sha256": self.manifest_sha256,
+            "splits": {name: r.to_dict() for name, r in self.splits.items()},
+            "comparison": None if self.comparison is None else self.comparison.to_dict(),
+            "config": self.config,
+        }
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """The result as JSON text (keys in a fixed order)."""
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write ``to_json()`` atomically; returns the path."""
+        atomic_write_text(path, self.to_json() + "\n")
+        return Path(path)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
+        if data.get("format_version") != RESULT_FORMAT_VERSION:
+            raise ConfigError(f"result format_version {data.get('format_version')} is not {RESULT_FORMAT_VERSION}")
+        comparison = data.get("comparison")
+        return cls(
+            method=str(data["method"]),
+            dataset=str(data["dataset"]),
+            setting=str(data["setting"]),
+            manifest_sha256=str(data["manifest_sha256"]),
+            splits={k: SplitResult.from_dict(v) for k, v in data["splits"].items()},
+            comparison=None if comparison is None else Comparison.from_dict(comparison),
+            config=dict(data.get("config", {})),
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> EvalResult:
+        return cls.from_dict(json.loads(text))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> EvalResult:
+        """Read a result written by ``save`` (e.g. a reference method's results.json)."""
+        try:
+            return cls.from_json(Path(path).read_text(encoding="utf-8"))
+        except (OSError, ValueError, KeyError) as exc:
+            raise ConfigError(f"{path}: not a readable evaluation result ({exc})") from exc
+
+    # ------------------------------------------------------------------------------------ tables
+
+    def table(self) -> str:
+        """A readable multi-line summary: each split's groups, then the Table I comparison."""
+        lines = [
+            f"method {self.method or '?'} | setting {self.setting or '?'} | dataset {self.dataset or '?'} | "
+            f"manifest {self.manifest_sha256[:12]}"
+        ]
+        for result in self.splits.values():
+            lines.append("")
+            lines.extend(_split_table(result, self.config.get("confidence", 0.95)))
+        if self.comparison is not None:
+            lines.append("")
+            lines.extend(self._comparison_table())
+        return "\n".join(lines)
+
+    def _comparison_table(self) -> list[str]:
+        comp = self.comparison
+        assert comp is not None
+        header = ["Method"]
+        row = [self.method or "?"]
+        for split, rel, label in (
+            (SEEN_SPLIT, comp.relative_seen, "Seen"),
+            (UNSEEN_SPLIT, comp.relative_unseen, "Unseen"),
+        ):
+            if split not in self.splits or rel is None:
+                continue
+            for m in GAP_METRICS:
+                header.append(f"{label} {METRIC_LABELS[m]}")
+                value = self.splits[split].headline[m]
+                same = comp.reference == self.method and split == SEEN_SPLIT
+                change = "(-)" if same else f"({_pct(rel[m])})"
+                row.append(f"{_fmt(value)} {change}")
+        widths = [max(len(h), len(r)) for h, r in zip(header, row)]
+        lines = [
+            f"Seen vs Unseen (paper Table I layout; relative change vs {comp.reference}'s Seen, balanced values)",
+            "  ".join(h.ljust(w) for h, w in zip(header, widths)),
+            "  ".join(r.ljust(w) for r, w in zip(row, widths)),
+        ]
+        if comp.gap is not None:
+            ci = "" if comp.gap_ci is None else f"  [CI {_pct(comp.gap_ci[0])}, {_pct(comp.gap_ci[1])}]"
+            lines.append(f"generalization gap: {_pct(comp.gap)}{ci}")
+        return lines
+
+
+def _fmt(value: float) -> str:
+    return "nan" if not math.isfinite(value) else f"{value:.3f}"
+
+
+def _pct(value: float) -> str:
+    return "nan" if not math.isfinite(value) else f"{100.0 * value:+.1f}%"
+
+
+def _split_table(result: SplitResult, confidence: float) -> list[str]:
+    lines = [
+        f"{result.split}: {result.n_agents} agents, {result.n_scored} scored, "
+        f"{result.n_excluded} excluded (no valid future)"
+        + (f", {result.n_missing} missing" if result.n_missing else "")
+    ]
+    rows: list[tuple[str, str, list[str]]] = [
+        ("balanced (headline)", str(result.n_scored), [_fmt(result.headline[m]) for m in METRIC_NAMES])
+    ]
+    if result.ci is not None:
+        rows.append(
+            (f"  {100 * confidence:.0f}% CI", "", [f"[{_fmt(result.ci[m][0])}, {_fmt(result.ci[m][1])}]" for m in METRIC_NAMES])
+        )
+    rows.append(("overall (micro)", str(result.overall.n), [_fmt(result.overall.means[m]) for m in METRIC_NAMES]))
+    for name in (*DIFFICULTY_CLASSES, NO_CLASS):
+        if name in result.by_difficulty:
+            s = result.by_difficulty[name]
+            rows.append((f"difficulty {name}", str(s.n), [_fmt(s.means[m]) for m in METRIC_NAMES]))
+    for name, s in result.by_object_type.items():
+        rows.append((f"type {name}", str(s.n), [_fmt(s.means[m]) for m in METRIC_NAMES]))
+    largest = sorted(result.by_composition.items(), key=lambda kv: (-kv[1].n, kv[0]))[:TABLE_COMPOSITIONS]
+    for name, s in largest:
+        rows.append((f"comp {name}", str(s.n), [_fmt(s.means[m]) for m in METRIC_NAMES]))
+    header = ("group", "n", [METRIC_LABELS[m] for m in METRIC_NAMES])
+    w0 = max(len(r[0]) for r in [*rows, header])
+    w1 = max(len(r[1]) for r in [*rows, header])
+    wm = [max(len(r[2][i]) for r in [*rows, header]) for i in range(len(METRIC_NAMES))]
+
+    def render(r: tuple[str, str, list[str]]) -> str:
+        return "  ".join([r[0].ljust(w0), r[1].rjust(w1), *(v.rjust(w) for v, w in zip(r[2], wm))])
+
+    lines.append(render(header))
+    lines.extend(render(r) for r in rows)
+    if len(result.by_composition) > TABLE_COMPOSITIONS:
+        lines.append(f"  ({len(result.by_composition) - TABLE_COMPOSITIONS} more compositions in to_dict())")
+    for m in METRIC_NAMES:
+        w = result.worst_group.get(m)
+        if w is not None:
+            lines.append(f"worst composition by {METRIC_LABELS[m]}: {w.group} = {_fmt(w.value)} (n = {w.n})")
+    return lines

@@ -1,0 +1,540 @@
+"""Raw Waymo Open Motion Dataset (WOMD) ``Scenario`` records -> ``Scenario``, without TensorFlow.
+
+Reading: ``read_womd_tfrecord`` streams a TFRecord shard (both checksums verified, see
+``longcomp_bench.io.tfrecord``) and decodes each record with the protobuf runtime and
+runtime-built descriptors (``longcomp_bench.io.womd_proto``). Lidar and camera fields are not
+declared, so the runtime skips them. Per-element data (track states, polyline vertices,
+signal states) is decoded column-wise by ``longcomp_bench.io.womd_wire``; nothing creates one
+Python object per track state.
+
+Conventions of the result follow ScenarioNet's WOMD converter: type strings ``VEHICLE``,
+``LANE_SURFACE_STREET``, ``ROAD_LINE_SOLID_SINGLE_WHITE``, ``ROAD_EDGE_BOUNDARY``,
+``CROSSWALK``...; every id a string; positions float64 in metres. Where the proto leaves a
+field unset: ``speed_limit_mph`` becomes NaN (unknown) and ``sdc_index`` -1; other fields take
+their proto2 default. Duplicate ``tracks_to_predict`` entries collapse to the first, as
+ScenarioNet's dict keyed by track id does. Map features of a kind this schema does not know
+(a future ``MapFeature`` oneof member) are skipped like the unknown fields they are.
+
+Converting: ``convert_womd`` writes one ScenarioNet sub-database per input file (named after
+the file, with a done marker), then a root summary and mapping over all of them. A shard whose
+done marker matches its input is skipped, so an interrupted job resumes; each shard depends
+only on its own input, so the database is byte-identical whatever the executor or worker count.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+from google.protobuf.message import DecodeError
+
+from longcomp_bench.errors import ConfigError, ScenarioFormatError
+from longcomp_bench.io.atomic import atomic_write_text
+from longcomp_bench.io.database import merge_databases, write_database
+from longcomp_bench.io.scenario import (
+    LANE_TYPES,
+    OBJECT_TYPES,
+    ROAD_EDGE_TYPES,
+    ROAD_LINE_TYPES,
+    SIGNAL_STATES,
+    BoundarySegment,
+    Lane,
+    LaneNeighbor,
+    MapFeatures,
+    Polygon,
+    Polyline,
+    Scenario,
+    StopSign,
+    Tracks,
+    TrafficLight,
+)
+from longcomp_bench.io.tfrecord import iter_records
+from longcomp_bench.io.validate import validate_scenario
+from longcomp_bench.io.womd_proto import (
+    BOUNDARY_SEGMENT_CLASS,
+    LANE_NEIGHBOR_CLASS,
+    MAP_POINT_CLASS,
+    OBJECT_STATE_CLASS,
+    SCENARIO_CLASS,
+    SCENARIO_VIEW_CLASS,
+    SIGNAL_STATE_CLASS,
+)
+from longcomp_bench.io.womd_wire import decode_flat
+from longcomp_bench.parallel import Executor, SequentialExecutor
+
+__all__ = [
+    "DATASET_NAME",
+    "DEFAULT_VERSION",
+    "DONE_MARKER",
+    "convert_womd",
+    "decode_scenario",
+    "parse_scenario_proto",
+    "proto_to_scenario",
+    "read_womd_tfrecord",
+    "shard_dir_name",
+]
+
+DATASET_NAME: Final = "waymo"
+DEFAULT_VERSION: Final = "v1.2"  # ScenarioNet's default WOMD version string
+DONE_MARKER: Final = "longcomp_done.json"  # written last into a finished shard folder
+
+# Field number -> kind, for the column decoder (numbers from womd_scenario.proto).
+_STATE_FIELDS: Final = {
+    2: "f8", 3: "f8", 4: "f8",  # center_x, center_y, center_z
+    5: "f4", 6: "f4", 7: "f4",  # length, width, height
+    8: "f4",  # heading
+    9: "f4", 10: "f4",  # velocity_x, velocity_y
+    11: "varint",  # valid
+}
+_POINT_FIELDS: Final = {1: "f8", 2: "f8", 3: "f8"}  # MapPoint x, y, z
+_SIGNAL_FIELDS: Final = {1: "varint", 2: "varint", 3: "message"}  # lane, state, stop_point
+_POLYLINE_KINDS: Final = ("lane", "road_line", "road_edge")
+_POLYGON_KINDS: Final = {"crosswalk": "CROSSWALK", "speed_bump": "SPEED_BUMP", "driveway": "DRIVEWAY"}
+_OBJECT_TYPE_NAMES: Final = np.array(OBJECT_TYPES)
+_SIGNAL_STATE_NAMES: Final = np.array(SIGNAL_STATES)
+_SHARD_NAME_UNSAFE: Final = re.compile(r"[^A-Za-z0-9._-]")
+
+
+# --------------------------------------------------------------------------------------------
+# decoding
+
+
+def parse_scenario_proto(payload: bytes) -> Any:
+    """Parse one record into the full ``waymo.open_dataset.Scenario`` message tree.
+
+    This is the familiar message API (``msg.tracks[0].states[0].center_x``); for conversion,
+    ``decode_scenario`` is faster because it never builds per-state message objects.
+
+    Raises:
+        ScenarioFormatError: the bytes are not a valid protobuf message.
+    """
+    try:
+        return SCENARIO_CLASS.FromString(payload)
+    except DecodeError as exc:
+        raise ScenarioFormatError(f"record of {len(payload)} bytes is not a valid Scenario proto: {exc}") from exc
+
+
+def decode_scenario(payload: bytes, source_file: str = "", *, version: str = DEFAULT_VERSION) -> Scenario:
+    """Decode one serialized WOMD ``Scenario`` record into a ``Scenario``.
+
+    Args:
+        payload: the record bytes (one TFRecord payload).
+        source_file: recorded in ``extra_metadata["source_file"]`` and in error messages.
+        version: the dataset version string (ScenarioNet's ``version``; WOMD records carry none).
+
+    Raises:
+        ScenarioFormatError: malformed bytes, or content inconsistent with the format (track
+            without one state per timestamp, index out of range, ...), naming the scenario.
+    """
+    try:
+        view = SCENARIO_VIEW_CLASS.FromString(payload)
+    except DecodeError as exc:
+        where = f"{source_file}: " if source_file else ""
+        raise ScenarioFormatError(f"{where}record is not a valid Scenario proto: {exc}") from exc
+    return _view_to_scenario(view, source_file, version)
+
+
+def proto_to_scenario(msg: Any, source_file: str = "", *, version: str = DEFAULT_VERSION) -> Scenario:
+    """Convert a parsed ``Scenario`` message (from ``parse_scenario_proto``) into a ``Scenario``.
+
+    The message is re-serialized (in C, a fraction of the decoding cost) and read through the
+    column-wise view, so both entry points give identical results.
+    """
+    if isinstance(msg, SCENARIO_VIEW_CLASS):
+        return _view_to_scenario(msg, source_file, version)
+    if not hasattr(msg, "SerializeToString") or msg.DESCRIPTOR.name != "Scenario":
+        raise ScenarioFormatError(f"expected a WOMD Scenario message, got {type(msg).__name__}")
+    return decode_scenario(msg.SerializeToString(), source_file, version=version)
+
+
+def read_womd_tfrecord(
+    path: str | os.PathLike[str], *, version: str = DEFAULT_VERSION, check_crc: bool = True
+) -> Iterator[Scenario]:
+    """Stream the scenarios of one WOMD TFRecord shard, in file order.
+
+    ``extra_metadata["source_file"]`` is the file name (not the full path), so a database does
+    not depend on where its inputs were stored.
+
+    Raises:
+        TFRecordError: a corrupt or truncated record (file and byte offset named); nothing
+            after it is yielded.
+        ScenarioFormatError: a record that is not a valid Scenario, naming file and record.
+    """
+    path = Path(path)
+    for index, payload in enumerate(iter_records(path, check_crc=check_crc)):
+        try:
+            yield decode_scenario(payload, path.name, version=version)
+        except ScenarioFormatError as exc:
+            raise ScenarioFormatError(f"{path}: record {index}: {exc}") from exc
+
+
+def _view_to_scenario(view: Any, source_file: str, version: str) -> Scenario:
+    scenario_id = view.scenario_id
+    src = f"scenario {scenario_id!r}" + (f" of {source_file}" if source_file else "")
+    if not scenario_id and not len(view.tracks):
+        raise ScenarioFormatError(
+            f"{src}: record has neither a scenario_id nor tracks; not a WOMD Scenario "
+            "(a tf.Example file from the tf_example/ folders?)"
+        )
+    timestamps = np.asarray(view.timestamps_seconds, dtype=np.float64)
+    steps = int(timestamps.shape[0])
+    tracks = _decode_tracks(view.tracks, steps, src)
+    count = tracks.num_tracks
+
+    sdc_index = int(view.sdc_track_index) if view.HasField("sdc_track_index") else -1
+    if not -1 <= sdc_index < count:
+        raise ScenarioFormatError(f"{src}: sdc_track_index {sdc_index} is outside [0, {count})")
+    predict = view.tracks_to_predict
+    t2p = np.fromiter((p.track_index for p in predict), dtype=np.int64, count=len(predict))
+    difficulty = np.fromiter((p.difficulty for p in predict), dtype=np.int64, count=len(predict))
+    if t2p.size and (t2p.min() < 0 or t2p.max() >= count):
+        raise ScenarioFormatError(f"{src}: tracks_to_predict indices {t2p.tolist()} are outside [0, {count})")
+    _, first = np.unique(t2p, return_index=True)
+    keep = np.sort(first)
+    return Scenario(
+        scenario_id=scenario_id,
+        dataset=DATASET_NAME,
+        version=version,
+        timestamps=timestamps,
+        current_time_index=int(view.current_time_index),
+        tracks=tracks,
+        map=_decode_map(view.map_features, src),
+        traffic_lights=_decode_traffic_lights(view.dynamic_map_states, steps, src),
+        sdc_index=sdc_index,
+        tracks_to_predict=t2p[keep],
+        tracks_to_predict_difficulty=difficulty[keep],
+        objects_of_interest=tuple(str(i) for i in view.objects_of_interest),
+        extra_metadata={"source_file": source_file},
+    )
+
+
+def _decode_tracks(tracks: Any, steps: int, src: str) -> Tracks:
+    """All track states, decoded column-wise: (A, T, ...) float64 arrays."""
+    count = len(tracks)
+    ids = np.array([str(t.id) for t in tracks], dtype=np.str_)
+    type_codes = np.fromiter((t.object_type for t in tracks), dtype=np.int64, count=count)
+    state_counts = np.fromiter((len(t.states) for t in tracks), dtype=np.int64, count=count)
+    wrong = np.flatnonzero(state_counts != steps)
+    if wrong.size:
+        row = int(wrong[0])
+        raise ScenarioFormatError(
+            f"{src}: track {str(ids[row])!r} has {state_counts[row]} states, expected one per timestamp ({steps})"
+        )
+    parts = [state for track in tracks for state in track.states]
+    cols = decode_flat(parts, _STATE_FIELDS, OBJECT_STATE_CLASS, f"{src}: track state").values
+    return Tracks(
+        ids=ids if count else np.zeros(0, dtype="<U1"),
+        object_types=_OBJECT_TYPE_NAMES[type_codes] if count else np.zeros(0, dtype="<U1"),
+        position=np.stack([cols[2], cols[3], cols[4]], axis=-1).reshape(count, steps, 3),
+        heading=cols[8].astype(np.float64).reshape(count, steps),
+        velocity=np.stack([cols[9], cols[10]], axis=-1).astype(np.float64).reshape(count, steps, 2),
+        size=np.stack([cols[5], cols[6], cols[7]], axis=-1).astype(np.float64).reshape(count, steps, 3),
+        valid=(cols[11] != 0).reshape(count, steps),
+    )
+
+
+def _int32(values: np.ndarray) -> list[int]:
+    """Raw varints as the protobuf runtime reads an int32 field (low 32 bits, signed)."""
+    return values.astype(np.int32).tolist()
+
+
+def _enum_names(codes: np.ndarray, names: tuple[str, ...]) -> list[str]:
+    """Enum names of raw codes; an unknown code reads as the default, as with a closed enum."""
+    table = np.array(names)
+    return table[np.where((codes >= 0) & (codes < len(names)), codes, 0)].tolist()
+
+
+def _split(items: list[Any], counts: Sequence[int]) -> list[tuple[Any, ...]]:
+    """Consecutive tuples of ``items`` of the given lengths."""
+    out: list[tuple[Any, ...]] = []
+    start = 0
+    for count in counts:
+        out.append(tuple(items[start : start + count]))
+        start += count
+    return out
+
+
+_BOUNDARY_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint"}
+_NEIGHBOR_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint", 5: "varint", 6: "messages"}
+
+
+def _boundaries(parts: list[bytes], src: str) -> list[BoundarySegment]:
+    cols = decode_flat(parts, _BOUNDARY_FIELDS, BOUNDARY_SEGMENT_CLASS, f"{src}: lane boundary").values
+    return [
+        BoundarySegment(lane_start_index=a, lane_end_index=b, boundary_type=t, boundary_feature_id=f)
+        for a, b, t, f in zip(_int32(cols[1]), _int32(cols[2]), _enum_names(cols[4], ROAD_LINE_TYPES),
+                              cols[3].astype(str).tolist())
+    ]
+
+
+def _lane_relations(
+    neighbor_parts: list[bytes], boundary_parts: list[bytes], src: str
+) -> tuple[list[LaneNeighbor], list[BoundarySegment]]:
+    """Every lane's neighbours and boundary pieces, decoded in two batches."""
+    cols = decode_flat(neighbor_parts, _NEIGHBOR_FIELDS, LANE_NEIGHBOR_CLASS, f"{src}: lane neighbour").values
+    nested = [piece for pieces in cols[6] for piece in pieces]
+    segments = _boundaries(boundary_parts + nested, src)
+    per_neighbor = _split(segments[len(boundary_parts) :], [len(pieces) for pieces in cols[6]])
+    neighbors = [
+        LaneNeighbor(feature_id=f, self_start_index=a, self_end_index=b, neighbor_start_index=c,
+                     neighbor_end_index=d, boundaries=bounds)
+        for f, a, b, c, d, bounds in zip(cols[1].astype(str).tolist(), _int32(cols[2]), _int32(cols[3]),
+                                         _int32(cols[4]), _int32(cols[5]), per_neighbor)
+    ]
+    return neighbors, segments[: len(boundary_parts)]
+
+
+def _points(parts: Sequence[bytes], what: str) -> np.ndarray:
+    """(N, 3) float64 x, y, z of serialized ``MapPoint`` messages."""
+    cols = decode_flat(parts, _POINT_FIELDS, MAP_POINT_CLASS, what).values
+    return np.stack([cols[1], cols[2], cols[3]], axis=-1)
+
+
+def _decode_map(features: Any, src: str) -> MapFeatures:
+    """Static map features, in source order within each kind.
+
+    Vertices of every polyline and polygon, and the neighbours and boundaries of every lane,
+    are each decoded in one batch.
+    """
+    items: list[tuple[str, str, Any]] = []
+    point_parts: list[bytes] = []
+    point_counts: list[int] = []
+    neighbor_parts: list[bytes] = []
+    boundary_parts: list[bytes] = []
+    neighbor_counts: list[int] = []  # per lane: left, then right
+    boundary_counts: list[int] = []  # per lane: left, then right
+    for feature in features:
+        kind = feature.WhichOneof("feature_data")
+        if kind is None:
+            continue
+        data = getattr(feature, kind)
+        if kind in _POLYLINE_KINDS:
+            point_parts.extend(data.polyline)
+            point_counts.append(len(data.polyline))
+            if kind == "lane":
+                for pieces in (data.left_neighbors, data.right_neighbors):
+                    neighbor_parts.extend(pieces)
+                    neighbor_counts.append(len(pieces))
+                for pieces in (data.left_boundaries, data.right_boundaries):
+                    boundary_parts.extend(pieces)
+                    boundary_counts.append(len(pieces))
+        elif kind in _POLYGON_KINDS:
+            point_parts.extend(data.polygon)
+            point_counts.append(len(data.polygon))
+        items.append((kind, str(feature.id), data))
+    vertices = _points(point_parts, f"{src}: map point")
+    shapes = iter(np.split(vertices, np.cumsum(point_counts)[:-1]) if point_counts else [])
+    neighbors, boundaries = _lane_relations(neighbor_parts, boundary_parts, src)
+    neighbor_lists = _split(neighbors, neighbor_counts)
+    boundary_lists = _split(boundaries, boundary_counts)
+
+    groups: dict[str, list[Any]] = {k: [] for k in ("lane", "road_line", "road_edge", "stop_sign",
+                                                    "crosswalk", "speed_bump", "driveway")}
+    lane_index = 0
+    for kind, fid, data in items:
+        if kind == "lane":
+            groups[kind].append(Lane(
+                id=fid,
+                lane_type=LANE_TYPES[data.type],
+                polyline=next(shapes),
+                speed_limit_mph=float(data.speed_limit_mph) if data.HasField("speed_limit_mph") else float("nan"),
+                entry_lanes=tuple(str(i) for i in data.entry_lanes),
+                exit_lanes=tuple(str(i) for i in data.exit_lanes),
+                left_neighbors=neighbor_lists[2 * lane_index],
+                right_neighbors=neighbor_lists[2 * lane_index + 1],
+                left_boundaries=boundary_lists[2 * lane_index],
+                right_boundaries=boundary_lists[2 * lane_index + 1],
+                interpolating=bool(data.interpolating),
+            ))
+            lane_index += 1
+        elif kind == "road_line":
+            groups[kind].append(Polyline(id=fid, kind=ROAD_LINE_TYPES[data.type], polyline=next(shapes)))
+        elif kind == "road_edge":
+            groups[kind].append(Polyline(id=fid, kind=ROAD_EDGE_TYPES[data.type], polyline=next(shapes)))
+        elif kind == "stop_sign":
+            position = data.position
+            groups[kind].append(StopSign(
+                id=fid,
+                position=np.array([position.x, position.y, position.z], dtype=np.float64),
+                lanes=tuple(str(i) for i in data.lane),
+            ))
+        else:
+            groups[kind].append(Polygon(id=fid, kind=_POLYGON_KINDS[kind], polygon=next(shapes)))
+    return MapFeatures(
+        lanes=tuple(groups["lane"]),
+        road_lines=tuple(groups["road_line"]),
+        road_edges=tuple(groups["road_edge"]),
+        stop_signs=tuple(groups["stop_sign"]),
+        crosswalks=tuple(groups["crosswalk"]),
+        speed_bumps=tuple(groups["speed_bump"]),
+        driveways=tuple(groups["driveway"]),
+    )
+
+
+def _last_occurrence(keys: np.ndarray) -> np.ndarray:
+    """Indices of the last occurrence of each distinct key, sorted by key."""
+    reversed_first = np.unique(keys[::-1], return_index=True)[1]
+    return keys.size - 1 - reversed_first
+
+
+def _decode_traffic_lights(dynamic_states: Any, steps: int, src: str) -> tuple[TrafficLight, ...]:
+    """One ``TrafficLight`` per signal-controlled lane, in order of first appearance.
+
+    ``states`` holds the raw state name at each step ("" where the lane had no entry); the
+    stop point is the one of the lane's last entry. A lane listed twice in one step keeps its
+    last entry, as ScenarioNet's converter does.
+    """
+    if len(dynamic_states) > steps:
+        raise ScenarioFormatError(
+            f"{src}: {len(dynamic_states)} dynamic map states for {steps} timestamps"
+        )
+    per_step = np.fromiter((len(d.lane_states) for d in dynamic_states), dtype=np.int64,
+                           count=len(dynamic_states))
+    parts = [entry for d in dynamic_states for entry in d.lane_states]
+    if not parts:
+        return ()
+    cols = decode_flat(parts, _SIGNAL_FIELDS, SIGNAL_STATE_CLASS, f"{src}: traffic signal state").values
+    lane_ids = cols[1]
+    codes = cols[2]
+    # Like the protobuf runtime with a closed enum: an unknown state reads as the default.
+    codes = np.where((codes >= 0) & (codes < len(SIGNAL_STATES)), codes, 0)
+    step_of = np.repeat(np.arange(per_step.size), per_step)
+
+    unique_lanes, first_index, inverse = np.unique(lane_ids, return_index=True, return_inverse=True)
+    appearance = np.argsort(first_index, kind="stable")
+    rank = np.empty_like(appearance)
+    rank[appearance] = np.arange(appearance.size)
+    light_row = rank[inverse]
+
+    states = np.full((appearance.size, steps), "", dtype=_SIGNAL_STATE_NAMES.dtype)
+    last = _last_occurrence(light_row * steps + step_of)
+    states[light_row[last], step_of[last]] = _SIGNAL_STATE_NAMES[codes[last]]
+    last_entry = _last_occurrence(light_row)  # sorted by light row
+    stop_points = _points(list(cols[3][last_entry]), f"{src}: traffic signal stop point")
+    return tuple(
+        TrafficLight(lane_id=str(int(unique_lanes[appearance[row]])), stop_point=stop_points[row], states=states[row])
+        for row in range(appearance.size)
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# conversion job
+
+
+def shard_dir_name(input_path: str | os.PathLike[str]) -> str:
+    """Sub-database folder name of an input file: its file name, with unusual characters as ``_``."""
+    return _SHARD_NAME_UNSAFE.sub("_", Path(input_path).name)
+
+
+@dataclass(frozen=True)
+class _ShardTask:
+    source: str
+    shard_dir: str
+    version: str
+    validate: bool
+    progress: bool
+
+
+def _marker_for(source: Path, version: str, count: int) -> dict[str, Any]:
+    return {"source_file": source.name, "source_bytes": source.stat().st_size, "version": version,
+            "num_scenarios": count}
+
+
+def _shard_is_done(task: _ShardTask) -> int | None:
+    """Scenario count of a finished shard whose marker matches its input, else None."""
+    marker = Path(task.shard_dir) / DONE_MARKER
+    if not marker.is_file():
+        return None
+    try:
+        done = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    expected = _marker_for(Path(task.source), task.version, int(done.get("num_scenarios", -1)))
+    return expected["num_scenarios"] if done == expected else None
+
+
+def _convert_shard(task: _ShardTask) -> int:
+    """Convert one input file into its sub-database; returns its scenario count."""
+    done = _shard_is_done(task)
+    if done is not None:
+        return done
+    shard = Path(task.shard_dir)
+    if shard.exists():
+        # A shard without a valid marker is a leftover of an interrupted run: start it afresh.
+        shutil.rmtree(shard)
+    count = 0
+
+    def scenarios() -> Iterator[Scenario]:
+        nonlocal count
+        for index, scenario in enumerate(read_womd_tfrecord(task.source, version=task.version)):
+            if task.validate:
+                validate_scenario(scenario, source=f"{task.source}: record {index} (scenario {scenario.scenario_id!r})")
+            count += 1
+            yield scenario
+
+    # Validated above with the file and record named, so the writer need not check again.
+    write_database(scenarios(), shard, progress=task.progress, validate=False)
+    marker = _marker_for(Path(task.source), task.version, count)
+    atomic_write_text(shard / DONE_MARKER, json.dumps(marker, sort_keys=True, indent=1) + "\n")
+    return count
+
+
+def convert_womd(
+    inputs: Sequence[str | os.PathLike[str]],
+    output: str | os.PathLike[str],
+    executor: Executor | None = None,
+    *,
+    version: str = DEFAULT_VERSION,
+    validate: bool = True,
+    progress: bool = True,
+) -> Path:
+    """Convert raw WOMD TFRecord shards into one ScenarioNet database.
+
+    Layout: ``output/<input file name>/`` is a complete sub-database per input (``sd_*.pkl``,
+    ``dataset_summary.pkl``, ``dataset_mapping.pkl`` and a done marker); ``output/`` itself gets
+    a summary and mapping over all shards, in sorted input order.
+
+    Args:
+        inputs: TFRecord files of ``Scenario`` protos; order does not matter (sorted by name).
+        output: database folder, created if needed.
+        executor: how shards run (``longcomp_bench.parallel``); sequential by default.
+        version: dataset version string stored in every scenario and file name.
+        validate: run ``validate_scenario`` on every decoded scenario.
+        progress: show progress bars on stderr.
+
+    Returns:
+        ``output`` as a Path.
+
+    Raises:
+        ConfigError: no inputs, a missing input, or two inputs with the same file name.
+        TFRecordError / ScenarioFormatError: a damaged or malformed input, naming file and
+            record; shards finished before it stay done, so a rerun resumes.
+    """
+    sources = sorted({Path(p).resolve() for p in inputs}, key=lambda p: (p.name, str(p)))
+    if not sources:
+        raise ConfigError("convert_womd got no input files")
+    missing = [str(p) for p in sources if not p.is_file()]
+    if missing:
+        raise ConfigError(f"WOMD input files not found: {missing[:5]}")
+    names = [shard_dir_name(p) for p in sources]
+    clashes = sorted({n for n in names if names.count(n) > 1})
+    if clashes:
+        raise ConfigError(f"several inputs share the file name(s) {clashes[:5]}; shard folders would collide")
+    root = Path(output)
+    root.mkdir(parents=True, exist_ok=True)
+    executor = executor or SequentialExecutor(progress=progress)
+    in_process = isinstance(executor, SequentialExecutor)
+    tasks = [
+        _ShardTask(str(src), str(root / name), version, validate, progress and in_process)
+        for src, name in zip(sources, names)
+    ]
+    list(executor.map(_convert_shard, tasks, desc="convert womd shards"))
+    merge_databases(root, [Path(t.shard_dir) for t in tasks])
+    return root

@@ -1,0 +1,733 @@
+"""Populating a map: who is where, on which route, with which driving style and which event.
+
+Everything here runs once per scenario, before the simulation, and draws every random number
+the simulation will need (the time loop itself is deterministic). Agents are placed in
+arrays over all simulated agents ``A`` (more than the tracks that end up observed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+
+from longcomp_bench.synth.config import SynthConfig
+from longcomp_bench.synth.geometry import arc_length, hermite, resample_many, unit, wrap_angle
+from longcomp_bench.synth.maps import (
+    CONTROL_NONE,
+    CTRL_PED_SIGNAL,
+    CTRL_SIGNAL,
+    CTRL_STOP,
+    CTRL_STOP_MINOR,
+    CTRL_YIELD,
+    LEFT,
+    SynthMap,
+)
+from longcomp_bench.synth.routes import (
+    REFERENCE_LATERAL_ACCEL,
+    RouteSpec,
+    RouteTable,
+    build_routes,
+    enumerate_paths,
+    ped_route_spec,
+)
+from longcomp_bench.typing import Float64Array, Int64Array
+
+VEHICLE: Final = 1
+PEDESTRIAN: Final = 2
+CYCLIST: Final = 3
+TYPE_NAMES: Final = {VEHICLE: "VEHICLE", PEDESTRIAN: "PEDESTRIAN", CYCLIST: "CYCLIST"}
+
+
+@dataclass
+class Strip:
+    """One lane of one road direction over the road's whole length (pieces joined)."""
+
+    road: int
+    direction: int
+    lane_index: int  # inner-to-outer car lane index, -1 bike lane
+    lanes: list[int]
+    points: Float64Array  # (n, 2) in travel order
+    lane_of: Int64Array  # (n,) lane of the segment starting at each point
+    s: Float64Array  # (n,) arc length
+    lane_start_s: Float64Array  # (len(lanes),) s at which each piece starts
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+
+@dataclass
+class Event:
+    """A planted long-tail event: its kind, the simulated agent rows involved and its steps."""
+
+    kind: str
+    agents: tuple[int, ...]
+    start: int = -1  # simulated step; -1 until known (filled from the simulation)
+    end: int = -1
+
+
+@dataclass
+class AgentSet:
+    """One scenario's simulated agents, arrays over ``A`` agents (``S`` simulated steps).
+
+    Attributes:
+        obj_type: (A,) 1 vehicle, 2 pedestrian, 3 cyclist.
+        follower: (A,) driven along a route by the simulator (else scripted).
+        parked: (A,) parked vehicle (scripted, never moves).
+        route: (A,) route index, -1 when scripted.
+        s / v: (A,) initial arc length on the route (m) and speed (m/s).
+        length / width / height: (A,) box size, m.
+        a_max / b_comf / headway / min_gap: (A,) IDM parameters (m/s^2, m/s^2, s, m).
+        lat_scale: (A,) curve speed multiplier (sqrt of lateral acceleration ratio).
+        v_factor: (A,) desired speed as a multiple of the speed limit (vehicles).
+        v_abs: (A,) desired speed, m/s, for pedestrians and cyclists (NaN for vehicles).
+        bias_d: (A,) constant lateral offset from the route, m (cyclists keep right).
+        lc_route / lc_step / lc_deadline / lc_duration / lc_cutin: planned lane change:
+            target route, earliest and last step, duration (s), aggressive gap acceptance.
+        lc_block_a / lc_block_b / lc_block_len: first route point of the lane-change road on the
+            current and target routes, and the road's point count.
+        hb_start / hb_end / hb_decel: hard-braking window (steps) and deceleration (m/s^2).
+        ignore_signal / ignore_stop: red-light and stop-sign runners.
+        gap_accept: (A,) critical gap when yielding, s.
+        stop_wait: (A,) time stopped at a stop sign before proceeding, s.
+        scripted_xy / scripted_heading: (A, S, 2) / (A, S) states of scripted agents.
+        sdc: row of the self-driving car.
+        sensor_range: (A,) observation radius for this agent's type, m.
+    """
+
+    obj_type: np.ndarray
+    follower: np.ndarray
+    parked: np.ndarray
+    route: Int64Array
+    s: Float64Array
+    v: Float64Array
+    length: Float64Array
+    width: Float64Array
+    height: Float64Array
+    a_max: Float64Array
+    b_comf: Float64Array
+    headway: Float64Array
+    min_gap: Float64Array
+    lat_scale: Float64Array
+    v_factor: Float64Array
+    v_abs: Float64Array
+    bias_d: Float64Array
+    lc_route: Int64Array
+    lc_step: Int64Array
+    lc_deadline: Int64Array
+    lc_duration: Float64Array
+    lc_cutin: np.ndarray
+    lc_block_a: Int64Array
+    lc_block_b: Int64Array
+    lc_block_len: Int64Array
+    hb_start: Int64Array
+    hb_end: Int64Array
+    hb_decel: Float64Array
+    ignore_signal: np.ndarray
+    ignore_stop: np.ndarray
+    gap_accept: Float64Array
+    stop_wait: Float64Array
+    scripted_xy: Float64Array
+    scripted_heading: Float64Array
+    sdc: int
+    sensor_range: Float64Array
+    events: list[Event] = field(default_factory=list)
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.obj_type.shape[0])
+
+
+@dataclass
+class Population:
+    """Agents plus the routes they follow and the map's dynamic tables."""
+
+    agents: AgentSet
+    routes: RouteTable
+    signal_code: np.ndarray  # (G, S) int8, map lights then pedestrian walk signals
+    signal_permissive: np.ndarray  # (G, S) bool
+    conflicts: np.ndarray  # (C, C) bool
+    conn_movement: Int64Array  # (C,)
+    conn_major: np.ndarray  # (C,) bool: approach has priority (minor-stop junctions)
+    conn_arm: Int64Array  # (C,)
+
+
+# ----------------------------------------------------------------------------------------------
+def _strips(smap: SynthMap) -> list[Strip]:
+    out = []
+    for road in smap.roads:
+        for direction, table, bikes in ((1, road.fwd, road.bike_fwd_lanes), (-1, road.bwd, road.bike_bwd_lanes)):
+            rows = [(k, row) for k, row in enumerate(table)] + ([(-1, bikes)] if bikes else [])
+            for k, row in rows:
+                polys = [smap.lanes[x].polyline for x in row]
+                counts = [p.shape[0] - (1 if i else 0) for i, p in enumerate(polys)]
+                pts = np.concatenate([p if i == 0 else p[1:] for i, p in enumerate(polys)])
+                lane_of = np.repeat(np.asarray(row, dtype=np.int64), counts)
+                bounds = np.cumsum(counts)[:-1]
+                lane_of[bounds - 1] = np.asarray(row[1:], dtype=np.int64)
+                s = arc_length(pts)
+                starts = s[np.concatenate([[0], bounds - 1])]
+                out.append(Strip(road.index, direction, k, list(row), pts, lane_of, s, starts))
+    return out
+
+
+def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tuple[Int64Array, Int64Array, Float64Array]:
+    """Lane -> paths containing it: ``(offsets (L+1,), path index (E,), cumulative weight (E,))``."""
+    lane_ids, path_ids, weights = [], [], []
+    for p, (lanes, prob) in enumerate(paths):
+        lane_ids.extend(lanes)
+        path_ids.extend([p] * len(lanes))
+        weights.extend([prob] * len(lanes))
+    lane_arr = np.asarray(lane_ids, dtype=np.int64)
+    order = np.argsort(lane_arr, kind="stable")
+    lane_arr = lane_arr[order]
+    path_arr = np.asarray(path_ids, dtype=np.int64)[order]
+    w = np.asarray(weights)[order]
+    offsets = np.searchsorted(lane_arr, np.arange(num_lanes + 1), side="left").astype(np.int64)
+    return offsets, path_arr, np.cumsum(w)
+
+
+def _pick_paths(lanes: Int64Array, u: Float64Array, csr: tuple[Int64Array, Int64Array, Float64Array]) -> Int64Array:
+    """For each lane, a path containing it, drawn by weight with uniforms ``u``; -1 if none."""
+    offsets, path_arr, cum = csr
+    lo, hi = offsets[lanes], offsets[lanes + 1]
+    ok = hi > lo
+    base = np.where(lo > 0, cum[np.maximum(lo - 1, 0)], 0.0)
+    top = cum[np.maximum(hi - 1, 0)]
+    q = base + u * (top - base)
+    pos = np.clip(np.searchsorted(cum, q, side="right"), lo, np.maximum(hi - 1, lo))
+    return np.where(ok, path_arr[np.minimum(pos, path_arr.shape[0] - 1)], -1)
+
+
+def _vehicle_sizes(rng: np.random.Generator, n: int, truck_prob: float) -> tuple[Float64Array, ...]:
+    truck = rng.random(n) < truck_prob
+    length = np.where(truck, rng.uniform(7.0, 12.5, n), np.clip(rng.normal(4.65, 0.4, n), 3.6, 6.0))
+    width = np.where(truck, rng.uniform(2.3, 2.6, n), np.clip(rng.normal(1.98, 0.12, n), 1.6, 2.3))
+    height = np.where(truck, rng.uniform(2.8, 3.6, n), np.clip(rng.normal(1.62, 0.18, n), 1.3, 2.2))
+    return length, width, height
+
+
+def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> Population:
+    """Place every agent, build their routes and plan the long-tail events of one scenario."""
+    tcfg, bcfg, ecfg = config.traffic, config.behavior, config.events
+    steps = bcfg.warmup_steps + config.num_steps
+    surface = smap.layout != "freeway"
+    strips = _strips(smap)
+    paths = enumerate_paths(smap, tcfg.turn_weights)
+    csr = _lane_csr(paths, len(smap.lanes))
+
+    # ----- moving vehicles: a gap process along every car strip -----------------------------
+    car = [k for k, st in enumerate(strips) if st.lane_index >= 0]
+    mean_gap = float(rng.uniform(*tcfg.vehicle_gap_m))
+    if smap.layout == "freeway":
+        mean_gap *= 1.6
+    lengths_strip = np.array([strips[k].length for k in car])
+    slots = int(np.ceil(lengths_strip.max() / (5.0 + tcfg.min_spawn_gap_m))) + 2
+    size_l, size_w, size_h = _vehicle_sizes(rng, len(car) * slots, tcfg.truck_prob)
+    size_l = size_l.reshape(len(car), slots)
+    gaps = tcfg.min_spawn_gap_m + rng.exponential(mean_gap, size=(len(car), slots))
+    first = rng.uniform(0.0, mean_gap + 5.0, size=(len(car), 1))
+    centre_step = 0.5 * (size_l[:, 1:] + size_l[:, :-1]) + gaps[:, 1:]
+    pos = np.concatenate([first + 0.5 * size_l[:, :1], first + 0.5 * size_l[:, :1] + np.cumsum(centre_step, axis=1)], axis=1)
+    keep = (pos + 0.5 * size_l) < (lengths_strip[:, None] - 1.0)
+    si, sj = np.nonzero(keep)
+    veh_strip = np.asarray(car, dtype=np.int64)[si]
+    veh_pos = pos[si, sj]
+    veh_len = size_l[si, sj]
+    veh_wid = size_w.reshape(len(car), slots)[si, sj]
+    veh_hgt = size_h.reshape(len(car), slots)[si, sj]
+    # Gap to the spawned vehicle ahead in the same strip (for consistent initial speeds).
+    nxt = np.where(keep[si, np.minimum(sj + 1, slots - 1)] & (sj + 1 < slots), pos[si, np.minimum(sj + 1, slots - 1)], np.inf)
+    veh_gap_ahead = nxt - veh_pos - 0.5 * veh_len - 3.0
+    n_veh = veh_pos.shape[0]
+    if n_veh == 0:  # a map always carries at least one car: the self-driving car
+        veh_strip = np.array([car[0]], dtype=np.int64)
+        veh_pos = np.array([0.3 * lengths_strip[0]])
+        veh_len, veh_wid, veh_hgt = np.array([4.7]), np.array([2.0]), np.array([1.6])
+        veh_gap_ahead = np.array([np.inf])
+        n_veh = 1
+
+    # ----- cyclists: on bike lanes, or converted from outer-lane vehicles ----------------------
+    bike = [k for k, st in enumerate(strips) if st.lane_index < 0]
+    n_cyc_mean = float(rng.uniform(*tcfg.cyclists_per_scenario)) if surface else 0.0
+    n_cyc = int(rng.poisson(n_cyc_mean))
+    cyc_strip = np.zeros(0, dtype=np.int64)
+    cyc_pos = np.zeros(0)
+    convert = np.zeros(n_veh, dtype=bool)
+    if n_cyc and bike:
+        cyc_strip = np.asarray(bike, dtype=np.int64)[rng.integers(0, len(bike), n_cyc)]
+        cyc_pos = rng.uniform(0.1, 0.9, n_cyc) * np.array([strips[k].length for k in cyc_strip])
+    elif n_cyc:
+        outer = np.array([strips[k].lane_index == max(st.lane_index for st in strips if st.road == strips[k].road
+                                                           and st.direction == strips[k].direction)
+                          for k in veh_strip])
+        cand = np.flatnonzero(outer)
+        if cand.size > 1:
+            pick = rng.choice(cand[1:], size=min(n_cyc, cand.size - 1), replace=False)
+            convert[pick] = True
+    else:
+        rng.random(0)
+
+    # ----- assemble followers: vehicles then cyclists ----------------------------------------
+    f_strip = np.concatenate([veh_strip, cyc_strip])
+    f_pos = np.concatenate([veh_pos, cyc_pos])
+    f_type = np.concatenate([np.where(convert, CYCLIST, VEHICLE), np.full(cyc_strip.shape[0], CYCLIST)]).astype(np.int8)
+    n_f = f_strip.shape[0]
+    piece = np.array([np.searchsorted(strips[k].lane_start_s, p, side="right") - 1 for k, p in zip(f_strip, f_pos)],
+                     dtype=np.int64)
+    f_lane = np.array([strips[k].lanes[i] for k, i in zip(f_strip, piece)], dtype=np.int64)
+    f_s_in_lane = f_pos - np.array([strips[k].lane_start_s[i] for k, i in zip(f_strip, piece)])
+    f_path = _pick_paths(f_lane, rng.random(n_f), csr)
+
+    # Lane changes (normal and cut-in) are planned before routes are built.
+    lc_target_path = np.full(n_f, -1, dtype=np.int64)
+    lc_cutin = np.zeros(n_f, dtype=bool)
+    strip_key = {(st.road, st.direction, st.lane_index): k for k, st in enumerate(strips)}
+    remaining = np.array([strips[k].length for k in f_strip]) - f_pos
+    neighbour_strip = np.full(n_f, -1, dtype=np.int64)
+    side_draw = rng.random(n_f) < 0.5
+    for i in range(n_f) if False else ():
+        pass
+    cand_lc = (f_type == VEHICLE) & (remaining > 70.0)
+    lane_idx = np.array([strips[k].lane_index for k in f_strip])
+    road_dir = [(strips[k].road, strips[k].direction) for k in f_strip]
+    inner = np.array([strip_key.get((r, d, li - 1), -1) if li > 0 else -1 for (r, d), li in zip(road_dir, lane_idx)])
+    outer_n = np.array([strip_key.get((r, d, li + 1), -1) for (r, d), li in zip(road_dir, lane_idx)])
+    neighbour_strip = np.where(side_draw & (inner >= 0), inner, np.where(outer_n >= 0, outer_n, inner))
+    cand_lc &= neighbour_strip >= 0
+    plan_lc = cand_lc & (rng.random(n_f) < bcfg.lane_change_prob)
+    cut_in = bool(rng.random() < ecfg.cut_in) and bool(cand_lc.any())
+    cut_agent = -1
+    if cut_in:
+        cut_agent = int(rng.choice(np.flatnonzero(cand_lc)))
+        plan_lc[cut_agent] = True
+        lc_cutin[cut_agent] = True
+    lc_agents = np.flatnonzero(plan_lc)
+    if lc_agents.size:
+        tgt_lane = np.array([strips[neighbour_strip[i]].lanes[min(piece[i], len(strips[neighbour_strip[i]].lanes) - 1)]
+                             for i in lc_agents], dtype=np.int64)
+        lc_target_path[lc_agents] = _pick_paths(tgt_lane, rng.random(lc_agents.size), csr)
+    else:
+        rng.random(0)
+
+    # U-turn: an inner-lane vehicle on a two-way surface road leaves the lane graph.
+    uturn_agent = -1
+    uturn_spec: RouteSpec | None = None
+    u_draw = rng.random(3)
+    if surface and u_draw[0] < ecfg.u_turn:
+        ok = (f_type == VEHICLE) & (lane_idx == 0) & (remaining > 60.0) & ~plan_lc
+        ok &= np.array([strip_key.get((strips[k].road, -strips[k].direction, 0), -1) >= 0 for k in f_strip], dtype=bool)
+        cand = np.flatnonzero(ok)
+        if cand.size:
+            uturn_agent = int(cand[int(u_draw[1] * cand.size)])
+            k = int(f_strip[uturn_agent])
+            opp = strips[strip_key[(strips[k].road, -strips[k].direction, 0)]]
+            uturn_spec = _uturn_route(smap, strips[k], opp, f_pos[uturn_agent] + 15.0 + u_draw[2] * 25.0, csr, paths, rng)
+
+    # ----- route specs: distinct paths, lane-change targets, U-turn --------------------------
+    used = np.unique(np.concatenate([f_path[f_path >= 0], lc_target_path[lc_target_path >= 0]]))
+    route_of_path = {int(p): r for r, p in enumerate(used)}
+    specs = [RouteSpec(lanes=paths[int(p)][0]) for p in used]
+    f_route = np.array([route_of_path.get(int(p), -1) for p in f_path], dtype=np.int64)
+    lc_route = np.array([route_of_path[int(p)] if p >= 0 else -1 for p in lc_target_path], dtype=np.int64)
+    if uturn_spec is not None:
+        f_route[uturn_agent] = len(specs)
+        specs.append(uturn_spec)
+
+    # ----- pedestrians -----------------------------------------------------------------------
+    n_ped = int(rng.poisson(rng.uniform(*tcfg.pedestrians_per_scenario))) if surface and smap.ped_paths else 0
+    ped_kinds = np.array([p.kind for p in smap.ped_paths])
+    cross_paths = np.flatnonzero(ped_kinds == "crossing")
+    walk_paths = np.flatnonzero(ped_kinds == "sidewalk")
+    jay_paths = np.flatnonzero(ped_kinds == "jaywalk")
+    standing = rng.random(n_ped) < tcfg.standing_pedestrian_share
+    crossing = (rng.random(n_ped) < tcfg.crossing_pedestrian_share) & (cross_paths.size > 0)
+    ped_path = np.where(crossing,
+                        cross_paths[rng.integers(0, max(cross_paths.size, 1), n_ped)] if cross_paths.size else -1,
+                        walk_paths[rng.integers(0, max(walk_paths.size, 1), n_ped)] if walk_paths.size else -1)
+    ped_frac = rng.random(n_ped)
+    jaywalk = surface and bool(rng.random() < ecfg.jaywalking) and jay_paths.size > 0
+    erratic = surface and bool(rng.random() < ecfg.erratic_pedestrian) and walk_paths.size > 0
+    jay_path = int(jay_paths[rng.integers(0, jay_paths.size)]) if jaywalk else -1
+    jay_start = float(rng.uniform(0.0, 3.0)) if jaywalk else 0.0
+    err_path = int(walk_paths[rng.integers(0, walk_paths.size)]) if erratic else -1
+    moving_ped = np.flatnonzero(~standing & (ped_path >= 0))
+    ped_route_of: dict[int, int] = {}
+    for p in np.unique(ped_path[moving_ped]).tolist() + ([jay_path] if jaywalk else []):
+        if p not in ped_route_of:
+            ped_route_of[p] = len(specs)
+            specs.append(ped_route_spec(smap.ped_paths[p]))
+    num_sim = steps
+    table, ped_code, _ = build_routes(smap, specs, num_sim)
+
+    # Initial positions on routes.
+    f_s = np.zeros(n_f)
+    seq_start = {}
+    for r in range(table.num_routes):
+        a, b = table.lane_off[r], table.lane_off[r + 1]
+        seq_start[r] = dict(zip(table.lane_seq[a:b].tolist(), table.lane_s0[a:b].tolist()))
+    f_s = np.array([seq_start[r].get(int(ln), 0.0) for r, ln in zip(f_route, f_lane)]) + f_s_in_lane
+
+    ped_s = np.zeros(moving_ped.size)
+    ped_routes = np.array([ped_route_of[int(ped_path[i])] for i in moving_ped], dtype=np.int64)
+    if moving_ped.size:
+        total = table.length[ped_routes]
+        wait = table.ctrl_s[ped_routes, 0]
+        # Crossers start before their crossing; walkers anywhere.
+        limit = np.where(np.isfinite(wait), np.minimum(wait, total), total * 0.9)
+        ped_s = ped_frac[moving_ped] * limit
+    n_mped = moving_ped.size + int(jaywalk)
+
+    # ----- scripted agents: parked vehicles, standing and erratic pedestrians ------------------
+    occupancy = float(rng.uniform(*tcfg.parking_occupancy))
+    spots = smap.parking[rng.random(smap.parking.shape[0]) < occupancy] if smap.parking.size else np.zeros((0, 3))
+    drive_park = [d for d in smap.driveways if rng.random() < tcfg.driveway_parked_prob]
+    parked_pose = np.concatenate([spots, np.array([[c[0], c[1], h + np.pi * (rng.random() < 0.5)] for _, c, h in drive_park]).reshape(-1, 3)])
+    parked_pose[:, 2] = wrap_angle(parked_pose[:, 2] + rng.normal(0.0, 0.03, parked_pose.shape[0]))
+    n_park = parked_pose.shape[0]
+    p_len, p_wid, p_hgt = _vehicle_sizes(rng, n_park, tcfg.truck_prob * 0.5)
+    stand = np.flatnonzero(standing & (ped_path >= 0))
+    stand_xy = np.zeros((stand.size, 2))
+    if stand.size:
+        pp = [smap.ped_paths[int(ped_path[i])].points for i in stand]
+        pick = [int(f * (p.shape[0] - 1)) for f, p in zip(ped_frac[stand], pp)]
+        stand_xy = np.array([p[k] for p, k in zip(pp, pick)]) + rng.normal(0.0, 0.6, (stand.size, 2))
+    stand_heading = rng.uniform(-np.pi, np.pi, stand.size)
+    n_scripted = n_park + stand.size + int(erratic)
+    scripted_xy = np.zeros((n_scripted, steps, 2))
+    scripted_heading = np.zeros((n_scripted, steps))
+    scripted_xy[:n_park] = parked_pose[:, None, :2]
+    scripted_heading[:n_park] = parked_pose[:, None, 2]
+    scripted_xy[n_park:n_park + stand.size] = stand_xy[:, None]
+    scripted_heading[n_park:n_park + stand.size] = stand_heading[:, None]
+    if erratic:
+        start_pts = smap.ped_paths[err_path].points
+        p0 = start_pts[int(rng.integers(0, start_pts.shape[0]))]
+        scripted_xy[-1], scripted_heading[-1] = _erratic_walk(rng, p0, steps)
+
+    # ----- one array over all agents: followers, moving pedestrians, scripted -------------------
+    A = n_f + n_mped + n_scripted
+    obj_type = np.concatenate([f_type, np.full(n_mped, PEDESTRIAN), np.full(n_park, VEHICLE),
+                               np.full(stand.size + int(erratic), PEDESTRIAN)]).astype(np.int8)
+    follower = np.zeros(A, dtype=bool)
+    follower[: n_f + n_mped] = True
+    parked = np.zeros(A, dtype=bool)
+    parked[n_f + n_mped: n_f + n_mped + n_park] = True
+    route = np.full(A, -1, dtype=np.int64)
+    route[:n_f] = f_route
+    route[n_f:n_f + moving_ped.size] = ped_routes
+    s = np.zeros(A)
+    s[:n_f] = f_s
+    s[n_f:n_f + moving_ped.size] = ped_s
+    if jaywalk:
+        route[n_f + moving_ped.size] = ped_route_of[jay_path]
+        s[n_f + moving_ped.size] = jay_start
+    is_ped = obj_type == PEDESTRIAN
+    is_cyc = obj_type == CYCLIST
+    length = np.empty(A)
+    width = np.empty(A)
+    height = np.empty(A)
+    length[:n_veh] = veh_len[:n_veh] if n_veh <= veh_len.shape[0] else veh_len
+    width[:n_veh] = veh_wid
+    height[:n_veh] = veh_hgt
+    length[n_veh:n_f], width[n_veh:n_f], height[n_veh:n_f] = 1.8, 0.8, 1.7
+    length[n_f + n_mped: n_f + n_mped + n_park] = p_len
+    width[n_f + n_mped: n_f + n_mped + n_park] = p_wid
+    height[n_f + n_mped: n_f + n_mped + n_park] = p_hgt
+    ped_l = np.clip(rng.normal(0.85, 0.15, A), 0.4, 1.3)
+    ped_w = np.clip(rng.normal(0.8, 0.12, A), 0.4, 1.2)
+    ped_h = np.clip(rng.normal(1.72, 0.1, A), 1.1, 2.0)
+    cyc_l = np.clip(rng.normal(1.8, 0.12, A), 1.4, 2.2)
+    cyc_w = np.clip(rng.normal(0.8, 0.1, A), 0.5, 1.1)
+    length = np.where(is_ped, ped_l, np.where(is_cyc, cyc_l, length))
+    width = np.where(is_ped, ped_w, np.where(is_cyc, cyc_w, width))
+    height = np.where(is_ped, ped_h, np.where(is_cyc, ped_h, height))
+
+    a_max = rng.uniform(*bcfg.idm_accel, A)
+    b_comf = rng.uniform(*bcfg.idm_decel, A)
+    headway = rng.uniform(*bcfg.idm_headway_s, A)
+    min_gap = rng.uniform(*bcfg.idm_min_gap_m, A)
+    lat = rng.uniform(*bcfg.lateral_accel, A)
+    v_factor = np.clip(rng.normal(1.0, bcfg.compliance_sd, A), *bcfg.compliance_range)
+    v_abs = np.where(is_ped, rng.uniform(*bcfg.pedestrian_speed_mps, A),
+                     np.where(is_cyc, rng.uniform(*bcfg.cyclist_speed_mps, A), np.nan))
+    a_max = np.where(is_ped, 0.8 * a_max, np.where(is_cyc, 0.7 * a_max, a_max))
+    min_gap = np.where(is_ped, 0.5, min_gap)
+    headway = np.where(is_ped, 0.5, headway)
+    bias_d = np.where(is_cyc & np.isin(np.arange(A), np.flatnonzero(convert)), -1.0, 0.0)
+    gap_accept = rng.uniform(*bcfg.gap_acceptance_s, A)
+    stop_wait = rng.uniform(*bcfg.stop_wait_s, A)
+    lat_scale = np.sqrt(lat / REFERENCE_LATERAL_ACCEL)
+    lc_step = np.full(A, -1, dtype=np.int64)
+    lc_deadline = np.full(A, -1, dtype=np.int64)
+    lc_duration = rng.uniform(*bcfg.lane_change_duration_s, A)
+    lc_route_all = np.full(A, -1, dtype=np.int64)
+    lc_route_all[:n_f] = lc_route
+    lc_cut = np.zeros(A, dtype=bool)
+    lc_cut[:n_f] = lc_cutin
+    lc_when = rng.integers(0, steps - 20, A)
+    lc_step[:n_f] = np.where(lc_route >= 0, lc_when[:n_f], -1)
+    lc_deadline[:n_f] = np.where(lc_route >= 0, lc_when[:n_f] + 60, -1)
+    if cut_agent >= 0:
+        lc_step[cut_agent] = int(rng.integers(bcfg.warmup_steps, bcfg.warmup_steps + config.current_index + 30))
+        lc_deadline[cut_agent] = lc_step[cut_agent] + 40
+        lc_duration[cut_agent] = float(rng.uniform(2.0, 2.6))
+    else:
+        rng.random(2)
+    lc_block_a, lc_block_b, lc_block_len = _lane_change_blocks(smap, table, f_strip, strips, route, lc_route_all, n_f)
+
+    hb_start = np.full(A, -1, dtype=np.int64)
+    hb_end = np.full(A, -1, dtype=np.int64)
+    hb_decel = np.zeros(A)
+    ignore_signal = np.zeros(A, dtype=bool)
+    ignore_stop = np.zeros(A, dtype=bool)
+    events: list[Event] = []
+    if cut_agent >= 0:
+        events.append(Event("cut_in", (cut_agent,)))
+    if uturn_agent >= 0:
+        events.append(Event("u_turn", (uturn_agent,)))
+    if jaywalk:
+        events.append(Event("jaywalking", (n_f + moving_ped.size,)))
+    if erratic:
+        events.append(Event("erratic_pedestrian", (A - 1,), 0, steps - 1))
+
+    # Initial speeds: desired speed, capped by the gap ahead and by a red light or stop sign.
+    point = _route_points(table, route, s, follower)
+    vlim = table.vlim[point]
+    vallow = table.vallow[point] * lat_scale
+    v_des = np.where(np.isnan(v_abs), vlim * v_factor, v_abs)
+    v0 = np.minimum(v_des, vallow)
+    gap_cap = np.full(A, np.inf)
+    gap_cap[:n_veh] = veh_gap_ahead[:n_veh] if veh_gap_ahead.shape[0] >= n_veh else np.inf
+    v0 = np.minimum(v0, np.sqrt(2.0 * 2.0 * np.maximum(gap_cap, 0.0)))
+    ctrl_dist, ctrl_k = _next_control(table, route, s, length)
+    kind = np.where(ctrl_k >= 0, table.ctrl_kind[np.maximum(route, 0), np.maximum(ctrl_k, 0)], 0)
+    sig = np.where(ctrl_k >= 0, table.ctrl_signal[np.maximum(route, 0), np.maximum(ctrl_k, 0)], -1)
+    signal_code = np.concatenate([np.stack([x.code for x in smap.signals]) if smap.signals
+                                  else np.zeros((0, steps), dtype=np.int8), ped_code]).astype(np.int8)
+    red0 = (sig >= 0) & (signal_code[np.maximum(sig, 0), 0] != 3) if signal_code.size else np.zeros(A, dtype=bool)
+    must = (kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR) | (kind == CTRL_PED_SIGNAL) & red0 | (kind == CTRL_SIGNAL) & red0
+    v0 = np.where(must, np.minimum(v0, np.sqrt(2.0 * 2.0 * np.maximum(ctrl_dist - 2.0, 0.0))), v0)
+    v0 = np.where(follower, np.maximum(v0, 0.0), 0.0)
+
+    # ----- events that only change behaviour ----------------------------------------------------
+    draws = rng.random(12)
+    moving_veh = np.flatnonzero(follower & (obj_type == VEHICLE) & (v0 > 3.0))
+    if draws[0] < ecfg.hard_braking and moving_veh.size:
+        i = int(moving_veh[int(draws[1] * moving_veh.size)])
+        start = bcfg.warmup_steps + int(draws[2] * (config.num_steps - 30))
+        hb_start[i] = start
+        hb_end[i] = start + int(10 + draws[3] * 15)
+        hb_decel[i] = ecfg.hard_braking_decel[0] + draws[4] * (ecfg.hard_braking_decel[1] - ecfg.hard_braking_decel[0])
+        events.append(Event("hard_braking", (i,), start, int(hb_end[i])))
+    approaching = follower & (obj_type != PEDESTRIAN) & (ctrl_k >= 0) & (ctrl_dist > 5.0) & (ctrl_dist < 90.0)
+    if smap.control != CONTROL_NONE and draws[5] < ecfg.red_light_running:
+        eta = bcfg.warmup_steps + np.round(ctrl_dist / np.maximum(v0, 3.0) * 10.0).astype(np.int64)
+        eta = np.clip(eta, 0, steps - 1)
+        red_at = (sig >= 0) & (signal_code[np.maximum(sig, 0), eta] == 1) if signal_code.size else np.zeros(A, bool)
+        cand = np.flatnonzero(approaching & (kind == CTRL_SIGNAL) & red_at)
+        if cand.size:
+            i = int(cand[int(draws[6] * cand.size)])
+            ignore_signal[i] = True
+            v0[i] = max(v0[i], min(v_des[i], vallow[i]))
+            events.append(Event("red_light_running", (i,)))
+    if draws[7] < ecfg.stop_sign_running:
+        cand = np.flatnonzero(approaching & ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR)) & (ctrl_dist > 20.0))
+        if cand.size:
+            i = int(cand[int(draws[8] * cand.size)])
+            ignore_stop[i] = True
+            v0[i] = min(v_des[i], vallow[i])
+            events.append(Event("stop_sign_running", (i,)))
+    if draws[9] < ecfg.near_conflict:
+        yielding = (kind == CTRL_YIELD) | (kind == CTRL_STOP_MINOR) | (kind == CTRL_STOP) | (
+            (kind == CTRL_SIGNAL) & (table.ctrl_conn[np.maximum(route, 0), np.maximum(ctrl_k, 0)] >= 0)
+            & _is_left(smap, table, route, ctrl_k))
+        cand = np.flatnonzero(approaching & yielding & ~ignore_stop & ~ignore_signal)
+        if cand.size:
+            i = int(cand[int(draws[10] * cand.size)])
+            gap_accept[i] = float(rng.uniform(*ecfg.near_conflict_gap_s))
+            stop_wait[i] = 0.3
+            events.append(Event("near_conflict", (i,)))
+        else:
+            rng.random(1)
+    else:
+        rng.random(1)
+    if draws[11] < ecfg.speeding and moving_veh.size:
+        i = int(moving_veh[rng.integers(0, moving_veh.size)])
+        v_factor[i] = float(rng.uniform(*ecfg.speeding_factor))
+        events.append(Event("speeding", (i,), 0, steps - 1))
+    else:
+        rng.random(1)
+
+    # ----- the self-driving car: a moving vehicle heading into the (first) junction ---------------
+    veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE) & np.array([not ev_involves(events, k) for k in range(A)]))
+    if veh_rows.size == 0:
+        veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE))
+    score = np.ones(veh_rows.size)
+    if smap.junctions:
+        d = ctrl_dist[veh_rows]
+        score = np.where((ctrl_k[veh_rows] >= 0) & (d > 10.0) & (d < 80.0), 6.0, 1.0)
+    else:
+        centre = _route_xy(table, route[veh_rows], s[veh_rows])
+        score = np.exp(-np.hypot(*centre.T) / 60.0) + 0.05
+    score = score * (0.3 + (v0[veh_rows] > 2.0))
+    sdc = int(veh_rows[int(np.searchsorted(np.cumsum(score), rng.random() * score.sum(), side="right").clip(0, veh_rows.size - 1))])
+
+    sensor_range = np.where(obj_type == VEHICLE, rng.uniform(*config.sensor.vehicle_range_m),
+                            rng.uniform(*config.sensor.pedestrian_range_m))
+    agents = AgentSet(
+        obj_type=obj_type, follower=follower, parked=parked, route=route, s=s, v=v0, length=length, width=width,
+        height=height, a_max=a_max, b_comf=b_comf, headway=headway, min_gap=min_gap, lat_scale=lat_scale,
+        v_factor=v_factor, v_abs=v_abs, bias_d=bias_d, lc_route=lc_route_all, lc_step=lc_step,
+        lc_deadline=lc_deadline, lc_duration=lc_duration, lc_cutin=lc_cut, lc_block_a=lc_block_a,
+        lc_block_b=lc_block_b, lc_block_len=lc_block_len, hb_start=hb_start, hb_end=hb_end, hb_decel=hb_decel,
+        ignore_signal=ignore_signal, ignore_stop=ignore_stop, gap_accept=gap_accept, stop_wait=stop_wait,
+        scripted_xy=_full_scripted(scripted_xy, A, n_f + n_mped, steps),
+        scripted_heading=_full_scripted(scripted_heading, A, n_f + n_mped, steps),
+        sdc=sdc, sensor_range=sensor_range, events=events,
+    )
+    conflicts, movement, major, arm = _connector_tables(smap)
+    permissive = np.concatenate([np.stack([x.permissive for x in smap.signals]) if smap.signals
+                                 else np.zeros((0, steps), dtype=bool), np.zeros(ped_code.shape, dtype=bool)])
+    return Population(agents=agents, routes=table, signal_code=signal_code, signal_permissive=permissive,
+                      conflicts=conflicts, conn_movement=movement, conn_major=major, conn_arm=arm)
+
+
+def ev_involves(events: list[Event], row: int) -> bool:
+    return any(row in ev.agents for ev in events)
+
+
+def _full_scripted(part: Float64Array, num: int, first: int, steps: int) -> Float64Array:
+    out = np.zeros((num, steps) + part.shape[2:])
+    out[first:] = part
+    return out
+
+
+def _route_points(table: RouteTable, route: Int64Array, s: Float64Array, active: np.ndarray) -> Int64Array:
+    """Point index of each agent's position on its route (0 for inactive agents)."""
+    r = np.maximum(route, 0)
+    key = r * 1e5 + s
+    keys = np.repeat(np.arange(table.num_routes), np.diff(table.offsets)) * 1e5 + table.s
+    idx = np.searchsorted(keys, key, side="right") - 1
+    idx = np.clip(idx, table.offsets[r], table.offsets[r + 1] - 2)
+    return np.where(active, idx, 0)
+
+
+def _route_xy(table: RouteTable, route: Int64Array, s: Float64Array) -> Float64Array:
+    idx = _route_points(table, route, s, np.ones(route.shape[0], dtype=bool))
+    w = np.clip((s - table.s[idx]) / table.seg_len[idx], 0.0, 1.0)
+    return table.xy[idx] * (1 - w)[:, None] + table.xy[idx + 1] * w[:, None]
+
+
+def _next_control(table: RouteTable, route: Int64Array, s: Float64Array, length: Float64Array) -> tuple[Float64Array, Int64Array]:
+    """Distance from the front bumper to the next junction entry, and its control slot (-1 none)."""
+    r = np.maximum(route, 0)
+    front = s + 0.5 * length
+    ahead = (table.ctrl_s[r] > front[:, None]) & np.isfinite(table.ctrl_s[r]) & (route >= 0)[:, None]
+    k = np.where(ahead.any(axis=1), np.argmax(ahead, axis=1), -1)
+    dist = np.where(k >= 0, table.ctrl_s[r, np.maximum(k, 0)] - front, np.inf)
+    return dist, k
+
+
+def _is_left(smap: SynthMap, table: RouteTable, route: Int64Array, ctrl_k: Int64Array) -> np.ndarray:
+    movement = np.array([smap.lanes[k].movement for j in smap.junctions for k in j.connectors] + [-1], dtype=np.int64)
+    conn = table.ctrl_conn[np.maximum(route, 0), np.maximum(ctrl_k, 0)]
+    return (ctrl_k >= 0) & (movement[conn] == LEFT)
+
+
+def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarray, Int64Array]:
+    """Scenario-wide connector conflict matrix (block diagonal over junctions) and attributes."""
+    n = sum(len(j.connectors) for j in smap.junctions)
+    conflicts = np.zeros((n, n), dtype=bool)
+    movement = np.zeros(n, dtype=np.int64)
+    major = np.zeros(n, dtype=bool)
+    arm = np.zeros(n, dtype=np.int64)
+    start = 0
+    for junction in smap.junctions:
+        m = len(junction.connectors)
+        conflicts[start:start + m, start:start + m] = junction.conflicts
+        for c, k in enumerate(junction.connectors):
+            rec = smap.lanes[k]
+            movement[start + c] = rec.movement
+            major[start + c] = junction.arms[rec.from_arm].major
+            arm[start + c] = rec.from_arm + 8 * len(smap.junctions[:0])
+        start += m
+    return conflicts, movement, major, arm
+
+
+def _lane_change_blocks(smap: SynthMap, table: RouteTable, f_strip: Int64Array, strips: list[Strip],
+                        route: Int64Array, lc_route: Int64Array, n_f: int) -> tuple[Int64Array, Int64Array, Int64Array]:
+    """First route point of the lane-change road on the current and the target route."""
+    A = route.shape[0]
+    block_a = np.full(A, -1, dtype=np.int64)
+    block_b = np.full(A, -1, dtype=np.int64)
+    block_len = np.zeros(A, dtype=np.int64)
+    rows = np.flatnonzero(lc_route[:n_f] >= 0)
+    for i in rows:
+        st = strips[int(f_strip[i])]
+        tgt = [x for x in strips if x.road == st.road and x.direction == st.direction and x.lane_index >= 0
+               and abs(x.lane_index - st.lane_index) == 1]
+        block_a[i] = _first_point_on_lane(table, int(route[i]), st.lanes[0])
+        hits = [_first_point_on_lane(table, int(lc_route[i]), x.lanes[0]) for x in tgt]
+        hits = [h for h in hits if h >= 0]
+        block_b[i] = hits[0] if hits else -1
+        block_len[i] = st.points.shape[0]
+        if block_a[i] < 0 or block_b[i] < 0:
+            lc_route[i] = -1
+    del smap
+    return block_a, block_b, block_len
+
+
+def _first_point_on_lane(table: RouteTable, r: int, lane: int) -> int:
+    a, b = table.offsets[r], table.offsets[r + 1]
+    hits = np.flatnonzero(table.lane[a:b] == lane)
+    return int(a + hits[0]) if hits.size else -1
+
+
+def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: tuple, paths: list,
+                 rng: np.random.Generator) -> RouteSpec:
+    """A route that leaves ``here`` at arc length ``at``, turns around and continues on ``opposite``."""
+    i = int(np.clip(np.searchsorted(here.s, at), 2, here.points.shape[0] - 3))
+    n = opposite.points.shape[0]
+    j = int(np.clip(n - 1 - i, 1, n - 3))
+    p0, p1 = here.points[i], opposite.points[j]
+    d0 = unit(np.arctan2(*(here.points[i + 1] - here.points[i])[::-1]))
+    d1 = unit(np.arctan2(*(opposite.points[j + 1] - opposite.points[j])[::-1]))
+    lateral = float(np.hypot(*(p1 - p0)))
+    dense = hermite(p0[None], d0[None], p1[None], d1[None], np.array([max(2.5 * lateral, 12.0)]), 64)
+    arc, _ = resample_many(dense, 0.5)
+    tail_lane = opposite.lanes[-1]
+    suffix: list[int] = []
+    pick = _pick_paths(np.array([tail_lane]), rng.random(1), csr)[0]
+    if pick >= 0:
+        lanes = paths[int(pick)][0]
+        suffix = list(lanes[lanes.index(tail_lane) + 1:])
+    pts = [here.points[: i + 1], arc[1:-1], opposite.points[j:]]
+    lane_of = [here.lane_of[: i + 1], np.full(arc.shape[0] - 2, -1, dtype=np.int64), opposite.lane_of[j:]]
+    for k in suffix:
+        poly = smap.lanes[k].polyline
+        pts.append(poly[1:])
+        lane_of.append(np.full(poly.shape[0] - 1, k, dtype=np.int64))
+    lane_arr = np.concatenate(lane_of)
+    lane_arr[i] = -1  # the turn starts at point i
+    return RouteSpec(points=np.concatenate(pts), point_lane=lane_arr)
+
+
+def _erratic_walk(rng: np.random.Generator, p0: Float64Array, steps: int) -> tuple[Float64Array, Float64Array]:
+    """(S, 2) positions and (S,) headings of an erratic pedestrian: jerky speed and sudden turns."""
+    dt = 0.1
+    speed = np.empty(steps)
+    noise = rng.normal(0.0, 0.35, steps)
+    bursts = rng.random(steps) < 0.02
+    level = 1.4
+    for t in range(steps):  # an AR(1) process over time steps
+        level = 0.9 * level + 0.1 * (3.2 if bursts[t] else 1.4) + noise[t] * np.sqrt(dt)
+        speed[t] = level
+    speed = np.clip(speed, 0.0, 3.5)
+    turns = (rng.random(steps) < 0.03) * rng.uniform(1.2, 3.0, steps) * rng.choice([-1.0, 1.0], steps)
+    kernel = np.ones(5) / 5.0
+    heading = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0.0, 0.05, steps)) + np.convolve(np.cumsum(turns), kernel, mode="same")
+    xy = p0 + np.concatenate([[[0.0, 0.0]], np.cumsum(dt * speed[:-1, None] * unit(heading[:-1]), axis=0)])
+    return xy, wrap_angle(heading)

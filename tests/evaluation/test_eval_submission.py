@@ -1,0 +1,170 @@
+"""Submission files: npz (single and sharded) and parquet round trips, streaming, numpy-only writing."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from eval_testdata import make_gt, predictions_for
+
+from longcomp_bench.errors import ConfigError, SubmissionError
+from longcomp_bench.evaluation.submission import (
+    PARQUET_META_KEY,
+    Submission,
+    SubmissionMeta,
+    SubmissionWriter,
+    open_submission,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def sub() -> Submission:
+    return predictions_for(make_gt(50), None, seed=4)
+
+
+def _assert_same(a: Submission, b: Submission) -> None:
+    np.testing.assert_array_equal(a.scenario_id, b.scenario_id)
+    np.testing.assert_array_equal(a.track_id, b.track_id)
+    np.testing.assert_array_equal(a.trajectories, b.trajectories)
+    np.testing.assert_array_equal(a.probabilities, b.probabilities)
+    assert a.meta == b.meta
+    assert b.trajectories.dtype == np.float32 and b.track_id.dtype == np.int64
+
+
+@pytest.mark.parametrize("name,shard", [("s.npz", None), ("parts", 7), ("s.parquet", None), ("s.parquet", 9)])
+def test_round_trip(tmp_path, sub, name, shard):
+    path = sub.write(tmp_path / name, shard_size=shard)
+    _assert_same(sub, Submission.read(path))
+    if name == "parts":
+        assert len(list(path.glob("part-*.npz"))) == -(-len(sub) // 7)
+
+
+def test_sharded_parquet_folder_and_file_list(tmp_path, sub):
+    folder = sub.write(tmp_path / "pq", shard_size=20, format="parquet")
+    files = sorted(folder.glob("part-*.parquet"))
+    assert len(files) == 3
+    _assert_same(sub, Submission.read(folder))
+    _assert_same(sub, Submission.read(files))
+
+
+def test_streaming_batches_cover_every_agent_once(tmp_path, sub):
+    path = sub.write(tmp_path / "parts", shard_size=13)
+    reader = open_submission(path)
+    assert reader.num_agents == len(sub)
+    batches = [b for _, b in reader.iter_batches(5)]
+    assert max(len(b) for b in batches) <= 5
+    joined = np.concatenate([b.trajectories for b in batches])
+    np.testing.assert_array_equal(joined, sub.trajectories)
+    sid, tid = reader.keys()
+    np.testing.assert_array_equal(sid, sub.scenario_id)
+
+
+def test_writer_streams_batches(tmp_path, sub):
+    with SubmissionWriter(tmp_path / "w.parquet", sub.meta, shard_size=8) as writer:
+        for start in range(0, len(sub), 11):
+            part = sub.take(slice(start, start + 11))
+            writer.add(part.scenario_id, part.track_id, part.trajectories, part.probabilities)
+    assert pq.ParquetFile(tmp_path / "w.parquet").metadata.num_row_groups == -(-len(sub) // 8)
+    _assert_same(sub, Submission.read(tmp_path / "w.parquet"))
+
+
+def test_writing_is_deterministic(tmp_path, sub):
+    a = sub.write(tmp_path / "a.npz")
+    b = sub.write(tmp_path / "b.npz")
+    with zipfile.ZipFile(a) as za, zipfile.ZipFile(b) as zb:
+        for name in za.namelist():
+            assert za.read(name) == zb.read(name)
+
+
+def test_existing_target_needs_overwrite(tmp_path, sub):
+    sub.write(tmp_path / "s.npz")
+    with pytest.raises(ConfigError, match="overwrite"):
+        sub.write(tmp_path / "s.npz")
+    sub.write(tmp_path / "parts", shard_size=10)
+    with pytest.raises(ConfigError, match="part files"):
+        sub.write(tmp_path / "parts", shard_size=10)
+    sub.take(slice(0, 10)).write(tmp_path / "parts", shard_size=10, overwrite=True)
+    assert len(Submission.read(tmp_path / "parts")) == 10  # stale parts were removed
+
+
+def test_meta_json_round_trip_keeps_extra_fields():
+    meta = SubmissionMeta("waymo", "open_world", "test_seen", "MTR", "f" * 64, extra={"epoch": 30})
+    again = SubmissionMeta.from_json(meta.to_json())
+    assert again == meta
+
+
+@pytest.mark.parametrize("text,match", [("{", "not valid JSON"), ("[1]", "JSON object"),
+                                         ('{"dataset": "x"}', "lacks the fields")])
+def test_bad_meta_is_rejected(text, match):
+    with pytest.raises(SubmissionError, match=match):
+        SubmissionMeta.from_json(text, "f.npz")
+
+
+def test_npz_without_arrays_or_with_pickles_is_rejected(tmp_path, sub):
+    np.savez(tmp_path / "bad.npz", scenario_id=sub.scenario_id)
+    with pytest.raises(SubmissionError, match="lacks the arrays"):
+        open_submission(tmp_path / "bad.npz")
+    np.savez(tmp_path / "obj.npz", scenario_id=sub.scenario_id.astype(object), track_id=sub.track_id,
+             trajectories=sub.trajectories, probabilities=sub.probabilities, meta=np.array(sub.meta.to_json()))
+    with pytest.raises(SubmissionError, match="pickled"):
+        open_submission(tmp_path / "obj.npz")
+
+
+def test_shards_with_different_meta_are_rejected(tmp_path, sub):
+    sub.take(slice(0, 10)).write(tmp_path / "d" / "part-00000.npz")
+    other = Submission(sub.scenario_id[10:], sub.track_id[10:], sub.trajectories[10:], sub.probabilities[10:],
+                       SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "other", sub.meta.manifest_sha256))
+    other.write(tmp_path / "d" / "part-00001.npz")
+    with pytest.raises(SubmissionError, match="differs"):
+        open_submission(tmp_path / "d")
+
+
+def test_folder_mixing_formats_is_rejected(tmp_path, sub):
+    sub.write(tmp_path / "m" / "a.npz")
+    sub.write(tmp_path / "m" / "b.parquet")
+    with pytest.raises(SubmissionError, match="mixes"):
+        open_submission(tmp_path / "m")
+
+
+def test_parquet_with_flat_or_variable_lists_is_accepted(tmp_path, sub):
+    n = len(sub)
+    flat = pa.FixedSizeListArray.from_arrays(pa.array(sub.trajectories.reshape(-1)), 6 * 80 * 2)
+    offsets = pa.array(np.arange(0, n * 6 + 1, 6, dtype=np.int32))
+    probs = pa.ListArray.from_arrays(offsets, pa.array(sub.probabilities.reshape(-1).astype(np.float64)))
+    table = pa.table({"scenario_id": sub.scenario_id.tolist(), "track_id": sub.track_id, "trajectories": flat,
+                      "probabilities": probs})
+    table = table.replace_schema_metadata({PARQUET_META_KEY: sub.meta.to_json().encode()})
+    pq.write_table(table, tmp_path / "flat.parquet")
+    got = Submission.read(tmp_path / "flat.parquet")
+    np.testing.assert_array_equal(got.trajectories, sub.trajectories)
+    np.testing.assert_allclose(got.probabilities, sub.probabilities)
+
+
+def test_parquet_without_meta_is_rejected(tmp_path, sub):
+    sub.write(tmp_path / "s.parquet")
+    table = pq.read_table(tmp_path / "s.parquet").replace_schema_metadata({})
+    pq.write_table(table, tmp_path / "nometa.parquet")
+    with pytest.raises(SubmissionError, match="meta"):
+        open_submission(tmp_path / "nometa.parquet")
+
+
+def test_writing_needs_only_numpy(tmp_path):
+    code = (
+        "import sys, numpy as np\n"
+        "from longcomp_bench.evaluation import Submission\n"
+        "s = Submission.from_arrays(['a'], [1], np.zeros((1, 6, 80, 2)), np.full((1, 6), 1 / 6),\n"
+        "    dataset='d', setting='closed_world', split='test_seen', method='m', manifest_sha256='0' * 64)\n"
+        f"s.write({str(tmp_path / 'x.npz')!r})\n"
+        "print(sorted(m for m in ('torch', 'tensorflow', 'pyarrow', 'pandas') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    assert (tmp_path / "x.npz").is_file()
