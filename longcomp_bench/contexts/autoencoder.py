@@ -117,19 +117,21 @@ class TrainingHistory:
     pretrain_epochs: int = 0
     pretrain_best_val_mse: float = float("nan")
     dec_epochs: int = 0
-    dec_best_val_loss: float = float("nan")
-    dec_best_val_mse: float = float("nan")
+    dec_converged: bool = False
+    dec_val_mse: float = float("nan")
     target_refreshes: int = 0
     pretrain_val_mse: list[float] = field(default_factory=list)
     dec_val_loss: list[float] = field(default_factory=list)
+    dec_label_change: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "pretrain_epochs": self.pretrain_epochs,
             "pretrain_best_val_mse": self.pretrain_best_val_mse,
             "dec_epochs": self.dec_epochs,
-            "dec_best_val_loss": self.dec_best_val_loss,
-            "dec_best_val_mse": self.dec_best_val_mse,
+            "dec_converged": self.dec_converged,
+            "dec_val_mse": self.dec_val_mse,
+            "dec_final_label_change": self.dec_label_change[-1] if self.dec_label_change else float("nan"),
             "target_refreshes": self.target_refreshes,
         }
 
@@ -202,8 +204,10 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
                           config: ContextConfig, seed: int) -> tuple[MLPAutoencoder, TrainingHistory]:
     """Fit one autoencoder: MSE pretraining, k-means init of the DEC centres, MSE + gamma KL.
 
-    Both phases stop early when the held-out loss has not improved for ``config.patience``
-    epochs, and keep the best held-out state.
+    Pretraining stops early when the held-out MSE has not improved for ``config.patience``
+    epochs and keeps the best held-out state. The DEC phase (IDEC's stopping rule, measured on
+    the held-out rows) stops once fewer than ``config.dec_tol`` of the held-out agents change
+    their most likely cluster over an epoch, or after ``config.dec_epochs`` epochs.
 
     Args:
         x_train: (N, D) standardized training rows, N >= ``config.n_clusters``.
@@ -247,12 +251,9 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
         with torch.no_grad():
             clustering.centres.copy_(torch.from_numpy(centres.astype(np.float32)))
 
-        modules: list[nn.Module] = [model, clustering]
         optimizer = torch.optim.Adam([*model.parameters(), *clustering.parameters()], lr=config.learning_rate,
                                      weight_decay=config.weight_decay)
-        stopper = _EarlyStopper(config.patience, config.min_delta)
-        _, initial_val_loss = _held_out_losses(model, clustering, xv, config.dec_weight, config.block_size)
-        stopper.update(initial_val_loss, modules)
+        held_out_labels = _soft_assignments(model, clustering, xv, config.block_size).argmax(dim=1)
         for _ in range(config.dec_epochs):
             step = 0
             target = target_distribution(_soft_assignments(model, clustering, xt, config.block_size))
@@ -269,12 +270,15 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
                 optimizer.step()
                 step += 1
             _, val_loss = _held_out_losses(model, clustering, xv, config.dec_weight, config.block_size)
+            labels = _soft_assignments(model, clustering, xv, config.block_size).argmax(dim=1)
+            changed = float((labels != held_out_labels).double().mean())
+            held_out_labels = labels
             history.dec_epochs += 1
             history.dec_val_loss.append(val_loss)
-            if stopper.update(val_loss, modules):
+            history.dec_label_change.append(changed)
+            if changed < config.dec_tol:
+                history.dec_converged = True
                 break
-        stopper.restore(modules)
-        history.dec_best_val_loss = stopper.best
-        history.dec_best_val_mse, _ = _held_out_losses(model, clustering, xv, config.dec_weight, config.block_size)
+        history.dec_val_mse, _ = _held_out_losses(model, clustering, xv, config.dec_weight, config.block_size)
         model.eval()
     return model, history

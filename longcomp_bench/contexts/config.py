@@ -81,8 +81,10 @@ class ContextConfig:
         batch_size: agents per optimisation step.
         pretrain_epochs: maximum epochs of MSE-only pretraining.
         dec_epochs: maximum epochs of MSE + gamma KL training.
-        patience: epochs without held-out improvement before early stopping.
-        min_delta: relative improvement of the held-out loss that counts as progress.
+        patience: pretraining epochs without held-out improvement before early stopping.
+        min_delta: relative improvement of the held-out MSE that counts as progress.
+        dec_tol: the DEC phase stops once fewer than this share of held-out agents change
+            their most likely cluster over an epoch (IDEC's tolerance).
         target_update_steps: the DEC target P is recomputed at every epoch start and every this
             many steps within an epoch.
         val_fraction: share of the fitting set held out for early stopping and silhouettes.
@@ -116,6 +118,7 @@ class ContextConfig:
     dec_epochs: int = 50
     patience: int = 8
     min_delta: float = 1e-4
+    dec_tol: float = 0.001
     target_update_steps: int = 200
     val_fraction: float = 0.1
     min_agents_per_cluster: int = 10
@@ -141,6 +144,8 @@ class ContextConfig:
             raise ConfigError(f"ContextConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"ContextConfig.dropout must be in [0, 1), got {self.dropout}")
+        if not 0.0 <= self.dec_tol < 1.0:
+            raise ConfigError(f"ContextConfig.dec_tol must be in [0, 1), got {self.dec_tol}")
         if self.dec_weight < 0 or self.dec_alpha <= 0 or self.learning_rate <= 0 or self.std_floor <= 0:
             raise ConfigError("ContextConfig.dec_weight must be >= 0 and dec_alpha, learning_rate, "
                               "std_floor > 0")

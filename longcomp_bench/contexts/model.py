@@ -124,18 +124,21 @@ class LatentSpace:
         return int(self.centres.shape[0])
 
     def encode(self, x: FloatArray, block_size: int = 65_536, num_threads: int = 1) -> Float32Array:
-        """(N, D) raw feature vectors -> (N, L) float32 latents.
+        """(N, D) raw feature vectors -> (N, L) float32 latents, ``block_size`` rows at a time.
 
         ``num_threads`` torch threads are used, fixed so that latents repeat bit for bit.
         """
-        x_std = self.scaler.transform(x)
-        if self.method == "autoencoder":
-            assert self.autoencoder is not None
-            with fixed_threads(num_threads):
-                return self.autoencoder.encode_array(x_std, block_size)
-        assert self.pca_mean is not None and self.pca_components is not None
-        z = np.zeros((x_std.shape[0], self.latent_dim), dtype=np.float32)
-        z[:, : self.pca_components.shape[0]] = (x_std.astype(np.float64) - self.pca_mean) @ self.pca_components.T
+        z = np.zeros((x.shape[0], self.latent_dim), dtype=np.float32)
+        with fixed_threads(num_threads):
+            for start in range(0, x.shape[0], block_size):
+                x_std = self.scaler.transform(x[start:start + block_size])
+                if self.method == "autoencoder":
+                    assert self.autoencoder is not None
+                    z[start:start + block_size] = self.autoencoder.encode_array(x_std, block_size)
+                else:
+                    assert self.pca_mean is not None and self.pca_components is not None
+                    z[start:start + block_size, : self.pca_components.shape[0]] = (
+                        (x_std.astype(np.float64) - self.pca_mean) @ self.pca_components.T)
         return z
 
     def assign(self, z: FloatArray) -> Int64Array:

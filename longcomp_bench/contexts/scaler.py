@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
 from longcomp_bench.contexts.arrays import load_arrays, save_arrays
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray
+
+BLOCK_ROWS: Final = 65_536  # rows converted to float64 at a time
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,26 +29,43 @@ class Standardizer:
     scaled: BoolArray
 
     @classmethod
-    def fit(cls, x: FloatArray, scaled: BoolArray, std_floor: float = 1e-6) -> Standardizer:
+    def fit(cls, x: FloatArray, scaled: BoolArray, std_floor: float = 1e-6,
+            block_size: int = BLOCK_ROWS) -> Standardizer:
         """Fit on the fitting-set rows ``x``.
+
+        Mean and (population) standard deviation are accumulated in float64 over blocks of
+        rows, so memory stays bounded for large float32 inputs.
 
         Args:
             x: (N, D) feature vectors, N >= 1.
             scaled: (D,) columns to standardize (``VectorSchema.scaled_mask()``).
             std_floor: lower bound on every standard deviation, so constant columns stay finite.
+            block_size: rows per block.
         """
-        x64 = np.asarray(x, dtype=np.float64)
-        mean = np.where(scaled, x64.mean(axis=0), 0.0)
-        std = np.where(scaled, np.maximum(x64.std(axis=0), std_floor), 1.0)
-        return cls(mean=mean, std=std, scaled=np.asarray(scaled, dtype=bool).copy())
+        n = x.shape[0]
+        total = np.zeros(x.shape[1])
+        for start in range(0, n, block_size):
+            total += np.asarray(x[start:start + block_size], dtype=np.float64).sum(axis=0)
+        mean = total / n
+        sq_dev = np.zeros(x.shape[1])
+        for start in range(0, n, block_size):
+            sq_dev += ((np.asarray(x[start:start + block_size], dtype=np.float64) - mean) ** 2).sum(axis=0)
+        std = np.sqrt(sq_dev / n)
+        scaled = np.asarray(scaled, dtype=bool)
+        return cls(mean=np.where(scaled, mean, 0.0), std=np.where(scaled, np.maximum(std, std_floor), 1.0),
+                   scaled=scaled.copy())
 
     @property
     def dim(self) -> int:
         return int(self.mean.shape[0])
 
-    def transform(self, x: FloatArray) -> Float32Array:
+    def transform(self, x: FloatArray, block_size: int = BLOCK_ROWS) -> Float32Array:
         """(N, D) standardized float32 copy of ``x``; unscaled columns are returned unchanged."""
-        return ((np.asarray(x, dtype=np.float64) - self.mean) / self.std).astype(np.float32)
+        out = np.empty(x.shape, dtype=np.float32)
+        for start in range(0, x.shape[0], block_size):
+            block = np.asarray(x[start:start + block_size], dtype=np.float64)
+            out[start:start + block_size] = (block - self.mean) / self.std
+        return out
 
     def inverse_transform(self, x: FloatArray) -> Float64Array:
         """(N, D) features in original units from standardized ``x``."""

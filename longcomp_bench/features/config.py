@@ -43,6 +43,8 @@ class FeatureConfig:
         frenet_predecessors / frenet_successors: lanes chained before / after the assigned lane
             for the Frenet coordinates of the history.
         frenet_margin: arc length kept beyond the history's extent along the lane, m.
+        frenet_max_reach: longest stretch of lane behind the final position that the history is
+            projected on, m (bounds the work when a track's history holds a jump).
         social_radius: radius of the density counts and of the interacting agents, m.
         stationary_speed: agents with mean history speed at or below this are stationary, m/s.
         geometry_heading_deg: heading tolerance of the collinear/parallel/opposite classes, degrees.
@@ -65,6 +67,7 @@ class FeatureConfig:
     frenet_predecessors: int = 3
     frenet_successors: int = 3
     frenet_margin: float = 5.0
+    frenet_max_reach: float = 150.0
     social_radius: float = 50.0
     stationary_speed: float = 0.25
     geometry_heading_deg: float = 30.0
@@ -80,7 +83,7 @@ class FeatureConfig:
     def __post_init__(self) -> None:
         positive = (
             "step_seconds", "lane_max_heading_deg", "lane_max_lateral", "lane_max_spacing",
-            "social_radius", "geometry_heading_deg", "geometry_lateral", "conflict_horizon",
+            "frenet_max_reach", "social_radius", "geometry_heading_deg", "geometry_lateral", "conflict_horizon",
             "conflict_step", "ttcp_min_speed", "kalman_measurement_noise",
         )
         for name in positive:

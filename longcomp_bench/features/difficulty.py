@@ -10,7 +10,7 @@ from typing import Final
 
 import numpy as np
 
-from longcomp_bench.features.geometry import last_true_index
+from longcomp_bench.features.geometry import last_true_index, norm2
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, StrArray
 
 HORIZONS_STEPS: Final = (20, 40, 60)  # 2, 4, 6 s at 10 Hz
@@ -94,7 +94,7 @@ def kalman_difficulty(history: FloatArray, history_valid: BoolArray,
             continue
         defined = defined & (last_future >= idx) & future_valid[:, idx]
         forecast = x + velocity * h
-        error = np.linalg.norm(forecast - future[:, idx], axis=1)
+        error = norm2(forecast - future[:, idx])
         out[:, j] = np.where(defined, error, UNDEFINED)
     return out
 

@@ -12,7 +12,9 @@ from longcomp_bench.features.config import DEVICE_TYPES, FeatureConfig
 from longcomp_bench.features.geometry import (
     direction,
     finite_difference,
+    norm2,
     point_to_polygons,
+    polygon_distance,
     rotate,
     second_difference,
     to_frame,
@@ -67,7 +69,7 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     yaw_rate, yaw_valid = finite_difference(head, valid, dt, angular=True)
     moving = speed >= config.curvature_min_speed
     curvature = np.where(moving, yaw_rate / np.where(moving, speed, 1.0), 0.0)
-    steps = np.linalg.norm(np.diff(pos, axis=1), axis=-1)
+    steps = norm2(np.diff(pos, axis=1))
     path_length = np.where(valid[:, 1:] & valid[:, :-1], steps, 0.0).sum(axis=1)
     kinematics = {
         "x": (local[..., 0], valid), "y": (local[..., 1], valid),
@@ -93,7 +95,8 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     rows = np.flatnonzero(lane_valid)
     if rows.size:
         s_rel[rows], d_lat[rows], frenet_valid[rows] = map_index.frenet(
-            lane[rows], assignment.s[rows], pos[rows], valid[rows], path_length[rows] + config.frenet_margin)
+            lane[rows], assignment.s[rows], pos[rows], valid[rows],
+            np.minimum(path_length[rows] + config.frenet_margin, config.frenet_max_reach))
     has_lanes = map_index.num_lanes > 0
     lane_data = {
         "lane_type": map_index.lane_category[lane] if has_lanes else np.full(n, -1),
@@ -166,12 +169,9 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
         return empty, empty
     if polygons is None:
         nearest = np.broadcast_to(points[None], (n, count, 2))
-        dist = np.linalg.norm(nearest - origin[:, None], axis=-1)
-        all_history = np.linalg.norm(pos[:, :, None, :] - points[None, None], axis=-1)
+        dist = norm2(nearest - origin[:, None])
     else:
         dist, nearest = point_to_polygons(origin, polygons.vertices, polygons.vertex_valid)
-        flat, _ = point_to_polygons(pos.reshape(-1, 2), polygons.vertices, polygons.vertex_valid)
-        all_history = flat.reshape(n, num_steps, count)
     centre_x = to_frame(points[None], origin[:, None], h0[:, None])[..., 0]
     ranked = np.where(np.isfinite(dist), dist, np.inf)
     rows = np.arange(n)
@@ -181,7 +181,13 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
         choice = score.argmin(axis=1)
         present = current_ok & np.isfinite(score[rows, choice])
         local = to_frame(nearest[rows, choice], origin, h0)
-        history_dist = np.where(valid, all_history[rows, :, choice], 0.0)
+        # The history series follows the instance chosen at the current step.
+        if polygons is None:
+            history_dist = norm2(pos - points[choice][:, None])
+        else:
+            history_dist, _ = polygon_distance(pos, polygons.vertices[choice][:, None],
+                                               polygons.vertex_valid[choice][:, None])
+        history_dist = np.where(valid, history_dist, 0.0)
         data = {
             "distance": dist[rows, choice],
             **direction(local),

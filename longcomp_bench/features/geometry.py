@@ -15,6 +15,16 @@ from longcomp_bench.typing import BoolArray, FloatArray, IntArray
 SERIES_STATISTICS: Final = ("mean", "std", "min", "max", "slope")
 
 
+def dot2(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Dot product over a last axis of size 2 (explicit components: much faster than ``sum(-1)``)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def norm2(a: FloatArray) -> FloatArray:
+    """Euclidean norm over a last axis of size 2."""
+    return np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1])
+
+
 def wrap_angle(angle: FloatArray) -> FloatArray:
     """Angles wrapped to [-pi, pi), radians, any shape."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
@@ -56,7 +66,7 @@ def direction(local: FloatArray, prefix: str = "bearing") -> dict[str, FloatArra
 
     A (cos, sin) pair has no jump at +-pi, unlike the angle itself.
     """
-    norm = np.linalg.norm(local, axis=-1)
+    norm = norm2(local)
     safe = np.where(norm > 0, norm, 1.0)
     return {f"{prefix}_cos": np.where(norm > 0, local[..., 0] / safe, 1.0),
             f"{prefix}_sin": np.where(norm > 0, local[..., 1] / safe, 0.0)}
@@ -220,32 +230,46 @@ def point_to_polygons(points: FloatArray, vertices: FloatArray, vertex_valid: Bo
         (Q, P) distances in metres and (Q, P, 2) closest points (the query itself when inside).
         Polygons without vertices get an infinite distance.
     """
-    num_vertices = vertex_valid.sum(axis=1)
-    v_idx = np.arange(vertices.shape[1])
-    nxt = np.where(v_idx[None, :] + 1 < num_vertices[:, None], v_idx[None, :] + 1, 0)
+    return polygon_distance(points[:, None, :], vertices[None], vertex_valid[None])
+
+
+def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray
+                     ) -> tuple[FloatArray, FloatArray]:
+    """Distance from points to filled polygons, with broadcasting over leading axes.
+
+    Args:
+        points: (..., 2) query points, metres.
+        vertices: (..., V, 2) polygon vertices, padded; leading axes broadcast against ``points``.
+        vertex_valid: (..., V) which vertices are real; real vertices come first.
+
+    Returns:
+        (...) distances in metres (0 inside, infinite without vertices) and (..., 2) closest points.
+    """
+    num_vertices = vertex_valid.sum(axis=-1)
+    v_idx = np.arange(vertices.shape[-2])
+    nxt = np.where(v_idx + 1 < num_vertices[..., None], v_idx + 1, 0)
     a = vertices
-    b = np.take_along_axis(vertices, nxt[..., None], axis=1)
-    edge_valid = vertex_valid
+    b = np.take_along_axis(vertices, nxt[..., None], axis=-2)
     ab = b - a
-    q = points[:, None, None, :]
-    aq = q - a[None]
-    len2 = (ab**2).sum(-1)
-    t = np.clip(np.where(len2 > 0, (aq * ab[None]).sum(-1) / np.where(len2 > 0, len2, 1.0), 0.0), 0.0, 1.0)
-    closest = a[None] + t[..., None] * ab[None]
-    dist = np.sqrt(((q - closest) ** 2).sum(-1))
-    dist = np.where(edge_valid[None], dist, np.inf)
+    q = points[..., None, :]
+    aq = q - a
+    len2 = dot2(ab, ab)
+    t = np.clip(np.where(len2 > 0, dot2(aq, ab) / np.where(len2 > 0, len2, 1.0), 0.0), 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    dist = np.where(vertex_valid, norm2(q - closest), np.inf)
     best = dist.argmin(axis=-1)
     min_dist = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
-    best_point = np.take_along_axis(closest, best[..., None, None].repeat(2, axis=-1), axis=2)[:, :, 0]
-    qy = points[:, 1][:, None, None]
-    qx = points[:, 0][:, None, None]
-    ay = a[None, :, :, 1]
-    by = b[None, :, :, 1]
+    shape = np.broadcast_shapes(closest.shape[:-1], best.shape + (1,))[:-1]
+    best_point = np.take_along_axis(np.broadcast_to(closest, shape + closest.shape[-2:]),
+                                    np.broadcast_to(best, shape)[..., None, None].repeat(2, axis=-1), axis=-2)[..., 0, :]
+    # Crossing-number test for the inside (a ray towards +x).
+    qx, qy = q[..., 0], q[..., 1]
+    ay, by = a[..., 1], b[..., 1]
     straddle = (ay > qy) != (by > qy)
     dy = np.where(straddle, by - ay, 1.0)
-    x_cross = a[None, :, :, 0] + (qy - ay) * (b[None, :, :, 0] - a[None, :, :, 0]) / dy
-    crossings = (straddle & (qx < x_cross) & edge_valid[None]).sum(-1)
-    inside = (crossings % 2 == 1) & (num_vertices[None] >= 3)
+    x_cross = a[..., 0] + (qy - ay) * (b[..., 0] - a[..., 0]) / dy
+    crossings = (straddle & (qx < x_cross) & vertex_valid).sum(axis=-1)
+    inside = (crossings % 2 == 1) & (num_vertices >= 3)
     min_dist = np.where(inside, 0.0, min_dist)
-    best_point = np.where(inside[..., None], points[:, None, :], best_point)
+    best_point = np.where(inside[..., None], np.broadcast_to(points, best_point.shape), best_point)
     return min_dist, best_point

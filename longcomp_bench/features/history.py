@@ -12,11 +12,10 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.features.config import AGENT_CATEGORIES, FeatureConfig
-from longcomp_bench.features.geometry import fill_gaps, finite_difference
+from longcomp_bench.features.geometry import fill_gaps, finite_difference, norm2
 from longcomp_bench.io.scenario import Scenario
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
 
-_CATEGORY_OF: Final = {name: i for i, name in enumerate(AGENT_CATEGORIES)}
 _OTHER: Final = AGENT_CATEGORIES.index("OTHER")
 
 
@@ -66,7 +65,10 @@ class AgentHistory:
         heading = np.where(raw_valid, heading, 0.0)
         position, heading, valid = fill_gaps(position, heading, raw_valid)
         velocity, velocity_valid = finite_difference(position, valid, config.step_seconds)
-        speed = np.sqrt((velocity**2).sum(-1))
-        category = np.array([_CATEGORY_OF.get(str(t), _OTHER) for t in tracks.object_types], dtype=np.int64)
+        speed = norm2(velocity)
+        types = np.asarray(tracks.object_types).astype(str)
+        category = np.full(types.shape[0], _OTHER, dtype=np.int64)
+        for code, name in enumerate(AGENT_CATEGORIES):  # a loop over 4 type names, not over agents
+            category[types == name] = code
         size = np.where(raw_valid[:, -1:], np.asarray(tracks.size[:, current, :2], dtype=np.float64), 0.0)
         return cls(position, heading, valid, raw_valid, velocity, velocity_valid, speed, category, size, start)

@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from longcomp_bench.features.config import LANE_CATEGORIES, LIGHT_CATEGORIES, FeatureConfig
-from longcomp_bench.features.geometry import wrap_angle
+from longcomp_bench.features.geometry import dot2, norm2, wrap_angle
 from longcomp_bench.io.scenario import MPH_TO_MPS, Polygon, Scenario, simplify_light_state
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
 
@@ -136,7 +136,7 @@ class MapIndex:
         counts = np.array([np.shape(lane.polyline)[0] for lane in lanes], dtype=np.int64)
         lane_of = np.repeat(np.arange(len(lanes)), counts)
         # Drop repeated points so that every segment has a direction.
-        step = np.linalg.norm(np.diff(raw, axis=0), axis=1)
+        step = norm2(np.diff(raw, axis=0))
         first = np.r_[True, lane_of[1:] != lane_of[:-1]]
         keep = first | np.r_[False, step >= _MIN_SEGMENT]
         raw, lane_of = raw[keep], lane_of[keep]
@@ -144,7 +144,7 @@ class MapIndex:
         counts = np.bincount(lane_of, minlength=len(lanes))
         start = np.r_[0, np.cumsum(counts)[:-1]]
         seg = np.diff(points, axis=0)
-        seg_len = np.linalg.norm(seg, axis=1)
+        seg_len = norm2(seg)
         same = lane_of[1:] == lane_of[:-1]
         seg_len = np.where(same, seg_len, 0.0)
         cum = np.r_[0.0, np.cumsum(seg_len)]
@@ -169,7 +169,8 @@ class MapIndex:
         self.key = lane_of * _KEY_STRIDE + s_of_point
         usable = ~degenerate[lane_of]
         self._usable_point = usable
-        self.tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+        # Few queries per scenario: a quick build (no balancing, larger leaves) beats a faster query.
+        self.tree = cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
     def assign_lanes(self, position: Float64Array, heading: Float64Array) -> LaneAssignment:
         """Nearest lane with heading difference and distance under the configured thresholds.
@@ -287,7 +288,7 @@ class MapIndex:
         ab = seg_b - seg_a
         foot = seg_a[:, None] + t[..., None] * ab[:, None]
         diff = points[:, :, None, :] - foot
-        dist = np.sqrt((diff**2).sum(-1))
+        dist = norm2(diff)
         dist = np.where(seg_valid[:, None, :], dist, np.inf)
         best = dist.argmin(axis=-1)
         best_dist = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
@@ -298,7 +299,7 @@ class MapIndex:
         cross = ab_best[..., 0] * rel[..., 1] - ab_best[..., 1] * rel[..., 0]
         s_a = np.take_along_axis(path_s[:, :-1], best, axis=1)
         s_b = np.take_along_axis(path_s[:, 1:], best, axis=1)
-        seg_len = np.sqrt((ab_best**2).sum(-1))
+        seg_len = norm2(ab_best)
         ds = np.where(s_b - s_a > _MIN_SEGMENT, s_b - s_a, seg_len)
         s = s_a + best_t * ds
         d = np.where(cross >= 0, 1.0, -1.0) * best_dist
@@ -369,7 +370,7 @@ def _resample(points: Float64Array, lane_of: Int64Array, spacing: float) -> tupl
         (M', 2) points and (M',) lane rows, original points kept.
     """
     seg = np.diff(points, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
+    seg_len = norm2(seg)
     same = lane_of[1:] == lane_of[:-1]
     pieces = np.where(same, np.maximum(np.ceil(seg_len / spacing), 1), 1).astype(np.int64)
     if not (pieces > 1).any():
@@ -392,11 +393,11 @@ def _project(p: Float64Array, a: Float64Array, b: Float64Array, clamp: bool = Tr
     """
     ab = b - a
     ap = p - a
-    len2 = (ab**2).sum(-1)
-    t = np.where(len2 > 0, (ap * ab).sum(-1) / np.where(len2 > 0, len2, 1.0), 0.0)
+    len2 = dot2(ab, ab)
+    t = np.where(len2 > 0, dot2(ap, ab) / np.where(len2 > 0, len2, 1.0), 0.0)
     if clamp:
         t = np.clip(t, 0.0, 1.0)
     foot = a + t[..., None] * ab
-    dist = np.sqrt(((p - foot) ** 2).sum(-1))
+    dist = norm2(p - foot)
     cross = ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0]
     return t, dist, cross

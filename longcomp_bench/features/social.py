@@ -14,7 +14,7 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.features.config import AGENT_CATEGORIES, GEOMETRY_TYPES, FeatureConfig
-from longcomp_bench.features.geometry import direction, rotate, to_frame, wrap_angle
+from longcomp_bench.features.geometry import direction, dot2, norm2, rotate, to_frame, wrap_angle
 from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.vectors import GEOMETRY_GROUPS, GLOBAL, assemble_group
 from longcomp_bench.typing import Float64Array, Int64Array
@@ -75,9 +75,9 @@ def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k
     step = config.conflict_step
     r = p_k - p_i
     dv = v_k - v_i
-    a = (dv**2).sum(-1)
-    b = 2.0 * (r * dv).sum(-1)
-    c = (r**2).sum(-1)
+    a = dot2(dv, dv)
+    b = 2.0 * dot2(r, dv)
+    c = dot2(r, r)
     n_grid = int(round(config.conflict_horizon / step))
     t_star = np.where(a > 0, -b / np.where(a > 0, 2.0 * a, 1.0), 0.0)
     j0 = np.clip(np.floor(t_star / step), 0, n_grid)
@@ -98,11 +98,11 @@ def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k
     j_early = np.clip(np.ceil(t_low / step - 1e-9), 0, j_min)
     j = np.where(sep2(j_early) <= bound, j_early, j_min)
     time = j * step
-    separation = np.linalg.norm(r + dv * time[..., None], axis=-1)
+    separation = norm2(r + dv * time[..., None])
     point = 0.5 * ((p_i + v_i * time[..., None]) + (p_k + v_k * time[..., None]))
     floor = config.ttcp_min_speed
-    t_i = np.linalg.norm(point - p_i, axis=-1) / np.maximum(np.linalg.norm(v_i, axis=-1), floor)
-    t_k = np.linalg.norm(point - p_k, axis=-1) / np.maximum(np.linalg.norm(v_k, axis=-1), floor)
+    t_i = norm2(point - p_i) / np.maximum(norm2(v_i), floor)
+    t_k = norm2(point - p_k) / np.maximum(norm2(v_k), floor)
     return {"separation": separation, "time": time, "point": point, "delta_ttcp": np.abs(t_i - t_k)}
 
 
@@ -129,7 +129,7 @@ def social_vectors(history: AgentHistory, focal: Int64Array, config: FeatureConf
     h0 = head_now[focal]
 
     rel = to_frame(pos_now[None], origin[:, None], h0[:, None])
-    dist = np.linalg.norm(rel, axis=-1)
+    dist = norm2(rel)
     others = valid_now[None, :] & (np.arange(num_agents)[None, :] != focal[:, None]) & focal_ok[:, None]
     near = others & (dist <= config.social_radius)
     category = history.category
@@ -191,8 +191,8 @@ def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array
     r_local = rotate(r, -h_i)
     dv_local = rotate(dv, -h_i)
     dh = wrap_angle(h_k - h_i)
-    distance = np.linalg.norm(r, axis=-1)
-    closing = np.where(distance > 0, -(r * dv).sum(-1) / np.where(distance > 0, distance, 1.0), 0.0)
+    distance = norm2(r)
+    closing = np.where(distance > 0, -dot2(r, dv) / np.where(distance > 0, distance, 1.0), 0.0)
     conflict = conflict_points(p_i, v_i, p_k, v_k, config)
     point_now = to_frame(conflict["point"][..., cur, :], p_i[..., cur, :], h0[..., 0])
     mttcp = np.where(both_vel, conflict["delta_ttcp"], np.inf).min(axis=-1)

@@ -120,6 +120,8 @@ def _canonical(value: Any, dtypes: dict[np.dtype, np.dtype]) -> Any:
     if kind is float or kind is int or kind is bool or value is None:
         return value
     if kind is np.ndarray:
+        if value.dtype.hasobject:
+            raise ScenarioFormatError("object arrays cannot be written to a scenario file")
         if not value.flags.c_contiguous:
             value = np.ascontiguousarray(value)
         return value.view(dtypes.setdefault(value.dtype, value.dtype))
@@ -142,11 +144,16 @@ def _canonical(value: Any, dtypes: dict[np.dtype, np.dtype]) -> Any:
         return _canonical(np.asarray(value), dtypes)
     if isinstance(value, np.generic):
         return _canonical(value.item(), dtypes)
-    return value
+    raise ScenarioFormatError(f"values of type {type(value).__name__} cannot be written to a scenario file")
 
 
 def dumps_sd(obj: Any) -> bytes:
-    """Pickle bytes (protocol ``PICKLE_PROTOCOL``) that depend only on the values of ``obj``."""
+    """Pickle bytes (protocol ``PICKLE_PROTOCOL``) that depend only on the values of ``obj``.
+
+    Raises:
+        ScenarioFormatError: ``obj`` holds something other than dict, list, tuple, str, int,
+            float, bool, None, numeric ndarrays and numpy scalars.
+    """
     return pickle.dumps(_canonical(obj, {}), protocol=PICKLE_PROTOCOL)
 
 
@@ -435,7 +442,7 @@ def write_database(
         if name in summary:
             raise ScenarioFormatError(f"{root / name}: two scenarios have the file name {name!r}")
         sd = scenario_to_sd(scenario, float_dtype=float_dtype)
-        check_sd(sd, source=name)
+        check_sd(sd, source=name, check_types=False)  # dumps_sd checks the types
         atomic_write_bytes(root / name, dumps_sd(sd))
         summary[name] = summary_entry(sd["metadata"])
         mapping[name] = ""

@@ -97,6 +97,7 @@ _PLAIN_SCALARS: Final = (str, bool, int, float, type(None))
 _ZEROS: Final = object()  # marks a missing optional state array
 _NO_DEFAULT: Final = object()  # compares unequal to every metadata value
 _STR_OR_NONE: Final = frozenset({str, type(None)})
+_DEFAULTED_METADATA_KEYS: Final = ("coordinate", "metadrive_processed")
 
 
 # --------------------------------------------------------------------------------------------
@@ -144,7 +145,7 @@ def _points(value: Any, source: str, field: str | tuple[str, str], *, min_points
     return np.ascontiguousarray(arr)
 
 
-def _point(value: Any, source: str, field: str) -> Float64Array:
+def _point(value: Any, source: str, field: str | tuple[str, str]) -> Float64Array:
     """(3,) float64 point from a 2-D or 3-D point; z padded with 0."""
     try:
         arr = np.asarray(value, dtype=np.float64).reshape(-1)
@@ -355,6 +356,10 @@ def _read_tracks(
     return tracks, leftovers
 
 
+def _same_scalar(value: Any, derived: Any) -> bool:
+    """``value`` is a scalar equal to the derived one (arrays and containers never are)."""
+    return isinstance(value, (str, int, float, np.generic)) and bool(value == derived)
+
 
 def _track_leftover(track: dict, track_id: str, track_type: str, dataset: str, steps: int) -> dict[str, Any]:
     """The fields of an SD track that the model cannot derive, in SD shape."""
@@ -362,7 +367,7 @@ def _track_leftover(track: dict, track_id: str, track_type: str, dataset: str, s
     meta = track.get("metadata")
     if isinstance(meta, dict):
         derived = {"track_length": steps, "type": track_type, "object_id": track_id, "dataset": dataset}
-        rest = {k: v for k, v in meta.items() if not (k in derived and v == derived[k])}
+        rest = {k: v for k, v in meta.items() if not (k in derived and _same_scalar(v, derived[k]))}
         if rest:
             leftover["metadata"] = rest
     elif meta is not None:
@@ -468,47 +473,46 @@ def _default_group(kind: str, feature: dict) -> str | None:
 def _read_map(features_sd: dict, source: str) -> MapFeatures:
     groups: dict[str, list[Any]] = {name: [] for name in _GROUPS}
     for raw_id, feature in features_sd.items():
-        fid = str(raw_id)
-        field = f"map_features[{fid!r}]"
+        fid = raw_id if type(raw_id) is str else str(raw_id)
         if not isinstance(feature, dict):
-            raise _fail(source, field, f"expected a dict, got {_describe(feature)}")
+            raise _fail(source, f"map_features[{fid!r}]", f"expected a dict, got {_describe(feature)}")
         kind = feature.get("type")
         if not isinstance(kind, str):
-            raise _fail(source, f"{field}.type", f"expected a type string, got {kind!r}")
+            raise _fail(source, (fid, "type"), f"expected a type string, got {kind!r}")
         if GROUP_MARKER_KEY in feature:
             feature = dict(feature)
             group = feature.pop(GROUP_MARKER_KEY)
             if group not in groups:
-                raise _fail(source, f"{field}.{GROUP_MARKER_KEY}", f"unknown group {group!r}")
+                raise _fail(source, (fid, GROUP_MARKER_KEY), f"unknown group {group!r}")
         else:
             group = _default_group(kind, feature)
             if group is None:
-                raise _fail(source, field, f"feature of type {kind!r} has neither polyline nor polygon")
+                raise _fail(source, f"map_features[{fid!r}]", f"feature of type {kind!r} has neither polyline nor polygon")
         if group == "lane":
             groups["lane"].append(_read_lane(fid, feature, source))
         elif group == "stop_sign":
             if "position" not in feature:
-                raise _fail(source, f"{field}.position", "missing (required for stop signs)")
+                raise _fail(source, (fid, "position"), "missing (required for stop signs)")
             extra = {k: v for k, v in feature.items() if k not in ("type", "position", "lane")}
             groups["stop_sign"].append(StopSign(
                 id=fid,
-                position=_point(feature["position"], source, f"{field}.position"),
-                lanes=_id_list(feature.get("lane"), source, f"{field}.lane"),
+                position=_point(feature["position"], source, (fid, "position")),
+                lanes=_id_list(feature.get("lane"), source, (fid, "lane")),
                 extra=extra,
             ))
         elif group in ("road_line", "road_edge") or (group == "other" and feature.get("polyline") is not None):
             if feature.get("polyline") is None:
-                raise _fail(source, f"{field}.polyline", "missing")
+                raise _fail(source, (fid, "polyline"), "missing")
             extra = {k: v for k, v in feature.items() if k not in ("type", "polyline")}
             groups[group].append(Polyline(
-                id=fid, kind=kind, polyline=_points(feature["polyline"], source, f"{field}.polyline"), extra=extra
+                id=fid, kind=kind, polyline=_points(feature["polyline"], source, (fid, "polyline")), extra=extra
             ))
         else:
             if feature.get("polygon") is None:
-                raise _fail(source, f"{field}.polygon", "missing")
+                raise _fail(source, (fid, "polygon"), "missing")
             extra = {k: v for k, v in feature.items() if k not in ("type", "polygon")}
             groups[group].append(Polygon(
-                id=fid, kind=kind, polygon=_points(feature["polygon"], source, f"{field}.polygon"), extra=extra
+                id=fid, kind=kind, polygon=_points(feature["polygon"], source, (fid, "polygon")), extra=extra
             ))
     return MapFeatures(
         lanes=tuple(groups["lane"]),
@@ -562,7 +566,7 @@ def _read_lights(lights_sd: dict, dataset: str, steps: int, source: str) -> tupl
         meta = light.get("metadata")
         if isinstance(meta, dict):
             derived = {"track_length": steps, "type": "TRAFFIC_LIGHT", "object_id": key, "dataset": dataset}
-            rest = {k: v for k, v in meta.items() if not (k in derived and v == derived[k])}
+            rest = {k: v for k, v in meta.items() if not (k in derived and _same_scalar(v, derived[k]))}
             if rest:
                 extra["metadata"] = rest
         elif meta is not None:
@@ -629,7 +633,8 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
 
     Args:
         sd: the unpickled SD dict. Values the model does not interpret (map-feature ``extra``,
-            ``extra_metadata``) are shared with it, not copied.
+            ``extra_metadata``) and float64 point arrays are shared with it, not copied, so
+            the dict should not be modified afterwards.
         source: name of the file or object, used in error messages.
         validate: run ``validate_scenario`` on the result.
 
@@ -657,6 +662,8 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
     ts = metadata.get("ts")
     if ts is None:
         rate = metadata.get("sample_rate", STEP_SECONDS)
+        if not isinstance(rate, (int, float, np.number)) or isinstance(rate, bool) or not rate > 0:
+            raise _fail(source, "metadata.sample_rate", f"expected a positive step in seconds, got {rate!r}")
         timestamps = np.arange(steps, dtype=np.float64) * float(rate)
         extra_metadata[TIMESTAMPS_FLAG_KEY] = True
     else:
@@ -695,8 +702,8 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
             continue
         if key == "scenario_id" and str(value) == scenario_id:
             continue
-        if value == _default_metadata(key, dataset):  # written back as the writer's default
-            continue
+        if key in _DEFAULTED_METADATA_KEYS and _same_scalar(value, _default_metadata(key, dataset)):
+            continue  # written back as the writer's default
         extra_metadata[key] = value
     if leftovers:
         extra_metadata[SD_TRACKS_KEY] = leftovers
@@ -1074,13 +1081,19 @@ def _check_state_dict(obj: Any, steps: int, obj_id: str, source: str, field: str
         raise _fail(source, f"{field}.metadata.object_id", f"{meta['object_id']!r} differs from the key {obj_id!r}")
 
 
-def check_sd(sd: dict, source: str = "<dict>") -> None:
+def check_sd(sd: dict, source: str = "<dict>", *, check_types: bool = True) -> None:
     """Check an SD dict against MetaDrive's ``ScenarioDescription.sanity_check`` rules.
 
     Str dict keys; only plain Python values and ndarrays; every state array of length
     ``length``; tracks with ``position`` and ``heading``; lanes with a ``polyline``; metadata
     with ``ts`` of shape ``(length,)``, ``coordinate`` and ``metadrive_processed``. Unlike
     MetaDrive, track type ``UNSET`` (a valid WOMD object type) is accepted.
+
+    Args:
+        sd: the SD dict.
+        source: name used in messages.
+        check_types: walk the whole dict for disallowed types (a writer that builds its bytes
+            with ``database.dumps_sd`` checks them there and can skip this walk).
 
     Raises:
         ScenarioFormatError: naming ``source`` and the field at fault.
@@ -1090,7 +1103,8 @@ def check_sd(sd: dict, source: str = "<dict>") -> None:
     for key in _TOP_LEVEL_KEYS:
         if key not in sd:
             raise _fail(source, key, "missing")
-    _check_types(sd, source, "sd")
+    if check_types:
+        _check_types(sd, source, "sd")
     steps = sd["length"]
     for obj_id, track in _require_dict(sd["tracks"], source, "tracks").items():
         _check_state_dict(track, steps, obj_id, source, f"tracks[{obj_id!r}]")

@@ -64,7 +64,7 @@ _TABLE8_LIST: Final = _TABLE8.tolist()
 
 
 def _feed_zero_bytes(register: np.ndarray, count: int) -> np.ndarray:
-    """Advance zero-initialised-style registers by ``count`` zero bytes (small ``count`` only)."""
+    """Registers after feeding ``count`` zero bytes, one table step per byte (small ``count`` only)."""
     for _ in range(count):
         register = _TABLE8[register & 0xFF] ^ (register >> 8)
     return register

@@ -330,7 +330,8 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
             point_counts.append(len(data.polygon))
         items.append((kind, str(feature.id), data))
     vertices = _points(point_parts, f"{src}: map point")
-    shapes = iter(np.split(vertices, np.cumsum(point_counts)[:-1]) if point_counts else [])
+    ends = np.cumsum(point_counts, dtype=np.int64).tolist()
+    shapes = (vertices[end - count : end] for end, count in zip(ends, point_counts))
     neighbors, boundaries = _lane_relations(neighbor_parts, boundary_parts, src)
     neighbor_lists = _split(neighbors, neighbor_counts)
     boundary_lists = _split(boundaries, boundary_counts)
@@ -345,8 +346,8 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
                 lane_type=LANE_TYPES[data.type],
                 polyline=next(shapes),
                 speed_limit_mph=float(data.speed_limit_mph) if data.HasField("speed_limit_mph") else float("nan"),
-                entry_lanes=tuple(str(i) for i in data.entry_lanes),
-                exit_lanes=tuple(str(i) for i in data.exit_lanes),
+                entry_lanes=tuple(map(str, data.entry_lanes)),
+                exit_lanes=tuple(map(str, data.exit_lanes)),
                 left_neighbors=neighbor_lists[2 * lane_index],
                 right_neighbors=neighbor_lists[2 * lane_index + 1],
                 left_boundaries=boundary_lists[2 * lane_index],
@@ -363,7 +364,7 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
             groups[kind].append(StopSign(
                 id=fid,
                 position=np.array([position.x, position.y, position.z], dtype=np.float64),
-                lanes=tuple(str(i) for i in data.lane),
+                lanes=tuple(map(str, data.lane)),
             ))
         else:
             groups[kind].append(Polygon(id=fid, kind=_POLYGON_KINDS[kind], polygon=next(shapes)))

@@ -172,7 +172,8 @@ def decode_flat(
     Args:
         parts: each element's serialized bytes.
         fields: field number -> kind (``"f8"`` double, ``"f4"`` float, ``"varint"`` any varint
-            scalar, ``"message"`` a length-delimited submessage kept as bytes).
+            scalar, ``"message"`` a submessage kept as bytes, ``"messages"`` a repeated
+            submessage kept as a tuple of bytes).
         message_class: the protobuf class of the element, for elements no layout covers.
         what: name of the elements in error messages (e.g. ``"scenario 637f...: track state"``).
 
@@ -203,7 +204,7 @@ def decode_flat(
         sorted_parts = parts
     else:
         order = np.argsort(lengths, kind="stable")
-        sorted_parts = [parts[int(order[0])]] if n == 1 else operator.itemgetter(*order.tolist())(parts)
+        sorted_parts = operator.itemgetter(*order.tolist())(parts)  # n >= 2 here: a tuple
     # Sorting by length makes every length group one contiguous block of the joined buffer.
     buffer = np.frombuffer(b"".join(sorted_parts), dtype=np.uint8)
     sorted_lengths = lengths[order]

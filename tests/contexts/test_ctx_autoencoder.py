@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -105,3 +107,13 @@ def test_deterministic_torch_restores_on_error() -> None:
     except RuntimeError:
         pass
     assert torch.equal(torch.get_rng_state(), before)
+
+
+def test_dec_phase_stops_on_held_out_label_convergence() -> None:
+    x = np.random.default_rng(3).normal(size=(200, 8)).astype(np.float32)
+    base = ContextConfig(n_clusters=3, pretrain_epochs=2, dec_epochs=6, patience=2)
+    _, loose = train_dec_autoencoder(x[:150], x[150:], (16,), replace(base, dec_tol=0.99), seed=0)
+    assert loose.dec_epochs == 1 and loose.dec_converged
+    _, never = train_dec_autoencoder(x[:150], x[150:], (16,), replace(base, dec_tol=0.0), seed=0)
+    assert never.dec_epochs == 6 and not never.dec_converged
+    assert len(never.dec_label_change) == 6 and all(0.0 <= c <= 1.0 for c in never.dec_label_change)

@@ -83,3 +83,15 @@ def test_label_features_reads_the_features_folder(tmp_path: Path) -> None:
 
     path = label_features(tmp_path / "features", tmp_path / "contexts", TINY, progress=False)
     assert len(read_contexts(path)) == 120
+
+
+def test_rerunning_gives_byte_identical_outputs(tmp_path: Path) -> None:
+    planted = make_planted_features({"VEHICLE": 60}, n_groups=3, seed=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ContextFallbackWarning)
+        label_table(planted.table, tmp_path / "a", TINY, progress=False)
+        label_table(planted.table, tmp_path / "b", TINY, progress=False)
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert len(files) > 5
+    for rel in files:
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel

@@ -59,3 +59,14 @@ def test_save_load_round_trip_is_byte_stable(tmp_path: Path) -> None:
     again = Standardizer.load(tmp_path / "a.npz")
     for name in ("mean", "std", "scaled"):
         np.testing.assert_array_equal(getattr(again, name), getattr(scaler, name))
+
+
+def test_blockwise_fit_and_transform_match_whole_arrays() -> None:
+    x = np.random.default_rng(3).normal(4.0, 2.0, size=(101, 6)).astype(np.float32)
+    scaled = np.array([1, 1, 0, 1, 1, 1], bool)
+    whole = Standardizer.fit(x, scaled)
+    blocks = Standardizer.fit(x, scaled, block_size=7)
+    np.testing.assert_allclose(blocks.mean, whole.mean, rtol=1e-12)
+    np.testing.assert_allclose(blocks.std, whole.std, rtol=1e-12)
+    np.testing.assert_array_equal(whole.transform(x, block_size=10), whole.transform(x))
+    np.testing.assert_allclose(whole.std[scaled], x[:, scaled].astype(np.float64).std(axis=0), rtol=1e-10)

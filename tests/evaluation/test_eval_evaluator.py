@@ -96,10 +96,10 @@ def test_self_description_names_shapes_and_keys():
 
 
 def test_eval_takes_a_plain_dict_and_leaves_state_alone():
-    ev = Evaluator(GT, CONFIG)
+    ev = Evaluator(GT, CONFIG, method=REFERENCE["method"])
     out = ev.eval({"scenario_id": SUB.scenario_id, "track_id": SUB.track_id,
                    "trajectories": SUB.trajectories, "probabilities": SUB.probabilities})
-    _assert_results_close({**out, "method": REFERENCE["method"]}, REFERENCE)
+    _assert_results_close(out, REFERENCE)
     assert ev.num_submitted == 0
 
 
@@ -135,7 +135,7 @@ def test_merge_rejects_overlap_and_other_ground_truth():
     with pytest.raises(SubmissionError, match="scored by both"):
         a.merge(b)
     with pytest.raises(ConfigError, match="different ground truths"):
-        a.merge(Evaluator(make_gt(90, seed=5), CONFIG))
+        a.merge(Evaluator(make_gt(60), CONFIG))
     with pytest.raises(ConfigError, match="different configs"):
         a.merge(Evaluator(GT, EvalConfig(n_bootstrap=3)))
 

@@ -12,6 +12,7 @@ from longcomp_bench.features.geometry import (
     finite_difference,
     last_true_index,
     point_to_polygons,
+    second_difference,
     series_stats,
     to_frame,
     wrap_angle,
@@ -115,3 +116,15 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     exact = float(np.linalg.norm(a + t * (b - a) - p))
     assert exact <= coarse.min() + 1e-9
     return exact
+
+
+def test_second_difference_is_exact_on_quadratics():
+    t = np.arange(11) * 0.1
+    x = (3.0 - 2.0 * t + 1.5 * t**2)[None].repeat(3, axis=0)
+    valid = np.ones((3, 11), dtype=bool)
+    valid[1, :6] = False  # a run of 5 steps
+    valid[2, :9] = False  # a run of 2 steps: no second derivative
+    acc, ok = second_difference(x, valid, 0.1)
+    np.testing.assert_allclose(acc[0], 3.0, atol=1e-9)
+    np.testing.assert_allclose(acc[1, 6:], 3.0, atol=1e-9)
+    assert ok[0].all() and ok[1].tolist() == valid[1].tolist() and not ok[2].any()

@@ -298,3 +298,30 @@ def test_real_data_rewrite_roundtrip(tmp_path: Path):
     out = write_database(source, tmp_path / "copy", progress=False)
     for original, back in zip(source, read_database(out)):
         assert_scenarios_equal(original, back)
+
+
+def test_dumps_rejects_non_plain_values():
+    with pytest.raises(ScenarioFormatError, match="object"):
+        dumps_sd({"x": object()})
+    with pytest.raises(ScenarioFormatError, match="object arrays"):
+        dumps_sd({"x": np.array([None, 1], dtype=object)})
+
+
+def test_bytes_do_not_depend_on_hash_seed(tmp_path: Path):
+    import subprocess
+    import sys
+
+    script = (
+        f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r});"
+        "from io_test_scenarios import full_scenario;"
+        "from longcomp_bench.io import write_database;"
+        "write_database([full_scenario()], sys.argv[1], progress=False)"
+    )
+    outs = []
+    for seed in ("1", "2"):
+        out = tmp_path / f"seed{seed}"
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        subprocess.run([sys.executable, "-c", script, str(out)], check=True, env=env)
+        outs.append(out)
+    for name in os.listdir(outs[0]):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name

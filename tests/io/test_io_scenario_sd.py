@@ -612,3 +612,15 @@ def test_real_unitraj_window_defaults():
         assert scenario.tracks.valid[focal[0], 20]  # the focal agent is observed "now"
         sidewalks = [o for o in scenario.map.other if o.kind == "ROAD_EDGE_SIDEWALK"]
         assert sidewalks and all(isinstance(o.polygon, np.ndarray) for o in sidewalks)
+
+
+def test_lane_references_are_int_only_for_canonical_decimals():
+    from dataclasses import replace
+
+    scenario = full_scenario()
+    lane = replace(scenario.map.lanes[1], entry_lanes=("007", "0", "12", "x1", "99999999999999999999"))
+    lanes = (scenario.map.lanes[0], lane, *scenario.map.lanes[2:])
+    sd = scenario_to_sd(replace(scenario, map=replace(scenario.map, lanes=lanes)))
+    assert sd["map_features"]["201"]["entry_lanes"] == ["007", 0, 12, "x1", "99999999999999999999"]
+    back = sd_to_scenario(sd)
+    assert back.map.lanes[1].entry_lanes == lane.entry_lanes

@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from longcomp_bench.baselines.aux_head import AuxConfig, AuxDifficultyHead, masked_mse
-from longcomp_bench.baselines.common import NUM_MODES, T_FUT
+from longcomp_bench.baselines.common import DT, NUM_MODES, T_FUT
 from longcomp_bench.baselines.mtr.data import (
     AGENT_FEATURE_DIM,
     LATENT_DIM,
@@ -462,6 +462,7 @@ class MTR(nn.Module):
         query_pos = self.query_pos_mlp(sine_embedding(intention, c.d_model).to(h.dtype))
         content = torch.zeros(b, intention.shape[1], c.d_model, device=h.device, dtype=h.dtype)
         anchor = intention
+        prior = self._straight_prior(intention).to(content.dtype)
         layers: list[tuple[torch.Tensor, torch.Tensor]] = []
         for i in range(c.num_decoder_layers):
             agent_part = self.agent_layers[i](content, query_pos, agent_memory, agent_mem_pos, agent_mask)
@@ -470,10 +471,22 @@ class MTR(nn.Module):
             fused = torch.cat([h[:, None, :].expand_as(agent_part), agent_part, map_part], dim=-1)
             content = self.fusion[i](fused)
             scores = self.cls_heads[i](content).squeeze(-1)
-            trajectories = self.reg_heads[i](content).view(b, -1, c.future_steps, _GMM_DIM)
+            trajectories = self.reg_heads[i](content).view(b, -1, c.future_steps, _GMM_DIM) + prior
             layers.append((scores, trajectories))
             anchor = trajectories[:, :, -1, 0:2].detach()
         return MTROutput(layers=layers, intention_points=intention, difficulty=difficulty)
+
+    def _straight_prior(self, intention: torch.Tensor) -> torch.Tensor:
+        """(B, Q, T, 7) offsets that make every head predict a residual over a uniform-speed straight
+        path from the origin to its query's intention point (positions and velocities; 0 for the
+        Gaussian spread terms). Our choice: MTR regresses absolute positions, which converges far
+        slower from scratch on small data."""
+        c = self.config
+        steps = torch.arange(1, c.future_steps + 1, device=intention.device, dtype=intention.dtype) / c.future_steps
+        position = intention[:, :, None, :] * steps[None, None, :, None]
+        velocity = (intention / (c.future_steps * DT))[:, :, None, :].expand_as(position)
+        spread = intention.new_zeros(*position.shape[:-1], 3)
+        return torch.cat([position, spread, velocity], dim=-1)
 
     @torch.no_grad()
     def predict(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

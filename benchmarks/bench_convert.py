@@ -1,0 +1,157 @@
+"""Throughput of the raw WOMD converter against its floor, protobuf parsing alone.
+
+Replicates one record (a real WOMD ``Scenario`` from ``--input``, or a synthetic record of
+realistic size) ``--copies`` times with distinct scenario ids into a temporary TFRecord, then
+times, in this one process:
+
+* parse alone: ``Scenario.FromString`` of the full message tree (the floor);
+* view parse: the column-wise view the decoder uses;
+* read + CRC: streaming the file with both checksums verified;
+* decode: read + CRC + parse + decode into ``Scenario`` objects;
+* convert: the whole ``convert_womd`` job (decode, validate, SD dict, pickle, atomic writes).
+
+Usage: ``python benchmarks/bench_convert.py [--input training.tfrecord-00000-of-01000] [--copies 40]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from longcomp_bench.io.tfrecord import crc32c, iter_records, write_records
+from longcomp_bench.io.womd import convert_womd, read_womd_tfrecord
+from longcomp_bench.io.womd_proto import SCENARIO_CLASS, SCENARIO_VIEW_CLASS
+from longcomp_bench.parallel import SequentialExecutor
+
+
+def synthetic_payload(seed: int = 0, tracks: int = 83, steps: int = 91, lanes: int = 200) -> bytes:
+    """A WOMD-sized record: 83 tracks x 91 states, ~300 map features, 12 signals per step."""
+    rng = np.random.default_rng(seed)
+    msg = SCENARIO_CLASS(scenario_id="0000synthetic000", current_time_index=10, sdc_track_index=0)
+    msg.timestamps_seconds.extend((np.arange(steps) * 0.1).tolist())
+    for i in range(tracks):
+        track = msg.tracks.add(id=1000 + i, object_type=1 + i % 3)
+        for t in range(steps):
+            if (t + i) % 3 == 0:
+                track.states.add(center_z=-0.01, valid=False)
+            else:
+                x, y, z, length, width, height, heading, vx, vy = rng.uniform(-100, 100, 9)
+                track.states.add(center_x=x, center_y=y, center_z=z, length=length, width=width, height=height,
+                                 heading=heading, velocity_x=vx, velocity_y=vy, valid=True)
+    for i in range(3):
+        msg.tracks_to_predict.add(track_index=i, difficulty=i % 3)
+    for j in range(lanes):
+        feature = msg.map_features.add(id=j)
+        for x, y, z in rng.uniform(-100, 100, (60, 3)):
+            feature.lane.polyline.add(x=x, y=y, z=z)
+        feature.lane.type = 2
+        feature.lane.speed_limit_mph = 25.0
+        feature.lane.exit_lanes.extend([(j + 1) % lanes])
+        neighbor = feature.lane.left_neighbors.add(feature_id=(j + 2) % lanes, self_end_index=59,
+                                                   neighbor_end_index=59)
+        neighbor.boundaries.add(lane_end_index=59, boundary_feature_id=lanes, boundary_type=1)
+        feature.lane.right_boundaries.add(lane_end_index=59, boundary_feature_id=lanes + 1, boundary_type=2)
+        feature.lane.left_boundaries.add(lane_end_index=59, boundary_feature_id=lanes, boundary_type=1)
+    for j in range(90):
+        feature = msg.map_features.add(id=lanes + j)
+        for x, y, z in rng.uniform(-100, 100, (60, 3)):
+            (feature.road_line if j % 2 else feature.road_edge).polyline.add(x=x, y=y, z=z)
+        (feature.road_line if j % 2 else feature.road_edge).type = 1
+    for _ in range(steps):
+        step = msg.dynamic_map_states.add()
+        for lane in range(12):
+            entry = step.lane_states.add(lane=lane, state=4 + lane % 3)
+            entry.stop_point.x, entry.stop_point.y, entry.stop_point.z = 1.0, 2.0, 0.5
+    return msg.SerializeToString()
+
+
+def replicate(payload: bytes, copies: int) -> list[bytes]:
+    """``copies`` versions of one record that differ only in their 16-character scenario id."""
+    msg = SCENARIO_CLASS.FromString(payload)
+    base = msg.scenario_id or "0" * 16
+    out = []
+    for i in range(copies):
+        msg.scenario_id = f"{i:04d}{base[4:]}"
+        out.append(msg.SerializeToString())
+    return out
+
+
+def rate(fn: Callable[[], int], repeats: int) -> float:
+    """Best scenarios per second over ``repeats`` runs of ``fn`` (which returns its count)."""
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        count = fn()
+        best = max(best, count / (time.perf_counter() - start))
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--input", type=Path, default=None, help="a WOMD Scenario TFRecord; its first record is used")
+    parser.add_argument("--copies", type=int, default=40, help="records in the benchmark file (default 40)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per measurement; the best is kept")
+    args = parser.parse_args()
+
+    payload = next(iter(iter_records(args.input))) if args.input else synthetic_payload()
+    payloads = replicate(payload, args.copies)
+    source = str(args.input) if args.input else "synthetic record"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "training.tfrecord-00000-of-00001"
+        write_records(path, payloads)
+        n = len(payloads)
+
+        def parse() -> int:
+            for p in payloads:
+                SCENARIO_CLASS.FromString(p)
+            return n
+
+        def view_parse() -> int:
+            for p in payloads:
+                SCENARIO_VIEW_CLASS.FromString(p)
+            return n
+
+        def crc_only() -> int:
+            for p in payloads:
+                crc32c(p)
+            return n
+
+        def read() -> int:
+            return sum(1 for _ in iter_records(path))
+
+        def decode() -> int:
+            return sum(1 for _ in read_womd_tfrecord(path))
+
+        runs = iter(range(10**6))
+
+        def convert(validate: bool) -> Callable[[], int]:
+            def job() -> int:
+                convert_womd([path], Path(tmp) / f"db{next(runs)}", SequentialExecutor(progress=False),
+                             validate=validate, progress=False)
+                return n
+            return job
+
+        results = {
+            "parse alone (full message tree)": rate(parse, args.repeats),
+            "view parse (decoder's schema)": rate(view_parse, args.repeats),
+            "CRC-32C of the payload": rate(crc_only, args.repeats),
+            "read + both CRCs": rate(read, args.repeats),
+            "decode (read + CRC + parse + Scenario)": rate(decode, args.repeats),
+            "convert, no validation": rate(convert(False), args.repeats),
+            "convert (full job)": rate(convert(True), args.repeats),
+        }
+    print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process")
+    for name, value in results.items():
+        print(f"{name:42s} {value:8.1f} scenarios/s  {1e3 / value:7.2f} ms/scenario")
+    floor = results["parse alone (full message tree)"]
+    print(f"conversion / parse time ratio: {floor / results['convert (full job)']:.2f}x (target <= 2x); "
+          f"decode / parse: {floor / results['decode (read + CRC + parse + Scenario)']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

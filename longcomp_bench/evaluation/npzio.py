@@ -1,0 +1,118 @@
+"""Reading arrays of an ``.npz`` archive in row ranges, with bounded memory.
+
+``np.load`` reads a whole member through the zip layer, which copies it several times and checks
+its CRC-32. Members written by ``np.savez`` are stored uncompressed, so their bytes sit at a fixed
+offset in the file: this module reads row ranges straight into numpy buffers from there (one copy,
+like a plain ``read``). Compressed members (``np.savez_compressed``) are streamed through the zip
+layer instead. Numpy and the standard library only.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+_LOCAL_HEADER: Final = b"PK\x03\x04"
+_LOCAL_HEADER_BYTES: Final = 30  # fixed part of a zip local file header
+
+
+def _read_header(fh) -> tuple[tuple[int, ...], bool, np.dtype]:  # type: ignore[no-untyped-def]
+    version = np.lib.format.read_magic(fh)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f".npy format version {version} is not supported (1.0 or 2.0)")
+    if dtype.hasobject:
+        raise ValueError("holds Python objects (pickled); store plain numeric or str arrays")
+    return tuple(int(s) for s in shape), bool(fortran), dtype
+
+
+class NpyMember:
+    """One array of an ``.npz`` archive.
+
+    Args:
+        path: the archive.
+        name: the array name (the member is ``name.npy``).
+
+    Attributes:
+        shape, dtype, fortran_order: from the member's ``.npy`` header.
+
+    Raises:
+        KeyError: no such member.
+        ValueError: a malformed member (messages name what is wrong, not the file: callers add it).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], name: str) -> None:
+        self.path = Path(path)
+        self.name = name
+        with zipfile.ZipFile(self.path) as zf:
+            info = zf.getinfo(f"{name}.npy")
+            self._stored = info.compress_type == zipfile.ZIP_STORED
+            if not self._stored:
+                with zf.open(info) as fh:
+                    self.shape, self.fortran_order, self.dtype = _read_header(fh)
+                return
+        with open(self.path, "rb") as fh:
+            fh.seek(info.header_offset)
+            local = fh.read(_LOCAL_HEADER_BYTES)
+            if len(local) != _LOCAL_HEADER_BYTES or local[:4] != _LOCAL_HEADER:
+                raise ValueError(f"member {name}.npy has a corrupt zip header")
+            name_len, extra_len = struct.unpack("<HH", local[26:30])
+            fh.seek(info.header_offset + _LOCAL_HEADER_BYTES + name_len + extra_len)
+            self.shape, self.fortran_order, self.dtype = _read_header(fh)
+            self._data_offset = fh.tell()
+
+    @property
+    def num_rows(self) -> int:
+        return self.shape[0] if self.shape else 1
+
+    def _row_bytes(self) -> int:
+        return int(np.prod(self.shape[1:], dtype=np.int64)) * self.dtype.itemsize
+
+    def read(self) -> np.ndarray:
+        """The whole array."""
+        if self.fortran_order or not self.shape:
+            with np.load(self.path, allow_pickle=False) as archive:
+                return archive[self.name]
+        return next(self.iter_rows(max(self.num_rows, 1))) if self.num_rows else np.empty(self.shape, self.dtype)
+
+    def iter_rows(self, batch_rows: int) -> Iterator[np.ndarray]:
+        """Consecutive row blocks of at most ``batch_rows`` rows (C order), each a fresh array.
+
+        Raises:
+            ValueError: the member is truncated.
+        """
+        if self.fortran_order:
+            # Fortran-ordered members cannot be cut into row blocks; they come from small hand-made files.
+            whole = self.read()
+            for start in range(0, self.num_rows, batch_rows):
+                yield np.ascontiguousarray(whole[start : start + batch_rows])
+            return
+        row_bytes = self._row_bytes()
+        if self._stored:
+            with open(self.path, "rb") as fh:
+                fh.seek(self._data_offset)
+                for start in range(0, self.num_rows, batch_rows):
+                    count = min(batch_rows, self.num_rows - start)
+                    out = np.empty((count, *self.shape[1:]), dtype=self.dtype)
+                    got = fh.readinto(memoryview(out).cast("B")) if out.nbytes else 0
+                    if got != out.nbytes:
+                        raise ValueError(f"member {self.name}.npy is truncated ({got} of {out.nbytes} bytes)")
+                    yield out
+            return
+        with zipfile.ZipFile(self.path) as zf, zf.open(f"{self.name}.npy") as fh:
+            _read_header(fh)
+            for start in range(0, self.num_rows, batch_rows):
+                count = min(batch_rows, self.num_rows - start)
+                data = fh.read(count * row_bytes)
+                if len(data) != count * row_bytes:
+                    raise ValueError(f"member {self.name}.npy is truncated")
+                yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:])).copy()
