@@ -40,7 +40,9 @@ def synthetic_payload(seed: int = 0, tracks: int = 83, steps: int = 91, lanes: i
             if (t + i) % 3 == 0:
                 track.states.add(center_z=-0.01, valid=False)
             else:
-                x, y, z, length, width, height, heading, vx, vy = rng.uniform(-100, 100, 9)
+                x, y, z, vx, vy = rng.uniform(-100, 100, 5)
+                length, width, height = rng.uniform(0.5, 5.0, 3)
+                heading = rng.uniform(-np.pi, np.pi)
                 track.states.add(center_x=x, center_y=y, center_z=z, length=length, width=width, height=height,
                                  heading=heading, velocity_x=vx, velocity_y=vy, valid=True)
     for i in range(3):
@@ -81,14 +83,19 @@ def replicate(payload: bytes, copies: int) -> list[bytes]:
     return out
 
 
-def rate(fn: Callable[[], int], repeats: int) -> float:
-    """Best scenarios per second over ``repeats`` runs of ``fn`` (which returns its count)."""
-    best = 0.0
+def rate(fn: Callable[[], int], repeats: int) -> tuple[float, float]:
+    """Best (wall, CPU) scenarios per second over ``repeats`` runs of ``fn`` (which returns its count).
+
+    CPU time (this process) is steadier than wall time on a shared machine but leaves out the
+    time spent waiting for the disk.
+    """
+    best_wall = best_cpu = 0.0
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         count = fn()
-        best = max(best, count / (time.perf_counter() - start))
-    return best
+        best_wall = max(best_wall, count / (time.perf_counter() - wall))
+        best_cpu = max(best_cpu, count / max(time.process_time() - cpu, 1e-9))
+    return best_wall, best_cpu
 
 
 def main() -> None:
@@ -146,11 +153,13 @@ def main() -> None:
             "convert (full job)": rate(convert(True), args.repeats),
         }
     print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process")
-    for name, value in results.items():
-        print(f"{name:42s} {value:8.1f} scenarios/s  {1e3 / value:7.2f} ms/scenario")
-    floor = results["parse alone (full message tree)"]
-    print(f"conversion / parse time ratio: {floor / results['convert (full job)']:.2f}x (target <= 2x); "
-          f"decode / parse: {floor / results['decode (read + CRC + parse + Scenario)']:.2f}x")
+    print(f"{'':42s} {'wall':>13s} {'':>15s} {'CPU':>13s}")
+    for name, (wall, cpu) in results.items():
+        print(f"{name:42s} {wall:8.1f} scen/s {1e3 / wall:7.2f} ms/scen {cpu:8.1f} scen/s {1e3 / cpu:7.2f} ms/scen")
+    floor_wall, floor_cpu = results["parse alone (full message tree)"]
+    for label, key in (("conversion", "convert (full job)"), ("decode", "decode (read + CRC + parse + Scenario)")):
+        wall, cpu = results[key]
+        print(f"{label} / parse time: {floor_wall / wall:.1f}x wall, {floor_cpu / cpu:.1f}x CPU (target <= 2x)")
 
 
 if __name__ == "__main__":

@@ -209,10 +209,9 @@ def _check_submission_keys(reader: SubmissionReader, truth: GroundTruth, split: 
     sid, tid = reader.keys()
     if tid.dtype != np.int64:
         raise SubmissionError(f"{reader.source}: track_id has dtype {tid.dtype}, expected int64")
-    part = truth.for_split(split)
     check_keys(
-        sid, tid, part.index, part.scenario_id, part.track_id, reader.source, _split_label(truth, split),
-        allow_missing=allow_missing,
+        sid, tid, truth.index, truth.scenario_id, truth.track_id, reader.source, _split_label(truth, split),
+        allow_missing=allow_missing, eligible=truth.split == split,
     )
 
 

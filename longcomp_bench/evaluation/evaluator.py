@@ -35,7 +35,7 @@ from longcomp_bench.evaluation.constants import (
     UNSEEN_SPLIT,
 )
 from longcomp_bench.evaluation.groundtruth import GroundTruth
-from longcomp_bench.evaluation.keys import describe_agents, duplicate_mask
+from longcomp_bench.evaluation.keys import describe_agents, repeated_rows
 from longcomp_bench.evaluation.metrics import BLOCK_AGENTS, agent_metrics
 from longcomp_bench.evaluation.result import (
     Comparison,
@@ -236,7 +236,7 @@ class Evaluator:
                 f"{source}: {int(unknown.sum())} agents are not in the ground truth "
                 f"({', '.join(self.gt.splits())}), e.g. {describe_agents(sid[unknown], tid[unknown])}"
             )
-        repeated = duplicate_mask(sid, tid) | self._submitted[rows]
+        repeated = repeated_rows(rows) | self._submitted[rows]
         if repeated.any():
             raise SubmissionError(
                 f"{source}: {int(repeated.sum())} agents were already scored (duplicate keys), "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -30,6 +31,7 @@ from longcomp_bench.evaluation.constants import (
     SPLIT_NAMES,
 )
 from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, key_digest
+from longcomp_bench.evaluation.npzio import NpyMember
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.io.scenario import Scenario
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array, StrArray
@@ -206,13 +208,14 @@ class GroundTruth:
         """
         source = Path(path)
         try:
-            with np.load(source, allow_pickle=False) as archive:
-                missing = [n for n in (*_ARRAY_FIELDS, "meta") if n not in archive.files]
-                if missing:
-                    raise ManifestError(f"{source}: not a ground-truth cache, lacks {', '.join(missing)}")
-                arrays = {name: archive[name] for name in _ARRAY_FIELDS}
-                meta = json.loads(str(archive["meta"].item()))
-        except (OSError, ValueError) as exc:
+            with zipfile.ZipFile(source) as zf:
+                names = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+            missing = [n for n in (*_ARRAY_FIELDS, "meta") if n not in names]
+            if missing:
+                raise ManifestError(f"{source}: not a ground-truth cache, lacks {', '.join(missing)}")
+            arrays = {name: NpyMember(source, name).read() for name in _ARRAY_FIELDS}
+            meta = json.loads(str(NpyMember(source, "meta").read().item()))
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:
             raise ManifestError(f"{source}: not a readable ground-truth cache ({exc})") from exc
         if meta.get("format_version") != GT_FORMAT_VERSION:
             raise ManifestError(

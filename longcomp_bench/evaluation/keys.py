@@ -116,6 +116,17 @@ def duplicate_mask(scenario_id: StrArray, track_id: IntArray) -> BoolArray:
     return mask
 
 
+def repeated_rows(rows: IntArray) -> BoolArray:
+    """(M,) True on every occurrence after the first of a repeated integer row index (cheap duplicates)."""
+    mask = np.zeros(len(rows), dtype=bool)
+    if len(rows) < 2:
+        return mask
+    order = np.argsort(rows, kind="stable")
+    sorted_rows = rows[order]
+    mask[order[1:][sorted_rows[1:] == sorted_rows[:-1]]] = True
+    return mask
+
+
 def key_digest(scenario_id: StrArray, track_id: IntArray) -> str:
     """sha256 hex of an ordered key list: identifies the agents (and their order) of a ground truth."""
     digest = hashlib.sha256()

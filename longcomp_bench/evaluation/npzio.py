@@ -85,7 +85,7 @@ class NpyMember:
         return next(self.iter_rows(max(self.num_rows, 1))) if self.num_rows else np.empty(self.shape, self.dtype)
 
     def iter_rows(self, batch_rows: int) -> Iterator[np.ndarray]:
-        """Consecutive row blocks of at most ``batch_rows`` rows (C order), each a fresh array.
+        """Consecutive row blocks of at most ``batch_rows`` rows (C order; read-only for compressed members).
 
         Raises:
             ValueError: the member is truncated.
@@ -115,4 +115,4 @@ class NpyMember:
                 data = fh.read(count * row_bytes)
                 if len(data) != count * row_bytes:
                     raise ValueError(f"member {self.name}.npy is truncated")
-                yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:])).copy()
+                yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:]))

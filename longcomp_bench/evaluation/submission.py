@@ -27,6 +27,7 @@ import numpy as np
 
 from longcomp_bench.errors import ConfigError, SubmissionError
 from longcomp_bench.evaluation.constants import FUTURE_STEPS, NUM_MODES, SUBMISSION_FORMAT_VERSION
+from longcomp_bench.evaluation.npzio import NpyMember
 from longcomp_bench.evaluation.validation import TRAJECTORY_DTYPES_MEMORY, check_batch
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.typing import Float32Array, FloatArray, Int64Array, StrArray
@@ -423,91 +424,58 @@ class _MemoryShard(_Shard):
             yield self.submission.take(slice(start, start + batch_size))
 
 
-def _npy_header(fh: Any, source: str, member: str) -> tuple[tuple[int, ...], bool, np.dtype]:
-    version = np.lib.format.read_magic(fh)
-    if version == (1, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
-    elif version == (2, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
-    else:
-        raise SubmissionError(f"{source}: member {member} uses .npy format version {version}, expected 1.0 or 2.0")
-    if dtype.hasobject:
-        raise SubmissionError(f"{source}: {member} holds Python objects (pickled); store plain numeric arrays")
-    return tuple(shape), bool(fortran), dtype
-
-
 class _NpzShard(_Shard):
     def __init__(self, path: Path) -> None:
         self.path = path
         self.source = str(path)
         try:
-            archive = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, zipfile.BadZipFile) as exc:
+            with zipfile.ZipFile(path) as zf:
+                names = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+        except (OSError, zipfile.BadZipFile) as exc:
             raise SubmissionError(f"{path}: not a readable .npz file ({exc})") from exc
-        with archive:
-            names = set(archive.files)
-            missing = [n for n in (*ARRAY_NAMES, META_NAME) if n not in names]
-            if missing:
-                raise SubmissionError(f"{path}: lacks the arrays {', '.join(missing)} (has {sorted(names)})")
-            try:
-                self._scenario_id = archive["scenario_id"]
-                self._track_id = archive["track_id"]
-                meta_array = archive[META_NAME]
-            except ValueError as exc:
-                raise SubmissionError(f"{path}: an array holds Python objects (pickled); store str arrays") from exc
+        missing = [n for n in (*ARRAY_NAMES, META_NAME) if n not in names]
+        if missing:
+            raise SubmissionError(f"{path}: lacks the arrays {', '.join(missing)} (has {sorted(names)})")
+        try:
+            self._members = {name: NpyMember(path, name) for name in (*ARRAY_NAMES, META_NAME)}
+            self._scenario_id = self._members["scenario_id"].read()
+            self._track_id = self._members["track_id"].read()
+            meta_array = self._members[META_NAME].read()
+        except ValueError as exc:
+            raise SubmissionError(f"{path}: {exc}") from exc
         if meta_array.shape != () or meta_array.dtype.kind not in "US":
             raise SubmissionError(f"{path}: meta must be a 0-d str array holding JSON")
         text = meta_array.item()
         self.meta = SubmissionMeta.from_json(text.decode("utf-8") if isinstance(text, bytes) else text, str(path))
-        self.num_agents = len(self._scenario_id) if self._scenario_id.ndim == 1 else -1
-        self._headers: dict[str, tuple[tuple[int, ...], bool, np.dtype]] = {}
-        with zipfile.ZipFile(path) as zf:
-            for name in ("trajectories", "probabilities"):
-                with zf.open(f"{name}.npy") as fh:
-                    self._headers[name] = _npy_header(fh, self.source, name)
+        if self._scenario_id.ndim != 1:
+            raise SubmissionError(f"{path}: scenario_id has shape {self._scenario_id.shape}, expected (N,)")
+        self.num_agents = len(self._scenario_id)
         for name in ("track_id", "trajectories", "probabilities"):
-            shape = self._track_id.shape if name == "track_id" else self._headers[name][0]
-            if not shape or shape[0] != len(self._scenario_id):
-                raise SubmissionError(
-                    f"{path}: {name} has shape {shape} but scenario_id has {len(self._scenario_id)} agents"
-                )
+            shape = self._members[name].shape
+            if not shape or shape[0] != self.num_agents:
+                raise SubmissionError(f"{path}: {name} has shape {shape} but scenario_id has {self.num_agents} agents")
 
     def keys(self) -> tuple[StrArray, np.ndarray]:
         return self._scenario_id, self._track_id
 
     def iter_batches(self, batch_size: int) -> Iterator[Submission]:
-        if any(self._headers[name][1] for name in self._headers):
-            # Fortran-ordered members cannot be read row by row; such files are small hand-made ones.
-            with np.load(self.path, allow_pickle=False) as archive:
-                whole = Submission(
-                    self._scenario_id, self._track_id, archive["trajectories"], archive["probabilities"], self.meta
-                )
-            yield from _MemoryShard(whole, self.source).iter_batches(batch_size)
-            return
-        with zipfile.ZipFile(self.path) as zf, zf.open("trajectories.npy") as ft, zf.open("probabilities.npy") as fp:
-            streams = {"trajectories": ft, "probabilities": fp}
-            for name, fh in streams.items():
-                _npy_header(fh, self.source, name)  # leaves the stream at the first data byte
-            for start in range(0, self.num_agents, batch_size):
-                count = min(batch_size, self.num_agents - start)
-                arrays = {name: _read_rows(fh, self._headers[name], count, self.source, name) for name, fh in streams.items()}
+        streams = zip(
+            self._members["trajectories"].iter_rows(batch_size), self._members["probabilities"].iter_rows(batch_size)
+        )
+        start = 0
+        try:
+            for traj, prob in streams:
+                count = len(traj)
                 yield Submission(
                     scenario_id=self._scenario_id[start : start + count],
                     track_id=self._track_id[start : start + count],
-                    trajectories=arrays["trajectories"],
-                    probabilities=arrays["probabilities"],
+                    trajectories=traj,
+                    probabilities=prob,
                     meta=self.meta,
                 )
-
-
-def _read_rows(fh: Any, header: tuple[tuple[int, ...], bool, np.dtype], count: int, source: str, name: str) -> np.ndarray:
-    shape, _, dtype = header
-    row_items = int(np.prod(shape[1:], dtype=np.int64))
-    nbytes = count * row_items * dtype.itemsize
-    data = fh.read(nbytes)
-    if len(data) != nbytes:
-        raise SubmissionError(f"{source}: {name} is truncated ({len(data)} of {nbytes} bytes)")
-    return np.frombuffer(data, dtype=dtype).reshape((count, *shape[1:]))
+                start += count
+        except ValueError as exc:
+            raise SubmissionError(f"{self.path}: {exc}") from exc
 
 
 def _arrow_to_numpy(array: pa.Array, source: str, name: str) -> np.ndarray:

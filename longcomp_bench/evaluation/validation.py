@@ -23,7 +23,7 @@ from longcomp_bench.evaluation.constants import (
     PROBABILITY_TOLERANCE,
     SUBMISSION_FORMAT_VERSION,
 )
-from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask
+from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask, repeated_rows
 from longcomp_bench.typing import BoolArray, IntArray, StrArray
 
 if TYPE_CHECKING:
@@ -174,30 +174,40 @@ def check_keys(
     label: str,
     *,
     allow_missing: bool = False,
+    eligible: BoolArray | None = None,
 ) -> None:
     """Duplicates, agents outside the split and agents missing from it, with counts and first ids.
 
     Args:
         scenario_id, track_id: (M,) the submission's keys, all shards together.
-        expected: index over the split's (N,) agents.
+        expected: index over (N,) reference agents (a split, or a ground truth of several splits).
         expected_scenario_id, expected_track_id: (N,) the same agents, to name the missing ones.
         source: submission name quoted in messages.
         label: the split, e.g. ``"closed_world/test_unseen"``.
         allow_missing: accept a submission that covers only part of the split.
+        eligible: (N,) which reference agents belong to the split (default all).
 
     Raises:
         SubmissionError: for the first failing check.
     """
     scenario_id = np.asarray(scenario_id).astype(str)
-    track_id = np.asarray(track_id, dtype=np.int64)
-    dup = duplicate_mask(scenario_id, track_id)
+    track_id = np.asarray(track_id)
+    if track_id.dtype.kind not in "iu":
+        raise SubmissionError(f"{source}: track_id has dtype {track_id.dtype}, expected int64")
+    track_id = track_id.astype(np.int64)
+    rows = expected.lookup(scenario_id, track_id)
+    known = rows >= 0
+    dup = np.zeros(len(rows), dtype=bool)
+    dup[known] = repeated_rows(rows[known])
+    dup[~known] = duplicate_mask(scenario_id[~known], track_id[~known])
     if dup.any():
         raise SubmissionError(
             f"{source}: {int(dup.sum())} duplicate agent keys (scenario_id, track_id), "
             f"e.g. {describe_agents(scenario_id[dup], track_id[dup])}"
         )
-    rows = expected.lookup(scenario_id, track_id)
-    extra = rows < 0
+    extra = ~known
+    if eligible is not None:
+        extra[known] = ~eligible[rows[known]]
     if extra.any():
         raise SubmissionError(
             f"{source}: {int(extra.sum())} agents are not in split {label}, "
@@ -205,11 +215,12 @@ def check_keys(
         )
     if allow_missing:
         return
+    wanted = np.ones(len(expected), dtype=bool) if eligible is None else eligible
     covered = np.zeros(len(expected), dtype=bool)
     covered[rows] = True
-    if not covered.all():
-        missing = ~covered
+    missing = wanted & ~covered
+    if missing.any():
         raise SubmissionError(
-            f"{source}: {int(missing.sum())} of the {len(expected)} agents of split {label} are missing, "
+            f"{source}: {int(missing.sum())} of the {int(wanted.sum())} agents of split {label} are missing, "
             f"e.g. {describe_agents(np.asarray(expected_scenario_id)[missing], np.asarray(expected_track_id)[missing])}"
         )

@@ -23,8 +23,8 @@ from longcomp_bench.features.geometry import (
 from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.mapindex import MapIndex, PolygonSet
 from longcomp_bench.features.vectors import (
+    DEVICE_AHEAD,
     DEVICE_CLOSEST,
-    DEVICE_FEATURES,
     KINEMATICS,
     LANE,
     SPEED_LIMIT,
@@ -124,19 +124,27 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     state_valid = lane_valid & (state >= 0)
     blocks.append(assemble_group(TRAFFIC_LIGHT_STATE, {"state": state}, state_valid, dt))
 
-    # The eight device groups share one layout: stack them as (N, 8) and assemble them at once,
-    # closest instances of every type first, then the closest instances ahead.
-    found = [_device_features(device, map_index, pos, valid, origin, h0, current_ok) for device in DEVICE_TYPES]
-    ordered = [f[0] for f in found] + [f[1] for f in found]
-    stacked: dict[str, object] = {}
-    for spec in DEVICE_FEATURES:
-        if spec.kind == "series":
-            stacked[spec.name] = (np.stack([d[spec.name][0] for d, _ in ordered], axis=1),
-                                  np.stack([d[spec.name][1] for d, _ in ordered], axis=1))
-        else:
-            stacked[spec.name] = np.stack([d[spec.name] for d, _ in ordered], axis=1)
-    present = np.stack([v for _, v in ordered], axis=1)
-    blocks.append(assemble_group(DEVICE_CLOSEST[0], stacked, present, dt).reshape(n, -1))
+    # Device groups of one layout are stacked as (N, G) and assembled at once; the two signal
+    # groups carry the signal's state as well.
+    found = {device: _device_features(device, map_index, pos, valid, origin, h0, current_ok)
+             for device in DEVICE_TYPES}
+    groups = [(g, found[d][0]) for g, d in zip(DEVICE_CLOSEST, DEVICE_TYPES)] + \
+             [(g, found[d][1]) for g, d in zip(DEVICE_AHEAD, DEVICE_TYPES)]
+    assembled: dict[str, Float64Array] = {}
+    for layout in dict.fromkeys(g.features for g, _ in groups):
+        members = [(g, item) for g, item in groups if g.features == layout]
+        stacked: dict[str, object] = {}
+        for spec in layout:
+            if spec.kind == "series":
+                stacked[spec.name] = (np.stack([d[spec.name][0] for _, (d, _) in members], axis=1),
+                                      np.stack([d[spec.name][1] for _, (d, _) in members], axis=1))
+            else:
+                stacked[spec.name] = np.stack([d[spec.name] for _, (d, _) in members], axis=1)
+        present = np.stack([v for _, (_, v) in members], axis=1)
+        block = assemble_group(members[0][0], stacked, present, dt)
+        for j, (g, _) in enumerate(members):
+            assembled[g.name] = block[:, j]
+    blocks.extend(assembled[g.name] for g, _ in groups)
     return np.concatenate(blocks, axis=1)
 
 
@@ -191,6 +199,7 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
         data = {
             "distance": dist[rows, choice],
             **direction(local),
+            **({"state": map_index.light_state[choice]} if device == "traffic_light" else {}),
             "x": local[:, 0],
             "y": local[:, 1],
             "distance_history": (history_dist, valid),
@@ -202,5 +211,6 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
 def _empty_device(n: int, num_steps: int) -> tuple[dict, BoolArray]:
     zeros = np.zeros(n)
     return ({"distance": zeros, "bearing_cos": zeros, "bearing_sin": zeros, "x": zeros, "y": zeros,
+             "state": np.full(n, -1),
              "distance_history": (np.zeros((n, num_steps)), np.zeros((n, num_steps), dtype=bool))},
             np.zeros(n, dtype=bool))

@@ -97,8 +97,12 @@ class MapIndex:
         self.crosswalks = PolygonSet.build(scenario.map.crosswalks)
         self.speed_bumps = PolygonSet.build(scenario.map.speed_bumps)
         lights = [tl for tl in scenario.traffic_lights
-                  if any(str(s) != "" for s in tl.states[history_start: current + 1])]
+                  if (np.asarray(tl.states[history_start: current + 1]).astype(str) != "").any()]
         self.light_points = _points([tl.stop_point for tl in lights])
+        # State of each such signal at the current step; no entry then counts as unknown.
+        self.light_state = np.array(
+            [_LIGHT_CATEGORY_OF[simplify_light_state(str(tl.states[current]) if current < len(tl.states) else "")]
+             for tl in lights], dtype=np.int64)
         # State per lane row at the current step: -1 where the lane has no signal entry then.
         self.lane_light_state = np.full(self.num_lanes, -1, dtype=np.int64)
         for tl in lights:  # loop over signal-controlled lanes (a few dozen), not agents

@@ -148,8 +148,12 @@ def write_features(table: FeatureTable, out_dir: str | os.PathLike[str], *,
     return out
 
 
-def _check_complete(folder: Path) -> None:
-    """A folder written by ``characterize_database`` must hold every shard of its job."""
+def check_complete(path: str | os.PathLike[str]) -> None:
+    """Raise ``FeatureStoreError`` when a folder written by ``characterize_database`` misses a shard.
+
+    Folders written by ``write_features`` (no job file) are complete by construction.
+    """
+    folder = Path(path)
     job_path = folder / JOB_FILE
     if not job_path.is_file():
         return
@@ -160,6 +164,9 @@ def _check_complete(folder: Path) -> None:
     if missing:
         raise FeatureStoreError(f"{folder}: {len(missing)} of {shards} shards are not finished "
                                 f"(e.g. {part_name(missing[0])}); rerun characterize to resume")
+
+
+_check_complete = check_complete  # older name, kept for callers that import it
 
 
 def _column_vectors(column: pa.ChunkedArray, dim: int, path: Path, name: str) -> np.ndarray:
@@ -206,7 +213,7 @@ def read_features(path: str | os.PathLike[str]) -> FeatureTable:
     """
     folder = Path(path)
     ego_schema, social_schema, _ = read_schema(folder)
-    _check_complete(folder)
+    check_complete(folder)
     parts = sorted(folder.glob(PART_GLOB))
     tables = [read_part(p, ego_schema, social_schema) for p in parts]
     return concat_tables(tables, ego_schema, social_schema)

@@ -121,11 +121,21 @@ _DEVICE_TEXT: Final = {
     "traffic_light": "traffic-light stop point",
     "speed_bump": "speed bump (polygon)",
 }
+LIGHT_DEVICE_FEATURES: Final = DEVICE_FEATURES + (
+    FeatureSpec("state", "onehot", "", "state of that signal at the current step (no entry: unknown)",
+                LIGHT_CATEGORIES),
+)
+
+
+def _device_layout(device: str) -> tuple[FeatureSpec, ...]:
+    return LIGHT_DEVICE_FEATURES if device == "traffic_light" else DEVICE_FEATURES
+
+
 DEVICE_CLOSEST: Final = tuple(
-    GroupSpec(f"{d}_closest", DEVICE_FEATURES, f"closest {_DEVICE_TEXT[d]}") for d in DEVICE_TYPES)
+    GroupSpec(f"{d}_closest", _device_layout(d), f"closest {_DEVICE_TEXT[d]}") for d in DEVICE_TYPES)
 DEVICE_AHEAD: Final = tuple(
-    GroupSpec(f"{d}_ahead", DEVICE_FEATURES, f"closest {_DEVICE_TEXT[d]} ahead (positive longitudinal "
-              "coordinate of its centre in the final frame)") for d in DEVICE_TYPES)
+    GroupSpec(f"{d}_ahead", _device_layout(d), f"closest {_DEVICE_TEXT[d]} ahead (positive longitudinal "
+              "coordinate of its reference point in the final frame)") for d in DEVICE_TYPES)
 EGO_GROUPS: Final = (KINEMATICS, LANE, SPEED_LIMIT, TRAFFIC_LIGHT_STATE, *DEVICE_CLOSEST, *DEVICE_AHEAD)
 
 GLOBAL: Final = GroupSpec("global", (
@@ -238,10 +248,8 @@ def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArra
     series = [f for f in group.features if f.kind == "series"]
     stats: Float64Array | None = None
     if series:
-        values = np.stack(np.broadcast_arrays(*[np.asarray(data[f.name][0], dtype=np.float64)  # type: ignore[index]
-                                                for f in series]), axis=-2)
-        masks = np.stack(np.broadcast_arrays(*[np.asarray(data[f.name][1], dtype=bool)  # type: ignore[index]
-                                               for f in series]), axis=-2)
+        values = _stack_series([data[f.name][0] for f in series], np.float64)  # type: ignore[index]
+        masks = _stack_series([data[f.name][1] for f in series], bool)  # type: ignore[index]
         stats = series_stats(values, masks, step_seconds)
     parts: list[Float64Array] = []
     j = 0
@@ -255,10 +263,21 @@ def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArra
             code = np.asarray(item)
             parts.append((code[..., None] == np.arange(len(f.categories))).astype(np.float64))
         else:
-            parts.append(np.broadcast_to(np.asarray(item, dtype=np.float64), valid.shape)[..., None])
+            value = np.asarray(item, dtype=np.float64)
+            if value.shape != valid.shape:
+                value = np.broadcast_to(value, valid.shape)
+            parts.append(value[..., None])
     block = np.concatenate(parts, axis=-1) if parts else np.zeros(valid.shape + (0,))
     block = np.where(valid[..., None], block, 0.0)
     return np.concatenate([block, valid[..., None].astype(np.float64)], axis=-1)
+
+
+def _stack_series(arrays: list, dtype: type) -> np.ndarray:
+    """Stack (..., T) series along a new axis -2, broadcasting only when their shapes differ."""
+    arrays = [np.asarray(a, dtype=dtype) for a in arrays]
+    if any(a.shape != arrays[0].shape for a in arrays):
+        arrays = list(np.broadcast_arrays(*arrays))
+    return np.stack(arrays, axis=-2)
 
 
 def group_dim(group: GroupSpec) -> int:

@@ -95,6 +95,10 @@ _STATE_FIELDS: Final = {
 }
 _POINT_FIELDS: Final = {1: "f8", 2: "f8", 3: "f8"}  # MapPoint x, y, z
 _SIGNAL_FIELDS: Final = {1: "varint", 2: "varint", 3: "message"}  # lane, state, stop_point
+# BoundarySegment: lane_start_index, lane_end_index, boundary_feature_id, boundary_type.
+_BOUNDARY_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint"}
+# LaneNeighbor: feature_id, self start/end, neighbor start/end, boundaries (repeated).
+_NEIGHBOR_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint", 5: "varint", 6: "messages"}
 _POLYLINE_KINDS: Final = ("lane", "road_line", "road_edge")
 _POLYGON_KINDS: Final = {"crosswalk": "CROSSWALK", "speed_bump": "SPEED_BUMP", "driveway": "DRIVEWAY"}
 _OBJECT_TYPE_NAMES: Final = np.array(OBJECT_TYPES)
@@ -261,11 +265,8 @@ def _split(items: list[Any], counts: Sequence[int]) -> list[tuple[Any, ...]]:
     return out
 
 
-_BOUNDARY_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint"}
-_NEIGHBOR_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint", 5: "varint", 6: "messages"}
-
-
 def _boundaries(parts: list[bytes], src: str) -> list[BoundarySegment]:
+    """``BoundarySegment`` objects of serialized boundary messages, decoded in one batch."""
     cols = decode_flat(parts, _BOUNDARY_FIELDS, BOUNDARY_SEGMENT_CLASS, f"{src}: lane boundary").values
     return [
         BoundarySegment(lane_start_index=a, lane_end_index=b, boundary_type=t, boundary_feature_id=f)

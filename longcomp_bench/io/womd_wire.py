@@ -155,6 +155,8 @@ def _layout_check(entries: list[_Entry], template: np.ndarray) -> tuple[np.ndarr
 
 def _varint_values(block: np.ndarray, start: int, length: int) -> np.ndarray:
     """(M,) int64 values of the varints occupying ``block[:, start:start+length]`` (all same length)."""
+    if length == 1:  # the common case: a value below 128
+        return block[:, start].astype(np.int64)
     value = np.zeros(block.shape[0], dtype=np.uint64)
     for k in range(length):
         value |= (block[:, start + k].astype(np.uint64) & np.uint64(0x7F)) << np.uint64(7 * k)
@@ -254,11 +256,12 @@ def _extract(
     for number, entries in chosen.items():
         kind = fields[number]
         entry = entries[-1]
-        span = block[:, entry.value_start : entry.value_start + entry.value_len]
-        if kind == "f8":
-            values[number][rows] = np.ascontiguousarray(span).view("<f8")[:, 0]
-        elif kind == "f4":
-            values[number][rows] = np.ascontiguousarray(span).view("<f4")[:, 0]
+        if kind in ("f8", "f4"):
+            # A strided (possibly unaligned) view of the value bytes of every row: no copy.
+            values[number][rows] = np.ndarray(
+                shape=(block.shape[0],), dtype="<" + kind, buffer=block, offset=entry.value_start,
+                strides=(block.strides[0],),
+            )
         elif kind == "varint":
             values[number][rows] = _varint_values(block, entry.value_start, entry.value_len)
         else:

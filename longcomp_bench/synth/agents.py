@@ -7,6 +7,7 @@ arrays over all simulated agents ``A`` (more than the tracks that end up observe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -38,6 +39,10 @@ VEHICLE: Final = 1
 PEDESTRIAN: Final = 2
 CYCLIST: Final = 3
 TYPE_NAMES: Final = {VEHICLE: "VEHICLE", PEDESTRIAN: "PEDESTRIAN", CYCLIST: "CYCLIST"}
+_DT: Final = 0.1  # s, simulation step
+_REACH_SAMPLES: Final = 24
+_REACH_MARGIN_M: Final = 40.0  # m, kept beyond the sensor radius for route followers
+_REACH_MARGIN_SCRIPTED_M: Final = 10.0  # m, for parked cars and standing pedestrians
 
 
 @dataclass
@@ -66,6 +71,7 @@ class Event:
     agents: tuple[int, ...]
     start: int = -1  # simulated step; -1 until known (filled from the simulation)
     end: int = -1
+    s_range: tuple[float, float] | None = None  # route arc-length range where the event happens
 
 
 @dataclass
@@ -138,6 +144,23 @@ class AgentSet:
     @property
     def num_agents(self) -> int:
         return int(self.obj_type.shape[0])
+
+    def subset(self, keep: np.ndarray) -> AgentSet:
+        """The agents where ``keep`` (A,) is true, with the SDC and events re-indexed."""
+        rows = np.flatnonzero(keep)
+        new_index = np.full(self.num_agents, -1, dtype=np.int64)
+        new_index[rows] = np.arange(rows.size)
+        kwargs = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray) and value.shape[:1] == (self.num_agents,):
+                kwargs[f.name] = value[rows]
+            else:
+                kwargs[f.name] = value
+        kwargs["sdc"] = int(new_index[self.sdc])
+        kwargs["events"] = [Event(ev.kind, tuple(int(new_index[a]) for a in ev.agents), ev.start, ev.end, ev.s_range)
+                            for ev in self.events if all(keep[a] for a in ev.agents)]
+        return AgentSet(**kwargs)
 
 
 @dataclass
@@ -286,10 +309,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     lc_cutin = np.zeros(n_f, dtype=bool)
     strip_key = {(st.road, st.direction, st.lane_index): k for k, st in enumerate(strips)}
     remaining = np.array([strips[k].length for k in f_strip]) - f_pos
-    neighbour_strip = np.full(n_f, -1, dtype=np.int64)
     side_draw = rng.random(n_f) < 0.5
-    for i in range(n_f) if False else ():
-        pass
     cand_lc = (f_type == VEHICLE) & (remaining > 70.0)
     lane_idx = np.array([strips[k].lane_index for k in f_strip])
     road_dir = [(strips[k].road, strips[k].direction) for k in f_strip]
@@ -524,7 +544,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         events.append(Event("hard_braking", (i,), start, int(hb_end[i])))
     approaching = follower & (obj_type != PEDESTRIAN) & (ctrl_k >= 0) & (ctrl_dist > 5.0) & (ctrl_dist < 90.0)
     if smap.control != CONTROL_NONE and draws[5] < ecfg.red_light_running:
-        eta = bcfg.warmup_steps + np.round(ctrl_dist / np.maximum(v0, 3.0) * 10.0).astype(np.int64)
+        eta = bcfg.warmup_steps + np.round(np.minimum(ctrl_dist, 1e4) / np.maximum(v0, 3.0) * 10.0).astype(np.int64)
         eta = np.clip(eta, 0, steps - 1)
         red_at = (sig >= 0) & (signal_code[np.maximum(sig, 0), eta] == 1) if signal_code.size else np.zeros(A, bool)
         cand = np.flatnonzero(approaching & (kind == CTRL_SIGNAL) & red_at)
@@ -588,11 +608,42 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         scripted_heading=_full_scripted(scripted_heading, A, n_f + n_mped, steps),
         sdc=sdc, sensor_range=sensor_range, events=events,
     )
+    agents = agents.subset(_reachable(agents, table, np.where(np.isnan(v_des), 0.0, v_des), steps))
     conflicts, movement, major, arm = _connector_tables(smap)
     permissive = np.concatenate([np.stack([x.permissive for x in smap.signals]) if smap.signals
                                  else np.zeros((0, steps), dtype=bool), np.zeros(ped_code.shape, dtype=bool)])
     return Population(agents=agents, routes=table, signal_code=signal_code, signal_permissive=permissive,
                       conflicts=conflicts, conn_movement=movement, conn_major=major, conn_arm=arm)
+
+
+def _reachable(agents: AgentSet, table: RouteTable, v_des: Float64Array, steps: int) -> np.ndarray:
+    """(A,) agents that may come within their sensor radius of the SDC, or act on one that does.
+
+    Each agent's reachable positions over the simulated steps are bounded by its route from
+    its start over ``steps`` at a speed bound (scripted agents: their precomputed states). An
+    agent is kept when these positions pass within its sensor radius plus a margin of the
+    SDC's reachable positions; the margin keeps queues and crossing traffic that could still
+    influence observed agents. Culling the rest changes nothing the SDC could see in practice
+    and saves most of the simulation.
+    """
+    horizon = steps * _DT
+    v_bound = np.maximum(np.maximum(agents.v, v_des) * 1.25, 3.0)
+    reach = np.where(agents.follower, v_bound * horizon, 0.0)
+    frac = np.linspace(0.0, 1.0, _REACH_SAMPLES)
+    s_samp = agents.s[:, None] + reach[:, None] * frac[None, :]
+    fol = agents.follower
+    route = np.repeat(np.maximum(agents.route, 0), _REACH_SAMPLES)
+    xy = _route_xy(table, route, s_samp.ravel()).reshape(agents.num_agents, _REACH_SAMPLES, 2)
+    picks = np.linspace(0, agents.scripted_xy.shape[1] - 1, _REACH_SAMPLES).astype(np.int64)
+    xy = np.where(fol[:, None, None], xy, agents.scripted_xy[:, picks])
+    ego = xy[agents.sdc]
+    d = np.hypot(xy[:, :, None, 0] - ego[None, None, :, 0], xy[:, :, None, 1] - ego[None, None, :, 1]).min(axis=(1, 2))
+    margin = np.where(fol, _REACH_MARGIN_M, _REACH_MARGIN_SCRIPTED_M)
+    keep = d < agents.sensor_range + margin
+    keep[agents.sdc] = True
+    for ev in agents.events:
+        keep[list(ev.agents)] = True
+    return keep
 
 
 def ev_involves(events: list[Event], row: int) -> bool:

@@ -277,6 +277,21 @@ class SynthMap:
         """The static map as ``MapFeatures`` in the global frame."""
         ids = self.feature_ids()
         lane_ids, line_ids, edge_ids = ids["lane"], ids["road_line"], ids["road_edge"]
+        # Transform every point of every feature at once, then hand out per-feature slices.
+        shapes = ([rec.polyline for rec in self.lanes] + [p for _, p in self.road_lines] + [p for _, p in self.road_edges]
+                  + [pos[None] for pos, _ in self.stop_signs] + list(self.crosswalks) + [b[3] for b in self.speed_bumps]
+                  + [d[0] for d in self.driveways])
+        sizes = np.array([p.shape[0] for p in shapes], dtype=np.int64)
+        cuts = np.cumsum(sizes)[:-1]
+        glob = np.split(self.to_global3(np.concatenate(shapes)), cuts) if shapes else []
+        pieces = iter(glob)
+        lane_pts = [next(pieces) for _ in self.lanes]
+        line_pts = [next(pieces) for _ in self.road_lines]
+        edge_pts = [next(pieces) for _ in self.road_edges]
+        stop_pts = [next(pieces)[0] for _ in self.stop_signs]
+        cw_pts = [next(pieces) for _ in self.crosswalks]
+        bump_pts = [next(pieces) for _ in self.speed_bumps]
+        drive_pts = [next(pieces) for _ in self.driveways]
 
         def boundary(ref: tuple[int, str] | None, kind: str, n: int) -> tuple[BoundarySegment, ...]:
             if ref is None:
@@ -285,7 +300,7 @@ class SynthMap:
             return (BoundarySegment(0, n - 1, ref[1], fid),)
 
         lanes = []
-        for rec, lid in zip(self.lanes, lane_ids):
+        for rec, lid, poly in zip(self.lanes, lane_ids, lane_pts):
             n = rec.polyline.shape[0]
             left_b = boundary(rec.left_boundary, rec.boundary_kind[0], n)
             right_b = boundary(rec.right_boundary, rec.boundary_kind[1], n)
@@ -299,28 +314,20 @@ class SynthMap:
                 right_n = (LaneNeighbor(lane_ids[rec.right_neighbor], 0, n - 1, 0, m - 1, right_b),)
             lanes.append(
                 Lane(
-                    id=lid,
-                    lane_type=rec.lane_type,
-                    polyline=self.to_global3(rec.polyline),
-                    speed_limit_mph=float(rec.speed_limit_mph),
+                    id=lid, lane_type=rec.lane_type, polyline=poly, speed_limit_mph=float(rec.speed_limit_mph),
                     entry_lanes=tuple(lane_ids[k] for k in rec.entries),
                     exit_lanes=tuple(lane_ids[k] for k in rec.exits),
-                    left_neighbors=left_n,
-                    right_neighbors=right_n,
-                    left_boundaries=left_b,
-                    right_boundaries=right_b,
-                    interpolating=rec.junction >= 0,
+                    left_neighbors=left_n, right_neighbors=right_n, left_boundaries=left_b,
+                    right_boundaries=right_b, interpolating=rec.junction >= 0,
                 )
             )
-        lines = tuple(Polyline(fid, kind, self.to_global3(pts)) for fid, (kind, pts) in zip(line_ids, self.road_lines))
-        edges = tuple(Polyline(fid, kind, self.to_global3(pts)) for fid, (kind, pts) in zip(edge_ids, self.road_edges))
-        stops = tuple(
-            StopSign(fid, self.to_global3(pos[None])[0], tuple(lane_ids[k] for k in lanes_))
-            for fid, (pos, lanes_) in zip(ids["stop_sign"], self.stop_signs)
-        )
-        crosswalks = tuple(Polygon(fid, "CROSSWALK", self.to_global3(p)) for fid, p in zip(ids["crosswalk"], self.crosswalks))
-        bumps = tuple(Polygon(fid, "SPEED_BUMP", self.to_global3(p[3])) for fid, p in zip(ids["speed_bump"], self.speed_bumps))
-        driveways = tuple(Polygon(fid, "DRIVEWAY", self.to_global3(p[0])) for fid, p in zip(ids["driveway"], self.driveways))
+        lines = tuple(Polyline(fid, kind, pts) for fid, (kind, _), pts in zip(line_ids, self.road_lines, line_pts))
+        edges = tuple(Polyline(fid, kind, pts) for fid, (kind, _), pts in zip(edge_ids, self.road_edges, edge_pts))
+        stops = tuple(StopSign(fid, pos, tuple(lane_ids[k] for k in lanes_))
+                      for fid, (_, lanes_), pos in zip(ids["stop_sign"], self.stop_signs, stop_pts))
+        crosswalks = tuple(Polygon(fid, "CROSSWALK", p) for fid, p in zip(ids["crosswalk"], cw_pts))
+        bumps = tuple(Polygon(fid, "SPEED_BUMP", p) for fid, p in zip(ids["speed_bump"], bump_pts))
+        driveways = tuple(Polygon(fid, "DRIVEWAY", p) for fid, p in zip(ids["driveway"], drive_pts))
         return MapFeatures(lanes=tuple(lanes), road_lines=lines, road_edges=edges, stop_signs=stops,
                            crosswalks=crosswalks, speed_bumps=bumps, driveways=driveways)
 

@@ -17,7 +17,7 @@ from typing import Any, Final
 import numpy as np
 from scipy.signal import lfilter
 
-from longcomp_bench.io.scenario import STEP_SECONDS, Scenario, TrafficLight, Tracks
+from longcomp_bench.io.scenario import STEP_SECONDS, Scenario, Tracks, TrafficLight
 from longcomp_bench.synth.agents import CYCLIST, PEDESTRIAN, TYPE_NAMES, VEHICLE, Population
 from longcomp_bench.synth.config import SYNTH_DATASET, SYNTH_VERSION, SynthConfig
 from longcomp_bench.synth.maps import SynthMap

@@ -168,3 +168,24 @@ def test_writing_needs_only_numpy(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
     assert (tmp_path / "x.npz").is_file()
+
+
+def test_compressed_and_fortran_ordered_npz_are_read(tmp_path, sub):
+    arrays = {"scenario_id": sub.scenario_id, "track_id": sub.track_id, "probabilities": sub.probabilities,
+              "meta": np.array(sub.meta.to_json())}
+    np.savez_compressed(tmp_path / "c.npz", trajectories=sub.trajectories, **arrays)
+    np.savez(tmp_path / "f.npz", trajectories=np.asfortranarray(sub.trajectories), **arrays)
+    for name in ("c.npz", "f.npz"):
+        reader = open_submission(tmp_path / name)
+        batches = [b for _, b in reader.iter_batches(7)]
+        np.testing.assert_array_equal(np.concatenate([b.trajectories for b in batches]), sub.trajectories)
+
+
+def test_truncated_npz_is_rejected(tmp_path, sub):
+    path = sub.write(tmp_path / "s.npz")
+    data = path.read_bytes()
+    cut = data.index(b"trajectories.npy") + 20_000  # inside the trajectories member's data
+    (tmp_path / "t.npz").write_bytes(data[:cut])
+    with pytest.raises(SubmissionError):
+        reader = open_submission(tmp_path / "t.npz")
+        list(reader.iter_batches(10))

@@ -101,6 +101,21 @@ def test_signal_state_of_the_assigned_lane(raw: str, expected: str):
     assert ego(table, "traffic_light_state.valid.value") == 1.0
     assert sum(ego(table, f"traffic_light_state.state.={c}") for c in ("UNKNOWN", "RED", "YELLOW", "GREEN")) == 1.0
     assert ego(table, "traffic_light_ahead.distance.value") == pytest.approx(np.hypot(30.0, 0.2), abs=1e-5)
+    assert ego(table, f"traffic_light_ahead.state.={expected}") == 1.0  # the nearer of the two stop points
+
+
+def test_signal_on_the_lane_after_the_stop_line():
+    # As in WOMD, the signal controls the lane that starts at the stop line, not the approach lane.
+    lanes = [straight_lane("A", (-200.0, 0.0), (0.0, 0.0), exit=("J",)),
+             straight_lane("J", (0.0, 0.0), (30.0, 0.0), entry=("A",))]
+    spec = MapSpec(lanes=lanes, lights=[light("J", "LANE_STATE_STOP", (0.0, 0.0))])
+    table = characterize_scenario(make_scenario([Agent("1", (-25.0, 0.0), (10.0, 0.0))], spec))
+    assert group_is_zero(table, "traffic_light_state")
+    assert ego(table, "traffic_light_ahead.distance.value") == pytest.approx(25.0)
+    assert ego(table, "traffic_light_ahead.state.=RED") == 1.0
+    past = characterize_scenario(make_scenario([Agent("1", (5.0, 0.0), (10.0, 0.0))], spec))
+    assert ego(past, "traffic_light_state.state.=RED") == 1.0
+    assert group_is_zero(past, "traffic_light_ahead") and ego(past, "traffic_light_closest.state.=RED") == 1.0
 
 
 def test_signal_elsewhere_only_is_an_absent_state():
