@@ -8,7 +8,9 @@ each in a fresh process (so that peak RSS is the evaluation's own):
   replicates;
 * kernel: the metric kernel alone on in-memory arrays, against ``np.sum`` over the same arrays.
 
-Usage: ``python benchmarks/bench_evaluate.py [--agents 200000] [--shard 25000] [--threads 1]``.
+Each measurement is the best of ``--repeat`` runs (the machine may be shared); imports are not timed.
+
+Usage: ``python benchmarks/bench_evaluate.py [--agents 200000] [--shard 25000] [--threads 1] [--repeat 2]``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -75,46 +78,56 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
-def child(task: str, folder: Path, threads: int) -> dict:
-    start = time.perf_counter()
+def _timed(fn: Callable[[], object], repeat: int) -> float:
+    """Best wall time of ``repeat`` runs: the machine is shared, the minimum is the least disturbed."""
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def child(task: str, folder: Path, threads: int, repeat: int) -> dict:
     if task.startswith("prepare:"):
         _, n, shard = task.split(":")
+        start = time.perf_counter()
         prepare(folder, int(n), int(shard))
         return {"n": int(n), "seconds": time.perf_counter() - start, "peak_mb": _peak_mb()}
+    # Imports happen before the clock starts (importing the package costs about a second).
+    from longcomp_bench.evaluation.api import evaluate
+    from longcomp_bench.evaluation.groundtruth import GroundTruth
+    from longcomp_bench.evaluation.metrics import agent_metrics
+
+    n = open_submission(folder / "pred").num_agents
     if task == "floor":
-        reader = open_submission(folder / "pred")
-        total = 0.0
-        for _, batch in reader.iter_batches(EvalConfig().batch_agents):
-            total += float(np.sum(batch.trajectories)) + float(np.sum(batch.probabilities))
-        n = reader.num_agents
-    elif task in ("evaluate", "evaluate_bootstrap"):
-        from longcomp_bench.evaluation.api import evaluate
 
+        def floor() -> None:
+            for _, batch in open_submission(folder / "pred").iter_batches(EvalConfig().batch_agents):
+                np.sum(batch.trajectories)
+                np.sum(batch.probabilities)
+
+        return {"n": n, "seconds": _timed(floor, repeat), "peak_mb": _peak_mb()}
+    if task in ("evaluate", "evaluate_bootstrap"):
         config = EvalConfig(n_bootstrap=1000 if task == "evaluate_bootstrap" else 0, threads=threads)
-        result = evaluate(folder / "pred", gt=folder / "gt.npz", config=config)
-        n = result.splits["test_unseen"].n_agents
-    elif task == "kernel":
-        from longcomp_bench.evaluation.groundtruth import GroundTruth
-        from longcomp_bench.evaluation.metrics import agent_metrics
-
+        seconds = _timed(lambda: evaluate(folder / "pred", gt=folder / "gt.npz", config=config), repeat)
+        return {"n": n, "seconds": seconds, "peak_mb": _peak_mb()}
+    if task == "kernel":
         sub = open_submission(folder / "pred").read()
         gt = GroundTruth.load(folder / "gt.npz")
-        n = len(sub)
-        t0 = time.perf_counter()
-        np.sum(sub.trajectories)
-        floor = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        agent_metrics(sub.trajectories, sub.probabilities, gt.future, gt.future_valid, threads=threads)
-        kernel = time.perf_counter() - t0
+        floor = _timed(lambda: np.sum(sub.trajectories), repeat)
+        kernel = _timed(
+            lambda: agent_metrics(sub.trajectories, sub.probabilities, gt.future, gt.future_valid, threads=threads),
+            repeat,
+        )
         return {"n": n, "seconds": kernel, "floor": floor, "peak_mb": _peak_mb()}
-    else:
-        raise SystemExit(f"unknown task {task}")
-    return {"n": n, "seconds": time.perf_counter() - start, "peak_mb": _peak_mb()}
+    raise SystemExit(f"unknown task {task}")
 
 
-def run_child(task: str, folder: Path, threads: int) -> dict:
+def run_child(task: str, folder: Path, threads: int, repeat: int = 1) -> dict:
     out = subprocess.run(
-        [sys.executable, __file__, "--child", task, "--folder", str(folder), "--threads", str(threads)],
+        [sys.executable, __file__, "--child", task, "--folder", str(folder), "--threads", str(threads),
+         "--repeat", str(repeat)],
         check=True, capture_output=True, text=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -125,11 +138,12 @@ def main() -> None:
     parser.add_argument("--agents", type=int, default=200_000)
     parser.add_argument("--shard", type=int, default=25_000, help="agents per submission shard")
     parser.add_argument("--threads", type=int, default=1, help="metric-kernel threads")
+    parser.add_argument("--repeat", type=int, default=2, help="runs per measurement; the best is printed")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--folder", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        print(json.dumps(child(args.child, args.folder, args.threads)))
+        print(json.dumps(child(args.child, args.folder, args.threads, args.repeat)))
         return
     with tempfile.TemporaryDirectory(prefix="bench_evaluate_") as tmp:
         folder = Path(tmp)
@@ -140,14 +154,14 @@ def main() -> None:
         print(f"agents: {args.agents:,} in {shards} shards of <= {args.shard:,} "
               f"({args.agents * 6 * 80 * 2 * 4 / 1e6:,.0f} MB of float32 trajectories); "
               f"data written in {time.perf_counter() - t0:.1f} s")
-        floor = run_child("floor", folder, args.threads)
+        floor = run_child("floor", folder, args.threads, args.repeat)
         print(f"floor    (np.sum over the prediction arrays, streamed from the shards): {floor['seconds']:6.2f} s "
               f"= {floor['n'] / floor['seconds']:>10,.0f} agents/s, peak RSS {floor['peak_mb']:,.0f} MB")
         for task, label in (("evaluate", "evaluate (no bootstrap)"), ("evaluate_bootstrap", "evaluate (1,000 bootstrap)")):
-            r = run_child(task, folder, args.threads)
+            r = run_child(task, folder, args.threads, args.repeat)
             print(f"{label:27s} from the shards: {r['seconds']:6.2f} s = {r['n'] / r['seconds']:>10,.0f} agents/s, "
                   f"{r['seconds'] / floor['seconds']:4.1f}x the floor, peak RSS {r['peak_mb']:,.0f} MB")
-        k = run_child("kernel", folder, args.threads)
+        k = run_child("kernel", folder, args.threads, args.repeat)
         print(f"kernel only, in memory: {k['seconds']:6.2f} s = {k['n'] / k['seconds']:>10,.0f} agents/s; "
               f"np.sum in memory {k['floor']:.3f} s; ratio {k['seconds'] / k['floor']:.1f}x "
               f"(threads = {args.threads})")

@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final, Protocol
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from longcomp_bench.io.scenario import (
     Scenario,
 )
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
+
+if TYPE_CHECKING:
+    from longcomp_bench.evaluation.submission import Submission
 
 T_HIST: Final = WOMD_HISTORY_STEPS  # 11 history steps, the last one is "now"
 T_FUT: Final = WOMD_FUTURE_STEPS  # 80 future steps (8 s at 10 Hz)
@@ -207,12 +210,6 @@ def iter_focal_agents(
         yield positions, extract_focal(source.get(scenario_id), tids)
 
 
-def rotation(heading: FloatArray) -> FloatArray:
-    """(..., 2, 2) rotation matrices by ``heading`` radians (local -> global)."""
-    c, s = np.cos(heading), np.sin(heading)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
 def to_local(xy: FloatArray, origin: FloatArray, heading: FloatArray) -> Float64Array:
     """Express global points in frames centred at ``origin`` with x along ``heading``.
 
@@ -302,23 +299,23 @@ class Predictions:
         return Predictions(self.scenario_id[rows], self.track_id[rows], self.trajectories[rows],
                            self.probabilities[rows])
 
-    def to_submission(self, **metadata: Any) -> Any:
-        """The evaluator's ``Submission`` holding these forecasts (``metadata``: method, setting, split...)."""
-        from longcomp_bench.evaluation import Submission
+    def to_submission(self, *, dataset: str, setting: str, split: str, method: str, manifest_sha256: str,
+                      extra: dict[str, Any] | None = None) -> Submission:
+        """The evaluator's ``Submission`` holding these forecasts, with its meta fields."""
+        from longcomp_bench.evaluation.submission import Submission
 
-        return Submission(
-            scenario_id=self.scenario_id,
-            track_id=self.track_id,
-            trajectories=self.trajectories,
-            probabilities=self.probabilities,
-            **metadata,
+        return Submission.from_arrays(
+            self.scenario_id, self.track_id, self.trajectories, self.probabilities,
+            dataset=dataset, setting=setting, split=split, method=method, manifest_sha256=manifest_sha256,
+            extra=extra,
         )
 
-    def write(self, path: str | Path, **metadata: Any) -> Path:
-        """Write a submission file through the evaluator's ``Submission`` (format chosen by suffix)."""
-        submission = self.to_submission(**metadata)
-        submission.write(Path(path))
-        return Path(path)
+    def write(self, path: str | Path, *, dataset: str, setting: str, split: str, method: str,
+              manifest_sha256: str, extra: dict[str, Any] | None = None) -> Path:
+        """Write a submission file (``.npz`` or ``.parquet`` by suffix), replacing one already there."""
+        submission = self.to_submission(dataset=dataset, setting=setting, split=split, method=method,
+                                        manifest_sha256=manifest_sha256, extra=extra)
+        return submission.write(Path(path), overwrite=True)
 
 
 def predict_split(
@@ -373,7 +370,6 @@ __all__ = [
     "iter_focal_agents",
     "last_valid_index",
     "predict_split",
-    "rotation",
     "to_global",
     "to_local",
     "track_rows",

@@ -9,6 +9,7 @@ labels ``"<TYPE>/<cluster>"``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -50,6 +51,8 @@ from longcomp_bench.typing import (
 Method = Literal["autoencoder", "pca_fallback"]
 MODEL_FORMAT_VERSION: Final = 1
 _MANIFEST: Final = "spaces.json"
+_SPACE_FILE: Final = "space.json"
+_DONE_FILE: Final = "done.json"
 
 
 class ContextModelError(LongCompError, ValueError):
@@ -73,7 +76,9 @@ def nearest_centre(z: FloatArray, centres: Float64Array) -> Int64Array:
         centres: (K, L) cluster centres.
     """
     z64 = np.asarray(z, dtype=np.float64)
-    sq_dist = (z64 ** 2).sum(axis=1, keepdims=True) - 2.0 * z64 @ centres.T + (centres ** 2).sum(axis=1)
+    # One exact squared distance per centre (K is small) rather than a BLAS product, whose
+    # rounding may depend on the thread count.
+    sq_dist = np.stack([((z64 - centre) ** 2).sum(axis=1) for centre in centres], axis=1)
     return np.argmin(sq_dist, axis=1).astype(np.int64)
 
 
@@ -144,6 +149,48 @@ class LatentSpace:
     def assign(self, z: FloatArray) -> Int64Array:
         """(N, L) latents -> (N,) cluster ids."""
         return nearest_centre(z, self.centres)
+
+    def describe(self) -> dict[str, Any]:
+        """Method, widths and report (strict JSON)."""
+        ae = self.autoencoder
+        return {
+            "axis": self.axis, "object_type": self.object_type, "method": self.method,
+            "input_dim": ae.input_dim if ae else self.scaler.dim, "hidden": list(ae.hidden) if ae else [],
+            "report": json_safe(self.report),
+        }
+
+    def save(self, folder: str | os.PathLike[str]) -> None:
+        """Write ``scaler.npz``, ``weights.npz`` and ``space.json`` into ``folder``."""
+        root = Path(folder)
+        root.mkdir(parents=True, exist_ok=True)
+        self.scaler.save(root / "scaler.npz")
+        arrays: dict[str, np.ndarray] = {"centres": self.centres}
+        if self.autoencoder is not None:
+            arrays.update({f"ae.{k}": v.detach().numpy() for k, v in self.autoencoder.state_dict().items()})
+        else:
+            assert self.pca_mean is not None and self.pca_components is not None
+            arrays.update({"pca.mean": self.pca_mean, "pca.components": self.pca_components})
+        save_arrays(root / "weights.npz", arrays)
+        # Key order kept (not sorted): a loaded report then serialises exactly like a fresh one.
+        atomic_write_text(root / _SPACE_FILE, json.dumps(self.describe(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike[str], latent_dim: int, dropout: float) -> LatentSpace:
+        """Read a space written by ``save``."""
+        root = Path(folder)
+        entry = json.loads((root / _SPACE_FILE).read_text())
+        arrays = load_arrays(root / "weights.npz")
+        report = {k: float("nan") if k == "silhouette" and v is None else v for k, v in entry["report"].items()}
+        space = cls(entry["axis"], entry["object_type"], entry["method"], Standardizer.load(root / "scaler.npz"),
+                    arrays["centres"].astype(np.float64), latent_dim, report=report)
+        if entry["method"] == "autoencoder":
+            model = MLPAutoencoder(entry["input_dim"], entry["hidden"], latent_dim, dropout)
+            model.load_state_dict({k[3:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("ae.")})
+            space.autoencoder = model.eval()
+        else:
+            space.pca_mean = arrays["pca.mean"]
+            space.pca_components = arrays["pca.components"]
+        return space
 
 
 def _silhouette(z: Float32Array, labels: Int64Array, max_samples: int, seed: int) -> float:
@@ -355,25 +402,13 @@ class ContextModel:
         atomic_write_text(root / "social_schema.json", self.social_schema.to_json() + "\n")
         entries = []
         for i, space in enumerate(self.spaces.values()):
-            folder = f"{i:02d}_{space.axis}_{re.sub(r'[^A-Za-z0-9_]', '_', space.object_type)}"
-            (root / folder).mkdir(exist_ok=True)
-            space.scaler.save(root / folder / "scaler.npz")
-            arrays: dict[str, np.ndarray] = {"centres": space.centres}
-            if space.autoencoder is not None:
-                arrays.update({f"ae.{k}": v.detach().numpy() for k, v in space.autoencoder.state_dict().items()})
-            else:
-                assert space.pca_mean is not None and space.pca_components is not None
-                arrays.update({"pca.mean": space.pca_mean, "pca.components": space.pca_components})
-            save_arrays(root / folder / "weights.npz", arrays)
-            ae = space.autoencoder
-            entries.append({
-                "axis": space.axis, "object_type": space.object_type, "method": space.method, "folder": folder,
-                "input_dim": ae.input_dim if ae else space.scaler.dim, "hidden": list(ae.hidden) if ae else [],
-                "report": json_safe(space.report),
-            })
+            folder = f"{i:02d}_{space_folder(space.axis, space.object_type)}"
+            space.save(root / folder)
+            entries.append({"key": space.key, "method": space.method, "folder": folder})
         manifest = {"format_version": MODEL_FORMAT_VERSION, "n_fit": self.n_fit, "spaces": entries}
-        atomic_write_text(root / _MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
         atomic_write_text(root / "report.json", json.dumps(self.report, indent=1, sort_keys=True) + "\n")
+        # The manifest goes last: a folder with a manifest holds a complete model.
+        atomic_write_text(root / _MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
         return root
 
     @classmethod
@@ -391,26 +426,29 @@ class ContextModel:
         social_schema = VectorSchema.from_dict(json.loads((root / "social_schema.json").read_text()))
         spaces: dict[str, LatentSpace] = {}
         for entry in manifest["spaces"]:
-            folder = root / entry["folder"]
-            arrays = load_arrays(folder / "weights.npz")
-            scaler = Standardizer.load(folder / "scaler.npz")
-            report = {k: float("nan") if k == "silhouette" and v is None else v for k, v in entry["report"].items()}
-            space = LatentSpace(entry["axis"], entry["object_type"], entry["method"], scaler,
-                                arrays["centres"].astype(np.float64), config.latent_dim, report=report)
-            if entry["method"] == "autoencoder":
-                model = MLPAutoencoder(entry["input_dim"], entry["hidden"], config.latent_dim, config.dropout)
-                state = {k[3:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("ae.")}
-                model.load_state_dict(state)
-                space.autoencoder = model.eval()
-            else:
-                space.pca_mean = arrays["pca.mean"]
-                space.pca_components = arrays["pca.components"]
+            space = LatentSpace.load(root / entry["folder"], config.latent_dim, config.dropout)
             spaces[space.key] = space
         return cls(config, ego_schema, social_schema, spaces, int(manifest["n_fit"]))
 
 
+def space_folder(axis: str, object_type: str) -> str:
+    """File-system-safe folder name of a space, e.g. ``ego_VEHICLE``."""
+    return f"{axis}_{re.sub(r'[^A-Za-z0-9_]', '_', object_type)}"
+
+
+def space_fingerprint(config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray) -> str:
+    """sha256 identifying the fit of one space: format, config, schema and the fitting rows ``x`` (N, D)."""
+    digest = hashlib.sha256()
+    for part in (str(MODEL_FORMAT_VERSION), config.to_json(), axis, object_type, json.dumps(schema.names)):
+        digest.update(part.encode("utf-8"))
+        digest.update(b"\0")
+    digest.update(np.ascontiguousarray(x, dtype=np.float32).tobytes())
+    return digest.hexdigest()
+
+
 def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = None,
-                 config: ContextConfig = ContextConfig(), *, progress: bool = False) -> ContextModel:
+                 config: ContextConfig = ContextConfig(), *, progress: bool = False,
+                 checkpoint_dir: str | os.PathLike[str] | None = None) -> ContextModel:
     """Fit the ego and social latent spaces and their k-means contexts.
 
     Args:
@@ -419,6 +457,9 @@ def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = N
             train split, so that latents z_e', z_s' carry no test information); None = all rows.
         config: stage configuration.
         progress: show a progress bar over the (axis, type) spaces on stderr.
+        checkpoint_dir: when given, every fitted space is saved there with a done marker holding
+            its fingerprint (``space_fingerprint``); a later call with the same config and
+            fitting rows loads it instead of refitting, so an interrupted job resumes.
 
     Returns:
         The fitted model; ``model.predict(features)`` labels every row, fitted or not.
@@ -436,11 +477,21 @@ def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = N
     fit_types = features.object_type[rows]
     jobs = [(axis, t) for t in _ordered_types(fit_types) for axis in AXES]
     spaces: dict[str, LatentSpace] = {}
-    scaled = {"ego": features.ego_schema.scaled_mask(), "social": features.social_schema.scaled_mask()}
+    schemas = {"ego": features.ego_schema, "social": features.social_schema}
     for axis, object_type in tqdm(jobs, desc="context spaces", disable=not progress, leave=False):
-        type_rows = rows[fit_types == object_type]
         values = features.ego if axis == "ego" else features.social
-        space = _fit_space(axis, object_type, values[type_rows], scaled[axis], config)
+        x = values[rows[fit_types == object_type]]
+        if checkpoint_dir is None:
+            space = _fit_space(axis, object_type, x, schemas[axis].scaled_mask(), config)
+        else:
+            folder = Path(checkpoint_dir) / space_folder(axis, object_type)
+            fingerprint = space_fingerprint(config, axis, object_type, schemas[axis], x)
+            marker = folder / _DONE_FILE
+            if marker.is_file() and json.loads(marker.read_text()).get("fingerprint") == fingerprint:
+                space = LatentSpace.load(folder, config.latent_dim, config.dropout)
+            else:
+                space = _fit_space(axis, object_type, x, schemas[axis].scaled_mask(), config)
+                space.save(folder)
+                atomic_write_text(marker, json.dumps({"fingerprint": fingerprint}) + "\n")
         spaces[space.key] = space
     return ContextModel(config, features.ego_schema, features.social_schema, spaces, int(rows.size))
-

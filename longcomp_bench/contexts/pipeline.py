@@ -20,6 +20,7 @@ from longcomp_bench.io.scenario import FOCAL_TYPES
 from longcomp_bench.typing import BoolArray, Int64Array, IntArray, StrArray
 
 MODEL_DIR: Final = "model"
+CHECKPOINT_DIR: Final = "checkpoints"
 REPORT_FILE: Final = "report.json"
 CONFIG_FILE: Final = "config.json"
 
@@ -106,14 +107,17 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
     """Fit on ``features`` (or its ``subset``), label every row, and write the outputs.
 
     Writes under ``out_dir``: ``contexts.parquet``, ``model/`` (``ContextModel.save``),
-    ``report.json`` (``context_report``) and ``config.json``.
+    ``report.json`` (``context_report``) and ``config.json``. Each fitted space is also kept in
+    ``checkpoints/`` with a done marker, so an interrupted job resumes where it stopped, and a
+    rerun with the same features and config refits nothing and rewrites the same bytes.
 
     Returns:
         The path of ``contexts.parquet``.
     """
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
-    model = fit_contexts(features, subset=subset, config=config, progress=progress)
+    model = fit_contexts(features, subset=subset, config=config, progress=progress,
+                         checkpoint_dir=root / CHECKPOINT_DIR)
     contexts = contexts_of(model, features)
     model.save(root / MODEL_DIR)
     atomic_write_text(root / CONFIG_FILE, config.to_json() + "\n")

@@ -12,6 +12,7 @@ import hashlib
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -130,6 +131,7 @@ def resolve_ground_truth(
     version: str | None = None,
     splits_dir: Any = None,
     executor: Executor | None = None,
+    work_dir: str | os.PathLike[str] | None = None,
     progress: bool = False,
 ) -> GroundTruth:
     """The ground truth of ``splits``, from a cache or extracted from a database.
@@ -143,6 +145,7 @@ def resolve_ground_truth(
         manifest_sha256: the manifest's hash (computed from the file when ``manifest`` is a path).
         dataset, version, splits_dir: passed to ``load_split``.
         executor: runs the extraction from a database folder in parallel.
+        work_dir: folder of finished extraction shards, so an interrupted extraction resumes.
         progress: progress bar while extracting from a database.
 
     Raises:
@@ -168,19 +171,21 @@ def resolve_ground_truth(
             table, sha = _read_manifest(manifest, manifest_sha256)
             truth = build_gt_cache(
                 _filter_splits(table, splits), sha, db, setting=setting or "", dataset=dataset,
-                version=version or "", executor=executor, progress=progress,
+                version=version or "", executor=executor, work_dir=work_dir, progress=progress,
             )
         elif setting is not None:
-            parts = []
-            for split in splits:
-                frozen = _load_split(setting, split, dataset, version, splits_dir)
-                parts.append(
-                    build_gt_cache(
-                        frozen.manifest, frozen.sha256, db, setting=setting, dataset=frozen.dataset,
-                        version=str(frozen.version or ""), executor=executor, progress=progress,
-                    )
-                )
-            truth = concat_gt(parts)
+            import pyarrow as pa
+
+            frozen = [_load_split(setting, split, dataset, version, splits_dir) for split in splits]
+            for other in frozen[1:]:
+                if other.sha256 != frozen[0].sha256:
+                    raise ManifestError(f"splits {', '.join(splits)} of {setting} come from different manifests")
+            # One pass over the database for all splits: a scenario often holds agents of several.
+            truth = build_gt_cache(
+                pa.concat_tables([f.manifest for f in frozen]), frozen[0].sha256, db, setting=setting,
+                dataset=frozen[0].dataset, version=str(frozen[0].version or ""), executor=executor,
+                work_dir=work_dir, progress=progress,
+            )
         else:
             raise ConfigError("extracting ground truth from a database needs a setting (or a manifest)")
     else:

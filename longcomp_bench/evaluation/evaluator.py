@@ -47,7 +47,7 @@ from longcomp_bench.evaluation.result import (
 from longcomp_bench.evaluation.stratify import (
     MIN_GROUP_SIZE,
     balanced_means,
-    group_stats,
+    coded_group_stats,
     overall_stats,
     worst_groups,
 )
@@ -301,9 +301,14 @@ class Evaluator:
         scored = submitted & gt.has_future
         excluded = submitted & ~gt.has_future
         values = self._values[scored]
-        composition = gt.composition
-        by_difficulty = group_stats(values, gt.difficulty_class[scored], gt.difficulty_class[excluded])
-        by_composition = group_stats(values, composition[scored], composition[excluded])
+        groups = {}
+        for family, (names, codes) in (
+            ("difficulty_class", gt.codes("difficulty_class")),
+            ("object_type", gt.codes("object_type")),
+            ("composition", gt.composition_codes()),
+        ):
+            groups[family] = coded_group_stats(values, codes[scored], names, codes[excluded])
+        by_difficulty, by_composition = groups["difficulty_class"], groups["composition"]
         replicates = None
         ci = None
         if cfg.n_bootstrap > 0:
@@ -321,7 +326,7 @@ class Evaluator:
             ci=ci,
             overall=overall_stats(values, int(excluded.sum())),
             by_difficulty=by_difficulty,
-            by_object_type=group_stats(values, gt.object_type[scored], gt.object_type[excluded]),
+            by_object_type=groups["object_type"],
             by_composition=by_composition,
             worst_group=worst_groups(by_composition, cfg.min_group_size),
         )

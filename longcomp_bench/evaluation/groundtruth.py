@@ -11,6 +11,7 @@ File layout (``.npz``, uncompressed, no pickles): one array per ``GroundTruth`` 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import zipfile
@@ -31,7 +32,7 @@ from longcomp_bench.evaluation.constants import (
     SPLIT_NAMES,
 )
 from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, key_digest
-from longcomp_bench.evaluation.npzio import NpyMember
+from longcomp_bench.evaluation.npzio import NpyMember, write_npz
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.io.scenario import Scenario
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array, StrArray
@@ -55,6 +56,9 @@ MANIFEST_COLUMNS: Final = (
     "difficulty_class",
 )
 _STR_FIELDS: Final = ("scenario_id", "object_type", "split", "c_e", "c_s", "difficulty_class")
+# Few distinct values: stored dictionary-encoded (``name.codes`` int32 + ``name.names``), which keeps the
+# cache compact and gives the evaluator integer group codes without sorting strings.
+LABEL_FIELDS: Final = ("object_type", "split", "c_e", "c_s", "difficulty_class")
 SCENARIOS_PER_SHARD: Final = 256  # scenarios per parallel extraction task
 
 
@@ -135,9 +139,29 @@ class GroundTruth:
         return self.future_valid.any(axis=1)
 
     @cached_property
-    def composition(self) -> StrArray:
-        """(N,) composition group key ``f"{c_e}|{c_s}"`` of each agent."""
-        return np.char.add(np.char.add(self.c_e.astype(str), COMPOSITION_SEPARATOR), self.c_s.astype(str))
+    def _codes_cache(self) -> dict[str, tuple[StrArray, np.ndarray]]:
+        return {}
+
+    def codes(self, name: str) -> tuple[StrArray, np.ndarray]:
+        """Dictionary encoding of a label field: (sorted distinct values (G,), (N,) int codes into them)."""
+        cache = self._codes_cache
+        if name not in cache:
+            names, inverse = np.unique(np.asarray(getattr(self, name)).astype(str), return_inverse=True)
+            cache[name] = (names, inverse.reshape(-1).astype(np.int64))
+        return cache[name]
+
+    def composition_codes(self) -> tuple[StrArray, np.ndarray]:
+        """Dictionary encoding of the compositions ``f"{c_e}|{c_s}"``, ordered by (c_e, c_s)."""
+        cache = self._codes_cache
+        if "composition" not in cache:
+            e_names, e_codes = self.codes("c_e")
+            s_names, s_codes = self.codes("c_s")
+            pair = e_codes * max(len(s_names), 1) + s_codes
+            present, inverse = np.unique(pair, return_inverse=True)
+            e_part, s_part = e_names[present // max(len(s_names), 1)], s_names[present % max(len(s_names), 1)]
+            names = np.char.add(np.char.add(e_part.astype(str), COMPOSITION_SEPARATOR), s_part.astype(str))
+            cache["composition"] = (names, inverse.reshape(-1).astype(np.int64))
+        return cache["composition"]
 
     @cached_property
     def digest(self) -> str:
@@ -187,12 +211,15 @@ class GroundTruth:
             "version": self.version,
             "extra": self.extra,
         }
-        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS}
-        for name in _STR_FIELDS:
-            arrays[name] = np.asarray(arrays[name]).astype(str)
+        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS if name not in LABEL_FIELDS}
+        arrays["scenario_id"] = np.asarray(self.scenario_id).astype(str)
+        for name in LABEL_FIELDS:
+            names, codes = self.codes(name)
+            arrays[f"{name}.names"] = names
+            arrays[f"{name}.codes"] = codes.astype(np.int32)
         arrays["meta"] = np.array(json.dumps(meta, sort_keys=True))
         with atomic_path(target) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+            write_npz(fh, arrays)
         return target
 
     @classmethod
@@ -210,11 +237,20 @@ class GroundTruth:
         try:
             with zipfile.ZipFile(source) as zf:
                 names = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
-            missing = [n for n in (*_ARRAY_FIELDS, "meta") if n not in names]
+            stored = [n for n in _ARRAY_FIELDS if n not in LABEL_FIELDS]
+            stored += [f"{n}.{part}" for n in LABEL_FIELDS for part in ("names", "codes")]
+            missing = [n for n in (*stored, "meta") if n not in names]
             if missing:
                 raise ManifestError(f"{source}: not a ground-truth cache, lacks {', '.join(missing)}")
-            arrays = {name: NpyMember(source, name).read() for name in _ARRAY_FIELDS}
+            arrays = {name: NpyMember(source, name).read() for name in stored}
             meta = json.loads(str(NpyMember(source, "meta").read().item()))
+            encoded = {}
+            for name in LABEL_FIELDS:
+                label_names, codes = arrays.pop(f"{name}.names"), arrays.pop(f"{name}.codes").astype(np.int64)
+                if len(codes) and (codes.min() < 0 or codes.max() >= len(label_names)):
+                    raise ManifestError(f"{source}: {name}.codes point outside {name}.names")
+                arrays[name] = label_names[codes]
+                encoded[name] = (label_names, codes)
         except (OSError, ValueError, zipfile.BadZipFile) as exc:
             raise ManifestError(f"{source}: not a readable ground-truth cache ({exc})") from exc
         if meta.get("format_version") != GT_FORMAT_VERSION:
@@ -232,6 +268,7 @@ class GroundTruth:
             )
         except ManifestError as exc:
             raise ManifestError(f"{source}: {exc}") from exc
+        gt._codes_cache.update(encoded)
         if expected_sha256 is not None:
             gt.check_manifest(expected_sha256, source=f"ground-truth cache {source}")
         return gt
@@ -361,10 +398,36 @@ class _ScenarioLookup:
         return scenario
 
 
-def _extract_shard(task: tuple[Any, list[str], list[np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    db, scenario_ids, track_lists = task
+def _extract_shard(
+    task: tuple[Any, list[str], list[np.ndarray], Path | None],
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    db, scenario_ids, track_lists, done_path = task
+    if done_path is not None and done_path.is_file():
+        with np.load(done_path, allow_pickle=False) as part:
+            future, valid, types, counts = part["future"], part["valid"], part["types"], part["counts"]
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        return [(future[a:b], valid[a:b], types[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
     lookup = db if isinstance(db, _ScenarioLookup) else _ScenarioLookup(db)
-    return [extract_futures(lookup.get(sid), tracks) for sid, tracks in zip(scenario_ids, track_lists)]
+    results = [extract_futures(lookup.get(sid), tracks) for sid, tracks in zip(scenario_ids, track_lists)]
+    if done_path is not None:
+        arrays = {
+            "future": np.concatenate([r[0] for r in results]),
+            "valid": np.concatenate([r[1] for r in results]),
+            "types": np.concatenate([r[2] for r in results]).astype(str),
+            "counts": np.array([len(r[0]) for r in results], dtype=np.int64),
+        }
+        with atomic_path(done_path) as tmp, open(tmp, "wb") as fh:
+            write_npz(fh, arrays)
+    return results
+
+
+def _shard_name(index: int, manifest_sha256: str, scenario_ids: list[str], track_lists: list[np.ndarray]) -> str:
+    # The name pins the shard's content, so a folder left by another manifest is never reused.
+    digest = hashlib.sha256(manifest_sha256.encode("ascii"))
+    digest.update("\x00".join(scenario_ids).encode("utf-8"))
+    for tracks in track_lists:
+        digest.update(np.asarray(tracks, dtype="<i8").tobytes())
+    return f"shard-{index:05d}-{digest.hexdigest()[:16]}.npz"
 
 
 def build_gt_cache(
@@ -376,6 +439,7 @@ def build_gt_cache(
     dataset: str = "",
     version: str = "",
     executor: Executor | None = None,
+    work_dir: str | os.PathLike[str] | None = None,
     progress: bool = True,
 ) -> GroundTruth:
     """Extract the futures of a manifest's agents and join their labels.
@@ -388,6 +452,7 @@ def build_gt_cache(
             an object with ``get(scenario_id)``, a mapping from id to ``Scenario``, or scenarios.
         setting, dataset, version: recorded in the cache.
         executor: runs shards of scenarios in parallel; needs ``db`` to be a path (sequential otherwise).
+        work_dir: folder for finished shards (done markers); a rerun after an interruption skips them.
         progress: show a progress bar on stderr.
 
     Returns:
@@ -407,10 +472,15 @@ def build_gt_cache(
 
     parallel = executor is not None and isinstance(db, (str, os.PathLike))
     lookup: Any = str(db) if parallel else _ScenarioLookup(db)
-    tasks = [
-        (lookup, unique[i : i + SCENARIOS_PER_SHARD].tolist(), track_lists[i : i + SCENARIOS_PER_SHARD])
-        for i in range(0, len(unique), SCENARIOS_PER_SHARD)
-    ]
+    work = Path(work_dir) if work_dir is not None else None
+    if work is not None:
+        work.mkdir(parents=True, exist_ok=True)
+    tasks = []
+    for index, start in enumerate(range(0, len(unique), SCENARIOS_PER_SHARD)):
+        ids = unique[start : start + SCENARIOS_PER_SHARD].tolist()
+        tracks = track_lists[start : start + SCENARIOS_PER_SHARD]
+        done = work / _shard_name(index, manifest_sha256, ids, tracks) if work is not None else None
+        tasks.append((lookup, ids, tracks, done))
     future = np.zeros((n, FUTURE_STEPS, 2), dtype=np.float64)
     valid = np.zeros((n, FUTURE_STEPS), dtype=bool)
     types = np.empty(n, dtype=object)

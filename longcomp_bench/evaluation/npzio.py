@@ -12,13 +12,14 @@ from __future__ import annotations
 import os
 import struct
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Final
 
 import numpy as np
 
 _LOCAL_HEADER: Final = b"PK\x03\x04"
+_FIXED_DATE: Final = (1980, 1, 1, 0, 0, 0)  # zip member timestamp, fixed so equal arrays give equal bytes
 _LOCAL_HEADER_BYTES: Final = 30  # fixed part of a zip local file header
 
 
@@ -116,3 +117,18 @@ class NpyMember:
                 if len(data) != count * row_bytes:
                     raise ValueError(f"member {self.name}.npy is truncated")
                 yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:]))
+
+
+def write_npz(fh, arrays: Mapping[str, np.ndarray]) -> None:  # type: ignore[no-untyped-def]
+    """Write ``arrays`` to the open binary file ``fh`` as an uncompressed ``.npz``, byte-deterministically.
+
+    The same layout as ``np.savez`` (``name.npy`` members, stored, zip64), but every member gets a
+    fixed timestamp, so the same arrays always produce the same bytes. Pickles are refused.
+    """
+    with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_FIXED_DATE)
+            info.compress_type = zipfile.ZIP_STORED
+            info.external_attr = 0o600 << 16
+            with zf.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)

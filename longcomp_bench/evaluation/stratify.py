@@ -15,7 +15,7 @@ import numpy as np
 
 from longcomp_bench.evaluation.constants import METRIC_NAMES
 from longcomp_bench.features.difficulty import DIFFICULTY_CLASSES as CLASS_LABELS
-from longcomp_bench.typing import Float64Array, StrArray
+from longcomp_bench.typing import Float64Array, IntArray, StrArray
 
 # UniTraj classes by the 6 s Kalman value (easy [0, 30), medium [30, 60), hard [60, inf) m); the
 # features stage lists them in that order, followed by the label of agents without a 6 s value.
@@ -78,18 +78,37 @@ def group_stats(
     excluded_labels = np.zeros(0, dtype=str) if excluded_labels is None else np.asarray(excluded_labels)
     names, inverse = np.unique(np.concatenate([np.asarray(labels).astype(str), excluded_labels.astype(str)]),
                                return_inverse=True)
-    scored_inv, excluded_inv = inverse[: len(labels)], inverse[len(labels):]
-    counts = np.bincount(scored_inv, minlength=len(names))
-    excluded = np.bincount(excluded_inv, minlength=len(names))
+    inverse = inverse.reshape(-1)
+    return coded_group_stats(values, inverse[: len(labels)], names, inverse[len(labels):])
+
+
+def coded_group_stats(
+    values: Float64Array, codes: IntArray, names: StrArray, excluded_codes: IntArray | None = None
+) -> dict[str, GroupStats]:
+    """Per-group means from integer group codes (``names[codes]`` are the labels), in ``names`` order.
+
+    Args:
+        values: (M, 4) metric values of the scored agents.
+        codes: (M,) group code of each scored agent, into ``names`` (G,).
+        names: (G,) group labels.
+        excluded_codes: (E,) group codes of the agents excluded for lack of a valid future.
+
+    Returns:
+        label -> stats, for every group that has a scored or an excluded agent.
+    """
+    g = len(names)
+    excluded_codes = np.zeros(0, dtype=np.int64) if excluded_codes is None else np.asarray(excluded_codes)
+    counts = np.bincount(codes, minlength=g)
+    excluded = np.bincount(excluded_codes, minlength=g)
+    # bincount adds in array order (ground-truth order), so the sums never depend on the submission.
     sums = np.stack(
-        [np.bincount(scored_inv, weights=values[:, i], minlength=len(names)) for i in range(len(METRIC_NAMES))],
-        axis=1,
-    )
+        [np.bincount(codes, weights=values[:, i], minlength=g) for i in range(len(METRIC_NAMES))], axis=1
+    ).reshape(g, len(METRIC_NAMES))
     out: dict[str, GroupStats] = {}
-    for g, name in enumerate(names.tolist()):
-        n = int(counts[g])
-        means = {m: (float(sums[g, i] / n) if n else math.nan) for i, m in enumerate(METRIC_NAMES)}
-        out[name] = GroupStats(n, means, int(excluded[g]))
+    for k in np.flatnonzero((counts > 0) | (excluded > 0)).tolist():
+        n = int(counts[k])
+        means = {m: (float(sums[k, i] / n) if n else math.nan) for i, m in enumerate(METRIC_NAMES)}
+        out[str(names[k])] = GroupStats(n, means, int(excluded[k]))
     return out
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from longcomp_bench.errors import ConfigError, SubmissionError
 from longcomp_bench.evaluation.constants import FUTURE_STEPS, NUM_MODES, SUBMISSION_FORMAT_VERSION
-from longcomp_bench.evaluation.npzio import NpyMember
+from longcomp_bench.evaluation.npzio import NpyMember, write_npz
 from longcomp_bench.evaluation.validation import TRAJECTORY_DTYPES_MEMORY, check_batch
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.typing import Float32Array, FloatArray, Int64Array, StrArray
@@ -286,12 +286,13 @@ class SubmissionWriter:
             meta=self.meta,
         )
         check_batch(batch, f"{self.path} (batch being written)", trajectory_dtypes=TRAJECTORY_DTYPES_MEMORY)
+        # Copies: the caller may reuse its arrays for the next batch before this one is written.
         self._buffer.append(
             (
-                batch.scenario_id,
+                batch.scenario_id.copy(),
                 batch.track_id.astype(np.int64),
-                batch.trajectories.astype(np.float32, copy=False),
-                batch.probabilities.astype(np.float32, copy=False),
+                batch.trajectories.astype(np.float32, copy=True),
+                batch.probabilities.astype(np.float32, copy=True),
             )
         )
         self._buffered += len(batch)
@@ -301,12 +302,30 @@ class SubmissionWriter:
                 self._flush(limit)
 
     def _take_buffer(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        parts = [np.concatenate([b[i] for b in self._buffer]) for i in range(4)]
-        head = tuple(p[:count] for p in parts)
-        tail = tuple(p[count:] for p in parts)
-        self._buffer = [tail] if len(tail[0]) else []  # type: ignore[list-item]
-        self._buffered = len(tail[0])
-        return head  # type: ignore[return-value]
+        """The first ``count`` buffered agents; only the pieces taken are concatenated."""
+        taken: list[tuple[np.ndarray, ...]] = []
+        need = count
+        while need > 0:
+            piece = self._buffer[0]
+            size = len(piece[0])
+            if size <= need:
+                taken.append(self._buffer.pop(0))
+                need -= size
+            else:
+                taken.append(tuple(a[:need] for a in piece))
+                self._buffer[0] = tuple(a[need:] for a in piece)  # type: ignore[assignment]
+                need = 0
+        self._buffered -= count
+        if not taken:
+            return (
+                np.zeros(0, dtype=str),
+                np.zeros(0, dtype=np.int64),
+                np.zeros((0, NUM_MODES, FUTURE_STEPS, 2), dtype=np.float32),
+                np.zeros((0, NUM_MODES), dtype=np.float32),
+            )
+        if len(taken) == 1:
+            return taken[0]  # type: ignore[return-value]
+        return tuple(np.concatenate([t[i] for t in taken]) for i in range(4))  # type: ignore[return-value]
 
     def _flush(self, count: int) -> None:
         arrays = self._take_buffer(count)
@@ -360,8 +379,7 @@ def _write_npz(path: Path, arrays: tuple[np.ndarray, ...], meta: SubmissionMeta)
     members = dict(zip(ARRAY_NAMES, arrays))
     members[META_NAME] = np.array(meta.to_json())
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        # A file object keeps numpy from appending ".npz" to the temporary name.
-        np.savez(fh, **members)
+        write_npz(fh, members)
 
 
 def _to_arrow(arrays: tuple[np.ndarray, ...], meta: SubmissionMeta) -> pa.Table:

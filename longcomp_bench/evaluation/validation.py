@@ -12,7 +12,7 @@ The checks, in the order they run:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 
@@ -29,9 +29,10 @@ from longcomp_bench.typing import BoolArray, IntArray, StrArray
 if TYPE_CHECKING:
     from longcomp_bench.evaluation.submission import Submission, SubmissionMeta
 
-TRAJECTORY_DTYPES_FILE: tuple[type[np.floating], ...] = (np.float32,)
-TRAJECTORY_DTYPES_MEMORY: tuple[type[np.floating], ...] = (np.float32, np.float64)
-PROBABILITY_DTYPES: tuple[type[np.floating], ...] = (np.float32, np.float64)
+# Files store float32 trajectories; in memory (Evaluator.update) float64 model outputs are fine too.
+TRAJECTORY_DTYPES_FILE: Final[tuple[type[np.floating], ...]] = (np.float32,)
+TRAJECTORY_DTYPES_MEMORY: Final[tuple[type[np.floating], ...]] = (np.float32, np.float64)
+PROBABILITY_DTYPES: Final[tuple[type[np.floating], ...]] = (np.float32, np.float64)
 
 
 def _agents(batch: Submission, mask: BoolArray) -> str:

@@ -212,6 +212,8 @@ def series_stats(values: FloatArray, valid: BoolArray, step_seconds: float) -> F
 def last_true_index(mask: BoolArray) -> IntArray:
     """(A,) index of the last True along the last axis of an (A, T) mask; -1 when none."""
     num_steps = mask.shape[-1]
+    if num_steps == 0:
+        return np.full(mask.shape[:-1], -1, dtype=np.int64)
     rev = np.flip(mask, axis=-1)
     found = rev.any(axis=-1)
     return np.where(found, num_steps - 1 - rev.argmax(axis=-1), -1)

@@ -138,9 +138,11 @@ def characterize_scenarios(scenarios: Sequence[Scenario], config: FeatureConfig 
 
 @dataclass(frozen=True)
 class _ShardTask:
-    db_path: str
+    """One shard: a lazy slice of the database (its entries only, so workers never rescan it)."""
+
+    scenarios: Sequence[Scenario]
     shard: int
-    indices: tuple[int, ...]
+    first_index: int
     out_dir: str
     config: FeatureConfig
     agents: str
@@ -148,18 +150,14 @@ class _ShardTask:
 
 def _run_shard(task: _ShardTask) -> int:
     """Characterize one shard of a database and write its part file and done marker; returns rows."""
-    from longcomp_bench.io.database import read_database
-
-    db = read_database(task.db_path, check_files=False)
-    tables = []
-    for i in task.indices:
-        scenario = db[i]
-        tables.append(characterize_scenario(scenario, task.config, task.agents, validate=False))
+    # The database validates every scenario it reads, so characterization need not repeat it.
+    tables = [characterize_scenario(scenario, task.config, task.agents, validate=False)
+              for scenario in task.scenarios]
     table = concat_tables(tables, ego_schema(task.config), social_schema(task.config))
     out = Path(task.out_dir)
     write_part(table, out / part_name(task.shard))
-    marker = {"shard": task.shard, "rows": len(table), "scenarios": len(task.indices),
-              "first_index": task.indices[0], "last_index": task.indices[-1]}
+    marker = {"shard": task.shard, "rows": len(table), "scenarios": len(task.scenarios),
+              "first_index": task.first_index, "last_index": task.first_index + len(task.scenarios) - 1}
     atomic_write_text(out / (part_name(task.shard) + DONE_SUFFIX), json.dumps(marker, sort_keys=True) + "\n")
     return len(table)
 
@@ -209,8 +207,11 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     }
     job_path = out / JOB_FILE
     if job_path.exists():
+        # The database is identified by its file list, so a moved database still resumes.
         previous = json.loads(job_path.read_text(encoding="utf-8"))
-        if previous != json.loads(json.dumps(job)):
+        previous.pop("database", None)
+        current = json.loads(json.dumps({k: v for k, v in job.items() if k != "database"}))
+        if previous != current:
             raise ConfigError(f"{out} holds features of another job ({job_path}); use a new output folder")
     else:
         atomic_write_text(job_path, json.dumps(job, indent=1, sort_keys=True) + "\n")
@@ -219,8 +220,7 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     for shard, first in enumerate(range(0, len(db), scenarios_per_shard)):
         if (out / (part_name(shard) + DONE_SUFFIX)).exists() and (out / part_name(shard)).exists():
             continue
-        indices = tuple(range(first, min(first + scenarios_per_shard, len(db))))
-        tasks.append(_ShardTask(str(db_path), shard, indices, str(out), config, agents))
+        tasks.append(_ShardTask(db[first: first + scenarios_per_shard], shard, first, str(out), config, agents))
     for _ in executor.map(_run_shard, tasks, desc="characterize"):
         pass
     return out

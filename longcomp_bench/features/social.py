@@ -151,8 +151,7 @@ def social_vectors(history: AgentHistory, focal: Int64Array, config: FeatureConf
     # Closest candidate of each geometry type; the focal agent needs a velocity for the conflict point.
     rel_heading = wrap_angle(head_now[None, :] - h0[:, None])
     types = geometry_types(rel[..., 0], rel[..., 1], rel_heading, config)
-    focal_moving = history.velocity_valid[focal, cur] if n else np.zeros(0, dtype=bool)
-    candidate &= focal_moving[:, None]
+    candidate &= history.velocity_valid[focal, cur][:, None]
     scores = np.where(candidate[:, None, :] & (types[:, None, :] == np.arange(len(GEOMETRY_TYPES))[None, :, None]),
                       dist[:, None, :], np.inf)
     partner = scores.argmin(axis=2)

@@ -13,6 +13,7 @@ from typing import Final
 
 import numpy as np
 
+from longcomp_bench.io.scenario import MPH_TO_MPS
 from longcomp_bench.synth.config import SynthConfig
 from longcomp_bench.synth.geometry import arc_length, hermite, resample_many, unit, wrap_angle
 from longcomp_bench.synth.maps import (
@@ -40,9 +41,9 @@ PEDESTRIAN: Final = 2
 CYCLIST: Final = 3
 TYPE_NAMES: Final = {VEHICLE: "VEHICLE", PEDESTRIAN: "PEDESTRIAN", CYCLIST: "CYCLIST"}
 _DT: Final = 0.1  # s, simulation step
-_REACH_SAMPLES: Final = 24
-_REACH_MARGIN_M: Final = 40.0  # m, kept beyond the sensor radius for route followers
-_REACH_MARGIN_SCRIPTED_M: Final = 10.0  # m, for parked cars and standing pedestrians
+_REACH_SAMPLES: Final = 16
+_REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route followers
+_REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians
 
 
 @dataclass
@@ -247,10 +248,14 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     if smap.layout == "freeway":
         mean_gap *= 1.6
     lengths_strip = np.array([strips[k].length for k in car])
-    slots = int(np.ceil(lengths_strip.max() / (5.0 + tcfg.min_spawn_gap_m))) + 2
+    slots = int(np.ceil(lengths_strip.max() / (4.0 + tcfg.min_spawn_gap_m))) + 2
     size_l, size_w, size_h = _vehicle_sizes(rng, len(car) * slots, tcfg.truck_prob)
     size_l = size_l.reshape(len(car), slots)
-    gaps = tcfg.min_spawn_gap_m + rng.exponential(mean_gap, size=(len(car), slots))
+    # A spawn gap is the jam gap plus a time headway at the road's speed limit plus an
+    # exponential extra whose mean sets the scenario's traffic density.
+    strip_limit = np.array([smap.roads[strips[k].road].speed_limit_mph for k in car]) * MPH_TO_MPS
+    gaps = (tcfg.min_spawn_gap_m + tcfg.spawn_headway_s * strip_limit[:, None]
+            + rng.exponential(mean_gap, size=(len(car), slots)))
     first = rng.uniform(0.0, mean_gap + 5.0, size=(len(car), 1))
     centre_step = 0.5 * (size_l[:, 1:] + size_l[:, :-1]) + gaps[:, 1:]
     pos = np.concatenate([first + 0.5 * size_l[:, :1], first + 0.5 * size_l[:, :1] + np.cumsum(centre_step, axis=1)], axis=1)
@@ -413,7 +418,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     if stand.size:
         pp = [smap.ped_paths[int(ped_path[i])].points for i in stand]
         pick = [int(f * (p.shape[0] - 1)) for f, p in zip(ped_frac[stand], pp)]
-        stand_xy = np.array([p[k] for p, k in zip(pp, pick)]) + rng.normal(0.0, 0.6, (stand.size, 2))
+        stand_xy = np.array([p[k] for p, k in zip(pp, pick)]) + rng.normal(0.0, 0.7, (stand.size, 2))
     stand_heading = rng.uniform(-np.pi, np.pi, stand.size)
     n_scripted = n_park + stand.size + int(erratic)
     scripted_xy = np.zeros((n_scripted, steps, 2))
@@ -476,7 +481,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     a_max = np.where(is_ped, 0.8 * a_max, np.where(is_cyc, 0.7 * a_max, a_max))
     min_gap = np.where(is_ped, 0.5, min_gap)
     headway = np.where(is_ped, 0.5, headway)
+    # Cyclists riding in a car lane keep to its right; walkers spread across the sidewalk.
     bias_d = np.where(is_cyc & np.isin(np.arange(A), np.flatnonzero(convert)), -1.0, 0.0)
+    bias_d = np.where(is_ped & follower, rng.uniform(-1.0, 1.0, A), bias_d)
     gap_accept = rng.uniform(*bcfg.gap_acceptance_s, A)
     stop_wait = rng.uniform(*bcfg.stop_wait_s, A)
     lat_scale = np.sqrt(lat / REFERENCE_LATERAL_ACCEL)
@@ -585,13 +592,16 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE) & np.array([not ev_involves(events, k) for k in range(A)]))
     if veh_rows.size == 0:
         veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE))
-    score = np.ones(veh_rows.size)
+    # It must not run out of map during the window, and preferably approaches a junction.
+    remaining = table.length[route[veh_rows]] - s[veh_rows]
+    needed = np.maximum(v_des[veh_rows], v0[veh_rows]) * steps * _DT + 20.0
+    score = np.where(remaining > needed, 1.0, 0.01)
     if smap.junctions:
         d = ctrl_dist[veh_rows]
-        score = np.where((ctrl_k[veh_rows] >= 0) & (d > 10.0) & (d < 80.0), 6.0, 1.0)
+        score *= np.where((ctrl_k[veh_rows] >= 0) & (d > 10.0) & (d < 80.0), 8.0, 1.0)
     else:
         centre = _route_xy(table, route[veh_rows], s[veh_rows])
-        score = np.exp(-np.hypot(*centre.T) / 60.0) + 0.05
+        score *= np.exp(-np.sqrt((centre * centre).sum(axis=1)) / 60.0) + 0.05
     score = score * (0.3 + (v0[veh_rows] > 2.0))
     sdc = int(veh_rows[int(np.searchsorted(np.cumsum(score), rng.random() * score.sum(), side="right").clip(0, veh_rows.size - 1))])
 

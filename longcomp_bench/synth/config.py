@@ -51,7 +51,8 @@ class MapConfig:
         lanes_main / lanes_minor / lanes_freeway: lanes per direction ranges (inclusive).
         bend_prob: probability that a road leaving a junction bends.
         max_bend_deg: largest heading change of a bend, deg.
-        min_curve_radius_m: smallest radius of any bend, m.
+        min_curve_radius_m: smallest radius of a surface-street bend, m.
+        min_freeway_radius_m: smallest radius of a freeway bend, m.
         bike_lane_prob: probability that a surface road carries a bike lane on each side.
         parking_prob: probability that a surface road side has a parking strip.
         parking_width_m: width of a parking strip, m.
@@ -78,15 +79,16 @@ class MapConfig:
     arm_length_m: tuple[float, float] = (90.0, 150.0)
     corridor_spacing_m: tuple[float, float] = (90.0, 150.0)
     road_length_m: tuple[float, float] = (260.0, 360.0)
-    lane_piece_m: tuple[float, float] = (15.0, 45.0)
+    lane_piece_m: tuple[float, float] = (10.0, 35.0)
     lanes_main: tuple[int, int] = (1, 3)
     lanes_minor: tuple[int, int] = (1, 2)
     lanes_freeway: tuple[int, int] = (2, 4)
     bend_prob: float = 0.4
     max_bend_deg: float = 35.0
     min_curve_radius_m: float = 60.0
+    min_freeway_radius_m: float = 350.0
     bike_lane_prob: float = 0.25
-    parking_prob: float = 0.5
+    parking_prob: float = 0.65
     parking_width_m: float = 2.4
     crosswalk_prob: float = 0.75
     midblock_crosswalk_prob: float = 0.3
@@ -110,6 +112,7 @@ class TrafficConfig:
         vehicle_gap_m: range of the scenario's mean extra gap between spawned vehicles in a
             lane (drawn once per scenario; smaller = denser traffic), m.
         min_spawn_gap_m: bumper-to-bumper gap always kept at spawn, m.
+        spawn_headway_s: time headway at the speed limit added to every spawn gap, s.
         turn_weights: relative weight of straight / right / left at a junction.
         truck_prob: share of long vehicles (trucks, buses) among moving vehicles.
         parking_occupancy: range of the share of occupied parking spots (per scenario).
@@ -121,16 +124,17 @@ class TrafficConfig:
         max_agents: hard cap of tracks per scenario (WOMD: 128).
     """
 
-    vehicle_gap_m: tuple[float, float] = (10.0, 70.0)
+    vehicle_gap_m: tuple[float, float] = (3.0, 40.0)
     min_spawn_gap_m: float = 2.5
+    spawn_headway_s: float = 1.0
     turn_weights: tuple[float, float, float] = (0.6, 0.2, 0.2)
     truck_prob: float = 0.06
-    parking_occupancy: tuple[float, float] = (0.2, 0.7)
+    parking_occupancy: tuple[float, float] = (0.3, 0.85)
     driveway_parked_prob: float = 0.3
-    pedestrians_per_scenario: tuple[float, float] = (2.0, 16.0)
+    pedestrians_per_scenario: tuple[float, float] = (4.0, 30.0)
     standing_pedestrian_share: float = 0.35
     crossing_pedestrian_share: float = 0.45
-    cyclists_per_scenario: tuple[float, float] = (0.2, 2.5)
+    cyclists_per_scenario: tuple[float, float] = (0.5, 5.0)
     max_agents: int = 128
 
 
@@ -178,7 +182,7 @@ class BehaviorConfig:
     cone_range_m: float = 25.0
     cyclist_speed_mps: tuple[float, float] = (3.0, 7.0)
     pedestrian_speed_mps: tuple[float, float] = (0.9, 1.7)
-    warmup_steps: int = 20
+    warmup_steps: int = 12
 
 
 @dataclass(frozen=True)
@@ -236,7 +240,7 @@ class SensorConfig:
     """
 
     vehicle_range_m: tuple[float, float] = (60.0, 90.0)
-    pedestrian_range_m: tuple[float, float] = (35.0, 55.0)
+    pedestrian_range_m: tuple[float, float] = (40.0, 70.0)
     dropouts_per_track: float = 0.3
     dropout_steps: float = 8.0
     position_noise_m: float = 0.013

@@ -65,7 +65,8 @@ CTRL_SIGNAL: Final = 1  # obey the connector's light; permissive lefts yield
 CTRL_STOP: Final = 2  # all-way stop: stop, then first come first served
 CTRL_STOP_MINOR: Final = 3  # stop, then yield to the major road
 CTRL_YIELD: Final = 4  # major-road left turn at a minor-stop junction: yield to oncoming
-CTRL_PED_SIGNAL: Final = 5  # pedestrian crossing at a signalised junction: wait for walk
+CTRL_PED_SIGNAL: Final = 5  # pedestrian crossing at a signalised junction: wait for walk and a gap
+CTRL_PED_GAP: Final = 6  # pedestrian crossing without signal: wait for a gap in traffic
 
 _CONNECTOR_SAMPLES: Final = 48
 _SIGNAL_PHASES: Final = ("left", "green", "yellow", "red")
@@ -234,7 +235,7 @@ class SynthMap:
     stop_signs: list[tuple[Float64Array, list[int]]]
     crosswalks: list[Float64Array]
     speed_bumps: list[tuple[int, float, float, Float64Array]]  # road, u, depth, polygon
-    driveways: list[tuple[Float64Array, Float64Array, float]]  # polygon, centre, heading
+    driveways: list[tuple[Float64Array, Float64Array, float]]  # polygon, parking spot, heading
     parking: Float64Array  # (P, 3) x, y, heading of parking spots
     ped_paths: list[PedPath]
     rotation: float
@@ -542,14 +543,16 @@ class _Builder:
             count = rng.poisson(cfg.driveways_per_100m * length / 100.0)
             u_d = np.sort(rng.uniform(15.0, max(16.0, length - 15.0), size=count))
             widths = rng.uniform(3.0, 6.0, size=count)
-            depths = rng.uniform(6.0, 10.0, size=count)
+            # Deep enough that a car parked at its far end clears the sidewalk.
+            depths = road.sidewalk_offset + rng.uniform(8.0, 11.0, size=count)
             for u0, w, d in zip(u_d, widths, depths):
                 if any(a - w <= u0 <= b + w for a, b in blocked):
                     continue
                 centre = road.points(np.array([u0]), np.array([edge + sign * 0.5 * d]))[0]
+                spot = road.points(np.array([u0]), np.array([edge + sign * (road.sidewalk_offset + 5.0)]))[0]
                 theta = float(np.interp(u0, np.arange(road.heading.shape[0]) * road.step, road.heading))
                 poly = rectangle(centre, theta + 0.5 * np.pi, d, w)
-                self.driveways.append((poly, centre, theta + sign * 0.5 * np.pi))
+                self.driveways.append((poly, spot, theta + sign * 0.5 * np.pi))
                 blocked.append((u0 - 0.5 * w, u0 + 0.5 * w))
             park = road.park_fwd if direction > 0 else road.park_bwd
             if park:
@@ -625,9 +628,16 @@ class _Builder:
             table_in = road.bwd if din < 0 else road.fwd
             in_lanes = [row[-1] for row in table_in]
             bike_in = (road.bike_bwd_lanes if din < 0 else road.bike_fwd_lanes)[-1:]
+            targets = []
             for b, arm_b in enumerate(junction.arms):
                 if b == a:
                     continue
+                turn = wrap_angle(arm_b.angle - (arm.angle + np.pi))
+                movement = STRAIGHT if abs(turn) < np.radians(35) else (LEFT if turn > 0 else RIGHT)
+                targets.append((b, arm_b, movement))
+            has_straight = any(m == STRAIGHT for *_, m in targets)
+            n_in = len(in_lanes)
+            for b, arm_b, movement in targets:
                 road_b = self.roads[arm_b.road]
                 dout = -arm_b.in_direction
                 table_out = road_b.fwd if dout > 0 else road_b.bwd
@@ -635,20 +645,24 @@ class _Builder:
                 bike_out = (road_b.bike_fwd_lanes if dout > 0 else road_b.bike_bwd_lanes)[:1]
                 if not in_lanes or not out_lanes:
                     continue
-                turn = wrap_angle(arm_b.angle - (arm.angle + np.pi))
-                movement = STRAIGHT if abs(turn) < np.radians(35) else (LEFT if turn > 0 else RIGHT)
-                pairs: list[tuple[int, int, bool]] = []
+                # Lanes per movement: all lanes go straight; the outer lane turns right, the inner
+                # lane left. Without a straight arm (T-junction stem) the outer half turns right
+                # and the inner half left, so every approach lane has somewhere to go.
                 if movement == STRAIGHT:
-                    for k, lane in enumerate(in_lanes):
-                        pairs.append((lane, out_lanes[min(k, len(out_lanes) - 1)], False))
-                    if bike_in and bike_out:
-                        pairs.append((bike_in[0], bike_out[0], True))
+                    ks = list(range(n_in))
                 elif movement == RIGHT:
-                    pairs.append((in_lanes[-1], out_lanes[-1], False))
-                    if bike_in and bike_out:
-                        pairs.append((bike_in[0], bike_out[0], True))
+                    ks = [n_in - 1] if has_straight else list(range(n_in // 2, n_in))
                 else:
-                    pairs.append((in_lanes[0], out_lanes[0], False))
+                    ks = [0] if has_straight else list(range(0, max(1, n_in // 2)))
+                pairs: list[tuple[int, int, bool]] = []
+                for k in ks:
+                    if movement == RIGHT:
+                        out = len(out_lanes) - 1 - (n_in - 1 - k)
+                    else:
+                        out = k
+                    pairs.append((in_lanes[k], out_lanes[int(np.clip(out, 0, len(out_lanes) - 1))], False))
+                if movement != LEFT and bike_in and bike_out:
+                    pairs.append((bike_in[0], bike_out[0], True))
                 for lane_in, lane_out, is_bike in pairs:
                     p0 = self.lanes[lane_in].polyline[-1]
                     p1 = self.lanes[lane_out].polyline[0]
@@ -933,7 +947,10 @@ class _Builder:
                 n_b = int(rng.integers(1, 3))
                 edges_ = np.sort(rng.uniform(0.1 * length, 0.9 * length, size=2 * n_b)).reshape(n_b, 2)
                 turns = np.radians(rng.uniform(10.0, cfg.max_bend_deg, size=n_b)) * rng.choice([-1.0, 1.0], size=n_b)
-                spans = np.maximum(edges_[:, 1] - edges_[:, 0], np.abs(turns) * cfg.min_curve_radius_m * 1.5)
+                radius = cfg.min_freeway_radius_m if layout == "freeway" else cfg.min_curve_radius_m
+                spans = np.maximum(edges_[:, 1] - edges_[:, 0], np.abs(turns) * radius * 1.5)
+                if layout == "freeway":
+                    turns = np.sign(turns) * np.minimum(np.abs(turns), spans / radius)
                 bends = np.column_stack([edges_[:, 0], edges_[:, 0] + spans, turns])
             self._add_road(spec, np.array([-0.5 * length, 0.0]), 0.0, length, bends)
         for road in self.roads:

@@ -28,6 +28,7 @@ _DRIFT_RHO: Final = 0.95
 _HEADING_RHO: Final = 0.8
 _MAX_DROPOUTS: Final = 3
 _FULL_NOISE_SPEED: Final = 1.0  # m/s, speed from which the tracker noise is at full strength
+_PEDESTRIAN_NOISE_FLOOR: Final = 1.0
 _MOVING_DISPLACEMENT_M: Final = 2.0
 _OOI_SAMPLE_STEPS: Final = 5  # subsampling of the future when looking for interacting pairs
 _DIFFICULT_CV_ERROR_M: Final = 8.0  # constant-velocity error above which a focal track is level 2
@@ -86,7 +87,10 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     # ----- tracker noise ----------------------------------------------------------------------
     step_len = np.hypot(*np.diff(xy, axis=1).transpose(2, 0, 1))
     clean_speed = np.concatenate([step_len[:, :1], step_len], axis=1) / STEP_SECONDS
-    scale = np.clip(clean_speed / _FULL_NOISE_SPEED, 0.0, 1.0)
+    # Trackers freeze parked cars but keep jittering pedestrians (WOMD standing pedestrians
+    # show speeds of a few tenths of m/s).
+    floor = np.where(obj == PEDESTRIAN, _PEDESTRIAN_NOISE_FLOOR, np.where(obj == CYCLIST, 0.3, 0.0))
+    scale = np.maximum(np.clip(clean_speed / _FULL_NOISE_SPEED, 0.0, 1.0), floor[:, None])
     vru = obj != VEHICLE
     type_scale = np.where(vru, scfg.pedestrian_noise_scale, 1.0)[:, None, None]
     white = rng.normal(0.0, scfg.position_noise_m, (na, steps, 2)) if scfg.position_noise_m > 0 else np.zeros((na, steps, 2))
@@ -95,7 +99,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     h_sigma = np.where(obj == PEDESTRIAN, scfg.pedestrian_heading_noise_rad,
                        np.where(obj == CYCLIST, 3.0 * scfg.heading_noise_rad, scfg.heading_noise_rad))
     h_noise = _ar1(rng, (na, steps), _HEADING_RHO, 1.0) * h_sigma[:, None]
-    h_scale = np.where((obj == PEDESTRIAN)[:, None], np.maximum(scale, 0.3), scale)
+    h_scale = scale
     heading_obs = _wrap(heading + h_scale * h_noise)
 
     # Velocity: backward difference of reported positions; forward at the first valid step.
@@ -214,11 +218,12 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
             on = np.flatnonzero(lane_free)
             start = int(on[0]) + warm if on.size else -1
             end = int(on[-1]) + warm if on.size else -1
-        rel_start = start - warm if start >= 0 else -1
-        rel_end = end - warm if end >= 0 else -1
-        if rel_start >= steps:
-            rel_start, rel_end = -1, -1
-        rel_end = min(rel_end, steps - 1)
+        # Clip to the recorded window; an event entirely outside it keeps -1 steps.
+        if start < 0 or end < warm or start >= warm + steps:
+            rel_start = rel_end = -1
+        else:
+            rel_start = max(start - warm, 0)
+            rel_end = min(max(end, start) - warm, steps - 1)
         out.append({"type": ev.kind, "track_ids": [str(ids[r]) for r in rows], "start_step": int(rel_start),
                     "end_step": int(rel_end), "track_rows": rows})
     return out

@@ -16,7 +16,7 @@ import numpy as np
 
 from longcomp_bench.io.scenario import MPH_TO_MPS
 from longcomp_bench.synth.geometry import arc_length, wrap_angle
-from longcomp_bench.synth.maps import CTRL_NONE, CTRL_PED_SIGNAL, PedPath, SynthMap
+from longcomp_bench.synth.maps import CTRL_PED_GAP, CTRL_PED_SIGNAL, PedPath, SynthMap
 from longcomp_bench.typing import Float64Array, Int64Array
 
 MAX_CONTROLS: Final = 2  # junctions crossed by one route at most (corridor layout)
@@ -292,7 +292,7 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
         ctrl_s[ped_routes, 0] = s[at]
         ctrl_end[ped_routes, 0] = s[at] + 12.0
         has_walk = ped_index[ped_routes] >= 0
-        ctrl_kind[ped_routes, 0] = np.where(has_walk, CTRL_PED_SIGNAL, CTRL_NONE)
+        ctrl_kind[ped_routes, 0] = np.where(has_walk, CTRL_PED_SIGNAL, CTRL_PED_GAP)
         ctrl_signal[ped_routes, 0] = np.where(has_walk, len(smap.signals) + ped_index[ped_routes], -1)
     length = s[offsets[1:] - 1] - EXTENSION_M
     ped_code = np.stack(ped_rows) if ped_rows else np.zeros((0, num_sim_steps), dtype=np.int8)

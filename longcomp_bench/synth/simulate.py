@@ -24,6 +24,7 @@ import numpy as np
 from longcomp_bench.synth.agents import PEDESTRIAN, VEHICLE, Population
 from longcomp_bench.synth.config import SynthConfig
 from longcomp_bench.synth.maps import (
+    CTRL_PED_GAP,
     CTRL_PED_SIGNAL,
     CTRL_SIGNAL,
     CTRL_STOP,
@@ -49,6 +50,12 @@ _PAIR_REFRESH_S: Final = 0.6  # s, period of the distance prefilter of perceptio
 _PAIR_MARGIN_M: Final = 25.0  # m, prefilter radius beyond the perception range (relative motion in 0.6 s)
 _MAX_ADVANCE: Final = 12  # route points an agent can pass in one step (m/s * 0.1 s / spacing)
 _X, _Y, _S, _SEG, _H = range(5)
+_LC_MIN_SPEED: Final = 3.0  # m/s, no lane change below this speed
+_LC_LATERAL_RATIO: Final = 0.3  # peak lateral speed of a lane change, as a fraction of the forward speed
+_LC_MAX_DURATION_S: Final = 8.0
+_CURB_CHECK_M: Final = 1.5  # m, a pedestrian this close to the curb looks for traffic
+_PED_CLEAR_M: Final = 6.0  # m, a vehicle this close always keeps a pedestrian waiting
+_PED_GAP_S: Final = 4.0  # s, time gap a pedestrian needs to cross in front of a vehicle
 
 
 @dataclass
@@ -198,10 +205,15 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     vru = obj != VEHICLE
     rg = np.where(fol, route, 0)
     f_rows = np.flatnonzero(fol)
+    p_rows = np.flatnonzero(fol & is_ped)
     d_rows = np.flatnonzero(drives)
 
     # Candidate perception pairs: every (driver, other agent) of the same scenario.
+    # Parked cars sit outside every driving corridor, so they are never obstacles.
+    parked = _cat([a.parked for a in ag]).astype(bool)
     pair_i, pair_j = _scenario_pairs(drives, scn, ag_off, counts)
+    keep_pair = ~parked[pair_j]
+    pair_i, pair_j = pair_i[keep_pair], pair_j[keep_pair]
 
     lc_state = np.zeros(n_all, dtype=np.int8)  # 0 none/pending, 1 changing, 2 done or cancelled
     lc_t0 = np.zeros(n_all, dtype=np.int64)
@@ -241,11 +253,12 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         # ----- where is everyone --------------------------------------------------------------
         # The route point index only moves forward: advance it while the next point is passed
         # (a few iterations at most; agents that switched route were re-seated by searchsorted).
+        moving = np.flatnonzero((s >= pts[idx + 1, _S]) & (idx < idx_hi))
         for _ in range(_MAX_ADVANCE):
-            adv = (s >= pts[idx + 1, _S]) & (idx < idx_hi)
-            if not adv.any():
+            if moving.size == 0:
                 break
-            idx = idx + adv
+            idx[moving] += 1
+            moving = moving[(s[moving] >= pts[idx[moving] + 1, _S]) & (idx[moving] < idx_hi[moving])]
         here = pts[idx]
         ahead = pts[idx + 1]
         w = np.clip((s - here[:, _S]) / here[:, _SEG], 0.0, 1.0)
@@ -259,7 +272,10 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         base_y = here[:, _Y] + w * (ahead[:, _Y] - here[:, _Y])
         pos[:, 0] = base_x - d_now * sin_t
         pos[:, 1] = base_y + d_now * cos_t
-        head[:] = theta + np.arctan2(d_rate, np.maximum(v, 1.0))
+        head[:] = theta
+        lc_rows = np.flatnonzero(changing)
+        if lc_rows.size:
+            head[lc_rows] += np.arctan2(d_rate[lc_rows], np.maximum(v[lc_rows], 1.0))
         speed[:] = v
         if scr_rows.size:
             pos[scr_rows] = scr_xy[:, t]
@@ -278,10 +294,11 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         # ----- leaders along the lane graph (vehicles and cyclists) ---------------------------
         occupant = drives & (lane_g >= 0)
         occ = np.flatnonzero(occupant)
-        order = np.lexsort((s_in[occ], lane_g[occ]))
+        occ_key = lane_g[occ] * _LANE_KEY + s_in[occ]
+        order = np.argsort(occ_key, kind="stable")
         srt_agent = occ[order]
         srt_lane = lane_g[srt_agent]
-        srt_key = srt_lane * _LANE_KEY + s_in[srt_agent]
+        srt_key = occ_key[order]
         same_next = np.zeros(srt_agent.shape[0], dtype=bool)
         same_next[:-1] = srt_lane[1:] == srt_lane[:-1]
         leader = np.full(n_all, -1, dtype=np.int64)
@@ -312,11 +329,21 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             v_lead = np.where(hit, speed[fs], v_lead)
             has_lead = has_lead | hit
 
+        # Pedestrians on the same path keep their distance too (sorted by route and position).
+        if p_rows.size:
+            order_p = np.lexsort((s[p_rows], rg[p_rows]))
+            srt_p = p_rows[order_p]
+            same = rg[srt_p[1:]] == rg[srt_p[:-1]]
+            back, front_p = srt_p[:-1][same], srt_p[1:][same]
+            g_lead[back] = s[front_p] - s[back] - 0.5 * (length[back] + length[front_p])
+            v_lead[back] = speed[front_p]
+
         # ----- perception: any road user ahead in the driving corridor ------------------------
         if t % refresh == 0 and pair_i.size:
             gx = pos[pair_j, 0] - pos[pair_i, 0]
             gy = pos[pair_j, 1] - pos[pair_i, 1]
             near = gx * gx + gy * gy < (cone_range + _PAIR_MARGIN_M) ** 2
+            near &= gx * np.cos(head[pair_i]) + gy * np.sin(head[pair_i]) > -_PAIR_MARGIN_M
             cand_i, cand_j = pair_i[near], pair_j[near]
         ci, si_ = np.cos(head), np.sin(head)
         if t % period == 0:
@@ -370,7 +397,11 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         is_sig = before & (kind == CTRL_SIGNAL)
         committed |= is_sig & (code == 2) & ~can_stop
         stop_sig = is_sig & ~committed & ~ign_sig & (code <= 2)
-        stop_ped = before & (kind == CTRL_PED_SIGNAL) & (code != 3)
+        at_curb = before & ((kind == CTRL_PED_SIGNAL) | (kind == CTRL_PED_GAP))
+        stop_ped = at_curb & (kind == CTRL_PED_SIGNAL) & (code != 3)
+        waiting = np.flatnonzero(at_curb & ~stop_ped & (dist < _CURB_CHECK_M))
+        if waiting.size and d_rows.size:
+            stop_ped[waiting] = _traffic_near(waiting, d_rows, scn, pos, head, speed)
         yielding = before & ~committed & ((is_sig & perm & (code == 3)) | (kind == CTRL_YIELD)) & (dist < _YIELD_RANGE_M)
         sign = before & ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR)) & ~ign_stop
         at_line = sign & (dist < _AT_LINE_M) & (v < _STOPPED_MPS)
@@ -426,11 +457,11 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
                 sb_base = r_lane_off[rb] + np.maximum(lp_b, 0)
                 s_in_b = s_b - seq_s0[sb_base]
                 lead_gap, lag_gap, lag_v = _target_gaps(lane_b, s_in_b, length[cand], srt_key, srt_lane, srt_agent,
-                                                        s_in, length, speed, last_on, lp_b, seq_lane, seq_s0, seq_s1,
-                                                        sb_base)
+                                                        s_in, length, speed, first_on, last_on, lp_b, r_nseq[rb],
+                                                        seq_lane, seq_s0, seq_s1, sb_base)
                 need_lead = np.where(lc_cut[cand], 2.0, np.maximum(4.0, 0.6 * v[cand]))
                 need_lag = np.where(lc_cut[cand], 1.5, np.maximum(4.0, 0.8 * lag_v))
-                go_sel = (lane_b >= 0) & (lead_gap > need_lead) & (lag_gap > need_lag)
+                go_sel = (lane_b >= 0) & (lead_gap > need_lead) & (lag_gap > need_lag) & (v[cand] > _LC_MIN_SPEED)
                 if go_sel.any():
                     go = cand[go_sel]
                     nx, ny = -np.sin(th_b[go_sel]), np.cos(th_b[go_sel])
@@ -442,6 +473,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
                     idx_hi[go] = r_end[rg[go]] - 2
                     route_end[go] = r_route_end[rg[go]] - 0.01
                     lc_t0[go] = t
+                    # Slow vehicles take longer, keeping the lateral speed a fraction of the forward speed.
+                    lc_dur[go] = np.maximum(lc_dur[go], np.minimum(
+                        1.5 * np.abs(lc_d0[go]) / (_LC_LATERAL_RATIO * np.maximum(v[go], 1.0)), _LC_MAX_DURATION_S))
                     lc_state[go] = 1
                     lc_done_step[go] = t
                     ctrl_k[go] = 0
@@ -453,7 +487,6 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         v_new = np.maximum(v + acc * DT, 0.0)
         s[f_rows] = np.minimum(s + 0.5 * (v + v_new) * DT, route_end)[f_rows]
         v = np.where(fol, v_new, 0.0)
-    del d_rows
 
     out = []
     for b in range(nb):
@@ -464,6 +497,22 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             off_lane=rec_off[sl],
         ))
     return out
+
+
+def _traffic_near(peds: np.ndarray, drivers: np.ndarray, scn: np.ndarray, pos: np.ndarray, head: np.ndarray,
+                  speed: np.ndarray) -> np.ndarray:
+    """(k,) whether each waiting pedestrian sees a vehicle too close to start crossing.
+
+    A vehicle of the same scenario blocks when it is within ``_PED_CLEAR_M`` or when it drives
+    towards the pedestrian and would arrive within ``_PED_GAP_S``.
+    """
+    dx = pos[peds, None, 0] - pos[None, drivers, 0]
+    dy = pos[peds, None, 1] - pos[None, drivers, 1]
+    dist = np.sqrt(dx * dx + dy * dy)
+    toward = dx * np.cos(head[drivers])[None] + dy * np.sin(head[drivers])[None]
+    v = speed[drivers][None]
+    danger = (dist < _PED_CLEAR_M) | ((toward > 0.0) & (v > 1.0) & (dist < v * _PED_GAP_S))
+    return (danger & (scn[peds, None] == scn[None, drivers])).any(axis=1)
 
 
 def _seat(r_key: np.ndarray, r_s: np.ndarray, r_start: np.ndarray, r_end: np.ndarray, rg: np.ndarray,
@@ -609,12 +658,13 @@ def _blocked(check: np.ndarray, ready: np.ndarray, kind: np.ndarray, conn: np.nd
 
 def _target_gaps(lane_b: np.ndarray, s_in_b: np.ndarray, own_length: np.ndarray, srt_key: np.ndarray,
                  srt_lane: np.ndarray, srt_agent: np.ndarray, s_in: np.ndarray, length: np.ndarray,
-                 speed: np.ndarray, last_on: np.ndarray, lanepos_b: np.ndarray, seq_lane: np.ndarray,
-                 seq_s0: np.ndarray, seq_s1: np.ndarray, seq_base: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 speed: np.ndarray, first_on: np.ndarray, last_on: np.ndarray, lanepos_b: np.ndarray,
+                 nseq_b: np.ndarray, seq_lane: np.ndarray, seq_s0: np.ndarray, seq_s1: np.ndarray,
+                 seq_base: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gaps (m) to the leader and follower an agent would have on a target lane, and the follower's speed.
 
-    The follower is searched on the target lane piece, then at the end of the previous piece of
-    the target route.
+    Both are searched on the target lane piece first, then on the next piece (leader) and the
+    previous piece (follower) of the target route.
     """
     n = srt_key.shape[0]
     if n == 0:
@@ -628,8 +678,16 @@ def _target_gaps(lane_b: np.ndarray, s_in_b: np.ndarray, own_length: np.ndarray,
     lead_gap = np.where(lead_ok, s_in[lead] - s_in_b - 0.5 * (own_length + length[lead]), np.inf)
     lag_gap = np.where(lag_ok, s_in_b - s_in[lag] - 0.5 * (own_length + length[lag]), np.inf)
     lag_v = np.where(lag_ok, speed[lag], 0.0)
+    sentinel = seq_lane.shape[0] - 1
+    here_len = seq_s1[seq_base] - seq_s0[seq_base]
+    nxt_ok = ~lead_ok & (lane_b >= 0) & (lanepos_b + 1 < nseq_b)
+    nxt_seq = np.where(nxt_ok, seq_base + 1, sentinel)
+    nxt_lane = seq_lane[nxt_seq]
+    nxt = np.where(nxt_ok & (nxt_lane >= 0), first_on[np.maximum(nxt_lane, 0)], -1)
+    ns = np.maximum(nxt, 0)
+    lead_gap = np.where(nxt >= 0, (here_len - s_in_b) + s_in[ns] - 0.5 * (own_length + length[ns]), lead_gap)
     prev_ok = ~lag_ok & (lanepos_b >= 1) & (lane_b >= 0)
-    prev_seq = np.where(prev_ok, seq_base - 1, seq_lane.shape[0] - 1)
+    prev_seq = np.where(prev_ok, seq_base - 1, sentinel)
     prev_lane = seq_lane[prev_seq]
     prev = np.where(prev_ok & (prev_lane >= 0), last_on[np.maximum(prev_lane, 0)], -1)
     has_prev = prev >= 0

@@ -157,7 +157,7 @@ def plot_latent_projections(contexts: ContextTable, path: str | os.PathLike[str]
 def plot_cooccurrence(contexts: ContextTable | Cooccurrence, path: str | os.PathLike[str]) -> Path:
     """The c_e x c_s co-occurrence heatmap, one panel per object type.
 
-    Cells hold agent counts (log colour scale once counts span more than two decades); blank
+    Cells hold agent counts (log colour scale once the largest count exceeds 100); blank
     cells are combinations never seen.
     """
     matrix = contexts if isinstance(contexts, Cooccurrence) else cooccurrence(contexts.c_e, contexts.c_s)

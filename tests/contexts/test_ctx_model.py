@@ -178,3 +178,14 @@ def test_errors_name_the_agent_or_type(planted: PlantedFeatures, model: ContextM
     other = make_planted_features({"VEHICLE": 10}, n_groups=2, ego_dim=5)
     with pytest.raises(ContextModelError, match="schema"):
         model.predict(other.table)
+
+
+def test_nearest_centre_matches_brute_force_and_breaks_ties_low() -> None:
+    from longcomp_bench.contexts.model import nearest_centre
+
+    rng = np.random.default_rng(0)
+    z, centres = rng.normal(size=(200, 4)), rng.normal(size=(6, 4))
+    brute = np.array([np.argmin([np.sum((row - c) ** 2) for c in centres]) for row in z])
+    np.testing.assert_array_equal(nearest_centre(z, centres), brute)
+    tie = nearest_centre(np.zeros((1, 2)), np.array([[1.0, 0.0], [-1.0, 0.0]]))
+    assert tie.tolist() == [0]

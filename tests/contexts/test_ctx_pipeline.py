@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from longcomp_bench.contexts import (
     read_contexts,
     sort_labels,
 )
+from longcomp_bench.contexts import model as model_module
 
 TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64,
                      ego_hidden=(32, 16), social_hidden=(32, 16))
@@ -95,3 +97,33 @@ def test_rerunning_gives_byte_identical_outputs(tmp_path: Path) -> None:
     assert len(files) > 5
     for rel in files:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_an_interrupted_job_resumes_from_its_checkpoints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    planted = make_planted_features({"VEHICLE": 60, "PEDESTRIAN": 40}, n_groups=3, seed=5)
+    label_table(planted.table, tmp_path / "fresh", TINY, progress=False)
+    # Fit only the first space, as if the job had been killed after it.
+    calls = []
+    original = model_module._fit_space
+
+    def fit_once(*args, **kwargs):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(args[:2])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(model_module, "_fit_space", fit_once)
+    with pytest.raises(KeyboardInterrupt):
+        label_table(planted.table, tmp_path / "resumed", TINY, progress=False)
+    assert calls == [("ego", "VEHICLE")]
+    # The rerun refits the other three spaces only, and the outputs equal a fresh run's.
+    refitted = []
+    monkeypatch.setattr(model_module, "_fit_space", lambda *a, **k: refitted.append(a[:2]) or original(*a, **k))
+    label_table(planted.table, tmp_path / "resumed", TINY, progress=False)
+    assert refitted == [("social", "VEHICLE"), ("ego", "PEDESTRIAN"), ("social", "PEDESTRIAN")]
+    for name in ("contexts.parquet", "report.json", "model/spaces.json", "model/00_ego_VEHICLE/weights.npz"):
+        assert (tmp_path / "fresh" / name).read_bytes() == (tmp_path / "resumed" / name).read_bytes(), name
+    # A changed config is a different job: nothing is reused.
+    refitted.clear()
+    label_table(planted.table, tmp_path / "resumed", replace(TINY, seed=1), progress=False)
+    assert len(refitted) == 4

@@ -61,6 +61,7 @@ def test_gt_cache_from_a_manifest_and_database(tmp_path, capsys):
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith(f"to {out}")
     gt = GroundTruth.load(out, expected_sha256=file_sha256(tmp_path / "m.parquet"))
     assert len(gt) == 6 and gt.setting == "closed_world"
+    assert not (tmp_path / "gt.npz.parts").exists()  # the resumable shards are gone once the cache is written
 
 
 def test_export_av2(tmp_path, capsys):

@@ -104,6 +104,23 @@ def test_from_a_database_folder_sequential_and_parallel(tmp_path):
         assert gt.extra["database"] == "db"
 
 
+def test_interrupted_extraction_resumes_from_finished_shards(tmp_path):
+    work = tmp_path / "parts"
+    first = build_gt_cache(_manifest(_rows()), SHA, _scenarios(), work_dir=work, progress=False)
+    assert len(list(work.glob("shard-*.npz"))) == 1
+    # With every shard done, the database is not read again.
+    again = build_gt_cache(_manifest(_rows()), SHA, {}, work_dir=work, progress=False)
+    np.testing.assert_array_equal(again.future, first.future)
+    # Shards of another manifest are not reused.
+    with pytest.raises(ManifestError, match="not in the database"):
+        build_gt_cache(_manifest(_rows()), "cd" * 32, {}, work_dir=work, progress=False)
+
+
+def test_saved_cache_bytes_are_deterministic(tmp_path):
+    gt = make_gt(20)
+    assert gt.save(tmp_path / "a.npz").read_bytes() == gt.save(tmp_path / "b.npz").read_bytes()
+
+
 def test_save_load_round_trip_and_hash_check(tmp_path):
     gt = make_gt(40)
     path = gt.save(tmp_path / "gt.npz")

@@ -76,12 +76,15 @@ def test_writer_streams_batches(tmp_path, sub):
     _assert_same(sub, Submission.read(tmp_path / "w.parquet"))
 
 
-def test_writing_is_deterministic(tmp_path, sub):
+def test_writing_is_byte_deterministic(tmp_path, sub):
     a = sub.write(tmp_path / "a.npz")
     b = sub.write(tmp_path / "b.npz")
-    with zipfile.ZipFile(a) as za, zipfile.ZipFile(b) as zb:
-        for name in za.namelist():
-            assert za.read(name) == zb.read(name)
+    assert a.read_bytes() == b.read_bytes()
+    with zipfile.ZipFile(a) as archive:  # still a plain numpy archive
+        assert sorted(archive.namelist()) == ["meta.npy", "probabilities.npy", "scenario_id.npy", "track_id.npy",
+                                              "trajectories.npy"]
+    with np.load(a) as plain:
+        np.testing.assert_array_equal(plain["trajectories"], sub.trajectories)
 
 
 def test_existing_target_needs_overwrite(tmp_path, sub):
@@ -189,3 +192,18 @@ def test_truncated_npz_is_rejected(tmp_path, sub):
     with pytest.raises(SubmissionError):
         reader = open_submission(tmp_path / "t.npz")
         list(reader.iter_batches(10))
+
+
+def test_empty_submission_round_trip(tmp_path, sub):
+    empty = sub.take(slice(0, 0))
+    for name, shard in (("e.npz", None), ("e.parquet", None), ("parts", 5)):
+        again = Submission.read(empty.write(tmp_path / name, shard_size=shard))
+        assert len(again) == 0 and again.trajectories.shape == (0, 6, 80, 2)
+
+
+def test_writer_copies_what_it_buffers(tmp_path, sub):
+    traj = sub.trajectories.copy()
+    with SubmissionWriter(tmp_path / "w.npz", sub.meta) as writer:
+        writer.add(sub.scenario_id, sub.track_id, traj, sub.probabilities)
+        traj[:] = 0.0  # the caller reuses its buffer
+    np.testing.assert_array_equal(Submission.read(tmp_path / "w.npz").trajectories, sub.trajectories)

@@ -166,3 +166,32 @@ def test_error_in_a_late_shard_rejects_the_whole_submission(tmp_path, gt, good):
     _raw_npz(folder / "part-00000.npz", good.take(slice(0, 20)))
     _raw_npz(folder / "part-00001.npz", good.take(slice(20, 30)), trajectories=traj[20:30])
     _rejects(folder, gt, rf"part-00001.npz: 1 agents have non-finite trajectories .* {_key(good, 29)}")
+
+
+def test_unsupported_format_version(tmp_path, gt, good):
+    meta = SubmissionMeta("longcomp-synth", "closed_world", SPLIT, "m", SHA, format_version=2)
+    sub = Submission(good.scenario_id, good.track_id, good.trajectories, good.probabilities, meta)
+    _rejects(_raw_npz(tmp_path / "s.npz", sub), gt, "format_version 2 is not supported")
+
+
+def test_validate_against_the_frozen_split(monkeypatch, tmp_path, gt, good):
+    """``validate_submission(setting=...)`` takes the split's agents from ``load_split``."""
+    from types import SimpleNamespace
+
+    import pyarrow as pa
+
+    import longcomp_bench.splits as splits
+
+    part = gt.for_split(SPLIT)
+    table = pa.table({
+        "scenario_id": part.scenario_id.tolist(), "track_id": part.track_id, "object_type": part.object_type.tolist(),
+        "split": part.split.tolist(), "c_e": part.c_e.tolist(), "c_s": part.c_s.tolist(),
+        "kalman_2s": part.kalman[:, 0], "kalman_4s": part.kalman[:, 1], "kalman_6s": part.kalman[:, 2],
+        "kalman_mean": part.kalman_mean, "difficulty_class": part.difficulty_class.tolist(),
+    })
+    monkeypatch.setattr(splits, "load_split", lambda *a, **k: SimpleNamespace(manifest=table, sha256=SHA))
+    [report] = validate_submission(good.write(tmp_path / "ok.npz"), setting="closed_world", split=SPLIT)
+    assert report.keys_checked
+    short = good.take(np.arange(1, len(good))).write(tmp_path / "short.npz")
+    with pytest.raises(SubmissionError, match="1 of the 30 agents of split closed_world/test_unseen are missing"):
+        validate_submission(short, setting="closed_world", split=SPLIT)

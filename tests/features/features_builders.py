@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from longcomp_bench.features import ego_schema, social_schema
+from longcomp_bench.features.table import FeatureTable
 from longcomp_bench.io.scenario import (
     Lane,
     MapFeatures,
@@ -109,6 +111,66 @@ def stop_sign(sign_id: str, at: tuple[float, float]) -> StopSign:
     return StopSign(id=sign_id, position=np.array([at[0], at[1], 0.0]))
 
 
+TOLERANCE = 1e-4  # invariance tolerance of every feature column
+
+
+def scramble_future(scenario: Scenario, seed: int, keep_validity: bool) -> Scenario:
+    """Every future step of every agent (and of every signal) replaced by noise."""
+    rng = np.random.default_rng(seed)
+    tr = scenario.tracks
+    future = slice(scenario.current_time_index + 1, None)
+    position, heading, velocity = tr.position.copy(), tr.heading.copy(), tr.velocity.copy()
+    size, valid = tr.size.copy(), tr.valid.copy()
+    position[:, future] = rng.uniform(-1e3, 1e3, position[:, future].shape)
+    heading[:, future] = rng.uniform(-np.pi, np.pi, heading[:, future].shape)
+    velocity[:, future] = rng.normal(0, 30, velocity[:, future].shape)
+    size[:, future] = rng.uniform(0.1, 20, size[:, future].shape)
+    if not keep_validity:
+        valid[:, future] = rng.random(valid[:, future].shape) > 0.5
+    lights = []
+    for tl in scenario.traffic_lights:
+        states = tl.states.copy()
+        states[future] = rng.choice(["LANE_STATE_GO", "LANE_STATE_STOP", ""], size=states[future].shape)
+        lights.append(replace(tl, states=states))
+    tracks = replace(tr, position=position, heading=heading, velocity=velocity, size=size, valid=valid)
+    return replace(scenario, tracks=tracks, traffic_lights=tuple(lights))
+
+
+def assert_invariant(a, b, absolute: frozenset[str] = frozenset()):
+    for axis, schema, x, y in (("ego", ego_schema(), a.ego, b.ego), ("social", social_schema(), a.social, b.social)):
+        diff = np.abs(x.astype(np.float64) - y.astype(np.float64))
+        keep = np.array([c.name not in absolute for c in schema.columns])
+        worst = diff[:, keep].max(axis=0) if len(x) else np.zeros(keep.sum())
+        bad = np.flatnonzero(worst > TOLERANCE)
+        names = np.array(schema.names)[keep]
+        assert bad.size == 0, f"{axis} columns not invariant: {[(names[i], float(worst[i])) for i in bad[:5]]}"
+
+
+def check_table(table: FeatureTable) -> None:
+    """Structural invariants of any feature table."""
+    for schema, data in ((table.ego_schema, table.ego), (table.social_schema, table.social)):
+        assert data.dtype == np.float32 and np.isfinite(data).all()
+        kinds = np.array([c.kind for c in schema.columns])
+        assert np.isin(data[:, kinds != "continuous"], (0.0, 1.0)).all()
+        for group in schema.groups:
+            block = data[:, schema.group_slice(group)]
+            assert schema.columns[schema.group_slice(group).stop - 1].feature == "valid"
+            absent = block[:, -1] == 0
+            assert (block[absent] == 0).all(), f"{group} is not zero-filled where absent"
+            features = {c.feature for c in schema.columns[schema.group_slice(group)] if c.kind == "onehot"
+                        and not c.statistic == "=TRUE"}
+            for feature in features:
+                cols = [i for i, c in enumerate(schema.columns) if c.group == group and c.feature == feature]
+                assert (data[:, cols].sum(axis=1) <= 1.0).all()
+    keys = list(zip(table.scenario_id.tolist(), table.track_id.tolist()))
+    assert len(set(keys)) == len(keys)
+    assert set(table.object_type.tolist()) <= {"VEHICLE", "PEDESTRIAN", "CYCLIST"}
+    defined = table.kalman >= 0
+    assert ((table.kalman == -1) | defined).all()
+    assert (defined[:, 1] <= defined[:, 0]).all() and (defined[:, 2] <= defined[:, 1]).all()
+    assert set(table.difficulty_class.tolist()) <= {"easy", "medium", "hard", "none"}
+
+
 def column(table, axis: str, name: str) -> np.ndarray:
     """Values of a named column of the ego or social vectors, (N,)."""
     schema = table.ego_schema if axis == "ego" else table.social_schema
@@ -118,8 +180,6 @@ def column(table, axis: str, name: str) -> np.ndarray:
 
 def transform_scenario(scenario: Scenario, angle: float, shift: tuple[float, float]) -> Scenario:
     """The same scenario rotated by ``angle`` (radians, about the origin) and then translated."""
-    from dataclasses import replace
-
     c, s = np.cos(angle), np.sin(angle)
     rot = np.array([[c, -s], [s, c]])
     offset = np.array(shift, dtype=np.float64)

@@ -155,6 +155,7 @@ def test_short_future_and_empty_inputs():
                              np.zeros((0, 80, 2)), np.zeros((0, 80), bool)).shape == (0, 3)
     assert (kalman_difficulty(np.zeros((3, 0, 2)), np.zeros((3, 0), bool),
                               np.zeros((3, 80, 2)), np.ones((3, 80), bool)) == -1).all()
+    assert (kalman_difficulty(hist, np.ones((2, 11), bool), np.zeros((2, 0, 2)), np.zeros((2, 0), bool)) == -1).all()
 
 
 def test_translation_invariant():

@@ -18,6 +18,7 @@ from features_builders import (
     straight_lane,
 )
 
+from longcomp_bench.errors import ScenarioFormatError
 from longcomp_bench.features import characterize_scenario, ego_schema
 from longcomp_bench.io.scenario import MPH_TO_MPS, Scenario, Tracks
 
@@ -216,3 +217,28 @@ def test_missing_map_gives_zero_map_groups():
         if group != "kinematics":
             assert group_is_zero(table, group), group
     assert ego(table, "kinematics.valid.value") == 1.0
+
+
+def test_degenerate_map_elements_do_not_fail():
+    from longcomp_bench.io.scenario import Lane, Polygon
+
+    lanes = [
+        Lane(id="dot", lane_type="LANE_SURFACE_STREET", polyline=np.zeros((1, 3))),
+        Lane(id="dup", lane_type="LANE_SURFACE_STREET", polyline=np.array([[5.0, 0, 0], [5.0, 0, 0]])),
+        Lane(id="ok", lane_type="LANE_UNKNOWN", polyline=np.array([[-50.0, 0, 0], [50.0, 0, 0]]),
+             entry_lanes=("missing",), exit_lanes=("dup",)),
+    ]
+    spec = MapSpec(lanes=lanes,
+                   crosswalks=[Polygon("two", "CROSSWALK", np.array([[1.0, 1, 0], [2.0, 2, 0]])),
+                               Polygon("none", "CROSSWALK", np.zeros((0, 3)))],
+                   lights=[light("not-a-lane", "LANE_STATE_GO", (3.0, 0.0))])
+    scenario = make_scenario([Agent("1", (0.0, 0.5), (3.0, 0.0))], spec)
+    with pytest.raises(ScenarioFormatError, match="'hand'.*crosswalk 'none'"):  # the validator's view
+        characterize_scenario(scenario)
+    table = characterize_scenario(scenario, validate=False)  # the features' view: no crash
+    assert np.isfinite(table.ego).all()
+    assert ego(table, "lane.valid.value") == 1.0 and ego(table, "lane.lane_type.=UNDEFINED") == 1.0
+    assert ego(table, "lane.s.min") == pytest.approx(-3.0, abs=1e-6)  # the straight 2-point lane, resampled
+    assert ego(table, "crosswalk_closest.distance.value") == pytest.approx(np.hypot(1.0, 0.5))
+    assert group_is_zero(table, "traffic_light_state")
+    assert ego(table, "traffic_light_ahead.state.=GREEN") == 1.0

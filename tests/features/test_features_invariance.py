@@ -7,53 +7,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import shared_path
-from features_builders import CURRENT, rich_scenario, transform_scenario
+from features_builders import CURRENT, assert_invariant, rich_scenario, scramble_future, transform_scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from longcomp_bench.features import characterize_scenario, ego_schema, social_schema
+from longcomp_bench.features import characterize_scenario, ego_schema
 from longcomp_bench.io.scenario import Scenario
-
-TOLERANCE = 1e-4
-
-
-def scramble_future(scenario: Scenario, seed: int, keep_validity: bool) -> Scenario:
-    """Every future step of every agent (and of every signal) replaced by noise."""
-    rng = np.random.default_rng(seed)
-    tr = scenario.tracks
-    future = slice(scenario.current_time_index + 1, None)
-    position, heading, velocity = tr.position.copy(), tr.heading.copy(), tr.velocity.copy()
-    size, valid = tr.size.copy(), tr.valid.copy()
-    position[:, future] = rng.uniform(-1e3, 1e3, position[:, future].shape)
-    heading[:, future] = rng.uniform(-np.pi, np.pi, heading[:, future].shape)
-    velocity[:, future] = rng.normal(0, 30, velocity[:, future].shape)
-    size[:, future] = rng.uniform(0.1, 20, size[:, future].shape)
-    if not keep_validity:
-        valid[:, future] = rng.random(valid[:, future].shape) > 0.5
-    lights = []
-    for tl in scenario.traffic_lights:
-        states = tl.states.copy()
-        states[future] = rng.choice(["LANE_STATE_GO", "LANE_STATE_STOP", ""], size=states[future].shape)
-        lights.append(replace(tl, states=states))
-    tracks = replace(tr, position=position, heading=heading, velocity=velocity, size=size, valid=valid)
-    return replace(scenario, tracks=tracks, traffic_lights=tuple(lights))
 
 
 def real_scenarios() -> list[Scenario]:
+    """The WOMD TFRecord sample and a nuScenes and a WOMD ScenarioNet scenario."""
     from longcomp_bench.io.database import read_database
+    from longcomp_bench.io.womd import read_womd_tfrecord
 
     root = shared_path("scenarionet")
-    return [read_database(root / name)[0] for name in ("nuscenes_0", "overpass")]
-
-
-def assert_invariant(a, b, absolute: frozenset[str] = frozenset()):
-    for axis, schema, x, y in (("ego", ego_schema(), a.ego, b.ego), ("social", social_schema(), a.social, b.social)):
-        diff = np.abs(x.astype(np.float64) - y.astype(np.float64))
-        keep = np.array([c.name not in absolute for c in schema.columns])
-        worst = diff[:, keep].max(axis=0) if len(x) else np.zeros(keep.sum())
-        bad = np.flatnonzero(worst > TOLERANCE)
-        names = np.array(schema.names)[keep]
-        assert bad.size == 0, f"{axis} columns not invariant: {[(names[i], float(worst[i])) for i in bad[:5]]}"
+    found = [read_database(root / name)[0] for name in ("nuscenes_0", "overpass")]
+    return found + list(read_womd_tfrecord(shared_path("womd_raw", "motion_data_one_scenario.tfrecord")))
 
 
 @pytest.mark.parametrize("keep_validity", [True, False])

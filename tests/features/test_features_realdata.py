@@ -5,36 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import shared_path
+from features_builders import check_table
 
 from longcomp_bench.features import characterize_database, characterize_scenario, read_features
-from longcomp_bench.features.table import FeatureTable
 from longcomp_bench.io.database import read_database
 from longcomp_bench.parallel import SequentialExecutor
-
-
-def check_table(table: FeatureTable) -> None:
-    """Structural invariants of any feature table."""
-    for schema, data in ((table.ego_schema, table.ego), (table.social_schema, table.social)):
-        assert data.dtype == np.float32 and np.isfinite(data).all()
-        kinds = np.array([c.kind for c in schema.columns])
-        assert np.isin(data[:, kinds != "continuous"], (0.0, 1.0)).all()
-        for group in schema.groups:
-            block = data[:, schema.group_slice(group)]
-            assert schema.columns[schema.group_slice(group).stop - 1].feature == "valid"
-            absent = block[:, -1] == 0
-            assert (block[absent] == 0).all(), f"{group} is not zero-filled where absent"
-            features = {c.feature for c in schema.columns[schema.group_slice(group)] if c.kind == "onehot"
-                        and not c.statistic == "=TRUE"}
-            for feature in features:
-                cols = [i for i, c in enumerate(schema.columns) if c.group == group and c.feature == feature]
-                assert (data[:, cols].sum(axis=1) <= 1.0).all()
-    keys = list(zip(table.scenario_id.tolist(), table.track_id.tolist()))
-    assert len(set(keys)) == len(keys)
-    assert set(table.object_type.tolist()) <= {"VEHICLE", "PEDESTRIAN", "CYCLIST"}
-    defined = table.kalman >= 0
-    assert ((table.kalman == -1) | defined).all()
-    assert (defined[:, 1] <= defined[:, 0]).all() and (defined[:, 2] <= defined[:, 1]).all()
-    assert set(table.difficulty_class.tolist()) <= {"easy", "medium", "hard", "none"}
 
 
 def test_womd_tfrecord(womd_tfrecord):

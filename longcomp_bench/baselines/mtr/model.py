@@ -42,12 +42,12 @@ from longcomp_bench.baselines.mtr.data import (
     MAP_FEATURE_DIM,
     map_point_features,
 )
+from longcomp_bench.baselines.names import VARIANTS
 from longcomp_bench.baselines.tmn import TMNConfig, TMNRefiner, count_parameters
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import FOCAL_TYPES
 from longcomp_bench.typing import Float32Array, FloatArray, IntArray
 
-VARIANTS: Final = ("mtr", "mtr_tmn", "mtr_aux", "mtr_both")
 TARGET_PARAMETERS: Final = 2_500_000  # the paper's model size, within 10 %
 _GMM_DIM: Final = 7  # mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y per step
 
@@ -185,13 +185,6 @@ def sine_embedding(position: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([y, x], dim=-1).to(position.dtype)
 
 
-def _segment_max(values: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
-    """Max of the rows of ``values`` (n, C) per ``segment`` id (n,); (num_segments, C), 0 for empty ones."""
-    out = values.new_zeros(num_segments, values.shape[-1])
-    index = segment[:, None].expand_as(values)
-    return out.scatter_reduce(0, index, values, reduce="amax", include_self=False)
-
-
 class PointNetPolylineEncoder(nn.Module):
     """MTR's polyline encoder: per-point MLP, concatenation with the max-pooled polyline feature,
     a second per-point MLP, max-pooling, and an output MLP to the token width."""
@@ -214,15 +207,14 @@ class PointNetPolylineEncoder(nn.Module):
         Returns:
             (B, S, out_dim) polyline tokens; zero for polylines without a valid point.
         """
-        # As MTR, the MLPs run on the valid points only, stacked: padding is most of a batch of map pieces.
-        polyline_of_point = valid.reshape(-1, valid.shape[-1]).nonzero()[:, 0]  # (n,) flat polyline rows
-        n_polylines = valid.shape[0] * valid.shape[1]
-        y = self.pre(points[valid])
-        pooled = _segment_max(y, polyline_of_point, n_polylines)
-        y = self.post(torch.cat([y, pooled[polyline_of_point]], dim=-1))
-        pooled = _segment_max(y, polyline_of_point, n_polylines)
+        # The MLPs run on polylines with at least one valid point only: padding is most of a batch of
+        # map pieces. Invalid points inside a used polyline are computed but never pooled.
         token_valid = valid.any(dim=-1)
-        y = self.out(pooled[token_valid.reshape(-1)])
+        point_valid = valid[token_valid][..., None]  # (V, P, 1)
+        x = self.pre(points[token_valid])  # (V, P, H)
+        pooled = x.masked_fill(~point_valid, float("-inf")).max(dim=1).values
+        x = self.post(torch.cat([x, pooled[:, None, :].expand_as(x)], dim=-1))
+        y = self.out(x.masked_fill(~point_valid, float("-inf")).max(dim=1).values)
         token = y.new_zeros(*token_valid.shape, y.shape[-1])
         return token.masked_scatter(token_valid[..., None], y)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import shutil
 from pathlib import Path
 
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
@@ -25,11 +26,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Finished extraction shards wait beside the output, so an interrupted run resumes where it stopped.
+    work = args.out.with_name(args.out.name + ".parts")
     truth = resolve_ground_truth(
         list(args.split), setting=args.setting, db=args.db, manifest=args.manifest, dataset=args.dataset,
-        version=args.version, splits_dir=args.splits_dir, executor=executor_from_args(args), progress=True,
+        version=args.version, splits_dir=args.splits_dir, executor=executor_from_args(args), work_dir=work,
+        progress=True,
     )
     truth.save(args.out)
+    shutil.rmtree(work, ignore_errors=True)
     print(f"wrote ground truth of {len(truth)} agents ({args.setting}/{'+'.join(truth.splits())}, "
           f"manifest {truth.manifest_sha256[:12]}) to {args.out}")
     return 0
