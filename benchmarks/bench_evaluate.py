@@ -34,6 +34,7 @@ from longcomp_bench.evaluation.submission import SubmissionMeta, SubmissionWrite
 
 SHA = "0" * 64
 CHUNK = 25_000  # agents generated at a time
+KERNEL_AGENTS = 25_000  # agents held in memory for the kernel-only measurement (one shard)
 
 
 def _manifest(n: int, rng: np.random.Generator) -> pa.Table:
@@ -42,17 +43,21 @@ def _manifest(n: int, rng: np.random.Generator) -> pa.Table:
     types = np.array(["VEHICLE", "PEDESTRIAN", "CYCLIST"])[rng.integers(0, 3, n)]
     ctx = np.char.add(np.char.add(types, "/"), rng.integers(0, 11, n).astype(str))
     ctx_s = np.char.add(np.char.add(types, "/"), rng.integers(0, 11, n).astype(str))
-    return pa.table({
-        "scenario_id": [f"{i // 8:016x}" for i in range(n)],
-        "track_id": pa.array(np.arange(n, dtype=np.int64) % 8 + 1000),
-        "object_type": types.tolist(),
-        "split": ["test_unseen"] * n,
-        "c_e": ctx.tolist(),
-        "c_s": ctx_s.tolist(),
-        "kalman_2s": kalman[:, 0], "kalman_4s": kalman[:, 1], "kalman_6s": kalman[:, 2],
-        "kalman_mean": kalman.mean(axis=1),
-        "difficulty_class": cls.tolist(),
-    })
+    return pa.table(
+        {
+            "scenario_id": [f"{i // 8:016x}" for i in range(n)],
+            "track_id": pa.array(np.arange(n, dtype=np.int64) % 8 + 1000),
+            "object_type": types.tolist(),
+            "split": ["test_unseen"] * n,
+            "c_e": ctx.tolist(),
+            "c_s": ctx_s.tolist(),
+            "kalman_2s": kalman[:, 0],
+            "kalman_4s": kalman[:, 1],
+            "kalman_6s": kalman[:, 2],
+            "kalman_mean": kalman.mean(axis=1),
+            "difficulty_class": cls.tolist(),
+        }
+    )
 
 
 def prepare(folder: Path, n: int, shard: int) -> None:
@@ -62,7 +67,9 @@ def prepare(folder: Path, n: int, shard: int) -> None:
     t = (np.arange(1, 81) * 0.1)[None, :, None]
     future = origin + rng.normal(0, 8, size=(n, 1, 2)) * t
     valid = rng.random((n, 80)) > 0.05
-    gt = ground_truth_from_arrays(manifest, SHA, future, valid, setting="closed_world", dataset="longcomp-synth")
+    gt = ground_truth_from_arrays(
+        manifest, SHA, future, valid, setting="closed_world", dataset="longcomp-synth"
+    )
     gt.save(folder / "gt.npz")
     meta = SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "bench", SHA)
     sid, tid = gt.scenario_id, gt.track_id
@@ -113,24 +120,47 @@ def child(task: str, folder: Path, threads: int, repeat: int) -> dict:
         seconds = _timed(lambda: evaluate(folder / "pred", gt=folder / "gt.npz", config=config), repeat)
         return {"n": n, "seconds": seconds, "peak_mb": _peak_mb()}
     if task == "kernel":
-        sub = open_submission(folder / "pred").read()
+        # A rate needs no more than the first KERNEL_AGENTS agents in memory.
+        _, sub = next(open_submission(folder / "pred").iter_batches(KERNEL_AGENTS))
         gt = GroundTruth.load(folder / "gt.npz")
+        m = len(sub)
+        future, valid = gt.future[:m], gt.future_valid[:m]
         floor = _timed(lambda: np.sum(sub.trajectories), repeat)
         kernel = _timed(
-            lambda: agent_metrics(sub.trajectories, sub.probabilities, gt.future, gt.future_valid, threads=threads),
-            repeat,
+            lambda: agent_metrics(sub.trajectories, sub.probabilities, future, valid, threads=threads), repeat
         )
-        return {"n": n, "seconds": kernel, "floor": floor, "peak_mb": _peak_mb()}
+        return {"n": m, "seconds": kernel, "floor": floor, "peak_mb": _peak_mb()}
     raise SystemExit(f"unknown task {task}")
 
 
 def run_child(task: str, folder: Path, threads: int, repeat: int = 1) -> dict:
     out = subprocess.run(
-        [sys.executable, __file__, "--child", task, "--folder", str(folder), "--threads", str(threads),
-         "--repeat", str(repeat)],
-        check=True, capture_output=True, text=True,
+        [
+            sys.executable,
+            __file__,
+            "--child",
+            task,
+            "--folder",
+            str(folder),
+            "--threads",
+            str(threads),
+            "--repeat",
+            str(repeat),
+        ],
+        capture_output=True,
+        text=True,
     )
+    if out.returncode:
+        raise SystemExit(f"step {task} failed:\n{out.stderr}")
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _report(label: str, r: dict, floor_seconds: float | None) -> None:
+    ratio = "" if floor_seconds is None else f", {r['seconds'] / floor_seconds:4.1f}x the floor"
+    print(
+        f"{label:38s} (streamed from the shards): {r['seconds']:6.2f} s = "
+        f"{r['n'] / r['seconds']:>9,.0f} agents/s{ratio}, peak RSS {r['peak_mb']:,.0f} MB"
+    )
 
 
 def main() -> None:
@@ -151,20 +181,23 @@ def main() -> None:
         t0 = time.perf_counter()
         run_child(f"prepare:{args.agents}:{args.shard}", folder, args.threads)
         shards = len(list((folder / "pred").glob("part-*.npz")))
-        print(f"agents: {args.agents:,} in {shards} shards of <= {args.shard:,} "
-              f"({args.agents * 6 * 80 * 2 * 4 / 1e6:,.0f} MB of float32 trajectories); "
-              f"data written in {time.perf_counter() - t0:.1f} s")
+        print(
+            f"agents: {args.agents:,} in {shards} shards of <= {args.shard:,} "
+            f"({args.agents * 6 * 80 * 2 * 4 / 1e6:,.0f} MB of float32 trajectories); "
+            f"data written in {time.perf_counter() - t0:.1f} s"
+        )
         floor = run_child("floor", folder, args.threads, args.repeat)
-        print(f"floor    (np.sum over the prediction arrays, streamed from the shards): {floor['seconds']:6.2f} s "
-              f"= {floor['n'] / floor['seconds']:>10,.0f} agents/s, peak RSS {floor['peak_mb']:,.0f} MB")
-        for task, label in (("evaluate", "evaluate (no bootstrap)"), ("evaluate_bootstrap", "evaluate (1,000 bootstrap)")):
-            r = run_child(task, folder, args.threads, args.repeat)
-            print(f"{label:27s} from the shards: {r['seconds']:6.2f} s = {r['n'] / r['seconds']:>10,.0f} agents/s, "
-                  f"{r['seconds'] / floor['seconds']:4.1f}x the floor, peak RSS {r['peak_mb']:,.0f} MB")
+        _report("floor: np.sum over the prediction arrays", floor, None)
+        for task, label in (
+            ("evaluate", "evaluate, no bootstrap"),
+            ("evaluate_bootstrap", "evaluate, 1,000 bootstrap replicates"),
+        ):
+            _report(label, run_child(task, folder, args.threads, args.repeat), floor["seconds"])
         k = run_child("kernel", folder, args.threads, args.repeat)
-        print(f"kernel only, in memory: {k['seconds']:6.2f} s = {k['n'] / k['seconds']:>10,.0f} agents/s; "
-              f"np.sum in memory {k['floor']:.3f} s; ratio {k['seconds'] / k['floor']:.1f}x "
-              f"(threads = {args.threads})")
+        print(
+            f"kernel alone, {k['n']:,} agents in memory: {k['n'] / k['seconds']:,.0f} agents/s, "
+            f"{k['seconds'] / k['floor']:.1f}x an in-memory np.sum over them (threads = {args.threads})"
+        )
 
 
 if __name__ == "__main__":

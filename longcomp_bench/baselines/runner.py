@@ -144,11 +144,13 @@ def manifest_arrays(split: Any) -> tuple[StrArray, Int64Array, Float64Array]:
 
 
 def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any],
-                    model_dir: str | os.PathLike[str], *, progress: bool = False) -> dict[str, Float32Array]:
+                    model_dir: str | os.PathLike[str], *, context_config: Any = None,
+                    progress: bool = False) -> dict[str, Float32Array]:
     """``[z_e', z_s']`` of every split's agents from contexts refit on the train split only.
 
     The refit model is saved in ``model_dir`` (reused when it is there) so that inference on a
-    split later encodes with the very same model.
+    split later encodes with the very same model. ``context_config`` is the ``ContextConfig`` of
+    the refit (default: the stage's defaults, as the split's own labels were made).
 
     Returns:
         split name -> (N, 32) float32 latents in manifest order.
@@ -156,7 +158,7 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
     Raises:
         ManifestError: an agent of a split is absent from the feature store.
     """
-    from longcomp_bench.contexts import ContextModel, fit_contexts
+    from longcomp_bench.contexts import ContextConfig, ContextModel, fit_contexts
     from longcomp_bench.evaluation.keys import AgentIndex
     from longcomp_bench.features.store import read_features
 
@@ -178,8 +180,8 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
     else:
         if "train" not in rows:
             raise ConfigError("refitting the contexts needs the train split")
-        model = fit_contexts(features, subset=rows["train"], progress=progress,
-                             checkpoint_dir=model_path / "spaces")
+        model = fit_contexts(features, subset=rows["train"], config=context_config or ContextConfig(),
+                             progress=progress, checkpoint_dir=model_path / "spaces")
         model.save(model_path)
         atomic_write_text(done, json.dumps({"fitted_on": "train", "agents": int(len(rows["train"]))}))
     out = {}
@@ -235,6 +237,7 @@ def run_baseline(
     splits_dir: str | os.PathLike[str] | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
     executor: Executor | None = None,
+    context_config: Any = None,
     progress: bool = True,
 ) -> Path:
     """Train (learned methods), predict ``test_seen`` and ``test_unseen``, write the submissions and score them.
@@ -248,6 +251,7 @@ def run_baseline(
         splits_dir: a splits folder instead of the shipped ones.
         cache_dir: where agent-centric caches go (default ``out/cache``).
         executor: runs cache shards.
+        context_config: ``ContextConfig`` of the train-split refit (TMN variants; default the stage's).
         progress: progress bars on stderr.
 
     Returns:
@@ -284,7 +288,8 @@ def run_baseline(
         if config.model.uses_tmn:
             if features is None:
                 raise ConfigError(f"{config.method} needs --features: its gating reads context latents")
-            latents.update(context_latents(features, splits, run_dir / "contexts", progress=progress))
+            latents.update(context_latents(features, splits, run_dir / "contexts", context_config=context_config,
+                                           progress=progress))
         start = time.perf_counter()
         cache_paths = {name: split_cache(splits[name], db, caches, config, latents[name], executor)
                        for name in ALL_SPLITS}
@@ -315,10 +320,17 @@ def run_baseline(
                       version=config.version, splits_dir=splits_dir, method=config.method, progress=progress)
     result.save(run_dir / "evaluation.json")
     record["evaluation"] = "evaluation.json"
-    record["headline"] = result.headline()
+    record["headline"] = {name: {m: _finite_or_none(v) for m, v in result.splits[name].headline.items()}
+                          for name in result.splits}
+    record["generalization_gap"] = (_finite_or_none(result.comparison.gap)
+                                    if result.comparison is not None and result.comparison.gap is not None else None)
     run_json = run_dir / "run.json"
     atomic_write_text(run_json, json.dumps(record, indent=1, default=_json_default))
     return run_json
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
 
 
 def _json_default(value: Any) -> Any:

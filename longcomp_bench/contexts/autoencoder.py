@@ -12,7 +12,7 @@ import copy
 import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import torch
@@ -22,6 +22,8 @@ from torch import Tensor, nn
 from longcomp_bench.contexts.config import ContextConfig
 from longcomp_bench.contexts.dec import ClusteringLayer, kl_divergence, target_distribution
 from longcomp_bench.typing import Float32Array, Float64Array
+
+ENCODE_CHUNK_ROWS: Final = 256  # rows per encoder call when computing latents
 
 
 def derive_seed(seed: int, key: str) -> int:
@@ -98,14 +100,24 @@ class MLPAutoencoder(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
     @torch.no_grad()
-    def encode_array(self, x: Float32Array, block_size: int = 65_536) -> Float32Array:
-        """(N, D) standardized features -> (N, L) float32 latents, in eval mode, block by block."""
+    def encode_array(self, x: Float32Array) -> Float32Array:
+        """(N, D) standardized features -> (N, L) float32 latents, in eval mode.
+
+        Rows go through the encoder in chunks of exactly ``ENCODE_CHUNK_ROWS`` (the last one
+        zero-padded). Matrix kernels pick their code path, and so their rounding, by the number
+        of rows; fixed-size chunks make an agent's latent a function of its features alone, the
+        same bits whatever table or batch it is encoded in.
+        """
         was_training = self.training
         self.eval()
-        out = np.empty((x.shape[0], self.latent_dim), dtype=np.float32)
-        for start in range(0, x.shape[0], block_size):
-            block = torch.from_numpy(np.ascontiguousarray(x[start:start + block_size], dtype=np.float32))
-            out[start:start + block_size] = self.encoder(block).numpy()
+        n = x.shape[0]
+        out = np.empty((n, self.latent_dim), dtype=np.float32)
+        chunk = torch.zeros(ENCODE_CHUNK_ROWS, self.input_dim)
+        for start in range(0, n, ENCODE_CHUNK_ROWS):
+            rows = min(ENCODE_CHUNK_ROWS, n - start)
+            chunk.zero_()
+            chunk[:rows] = torch.from_numpy(np.ascontiguousarray(x[start:start + rows], dtype=np.float32))
+            out[start:start + rows] = self.encoder(chunk)[:rows].numpy()
         self.train(was_training)
         return out
 
@@ -246,7 +258,7 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
         history.pretrain_best_val_mse = stopper.best
 
         clustering = ClusteringLayer(config.n_clusters, config.latent_dim, config.dec_alpha)
-        centres = kmeans_centres(model.encode_array(x_train, config.block_size), config.n_clusters, seed,
+        centres = kmeans_centres(model.encode_array(x_train), config.n_clusters, seed,
                                  config.kmeans_n_init)
         with torch.no_grad():
             clustering.centres.copy_(torch.from_numpy(centres.astype(np.float32)))

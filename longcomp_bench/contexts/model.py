@@ -139,7 +139,7 @@ class LatentSpace:
                 x_std = self.scaler.transform(x[start:start + block_size])
                 if self.method == "autoencoder":
                     assert self.autoencoder is not None
-                    z[start:start + block_size] = self.autoencoder.encode_array(x_std, block_size)
+                    z[start:start + block_size] = self.autoencoder.encode_array(x_std)
                 else:
                     assert self.pca_mean is not None and self.pca_components is not None
                     z[start:start + block_size, : self.pca_components.shape[0]] = (

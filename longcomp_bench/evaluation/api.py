@@ -12,7 +12,6 @@ import hashlib
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -81,7 +80,9 @@ def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader
     for key, item in items:
         reader = open_submission(item)
         if key is not None and key != reader.meta.split:
-            raise SubmissionError(f"{reader.source}: given for split {key!r}, but its meta names {reader.meta.split!r}")
+            raise SubmissionError(
+                f"{reader.source}: given for split {key!r}, but its meta names {reader.meta.split!r}"
+            )
         grouped.setdefault(reader.meta.split, []).append(reader)
     out: dict[str, SubmissionReader] = {}
     for split in sorted(grouped, key=_split_order):
@@ -89,7 +90,9 @@ def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader
         if len(readers) == 1:
             out[split] = readers[0]
         else:
-            out[split] = SubmissionReader([s for r in readers for s in r.shards], " + ".join(r.source for r in readers))
+            out[split] = SubmissionReader(
+                [s for r in readers for s in r.shards], " + ".join(r.source for r in readers)
+            )
     return out
 
 
@@ -106,7 +109,9 @@ def _read_manifest(manifest: Any, manifest_sha256: str | None) -> tuple[pa.Table
 
         return pq.read_table(manifest), manifest_sha256 or file_sha256(manifest)
     if manifest_sha256 is None:
-        raise ConfigError("a manifest table needs its manifest_sha256 (the hash of the setting's manifest file)")
+        raise ConfigError(
+            "a manifest table needs its manifest_sha256 (the hash of the setting's manifest file)"
+        )
     return manifest, manifest_sha256
 
 
@@ -170,8 +175,15 @@ def resolve_ground_truth(
         if manifest is not None:
             table, sha = _read_manifest(manifest, manifest_sha256)
             truth = build_gt_cache(
-                _filter_splits(table, splits), sha, db, setting=setting or "", dataset=dataset,
-                version=version or "", executor=executor, work_dir=work_dir, progress=progress,
+                _filter_splits(table, splits),
+                sha,
+                db,
+                setting=setting or "",
+                dataset=dataset,
+                version=version or "",
+                executor=executor,
+                work_dir=work_dir,
+                progress=progress,
             )
         elif setting is not None:
             import pyarrow as pa
@@ -179,12 +191,20 @@ def resolve_ground_truth(
             frozen = [_load_split(setting, split, dataset, version, splits_dir) for split in splits]
             for other in frozen[1:]:
                 if other.sha256 != frozen[0].sha256:
-                    raise ManifestError(f"splits {', '.join(splits)} of {setting} come from different manifests")
+                    raise ManifestError(
+                        f"splits {', '.join(splits)} of {setting} come from different manifests"
+                    )
             # One pass over the database for all splits: a scenario often holds agents of several.
             truth = build_gt_cache(
-                pa.concat_tables([f.manifest for f in frozen]), frozen[0].sha256, db, setting=setting,
-                dataset=frozen[0].dataset, version=str(frozen[0].version or ""), executor=executor,
-                work_dir=work_dir, progress=progress,
+                pa.concat_tables([f.manifest for f in frozen]),
+                frozen[0].sha256,
+                db,
+                setting=setting,
+                dataset=frozen[0].dataset,
+                version=str(frozen[0].version or ""),
+                executor=executor,
+                work_dir=work_dir,
+                progress=progress,
             )
         else:
             raise ConfigError("extracting ground truth from a database needs a setting (or a manifest)")
@@ -193,12 +213,16 @@ def resolve_ground_truth(
     present = set(truth.splits())
     absent = [s for s in splits if s not in present]
     if absent:
-        raise ManifestError(f"ground truth has no agents of split(s) {', '.join(absent)} (has {', '.join(truth.splits())})")
+        raise ManifestError(
+            f"ground truth has no agents of split(s) {', '.join(absent)} (has {', '.join(truth.splits())})"
+        )
     keep = np.isin(truth.split, list(splits))
     return truth if keep.all() else truth.take(keep)
 
 
-def _target_splits(split: str | None, setting: str | None, readers: Mapping[str, SubmissionReader]) -> list[str]:
+def _target_splits(
+    split: str | None, setting: str | None, readers: Mapping[str, SubmissionReader]
+) -> list[str]:
     if split is not None:
         return [split]
     if setting is not None:
@@ -210,13 +234,22 @@ def _split_label(truth: GroundTruth, split: str) -> str:
     return f"{truth.setting}/{split}" if truth.setting else split
 
 
-def _check_submission_keys(reader: SubmissionReader, truth: GroundTruth, split: str, allow_missing: bool) -> None:
+def _check_submission_keys(
+    reader: SubmissionReader, truth: GroundTruth, split: str, allow_missing: bool
+) -> None:
     sid, tid = reader.keys()
     if tid.dtype != np.int64:
         raise SubmissionError(f"{reader.source}: track_id has dtype {tid.dtype}, expected int64")
     check_keys(
-        sid, tid, truth.index, truth.scenario_id, truth.track_id, reader.source, _split_label(truth, split),
-        allow_missing=allow_missing, eligible=truth.split == split,
+        sid,
+        tid,
+        truth.index,
+        truth.scenario_id,
+        truth.track_id,
+        reader.source,
+        _split_label(truth, split),
+        allow_missing=allow_missing,
+        eligible=truth.split == split,
     )
 
 
@@ -276,17 +309,31 @@ def evaluate(
     absent = [s for s in targets if s not in readers]
     if absent:
         given = ", ".join(f"{s} ({r.source})" for s, r in readers.items()) or "none"
-        raise SubmissionError(f"no predictions for split(s) {', '.join(absent)}; the submissions cover {given}")
+        raise SubmissionError(
+            f"no predictions for split(s) {', '.join(absent)}; the submissions cover {given}"
+        )
     truth = resolve_ground_truth(
-        targets, setting=setting, db=db, gt=gt, manifest=manifest, manifest_sha256=manifest_sha256,
-        dataset=dataset, version=version, splits_dir=splits_dir, progress=progress,
+        targets,
+        setting=setting,
+        db=db,
+        gt=gt,
+        manifest=manifest,
+        manifest_sha256=manifest_sha256,
+        dataset=dataset,
+        version=version,
+        splits_dir=splits_dir,
+        progress=progress,
     )
     # Everything that can be checked without reading the predictions is checked first.
     for name in targets:
         reader = readers[name]
         check_meta(
-            reader.meta, reader.source, dataset=truth.dataset or None, setting=truth.setting or setting,
-            split=name, manifest_sha256=truth.manifest_sha256,
+            reader.meta,
+            reader.source,
+            dataset=truth.dataset or None,
+            setting=truth.setting or setting,
+            split=name,
+            manifest_sha256=truth.manifest_sha256,
         )
         _check_submission_keys(reader, truth, name, config.allow_missing)
     evaluator = Evaluator(truth, config, method=method or "", reference=reference)
@@ -296,8 +343,13 @@ def evaluate(
             reader = readers[name]
             dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
             for source, batch in reader.iter_batches(config.batch_agents):
-                check_batch(batch, source, tolerance=config.probability_tolerance, trajectory_dtypes=dtypes,
-                            check_finite=False)
+                check_batch(
+                    batch,
+                    source,
+                    tolerance=config.probability_tolerance,
+                    trajectory_dtypes=dtypes,
+                    check_finite=False,
+                )
                 evaluator.update(batch, source=source)
                 bar.update(len(batch))
     return evaluator.compute()
@@ -362,11 +414,20 @@ def validate_submission(
     if split is not None:
         for name, reader in readers.items():
             if name != split:
-                raise SubmissionError(f"{reader.source}: meta split is {name!r}, but {split!r} is being validated")
+                raise SubmissionError(
+                    f"{reader.source}: meta split is {name!r}, but {split!r} is being validated"
+                )
     truth: GroundTruth | None = None
     if gt is not None:
-        truth = resolve_ground_truth(list(readers), setting=setting, gt=gt, manifest_sha256=manifest_sha256,
-                                     dataset=dataset or "longcomp-synth", version=version, splits_dir=splits_dir)
+        truth = resolve_ground_truth(
+            list(readers),
+            setting=setting,
+            gt=gt,
+            manifest_sha256=manifest_sha256,
+            dataset=dataset or "longcomp-synth",
+            version=version,
+            splits_dir=splits_dir,
+        )
     reports = []
     for name, reader in readers.items():
         expected_sha = manifest_sha256
@@ -385,8 +446,14 @@ def validate_submission(
             cols = manifest_arrays(frozen.manifest)
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
             expected_sha = frozen.sha256
-        check_meta(reader.meta, reader.source, dataset=dataset, setting=setting, split=split,
-                   manifest_sha256=expected_sha)
+        check_meta(
+            reader.meta,
+            reader.source,
+            dataset=dataset,
+            setting=setting,
+            split=split,
+            manifest_sha256=expected_sha,
+        )
         sid, tid = reader.keys()
         if tid.dtype != np.int64:
             raise SubmissionError(f"{reader.source}: track_id has dtype {tid.dtype}, expected int64")
@@ -400,12 +467,16 @@ def validate_submission(
                     f"e.g. {describe_agents(sid[dup], tid[dup])}"
                 )
         dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
-        with tqdm(total=reader.num_agents, desc="validate", unit="agent", disable=not progress, leave=False) as bar:
+        with tqdm(
+            total=reader.num_agents, desc="validate", unit="agent", disable=not progress, leave=False
+        ) as bar:
             for source, batch in reader.iter_batches(batch_agents):
                 check_batch(batch, source, trajectory_dtypes=dtypes)
                 bar.update(len(batch))
         reports.append(
-            ValidationReport(reader.source, name, reader.num_agents, len(reader.shards), reader.meta, keys is not None)
+            ValidationReport(
+                reader.source, name, reader.num_agents, len(reader.shards), reader.meta, keys is not None
+            )
         )
     return reports
 

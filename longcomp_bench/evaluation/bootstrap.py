@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from typing import Final
 
 import numpy as np
@@ -20,11 +21,12 @@ from longcomp_bench.typing import Float64Array, StrArray
 
 N_REPLICATES: Final = 1000
 CONFIDENCE: Final = 0.95
+REPLICATES_PER_BLOCK: Final = 50  # replicates drawn from one generator; blocks may run on threads
 
 
-def bootstrap_rng(seed: int, stream: str) -> np.random.Generator:
-    """Generator for one named stream (e.g. a split), so splits never share draws."""
-    return np.random.default_rng([seed, zlib.crc32(stream.encode("utf-8"))])
+def bootstrap_rng(seed: int, stream: str, block: int = 0) -> np.random.Generator:
+    """Generator of one block of replicates of one named stream (e.g. a split): no two share draws."""
+    return np.random.default_rng([seed, zlib.crc32(stream.encode("utf-8")), block])
 
 
 def resampled_means(values: Float64Array, n_replicates: int, rng: np.random.Generator) -> Float64Array:
@@ -46,7 +48,8 @@ def resampled_means(values: Float64Array, n_replicates: int, rng: np.random.Gene
     # large bincount is memory bound and measured 2-4x slower.
     for b in range(n_replicates):
         counts = np.bincount(rng.integers(0, n, size=n), minlength=n)
-        out[b] = (counts @ values) / n
+        # Float counts: an int64 @ float64 product skips BLAS and measured 20-30x slower.
+        out[b] = (counts.astype(np.float64) @ values) / n
     return out
 
 
@@ -57,8 +60,12 @@ def bootstrap_balanced(
     n_replicates: int = N_REPLICATES,
     seed: int = 0,
     stream: str = "",
+    threads: int = 1,
 ) -> Float64Array:
     """Replicates of the difficulty-balanced means.
+
+    Replicates come in blocks of ``REPLICATES_PER_BLOCK``, each block from its own generator
+    (``bootstrap_rng(seed, stream, block)``), so the result does not depend on ``threads``.
 
     Args:
         values: (n, M) per-agent metric values of the scored agents, in ground-truth row order.
@@ -66,19 +73,32 @@ def bootstrap_balanced(
         n_replicates: B.
         seed: base seed.
         stream: stream name (the split), mixed into the seed.
+        threads: worker threads over blocks.
 
     Returns:
         (B, M) balanced means per replicate; NaN when every class is empty.
     """
-    rng = bootstrap_rng(seed, stream)
-    per_class = [
-        resampled_means(values[difficulty_class == c], n_replicates, rng)
-        for c in DIFFICULTY_CLASSES
-        if (difficulty_class == c).any()
-    ]
-    if not per_class:
-        return np.full((n_replicates, values.shape[1]), np.nan)
-    return np.mean(np.stack(per_class), axis=0)
+    classes = [values[difficulty_class == c] for c in DIFFICULTY_CLASSES if (difficulty_class == c).any()]
+    out = np.full((n_replicates, values.shape[1]), np.nan)
+    if not classes:
+        return out
+
+    def block(index: int) -> None:
+        rng = bootstrap_rng(seed, stream, index)
+        start = index * REPLICATES_PER_BLOCK
+        count = min(REPLICATES_PER_BLOCK, n_replicates - start)
+        per_class = [resampled_means(x, count, rng) for x in classes]
+        out[start : start + count] = np.mean(np.stack(per_class), axis=0)
+
+    blocks = range(-(-n_replicates // REPLICATES_PER_BLOCK))
+    if threads <= 1:
+        for index in blocks:
+            block(index)
+    else:
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            for job in [pool.submit(block, index) for index in blocks]:
+                job.result()
+    return out
 
 
 def percentile_interval(replicates: Float64Array, confidence: float = CONFIDENCE) -> tuple[float, float]:

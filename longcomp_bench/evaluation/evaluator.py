@@ -13,7 +13,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -68,7 +68,7 @@ class EvalConfig:
         confidence: coverage of the intervals.
         min_group_size: agents a composition needs to be eligible as the worst group.
         block_agents: agents per metric-kernel block.
-        threads: metric-kernel threads (results do not depend on it).
+        threads: threads of the metric kernel and the bootstrap (results do not depend on it).
         batch_agents: agents per batch when streaming a submission from disk.
         allow_missing: score a submission that lacks some agents of the split (counted as missing)
             instead of rejecting it.
@@ -85,6 +85,10 @@ class EvalConfig:
     batch_agents: int = DEFAULT_BATCH_AGENTS
     allow_missing: bool = False
 
+    def result_fields(self) -> dict[str, Any]:
+        """The options that can change a result (execution options such as ``threads`` cannot)."""
+        return {k: v for k, v in asdict(self).items() if k not in _EXECUTION_FIELDS}
+
     def __post_init__(self) -> None:
         if self.n_bootstrap < 0:
             raise ConfigError(f"n_bootstrap must be >= 0, got {self.n_bootstrap}")
@@ -94,6 +98,10 @@ class EvalConfig:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
 
+
+# Options that only change how fast a result is computed; left out of results so that their bytes
+# do not depend on them, and ignored when evaluators are merged.
+_EXECUTION_FIELDS: Final = ("block_agents", "threads", "batch_agents")
 
 ReferenceLike = EvalResult | str | os.PathLike[str] | None
 
@@ -115,12 +123,13 @@ class Evaluator:
             values the relative changes and the generalization gap are measured against; by default
             the evaluated method's own Seen values.
 
-    Example:
-        >>> evaluator = Evaluator(gt)
-        >>> print(evaluator.expected_input_format)
-        >>> for batch in batches:
-        ...     evaluator.update(batch)
-        >>> result = evaluator.compute()
+    Example::
+
+        evaluator = Evaluator(gt)
+        print(evaluator.expected_input_format)
+        for batch in batches:
+            evaluator.update(batch)
+        result = evaluator.compute()
     """
 
     def __init__(
@@ -162,11 +171,13 @@ class Evaluator:
             "- scenario_id: numpy array of str, shape (N,)\n"
             "- track_id: numpy array of int64, shape (N,), the dataset's track id (WOMD Track.id)\n"
             f"- trajectories: numpy array (or CPU tensor) of float32/float64, shape (N, {NUM_MODES}, "
-            f"{FUTURE_STEPS}, 2): x/y in metres in the dataset's global frame, future steps 1..{FUTURE_STEPS} "
+            f"{FUTURE_STEPS}, 2): x/y in metres in the dataset's global frame, "
+            f"future steps 1..{FUTURE_STEPS} "
             "after the current step, one row per mode\n"
             f"- probabilities: float array of shape (N, {NUM_MODES}), non-negative, each row summing to 1 "
             f"within {self.config.probability_tolerance:g}\n"
-            f"N agents of split(s) {splits} of setting {self.gt.setting or '?'} ({len(self.gt)} agents in all). "
+            f"N agents of split(s) {splits} of setting {self.gt.setting or '?'} "
+            f"({len(self.gt)} agents in all). "
             "A batch may hold any subset, in any order; over all batches every agent must come exactly once."
         )
 
@@ -271,8 +282,10 @@ class Evaluator:
         """
         if other.gt is not self.gt and other.gt.digest != self.gt.digest:
             raise ConfigError("cannot merge evaluators bound to different ground truths")
-        if other.config != self.config:
-            raise ConfigError(f"cannot merge evaluators with different configs: {self.config} vs {other.config}")
+        if other.config.result_fields() != self.config.result_fields():
+            raise ConfigError(
+                f"cannot merge evaluators with different configs: {self.config} vs {other.config}"
+            )
         both = self._submitted & other._submitted
         if both.any():
             raise SubmissionError(
@@ -313,9 +326,16 @@ class Evaluator:
         ci = None
         if cfg.n_bootstrap > 0:
             replicates = bootstrap_balanced(
-                values, gt.difficulty_class[scored], n_replicates=cfg.n_bootstrap, seed=cfg.seed, stream=split
+                values,
+                gt.difficulty_class[scored],
+                n_replicates=cfg.n_bootstrap,
+                seed=cfg.seed,
+                stream=split,
+                threads=cfg.threads,
             )
-            ci = {m: percentile_interval(replicates[:, i], cfg.confidence) for i, m in enumerate(METRIC_NAMES)}
+            ci = {
+                m: percentile_interval(replicates[:, i], cfg.confidence) for i, m in enumerate(METRIC_NAMES)
+            }
         result = SplitResult(
             split=split,
             n_agents=int(in_split.sum()),
@@ -341,7 +361,8 @@ class Evaluator:
                 raise ConfigError(f"reference result of {ref.method!r} has no {SEEN_SPLIT} split")
             if ref.manifest_sha256 and ref.manifest_sha256 != self.gt.manifest_sha256:
                 raise ConfigError(
-                    f"reference result of {ref.method!r} was evaluated on manifest {ref.manifest_sha256[:16]}..., "
+                    f"reference result of {ref.method!r} was evaluated on manifest "
+                    f"{ref.manifest_sha256[:16]}..., "
                     f"not on {self.gt.manifest_sha256[:16]}..."
                 )
             ref_name, ref_seen = ref.method, ref.splits[SEEN_SPLIT].headline
@@ -352,14 +373,18 @@ class Evaluator:
         else:
             return None
         rel_seen = relative_change(splits[SEEN_SPLIT].headline, ref_seen) if SEEN_SPLIT in splits else None
-        rel_unseen = relative_change(splits[UNSEEN_SPLIT].headline, ref_seen) if UNSEEN_SPLIT in splits else None
+        rel_unseen = (
+            relative_change(splits[UNSEEN_SPLIT].headline, ref_seen) if UNSEEN_SPLIT in splits else None
+        )
         gap = generalization_gap(rel_unseen) if rel_unseen is not None else None
         gap_ci = None
         unseen_reps = replicates.get(UNSEEN_SPLIT)
         if gap is not None and unseen_reps is not None and (ref is not None or ref_reps is not None):
             cols = [METRIC_NAMES.index(m) for m in GAP_METRICS]
             denominator = (
-                np.array([ref_seen[m] for m in GAP_METRICS])[None, :] if ref_reps is None else ref_reps[:, cols]
+                np.array([ref_seen[m] for m in GAP_METRICS])[None, :]
+                if ref_reps is None
+                else ref_reps[:, cols]
             )
             with np.errstate(invalid="ignore", divide="ignore"):
                 gap_reps = np.mean(unseen_reps[:, cols] / denominator - 1.0, axis=1)
@@ -376,7 +401,7 @@ class Evaluator:
         )
 
     def compute(self) -> EvalResult:
-        """Aggregate everything scored so far into an ``EvalResult`` (one entry per split of the ground truth).
+        """Aggregate everything scored so far into an ``EvalResult``, one entry per ground-truth split.
 
         Raises:
             SubmissionError: agents of a split are missing (unless ``allow_missing``).
@@ -392,7 +417,7 @@ class Evaluator:
             manifest_sha256=self.gt.manifest_sha256,
             splits=splits,
             comparison=self._comparison(splits, replicates),
-            config=asdict(self.config),
+            config=self.config.result_fields(),
         )
 
     def eval(self, input_dict: Submission | Mapping[str, Any]) -> dict[str, Any]:

@@ -35,7 +35,13 @@ if TYPE_CHECKING:
     import pyarrow as pa
 
 AV2_PRED_TIMESTEPS: Final = 60  # AV2 forecast horizon, steps at 10 Hz
-AV2_COLUMNS: Final = ("scenario_id", "track_id", "probability", "predicted_trajectory_x", "predicted_trajectory_y")
+AV2_COLUMNS: Final = (
+    "scenario_id",
+    "track_id",
+    "probability",
+    "predicted_trajectory_x",
+    "predicted_trajectory_y",
+)
 
 
 def _av2_table(batch: Submission, horizon: int) -> pa.Table:
@@ -49,7 +55,9 @@ def _av2_table(batch: Submission, horizon: int) -> pa.Table:
     ys = pa.ListArray.from_arrays(offsets, pa.array(np.ascontiguousarray(traj[:, :, 1]).reshape(-1)))
     return pa.table(
         {
-            "scenario_id": pa.array(np.repeat(batch.scenario_id.astype(str), NUM_MODES).tolist(), type=pa.string()),
+            "scenario_id": pa.array(
+                np.repeat(batch.scenario_id.astype(str), NUM_MODES).tolist(), type=pa.string()
+            ),
             "track_id": pa.array(np.repeat(batch.track_id, NUM_MODES).astype(str).tolist(), type=pa.string()),
             "probability": pa.array(np.asarray(batch.probabilities, dtype=np.float64).reshape(-1)),
             "predicted_trajectory_x": xs,
@@ -98,9 +106,11 @@ def export_av2(
                 writer.write_table(table)
             if writer is None:
                 empty = Submission(
-                    np.zeros(0, dtype=str), np.zeros(0, dtype=np.int64),
+                    np.zeros(0, dtype=str),
+                    np.zeros(0, dtype=np.int64),
                     np.zeros((0, NUM_MODES, FUTURE_STEPS, 2), dtype=np.float32),
-                    np.zeros((0, NUM_MODES), dtype=np.float32), reader.meta,
+                    np.zeros((0, NUM_MODES), dtype=np.float32),
+                    reader.meta,
                 )
                 table = _av2_table(empty, horizon)
                 writer = pq.ParquetWriter(tmp, table.schema)

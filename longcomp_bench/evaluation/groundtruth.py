@@ -120,7 +120,9 @@ class GroundTruth:
             if got != shape:
                 raise ManifestError(f"ground truth {name} has shape {got}, expected {shape}")
         if self.future_valid.dtype != np.bool_:
-            raise ManifestError(f"ground truth future_valid has dtype {self.future_valid.dtype}, expected bool")
+            raise ManifestError(
+                f"ground truth future_valid has dtype {self.future_valid.dtype}, expected bool"
+            )
 
     def __len__(self) -> int:
         return len(self.scenario_id)
@@ -189,7 +191,9 @@ class GroundTruth:
         """The agents of one split; ``ManifestError`` when it has none."""
         mask = self.split == split
         if not mask.any():
-            raise ManifestError(f"ground truth has no agents of split {split!r} (has {', '.join(self.splits())})")
+            raise ManifestError(
+                f"ground truth has no agents of split {split!r} (has {', '.join(self.splits())})"
+            )
         return self.take(mask)
 
     def check_manifest(self, manifest_sha256: str, source: str = "ground truth") -> None:
@@ -255,7 +259,8 @@ class GroundTruth:
             raise ManifestError(f"{source}: not a readable ground-truth cache ({exc})") from exc
         if meta.get("format_version") != GT_FORMAT_VERSION:
             raise ManifestError(
-                f"{source}: ground-truth format_version {meta.get('format_version')} is not {GT_FORMAT_VERSION}"
+                f"{source}: ground-truth format_version {meta.get('format_version')} "
+                f"is not {GT_FORMAT_VERSION}"
             )
         try:
             gt = cls(
@@ -421,7 +426,9 @@ def _extract_shard(
     return results
 
 
-def _shard_name(index: int, manifest_sha256: str, scenario_ids: list[str], track_lists: list[np.ndarray]) -> str:
+def _shard_name(
+    index: int, manifest_sha256: str, scenario_ids: list[str], track_lists: list[np.ndarray]
+) -> str:
     # The name pins the shard's content, so a folder left by another manifest is never reused.
     digest = hashlib.sha256(manifest_sha256.encode("ascii"))
     digest.update("\x00".join(scenario_ids).encode("utf-8"))
@@ -489,7 +496,10 @@ def build_gt_cache(
         assert executor is not None
         results = executor.map(_extract_shard, tasks, desc="ground truth")
     else:
-        results = (_extract_shard(task) for task in tqdm(tasks, desc="ground truth", disable=not progress, leave=False))
+        results = (
+            _extract_shard(task)
+            for task in tqdm(tasks, desc="ground truth", disable=not progress, leave=False)
+        )
     group = 0
     for shard in results:
         for fut, val, obj in shard:

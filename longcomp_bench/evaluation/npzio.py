@@ -83,7 +83,9 @@ class NpyMember:
         if self.fortran_order or not self.shape:
             with np.load(self.path, allow_pickle=False) as archive:
                 return archive[self.name]
-        return next(self.iter_rows(max(self.num_rows, 1))) if self.num_rows else np.empty(self.shape, self.dtype)
+        return (
+            next(self.iter_rows(max(self.num_rows, 1))) if self.num_rows else np.empty(self.shape, self.dtype)
+        )
 
     def iter_rows(self, batch_rows: int) -> Iterator[np.ndarray]:
         """Consecutive row blocks of at most ``batch_rows`` rows (C order; read-only for compressed members).

@@ -214,7 +214,9 @@ class EvalResult:
     def headline(self) -> dict[str, float]:
         """Balanced values of the only split; ``ConfigError`` when there are several."""
         if len(self.splits) != 1:
-            raise ConfigError(f"result has splits {list(self.splits)}; pick one: result.splits[name].headline")
+            raise ConfigError(
+                f"result has splits {list(self.splits)}; pick one: result.splits[name].headline"
+            )
         return next(iter(self.splits.values())).headline
 
     def __getitem__(self, split: str) -> SplitResult:
@@ -245,7 +247,9 @@ class EvalResult:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
         if data.get("format_version") != RESULT_FORMAT_VERSION:
-            raise ConfigError(f"result format_version {data.get('format_version')} is not {RESULT_FORMAT_VERSION}")
+            raise ConfigError(
+                f"result format_version {data.get('format_version')} is not {RESULT_FORMAT_VERSION}"
+            )
         comparison = data.get("comparison")
         return cls(
             method=str(data["method"]),
@@ -304,7 +308,8 @@ class EvalResult:
                 row.append(f"{_fmt(value)} {change}")
         widths = [max(len(h), len(r)) for h, r in zip(header, row)]
         lines = [
-            f"Seen vs Unseen (paper Table I layout; relative change vs {comp.reference}'s Seen, balanced values)",
+            "Seen vs Unseen (paper Table I layout; "
+            f"relative change vs {comp.reference}'s Seen, balanced values)",
             "  ".join(h.ljust(w) for h, w in zip(header, widths)),
             "  ".join(r.ljust(w) for r, w in zip(row, widths)),
         ]
@@ -328,14 +333,22 @@ def _split_table(result: SplitResult, confidence: float) -> list[str]:
         f"{result.n_excluded} excluded (no valid future)"
         + (f", {result.n_missing} missing" if result.n_missing else "")
     ]
+    # Agents of no difficulty class are scored, but do not enter the balanced value.
+    in_classes = sum(result.by_difficulty[c].n for c in DIFFICULTY_CLASSES if c in result.by_difficulty)
     rows: list[tuple[str, str, list[str]]] = [
-        ("balanced (headline)", str(result.n_scored), [_fmt(result.headline[m]) for m in METRIC_NAMES])
+        ("balanced (headline)", str(in_classes), [_fmt(result.headline[m]) for m in METRIC_NAMES])
     ]
     if result.ci is not None:
         rows.append(
-            (f"  {100 * confidence:.0f}% CI", "", [f"[{_fmt(result.ci[m][0])}, {_fmt(result.ci[m][1])}]" for m in METRIC_NAMES])
+            (
+                f"  {100 * confidence:.0f}% CI",
+                "",
+                [f"[{_fmt(result.ci[m][0])}, {_fmt(result.ci[m][1])}]" for m in METRIC_NAMES],
+            )
         )
-    rows.append(("overall (micro)", str(result.overall.n), [_fmt(result.overall.means[m]) for m in METRIC_NAMES]))
+    rows.append(
+        ("overall (micro)", str(result.overall.n), [_fmt(result.overall.means[m]) for m in METRIC_NAMES])
+    )
     for name in (*DIFFICULTY_CLASSES, NO_CLASS):
         if name in result.by_difficulty:
             s = result.by_difficulty[name]

@@ -76,10 +76,11 @@ def group_stats(
         label -> stats, for every label that has a scored or an excluded agent.
     """
     excluded_labels = np.zeros(0, dtype=str) if excluded_labels is None else np.asarray(excluded_labels)
-    names, inverse = np.unique(np.concatenate([np.asarray(labels).astype(str), excluded_labels.astype(str)]),
-                               return_inverse=True)
+    names, inverse = np.unique(
+        np.concatenate([np.asarray(labels).astype(str), excluded_labels.astype(str)]), return_inverse=True
+    )
     inverse = inverse.reshape(-1)
-    return coded_group_stats(values, inverse[: len(labels)], names, inverse[len(labels):])
+    return coded_group_stats(values, inverse[: len(labels)], names, inverse[len(labels) :])
 
 
 def coded_group_stats(
@@ -124,8 +125,10 @@ def balanced_means(per_class: Mapping[str, GroupStats]) -> dict[str, float]:
     return {m: math.fsum(c.means[m] for c in classes) / len(classes) for m in METRIC_NAMES}
 
 
-def worst_groups(groups: Mapping[str, GroupStats], min_size: int = MIN_GROUP_SIZE) -> dict[str, WorstGroup | None]:
-    """For each metric, the eligible group (``n >= min_size``) with the highest mean; ties: first label.
+def worst_groups(
+    groups: Mapping[str, GroupStats], min_size: int = MIN_GROUP_SIZE
+) -> dict[str, WorstGroup | None]:
+    """Per metric, the eligible group (``n >= min_size``) with the highest mean; ties: the first in order.
 
     Returns:
         metric name -> the worst group, or None when no group is eligible.

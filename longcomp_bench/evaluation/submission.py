@@ -87,7 +87,9 @@ class SubmissionMeta:
         if missing:
             raise SubmissionError(f"{source}: meta lacks the fields {', '.join(missing)}")
         if not isinstance(data["format_version"], int):
-            raise SubmissionError(f"{source}: meta format_version must be an integer, got {data['format_version']!r}")
+            raise SubmissionError(
+                f"{source}: meta format_version must be an integer, got {data['format_version']!r}"
+            )
         for name in _META_FIELDS[1:]:
             if not isinstance(data[name], str):
                 raise SubmissionError(f"{source}: meta {name} must be a string, got {data[name]!r}")
@@ -205,7 +207,9 @@ class Submission:
         Returns:
             The path written.
         """
-        with SubmissionWriter(path, self.meta, shard_size=shard_size, format=format, overwrite=overwrite) as writer:
+        with SubmissionWriter(
+            path, self.meta, shard_size=shard_size, format=format, overwrite=overwrite
+        ) as writer:
             writer.add(self.scenario_id, self.track_id, self.trajectories, self.probabilities)
         return writer.path
 
@@ -250,7 +254,9 @@ class SubmissionWriter:
         self.shard_size = shard_size
         self.sharded = self.path.suffix not in (".npz", ".parquet")
         if self.sharded and shard_size is None:
-            raise ConfigError(f"{self.path}: a folder needs shard_size; name a .npz or .parquet file for one file")
+            raise ConfigError(
+                f"{self.path}: a folder needs shard_size; name a .npz or .parquet file for one file"
+            )
         self._prepare_target(overwrite)
         self._buffer: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self._buffered = 0
@@ -464,21 +470,26 @@ class _NpzShard(_Shard):
         if meta_array.shape != () or meta_array.dtype.kind not in "US":
             raise SubmissionError(f"{path}: meta must be a 0-d str array holding JSON")
         text = meta_array.item()
-        self.meta = SubmissionMeta.from_json(text.decode("utf-8") if isinstance(text, bytes) else text, str(path))
+        self.meta = SubmissionMeta.from_json(
+            text.decode("utf-8") if isinstance(text, bytes) else text, str(path)
+        )
         if self._scenario_id.ndim != 1:
             raise SubmissionError(f"{path}: scenario_id has shape {self._scenario_id.shape}, expected (N,)")
         self.num_agents = len(self._scenario_id)
         for name in ("track_id", "trajectories", "probabilities"):
             shape = self._members[name].shape
             if not shape or shape[0] != self.num_agents:
-                raise SubmissionError(f"{path}: {name} has shape {shape} but scenario_id has {self.num_agents} agents")
+                raise SubmissionError(
+                    f"{path}: {name} has shape {shape} but scenario_id has {self.num_agents} agents"
+                )
 
     def keys(self) -> tuple[StrArray, np.ndarray]:
         return self._scenario_id, self._track_id
 
     def iter_batches(self, batch_size: int) -> Iterator[Submission]:
         streams = zip(
-            self._members["trajectories"].iter_rows(batch_size), self._members["probabilities"].iter_rows(batch_size)
+            self._members["trajectories"].iter_rows(batch_size),
+            self._members["probabilities"].iter_rows(batch_size),
         )
         start = 0
         try:
@@ -504,8 +515,10 @@ def _arrow_to_numpy(array: pa.Array, source: str, name: str) -> np.ndarray:
     n = len(array)
     dims: list[int] = []
     current = array
-    while pa.types.is_fixed_size_list(current.type) or pa.types.is_list(current.type) or pa.types.is_large_list(
-        current.type
+    while (
+        pa.types.is_fixed_size_list(current.type)
+        or pa.types.is_list(current.type)
+        or pa.types.is_large_list(current.type)
     ):
         if current.null_count:
             raise SubmissionError(f"{source}: {name} has {current.null_count} null entries")
@@ -540,7 +553,9 @@ def _parquet_to_batch(table: pa.Table, meta: SubmissionMeta, source: str) -> Sub
         scenario_id=np.asarray(sid_col.to_numpy(zero_copy_only=False)).astype(str),
         track_id=tid_col.to_numpy(zero_copy_only=False),
         trajectories=traj,
-        probabilities=_arrow_to_numpy(table.column("probabilities").combine_chunks(), source, "probabilities"),
+        probabilities=_arrow_to_numpy(
+            table.column("probabilities").combine_chunks(), source, "probabilities"
+        ),
         meta=meta,
     )
 
@@ -561,7 +576,9 @@ class _ParquetShard(_Shard):
             raise SubmissionError(f"{path}: lacks the columns {', '.join(missing)} (has {schema.names})")
         raw = (schema.metadata or {}).get(PARQUET_META_KEY)
         if raw is None:
-            raise SubmissionError(f"{path}: parquet schema metadata lacks the {PARQUET_META_KEY.decode()} JSON meta")
+            raise SubmissionError(
+                f"{path}: parquet schema metadata lacks the {PARQUET_META_KEY.decode()} JSON meta"
+            )
         self.meta = SubmissionMeta.from_json(raw.decode("utf-8"), str(path))
         self.num_agents = self._file.metadata.num_rows
 
@@ -610,7 +627,8 @@ class SubmissionReader:
         for shard in self.shards[1:]:
             if shard.meta != self.meta:
                 raise SubmissionError(
-                    f"{shard.source}: meta {shard.meta.to_json()} differs from that of {self.shards[0].source} "
+                    f"{shard.source}: meta {shard.meta.to_json()} differs from that of "
+                    f"{self.shards[0].source} "
                     f"({self.meta.to_json()}); every shard of a submission carries the same meta"
                 )
         self.num_agents = sum(s.num_agents for s in self.shards)

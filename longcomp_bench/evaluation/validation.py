@@ -61,7 +61,9 @@ def check_meta(
     for field_name, expected in (("dataset", dataset), ("setting", setting), ("split", split)):
         got = getattr(meta, field_name)
         if expected is not None and got != expected:
-            raise SubmissionError(f"{source}: meta {field_name} is {got!r}, but {expected!r} is being evaluated")
+            raise SubmissionError(
+                f"{source}: meta {field_name} is {got!r}, but {expected!r} is being evaluated"
+            )
     if manifest_sha256 is not None and meta.manifest_sha256 != manifest_sha256:
         label = "/".join(x for x in (meta.setting, meta.split) if x) or "the split"
         raise SubmissionError(
@@ -94,7 +96,9 @@ def check_batch(
     sid, tid = batch.scenario_id, batch.track_id
     traj, prob = batch.trajectories, batch.probabilities
     if not isinstance(sid, np.ndarray) or sid.ndim != 1:
-        raise SubmissionError(f"{source}: scenario_id must be a 1-D array of strings, got {type(sid).__name__}")
+        raise SubmissionError(
+            f"{source}: scenario_id must be a 1-D array of strings, got {type(sid).__name__}"
+        )
     n = len(sid)
     if sid.dtype.kind not in "UO":
         raise SubmissionError(f"{source}: scenario_id has dtype {sid.dtype}, expected str (numpy 'U')")
@@ -104,7 +108,8 @@ def check_batch(
         raise SubmissionError(f"{source}: track_id has dtype {tid.dtype}, expected int64")
     if not isinstance(traj, np.ndarray) or traj.ndim != 4:
         raise SubmissionError(
-            f"{source}: trajectories has shape {np.shape(traj)}, expected ({n}, {NUM_MODES}, {FUTURE_STEPS}, 2)"
+            f"{source}: trajectories has shape {np.shape(traj)}, "
+            f"expected ({n}, {NUM_MODES}, {FUTURE_STEPS}, 2)"
         )
     if traj.shape[1] != NUM_MODES and traj.shape[0] == n:
         raise SubmissionError(
@@ -120,7 +125,9 @@ def check_batch(
         accepted = " or ".join(np.dtype(d).name for d in trajectory_dtypes)
         raise SubmissionError(f"{source}: trajectories has dtype {traj.dtype}, expected {accepted}")
     if not isinstance(prob, np.ndarray) or prob.ndim != 2 or prob.shape[0] != n:
-        raise SubmissionError(f"{source}: probabilities has shape {np.shape(prob)}, expected ({n}, {NUM_MODES})")
+        raise SubmissionError(
+            f"{source}: probabilities has shape {np.shape(prob)}, expected ({n}, {NUM_MODES})"
+        )
     if prob.shape[1] != NUM_MODES:
         raise SubmissionError(
             f"{source}: probabilities has K = {prob.shape[1]} modes per agent, expected K = {NUM_MODES}, "
@@ -160,7 +167,8 @@ def check_probabilities(batch: Submission, source: str, *, tolerance: float = PR
     if bad.any():
         first = int(np.flatnonzero(bad)[0])
         raise SubmissionError(
-            f"{source}: {int(bad.sum())} agents have probabilities that do not sum to 1 within {tolerance:g}, "
+            f"{source}: {int(bad.sum())} agents have probabilities that do not sum to 1 "
+            f"within {tolerance:g}, "
             f"e.g. {_agents(batch, bad)}; the first sums to {total[first]:.6f}"
         )
 
@@ -221,7 +229,8 @@ def check_keys(
     covered[rows] = True
     missing = wanted & ~covered
     if missing.any():
+        ref_sid, ref_tid = np.asarray(expected_scenario_id), np.asarray(expected_track_id)
         raise SubmissionError(
             f"{source}: {int(missing.sum())} of the {int(wanted.sum())} agents of split {label} are missing, "
-            f"e.g. {describe_agents(np.asarray(expected_scenario_id)[missing], np.asarray(expected_track_id)[missing])}"
+            f"e.g. {describe_agents(ref_sid[missing], ref_tid[missing])}"
         )

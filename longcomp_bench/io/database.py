@@ -17,7 +17,9 @@ How ``read_database`` finds the scenarios of a folder:
 
 from __future__ import annotations
 
+import copyreg
 import hashlib
+import io
 import os
 import pickle
 import sys
@@ -30,7 +32,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from longcomp_bench.errors import ScenarioFormatError
-from longcomp_bench.io.atomic import atomic_write_bytes
+from longcomp_bench.io.atomic import atomic_write_bytes, fsync_files
 from longcomp_bench.io.scenario import Scenario
 from longcomp_bench.io.scenarionet import (
     PICKLE_PROTOCOL,
@@ -50,6 +52,7 @@ __all__ = [
     "is_scenario_file",
     "load_sd",
     "merge_databases",
+    "pickle_canonical",
     "read_database",
     "summary_entry",
     "write_database",
@@ -147,6 +150,47 @@ def _canonical(value: Any, dtypes: dict[np.dtype, np.dtype]) -> Any:
     raise ScenarioFormatError(f"values of type {type(value).__name__} cannot be written to a scenario file")
 
 
+# What ``ndarray.__reduce__`` returns, taken from numpy itself: the reconstructor and the dummy
+# type code, and the state layout version.
+_RECONSTRUCT, (_, _, _DUMMY_TYPECODE), (_ARRAY_STATE_VERSION, *_) = np.zeros(0).__reduce__()
+
+
+def _reduce_array(array: np.ndarray) -> Any:
+    """``ndarray.__reduce__`` for C-ordered numeric arrays, built without its per-call import.
+
+    The tuple equals numpy's own, part for part (fresh tuples where numpy builds fresh ones, the
+    same shared objects where it shares), so the pickle bytes are the same; every other array
+    goes to numpy's reducer.
+    """
+    flags = array.flags
+    if type(array) is np.ndarray and flags.c_contiguous and not array.dtype.hasobject and (
+        array.ndim < 2 or not flags.f_contiguous
+    ):
+        zero = 0
+        return (
+            _RECONSTRUCT,
+            (np.ndarray, (zero,), _DUMMY_TYPECODE),
+            (_ARRAY_STATE_VERSION, array.shape, array.dtype, False, array.tobytes()),
+        )
+    return array.__reduce_ex__(PICKLE_PROTOCOL)
+
+
+_DISPATCH: Final = {**copyreg.dispatch_table, np.ndarray: _reduce_array}
+
+
+def pickle_canonical(obj: Any) -> bytes:
+    """``pickle.dumps(obj, protocol=PICKLE_PROTOCOL)``, the same bytes, with arrays pickled faster.
+
+    For an object that is already canonical (``scenarionet.scenario_to_sd`` output; see
+    ``dumps_sd``) this is the deterministic pickle without ``dumps_sd``'s rebuild.
+    """
+    buffer = io.BytesIO()
+    pickler = pickle.Pickler(buffer, protocol=PICKLE_PROTOCOL)
+    pickler.dispatch_table = _DISPATCH
+    pickler.dump(obj)
+    return buffer.getvalue()
+
+
 def dumps_sd(obj: Any) -> bytes:
     """Pickle bytes (protocol ``PICKLE_PROTOCOL``) that depend only on the values of ``obj``.
 
@@ -154,7 +198,7 @@ def dumps_sd(obj: Any) -> bytes:
         ScenarioFormatError: ``obj`` holds something other than dict, list, tuple, str, int,
             float, bool, None, numeric ndarrays and numpy scalars.
     """
-    return pickle.dumps(_canonical(obj, {}), protocol=PICKLE_PROTOCOL)
+    return pickle_canonical(_canonical(obj, {}))
 
 
 def summary_entry(metadata: Any) -> Any:
@@ -409,12 +453,15 @@ def write_database(
     float_dtype: type | np.dtype = np.float64,
     progress: bool = True,
     validate: bool = True,
+    durable: bool = True,
 ) -> Path:
     """Write ``scenarios`` as a ScenarioNet database in folder ``path``.
 
     Each scenario file, then the mapping, then the summary is written atomically (temporary
-    file + rename), so the summary appears only once every file it lists is complete. The
-    same scenarios always give byte-identical files. Scenario files already in the folder
+    file + rename), so the summary appears only once every file it lists is complete; with
+    ``durable``, the scenario files are flushed to disk together (one pass once all are
+    written, not one wait per file) before the mapping and summary are written and flushed.
+    The same scenarios always give byte-identical files. Scenario files already in the folder
     but not written now are left alone and are not listed.
 
     Args:
@@ -423,6 +470,7 @@ def write_database(
         float_dtype: dtype of float arrays (``np.float64``: lossless).
         progress: show a tqdm bar on stderr.
         validate: run ``validate_scenario`` on each scenario first.
+        durable: flush everything to disk before returning (off: faster, for scratch output).
 
     Returns:
         ``path`` as a ``Path``.
@@ -438,16 +486,23 @@ def write_database(
                          leave=False):
         if validate:
             validate_scenario(scenario)
-        name = sd_filename(scenario)
+        name = sys.intern(sd_filename(scenario))
         if name in summary:
             raise ScenarioFormatError(f"{root / name}: two scenarios have the file name {name!r}")
         sd = scenario_to_sd(scenario, float_dtype=float_dtype)
-        check_sd(sd, source=name, check_types=False)  # dumps_sd checks the types
-        atomic_write_bytes(root / name, dumps_sd(sd))
+        # scenario_to_sd builds only plain types, so the type walk is not needed.
+        check_sd(sd, source=name, check_types=False)
+        # The dict is canonical by construction, so plain pickling is deterministic.
+        atomic_write_bytes(root / name, pickle_canonical(sd), fsync=False)
         summary[name] = summary_entry(sd["metadata"])
         mapping[name] = ""
-    atomic_write_bytes(root / MAPPING_FILE, dumps_sd(mapping))
-    atomic_write_bytes(root / SUMMARY_FILE, dumps_sd(summary))
+    if durable:
+        fsync_files([root / name for name in summary], [root])
+    atomic_write_bytes(root / MAPPING_FILE, dumps_sd(mapping), fsync=durable)
+    # Entries copied from canonical metadata under interned names: canonical as well.
+    atomic_write_bytes(root / SUMMARY_FILE, pickle_canonical(summary), fsync=durable)
+    if durable:
+        fsync_files([], [root])
     return root
 
 
@@ -482,6 +537,7 @@ def merge_databases(root: str | os.PathLike[str], sub_dirs: Sequence[str | os.Pa
             origin[entry.file_name] = entry.path
     atomic_write_bytes(root_path / MAPPING_FILE, dumps_sd(mapping))
     atomic_write_bytes(root_path / SUMMARY_FILE, dumps_sd(summary))
+    fsync_files([], [root_path])
 
 
 def _file_sha256(path: Path) -> str:

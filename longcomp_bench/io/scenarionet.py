@@ -22,6 +22,7 @@ Fields the model does not interpret survive a round trip:
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from typing import Any, Final
 
@@ -98,6 +99,7 @@ _ZEROS: Final = object()  # marks a missing optional state array
 _NO_DEFAULT: Final = object()  # compares unequal to every metadata value
 _STR_OR_NONE: Final = frozenset({str, type(None)})
 _DEFAULTED_METADATA_KEYS: Final = ("coordinate", "metadrive_processed")
+_intern: Final = sys.intern
 
 
 # --------------------------------------------------------------------------------------------
@@ -184,35 +186,12 @@ def _id_list(value: Any, source: str, field: str | tuple[str, str]) -> tuple[str
 def plain_copy(value: Any, source: str = "<value>", field: str = "value") -> Any:
     """A deep copy holding only dict (str keys), list, str, int, float, bool, None and ndarray.
 
-    Tuples and sets become lists (sets sorted, for deterministic bytes), numpy scalars become
-    Python scalars, ``defaultdict`` becomes ``dict``. Anything else raises ``ScenarioFormatError``,
-    so a pickle of the result never references a class of this package.
+    Tuples and sets become lists (sets sorted, for deterministic bytes), numpy scalars and str
+    subclasses become plain Python scalars, ``defaultdict`` becomes ``dict``, strings are
+    interned. Anything else raises ``ScenarioFormatError``, so a pickle of the result never
+    references a class of this package.
     """
-    if isinstance(value, bool) or value is None or isinstance(value, str):
-        return value
-    if isinstance(value, int):
-        return int(value)
-    if isinstance(value, float):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        if value.dtype.hasobject:
-            raise _fail(source, field, "object arrays cannot be written; use lists")
-        return np.array(value, copy=True, order="C")
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Mapping):
-        out: dict[str, Any] = {}
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise _fail(source, field, f"dict keys must be str, got {key!r}")
-            out[key] = plain_copy(item, source, f"{field}.{key}")
-        return out
-    if isinstance(value, (list, tuple)):
-        return [plain_copy(item, source, f"{field}[{i}]") for i, item in enumerate(value)]
-    if isinstance(value, (set, frozenset)):
-        items = [plain_copy(item, source, f"{field}{{}}") for item in value]
-        return sorted(items, key=lambda item: (type(item).__name__, repr(item)))
-    raise _fail(source, field, f"values of type {type(value).__name__} cannot be written")
+    return _plain(value, source, field, _Canon())
 
 
 # --------------------------------------------------------------------------------------------
@@ -737,6 +716,91 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
 
 # --------------------------------------------------------------------------------------------
 # Scenario -> SD
+#
+# The SD dict is built *canonical*, so that plain ``pickle.dumps`` of it gives bytes that depend
+# only on its values (``database.dumps_sd`` gives the same bytes by rebuilding an arbitrary
+# object; building canonical saves that second walk). Pickle's memo refers back to objects
+# already written by identity, so bytes change with how equal parts are shared. Canonical means:
+# every str is interned (equal strings are one object), every ndarray is a fresh view whose
+# dtype is the first instance of that dtype value in the dict, no list or dict is shared, and
+# only plain types appear (no numpy scalars or str subclasses).
+
+
+class _Canon:
+    """Per-SD state of the canonical build: one dtype instance per dtype value."""
+
+    __slots__ = ("dtypes",)
+
+    def __init__(self) -> None:
+        self.dtypes: dict[np.dtype, np.dtype] = {}
+
+    def array(self, value: np.ndarray) -> np.ndarray:
+        """A fresh view of C-contiguous ``value`` with this SD's instance of its dtype."""
+        dtype = value.dtype
+        return value.view(self.dtypes.setdefault(dtype, dtype))
+
+
+class _Interned(dict):
+    """str -> interned str, filled on first use (repeated ids cost one dict lookup)."""
+
+    def __missing__(self, key: str) -> str:
+        value = self[key] = _intern(str(key))
+        return value
+
+
+class _LaneRefs(dict):
+    """Lane id -> its SD reference (``_id_out``), interned, filled on first use."""
+
+    def __missing__(self, key: str) -> int | str:
+        ref = _id_out(key)
+        value = self[key] = ref if type(ref) is int else _intern(str(ref))
+        return value
+
+
+class _IndexStrs(dict):
+    """int -> interned decimal string (boundary and neighbour indices are written as str)."""
+
+    def __missing__(self, key: int) -> str:
+        value = self[key] = _intern(str(key))
+        return value
+
+
+def _plain(value: Any, source: str, field: str, canon: _Canon) -> Any:
+    """``plain_copy`` into canonical form (see the section comment)."""
+    kind = type(value)
+    if kind is str:
+        return _intern(value)
+    if value is None or kind is bool:
+        return value
+    if kind is int or kind is float:
+        return value
+    if isinstance(value, str):
+        return _intern(str(value))
+    if isinstance(value, bool):
+        return bool(value)
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        if value.dtype.hasobject:
+            raise _fail(source, field, "object arrays cannot be written; use lists")
+        return canon.array(np.array(value, copy=True, order="C"))
+    if isinstance(value, np.generic):
+        return _plain(value.item(), source, field, canon)
+    if isinstance(value, Mapping):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise _fail(source, field, f"dict keys must be str, got {key!r}")
+            out[_intern(str(key))] = _plain(item, source, f"{field}.{key}", canon)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [_plain(item, source, f"{field}[{i}]", canon) for i, item in enumerate(value)]
+    if isinstance(value, (set, frozenset)):
+        items = [_plain(item, source, f"{field}{{}}", canon) for item in value]
+        return sorted(items, key=lambda item: (type(item).__name__, repr(item)))
+    raise _fail(source, field, f"values of type {type(value).__name__} cannot be written")
 
 
 def sd_filename(scenario: Scenario) -> str:
@@ -752,151 +816,183 @@ def sd_filename(scenario: Scenario) -> str:
     return f"sd_{scenario.dataset}_{scenario.version}_{scenario.scenario_id}.pkl"
 
 
-def _merge_extra(core: dict[str, Any], extra: Mapping[str, Any], source: str, field: str,
+def _merge_extra(core: dict[str, Any], extra: Mapping[str, Any], source: str, field: str, canon: _Canon,
                  overridable: Sequence[str] = ()) -> dict[str, Any]:
     for key, value in extra.items():
         if key in core and key not in overridable:
             continue
-        core[key] = plain_copy(value, source, f"{field}.{key}")
+        if not isinstance(key, str):
+            raise _fail(source, field, f"dict keys must be str, got {key!r}")
+        core[_intern(str(key))] = _plain(value, source, f"{field}.{key}", canon)
     return core
 
 
-def _boundary_sd(b: BoundarySegment) -> dict[str, str]:
-    return {
-        "lane_start_index": str(b.lane_start_index),
-        "lane_end_index": str(b.lane_end_index),
-        "boundary_type": b.boundary_type,
-        "boundary_feature_id": b.boundary_feature_id,
-    }
-
-
-def _neighbor_sd(n: LaneNeighbor) -> dict[str, Any]:
-    return {
-        "feature_id": n.feature_id,
-        "self_start_index": str(n.self_start_index),
-        "self_end_index": str(n.self_end_index),
-        "neighbor_start_index": str(n.neighbor_start_index),
-        "neighbor_end_index": str(n.neighbor_end_index),
-        "boundaries": [_boundary_sd(b) for b in n.boundaries],
-    }
-
-
-def _map_sd(scenario: Scenario, dtype: np.dtype, source: str) -> dict[str, dict[str, Any]]:
+def _map_sd(scenario: Scenario, dtype: np.dtype, source: str, canon: _Canon) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
+    strs = _Interned()
+    refs = _LaneRefs()
+    index = _IndexStrs()
 
     def arr(points: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(points, dtype=dtype)
+        return canon.array(np.ascontiguousarray(points, dtype=dtype))
 
     def put(fid: str, group: str, feature: dict[str, Any]) -> None:
+        fid = strs[fid]
         if fid in out:
             raise ScenarioFormatError(f"{source}: map feature id {fid!r} is used twice")
         if _default_group(feature["type"], feature) != group:
             feature[GROUP_MARKER_KEY] = group
         out[fid] = feature
 
+    def boundaries(items: tuple[BoundarySegment, ...]) -> list[dict[str, str]]:
+        return [
+            {
+                "lane_start_index": index[b.lane_start_index],
+                "lane_end_index": index[b.lane_end_index],
+                "boundary_type": strs[b.boundary_type],
+                "boundary_feature_id": strs[b.boundary_feature_id],
+            }
+            for b in items
+        ]
+
+    def neighbors(items: tuple[LaneNeighbor, ...]) -> list[dict[str, Any]]:
+        return [
+            {
+                "feature_id": strs[n.feature_id],
+                "self_start_index": index[n.self_start_index],
+                "self_end_index": index[n.self_end_index],
+                "neighbor_start_index": index[n.neighbor_start_index],
+                "neighbor_end_index": index[n.neighbor_end_index],
+                "boundaries": boundaries(n.boundaries) if n.boundaries else [],
+            }
+            for n in items
+        ]
+
     for lane in scenario.map.lanes:
-        field = f"map_features[{lane.id!r}]"
-        feature: dict[str, Any] = {"type": lane.lane_type, "polyline": arr(lane.polyline)}
-        if not math.isnan(lane.speed_limit_mph):
-            feature["speed_limit_mph"] = float(lane.speed_limit_mph)
+        fid = strs[lane.id]
+        lane_type = strs[lane.lane_type]
+        feature: dict[str, Any] = {"type": lane_type, "polyline": arr(lane.polyline)}
+        mph = float(lane.speed_limit_mph)
+        if not math.isnan(mph):
+            feature["speed_limit_mph"] = mph
             if "speed_limit_kmh" not in lane.extra:
-                feature["speed_limit_kmh"] = float(lane.speed_limit_mph) * KMH_PER_MPH
+                feature["speed_limit_kmh"] = mph * KMH_PER_MPH
         feature["interpolating"] = bool(lane.interpolating)
-        feature["entry_lanes"] = [_id_out(i) for i in lane.entry_lanes]
-        feature["exit_lanes"] = [_id_out(i) for i in lane.exit_lanes]
-        feature["left_boundaries"] = [_boundary_sd(b) for b in lane.left_boundaries]
-        feature["right_boundaries"] = [_boundary_sd(b) for b in lane.right_boundaries]
-        feature["left_neighbor"] = [_neighbor_sd(n) for n in lane.left_neighbors]
-        feature["right_neighbor"] = [_neighbor_sd(n) for n in lane.right_neighbors]
-        put(lane.id, "lane", _merge_extra(feature, lane.extra, source, field))
+        feature["entry_lanes"] = [refs[i] for i in lane.entry_lanes]
+        feature["exit_lanes"] = [refs[i] for i in lane.exit_lanes]
+        feature["left_boundaries"] = boundaries(lane.left_boundaries)
+        feature["right_boundaries"] = boundaries(lane.right_boundaries)
+        feature["left_neighbor"] = neighbors(lane.left_neighbors)
+        feature["right_neighbor"] = neighbors(lane.right_neighbors)
+        if lane.extra:
+            _merge_extra(feature, lane.extra, source, f"map_features[{lane.id!r}]", canon)
+        if fid in out:
+            raise ScenarioFormatError(f"{source}: map feature id {fid!r} is used twice")
+        if not lane_type.startswith("LANE_"):  # what _default_group says for every lane type
+            feature[GROUP_MARKER_KEY] = "lane"
+        out[fid] = feature
     for group, lines in (("road_line", scenario.map.road_lines), ("road_edge", scenario.map.road_edges)):
         for line in lines:
-            feature = {"type": line.kind, "polyline": arr(line.polyline)}
-            put(line.id, group, _merge_extra(feature, line.extra, source, f"map_features[{line.id!r}]"))
+            feature = {"type": strs[line.kind], "polyline": arr(line.polyline)}
+            if line.extra:
+                _merge_extra(feature, line.extra, source, f"map_features[{line.id!r}]", canon)
+            put(line.id, group, feature)
     for sign in scenario.map.stop_signs:
-        feature = {"type": "STOP_SIGN", "lane": [_id_out(i) for i in sign.lanes], "position": arr(sign.position)}
-        put(sign.id, "stop_sign", _merge_extra(feature, sign.extra, source, f"map_features[{sign.id!r}]"))
+        feature = {"type": "STOP_SIGN", "lane": [refs[i] for i in sign.lanes], "position": arr(sign.position)}
+        if sign.extra:
+            _merge_extra(feature, sign.extra, source, f"map_features[{sign.id!r}]", canon)
+        put(sign.id, "stop_sign", feature)
     for group, polygons in (("crosswalk", scenario.map.crosswalks), ("speed_bump", scenario.map.speed_bumps),
                             ("driveway", scenario.map.driveways)):
         for poly in polygons:
-            feature = {"type": poly.kind, "polygon": arr(poly.polygon)}
-            put(poly.id, group, _merge_extra(feature, poly.extra, source, f"map_features[{poly.id!r}]"))
+            feature = {"type": strs[poly.kind], "polygon": arr(poly.polygon)}
+            if poly.extra:
+                _merge_extra(feature, poly.extra, source, f"map_features[{poly.id!r}]", canon)
+            put(poly.id, group, feature)
     for item in scenario.map.other:
-        field = f"map_features[{item.id!r}]"
         if isinstance(item, Polyline):
-            feature = {"type": item.kind, "polyline": arr(item.polyline)}
+            feature = {"type": strs[item.kind], "polyline": arr(item.polyline)}
         else:
-            feature = {"type": item.kind, "polygon": arr(item.polygon)}
-        put(item.id, "other", _merge_extra(feature, item.extra, source, field))
+            feature = {"type": strs[item.kind], "polygon": arr(item.polygon)}
+        if item.extra:
+            _merge_extra(feature, item.extra, source, f"map_features[{item.id!r}]", canon)
+        put(item.id, "other", feature)
     return out
 
 
-def _lights_sd(scenario: Scenario, dtype: np.dtype, source: str) -> dict[str, dict[str, Any]]:
+def _lights_sd(
+    scenario: Scenario, dataset: Any, dtype: np.dtype, source: str, canon: _Canon
+) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     steps = scenario.num_steps
+    strs = _Interned({"": None})  # no entry at a step: None, as ScenarioNet writes it
     for light in scenario.traffic_lights:
         extra = dict(light.extra)
-        key = str(extra.pop("sd_key", light.lane_id))
+        key = _intern(str(extra.pop("sd_key", light.lane_id)))
         field = f"dynamic_map_states[{key!r}]"
         if key in out:
             raise ScenarioFormatError(f"{source}: traffic light key {key!r} is used twice")
-        state: dict[str, Any] = {"object_state": [s if s else None for s in light.states.tolist()]}
-        _merge_extra(state, extra.pop("state", {}), source, f"{field}.state")
-        meta = {"track_length": steps, "type": "TRAFFIC_LIGHT", "object_id": key, "dataset": scenario.dataset}
-        _merge_extra(meta, extra.pop("metadata", {}), source, f"{field}.metadata", overridable=tuple(meta))
+        state: dict[str, Any] = {"object_state": [strs[s] for s in light.states.tolist()]}
+        _merge_extra(state, extra.pop("state", {}), source, f"{field}.state", canon)
+        meta = {"track_length": steps, "type": "TRAFFIC_LIGHT", "object_id": key, "dataset": dataset}
+        _merge_extra(meta, extra.pop("metadata", {}), source, f"{field}.metadata", canon, overridable=tuple(meta))
+        lane = _id_out(light.lane_id)
         entry: dict[str, Any] = {
-            "type": str(extra.pop("type", "TRAFFIC_LIGHT")),
+            "type": _intern(str(extra.pop("type", "TRAFFIC_LIGHT"))),
             "state": state,
-            "lane": _id_out(light.lane_id),
-            "stop_point": np.ascontiguousarray(light.stop_point, dtype=dtype),
+            "lane": lane if type(lane) is int else _intern(str(lane)),
+            "stop_point": canon.array(np.ascontiguousarray(light.stop_point, dtype=dtype)),
             "metadata": meta,
         }
-        out[key] = _merge_extra(entry, extra, source, field)
+        out[key] = _merge_extra(entry, extra, source, field, canon)
     return out
 
 
-def _tracks_sd(scenario: Scenario, dtype: np.dtype, source: str) -> dict[str, dict[str, Any]]:
+def _tracks_sd(
+    scenario: Scenario, dataset: Any, ids: list[str], types: list[str], position: np.ndarray, dtype: np.dtype,
+    source: str, canon: _Canon,
+) -> dict[str, dict[str, Any]]:
+    """SD tracks; ``position`` is the (A, T, 3) canonical copy in ``dtype`` (also used by the summary)."""
     tr = scenario.tracks
     steps = scenario.num_steps
     leftovers = scenario.extra_metadata.get(SD_TRACKS_KEY, {})
-    position = np.ascontiguousarray(tr.position, dtype=dtype)
-    heading = np.ascontiguousarray(tr.heading, dtype=dtype)
-    velocity = np.ascontiguousarray(tr.velocity, dtype=dtype)
+    # One copy per field, then a fresh row view per track (the SD shares nothing with the Scenario).
+    heading = canon.array(np.array(tr.heading, dtype=dtype, order="C"))
+    velocity = canon.array(np.array(tr.velocity, dtype=dtype, order="C"))
     # (3, A, T) so that each track's length/width/height row is contiguous.
-    size = np.ascontiguousarray(np.moveaxis(tr.size, -1, 0), dtype=dtype)
-    valid = np.ascontiguousarray(tr.valid, dtype=bool)
+    size = canon.array(np.array(np.moveaxis(tr.size, -1, 0), dtype=dtype, order="C"))
+    valid = canon.array(np.array(tr.valid, dtype=bool, order="C"))
     out: dict[str, dict[str, Any]] = {}
-    ids = [str(t) for t in tr.ids]
-    types = [str(t) for t in tr.object_types]
-    for row, (track_id, track_type) in enumerate(zip(ids, types)):
+    rows = zip(ids, types, list(position), list(size[0]), list(size[1]), list(size[2]), list(heading),
+               list(velocity), list(valid))
+    for track_id, track_type, pos, length, width, height, head, vel, val in rows:
         if track_id in out:
             raise ScenarioFormatError(f"{source}: track id {track_id!r} is used twice")
-        field = f"tracks[{track_id!r}]"
         state: dict[str, Any] = {
-            "position": position[row].copy(),
-            "length": size[0, row].copy(),
-            "width": size[1, row].copy(),
-            "height": size[2, row].copy(),
-            "heading": heading[row].copy(),
-            "velocity": velocity[row].copy(),
-            "valid": valid[row].copy(),
+            "position": pos, "length": length, "width": width, "height": height,
+            "heading": head, "velocity": vel, "valid": val,
         }
-        meta = {"track_length": steps, "type": track_type, "object_id": track_id, "dataset": scenario.dataset}
+        meta = {"track_length": steps, "type": track_type, "object_id": track_id, "dataset": dataset}
         entry: dict[str, Any] = {"type": track_type, "state": state, "metadata": meta}
         leftover = leftovers.get(track_id)
         if leftover:
+            field = f"tracks[{track_id!r}]"
             leftover = dict(leftover)
-            _merge_extra(state, leftover.pop("state", {}), source, f"{field}.state")
-            _merge_extra(meta, leftover.pop("metadata", {}), source, f"{field}.metadata", overridable=("type",))
-            _merge_extra(entry, leftover, source, field)
+            _merge_extra(state, leftover.pop("state", {}), source, f"{field}.state", canon)
+            _merge_extra(meta, leftover.pop("metadata", {}), source, f"{field}.metadata", canon,
+                         overridable=("type",))
+            _merge_extra(entry, leftover, source, field, canon)
         out[track_id] = entry
     return out
 
 
-def _object_summary(scenario: Scenario, position: np.ndarray, valid: np.ndarray) -> dict[str, dict[str, Any]]:
+def _object_summary(
+    ids: list[str], types: list[str], position: np.ndarray, valid: np.ndarray
+) -> dict[str, dict[str, Any]]:
     """MetaDrive's per-track summary, computed for all tracks at once.
 
     Args:
+        ids, types: (A,) interned track ids and type strings.
         position: (A, T, 3) positions as written.
         valid: (A, T) validity.
     """
@@ -917,28 +1013,55 @@ def _object_summary(scenario: Scenario, position: np.ndarray, valid: np.ndarray)
     gap = after_first & ~valid
     first_gap = np.where(gap.any(axis=1), gap.argmax(axis=1), steps)
     continuous = np.where(valid_length > 0, first_gap - first, 0)
-    summary = {}
-    for row, (track_id, track_type) in enumerate(zip(scenario.tracks.ids.tolist(), scenario.tracks.object_types.tolist())):
-        summary[str(track_id)] = {
-            "type": str(track_type),
-            "object_id": str(track_id),
+    return {
+        track_id: {
+            "type": track_type,
+            "object_id": track_id,
             "track_length": int(steps),
-            "moving_distance": float(moving[row]),
-            "valid_length": int(valid_length[row]),
-            "continuous_valid_length": int(continuous[row]),
+            "moving_distance": distance,
+            "valid_length": length,
+            "continuous_valid_length": run,
         }
-    return summary
+        for track_id, track_type, distance, length, run in zip(
+            ids, types, moving.astype(np.float64).tolist(), valid_length.tolist(), continuous.tolist()
+        )
+    }
+
+
+def _map_height_diff(map_sd: dict[str, dict[str, Any]]) -> float:
+    """MetaDrive's ``map_height_diff``: z range over road lines, scanned in order until above 10 m."""
+    lines = [feature["polyline"] for feature in map_sd.values()
+             if str(feature["type"]).startswith("ROAD_LINE_") and "polyline" in feature]
+    zs = [np.asarray(points)[..., -1].reshape(-1) for points in lines]
+    zs = [z for z in zs if z.size]
+    if not zs:
+        return float(-math.inf - math.inf)
+    z = np.concatenate(zs).astype(np.float64)
+    if not np.isfinite(z).all():
+        # Python's max/min skip NaN differently from numpy's; keep MetaDrive's scan exactly.
+        top, bottom = -math.inf, math.inf
+        for values in zs:
+            top, bottom = max(top, float(values.max())), min(bottom, float(values.min()))
+            if top - bottom > _MAP_HEIGHT_TARGET_M:
+                break
+        return float(top - bottom)
+    starts = np.cumsum([0] + [values.size for values in zs[:-1]])
+    tops = np.maximum.accumulate(np.maximum.reduceat(z, starts))
+    bottoms = np.minimum.accumulate(np.minimum.reduceat(z, starts))
+    over = np.flatnonzero(tops - bottoms > _MAP_HEIGHT_TARGET_M)
+    stop = int(over[0]) if over.size else len(zs) - 1
+    return float(tops[stop] - bottoms[stop])
 
 
 def _number_summary(
-    tracks_sd: dict, lights_sd: dict, map_sd: dict, object_summary: dict[str, dict[str, Any]]
+    types: list[str], lights_sd: dict, map_sd: dict, object_summary: dict[str, dict[str, Any]]
 ) -> dict[str, Any]:
     """MetaDrive's ``number_summary`` with sets written as sorted lists (deterministic bytes)."""
     each_type: dict[str, int] = {}
     moving_each: dict[str, int] = {}
     num_moving = 0
-    for track in tracks_sd.values():
-        each_type[track["type"]] = each_type.get(track["type"], 0) + 1
+    for track_type in types:
+        each_type[track_type] = each_type.get(track_type, 0) + 1
     for item in object_summary.values():
         if item["moving_distance"] > _MOVING_DISTANCE_M:
             num_moving += 1
@@ -948,17 +1071,8 @@ def _number_summary(
         for state in light["state"]["object_state"]:
             if state is not None:
                 light_counts[state] = light_counts.get(state, 0) + 1
-    top, bottom = -math.inf, math.inf
-    for feature in map_sd.values():
-        if not str(feature["type"]).startswith("ROAD_LINE_") or "polyline" not in feature:
-            continue
-        z = np.asarray(feature["polyline"])[..., -1]
-        if z.size:
-            top, bottom = max(top, float(z.max())), min(bottom, float(z.min()))
-        if top - bottom > _MAP_HEIGHT_TARGET_M:
-            break
     return {
-        "num_objects": len(tracks_sd),
+        "num_objects": len(types),
         "object_types": sorted(each_type),
         "num_objects_each_type": each_type,
         "num_moving_objects": num_moving,
@@ -967,12 +1081,15 @@ def _number_summary(
         "num_traffic_light_types": sorted(light_counts),
         "num_traffic_light_each_step": light_counts,
         "num_map_features": len(map_sd),
-        "map_height_diff": float(top - bottom),
+        "map_height_diff": _map_height_diff(map_sd),
     }
 
 
 def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64) -> dict:
     """A ScenarioNet SD dict for ``scenario`` (only plain Python values and ndarrays).
+
+    The dict is canonical (see the section comment in the source): plain ``pickle.dumps`` of it
+    gives the same bytes as ``database.dumps_sd``, whatever objects ``scenario`` shares.
 
     Args:
         scenario: the scenario to convert.
@@ -990,21 +1107,27 @@ def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64
     dtype = np.dtype(float_dtype)
     if dtype.kind != "f":
         raise ScenarioFormatError(f"float_dtype must be a float dtype, got {dtype}")
+    canon = _Canon()
     source = f"scenario {scenario.scenario_id!r}"
     steps = scenario.num_steps
-    tracks_sd = _tracks_sd(scenario, dtype, source)
-    lights_sd = _lights_sd(scenario, dtype, source)
-    map_sd = _map_sd(scenario, dtype, source)
-
+    scenario_id = _plain(scenario.scenario_id, source, "id", canon)
+    dataset = _plain(scenario.dataset, source, "metadata.dataset", canon)
     tr = scenario.tracks
-    ids = [str(t) for t in tr.ids]
+    ids = [_intern(str(t)) for t in tr.ids.tolist()]
+    type_names = _Interned()
+    types = [type_names[t] for t in tr.object_types.tolist()]
+    position = canon.array(np.array(tr.position, dtype=dtype, order="C"))
+    tracks_sd = _tracks_sd(scenario, dataset, ids, types, position, dtype, source, canon)
+    lights_sd = _lights_sd(scenario, dataset, dtype, source, canon)
+    map_sd = _map_sd(scenario, dtype, source, canon)
+
     metadata: dict[str, Any] = {
-        "id": scenario.scenario_id,
-        "scenario_id": scenario.scenario_id,
-        "dataset": scenario.dataset,
-        "coordinate": _default_metadata("coordinate", scenario.dataset),
+        "id": scenario_id,
+        "scenario_id": scenario_id,
+        "dataset": dataset,
+        "coordinate": _plain(_default_metadata("coordinate", scenario.dataset), source, "metadata", canon),
         "metadrive_processed": _default_metadata("metadrive_processed", scenario.dataset),
-        "ts": np.ascontiguousarray(scenario.timestamps, dtype=dtype),
+        "ts": canon.array(np.ascontiguousarray(scenario.timestamps, dtype=dtype)),
         "track_length": steps,
         "current_time_index": int(scenario.current_time_index),
     }
@@ -1017,28 +1140,29 @@ def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64
             "track_index": int(row),
             "track_id": ids[row],
             "difficulty": int(difficulty),
-            "object_type": str(tr.object_types[row]),
+            "object_type": types[row],
         }
     metadata["tracks_to_predict"] = t2p
-    metadata["objects_of_interest"] = list(scenario.objects_of_interest)
+    metadata["objects_of_interest"] = [_plain(t, source, "metadata.objects_of_interest", canon)
+                                       for t in scenario.objects_of_interest]
     extras = {k: v for k, v in scenario.extra_metadata.items()
               if k not in (SD_TRACKS_KEY, SD_TOP_LEVEL_KEY) and k not in MODELLED_METADATA_KEYS}
-    _merge_extra(metadata, extras, source, "metadata",
+    _merge_extra(metadata, extras, source, "metadata", canon,
                  overridable=("scenario_id", "coordinate", "metadrive_processed"))
-    object_summary = _object_summary(scenario, np.asarray(tr.position, dtype=dtype), tr.valid)
+    object_summary = _object_summary(ids, types, position, np.asarray(tr.valid))
     metadata["object_summary"] = object_summary
-    metadata["number_summary"] = _number_summary(tracks_sd, lights_sd, map_sd, object_summary)
+    metadata["number_summary"] = _number_summary(types, lights_sd, map_sd, object_summary)
 
     sd: dict[str, Any] = {
-        "id": scenario.scenario_id,
-        "version": scenario.version,
+        "id": scenario_id,
+        "version": _plain(scenario.version, source, "version", canon),
         "length": steps,
         "tracks": tracks_sd,
         "dynamic_map_states": lights_sd,
         "map_features": map_sd,
         "metadata": metadata,
     }
-    _merge_extra(sd, scenario.extra_metadata.get(SD_TOP_LEVEL_KEY, {}), source, "top level")
+    _merge_extra(sd, scenario.extra_metadata.get(SD_TOP_LEVEL_KEY, {}), source, "top level", canon)
     return sd
 
 

@@ -13,9 +13,11 @@ its byte offset. Reading stops there: a corrupt length field leaves no trustwort
 the next record, so the records after a bad one are never skipped silently; the caller learns
 that the file is damaged instead of getting a shorter dataset.
 
-CRC-32C (Castagnoli) runs in numpy. Large buffers are split into many equal lanes that are
-checksummed side by side, 4 bytes per step through two 64 Ki-entry tables, and the lane
-checksums are folded together with precomputed "append 2**k zero bytes" operators (CRC is
+CRC-32C (Castagnoli) runs in numpy. Large buffers are split into several thousand equal lanes
+that are checksummed side by side, 4 bytes per step: the register of every lane is xored with
+its next word, and the two 16-bit halves of the result (read through a uint16 view, no shifts
+or masks) index two 64 Ki-entry tables whose entries xor to the new register. The lane
+checksums are then folded together with precomputed "append 2**k zero bytes" operators (CRC is
 linear over GF(2), so crc(A || B) = shift(crc(A), len(B)) ^ crc(B) for zero-initialised
 registers). Short buffers use the classic byte table in plain Python.
 """
@@ -25,6 +27,7 @@ from __future__ import annotations
 import functools
 import os
 import struct
+import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO, Final
@@ -41,9 +44,9 @@ FOOTER_BYTES: Final = 4  # uint32 masked CRC of the payload
 _U32: Final = 0xFFFFFFFF
 # Below this many bytes the per-byte Python loop beats the numpy set-up cost.
 _VECTOR_MIN_BYTES: Final = 512
-# Lanes the vector path aims for: enough to amortise numpy's per-call cost, few enough
-# that a lane's running checksum stays in cache.
-_TARGET_LANES: Final = 2048
+# Lanes the vector path aims for: enough to amortise numpy's per-call cost over each step,
+# few enough that the per-lane registers (4 bytes each, a few index arrays) stay in L1/L2.
+_TARGET_LANES: Final = 8192
 _MIN_LANE_BYTES: Final = 16
 _READ_CHUNK_BYTES: Final = 1 << 20  # bytes per read when a payload is streamed in
 
@@ -73,8 +76,8 @@ def _feed_zero_bytes(register: np.ndarray, count: int) -> np.ndarray:
 _HALF_WORDS: Final = np.arange(1 << 16, dtype=np.uint32)
 # Feeding a 4-byte word w into register c gives Z4(c ^ w), Z4 = "append 4 zero bytes"; Z4 is
 # linear, so it splits into the contributions of the low and the high 16 bits.
-_TABLE16_LO: Final = _feed_zero_bytes(_HALF_WORDS, 4)
-_TABLE16_HI: Final = _feed_zero_bytes(_HALF_WORDS << np.uint32(16), 4)
+_TABLE16_LO: Final = _feed_zero_bytes(_HALF_WORDS, 4).astype(np.uint32)
+_TABLE16_HI: Final = _feed_zero_bytes(_HALF_WORDS << np.uint32(16), 4).astype(np.uint32)
 _BITS: Final = np.uint32(1) << np.arange(32, dtype=np.uint32)
 
 
@@ -131,20 +134,25 @@ def _crc32c_vector(data: memoryview) -> int:
     # initial register 0xFFFFFFFF is the same as xoring 0xFF into the first 4 data bytes.
     padded[pad:] = np.frombuffer(data, dtype=np.uint8)
     padded[pad : pad + 4] ^= np.uint8(0xFF)
-    # (steps, lanes) int64: intp indices make the table gathers markedly faster than uint32 ones.
-    words = padded.view("<u4").reshape(lanes, lane_bytes // 4).T.astype(np.int64)
-    register = np.zeros(lanes, dtype=np.int64)
-    mixed = np.empty(lanes, dtype=np.int64)
-    low = np.empty(lanes, dtype=np.int64)
+    # (steps, lanes): one contiguous row of words per step.
+    words = np.ascontiguousarray(padded.view("<u4").reshape(lanes, lane_bytes // 4).T)
+    register = np.zeros(lanes, dtype=np.uint32)
+    mixed = np.empty(lanes, dtype=np.uint32)
+    # The low and high 16 bits of every mixed register, as a (2, lanes) view.
+    halves = mixed.view(np.uint16).reshape(lanes, 2).T
+    if sys.byteorder == "big":
+        halves = halves[::-1]
+    # intp copies of the halves: table gathers with intp indices skip numpy's index conversion.
+    index = np.empty((2, lanes), dtype=np.intp)
+    low, high = index
     for column in words:
         np.bitwise_xor(register, column, out=mixed)
-        np.bitwise_and(mixed, 0xFFFF, out=low)
-        np.right_shift(mixed, 16, out=mixed)
-        np.bitwise_xor(_TABLE16_LO[low], _TABLE16_HI[mixed], out=register, casting="unsafe")
+        index[...] = halves
+        np.bitwise_xor(_TABLE16_LO.take(low), _TABLE16_HI.take(high), out=register)
     # Fold lanes pairwise: a power-of-two count, padded with zero lanes in front (no effect).
     levels = max(0, (lanes - 1).bit_length())
     folded = np.zeros(1 << levels, dtype=np.uint32)
-    folded[folded.size - lanes :] = register.astype(np.uint32)
+    folded[folded.size - lanes :] = register
     for level in range(levels):
         folded = _shift(folded[0::2], lane_log2 + level) ^ folded[1::2]
     return int(folded[0]) ^ _U32

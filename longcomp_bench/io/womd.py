@@ -38,6 +38,7 @@ from google.protobuf.message import DecodeError
 from longcomp_bench.errors import ConfigError, ScenarioFormatError
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.io.database import merge_databases, write_database
+from longcomp_bench.io.objects import frozen_factory
 from longcomp_bench.io.scenario import (
     LANE_TYPES,
     OBJECT_TYPES,
@@ -94,7 +95,7 @@ _STATE_FIELDS: Final = {
     11: "varint",  # valid
 }
 _POINT_FIELDS: Final = {1: "f8", 2: "f8", 3: "f8"}  # MapPoint x, y, z
-_SIGNAL_FIELDS: Final = {1: "varint", 2: "varint", 3: "message"}  # lane, state, stop_point
+_SIGNAL_FIELDS: Final = {1: "varint", 2: "varint"}  # lane, state (stop_point: see _decode_traffic_lights)
 # BoundarySegment: lane_start_index, lane_end_index, boundary_feature_id, boundary_type.
 _BOUNDARY_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint"}
 # LaneNeighbor: feature_id, self start/end, neighbor start/end, boundaries (repeated).
@@ -104,6 +105,14 @@ _POLYGON_KINDS: Final = {"crosswalk": "CROSSWALK", "speed_bump": "SPEED_BUMP", "
 _OBJECT_TYPE_NAMES: Final = np.array(OBJECT_TYPES)
 _SIGNAL_STATE_NAMES: Final = np.array(SIGNAL_STATES)
 _SHARD_NAME_UNSAFE: Final = re.compile(r"[^A-Za-z0-9._-]")
+# Model objects are built by the thousand per scenario; see longcomp_bench.io.objects.
+_make_boundary: Final = frozen_factory(BoundarySegment)
+_make_neighbor: Final = frozen_factory(LaneNeighbor)
+_make_lane: Final = frozen_factory(Lane)
+_make_polyline: Final = frozen_factory(Polyline)
+_make_polygon: Final = frozen_factory(Polygon)
+_make_stop_sign: Final = frozen_factory(StopSign)
+_make_light: Final = frozen_factory(TrafficLight)
 
 
 # --------------------------------------------------------------------------------------------
@@ -268,8 +277,9 @@ def _split(items: list[Any], counts: Sequence[int]) -> list[tuple[Any, ...]]:
 def _boundaries(parts: list[bytes], src: str) -> list[BoundarySegment]:
     """``BoundarySegment`` objects of serialized boundary messages, decoded in one batch."""
     cols = decode_flat(parts, _BOUNDARY_FIELDS, BOUNDARY_SEGMENT_CLASS, f"{src}: lane boundary").values
+    make = _make_boundary
     return [
-        BoundarySegment(lane_start_index=a, lane_end_index=b, boundary_type=t, boundary_feature_id=f)
+        make(lane_start_index=a, lane_end_index=b, boundary_type=t, boundary_feature_id=f)
         for a, b, t, f in zip(_int32(cols[1]), _int32(cols[2]), _enum_names(cols[4], ROAD_LINE_TYPES),
                               cols[3].astype(str).tolist())
     ]
@@ -283,9 +293,10 @@ def _lane_relations(
     nested = [piece for pieces in cols[6] for piece in pieces]
     segments = _boundaries(boundary_parts + nested, src)
     per_neighbor = _split(segments[len(boundary_parts) :], [len(pieces) for pieces in cols[6]])
+    make = _make_neighbor
     neighbors = [
-        LaneNeighbor(feature_id=f, self_start_index=a, self_end_index=b, neighbor_start_index=c,
-                     neighbor_end_index=d, boundaries=bounds)
+        make(feature_id=f, self_start_index=a, self_end_index=b, neighbor_start_index=c,
+             neighbor_end_index=d, boundaries=bounds)
         for f, a, b, c, d, bounds in zip(cols[1].astype(str).tolist(), _int32(cols[2]), _int32(cols[3]),
                                          _int32(cols[4]), _int32(cols[5]), per_neighbor)
     ]
@@ -311,72 +322,85 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
     boundary_parts: list[bytes] = []
     neighbor_counts: list[int] = []  # per lane: left, then right
     boundary_counts: list[int] = []  # per lane: left, then right
+    add_points, add_neighbors, add_boundaries = point_parts.extend, neighbor_parts.extend, boundary_parts.extend
     for feature in features:
         kind = feature.WhichOneof("feature_data")
         if kind is None:
             continue
         data = getattr(feature, kind)
-        if kind in _POLYLINE_KINDS:
-            point_parts.extend(data.polyline)
-            point_counts.append(len(data.polyline))
-            if kind == "lane":
-                for pieces in (data.left_neighbors, data.right_neighbors):
-                    neighbor_parts.extend(pieces)
-                    neighbor_counts.append(len(pieces))
-                for pieces in (data.left_boundaries, data.right_boundaries):
-                    boundary_parts.extend(pieces)
-                    boundary_counts.append(len(pieces))
+        if kind == "lane":
+            pieces = data.polyline
+            add_points(pieces)
+            point_counts.append(len(pieces))
+            left, right = data.left_neighbors, data.right_neighbors
+            add_neighbors(left)
+            add_neighbors(right)
+            neighbor_counts += (len(left), len(right))
+            left, right = data.left_boundaries, data.right_boundaries
+            add_boundaries(left)
+            add_boundaries(right)
+            boundary_counts += (len(left), len(right))
+        elif kind in _POLYLINE_KINDS:
+            pieces = data.polyline
+            add_points(pieces)
+            point_counts.append(len(pieces))
         elif kind in _POLYGON_KINDS:
-            point_parts.extend(data.polygon)
-            point_counts.append(len(data.polygon))
+            pieces = data.polygon
+            add_points(pieces)
+            point_counts.append(len(pieces))
         items.append((kind, str(feature.id), data))
     vertices = _points(point_parts, f"{src}: map point")
     ends = np.cumsum(point_counts, dtype=np.int64).tolist()
-    shapes = (vertices[end - count : end] for end, count in zip(ends, point_counts))
+    shapes = iter([vertices[end - count : end] for end, count in zip(ends, point_counts)])
     neighbors, boundaries = _lane_relations(neighbor_parts, boundary_parts, src)
-    neighbor_lists = _split(neighbors, neighbor_counts)
-    boundary_lists = _split(boundaries, boundary_counts)
+    neighbor_lists = iter(_split(neighbors, neighbor_counts))
+    boundary_lists = iter(_split(boundaries, boundary_counts))
 
-    groups: dict[str, list[Any]] = {k: [] for k in ("lane", "road_line", "road_edge", "stop_sign",
-                                                    "crosswalk", "speed_bump", "driveway")}
-    lane_index = 0
+    lanes: list[Lane] = []
+    road_lines: list[Polyline] = []
+    road_edges: list[Polyline] = []
+    stop_signs: list[StopSign] = []
+    polygons: dict[str, list[Polygon]] = {k: [] for k in _POLYGON_KINDS}
+    make_lane, make_polyline, make_polygon = _make_lane, _make_polyline, _make_polygon
+    nan = float("nan")
     for kind, fid, data in items:
         if kind == "lane":
-            groups[kind].append(Lane(
+            lanes.append(make_lane(
                 id=fid,
                 lane_type=LANE_TYPES[data.type],
                 polyline=next(shapes),
-                speed_limit_mph=float(data.speed_limit_mph) if data.HasField("speed_limit_mph") else float("nan"),
+                speed_limit_mph=float(data.speed_limit_mph) if data.HasField("speed_limit_mph") else nan,
                 entry_lanes=tuple(map(str, data.entry_lanes)),
                 exit_lanes=tuple(map(str, data.exit_lanes)),
-                left_neighbors=neighbor_lists[2 * lane_index],
-                right_neighbors=neighbor_lists[2 * lane_index + 1],
-                left_boundaries=boundary_lists[2 * lane_index],
-                right_boundaries=boundary_lists[2 * lane_index + 1],
+                left_neighbors=next(neighbor_lists),
+                right_neighbors=next(neighbor_lists),
+                left_boundaries=next(boundary_lists),
+                right_boundaries=next(boundary_lists),
                 interpolating=bool(data.interpolating),
+                extra={},
             ))
-            lane_index += 1
         elif kind == "road_line":
-            groups[kind].append(Polyline(id=fid, kind=ROAD_LINE_TYPES[data.type], polyline=next(shapes)))
+            road_lines.append(make_polyline(id=fid, kind=ROAD_LINE_TYPES[data.type], polyline=next(shapes), extra={}))
         elif kind == "road_edge":
-            groups[kind].append(Polyline(id=fid, kind=ROAD_EDGE_TYPES[data.type], polyline=next(shapes)))
+            road_edges.append(make_polyline(id=fid, kind=ROAD_EDGE_TYPES[data.type], polyline=next(shapes), extra={}))
         elif kind == "stop_sign":
             position = data.position
-            groups[kind].append(StopSign(
+            stop_signs.append(_make_stop_sign(
                 id=fid,
                 position=np.array([position.x, position.y, position.z], dtype=np.float64),
                 lanes=tuple(map(str, data.lane)),
+                extra={},
             ))
         else:
-            groups[kind].append(Polygon(id=fid, kind=_POLYGON_KINDS[kind], polygon=next(shapes)))
+            polygons[kind].append(make_polygon(id=fid, kind=_POLYGON_KINDS[kind], polygon=next(shapes), extra={}))
     return MapFeatures(
-        lanes=tuple(groups["lane"]),
-        road_lines=tuple(groups["road_line"]),
-        road_edges=tuple(groups["road_edge"]),
-        stop_signs=tuple(groups["stop_sign"]),
-        crosswalks=tuple(groups["crosswalk"]),
-        speed_bumps=tuple(groups["speed_bump"]),
-        driveways=tuple(groups["driveway"]),
+        lanes=tuple(lanes),
+        road_lines=tuple(road_lines),
+        road_edges=tuple(road_edges),
+        stop_signs=tuple(stop_signs),
+        crosswalks=tuple(polygons["crosswalk"]),
+        speed_bumps=tuple(polygons["speed_bump"]),
+        driveways=tuple(polygons["driveway"]),
     )
 
 
@@ -384,6 +408,15 @@ def _last_occurrence(keys: np.ndarray) -> np.ndarray:
     """Indices of the last occurrence of each distinct key, sorted by key."""
     reversed_first = np.unique(keys[::-1], return_index=True)[1]
     return keys.size - 1 - reversed_first
+
+
+def _stop_point(part: bytes, what: str) -> tuple[float, float, float]:
+    """x, y, z of the stop point of one serialized ``TrafficSignalLaneState`` (0 when unset)."""
+    try:
+        point = SIGNAL_STATE_CLASS.FromString(part).stop_point
+    except DecodeError as exc:
+        raise ScenarioFormatError(f"{what}: malformed protobuf ({exc})") from exc
+    return point.x, point.y, point.z
 
 
 def _decode_traffic_lights(dynamic_states: Any, steps: int, src: str) -> tuple[TrafficLight, ...]:
@@ -402,7 +435,8 @@ def _decode_traffic_lights(dynamic_states: Any, steps: int, src: str) -> tuple[T
     parts = [entry for d in dynamic_states for entry in d.lane_states]
     if not parts:
         return ()
-    cols = decode_flat(parts, _SIGNAL_FIELDS, SIGNAL_STATE_CLASS, f"{src}: traffic signal state").values
+    what = f"{src}: traffic signal state"
+    cols = decode_flat(parts, _SIGNAL_FIELDS, SIGNAL_STATE_CLASS, what).values
     lane_ids = cols[1]
     codes = cols[2]
     # Like the protobuf runtime with a closed enum: an unknown state reads as the default.
@@ -418,10 +452,13 @@ def _decode_traffic_lights(dynamic_states: Any, steps: int, src: str) -> tuple[T
     states = np.full((appearance.size, steps), "", dtype=_SIGNAL_STATE_NAMES.dtype)
     last = _last_occurrence(light_row * steps + step_of)
     states[light_row[last], step_of[last]] = _SIGNAL_STATE_NAMES[codes[last]]
-    last_entry = _last_occurrence(light_row)  # sorted by light row
-    stop_points = _points(list(cols[3][last_entry]), f"{src}: traffic signal stop point")
+    # Only the stop point of each light's last entry is kept, so only those few entries are
+    # read in full, by the runtime (exact submessage semantics, merging included).
+    last_entry = _last_occurrence(light_row).tolist()  # sorted by light row
+    stop_points = np.array([_stop_point(parts[i], f"{what} {i}") for i in last_entry], dtype=np.float64)
+    make = _make_light
     return tuple(
-        TrafficLight(lane_id=str(int(unique_lanes[appearance[row]])), stop_point=stop_points[row], states=states[row])
+        make(lane_id=str(int(unique_lanes[appearance[row]])), stop_point=stop_points[row], states=states[row], extra={})
         for row in range(appearance.size)
     )
 

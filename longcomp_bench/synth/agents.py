@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
+from scipy.signal import lfilter
 
 from longcomp_bench.io.scenario import MPH_TO_MPS
 from longcomp_bench.synth.config import SynthConfig
@@ -44,6 +45,7 @@ _DT: Final = 0.1  # s, simulation step
 _REACH_SAMPLES: Final = 16
 _REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route followers
 _REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians
+_EVENT_CENTRE_SCALE_M: Final = 40.0  # m, distance scale of event pedestrians' placement
 
 
 @dataclass
@@ -375,9 +377,10 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     ped_frac = rng.random(n_ped)
     jaywalk = surface and bool(rng.random() < ecfg.jaywalking) and jay_paths.size > 0
     erratic = surface and bool(rng.random() < ecfg.erratic_pedestrian) and walk_paths.size > 0
-    jay_path = int(jay_paths[rng.integers(0, jay_paths.size)]) if jaywalk else -1
+    # Event pedestrians appear where the SDC will be: near the map centre (the junction).
+    jay_path = _near_centre(smap, jay_paths, rng) if jaywalk else -1
     jay_start = float(rng.uniform(0.0, 3.0)) if jaywalk else 0.0
-    err_path = int(walk_paths[rng.integers(0, walk_paths.size)]) if erratic else -1
+    err_path = _near_centre(smap, walk_paths, rng) if erratic else -1
     moving_ped = np.flatnonzero(~standing & (ped_path >= 0))
     ped_route_of: dict[int, int] = {}
     for p in np.unique(ped_path[moving_ped]).tolist() + ([jay_path] if jaywalk else []):
@@ -429,8 +432,8 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     scripted_heading[n_park:n_park + stand.size] = stand_heading[:, None]
     if erratic:
         start_pts = smap.ped_paths[err_path].points
-        p0 = start_pts[int(rng.integers(0, start_pts.shape[0]))]
-        scripted_xy[-1], scripted_heading[-1] = _erratic_walk(rng, p0, steps)
+        p0 = start_pts[int(np.argmin((start_pts * start_pts).sum(axis=1)))]
+        scripted_xy[-1], scripted_heading[-1] = _erratic_walk(rng, p0, steps, bcfg.warmup_steps)
 
     # ----- one array over all agents: followers, moving pedestrians, scripted -------------------
     A = n_f + n_mped + n_scripted
@@ -516,7 +519,8 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     if uturn_agent >= 0:
         events.append(Event("u_turn", (uturn_agent,)))
     if jaywalk:
-        events.append(Event("jaywalking", (n_f + moving_ped.size,)))
+        lo, hi = smap.ped_paths[jay_path].cross_range
+        events.append(Event("jaywalking", (n_f + moving_ped.size,), s_range=(lo, hi)))
     if erratic:
         events.append(Event("erratic_pedestrian", (A - 1,), 0, steps - 1))
 
@@ -582,8 +586,11 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     else:
         rng.random(1)
     if draws[11] < ecfg.speeding and moving_veh.size:
-        i = int(moving_veh[rng.integers(0, moving_veh.size)])
+        # A speeder needs open road: prefer the vehicle with the most room ahead.
+        room = np.minimum(gap_cap[moving_veh], ctrl_dist[moving_veh])
+        i = int(moving_veh[int(np.argmax(room + rng.random(moving_veh.size)))])
         v_factor[i] = float(rng.uniform(*ecfg.speeding_factor))
+        v0[i] = min(max(v0[i], vlim[i] * v_factor[i]), vallow[i], np.sqrt(4.0 * max(gap_cap[i], 0.0)))
         events.append(Event("speeding", (i,), 0, steps - 1))
     else:
         rng.random(1)
@@ -776,19 +783,33 @@ def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: t
     return RouteSpec(points=np.concatenate(pts), point_lane=lane_arr)
 
 
-def _erratic_walk(rng: np.random.Generator, p0: Float64Array, steps: int) -> tuple[Float64Array, Float64Array]:
-    """(S, 2) positions and (S,) headings of an erratic pedestrian: jerky speed and sudden turns."""
+def _near_centre(smap: SynthMap, candidates: np.ndarray, rng: np.random.Generator) -> int:
+    """A pedestrian path drawn with weight decaying with its distance to the map centre."""
+    mid = np.array([smap.ped_paths[int(k)].points.mean(axis=0) for k in candidates])
+    weight = np.exp(-np.sqrt((mid * mid).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
+    cum = np.cumsum(weight)
+    return int(candidates[min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), candidates.size - 1)])
+
+
+def _erratic_walk(rng: np.random.Generator, p0: Float64Array, steps: int, warmup: int) -> tuple[Float64Array, Float64Array]:
+    """(S, 2) positions and (S,) headings of an erratic pedestrian: jerky speed and sudden turns.
+
+    Speed is an AR(1) process with running bursts; the heading drifts and makes at least two
+    sudden turns (over half a second each) inside the recorded window.
+    """
     dt = 0.1
-    speed = np.empty(steps)
     noise = rng.normal(0.0, 0.35, steps)
     bursts = rng.random(steps) < 0.02
-    level = 1.4
-    for t in range(steps):  # an AR(1) process over time steps
-        level = 0.9 * level + 0.1 * (3.2 if bursts[t] else 1.4) + noise[t] * np.sqrt(dt)
-        speed[t] = level
-    speed = np.clip(speed, 0.0, 3.5)
-    turns = (rng.random(steps) < 0.03) * rng.uniform(1.2, 3.0, steps) * rng.choice([-1.0, 1.0], steps)
-    kernel = np.ones(5) / 5.0
-    heading = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0.0, 0.05, steps)) + np.convolve(np.cumsum(turns), kernel, mode="same")
+    target = np.where(bursts, 3.2, 1.4)
+    # AR(1) speed, level_t = 0.9 level_{t-1} + 0.1 target_t + noise_t sqrt(dt), started at 1.4.
+    drive = 0.1 * target + noise * np.sqrt(dt)
+    drive[0] += 0.9 * 1.4
+    speed = np.clip(lfilter([1.0], [1.0, -0.9], drive), 0.0, 3.5)
+    n_turns = 2 + int(rng.poisson(1.5))
+    when = rng.integers(warmup, max(warmup + 1, steps - 6), n_turns)
+    turns = np.zeros(steps)
+    np.add.at(turns, when, rng.uniform(1.5, 3.0, n_turns) * rng.choice([-1.0, 1.0], n_turns))
+    ramp = np.convolve(np.cumsum(turns), np.ones(5) / 5.0)[:steps]
+    heading = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0.0, 0.05, steps)) + ramp
     xy = p0 + np.concatenate([[[0.0, 0.0]], np.cumsum(dt * speed[:-1, None] * unit(heading[:-1]), axis=0)])
     return xy, wrap_angle(heading)

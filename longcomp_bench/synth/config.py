@@ -58,7 +58,8 @@ class MapConfig:
         parking_width_m: width of a parking strip, m.
         crosswalk_prob: probability of a crosswalk on each junction arm.
         midblock_crosswalk_prob: probability of a mid-block crosswalk on a surface road.
-        speed_bump_prob: probability of a speed bump on a minor surface road.
+        speed_bump_prob: probability of a speed bump on a surface road (minor roads; main roads
+            at 40% of it).
         driveways_per_100m: mean driveways per 100 m of road side (surface roads).
         main_speed_limits_mph / minor_speed_limits_mph / freeway_speed_limits_mph: choices, mph.
         corner_radius_m: curb radius at junction corners, m.
@@ -69,8 +70,8 @@ class MapConfig:
     """
 
     layout_weights: tuple[float, ...] = (0.32, 0.24, 0.2, 0.14, 0.1)
-    signal_prob_4way: float = 0.6
-    signal_prob_3way: float = 0.35
+    signal_prob_4way: float = 0.5
+    signal_prob_3way: float = 0.3
     protected_left_prob: float = 0.3
     lane_width_m: tuple[float, float] = (3.3, 3.8)
     bike_lane_width_m: tuple[float, float] = (1.5, 2.0)
@@ -92,7 +93,7 @@ class MapConfig:
     parking_width_m: float = 2.4
     crosswalk_prob: float = 0.75
     midblock_crosswalk_prob: float = 0.3
-    speed_bump_prob: float = 0.2
+    speed_bump_prob: float = 0.3
     driveways_per_100m: float = 1.2
     main_speed_limits_mph: tuple[float, ...] = (25.0, 30.0, 35.0, 40.0, 45.0)
     minor_speed_limits_mph: tuple[float, ...] = (15.0, 20.0, 25.0, 30.0)
@@ -246,7 +247,7 @@ class SensorConfig:
     position_noise_m: float = 0.013
     position_drift_m: float = 0.05
     pedestrian_noise_scale: float = 2.0
-    heading_noise_rad: float = 0.006
+    heading_noise_rad: float = 0.003
     pedestrian_heading_noise_rad: float = 0.05
     size_noise_m: float = 0.02
     signal_unknown_prob: float = 0.08

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from longcomp_bench.io.scenario import (
     BoundarySegment,
@@ -69,6 +70,7 @@ CTRL_PED_SIGNAL: Final = 5  # pedestrian crossing at a signalised junction: wait
 CTRL_PED_GAP: Final = 6  # pedestrian crossing without signal: wait for a gap in traffic
 
 _CONNECTOR_SAMPLES: Final = 48
+_PED_CORNER_SIGMA_M: Final = 1.5  # m, smoothing scale of pedestrian paths (corner radius)
 _SIGNAL_PHASES: Final = ("left", "green", "yellow", "red")
 
 
@@ -122,6 +124,7 @@ class RoadRec:
     lane_type: str
     sidewalk: bool
     sidewalk_offset: float
+    park_width: float
     breaks: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     fwd: list[list[int]] = field(default_factory=list)  # [lane_index][piece] -> lane rec index
     bwd: list[list[int]] = field(default_factory=list)
@@ -150,7 +153,7 @@ class RoadRec:
         n = self.n_fwd if direction > 0 else self.n_bwd
         bike = self.bike_fwd if direction > 0 else self.bike_bwd
         park = self.park_fwd if direction > 0 else self.park_bwd
-        off = 0.5 * self.median + n * self.lane_width + bike * self.bike_width + park * 2.4
+        off = 0.5 * self.median + n * self.lane_width + bike * self.bike_width + park * self.park_width
         return -off if direction > 0 else off
 
     def points(self, u: Float64Array, offset: Float64Array) -> Float64Array:
@@ -218,6 +221,7 @@ class PedPath:
     wait_index: int  # point index where the pedestrian may wait (-1: never)
     walk: np.ndarray | None  # (S,) bool walk permission, None = always
     kind: str  # "sidewalk" | "crossing" | "jaywalk"
+    cross_range: tuple[float, float] = (0.0, 0.0)  # arc-length range (m) spent on the roadway
 
 
 @dataclass
@@ -274,9 +278,9 @@ class SynthMap:
             start += count
         return out
 
-    def to_features(self) -> MapFeatures:
-        """The static map as ``MapFeatures`` in the global frame."""
-        ids = self.feature_ids()
+    def to_features(self, ids: dict[str, list[str]] | None = None) -> MapFeatures:
+        """The static map as ``MapFeatures`` in the global frame (``ids``: from ``feature_ids``)."""
+        ids = ids if ids is not None else self.feature_ids()
         lane_ids, line_ids, edge_ids = ids["lane"], ids["road_line"], ids["road_edge"]
         # Transform every point of every feature at once, then hand out per-feature slices.
         shapes = ([rec.polyline for rec in self.lanes] + [p for _, p in self.road_lines] + [p for _, p in self.road_edges]
@@ -368,7 +372,7 @@ class _Builder:
                         bike_width=0.0, bike_fwd=False, bike_bwd=False, park_fwd=False, park_bwd=False,
                         median=self._uniform(cfg.median_width_m),
                         speed_limit_mph=float(rng.choice(cfg.freeway_speed_limits_mph)),
-                        lane_type="LANE_FREEWAY", sidewalk=False, sidewalk_offset=0.0)
+                        lane_type="LANE_FREEWAY", sidewalk=False, sidewalk_offset=0.0, park_width=cfg.parking_width_m)
         bounds = cfg.lanes_main if kind == "main" else cfg.lanes_minor
         n = int(rng.integers(bounds[0], bounds[1] + 1))
         bike = bool(rng.random() < cfg.bike_lane_prob)
@@ -378,12 +382,12 @@ class _Builder:
                     bike_width=self._uniform(cfg.bike_lane_width_m), bike_fwd=bike, bike_bwd=bike,
                     park_fwd=bool(park[0]), park_bwd=bool(park[1]), median=0.0,
                     speed_limit_mph=float(rng.choice(limits)), lane_type="LANE_SURFACE_STREET",
-                    sidewalk=True, sidewalk_offset=self._uniform(cfg.sidewalk_offset_m))
+                    sidewalk=True, sidewalk_offset=self._uniform(cfg.sidewalk_offset_m), park_width=cfg.parking_width_m)
 
     @staticmethod
     def _half_width(spec: dict) -> float:
         n = max(spec["n_fwd"], spec["n_bwd"])
-        extra = spec["bike_width"] * spec["bike_fwd"] + 2.4 * max(spec["park_fwd"], spec["park_bwd"])
+        extra = spec["bike_width"] * spec["bike_fwd"] + spec["park_width"] * max(spec["park_fwd"], spec["park_bwd"])
         return 0.5 * spec["median"] + n * spec["lane_width"] + extra
 
     # ----- roads ---------------------------------------------------------------------------
@@ -453,8 +457,12 @@ class _Builder:
                 store.append((btype, grid[q, a:b]))
                 line_index[(q, p)] = (len(store) - 1, "UNKNOWN" if kind == "edge" else btype, kind)
 
+        nearest: dict[float, int] = {}
+
         def boundary_at(offset: float, piece: int) -> tuple[tuple[int, str], str]:
-            q = int(np.argmin(np.abs(offsets - offset)))
+            q = nearest.get(offset)
+            if q is None:
+                q = nearest[offset] = int(np.argmin(np.abs(offsets - offset)))
             idx, btype, kind = line_index[(q, piece)]
             return (idx, btype), kind
 
@@ -530,7 +538,8 @@ class _Builder:
             self._crosswalk(road, u_m, depth)
             self.midblock.append((road.index, float(u_m)))
             blocked.append((u_m - depth, u_m + depth))
-        if (road.kind == "minor" or rng.random() < 0.3) and rng.random() < cfg.speed_bump_prob and length > 60:
+        bump_prob = cfg.speed_bump_prob * (1.0 if road.kind == "minor" else 0.4)
+        if rng.random() < bump_prob and length > 60:
             u_b = rng.uniform(20.0, length - 20.0)
             depth = rng.uniform(1.0, 3.0)
             w = abs(road.edge_offset(1)) + abs(road.edge_offset(-1))
@@ -545,15 +554,22 @@ class _Builder:
             widths = rng.uniform(3.0, 6.0, size=count)
             # Deep enough that a car parked at its far end clears the sidewalk.
             depths = road.sidewalk_offset + rng.uniform(8.0, 11.0, size=count)
-            for u0, w, d in zip(u_d, widths, depths):
+            accepted = []
+            for k, (u0, w) in enumerate(zip(u_d, widths)):
                 if any(a - w <= u0 <= b + w for a, b in blocked):
                     continue
-                centre = road.points(np.array([u0]), np.array([edge + sign * 0.5 * d]))[0]
-                spot = road.points(np.array([u0]), np.array([edge + sign * (road.sidewalk_offset + 5.0)]))[0]
-                theta = float(np.interp(u0, np.arange(road.heading.shape[0]) * road.step, road.heading))
-                poly = rectangle(centre, theta + 0.5 * np.pi, d, w)
-                self.driveways.append((poly, spot, theta + sign * 0.5 * np.pi))
+                accepted.append(k)
                 blocked.append((u0 - 0.5 * w, u0 + 0.5 * w))
+            if accepted:
+                sel = np.asarray(accepted)
+                u_sel = np.concatenate([u_d[sel], u_d[sel]])
+                off = np.concatenate([edge + sign * 0.5 * depths[sel],
+                                      np.full(sel.size, edge + sign * (road.sidewalk_offset + 5.0))])
+                pts = road.points(u_sel, off)
+                theta = np.interp(u_d[sel], np.arange(road.heading.shape[0]) * road.step, road.heading)
+                for k in range(sel.size):
+                    poly = rectangle(pts[k], theta[k] + 0.5 * np.pi, depths[sel[k]], widths[sel[k]])
+                    self.driveways.append((poly, pts[sel.size + k], float(theta[k] + sign * 0.5 * np.pi)))
             park = road.park_fwd if direction > 0 else road.park_bwd
             if park:
                 spots = np.arange(12.0, length - 12.0, 6.5) + rng.uniform(-0.5, 0.5)
@@ -808,25 +824,32 @@ class _Builder:
 
     # ----- pedestrians ---------------------------------------------------------------------
     def _ped_paths(self) -> None:
-        """Sidewalk walks, crosswalk crossings and jaywalking lines on every surface road."""
+        """Sidewalk walks, crosswalk crossings and jaywalking lines on every surface road.
+
+        Every path is a sequence of ``(u, offset)`` road-frame samples; all paths of a road are
+        mapped to the plane in one call.
+        """
         rng = self.rng
+        step = self.step
         for road in self.roads:
             if not road.sidewalk:
                 continue
             length = road.length
             sw_r = road.edge_offset(1) - road.sidewalk_offset
             sw_l = road.edge_offset(-1) + road.sidewalk_offset
+            # (u, offset, first and last roadway sample, walk signal, kind)
+            frames: list[tuple[np.ndarray, np.ndarray, tuple[int, int], np.ndarray | None, str]] = []
             # Walks along each side.
             for side in (sw_r, sw_l):
                 for _ in range(2):
                     a, b = np.sort(rng.uniform(0.0, length, size=2))
                     if b - a < 20.0:
                         b = min(length, a + 40.0)
-                    u = np.arange(a, b, self.step)
+                    u = np.arange(a, b, step)
                     if rng.random() < 0.5:
                         u = u[::-1]
                     if u.size >= 4:
-                        self.ped_paths.append(PedPath(road.points(u, np.full(u.shape, side)), -1, None, "sidewalk"))
+                        frames.append((u, np.full(u.shape, side), (-1, -1), None, "sidewalk"))
             # Crossings at junction crosswalks and mid-block crosswalks.
             crossings: list[tuple[float, np.ndarray | None]] = []
             for jindex in (road.start_junction, road.end_junction):
@@ -836,35 +859,50 @@ class _Builder:
                 for arm in junction.arms:
                     if arm.road != road.index or not arm.crosswalk:
                         continue
-                    u_c = -(1.0 + 0.5 * arm.crosswalk_depth) if arm.at_start else length + 1.0 + 0.5 * arm.crosswalk_depth
+                    depth = arm.crosswalk_depth
+                    u_c = -(1.0 + 0.5 * depth) if arm.at_start else length + 1.0 + 0.5 * depth
                     crossings.append((u_c, self._walk_permission(junction, arm)))
             for rindex, u_m in self.midblock:
                 if rindex == road.index:
                     crossings.append((u_m, None))
+            lat_n = max(int(abs(sw_l - sw_r) / step), 4)
             for u_c, walk in crossings:
                 for _ in range(2):
                     start_side, end_side = (sw_r, sw_l) if rng.random() < 0.5 else (sw_l, sw_r)
                     away = 1.0 if u_c < 0.5 * length else -1.0
                     lead = rng.uniform(8.0, 35.0)
                     tail = rng.uniform(8.0, 35.0)
-                    u_in = np.arange(u_c + away * lead, u_c, -away * self.step)
-                    lat = np.linspace(start_side, end_side, max(int(abs(end_side - start_side) / self.step), 4))
-                    u_out = np.arange(u_c, u_c + away * tail, away * self.step)[1:]
+                    u_in = np.arange(u_c + away * lead, u_c, -away * step)
+                    lat = np.linspace(start_side, end_side, lat_n)
+                    u_out = np.arange(u_c, u_c + away * tail, away * step)[1:]
                     u = np.concatenate([u_in, np.full(lat.shape, u_c), u_out])
                     off = np.concatenate([np.full(u_in.shape, start_side), lat, np.full(u_out.shape, end_side)])
-                    self.ped_paths.append(PedPath(road.points(u, off), int(u_in.shape[0]), walk, "crossing"))
+                    frames.append((u, off, (int(u_in.shape[0]), int(u_in.shape[0] + lat_n - 1)), walk, "crossing"))
             # Jaywalking lines (used only by the jaywalking event).
             for _ in range(2):
                 u_j = rng.uniform(15.0, max(16.0, length - 15.0))
                 start_side, end_side = (sw_r, sw_l) if rng.random() < 0.5 else (sw_l, sw_r)
                 angle = rng.uniform(-0.5, 0.5)
-                lat = np.linspace(start_side, end_side, max(int(abs(end_side - start_side) / self.step), 4))
+                lat = np.linspace(start_side, end_side, lat_n)
                 u_cross = u_j + (lat - start_side) * np.tan(angle)
-                u_in = np.arange(u_j - 6.0, u_j, self.step)
-                u_out = np.arange(u_cross[-1], u_cross[-1] + 15.0, self.step)[1:]
+                u_in = np.arange(u_j - 6.0, u_j, step)
+                u_out = np.arange(u_cross[-1], u_cross[-1] + 15.0, step)[1:]
                 u = np.concatenate([u_in, u_cross, u_out])
                 off = np.concatenate([np.full(u_in.shape, start_side), lat, np.full(u_out.shape, end_side)])
-                self.ped_paths.append(PedPath(road.points(u, off), -1, None, "jaywalk"))
+                frames.append((u, off, (int(u_in.shape[0]), int(u_in.shape[0] + lat_n - 1)), None, "jaywalk"))
+            sizes = [f[0].shape[0] for f in frames]
+            pts = road.points(np.concatenate([f[0] for f in frames]), np.concatenate([f[1] for f in frames]))
+            for (_, _, (a, b), walk, kind), chunk in zip(frames, np.split(pts, np.cumsum(sizes)[:-1])):
+                # People round corners: smooth the path, then resample it evenly.
+                smooth = gaussian_filter1d(chunk, _PED_CORNER_SIGMA_M / step, axis=0, mode="nearest")
+                even, _ = resample_many(smooth[None], step)
+                wait, span = -1, (0.0, 0.0)
+                if kind != "sidewalk":
+                    ia = int(np.argmin(((even - chunk[a]) ** 2).sum(axis=1)))
+                    ib = int(np.argmin(((even - chunk[b]) ** 2).sum(axis=1)))
+                    wait = ia if kind == "crossing" else -1
+                    span = (ia * step, ib * step)
+                self.ped_paths.append(PedPath(even, wait, walk, kind, span))
 
     def _corners(self, junction: JunctionRec) -> None:
         """Curb curves joining the road edges of neighbouring arms."""

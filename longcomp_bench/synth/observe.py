@@ -19,7 +19,7 @@ from scipy.signal import lfilter
 
 from longcomp_bench.io.scenario import STEP_SECONDS, Scenario, Tracks, TrafficLight
 from longcomp_bench.synth.agents import CYCLIST, PEDESTRIAN, TYPE_NAMES, VEHICLE, Population
-from longcomp_bench.synth.config import SYNTH_DATASET, SYNTH_VERSION, SynthConfig
+from longcomp_bench.synth.config import SYNTH_DATASET, SYNTH_VERSION, SelectionConfig, SynthConfig
 from longcomp_bench.synth.maps import SynthMap
 from longcomp_bench.synth.simulate import SimResult
 from longcomp_bench.typing import Float64Array
@@ -147,8 +147,9 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     sdc_index = row_of_sim[int(sdc)]
 
     # ----- traffic lights -----------------------------------------------------------------------
-    features = smap.to_features()
-    lane_ids = smap.feature_ids()["lane"]
+    ids_by_kind = smap.feature_ids()
+    features = smap.to_features(ids_by_kind)
+    lane_ids = ids_by_kind["lane"]
     lights = []
     unknown = rng.random(len(smap.signals)) < scfg.signal_unknown_prob
     flicker = rng.random((len(smap.signals), steps)) < scfg.signal_flicker_prob
@@ -165,14 +166,15 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     event_rows = {k for ev in events for k in ev["track_rows"]}
     for ev in events:
         del ev["track_rows"]
-    ttp, difficulty = _tracks_to_predict(tracks, cur, sel, event_rows, rng)
-    ooi = _objects_of_interest(tracks, cur, sel)
+    moving, pair_dist = _motion(tracks, cur)
+    ttp, difficulty = _tracks_to_predict(tracks, cur, sel, event_rows, moving, pair_dist, rng)
+    ooi = _objects_of_interest(tracks, moving, pair_dist, sel)
     extra: dict[str, Any] = {
         "source_file": f"longcomp-synth/seed={seed}/index={index}",
         "synth_seed": int(seed),
         "synth_index": int(index),
         "synth_layout": smap.layout,
-        "synth_control": smap.control,
+        "synth_controls": [j.control for j in smap.junctions],
         "synth_events": events,
     }
     return Scenario(
@@ -212,10 +214,13 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
             start = int(hit[0]) if hit.size else -1
             end = start + 20 if start >= 0 else -1
         elif ev.kind in ("u_turn", "jaywalking"):
-            lane_free = sim.off_lane[a]
-            if ev.kind == "jaywalking":
-                lane_free = np.ones(steps, dtype=bool)
-            on = np.flatnonzero(lane_free)
+            # U-turns: the steps off the lane graph; jaywalking: the steps on the roadway.
+            if ev.kind == "u_turn":
+                during = sim.off_lane[a]
+            else:
+                lo, hi = ev.s_range if ev.s_range is not None else (np.inf, -np.inf)
+                during = (sim.s[a] >= lo) & (sim.s[a] <= hi)
+            on = np.flatnonzero(during)
             start = int(on[0]) + warm if on.size else -1
             end = int(on[-1]) + warm if on.size else -1
         # Clip to the recorded window; an event entirely outside it keeps -1 steps.
@@ -229,20 +234,39 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
     return out
 
 
-def _tracks_to_predict(tracks: Tracks, cur: int, sel, event_rows: set[int],
-                       rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Up to ``max_tracks_to_predict`` focal rows: valid now, enough history and future, biased
-    toward moving, interacting, vulnerable and event agents (weighted sampling without replacement)."""
+def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array]:
+    """(A,) whether each track moves more than ``_MOVING_DISPLACEMENT_M`` from its current
+    position, and (A, A) the smallest distance of each track to each moving track from now on."""
+    valid = tracks.valid
+    xy = tracks.position[..., :2]
+    rel = xy - xy[:, cur][:, None]
+    disp = np.where(valid, np.sqrt((rel * rel).sum(axis=-1)), 0.0).max(axis=1)
+    moving = disp > _MOVING_DISPLACEMENT_M
+    steps = np.arange(cur, xy.shape[1], _OOI_SAMPLE_STEPS)
+    p = xy[:, steps]
+    ok = valid[:, steps]
+    dx = p[:, None, :, 0] - p[None, :, :, 0]
+    dy = p[:, None, :, 1] - p[None, :, :, 1]
+    d = np.where(ok[:, None, :] & ok[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf).min(axis=2)
+    d = np.where(moving[None, :], d, np.inf)
+    np.fill_diagonal(d, np.inf)
+    return moving, d
+
+
+def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_rows: set[int], moving: np.ndarray,
+                       pair_dist: Float64Array, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``max_tracks_to_predict`` focal rows, chosen the WOMD way.
+
+    Candidates are pedestrians, cyclists and vehicles valid at the current step with enough
+    valid history and future. They are drawn without replacement (Gumbel top-k) with weights
+    favouring moving agents, agents near another moving agent, vulnerable road users and
+    agents named by a long-tail event.
+    """
     valid = tracks.valid
     focal_type = np.isin(tracks.object_types, ("VEHICLE", "PEDESTRIAN", "CYCLIST"))
     cand = focal_type & valid[:, cur] & (valid[:, : cur + 1].sum(axis=1) >= sel.min_history_valid) & (
         valid[:, cur + 1:].sum(axis=1) >= sel.min_future_valid)
-    xy = tracks.position[..., :2]
-    here = xy[:, cur]
-    disp = np.where(valid, np.hypot(*(xy - here[:, None]).transpose(2, 0, 1)), 0.0).max(axis=1)
-    moving = disp > _MOVING_DISPLACEMENT_M
-    near = _min_pair_distance(xy, valid, moving, cur)
-    interacting = near.min(axis=1) < sel.interaction_radius_m
+    interacting = pair_dist.min(axis=1) < sel.interaction_radius_m
     weight = np.ones(valid.shape[0])
     weight *= np.where(moving, sel.moving_weight, 1.0)
     weight *= np.where(interacting, sel.interacting_weight, 1.0)
@@ -254,37 +278,21 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel, event_rows: set[int],
     chosen = np.sort(np.argsort(-key, kind="stable")[:k]).astype(np.int64)
     # WOMD-like difficulty level: 2 when a constant-velocity forecast misses the last valid
     # future position by more than _DIFFICULT_CV_ERROR_M, else 1.
-    vel = tracks.velocity[chosen, cur]
-    last = np.array([np.flatnonzero(valid[r])[-1] for r in chosen], dtype=np.int64) if k else np.zeros(0, np.int64)
+    xy = tracks.position[chosen, :, :2]
+    last = valid.shape[1] - 1 - np.argmax(valid[chosen, ::-1], axis=1)
     horizon = (last - cur) * STEP_SECONDS
-    err = np.hypot(*(here[chosen] + vel * horizon[:, None] - xy[chosen, last]).T) if k else np.zeros(0)
+    guess = xy[:, cur] + tracks.velocity[chosen, cur] * horizon[:, None]
+    miss = guess - xy[np.arange(k), last]
+    err = np.sqrt((miss * miss).sum(axis=-1))
     difficulty = np.where(err > _DIFFICULT_CV_ERROR_M, 2, 1).astype(np.int64)
     return chosen, difficulty
 
 
-def _min_pair_distance(xy: Float64Array, valid: np.ndarray, moving: np.ndarray, cur: int) -> Float64Array:
-    """(A, A) smallest distance of each track to each moving track over sampled steps from now on."""
-    steps = np.arange(cur, xy.shape[1], _OOI_SAMPLE_STEPS)
-    p = xy[:, steps]
-    ok = valid[:, steps]
-    d = np.hypot(p[:, None, :, 0] - p[None, :, :, 0], p[:, None, :, 1] - p[None, :, :, 1])
-    both = ok[:, None, :] & ok[None, :, :]
-    d = np.where(both, d, np.inf).min(axis=2)
-    d = np.where(moving[None, :], d, np.inf)
-    np.fill_diagonal(d, np.inf)
-    return d
-
-
-def _objects_of_interest(tracks: Tracks, cur: int, sel) -> tuple[str, ...]:
+def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array,
+                         sel: SelectionConfig) -> tuple[str, ...]:
     """The closest-approaching pair of moving tracks, when they come within half the
     interaction radius (WOMD names such an interacting pair); else empty."""
-    xy = tracks.position[..., :2]
-    valid = tracks.valid
-    here = xy[:, cur]
-    disp = np.where(valid, np.hypot(*(xy - here[:, None]).transpose(2, 0, 1)), 0.0).max(axis=1)
-    moving = disp > _MOVING_DISPLACEMENT_M
-    d = _min_pair_distance(xy, valid, moving, cur)
-    d = np.where(moving[:, None], d, np.inf)
+    d = np.where(moving[:, None], pair_dist, np.inf)
     if not np.isfinite(d).any():
         return ()
     a, b = np.unravel_index(int(np.argmin(d)), d.shape)

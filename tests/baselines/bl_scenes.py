@@ -88,6 +88,7 @@ def make_scenario(seed: int = 0, n_agents: int = 12, *, scenario_id: str | None 
         tracks=tracks,
         map=straight_map(offset=offset),
         tracks_to_predict=np.arange(min(4, n_agents), dtype=np.int64),
+        tracks_to_predict_difficulty=np.zeros(min(4, n_agents), dtype=np.int64),
         sdc_index=0,
     )
 

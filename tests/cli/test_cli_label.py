@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import sys
-import warnings
 from pathlib import Path
 
 import matplotlib.image as mpimg
 import pytest
 
 from longcomp_bench.cli.main import main
-from longcomp_bench.contexts import ContextFallbackWarning, make_planted_features, read_contexts
+from longcomp_bench.contexts import make_planted_features, read_contexts
 
 
 @pytest.fixture
@@ -28,12 +27,12 @@ def test_label_writes_contexts_report_model_and_figures(features_dir: Path, tmp_
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "umap", None)  # PCA projections: fast, no numba compilation
     out = tmp_path / "contexts"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ContextFallbackWarning)
-        rc = main(["label", str(features_dir), "--out", str(out), "--k", "5", "--latent", "8", "--seed", "3",
-                   "--figures", str(tmp_path / "figs")])
+    rc = main(["label", str(features_dir), "--out", str(out), "--k", "5", "--latent", "8", "--seed", "3",
+               "--figures", str(tmp_path / "figs")])
     assert rc == 0
-    last = capsys.readouterr().out.strip().splitlines()[-1]
+    captured = capsys.readouterr()
+    last = captured.out.strip().splitlines()[-1]
+    assert captured.err.count("longcomp label: warning:") == 4  # 2 axes x 2 types, all fallbacks
     assert "labelled 52 agents" in last and str(out / "contexts.parquet") in last and "2 figures" in last
     contexts = read_contexts(out)
     assert contexts.z_e.shape == (52, 8)

@@ -39,15 +39,23 @@ def test_full_size_defaults_are_near_the_paper(axis: str, input_dim: int, budget
     assert abs(model.num_parameters() - budget) < 0.05 * budget
 
 
-def test_encode_array_is_eval_mode_and_blockwise() -> None:
+def test_encode_array_is_eval_mode_and_batch_invariant() -> None:
     torch.manual_seed(0)
     model = MLPAutoencoder(10, (8,), 4, 0.5)
-    x = np.random.default_rng(0).normal(size=(37, 10)).astype(np.float32)
-    whole = model.encode_array(x, block_size=100)
-    blocks = model.encode_array(x, block_size=5)
-    np.testing.assert_allclose(whole, blocks, rtol=1e-6, atol=1e-6)
+    x = np.random.default_rng(0).normal(size=(600, 10)).astype(np.float32)
+    whole = model.encode_array(x)
+    assert whole.shape == (600, 4)
     assert model.training  # the mode is restored
-    np.testing.assert_array_equal(model.encode_array(x), model.encode_array(x))  # no dropout at encode
+    np.testing.assert_array_equal(model.encode_array(x), whole)  # no dropout at encode
+    # Bit-identical whatever the rows are encoded with: one row, a slice, or a shuffled table.
+    np.testing.assert_array_equal(model.encode_array(x[123:124]), whole[123:124])
+    np.testing.assert_array_equal(model.encode_array(x[300:]), whole[300:])
+    order = np.random.default_rng(1).permutation(600)
+    np.testing.assert_array_equal(model.encode_array(x[order]), whole[order])
+    model.eval()
+    with torch.no_grad():
+        direct = model.encoder(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(whole, direct, rtol=1e-5, atol=1e-6)
 
 
 def test_training_is_deterministic_and_leaves_torch_state_alone() -> None:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from sklearn.metrics import adjusted_rand_score
 
 from longcomp_bench.contexts import (
@@ -136,8 +138,8 @@ def test_fallback_warns_and_handles_fewer_agents_than_k() -> None:
     assert model.report["spaces"]["ego/CYCLIST"]["silhouette"] is None  # strict JSON, no NaN
 
 
-def test_subset_fits_on_those_rows_only(planted: PlantedFeatures) -> None:
-    table = planted.table
+def test_subset_fits_on_those_rows_only() -> None:
+    table = make_planted_features({"VEHICLE": 180, "PEDESTRIAN": 60}, n_groups=3, seed=6).table
     fit_rows = np.flatnonzero(np.arange(len(table)) % 3 != 0)
     model = _fit_quietly(table, TINY, subset=fit_rows)
     assert model.n_fit == fit_rows.size
@@ -160,7 +162,7 @@ def test_subset_fits_on_those_rows_only(planted: PlantedFeatures) -> None:
 
 def test_errors_name_the_agent_or_type(planted: PlantedFeatures, model: ContextModel) -> None:
     table = planted.table
-    only_vehicles = _fit_quietly(table, TINY, subset=table.object_type == "VEHICLE")
+    only_vehicles = _fit_quietly(table, TINY, subset=np.flatnonzero(table.object_type == "VEHICLE")[:100])
     with pytest.raises(ContextModelError, match="PEDESTRIAN"):
         only_vehicles.predict(table)
     bad = table.social.copy()
@@ -189,3 +191,20 @@ def test_nearest_centre_matches_brute_force_and_breaks_ties_low() -> None:
     np.testing.assert_array_equal(nearest_centre(z, centres), brute)
     tie = nearest_centre(np.zeros((1, 2)), np.array([[1.0, 0.0], [-1.0, 0.0]]))
     assert tie.tolist() == [0]
+
+
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.randoms(use_true_random=False), st.integers(1, 300))
+def test_labels_do_not_depend_on_row_order_or_blocks(planted: PlantedFeatures, model: ContextModel,
+                                                     rnd, block_size: int) -> None:
+    table = planted.table
+    order = np.array(rnd.sample(range(len(table)), len(table)))
+    z_e, z_s = model.encode(table)
+    c_e, c_s = model.predict(table)
+    shuffled = model.assign(table.take(order))
+    np.testing.assert_array_equal(shuffled.z_e, z_e[order])
+    np.testing.assert_array_equal(shuffled.c_s, c_s[order])
+    blocked = ContextModel(replace(model.config, block_size=block_size), model.ego_schema, model.social_schema,
+                           model.spaces, model.n_fit)
+    np.testing.assert_array_equal(blocked.encode(table)[1], z_s)
+    np.testing.assert_array_equal(blocked.predict(table)[0], c_e)

@@ -53,7 +53,9 @@ def manifest_table(
     )
 
 
-def random_futures(n: int, seed: int = 0, p_invalid: float = 0.1, n_empty: int = 2) -> tuple[np.ndarray, np.ndarray]:
+def random_futures(
+    n: int, seed: int = 0, p_invalid: float = 0.1, n_empty: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
     """(n, 80, 2) futures around large global coordinates, and validity with gaps and empty agents."""
     rng = np.random.default_rng(seed)
     origin = rng.uniform(-5000, 5000, size=(n, 1, 2))
@@ -65,8 +67,9 @@ def random_futures(n: int, seed: int = 0, p_invalid: float = 0.1, n_empty: int =
     return future, valid
 
 
-def make_gt(n: int = 120, *, seed: int = 0, splits: tuple[str, ...] = ("test_seen", "test_unseen"),
-            n_empty: int = 2) -> GroundTruth:
+def make_gt(
+    n: int = 120, *, seed: int = 0, splits: tuple[str, ...] = ("test_seen", "test_unseen"), n_empty: int = 2
+) -> GroundTruth:
     """A ground truth of ``n`` agents with random labels and futures (``n_empty`` without a valid step)."""
     future, valid = random_futures(n, seed, n_empty=n_empty)
     return ground_truth_from_arrays(
@@ -74,8 +77,9 @@ def make_gt(n: int = 120, *, seed: int = 0, splits: tuple[str, ...] = ("test_see
     )
 
 
-def predictions_for(gt: GroundTruth, split: str | None = None, *, seed: int = 1, noise: float = 2.0,
-                    method: str = "noisy") -> Submission:
+def predictions_for(
+    gt: GroundTruth, split: str | None = None, *, seed: int = 1, noise: float = 2.0, method: str = "noisy"
+) -> Submission:
     """Noisy predictions for every agent of ``split`` (all agents when None), probabilities random."""
     rows = np.flatnonzero(gt.split == split) if split is not None else np.arange(len(gt))
     rng = np.random.default_rng(seed)
@@ -83,13 +87,27 @@ def predictions_for(gt: GroundTruth, split: str | None = None, *, seed: int = 1,
     prob = rng.random((len(rows), 6)) + 0.05
     prob /= prob.sum(axis=1, keepdims=True)
     return Submission.from_arrays(
-        gt.scenario_id[rows], gt.track_id[rows], traj, prob, dataset=gt.dataset, setting=gt.setting,
-        split=split or "test_unseen", method=method, manifest_sha256=gt.manifest_sha256,
+        gt.scenario_id[rows],
+        gt.track_id[rows],
+        traj,
+        prob,
+        dataset=gt.dataset,
+        setting=gt.setting,
+        split=split or "test_unseen",
+        method=method,
+        manifest_sha256=gt.manifest_sha256,
     )
 
 
-def make_scenario(scenario_id: str, track_ids: list[str], types: list[str], *, seed: int = 0,
-                  num_steps: int = 91, current: int = 10) -> Scenario:
+def make_scenario(
+    scenario_id: str,
+    track_ids: list[str],
+    types: list[str],
+    *,
+    seed: int = 0,
+    num_steps: int = 91,
+    current: int = 10,
+) -> Scenario:
     """A scenario with straight-line tracks; position[i, t] = (1000 + 10 i + t, -500 + 2 t), some gaps."""
     a = len(track_ids)
     t = np.arange(num_steps, dtype=np.float64)

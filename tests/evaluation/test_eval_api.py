@@ -1,4 +1,4 @@
-"""``evaluate`` end to end: caches and databases, Seen vs Unseen, references, result round trips, real data."""
+"""``evaluate`` end to end: caches, databases, Seen vs Unseen, references, JSON round trips, real data."""
 
 from __future__ import annotations
 
@@ -63,15 +63,23 @@ def test_external_reference_sets_the_seen_baseline(files, gt, tmp_path):
     ref_path = reference.save(tmp_path / "ref.json")
     better_seen = predictions_for(gt, "test_seen", noise=0.8, method="B").write(tmp_path / "b_seen.npz")
     better_unseen = predictions_for(gt, "test_unseen", noise=1.2, method="B").write(tmp_path / "b_unseen.npz")
-    result = evaluate({"test_seen": better_seen, "test_unseen": better_unseen}, gt=files.gt, config=CONFIG,
-                      reference=ref_path)
+    result = evaluate(
+        {"test_seen": better_seen, "test_unseen": better_unseen},
+        gt=files.gt,
+        config=CONFIG,
+        reference=ref_path,
+    )
     comp = result.comparison
     ref_seen = reference.splits["test_seen"].headline
     assert comp.reference == "A" and result.method == "B"
     for m in GAP_METRICS:
-        assert comp.relative_seen[m] == pytest.approx(result.splits["test_seen"].headline[m] / ref_seen[m] - 1.0)
+        assert comp.relative_seen[m] == pytest.approx(
+            result.splits["test_seen"].headline[m] / ref_seen[m] - 1.0
+        )
         assert comp.relative_seen[m] < 0  # less noise than the reference
-    expected_gap = np.mean([result.splits["test_unseen"].headline[m] / ref_seen[m] - 1.0 for m in GAP_METRICS])
+    expected_gap = np.mean(
+        [result.splits["test_unseen"].headline[m] / ref_seen[m] - 1.0 for m in GAP_METRICS]
+    )
     assert comp.gap == pytest.approx(expected_gap, rel=1e-12)
     assert comp.gap_ci is not None
     assert "relative change vs A's Seen" in result.table()
@@ -120,27 +128,43 @@ def test_frozen_split_path_checks_the_cache_and_builds_from_a_database(monkeypat
 
     scenarios = [make_scenario(f"scn{i}", ["7", "107", "207"], ["VEHICLE"] * 3, seed=i) for i in range(4)]
     rows = [(s.scenario_id, t) for s in scenarios for t in ("7", "107", "207")]
-    table = pa.table({
-        "scenario_id": [r[0] for r in rows],
-        "track_id": pa.array([track_id_to_int(r[1]) for r in rows], pa.int64()),
-        "object_type": ["VEHICLE"] * len(rows),
-        "split": ["test_unseen"] * len(rows),
-        "c_e": ["VEHICLE/1"] * len(rows), "c_s": ["VEHICLE/2"] * len(rows),
-        "kalman_2s": [1.0] * len(rows), "kalman_4s": [2.0] * len(rows), "kalman_6s": [40.0] * len(rows),
-        "kalman_mean": [2.0] * len(rows), "difficulty_class": ["medium"] * len(rows),
-    })
+    table = pa.table(
+        {
+            "scenario_id": [r[0] for r in rows],
+            "track_id": pa.array([track_id_to_int(r[1]) for r in rows], pa.int64()),
+            "object_type": ["VEHICLE"] * len(rows),
+            "split": ["test_unseen"] * len(rows),
+            "c_e": ["VEHICLE/1"] * len(rows),
+            "c_s": ["VEHICLE/2"] * len(rows),
+            "kalman_2s": [1.0] * len(rows),
+            "kalman_4s": [2.0] * len(rows),
+            "kalman_6s": [40.0] * len(rows),
+            "kalman_mean": [2.0] * len(rows),
+            "difficulty_class": ["medium"] * len(rows),
+        }
+    )
     calls = []
 
     def fake_load_split(setting, split, dataset="longcomp-synth", version=None, splits_dir=None):
         calls.append((setting, split))
-        return SimpleNamespace(manifest=table, sha256=SHA, dataset=dataset, version="1", setting=setting, split=split)
+        return SimpleNamespace(
+            manifest=table, sha256=SHA, dataset=dataset, version="1", setting=setting, split=split
+        )
 
     monkeypatch.setattr(splits, "load_split", fake_load_split)
     truth = resolve_ground_truth(["test_unseen"], setting="closed_world", db=scenarios)
     assert calls == [("closed_world", "test_unseen")] and len(truth) == 12
     perfect = Submission.from_arrays(
-        truth.scenario_id, truth.track_id, np.repeat(truth.future[:, None], 6, axis=1), np.full((12, 6), 1 / 6),
-        dataset="longcomp-synth", setting="closed_world", split="test_unseen", method="oracle", manifest_sha256=SHA)
+        truth.scenario_id,
+        truth.track_id,
+        np.repeat(truth.future[:, None], 6, axis=1),
+        np.full((12, 6), 1 / 6),
+        dataset="longcomp-synth",
+        setting="closed_world",
+        split="test_unseen",
+        method="oracle",
+        manifest_sha256=SHA,
+    )
     result = evaluate(perfect, setting="closed_world", split="test_unseen", db=scenarios, config=CONFIG)
     headline = result.splits["test_unseen"].headline
     assert headline["min_ade"] < 1e-4 and headline["min_fde"] < 1e-4 and headline["miss_rate"] == 0.0
@@ -160,20 +184,37 @@ def test_manifest_file_with_database_path(tmp_path):
     scenarios = [make_scenario(f"s{i}", ["1", "2"], ["VEHICLE", "CYCLIST"], seed=i) for i in range(3)]
     db = write_database(scenarios, tmp_path / "db", progress=False)
     n = 6
-    table = pa.table({
-        "scenario_id": [f"s{i // 2}" for i in range(n)], "track_id": pa.array([1, 2] * 3, pa.int64()),
-        "object_type": ["VEHICLE", "CYCLIST"] * 3, "split": ["test_seen", "test_unseen"] * 3,
-        "c_e": ["X/0"] * n, "c_s": ["Y/0"] * n, "kalman_2s": [1.0] * n, "kalman_4s": [1.0] * n,
-        "kalman_6s": [10.0, 70.0] * 3, "kalman_mean": [1.0] * n, "difficulty_class": ["easy", "hard"] * 3,
-    })
+    table = pa.table(
+        {
+            "scenario_id": [f"s{i // 2}" for i in range(n)],
+            "track_id": pa.array([1, 2] * 3, pa.int64()),
+            "object_type": ["VEHICLE", "CYCLIST"] * 3,
+            "split": ["test_seen", "test_unseen"] * 3,
+            "c_e": ["X/0"] * n,
+            "c_s": ["Y/0"] * n,
+            "kalman_2s": [1.0] * n,
+            "kalman_4s": [1.0] * n,
+            "kalman_6s": [10.0, 70.0] * 3,
+            "kalman_mean": [1.0] * n,
+            "difficulty_class": ["easy", "hard"] * 3,
+        }
+    )
     pq.write_table(table, tmp_path / "manifest.parquet")
     sha = file_sha256(tmp_path / "manifest.parquet")
     truth = resolve_ground_truth(["test_unseen"], db=db, manifest=tmp_path / "manifest.parquet")
     assert truth.manifest_sha256 == sha and truth.splits() == ("test_unseen",) and len(truth) == 3
     offset = np.repeat(truth.future[:, None], 6, axis=1) + np.array([3.0, 4.0])
-    sub = Submission.from_arrays(truth.scenario_id, truth.track_id, offset, np.eye(6)[[0, 0, 0]],
-                                 dataset="longcomp-synth", setting="", split="test_unseen", method="m",
-                                 manifest_sha256=sha)
+    sub = Submission.from_arrays(
+        truth.scenario_id,
+        truth.track_id,
+        offset,
+        np.eye(6)[[0, 0, 0]],
+        dataset="longcomp-synth",
+        setting="",
+        split="test_unseen",
+        method="m",
+        manifest_sha256=sha,
+    )
     result = evaluate(sub, split="test_unseen", db=db, manifest=tmp_path / "manifest.parquet", config=CONFIG)
     split = result.splits["test_unseen"]
     assert split.headline["min_ade"] == pytest.approx(5.0, abs=1e-4)
@@ -191,21 +232,45 @@ def test_real_womd_scenario(tmp_path):
     ids = scenario.tracks.int_ids()[rows]
     types = scenario.tracks.object_types[rows].astype(str).tolist()
     n = len(rows)
-    table = pa.table({
-        "scenario_id": [scenario.scenario_id] * n, "track_id": pa.array(ids, pa.int64()), "object_type": types,
-        "split": ["test_seen"] * n, "c_e": [f"{t}/0" for t in types], "c_s": [f"{t}/1" for t in types],
-        "kalman_2s": [1.0] * n, "kalman_4s": [2.0] * n, "kalman_6s": [3.0] * n, "kalman_mean": [2.0] * n,
-        "difficulty_class": ["easy"] * n,
-    })
-    truth = build_gt_cache(table, SHA, [scenario], setting="closed_world", dataset=scenario.dataset, progress=False)
+    table = pa.table(
+        {
+            "scenario_id": [scenario.scenario_id] * n,
+            "track_id": pa.array(ids, pa.int64()),
+            "object_type": types,
+            "split": ["test_seen"] * n,
+            "c_e": [f"{t}/0" for t in types],
+            "c_s": [f"{t}/1" for t in types],
+            "kalman_2s": [1.0] * n,
+            "kalman_4s": [2.0] * n,
+            "kalman_6s": [3.0] * n,
+            "kalman_mean": [2.0] * n,
+            "difficulty_class": ["easy"] * n,
+        }
+    )
+    truth = build_gt_cache(
+        table, SHA, [scenario], setting="closed_world", dataset=scenario.dataset, progress=False
+    )
     assert truth.has_future.all()
-    sub = Submission.from_arrays(truth.scenario_id, truth.track_id,
-                                 np.repeat(truth.future[:, None], 6, axis=1) + np.array([0.0, 1.0]),
-                                 np.full((n, 6), 1 / 6), dataset=scenario.dataset, setting="closed_world",
-                                 split="test_seen", method="offset", manifest_sha256=SHA)
+    sub = Submission.from_arrays(
+        truth.scenario_id,
+        truth.track_id,
+        np.repeat(truth.future[:, None], 6, axis=1) + np.array([0.0, 1.0]),
+        np.full((n, 6), 1 / 6),
+        dataset=scenario.dataset,
+        setting="closed_world",
+        split="test_seen",
+        method="offset",
+        manifest_sha256=SHA,
+    )
     result = evaluate(sub, gt=truth, config=CONFIG)
     headline = result.splits["test_seen"].headline
     # float32 storage of global coordinates costs at most a few millimetres.
     assert headline["min_ade"] == pytest.approx(1.0, abs=5e-3)
     assert headline["min_fde"] == pytest.approx(1.0, abs=5e-3)
     assert math.isfinite(result.splits["test_seen"].ci["min_ade"][0])
+
+
+def test_result_bytes_do_not_depend_on_threads_or_batches(files):
+    one = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
+    other = EvalConfig(n_bootstrap=200, threads=2, batch_agents=17, block_agents=5)
+    assert evaluate([files.seen, files.unseen], gt=files.gt, config=other).to_json() == one.to_json()

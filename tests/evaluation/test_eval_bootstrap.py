@@ -21,8 +21,12 @@ def test_same_seed_same_replicates_other_seed_or_stream_differ():
     a = bootstrap_balanced(values, classes, n_replicates=200, seed=3, stream="test_seen")
     b = bootstrap_balanced(values, classes, n_replicates=200, seed=3, stream="test_seen")
     np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(a, bootstrap_balanced(values, classes, n_replicates=200, seed=4, stream="test_seen"))
-    assert not np.array_equal(a, bootstrap_balanced(values, classes, n_replicates=200, seed=3, stream="test_unseen"))
+    assert not np.array_equal(
+        a, bootstrap_balanced(values, classes, n_replicates=200, seed=4, stream="test_seen")
+    )
+    assert not np.array_equal(
+        a, bootstrap_balanced(values, classes, n_replicates=200, seed=3, stream="test_unseen")
+    )
 
 
 def test_resampled_means_have_the_standard_error_of_the_mean():
@@ -54,3 +58,10 @@ def test_no_class_agents_do_not_enter_and_empty_input_is_nan():
     reps = bootstrap_balanced(values, classes, n_replicates=10)
     assert np.isnan(reps).all()
     assert all(math.isnan(x) for x in percentile_interval(reps[:, 0]))
+
+
+def test_replicates_do_not_depend_on_threads():
+    values, classes = _data(300)
+    one = bootstrap_balanced(values, classes, n_replicates=130, seed=2, stream="s", threads=1)
+    three = bootstrap_balanced(values, classes, n_replicates=130, seed=2, stream="s", threads=3)
+    np.testing.assert_array_equal(one, three)

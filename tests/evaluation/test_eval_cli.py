@@ -21,7 +21,12 @@ def test_evaluate_and_validate(tmp_path, capsys):
     seen = predictions_for(gt, "test_seen").write(tmp_path / "seen.npz")
     unseen = predictions_for(gt, "test_unseen").write(tmp_path / "unseen.parquet")
     out = tmp_path / "results.json"
-    assert main(["evaluate", str(seen), str(unseen), "--gt", str(gt_path), "--out", str(out), "--bootstrap", "20"]) == 0
+    assert (
+        main(
+            ["evaluate", str(seen), str(unseen), "--gt", str(gt_path), "--out", str(out), "--bootstrap", "20"]
+        )
+        == 0
+    )
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[-1] == f"wrote results of noisy on closed_world/test_seen+test_unseen (60 agents) to {out}"
     assert any("generalization gap" in line for line in lines)
@@ -36,7 +41,18 @@ def test_invalid_submission_exits_1_with_the_reason(tmp_path, capsys):
     gt_path = gt.save(tmp_path / "gt.npz")
     sub = predictions_for(gt, "test_unseen")
     path = sub.take(np.arange(1, len(sub))).write(tmp_path / "s.npz")
-    code = main(["evaluate", str(path), "--split", "test_unseen", "--gt", str(gt_path), "--out", str(tmp_path / "r.json")])
+    code = main(
+        [
+            "evaluate",
+            str(path),
+            "--split",
+            "test_unseen",
+            "--gt",
+            str(gt_path),
+            "--out",
+            str(tmp_path / "r.json"),
+        ]
+    )
     assert code == 1
     assert "SubmissionError" in capsys.readouterr().err and not (tmp_path / "r.json").exists()
 
@@ -47,16 +63,39 @@ def test_gt_cache_from_a_manifest_and_database(tmp_path, capsys):
     scenarios = [make_scenario(f"s{i}", ["3", "4"], ["VEHICLE", "VEHICLE"], seed=i) for i in range(3)]
     db = write_database(scenarios, tmp_path / "db", progress=False)
     n = 6
-    pq.write_table(pa.table({
-        "scenario_id": [f"s{i // 2}" for i in range(n)],
-        "track_id": pa.array([track_id_to_int(t) for t in ("3", "4")] * 3, pa.int64()),
-        "object_type": ["VEHICLE"] * n, "split": ["test_seen", "test_unseen"] * 3, "c_e": ["V/0"] * n,
-        "c_s": ["V/1"] * n, "kalman_2s": [0.5] * n, "kalman_4s": [1.0] * n, "kalman_6s": [2.0] * n,
-        "kalman_mean": [1.0] * n, "difficulty_class": ["easy"] * n,
-    }), tmp_path / "m.parquet")
+    pq.write_table(
+        pa.table(
+            {
+                "scenario_id": [f"s{i // 2}" for i in range(n)],
+                "track_id": pa.array([track_id_to_int(t) for t in ("3", "4")] * 3, pa.int64()),
+                "object_type": ["VEHICLE"] * n,
+                "split": ["test_seen", "test_unseen"] * 3,
+                "c_e": ["V/0"] * n,
+                "c_s": ["V/1"] * n,
+                "kalman_2s": [0.5] * n,
+                "kalman_4s": [1.0] * n,
+                "kalman_6s": [2.0] * n,
+                "kalman_mean": [1.0] * n,
+                "difficulty_class": ["easy"] * n,
+            }
+        ),
+        tmp_path / "m.parquet",
+    )
     out = tmp_path / "gt.npz"
-    args = ["gt-cache", "--setting", "closed_world", "--split", "test_seen", "test_unseen", "--db", str(db),
-            "--manifest", str(tmp_path / "m.parquet"), "--out", str(out)]
+    args = [
+        "gt-cache",
+        "--setting",
+        "closed_world",
+        "--split",
+        "test_seen",
+        "test_unseen",
+        "--db",
+        str(db),
+        "--manifest",
+        str(tmp_path / "m.parquet"),
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith(f"to {out}")
     gt = GroundTruth.load(out, expected_sha256=file_sha256(tmp_path / "m.parquet"))

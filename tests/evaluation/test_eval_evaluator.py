@@ -1,4 +1,4 @@
-"""The streaming evaluator: order, batching and sharding invariance; merge; self-description; atomic updates."""
+"""The streaming evaluator: order, batching and sharding invariance; merge; self-description; atomicity."""
 
 from __future__ import annotations
 
@@ -69,9 +69,7 @@ def test_result_is_independent_of_order_batching_and_sharding(seed, n_cuts, n_ev
     merged = evaluators[0]
     for other in evaluators[1:]:
         merged.merge(other)
-    result = merged.compute().to_dict()
-    result["config"] = REFERENCE["config"]  # block_agents differs on purpose; it must not change any value
-    _assert_results_close(result, REFERENCE)
+    _assert_results_close(merged.compute().to_dict(), REFERENCE)  # block_agents varies: no value may move
 
 
 def test_reference_values_match_the_kernel_and_a_plain_mean():
@@ -89,7 +87,14 @@ def test_reference_values_match_the_kernel_and_a_plain_mean():
 def test_self_description_names_shapes_and_keys():
     ev = Evaluator(GT, CONFIG)
     text_in, text_out = ev.expected_input_format, ev.expected_output_format
-    for token in ("scenario_id", "track_id", "(N, 6, 80, 2)", "(N, 6)", "test_seen, test_unseen", "global frame"):
+    for token in (
+        "scenario_id",
+        "track_id",
+        "(N, 6, 80, 2)",
+        "(N, 6)",
+        "test_seen, test_unseen",
+        "global frame",
+    ):
         assert token in text_in
     for token in ("headline", "by_composition", "worst_group", "gap", "miss_rate", "metres"):
         assert token in text_out
@@ -97,8 +102,14 @@ def test_self_description_names_shapes_and_keys():
 
 def test_eval_takes_a_plain_dict_and_leaves_state_alone():
     ev = Evaluator(GT, CONFIG, method=REFERENCE["method"])
-    out = ev.eval({"scenario_id": SUB.scenario_id, "track_id": SUB.track_id,
-                   "trajectories": SUB.trajectories, "probabilities": SUB.probabilities})
+    out = ev.eval(
+        {
+            "scenario_id": SUB.scenario_id,
+            "track_id": SUB.track_id,
+            "trajectories": SUB.trajectories,
+            "probabilities": SUB.probabilities,
+        }
+    )
     _assert_results_close(out, REFERENCE)
     assert ev.num_submitted == 0
 
@@ -119,8 +130,13 @@ def test_failed_update_changes_nothing():
 
 def test_unknown_agents_and_missing_agents():
     ev = Evaluator(GT, CONFIG)
-    foreign = Submission(np.array(["nope"]), np.array([1], dtype=np.int64), SUB.trajectories[:1],
-                         SUB.probabilities[:1], SUB.meta)
+    foreign = Submission(
+        np.array(["nope"]),
+        np.array([1], dtype=np.int64),
+        SUB.trajectories[:1],
+        SUB.probabilities[:1],
+        SUB.meta,
+    )
     with pytest.raises(SubmissionError, match=r"1 agents are not in the ground truth .* \(nope, 1\)"):
         ev.update(foreign)
     ev.update(SUB.take(slice(0, 80)))
@@ -138,13 +154,24 @@ def test_merge_rejects_overlap_and_other_ground_truth():
         a.merge(Evaluator(make_gt(60), CONFIG))
     with pytest.raises(ConfigError, match="different configs"):
         a.merge(Evaluator(GT, EvalConfig(n_bootstrap=3)))
+    # Execution options (threads, block and batch sizes) never block a merge.
+    c = Evaluator(GT, EvalConfig(n_bootstrap=50, threads=2, block_agents=7))
+    c.update(SUB.take(slice(20, 30)))
+    a.merge(c)
+    assert a.num_submitted == 20
 
 
 def test_torch_tensors_are_accepted():
     torch = pytest.importorskip("torch")
     ev = Evaluator(GT, CONFIG)
-    ev.update({"scenario_id": SUB.scenario_id, "track_id": torch.from_numpy(SUB.track_id),
-               "trajectories": torch.from_numpy(SUB.trajectories), "probabilities": torch.from_numpy(SUB.probabilities)})
+    ev.update(
+        {
+            "scenario_id": SUB.scenario_id,
+            "track_id": torch.from_numpy(SUB.track_id),
+            "trajectories": torch.from_numpy(SUB.trajectories),
+            "probabilities": torch.from_numpy(SUB.probabilities),
+        }
+    )
     assert ev.num_submitted == len(SUB)
 
 

@@ -25,8 +25,13 @@ def test_av2_layout_round_trip(tmp_path):
     # As av2's ChallengeSubmission.from_parquet: group by (scenario, track), stack x and y.
     for (scenario_id, track_id), group in df.groupby(["scenario_id", "track_id"], sort=False):
         row = np.flatnonzero((sub.scenario_id == scenario_id) & (sub.track_id == int(track_id)))[0]
-        xy = np.stack([np.stack(group["predicted_trajectory_x"].tolist()),
-                       np.stack(group["predicted_trajectory_y"].tolist())], axis=-1)
+        xy = np.stack(
+            [
+                np.stack(group["predicted_trajectory_x"].tolist()),
+                np.stack(group["predicted_trajectory_y"].tolist()),
+            ],
+            axis=-1,
+        )
         np.testing.assert_array_equal(xy, sub.trajectories[row, :, :60])
         np.testing.assert_allclose(group["probability"].to_numpy(), sub.probabilities[row], rtol=1e-7)
 

@@ -23,24 +23,30 @@ def _scenarios(n: int = 4, **kwargs):
 def _manifest(rows: list[tuple[str, str, str, str]]) -> pa.Table:
     """rows: (scenario_id, track id string, object type, split)."""
     n = len(rows)
-    return pa.table({
-        "scenario_id": [r[0] for r in rows],
-        "track_id": pa.array([track_id_to_int(r[1]) for r in rows], pa.int64()),
-        "object_type": [r[2] for r in rows],
-        "split": [r[3] for r in rows],
-        "c_e": [f"{r[2]}/{i % 2}" for i, r in enumerate(rows)],
-        "c_s": [f"{r[2]}/{i % 3}" for i, r in enumerate(rows)],
-        "kalman_2s": np.arange(n, dtype=float),
-        "kalman_4s": np.arange(n, dtype=float) * 2,
-        "kalman_6s": np.arange(n, dtype=float) * 30,
-        "kalman_mean": np.arange(n, dtype=float),
-        "difficulty_class": ["easy", "medium", "hard", "none"][:1] * n,
-    })
+    return pa.table(
+        {
+            "scenario_id": [r[0] for r in rows],
+            "track_id": pa.array([track_id_to_int(r[1]) for r in rows], pa.int64()),
+            "object_type": [r[2] for r in rows],
+            "split": [r[3] for r in rows],
+            "c_e": [f"{r[2]}/{i % 2}" for i, r in enumerate(rows)],
+            "c_s": [f"{r[2]}/{i % 3}" for i, r in enumerate(rows)],
+            "kalman_2s": np.arange(n, dtype=float),
+            "kalman_4s": np.arange(n, dtype=float) * 2,
+            "kalman_6s": np.arange(n, dtype=float) * 30,
+            "kalman_mean": np.arange(n, dtype=float),
+            "difficulty_class": ["easy", "medium", "hard", "none"][:1] * n,
+        }
+    )
 
 
 def _rows():
-    return [("scn2", "ego", "CYCLIST", "test_unseen"), ("scn0", "11", "VEHICLE", "test_seen"),
-            ("scn0", "12", "PEDESTRIAN", "test_unseen"), ("scn3", "11", "VEHICLE", "test_seen")]
+    return [
+        ("scn2", "ego", "CYCLIST", "test_unseen"),
+        ("scn0", "11", "VEHICLE", "test_seen"),
+        ("scn0", "12", "PEDESTRIAN", "test_unseen"),
+        ("scn3", "11", "VEHICLE", "test_seen"),
+    ]
 
 
 def test_futures_are_the_80_steps_after_the_current_one():
@@ -75,9 +81,13 @@ def test_build_from_scenarios_keeps_manifest_order_and_labels():
 def test_missing_scenario_or_track_or_wrong_type_is_a_manifest_error():
     with pytest.raises(ManifestError, match="scenario scn9 of the manifest is not in the database"):
         build_gt_cache(_manifest([("scn9", "11", "VEHICLE", "test_seen")]), SHA, _scenarios(), progress=False)
-    with pytest.raises(ManifestError, match=r"scenario scn1: 1 manifest agents are not tracks of it, e.g. track ids \[99\]"):
+    with pytest.raises(
+        ManifestError, match=r"scenario scn1: 1 manifest agents are not tracks of it, e.g. track ids \[99\]"
+    ):
         build_gt_cache(_manifest([("scn1", "99", "VEHICLE", "test_seen")]), SHA, _scenarios(), progress=False)
-    with pytest.raises(ManifestError, match=r"another object type .* \(scn1, 11\) \(manifest CYCLIST, scenario VEHICLE\)"):
+    with pytest.raises(
+        ManifestError, match=r"another object type .* \(scn1, 11\) \(manifest CYCLIST, scenario VEHICLE\)"
+    ):
         build_gt_cache(_manifest([("scn1", "11", "CYCLIST", "test_seen")]), SHA, _scenarios(), progress=False)
 
 
@@ -97,7 +107,9 @@ def test_from_a_database_folder_sequential_and_parallel(tmp_path):
     db = write_database(_scenarios(), tmp_path / "db", progress=False)
     direct = build_gt_cache(_manifest(_rows()), SHA, _scenarios(), progress=False)
     sequential = build_gt_cache(_manifest(_rows()), SHA, db, progress=False)
-    parallel = build_gt_cache(_manifest(_rows()), SHA, db, executor=ProcessExecutor(workers=2, progress=False))
+    parallel = build_gt_cache(
+        _manifest(_rows()), SHA, db, executor=ProcessExecutor(workers=2, progress=False)
+    )
     for gt in (sequential, parallel):
         np.testing.assert_array_equal(gt.future, direct.future)
         np.testing.assert_array_equal(gt.future_valid, direct.future_valid)
@@ -125,11 +137,28 @@ def test_save_load_round_trip_and_hash_check(tmp_path):
     gt = make_gt(40)
     path = gt.save(tmp_path / "gt.npz")
     again = GroundTruth.load(path, expected_sha256=SHA)
-    for name in ("scenario_id", "track_id", "object_type", "split", "c_e", "c_s", "kalman", "kalman_mean",
-                 "difficulty_class", "future", "future_valid"):
+    for name in (
+        "scenario_id",
+        "track_id",
+        "object_type",
+        "split",
+        "c_e",
+        "c_s",
+        "kalman",
+        "kalman_mean",
+        "difficulty_class",
+        "future",
+        "future_valid",
+    ):
         np.testing.assert_array_equal(getattr(again, name), getattr(gt, name))
-    assert (again.setting, again.dataset, again.manifest_sha256) == (gt.setting, gt.dataset, gt.manifest_sha256)
-    with pytest.raises(ManifestError, match="was built from manifest abababab.*rebuild it with `longcomp gt-cache`"):
+    assert (again.setting, again.dataset, again.manifest_sha256) == (
+        gt.setting,
+        gt.dataset,
+        gt.manifest_sha256,
+    )
+    with pytest.raises(
+        ManifestError, match="was built from manifest abababab.*rebuild it with `longcomp gt-cache`"
+    ):
         GroundTruth.load(path, expected_sha256="cd" * 32)
 
 

@@ -30,14 +30,20 @@ def _loop_metrics(traj, prob, future, valid, threshold=2.0):
         last = steps[-1]
         ades, fdes = [], []
         for k in range(traj.shape[1]):
-            d = [math.hypot(float(traj[i, k, t, 0]) - future[i, t, 0], float(traj[i, k, t, 1]) - future[i, t, 1])
-                 for t in steps]
+            d = [
+                math.hypot(
+                    float(traj[i, k, t, 0]) - future[i, t, 0], float(traj[i, k, t, 1]) - future[i, t, 1]
+                )
+                for t in steps
+            ]
             ades.append(math.fsum(d) / len(d))
             fdes.append(d[-1])
             assert steps[-1] == last
         best = min(range(len(fdes)), key=lambda k: (fdes[k], k))
         min_fde = fdes[best]
-        out.append([min(ades), min_fde, min_fde + (1 - float(prob[i, best])) ** 2, float(min_fde > threshold)])
+        out.append(
+            [min(ades), min_fde, min_fde + (1 - float(prob[i, best])) ** 2, float(min_fde > threshold)]
+        )
     return np.array(out)
 
 
@@ -161,4 +167,6 @@ def test_values_do_not_depend_on_block_size_or_threads():
             agent_metrics(traj, prob, future, valid, block_agents=block, threads=threads).values, reference
         )
     # One agent alone gives the same values as inside a batch.
-    np.testing.assert_array_equal(agent_metrics(traj[5:6], prob[5:6], future[5:6], valid[5:6]).values, reference[5:6])
+    np.testing.assert_array_equal(
+        agent_metrics(traj[5:6], prob[5:6], future[5:6], valid[5:6]).values, reference[5:6]
+    )

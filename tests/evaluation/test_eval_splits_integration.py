@@ -36,8 +36,14 @@ def world(tmp_path_factory):
     k_e = rng.choice(11, n, p=pop / pop.sum())
     k_s = np.where(rng.random(n) < 0.5, (k_e * 3) % 11, rng.choice(11, n, p=pop / pop.sum()))
     k2 = (rng.uniform(1, 20, 11)[k_e] + rng.uniform(1, 20, 11)[k_s]) * rng.lognormal(0, 0.5, n) * 0.3
-    agents = SplitAgents.from_arrays(sid, tid, np.array(["VEHICLE"] * n), np.char.add("VEHICLE/", k_e.astype(str)),
-                                     np.char.add("VEHICLE/", k_s.astype(str)), np.stack([k2, 2.2 * k2, 3.5 * k2], 1))
+    agents = SplitAgents.from_arrays(
+        sid,
+        tid,
+        np.array(["VEHICLE"] * n),
+        np.char.add("VEHICLE/", k_e.astype(str)),
+        np.char.add("VEHICLE/", k_s.astype(str)),
+        np.stack([k2, 2.2 * k2, 3.5 * k2], 1),
+    )
     splits_dir = root / "splits"
     write_settings(agents, splits_dir, settings=("closed_world",), dataset="longcomp-synth")
     db = write_database(scenarios, root / "db", progress=False)
@@ -56,14 +62,28 @@ def _submission(world, split: str) -> Submission:
         row = int(np.flatnonzero(tracks.int_ids() == t)[0])
         future.append(np.nan_to_num(tracks.position[row, 11:91, :2]))
     traj = np.repeat(np.asarray(future)[:, None], 6, axis=1) + OFFSET[split]
-    return Submission.from_arrays(sid, tid, traj, np.full((len(sid), 6), 1 / 6), dataset=frozen.dataset,
-                                  setting="closed_world", split=split, method="offset", manifest_sha256=frozen.sha256)
+    return Submission.from_arrays(
+        sid,
+        tid,
+        traj,
+        np.full((len(sid), 6), 1 / 6),
+        dataset=frozen.dataset,
+        setting="closed_world",
+        split=split,
+        method="offset",
+        manifest_sha256=frozen.sha256,
+    )
 
 
 def test_seen_vs_unseen_on_frozen_splits(world):
     subs = [_submission(world, s) for s in ("test_seen", "test_unseen")]
-    result = evaluate(subs, setting="closed_world", db=world["by_id"], splits_dir=world["splits_dir"],
-                      config=EvalConfig(n_bootstrap=50))
+    result = evaluate(
+        subs,
+        setting="closed_world",
+        db=world["by_id"],
+        splits_dir=world["splits_dir"],
+        config=EvalConfig(n_bootstrap=50),
+    )
     seen, unseen = result.splits["test_seen"].headline, result.splits["test_unseen"].headline
     # Every mode is off by (d, d) at every step: ADE = FDE = d * sqrt(2), Brier adds (1 - 1/6)^2.
     for split, values in (("test_seen", seen), ("test_unseen", unseen)):
@@ -79,22 +99,89 @@ def test_seen_vs_unseen_on_frozen_splits(world):
 def test_cli_gt_cache_validate_evaluate(world, capsys):
     root, splits_dir = world["root"], str(world["splits_dir"])
     gt_path = root / "gt.npz"
-    assert main(["gt-cache", "--setting", "closed_world", "--split", "test_seen", "test_unseen", "--db",
-                 str(world["db"]), "--splits-dir", splits_dir, "--out", str(gt_path)]) == 0
+    assert (
+        main(
+            [
+                "gt-cache",
+                "--setting",
+                "closed_world",
+                "--split",
+                "test_seen",
+                "test_unseen",
+                "--db",
+                str(world["db"]),
+                "--splits-dir",
+                splits_dir,
+                "--out",
+                str(gt_path),
+            ]
+        )
+        == 0
+    )
     gt = GroundTruth.load(gt_path)
     assert gt.splits() == ("test_seen", "test_unseen")
-    paths = [_submission(world, s).write(root / f"{s}.npz", overwrite=True) for s in ("test_seen", "test_unseen")]
-    assert main(["validate", str(paths[1]), "--setting", "closed_world", "--split", "test_unseen",
-                 "--splits-dir", splits_dir]) == 0
+    paths = [
+        _submission(world, s).write(root / f"{s}.npz", overwrite=True) for s in ("test_seen", "test_unseen")
+    ]
+    assert (
+        main(
+            [
+                "validate",
+                str(paths[1]),
+                "--setting",
+                "closed_world",
+                "--split",
+                "test_unseen",
+                "--splits-dir",
+                splits_dir,
+            ]
+        )
+        == 0
+    )
     out = root / "results.json"
-    assert main(["evaluate", *map(str, paths), "--setting", "closed_world", "--gt", str(gt_path), "--splits-dir",
-                 splits_dir, "--out", str(out), "--bootstrap", "20"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                *map(str, paths),
+                "--setting",
+                "closed_world",
+                "--gt",
+                str(gt_path),
+                "--splits-dir",
+                splits_dir,
+                "--out",
+                str(out),
+                "--bootstrap",
+                "20",
+            ]
+        )
+        == 0
+    )
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith(f"to {out}")
     # A submission made for another version of the split is refused.
     other = _submission(world, "test_unseen")
-    stale = Submission(other.scenario_id, other.track_id, other.trajectories, other.probabilities,
-                       type(other.meta)(other.meta.dataset, "closed_world", "test_unseen", "x", "0" * 64))
+    stale = Submission(
+        other.scenario_id,
+        other.track_id,
+        other.trajectories,
+        other.probabilities,
+        type(other.meta)(other.meta.dataset, "closed_world", "test_unseen", "x", "0" * 64),
+    )
     stale_path = stale.write(root / "stale.npz", overwrite=True)
-    assert main(["validate", str(stale_path), "--setting", "closed_world", "--split", "test_unseen",
-                 "--splits-dir", splits_dir]) == 1
+    assert (
+        main(
+            [
+                "validate",
+                str(stale_path),
+                "--setting",
+                "closed_world",
+                "--split",
+                "test_unseen",
+                "--splits-dir",
+                splits_dir,
+            ]
+        )
+        == 1
+    )
     assert "is not the manifest hash" in capsys.readouterr().err

@@ -51,8 +51,12 @@ def _stats(n: int, value: float) -> GroupStats:
 
 
 def test_balanced_mean_is_over_non_empty_classes_only():
-    per_class = {"easy": _stats(100, 1.0), "medium": _stats(0, math.nan), "hard": _stats(3, 5.0),
-                 "none": _stats(50, 100.0)}
+    per_class = {
+        "easy": _stats(100, 1.0),
+        "medium": _stats(0, math.nan),
+        "hard": _stats(3, 5.0),
+        "none": _stats(50, 100.0),
+    }
     assert balanced_means(per_class)["min_ade"] == 3.0  # (1 + 5) / 2: medium is empty, none never counts
     assert math.isnan(balanced_means({"none": _stats(5, 1.0)})["min_fde"])
 

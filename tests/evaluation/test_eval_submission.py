@@ -81,8 +81,13 @@ def test_writing_is_byte_deterministic(tmp_path, sub):
     b = sub.write(tmp_path / "b.npz")
     assert a.read_bytes() == b.read_bytes()
     with zipfile.ZipFile(a) as archive:  # still a plain numpy archive
-        assert sorted(archive.namelist()) == ["meta.npy", "probabilities.npy", "scenario_id.npy", "track_id.npy",
-                                              "trajectories.npy"]
+        assert sorted(archive.namelist()) == [
+            "meta.npy",
+            "probabilities.npy",
+            "scenario_id.npy",
+            "track_id.npy",
+            "trajectories.npy",
+        ]
     with np.load(a) as plain:
         np.testing.assert_array_equal(plain["trajectories"], sub.trajectories)
 
@@ -104,8 +109,9 @@ def test_meta_json_round_trip_keeps_extra_fields():
     assert again == meta
 
 
-@pytest.mark.parametrize("text,match", [("{", "not valid JSON"), ("[1]", "JSON object"),
-                                         ('{"dataset": "x"}', "lacks the fields")])
+@pytest.mark.parametrize(
+    "text,match", [("{", "not valid JSON"), ("[1]", "JSON object"), ('{"dataset": "x"}', "lacks the fields")]
+)
 def test_bad_meta_is_rejected(text, match):
     with pytest.raises(SubmissionError, match=match):
         SubmissionMeta.from_json(text, "f.npz")
@@ -115,16 +121,27 @@ def test_npz_without_arrays_or_with_pickles_is_rejected(tmp_path, sub):
     np.savez(tmp_path / "bad.npz", scenario_id=sub.scenario_id)
     with pytest.raises(SubmissionError, match="lacks the arrays"):
         open_submission(tmp_path / "bad.npz")
-    np.savez(tmp_path / "obj.npz", scenario_id=sub.scenario_id.astype(object), track_id=sub.track_id,
-             trajectories=sub.trajectories, probabilities=sub.probabilities, meta=np.array(sub.meta.to_json()))
+    np.savez(
+        tmp_path / "obj.npz",
+        scenario_id=sub.scenario_id.astype(object),
+        track_id=sub.track_id,
+        trajectories=sub.trajectories,
+        probabilities=sub.probabilities,
+        meta=np.array(sub.meta.to_json()),
+    )
     with pytest.raises(SubmissionError, match="pickled"):
         open_submission(tmp_path / "obj.npz")
 
 
 def test_shards_with_different_meta_are_rejected(tmp_path, sub):
     sub.take(slice(0, 10)).write(tmp_path / "d" / "part-00000.npz")
-    other = Submission(sub.scenario_id[10:], sub.track_id[10:], sub.trajectories[10:], sub.probabilities[10:],
-                       SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "other", sub.meta.manifest_sha256))
+    other = Submission(
+        sub.scenario_id[10:],
+        sub.track_id[10:],
+        sub.trajectories[10:],
+        sub.probabilities[10:],
+        SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "other", sub.meta.manifest_sha256),
+    )
     other.write(tmp_path / "d" / "part-00001.npz")
     with pytest.raises(SubmissionError, match="differs"):
         open_submission(tmp_path / "d")
@@ -142,8 +159,14 @@ def test_parquet_with_flat_or_variable_lists_is_accepted(tmp_path, sub):
     flat = pa.FixedSizeListArray.from_arrays(pa.array(sub.trajectories.reshape(-1)), 6 * 80 * 2)
     offsets = pa.array(np.arange(0, n * 6 + 1, 6, dtype=np.int32))
     probs = pa.ListArray.from_arrays(offsets, pa.array(sub.probabilities.reshape(-1).astype(np.float64)))
-    table = pa.table({"scenario_id": sub.scenario_id.tolist(), "track_id": sub.track_id, "trajectories": flat,
-                      "probabilities": probs})
+    table = pa.table(
+        {
+            "scenario_id": sub.scenario_id.tolist(),
+            "track_id": sub.track_id,
+            "trajectories": flat,
+            "probabilities": probs,
+        }
+    )
     table = table.replace_schema_metadata({PARQUET_META_KEY: sub.meta.to_json().encode()})
     pq.write_table(table, tmp_path / "flat.parquet")
     got = Submission.read(tmp_path / "flat.parquet")
@@ -174,8 +197,12 @@ def test_writing_needs_only_numpy(tmp_path):
 
 
 def test_compressed_and_fortran_ordered_npz_are_read(tmp_path, sub):
-    arrays = {"scenario_id": sub.scenario_id, "track_id": sub.track_id, "probabilities": sub.probabilities,
-              "meta": np.array(sub.meta.to_json())}
+    arrays = {
+        "scenario_id": sub.scenario_id,
+        "track_id": sub.track_id,
+        "probabilities": sub.probabilities,
+        "meta": np.array(sub.meta.to_json()),
+    }
     np.savez_compressed(tmp_path / "c.npz", trajectories=sub.trajectories, **arrays)
     np.savez(tmp_path / "f.npz", trajectories=np.asfortranarray(sub.trajectories), **arrays)
     for name in ("c.npz", "f.npz"):

@@ -30,8 +30,13 @@ def good(gt) -> Submission:
 
 def _raw_npz(path: Path, sub: Submission, **override) -> Path:
     """Write arrays as given, bypassing the writer's checks (as a foreign tool might)."""
-    arrays = {"scenario_id": sub.scenario_id, "track_id": sub.track_id, "trajectories": sub.trajectories,
-              "probabilities": sub.probabilities, "meta": np.array(sub.meta.to_json())}
+    arrays = {
+        "scenario_id": sub.scenario_id,
+        "track_id": sub.track_id,
+        "trajectories": sub.trajectories,
+        "probabilities": sub.probabilities,
+        "meta": np.array(sub.meta.to_json()),
+    }
     arrays.update(override)
     np.savez(path, **arrays)
     return path
@@ -78,7 +83,11 @@ def test_non_finite_trajectories_name_the_agents(tmp_path, gt, good):
     traj[3, 1, 40, 0] = np.nan
     traj[7, 5, 79, 1] = np.inf
     path = _raw_npz(tmp_path / "s.npz", good, trajectories=traj)
-    _rejects(path, gt, rf"2 agents have non-finite trajectories \(NaN or inf\), e.g. {_key(good, 3)}, {_key(good, 7)}")
+    _rejects(
+        path,
+        gt,
+        rf"2 agents have non-finite trajectories \(NaN or inf\), e.g. {_key(good, 3)}, {_key(good, 7)}",
+    )
     with pytest.raises(SubmissionError, match="non-finite"):
         validate_submission(path)  # the format check alone finds it too
 
@@ -95,7 +104,9 @@ def test_probabilities_not_summing_to_one(tmp_path, gt, good):
     prob[2] *= 0.99
     prob[5] *= 1.0 + 5e-4  # within 1e-3: accepted
     path = _raw_npz(tmp_path / "s.npz", good, probabilities=prob)
-    _rejects(path, gt, rf"1 agents have probabilities that do not sum to 1 within 0.001, e.g. {_key(good, 2)}")
+    _rejects(
+        path, gt, rf"1 agents have probabilities that do not sum to 1 within 0.001, e.g. {_key(good, 2)}"
+    )
     prob[2] /= 0.99
     evaluate(_raw_npz(tmp_path / "ok.npz", good, probabilities=prob), split=SPLIT, gt=gt, config=CONFIG)
 
@@ -114,8 +125,12 @@ def test_duplicate_keys_name_the_agents(tmp_path, gt, good):
 
 def test_missing_agents_give_count_and_first_ids(tmp_path, gt, good):
     path = good.take(np.arange(3, len(good))).write(tmp_path / "s.npz")
-    _rejects(path, gt, rf"3 of the 30 agents of split closed_world/test_unseen are missing, e.g. "
-                       rf"{_key(good, 0)}, {_key(good, 1)}, {_key(good, 2)}")
+    _rejects(
+        path,
+        gt,
+        rf"3 of the 30 agents of split closed_world/test_unseen are missing, e.g. "
+        rf"{_key(good, 0)}, {_key(good, 1)}, {_key(good, 2)}",
+    )
 
 
 def test_missing_agents_can_be_allowed_and_are_counted(tmp_path, gt, good):
@@ -127,19 +142,32 @@ def test_missing_agents_can_be_allowed_and_are_counted(tmp_path, gt, good):
 
 def test_agents_not_in_the_split(tmp_path, gt, good):
     seen = predictions_for(gt, "test_seen")
-    extra = Submission(np.r_[good.scenario_id, seen.scenario_id[:2]], np.r_[good.track_id, seen.track_id[:2]],
-                       np.concatenate([good.trajectories, seen.trajectories[:2]]),
-                       np.concatenate([good.probabilities, seen.probabilities[:2]]), good.meta)
+    extra = Submission(
+        np.r_[good.scenario_id, seen.scenario_id[:2]],
+        np.r_[good.track_id, seen.track_id[:2]],
+        np.concatenate([good.trajectories, seen.trajectories[:2]]),
+        np.concatenate([good.probabilities, seen.probabilities[:2]]),
+        good.meta,
+    )
     path = extra.write(tmp_path / "s.npz")
-    _rejects(path, gt, rf"2 agents are not in split closed_world/test_unseen, e.g. {_key(seen, 0)}, {_key(seen, 1)}")
+    _rejects(
+        path,
+        gt,
+        rf"2 agents are not in split closed_world/test_unseen, e.g. {_key(seen, 0)}, {_key(seen, 1)}",
+    )
 
 
 def test_manifest_hash_of_another_split_version(tmp_path, gt, good):
     meta = SubmissionMeta("longcomp-synth", "closed_world", SPLIT, "m", "cd" * 32)
     path = Submission(good.scenario_id, good.track_id, good.trajectories, good.probabilities, meta).write(
-        tmp_path / "s.npz")
-    _rejects(path, gt, rf"manifest_sha256 cdcdcdcdcdcdcdcd\.\.\. is not the manifest hash of closed_world/test_unseen "
-                       rf"\({SHA[:16]}\.\.\.\)")
+        tmp_path / "s.npz"
+    )
+    _rejects(
+        path,
+        gt,
+        rf"manifest_sha256 cdcdcdcdcdcdcdcd\.\.\. is not the manifest hash of closed_world/test_unseen "
+        rf"\({SHA[:16]}\.\.\.\)",
+    )
     with pytest.raises(SubmissionError, match="is not the manifest hash"):
         validate_submission(path, manifest_sha256=SHA)
 
@@ -150,7 +178,11 @@ def test_meta_for_another_split_or_setting(tmp_path, gt, good):
         evaluate(path, split="test_seen", gt=gt, config=CONFIG)
     meta = SubmissionMeta("longcomp-synth", "open_world", SPLIT, "m", SHA)
     other = Submission(good.scenario_id, good.track_id, good.trajectories, good.probabilities, meta)
-    _rejects(other.write(tmp_path / "o.npz"), gt, "meta setting is 'open_world', but 'closed_world' is being evaluated")
+    _rejects(
+        other.write(tmp_path / "o.npz"),
+        gt,
+        "meta setting is 'open_world', but 'closed_world' is being evaluated",
+    )
 
 
 def test_meta_lacking_fields(tmp_path, gt, good):
@@ -183,15 +215,26 @@ def test_validate_against_the_frozen_split(monkeypatch, tmp_path, gt, good):
     import longcomp_bench.splits as splits
 
     part = gt.for_split(SPLIT)
-    table = pa.table({
-        "scenario_id": part.scenario_id.tolist(), "track_id": part.track_id, "object_type": part.object_type.tolist(),
-        "split": part.split.tolist(), "c_e": part.c_e.tolist(), "c_s": part.c_s.tolist(),
-        "kalman_2s": part.kalman[:, 0], "kalman_4s": part.kalman[:, 1], "kalman_6s": part.kalman[:, 2],
-        "kalman_mean": part.kalman_mean, "difficulty_class": part.difficulty_class.tolist(),
-    })
+    table = pa.table(
+        {
+            "scenario_id": part.scenario_id.tolist(),
+            "track_id": part.track_id,
+            "object_type": part.object_type.tolist(),
+            "split": part.split.tolist(),
+            "c_e": part.c_e.tolist(),
+            "c_s": part.c_s.tolist(),
+            "kalman_2s": part.kalman[:, 0],
+            "kalman_4s": part.kalman[:, 1],
+            "kalman_6s": part.kalman[:, 2],
+            "kalman_mean": part.kalman_mean,
+            "difficulty_class": part.difficulty_class.tolist(),
+        }
+    )
     monkeypatch.setattr(splits, "load_split", lambda *a, **k: SimpleNamespace(manifest=table, sha256=SHA))
     [report] = validate_submission(good.write(tmp_path / "ok.npz"), setting="closed_world", split=SPLIT)
     assert report.keys_checked
     short = good.take(np.arange(1, len(good))).write(tmp_path / "short.npz")
-    with pytest.raises(SubmissionError, match="1 of the 30 agents of split closed_world/test_unseen are missing"):
+    with pytest.raises(
+        SubmissionError, match="1 of the 30 agents of split closed_world/test_unseen are missing"
+    ):
         validate_submission(short, setting="closed_world", split=SPLIT)

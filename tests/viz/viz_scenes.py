@@ -11,8 +11,8 @@ from longcomp_bench.io.scenario import (
     Polyline,
     Scenario,
     StopSign,
-    TrafficLight,
     Tracks,
+    TrafficLight,
 )
 
 T = 91

@@ -14,8 +14,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     av2 = formats.add_parser("av2", help="Argoverse 2 motion-forecasting challenge parquet")
     av2.add_argument("predictions", type=Path, help="submission file or folder (.npz / .parquet)")
     av2.add_argument("--out", type=Path, required=True, help="parquet file to write")
-    av2.add_argument("--horizon", type=int, default=AV2_PRED_TIMESTEPS,
-                     help=f"future steps kept per mode (default {AV2_PRED_TIMESTEPS}, AV2's 6 s)")
+    av2.add_argument(
+        "--horizon",
+        type=int,
+        default=AV2_PRED_TIMESTEPS,
+        help=f"future steps kept per mode (default {AV2_PRED_TIMESTEPS}, AV2's 6 s)",
+    )
     av2.set_defaults(func=run_av2)
 
 

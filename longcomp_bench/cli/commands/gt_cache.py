@@ -12,7 +12,9 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("gt-cache", help="write the ground-truth cache of split(s) from a scenario database")
+    p = subparsers.add_parser(
+        "gt-cache", help="write the ground-truth cache of split(s) from a scenario database"
+    )
     p.add_argument("--setting", choices=SETTING_NAMES, required=True, help="setting of the split(s)")
     p.add_argument("--split", choices=SPLIT_NAMES, nargs="+", required=True, help="split(s) to include")
     p.add_argument("--db", type=Path, required=True, help="scenario database (ScenarioNet folder)")
@@ -29,12 +31,21 @@ def run(args: argparse.Namespace) -> int:
     # Finished extraction shards wait beside the output, so an interrupted run resumes where it stopped.
     work = args.out.with_name(args.out.name + ".parts")
     truth = resolve_ground_truth(
-        list(args.split), setting=args.setting, db=args.db, manifest=args.manifest, dataset=args.dataset,
-        version=args.version, splits_dir=args.splits_dir, executor=executor_from_args(args), work_dir=work,
+        list(args.split),
+        setting=args.setting,
+        db=args.db,
+        manifest=args.manifest,
+        dataset=args.dataset,
+        version=args.version,
+        splits_dir=args.splits_dir,
+        executor=executor_from_args(args),
+        work_dir=work,
         progress=True,
     )
     truth.save(args.out)
     shutil.rmtree(work, ignore_errors=True)
-    print(f"wrote ground truth of {len(truth)} agents ({args.setting}/{'+'.join(truth.splits())}, "
-          f"manifest {truth.manifest_sha256[:12]}) to {args.out}")
+    print(
+        f"wrote ground truth of {len(truth)} agents ({args.setting}/{'+'.join(truth.splits())}, "
+        f"manifest {truth.manifest_sha256[:12]}) to {args.out}"
+    )
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -28,13 +29,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.contexts.model import ContextFallbackWarning
     from longcomp_bench.contexts.pipeline import REPORT_FILE, label_features
 
     if args.db is not None and args.figures is None:
         print("longcomp label: --db is only used with --figures", file=sys.stderr)
         return 2
     config = replace(ContextConfig(), n_clusters=args.k, latent_dim=args.latent, seed=args.seed, size=args.size)
-    contexts_path = label_features(args.features, args.out, config)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ContextFallbackWarning)
+        contexts_path = label_features(args.features, args.out, config)
+    for warning in caught:
+        print(f"longcomp label: warning: {warning.message}", file=sys.stderr)
     report = json.loads((args.out / REPORT_FILE).read_text())
     figures = ""
     if args.figures is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -49,10 +50,12 @@ def run(args: argparse.Namespace) -> int:
     config = replace(config, train=replace(config.train, **changes))
     run_json = run_baseline(config, args.out, args.db, features=args.features, splits_dir=args.splits_dir,
                             cache_dir=args.cache_dir, executor=executor_from_args(args))
-    import json
-
-    headline = json.loads(run_json.read_text()).get("headline", {})
-    shown = ", ".join(f"{k} {v:.3f}" for k, v in headline.items() if isinstance(v, (int, float)))
+    record = json.loads(run_json.read_text())
+    scores = "; ".join(
+        f"{split}: " + ", ".join(f"{m} {v:.3f}" for m, v in values.items() if v is not None)
+        for split, values in record["headline"].items())
+    gap = record.get("generalization_gap")
+    gap_text = f"; gap {100 * gap:+.1f}%" if gap is not None else ""
     print(f"{args.model} on {args.setting}: submissions in {args.out / 'predictions'}, scores in "
-          f"{args.out / 'evaluation.json'} ({shown})")
+          f"{args.out / 'evaluation.json'} ({scores}{gap_text})")
     return 0

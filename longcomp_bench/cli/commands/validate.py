@@ -10,13 +10,23 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("validate", help="check a submission against the format and its split, without scoring")
-    p.add_argument("predictions", nargs="+", type=Path, help="submission file(s) or folder(s) (.npz / .parquet)")
-    p.add_argument("--setting", choices=SETTING_NAMES, default=None,
-                   help="setting: compare the agents with the frozen split's")
+    p = subparsers.add_parser(
+        "validate", help="check a submission against the format and its split, without scoring"
+    )
+    p.add_argument(
+        "predictions", nargs="+", type=Path, help="submission file(s) or folder(s) (.npz / .parquet)"
+    )
+    p.add_argument(
+        "--setting",
+        choices=SETTING_NAMES,
+        default=None,
+        help="setting: compare the agents with the frozen split's",
+    )
     p.add_argument("--split", choices=SPLIT_NAMES, default=None, help="split the submission must be for")
     source = p.add_mutually_exclusive_group()
-    source.add_argument("--gt", type=Path, nargs="+", help="ground-truth cache(s) to take the split's agents from")
+    source.add_argument(
+        "--gt", type=Path, nargs="+", help="ground-truth cache(s) to take the split's agents from"
+    )
     source.add_argument("--manifest", type=Path, help="manifest parquet to take the split's agents from")
     p.add_argument("--allow-missing", action="store_true", help="accept a submission lacking some agents")
     p.add_argument("--dataset", default=None, help="dataset the submission must be for")
@@ -27,9 +37,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     reports = validate_submission(
-        list(args.predictions), setting=args.setting, split=args.split, gt=list(args.gt) if args.gt else None,
-        manifest=args.manifest, dataset=args.dataset, version=args.version, splits_dir=args.splits_dir,
-        allow_missing=args.allow_missing, progress=True,
+        list(args.predictions),
+        setting=args.setting,
+        split=args.split,
+        gt=list(args.gt) if args.gt else None,
+        manifest=args.manifest,
+        dataset=args.dataset,
+        version=args.version,
+        splits_dir=args.splits_dir,
+        allow_missing=args.allow_missing,
+        progress=True,
     )
     for report in reports[:-1]:
         print(report.summary())

@@ -1,0 +1,1 @@
+"""MTR on agent-centric caches: ``data`` (cache and Dataset), ``model`` (network, loss, NMS), ``train``."""

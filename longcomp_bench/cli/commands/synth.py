@@ -1,0 +1,30 @@
+"""``longcomp synth``: generate the built-in synthetic WOMD-like dataset as a ScenarioNet database."""
+
+from __future__ import annotations
+
+import argparse
+
+from longcomp_bench.cli.common import add_executor_args, executor_from_args
+from longcomp_bench.synth import SynthConfig
+from longcomp_bench.synth.database import DEFAULT_SHARD_SIZE, write_synthetic_database
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("synth", help="generate synthetic WOMD-like scenarios (ScenarioNet database)")
+    parser.add_argument("--scenarios", type=int, required=True, help="number of scenarios")
+    parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+    parser.add_argument("--out", required=True, help="output database folder")
+    parser.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE,
+                        help=f"scenarios per shard (default {DEFAULT_SHARD_SIZE})")
+    parser.add_argument("--float64", action="store_true", help="store float64 arrays (default float32, as WOMD)")
+    add_executor_args(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = write_synthetic_database(
+        args.out, args.scenarios, seed=args.seed, config=SynthConfig(), executor=executor_from_args(args),
+        shard_size=args.shard_size, float_dtype="float64" if args.float64 else "float32",
+    )
+    print(f"wrote {args.scenarios} synthetic scenarios (seed {args.seed}) to {out}")
+    return 0

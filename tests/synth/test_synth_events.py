@@ -1,0 +1,158 @@
+"""Long-tail events: each can be forced through its rate and shows up in the motion it claims."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.path import Path as PolygonPath
+from scipy.spatial import cKDTree
+from synth_helpers import scenarios, wrap
+
+from longcomp_bench.io.scenario import MPH_TO_MPS, Scenario
+from longcomp_bench.synth import EVENT_TYPES, SynthConfig
+
+JUNCTIONS = (0.5, 0.3, 0.2, 0.0, 0.0)  # layout weights: intersections and corridors only
+
+
+def planted(kind: str, n: int = 16, layouts: tuple[float, ...] | None = None) -> list[tuple[Scenario, dict, int]]:
+    """(scenario, event, track row) of every observed event of ``kind`` in forced-rate scenarios."""
+    out = []
+    for s in scenarios(n, noise=False, events=((kind, 1.0),), layouts=layouts):
+        for ev in s.extra_metadata["synth_events"]:
+            if ev["type"] == kind and ev["start_step"] >= 0:
+                assert 0 <= ev["start_step"] <= ev["end_step"] < s.num_steps
+                out.append((s, ev, s.tracks.index_of(ev["track_ids"][0])))
+    return out
+
+
+def speed_of(s: Scenario, row: int) -> np.ndarray:
+    return np.linalg.norm(s.tracks.velocity[row], axis=-1)
+
+
+def test_events_are_rare_by_default() -> None:
+    counts = {kind: 0 for kind in EVENT_TYPES}
+    base = scenarios(24)
+    for s in base:
+        for ev in s.extra_metadata["synth_events"]:
+            counts[ev["type"]] += 1
+            assert set(ev) == {"type", "track_ids", "start_step", "end_step"}
+            assert all(t in set(s.tracks.ids) for t in ev["track_ids"])
+    assert sum(counts.values()) < 2 * len(base)
+    assert SynthConfig().with_events(cut_in=0.0).events.cut_in == 0.0
+
+
+def test_speeding() -> None:
+    hits = planted("speeding")
+    assert hits
+    for s, _, row in hits:
+        tree = cKDTree(np.concatenate([lane.polyline[:, :2] for lane in s.map.lanes]))
+        limits = np.concatenate([np.full(len(lane.polyline), lane.speed_limit_mph) for lane in s.map.lanes])
+        valid = s.tracks.valid[row]
+        _, nearest = tree.query(s.tracks.position[row, valid, :2])
+        ratio = speed_of(s, row)[valid] / (limits[nearest] * MPH_TO_MPS)
+        assert ratio.max() > 1.2
+
+
+def test_hard_braking_is_observed() -> None:
+    hits = planted("hard_braking")
+    assert hits
+    assert any(np.diff(speed_of(s, row))[ev["start_step"]:ev["end_step"]].min() / 0.1 < -5.0 for s, ev, row in hits)
+
+
+def test_u_turns_reverse_the_heading() -> None:
+    hits = planted("u_turn", 24, layouts=(0.0, 0.0, 0.0, 1.0, 0.0))
+    assert hits
+    turned = 0
+    for s, _, row in hits:
+        h = s.tracks.heading[row][s.tracks.valid[row]]
+        turned += int(np.abs(wrap(h - h[0])).max() > np.radians(150))
+    assert turned >= 1
+
+
+def test_cut_in_changes_lane_quickly() -> None:
+    hits = planted("cut_in", 24)
+    assert hits
+    for s, ev, row in hits:
+        assert ev["end_step"] - ev["start_step"] <= 80
+        valid = s.tracks.valid[row]
+        a, b = max(ev["start_step"] - 1, 0), min(ev["end_step"] + 1, s.num_steps - 1)
+        if not (valid[a] and valid[b]):
+            continue
+        # Lateral displacement relative to the direction of travel: about one lane width.
+        h = s.tracks.heading[row, a]
+        d = s.tracks.position[row, b, :2] - s.tracks.position[row, a, :2]
+        lateral = abs(-np.sin(h) * d[0] + np.cos(h) * d[1])
+        assert lateral > 1.5
+
+
+def test_red_light_runners_cross_on_red() -> None:
+    hits = planted("red_light_running", 32, layouts=JUNCTIONS)
+    assert hits
+    checked = 0
+    for s, ev, row in hits:
+        t = ev["start_step"]
+        if not s.tracks.valid[row, t]:
+            continue
+        checked += 1
+        p = s.tracks.position[row, t, :2]
+        stop = np.array([light.stop_point[:2] for light in s.traffic_lights])
+        k = int(np.argmin(np.linalg.norm(stop - p, axis=1)))
+        assert np.linalg.norm(stop[k] - p) < 10.0
+        states = {light.states[t] for light in s.traffic_lights if np.linalg.norm(light.stop_point[:2] - stop[k]) < 0.5}
+        assert states & {"LANE_STATE_STOP", "LANE_STATE_ARROW_STOP"}
+    assert checked
+
+
+def test_stop_sign_runners_do_not_stop() -> None:
+    hits = planted("stop_sign_running", 32, layouts=JUNCTIONS)
+    assert hits
+    checked = 0
+    for s, ev, row in hits:
+        t = ev["start_step"]
+        if not s.tracks.valid[row, t]:
+            continue
+        checked += 1
+        signs = np.array([sign.position[:2] for sign in s.map.stop_signs])
+        assert np.linalg.norm(signs - s.tracks.position[row, t, :2], axis=1).min() < 20.0
+        window = slice(max(t - 30, 0), t + 1)
+        seen = s.tracks.valid[row, window]
+        assert speed_of(s, row)[window][seen].min() > 0.5
+    assert checked
+
+
+def test_near_conflicts_are_planted_at_junctions() -> None:
+    hits = planted("near_conflict", 32, layouts=JUNCTIONS)
+    assert hits
+    for s, ev, row in hits:
+        assert s.tracks.object_types[row] == "VEHICLE"
+
+
+def inside_any(polygons: list[np.ndarray], xy: np.ndarray) -> np.ndarray:
+    out = np.zeros(xy.shape[0], dtype=bool)
+    for poly in polygons:
+        out |= PolygonPath(poly[:, :2]).contains_points(xy)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["jaywalking", "erratic_pedestrian"])
+def test_pedestrian_events(kind: str) -> None:
+    hits = planted(kind, 24, layouts=(0.3, 0.3, 0.2, 0.2, 0.0))
+    assert hits
+    shown = 0
+    for s, ev, row in hits:
+        assert s.tracks.object_types[row] == "PEDESTRIAN"
+        steps = np.arange(s.num_steps)
+        valid = s.tracks.valid[row] & (steps >= ev["start_step"]) & (steps <= ev["end_step"])
+        if valid.sum() < 20:
+            continue  # mostly outside the SDC's view
+        xy = s.tracks.position[row, valid, :2]
+        if kind == "jaywalking":
+            # On a lane, outside every crosswalk, at some observed step.
+            lanes = [lane for lane in s.map.lanes if not lane.interpolating]
+            tree = cKDTree(np.concatenate([lane.polyline[:, :2] for lane in lanes]))
+            on_road = tree.query(xy)[0] < 1.5
+            shown += int((on_road & ~inside_any([c.polygon for c in s.map.crosswalks], xy)).any())
+        else:
+            h = s.tracks.heading[row][valid]
+            shown += int(np.abs(wrap(h[10:] - h[:-10])).max() > 1.0)
+    assert shown >= 1, f"no observed {kind} shows its behaviour"
