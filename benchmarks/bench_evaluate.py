@@ -167,7 +167,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", type=int, default=200_000)
     parser.add_argument("--shard", type=int, default=25_000, help="agents per submission shard")
-    parser.add_argument("--threads", type=int, default=1, help="metric-kernel threads")
+    parser.add_argument("--threads", type=int, default=EvalConfig().threads, help="kernel and bootstrap threads")
     parser.add_argument("--repeat", type=int, default=2, help="runs per measurement; the best is printed")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--folder", type=Path, default=None, help=argparse.SUPPRESS)

@@ -9,6 +9,7 @@ track appears, or a shorter log) are invalid. Predictions are ``K = 6`` trajecto
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,8 +74,13 @@ class InMemoryScenarios:
         raise ManifestError(f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios")
 
 
-def as_source(scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario]) -> ScenarioSource:
-    """Wrap a plain collection of scenarios so it can be looked up by id."""
+def as_source(scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario] | str | os.PathLike[str],
+              ) -> ScenarioSource:
+    """A by-id view of a database folder (opened lazily), a ``ScenarioSource`` or loaded scenarios."""
+    if isinstance(scenarios, (str, os.PathLike)):
+        from longcomp_bench.io.database import read_database
+
+        return read_database(scenarios)
     if hasattr(scenarios, "get") and not isinstance(scenarios, dict):
         return scenarios  # type: ignore[return-value]
     return InMemoryScenarios(tuple(scenarios))  # type: ignore[arg-type]
@@ -320,7 +326,7 @@ class Predictions:
 
 def predict_split(
     forecaster: Callable[[FocalAgents], tuple[FloatArray, FloatArray]],
-    source: ScenarioSource,
+    source: ScenarioSource | Sequence[Scenario] | str | os.PathLike[str],
     scenario_ids: StrArray,
     track_ids: Int64Array,
 ) -> Predictions:
@@ -329,13 +335,14 @@ def predict_split(
     Args:
         forecaster: maps the focal agents of one scenario to ``(trajectories (n, 6, 80, 2),
             probabilities (n, 6))`` in the global frame.
-        source: the scenario database.
+        source: the scenario database (a folder, a ``ScenarioSource`` or loaded scenarios).
         scenario_ids: (N,) scenario id of each agent.
         track_ids: (N,) track identity of each agent.
 
     Returns:
         Predictions in the order of the given keys.
     """
+    source = as_source(source)
     n = len(track_ids)
     trajectories = np.zeros((n, NUM_MODES, T_FUT, 2), dtype=np.float32)
     probabilities = np.zeros((n, NUM_MODES), dtype=np.float32)

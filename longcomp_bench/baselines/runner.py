@@ -35,6 +35,7 @@ from longcomp_bench.baselines.mtr.data import LATENT_DIM, AgentCentricConfig, Ag
 from longcomp_bench.baselines.mtr.model import MTRConfig
 from longcomp_bench.baselines.mtr.train import (
     TrainConfig,
+    init_process_group,
     load_model,
     predict_cache,
     resolve_device,
@@ -284,19 +285,32 @@ def run_baseline(
         record["num_parameters"] = 0
     else:
         caches = Path(cache_dir) if cache_dir is not None else run_dir / "cache"
-        latents: dict[str, Float32Array | None] = dict.fromkeys(ALL_SPLITS)
-        if config.model.uses_tmn:
-            if features is None:
-                raise ConfigError(f"{config.method} needs --features: its gating reads context latents")
-            latents.update(context_latents(features, splits, run_dir / "contexts", context_config=context_config,
-                                           progress=progress))
+        if config.model.uses_tmn and features is None:
+            raise ConfigError(f"{config.method} needs --features: its gating reads context latents")
+
+        def prepare() -> dict[str, Path]:
+            latents: dict[str, Float32Array | None] = dict.fromkeys(ALL_SPLITS)
+            if config.model.uses_tmn:
+                latents.update(context_latents(features, splits, run_dir / "contexts",
+                                               context_config=context_config, progress=progress))
+            return {name: split_cache(splits[name], db, caches, config, latents[name], executor)
+                    for name in ALL_SPLITS}
+
+        # Under torchrun, rank 0 refits the contexts and builds the caches; the others then find
+        # them finished on disk (same fingerprints) instead of racing to write them.
+        group = init_process_group(config.train.device)
         start = time.perf_counter()
-        cache_paths = {name: split_cache(splits[name], db, caches, config, latents[name], executor)
-                       for name in ALL_SPLITS}
+        cache_paths = prepare() if group.is_main else {}
+        group.barrier()
+        if not group.is_main:
+            cache_paths = prepare()
         timings["cache_s"] = time.perf_counter() - start
         start = time.perf_counter()
         result = train_model(config.model, config.train, cache_paths["train"], cache_paths["val"], run_dir,
                              progress=progress)
+        if not group.is_main:
+            group.barrier()  # rank 0 predicts, scores and writes the record meanwhile
+            return run_dir / "run.json"
         timings["train_s"] = time.perf_counter() - start
         trained_samples = sum(1 for _ in result.losses) * config.train.batch_size
         timings["train_samples_per_s"] = trained_samples / max(timings["train_s"], 1e-9)
@@ -326,6 +340,8 @@ def run_baseline(
                                     if result.comparison is not None and result.comparison.gap is not None else None)
     run_json = run_dir / "run.json"
     atomic_write_text(run_json, json.dumps(record, indent=1, default=_json_default))
+    if config.learned:
+        group.barrier()
     return run_json
 
 

@@ -55,6 +55,8 @@ from longcomp_bench.evaluation.submission import DEFAULT_BATCH_AGENTS, Submissio
 from longcomp_bench.evaluation.validation import TRAJECTORY_DTYPES_MEMORY, check_batch
 from longcomp_bench.typing import Float64Array
 
+DEFAULT_THREADS: Final = 2  # the two cores the speed target is set for; results never depend on it
+
 
 @dataclass(frozen=True)
 class EvalConfig:
@@ -81,7 +83,7 @@ class EvalConfig:
     confidence: float = CONFIDENCE
     min_group_size: int = MIN_GROUP_SIZE
     block_agents: int = BLOCK_AGENTS
-    threads: int = 1
+    threads: int = DEFAULT_THREADS
     batch_agents: int = DEFAULT_BATCH_AGENTS
     allow_missing: bool = False
 

@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from longcomp_bench.errors import ScenarioFormatError
 from longcomp_bench.io.atomic import atomic_write_bytes, fsync_files
+from longcomp_bench.io.objects import relaxed_gc
 from longcomp_bench.io.scenario import Scenario
 from longcomp_bench.io.scenarionet import (
     PICKLE_PROTOCOL,
@@ -482,20 +483,21 @@ def write_database(
     root.mkdir(parents=True, exist_ok=True)
     summary: dict[str, dict] = {}
     mapping: dict[str, str] = {}
-    for scenario in tqdm(scenarios, desc=f"writing {root.name}", unit="scenario", disable=not progress,
-                         leave=False):
-        if validate:
-            validate_scenario(scenario)
-        name = sys.intern(sd_filename(scenario))
-        if name in summary:
-            raise ScenarioFormatError(f"{root / name}: two scenarios have the file name {name!r}")
-        sd = scenario_to_sd(scenario, float_dtype=float_dtype)
-        # scenario_to_sd builds only plain types, so the type walk is not needed.
-        check_sd(sd, source=name, check_types=False)
-        # The dict is canonical by construction, so plain pickling is deterministic.
-        atomic_write_bytes(root / name, pickle_canonical(sd), fsync=False)
-        summary[name] = summary_entry(sd["metadata"])
-        mapping[name] = ""
+    with relaxed_gc():
+        for scenario in tqdm(scenarios, desc=f"writing {root.name}", unit="scenario", disable=not progress,
+                             leave=False):
+            if validate:
+                validate_scenario(scenario)
+            name = sys.intern(sd_filename(scenario))
+            if name in summary:
+                raise ScenarioFormatError(f"{root / name}: two scenarios have the file name {name!r}")
+            sd = scenario_to_sd(scenario, float_dtype=float_dtype)
+            # scenario_to_sd builds only plain types, so the type walk is not needed.
+            check_sd(sd, source=name, check_types=False)
+            # The dict is canonical by construction, so plain pickling is deterministic.
+            atomic_write_bytes(root / name, pickle_canonical(sd), fsync=False)
+            summary[name] = summary_entry(sd["metadata"])
+            mapping[name] = ""
     if durable:
         fsync_files([root / name for name in summary], [root])
     atomic_write_bytes(root / MAPPING_FILE, dumps_sd(mapping), fsync=durable)

@@ -88,6 +88,100 @@ def _check_index_range(start: int, end: int, source: str, name: str) -> None:
         raise _fail(source, f"{name} has an invalid index range [{start}, {end}]")
 
 
+_F64: Final = np.dtype(np.float64)
+
+
+def _points_ok(points: Any, min_points: int) -> bool:
+    return (type(points) is np.ndarray and points.ndim == 2 and points.shape[1] == 3
+            and points.dtype == _F64 and points.shape[0] >= min_points)
+
+
+def _extra_ok(extra: Any, reserved: frozenset[str]) -> bool:
+    if type(extra) is not dict:
+        return False
+    return not extra or all(isinstance(k, str) and k not in reserved for k in extra)
+
+
+def _map_is_clean(features: MapFeatures) -> bool:
+    """A fast pass that is True only if ``_check_map`` would find nothing.
+
+    It never raises: on any doubt it says False, and ``_check_map`` then walks the map and
+    names the first problem exactly as it always has.
+    """
+    try:
+        return _map_is_clean_unchecked(features)
+    except (TypeError, ValueError, AttributeError):
+        return False
+
+
+def _map_is_clean_unchecked(features: MapFeatures) -> bool:
+    ids: list[Any] = []
+    arrays: list[np.ndarray] = []
+    for lane in features.lanes:
+        if type(lane) is not Lane or not _points_ok(lane.polyline, 1):
+            return False
+        mph = lane.speed_limit_mph
+        if not (math.isnan(mph) or (math.isfinite(mph) and mph >= 0)):
+            return False
+        for ref in lane.entry_lanes:
+            if type(ref) is not str:
+                return False
+        for ref in lane.exit_lanes:
+            if type(ref) is not str:
+                return False
+        for n in lane.left_neighbors + lane.right_neighbors:
+            if (n.self_start_index < 0 or n.self_end_index < n.self_start_index
+                    or n.neighbor_start_index < 0 or n.neighbor_end_index < n.neighbor_start_index):
+                return False
+        for b in lane.left_boundaries + lane.right_boundaries:
+            if b.lane_start_index < 0 or b.lane_end_index < b.lane_start_index:
+                return False
+        if lane.extra.__class__ is not dict or (lane.extra and not _extra_ok(lane.extra, _LANE_RESERVED)):
+            return False
+        ids.append(lane.id)
+        arrays.append(lane.polyline)
+    for line in (*features.road_lines, *features.road_edges):
+        if type(line) is not Polyline or not _points_ok(line.polyline, 1):
+            return False
+        if line.extra.__class__ is not dict or (line.extra and not _extra_ok(line.extra, _POLYLINE_RESERVED)):
+            return False
+        ids.append(line.id)
+        arrays.append(line.polyline)
+    for sign in features.stop_signs:
+        position = sign.position
+        if type(sign) is not StopSign or not (type(position) is np.ndarray and position.shape == (3,)
+                                              and position.dtype == _F64):
+            return False
+        if not _extra_ok(sign.extra, _STOP_RESERVED):
+            return False
+        ids.append(sign.id)
+        arrays.append(position)
+    for poly in (*features.crosswalks, *features.speed_bumps, *features.driveways):
+        if type(poly) is not Polygon or not _points_ok(poly.polygon, 1):
+            return False
+        if not _extra_ok(poly.extra, _POLYGON_RESERVED):
+            return False
+        ids.append(poly.id)
+        arrays.append(poly.polygon)
+    for item in features.other:
+        if type(item) is Polyline:
+            points, reserved = item.polyline, _POLYLINE_RESERVED
+        elif type(item) is Polygon:
+            points, reserved = item.polygon, _POLYGON_RESERVED
+        else:
+            return False
+        if not _points_ok(points, 0) or not _extra_ok(item.extra, reserved):
+            return False
+        ids.append(item.id)
+        arrays.append(points)
+    for fid in ids:
+        if type(fid) is not str or not fid:
+            return False
+    if len(set(ids)) != len(ids):
+        return False
+    return not arrays or bool(np.isfinite(np.concatenate([a.reshape(-1) for a in arrays])).all())
+
+
 def _check_map(features: MapFeatures, source: str) -> None:
     seen: dict[str, str] = {}
     pending: list[tuple[str, np.ndarray]] = []
@@ -216,15 +310,18 @@ def validate_scenario(scenario: Scenario, source: str | None = None) -> None:
         dupes = sorted({t for t in id_list if id_list.count(t) > 1})
         raise _fail(src, f"track ids are not unique: {dupes[:5]}")
     for name, arr in (("position", position), ("heading", heading), ("velocity", velocity), ("size", size)):
+        if np.isfinite(arr).all():
+            continue  # the common case; the masked check below only runs when something is not
         finite = np.isfinite(arr) if arr.ndim == 2 else np.isfinite(arr).all(axis=-1)
         bad = valid & ~finite
         if bad.any():
             row, step = (int(v) for v in np.argwhere(bad)[0])
             raise _fail(src, f"track {id_list[row]!r} has a non-finite {name} at valid step {step}")
-    negative = valid & (size < 0).any(axis=-1)
-    if negative.any():
-        row, step = (int(v) for v in np.argwhere(negative)[0])
-        raise _fail(src, f"track {id_list[row]!r} has a negative box size at valid step {step}")
+    if (size < 0).any():
+        negative = valid & (size < 0).any(axis=-1)
+        if negative.any():
+            row, step = (int(v) for v in np.argwhere(negative)[0])
+            raise _fail(src, f"track {id_list[row]!r} has a negative box size at valid step {step}")
 
     sdc = scenario.sdc_index
     if not isinstance(sdc, (int, np.integer)) or isinstance(sdc, bool) or not -1 <= sdc < count:
@@ -242,7 +339,8 @@ def validate_scenario(scenario: Scenario, source: str | None = None) -> None:
 
     if not isinstance(scenario.map, MapFeatures):
         raise _fail(src, f"map must be MapFeatures, got {type(scenario.map).__name__}")
-    _check_map(scenario.map, src)
+    if not _map_is_clean(scenario.map):
+        _check_map(scenario.map, src)
 
     lanes_seen: set[str] = set()
     for light in scenario.traffic_lights:

@@ -199,6 +199,49 @@ def _strips(smap: SynthMap) -> list[Strip]:
     return out
 
 
+@dataclass
+class _StripTable:
+    """Strips as arrays: per strip its pieces, neighbours and opposite inner lane."""
+
+    length: Float64Array  # (K,)
+    piece_start: Float64Array  # (K, P) s at which each piece starts, inf padding
+    piece_lane: Int64Array  # (K, P) lane of each piece, -1 padding
+    npieces: Int64Array  # (K,)
+    lane_index: Int64Array  # (K,) car lane index, -1 bike
+    inner: Int64Array  # (K,) strip of the next lane towards the centre, -1 none
+    outer: Int64Array  # (K,) strip of the next lane towards the curb, -1 none
+    outermost: np.ndarray  # (K,) the outermost car lane of its road direction
+    opposite_inner: Int64Array  # (K,) inner car lane strip of the opposite direction, -1 none
+    speed_limit: Float64Array  # (K,) m/s
+
+
+def _strip_table(smap: SynthMap, strips: list[Strip]) -> _StripTable:
+    k = len(strips)
+    width = max(len(st.lanes) for st in strips)
+    piece_start = np.full((k, width), np.inf)
+    piece_lane = np.full((k, width), -1, dtype=np.int64)
+    index = {(st.road, st.direction, st.lane_index): i for i, st in enumerate(strips)}
+    widest: dict[tuple[int, int], int] = {}
+    for st in strips:
+        widest[(st.road, st.direction)] = max(widest.get((st.road, st.direction), -1), st.lane_index)
+    for i, st in enumerate(strips):
+        piece_start[i, : len(st.lanes)] = st.lane_start_s
+        piece_lane[i, : len(st.lanes)] = st.lanes
+    return _StripTable(
+        length=np.array([st.length for st in strips]),
+        piece_start=piece_start, piece_lane=piece_lane,
+        npieces=np.array([len(st.lanes) for st in strips], dtype=np.int64),
+        lane_index=np.array([st.lane_index for st in strips], dtype=np.int64),
+        inner=np.array([index.get((st.road, st.direction, st.lane_index - 1), -1) if st.lane_index > 0 else -1
+                        for st in strips], dtype=np.int64),
+        outer=np.array([index.get((st.road, st.direction, st.lane_index + 1), -1) if st.lane_index >= 0 else -1
+                        for st in strips], dtype=np.int64),
+        outermost=np.array([st.lane_index >= 0 and st.lane_index == widest[(st.road, st.direction)] for st in strips]),
+        opposite_inner=np.array([index.get((st.road, -st.direction, 0), -1) for st in strips], dtype=np.int64),
+        speed_limit=np.array([smap.roads[st.road].speed_limit_mph for st in strips]) * MPH_TO_MPS,
+    )
+
+
 def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tuple[Int64Array, Int64Array, Float64Array]:
     """Lane -> paths containing it: ``(offsets (L+1,), path index (E,), cumulative weight (E,))``."""
     lane_ids, path_ids, weights = [], [], []
@@ -244,121 +287,99 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     paths = enumerate_paths(smap, tcfg.turn_weights)
     csr = _lane_csr(paths, len(smap.lanes))
 
+    st = _strip_table(smap, strips)
+
     # ----- moving vehicles: a gap process along every car strip -----------------------------
-    car = [k for k, st in enumerate(strips) if st.lane_index >= 0]
+    car = np.flatnonzero(st.lane_index >= 0)
     mean_gap = float(rng.uniform(*tcfg.vehicle_gap_m))
     if smap.layout == "freeway":
         mean_gap *= 1.6
-    lengths_strip = np.array([strips[k].length for k in car])
+    lengths_strip = st.length[car]
     slots = int(np.ceil(lengths_strip.max() / (4.0 + tcfg.min_spawn_gap_m))) + 2
-    size_l, size_w, size_h = _vehicle_sizes(rng, len(car) * slots, tcfg.truck_prob)
-    size_l = size_l.reshape(len(car), slots)
+    size_l, size_w, size_h = (x.reshape(car.size, slots) for x in _vehicle_sizes(rng, car.size * slots, tcfg.truck_prob))
     # A spawn gap is the jam gap plus a time headway at the road's speed limit plus an
     # exponential extra whose mean sets the scenario's traffic density.
-    strip_limit = np.array([smap.roads[strips[k].road].speed_limit_mph for k in car]) * MPH_TO_MPS
-    gaps = (tcfg.min_spawn_gap_m + tcfg.spawn_headway_s * strip_limit[:, None]
-            + rng.exponential(mean_gap, size=(len(car), slots)))
-    first = rng.uniform(0.0, mean_gap + 5.0, size=(len(car), 1))
+    gaps = (tcfg.min_spawn_gap_m + tcfg.spawn_headway_s * st.speed_limit[car][:, None]
+            + rng.exponential(mean_gap, size=(car.size, slots)))
+    first = rng.uniform(0.0, mean_gap + 5.0, size=(car.size, 1))
     centre_step = 0.5 * (size_l[:, 1:] + size_l[:, :-1]) + gaps[:, 1:]
-    pos = np.concatenate([first + 0.5 * size_l[:, :1], first + 0.5 * size_l[:, :1] + np.cumsum(centre_step, axis=1)], axis=1)
+    pos = first + 0.5 * size_l[:, :1] + np.concatenate([np.zeros((car.size, 1)), np.cumsum(centre_step, axis=1)], axis=1)
     keep = (pos + 0.5 * size_l) < (lengths_strip[:, None] - 1.0)
     si, sj = np.nonzero(keep)
-    veh_strip = np.asarray(car, dtype=np.int64)[si]
+    if si.size == 0:  # a map always carries at least one car: the self-driving car
+        si, sj = np.array([0]), np.array([0])
+        pos[0, 0] = 0.3 * lengths_strip[0]
+        keep[0, 0] = True
+    veh_strip = car[si]
     veh_pos = pos[si, sj]
-    veh_len = size_l[si, sj]
-    veh_wid = size_w.reshape(len(car), slots)[si, sj]
-    veh_hgt = size_h.reshape(len(car), slots)[si, sj]
+    veh_len, veh_wid, veh_hgt = size_l[si, sj], size_w[si, sj], size_h[si, sj]
     # Gap to the spawned vehicle ahead in the same strip (for consistent initial speeds).
-    nxt = np.where(keep[si, np.minimum(sj + 1, slots - 1)] & (sj + 1 < slots), pos[si, np.minimum(sj + 1, slots - 1)], np.inf)
+    nj = np.minimum(sj + 1, slots - 1)
+    nxt = np.where(keep[si, nj] & (sj + 1 < slots), pos[si, nj], np.inf)
     veh_gap_ahead = nxt - veh_pos - 0.5 * veh_len - 3.0
     n_veh = veh_pos.shape[0]
-    if n_veh == 0:  # a map always carries at least one car: the self-driving car
-        veh_strip = np.array([car[0]], dtype=np.int64)
-        veh_pos = np.array([0.3 * lengths_strip[0]])
-        veh_len, veh_wid, veh_hgt = np.array([4.7]), np.array([2.0]), np.array([1.6])
-        veh_gap_ahead = np.array([np.inf])
-        n_veh = 1
 
     # ----- cyclists: on bike lanes, or converted from outer-lane vehicles ----------------------
-    bike = [k for k, st in enumerate(strips) if st.lane_index < 0]
-    n_cyc_mean = float(rng.uniform(*tcfg.cyclists_per_scenario)) if surface else 0.0
-    n_cyc = int(rng.poisson(n_cyc_mean))
+    bike = np.flatnonzero(st.lane_index < 0)
+    n_cyc = int(rng.poisson(rng.uniform(*tcfg.cyclists_per_scenario))) if surface else 0
     cyc_strip = np.zeros(0, dtype=np.int64)
     cyc_pos = np.zeros(0)
     convert = np.zeros(n_veh, dtype=bool)
-    if n_cyc and bike:
-        cyc_strip = np.asarray(bike, dtype=np.int64)[rng.integers(0, len(bike), n_cyc)]
-        cyc_pos = rng.uniform(0.1, 0.9, n_cyc) * np.array([strips[k].length for k in cyc_strip])
+    if n_cyc and bike.size:
+        cyc_strip = bike[rng.integers(0, bike.size, n_cyc)]
+        cyc_pos = rng.uniform(0.1, 0.9, n_cyc) * st.length[cyc_strip]
     elif n_cyc:
-        outer = np.array([strips[k].lane_index == max(st.lane_index for st in strips if st.road == strips[k].road
-                                                           and st.direction == strips[k].direction)
-                          for k in veh_strip])
-        cand = np.flatnonzero(outer)
-        if cand.size > 1:
-            pick = rng.choice(cand[1:], size=min(n_cyc, cand.size - 1), replace=False)
-            convert[pick] = True
-    else:
-        rng.random(0)
+        cand = np.flatnonzero(st.outermost[veh_strip])
+        if cand.size > 1:  # never the first: it may be the only car
+            convert[rng.choice(cand[1:], size=min(n_cyc, cand.size - 1), replace=False)] = True
 
     # ----- assemble followers: vehicles then cyclists ----------------------------------------
     f_strip = np.concatenate([veh_strip, cyc_strip])
     f_pos = np.concatenate([veh_pos, cyc_pos])
     f_type = np.concatenate([np.where(convert, CYCLIST, VEHICLE), np.full(cyc_strip.shape[0], CYCLIST)]).astype(np.int8)
     n_f = f_strip.shape[0]
-    piece = np.array([np.searchsorted(strips[k].lane_start_s, p, side="right") - 1 for k, p in zip(f_strip, f_pos)],
-                     dtype=np.int64)
-    f_lane = np.array([strips[k].lanes[i] for k, i in zip(f_strip, piece)], dtype=np.int64)
-    f_s_in_lane = f_pos - np.array([strips[k].lane_start_s[i] for k, i in zip(f_strip, piece)])
+    piece = (st.piece_start[f_strip] <= f_pos[:, None]).sum(axis=1) - 1
+    f_lane = st.piece_lane[f_strip, piece]
+    f_s_in_lane = f_pos - st.piece_start[f_strip, piece]
     f_path = _pick_paths(f_lane, rng.random(n_f), csr)
 
     # Lane changes (normal and cut-in) are planned before routes are built.
-    lc_target_path = np.full(n_f, -1, dtype=np.int64)
-    lc_cutin = np.zeros(n_f, dtype=bool)
-    strip_key = {(st.road, st.direction, st.lane_index): k for k, st in enumerate(strips)}
-    remaining = np.array([strips[k].length for k in f_strip]) - f_pos
-    side_draw = rng.random(n_f) < 0.5
-    cand_lc = (f_type == VEHICLE) & (remaining > 70.0)
-    lane_idx = np.array([strips[k].lane_index for k in f_strip])
-    road_dir = [(strips[k].road, strips[k].direction) for k in f_strip]
-    inner = np.array([strip_key.get((r, d, li - 1), -1) if li > 0 else -1 for (r, d), li in zip(road_dir, lane_idx)])
-    outer_n = np.array([strip_key.get((r, d, li + 1), -1) for (r, d), li in zip(road_dir, lane_idx)])
-    neighbour_strip = np.where(side_draw & (inner >= 0), inner, np.where(outer_n >= 0, outer_n, inner))
-    cand_lc &= neighbour_strip >= 0
+    remaining = st.length[f_strip] - f_pos
+    inner, outer = st.inner[f_strip], st.outer[f_strip]
+    neighbour_strip = np.where((rng.random(n_f) < 0.5) & (inner >= 0), inner, np.where(outer >= 0, outer, inner))
+    cand_lc = (f_type == VEHICLE) & (remaining > 70.0) & (neighbour_strip >= 0)
     plan_lc = cand_lc & (rng.random(n_f) < bcfg.lane_change_prob)
-    cut_in = bool(rng.random() < ecfg.cut_in) and bool(cand_lc.any())
+    lc_cutin = np.zeros(n_f, dtype=bool)
+    draw = rng.random(4)
     cut_agent = -1
-    if cut_in:
-        cut_agent = int(rng.choice(np.flatnonzero(cand_lc)))
+    if draw[0] < ecfg.cut_in and cand_lc.any():
+        options = np.flatnonzero(cand_lc)
+        cut_agent = int(options[int(draw[1] * options.size)])
         plan_lc[cut_agent] = True
         lc_cutin[cut_agent] = True
     lc_agents = np.flatnonzero(plan_lc)
-    if lc_agents.size:
-        tgt_lane = np.array([strips[neighbour_strip[i]].lanes[min(piece[i], len(strips[neighbour_strip[i]].lanes) - 1)]
-                             for i in lc_agents], dtype=np.int64)
-        lc_target_path[lc_agents] = _pick_paths(tgt_lane, rng.random(lc_agents.size), csr)
-    else:
-        rng.random(0)
+    lc_target_path = np.full(n_f, -1, dtype=np.int64)
+    ns = neighbour_strip[lc_agents]
+    tgt_lane = st.piece_lane[ns, np.minimum(piece[lc_agents], st.npieces[ns] - 1)]
+    lc_target_path[lc_agents] = _pick_paths(tgt_lane, rng.random(lc_agents.size), csr)
 
     # U-turn: an inner-lane vehicle on a two-way surface road leaves the lane graph.
     uturn_agent = -1
     uturn_spec: RouteSpec | None = None
-    u_draw = rng.random(3)
-    if surface and u_draw[0] < ecfg.u_turn:
-        ok = (f_type == VEHICLE) & (lane_idx == 0) & (remaining > 60.0) & ~plan_lc
-        ok &= np.array([strip_key.get((strips[k].road, -strips[k].direction, 0), -1) >= 0 for k in f_strip], dtype=bool)
-        cand = np.flatnonzero(ok)
+    if surface and draw[2] < ecfg.u_turn:
+        ok = (f_type == VEHICLE) & (st.lane_index[f_strip] == 0) & (remaining > 60.0) & ~plan_lc
+        cand = np.flatnonzero(ok & (st.opposite_inner[f_strip] >= 0))
         if cand.size:
-            uturn_agent = int(cand[int(u_draw[1] * cand.size)])
+            uturn_agent = int(cand[int(draw[3] * cand.size)])
             k = int(f_strip[uturn_agent])
-            opp = strips[strip_key[(strips[k].road, -strips[k].direction, 0)]]
-            uturn_spec = _uturn_route(smap, strips[k], opp, f_pos[uturn_agent] + 15.0 + u_draw[2] * 25.0, csr, paths, rng)
+            at = f_pos[uturn_agent] + float(rng.uniform(15.0, 40.0))
+            uturn_spec = _uturn_route(smap, strips[k], strips[int(st.opposite_inner[k])], at, csr, paths, rng)
 
     # ----- route specs: distinct paths, lane-change targets, U-turn --------------------------
     used = np.unique(np.concatenate([f_path[f_path >= 0], lc_target_path[lc_target_path >= 0]]))
-    route_of_path = {int(p): r for r, p in enumerate(used)}
     specs = [RouteSpec(lanes=paths[int(p)][0]) for p in used]
-    f_route = np.array([route_of_path.get(int(p), -1) for p in f_path], dtype=np.int64)
-    lc_route = np.array([route_of_path[int(p)] if p >= 0 else -1 for p in lc_target_path], dtype=np.int64)
+    f_route = np.searchsorted(used, f_path).astype(np.int64)
+    lc_route = np.where(lc_target_path >= 0, np.searchsorted(used, lc_target_path), -1).astype(np.int64)
     if uturn_spec is not None:
         f_route[uturn_agent] = len(specs)
         specs.append(uturn_spec)
@@ -371,35 +392,28 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     jay_paths = np.flatnonzero(ped_kinds == "jaywalk")
     standing = rng.random(n_ped) < tcfg.standing_pedestrian_share
     crossing = (rng.random(n_ped) < tcfg.crossing_pedestrian_share) & (cross_paths.size > 0)
-    ped_path = np.where(crossing,
-                        cross_paths[rng.integers(0, max(cross_paths.size, 1), n_ped)] if cross_paths.size else -1,
-                        walk_paths[rng.integers(0, max(walk_paths.size, 1), n_ped)] if walk_paths.size else -1)
+    pick_cross = cross_paths[rng.integers(0, cross_paths.size, n_ped)] if cross_paths.size else np.full(n_ped, -1)
+    pick_walk = walk_paths[rng.integers(0, walk_paths.size, n_ped)] if walk_paths.size else np.full(n_ped, -1)
+    ped_path = np.where(crossing, pick_cross, pick_walk)
     ped_frac = rng.random(n_ped)
-    jaywalk = surface and bool(rng.random() < ecfg.jaywalking) and jay_paths.size > 0
-    erratic = surface and bool(rng.random() < ecfg.erratic_pedestrian) and walk_paths.size > 0
+    ped_draw = rng.random(2)
+    jaywalk = surface and bool(ped_draw[0] < ecfg.jaywalking) and jay_paths.size > 0
+    erratic = surface and bool(ped_draw[1] < ecfg.erratic_pedestrian) and walk_paths.size > 0
     # Event pedestrians appear where the SDC will be: near the map centre (the junction).
     jay_path = _near_centre(smap, jay_paths, rng) if jaywalk else -1
     jay_start = float(rng.uniform(0.0, 3.0)) if jaywalk else 0.0
     err_path = _near_centre(smap, walk_paths, rng) if erratic else -1
     moving_ped = np.flatnonzero(~standing & (ped_path >= 0))
-    ped_route_of: dict[int, int] = {}
-    for p in np.unique(ped_path[moving_ped]).tolist() + ([jay_path] if jaywalk else []):
-        if p not in ped_route_of:
-            ped_route_of[p] = len(specs)
-            specs.append(ped_route_spec(smap.ped_paths[p]))
-    num_sim = steps
-    table, ped_code, _ = build_routes(smap, specs, num_sim)
+    ped_used = np.unique(np.concatenate([ped_path[moving_ped], [jay_path] if jaywalk else []]).astype(np.int64))
+    ped_route_of = np.full(len(smap.ped_paths) + 1, -1, dtype=np.int64)
+    ped_route_of[ped_used] = len(specs) + np.arange(ped_used.size)
+    specs.extend(ped_route_spec(smap.ped_paths[int(p)]) for p in ped_used)
+    table, ped_code, _ = build_routes(smap, specs, steps)
 
-    # Initial positions on routes.
-    f_s = np.zeros(n_f)
-    seq_start = {}
-    for r in range(table.num_routes):
-        a, b = table.lane_off[r], table.lane_off[r + 1]
-        seq_start[r] = dict(zip(table.lane_seq[a:b].tolist(), table.lane_s0[a:b].tolist()))
-    f_s = np.array([seq_start[r].get(int(ln), 0.0) for r, ln in zip(f_route, f_lane)]) + f_s_in_lane
-
+    # Initial positions on routes: the spawn lane's start on the route plus the offset in it.
+    f_s = _lane_start_on_route(table, f_route, f_lane) + f_s_in_lane
+    ped_routes = ped_route_of[ped_path[moving_ped]]
     ped_s = np.zeros(moving_ped.size)
-    ped_routes = np.array([ped_route_of[int(ped_path[i])] for i in moving_ped], dtype=np.int64)
     if moving_ped.size:
         total = table.length[ped_routes]
         wait = table.ctrl_s[ped_routes, 0]
@@ -457,7 +471,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     length = np.empty(A)
     width = np.empty(A)
     height = np.empty(A)
-    length[:n_veh] = veh_len[:n_veh] if n_veh <= veh_len.shape[0] else veh_len
+    length[:n_veh] = veh_len
     width[:n_veh] = veh_wid
     height[:n_veh] = veh_hgt
     length[n_veh:n_f], width[n_veh:n_f], height[n_veh:n_f] = 1.8, 0.8, 1.7
@@ -500,12 +514,12 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     lc_when = rng.integers(0, steps - 20, A)
     lc_step[:n_f] = np.where(lc_route >= 0, lc_when[:n_f], -1)
     lc_deadline[:n_f] = np.where(lc_route >= 0, lc_when[:n_f] + 60, -1)
+    cut_draw = rng.random(2)
     if cut_agent >= 0:
-        lc_step[cut_agent] = int(rng.integers(bcfg.warmup_steps, bcfg.warmup_steps + config.current_index + 30))
+        # The cut-in happens around the current step, quickly.
+        lc_step[cut_agent] = bcfg.warmup_steps + int(cut_draw[0] * (config.current_index + 30))
         lc_deadline[cut_agent] = lc_step[cut_agent] + 40
-        lc_duration[cut_agent] = float(rng.uniform(2.0, 2.6))
-    else:
-        rng.random(2)
+        lc_duration[cut_agent] = 2.0 + 0.6 * float(cut_draw[1])
     lc_block_a, lc_block_b, lc_block_len = _lane_change_blocks(smap, table, f_strip, strips, route, lc_route_all, n_f)
 
     hb_start = np.full(A, -1, dtype=np.int64)
@@ -544,7 +558,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     v0 = np.where(follower, np.maximum(v0, 0.0), 0.0)
 
     # ----- events that only change behaviour ----------------------------------------------------
-    draws = rng.random(12)
+    draws = rng.random(16)
     moving_veh = np.flatnonzero(follower & (obj_type == VEHICLE) & (v0 > 3.0))
     if draws[0] < ecfg.hard_braking and moving_veh.size:
         i = int(moving_veh[int(draws[1] * moving_veh.size)])
@@ -578,25 +592,23 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         cand = np.flatnonzero(approaching & yielding & ~ignore_stop & ~ignore_signal)
         if cand.size:
             i = int(cand[int(draws[10] * cand.size)])
-            gap_accept[i] = float(rng.uniform(*ecfg.near_conflict_gap_s))
+            lo, hi = ecfg.near_conflict_gap_s
+            gap_accept[i] = lo + draws[11] * (hi - lo)
             stop_wait[i] = 0.3
             events.append(Event("near_conflict", (i,)))
-        else:
-            rng.random(1)
-    else:
-        rng.random(1)
-    if draws[11] < ecfg.speeding and moving_veh.size:
-        # A speeder needs open road: prefer the vehicle with the most room ahead.
+    if draws[12] < ecfg.speeding and moving_veh.size:
+        # A speeder needs open road: the vehicle with the most room ahead.
         room = np.minimum(gap_cap[moving_veh], ctrl_dist[moving_veh])
-        i = int(moving_veh[int(np.argmax(room + rng.random(moving_veh.size)))])
-        v_factor[i] = float(rng.uniform(*ecfg.speeding_factor))
+        i = int(moving_veh[int(np.argmax(room))])
+        lo, hi = ecfg.speeding_factor
+        v_factor[i] = lo + draws[13] * (hi - lo)
         v0[i] = min(max(v0[i], vlim[i] * v_factor[i]), vallow[i], np.sqrt(4.0 * max(gap_cap[i], 0.0)))
         events.append(Event("speeding", (i,), 0, steps - 1))
-    else:
-        rng.random(1)
 
     # ----- the self-driving car: a moving vehicle heading into the (first) junction ---------------
-    veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE) & np.array([not ev_involves(events, k) for k in range(A)]))
+    in_event = np.zeros(A, dtype=bool)
+    in_event[[a for ev in events for a in ev.agents]] = True
+    veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE) & ~in_event)
     if veh_rows.size == 0:
         veh_rows = np.flatnonzero(follower & (obj_type == VEHICLE))
     # It must not run out of map during the window, and preferably approaches a junction.
@@ -663,10 +675,6 @@ def _reachable(agents: AgentSet, table: RouteTable, v_des: Float64Array, steps: 
     return keep
 
 
-def ev_involves(events: list[Event], row: int) -> bool:
-    return any(row in ev.agents for ev in events)
-
-
 def _full_scripted(part: Float64Array, num: int, first: int, steps: int) -> Float64Array:
     out = np.zeros((num, steps) + part.shape[2:])
     out[first:] = part
@@ -725,6 +733,18 @@ def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarra
     return conflicts, movement, major, arm
 
 
+def _lane_start_on_route(table: RouteTable, route: Int64Array, lane: Int64Array) -> Float64Array:
+    """(N,) arc length at which ``lane`` starts on ``route`` (each lane appears once on a route)."""
+    owner = np.repeat(np.arange(table.num_routes), np.diff(table.lane_off))
+    width = int(max(table.lane_seq.max(initial=0), lane.max(initial=0))) + 1
+    keys = owner * width + table.lane_seq
+    order = np.argsort(keys, kind="stable")
+    at = np.searchsorted(keys[order], route * width + lane)
+    at = np.minimum(at, max(keys.size - 1, 0))
+    hit = keys[order][at] == route * width + lane if keys.size else np.zeros(route.shape, dtype=bool)
+    return np.where(hit, table.lane_s0[order][at] if keys.size else 0.0, 0.0)
+
+
 def _lane_change_blocks(smap: SynthMap, table: RouteTable, f_strip: Int64Array, strips: list[Strip],
                         route: Int64Array, lc_route: Int64Array, n_f: int) -> tuple[Int64Array, Int64Array, Int64Array]:
     """First route point of the lane-change road on the current and the target route."""
@@ -744,7 +764,6 @@ def _lane_change_blocks(smap: SynthMap, table: RouteTable, f_strip: Int64Array, 
         block_len[i] = st.points.shape[0]
         if block_a[i] < 0 or block_b[i] < 0:
             lc_route[i] = -1
-    del smap
     return block_a, block_b, block_len
 
 

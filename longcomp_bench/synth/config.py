@@ -9,6 +9,7 @@ uniformly unless a docstring says otherwise.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from dataclasses import dataclass, field
 from typing import Any, Final
@@ -370,8 +371,6 @@ class SynthConfig:
 
     def fingerprint(self) -> str:
         """Stable hex digest of the configuration and generator version."""
-        import hashlib
-
         payload = json.dumps({"version": SYNTH_VERSION, "config": self.to_dict()}, sort_keys=True)
         return hashlib.sha256(payload.encode("utf-8")).hexdigest()[:16]
 

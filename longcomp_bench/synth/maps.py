@@ -521,7 +521,6 @@ class _Builder:
                 road.fwd = table
             else:
                 road.bwd = table
-        del u
 
     # ----- road-side features ----------------------------------------------------------------
     def _roadside(self, road: RoadRec, keep_clear: list[tuple[float, float]]) -> None:
@@ -592,7 +591,7 @@ class _Builder:
 
     # ----- junctions -------------------------------------------------------------------------
     def _junction(self, center: Float64Array, arm_specs: list[tuple[dict, float, int, bool]],
-                  control: str, lengths: list[float | None], between: dict | None = None) -> JunctionRec:
+                  control: str, lengths: list[float | None]) -> JunctionRec:
         """Create a junction and the roads of its arms.
 
         Args:
@@ -600,7 +599,7 @@ class _Builder:
             arm_specs: per arm ``(road spec, outward angle, signal group, major)``.
             control: one of the CONTROL_* kinds.
             lengths: per arm, the road length to build, or None when the arm's road is built by
-                the caller (``between``: the road to the next junction).
+                the caller (the road to the next junction of a corridor).
         """
         cfg, rng = self.cfg, self.rng
         corner = self._uniform(cfg.corner_radius_m)
@@ -630,13 +629,11 @@ class _Builder:
             road.start_junction = index
             arm.road = road.index
             arm.at_start = True
-        del between
         return junction
 
     def _connect(self, jindex: int) -> None:
         """Connector lanes, conflicts, control devices and signal plans of a junction."""
         junction = self.junctions[jindex]
-        rng = self.rng
         starts, dirs0, ends, dirs1, meta = [], [], [], [], []
         for a, arm in enumerate(junction.arms):
             road = self.roads[arm.road]
@@ -698,7 +695,6 @@ class _Builder:
         scale = chord * (1.0 + 0.15 * turn_mag / (0.5 * np.pi))
         dense = hermite(p0, np.array(dirs0), p1, np.array(dirs1), scale, _CONNECTOR_SAMPLES)
         points, offsets = resample_many(dense, self.step, min_points=3)
-        first = len(self.lanes)
         for c, (lane_in, lane_out, a, b, movement, is_bike) in enumerate(meta):
             src, dst = self.lanes[lane_in], self.lanes[lane_out]
             rec = LaneRec(
@@ -715,8 +711,7 @@ class _Builder:
             junction.connectors.append(len(self.lanes))
             self.lanes.append(rec)
         self._conflicts(junction)
-        self._controls(jindex, first)
-        del rng
+        self._controls(jindex)
 
     def _conflicts(self, junction: JunctionRec) -> None:
         """Connector pairs whose paths cross (chords of the junction circle) or merge."""
@@ -743,7 +738,7 @@ class _Builder:
         np.fill_diagonal(conflicts, False)
         junction.conflicts = conflicts
 
-    def _controls(self, jindex: int, first: int) -> None:
+    def _controls(self, jindex: int) -> None:
         junction = self.junctions[jindex]
         rng = self.rng
         control = junction.control
@@ -809,7 +804,6 @@ class _Builder:
             rec.signal = len(self.signals)
             self.signals.append(SignalRec(lane=k, stop_point=rec.polyline[0].copy(), code=code,
                                           permissive=permissive, raw=raw.astype(str)))
-        del first
 
     def _walk_permission(self, junction: JunctionRec, arm: ArmRec) -> np.ndarray | None:
         """(S,) walk signal for crossing ``arm`` at a signalised junction; None elsewhere."""
@@ -947,10 +941,9 @@ class _Builder:
             jitter = np.radians(rng.uniform(-12.0, 12.0, size=2))
             main_angles = [0.0, np.pi + jitter[0] * 0.3]
             cross_angles = [0.5 * np.pi + jitter[0], 1.5 * np.pi + jitter[1]]
-            major_main = control != CONTROL_MINOR_STOP or True
             if layout == "intersection4":
-                specs = [(main, main_angles[0], 0, major_main), (cross, cross_angles[0], 1, False),
-                         (dict(main), main_angles[1], 0, major_main), (dict(cross), cross_angles[1], 1, False)]
+                specs = [(main, main_angles[0], 0, True), (cross, cross_angles[0], 1, False),
+                         (dict(main), main_angles[1], 0, True), (dict(cross), cross_angles[1], 1, False)]
                 lengths = [self._uniform(cfg.arm_length_m) for _ in specs]
                 self._junction(np.zeros(2), specs, control, lengths)
             elif layout == "intersection3":

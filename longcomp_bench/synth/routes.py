@@ -15,7 +15,7 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.io.scenario import MPH_TO_MPS
-from longcomp_bench.synth.geometry import arc_length, wrap_angle
+from longcomp_bench.synth.geometry import wrap_angle
 from longcomp_bench.synth.maps import CTRL_PED_GAP, CTRL_PED_SIGNAL, PedPath, SynthMap
 from longcomp_bench.typing import Float64Array, Int64Array
 
@@ -216,7 +216,6 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
     lane_road = np.array([rec.road for rec in lanes], dtype=np.int64)
     lane_dir = np.array([rec.direction for rec in lanes], dtype=np.int64)
     lane_start = np.array([rec.sample_start for rec in lanes], dtype=np.int64)
-    lane_first_pt = np.zeros(len(lanes), dtype=np.int64)
     road[on] = lane_road[lane[on]]
     road_pts = on & (road >= 0)
     # Road sample index of each point: the lane's start sample plus the point's rank in the lane.
@@ -227,7 +226,6 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
         rank = idx - run_start
         # Points after a shared boundary start the next lane at its rank 0.
         sample[road_pts] = lane_start[lane[road_pts]] + lane_dir[lane[road_pts]] * rank[road_pts]
-    del lane_first_pt
     for road_index, u_b, depth, _ in smap.speed_bumps:
         rec = smap.roads[road_index]
         near = (road == road_index) & (np.abs(sample * rec.step - u_b) < 0.5 * depth + 2.0)
@@ -318,8 +316,3 @@ def ped_route_spec(path: PedPath, start: int = 0) -> RouteSpec:
     wait = path.wait_index - start if path.wait_index >= start else -1
     return RouteSpec(points=pts, wait_index=wait if wait > 0 else -1, walk=path.walk if wait > 0 else None,
                      speed_limit_mps=3.0)
-
-
-def point_arc_length(points: Float64Array) -> Float64Array:
-    """(N,) arc length of a polyline (re-exported for agent placement)."""
-    return arc_length(points)

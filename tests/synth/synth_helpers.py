@@ -13,7 +13,7 @@ SEED = 11
 SMALL = SynthConfig(batch_size=8)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def scenarios(n: int = 24, seed: int = SEED, noise: bool = True, events: tuple[tuple[str, float], ...] = (),
               layouts: tuple[float, ...] | None = None) -> tuple[Scenario, ...]:
     """``n`` scenarios of ``seed`` under the small-batch config, optionally noise-free, with some

@@ -123,8 +123,17 @@ def test_stop_sign_runners_do_not_stop() -> None:
 def test_near_conflicts_are_planted_at_junctions() -> None:
     hits = planted("near_conflict", 32, layouts=JUNCTIONS)
     assert hits
+    checked = 0
     for s, ev, row in hits:
         assert s.tracks.object_types[row] == "VEHICLE"
+        t = ev["start_step"]
+        if not s.tracks.valid[row, t]:
+            continue
+        # The event starts as the yielding vehicle enters the junction (a connector's start).
+        entries = np.array([lane.polyline[0, :2] for lane in s.map.lanes if lane.interpolating])
+        assert np.linalg.norm(entries - s.tracks.position[row, t, :2], axis=1).min() < 8.0
+        checked += 1
+    assert checked
 
 
 def inside_any(polygons: list[np.ndarray], xy: np.ndarray) -> np.ndarray:

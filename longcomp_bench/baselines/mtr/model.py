@@ -454,7 +454,7 @@ class MTR(nn.Module):
         query_pos = self.query_pos_mlp(sine_embedding(intention, c.d_model).to(h.dtype))
         content = torch.zeros(b, intention.shape[1], c.d_model, device=h.device, dtype=h.dtype)
         anchor = intention
-        prior = self._straight_prior(intention).to(content.dtype)
+        prior = self._straight_prior(intention.float())
         layers: list[tuple[torch.Tensor, torch.Tensor]] = []
         for i in range(c.num_decoder_layers):
             agent_part = self.agent_layers[i](content, query_pos, agent_memory, agent_mem_pos, agent_mask)
@@ -462,8 +462,12 @@ class MTR(nn.Module):
             map_part = self.map_layers[i](content, map_query_pos, map_memory, map_mem_pos, map_mask)
             fused = torch.cat([h[:, None, :].expand_as(agent_part), agent_part, map_part], dim=-1)
             content = self.fusion[i](fused)
-            scores = self.cls_heads[i](content).squeeze(-1)
-            trajectories = self.reg_heads[i](content).view(b, -1, c.future_steps, _GMM_DIM) + prior
+            # The heads run in float32 even under autocast: bfloat16 would round positions of
+            # 50-100 m to a quarter metre or more.
+            with torch.autocast(device_type=content.device.type, enabled=False):
+                content32 = content.float()
+                scores = self.cls_heads[i](content32).squeeze(-1)
+                trajectories = self.reg_heads[i](content32).view(b, -1, c.future_steps, _GMM_DIM) + prior
             layers.append((scores, trajectories))
             anchor = trajectories[:, :, -1, 0:2].detach()
         return MTROutput(layers=layers, intention_points=intention, difficulty=difficulty)

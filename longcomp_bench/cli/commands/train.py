@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
     config = replace(config, train=replace(config.train, **changes))
     run_json = run_baseline(config, args.out, args.db, features=args.features, splits_dir=args.splits_dir,
                             cache_dir=args.cache_dir, executor=executor_from_args(args))
+    if os.environ.get("RANK", "0") != "0":
+        return 0  # under torchrun, rank 0 reports
     record = json.loads(run_json.read_text())
     scores = "; ".join(
         f"{split}: " + ", ".join(f"{m} {v:.3f}" for m, v in values.items() if v is not None)
