@@ -1,15 +1,18 @@
 """Scenarios per second reading a ScenarioNet database, against plain unpickling (the floor).
 
     python benchmarks/bench_read.py                      # a generated WOMD-sized database
+    python benchmarks/bench_read.py --womd FILE.tfrecord [--copies 20]   # a converted real record
     python benchmarks/bench_read.py --db PATH [--repeat 3]
 
-Without ``--db`` it writes ``--scenarios`` WOMD-sized scenarios (91 steps, ``--tracks`` tracks,
-``--lanes`` lanes plus road lines, edges, crosswalks, 16 signals) to a temporary folder first
-and also reports the write rate. Printed per database:
+Without ``--db`` it writes a database to a temporary folder first and also reports the write
+rate: ``--scenarios`` WOMD-sized random scenarios (91 steps, ``--tracks`` tracks, ``--lanes``
+lanes plus road lines, edges, crosswalks, 16 signals), or with ``--womd`` the first record of a
+raw WOMD file replicated ``--copies`` times with distinct ids (real map topology: neighbours,
+boundaries). Printed per database, best of ``--repeat`` passes, wall and CPU time:
     * unpickle only: ``pickle.load`` of every scenario file (what any reader pays);
     * read + validate: ``read_database`` iteration, as the pipeline reads;
     * read, no validate: ``read_database(validate=False)``;
-and the ratio of read + validate to unpickle only.
+and the ratio of read + validate to unpickle only (CPU time, steadier on a shared machine).
 """
 
 from __future__ import annotations
@@ -85,13 +88,15 @@ def womd_sized_scenario(index: int, tracks: int, lanes: int, seed: int = 0) -> S
     )
 
 
-def _rate(fn, count: int, repeat: int) -> float:
-    best = float("inf")
+def _rate(fn, count: int, repeat: int) -> tuple[float, float]:
+    """Best (wall, CPU) scenarios per second over ``repeat`` runs of ``fn``."""
+    best_wall = best_cpu = float("inf")
     for _ in range(repeat):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - start)
-    return count / best
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, max(time.process_time() - cpu, 1e-9))
+    return count / best_wall, count / best_cpu
 
 
 def bench(db_path: Path, repeat: int) -> None:
@@ -117,10 +122,12 @@ def bench(db_path: Path, repeat: int) -> None:
     unvalidated = _rate(read_unvalidated, count, repeat)
     size_mb = sum(p.stat().st_size for p in paths) / 1e6
     print(f"database {db_path} ({count} scenarios, {size_mb:.1f} MB)")
-    print(f"  unpickle only      {floor:9.1f} scenarios/s")
-    print(f"  read + validate    {validated:9.1f} scenarios/s")
-    print(f"  read, no validate  {unvalidated:9.1f} scenarios/s")
-    print(f"  read + validate takes {floor / validated:.2f}x the time of unpickling alone")
+    print(f"  {'':18s} {'wall':>22s} {'CPU':>22s}")
+    for name, (wall, cpu) in (("unpickle only", floor), ("read + validate", validated),
+                              ("read, no validate", unvalidated)):
+        print(f"  {name:18s} {wall:9.1f} scen/s {1e3 / wall:6.2f} ms {cpu:9.1f} scen/s {1e3 / cpu:6.2f} ms")
+    print(f"  read + validate takes {floor[1] / validated[1]:.2f}x the CPU time of unpickling alone "
+          f"({floor[0] / validated[0]:.2f}x wall)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", type=int, default=200, help="generated scenarios (without --db)")
     parser.add_argument("--tracks", type=int, default=80, help="tracks per generated scenario")
     parser.add_argument("--lanes", type=int, default=200, help="lanes per generated scenario")
+    parser.add_argument("--womd", type=Path, default=None, help="a raw WOMD TFRecord; its first record is used")
+    parser.add_argument("--copies", type=int, default=20, help="replicas of the --womd record")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many passes")
     args = parser.parse_args(argv)
     if args.db:
@@ -136,11 +145,21 @@ def main(argv: list[str] | None = None) -> int:
             bench(path, args.repeat)
         return 0
     with tempfile.TemporaryDirectory() as tmp:
-        items = [womd_sized_scenario(i, args.tracks, args.lanes) for i in range(args.scenarios)]
-        start = time.perf_counter()
+        if args.womd:
+            from bench_convert import replicate
+
+            from longcomp_bench.io.tfrecord import iter_records
+            from longcomp_bench.io.womd import decode_scenario
+
+            payloads = replicate(next(iter(iter_records(args.womd))), args.copies)
+            items = [decode_scenario(p, args.womd.name) for p in payloads]
+        else:
+            items = [womd_sized_scenario(i, args.tracks, args.lanes) for i in range(args.scenarios)]
+        wall, cpu = time.perf_counter(), time.process_time()
         out = write_database(items, Path(tmp) / "db", progress=False)
-        elapsed = time.perf_counter() - start
-        print(f"write: {len(items) / elapsed:.1f} scenarios/s (float64, validated, atomic)")
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        print(f"write: {len(items) / wall:.1f} scenarios/s wall, {len(items) / cpu:.1f} scenarios/s CPU "
+              "(float64, validated, atomic, flushed to disk)")
         bench(out, args.repeat)
     return 0
 

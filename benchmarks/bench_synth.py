@@ -7,13 +7,16 @@ Usage::
     python benchmarks/bench_synth.py --check 2000         # write, read back, validate
     python benchmarks/bench_synth.py --realism 256        # the docs' realism table
 
-Prints one line per measurement: wall-clock seconds, scenarios per second, and the time the
-target (10,000 scenarios) would take at that rate.
+Prints one line per measurement: wall-clock seconds, scenarios per second, the time the target
+(10,000 scenarios) would take at that rate, and the CPU seconds per scenario of this process
+and its workers (on a shared machine, ``2 / cpu`` is the rate two free cores would give).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import shutil
 import sys
 import tempfile
@@ -31,32 +34,40 @@ def _count_block(job: tuple[int, int, int]) -> int:
     return sum(1 for _ in generate(count, seed=seed, start=start))
 
 
-def bench_generate(n: int, workers: int, seed: int) -> float:
+def _cpu() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def bench_generate(n: int, workers: int, seed: int) -> tuple[float, float]:
     size = SynthConfig().batch_size
     jobs = [(start, min(size * 4, n - start), seed) for start in range(0, n, size * 4)]
     executor = SequentialExecutor(progress=False) if workers <= 1 else ProcessExecutor(workers=workers, progress=False)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     done = sum(executor.map(_count_block, jobs))
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, _cpu() - c0
     assert done == n
-    return elapsed
+    return elapsed, cpu
 
 
-def bench_write(n: int, workers: int, seed: int, keep: Path | None) -> float:
+def bench_write(n: int, workers: int, seed: int, keep: Path | None) -> tuple[float, float]:
     folder = keep or Path(tempfile.mkdtemp(prefix="bench_synth_"))
     executor = SequentialExecutor(progress=False) if workers <= 1 else ProcessExecutor(workers=workers, progress=False)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     write_synthetic_database(folder, n, seed, SynthConfig(), executor)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, _cpu() - c0
     if keep is None:
         shutil.rmtree(folder, ignore_errors=True)
-    return elapsed
+    return elapsed, cpu
 
 
-def report(what: str, n: int, workers: int, seconds: float) -> None:
+def report(what: str, n: int, workers: int, timing: tuple[float, float]) -> None:
+    seconds, cpu = timing
     rate = n / seconds
     print(f"{what:9s} n={n:6d} workers={workers}  {seconds:8.2f} s  {rate:8.1f} scenarios/s  "
-          f"({TARGET / rate:6.1f} s for {TARGET:,})")
+          f"({TARGET / rate:6.1f} s for {TARGET:,})  cpu {1000 * cpu / n:6.1f} ms/scenario  "
+          f"load {os.getloadavg()[0]:.1f}")
 
 
 def check(n: int, workers: int) -> None:
@@ -65,8 +76,7 @@ def check(n: int, workers: int) -> None:
 
     folder = Path(tempfile.mkdtemp(prefix="check_synth_"))
     try:
-        seconds = bench_write(n, workers, 0, folder)
-        report("write", n, workers, seconds)
+        report("write", n, workers, bench_write(n, workers, 0, folder))
         t0 = time.perf_counter()
         db = read_database(folder)
         for scenario in db:

@@ -11,7 +11,7 @@ default ~2.5M-parameter ``mtr_both`` model:
 Runs on the CPU, and on the GPU too when CUDA is available (bfloat16 autocast there). Each number is
 the best of ``--repeat`` timings (the machine may be shared); the first step is a warm-up.
 
-Usage: ``python benchmarks/bench_train.py [--scenarios 48] [--steps 3] [--batch-size 16] [--threads 2]``.
+Usage: ``python benchmarks/bench_train.py [--scenarios 48] [--steps 3] [--batch-size 16] [--threads 1]``.
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ def main() -> None:
     parser.add_argument("--scenarios", type=int, default=48, help="synthetic scenarios in the cache")
     parser.add_argument("--steps", type=int, default=3, help="timed training steps")
     parser.add_argument("--batch-size", type=int, default=16)
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (one is fastest on a shared machine)")
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--budgets", nargs="+", default=list(BUDGETS), choices=list(BUDGETS))
     args = parser.parse_args()

@@ -67,11 +67,14 @@ class InMemoryScenarios:
 
     scenarios: tuple[Scenario, ...]
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_by_id", {s.scenario_id: s for s in self.scenarios})
+
     def get(self, scenario_id: str) -> Scenario:
-        for scenario in self.scenarios:
-            if scenario.scenario_id == scenario_id:
-                return scenario
-        raise ManifestError(f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios")
+        found = self._by_id.get(scenario_id)  # type: ignore[attr-defined]
+        if found is None:
+            raise ManifestError(f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios")
+        return found
 
 
 def as_source(scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario] | str | os.PathLike[str],

@@ -41,14 +41,23 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, fsync: bool
         data: its new content.
         fsync: flush the data to disk before the rename (default). A writer of many files
             can turn it off and call ``fsync_files`` once for all of them before it publishes
-            them (e.g. with an index or done marker written afterwards).
+            them (with an index or a done marker written afterwards).
     """
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        # Written through mkstemp's descriptor: no second open of the temporary file.
+        with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             if fsync:
                 fh.flush()
                 os.fsync(fh.fileno())
+        os.replace(tmp_name, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp_name)
+        raise
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

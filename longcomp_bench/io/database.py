@@ -352,7 +352,8 @@ class ScenarioDatabase(Sequence[Scenario]):
         return f"ScenarioDatabase({str(self._root)!r}, {len(self)} scenarios)"
 
     def _load(self, entry: _Entry) -> Scenario:
-        scenario = sd_to_scenario(load_sd(entry.path), source=str(entry.path), validate=self._validate)
+        with relaxed_gc():
+            scenario = sd_to_scenario(load_sd(entry.path), source=str(entry.path), validate=self._validate)
         expected = _summary_id(entry.summary)
         if expected is not None and scenario.scenario_id != expected:
             raise ScenarioFormatError(

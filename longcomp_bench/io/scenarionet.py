@@ -29,6 +29,7 @@ from typing import Any, Final
 import numpy as np
 
 from longcomp_bench.errors import ScenarioFormatError
+from longcomp_bench.io.objects import frozen_factory
 from longcomp_bench.io.scenario import (
     SIGNAL_STATES,
     STEP_SECONDS,
@@ -100,6 +101,12 @@ _NO_DEFAULT: Final = object()  # compares unequal to every metadata value
 _STR_OR_NONE: Final = frozenset({str, type(None)})
 _DEFAULTED_METADATA_KEYS: Final = ("coordinate", "metadrive_processed")
 _intern: Final = sys.intern
+# The reader builds thousands of these per scenario; see longcomp_bench.io.objects.
+_make_boundary: Final = frozen_factory(BoundarySegment)
+_make_neighbor: Final = frozen_factory(LaneNeighbor)
+_make_lane: Final = frozen_factory(Lane)
+_make_polyline: Final = frozen_factory(Polyline)
+_make_polygon: Final = frozen_factory(Polygon)
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,12 +396,66 @@ def _neighbor(entry: Any, source: str, field: str) -> LaneNeighbor:
         raise _fail(source, f"{field}.{exc.args[0]}", "missing") from exc
 
 
-def _parse_entries(value: Any, parse: Any, source: str, fid: str, key: str) -> tuple[Any, ...]:
-    """Parse a lane's list of boundary or neighbour dicts (absent or None: empty)."""
+_INDEX_TYPES: Final = (str, int)  # spellings for which int(value) is what _int_field returns
+
+
+def _fast_boundary(entry: Any) -> BoundarySegment | None:
+    """``_boundary`` for a well-formed entry, without building field names; None when unsure."""
+    if type(entry) is not dict:
+        return None
+    get = entry.get
+    start, end, fid = get("lane_start_index"), get("lane_end_index"), get("boundary_feature_id")
+    if type(start) not in _INDEX_TYPES or type(end) not in _INDEX_TYPES or fid is None:
+        return None
+    try:
+        start, end = int(start), int(end)  # int() strips whitespace as _int_field does
+    except ValueError:
+        return None
+    return _make_boundary(lane_start_index=start, lane_end_index=end,
+                          boundary_type=str(get("boundary_type", "UNKNOWN")), boundary_feature_id=str(fid))
+
+
+def _fast_neighbor(entry: Any) -> LaneNeighbor | None:
+    """``_neighbor`` for a well-formed entry, without building field names; None when unsure."""
+    if type(entry) is not dict:
+        return None
+    get = entry.get
+    fid = get("feature_id")
+    indices = (get("self_start_index"), get("self_end_index"), get("neighbor_start_index"),
+               get("neighbor_end_index"))
+    if fid is None or any(type(i) not in _INDEX_TYPES for i in indices):
+        return None
+    try:
+        a, b, c, d = (int(i) for i in indices)
+    except ValueError:
+        return None
+    bounds = get("boundaries")
+    if bounds is None or (type(bounds) is list and not bounds):
+        segments: tuple[BoundarySegment, ...] = ()
+    elif type(bounds) is list:
+        parsed = [_fast_boundary(item) for item in bounds]
+        if any(item is None for item in parsed):
+            return None
+        segments = tuple(parsed)  # type: ignore[arg-type]
+    else:
+        return None
+    return _make_neighbor(feature_id=str(fid), self_start_index=a, self_end_index=b, neighbor_start_index=c,
+                          neighbor_end_index=d, boundaries=segments)
+
+
+def _parse_entries(value: Any, fast: Any, parse: Any, source: str, fid: str, key: str) -> tuple[Any, ...]:
+    """Parse a lane's list of boundary or neighbour dicts (absent or None: empty).
+
+    ``fast`` handles well-formed entries (most of them); if it declines one, every entry goes
+    through ``parse``, which names the field at fault.
+    """
     if value is None or (type(value) is list and not value):
         return ()
     if not isinstance(value, (list, tuple)):
         raise _fail(source, (fid, key), f"expected a list, got {_describe(value)}")
+    parsed = [fast(entry) for entry in value]
+    if not any(item is None for item in parsed):
+        return tuple(parsed)
     field = f"map_features[{fid!r}].{key}"
     return tuple(parse(entry, source, f"{field}[{i}]") for i, entry in enumerate(value))
 
@@ -415,17 +476,20 @@ def _read_lane(fid: str, feature: dict, source: str) -> Lane:
         if isinstance(kmh, (int, float)) and not isinstance(kmh, bool) and kmh == mph * KMH_PER_MPH:
             del extra["speed_limit_kmh"]
     get = feature.get
-    return Lane(
+    return _make_lane(
         id=fid,
         lane_type=feature["type"],
         polyline=_points(feature["polyline"], source, (fid, "polyline")),
         speed_limit_mph=mph,
         entry_lanes=_id_list(get("entry_lanes"), source, (fid, "entry_lanes")),
         exit_lanes=_id_list(get("exit_lanes"), source, (fid, "exit_lanes")),
-        left_neighbors=_parse_entries(get("left_neighbor"), _neighbor, source, fid, "left_neighbor"),
-        right_neighbors=_parse_entries(get("right_neighbor"), _neighbor, source, fid, "right_neighbor"),
-        left_boundaries=_parse_entries(get("left_boundaries"), _boundary, source, fid, "left_boundaries"),
-        right_boundaries=_parse_entries(get("right_boundaries"), _boundary, source, fid, "right_boundaries"),
+        left_neighbors=_parse_entries(get("left_neighbor"), _fast_neighbor, _neighbor, source, fid, "left_neighbor"),
+        right_neighbors=_parse_entries(get("right_neighbor"), _fast_neighbor, _neighbor, source, fid,
+                                       "right_neighbor"),
+        left_boundaries=_parse_entries(get("left_boundaries"), _fast_boundary, _boundary, source, fid,
+                                       "left_boundaries"),
+        right_boundaries=_parse_entries(get("right_boundaries"), _fast_boundary, _boundary, source, fid,
+                                        "right_boundaries"),
         interpolating=bool(get("interpolating", False)),
         extra=extra,
     )
@@ -483,14 +547,14 @@ def _read_map(features_sd: dict, source: str) -> MapFeatures:
             if feature.get("polyline") is None:
                 raise _fail(source, (fid, "polyline"), "missing")
             extra = {k: v for k, v in feature.items() if k not in ("type", "polyline")}
-            groups[group].append(Polyline(
+            groups[group].append(_make_polyline(
                 id=fid, kind=kind, polyline=_points(feature["polyline"], source, (fid, "polyline")), extra=extra
             ))
         else:
             if feature.get("polygon") is None:
                 raise _fail(source, (fid, "polygon"), "missing")
             extra = {k: v for k, v in feature.items() if k not in ("type", "polygon")}
-            groups[group].append(Polygon(
+            groups[group].append(_make_polygon(
                 id=fid, kind=kind, polygon=_points(feature["polygon"], source, (fid, "polygon")), extra=extra
             ))
     return MapFeatures(

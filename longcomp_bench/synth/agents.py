@@ -45,7 +45,9 @@ _DT: Final = 0.1  # s, simulation step
 _REACH_SAMPLES: Final = 16
 _REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route followers
 _REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians
-_EVENT_CENTRE_SCALE_M: Final = 40.0  # m, distance scale of event pedestrians' placement
+_EVENT_CENTRE_SCALE_M: Final = 40.0  # m, distance scale of event agents' placement around the map centre
+_STRIP_KEY: Final = 1.0e5  # m, separates strips in a flat search key
+_SPEEDER_ROOM_M: Final = 60.0  # m, free road ahead a speeder is drawn with
 
 
 @dataclass
@@ -338,6 +340,8 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     f_pos = np.concatenate([veh_pos, cyc_pos])
     f_type = np.concatenate([np.where(convert, CYCLIST, VEHICLE), np.full(cyc_strip.shape[0], CYCLIST)]).astype(np.int8)
     n_f = f_strip.shape[0]
+    f_xy = _strip_xy(strips, f_strip, f_pos)
+    centrality = np.exp(-np.sqrt((f_xy * f_xy).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
     piece = (st.piece_start[f_strip] <= f_pos[:, None]).sum(axis=1) - 1
     f_lane = st.piece_lane[f_strip, piece]
     f_s_in_lane = f_pos - st.piece_start[f_strip, piece]
@@ -354,7 +358,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     cut_agent = -1
     if draw[0] < ecfg.cut_in and cand_lc.any():
         options = np.flatnonzero(cand_lc)
-        cut_agent = int(options[int(draw[1] * options.size)])
+        cut_agent = _weighted_pick(options, centrality[options], draw[1])
         plan_lc[cut_agent] = True
         lc_cutin[cut_agent] = True
     lc_agents = np.flatnonzero(plan_lc)
@@ -370,7 +374,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         ok = (f_type == VEHICLE) & (st.lane_index[f_strip] == 0) & (remaining > 60.0) & ~plan_lc
         cand = np.flatnonzero(ok & (st.opposite_inner[f_strip] >= 0))
         if cand.size:
-            uturn_agent = int(cand[int(draw[3] * cand.size)])
+            uturn_agent = _weighted_pick(cand, centrality[cand], draw[3])
             k = int(f_strip[uturn_agent])
             at = f_pos[uturn_agent] + float(rng.uniform(15.0, 40.0))
             uturn_spec = _uturn_route(smap, strips[k], strips[int(st.opposite_inner[k])], at, csr, paths, rng)
@@ -558,10 +562,14 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     v0 = np.where(follower, np.maximum(v0, 0.0), 0.0)
 
     # ----- events that only change behaviour ----------------------------------------------------
+    # Event agents are drawn with a preference for the map centre, where the SDC will be.
+    here = np.zeros((A, 2))
+    here[follower] = _route_xy(table, route[follower], s[follower])
+    near_centre = np.exp(-np.sqrt((here * here).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
     draws = rng.random(16)
     moving_veh = np.flatnonzero(follower & (obj_type == VEHICLE) & (v0 > 3.0))
     if draws[0] < ecfg.hard_braking and moving_veh.size:
-        i = int(moving_veh[int(draws[1] * moving_veh.size)])
+        i = _weighted_pick(moving_veh, near_centre[moving_veh], draws[1])
         start = bcfg.warmup_steps + int(draws[2] * (config.num_steps - 30))
         hb_start[i] = start
         hb_end[i] = start + int(10 + draws[3] * 15)
@@ -574,14 +582,14 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         red_at = (sig >= 0) & (signal_code[np.maximum(sig, 0), eta] == 1) if signal_code.size else np.zeros(A, bool)
         cand = np.flatnonzero(approaching & (kind == CTRL_SIGNAL) & red_at)
         if cand.size:
-            i = int(cand[int(draws[6] * cand.size)])
+            i = _weighted_pick(cand, near_centre[cand], draws[6])
             ignore_signal[i] = True
             v0[i] = max(v0[i], min(v_des[i], vallow[i]))
             events.append(Event("red_light_running", (i,)))
     if draws[7] < ecfg.stop_sign_running:
         cand = np.flatnonzero(approaching & ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR)) & (ctrl_dist > 20.0))
         if cand.size:
-            i = int(cand[int(draws[8] * cand.size)])
+            i = _weighted_pick(cand, near_centre[cand], draws[8])
             ignore_stop[i] = True
             v0[i] = min(v_des[i], vallow[i])
             events.append(Event("stop_sign_running", (i,)))
@@ -591,18 +599,25 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
             & _is_left(smap, table, route, ctrl_k))
         cand = np.flatnonzero(approaching & yielding & ~ignore_stop & ~ignore_signal)
         if cand.size:
-            i = int(cand[int(draws[10] * cand.size)])
+            i = _weighted_pick(cand, near_centre[cand], draws[10])
             lo, hi = ecfg.near_conflict_gap_s
             gap_accept[i] = lo + draws[11] * (hi - lo)
             stop_wait[i] = 0.3
             events.append(Event("near_conflict", (i,)))
     if draws[12] < ecfg.speeding and moving_veh.size:
-        # A speeder needs open road: the vehicle with the most room ahead.
+        # A speeder needs open road: among vehicles with room ahead, one near the centre; an
+        # aggressive driver, it accelerates and corners harder too.
         room = np.minimum(gap_cap[moving_veh], ctrl_dist[moving_veh])
-        i = int(moving_veh[int(np.argmax(room))])
+        open_road = moving_veh[room > _SPEEDER_ROOM_M]
+        if open_road.size:
+            i = _weighted_pick(open_road, near_centre[open_road], draws[13])
+        else:
+            i = int(moving_veh[int(np.argmax(room))])
         lo, hi = ecfg.speeding_factor
-        v_factor[i] = lo + draws[13] * (hi - lo)
-        v0[i] = min(max(v0[i], vlim[i] * v_factor[i]), vallow[i], np.sqrt(4.0 * max(gap_cap[i], 0.0)))
+        v_factor[i] = lo + draws[14] * (hi - lo)
+        a_max[i] = max(a_max[i], 2.5)
+        lat_scale[i] *= 1.3
+        v0[i] = min(vlim[i] * v_factor[i], vallow[i] * 1.3, np.sqrt(4.0 * max(gap_cap[i], 0.0)))
         events.append(Event("speeding", (i,), 0, steps - 1))
 
     # ----- the self-driving car: a moving vehicle heading into the (first) junction ---------------
@@ -800,6 +815,26 @@ def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: t
     lane_arr = np.concatenate(lane_of)
     lane_arr[i] = -1  # the turn starts at point i
     return RouteSpec(points=np.concatenate(pts), point_lane=lane_arr)
+
+
+def _weighted_pick(rows: np.ndarray, weight: np.ndarray, u: float) -> int:
+    """The row at quantile ``u`` of the weights' cumulative sum."""
+    cum = np.cumsum(weight)
+    return int(rows[min(int(np.searchsorted(cum, u * cum[-1], side="right")), rows.size - 1)])
+
+
+def _strip_xy(strips: list[Strip], strip: Int64Array, s: Float64Array) -> Float64Array:
+    """(N, 2) points at arc length ``s`` along each agent's strip."""
+    counts = np.array([x.points.shape[0] for x in strips])
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    pts = np.concatenate([x.points for x in strips])
+    cum = np.concatenate([x.s for x in strips])
+    owner = np.repeat(np.arange(len(strips)), counts)
+    keys = owner * _STRIP_KEY + cum
+    i = np.searchsorted(keys, strip * _STRIP_KEY + s, side="right") - 1
+    i = np.clip(i, offsets[strip], offsets[strip + 1] - 2)
+    w = np.clip((s - cum[i]) / np.maximum(cum[i + 1] - cum[i], 1e-9), 0.0, 1.0)
+    return pts[i] * (1.0 - w)[:, None] + pts[i + 1] * w[:, None]
 
 
 def _near_centre(smap: SynthMap, candidates: np.ndarray, rng: np.random.Generator) -> int:

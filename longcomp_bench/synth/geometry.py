@@ -144,6 +144,69 @@ def resample_many(curves: Float64Array, spacing: float, min_points: int = 2) -> 
     return points, offsets
 
 
+def smooth_ragged(points: Float64Array, offsets: Int64Array, sigma: float) -> Float64Array:
+    """Gaussian smoothing of many polylines at once, each padded with its own end points.
+
+    Args:
+        points: (P, 2) concatenated polylines; polyline ``c`` is ``points[offsets[c]:offsets[c+1]]``.
+        offsets: (C + 1,) start offsets.
+        sigma: kernel standard deviation, in samples.
+
+    Returns:
+        (P, 2) smoothed points (end points pulled in by the smoothing, as with edge padding).
+    """
+    radius = int(3.0 * sigma) + 1
+    x = np.arange(-radius, radius + 1)
+    kernel = np.exp(-0.5 * (x / sigma) ** 2)
+    kernel /= kernel.sum()
+    counts = np.diff(offsets)
+    # Padded blocks: radius copies of the first point, the polyline, radius copies of the last.
+    block = counts + 2 * radius
+    local = np.arange(block.sum()) - np.repeat(np.cumsum(block) - block, block)
+    owner = np.repeat(np.arange(counts.size), block)
+    src = offsets[owner] + np.clip(local - radius, 0, counts[owner] - 1)
+    padded = points[src]
+    out = np.empty_like(points)
+    starts = np.cumsum(block) - block  # output k of a "valid" convolution covers padded[k : k + 2r + 1]
+    take = np.repeat(starts, counts) + (np.arange(points.shape[0]) - np.repeat(offsets[:-1], counts))
+    for axis in range(points.shape[1]):
+        out[:, axis] = np.convolve(padded[:, axis], kernel[::-1], mode="valid")[take]
+    return out
+
+
+def resample_ragged(points: Float64Array, offsets: Int64Array, spacing: float
+                    ) -> tuple[Float64Array, Int64Array, Float64Array, Float64Array]:
+    """Resample many polylines of different lengths to (nearly) uniform spacing, vectorised.
+
+    Returns:
+        ``(new_points, new_offsets, cum, step)``: the resampled (Q, 2) points and (C + 1,)
+        offsets, the (P,) arc length of every input point along its own polyline, and the (C,)
+        actual spacing of each output polyline (so input arc length ``a`` maps to output point
+        ``round(a / step)``).
+    """
+    counts = np.diff(offsets)
+    owner = np.repeat(np.arange(counts.size), counts)
+    seg = np.zeros(points.shape[0])
+    seg[1:] = np.sqrt((np.diff(points, axis=0) ** 2).sum(axis=1))
+    seg[offsets[:-1]] = 0.0
+    cum = np.cumsum(seg)
+    cum -= cum[offsets[:-1]][owner]
+    total = cum[offsets[1:] - 1]
+    n_new = np.maximum(np.ceil(total / spacing).astype(np.int64) + 1, 2)
+    new_off = np.zeros(counts.size + 1, dtype=np.int64)
+    np.cumsum(n_new, out=new_off[1:])
+    new_owner = np.repeat(np.arange(counts.size), n_new)
+    step = total / (n_new - 1)
+    target = (np.arange(new_off[-1]) - new_off[:-1][new_owner]) * step[new_owner]
+    base = np.cumsum(np.concatenate([[0.0], total[:-1] + 1.0]))
+    pos = np.searchsorted(cum + base[owner], target + base[new_owner], side="right") - 1
+    pos = np.clip(pos, offsets[:-1][new_owner], offsets[1:][new_owner] - 2)
+    s0, s1 = cum[pos], cum[pos + 1]
+    w = np.clip((target - s0) / np.maximum(s1 - s0, 1e-12), 0.0, 1.0)
+    new_points = points[pos] * (1.0 - w)[:, None] + points[pos + 1] * w[:, None]
+    return new_points, new_off, cum, step
+
+
 def frame_points(ref: Float64Array, ref_heading: Float64Array, step: float,
                  u: Float64Array, offset: Float64Array) -> Float64Array:
     """Points given by arc length ``u`` along a reference curve and a left ``offset``.

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from longcomp_bench.io.scenario import (
     BoundarySegment,
@@ -43,6 +42,8 @@ from longcomp_bench.synth.geometry import (
     polyline_headings,
     rectangle,
     resample_many,
+    resample_ragged,
+    smooth_ragged,
     unit,
     wrap_angle,
 )
@@ -418,7 +419,6 @@ class _Builder:
         cuts = cuts[cuts < road.length - 0.5 * lo]
         breaks = np.unique(np.concatenate([[0], np.round(cuts / step).astype(np.int64), [n - 1]]))
         road.breaks = breaks
-        u = np.arange(n) * step
         speed = road.speed_limit_mph
 
         # Cross-section: (offset, kind) of every line position, right edge to left edge.
@@ -825,6 +825,8 @@ class _Builder:
         """
         rng = self.rng
         step = self.step
+        all_frames: list[tuple[np.ndarray, np.ndarray, tuple[int, int], np.ndarray | None, str]] = []
+        all_points: list[Float64Array] = []
         for road in self.roads:
             if not road.sidewalk:
                 continue
@@ -884,19 +886,24 @@ class _Builder:
                 u = np.concatenate([u_in, u_cross, u_out])
                 off = np.concatenate([np.full(u_in.shape, start_side), lat, np.full(u_out.shape, end_side)])
                 frames.append((u, off, (int(u_in.shape[0]), int(u_in.shape[0] + lat_n - 1)), None, "jaywalk"))
-            sizes = [f[0].shape[0] for f in frames]
             pts = road.points(np.concatenate([f[0] for f in frames]), np.concatenate([f[1] for f in frames]))
-            for (_, _, (a, b), walk, kind), chunk in zip(frames, np.split(pts, np.cumsum(sizes)[:-1])):
-                # People round corners: smooth the path, then resample it evenly.
-                smooth = gaussian_filter1d(chunk, _PED_CORNER_SIGMA_M / step, axis=0, mode="nearest")
-                even, _ = resample_many(smooth[None], step)
-                wait, span = -1, (0.0, 0.0)
-                if kind != "sidewalk":
-                    ia = int(np.argmin(((even - chunk[a]) ** 2).sum(axis=1)))
-                    ib = int(np.argmin(((even - chunk[b]) ** 2).sum(axis=1)))
-                    wait = ia if kind == "crossing" else -1
-                    span = (ia * step, ib * step)
-                self.ped_paths.append(PedPath(even, wait, walk, kind, span))
+            all_frames.extend(frames)
+            all_points.append(pts)
+        if not all_frames:
+            return
+        # People round corners: smooth every path, then resample it evenly (all paths at once).
+        offsets = np.zeros(len(all_frames) + 1, dtype=np.int64)
+        np.cumsum([f[0].shape[0] for f in all_frames], out=offsets[1:])
+        smooth = smooth_ragged(np.concatenate(all_points), offsets, _PED_CORNER_SIGMA_M / step)
+        even, new_off, cum, spacing = resample_ragged(smooth, offsets, step)
+        for c, (_, _, (a, b), walk, kind) in enumerate(all_frames):
+            path = even[new_off[c]:new_off[c + 1]]
+            wait, span = -1, (0.0, 0.0)
+            if kind != "sidewalk":
+                sa, sb = cum[offsets[c] + a], cum[offsets[c] + b]
+                wait = int(round(sa / spacing[c])) if kind == "crossing" else -1
+                span = (float(sa), float(sb))
+            self.ped_paths.append(PedPath(path, wait, walk, kind, span))
 
     def _corners(self, junction: JunctionRec) -> None:
         """Curb curves joining the road edges of neighbouring arms."""

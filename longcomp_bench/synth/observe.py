@@ -32,6 +32,8 @@ _PEDESTRIAN_NOISE_FLOOR: Final = 1.0
 _MOVING_DISPLACEMENT_M: Final = 2.0
 _OOI_SAMPLE_STEPS: Final = 5  # subsampling of the future when looking for interacting pairs
 _DIFFICULT_CV_ERROR_M: Final = 8.0  # constant-velocity error above which a focal track is level 2
+_INTERACTION_HEADING_RAD: Final = float(np.radians(30.0))
+_INTERACTION_SHARE: Final = 0.25  # an interacting pair comes within this fraction of the interaction radius
 
 
 def scenario_id_for(seed: int, index: int) -> str:
@@ -166,9 +168,9 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     event_rows = {k for ev in events for k in ev["track_rows"]}
     for ev in events:
         del ev["track_rows"]
-    moving, pair_dist = _motion(tracks, cur)
+    moving, pair_dist, pair_dh = _motion(tracks, cur)
     ttp, difficulty = _tracks_to_predict(tracks, cur, sel, event_rows, moving, pair_dist, rng)
-    ooi = _objects_of_interest(tracks, moving, pair_dist, sel)
+    ooi = _objects_of_interest(tracks, moving, pair_dist, pair_dh, sel)
     extra: dict[str, Any] = {
         "source_file": f"longcomp-synth/seed={seed}/index={index}",
         "synth_seed": int(seed),
@@ -193,7 +195,6 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
             steps: int) -> list[dict[str, Any]]:
     """Planted events whose agents are observed, with steps in the recorded window (-1: outside)."""
     out = []
-    agents = pop.agents
     for ev in pop.agents.events:
         rows = [row_of_sim[a] for a in ev.agents if a in row_of_sim]
         if len(rows) != len(ev.agents):
@@ -202,7 +203,7 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
         start, end = ev.start, ev.end
         if ev.kind == "cut_in":
             start = int(sim.lc_step[a])
-            end = start + int(round(agents.lc_duration[a] * 10)) if start >= 0 else -1
+            end = start + int(round(sim.lc_duration[a] / STEP_SECONDS)) if start >= 0 else -1
         elif ev.kind in ("red_light_running", "near_conflict"):
             hit = sim.cross_step[a][sim.cross_step[a] >= 0]
             if ev.kind == "red_light_running":
@@ -234,9 +235,10 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
     return out
 
 
-def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array]:
+def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array, Float64Array]:
     """(A,) whether each track moves more than ``_MOVING_DISPLACEMENT_M`` from its current
-    position, and (A, A) the smallest distance of each track to each moving track from now on."""
+    position, (A, A) the smallest distance of each track to each moving track from now on, and
+    (A, A) their absolute heading difference at that closest approach (rad)."""
     valid = tracks.valid
     xy = tracks.position[..., :2]
     rel = xy - xy[:, cur][:, None]
@@ -247,10 +249,15 @@ def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array]:
     ok = valid[:, steps]
     dx = p[:, None, :, 0] - p[None, :, :, 0]
     dy = p[:, None, :, 1] - p[None, :, :, 1]
-    d = np.where(ok[:, None, :] & ok[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf).min(axis=2)
+    dist = np.where(ok[:, None, :] & ok[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf)
+    at = np.argmin(dist, axis=2)
+    d = np.take_along_axis(dist, at[..., None], axis=2)[..., 0]
+    h = tracks.heading[:, steps]
+    dh = np.abs(_wrap(h[:, None, :] - h[None, :, :]))
+    dh = np.take_along_axis(dh, at[..., None], axis=2)[..., 0]
     d = np.where(moving[None, :], d, np.inf)
     np.fill_diagonal(d, np.inf)
-    return moving, d
+    return moving, d, dh
 
 
 def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_rows: set[int], moving: np.ndarray,
@@ -288,14 +295,15 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
     return chosen, difficulty
 
 
-def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array,
+def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array, pair_dh: Float64Array,
                          sel: SelectionConfig) -> tuple[str, ...]:
-    """The closest-approaching pair of moving tracks, when they come within half the
-    interaction radius (WOMD names such an interacting pair); else empty."""
-    d = np.where(moving[:, None], pair_dist, np.inf)
+    """An interacting pair (as WOMD names one): the two moving tracks that come closest, within
+    a quarter of the interaction radius, while heading in clearly different directions (crossing,
+    merging, turning across; followers in a queue do not count). Empty when there is none."""
+    d = np.where(moving[:, None] & (pair_dh > _INTERACTION_HEADING_RAD), pair_dist, np.inf)
     if not np.isfinite(d).any():
         return ()
     a, b = np.unravel_index(int(np.argmin(d)), d.shape)
-    if d[a, b] >= 0.5 * sel.interaction_radius_m:
+    if d[a, b] >= _INTERACTION_SHARE * sel.interaction_radius_m:
         return ()
     return tuple(sorted((str(tracks.ids[a]), str(tracks.ids[b]))))

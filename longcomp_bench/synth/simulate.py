@@ -60,6 +60,7 @@ _LC_ROOM_M: Final = 15.0  # m, road left after a lane change completes
 _CURB_CHECK_M: Final = 1.5  # m, a pedestrian this close to the curb looks for traffic
 _PED_CLEAR_M: Final = 6.0  # m, a vehicle this close always keeps a pedestrian waiting
 _PED_GAP_S: Final = 4.0  # s, time gap a pedestrian needs to cross in front of a vehicle
+_VRU_LOOKAHEAD_S: Final = 2.0  # s, how far ahead drivers anticipate pedestrians and cyclists
 
 
 @dataclass
@@ -71,6 +72,7 @@ class SimResult:
         heading: (A, T) headings, rad.
         s: (A, T) arc length along the agent's route, m (0 for scripted agents).
         lc_step: (A,) simulated step at which a lane change started (-1 none).
+        lc_duration: (A,) duration of that lane change, s.
         cross_step: (A, K) simulated step at which the front crossed each junction entry (-1).
         cross_code: (A, K) light code at that moment (0 none, 1 red, 2 yellow, 3 green).
         stopped_before: (A, K) whether the agent had stopped at that stop sign.
@@ -81,6 +83,7 @@ class SimResult:
     heading: Float64Array
     s: Float64Array
     lc_step: np.ndarray
+    lc_duration: Float64Array
     cross_step: np.ndarray
     cross_code: np.ndarray
     stopped_before: np.ndarray
@@ -368,7 +371,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
                 gx * cos_h[pair_i] + gy * sin_h[pair_i] > -_PAIR_MARGIN_M)
             cand_i, cand_j = pair_i[near], pair_j[near]
         if t % period == 0:
-            cone_j = _perceive(cand_i, cand_j, pos, cos_h, sin_h, length, width, vru, cone_range, nf)
+            cone_j = _perceive(cand_i, cand_j, pos, cos_h, sin_h, speed, length, width, vru, cone_range, nf)
         g_cone = np.full(nf, np.inf)
         v_cone = np.zeros(nf)
         seen = np.flatnonzero(cone_j >= 0)
@@ -380,7 +383,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             crel = ci * cos_h[jj] + si * sin_h[jj]
             srel = np.abs(sin_h[jj] * ci - cos_h[jj] * si)
             gap = lon - 0.5 * (length[jj] * np.abs(crel) + width[jj] * srel) - 0.5 * f_len[seen]
-            still = (gap > -0.5) & (np.abs(lat) < 0.5 * f_wid[seen] + 0.5 * (length[jj] * srel + width[jj] * np.abs(crel)) + 0.5)
+            corridor = 0.5 * f_wid[seen] + 0.5 * (length[jj] * srel + width[jj] * np.abs(crel)) + 0.5
+            lat_pred = _predicted_lateral(lat, lon, sin_h[jj] * ci - cos_h[jj] * si, speed[jj], v[seen], vru[jj])
+            still = (gap > -0.5) & ((np.abs(lat) < corridor) | (np.abs(lat_pred) < corridor))
             cone_j[seen[~still]] = -1
             g_cone[seen[still]] = gap[still]
             v_cone[seen[still]] = np.maximum(speed[jj[still]] * crel[still], 0.0)
@@ -501,6 +506,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         return full
 
     lc_all = per_agent(lc_done_step, -1)
+    dur_all = per_agent(lc_dur, 0.0)
     cross_all = per_agent(cross_step, -1)
     code_all = per_agent(cross_code, 0)
     stopped_all = per_agent(stopped_before, False)
@@ -509,7 +515,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     for b in range(nb):
         rows = inverse[start:start + counts[b]]
         start += counts[b]
-        out.append(SimResult(xy=rec_xy[rows], heading=_wrap(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows],
+        out.append(SimResult(xy=rec_xy[rows], heading=_wrap(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows], lc_duration=dur_all[rows],
                              cross_step=cross_all[rows], cross_code=code_all[rows], stopped_before=stopped_all[rows],
                              off_lane=rec_off[rows]))
     return out
@@ -579,8 +585,18 @@ def _scenario_pairs(drivers: np.ndarray, scn: np.ndarray, obstacle: np.ndarray) 
     return pair_i[keep], pair_j[keep]
 
 
+def _predicted_lateral(lat: np.ndarray, lon: np.ndarray, sin_rel: np.ndarray, speed_j: np.ndarray,
+                       speed_i: np.ndarray, vru_j: np.ndarray) -> np.ndarray:
+    """Lateral offset of a pedestrian or cyclist when the driver reaches it (at most
+    ``_VRU_LOOKAHEAD_S`` ahead), so drivers slow for people about to step into their path;
+    other road users keep their current offset."""
+    reach = np.clip(lon / np.maximum(speed_i, 1.0), 0.0, _VRU_LOOKAHEAD_S)
+    return np.where(vru_j, lat + speed_j * sin_rel * reach, lat)
+
+
 def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray,
-              length: np.ndarray, width: np.ndarray, vru: np.ndarray, cone_range: float, nf: int) -> np.ndarray:
+              speed: np.ndarray, length: np.ndarray, width: np.ndarray, vru: np.ndarray, cone_range: float,
+              nf: int) -> np.ndarray:
     """(F,) nearest obstacle in each driver's corridor ahead (-1 none), over candidate pairs.
 
     An obstacle is a same-direction road user, a pedestrian or cyclist in any direction, or
@@ -606,7 +622,10 @@ def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np
     half_lon = 0.5 * (length[jj] * acrel + width[jj] * srel)
     half_lat = 0.5 * (length[jj] * srel + width[jj] * acrel)
     gap = lon - half_lon - 0.5 * length[ii]
-    relevant = (gap > -0.5) & (lon < cone_range) & (np.abs(lat) < 0.5 * width[ii] + half_lat + 0.3) & (
+    corridor = 0.5 * width[ii] + half_lat + 0.3
+    lat_pred = _predicted_lateral(lat, lon, sj * ci - cj * si, speed[jj], speed[ii], vru[jj])
+    inside = (np.abs(lat) < corridor) | (np.abs(lat_pred) < corridor)
+    relevant = (gap > -0.5) & (lon < cone_range) & inside & (
         (crel > _COS_SAME_DIRECTION) | vru[jj] | (lon < _EMERGENCY_RANGE_M))
     ii, jj, gap = ii[relevant], jj[relevant], gap[relevant]
     if ii.size == 0:

@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 from bl_scenes import focal_keys, make_scenario
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from longcomp_bench.baselines.common import extract_focal, to_local
 from longcomp_bench.baselines.mtr.data import (
@@ -208,3 +210,35 @@ def test_to_local_inverts_to_global():
     pts = rng.normal(size=(5, 7, 2)) * 100
     origin, heading = rng.normal(size=(5, 2)) * 1000, rng.uniform(-3, 3, 5)
     np.testing.assert_allclose(to_global(to_local(pts, origin, heading), origin, heading), pts, atol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 200), per_rank=st.integers(1, 9), world=st.integers(1, 4), seed=st.integers(0, 9),
+       epoch=st.integers(0, 5))
+def test_index_batches_cover_every_sample_on_every_world_size(n, per_rank, world, seed, epoch):
+    batch = per_rank * world
+    ranks = [IndexBatches(n, batch, seed, epoch, rank=r, world_size=world).batches() for r in range(world)]
+    assert len({len(r) for r in ranks}) == 1  # DDP needs the same number of steps everywhere
+    if world > 1:
+        assert all(len(b) == per_rank for r in ranks for b in r)
+    seen = np.concatenate([np.concatenate(r) for r in ranks])
+    assert set(seen.tolist()) == set(range(n))
+    assert len(seen) - n < batch  # only the last global batch wraps around
+
+
+def test_worker_processes_write_the_same_bytes(tmp_path):
+    from longcomp_bench.io.database import write_database
+    from longcomp_bench.parallel import ProcessExecutor
+
+    scenarios = [make_scenario(i) for i in range(4)]
+    db = write_database(scenarios, tmp_path / "db", progress=False)
+    sid, tid = focal_keys(scenarios)
+    kalman = np.zeros((len(tid), 3))
+    seq = build_cache(db, sid, tid, tmp_path / "seq", config=SMALL, kalman=kalman,
+                      executor=SequentialExecutor(progress=False))
+    par = build_cache(db, sid, tid, tmp_path / "par", config=SMALL, kalman=kalman,
+                      executor=ProcessExecutor(workers=2, progress=False))
+    files = sorted(p.relative_to(seq) for p in seq.rglob("*.npy"))
+    assert files == sorted(p.relative_to(par) for p in par.rglob("*.npy")) and len(files) > 20
+    for name in files:
+        assert (seq / name).read_bytes() == (par / name).read_bytes(), name

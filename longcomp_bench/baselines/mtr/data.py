@@ -714,7 +714,9 @@ class AgentCentricDataset(Dataset):
     def batch(self, indices: Int64Array) -> dict[str, torch.Tensor]:
         """The samples ``indices`` (B,) as one batch; see the class docstring for the fields."""
         indices = np.asarray(indices, dtype=np.int64)
-        if indices.size and (indices.min() < 0 or indices.max() >= len(self)):
+        if indices.size == 0:
+            raise IndexError(f"an empty batch was requested from {self.root}")
+        if indices.min() < 0 or indices.max() >= len(self):
             raise IndexError(f"sample index out of range [0, {len(self)}) in {self.root}")
         shard_of = np.searchsorted(self.offsets, indices, side="right") - 1
         parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []

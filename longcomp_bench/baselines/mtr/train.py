@@ -195,38 +195,28 @@ def _loader(dataset: AgentCentricDataset, batches: list[np.ndarray], num_workers
 
 def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, future: FloatArray,
                          future_valid: BoolArray) -> dict[str, Float64Array]:
-    """Per-agent minADE, minFDE and Brier-minFDE (algorithms.md section 8), in float64.
+    """Per-agent minADE, minFDE and Brier-minFDE with the evaluator's own kernel (float64).
+
+    The metrics are invariant to rotations and translations, so any common frame works (the
+    focal frame of the cache, here).
 
     Args:
         trajectories: (N, K, T, 2) predictions in metres.
         probabilities: (N, K) mode probabilities.
-        future: (N, T, 2) ground truth in metres, same frame.
+        future: (N, T, 2) ground truth in metres, same frame; finite everywhere (0 where invalid).
         future_valid: (N, T) validity.
 
     Returns:
         ``min_ade``, ``min_fde``, ``brier_min_fde`` as (N,) arrays (NaN for agents without a valid
         future step) and ``has_future`` (N,).
     """
-    traj = np.asarray(trajectories, np.float64)
-    gt = np.asarray(future, np.float64)
+    from longcomp_bench.evaluation.metrics import agent_metrics
+
     valid = np.asarray(future_valid, bool)
-    has = valid.any(axis=1)
-    err = np.linalg.norm(traj - gt[:, None], axis=-1)  # (N, K, T)
-    count = valid.sum(axis=1)
-    ade = (err * valid[:, None]).sum(-1) / np.maximum(count, 1)[:, None]
-    t = valid.shape[1]
-    last = np.where(has, t - 1 - np.argmax(valid[:, ::-1], axis=1), 0)
-    fde = err[np.arange(len(err)), :, last]  # (N, K)
-    best = np.argmin(fde, axis=1)
-    min_fde = fde[np.arange(len(fde)), best]
-    p = np.asarray(probabilities, np.float64)[np.arange(len(fde)), best]
-    nan = np.where(has, 1.0, np.nan)
-    return {
-        "min_ade": ade.min(axis=1) * nan,
-        "min_fde": min_fde * nan,
-        "brier_min_fde": (min_fde + (1 - p) ** 2) * nan,
-        "has_future": has,
-    }
+    values = agent_metrics(np.asarray(trajectories), np.asarray(probabilities),
+                           np.asarray(future, np.float64), valid).values
+    return {"min_ade": values[:, 0], "min_fde": values[:, 1], "brier_min_fde": values[:, 2],
+            "has_future": valid.any(axis=1)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,7 +234,7 @@ def save_checkpoint(path: Path, model: MTR, **extra: Any) -> None:
 
 def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> MTR:
     """Rebuild a trained model from a checkpoint (``best.pt`` or ``last.pt``)."""
-    state = torch.load(Path(path), map_location="cpu", weights_only=False)
+    state = torch.load(Path(path), map_location="cpu", weights_only=True)
     if state.get("format") != CHECKPOINT_FORMAT:
         raise ConfigError(f"{path} is not a longcomp MTR checkpoint (format {state.get('format')!r})")
     model = MTR(MTRConfig.from_dict(state["model_config"]))
@@ -384,7 +374,7 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
     history: list[dict[str, float]] = []
     start_epoch, steps, best = 0, 0, math.inf
     if resume and last_path.is_file():
-        state = torch.load(last_path, map_location="cpu", weights_only=False)
+        state = torch.load(last_path, map_location="cpu", weights_only=True)
         model.load_state_dict(state["state_dict"])
         optimizer.load_state_dict(state["optimizer"])
         history = list(state["history"])

@@ -1,0 +1,334 @@
+"""``longcomp leaderboard validate``: every entry against the schema, itself, and the shipped split.
+
+Three layers of checks, each reported per file:
+
+1. the schema (``longcomp_bench.leaderboard.schema``);
+2. internal consistency: the file sits at ``<dataset>/<setting>/<method>.json`` of its own fields;
+   each headline is the balanced mean of its difficulty classes; the headline is the mean of the
+   seeds' values and ``headline_std`` their standard deviation; the gap follows from the headlines;
+   counts add up and intervals are ordered. Numbers edited by hand, or copied from another run,
+   fail here;
+3. the split: the entry's ``manifest_sha256`` is the sha256 of the registered manifest of its
+   (dataset, setting, manifest_version), loaded and verified with ``load_splits``, and each test
+   split of the entry has as many agents as that split.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from longcomp_bench.evaluation.constants import GAP_METRICS, METRIC_NAMES
+from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES, NO_CLASS
+from longcomp_bench.leaderboard.entry import ENTRY_SUFFIX, entry_path
+from longcomp_bench.leaderboard.schema import ENTRY_SPLITS, EntryError, entry_schema_errors
+
+REL_TOLERANCE: Final = 1e-9  # relative; means recomputed in another order differ by a few ulps
+ABS_TOLERANCE: Final = 1e-12
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One failed check of one file."""
+
+    path: Path
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}"
+
+
+@dataclass(frozen=True)
+class LeaderboardReport:
+    """What ``validate_leaderboard`` found.
+
+    Attributes:
+        root: the leaderboard folder.
+        files: every entry file checked, sorted.
+        problems: every failed check, in file order.
+        manifest_checked: whether the entries were compared with the registered splits.
+    """
+
+    root: Path
+    files: tuple[Path, ...]
+    problems: tuple[Problem, ...]
+    manifest_checked: bool
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def summary(self) -> str:
+        bad = len({p.path for p in self.problems})
+        against = "schema, consistency and split hashes" if self.manifest_checked else "schema and consistency"
+        if self.ok:
+            return f"{len(self.files)} leaderboard entries in {self.root} are valid ({against})"
+        return (
+            f"{bad} of {len(self.files)} leaderboard entries in {self.root} are invalid: "
+            f"{len(self.problems)} problems ({against})"
+        )
+
+    def raise_for_problems(self) -> None:
+        """``EntryError`` listing the problems, when there are any."""
+        if self.problems:
+            raise EntryError("; ".join(str(p) for p in self.problems))
+
+
+# ------------------------------------------------------------------------------------------------
+# Internal consistency
+# ------------------------------------------------------------------------------------------------
+
+
+def _close(a: float | None, b: float | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return math.isclose(a, b, rel_tol=REL_TOLERANCE, abs_tol=ABS_TOLERANCE)
+
+
+def _mean(values: Sequence[float | None]) -> float | None:
+    if not values or any(v is None for v in values):
+        return None
+    return math.fsum(values) / len(values)  # type: ignore[arg-type]
+
+
+def _std(values: Sequence[float | None]) -> float | None:
+    mean = _mean(values)
+    if mean is None or len(values) < 2:
+        return None
+    return math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (len(values) - 1))  # type: ignore[operator]
+
+
+def _relative(value: float | None, reference: float | None) -> float | None:
+    if value is None or reference is None or reference == 0:
+        return None
+    return value / reference - 1.0
+
+
+def _gap(seen: Mapping[str, float | None], unseen: Mapping[str, float | None]) -> float | None:
+    return _mean([_relative(unseen[m], seen[m]) for m in GAP_METRICS])
+
+
+def _fmt(value: float | None) -> str:
+    return "null" if value is None else repr(value)
+
+
+def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
+    """Contradictions between an entry's numbers (the entry must already pass the schema).
+
+    Returns:
+        Messages naming the field and both values; empty when the entry is consistent.
+    """
+    errors: list[str] = []
+    per_seed = entry["seeds"]["per_seed"]
+    n = entry["seeds"]["n"]
+    if len(per_seed) != n:
+        errors.append(f"seeds.n is {n}, but seeds.per_seed has {len(per_seed)} items")
+    for split in ENTRY_SPLITS:
+        block = entry["metrics"][split]
+        where = f"metrics.{split}"
+        total = block["n_scored"] + block["n_excluded"] + block["n_missing"]
+        if total != block["n_agents"]:
+            errors.append(
+                f"{where}: n_scored + n_excluded + n_missing = {total}, but n_agents = {block['n_agents']}"
+            )
+        classes = block["by_difficulty"]
+        unknown = sorted(set(classes) - {*DIFFICULTY_CLASSES, NO_CLASS})
+        if unknown:
+            errors.append(f"{where}.by_difficulty: unknown classes {unknown}")
+        counted = sum(g["n"] for g in classes.values())
+        if counted != block["n_scored"]:
+            errors.append(f"{where}.by_difficulty: classes hold {counted} agents, but n_scored = {block['n_scored']}")
+        filled = [classes[c] for c in DIFFICULTY_CLASSES if c in classes and classes[c]["n"] > 0]
+        for m in METRIC_NAMES:
+            balanced = _mean([g[m] for g in filled])
+            if not _close(block["headline"][m], balanced):
+                errors.append(
+                    f"{where}.headline.{m} is {_fmt(block['headline'][m])}, but the balanced mean of its "
+                    f"difficulty classes is {_fmt(balanced)}"
+                )
+            seeds = [s[split][m] for s in per_seed]
+            if not _close(block["headline"][m], _mean(seeds)):
+                errors.append(
+                    f"{where}.headline.{m} is {_fmt(block['headline'][m])}, but the mean of seeds.per_seed is "
+                    f"{_fmt(_mean(seeds))}"
+                )
+            if block["ci"] is not None:
+                low, high = block["ci"][m]
+                if low is not None and high is not None and low > high:
+                    errors.append(f"{where}.ci.{m}: low {low!r} is above high {high!r}")
+        std = block["headline_std"]
+        if len(per_seed) < 2:
+            if std is not None:
+                errors.append(f"{where}.headline_std must be null with one seed")
+        elif std is None:
+            errors.append(f"{where}.headline_std is null, but there are {len(per_seed)} seeds")
+        else:
+            for m in METRIC_NAMES:
+                expected = _std([s[split][m] for s in per_seed])
+                if not _close(std[m], expected):
+                    errors.append(
+                        f"{where}.headline_std.{m} is {_fmt(std[m])}, but the seeds' standard deviation is "
+                        f"{_fmt(expected)}"
+                    )
+    seen, unseen = entry["metrics"][ENTRY_SPLITS[0]]["headline"], entry["metrics"][ENTRY_SPLITS[1]]["headline"]
+    gap = entry["gap"]
+    if not _close(gap["value"], _gap(seen, unseen)):
+        errors.append(f"gap.value is {_fmt(gap['value'])}, but the headlines give {_fmt(_gap(seen, unseen))}")
+    for m in METRIC_NAMES:
+        expected = _relative(unseen[m], seen[m])
+        if not _close(gap["relative_unseen"][m], expected):
+            errors.append(
+                f"gap.relative_unseen.{m} is {_fmt(gap['relative_unseen'][m])}, but the headlines give {_fmt(expected)}"
+            )
+    for i, s in enumerate(per_seed):
+        expected = _gap(s[ENTRY_SPLITS[0]], s[ENTRY_SPLITS[1]])
+        if not _close(s["gap"], expected):
+            errors.append(f"seeds.per_seed[{i}].gap is {_fmt(s['gap'])}, but its headlines give {_fmt(expected)}")
+    if len(per_seed) > 1 and not _close(gap["std"], _std([s["gap"] for s in per_seed])):
+        errors.append(f"gap.std is {_fmt(gap['std'])}, but the seeds' gaps give {_fmt(_std([s['gap'] for s in per_seed]))}")
+    if len(per_seed) < 2 and gap["std"] is not None:
+        errors.append("gap.std must be null with one seed")
+    for where, interval in [("gap.ci", gap["ci"])] + [
+        (f"seeds.per_seed[{i}].gap_ci", s["gap_ci"]) for i, s in enumerate(per_seed)
+    ]:
+        if interval is not None and None not in interval and interval[0] > interval[1]:
+            errors.append(f"{where}: low {interval[0]!r} is above high {interval[1]!r}")
+    return errors
+
+
+# ------------------------------------------------------------------------------------------------
+# Against the registered split
+# ------------------------------------------------------------------------------------------------
+
+
+def manifest_errors(
+    entry: Mapping[str, Any], splits_dir: str | os.PathLike[str] | None = None, *, _cache: dict | None = None
+) -> list[str]:
+    """Compare an entry with its registered split (``load_splits``, which verifies the manifest bytes).
+
+    Args:
+        entry: a schema-valid entry.
+        splits_dir: a splits folder instead of the search path (the shipped splits).
+
+    Returns:
+        Messages; empty when the hash and both test splits' sizes match.
+    """
+    from longcomp_bench.errors import ManifestError
+    from longcomp_bench.splits import load_splits
+
+    key = (entry["dataset"], entry["setting"], entry["manifest_version"])
+    cache = {} if _cache is None else _cache
+    if key not in cache:
+        try:
+            cache[key] = load_splits(entry["setting"], ENTRY_SPLITS, entry["dataset"], entry["manifest_version"],
+                                     splits_dir)
+        except ManifestError as exc:
+            cache[key] = exc
+    splits = cache[key]
+    label = f"{entry['dataset']}/{entry['setting']}/v{entry['manifest_version']}"
+    if isinstance(splits, ManifestError):
+        return [f"the split {label} cannot be loaded: {splits}"]
+    errors = []
+    expected = splits[ENTRY_SPLITS[0]].sha256
+    if entry["manifest_sha256"] != expected:
+        errors.append(
+            f"manifest_sha256 {entry['manifest_sha256']} does not match the split {label}, whose manifest has "
+            f"sha256 {expected}: the entry was scored on another manifest"
+        )
+    for name in ENTRY_SPLITS:
+        have, want = entry["metrics"][name]["n_agents"], len(splits[name])
+        if have != want:
+            errors.append(f"metrics.{name}.n_agents is {have}, but the split {label}/{name} has {want} agents")
+    return errors
+
+
+# ------------------------------------------------------------------------------------------------
+# Entries and folders
+# ------------------------------------------------------------------------------------------------
+
+
+def validate_entry(
+    entry: Any,
+    *,
+    path: str | os.PathLike[str] | None = None,
+    root: str | os.PathLike[str] | None = None,
+    splits_dir: str | os.PathLike[str] | None = None,
+    check_manifest: bool = True,
+    _cache: dict | None = None,
+) -> list[str]:
+    """Every problem of one entry: schema, then consistency and (optionally) the split.
+
+    Args:
+        entry: the parsed entry.
+        path, root: the entry's file and its leaderboard folder, to check the file's place.
+        splits_dir: a splits folder instead of the search path.
+        check_manifest: compare with the registered split.
+
+    Returns:
+        The messages; empty when the entry is valid. Consistency and split checks run only on a
+        schema-valid entry.
+    """
+    errors = entry_schema_errors(entry)
+    if errors:
+        return errors
+    if path is not None and root is not None:
+        expected = entry_path(entry, root)
+        if Path(path).resolve() != expected.resolve():
+            errors.append(
+                f"the file should be {expected.relative_to(root)} (<dataset>/<setting>/<method>.json of its "
+                f"fields), not {Path(path).resolve().relative_to(Path(root).resolve())}"
+            )
+    errors.extend(consistency_errors(entry))
+    if check_manifest:
+        errors.extend(manifest_errors(entry, splits_dir, _cache=_cache))
+    return errors
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not valid JSON")
+
+
+def validate_leaderboard(
+    leaderboard_dir: str | os.PathLike[str],
+    *,
+    splits_dir: str | os.PathLike[str] | None = None,
+    check_manifest: bool = True,
+) -> LeaderboardReport:
+    """Check every ``.json`` file under a leaderboard folder.
+
+    Args:
+        leaderboard_dir: the folder (``leaderboard/`` of the repository, by default the shipped one).
+        splits_dir: a splits folder instead of the search path.
+        check_manifest: compare each entry with its registered split.
+
+    Returns:
+        The report; ``report.ok`` when every file is a valid entry in its place.
+
+    Raises:
+        EntryError: the folder does not exist.
+    """
+    root = Path(leaderboard_dir)
+    if not root.is_dir():
+        raise EntryError(f"leaderboard folder {root} does not exist")
+    files = sorted(p for p in root.rglob(f"*{ENTRY_SUFFIX}") if p.is_file())
+    problems: list[Problem] = []
+    cache: dict = {}
+    for path in files:
+        if len(path.relative_to(root).parts) != 3:
+            problems.append(Problem(path, "an entry must sit at <dataset>/<setting>/<method>.json"))
+            continue
+        try:
+            entry = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant)
+        except (OSError, ValueError) as exc:
+            problems.append(Problem(path, f"not valid JSON ({exc})"))
+            continue
+        for message in validate_entry(
+            entry, path=path, root=root, splits_dir=splits_dir, check_manifest=check_manifest, _cache=cache
+        ):
+            problems.append(Problem(path, message))
+    return LeaderboardReport(root, tuple(files), tuple(problems), check_manifest)
