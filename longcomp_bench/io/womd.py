@@ -67,7 +67,7 @@ from longcomp_bench.io.womd_proto import (
     SCENARIO_VIEW_CLASS,
     SIGNAL_STATE_CLASS,
 )
-from longcomp_bench.io.womd_wire import WIRE_LENGTH, decode_at, decode_flat, unaligned_view
+from longcomp_bench.io.womd_wire import WIRE_LENGTH, decode_flat, decode_run
 from longcomp_bench.parallel import Executor, SequentialExecutor
 
 __all__ = [
@@ -101,7 +101,6 @@ _BOUNDARY_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint"}
 # LaneNeighbor: feature_id, self start/end, neighbor start/end, boundaries (repeated).
 _NEIGHBOR_FIELDS: Final = {1: "varint", 2: "varint", 3: "varint", 4: "varint", 5: "varint", 6: "messages"}
 _POLYLINE_KINDS: Final = ("lane", "road_line", "road_edge")
-_STATE_TAG: Final = (3 << 3) | WIRE_LENGTH  # Track.states
 # Tag of the vertex field of each geometry kind: LaneCenter.polyline (8), RoadLine/RoadEdge.polyline
 # (2), Crosswalk/SpeedBump/Driveway.polygon (1).
 _VERTEX_TAGS: Final = {
@@ -236,76 +235,17 @@ def _view_to_scenario(view: Any, source_file: str, version: str) -> Scenario:
 
 
 # --------------------------------------------------------------------------------------------
-# locating repeated elements inside their parents' bytes
+# locating vertices inside their features' bytes
 #
-# Most of a record is two repeated fields: the 91 states of every track and the vertices of
-# every polyline and polygon. Instead of one bytes object per element (the view's ``repeated
-# bytes``), the parents are re-serialized (C, canonical field order) and the elements located
-# in those bytes with numpy, then decoded in place by ``womd_wire.decode_at``. The location is
-# a proof, not a guess: the fields before the run are checked against what the parent holds,
-# and from there every element header (tag, one-byte length) is checked in turn, for exactly
-# as many elements as the runtime counts. Anything else (multi-byte lengths, other field
-# orders) returns None, and the caller takes the element-by-element path.
-
-_SMALL_VARINTS: Final = tuple(bytes([i]) for i in range(128))
-
-
-def _varint_bytes(value: int) -> bytes:
-    """The protobuf varint of ``value`` (negative values as 64-bit two's complement, 10 bytes)."""
-    if 0 <= value < 128:
-        return _SMALL_VARINTS[value]
-    value &= (1 << 64) - 1
-    out = bytearray()
-    while value >= 0x80:
-        out.append((value & 0x7F) | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
-
-
-def _headers(pairs: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """(n,) tag byte | length byte << 8 of the element headers at ``positions`` (clipped in range).
-
-    ``pairs`` is ``unaligned_view(buffer, "<u2")``: the two bytes at every offset.
-    """
-    return pairs[np.minimum(positions, pairs.size - 1)].astype(np.int64)
-
-
-def _track_state_elements(tracks: Any, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(buffer, starts, lengths) of every track's ``steps`` states, track-major; None if not located.
-
-    Each track is re-serialized; after its id and object type (checked byte for byte) come its
-    states, whose lengths differ (valid and invalid states carry different fields), so the
-    chain of headers is followed one step at a time for all tracks at once.
-    """
-    serialized = []
-    prefix_lengths = []
-    for track in tracks:
-        data = track.SerializeToString()
-        prefix = (b"\x08" + _varint_bytes(track.id) if track.HasField("id") else b"") + (
-            b"\x10" + _varint_bytes(track.object_type) if track.HasField("object_type") else b"")
-        if not data.startswith(prefix):
-            return None
-        serialized.append(data)
-        prefix_lengths.append(len(prefix))
-    buffer = np.frombuffer(b"".join(serialized), dtype=np.uint8)
-    if buffer.size < 2:
-        return None
-    sizes = np.fromiter(map(len, serialized), dtype=np.int64, count=len(serialized))
-    ends = np.cumsum(sizes)
-    position = ends - sizes + np.asarray(prefix_lengths, dtype=np.int64)
-    pairs = unaligned_view(buffer, "<u2")
-    starts = np.empty((steps, len(serialized)), dtype=np.int64)
-    headers = np.empty((steps, len(serialized)), dtype=np.int64)
-    for step in range(steps):
-        starts[step] = position
-        header = _headers(pairs, position)
-        headers[step] = header
-        position += (header >> 8) + 2
-    if not ((headers & 0xFF) == _STATE_TAG).all() or not (headers < 0x8000).all() or not (position <= ends).all():
-        return None
-    return buffer, (starts + 2).T.ravel(), (headers >> 8).T.ravel()
-
+# The vertices of polylines and polygons (about 20,000 per record) are the largest repeated
+# field. Instead of one bytes object per vertex (the view's ``repeated bytes``), the features
+# are re-serialized (C, canonical field order) and the vertices located in those bytes with
+# numpy, then decoded in place by ``womd_wire.decode_run``. The location is a proof, not a
+# guess: the scalar fields before the run are checked to be exactly the ones the feature has
+# set, and from there every vertex header (tag, one-byte length) is checked in turn, for
+# exactly as many vertices as the runtime counts. Anything else (multi-byte lengths, vertices
+# of different lengths, another field order) returns None, and the caller takes the
+# element-by-element path.
 
 def _run_start(kind: str, data: Any, serialized: bytes) -> int:
     """Offset of the first vertex in a re-serialized polyline or polygon; -1 if not as expected.
@@ -331,53 +271,46 @@ def _run_start(kind: str, data: Any, serialized: bytes) -> int:
     return position
 
 
-def _vertex_elements(
-    geometry: list[tuple[str, Any, int]],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(buffer, starts, lengths) of the vertices of every feature of ``geometry``; None if not located.
+def _vertex_runs(geometry: list[tuple[str, Any, int]]) -> tuple[np.ndarray, int] | None:
+    """Every feature's vertices, as they lie in its bytes, back to back; None if not located.
 
     Args:
         geometry: (kind, view message, vertex count) per polyline or polygon feature.
 
-    A feature's vertices are nearly always all of one length (x, y, z set), so each run is
-    checked at a fixed stride in one vectorized pass.
+    Returns:
+        (buffer, width): ``buffer`` holds each vertex as header (tag, length byte) + ``width``
+        bytes, every vertex of every feature, in order; None unless all vertices share one
+        length below 128 (x, y, z set: the rule) and every header checks out.
     """
-    serialized = []
-    first = []
+    runs = []
+    tags = []
+    width = -1
     try:
-        for kind, data, _ in geometry:
+        for kind, data, count in geometry:
+            if count == 0:
+                continue
             text = data.SerializeToString()
             start = _run_start(kind, data, text)
             if start < 0:
                 return None
-            serialized.append(text)
-            first.append(start)
+            if width < 0:
+                width = text[start + 1]
+            runs.append(text[start : start + count * (width + 2)])
+            tags.append(_VERTEX_TAGS[kind])
     except IndexError:  # a scalar field said to be set but not in the bytes
         return None
-    buffer = np.frombuffer(b"".join(serialized), dtype=np.uint8)
-    counts = np.array([count for _, _, count in geometry], dtype=np.int64)
-    total = int(counts.sum())
-    if total == 0:
-        return buffer, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    if buffer.size < 2:
+    buffer = np.frombuffer(b"".join(runs), dtype=np.uint8)
+    if not runs:
+        return buffer, 0
+    stride = width + 2
+    counts = [count for _, _, count in geometry if count]
+    if width >= 0x80 or buffer.size != stride * sum(counts):
+        return None  # a long vertex, or a run cut short by the end of its feature
+    headers = buffer.reshape(-1, stride)[:, :2]
+    if not ((headers[:, 0] == np.repeat(np.asarray(tags, dtype=np.uint8), counts)).all()
+            and (headers[:, 1] == width).all()):
         return None
-    sizes = np.fromiter(map(len, serialized), dtype=np.int64, count=len(serialized))
-    ends = np.cumsum(sizes)
-    run = ends - sizes + np.asarray(first, dtype=np.int64)
-    pairs = unaligned_view(buffer, "<u2")
-    tags = np.array([_VERTEX_TAGS[kind] for kind, _, _ in geometry], dtype=np.int64)
-    lengths = _headers(pairs, run) >> 8  # every feature's vertex length, from its first vertex
-    lengths = np.where(counts > 0, lengths, 0)
-    stride = lengths + 2
-    if (lengths >= 0x80).any() or (run + counts * stride > ends).any():
-        return None
-    offset = np.cumsum(counts) - counts
-    index = np.arange(total) - np.repeat(offset, counts)
-    position = np.repeat(run, counts) + index * np.repeat(stride, counts)
-    expected = np.repeat(tags | (lengths << 8), counts)
-    if not (_headers(pairs, position) == expected).all():
-        return None
-    return buffer, position + 2, np.repeat(lengths, counts)
+    return buffer, width
 
 
 def _decode_tracks(tracks: Any, steps: int, src: str) -> Tracks:
@@ -392,13 +325,8 @@ def _decode_tracks(tracks: Any, steps: int, src: str) -> Tracks:
         raise ScenarioFormatError(
             f"{src}: track {str(ids[row])!r} has {state_counts[row]} states, expected one per timestamp ({steps})"
         )
-    what = f"{src}: track state"
-    located = _track_state_elements(tracks, steps) if count else None
-    if located is not None:
-        cols = decode_at(*located, _STATE_FIELDS, OBJECT_STATE_CLASS, what).values
-    else:
-        parts = [state for track in tracks for state in track.states]
-        cols = decode_flat(parts, _STATE_FIELDS, OBJECT_STATE_CLASS, what).values
+    parts = [state for track in tracks for state in track.states]
+    cols = decode_flat(parts, _STATE_FIELDS, OBJECT_STATE_CLASS, f"{src}: track state").values
     return Tracks(
         ids=ids if count else np.zeros(0, dtype="<U1"),
         object_types=_OBJECT_TYPE_NAMES[type_codes] if count else np.zeros(0, dtype="<U1"),
@@ -508,9 +436,11 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
             geometry.append((kind, data, count))
         items.append((kind, str(feature.id), data))
     what = f"{src}: map point"
-    located = _vertex_elements(geometry)
+    located = _vertex_runs(geometry)
     if located is not None:
-        cols = decode_at(*located, _POINT_FIELDS, MAP_POINT_CLASS, what).values
+        buffer, width = located
+        count = buffer.size // (width + 2) if width else 0
+        cols = decode_run(buffer, 2, width + 2, count, width, _POINT_FIELDS, MAP_POINT_CLASS, what).values
         vertices = np.stack([cols[1], cols[2], cols[3]], axis=-1)
     else:
         for kind, data, _ in geometry:

@@ -4,18 +4,15 @@ A WOMD record holds tens of thousands of tiny messages (``ObjectState``: 91 per 
 ``MapPoint``: one per polyline vertex). Materialising one Python message object per element is
 what makes naive decoding slow, so ``decode_flat`` takes the elements' raw bytes (from a
 ``repeated bytes`` view of the field, see ``womd_proto``) and decodes them column by column.
-
-``decode_at`` does the same for elements that already lie in one buffer (the elements of a
-repeated field inside the serialized bytes of their parents), given their offsets and lengths,
-so that not even a bytes object per element is made.
+``decode_run`` does the same for evenly spaced elements that already lie in one buffer (a
+repeated field inside its parent's serialized bytes), without even a bytes object per element.
 
 How: a serializer writes the fields of a message in a fixed order, so elements of the same
 byte length nearly always share one *layout* (which field sits at which offset). Elements are
 grouped by length; one element of each group is walked in Python to learn its layout; every
-element of the group is then checked against that layout in one vectorized gather and
-comparison (each tag byte, each length prefix and the continuation bits of each varint must
-match) and decoded with one gather per field (fixed-width values are read through a view that
-holds a value at every byte offset, since protobuf does not align them). An element that matches no layout found in its group is parsed
+element of the group is then checked against that layout in one vectorized comparison (each
+tag byte, each length prefix and the continuation bits of each varint must match) and decoded
+with fixed-offset numpy views. An element that matches no layout found in its group is parsed
 by the protobuf runtime itself, so the result always equals the runtime's reading: a known
 field with an unexpected wire type is ignored like an unknown field, a repeated singular
 scalar keeps its last value, and a repeated submessage (which protobuf merges) is left to the
@@ -24,6 +21,7 @@ runtime.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
@@ -157,48 +155,28 @@ def _layout_check(entries: list[_Entry], template: np.ndarray) -> tuple[np.ndarr
     return header_cols, template[header_cols], np.asarray(cont, dtype=np.intp), np.asarray(last, dtype=np.intp)
 
 
-def _layout_matches(
-    buffer: np.ndarray, at: np.ndarray, header_cols: np.ndarray, header_bytes: np.ndarray, cont_cols: np.ndarray,
-    last_cols: np.ndarray,
-) -> BoolArray:
-    """(M,) whether the element at each ``buffer[at]`` has the layout: its header bytes equal, its
-    varint bytes continued (high bit set) and ended (clear) at the same columns.
-
-    Every checked byte becomes (column, mask, value) with ``byte & mask == value``; the gathered
-    bytes of a row are packed 8 to a uint64, so a row is checked in one or two comparisons.
-    """
-    cols = np.concatenate([header_cols, cont_cols, last_cols])
-    masks = np.concatenate([np.full(header_cols.size, 0xFF), np.full(cont_cols.size + last_cols.size, 0x80)])
-    wanted = np.concatenate([header_bytes, np.full(cont_cols.size, 0x80), np.zeros(last_cols.size)])
-    if cols.size == 0:
-        return np.ones(at.shape[0], dtype=bool)
-    pad = -cols.size % 8  # padding columns check nothing (mask 0)
-    cols = np.concatenate([cols, np.zeros(pad, dtype=cols.dtype)])
-    masks = np.concatenate([masks, np.zeros(pad)]).astype(np.uint8).view("<u8")
-    wanted = np.concatenate([wanted, np.zeros(pad)]).astype(np.uint8).view("<u8")
-    packed = buffer[at[:, None] + cols].view("<u8")
-    ok = (packed & masks) == wanted
-    return ok[:, 0] if ok.shape[1] == 1 else ok.all(axis=1)
-
-
-def _varint_values(buffer: np.ndarray, at: np.ndarray, length: int) -> np.ndarray:
-    """(M,) int64 values of the varints of ``length`` bytes starting at ``buffer[at]``."""
+def _varint_values(block: np.ndarray, start: int, length: int) -> np.ndarray:
+    """(M,) int64 values of the varints occupying ``block[:, start:start+length]`` (all same length)."""
     if length == 1:  # the common case: a value below 128
-        return buffer[at].astype(np.int64)
-    value = np.zeros(at.shape[0], dtype=np.uint64)
+        return block[:, start].astype(np.int64)
+    value = np.zeros(block.shape[0], dtype=np.uint64)
     for k in range(length):
-        value |= (buffer[at + k].astype(np.uint64) & np.uint64(0x7F)) << np.uint64(7 * k)
+        value |= (block[:, start + k].astype(np.uint64) & np.uint64(0x7F)) << np.uint64(7 * k)
     return value.view(np.int64)
 
 
-def unaligned_view(buffer: np.ndarray, dtype: str) -> np.ndarray:
-    """A read-only view holding the value of ``dtype`` that starts at every byte of ``buffer``.
-
-    Indexing it with byte offsets reads fixed-width little-endian values wherever they lie
-    (protobuf does not align them), one gather per field for all elements.
-    """
-    width = np.dtype(dtype).itemsize
-    return np.ndarray(shape=(max(buffer.size - width + 1, 0),), dtype=dtype, buffer=buffer, strides=(1,))
+def _empty_columns(n: int, fields: Mapping[int, str]) -> tuple[dict[int, np.ndarray], dict[int, BoolArray]]:
+    values: dict[int, np.ndarray] = {}
+    present: dict[int, BoolArray] = {}
+    for number, kind in fields.items():
+        if kind in ("message", "messages"):
+            column = np.empty(n, dtype=object)
+            column.fill(b"" if kind == "message" else ())
+            values[number] = column
+        else:
+            values[number] = np.zeros(n, dtype={"f8": np.float64, "f4": np.float32, "varint": np.int64}[kind])
+        present[number] = np.zeros(n, dtype=bool)
+    return values, present
 
 
 def decode_flat(
@@ -225,112 +203,127 @@ def decode_flat(
             ``what`` and the element's position.
     """
     n = len(parts)
+    values, present = _empty_columns(n, fields)
+    if n == 0:
+        return FlatColumns(values, present)
+
     lengths = np.fromiter(map(len, parts), dtype=np.int64, count=n)
-    buffer = np.frombuffer(b"".join(parts), dtype=np.uint8)
-    starts = np.cumsum(lengths) - lengths
-    return decode_at(buffer, starts, lengths, fields, message_class, what)
+    if lengths.min() == lengths.max():
+        order = np.arange(n)
+        sorted_parts = parts
+    else:
+        order = np.argsort(lengths, kind="stable")
+        sorted_parts = operator.itemgetter(*order.tolist())(parts)  # n >= 2 here: a tuple
+    # Sorting by length makes every length group one contiguous block of the joined buffer.
+    buffer = np.frombuffer(b"".join(sorted_parts), dtype=np.uint8)
+    sorted_lengths = lengths[order]
+    group_starts = np.flatnonzero(np.r_[True, sorted_lengths[1:] != sorted_lengths[:-1]])
+    group_ends = np.r_[group_starts[1:], n]
+    offsets = np.r_[0, np.cumsum(sorted_lengths)]
+    leftover: list[np.ndarray] = []
+    for g0, g1 in zip(group_starts.tolist(), group_ends.tolist()):
+        width = int(sorted_lengths[g0])
+        block = buffer[offsets[g0] : offsets[g1]].reshape(g1 - g0, width)
+        rest = _decode_block(block, order[g0:g1], fields, values, present)
+        if rest.size:
+            leftover.append(rest)
+    if leftover:
+        _decode_with_runtime(parts, np.concatenate(leftover), fields, message_class, what, values, present)
+    return FlatColumns(values, present)
 
 
-def decode_at(
+def decode_run(
     buffer: np.ndarray,
-    starts: np.ndarray,
-    lengths: np.ndarray,
+    first: int,
+    stride: int,
+    count: int,
+    width: int,
     fields: Mapping[int, str],
     message_class: Any,
     what: str,
 ) -> FlatColumns:
-    """Decode the serialized messages ``buffer[starts[i] : starts[i] + lengths[i]]`` into columns.
+    """Decode ``count`` serialized messages of ``width`` bytes each, evenly spaced in ``buffer``.
 
-    The same as ``decode_flat`` for elements that lie in one buffer already (for example the
-    elements of a repeated field inside their parents' bytes), without a bytes object each.
+    Element i is ``buffer[first + i * stride : ... + width]``: the elements of a repeated field
+    as they lie in their parents' bytes (``stride`` = element + its header), decoded in place,
+    without a bytes object each. Otherwise as ``decode_flat``.
 
     Args:
-        buffer: (B,) uint8 bytes holding every element.
-        starts: (n,) int64 offset of each element in ``buffer``.
-        lengths: (n,) int64 byte length of each element.
+        buffer: (B,) uint8 bytes holding the elements.
+        first: offset of element 0.
+        stride: bytes from one element to the next (at least ``width``).
+        count: number of elements.
+        width: byte length of every element.
         fields, message_class, what: as for ``decode_flat``.
-
-    Returns:
-        The decoded columns, in the order of ``starts``.
-
-    Raises:
-        ScenarioFormatError: an element the protobuf runtime cannot parse either.
     """
-    n = int(starts.shape[0])
-    values: dict[int, np.ndarray] = {}
-    present: dict[int, BoolArray] = {}
-    for number, kind in fields.items():
-        if kind in ("message", "messages"):
-            column = np.empty(n, dtype=object)
-            column.fill(b"" if kind == "message" else ())
-            values[number] = column
-        else:
-            values[number] = np.zeros(n, dtype={"f8": np.float64, "f4": np.float32, "varint": np.int64}[kind])
-        present[number] = np.zeros(n, dtype=bool)
-    if n == 0:
+    values, present = _empty_columns(count, fields)
+    if count == 0:
         return FlatColumns(values, present)
-
-    starts = np.asarray(starts, dtype=np.int64)
-    lengths = np.asarray(lengths, dtype=np.int64)
-    if lengths.min() == lengths.max():
-        groups = [np.arange(n)]
-    else:
-        order = np.argsort(lengths, kind="stable")
-        sorted_lengths = lengths[order]
-        cuts = np.flatnonzero(sorted_lengths[1:] != sorted_lengths[:-1]) + 1
-        groups = np.split(order, cuts)
-    views: dict[str, np.ndarray] = {}
-    leftover: list[np.ndarray] = []
-    for rows in groups:
-        width = int(lengths[rows[0]])
-        at = starts[rows]
-        for _ in range(_MAX_LAYOUTS_PER_LENGTH):
-            first = int(at[0])
-            template = buffer[first : first + width]
-            entries = _walk(template.tobytes())
-            chosen = _effective_entries(entries, fields) if entries is not None else None
-            if chosen is None:
-                break
-            match = _layout_matches(buffer, at, *_layout_check(entries, template))
-            if match.all():
-                _extract(buffer, at, rows, chosen, fields, values, present, views)
-                rows = rows[:0]
-                break
-            _extract(buffer, at[match], rows[match], chosen, fields, values, present, views)
-            rows, at = rows[~match], at[~match]
-        if rows.size:
-            leftover.append(rows)
-    if leftover:
-        rows = np.sort(np.concatenate(leftover))
-        parts = {int(r): buffer[starts[r] : starts[r] + lengths[r]].tobytes() for r in rows.tolist()}
-        _decode_with_runtime(parts, rows, fields, message_class, what, values, present)
+    if stride < width or first < 0 or first + (count - 1) * stride + width > buffer.size:
+        raise ValueError(f"{what}: {count} elements of {width} bytes every {stride} from {first} "
+                         f"do not fit in {buffer.size} bytes")
+    block = np.ndarray(shape=(count, width), dtype=np.uint8, buffer=buffer, offset=first, strides=(stride, 1))
+    rest = _decode_block(block, np.arange(count), fields, values, present)
+    if rest.size:
+        parts = {row: block[row].tobytes() for row in rest.tolist()}
+        _decode_with_runtime(parts, rest, fields, message_class, what, values, present)
     return FlatColumns(values, present)
 
 
+def _decode_block(
+    block: np.ndarray,
+    rows: np.ndarray,
+    fields: Mapping[int, str],
+    values: dict[int, np.ndarray],
+    present: dict[int, BoolArray],
+) -> np.ndarray:
+    """Decode the elements of ``block`` (M, width), one element per row, into rows ``rows``.
+
+    Returns:
+        The rows no layout covered (for the runtime).
+    """
+    for _ in range(_MAX_LAYOUTS_PER_LENGTH):
+        entries = _walk(block[0].tobytes())
+        chosen = _effective_entries(entries, fields) if entries is not None else None
+        if chosen is None:
+            break
+        header_cols, header_bytes, cont_cols, last_cols = _layout_check(entries, block[0])
+        match = (block[:, header_cols] == header_bytes).all(axis=1)
+        if cont_cols.size:
+            match &= (block[:, cont_cols] >= 0x80).all(axis=1)
+        if last_cols.size:
+            match &= (block[:, last_cols] < 0x80).all(axis=1)
+        if match.all():
+            _extract(block, rows, chosen, fields, values, present)
+            return rows[:0]
+        _extract(block[match], rows[match], chosen, fields, values, present)
+        block = block[~match]
+        rows = rows[~match]
+    return rows
+
+
 def _extract(
-    buffer: np.ndarray,
-    at: np.ndarray,
+    block: np.ndarray,
     rows: np.ndarray,
     chosen: dict[int, list[_Entry]],
     fields: Mapping[int, str],
     values: dict[int, np.ndarray],
     present: dict[int, BoolArray],
-    views: dict[str, np.ndarray],
 ) -> None:
-    """Write the fields of the elements at ``buffer[at]`` (one layout) into rows ``rows`` of the columns."""
+    """Write the fields of ``block`` (M elements of one layout) into rows ``rows`` of the columns."""
     for number, entries in chosen.items():
         kind = fields[number]
         entry = entries[-1]
         if kind in ("f8", "f4"):
-            view = views.get(kind)
-            if view is None:
-                view = views[kind] = unaligned_view(buffer, "<" + kind)
-            values[number][rows] = view[at + entry.value_start]
+            # The value bytes of every row (a strided, possibly unaligned view: no copy), read as
+            # one little-endian value per row.
+            size = 8 if kind == "f8" else 4
+            values[number][rows] = block[:, entry.value_start : entry.value_start + size].view("<" + kind)[:, 0]
         elif kind == "varint":
-            values[number][rows] = _varint_values(buffer, at + entry.value_start, entry.value_len)
+            values[number][rows] = _varint_values(block, entry.value_start, entry.value_len)
         else:
             pieces = [
-                [buffer[a : a + e.value_len].tobytes() for a in (at + e.value_start).tolist()]
+                [row.tobytes() for row in np.ascontiguousarray(block[:, e.value_start : e.value_start + e.value_len])]
                 for e in entries
             ]
             column = values[number]
@@ -344,7 +337,7 @@ def _extract(
 
 
 def _decode_with_runtime(
-    parts: Mapping[int, bytes],
+    parts: Sequence[bytes] | Mapping[int, bytes],
     rows: np.ndarray,
     fields: Mapping[int, str],
     message_class: Any,
@@ -356,7 +349,7 @@ def _decode_with_runtime(
     from google.protobuf.message import DecodeError
 
     by_number = message_class.DESCRIPTOR.fields_by_number
-    for row in rows.tolist():
+    for row in sorted(rows.tolist()):
         try:
             message = message_class.FromString(parts[row])
         except DecodeError as exc:
@@ -373,3 +366,4 @@ def _decode_with_runtime(
             value = getattr(message, name)
             values[number][row] = value.SerializeToString() if kind == "message" else value
             present[number][row] = True
+

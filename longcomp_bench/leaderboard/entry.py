@@ -31,10 +31,10 @@ from typing import Any, Final, Union
 
 from longcomp_bench import __version__
 from longcomp_bench.errors import ConfigError
-from longcomp_bench.evaluation.constants import GAP_METRICS, METRIC_NAMES, SEEN_SPLIT, UNSEEN_SPLIT
-from longcomp_bench.evaluation.result import EvalResult, SplitResult
+from longcomp_bench.evaluation.constants import METRIC_NAMES, SEEN_SPLIT, UNSEEN_SPLIT
+from longcomp_bench.evaluation.result import EvalResult, SplitResult, generalization_gap, relative_change
 from longcomp_bench.evaluation.stratify import GroupStats
-from longcomp_bench.io.atomic import atomic_write_text
+from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.leaderboard.schema import (
     ENTRY_FORMAT,
     METHOD_PATTERN,
@@ -110,7 +110,11 @@ class SeedEvaluation:
 
 
 def _describe(result: ResultLike) -> str:
-    return str(result) if isinstance(result, (str, os.PathLike)) else f"result of {type(result).__name__}"
+    if isinstance(result, (str, os.PathLike)):
+        return str(result)
+    if isinstance(result, EvalResult):
+        return f"the evaluation of {result.method or '?'} on {result.setting or '?'}"
+    return f"the results dict of {result.get('method') or '?'} on {result.get('setting') or '?'}"
 
 
 def _same_values(a: Mapping[str, float], b: Mapping[str, float]) -> bool:
@@ -197,19 +201,9 @@ def _std(values: Sequence[float]) -> float:
     return math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (len(values) - 1))
 
 
-def relative_changes(values: Mapping[str, float], reference: Mapping[str, float]) -> dict[str, float]:
-    """metric -> value / reference - 1; NaN where the reference is 0 or undefined."""
-    out = {}
-    for m in METRIC_NAMES:
-        ref, val = reference[m], values[m]
-        out[m] = val / ref - 1.0 if math.isfinite(ref) and ref != 0 and math.isfinite(val) else math.nan
-    return out
-
-
 def own_gap(seen: Mapping[str, float], unseen: Mapping[str, float]) -> float:
-    """Mean of Unseen / Seen - 1 over minADE6, minFDE6 and Brier-minFDE6 (the paper's gap)."""
-    rel = relative_changes(unseen, seen)
-    return _mean([rel[m] for m in GAP_METRICS])
+    """Mean of Unseen / Seen - 1 over minADE6, minFDE6 and Brier-minFDE6 (the paper's gap); NaN if undefined."""
+    return generalization_gap(relative_change(unseen, seen))
 
 
 def _mean_groups(groups: Sequence[Mapping[str, GroupStats]], what: str, sources: Sequence[str]) -> dict[str, Any]:
@@ -281,9 +275,9 @@ def gap_block(
 ) -> dict[str, Any]:
     """The ``gap`` block from the seed-mean headlines and the seeds' own gaps."""
     seen, unseen = _headline_values(seen_headline), _headline_values(unseen_headline)
-    rel = relative_changes(unseen, seen)
+    rel = relative_change(unseen, seen)
     return {
-        "value": _num(_mean([rel[m] for m in GAP_METRICS])),
+        "value": _num(generalization_gap(rel)),
         "ci": _interval(seed_gap_cis),
         "std": _num(_std(seed_gaps)) if len(seed_gaps) > 1 else None,
         "relative_unseen": {m: _num(rel[m]) for m in METRIC_NAMES},
@@ -476,6 +470,12 @@ def make_entry(
 # ------------------------------------------------------------------------------------------------
 
 
+def write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write UTF-8 ``text`` atomically, with the permissions of a plain ``open()`` (files meant to be shared)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
 def entry_path(entry: Mapping[str, Any], leaderboard_dir: str | os.PathLike[str]) -> Path:
     """``<leaderboard_dir>/<dataset>/<setting>/<method>.json``."""
     return Path(leaderboard_dir) / entry["dataset"] / entry["setting"] / f"{entry['method']}{ENTRY_SUFFIX}"
@@ -503,8 +503,7 @@ def write_entry(
     path = entry_path(entry, leaderboard_dir)
     if path.exists() and not overwrite:
         raise EntryError(f"{path} exists; pass overwrite=True to replace the entry")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, entry_json(entry))
+    write_text(path, entry_json(entry))
     return path
 
 
@@ -583,11 +582,13 @@ def entry_from_runs(
         raise EntryError(f"runs {', '.join(map(str, run_dirs))} are of several methods: {', '.join(sorted(methods))}")
     seeds = [r["config"].get("train", {}).get("seed") for r, _ in records]
     params = {r.get("num_parameters") for r, _ in records}
-    val_scores = [
-        min(h["val_brier_min_fde"] for h in r["history"] if h.get("val_brier_min_fde") is not None)
-        for r, _ in records
-        if any(h.get("val_brier_min_fde") is not None for h in r.get("history") or [])
-    ]
+    val_scores = []
+    for record, _ in records:
+        # NaN (an epoch whose validation agents had no future) is written as NaN by json.dumps.
+        values = [h.get("val_brier_min_fde") for h in record.get("history") or []]
+        finite = [float(v) for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+        if finite:
+            val_scores.append(min(finite))
     defaults: dict[str, Any] = {
         "method": methods.pop(),
         "seed_values": seeds if any(s is not None for s in seeds) else None,

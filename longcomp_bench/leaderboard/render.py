@@ -16,7 +16,6 @@ with a method selector. The output is deterministic: the same entries give the s
 
 from __future__ import annotations
 
-import math
 import os
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -34,8 +33,7 @@ from longcomp_bench.evaluation.constants import (
     UNSEEN_SPLIT,
 )
 from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES
-from longcomp_bench.io.atomic import atomic_write_text
-from longcomp_bench.leaderboard.entry import read_entries
+from longcomp_bench.leaderboard.entry import read_entries, write_text
 from longcomp_bench.leaderboard.plots import (
     TYPE_ORDER,
     Cell,
@@ -46,7 +44,7 @@ from longcomp_bench.leaderboard.plots import (
     split_composition,
 )
 from longcomp_bench.leaderboard.schema import EntryError
-from longcomp_bench.leaderboard.validate import consistency_errors
+from longcomp_bench.leaderboard.validate import consistency_errors, mean_or_none, relative_or_none
 
 DEFAULT_REFERENCE: Final = "mtr"  # the paper's reference method (Table I)
 TABLE_METRICS: Final = GAP_METRICS  # Table I: ADE, FDE, Brier-FDE
@@ -61,18 +59,6 @@ MISSING: Final = "–"
 # ------------------------------------------------------------------------------------------------
 # The model of a board
 # ------------------------------------------------------------------------------------------------
-
-
-def _rel(value: float | None, reference: float | None) -> float | None:
-    if value is None or reference is None or reference == 0:
-        return None
-    return value / reference - 1.0
-
-
-def _mean(values: Sequence[float | None]) -> float | None:
-    if any(v is None for v in values):
-        return None
-    return math.fsum(values) / len(values)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -175,9 +161,9 @@ def build_boards(entries: Sequence[Mapping[str, Any]], reference: str | None = D
             seen, unseen = e["metrics"][SEEN_SPLIT]["headline"], e["metrics"][UNSEEN_SPLIT]["headline"]
             base = ref_seen if ref_seen is not None else seen
             is_ref = ref is not None and e["method"] == reference
-            rel_seen = None if (is_ref or ref_seen is None) else {m: _rel(seen[m], base[m]) for m in seen}
-            rel_unseen = {m: _rel(unseen[m], base[m]) for m in unseen}
-            rows.append(Row(e, rel_seen, rel_unseen, _mean([rel_unseen[m] for m in GAP_METRICS]), is_ref))
+            rel_seen = None if (is_ref or ref_seen is None) else {m: relative_or_none(seen[m], base[m]) for m in seen}
+            rel_unseen = {m: relative_or_none(unseen[m], base[m]) for m in unseen}
+            rows.append(Row(e, rel_seen, rel_unseen, mean_or_none([rel_unseen[m] for m in GAP_METRICS]), is_ref))
         rows.sort(key=_ranking_key)
         ref_row = next((r for r in rows if r.is_reference), None)
         boards.append(Board(dataset, setting, str(version), shas[0], ref_row, tuple(rows)))
@@ -825,6 +811,6 @@ def render_leaderboard(
     out = Path(out_dir) if out_dir is not None else root
     out.mkdir(parents=True, exist_ok=True)
     readme, html = out / README_FILE, out / HTML_FILE
-    atomic_write_text(readme, render_markdown(boards))
-    atomic_write_text(html, render_html(boards))
+    write_text(readme, render_markdown(boards))
+    write_text(html, render_html(boards))
     return RenderOutput(readme, html, len(entries), len(boards))

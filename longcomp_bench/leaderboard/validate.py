@@ -90,27 +90,30 @@ def _close(a: float | None, b: float | None) -> bool:
     return math.isclose(a, b, rel_tol=REL_TOLERANCE, abs_tol=ABS_TOLERANCE)
 
 
-def _mean(values: Sequence[float | None]) -> float | None:
+def mean_or_none(values: Sequence[float | None]) -> float | None:
+    """Mean of JSON values; None when empty or when one is None (undefined)."""
     if not values or any(v is None for v in values):
         return None
     return math.fsum(values) / len(values)  # type: ignore[arg-type]
 
 
-def _std(values: Sequence[float | None]) -> float | None:
-    mean = _mean(values)
+def std_or_none(values: Sequence[float | None]) -> float | None:
+    """Sample standard deviation (ddof 1) of JSON values; None for fewer than two or an undefined one."""
+    mean = mean_or_none(values)
     if mean is None or len(values) < 2:
         return None
     return math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (len(values) - 1))  # type: ignore[operator]
 
 
-def _relative(value: float | None, reference: float | None) -> float | None:
+def relative_or_none(value: float | None, reference: float | None) -> float | None:
+    """value / reference - 1; None when either is undefined or the reference is 0."""
     if value is None or reference is None or reference == 0:
         return None
     return value / reference - 1.0
 
 
 def _gap(seen: Mapping[str, float | None], unseen: Mapping[str, float | None]) -> float | None:
-    return _mean([_relative(unseen[m], seen[m]) for m in GAP_METRICS])
+    return mean_or_none([relative_or_none(unseen[m], seen[m]) for m in GAP_METRICS])
 
 
 def _fmt(value: float | None) -> str:
@@ -145,17 +148,17 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
             errors.append(f"{where}.by_difficulty: classes hold {counted} agents, but n_scored = {block['n_scored']}")
         filled = [classes[c] for c in DIFFICULTY_CLASSES if c in classes and classes[c]["n"] > 0]
         for m in METRIC_NAMES:
-            balanced = _mean([g[m] for g in filled])
+            balanced = mean_or_none([g[m] for g in filled])
             if not _close(block["headline"][m], balanced):
                 errors.append(
                     f"{where}.headline.{m} is {_fmt(block['headline'][m])}, but the balanced mean of its "
                     f"difficulty classes is {_fmt(balanced)}"
                 )
             seeds = [s[split][m] for s in per_seed]
-            if not _close(block["headline"][m], _mean(seeds)):
+            if not _close(block["headline"][m], mean_or_none(seeds)):
                 errors.append(
                     f"{where}.headline.{m} is {_fmt(block['headline'][m])}, but the mean of seeds.per_seed is "
-                    f"{_fmt(_mean(seeds))}"
+                    f"{_fmt(mean_or_none(seeds))}"
                 )
             if block["ci"] is not None:
                 low, high = block["ci"][m]
@@ -169,7 +172,7 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
             errors.append(f"{where}.headline_std is null, but there are {len(per_seed)} seeds")
         else:
             for m in METRIC_NAMES:
-                expected = _std([s[split][m] for s in per_seed])
+                expected = std_or_none([s[split][m] for s in per_seed])
                 if not _close(std[m], expected):
                     errors.append(
                         f"{where}.headline_std.{m} is {_fmt(std[m])}, but the seeds' standard deviation is "
@@ -180,7 +183,7 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
     if not _close(gap["value"], _gap(seen, unseen)):
         errors.append(f"gap.value is {_fmt(gap['value'])}, but the headlines give {_fmt(_gap(seen, unseen))}")
     for m in METRIC_NAMES:
-        expected = _relative(unseen[m], seen[m])
+        expected = relative_or_none(unseen[m], seen[m])
         if not _close(gap["relative_unseen"][m], expected):
             errors.append(
                 f"gap.relative_unseen.{m} is {_fmt(gap['relative_unseen'][m])}, but the headlines give {_fmt(expected)}"
@@ -189,8 +192,8 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
         expected = _gap(s[ENTRY_SPLITS[0]], s[ENTRY_SPLITS[1]])
         if not _close(s["gap"], expected):
             errors.append(f"seeds.per_seed[{i}].gap is {_fmt(s['gap'])}, but its headlines give {_fmt(expected)}")
-    if len(per_seed) > 1 and not _close(gap["std"], _std([s["gap"] for s in per_seed])):
-        errors.append(f"gap.std is {_fmt(gap['std'])}, but the seeds' gaps give {_fmt(_std([s['gap'] for s in per_seed]))}")
+    if len(per_seed) > 1 and not _close(gap["std"], std_or_none([s["gap"] for s in per_seed])):
+        errors.append(f"gap.std is {_fmt(gap['std'])}, but the seeds' gaps give {_fmt(std_or_none([s['gap'] for s in per_seed]))}")
     if len(per_seed) < 2 and gap["std"] is not None:
         errors.append("gap.std must be null with one seed")
     for where, interval in [("gap.ci", gap["ci"])] + [

@@ -47,6 +47,7 @@ _REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route foll
 _REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians
 _EVENT_CENTRE_SCALE_M: Final = 40.0  # m, distance scale of event agents' placement around the map centre
 _STRIP_KEY: Final = 1.0e5  # m, separates strips in a flat search key
+_ROUTE_KEY: Final = 1.0e5  # m, separates routes in a flat search key
 _SPEEDER_ROOM_M: Final = 60.0  # m, free road ahead a speeder is drawn with
 
 
@@ -179,7 +180,6 @@ class Population:
     conflicts: np.ndarray  # (C, C) bool
     conn_movement: Int64Array  # (C,)
     conn_major: np.ndarray  # (C,) bool: approach has priority (minor-stop junctions)
-    conn_arm: Int64Array  # (C,)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -215,6 +215,7 @@ class _StripTable:
     outermost: np.ndarray  # (K,) the outermost car lane of its road direction
     opposite_inner: Int64Array  # (K,) inner car lane strip of the opposite direction, -1 none
     speed_limit: Float64Array  # (K,) m/s
+    npoints: Int64Array  # (K,) points of the strip (the road's sample count)
 
 
 def _strip_table(smap: SynthMap, strips: list[Strip]) -> _StripTable:
@@ -241,6 +242,7 @@ def _strip_table(smap: SynthMap, strips: list[Strip]) -> _StripTable:
         outermost=np.array([st.lane_index >= 0 and st.lane_index == widest[(st.road, st.direction)] for st in strips]),
         opposite_inner=np.array([index.get((st.road, -st.direction, 0), -1) for st in strips], dtype=np.int64),
         speed_limit=np.array([smap.roads[st.road].speed_limit_mph for st in strips]) * MPH_TO_MPS,
+        npoints=np.array([st.points.shape[0] for st in strips], dtype=np.int64),
     )
 
 
@@ -524,7 +526,14 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         lc_step[cut_agent] = bcfg.warmup_steps + int(cut_draw[0] * (config.current_index + 30))
         lc_deadline[cut_agent] = lc_step[cut_agent] + 40
         lc_duration[cut_agent] = 2.0 + 0.6 * float(cut_draw[1])
-    lc_block_a, lc_block_b, lc_block_len = _lane_change_blocks(smap, table, f_strip, strips, route, lc_route_all, n_f)
+    here_lane = np.full(A, -1, dtype=np.int64)
+    target_lane = np.full(A, -1, dtype=np.int64)
+    block_points = np.zeros(A, dtype=np.int64)
+    here_lane[:n_f] = st.piece_lane[f_strip, 0]
+    target_lane[:n_f] = st.piece_lane[np.maximum(neighbour_strip, 0), 0]
+    block_points[:n_f] = st.npoints[f_strip]
+    lc_block_a, lc_block_b, lc_block_len = _lane_change_blocks(table, route, lc_route_all, here_lane, target_lane,
+                                                               block_points)
 
     hb_start = np.full(A, -1, dtype=np.int64)
     hb_end = np.full(A, -1, dtype=np.int64)
@@ -557,7 +566,15 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     signal_code = np.concatenate([np.stack([x.code for x in smap.signals]) if smap.signals
                                   else np.zeros((0, steps), dtype=np.int8), ped_code]).astype(np.int8)
     red0 = (sig >= 0) & (signal_code[np.maximum(sig, 0), 0] != 3) if signal_code.size else np.zeros(A, dtype=bool)
-    must = (kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR) | (kind == CTRL_PED_SIGNAL) & red0 | (kind == CTRL_SIGNAL) & red0
+    # Agents that must stop or may have to yield at their next line start slow enough to do so
+    # (as if they had been braking for it), so that no one starts out committed mid-decision.
+    permissive0 = np.zeros(A, dtype=bool)
+    if smap.signals:
+        perm_rows = np.concatenate([np.stack([x.permissive for x in smap.signals]),
+                                    np.zeros((ped_code.shape[0], steps), dtype=bool)])
+        permissive0 = (sig >= 0) & perm_rows[np.maximum(sig, 0), 0]
+    must = ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR) | (kind == CTRL_YIELD) | (kind == CTRL_PED_SIGNAL) & red0
+            | (kind == CTRL_SIGNAL) & (red0 | permissive0))
     v0 = np.where(must, np.minimum(v0, np.sqrt(2.0 * 2.0 * np.maximum(ctrl_dist - 2.0, 0.0))), v0)
     v0 = np.where(follower, np.maximum(v0, 0.0), 0.0)
 
@@ -653,11 +670,11 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         sdc=sdc, sensor_range=sensor_range, events=events,
     )
     agents = agents.subset(_reachable(agents, table, np.where(np.isnan(v_des), 0.0, v_des), steps))
-    conflicts, movement, major, arm = _connector_tables(smap)
+    conflicts, movement, major = _connector_tables(smap)
     permissive = np.concatenate([np.stack([x.permissive for x in smap.signals]) if smap.signals
                                  else np.zeros((0, steps), dtype=bool), np.zeros(ped_code.shape, dtype=bool)])
     return Population(agents=agents, routes=table, signal_code=signal_code, signal_permissive=permissive,
-                      conflicts=conflicts, conn_movement=movement, conn_major=major, conn_arm=arm)
+                      conflicts=conflicts, conn_movement=movement, conn_major=major)
 
 
 def _reachable(agents: AgentSet, table: RouteTable, v_des: Float64Array, steps: int) -> np.ndarray:
@@ -728,24 +745,22 @@ def _is_left(smap: SynthMap, table: RouteTable, route: Int64Array, ctrl_k: Int64
     return (ctrl_k >= 0) & (movement[conn] == LEFT)
 
 
-def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarray, Int64Array]:
-    """Scenario-wide connector conflict matrix (block diagonal over junctions) and attributes."""
+def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarray]:
+    """Scenario-wide connector conflict matrix (block diagonal over junctions), and each
+    connector's movement and whether its approach has priority (minor-stop junctions)."""
     n = sum(len(j.connectors) for j in smap.junctions)
     conflicts = np.zeros((n, n), dtype=bool)
     movement = np.zeros(n, dtype=np.int64)
     major = np.zeros(n, dtype=bool)
-    arm = np.zeros(n, dtype=np.int64)
     start = 0
     for junction in smap.junctions:
         m = len(junction.connectors)
         conflicts[start:start + m, start:start + m] = junction.conflicts
-        for c, k in enumerate(junction.connectors):
-            rec = smap.lanes[k]
-            movement[start + c] = rec.movement
-            major[start + c] = junction.arms[rec.from_arm].major
-            arm[start + c] = rec.from_arm + 8 * len(smap.junctions[:0])
+        recs = [smap.lanes[k] for k in junction.connectors]
+        movement[start:start + m] = [rec.movement for rec in recs]
+        major[start:start + m] = [junction.arms[rec.from_arm].major for rec in recs]
         start += m
-    return conflicts, movement, major, arm
+    return conflicts, movement, major
 
 
 def _lane_start_on_route(table: RouteTable, route: Int64Array, lane: Int64Array) -> Float64Array:
@@ -760,32 +775,41 @@ def _lane_start_on_route(table: RouteTable, route: Int64Array, lane: Int64Array)
     return np.where(hit, table.lane_s0[order][at] if keys.size else 0.0, 0.0)
 
 
-def _lane_change_blocks(smap: SynthMap, table: RouteTable, f_strip: Int64Array, strips: list[Strip],
-                        route: Int64Array, lc_route: Int64Array, n_f: int) -> tuple[Int64Array, Int64Array, Int64Array]:
-    """First route point of the lane-change road on the current and the target route."""
-    A = route.shape[0]
-    block_a = np.full(A, -1, dtype=np.int64)
-    block_b = np.full(A, -1, dtype=np.int64)
-    block_len = np.zeros(A, dtype=np.int64)
-    rows = np.flatnonzero(lc_route[:n_f] >= 0)
-    for i in rows:
-        st = strips[int(f_strip[i])]
-        tgt = [x for x in strips if x.road == st.road and x.direction == st.direction and x.lane_index >= 0
-               and abs(x.lane_index - st.lane_index) == 1]
-        block_a[i] = _first_point_on_lane(table, int(route[i]), st.lanes[0])
-        hits = [_first_point_on_lane(table, int(lc_route[i]), x.lanes[0]) for x in tgt]
-        hits = [h for h in hits if h >= 0]
-        block_b[i] = hits[0] if hits else -1
-        block_len[i] = st.points.shape[0]
-        if block_a[i] < 0 or block_b[i] < 0:
-            lc_route[i] = -1
+def _lane_change_blocks(table: RouteTable, route: Int64Array, lc_route: Int64Array, here_lane: Int64Array,
+                        target_lane: Int64Array, block_points: Int64Array) -> tuple[Int64Array, Int64Array, Int64Array]:
+    """First route point of the lane-change road on the current and on the target route.
+
+    Args:
+        table: the routes.
+        route / lc_route: (A,) current and target routes (-1: no lane change planned).
+        here_lane / target_lane: (A,) first lane piece of the road on each route.
+        block_points: (A,) points of that road.
+
+    Returns:
+        ``(block_a, block_b, block_len)``, -1 / 0 where no lane change is planned. A plan whose
+        road is missing from either route is dropped (``lc_route`` set to -1 in place).
+    """
+    rows = np.flatnonzero(lc_route >= 0)
+    block_a = np.full(route.shape[0], -1, dtype=np.int64)
+    block_b = np.full(route.shape[0], -1, dtype=np.int64)
+    block_len = np.zeros(route.shape[0], dtype=np.int64)
+    a = _lane_first_point(table, route[rows], here_lane[rows])
+    b = _lane_first_point(table, lc_route[rows], target_lane[rows])
+    ok = (a >= 0) & (b >= 0)
+    block_a[rows[ok]], block_b[rows[ok]] = a[ok], b[ok]
+    block_len[rows[ok]] = block_points[rows[ok]]
+    lc_route[rows[~ok]] = -1
     return block_a, block_b, block_len
 
 
-def _first_point_on_lane(table: RouteTable, r: int, lane: int) -> int:
-    a, b = table.offsets[r], table.offsets[r + 1]
-    hits = np.flatnonzero(table.lane[a:b] == lane)
-    return int(a + hits[0]) if hits.size else -1
+def _lane_first_point(table: RouteTable, route: Int64Array, lane: Int64Array) -> Int64Array:
+    """(N,) route point index where ``lane`` begins on ``route`` (-1 when it is not on it)."""
+    s0 = _lane_start_on_route(table, route, lane)
+    owner = np.repeat(np.arange(table.num_routes), np.diff(table.offsets))
+    at = np.searchsorted(owner * _ROUTE_KEY + table.s, route * _ROUTE_KEY + s0, side="left")
+    at = np.clip(at, table.offsets[route], table.offsets[route + 1] - 1)
+    found = table.lane[at] == lane
+    return np.where(found, at, -1)
 
 
 def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: tuple, paths: list,

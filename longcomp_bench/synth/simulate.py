@@ -46,7 +46,8 @@ _STOP_MARGIN_M: Final = 0.3  # front bumper stops this far before a stop line
 _STOPPED_MPS: Final = 0.3
 _AT_LINE_M: Final = 3.0  # m, stopped this close to a stop sign's line counts as having stopped
 _YIELD_RANGE_M: Final = 40.0  # m, yielding is decided within this distance of the line
-_TTA_RANGE_M: Final = 80.0  # m, approaching traffic farther away never blocks a yielder
+_TTA_RANGE_M: Final = 150.0  # m, approaching traffic farther away never blocks a yielder
+_CLAIM_RANGE_M: Final = 15.0  # m, a released agent this close to its line claims its connector
 _EMERGENCY_RANGE_M: Final = 10.0  # m, anything this close ahead is an obstacle whatever its heading
 _COS_SAME_DIRECTION: Final = float(np.cos(np.radians(45.0)))
 _PAIR_REFRESH_S: Final = 0.6  # s, period of the distance prefilter of perception pairs
@@ -438,7 +439,10 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         check = yielding | ready
         blocked = np.zeros(nf, dtype=bool)
         if check.any():
-            blocked = _blocked(rt, check, ready, kind, conn, inside, approaching, dist, v, must_prev, ready_since,
+            # Released at a stop sign or committed past a yield but not yet over the line: these
+            # already claim their connector.
+            claiming = inside | (approaching & (cleared | committed) & (dist < _CLAIM_RANGE_M))
+            blocked = _blocked(rt, check, ready, kind, conn, claiming, approaching, dist, v, must_prev, ready_since,
                                f_local, f_scn, gap_acc, nb)
         cleared |= ready & ~blocked
         committed |= yielding & (~blocked & (dist < 2.0) | ~can_stop_hard)

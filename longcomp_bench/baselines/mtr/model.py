@@ -452,7 +452,10 @@ class MTR(nn.Module):
         map_mem_pos = sine_embedding(map_pos, c.d_model).to(h.dtype)
         intention = self.intention_points[batch["focal_type"]]  # (B, Q, 2)
         query_pos = self.query_pos_mlp(sine_embedding(intention, c.d_model).to(h.dtype))
-        content = torch.zeros(b, intention.shape[1], c.d_model, device=h.device, dtype=h.dtype)
+        # Queries start from their intention embedding, not from zeros as in MTR: with the map
+        # cross-attention over all pieces (no per-query polyline collection), zero-initialised
+        # queries differ only through attention weights and collapse to one another.
+        content = query_pos
         anchor = intention
         prior = self._straight_prior(intention.float())
         layers: list[tuple[torch.Tensor, torch.Tensor]] = []

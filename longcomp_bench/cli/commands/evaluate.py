@@ -1,13 +1,16 @@
-"""``longcomp evaluate``: score a submission, print the table, write results.json."""
+"""``longcomp evaluate``: score a submission, print the table, write results.json (and a leaderboard entry)."""
 
 from __future__ import annotations
 
 import argparse
+import shlex
 from pathlib import Path
 
+from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.api import evaluate
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 from longcomp_bench.evaluation.evaluator import EvalConfig
+from longcomp_bench.evaluation.result import EvalResult
 
 _DEFAULTS = EvalConfig()
 
@@ -60,10 +63,124 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
+    lb = p.add_argument_group("leaderboard entry", "write a leaderboard entry too (docs/leaderboard.md)")
+    lb.add_argument(
+        "--leaderboard-entry",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="entry to write: a .json file, or a leaderboard folder (PATH/<dataset>/<setting>/<method>.json)",
+    )
+    lb.add_argument(
+        "--other-seeds",
+        type=Path,
+        nargs="+",
+        default=(),
+        metavar="RESULTS",
+        help="results JSON of the same method trained with other seeds: the entry reports the mean and std",
+    )
+    lb.add_argument(
+        "--train-seeds", type=int, nargs="+", default=None, help="training seed of each result, this one first"
+    )
+    lb.add_argument("--num-parameters", type=int, default=None, help="trainable parameters of the model")
+    lb.add_argument(
+        "--validation-score", type=float, default=None, help="validation Brier-minFDE6 of the selected checkpoint"
+    )
+    lb.add_argument("--display-name", default=None, help="name shown in the leaderboard tables")
+    lb.add_argument("--code-url", default=None, help="link to the code")
+    lb.add_argument("--paper-url", default=None, help="link to the paper")
+    lb.add_argument(
+        "--external-data", action="store_true", help="the method used data beyond the setting's train split"
+    )
+    lb.add_argument(
+        "--command",
+        dest="entry_command",
+        default=None,
+        help="the exact command(s) that produced the predictions (default: this evaluate command)",
+    )
+    lb.add_argument("--notes", default=None, help="budget, preset, anything needed to read the numbers")
     p.set_defaults(func=run)
 
 
+# argparse destination -> flag, of the options that only describe a leaderboard entry.
+_ENTRY_OPTIONS = {
+    "other_seeds": "--other-seeds",
+    "train_seeds": "--train-seeds",
+    "num_parameters": "--num-parameters",
+    "validation_score": "--validation-score",
+    "display_name": "--display-name",
+    "code_url": "--code-url",
+    "paper_url": "--paper-url",
+    "external_data": "--external-data",
+    "entry_command": "--command",
+    "notes": "--notes",
+}
+
+
+def evaluate_command(args: argparse.Namespace) -> str:
+    """This evaluation as one canonical ``longcomp evaluate`` command line (every scoring option explicit)."""
+    parts = ["longcomp", "evaluate", *map(str, args.predictions)]
+    for flag, value in (
+        ("--setting", args.setting),
+        ("--split", args.split),
+        ("--db", args.db),
+        ("--manifest", args.manifest),
+        ("--reference", args.reference),
+        ("--method", args.method),
+        ("--dataset", args.dataset),
+        ("--version", args.version),
+        ("--splits-dir", args.splits_dir),
+    ):
+        if value is not None:
+            parts += [flag, str(value)]
+    if args.gt:
+        parts += ["--gt", *map(str, args.gt)]
+    parts += ["--bootstrap", str(args.bootstrap), "--seed", str(args.seed)]
+    if args.allow_missing:
+        parts.append("--allow-missing")
+    parts += ["--out", str(args.out)]
+    return shlex.join(parts)
+
+
+def write_leaderboard_entry(result: EvalResult, args: argparse.Namespace) -> Path:
+    """The entry of ``--leaderboard-entry``: this result (and ``--other-seeds``) through ``make_entry``."""
+    from longcomp_bench.leaderboard import check_entry_schema, entry_json, make_entry, write_entry
+    from longcomp_bench.leaderboard.entry import write_text
+
+    entry = make_entry(
+        result,
+        command=args.entry_command or evaluate_command(args),
+        other_seeds=list(args.other_seeds),
+        seed_values=args.train_seeds,
+        method=args.method,
+        display_name=args.display_name,
+        dataset=args.dataset,
+        splits_dir=args.splits_dir,
+        num_parameters=args.num_parameters,
+        validation_score=args.validation_score,
+        code_url=args.code_url,
+        paper_url=args.paper_url,
+        external_data=args.external_data,
+        notes=args.notes,
+    )
+    target = args.leaderboard_entry
+    if target.suffix == ".json":
+        check_entry_schema(entry, str(target))
+        write_text(target, entry_json(entry))
+        return target
+    return write_entry(entry, target)
+
+
 def run(args: argparse.Namespace) -> int:
+    # Checked before scoring, so that a run that cannot make its entry writes nothing.
+    if args.leaderboard_entry is None:
+        given = [flag for name, flag in _ENTRY_OPTIONS.items() if getattr(args, name) not in (None, (), False)]
+        if given:
+            raise ConfigError(f"{', '.join(given)} describe a leaderboard entry: add --leaderboard-entry PATH")
+    elif args.split is not None or args.setting is None:
+        raise ConfigError("--leaderboard-entry needs both test splits of a setting: give --setting, not --split")
+    elif args.allow_missing:
+        raise ConfigError("--leaderboard-entry needs every agent scored: it cannot be used with --allow-missing")
     config = EvalConfig(
         n_bootstrap=args.bootstrap, seed=args.seed, threads=args.threads, allow_missing=args.allow_missing
     )
@@ -84,9 +201,10 @@ def run(args: argparse.Namespace) -> int:
     )
     result.save(args.out)
     print(result.table())
+    entry = "" if args.leaderboard_entry is None else f" and its leaderboard entry to {write_leaderboard_entry(result, args)}"
     agents = sum(r.n_agents for r in result.splits.values())
     print(
         f"wrote results of {result.method or '?'} on {result.setting or '?'}/{'+'.join(result.splits)} "
-        f"({agents} agents) to {args.out}"
+        f"({agents} agents) to {args.out}{entry}"
     )
     return 0
