@@ -624,3 +624,95 @@ def test_lane_references_are_int_only_for_canonical_decimals():
     assert sd["map_features"]["201"]["entry_lanes"] == ["007", 0, 12, "x1", "99999999999999999999"]
     back = sd_to_scenario(sd)
     assert back.map.lanes[1].entry_lanes == lane.entry_lanes
+
+
+# --------------------------------------------------------------------------------------------
+# the reader's fast path for boundaries and neighbours, and the vectorized map height
+
+
+_INDEX_SPELLINGS = st.one_of(
+    st.integers(-3, 300), st.integers(-3, 300).map(str), st.integers(0, 99).map(lambda i: f" {i}\t"),
+    st.sampled_from(["+4", "1_0", "x", "", "2.0", None, True, 2.0, 2.5, np.int64(4)]),
+)
+
+
+def _boundary_entries():
+    entry = st.fixed_dictionaries(
+        {"lane_start_index": _INDEX_SPELLINGS, "lane_end_index": _INDEX_SPELLINGS},
+        optional={"boundary_type": st.sampled_from(["UNKNOWN", "ROAD_LINE_SOLID_SINGLE_WHITE", 3]),
+                  "boundary_feature_id": st.sampled_from(["11", 12, None]), "extra_key": st.just(1)},
+    )
+    return st.one_of(entry, st.sampled_from([None, "not a dict", 5]))
+
+
+def _neighbor_entries():
+    return st.one_of(
+        st.fixed_dictionaries(
+            {"feature_id": st.sampled_from(["7", 8]), "self_start_index": _INDEX_SPELLINGS,
+             "self_end_index": _INDEX_SPELLINGS, "neighbor_start_index": _INDEX_SPELLINGS,
+             "neighbor_end_index": _INDEX_SPELLINGS},
+            optional={"boundaries": st.one_of(st.none(), st.lists(_boundary_entries(), max_size=3),
+                                              st.tuples(_boundary_entries()))},
+        ),
+        st.just("not a dict"),
+    )
+
+
+def _slow(parse, entries):
+    """The field-naming parse alone: the result, or the error message."""
+    try:
+        return tuple(parse(e, "src", f"map_features['10'].k[{i}]") for i, e in enumerate(entries))
+    except ScenarioFormatError as exc:
+        return str(exc)
+
+
+def _fast(fast, parse, entries):
+    from longcomp_bench.io.scenarionet import _parse_entries
+
+    try:
+        return _parse_entries(entries, fast, parse, "src", "10", "k")
+    except ScenarioFormatError as exc:
+        return str(exc)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(_boundary_entries(), min_size=1, max_size=4), st.lists(_neighbor_entries(), min_size=1, max_size=3))
+def test_fast_entry_parsing_equals_the_field_naming_parse(boundaries, neighbors):
+    from longcomp_bench.io.scenarionet import _boundary, _fast_boundary, _fast_neighbor, _neighbor
+
+    assert _fast(_fast_boundary, _boundary, boundaries) == _slow(_boundary, boundaries)
+    assert _fast(_fast_neighbor, _neighbor, neighbors) == _slow(_neighbor, neighbors)
+
+
+def _height_reference(map_sd: dict) -> float:
+    """MetaDrive's loop over road lines, as the writer computed it before it was vectorized."""
+    import math
+
+    top, bottom = -math.inf, math.inf
+    for feature in map_sd.values():
+        if not str(feature["type"]).startswith("ROAD_LINE_") or "polyline" not in feature:
+            continue
+        z = np.asarray(feature["polyline"])[..., -1]
+        if z.size:
+            top, bottom = max(top, float(z.max())), min(bottom, float(z.min()))
+        if top - bottom > 10.0:
+            break
+    return float(top - bottom)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["ROAD_LINE_SOLID_SINGLE_WHITE", "LANE_FREEWAY", "ROAD_EDGE_BOUNDARY"]),
+                          st.lists(st.floats(-30, 30, width=32), max_size=5), st.booleans()), max_size=8),
+       st.booleans())
+def test_map_height_matches_metadrives_scan(lines, with_nan):
+    from longcomp_bench.io.scenarionet import _map_height_diff
+
+    map_sd = {}
+    for i, (kind, zs, as_float32) in enumerate(lines):
+        points = np.zeros((len(zs), 3), dtype=np.float32 if as_float32 else np.float64)
+        points[:, 2] = zs
+        map_sd[str(i)] = {"type": kind, "polyline": points}
+    if with_nan and map_sd:
+        next(iter(map_sd.values()))["polyline"] = np.array([[0.0, 0.0, np.nan], [0.0, 0.0, 3.0]])
+    got, want = _map_height_diff(map_sd), _height_reference(map_sd)
+    assert got == want or (np.isnan(got) and np.isnan(want))

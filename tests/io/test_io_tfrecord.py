@@ -42,7 +42,10 @@ def test_crc32c_known_values() -> None:
     assert crc32c(bytes(range(31, -1, -1))) == 0x113FDB5C
 
 
-@pytest.mark.parametrize("size", [4, 5, 511, 512, 513, 1000, 4096, 4099, 65537, 200_003])
+# Sizes around the lane layout's edges: 16-byte lanes up to 8,192 of them (131,072 bytes), then
+# longer lanes, a lane count that is not a power of two, and a WOMD-sized record.
+@pytest.mark.parametrize("size", [4, 5, 511, 512, 513, 1000, 4096, 4099, 65537, 131_072, 131_073, 200_003,
+                                  1_000_003])
 def test_vector_path_equals_bitwise_reference(size: int) -> None:
     data = np.random.default_rng(size).integers(0, 256, size, dtype=np.uint8).tobytes()
     expected = _bitwise_crc32c(data) if size <= 5000 else tfrecord._crc32c_python(data)

@@ -115,3 +115,64 @@ def test_real_samples_validate():
     assert len(db) == 23
     for scenario, path in zip(db, db.paths):
         validate_scenario(scenario, source=str(path))
+
+
+# --------------------------------------------------------------------------------------------
+# the fast map check: it may only pass maps the detailed walk passes
+
+
+def _map_variants():
+    base = full_scenario()
+    lane, line, sign, poly = base.map.lanes[0], base.map.road_lines[0], base.map.stop_signs[0], base.map.crosswalks[0]
+    neighbor = lane.left_neighbors[0]
+    bad_point = lane.polyline.copy()
+    bad_point[1, 2] = np.inf
+    return base.map, [
+        ("bad neighbour range", {"lanes": (replace(lane, left_neighbors=(replace(neighbor, self_end_index=-1),)),)}),
+        ("bad neighbour start", {"lanes": (replace(lane, right_neighbors=(replace(neighbor, neighbor_start_index=-2),)),)}),
+        ("bad boundary range", {"lanes": (replace(lane, left_boundaries=(replace(lane.left_boundaries[0],
+                                                                                 lane_end_index=-5),)),)}),
+        ("int reference", {"lanes": (replace(lane, exit_lanes=(202,)),)}),
+        ("inf speed", {"lanes": (replace(lane, speed_limit_mph=float("inf")),)}),
+        ("non-finite polyline", {"lanes": (replace(lane, polyline=bad_point),)}),
+        ("float32 polyline", {"road_lines": (replace(line, polyline=line.polyline.astype(np.float32)),)}),
+        ("list polyline", {"road_lines": (replace(line, polyline=line.polyline.tolist()),)}),
+        ("empty id", {"road_edges": (replace(base.map.road_edges[0], id=""),)}),
+        ("int id", {"road_edges": (replace(base.map.road_edges[0], id=400),)}),
+        ("duplicate across groups", {"crosswalks": (replace(poly, id="300"),)}),
+        ("sign position shape", {"stop_signs": (replace(sign, position=np.zeros(2)),)}),
+        ("sign position nan", {"stop_signs": (replace(sign, position=np.array([0.0, np.nan, 0.0])),)}),
+        ("empty polygon", {"speed_bumps": (replace(poly, polygon=np.zeros((0, 3))),)}),
+        ("extra not a dict", {"road_lines": (replace(line, extra=[1]),)}),
+        ("reserved extra", {"crosswalks": (replace(poly, extra={"polygon": 1}),)}),
+        ("lane is a polyline", {"lanes": (line,)}),
+        ("other of another type", {"other": (sign,)}),
+    ]
+
+
+def test_fast_map_check_passes_valid_maps():
+    from longcomp_bench.io.validate import _map_is_clean
+
+    clean, _ = _map_variants()
+    assert _map_is_clean(clean)
+    assert _map_is_clean(replace(clean, lanes=(replace(clean.lanes[0], speed_limit_mph=float("nan")),)))
+
+
+@pytest.mark.parametrize("index", range(len(_map_variants()[1])), ids=[v[0] for v in _map_variants()[1]])
+def test_fast_map_check_declines_every_map_problem(index):
+    from longcomp_bench.io.validate import _check_map, _map_is_clean
+
+    clean, variants = _map_variants()
+    broken = replace(clean, **variants[index][1])
+    assert not _map_is_clean(broken)
+    with pytest.raises(ScenarioFormatError):
+        _check_map(broken, "file.pkl")
+
+
+def test_values_at_invalid_steps_are_not_checked():
+    base = full_scenario()
+    invalid = ~base.tracks.valid
+    size, heading = base.tracks.size.copy(), base.tracks.heading.copy()
+    size[invalid] = -1.0  # as WOMD files hold at invalid steps
+    heading[invalid] = np.inf
+    validate_scenario(replace(base, tracks=replace(base.tracks, size=size, heading=heading)))

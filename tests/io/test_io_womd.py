@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 import pickle
 import re
 import struct
@@ -16,7 +17,21 @@ from hypothesis import strategies as st
 from womd_test_protos import make_scenario_proto, reference_decode
 
 from longcomp_bench.errors import ScenarioFormatError
-from longcomp_bench.io.scenario import LANE_TYPES, ROAD_EDGE_TYPES, ROAD_LINE_TYPES, SIGNAL_STATES, Scenario
+from longcomp_bench.io import womd
+from longcomp_bench.io.scenario import (
+    LANE_TYPES,
+    ROAD_EDGE_TYPES,
+    ROAD_LINE_TYPES,
+    SIGNAL_STATES,
+    BoundarySegment,
+    Lane,
+    LaneNeighbor,
+    Polygon,
+    Polyline,
+    Scenario,
+    StopSign,
+    TrafficLight,
+)
 from longcomp_bench.io.tfrecord import write_records
 from longcomp_bench.io.validate import scenario_differences, validate_scenario
 from longcomp_bench.io.womd import (
@@ -31,7 +46,7 @@ from longcomp_bench.io.womd_proto import (
     SCENARIO_CLASS,
     SIGNAL_STATE_CLASS,
 )
-from longcomp_bench.io.womd_wire import decode_flat
+from longcomp_bench.io.womd_wire import decode_flat, decode_run
 
 PROTO_TEXT = Path(__file__).resolve().parents[2] / "longcomp_bench" / "io" / "womd_scenario.proto"
 
@@ -400,3 +415,123 @@ def test_proto_text_and_runtime_descriptors_agree() -> None:
         assert runtime == text[name], name
     scenario_numbers = {f.number for f in SCENARIO_CLASS.DESCRIPTOR.fields}
     assert 12 not in scenario_numbers and 13 not in scenario_numbers
+
+
+# --------------------------------------------------------------------------------------------
+# the fast paths: vertices read in place, objects built without __init__, stop points
+
+
+def _geometry(payload: bytes) -> list[tuple[str, object, int]]:
+    """(kind, view message, vertex count) of every polyline and polygon feature, as the decoder lists them."""
+    view = womd.SCENARIO_VIEW_CLASS.FromString(payload)
+    out = []
+    for feature in view.map_features:
+        kind = feature.WhichOneof("feature_data")
+        if kind in womd._VERTEX_TAGS:
+            data = getattr(feature, kind)
+            out.append((kind, data, len(data.polygon if kind in womd._POLYGON_KINDS else data.polyline)))
+    return out
+
+
+def _decode_without_fast_paths(payload: bytes, monkeypatch: pytest.MonkeyPatch) -> Scenario:
+    """The same record through the element-by-element path and the plain dataclass constructors."""
+    with monkeypatch.context() as patch:
+        patch.setattr(womd, "_vertex_runs", lambda geometry: None)
+        for name, cls in (("_make_boundary", BoundarySegment), ("_make_neighbor", LaneNeighbor), ("_make_lane", Lane),
+                          ("_make_polyline", Polyline), ("_make_polygon", Polygon), ("_make_stop_sign", StopSign),
+                          ("_make_light", TrafficLight)):
+            patch.setattr(womd, name, cls)
+        return decode_scenario(payload, "x")
+
+
+def _field_sets_complete(obj: object, seen: set[int]) -> None:
+    """Every dataclass instance reachable from ``obj`` holds exactly its declared fields."""
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        names = {f.name for f in dataclasses.fields(obj)}
+        assert set(vars(obj)) == names, type(obj).__name__
+        for name in names:
+            _field_sets_complete(getattr(obj, name), seen)
+    elif isinstance(obj, (tuple, list)):
+        for item in obj:
+            _field_sets_complete(item, seen)
+
+
+def test_real_sample_takes_the_fast_paths_and_they_change_nothing(
+    real_payload: bytes, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert womd._vertex_runs(_geometry(real_payload)) is not None
+    fast = decode_scenario(real_payload, "x")
+    _field_sets_complete(fast, set())
+    assert scenario_differences(fast, _decode_without_fast_paths(real_payload, monkeypatch)) == []
+
+
+def _proto_with_odd_vertices(case: str) -> object:
+    msg = make_scenario_proto("odd", 3, num_tracks=3, steps=4)
+    lanes = [f for f in msg.map_features if f.WhichOneof("feature_data") == "lane"]
+    if case == "missing_z":  # an 18-byte vertex among 27-byte ones: not one stride
+        point = lanes[1].lane.polyline.add()
+        point.x, point.y = 1.5, -2.5
+    elif case == "unknown_in_lane":  # re-serialized after the known fields: no obstacle
+        lanes[0].lane.MergeFromString(b"\xa8\x06\x05")
+    elif case == "unknown_in_vertex":  # one vertex two bytes longer: not one stride
+        lanes[0].lane.polyline[0].MergeFromString(b"\x20\x07")
+    elif case == "empty_geometry":  # a road line without vertices
+        empty = msg.map_features.add()
+        empty.id = 77
+        empty.road_line.type = 3
+    elif case == "no_scalars":  # a lane with neither speed limit nor type
+        bare = msg.map_features.add()
+        bare.id = 78
+        for k in range(3):
+            point = bare.lane.polyline.add()
+            point.x, point.y, point.z = float(k), 2.0 * k, 0.5
+    return msg
+
+
+@pytest.mark.parametrize("case", ["missing_z", "unknown_in_lane", "unknown_in_vertex", "empty_geometry",
+                                  "no_scalars"])
+def test_vertex_fast_path_and_fallback_agree_with_the_reference(case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    msg = _proto_with_odd_vertices(case)
+    payload = msg.SerializeToString()
+    located = womd._vertex_runs(_geometry(payload))
+    assert (located is None) == (case in ("missing_z", "unknown_in_vertex"))
+    scenario = decode_scenario(payload, "x")
+    assert_matches_reference(scenario, reference_decode(msg))
+    assert scenario_differences(scenario, _decode_without_fast_paths(payload, monkeypatch)) == []
+
+
+def test_stop_points_follow_protobuf_merging_and_malformed_ones_are_named() -> None:
+    msg = make_scenario_proto("sp", 0, num_tracks=3, steps=3)
+    last = msg.dynamic_map_states[2].lane_states[0]  # lane 1's last entry
+    # A second stop_point on the wire is merged into the first: x from the first, y from both.
+    point = OFFICIAL["MapPoint"](y=-7.0).SerializeToString()
+    last.MergeFromString(b"\x1a" + bytes([len(point)]) + point)
+    scenario = decode_scenario(msg.SerializeToString())
+    expected = SIGNAL_STATE_CLASS.FromString(last.SerializeToString()).stop_point
+    assert scenario.traffic_lights[0].stop_point.tolist() == [expected.x, expected.y, expected.z] == [12.0, -7.0, 0.5]
+    with pytest.raises(ScenarioFormatError, match=r"traffic signal state \d+: malformed protobuf"):
+        womd._stop_point(b"\x1a\x05\x09\x00", "scenario 'sp': traffic signal state 3")
+
+
+@settings(max_examples=40, deadline=None)
+@given(_state_messages(), st.integers(0, 3), st.integers(0, 5))
+def test_decode_run_reads_evenly_spaced_elements_like_decode_flat(messages: list[bytes], gap: int, lead: int) -> None:
+    width = len(messages[0])
+    parts = [m for m in messages if len(m) == width]
+    fields = {2: "f8", 3: "f8", 5: "f4", 11: "varint"}
+    # Each element after ``gap`` filler bytes (as a field header sits before it in its parent).
+    buffer = np.frombuffer(b"\xee" * lead + b"".join(b"\xee" * gap + p for p in parts), dtype=np.uint8)
+    got = decode_run(buffer, lead + gap, width + gap, len(parts), width, fields, OBJECT_STATE_CLASS, "state")
+    want = decode_flat(parts, fields, OBJECT_STATE_CLASS, "state")
+    for number in fields:
+        np.testing.assert_array_equal(got.values[number], want.values[number])
+        np.testing.assert_array_equal(got.present[number], want.present[number])
+
+
+def test_decode_run_rejects_a_run_that_does_not_fit() -> None:
+    buffer = np.zeros(20, dtype=np.uint8)
+    with pytest.raises(ValueError, match="do not fit"):
+        decode_run(buffer, 2, 9, 3, 9, {1: "varint"}, OBJECT_STATE_CLASS, "state")

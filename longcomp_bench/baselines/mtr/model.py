@@ -18,10 +18,12 @@ Architecture (after Shi et al., MTR, and its public code; algorithms.md section 
   per step and a score.
 * Inference: scores -> softmax, endpoint NMS (2.5 m) to 6 modes, probabilities renormalised.
 
-Our simplifications, recorded in the docs: LayerNorm instead of BatchNorm in the PointNets (keeps
-a sample's output independent of its batch), full map cross-attention in the decoder instead of
-MTR's dynamic collection of nearby polylines, and no dense future prediction of other agents
-(the cache holds the focal agent's future only).
+Our departures, recorded in the docs: LayerNorm instead of BatchNorm in the PointNets (keeps a
+sample's output independent of its batch), full map cross-attention in the decoder instead of
+MTR's dynamic collection of nearby polylines, no dense future prediction of other agents (the
+cache holds the focal agent's future only), query contents that start from (and heads that read)
+the intention embeddings, and heads that predict residuals over a straight path to the intention
+point.
 """
 
 from __future__ import annotations
@@ -467,8 +469,10 @@ class MTR(nn.Module):
             content = self.fusion[i](fused)
             # The heads run in float32 even under autocast: bfloat16 would round positions of
             # 50-100 m to a quarter metre or more.
+            # The heads also read the query's intention embedding, so that scores can tell the
+            # queries apart even where the fused content of an agent's queries becomes alike.
             with torch.autocast(device_type=content.device.type, enabled=False):
-                content32 = content.float()
+                content32 = (content + query_pos).float()
                 scores = self.cls_heads[i](content32).squeeze(-1)
                 trajectories = self.reg_heads[i](content32).view(b, -1, c.future_steps, _GMM_DIM) + prior
             layers.append((scores, trajectories))
