@@ -8,7 +8,12 @@ times, in this one process:
 * view parse: the column-wise view the decoder uses;
 * read + CRC: streaming the file with both checksums verified;
 * decode: read + CRC + parse + decode into ``Scenario`` objects;
-* convert: the whole ``convert_womd`` job (decode, validate, SD dict, pickle, atomic writes).
+* convert: the whole ``convert_womd`` job (decode, validate, SD dict, pickle, atomic writes,
+  one flush to disk per shard);
+
+and then each step of the write path, timed per scenario inside a job-like loop (validate,
+SD dict, MetaDrive's sanity check, the deterministic pickle and plain ``pickle.dumps`` for
+comparison, the atomic write, the flush to disk).
 
 Usage: ``python benchmarks/bench_convert.py [--input training.tfrecord-00000-of-01000] [--copies 40]``
 """
@@ -16,6 +21,7 @@ Usage: ``python benchmarks/bench_convert.py [--input training.tfrecord-00000-of-
 from __future__ import annotations
 
 import argparse
+import pickle
 import tempfile
 import time
 from collections.abc import Callable
@@ -23,7 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+from longcomp_bench.io.atomic import atomic_write_bytes, fsync_files
+from longcomp_bench.io.database import pickle_canonical, summary_entry
+from longcomp_bench.io.objects import relaxed_gc
+from longcomp_bench.io.scenarionet import PICKLE_PROTOCOL, check_sd, scenario_to_sd
 from longcomp_bench.io.tfrecord import crc32c, iter_records, write_records
+from longcomp_bench.io.validate import validate_scenario
 from longcomp_bench.io.womd import convert_womd, read_womd_tfrecord
 from longcomp_bench.io.womd_proto import SCENARIO_CLASS, SCENARIO_VIEW_CLASS
 from longcomp_bench.parallel import SequentialExecutor
@@ -98,6 +109,50 @@ def rate(fn: Callable[[], int], repeats: int) -> tuple[float, float]:
     return best_wall, best_cpu
 
 
+def write_path_steps(path: Path, folder: Path, repeats: int) -> dict[str, float]:
+    """Each step of the conversion's write path, timed per scenario as the job runs them.
+
+    One scenario at a time (decoded, validated, converted, pickled, written, then dropped), so
+    memory behaves as in the job, with the collector relaxed as in the job. Best of
+    ``repeats`` passes for each step; the flush is wall time (it waits for the disk).
+    """
+    steps = ("validate_scenario", "scenario_to_sd", "check_sd (no type walk)",
+             "deterministic pickle (canonical dict)", "plain pickle.dumps, for comparison", "summary entry",
+             "atomic write, no flush", "flush to disk, one pass per shard")
+    best = dict.fromkeys(steps, float("inf"))
+    for _ in range(repeats):
+        spent = dict.fromkeys(steps, 0.0)
+        written = []
+        count = 0
+        with relaxed_gc():
+            for index, scenario in enumerate(read_womd_tfrecord(path)):
+                written.append(folder / f"{index}.pkl")
+                clock = [time.process_time()]
+                validate_scenario(scenario)
+                clock.append(time.process_time())
+                sd = scenario_to_sd(scenario)
+                clock.append(time.process_time())
+                check_sd(sd, check_types=False)
+                clock.append(time.process_time())
+                blob = pickle_canonical(sd)
+                clock.append(time.process_time())
+                pickle.dumps(sd, protocol=PICKLE_PROTOCOL)
+                clock.append(time.process_time())
+                summary_entry(sd["metadata"])
+                clock.append(time.process_time())
+                atomic_write_bytes(written[-1], blob, fsync=False)
+                clock.append(time.process_time())
+                for step, start, end in zip(steps, clock, clock[1:]):
+                    spent[step] += end - start
+                count += 1
+        wall = time.perf_counter()
+        fsync_files(written, [folder])
+        spent[steps[7]] = time.perf_counter() - wall
+        for step in steps:
+            best[step] = min(best[step], spent[step] / count * 1e3)
+    return best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--input", type=Path, default=None, help="a WOMD Scenario TFRecord; its first record is used")
@@ -152,10 +207,15 @@ def main() -> None:
             "convert, no validation": rate(convert(False), args.repeats),
             "convert (full job)": rate(convert(True), args.repeats),
         }
+
+        steps = write_path_steps(path, Path(tmp) / "stages", args.repeats)
     print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process")
     print(f"{'':42s} {'wall':>13s} {'':>15s} {'CPU':>13s}")
     for name, (wall, cpu) in results.items():
         print(f"{name:42s} {wall:8.1f} scen/s {1e3 / wall:7.2f} ms/scen {cpu:8.1f} scen/s {1e3 / cpu:7.2f} ms/scen")
+    print("write path, step by step (ms/scenario, CPU; wall for the flush):")
+    for name, ms in steps.items():
+        print(f"  {name:40s} {ms:7.2f}")
     floor_wall, floor_cpu = results["parse alone (full message tree)"]
     for label, key in (("conversion", "convert (full job)"), ("decode", "decode (read + CRC + parse + Scenario)")):
         wall, cpu = results[key]

@@ -22,6 +22,7 @@ import pickle
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +89,15 @@ def womd_sized_scenario(index: int, tracks: int, lanes: int, seed: int = 0) -> S
     )
 
 
+def womd_copies(path: Path, copies: int) -> list[Scenario]:
+    """The first record of a raw WOMD file, decoded, ``copies`` times with distinct scenario ids."""
+    from longcomp_bench.io.tfrecord import iter_records
+    from longcomp_bench.io.womd import decode_scenario
+
+    scenario = decode_scenario(next(iter(iter_records(path))), path.name)
+    return [replace(scenario, scenario_id=f"{i:04d}{scenario.scenario_id[4:]}") for i in range(copies)]
+
+
 def _rate(fn, count: int, repeat: int) -> tuple[float, float]:
     """Best (wall, CPU) scenarios per second over ``repeat`` runs of ``fn``."""
     best_wall = best_cpu = float("inf")
@@ -146,13 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         if args.womd:
-            from bench_convert import replicate
-
-            from longcomp_bench.io.tfrecord import iter_records
-            from longcomp_bench.io.womd import decode_scenario
-
-            payloads = replicate(next(iter(iter_records(args.womd))), args.copies)
-            items = [decode_scenario(p, args.womd.name) for p in payloads]
+            items = womd_copies(args.womd, args.copies)
         else:
             items = [womd_sized_scenario(i, args.tracks, args.lanes) for i in range(args.scenarios)]
         wall, cpu = time.perf_counter(), time.process_time()

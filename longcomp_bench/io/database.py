@@ -13,6 +13,12 @@ How ``read_database`` finds the scenarios of a folder:
        every name is a number, else by name, as MetaDrive does), then each sub-folder in
        name order, recursively by the same two rules. Hidden entries are skipped.
     3. A path to a single scenario file is a database of that one scenario.
+
+Writing: ``write_database`` pickles each SD dict as built (``scenarionet.scenario_to_sd`` builds
+it canonical, so plain pickling is deterministic; ``dumps_sd`` gives the same bytes for any
+other object by rebuilding it first), with ``pickle_canonical``, which pickles numpy arrays
+without numpy's per-array module import. Each file is renamed into place at once; all of them
+are flushed to disk in one pass before the mapping and summary are written.
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ or string lane references, missing ``current_time_index`` (nuScenes) and missing
 ``scenario_to_sd`` writes the layout of ScenarioNet's WOMD converter: ``(T,)`` sizes, bool
 ``valid``, ``(N, 3)`` polylines, integer lane references where the id is a decimal integer, and
 recomputed ``object_summary`` / ``number_summary``. The dict holds only plain Python values and
-ndarrays, so plain ``pickle`` (without this package) loads it.
+ndarrays, so plain ``pickle`` (without this package) loads it, and it is built canonical (see
+"Scenario -> SD" below), so plain pickling of it is already deterministic.
 
 Fields the model does not interpret survive a round trip:
     * unknown keys of a map feature or traffic light go to its ``extra`` dict;
@@ -822,11 +823,18 @@ class _LaneRefs(dict):
 
 
 class _IndexStrs(dict):
-    """int -> interned decimal string (boundary and neighbour indices are written as str)."""
+    """int -> interned decimal string (boundary and neighbour indices are written as str).
+
+    Shared by every conversion: the keys are small ints (vertex indices), the values interned
+    strings, so the table stays small and gives the same objects a fresh one would.
+    """
 
     def __missing__(self, key: int) -> str:
         value = self[key] = _intern(str(key))
         return value
+
+
+_INDEX_STRS: Final = _IndexStrs()
 
 
 def _plain(value: Any, source: str, field: str, canon: _Canon) -> Any:
@@ -895,10 +903,13 @@ def _map_sd(scenario: Scenario, dtype: np.dtype, source: str, canon: _Canon) -> 
     out: dict[str, dict[str, Any]] = {}
     strs = _Interned()
     refs = _LaneRefs()
-    index = _IndexStrs()
+    index = _INDEX_STRS
+
+    # Every array written here has dtype ``dtype``: one view onto this SD's instance of it.
+    written = canon.dtypes.setdefault(dtype, dtype)
 
     def arr(points: np.ndarray) -> np.ndarray:
-        return canon.array(np.ascontiguousarray(points, dtype=dtype))
+        return np.ascontiguousarray(points, dtype=dtype).view(written)
 
     def put(fid: str, group: str, feature: dict[str, Any]) -> None:
         fid = strs[fid]
@@ -908,11 +919,16 @@ def _map_sd(scenario: Scenario, dtype: np.dtype, source: str, canon: _Canon) -> 
             feature[GROUP_MARKER_KEY] = group
         out[fid] = feature
 
+    def text(value: Any) -> str:
+        # Ints (all of them, in practice) from the shared table; anything else as str() spells it.
+        return index[value] if type(value) is int else _intern(str(value))
+
     def boundaries(items: tuple[BoundarySegment, ...]) -> list[dict[str, str]]:
         return [
             {
-                "lane_start_index": index[b.lane_start_index],
-                "lane_end_index": index[b.lane_end_index],
+                "lane_start_index": index[b.lane_start_index] if type(b.lane_start_index) is int
+                else text(b.lane_start_index),
+                "lane_end_index": index[b.lane_end_index] if type(b.lane_end_index) is int else text(b.lane_end_index),
                 "boundary_type": strs[b.boundary_type],
                 "boundary_feature_id": strs[b.boundary_feature_id],
             }
@@ -923,10 +939,10 @@ def _map_sd(scenario: Scenario, dtype: np.dtype, source: str, canon: _Canon) -> 
         return [
             {
                 "feature_id": strs[n.feature_id],
-                "self_start_index": index[n.self_start_index],
-                "self_end_index": index[n.self_end_index],
-                "neighbor_start_index": index[n.neighbor_start_index],
-                "neighbor_end_index": index[n.neighbor_end_index],
+                "self_start_index": text(n.self_start_index),
+                "self_end_index": text(n.self_end_index),
+                "neighbor_start_index": text(n.neighbor_start_index),
+                "neighbor_end_index": text(n.neighbor_end_index),
                 "boundaries": boundaries(n.boundaries) if n.boundaries else [],
             }
             for n in items
@@ -1068,8 +1084,9 @@ def _object_summary(
     last_valid = np.maximum.accumulate(np.where(valid, arange, -1), axis=1)
     prev = np.concatenate([np.full((count, 1), -1), last_valid[:, :-1]], axis=1)
     has_prev = valid & (prev >= 0)
-    prev_xy = np.take_along_axis(xy, np.clip(prev, 0, None)[..., None], axis=1)
-    step_dist = np.where(has_prev, np.linalg.norm(xy - prev_xy, axis=-1), 0.0)
+    delta = xy - xy[np.arange(count)[:, None], np.clip(prev, 0, None)]
+    # sqrt(dx*dx + dy*dy), summed in this order: the exact arithmetic of np.linalg.norm(axis=-1).
+    step_dist = np.where(has_prev, np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1]), 0.0)
     moving = step_dist.sum(axis=1)
     valid_length = valid.sum(axis=1)
     first = np.where(valid.any(axis=1), valid.argmax(axis=1), steps)
@@ -1281,7 +1298,8 @@ def check_sd(sd: dict, source: str = "<dict>", *, check_types: bool = True) -> N
         sd: the SD dict.
         source: name used in messages.
         check_types: walk the whole dict for disallowed types (a writer that builds its bytes
-            with ``database.dumps_sd`` checks them there and can skip this walk).
+            of ``scenario_to_sd`` output, which holds plain types by construction, can skip
+            this walk).
 
     Raises:
         ScenarioFormatError: naming ``source`` and the field at fault.

@@ -5,7 +5,9 @@ Reading: ``read_womd_tfrecord`` streams a TFRecord shard (both checksums verifie
 runtime-built descriptors (``longcomp_bench.io.womd_proto``). Lidar and camera fields are not
 declared, so the runtime skips them. Per-element data (track states, polyline vertices,
 signal states) is decoded column-wise by ``longcomp_bench.io.womd_wire``; nothing creates one
-Python object per track state.
+Python object per track state, and vertices are read in place from their features' bytes
+(see "locating vertices" below). The few thousand model objects per scenario (boundary
+segments, neighbours, lanes) are built with ``longcomp_bench.io.objects.frozen_factory``.
 
 Conventions of the result follow ScenarioNet's WOMD converter: type strings ``VEHICLE``,
 ``LANE_SURFACE_STREET``, ``ROAD_LINE_SOLID_SINGLE_WHITE``, ``ROAD_EDGE_BOUNDARY``,
@@ -19,6 +21,8 @@ Converting: ``convert_womd`` writes one ScenarioNet sub-database per input file 
 the file, with a done marker), then a root summary and mapping over all of them. A shard whose
 done marker matches its input is skipped, so an interrupted job resumes; each shard depends
 only on its own input, so the database is byte-identical whatever the executor or worker count.
+Each scenario is validated once, here, naming file and record; the writer then trusts it.
+A shard's files are flushed to disk together, once, before its summary and done marker.
 """
 
 from __future__ import annotations

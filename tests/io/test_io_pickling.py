@@ -108,3 +108,19 @@ def test_written_files_equal_the_rebuilt_pickles(tmp_path: Path) -> None:
     again = write_database(list(read_database(folder)), tmp_path / "again", progress=False)
     for name in summary:
         assert (again / name).read_bytes() == (folder / name).read_bytes()
+
+
+def test_index_strings_are_spelled_by_str_whatever_was_converted_before() -> None:
+    from longcomp_bench.io import BoundarySegment
+
+    base = full_scenario()
+    lane = base.map.lanes[0]
+
+    def with_boundary(start: object) -> dict:
+        segment = BoundarySegment(start, 3, "UNKNOWN", "300")  # type: ignore[arg-type]
+        lanes = (replace(lane, left_boundaries=(segment,)), *base.map.lanes[1:])
+        sd = scenario_to_sd(replace(base, map=replace(base.map, lanes=lanes)))
+        return sd["map_features"][lane.id]["left_boundaries"][0]
+
+    assert [with_boundary(v)["lane_start_index"] for v in (True, 1.0, np.int64(1), 1, True)] == [
+        "True", "1.0", "1", "1", "True"]

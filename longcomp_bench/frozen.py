@@ -1,0 +1,145 @@
+"""The recipes of the frozen benchmarks shipped under ``splits/``, and their regeneration.
+
+A frozen benchmark is fully determined by its recipe: the generator seed and size, the agents
+characterized, the context seed and the split config. ``regenerate`` runs the whole chain
+(synth -> characterize -> label -> make-splits) into a work folder, and ``compare_to_frozen``
+measures how far the result agrees with the shipped manifests.
+
+The chain is deterministic on one machine: the same recipe gives byte-identical manifests. The
+context stage trains autoencoders in float32 with torch on the CPU, and a CPU with other vector
+units may round a few latents differently, which can move agents near a cluster border. So the
+check reports both the exact content hash and per-agent agreement of labels and splits.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from longcomp_bench.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class FrozenRecipe:
+    """How one frozen benchmark was built.
+
+    Attributes:
+        dataset: dataset name of the manifests.
+        version: manifest version.
+        scenarios: number of synthetic scenarios generated.
+        synth_seed: generator seed.
+        agents: focal agents characterized (``tracks_to_predict`` or ``all``).
+        context_seed: seed of the context autoencoders and k-means.
+        split_seed: seed of the uniform seen split.
+    """
+
+    dataset: str
+    version: str
+    scenarios: int
+    synth_seed: int = 0
+    agents: str = "tracks_to_predict"
+    context_seed: int = 0
+    split_seed: int = 0
+
+    def commands(self, work: str = "work") -> list[str]:
+        """The CLI commands that build this benchmark from nothing, in order."""
+        return [
+            f"longcomp synth --scenarios {self.scenarios} --seed {self.synth_seed} --out {work}/db --workers 2",
+            f"longcomp characterize {work}/db --out {work}/features --agents {self.agents} --workers 2",
+            f"longcomp label {work}/features --out {work}/contexts --seed {self.context_seed}",
+            f"longcomp make-splits --features {work}/features --contexts {work}/contexts --setting both "
+            f"--out splits --seed {self.split_seed} --dataset {self.dataset} --version {self.version} "
+            f"--db {work}/db",
+        ]
+
+
+FROZEN_RECIPES: Final = {
+    ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500),
+}
+
+
+def recipe(dataset: str = "longcomp-synth", version: str = "1") -> FrozenRecipe:
+    """The recipe of a shipped frozen benchmark."""
+    try:
+        return FROZEN_RECIPES[(dataset, str(version))]
+    except KeyError:
+        known = ", ".join(f"{d} v{v}" for d, v in FROZEN_RECIPES)
+        raise ConfigError(f"no frozen recipe for {dataset} v{version}; known: {known}") from None
+
+
+def regenerate(
+    frozen: FrozenRecipe,
+    work_dir: str | os.PathLike[str],
+    *,
+    workers: int = 2,
+    scenarios: int | None = None,
+    progress: bool = True,
+) -> Path:
+    """Run the whole chain of ``frozen`` into ``work_dir``; returns the splits folder it wrote.
+
+    Every stage is resumable, so an interrupted regeneration continues where it stopped.
+
+    Args:
+        frozen: the recipe.
+        work_dir: folder for ``db/``, ``features/``, ``contexts/`` and ``splits/``.
+        workers: worker processes for the sharded stages.
+        scenarios: generate only this many scenarios instead of the recipe's (for smoke tests;
+            the result is then not comparable to the frozen manifests).
+        progress: progress bars on stderr.
+    """
+    from longcomp_bench.contexts import ContextConfig
+    from longcomp_bench.contexts.pipeline import label_features
+    from longcomp_bench.features import FeatureConfig
+    from longcomp_bench.features.pipeline import characterize_database
+    from longcomp_bench.parallel import get_executor
+    from longcomp_bench.splits.build import build_settings
+    from longcomp_bench.splits.config import SplitConfig
+    from longcomp_bench.synth import write_synthetic_database
+
+    work = Path(work_dir)
+    executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
+    db = write_synthetic_database(work / "db", scenarios or frozen.scenarios, seed=frozen.synth_seed,
+                                  executor=executor)
+    features = characterize_database(db, work / "features", FeatureConfig(), agents=frozen.agents,
+                                     executor=executor)
+    contexts = label_features(features, work / "contexts", ContextConfig(seed=frozen.context_seed),
+                              progress=progress)
+    splits = work / "splits"
+    build_settings(features, contexts, splits, config=SplitConfig(seed=frozen.split_seed),
+                   command=" && ".join(frozen.commands(str(work))), dataset=frozen.dataset,
+                   version=frozen.version, db=db)
+    return splits
+
+
+def compare_to_frozen(
+    splits_dir: str | os.PathLike[str],
+    frozen: FrozenRecipe,
+    frozen_dir: str | os.PathLike[str] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Agreement of regenerated manifests with the shipped ones, per setting.
+
+    Returns:
+        ``{setting: {"content_match": bool, "same_agents": bool, "split_agreement": float,
+        "c_e_agreement": float, ...}}`` (see ``splits.report.compare_manifests``).
+    """
+    from longcomp_bench.splits import load_split
+    from longcomp_bench.splits.report import compare_manifests
+
+    out: dict[str, dict[str, Any]] = {}
+    for setting in ("closed_world", "open_world"):
+        mine = _whole_setting(load_split, setting, frozen, splits_dir)
+        shipped = _whole_setting(load_split, setting, frozen, frozen_dir)
+        report = compare_manifests(mine[0], shipped[0])
+        report["content_match"] = mine[1] == shipped[1]
+        out[setting] = report
+    return out
+
+
+def _whole_setting(load_split: Any, setting: str, frozen: FrozenRecipe, splits_dir: Any) -> tuple[Any, str]:
+    import pyarrow as pa
+
+    parts = [load_split(setting, name, frozen.dataset, frozen.version, splits_dir=splits_dir)
+             for name in ("train", "val", "test_seen", "test_unseen")]
+    return pa.concat_tables([p.manifest for p in parts]), parts[0].card["content_sha256"]

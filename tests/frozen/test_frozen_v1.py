@@ -1,0 +1,104 @@
+"""The frozen longcomp-synth v1 manifests: shipped, verified on load, and regenerable."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from longcomp_bench import load_split
+from longcomp_bench.frozen import compare_to_frozen, recipe, regenerate
+from longcomp_bench.resources import splits_dir
+from longcomp_bench.splits.invariants import check_manifest_invariants
+
+SETTINGS = ("closed_world", "open_world")
+SPLITS = ("train", "val", "test_seen", "test_unseen")
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+def test_frozen_manifests_load_and_partition_the_agents(setting: str) -> None:
+    parts = {name: load_split(setting, name) for name in SPLITS}
+    card = parts["train"].card
+    assert card["dataset"] == "longcomp-synth" and str(card["version"]) == "1"
+    sizes = {name: len(split) for name, split in parts.items()}
+    assert sizes == {name: card["counts"][name] for name in SPLITS}
+    keys = np.concatenate([np.char.add(np.char.add(p.manifest.column("scenario_id").to_numpy(zero_copy_only=False)
+                                                   .astype(str), "/"),
+                                       p.manifest.column("track_id").to_numpy().astype(str))
+                           for p in parts.values()])
+    assert len(np.unique(keys)) == len(keys) == card["source"]["agents"]
+    assert check_manifest_invariants(_whole(parts), setting)
+    assert sum(sizes.values()) >= 5000  # several thousand focal agents, as the benchmark promises
+    seen_pairs = {(e, s) for name in ("train", "val", "test_seen")
+                  for e, s in zip(parts[name].manifest.column("c_e").to_pylist(),
+                                  parts[name].manifest.column("c_s").to_pylist())}
+    unseen = parts["test_unseen"].manifest
+    unseen_pairs = set(zip(unseen.column("c_e").to_pylist(), unseen.column("c_s").to_pylist()))
+    assert unseen_pairs and not unseen_pairs & seen_pairs
+    train = parts["train"].manifest
+    train_e, train_s = set(train.column("c_e").to_pylist()), set(train.column("c_s").to_pylist())
+    if setting == "closed_world":
+        assert all(e in train_e and s in train_s for e, s in unseen_pairs)
+    else:
+        assert all(e not in train_e or s not in train_s for e, s in unseen_pairs)
+
+
+def _whole(parts: dict) -> object:
+    import pyarrow as pa
+
+    return pa.concat_tables([p.manifest for p in parts.values()])
+
+
+def test_registry_lists_the_frozen_manifests_with_their_hashes() -> None:
+    registry = json.loads((splits_dir() / "registry.json").read_text())
+    text = json.dumps(registry)
+    for setting in SETTINGS:
+        assert load_split(setting, "val").sha256 in text
+
+
+def test_wheel_ships_the_manifests_and_load_split_works_installed(tmp_path: Path) -> None:
+    """Build a wheel, install it into an isolated target, and load a split from outside the repo."""
+    pytest.importorskip("hatchling")
+    wheel_dir = tmp_path / "wheel"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                    "-w", str(wheel_dir), str(REPO)], check=True)
+    wheel = next(wheel_dir.glob("longcomp_bench-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "longcomp_bench/_data/splits/registry.json" in names
+    assert any(n.endswith("longcomp-synth/v1/closed_world.parquet") for n in names)
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+                   check=True)
+    code = ("import longcomp_bench, sys; from longcomp_bench import load_split; "
+            "s = load_split('closed_world', 'test_unseen'); "
+            "assert '_data' in str(longcomp_bench.resources.splits_dir()), longcomp_bench.resources.splits_dir(); "
+            "print(len(s), s.sha256)")
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    done = subprocess.run([sys.executable, "-c", "import longcomp_bench.resources;" + code], cwd=tmp_path, env=env,
+                          check=True, capture_output=True, text=True)
+    n, sha = done.stdout.split()
+    assert int(n) == len(load_split("closed_world", "test_unseen"))
+    assert sha == load_split("closed_world", "test_unseen").sha256
+
+
+@pytest.mark.slow
+def test_regenerating_v1_from_the_generator_seed_reproduces_the_frozen_manifests(tmp_path: Path) -> None:
+    """The whole chain from the seed. Keys and Kalman values must match exactly; labels and splits
+    are checked by agreement, as float32 autoencoder training may round differently on another CPU."""
+    frozen = recipe("longcomp-synth", "1")
+    regenerated = regenerate(frozen, tmp_path, workers=2, progress=False)
+    report = compare_to_frozen(regenerated, frozen)
+    for setting, result in report.items():
+        assert result["same_agents"], (setting, result)
+        assert result["kalman_mean_max_abs_diff"] <= 1e-9, (setting, result)
+        assert result["difficulty_class_agreement"] == 1.0, (setting, result)
+        assert result["split_agreement"] >= 0.95, (setting, result)
+        assert result["c_e_agreement"] >= 0.95 and result["c_s_agreement"] >= 0.95, (setting, result)
+        print(setting, result)
