@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import operator
+
 import pytest
 
 from longcomp_bench.errors import ConfigError
@@ -32,6 +34,7 @@ def test_ray_executor_on_local_instance() -> None:
     ray = pytest.importorskip("ray")
     try:
         executor = get_executor("ray", workers=2, progress=False)
-        assert list(executor.map(_square, list(range(6)))) == [0, 1, 4, 9, 16, 25]
+        # Ray workers import functions by module; a test module is not importable there.
+        assert list(executor.map(operator.neg, list(range(6)))) == [0, -1, -2, -3, -4, -5]
     finally:
         ray.shutdown()

@@ -47,6 +47,7 @@ def supports_fast_construction(cls: type) -> bool:
     fields = dataclasses.fields(cls)
     return all(f.init for f in fields) and len(fields) == len(cls.__dataclass_fields__)  # type: ignore[attr-defined]
 
+
 def frozen_factory(cls: type[T]) -> Callable[..., T]:
     """A constructor ``make(**fields)`` equal to ``cls(**fields)``; every field must be given.
 

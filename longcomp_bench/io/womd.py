@@ -275,16 +275,17 @@ def _run_start(kind: str, data: Any, serialized: bytes) -> int:
     return position
 
 
-def _vertex_runs(geometry: list[tuple[str, Any, int]]) -> tuple[np.ndarray, int] | None:
+def _vertex_runs(geometry: list[tuple[str, Any, int]]) -> tuple[np.ndarray, int, int] | None:
     """Every feature's vertices, as they lie in its bytes, back to back; None if not located.
 
     Args:
         geometry: (kind, view message, vertex count) per polyline or polygon feature.
 
     Returns:
-        (buffer, width): ``buffer`` holds each vertex as header (tag, length byte) + ``width``
-        bytes, every vertex of every feature, in order; None unless all vertices share one
-        length below 128 (x, y, z set: the rule) and every header checks out.
+        (buffer, width, count): ``buffer`` holds each of the ``count`` vertices as header (tag,
+        length byte) + ``width`` bytes, every vertex of every feature, in order; None unless
+        all vertices share one length below 128 (x, y, z set: the rule) and every header
+        checks out.
     """
     runs = []
     tags = []
@@ -305,7 +306,7 @@ def _vertex_runs(geometry: list[tuple[str, Any, int]]) -> tuple[np.ndarray, int]
         return None
     buffer = np.frombuffer(b"".join(runs), dtype=np.uint8)
     if not runs:
-        return buffer, 0
+        return buffer, 0, 0
     stride = width + 2
     counts = [count for _, _, count in geometry if count]
     if width >= 0x80 or buffer.size != stride * sum(counts):
@@ -314,7 +315,7 @@ def _vertex_runs(geometry: list[tuple[str, Any, int]]) -> tuple[np.ndarray, int]
     if not ((headers[:, 0] == np.repeat(np.asarray(tags, dtype=np.uint8), counts)).all()
             and (headers[:, 1] == width).all()):
         return None
-    return buffer, width
+    return buffer, width, sum(counts)
 
 
 def _decode_tracks(tracks: Any, steps: int, src: str) -> Tracks:
@@ -442,8 +443,7 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
     what = f"{src}: map point"
     located = _vertex_runs(geometry)
     if located is not None:
-        buffer, width = located
-        count = buffer.size // (width + 2) if width else 0
+        buffer, width, count = located
         cols = decode_run(buffer, 2, width + 2, count, width, _POINT_FIELDS, MAP_POINT_CLASS, what).values
         vertices = np.stack([cols[1], cols[2], cols[3]], axis=-1)
     else:

@@ -482,6 +482,14 @@ def _proto_with_odd_vertices(case: str) -> object:
         empty = msg.map_features.add()
         empty.id = 77
         empty.road_line.type = 3
+    elif case == "empty_vertices":  # every vertex an empty message (all coordinates unset)
+        for feature in msg.map_features:
+            kind = feature.WhichOneof("feature_data")
+            data = getattr(feature, kind)
+            points = data.polygon if kind in womd._POLYGON_KINDS else getattr(data, "polyline", None)
+            if points is not None:
+                for point in points:
+                    point.Clear()
     elif case == "no_scalars":  # a lane with neither speed limit nor type
         bare = msg.map_features.add()
         bare.id = 78
@@ -492,7 +500,7 @@ def _proto_with_odd_vertices(case: str) -> object:
 
 
 @pytest.mark.parametrize("case", ["missing_z", "unknown_in_lane", "unknown_in_vertex", "empty_geometry",
-                                  "no_scalars"])
+                                  "empty_vertices", "no_scalars"])
 def test_vertex_fast_path_and_fallback_agree_with_the_reference(case: str, monkeypatch: pytest.MonkeyPatch) -> None:
     msg = _proto_with_odd_vertices(case)
     payload = msg.SerializeToString()
