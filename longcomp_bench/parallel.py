@@ -86,13 +86,19 @@ class RayExecutor:
             elif self.workers:
                 kwargs["num_cpus"] = self.workers
             ray.init(**kwargs)
-        remote_fn = ray.remote(fn)
-        refs = [remote_fn.remote(item) for item in items]
+        # Wrapping lets any picklable callable run remotely (ray.remote rejects builtins and partials).
+        remote_apply = ray.remote(_apply)
+        fn_ref = ray.put(fn)
+        refs = [remote_apply.remote(fn_ref, item) for item in items]
         with tqdm(total=len(refs), desc=desc, disable=not self.progress, leave=False) as bar:
             for ref in refs:
                 result = ray.get(ref)
                 bar.update(1)
                 yield result
+
+
+def _apply(fn: Callable[[T], R], item: T) -> R:
+    return fn(item)
 
 
 def require_ray() -> Any:
