@@ -17,7 +17,7 @@ import html
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -145,9 +145,8 @@ def with_reference(rows: Sequence[TableRow], reference: str | None = REFERENCE_M
         if row.status != "ok" or ref_seen is None:
             out.append(row)
             continue
-        out.append(TableRow(**{**row.__dict__,
-                               "relative_seen": relative_change(row.seen, ref_seen) if row.seen else None,
-                               "relative_unseen": relative_change(row.unseen, ref_seen) if row.unseen else None}))
+        out.append(replace(row, relative_seen=relative_change(row.seen, ref_seen) if row.seen else None,
+                           relative_unseen=relative_change(row.unseen, ref_seen) if row.unseen else None))
     return out, (base.method if base is not None else None)
 
 

@@ -44,6 +44,14 @@ from longcomp_bench.baselines.mtr.data import (
     MAP_FEATURE_DIM,
     map_point_features,
 )
+from longcomp_bench.baselines.mtr.layers import (
+    Dropout,
+    MultiheadAttention,
+    attention,
+    mask_bias,
+    merge_heads,
+    split_heads,
+)
 from longcomp_bench.baselines.names import VARIANTS
 from longcomp_bench.baselines.tmn import TMNConfig, TMNRefiner, count_parameters
 from longcomp_bench.errors import ConfigError
@@ -162,7 +170,8 @@ def mlp(dims: list[int], *, norm: bool = True, last_activation: bool = True) -> 
         if i < len(dims) - 2 or last_activation:
             if norm:
                 layers.append(nn.LayerNorm(dims[i + 1]))
-            layers.append(nn.ReLU())
+            # In place: neither LayerNorm nor Linear keeps its output for the backward pass.
+            layers.append(nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 
 
@@ -210,15 +219,58 @@ class PointNetPolylineEncoder(nn.Module):
             (B, S, out_dim) polyline tokens; zero for polylines without a valid point.
         """
         # The MLPs run on polylines with at least one valid point only: padding is most of a batch of
-        # map pieces. Invalid points inside a used polyline are computed but never pooled.
+        # map pieces.
         token_valid = valid.any(dim=-1)
-        point_valid = valid[token_valid][..., None]  # (V, P, 1)
-        x = self.pre(points[token_valid])  # (V, P, H)
-        pooled = x.masked_fill(~point_valid, float("-inf")).max(dim=1).values
-        x = self.post(torch.cat([x, pooled[:, None, :].expand_as(x)], dim=-1))
-        y = self.out(x.masked_fill(~point_valid, float("-inf")).max(dim=1).values)
+        y = self.encode_polylines(points[token_valid], valid[token_valid])
         token = y.new_zeros(*token_valid.shape, y.shape[-1])
         return token.masked_scatter(token_valid[..., None], y)
+
+    def encode_polylines(self, points: torch.Tensor, point_valid: torch.Tensor) -> torch.Tensor:
+        """Encode (V, P, C) polylines with (V, P) point validity (at least one valid point each) to (V, out_dim).
+
+        Invalid points inside a polyline are computed but never pooled. The first post-pooling
+        layer reads ``[point feature, pooled feature]``; it runs as two products, the pooled half
+        once per polyline instead of once per point (the same linear map, half the work).
+        """
+        x = self.pre(points)  # (V, P, H)
+        keep = point_valid[..., None].to(x.dtype)
+        pooled = point_max(x * keep)  # (V, H)
+        first = self.post[0]
+        h = x.shape[-1]
+        x = nn.functional.linear(x, first.weight[:, :h], first.bias) \
+            + nn.functional.linear(pooled, first.weight[:, h:])[:, None, :]
+        x = self.post[1:](x)
+        return self.out(point_max(x * keep))
+
+
+class _PointMax(torch.autograd.Function):
+    """Max over the points of (V, P, H) non-negative features, with a cheaper backward than ``max``.
+
+    ``amax`` over a middle axis is an order of magnitude faster on the CPU than ``max(dim)``
+    (which also finds indices); the backward sends each gradient to the points that hold the
+    maximum. Ties at 0 get no gradient further down (the features come out of a ReLU); a tie at a
+    positive value needs two identical points and then gives both the gradient.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        out = x.amax(dim=1)
+        ctx.save_for_backward(x, out)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        x, out = ctx.saved_tensors
+        return torch.where(x == out[:, None, :], grad[:, None, :], 0.0)
+
+
+def point_max(x: torch.Tensor) -> torch.Tensor:
+    """(V, P, H) non-negative point features -> (V, H) maxima over the points.
+
+    Padding points must be zero: with non-negative features (ReLU outputs) and at least one valid
+    point per polyline, zeros never change the maximum of the valid points.
+    """
+    return _PointMax.apply(x)
 
 
 class LocalAttentionLayer(nn.Module):
@@ -227,65 +279,87 @@ class LocalAttentionLayer(nn.Module):
     def __init__(self, d_model: int, num_heads: int, ffn_dim: int, dropout: float) -> None:
         super().__init__()
         self.num_heads = num_heads
+        self.attention_dropout = float(dropout)
         self.q_proj = nn.Linear(d_model, d_model)
         self.k_proj = nn.Linear(d_model, d_model)
         self.v_proj = nn.Linear(d_model, d_model)
         self.out_proj = nn.Linear(d_model, d_model)
-        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(), nn.Dropout(dropout),
+        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(inplace=True), Dropout(dropout),
                                  nn.Linear(ffn_dim, d_model))
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, pos: torch.Tensor, neighbor_index: torch.Tensor,
-                neighbor_valid: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, pos: torch.Tensor, neighbors: LocalNeighbors) -> torch.Tensor:
         """Attend locally, over the valid tokens of a whole batch stacked together (as MTR).
+
+        Projections and the feed-forward run on the N stacked valid tokens only; the attention
+        runs per sample over its L token slots with the k-nearest-neighbour mask, as batched
+        products (the dense masked form moves far less memory than gathering k keys and values
+        per token, and the masked weights are exactly zero).
 
         Args:
             x: (N, D) tokens.
             pos: (N, D) position embeddings.
-            neighbor_index: (N, k) int64 rows of each token's neighbours.
-            neighbor_valid: (N, k) whether each neighbour slot is used.
+            neighbors: where the N tokens sit among the (B, L) slots, and the neighbour mask.
 
         Returns:
             (N, D) updated tokens.
         """
-        n, d = x.shape
-        k = neighbor_index.shape[-1]
-        h = self.num_heads
-        qk_in = x + pos
-        q = self.q_proj(qk_in).view(n, 1, h, d // h)
-        flat = neighbor_index.reshape(-1)
-        keys = self.k_proj(qk_in)[flat].view(n, k, h, d // h)
-        values = self.v_proj(x)[flat].view(n, k, h, d // h)
-        scores = (q * keys).sum(-1) / math.sqrt(d // h)  # (N, k, H)
-        scores = scores.masked_fill(~neighbor_valid[:, :, None], float("-inf"))
-        attn = self.dropout(torch.softmax(scores, dim=1))
-        out = (attn[..., None] * values).sum(1).reshape(n, d)
+        d = x.shape[-1]
+        qk = nn.functional.linear(x + pos, torch.cat([self.q_proj.weight, self.k_proj.weight]),
+                                  torch.cat([self.q_proj.bias, self.k_proj.bias]))
+        qkv = torch.cat([qk, self.v_proj(x)], dim=-1)  # (N, 3D)
+        b, n_slots = neighbors.shape
+        slots = qkv.new_zeros(b * n_slots, 3 * d).index_copy(0, neighbors.rows, qkv).view(b, n_slots, 3 * d)
+        q, k, v = (split_heads(t, self.num_heads) for t in slots.chunk(3, dim=-1))
+        out = attention(q, k, v, neighbors.bias[:, None], self.attention_dropout, self.training)
+        out = merge_heads(out).reshape(b * n_slots, d).index_select(0, neighbors.rows)
         x = self.norm1(x + self.dropout(self.out_proj(out)))
         return self.norm2(x + self.dropout(self.ffn(x)))
 
 
-def knn_neighbors(position: torch.Tensor, valid: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The k nearest valid tokens of every valid token (itself included), as rows of the stacked valid tokens.
+@dataclass(frozen=True)
+class LocalNeighbors:
+    """The encoder's local-attention pattern for one batch.
+
+    Attributes:
+        rows: (N,) int64 flat slot (``b * L + l``) of each stacked valid token, row-major order.
+        mask: (B, L, L) bool; ``mask[b, i, j]``: token slot i attends to slot j. A valid token's row
+            marks its k nearest valid tokens (itself included); a padding slot's row marks itself
+            only (its output is discarded).
+        bias: (B, L, L) float32 additive form of ``mask`` (0 or -inf).
+        shape: (B, L).
+    """
+
+    rows: torch.Tensor
+    mask: torch.Tensor
+    bias: torch.Tensor
+    shape: tuple[int, int]
+
+
+def knn_neighbors(position: torch.Tensor, valid: torch.Tensor, k: int) -> LocalNeighbors:
+    """The k nearest valid tokens of every valid token (itself included), as an attention mask.
 
     Args:
         position: (B, L, 2) token positions in metres.
         valid: (B, L) token validity.
-        k: neighbours per token.
+        k: neighbours per token (all valid tokens of a sample when it has fewer).
 
     Returns:
-        indices (N, k) int64 into the N = valid.sum() stacked valid tokens (row-major order) and
-        their validity (N, k).
+        The attention pattern (see ``LocalNeighbors``).
     """
-    k = min(k, position.shape[1])
+    b, n_slots = valid.shape
+    k = min(k, n_slots)
     dist = torch.cdist(position.float(), position.float())
     dist = dist.masked_fill(~valid[:, None, :], float("inf"))
     values, index = torch.topk(dist, k, dim=-1, largest=False, sorted=True)
-    stacked_row = torch.cumsum(valid.reshape(-1).long(), 0).reshape(valid.shape) - 1  # (B, L)
-    rows = torch.gather(stacked_row, 1, index.reshape(index.shape[0], -1)).reshape(index.shape)
-    ok = torch.isfinite(values)
-    return torch.where(ok, rows, torch.zeros_like(rows))[valid], ok[valid]
+    mask = torch.zeros(b, n_slots, n_slots, dtype=torch.bool, device=valid.device)
+    mask.scatter_(2, index, torch.isfinite(values) & valid[..., None])
+    eye = torch.eye(n_slots, dtype=torch.bool, device=valid.device)
+    mask |= eye & ~valid[:, :, None]
+    rows = valid.reshape(-1).nonzero().squeeze(1)
+    return LocalNeighbors(rows=rows, mask=mask, bias=mask_bias(mask), shape=(b, n_slots))
 
 
 class DecoderLayer(nn.Module):
@@ -293,22 +367,24 @@ class DecoderLayer(nn.Module):
 
     def __init__(self, d_model: int, num_heads: int, ffn_dim: int, dropout: float) -> None:
         super().__init__()
-        self.self_attn = nn.MultiheadAttention(d_model, num_heads, dropout=dropout, batch_first=True)
-        self.cross_attn = nn.MultiheadAttention(d_model, num_heads, dropout=dropout, batch_first=True)
-        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(), nn.Dropout(dropout),
+        self.self_attn = MultiheadAttention(d_model, num_heads, dropout)
+        self.cross_attn = MultiheadAttention(d_model, num_heads, dropout)
+        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(inplace=True), Dropout(dropout),
                                  nn.Linear(ffn_dim, d_model))
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.norm3 = nn.LayerNorm(d_model)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
-    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory: torch.Tensor,
-                memory_pos: torch.Tensor, memory_valid: torch.Tensor) -> torch.Tensor:
-        """(B, Q, D) queries attend to (B, L, D) memory with validity (B, L); returns (B, Q, D)."""
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory_key: torch.Tensor,
+                memory: torch.Tensor, memory_valid: torch.Tensor) -> torch.Tensor:
+        """(B, Q, D) queries attend to (B, L, D) memory with validity (B, L); returns (B, Q, D).
+
+        ``memory_key`` is the memory plus its position embedding (computed once for all layers).
+        """
         q = query + query_pos
-        x = self.norm1(query + self.dropout(self.self_attn(q, q, query, need_weights=False)[0]))
-        attended = self.cross_attn(x + query_pos, memory + memory_pos, memory,
-                                   key_padding_mask=~memory_valid, need_weights=False)[0]
+        x = self.norm1(query + self.dropout(self.self_attn(q, q, query)))
+        attended = self.cross_attn(x + query_pos, memory_key, memory, memory_valid)
         x = self.norm2(x + self.dropout(attended))
         return self.norm3(x + self.dropout(self.ffn(x)))
 
@@ -322,16 +398,61 @@ class DecoderLayer(nn.Module):
 class MTROutput:
     """Raw outputs of one forward pass.
 
+    The regression heads run only where their output is used: every query's endpoint (the next
+    layer's map query position, and NMS at inference) and the positive query's whole trajectory
+    (the loss). ``MTR.trajectories`` decodes any other queries from ``features``; the values are
+    the same as if every head had run on every query.
+
     Attributes:
-        layers: per decoder layer ``(scores (B, Q) logits, trajectories (B, Q, T, 7))``, the last
-            axis ``(mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y)`` in the focal frame.
+        scores: per decoder layer, (B, Q) score logits.
+        endpoints: per decoder layer, (B, Q, 2) predicted endpoints (mu at the last step) in the
+            focal frame, metres; without gradient.
+        features: per decoder layer, (B, Q, D) float32 inputs of the heads.
         intention_points: (B, Q, 2) the queries' anchor points, metres.
         difficulty: (B, 3) auxiliary head output (scaled units) or None.
+        positive: (B,) the positive query (intention point nearest to the ground-truth endpoint),
+            or None when the batch carries no future.
+        has_future: (B,) whether a sample has a valid future step, or None likewise.
+        positive_trajectories: per decoder layer, (B, T, 7) of the positive query, the last axis
+            ``(mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y)`` in the focal frame; empty
+            when ``positive`` is None.
     """
 
-    layers: list[tuple[torch.Tensor, torch.Tensor]]
+    scores: list[torch.Tensor]
+    endpoints: list[torch.Tensor]
+    features: list[torch.Tensor]
     intention_points: torch.Tensor
     difficulty: torch.Tensor | None
+    positive: torch.Tensor | None = None
+    has_future: torch.Tensor | None = None
+    positive_trajectories: list[torch.Tensor] = field(default_factory=list)
+
+
+def positive_query(intention: torch.Tensor, future_xy: torch.Tensor,
+                   future_valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """MTR's positive query: the one whose intention point is nearest to the ground-truth endpoint.
+
+    Args:
+        intention: (B, Q, 2) intention points, metres.
+        future_xy: (B, T, 2) ground truth, metres.
+        future_valid: (B, T) validity; the endpoint is the last valid step.
+
+    Returns:
+        positive (B,) int64 query indices (arbitrary for a sample without a valid step) and
+        has_future (B,) bool.
+    """
+    t = future_valid.shape[1]
+    last = (t - 1 - torch.flip(future_valid, dims=[1]).float().argmax(dim=1)).clamp(0, t - 1)
+    rows = torch.arange(future_xy.shape[0], device=future_xy.device)
+    goal = future_xy.float()[rows, last]
+    positive = (intention.float() - goal[:, None, :]).norm(dim=-1).argmin(dim=-1)
+    return positive, future_valid.any(dim=1)
+
+
+def _take(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """(B, Q, ...) rows picked by (B, K) indices -> (B, K, ...)."""
+    rows = torch.arange(x.shape[0], device=x.device)[:, None]
+    return x[rows, index]
 
 
 def trim_padding(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -405,24 +526,30 @@ class MTR(nn.Module):
         """
         c = self.config
         batch = trim_padding(batch)
-        agent_valid = batch["agent_valid"]
         agent_mask = batch["agent_mask"]
-        agent_tokens = self.agent_encoder(batch["agent_features"], agent_valid)
+        agent_tokens = self.agent_encoder(batch["agent_features"], batch["agent_valid"])
         map_valid = batch["map_valid"]
         map_mask = batch["map_mask"]
-        map_tokens = self.map_encoder(map_point_features(batch["map_points"], map_valid, batch["map_type"]),
-                                      map_valid)
+        # Map point features are made for the used pieces only (padding is most of a batch).
+        used = map_valid.any(dim=-1)
+        piece_valid = map_valid[used]
+        piece_features = map_point_features(batch["map_points"][used][None], piece_valid[None],
+                                            batch["map_type"][used][None])[0]
+        pieces = self.map_encoder.encode_polylines(piece_features, piece_valid)
+        map_tokens = pieces.new_zeros(*used.shape, pieces.shape[-1]).masked_scatter(used[..., None], pieces)
         map_pos = (batch["map_points"] * map_valid[..., None]).sum(-2) / map_valid.sum(-1, keepdim=True).clamp_min(1)
         agent_pos = batch["agent_position"]
         tokens = torch.cat([agent_tokens, map_tokens], dim=1)
         position = torch.cat([agent_pos, map_pos], dim=1)
         valid = torch.cat([agent_mask, map_mask], dim=1)
-        index, index_valid = knn_neighbors(position, valid, c.num_attention_neighbors)
-        stacked = tokens[valid]
-        pos_emb = sine_embedding(position[valid], c.d_model).to(stacked.dtype)
+        neighbors = knn_neighbors(position, valid, c.num_attention_neighbors)
+        b, n_slots, d = tokens.shape
+        stacked = tokens.reshape(b * n_slots, d).index_select(0, neighbors.rows)
+        pos_emb = sine_embedding(position.reshape(b * n_slots, 2).index_select(0, neighbors.rows),
+                                 c.d_model).to(stacked.dtype)
         for layer in self.encoder:
-            stacked = layer(stacked, pos_emb, index, index_valid)
-        tokens = stacked.new_zeros(*valid.shape, stacked.shape[-1]).masked_scatter(valid[..., None], stacked)
+            stacked = layer(stacked, pos_emb, neighbors)
+        tokens = stacked.new_zeros(b * n_slots, d).index_copy(0, neighbors.rows, stacked).view(b, n_slots, d)
         n_agents = agent_tokens.shape[1]
         agent_tokens, map_tokens = tokens[:, :n_agents], tokens[:, n_agents:]
         return agent_tokens, agent_pos, agent_mask, map_tokens, map_pos, map_mask, agent_tokens[:, 0]
@@ -431,53 +558,114 @@ class MTR(nn.Module):
         """The bottleneck refinement h -> h' (identity for variants without TMN)."""
         return self.tmn(h, latent) if self.tmn is not None else h
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> MTROutput:
+    def forward(self, batch: dict[str, torch.Tensor], *, with_positive: bool = True) -> MTROutput:
         """Predict the focal agents' futures.
 
         Args:
             batch: a batch from ``AgentCentricDataset`` (on the model's device).
+            with_positive: decode the positive query's trajectories (needs ``future_xy`` and
+                ``future_valid`` in the batch; skipped without them). The loss needs them,
+                inference does not.
 
         Returns:
-            Per-layer mixture outputs, the queries' intention points and the auxiliary output.
+            Per-layer scores, endpoints and head inputs, the positive query's trajectories, the
+            queries' intention points and the auxiliary output.
         """
         c = self.config
         agent_tokens, agent_pos, agent_mask, map_tokens, map_pos, map_mask, h = self.encode(batch)
         h = self.refine(h, batch["latent"].to(h.dtype))
         difficulty = self.aux_head(h) if self.aux_head is not None else None
-        b = h.shape[0]
         # A sample without any map piece still needs one key to attend to (a zero token).
         map_mask = map_mask.clone()
         map_mask[:, 0] |= ~map_mask.any(dim=1)
         agent_memory = self.agent_proj(agent_tokens)
         map_memory = self.map_proj(map_tokens)
-        agent_mem_pos = sine_embedding(agent_pos, c.d_model).to(h.dtype)
-        map_mem_pos = sine_embedding(map_pos, c.d_model).to(h.dtype)
-        intention = self.intention_points[batch["focal_type"]]  # (B, Q, 2)
-        query_pos = self.query_pos_mlp(sine_embedding(intention, c.d_model).to(h.dtype))
+        agent_key = agent_memory + sine_embedding(agent_pos, c.d_model).to(h.dtype)
+        map_key = map_memory + sine_embedding(map_pos, c.d_model).to(h.dtype)
+        focal_type = batch["focal_type"]
+        intention = self.intention_points[focal_type]  # (B, Q, 2)
+        # Query embeddings depend on the object type only: made for the types' points, then picked.
+        query_pos = self.query_pos_mlp(sine_embedding(self.intention_points, c.d_model).to(h.dtype))[focal_type]
+        output = MTROutput(scores=[], endpoints=[], features=[], intention_points=intention, difficulty=difficulty)
+        if with_positive and "future_xy" in batch and "future_valid" in batch:
+            output.positive, output.has_future = positive_query(intention, batch["future_xy"], batch["future_valid"])
         # Queries start from their intention embedding, not from zeros as in MTR: with the map
         # cross-attention over all pieces (no per-query polyline collection), zero-initialised
         # queries differ only through attention weights and collapse to one another.
         content = query_pos
         anchor = intention
-        prior = self._straight_prior(intention.float())
-        layers: list[tuple[torch.Tensor, torch.Tensor]] = []
         for i in range(c.num_decoder_layers):
-            agent_part = self.agent_layers[i](content, query_pos, agent_memory, agent_mem_pos, agent_mask)
+            agent_part = self.agent_layers[i](content, query_pos, agent_key, agent_memory, agent_mask)
             map_query_pos = self.map_query_pos_mlp(sine_embedding(anchor, c.d_model).to(h.dtype))
-            map_part = self.map_layers[i](content, map_query_pos, map_memory, map_mem_pos, map_mask)
-            fused = torch.cat([h[:, None, :].expand_as(agent_part), agent_part, map_part], dim=-1)
-            content = self.fusion[i](fused)
+            map_part = self.map_layers[i](content, map_query_pos, map_key, map_memory, map_mask)
+            content = self._fuse(i, h, agent_part, map_part)
             # The heads run in float32 even under autocast: bfloat16 would round positions of
             # 50-100 m to a quarter metre or more.
             # The heads also read the query's intention embedding, so that scores can tell the
             # queries apart even where the fused content of an agent's queries becomes alike.
             with torch.autocast(device_type=content.device.type, enabled=False):
-                content32 = (content + query_pos).float()
-                scores = self.cls_heads[i](content32).squeeze(-1)
-                trajectories = self.reg_heads[i](content32).view(b, -1, c.future_steps, _GMM_DIM) + prior
-            layers.append((scores, trajectories))
-            anchor = trajectories[:, :, -1, 0:2].detach()
-        return MTROutput(layers=layers, intention_points=intention, difficulty=difficulty)
+                features = (content + query_pos).float()
+                output.features.append(features)
+                output.scores.append(self.cls_heads[i](features).squeeze(-1))
+                output.endpoints.append(self._endpoints(i, features, intention))
+                if output.positive is not None:
+                    index = output.positive[:, None]
+                    output.positive_trajectories.append(
+                        self._decode(i, _take(features, index), _take(intention, index))[:, 0])
+            anchor = output.endpoints[-1]
+        return output
+
+    def _fuse(self, layer: int, h: torch.Tensor, agent_part: torch.Tensor, map_part: torch.Tensor) -> torch.Tensor:
+        """The fusion MLP on ``[h', agent result, map result]`` (B, Q, 3D) -> (B, Q, D).
+
+        Its first layer runs as three products, the h' part once per agent instead of once per
+        query (the same linear map; no (B, Q, 3D) concatenation).
+        """
+        fusion = self.fusion[layer]
+        first = fusion[0]
+        d = h.shape[-1]
+        w = first.weight
+        x = nn.functional.linear(agent_part, w[:, d:2 * d], first.bias) \
+            + nn.functional.linear(map_part, w[:, 2 * d:]) \
+            + nn.functional.linear(h, w[:, :d])[:, None, :]
+        return fusion[1:](x)
+
+    def _endpoints(self, layer: int, features: torch.Tensor, intention: torch.Tensor) -> torch.Tensor:
+        """(B, Q, 2) predicted endpoints of every query, from the two endpoint outputs of the head only.
+
+        Without gradient: the endpoints only steer the next layer (MTR detaches them too) and NMS.
+        """
+        head = self.reg_heads[layer]
+        last = head[-1]
+        first_col = (self.config.future_steps - 1) * _GMM_DIM
+        with torch.no_grad():
+            hidden = head[:-1](features)
+            # The straight-path prior ends at the intention point itself.
+            return nn.functional.linear(hidden, last.weight[first_col:first_col + 2],
+                                        last.bias[first_col:first_col + 2]) + intention.float()
+
+    def _decode(self, layer: int, features: torch.Tensor, intention: torch.Tensor) -> torch.Tensor:
+        """(B, K, T, 7) trajectories of the queries with head inputs (B, K, D) and intention points (B, K, 2)."""
+        b, k, _ = features.shape
+        raw = self.reg_heads[layer](features).view(b, k, self.config.future_steps, _GMM_DIM)
+        return raw + self._straight_prior(intention.float())
+
+    def trajectories(self, output: MTROutput, layer: int = -1, queries: torch.Tensor | None = None) -> torch.Tensor:
+        """Decode queries of one decoder layer.
+
+        Args:
+            output: this model's forward output.
+            layer: decoder layer (negative counts from the last).
+            queries: (B, K) query indices, or None for all Q queries.
+
+        Returns:
+            (B, K, T, 7) ``(mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y)`` in the focal frame.
+        """
+        features, intention = output.features[layer], output.intention_points
+        if queries is not None:
+            features, intention = _take(features, queries), _take(intention, queries)
+        with torch.autocast(device_type=features.device.type, enabled=False):
+            return self._decode(layer % self.config.num_decoder_layers, features, intention)
 
     def _straight_prior(self, intention: torch.Tensor) -> torch.Tensor:
         """(B, Q, T, 7) offsets that make every head predict a residual over a uniform-speed straight
@@ -495,37 +683,38 @@ class MTR(nn.Module):
     def predict(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Six modes per focal agent, in the focal frame.
 
+        NMS runs on the last layer's endpoints; only the six kept queries are decoded.
+
         Returns:
             trajectories (B, 6, T, 2) in metres and probabilities (B, 6) summing to 1.
         """
-        output = self.forward(batch)
-        scores, trajectories = output.layers[-1]
-        return batch_nms(trajectories[..., 0:2].float(), torch.softmax(scores.float(), dim=-1),
-                         self.config.nms_dist_m, NUM_MODES)
+        output = self.forward(batch, with_positive=False)
+        chosen, probabilities = nms_select(output.endpoints[-1].float(), torch.softmax(output.scores[-1].float(), -1),
+                                           self.config.nms_dist_m, NUM_MODES)
+        return self.trajectories(output, -1, chosen)[..., 0:2].float(), probabilities
 
 
-def batch_nms(trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float,
-              num_modes: int = NUM_MODES) -> tuple[torch.Tensor, torch.Tensor]:
+def nms_select(endpoints: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float,
+               num_modes: int = NUM_MODES) -> tuple[torch.Tensor, torch.Tensor]:
     """MTR's endpoint NMS, vectorized over agents (the loop runs over the 6 picks).
 
     Repeatedly takes the highest-scoring query and suppresses those whose endpoint lies within
     ``dist_thresh_m`` of it; when everything is suppressed the next-best suppressed query fills in.
 
     Args:
-        trajectories: (B, Q, T, 2) positions in metres.
+        endpoints: (B, Q, 2) endpoints in metres.
         scores: (B, Q) non-negative scores.
         dist_thresh_m: suppression radius around an endpoint, metres.
         num_modes: modes to keep.
 
     Returns:
-        trajectories (B, num_modes, T, 2) and probabilities (B, num_modes) renormalised to sum to 1.
+        chosen (B, num_modes) query indices, best first, and their probabilities (B, num_modes)
+        renormalised to sum to 1.
     """
     b, q = scores.shape
     order = scores.argsort(dim=-1, descending=True)
-    rows = torch.arange(b, device=scores.device)[:, None]
-    sorted_scores = scores[rows, order]
-    sorted_traj = trajectories[rows, order]
-    goals = sorted_traj[:, :, -1, :]
+    sorted_scores = scores.gather(1, order)
+    goals = _take(endpoints, order)
     covered = torch.cdist(goals, goals) < dist_thresh_m  # (B, Q, Q)
     value = sorted_scores.clone()
     chosen = torch.zeros(b, num_modes, dtype=torch.long, device=scores.device)
@@ -537,11 +726,28 @@ def batch_nms(trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: f
         chosen[:, k] = current
         picked[bidx, current] = True
         value = value * (~covered[bidx, current]).to(value.dtype)
-    probs = sorted_scores[rows, chosen]
+    probs = sorted_scores.gather(1, chosen)
     probs = probs / probs.sum(dim=-1, keepdim=True).clamp_min(1e-12)
     # Degenerate all-zero scores: fall back to uniform probabilities.
     probs = torch.where(probs.sum(-1, keepdim=True) > 0, probs, torch.full_like(probs, 1.0 / num_modes))
-    return sorted_traj[rows, chosen], probs
+    return order.gather(1, chosen), probs
+
+
+def batch_nms(trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float,
+              num_modes: int = NUM_MODES) -> tuple[torch.Tensor, torch.Tensor]:
+    """``nms_select`` on the endpoints of whole trajectories.
+
+    Args:
+        trajectories: (B, Q, T, 2) positions in metres.
+        scores: (B, Q) non-negative scores.
+        dist_thresh_m: suppression radius around an endpoint, metres.
+        num_modes: modes to keep.
+
+    Returns:
+        trajectories (B, num_modes, T, 2) and probabilities (B, num_modes) renormalised to sum to 1.
+    """
+    chosen, probs = nms_select(trajectories[:, :, -1, :], scores, dist_thresh_m, num_modes)
+    return _take(trajectories, chosen), probs
 
 
 # --------------------------------------------------------------------------------------------
@@ -592,35 +798,35 @@ def mtr_loss(output: MTROutput, batch: dict[str, torch.Tensor], config: MTRConfi
     averaged. Agents without any valid future step contribute nothing.
 
     Args:
-        output: the model's forward output.
+        output: the model's forward output on ``batch`` (with its positive query).
         batch: the batch (``future_xy``, ``future_velocity``, ``future_valid``, ``kalman``).
         config: loss weights and clamps.
 
     Returns:
         The total loss and its parts.
+
+    Raises:
+        ConfigError: the output was made without the positive query (no future in the batch, or
+            ``with_positive=False``).
     """
+    if output.positive is None or output.has_future is None:
+        raise ConfigError("the model output has no positive query: run the forward pass on a batch with "
+                          "future_xy and future_valid, and with_positive=True")
     target = batch["future_xy"].float()
     target_vel = batch["future_velocity"].float()
-    valid = batch["future_valid"]
-    weight = valid.float()
-    has_future = valid.any(dim=-1)
-    t = valid.shape[1]
-    last = (t - 1 - torch.flip(valid, dims=[1]).float().argmax(dim=1)).clamp(0, t - 1)
-    rows = torch.arange(target.shape[0], device=target.device)
-    goal = target[rows, last]
-    positive = (output.intention_points.float() - goal[:, None, :]).norm(dim=-1).argmin(dim=-1)
+    weight = batch["future_valid"].float()
+    positive, has_future = output.positive, output.has_future
     count = has_future.float().sum().clamp_min(1.0)
     reg_sum = vel_sum = cls_sum = torch.zeros((), device=target.device)
-    for scores, trajectories in output.layers:
-        scores = scores.float()
-        chosen = trajectories[rows, positive].float()  # (B, T, 7)
+    for scores, chosen in zip(output.scores, output.positive_trajectories):
+        chosen = chosen.float()  # (B, T, 7)
         nll = gmm_nll(chosen[..., 0:5], target, weight, config.log_std_range, config.rho_limit)
         vel = ((chosen[..., 5:7] - target_vel).abs() * weight[..., None]).sum(dim=(-1, -2))
-        cls = nn.functional.cross_entropy(scores, positive, reduction="none")
+        cls = nn.functional.cross_entropy(scores.float(), positive, reduction="none")
         reg_sum = reg_sum + (nll * has_future).sum() / count
         vel_sum = vel_sum + (vel * has_future).sum() / count
         cls_sum = cls_sum + (cls * has_future).sum() / count
-    n_layers = len(output.layers)
+    n_layers = len(output.scores)
     reg, vel, cls = reg_sum / n_layers, vel_sum / n_layers, cls_sum / n_layers
     total = config.loss_weight_reg * reg + config.loss_weight_vel * vel + config.loss_weight_cls * cls
     parts = {"reg": float(reg.detach()), "vel": float(vel.detach()), "cls": float(cls.detach())}

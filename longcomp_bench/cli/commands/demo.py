@@ -1,0 +1,44 @@
+"""``longcomp demo --out DIR [--quick | --full] [--db PATH]``: the whole benchmark end to end."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo", help="run the whole pipeline (data, contexts, splits, baselines, table, figures, HTML report)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (a rerun resumes it)")
+    scale = parser.add_mutually_exclusive_group()
+    scale.add_argument("--quick", action="store_const", const="quick", dest="scale",
+                       help="200 scenarios and a few training steps (a few minutes)")
+    scale.add_argument("--full", action="store_const", const="full", dest="scale",
+                       help="the frozen benchmark's size, all six baselines at the reference budget")
+    parser.add_argument("--db", type=Path, default=None,
+                        help="run on your own ScenarioNet database instead of synthetic data")
+    parser.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every stage (default 0, the benchmark's)")
+    parser.add_argument("--agents", choices=("auto", "tracks_to_predict", "all"), default="auto",
+                        help="focal agents to characterize (default auto: tracks_to_predict unless a --db "
+                             "has fewer than 2 per scenario)")
+    parser.add_argument("--methods", default=None,
+                        help="comma-separated baselines instead of the scale's (e.g. kalman,mtr,mtr_aux)")
+    parser.set_defaults(func=run, scale="default")
+
+
+def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.demo import run_demo
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
+    command = shlex.join(["longcomp", *sys.argv[1:]]) if sys.argv[1:2] == ["demo"] else None
+    result = run_demo(args.out, args.scale, db=args.db, workers=args.workers, seed=args.seed, agents=args.agents,
+                      methods=methods, command=command)
+    print(result.summary())
+    report = result.outputs.get("report")
+    verdict = "finished" if result.ok else "finished with failures (see above)"
+    print(f"demo ({result.plan.scale}, {result.dataset}) {verdict} in {result.seconds / 60:.1f} min: "
+          f"table in {result.outputs.get('table', 'n/a')}, report in {report or 'n/a'}, all outputs in {args.out}")
+    return 0 if result.ok else 1
