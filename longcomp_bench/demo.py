@@ -523,32 +523,43 @@ def _write_log(path: Path, exc: BaseException) -> None:
 # ------------------------------------------------------------------------------------------------
 
 
-def choose_agents(db: Any) -> tuple[str, str]:
-    """The focal-agent selection for a user's database, and why.
-
-    ``tracks_to_predict`` when the inspected scenarios (up to ``TRACKS_TO_PREDICT_SAMPLE``, spread
-    evenly) hold at least ``MIN_TRACKS_TO_PREDICT`` of them on average, else ``all`` (every agent
-    valid now with a valid future step).
-
-    Args:
-        db: an opened ``ScenarioDatabase``.
-    """
+def sample_scenarios(db: Any) -> list[Any]:
+    """Up to ``TRACKS_TO_PREDICT_SAMPLE`` scenarios spread evenly over an opened database."""
     import numpy as np
 
     n = len(db)
     if n == 0:
         raise ConfigError(f"database {db.root} holds no scenario")
     picks = np.unique(np.linspace(0, n - 1, min(n, TRACKS_TO_PREDICT_SAMPLE)).round().astype(np.int64))
-    mean = float(np.mean([len(db[int(i)].tracks_to_predict) for i in picks]))
-    rule = f"{mean:.1f} tracks_to_predict per scenario over {len(picks)} inspected"
+    return [db[int(i)] for i in picks]
+
+
+def choose_agents(db: Any, sample: Sequence[Any] | None = None) -> tuple[str, str]:
+    """The focal-agent selection for a user's database, and why.
+
+    ``tracks_to_predict`` when the inspected scenarios (``sample_scenarios``: up to
+    ``TRACKS_TO_PREDICT_SAMPLE``, spread evenly) hold at least ``MIN_TRACKS_TO_PREDICT`` of them
+    on average, else ``all`` (every agent valid now with a valid future step).
+
+    Args:
+        db: an opened ``ScenarioDatabase``.
+        sample: its inspected scenarios, when already loaded.
+    """
+    scenarios = list(sample) if sample is not None else sample_scenarios(db)
+    mean = sum(len(s.tracks_to_predict) for s in scenarios) / len(scenarios)
+    rule = f"{mean:.1f} tracks_to_predict per scenario over {len(scenarios)} inspected"
     if mean >= MIN_TRACKS_TO_PREDICT:
         return "tracks_to_predict", f"{rule} (>= {MIN_TRACKS_TO_PREDICT:g})"
     return "all", f"{rule} (< {MIN_TRACKS_TO_PREDICT:g}): every agent valid now with a valid future step"
 
 
-def dataset_name(raw: str) -> str:
-    """A registry-safe dataset name from a database's own (``waymo``, ``nuscenes``...)."""
-    name = re.sub(r"[^A-Za-z0-9._-]+", "-", raw).strip("-._") or "user-db"
+def dataset_name(names: Sequence[str]) -> str:
+    """A registry-safe dataset name from the names a database's scenarios carry (``waymo``...).
+
+    Several names (a merged database) are joined by ``-`` in order of appearance.
+    """
+    joined = "-".join(dict.fromkeys(str(n) for n in names))
+    name = re.sub(r"[^A-Za-z0-9._-]+", "-", joined).strip("-._") or "user-db"
     return name if name[0].isalnum() else f"db-{name}"
 
 
@@ -631,7 +642,10 @@ class _Demo:
         index = STAGES.index(name) + 1
         missing = [r for r in requires if not self.done(r)]
         if missing:
-            detail = "needs " + ", ".join(STAGE_TITLES[m] for m in missing)
+            # Name the stage that actually failed, not the skipped ones in between.
+            first = self.records.get(missing[0])
+            detail = (first.detail if first is not None and first.status == "skipped"
+                      else f"needs {STAGE_TITLES[missing[0]]}, which failed")
             self.records[name] = StageRecord(name, "skipped", 0.0, detail)
             self.say(f"[{index}/{len(STAGES)}] {STAGE_TITLES[name]}: skipped ({detail})")
             self.save_state()
@@ -991,6 +1005,8 @@ class _Demo:
             sections.append(ReportSection(f"Splits vs the frozen {SYNTH_DATASET} v{SPLIT_VERSION} manifests", body))
         stage_rows = [[str(i), r.title, status_html(r.status), format_seconds(r.seconds), r.detail]
                       for i, r in enumerate(self.records.values(), 1)]
+        stage_rows.append([str(len(stage_rows) + 1), STAGE_TITLES["report"], status_html("ok"), "",
+                           "this page, and the leaderboard page" if board else "this page"])
         stage_rows.append(["", "total", "", format_seconds(time.perf_counter() - self.start), ""])
         sections.append(ReportSection("Stages", html_table(["#", "stage", "status", "wall time", "detail"],
                                                            stage_rows, raw_columns=(2,))))
@@ -999,7 +1015,7 @@ class _Demo:
                 ["method", "setting", "status", "wall time", "folder", "message"],
                 [[r.method, r.setting, status_html(r.status), format_seconds(r.seconds), rel(r.run_dir), r.message]
                  for r in self.runs], raw_columns=(2,))))
-        figures = sorted(self.paths["figures"].rglob("*.png")) if self.paths["figures"].is_dir() else []
+        figures = sorted(self.paths["figures"].rglob("*.png"), key=_figure_order) if self.paths["figures"].is_dir() else []
         if figures:
             sections.append(ReportSection("Figures", "\n".join(embed_png(p, rel(p)) for p in figures)))
         where = [[name, rel(path)] for name, path in self.outputs(board).items()]
@@ -1023,6 +1039,15 @@ class _Demo:
         out["report"] = self.paths["report"]
         out["record"] = self.out / "demo.json"
         return {k: v for k, v in out.items() if Path(v).exists()}
+
+
+FIGURE_ORDER: Final = ("results", "composition", "latent_projections", "cooccurrence", "cluster_examples")
+
+
+def _figure_order(path: Path) -> tuple[int, str]:
+    # The report shows the results first, then the splits, then the contexts behind them.
+    rank = next((i for i, key in enumerate(FIGURE_ORDER) if key in path.name), len(FIGURE_ORDER))
+    return rank, path.name
 
 
 def run_demo(
@@ -1085,11 +1110,10 @@ def run_demo(
         from longcomp_bench.io.database import read_database
 
         opened = read_database(user_db)
-        if len(opened) == 0:
-            raise ConfigError(f"database {user_db} holds no scenario")
-        demo.dataset = dataset_name(opened[0].dataset)
+        sample = sample_scenarios(opened)
+        demo.dataset = dataset_name([s.dataset for s in sample])
         if agents == "auto":
-            demo.agents, why = choose_agents(opened)
+            demo.agents, why = choose_agents(opened, sample)
         else:
             why = "chosen by the caller"
     else:

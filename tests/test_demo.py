@@ -109,7 +109,8 @@ def test_report_is_self_contained(tiny_demo) -> None:
 
 
 def test_rerun_resumes_and_other_data_is_refused(tiny_demo) -> None:
-    again = run_demo(tiny_demo.out, plan=tiny_plan(), workers=1, progress=False)
+    # Two workers: the runs go through a process pool (pickled tasks), and every one is found finished.
+    again = run_demo(tiny_demo.out, plan=tiny_plan(), workers=2, progress=False)
     assert again.ok
     for name in ("synth", "characterize", "label", "splits", "baselines"):
         assert again.stage(name).status == "reused", again.summary()
@@ -167,16 +168,25 @@ def test_a_failing_run_leaves_the_others(tiny_demo, tmp_path: Path, monkeypatch:
 def test_user_database_with_few_tracks_to_predict(tmp_path: Path) -> None:
     db = shared_path("unitraj_nuscenes")
     result = run_demo(tmp_path / "out", db=db, plan=tiny_plan(methods=("constant_velocity", "kalman", "mtr")),
-                      workers=2, progress=False)
+                      workers=1, progress=False)
     assert result.stage("synth").status == "skipped"
     assert result.dataset == "nuscenes"
     features = json.loads((tmp_path / "out" / "features" / "characterize.json").read_text())
     assert features["agents"] == "all"  # one focal agent per window: fewer than 2 per scenario
     assert result.split_check is not None and result.split_check.status == "not_applicable"
-    assert result.ok, result.summary()
+    for stage in result.stages:
+        if stage.name == "baselines":
+            # Whatever a method cannot do on 6 s futures is reported in its row, not raised.
+            assert stage.status in ("ok", "partial"), result.summary()
+        elif stage.name != "synth":
+            assert stage.status == "ok", result.summary()
     assert {(r.setting, r.method) for r in result.table.rows} == {
         (s, m) for s in SETTINGS for m in ("constant_velocity", "kalman", "mtr")}
-    assert not (tmp_path / "out" / "db").exists()
+    for row in result.table.rows:
+        assert row.status == "ok" or row.message, row
+        if row.method != "mtr":
+            assert row.status == "ok" and row.n_unseen > 0
+    assert (tmp_path / "out" / "report.html").is_file() and not (tmp_path / "out" / "db").exists()
 
 
 def test_plans_of_the_scales() -> None:
@@ -215,8 +225,8 @@ def test_agent_selection_rule() -> None:
     assert selection == "all" and "0.8 tracks_to_predict per scenario over 4 inspected" in why
     with pytest.raises(ConfigError, match="no scenario"):
         choose_agents(_FakeDatabase())
-    assert dataset_name("waymo") == "waymo" and dataset_name("my data/v1") == "my-data-v1"
-    assert dataset_name("__") == "user-db"
+    assert dataset_name(["waymo"] * 3) == "waymo" and dataset_name(["my data/v1"]) == "my-data-v1"
+    assert dataset_name(["nuscenes", "waymo", "nuscenes"]) == "nuscenes-waymo" and dataset_name(["__"]) == "user-db"
 
 
 def test_table_without_reference_and_with_failures() -> None:

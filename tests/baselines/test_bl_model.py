@@ -1,4 +1,5 @@
-"""MTR: parameter budget, output contract, batch independence, NMS, GMM NLL, intention points."""
+"""MTR: parameter budget, output contract, fast paths against plain forms, batch independence, NMS, GMM NLL,
+intention points."""
 
 from __future__ import annotations
 
@@ -13,11 +14,15 @@ from longcomp_bench.baselines.mtr.data import AgentCentricDataset
 from longcomp_bench.baselines.mtr.model import (
     MTR,
     TARGET_PARAMETERS,
+    LocalAttentionLayer,
     MTRConfig,
+    PointNetPolylineEncoder,
     batch_nms,
     fit_intention_points,
     gmm_nll,
+    knn_neighbors,
     mtr_loss,
+    positive_query,
 )
 from longcomp_bench.baselines.names import VARIANTS
 from longcomp_bench.errors import ConfigError
@@ -56,16 +61,109 @@ def test_outputs_follow_the_contract(dataset):
     model = _model(dataset)
     batch = dataset[np.arange(len(dataset))]
     out = model(batch)
-    assert len(out.layers) == model.config.num_decoder_layers
-    scores, traj = out.layers[-1]
-    assert scores.shape == (len(dataset), 8) and traj.shape == (len(dataset), 8, 80, 7)
-    assert out.difficulty.shape == (len(dataset), 3)
+    n, q = len(dataset), model.config.num_intention_points
+    assert len(out.scores) == len(out.endpoints) == len(out.positive_trajectories) == model.config.num_decoder_layers
+    assert out.scores[-1].shape == (n, q) and out.endpoints[-1].shape == (n, q, 2)
+    assert out.positive.shape == (n,) and out.positive_trajectories[-1].shape == (n, 80, 7)
+    assert model.trajectories(out).shape == (n, q, 80, 7)
+    assert model.trajectories(out, 0, torch.zeros(n, 3, dtype=torch.long)).shape == (n, 3, 80, 7)
+    assert out.difficulty.shape == (n, 3)
     modes, probs = model.predict(batch)
-    assert modes.shape == (len(dataset), 6, 80, 2)
+    assert modes.shape == (n, 6, 80, 2)
     np.testing.assert_allclose(probs.sum(-1).numpy(), 1.0, atol=1e-6)
     assert torch.all(probs >= 0)
     loss = mtr_loss(out, batch, model.config)
     assert set(loss.parts) == {"reg", "vel", "cls", "aux", "total"} and math.isfinite(loss.parts["total"])
+    with pytest.raises(ConfigError, match="positive"):
+        mtr_loss(model(batch, with_positive=False), batch, model.config)
+
+
+def test_heads_run_only_where_needed_with_the_same_values(dataset):
+    # Endpoints, the positive query's trajectories and the NMS modes equal what decoding every
+    # query of every layer gives.
+    model = _model(dataset)
+    batch = dataset[np.arange(len(dataset))]
+    with torch.no_grad():
+        out = model(batch)
+        rows = torch.arange(len(dataset))
+        for layer in range(model.config.num_decoder_layers):
+            full = model.trajectories(out, layer)
+            torch.testing.assert_close(out.endpoints[layer], full[:, :, -1, 0:2], rtol=0, atol=1e-4)
+            torch.testing.assert_close(out.positive_trajectories[layer], full[rows, out.positive], rtol=0, atol=1e-5)
+        full = model.trajectories(out)
+        expected = batch_nms(full[..., 0:2], torch.softmax(out.scores[-1], -1), model.config.nms_dist_m, 6)
+    modes, probs = model.predict(batch)
+    torch.testing.assert_close(modes, expected[0], rtol=0, atol=1e-4)
+    torch.testing.assert_close(probs, expected[1])
+    # Layer i + 1 reads layer i's endpoints: the same as the last step of its decoded trajectories.
+    positive, has_future = positive_query(out.intention_points, batch["future_xy"], batch["future_valid"])
+    torch.testing.assert_close(positive, out.positive)
+    assert torch.equal(has_future, batch["future_valid"].any(1))
+
+
+def test_the_encoder_attends_to_the_k_nearest_valid_tokens():
+    torch.manual_seed(3)
+    b, n_slots, d, k = 3, 12, 16, 4
+    position = torch.randn(b, n_slots, 2) * 10
+    valid = torch.rand(b, n_slots) > 0.3
+    valid[2, 2:] = False  # fewer valid tokens (2) than neighbours (4)
+    neighbors = knn_neighbors(position, valid, k)
+    layer = LocalAttentionLayer(d, 2, 32, dropout=0.0).eval()
+    x = torch.randn(int(valid.sum()), d)
+    pos = torch.randn_like(x)
+    got = layer(x, pos, neighbors)
+    # Reference: every valid token gathers its k nearest valid tokens (numpy) and attends over them.
+    rows = np.flatnonzero(valid.numpy().reshape(-1))
+    where = {r: i for i, r in enumerate(rows)}
+    expected = torch.zeros_like(x)
+    with torch.no_grad():
+        q, key, v = layer.q_proj(x + pos), layer.k_proj(x + pos), layer.v_proj(x)
+        for i, r in enumerate(rows):
+            s = r // n_slots
+            cand = np.flatnonzero(valid[s].numpy())
+            dist = np.linalg.norm(position[s, cand].numpy() - position.reshape(-1, 2)[r].numpy(), axis=1)
+            near = [where[s * n_slots + c] for c in cand[np.argsort(dist, kind="stable")[:k]]]
+            heads = []
+            for h in range(2):
+                sl = slice(8 * h, 8 * h + 8)
+                w = torch.softmax(key[near, sl] @ q[i, sl] / math.sqrt(8), dim=0)
+                heads.append(w @ v[near, sl])
+            expected[i] = torch.cat(heads)
+        expected = layer.norm1(x + layer.out_proj(expected))
+        expected = layer.norm2(expected + layer.ffn(expected))
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+    assert neighbors.mask.sum(-1)[valid].tolist() == [min(k, int(n)) for n in valid.sum(1).repeat_interleave(
+        valid.sum(1)).tolist()]
+
+
+def _reference_pointnet(encoder, points, valid):
+    """MTR's concatenated form: pre MLP, [x, max-pool] per point, post MLP, masked max-pool, output MLP."""
+    token_valid = valid.any(-1)
+    pv = valid[token_valid][..., None]
+    x = encoder.pre(points[token_valid])
+    pooled = x.masked_fill(~pv, float("-inf")).max(dim=1).values
+    x = encoder.post(torch.cat([x, pooled[:, None].expand_as(x)], -1))
+    y = encoder.out(x.masked_fill(~pv, float("-inf")).max(dim=1).values)
+    return y.new_zeros(*token_valid.shape, y.shape[-1]).masked_scatter(token_valid[..., None], y)
+
+
+@pytest.mark.parametrize("n_polylines", [7, 300])  # one block, and several (blocks of 2 ** 19 / (20 * 64))
+def test_pointnet_equals_the_concatenated_form_with_gradients(n_polylines):
+    torch.manual_seed(4)
+    encoder = PointNetPolylineEncoder(5, 64, 5, 3, 16)
+    points = torch.randn(2, n_polylines, 20, 5)
+    valid = torch.rand(2, n_polylines, 20) > 0.4
+    valid[0, 0] = False  # an unused polyline
+    points = points * valid[..., None]
+    got = encoder(points, valid)
+    expected = _reference_pointnet(encoder, points, valid)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+    assert torch.all(got[0, 0] == 0)
+    weights = torch.randn_like(got)
+    grads = torch.autograd.grad((got * weights).sum(), list(encoder.parameters()))
+    expected_grads = torch.autograd.grad((expected * weights).sum(), list(encoder.parameters()))
+    for a, e in zip(grads, expected_grads):
+        torch.testing.assert_close(a, e, rtol=1e-4, atol=1e-4)
 
 
 def test_a_sample_does_not_depend_on_its_batch(dataset):
@@ -130,15 +228,14 @@ def test_positive_query_is_nearest_to_the_endpoint(dataset):
     model = _model(dataset, "mtr")
     batch = dataset[np.arange(8)]
     out = model(batch)
-    scores, traj = out.layers[0]
     # The score cross-entropy targets the query whose intention point is nearest to the true endpoint.
     goal = batch["future_xy"][:, -1]
     dist = (out.intention_points - goal[:, None]).norm(dim=-1)
     positive = dist.argmin(-1)
+    assert torch.equal(positive, out.positive)
     loss_a = mtr_loss(out, batch, model.config).parts["cls"]
-    boosted = scores.clone()
-    boosted[torch.arange(8), positive] += 10.0
-    out.layers[0] = (boosted, traj)
+    out.scores[0] = out.scores[0].clone()
+    out.scores[0][torch.arange(8), positive] += 10.0
     assert mtr_loss(out, batch, model.config).parts["cls"] < loss_a
 
 

@@ -25,6 +25,7 @@ from torch.nn import functional as F
 # rounded to a multiple of 1/65536 (0.1 -> 0.100006).
 _MASK_LEVELS: Final = 1 << 16
 _INT16_MIN: Final = -(1 << 15)
+ATTENTION_BLOCK_ELEMENTS: Final = 1 << 22  # attention weights per CPU block (16 MB in float32)
 
 
 def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
@@ -89,7 +90,21 @@ def attention(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, bias:
         mask = bias.to(query.dtype) if bias is not None else None
         return F.scaled_dot_product_attention(query, key, value, attn_mask=mask, dropout_p=p)
     # On the CPU two plain batched products beat the fused kernels at these sizes (L of 10 to 600),
-    # and they let the weights' dropout use ``dropout``.
+    # and they let the weights' dropout use ``dropout``. Samples go in groups whose weights stay
+    # under ATTENTION_BLOCK_ELEMENTS, so that no (B, H, L, L) block outgrows the reused heap.
+    b, h, lq, _ = query.shape
+    group = max(1, ATTENTION_BLOCK_ELEMENTS // (h * lq * key.shape[2]))
+    if b <= group:
+        return _cpu_attention(query, key, value, bias, p)
+    parts = []
+    for i in range(0, b, group):
+        part_bias = bias[i:i + group] if bias is not None and bias.shape[0] > 1 else bias
+        parts.append(_cpu_attention(query[i:i + group], key[i:i + group], value[i:i + group], part_bias, p))
+    return torch.cat(parts)
+
+
+def _cpu_attention(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, bias: torch.Tensor | None,
+                   p: float) -> torch.Tensor:
     scores = torch.matmul(query * (1.0 / math.sqrt(query.shape[-1])), key.transpose(-1, -2))
     if bias is not None:
         scores = scores.add_(bias)

@@ -60,6 +60,7 @@ from longcomp_bench.typing import Float32Array, FloatArray, IntArray
 
 TARGET_PARAMETERS: Final = 2_500_000  # the paper's model size, within 10 %
 _GMM_DIM: Final = 7  # mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y per step
+POINTNET_BLOCK_ELEMENTS: Final = 1 << 19  # per-point activation elements per PointNet block (2 MB in float32)
 
 
 @dataclass(frozen=True)
@@ -227,6 +228,21 @@ class PointNetPolylineEncoder(nn.Module):
 
     def encode_polylines(self, points: torch.Tensor, point_valid: torch.Tensor) -> torch.Tensor:
         """Encode (V, P, C) polylines with (V, P) point validity (at least one valid point each) to (V, out_dim).
+
+        Polylines are independent, so they run in blocks whose per-point activations stay in the
+        CPU cache: a whole batch of map pieces makes activations of tens of megabytes per layer,
+        and layer after layer over them is bound by memory traffic (blocks of about
+        ``POINTNET_BLOCK_ELEMENTS`` halve the time of the map encoder, forward and backward).
+        """
+        width = self.post[0].out_features
+        block = max(1, POINTNET_BLOCK_ELEMENTS // (points.shape[1] * width))
+        if points.shape[0] <= block:
+            return self._encode_block(points, point_valid)
+        return torch.cat([self._encode_block(points[i:i + block], point_valid[i:i + block])
+                          for i in range(0, points.shape[0], block)])
+
+    def _encode_block(self, points: torch.Tensor, point_valid: torch.Tensor) -> torch.Tensor:
+        """``encode_polylines`` on one block.
 
         Invalid points inside a polyline are computed but never pooled. The first post-pooling
         layer reads ``[point feature, pooled feature]``; it runs as two products, the pooled half

@@ -38,6 +38,7 @@ from tqdm.auto import tqdm
 from longcomp_bench.baselines.common import NUM_MODES, Predictions, to_global
 from longcomp_bench.baselines.mtr.data import AgentCentricDataset, IndexBatches
 from longcomp_bench.baselines.mtr.model import MTR, MTRConfig, fit_intention_points, mtr_loss
+from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
@@ -354,6 +355,7 @@ def train_model(
     out.mkdir(parents=True, exist_ok=True)
     deterministic_before = torch.are_deterministic_algorithms_enabled()
     if device.type == "cpu":
+        configure_cpu_allocator()
         torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         return _train(model_config, train_config, train_ds, val_ds, out, group, progress, resume)
@@ -368,7 +370,8 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
     points = _intention_points(out, train_ds, model_config, cfg.intention_seed, group)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     model = MTR(model_config, points).to(device)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    # The fused kernel updates all parameters in one pass (the per-tensor loop cost ~1 % of a CPU step).
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
     ckpt_dir = out / "checkpoints"
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
     history: list[dict[str, float]] = []
@@ -458,6 +461,8 @@ def predict_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int =
         Predictions in cache order (``dataset.scenario_id``, ``dataset.track_id``).
     """
     device = torch.device(device) if device is not None else next(model.parameters()).device
+    if device.type == "cpu":
+        configure_cpu_allocator()
     model = model.to(device).eval()
     n = len(dataset)
     trajectories = np.zeros((n, NUM_MODES, model.config.future_steps, 2), dtype=np.float32)
