@@ -4,14 +4,16 @@ Builds an agent-centric cache from synthetic scenarios (``longcomp_bench.synth``
 each sample budget (``paper``: 512 map pieces and 64 neighbours; ``cpu``: 128 and 32) with the
 default ~2.5M-parameter ``mtr_both`` model:
 
-* train: optimisation steps (forward, loss, backward, AdamW) on batches read from the cache;
+* train: optimisation steps exactly as ``train_model`` runs them (``train_step``: forward, loss,
+  backward, gradient clipping, fused AdamW; deterministic algorithms and the allocator settings
+  of ``configure_cpu_allocator`` on the CPU) on batches read from the cache;
 * infer: ``predict_cache`` (forward, NMS to 6 modes, back to the global frame) over the cache;
 * load: reading and featurising batches from the memory-mapped cache alone.
 
 Runs on the CPU, and on the GPU too when CUDA is available (bfloat16 autocast there). Each number is
-the best of ``--repeat`` timings (the machine may be shared); the first step is a warm-up.
+the best of ``--repeat`` timings (the machine may be shared); two steps warm up first.
 
-Usage: ``python benchmarks/bench_train.py [--scenarios 48] [--steps 3] [--batch-size 16] [--threads 1]``.
+Usage: ``python benchmarks/bench_train.py [--scenarios 48] [--steps 3] [--batch-size 32] [--threads 1]``.
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ import numpy as np
 import torch
 
 from longcomp_bench.baselines.mtr.data import AgentCentricConfig, AgentCentricDataset, build_cache
-from longcomp_bench.baselines.mtr.model import MTR, MTRConfig, fit_intention_points, mtr_loss
-from longcomp_bench.baselines.mtr.train import predict_cache, to_device
+from longcomp_bench.baselines.mtr.model import MTR, MTRConfig, fit_intention_points
+from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
+from longcomp_bench.baselines.mtr.train import TrainConfig, make_optimizer, predict_cache, to_device, train_step
 from longcomp_bench.parallel import SequentialExecutor
 from longcomp_bench.synth import generate
 
@@ -53,32 +56,32 @@ def _best(fn, repeat: int) -> float:
     return min(times)
 
 
-def bench(dataset: AgentCentricDataset, device: torch.device, steps: int, batch_size: int, repeat: int) -> dict:
+def bench(dataset: AgentCentricDataset, device: torch.device, steps: int, batch_size: int, repeat: int,
+          infer_batch: int) -> dict:
     endpoints, types = dataset.endpoints()
     config = MTRConfig(variant="mtr_both")
+    train_config = TrainConfig(batch_size=batch_size, device=device.type)
     torch.manual_seed(0)
     model = MTR(config, fit_intention_points(endpoints, types, config.num_intention_points)).to(device)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    optimizer = make_optimizer(model, train_config)
     rng = np.random.default_rng(0)
-    batches = [rng.choice(len(dataset), batch_size, replace=len(dataset) < batch_size) for _ in range(steps + 1)]
-    amp = device.type == "cuda"
+    batches = [rng.choice(len(dataset), batch_size, replace=len(dataset) < batch_size) for _ in range(steps + 2)]
 
     def train_steps(subset):
         model.train()
         for idx in subset:
-            batch = to_device(dataset[idx], device)
-            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
-                output = model(batch)
-            loss = mtr_loss(output, batch, config)
-            optimizer.zero_grad(set_to_none=True)
-            loss.total.backward()
-            optimizer.step()
+            train_step(model, optimizer, to_device(dataset[idx], device), config, train_config)
 
-    train_steps(batches[:1])  # warm-up
-    train_s = _best(lambda: train_steps(batches[1:]), repeat)
-    load_s = _best(lambda: [dataset[idx] for idx in batches[1:]], repeat)
-    predict_cache(model, dataset, batch_size=64, device=device)  # warm-up
-    infer_s = _best(lambda: predict_cache(model, dataset, batch_size=64, device=device), repeat)
+    deterministic_before = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(device.type == "cpu", warn_only=True)
+    try:
+        train_steps(batches[:2])  # warm-up
+        train_s = _best(lambda: train_steps(batches[2:]), repeat)
+    finally:
+        torch.use_deterministic_algorithms(deterministic_before)
+    load_s = _best(lambda: [dataset[idx] for idx in batches[2:]], repeat)
+    predict_cache(model, dataset, batch_size=infer_batch, device=device)  # warm-up
+    infer_s = _best(lambda: predict_cache(model, dataset, batch_size=infer_batch, device=device), repeat)
     return {
         "train_samples_per_s": steps * batch_size / train_s,
         "load_samples_per_s": steps * batch_size / load_s,
@@ -91,12 +94,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", type=int, default=48, help="synthetic scenarios in the cache")
     parser.add_argument("--steps", type=int, default=3, help="timed training steps")
-    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--batch-size", type=int, default=32, help="training batch (the cpu preset's: 32)")
+    parser.add_argument("--infer-batch", type=int, default=64, help="inference batch")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (one is fastest on a shared machine)")
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--budgets", nargs="+", default=list(BUDGETS), choices=list(BUDGETS))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    configure_cpu_allocator()
     scenarios = list(generate(args.scenarios, seed=0))
     sid, tid = _keys(scenarios)
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
@@ -112,7 +117,7 @@ def main() -> None:
             print(f"[{name}] cache: {len(tid) / build_s:,.0f} agents/s to build "
                   f"({BUDGETS[name].max_polylines} map pieces, {BUDGETS[name].max_neighbors} neighbours)")
             for device in devices:
-                r = bench(dataset, device, args.steps, args.batch_size, args.repeat)
+                r = bench(dataset, device, args.steps, args.batch_size, args.repeat, args.infer_batch)
                 print(f"[{name}] {device.type}: train {r['train_samples_per_s']:.1f} samples/s, "
                       f"inference {r['infer_agents_per_s']:.1f} agents/s, cache reads "
                       f"{r['load_samples_per_s']:.0f} samples/s ({r['parameters']:,} parameters)")

@@ -83,6 +83,7 @@ DEMO_METHODS: Final = ("constant_velocity", "kalman", "mtr", "mtr_both")
 # stage's model, with fewer epochs (the stage's defaults are 100 and 50).
 DEMO_REFIT_PRETRAIN_EPOCHS: Final = 20
 DEMO_REFIT_DEC_EPOCHS: Final = 5
+PROJECTIONS: Final = ("auto", "umap", "pca")
 RUN_THREADS: Final = 1  # torch threads per run: on two shared cores one thread per process is fastest
 
 STAGE_TITLES: Final = {
@@ -143,6 +144,8 @@ class DemoPlan:
             raise ConfigError(f"demo methods {list(self.methods)} repeat a method")
         if self.n_scenarios < 1:
             raise ConfigError(f"the demo needs at least one scenario, got {self.n_scenarios}")
+        if self.projection not in PROJECTIONS:
+            raise ConfigError(f"projection must be one of {', '.join(PROJECTIONS)}, got {self.projection!r}")
 
     @property
     def learned(self) -> tuple[str, ...]:
@@ -157,11 +160,13 @@ class DemoPlan:
                  f"({self.max_steps * config.train.batch_size:,} samples) in {config.train.epochs} epoch(s)"
                  if self.max_steps is not None else
                  f"{config.train.epochs} epoch(s) of batch {config.train.batch_size}")
-        return (f"Learned methods: preset '{self.preset}' ({config.data.max_polylines} map pieces, "
-                f"{config.data.max_neighbors} neighbours), {steps}, {RUN_THREADS} torch thread per run; "
-                f"TMN latents from contexts refit on each train split "
-                f"(pretraining <= {self.refit_config.pretrain_epochs} epochs, DEC <= "
-                f"{self.refit_config.dec_epochs}).")
+        text = (f"Learned methods: preset '{self.preset}' ({config.data.max_polylines} map pieces, "
+                f"{config.data.max_neighbors} neighbours), {steps}, {RUN_THREADS} torch thread per run")
+        if any(self.run_config(m, SETTING_NAMES[0], SYNTH_DATASET, SPLIT_VERSION, 0).model.uses_tmn
+               for m in self.learned):
+            text += (f"; TMN latents from contexts refit on each train split (pretraining <= "
+                     f"{self.refit_config.pretrain_epochs} epochs, DEC <= {self.refit_config.dec_epochs})")
+        return text + "."
 
     def run_config(self, method: str, setting: str, dataset: str, version: str, seed: int) -> RunConfig:
         """The ``RunConfig`` of one method on one setting."""
@@ -398,6 +403,8 @@ class _PrepareTask:
 class _OneThread:
     """Torch on ``RUN_THREADS`` threads for the duration (restored afterwards)."""
 
+    _before: int = 0
+
     def __enter__(self) -> None:
         import torch
 
@@ -454,6 +461,7 @@ def stale_run(run_dir: str | os.PathLike[str], config: RunConfig) -> bool:
 def _execute_run(task: _RunTask) -> RunOutcome:
     """Run one baseline unless an identical finished run is there; never raises."""
     from longcomp_bench.baselines.runner import run_baseline
+    from longcomp_bench.contexts.model import ContextFallbackWarning
     from longcomp_bench.splits.registry import lookup
 
     start = time.perf_counter()
@@ -470,7 +478,7 @@ def _execute_run(task: _RunTask) -> RunOutcome:
             return outcome("reused")
         with _OneThread(), warnings.catch_warnings():
             # Small types of a train-split refit fall back to PCA with a warning the labelling stage reported.
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", ContextFallbackWarning)
             run_baseline(config, task.run_dir, task.db, features=task.features, splits_dir=task.splits_dir,
                          cache_dir=task.cache_dir, context_config=task.context_config, progress=task.progress)
     except Exception as exc:  # a failed run is reported in the table, it does not stop the others
@@ -482,6 +490,7 @@ def _execute_run(task: _RunTask) -> RunOutcome:
 def _prepare_caches(task: _PrepareTask) -> dict[str, str | None]:
     """Build a setting's shared caches (and the TMN refit) before its runs; kind -> error or None."""
     from longcomp_bench.baselines.runner import ALL_SPLITS, context_latents, split_cache
+    from longcomp_bench.contexts.model import ContextFallbackWarning
     from longcomp_bench.splits import load_splits
 
     errors: dict[str, str | None] = {}
@@ -491,7 +500,7 @@ def _prepare_caches(task: _PrepareTask) -> dict[str, str | None]:
     except Exception as exc:
         return {kind: _error_text(exc) for kind, d in (("plain", task.plain_dir), ("latent", task.latent_dir)) if d}
     with _OneThread(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", ContextFallbackWarning)
         if task.plain_dir is not None:
             try:
                 for name in ALL_SPLITS:
@@ -722,7 +731,8 @@ class _Demo:
                               str(contexts), "--setting", "both", "--out", str(out), "--seed", str(self.seed),
                               "--dataset", self.dataset, "--version", SPLIT_VERSION, "--db", str(self.db)])
         steps = tqdm(total=1 + len(SETTINGS), desc="splits", disable=not self.progress, leave=False)
-        with steps:
+        with steps, warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             build_settings(self.paths["features"], contexts, out, SETTINGS, SplitConfig(seed=self.seed), None,
                            command, dataset=self.dataset, version=SPLIT_VERSION, db=self.db)
             steps.update(1)
@@ -735,9 +745,11 @@ class _Demo:
             counts.append(f"{s} {c['train']:,}/{c['val']:,}/{c['test_seen']:,}/{c['test_unseen']:,}")
         for line in self.split_check.lines():
             self.say(f"      {line}")
+        # e.g. a holdout that ran out of contexts below its target share: worth a line, not a failure.
+        notes = "".join(f"; warning: {w.message}" for w in caught if issubclass(w.category, RuntimeWarning))
         return ("reused" if reused else "ok",
                 f"{self.dataset} v{SPLIT_VERSION} in {out} (train/val/test_seen/test_unseen: {'; '.join(counts)}); "
-                f"frozen check: {self.split_check.status}", [out, self.out / "split_check.json"])
+                f"frozen check: {self.split_check.status}{notes}", [out, self.out / "split_check.json"])
 
     def check_splits(self, tick: Callable[[], object]) -> SplitCheck:
         """Compare the demo's manifests with the frozen ones, when they are meant to be equal."""

@@ -109,8 +109,7 @@ def test_report_is_self_contained(tiny_demo) -> None:
 
 
 def test_rerun_resumes_and_other_data_is_refused(tiny_demo) -> None:
-    # Two workers: the runs go through a process pool (pickled tasks), and every one is found finished.
-    again = run_demo(tiny_demo.out, plan=tiny_plan(), workers=2, progress=False)
+    again = run_demo(tiny_demo.out, plan=tiny_plan(), workers=1, progress=False)
     assert again.ok
     for name in ("synth", "characterize", "label", "splits", "baselines"):
         assert again.stage(name).status == "reused", again.summary()
@@ -122,25 +121,43 @@ def test_rerun_resumes_and_other_data_is_refused(tiny_demo) -> None:
         run_demo(tiny_demo.out, plan=tiny_plan(n_scenarios=32), workers=1, progress=False)
 
 
-def test_a_failing_stage_is_reported_not_raised(tiny_demo, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import longcomp_bench.splits as splits
-    from longcomp_bench.errors import SplitInvariantError
+def test_worker_tasks_pickle_and_a_finished_run_is_recognised(tiny_demo) -> None:
+    # With --workers > 1 the runs go to a spawned process pool, which pickles the function and its task.
+    import pickle
 
-    def refuse(*args, **kwargs):
-        raise SplitInvariantError("too few agents for a holdout (test)")
+    from longcomp_bench import demo
+    from longcomp_bench.splits.registry import lookup
 
-    monkeypatch.setattr(splits, "build_settings", refuse)
-    result = run_demo(tmp_path / "out", db=tiny_demo.out / "db", plan=tiny_plan(methods=("kalman",)), workers=1,
+    config = tiny_plan().run_config("mtr_both", "open_world", "longcomp-synth", "1", seed=0)
+    run_dir = tiny_demo.out / "runs" / "quick" / "open_world" / "mtr_both"
+    task = demo._RunTask(config=config, run_dir=str(run_dir), db=str(tiny_demo.out / "db"),
+                         features=str(tiny_demo.out / "features"), splits_dir=str(tiny_demo.out / "splits"),
+                         cache_dir=None, context_config=FAST_CONTEXTS, progress=False)
+    fn, restored = pickle.loads(pickle.dumps((demo._execute_run, task)))
+    outcome = fn(restored)
+    assert outcome.status == "reused" and outcome.method == "mtr_both"
+    sha = lookup(tiny_demo.out / "splits", "longcomp-synth", "open_world", "1").sha256
+    assert demo.finished_run(run_dir, config, sha) and not demo.finished_run(run_dir, config, "0" * 64)
+    longer = replace(config, train=replace(config.train, max_steps=2))
+    assert not demo.finished_run(run_dir, longer, sha)
+    assert demo.stale_run(run_dir, longer) and not demo.stale_run(run_dir, config)
+
+
+def test_a_failing_stage_is_reported_not_raised(tmp_path: Path) -> None:
+    # One scenario: 8 agents with 8 ego x 8 social contexts leave no combination to hold out.
+    result = run_demo(tmp_path / "out", plan=tiny_plan(n_scenarios=1, methods=("kalman",)), workers=1,
                       progress=False)
     assert not result.ok
     assert result.stage("splits").status == "failed"
-    assert "SplitInvariantError: too few agents for a holdout (test)" in result.stage("splits").detail
+    assert "greedy holdout could not hold out any agent" in result.stage("splits").detail
     assert (tmp_path / "out" / "logs" / "splits.log").is_file()
     for name in ("baselines", "evaluate", "table"):
-        assert result.stage(name).status == "skipped" and "splits" in result.stage(name).detail
+        assert result.stage(name).status == "skipped"
+        assert result.stage(name).detail == "needs closed-world and open-world splits, which failed"
     assert result.stage("figures").status == "ok"  # the context figures need only the labels
+    assert result.table is None and result.runs == ()
     page = (tmp_path / "out" / "report.html").read_text()
-    assert "too few agents for a holdout" in page and "No run produced scores" in page
+    assert "greedy holdout could not hold out any agent" in page and "No run produced scores" in page
 
 
 def test_a_failing_run_leaves_the_others(tiny_demo, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -60,3 +60,18 @@ def test_a_scratch_database_write_never_waits_for_the_disk(tmp_path: Path, monke
     monkeypatch.setattr(os, "fsync", refuse)
     out = write_database([full_scenario()], tmp_path / "db", progress=False, durable=False)
     assert (out / SUMMARY_FILE).is_file()
+
+
+def test_atomic_files_get_ordinary_permissions(tmp_path) -> None:
+    import os
+    import stat
+
+    from longcomp_bench.io.atomic import atomic_path, atomic_write_bytes
+
+    umask = os.umask(0)
+    os.umask(umask)
+    atomic_write_bytes(tmp_path / "a.bin", b"x")
+    with atomic_path(tmp_path / "b.bin") as tmp:
+        tmp.write_bytes(b"y")
+    for name in ("a.bin", "b.bin"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o666 & ~umask

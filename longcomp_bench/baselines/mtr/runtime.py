@@ -20,15 +20,15 @@ from typing import Final
 _M_TRIM_THRESHOLD: Final = -1
 _M_MMAP_THRESHOLD: Final = -3
 MMAP_THRESHOLD_BYTES: Final = 32 << 20  # glibc's ceiling for M_MMAP_THRESHOLD on 64-bit systems
-TRIM_THRESHOLD_BYTES: Final = 1 << 30  # free heap kept before it is returned to the system
+TRIM_THRESHOLD_BYTES: Final = (1 << 31) - 1  # free heap kept before it is returned to the system (mallopt takes an int)
 
 
 @functools.cache
 def configure_cpu_allocator() -> bool:
     """Let glibc's malloc keep and reuse freed activation memory (once per process).
 
-    Blocks up to 32 MB come from the heap instead of fresh ``mmap`` regions, and up to 1 GB of
-    free heap is kept. Elsewhere than on Linux with glibc this does nothing.
+    Blocks up to 32 MB come from the heap instead of fresh ``mmap`` regions, and up to 2 GB of
+    free heap is kept (a step at paper scale frees more than 1 GB). Elsewhere than on Linux with glibc this does nothing.
 
     Returns:
         Whether the settings were applied.

@@ -45,6 +45,7 @@ from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
 
 MTR_DECAY_FRACTIONS: Final = (22 / 30, 24 / 30, 26 / 30, 28 / 30)  # MTR's milestones over 30 epochs
 CHECKPOINT_FORMAT: Final = "longcomp-mtr-checkpoint/1"
+CPU_PREDICT_SAMPLES: Final = 32  # samples per forward pass of CPU inference
 
 
 @dataclass(frozen=True)
@@ -283,6 +284,26 @@ def _intention_points(out_dir: Path, train: AgentCentricDataset, model_config: M
     return points
 
 
+def predict_batch(model: MTR, batch: dict[str, torch.Tensor], amp: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """``model.predict`` on a batch already on the model's device (bfloat16 autocast on CUDA when ``amp``).
+
+    On the CPU the batch goes through the network ``CPU_PREDICT_SAMPLES`` samples at a time:
+    samples are independent, and larger passes make activations that outgrow the caches and the
+    reused heap (batches of 128 ran about 15 % slower than batches of 32 on two cores).
+
+    Returns:
+        trajectories (B, 6, T, 2) and probabilities (B, 6), focal frames.
+    """
+    device = batch["focal_type"].device
+    n = batch["focal_type"].shape[0]
+    if device.type != "cpu" or n <= CPU_PREDICT_SAMPLES:
+        with _autocast(device, amp):
+            return model.predict(batch)
+    parts = [model.predict({k: v[i:i + CPU_PREDICT_SAMPLES] for k, v in batch.items()})
+             for i in range(0, n, CPU_PREDICT_SAMPLES)]
+    return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+
+
 def evaluate_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int = 256,
                    device: torch.device | None = None, amp: bool = True, group: ProcessGroup = ProcessGroup(),
                    ) -> dict[str, float]:
@@ -300,9 +321,7 @@ def evaluate_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int 
     batches = [mine[i:i + batch_size] for i in range(0, len(mine), batch_size)]
     with torch.no_grad():
         for batch in _loader(dataset, batches, 0, device):
-            batch_dev = to_device(batch, device)
-            with _autocast(device, amp):
-                trajectories, probabilities = model.predict(batch_dev)
+            trajectories, probabilities = predict_batch(model, to_device(batch, device), amp)
             m = displacement_metrics(trajectories.float().cpu().numpy(), probabilities.float().cpu().numpy(),
                                      batch["future_xy"].numpy(), batch["future_valid"].numpy())
             use = m["has_future"]
@@ -363,6 +382,37 @@ def train_model(
         torch.use_deterministic_algorithms(deterministic_before)
 
 
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with the run's lr and weight decay; the fused kernel updates all parameters in one pass
+    (the per-tensor loop cost ~1 % of a CPU step)."""
+    return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+
+
+def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
+               model_config: MTRConfig, cfg: TrainConfig) -> float:
+    """One optimisation step: forward (autocast on CUDA), loss, backward, gradient clipping, AdamW.
+
+    Args:
+        net: the model, possibly wrapped in ``DistributedDataParallel``.
+        optimizer: its optimizer.
+        batch: a batch on the model's device.
+        model_config: loss settings.
+        cfg: ``amp`` and ``grad_clip_norm``.
+
+    Returns:
+        The batch's total loss.
+    """
+    device = batch["future_xy"].device
+    with _autocast(device, cfg.amp):
+        output = net(batch)
+    loss = mtr_loss(output, batch, model_config)
+    optimizer.zero_grad(set_to_none=True)
+    loss.total.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip_norm)
+    optimizer.step()
+    return loss.parts["total"]
+
+
 def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricDataset,
            val_ds: AgentCentricDataset | None, out: Path, group: ProcessGroup, progress: bool,
            resume: bool) -> TrainResult:
@@ -370,8 +420,7 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
     points = _intention_points(out, train_ds, model_config, cfg.intention_seed, group)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
     model = MTR(model_config, points).to(device)
-    # The fused kernel updates all parameters in one pass (the per-tensor loop cost ~1 % of a CPU step).
-    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
+    optimizer = make_optimizer(model, cfg)
     ckpt_dir = out / "checkpoints"
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
     history: list[dict[str, float]] = []
@@ -407,15 +456,7 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
                    disable=not (progress and group.is_main), file=sys.stderr)
         running, epoch_sum, epoch_n = math.nan, 0.0, 0
         for batch in _loader(train_ds, batches, cfg.num_workers, device):
-            batch = to_device(batch, device)
-            with _autocast(device, cfg.amp):
-                output = net(batch)
-            loss = mtr_loss(output, batch, model_config)
-            optimizer.zero_grad(set_to_none=True)
-            loss.total.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip_norm)
-            optimizer.step()
-            value = loss.parts["total"]
+            value = train_step(net, optimizer, to_device(batch, device), model_config, cfg)
             losses.append(value)
             epoch_sum, epoch_n = epoch_sum + value, epoch_n + 1
             running = value if math.isnan(running) else 0.95 * running + 0.05 * value
@@ -473,8 +514,7 @@ def predict_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int =
                           disable=not progress, leave=False, file=sys.stderr):
             idx = batch["index"].numpy()
             pose = batch["pose"].numpy()
-            with _autocast(device, amp):
-                local, probs = model.predict(to_device(batch, device))
+            local, probs = predict_batch(model, to_device(batch, device), amp)
             local = local.float().cpu().numpy().astype(np.float64)
             trajectories[idx] = to_global(local.reshape(len(idx), -1, 2), pose[:, :2], pose[:, 2]).reshape(
                 local.shape).astype(np.float32)

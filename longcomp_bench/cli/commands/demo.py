@@ -10,7 +10,9 @@ from pathlib import Path
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "demo", help="run the whole pipeline (data, contexts, splits, baselines, table, figures, HTML report)")
+        "demo", help="run the whole pipeline (data, contexts, splits, baselines, table, figures, HTML report)",
+        description="Without --quick or --full: the frozen benchmark's 1,500 scenarios, the splits checked against the "
+                    "shipped manifests, and short-trained MTR variants (about 15 minutes on two cores).")
     parser.add_argument("--out", type=Path, required=True, help="output folder (a rerun resumes it)")
     scale = parser.add_mutually_exclusive_group()
     scale.add_argument("--quick", action="store_const", const="quick", dest="scale",
