@@ -29,7 +29,13 @@ import torch
 from longcomp_bench.baselines.mtr.data import AgentCentricConfig, AgentCentricDataset, build_cache
 from longcomp_bench.baselines.mtr.model import MTR, MTRConfig, fit_intention_points
 from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
-from longcomp_bench.baselines.mtr.train import TrainConfig, make_optimizer, predict_cache, to_device, train_step
+from longcomp_bench.baselines.mtr.train import (
+    TrainConfig,
+    make_optimizer,
+    predict_cache,
+    to_device,
+    train_step,
+)
 from longcomp_bench.parallel import SequentialExecutor
 from longcomp_bench.synth import generate
 
