@@ -15,6 +15,7 @@ submission of any size is scored in bounded memory. See ``docs/submission_format
 
 from __future__ import annotations
 
+import abc
 import json
 import os
 import zipfile
@@ -419,18 +420,20 @@ def _write_parquet_file(path: Path, arrays: tuple[np.ndarray, ...], meta: Submis
 # ---------------------------------------------------------------------------------------------- reading
 
 
-class _Shard:
+class _Shard(abc.ABC):
     """One file of a submission: its meta, its keys, and a batch iterator over its arrays."""
 
     source: str
     meta: SubmissionMeta
     num_agents: int
 
+    @abc.abstractmethod
     def keys(self) -> tuple[StrArray, np.ndarray]:
-        raise NotImplementedError
+        """(N,) scenario ids and (N,) track ids of the shard, in file order."""
 
+    @abc.abstractmethod
     def iter_batches(self, batch_size: int) -> Iterator[Submission]:
-        raise NotImplementedError
+        """The shard's agents as in-memory submissions of at most ``batch_size`` agents."""
 
 
 class _MemoryShard(_Shard):

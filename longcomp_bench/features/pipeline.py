@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,6 +39,9 @@ from longcomp_bench.typing import Int64Array
 
 SCENARIOS_PER_SHARD: Final = 64
 
+
+
+logger = logging.getLogger(__name__)
 
 def select_focal_agents(scenario: Scenario, agents: str = "tracks_to_predict") -> Int64Array:
     """Rows of the focal agents of a scenario.
@@ -221,6 +225,6 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
         if (out / (part_name(shard) + DONE_SUFFIX)).exists() and (out / part_name(shard)).exists():
             continue
         tasks.append(_ShardTask(db[first: first + scenarios_per_shard], shard, first, str(out), config, agents))
-    for _ in executor.map(_run_shard, tasks, desc="characterize"):
-        pass
+    written = sum(executor.map(_run_shard, tasks, desc="characterize"))
+    logger.debug("characterized %d agents in %d new shards of %s", written, len(tasks), out)
     return out
