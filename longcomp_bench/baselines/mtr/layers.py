@@ -2,8 +2,8 @@
 
 * ``dropout``: inverted dropout whose CPU mask costs one 64-bit random word per four elements
   (``torch.nn.functional.dropout`` draws one Bernoulli variate per element, about 12 ns each on a
-  CPU core: a fifth of a training step of the default model before this module existed). On other
-  devices it is ``torch.nn.functional.dropout``.
+  CPU core: more than a tenth of a training step of the default model). On other devices it is
+  ``torch.nn.functional.dropout``.
 * ``attention``: softmax attention over ``(B, H, L, dh)`` heads with an additive mask, through
   ``scaled_dot_product_attention`` on accelerators and two batched products on the CPU (faster
   there at these sizes, and with ``dropout`` on the weights).
