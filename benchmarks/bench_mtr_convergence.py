@@ -3,8 +3,8 @@
 Builds (or reuses) the ``cpu``-budget agent-centric caches of a frozen setting's train and val
 splits, scores constant velocity on val, then trains the default ~2.5M-parameter model exactly as
 ``train_model`` does (``train_step``, batch 32, lr 1e-3, seeded epoch permutations) and scores val
-every ``--eval-every`` steps, printing minADE / minFDE / Brier-minFDE against constant velocity and
-the elapsed training time. Stops at the first evaluation that beats constant velocity's minADE
+every ``--eval-every`` steps, printing minADE / minFDE / Brier-minFDE against constant velocity, the
+minADE of the best of all 64 queries (what perfect scores would give) and the elapsed training time. Stops at the first evaluation that beats constant velocity's minADE
 (``--keep-going`` trains on to ``--max-steps``).
 
 Usage: ``python benchmarks/bench_mtr_convergence.py --db DB --cache-dir CACHES [--setting closed_world]
@@ -24,11 +24,11 @@ import torch
 from longcomp_bench.baselines.common import to_local
 from longcomp_bench.baselines.cv import ConstantVelocity
 from longcomp_bench.baselines.mtr.data import AgentCentricDataset, IndexBatches
-from longcomp_bench.baselines.mtr.model import MTR, fit_intention_points
+from longcomp_bench.baselines.mtr.model import MTR, fit_intention_points, nms_select
 from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
 from longcomp_bench.baselines.mtr.train import (
+    CPU_PREDICT_SAMPLES,
     displacement_metrics,
-    evaluate_cache,
     make_optimizer,
     to_device,
     train_step,
@@ -50,6 +50,32 @@ def constant_velocity_val(db, split, val: AgentCentricDataset) -> float:
     metrics = displacement_metrics(local.reshape(len(rows), -1, 80, 2), preds.probabilities[rows],
                                    val.column("future_xy"), val.column("future_valid"))
     return float(np.nanmean(metrics["min_ade"]))
+
+
+@torch.no_grad()
+def score_val(model: MTR, val: AgentCentricDataset) -> dict[str, float]:
+    """Mean val minADE / minFDE / Brier-minFDE of the six NMS modes, and the minADE of the best of all
+    64 queries of the last layer (what perfect scores would reach), over agents with a future."""
+    model.eval()
+    sums, n = np.zeros(4), 0
+    for start in range(0, len(val), CPU_PREDICT_SAMPLES):
+        batch = val[np.arange(start, min(start + CPU_PREDICT_SAMPLES, len(val)))]
+        out = model(batch, with_positive=False)
+        every = model.trajectories(out)[..., 0:2]  # (B, Q, T, 2)
+        chosen, probs = nms_select(out.endpoints[-1], torch.softmax(out.scores[-1], -1), model.config.nms_dist_m)
+        modes = every[torch.arange(len(chosen))[:, None], chosen]
+        m = displacement_metrics(modes.numpy(), probs.numpy(), batch["future_xy"].numpy(),
+                                 batch["future_valid"].numpy())
+        valid = batch["future_valid"].float()
+        error = (every - batch["future_xy"][:, None]).norm(dim=-1) * valid[:, None]  # (B, Q, T)
+        ade = error.sum(-1) / valid.sum(-1, keepdim=True).clamp_min(1)  # (B, Q)
+        use = m["has_future"]
+        sums += [m["min_ade"][use].sum(), m["min_fde"][use].sum(), m["brier_min_fde"][use].sum(),
+                 ade.min(dim=1).values.numpy()[use].sum()]
+        n += int(use.sum())
+    model.train()
+    mean = sums / max(n, 1)
+    return {"min_ade": mean[0], "min_fde": mean[1], "brier_min_fde": mean[2], "oracle_min_ade": mean[3]}
 
 
 def main() -> None:
@@ -97,11 +123,12 @@ def main() -> None:
             steps += 1
             if steps % args.eval_every and steps < args.max_steps:
                 continue
-            score = evaluate_cache(model, val, batch_size=64)
-            beaten = score["val_min_ade"] < cv
+            score = score_val(model, val)  # draws no random numbers: the curve does not depend on --eval-every
+            beaten = score["min_ade"] < cv
             print(f"step {steps:5d} (epoch {steps * cfg.batch_size / len(train):.2f}, {train_s:6.0f} s training): "
-                  f"loss {np.mean(losses[-args.eval_every:]):8.2f}  val minADE {score['val_min_ade']:.3f} "
-                  f"minFDE {score['val_min_fde']:.3f} Brier-minFDE {score['val_brier_min_fde']:.3f}"
+                  f"loss {np.mean(losses[-args.eval_every:]):8.2f}  val minADE {score['min_ade']:.3f} "
+                  f"minFDE {score['min_fde']:.3f} Brier-minFDE {score['brier_min_fde']:.3f} "
+                  f"(best of all queries: minADE {score['oracle_min_ade']:.3f})"
                   f"{'  < constant velocity' if beaten else ''}", flush=True)
             if steps >= args.max_steps or (beaten and not args.keep_going):
                 print(f"{steps} steps, {train_s / steps:.2f} s per step ({cfg.batch_size * steps / train_s:.1f} "

@@ -31,6 +31,9 @@ ATTENTION_BLOCK_ELEMENTS: Final = 1 << 22  # attention weights per CPU block (16
 def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     """Inverted dropout: zero each element with probability ``p`` and scale the rest by ``1 / (1 - p)``.
 
+    On the CPU ``p`` is rounded to a multiple of 1/65536 (at most 65535/65536), and the scale uses
+    the rounded value, so the expectation of every element is kept exactly.
+
     The random stream is torch's default generator of ``x``'s device, so ``torch.manual_seed``
     fixes the masks, as with ``torch.nn.functional.dropout`` (whose draws are different).
 
@@ -50,8 +53,8 @@ def dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
     # Four 16-bit lanes per 64-bit word; randint over the full int64 range draws every bit uniformly.
     words = torch.randint(-(1 << 63), (1 << 63) - 1, ((n + 3) // 4,), dtype=torch.int64)
     lanes = words.view(torch.int16)[:n].view(x.shape)
-    threshold = _INT16_MIN + round(p * _MASK_LEVELS)
-    scale = (lanes >= threshold).to(x.dtype).mul_(1.0 / (1.0 - p))
+    dropped = min(round(p * _MASK_LEVELS), _MASK_LEVELS - 1)  # lanes under the threshold are dropped
+    scale = (lanes >= _INT16_MIN + dropped).to(x.dtype).mul_(_MASK_LEVELS / (_MASK_LEVELS - dropped))
     return x * scale
 
 

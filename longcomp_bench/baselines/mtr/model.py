@@ -24,6 +24,11 @@ MTR's dynamic collection of nearby polylines, no dense future prediction of othe
 cache holds the focal agent's future only), query contents that start from (and heads that read)
 the intention embeddings, and heads that predict residuals over a straight path to the intention
 point.
+
+The same maths is computed in cheaper forms (docs, "How it is computed"; each tested against the
+plain form): the local attention as per-sample masked dense attention, the concatenations after
+pooling and in the fusion MLP as split products, and the regression heads only where their output
+is used (every query's endpoint, the positive query's trajectory, the six modes NMS keeps).
 """
 
 from __future__ import annotations
