@@ -120,12 +120,11 @@ def bench(db_path: Path, repeat: int) -> None:
                 pickle.load(fh)
 
     def read_validated() -> None:
-        for _ in read_database(db_path):
-            pass
+        # Counting forces every scenario to be loaded and built.
+        assert sum(1 for _ in read_database(db_path)) == count
 
     def read_unvalidated() -> None:
-        for _ in read_database(db_path, validate=False):
-            pass
+        assert sum(1 for _ in read_database(db_path, validate=False)) == count
 
     floor = _rate(unpickle, count, repeat)
     validated = _rate(read_validated, count, repeat)

@@ -517,24 +517,7 @@ def build_gt_cache(
     extra: dict[str, Any] = {}
     if isinstance(db, (str, os.PathLike)):
         extra["database"] = Path(db).name
-    return GroundTruth(
-        scenario_id=cols["scenario_id"],
-        track_id=cols["track_id"],
-        object_type=cols["object_type"],
-        split=cols["split"],
-        c_e=cols["c_e"],
-        c_s=cols["c_s"],
-        kalman=np.stack([cols["kalman_2s"], cols["kalman_4s"], cols["kalman_6s"]], axis=1),
-        kalman_mean=cols["kalman_mean"],
-        difficulty_class=cols["difficulty_class"],
-        future=future,
-        future_valid=valid,
-        manifest_sha256=manifest_sha256,
-        setting=setting,
-        dataset=dataset,
-        version=version,
-        extra=extra,
-    )
+    return _ground_truth(cols, future, valid, manifest_sha256, setting, dataset, version, extra)
 
 
 def ground_truth_from_arrays(
@@ -559,6 +542,12 @@ def ground_truth_from_arrays(
     future = np.array(future, dtype=np.float64)
     future_valid = np.asarray(future_valid, dtype=bool)
     future[~future_valid] = 0.0
+    return _ground_truth(cols, future, future_valid, manifest_sha256, setting, dataset, version, {})
+
+
+def _ground_truth(cols: dict[str, Any], future: Float64Array, future_valid: BoolArray, manifest_sha256: str,
+                  setting: str, dataset: str, version: str, extra: dict[str, Any]) -> GroundTruth:
+    """A ``GroundTruth`` from manifest columns (``manifest_arrays``) and futures in the same row order."""
     return GroundTruth(
         scenario_id=cols["scenario_id"],
         track_id=cols["track_id"],
@@ -575,6 +564,7 @@ def ground_truth_from_arrays(
         setting=setting,
         dataset=dataset,
         version=version,
+        extra=extra,
     )
 
 

@@ -108,12 +108,9 @@ def test_derive_seed_is_stable_and_distinct() -> None:
 
 def test_deterministic_torch_restores_on_error() -> None:
     before = torch.get_rng_state()
-    try:
-        with deterministic_torch(5, 1):
-            torch.rand(3)
-            raise RuntimeError("boom")
-    except RuntimeError:
-        pass
+    with pytest.raises(RuntimeError, match="boom"), deterministic_torch(5, 1):
+        torch.rand(3)
+        raise RuntimeError("boom")
     assert torch.equal(torch.get_rng_state(), before)
 
 
