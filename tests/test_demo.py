@@ -192,17 +192,13 @@ def test_user_database_with_few_tracks_to_predict(tmp_path: Path) -> None:
     assert features["agents"] == "all"  # one focal agent per window: fewer than 2 per scenario
     assert result.split_check is not None and result.split_check.status == "not_applicable"
     for stage in result.stages:
-        if stage.name == "baselines":
-            # Whatever a method cannot do on 6 s futures is reported in its row, not raised.
-            assert stage.status in ("ok", "partial"), result.summary()
-        elif stage.name != "synth":
+        if stage.name != "synth":
             assert stage.status == "ok", result.summary()
     assert {(r.setting, r.method) for r in result.table.rows} == {
         (s, m) for s in SETTINGS for m in ("constant_velocity", "kalman", "mtr")}
     for row in result.table.rows:
-        assert row.status == "ok" or row.message, row
-        if row.method != "mtr":
-            assert row.status == "ok" and row.n_unseen > 0
+        # MTR trains on 6 s futures too: its intention points use each agent's last valid step.
+        assert row.status == "ok" and row.n_unseen > 0, row
     assert (tmp_path / "out" / "report.html").is_file() and not (tmp_path / "out" / "db").exists()
 
 

@@ -262,3 +262,60 @@ def test_config_round_trip_and_checks():
         MTRConfig(variant="mtr_plus")
     with pytest.raises(ConfigError):
         MTR(config, np.zeros((3, 5, 2)))
+
+
+def test_score_prior_is_the_constant_velocity_endpoint_gaussian(dataset):
+    """Every layer's scores = head logits + ``-|p_q - v T|^2 / (2 s^2)``, checked against numpy."""
+    model = _model(dataset, "mtr")
+    batch = dataset[np.arange(len(dataset))]
+    out = model(batch, with_positive=False)
+    focal = batch["agent_features"][:, 0, -1].numpy().astype(np.float64)
+    endpoint = focal[:, 2:4] * batch["agent_valid"][:, 0, -1, None].numpy() * 8.0  # 80 steps of 0.1 s
+    points = model.intention_points.numpy()[batch["focal_type"].numpy()]
+    scale = 10.0  # MTRConfig.score_prior_scale_m, untrained
+    expected = -0.5 * ((points - endpoint[:, None]) ** 2).sum(-1) / scale**2
+    features = out.features[-1]
+    head = model.cls_heads[-1](features).squeeze(-1).detach().numpy()
+    np.testing.assert_allclose(out.scores[-1].detach().numpy() - head, expected, rtol=1e-4, atol=1e-4)
+    # The scale is learned: the loss reaches it.
+    train = _model(dataset, "mtr").train()
+    loss = mtr_loss(train(batch), batch, train.config).total
+    loss.backward()
+    assert train.score_prior_log_scale.grad is not None and torch.any(train.score_prior_log_scale.grad != 0)
+
+
+def test_without_the_score_prior_scores_are_the_heads_alone(dataset):
+    torch.manual_seed(0)
+    endpoints, types = dataset.endpoints()
+    config = micro_model("mtr", score_prior_scale_m=None)
+    model = MTR(config, fit_intention_points(endpoints, types, config.num_intention_points)).eval()
+    assert model.score_prior_log_scale is None
+    batch = dataset[np.arange(len(dataset))]
+    out = model(batch, with_positive=False)
+    np.testing.assert_array_equal(out.scores[-1].detach().numpy(),
+                                  model.cls_heads[-1](out.features[-1]).squeeze(-1).detach().numpy())
+    with_prior = _model(dataset, "mtr")
+    assert with_prior.num_parameters() == model.num_parameters() + len(with_prior.score_prior_log_scale)
+
+
+def test_intention_points_fit_on_each_samples_last_valid_step():
+    """A future that ends early contributes its last valid step, like its positive query."""
+    from longcomp_bench.baselines.mtr.data import AgentCentricDataset as Dataset
+
+    future = np.zeros((3, 80, 2), np.float32)
+    future[:, :, 0] = np.arange(1, 81)[None] * np.array([1.0, 2.0, 3.0], np.float32)[:, None]
+    valid = np.ones((3, 80), bool)
+    valid[1, 30:] = False  # ends at step 29
+    valid[2] = False  # no future at all: left out
+
+    class Columns:
+        def column(self, name):
+            return {"future_xy": future, "future_valid": valid, "focal_type": np.array([0, 1, 2])}[name]
+
+    endpoints, types = Dataset.endpoints(Columns())
+    np.testing.assert_array_equal(endpoints, [[80.0, 0.0], [60.0, 0.0]])
+    np.testing.assert_array_equal(types, [0, 1])
+    _, has_future = positive_query(torch.zeros(3, 1, 2), torch.from_numpy(future), torch.from_numpy(valid))
+    assert has_future.tolist() == [True, True, False]
+    with pytest.raises(ConfigError, match="no training sample"):
+        fit_intention_points(np.zeros((0, 2)), np.zeros(0, np.int64), 4)

@@ -35,3 +35,22 @@ def test_womd_scenario_through_every_baseline_input(tmp_path):
     assert batch["future_valid"].any(1).all()
     kalman = ds.column("kalman")
     assert ((kalman >= 0) | (kalman == -1)).all()
+
+
+def test_nuscenes_windows_give_intention_points(tmp_path):
+    """nuScenes futures end before 8 s: the intention points use each agent's last valid step."""
+    from longcomp_bench.baselines.mtr.model import fit_intention_points
+    from longcomp_bench.io.database import read_database
+
+    scenarios = list(read_database(shared_path("unitraj_nuscenes")))
+    sid = np.concatenate([np.full(len(s.tracks_to_predict), s.scenario_id) for s in scenarios])
+    tid = np.concatenate([s.tracks.int_ids()[s.tracks_to_predict] for s in scenarios])
+    root = build_cache(scenarios, sid, tid, tmp_path / "cache", executor=SequentialExecutor(progress=False))
+    ds = AgentCentricDataset(root)
+    valid = ds.column("future_valid")
+    assert not valid[:, -1].any() and valid.any(1).all()  # the case MTR's final-step rule cannot fit
+    endpoints, types = ds.endpoints()
+    last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+    np.testing.assert_array_equal(endpoints, ds.column("future_xy")[np.arange(len(ds)), last])
+    points = fit_intention_points(endpoints, types, 8)
+    assert points.shape == (3, 8, 2) and np.isfinite(points).all()

@@ -88,13 +88,20 @@ def test_wheel_ships_the_manifests_and_load_split_works_installed(tmp_path: Path
     assert sha == load_split("closed_world", "test_unseen").sha256
 
 
+@pytest.fixture(scope="module")
+def regenerated_v1(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The whole v1 chain from the generator seed, run once for the tests below (about 4 minutes)."""
+    work = tmp_path_factory.mktemp("v1")
+    regenerate(recipe("longcomp-synth", "1"), work, workers=2, progress=False)
+    return work
+
+
 @pytest.mark.slow
-def test_regenerating_v1_from_the_generator_seed_reproduces_the_frozen_manifests(tmp_path: Path) -> None:
+def test_regenerating_v1_from_the_generator_seed_reproduces_the_frozen_manifests(regenerated_v1: Path) -> None:
     """The whole chain from the seed. Keys and Kalman values must match exactly; labels and splits
     are checked by agreement, as float32 autoencoder training may round differently on another CPU."""
     frozen = recipe("longcomp-synth", "1")
-    regenerated = regenerate(frozen, tmp_path, workers=2, progress=False)
-    report = compare_to_frozen(regenerated, frozen)
+    report = compare_to_frozen(regenerated_v1 / "splits", frozen)
     for setting, result in report.items():
         assert result["same_agents"], (setting, result)
         assert result["kalman_mean_max_abs_diff"] <= 1e-9, (setting, result)
@@ -102,3 +109,27 @@ def test_regenerating_v1_from_the_generator_seed_reproduces_the_frozen_manifests
         assert result["split_agreement"] >= 0.95, (setting, result)
         assert result["c_e_agreement"] >= 0.95 and result["c_s_agreement"] >= 0.95, (setting, result)
         print(setting, result)
+
+
+@pytest.mark.slow
+def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(regenerated_v1: Path, tmp_path: Path) -> None:
+    """The default ~2.5M-parameter MTR (cpu preset), trained 120 steps of batch 32 (about two
+    minutes on two cores), against constant velocity on the frozen closed-world test_seen."""
+    from dataclasses import replace
+
+    from longcomp_bench.baselines.mtr.model import TARGET_PARAMETERS
+    from longcomp_bench.baselines.runner import preset, run_baseline
+
+    db = regenerated_v1 / "db"
+    headline, record = {}, {}
+    for method in ("constant_velocity", "mtr"):
+        config = preset("cpu", method, "closed_world")
+        config = replace(config, train=replace(config.train, epochs=1, max_steps=120, device="cpu"))
+        run_json = run_baseline(config, tmp_path / method, db, progress=False)
+        record[method] = json.loads(run_json.read_text())
+        headline[method] = record[method]["headline"]["test_seen"]
+    assert abs(record["mtr"]["num_parameters"] - TARGET_PARAMETERS) <= 0.1 * TARGET_PARAMETERS
+    assert record["mtr"]["history"][0]["steps"] == 120
+    print({m: {k: round(v, 3) for k, v in h.items() if v is not None} for m, h in headline.items()})
+    for metric in ("min_ade", "min_fde", "brier_min_fde"):
+        assert headline["mtr"][metric] < headline["constant_velocity"][metric], metric

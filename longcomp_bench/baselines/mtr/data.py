@@ -794,7 +794,11 @@ class AgentCentricDataset(Dataset):
         }
 
     def endpoints(self) -> tuple[Float32Array, Int64Array]:
-        """Ground-truth endpoints of samples whose final future step is valid (for intention points).
+        """Ground-truth endpoints for the intention points: each sample's last valid future step.
+
+        MTR takes the final step (8 s); samples whose track ends earlier (common outside WOMD,
+        e.g. nuScenes windows) use their last valid step instead, the same endpoint that picks
+        their positive query. Samples without any valid future step are left out.
 
         Returns:
             endpoints (M, 2) in the focal frames, metres, and their focal type index (M,).
@@ -802,8 +806,10 @@ class AgentCentricDataset(Dataset):
         future = self.column("future_xy")
         valid = self.column("future_valid")
         types = self.column("focal_type").astype(np.int64)
-        keep = valid[:, -1]
-        return future[keep, -1].astype(np.float32), types[keep]
+        keep = valid.any(axis=1)
+        last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+        rows = np.flatnonzero(keep)
+        return future[rows, last[rows]].astype(np.float32), types[rows]
 
 
 @dataclass(frozen=True)

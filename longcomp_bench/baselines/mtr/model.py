@@ -66,6 +66,29 @@ from longcomp_bench.typing import Float32Array, FloatArray, IntArray
 TARGET_PARAMETERS: Final = 2_500_000  # the paper's model size, within 10 %
 _GMM_DIM: Final = 7  # mu_x, mu_y, log sigma_x, log sigma_y, rho, v_x, v_y per step
 POINTNET_BLOCK_ELEMENTS: Final = 1 << 19  # per-point activation elements per PointNet block (2 MB in float32)
+# Fixed per-channel input scales (our choice). MTR's encoders normalise every channel over the
+# batch (BatchNorm); ours normalise each point over its channels (LayerNorm), where raw metres
+# (positions up to ~150 m) would swamp velocities, sizes and one-hots. Dividing positions by 10 m,
+# velocities and accelerations by 5 and sizes by 2 puts every channel near unit range.
+POSITION_SCALE_M: Final = 10.0
+KINEMATIC_SCALE: Final = 5.0
+SIZE_SCALE_M: Final = 2.0
+
+
+def agent_input_scale() -> torch.Tensor:
+    """(AGENT_FEATURE_DIM,) multipliers of the agent features (see ``agent_features``)."""
+    scale = torch.ones(AGENT_FEATURE_DIM)
+    scale[0:2] = 1 / POSITION_SCALE_M
+    scale[2:6] = 1 / KINEMATIC_SCALE
+    scale[8:11] = 1 / SIZE_SCALE_M
+    return scale
+
+
+def map_input_scale() -> torch.Tensor:
+    """(MAP_FEATURE_DIM,) multipliers of the map point features (see ``map_point_features``)."""
+    scale = torch.ones(MAP_FEATURE_DIM)
+    scale[0:2] = 1 / POSITION_SCALE_M
+    return scale
 
 
 @dataclass(frozen=True)
@@ -86,6 +109,8 @@ class MTRConfig:
         future_steps: predicted steps (80 = 8 s).
         dropout: transformer dropout.
         nms_dist_m: endpoint distance under which NMS suppresses a mode, metres.
+        score_prior_scale_m: initial length scale of the kinematic score prior (see
+            ``MTR.score_prior``), metres; None switches the prior off (MTR's scores).
         log_std_range: clamp of the predicted log sigma (MTR: log 0.2 .. 5).
         rho_limit: clamp of the predicted correlation.
         loss_weight_reg / loss_weight_vel / loss_weight_cls: MTR's loss weights (1, 0.5, 1).
@@ -112,6 +137,7 @@ class MTRConfig:
     future_steps: int = T_FUT
     dropout: float = 0.1
     nms_dist_m: float = 2.5
+    score_prior_scale_m: float | None = 10.0
     log_std_range: tuple[float, float] = (-1.609, 5.0)
     rho_limit: float = 0.5
     loss_weight_reg: float = 1.0
@@ -533,6 +559,13 @@ class MTR(nn.Module):
             if points.shape != expected:
                 raise ConfigError(f"intention points have shape {points.shape}, expected {expected}")
         self.register_buffer("intention_points", torch.from_numpy(points.copy()))
+        if c.score_prior_scale_m is not None:
+            self.score_prior_log_scale = nn.Parameter(
+                torch.full((len(FOCAL_TYPES),), math.log(c.score_prior_scale_m)))
+        else:
+            self.register_parameter("score_prior_log_scale", None)
+        self.register_buffer("agent_scale", agent_input_scale(), persistent=False)
+        self.register_buffer("map_scale", map_input_scale(), persistent=False)
 
     def num_parameters(self) -> int:
         """Trainable parameters (the number reported in leaderboard entries)."""
@@ -548,7 +581,8 @@ class MTR(nn.Module):
         c = self.config
         batch = trim_padding(batch)
         agent_mask = batch["agent_mask"]
-        agent_tokens = self.agent_encoder(batch["agent_features"], batch["agent_valid"])
+        agent_tokens = self.agent_encoder(batch["agent_features"] * self.agent_scale.to(batch["agent_features"].dtype),
+                                          batch["agent_valid"])
         map_valid = batch["map_valid"]
         map_mask = batch["map_mask"]
         # Map point features are made for the used pieces only (padding is most of a batch).
@@ -556,6 +590,7 @@ class MTR(nn.Module):
         piece_valid = map_valid[used]
         piece_features = map_point_features(batch["map_points"][used][None], piece_valid[None],
                                             batch["map_type"][used][None])[0]
+        piece_features = piece_features * self.map_scale.to(piece_features.dtype)
         pieces = self.map_encoder.encode_polylines(piece_features, piece_valid)
         map_tokens = pieces.new_zeros(*used.shape, pieces.shape[-1]).masked_scatter(used[..., None], pieces)
         map_pos = (batch["map_points"] * map_valid[..., None]).sum(-2) / map_valid.sum(-1, keepdim=True).clamp_min(1)
@@ -605,6 +640,7 @@ class MTR(nn.Module):
         map_key = map_memory + sine_embedding(map_pos, c.d_model).to(h.dtype)
         focal_type = batch["focal_type"]
         intention = self.intention_points[focal_type]  # (B, Q, 2)
+        prior = self.score_prior(batch, intention)
         # Query embeddings depend on the object type only: made for the types' points, then picked.
         query_pos = self.query_pos_mlp(sine_embedding(self.intention_points, c.d_model).to(h.dtype))[focal_type]
         output = MTROutput(scores=[], endpoints=[], features=[], intention_points=intention, difficulty=difficulty)
@@ -627,7 +663,8 @@ class MTR(nn.Module):
             with torch.autocast(device_type=content.device.type, enabled=False):
                 features = (content + query_pos).float()
                 output.features.append(features)
-                output.scores.append(self.cls_heads[i](features).squeeze(-1))
+                logits = self.cls_heads[i](features).squeeze(-1)
+                output.scores.append(logits if prior is None else logits + prior)
                 output.endpoints.append(self._endpoints(i, features, intention))
                 if output.positive is not None:
                     index = output.positive[:, None]
@@ -635,6 +672,26 @@ class MTR(nn.Module):
                         self._decode(i, _take(features, index), _take(intention, index))[:, 0])
             anchor = output.endpoints[-1]
         return output
+
+    def score_prior(self, batch: dict[str, torch.Tensor], intention: torch.Tensor) -> torch.Tensor | None:
+        """(B, Q) kinematic log-prior added to every layer's score logits, or None when switched off.
+
+        ``-|p_q - e|^2 / (2 s^2)`` with ``p_q`` the query's intention point, ``e`` the focal agent's
+        constant-velocity endpoint (its current velocity times the horizon, in its own frame) and
+        ``s`` a learned length scale per focal type. Our choice, the score counterpart of the
+        straight-path prior of the trajectories: MTR learns the scores from scratch, which on a
+        few thousand training agents takes far longer than a CPU budget allows (the scores stay
+        at the endpoint frequencies, whatever the agent does). The learned head adds to the prior,
+        and a growing ``s`` can switch it off.
+        """
+        if self.score_prior_log_scale is None:
+            return None
+        focal = batch["agent_features"][:, 0, -1].float()  # the focal agent at the current step
+        velocity = focal[:, 2:4] * batch["agent_valid"][:, 0, -1, None].float()
+        endpoint = velocity * (self.config.future_steps * DT)
+        scale = self.score_prior_log_scale.float().exp()[batch["focal_type"]]
+        distance2 = (intention.float() - endpoint[:, None, :]).square().sum(-1)
+        return -0.5 * distance2 / scale[:, None].square()
 
     def _fuse(self, layer: int, h: torch.Tensor, agent_part: torch.Tensor, map_part: torch.Tensor) -> torch.Tensor:
         """The fusion MLP on ``[h', agent result, map result]`` (B, Q, 3D) -> (B, Q, D).
@@ -887,7 +944,7 @@ def fit_intention_points(endpoints: FloatArray, types: IntArray, num_points: int
     endpoints = np.asarray(endpoints, dtype=np.float64)
     types = np.asarray(types, dtype=np.int64)
     if len(endpoints) == 0:
-        raise ConfigError("cannot fit intention points: no sample has a valid final future step")
+        raise ConfigError("cannot fit intention points: no training sample has a valid future step")
     out = np.zeros((len(FOCAL_TYPES), num_points, 2), dtype=np.float32)
     for t in range(len(FOCAL_TYPES)):
         pts = endpoints[types == t]
