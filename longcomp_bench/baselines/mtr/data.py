@@ -72,6 +72,13 @@ MAP_TYPES: Final = (
     "DRIVEWAY",
 )  # 20 categories of map pieces, the order of the one-hot
 AGENT_FEATURE_DIM: Final = 2 + 2 + 2 + 2 + 3 + len(AGENT_TYPES) + T_HIST + 1  # 27
+# Channel ranges of the agent and map point features (the layouts of ``agent_features`` and
+# ``map_point_features``), for the model's input scaling and its kinematic score prior.
+AGENT_POSITION: Final = slice(0, 2)  # metres, focal frame
+AGENT_VELOCITY: Final = slice(2, 4)  # m/s
+AGENT_ACCELERATION: Final = slice(4, 6)  # m/s^2
+AGENT_SIZE: Final = slice(8, 11)  # length, width, height in metres
+MAP_POSITION: Final = slice(0, 2)  # metres, focal frame
 MAP_FEATURE_DIM: Final = 2 + 2 + len(MAP_TYPES) + 1  # 25
 _MAP_TYPE_INDEX: Final = {name: i for i, name in enumerate(MAP_TYPES)}
 

@@ -44,9 +44,14 @@ from torch import nn
 from longcomp_bench.baselines.aux_head import AuxConfig, AuxDifficultyHead, masked_mse
 from longcomp_bench.baselines.common import DT, NUM_MODES, T_FUT
 from longcomp_bench.baselines.mtr.data import (
+    AGENT_ACCELERATION,
     AGENT_FEATURE_DIM,
+    AGENT_POSITION,
+    AGENT_SIZE,
+    AGENT_VELOCITY,
     LATENT_DIM,
     MAP_FEATURE_DIM,
+    MAP_POSITION,
     map_point_features,
 )
 from longcomp_bench.baselines.mtr.layers import (
@@ -78,16 +83,16 @@ SIZE_SCALE_M: Final = 2.0
 def agent_input_scale() -> torch.Tensor:
     """(AGENT_FEATURE_DIM,) multipliers of the agent features (see ``agent_features``)."""
     scale = torch.ones(AGENT_FEATURE_DIM)
-    scale[0:2] = 1 / POSITION_SCALE_M
-    scale[2:6] = 1 / KINEMATIC_SCALE
-    scale[8:11] = 1 / SIZE_SCALE_M
+    scale[AGENT_POSITION] = 1 / POSITION_SCALE_M
+    scale[AGENT_VELOCITY] = scale[AGENT_ACCELERATION] = 1 / KINEMATIC_SCALE
+    scale[AGENT_SIZE] = 1 / SIZE_SCALE_M
     return scale
 
 
 def map_input_scale() -> torch.Tensor:
     """(MAP_FEATURE_DIM,) multipliers of the map point features (see ``map_point_features``)."""
     scale = torch.ones(MAP_FEATURE_DIM)
-    scale[0:2] = 1 / POSITION_SCALE_M
+    scale[MAP_POSITION] = 1 / POSITION_SCALE_M
     return scale
 
 
@@ -687,7 +692,7 @@ class MTR(nn.Module):
         if self.score_prior_log_scale is None:
             return None
         focal = batch["agent_features"][:, 0, -1].float()  # the focal agent at the current step
-        velocity = focal[:, 2:4] * batch["agent_valid"][:, 0, -1, None].float()
+        velocity = focal[:, AGENT_VELOCITY] * batch["agent_valid"][:, 0, -1, None].float()
         endpoint = velocity * (self.config.future_steps * DT)
         scale = self.score_prior_log_scale.float().exp()[batch["focal_type"]]
         distance2 = (intention.float() - endpoint[:, None, :]).square().sum(-1)
