@@ -21,9 +21,9 @@ from torch import Tensor, nn
 
 from longcomp_bench.contexts.config import ContextConfig
 from longcomp_bench.contexts.dec import ClusteringLayer, kl_divergence, target_distribution
-from longcomp_bench.typing import Float32Array, Float64Array
+from longcomp_bench.typing import Float32Array, Float64Array, FloatArray
 
-ENCODE_CHUNK_ROWS: Final = 256  # rows per encoder call when computing latents
+ENCODE_BLOCK_ROWS: Final = 8192  # rows per float64 encoder call, bounding memory
 
 
 def derive_seed(seed: int, key: str) -> int:
@@ -89,35 +89,46 @@ class MLPAutoencoder(nn.Module):
         self.hidden = tuple(hidden)
         self.latent_dim = latent_dim
         self.encoder = _mlp([input_dim, *hidden, latent_dim], dropout)
-        self.decoder = _mlp([latent_dim, *reversed(hidden), input_dim], dropout)
+        self.decoder: nn.Sequential | None = _mlp([latent_dim, *reversed(hidden), input_dim], dropout)
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """(B, D) standardized features -> ((B, L) latent z, (B, D) reconstruction)."""
+        if self.decoder is None:
+            raise RuntimeError("this autoencoder was loaded without its decoder (a labelling-only model); "
+                               "it can encode but not reconstruct")
         z = self.encoder(x)
         return z, self.decoder(z)
+
+    def drop_decoder(self) -> None:
+        """Discard the decoder: a labelling-only model, as shipped with a frozen benchmark."""
+        self.decoder = None
+
+    @property
+    def has_decoder(self) -> bool:
+        return self.decoder is not None
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
     @torch.no_grad()
-    def encode_array(self, x: Float32Array) -> Float32Array:
-        """(N, D) standardized features -> (N, L) float32 latents, in eval mode.
+    def encode_array(self, x: FloatArray, block_rows: int = ENCODE_BLOCK_ROWS) -> Float64Array:
+        """(N, D) standardized features -> (N, L) float64 latents, in eval mode.
 
-        Rows go through the encoder in chunks of exactly ``ENCODE_CHUNK_ROWS`` (the last one
-        zero-padded). Matrix kernels pick their code path, and so their rounding, by the number
-        of rows; fixed-size chunks make an agent's latent a function of its features alone, the
-        same bits whatever table or batch it is encoded in.
+        The encoder is evaluated in float64 on a float64 copy of its weights, ``block_rows``
+        rows at a time. Training runs in float32, but the latents that k-means clusters and that
+        labels are read from are computed in double precision: matrix kernels round differently
+        on other CPUs (vector width, blocking by row count), and in float64 those differences are
+        about 1e-16 relative, far below any agent's distance to a cluster border, so a fitted
+        model labels the same features the same way on any machine and in any batch.
+        See ``docs/contexts.md`` (Determinism and portability).
         """
         was_training = self.training
-        self.eval()
+        encoder = copy.deepcopy(self.encoder).double().eval()
         n = x.shape[0]
-        out = np.empty((n, self.latent_dim), dtype=np.float32)
-        chunk = torch.zeros(ENCODE_CHUNK_ROWS, self.input_dim)
-        for start in range(0, n, ENCODE_CHUNK_ROWS):
-            rows = min(ENCODE_CHUNK_ROWS, n - start)
-            chunk.zero_()
-            chunk[:rows] = torch.from_numpy(np.ascontiguousarray(x[start:start + rows], dtype=np.float32))
-            out[start:start + rows] = self.encoder(chunk)[:rows].numpy()
+        out = np.empty((n, self.latent_dim), dtype=np.float64)
+        for start in range(0, n, block_rows):
+            block = torch.from_numpy(np.ascontiguousarray(x[start:start + block_rows], dtype=np.float64))
+            out[start:start + block_rows] = encoder(block).numpy()
         self.train(was_training)
         return out
 

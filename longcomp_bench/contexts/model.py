@@ -38,6 +38,7 @@ from longcomp_bench.features.schema import VectorSchema
 from longcomp_bench.features.table import FeatureTable
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.io.scenario import FOCAL_TYPES
+from longcomp_bench.provenance import build_environment
 from longcomp_bench.typing import (
     BoolArray,
     Float32Array,
@@ -49,7 +50,12 @@ from longcomp_bench.typing import (
 )
 
 Method = Literal["autoencoder", "pca_fallback"]
-MODEL_FORMAT_VERSION: Final = 1
+# 2: latents computed in float64 (1: float32); format 1 models still load.
+MODEL_FORMAT_VERSION: Final = 2
+READABLE_FORMAT_VERSIONS: Final = (1, 2)
+# Relative label margin (``border_margin``) below which an agent counts as on a cluster border:
+# six orders of magnitude above the float64 rounding of its latent.
+BORDER_TOLERANCE: Final = 1e-9
 _MANIFEST: Final = "spaces.json"
 _SPACE_FILE: Final = "space.json"
 _DONE_FILE: Final = "done.json"
@@ -82,7 +88,24 @@ def nearest_centre(z: FloatArray, centres: Float64Array) -> Int64Array:
     return np.argmin(sq_dist, axis=1).astype(np.int64)
 
 
-def _pca_fit(x: Float32Array, n_components: int) -> tuple[Float64Array, Float64Array]:
+def border_margin(z: FloatArray, centres: Float64Array) -> Float64Array:
+    """(N,) relative margin ``(d2 - d1) / (d2 + d1)`` of each agent's label, in [0, 1].
+
+    ``d1`` and ``d2`` are the squared distances to the nearest and the second-nearest centre; a
+    margin of 0 puts the agent exactly on a cluster border. Latents are computed in float64, so
+    another CPU moves them by about 1e-15 relative: only an agent whose margin is below
+    ``BORDER_TOLERANCE`` could change its label there. 1 where the space has a single centre.
+    """
+    if centres.shape[0] < 2:
+        return np.ones(z.shape[0])
+    z64 = np.asarray(z, dtype=np.float64)
+    sq_dist = np.stack([((z64 - centre) ** 2).sum(axis=1) for centre in centres], axis=1)
+    two = np.partition(sq_dist, 1, axis=1)[:, :2]
+    total = two.sum(axis=1)
+    return np.where(total > 0, (two[:, 1] - two[:, 0]) / np.where(total > 0, total, 1.0), 0.0)
+
+
+def _pca_fit(x: FloatArray, n_components: int) -> tuple[Float64Array, Float64Array]:
     """Mean (D,) and sign-normalised principal axes (C, D) of ``x`` (N, D), by SVD."""
     x64 = np.asarray(x, dtype=np.float64)
     mean = x64.mean(axis=0)
@@ -128,22 +151,24 @@ class LatentSpace:
     def n_clusters(self) -> int:
         return int(self.centres.shape[0])
 
-    def encode(self, x: FloatArray, block_size: int = 65_536, num_threads: int = 1) -> Float32Array:
-        """(N, D) raw feature vectors -> (N, L) float32 latents, ``block_size`` rows at a time.
+    def encode(self, x: FloatArray, block_size: int = 65_536, num_threads: int = 1) -> Float64Array:
+        """(N, D) raw feature vectors -> (N, L) float64 latents, ``block_size`` rows at a time.
 
-        ``num_threads`` torch threads are used, fixed so that latents repeat bit for bit.
+        Standardization, the encoder (or the PCA projection) and therefore the labels are
+        computed in float64 (see ``MLPAutoencoder.encode_array``); ``num_threads`` torch threads
+        are used.
         """
-        z = np.zeros((x.shape[0], self.latent_dim), dtype=np.float32)
+        z = np.zeros((x.shape[0], self.latent_dim), dtype=np.float64)
         with fixed_threads(num_threads):
             for start in range(0, x.shape[0], block_size):
-                x_std = self.scaler.transform(x[start:start + block_size])
+                x_std = self.scaler.transform(x[start:start + block_size], dtype=np.float64)
                 if self.method == "autoencoder":
                     assert self.autoencoder is not None
                     z[start:start + block_size] = self.autoencoder.encode_array(x_std)
                 else:
                     assert self.pca_mean is not None and self.pca_components is not None
                     z[start:start + block_size, : self.pca_components.shape[0]] = (
-                        (x_std.astype(np.float64) - self.pca_mean) @ self.pca_components.T)
+                        (x_std - self.pca_mean) @ self.pca_components.T)
         return z
 
     def assign(self, z: FloatArray) -> Int64Array:
@@ -159,14 +184,22 @@ class LatentSpace:
             "report": json_safe(self.report),
         }
 
-    def save(self, folder: str | os.PathLike[str]) -> None:
-        """Write ``scaler.npz``, ``weights.npz`` and ``space.json`` into ``folder``."""
+    def save(self, folder: str | os.PathLike[str], *, include_decoder: bool = True) -> None:
+        """Write ``scaler.npz``, ``weights.npz`` and ``space.json`` into ``folder``.
+
+        Args:
+            folder: the space's folder.
+            include_decoder: also save the decoder half of the autoencoder. Labelling needs only
+                the encoder; a model shipped with a frozen benchmark leaves the decoder out.
+        """
         root = Path(folder)
         root.mkdir(parents=True, exist_ok=True)
         self.scaler.save(root / "scaler.npz")
         arrays: dict[str, np.ndarray] = {"centres": self.centres}
         if self.autoencoder is not None:
-            arrays.update({f"ae.{k}": v.detach().numpy() for k, v in self.autoencoder.state_dict().items()})
+            state = self.autoencoder.state_dict()
+            arrays.update({f"ae.{k}": v.detach().numpy() for k, v in state.items()
+                           if include_decoder or k.startswith("encoder.")})
         else:
             assert self.pca_mean is not None and self.pca_components is not None
             arrays.update({"pca.mean": self.pca_mean, "pca.components": self.pca_components})
@@ -176,7 +209,7 @@ class LatentSpace:
 
     @classmethod
     def load(cls, folder: str | os.PathLike[str], latent_dim: int, dropout: float) -> LatentSpace:
-        """Read a space written by ``save``."""
+        """Read a space written by ``save`` (with or without its decoder)."""
         root = Path(folder)
         entry = json.loads((root / _SPACE_FILE).read_text())
         arrays = load_arrays(root / "weights.npz")
@@ -185,7 +218,12 @@ class LatentSpace:
                     arrays["centres"].astype(np.float64), latent_dim, report=report)
         if entry["method"] == "autoencoder":
             model = MLPAutoencoder(entry["input_dim"], entry["hidden"], latent_dim, dropout)
-            model.load_state_dict({k[3:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("ae.")})
+            state = {k[3:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("ae.")}
+            if any(k.startswith("decoder.") for k in state):
+                model.load_state_dict(state)
+            else:
+                model.encoder.load_state_dict({k[len("encoder."):]: v for k, v in state.items()})
+                model.drop_decoder()
             space.autoencoder = model.eval()
         else:
             space.pca_mean = arrays["pca.mean"]
@@ -193,7 +231,7 @@ class LatentSpace:
         return space
 
 
-def _silhouette(z: Float32Array, labels: Int64Array, max_samples: int, seed: int) -> float:
+def _silhouette(z: FloatArray, labels: Int64Array, max_samples: int, seed: int) -> float:
     """Silhouette of ``labels`` on ``z``; NaN when it is undefined (fewer than 2 clusters or all singletons)."""
     n_labels = np.unique(labels).size
     if n_labels < 2 or n_labels >= labels.size:
@@ -212,7 +250,7 @@ def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, co
 
     if n < config.fallback_threshold:
         n_components = min(config.latent_dim, n, x.shape[1])
-        pca_mean, pca_components = _pca_fit(x_std, n_components)
+        pca_mean, pca_components = _pca_fit(scaler.transform(x, dtype=np.float64), n_components)
         space = LatentSpace(axis, object_type, "pca_fallback", scaler, np.zeros((1, config.latent_dim)),
                             config.latent_dim, pca_mean=pca_mean, pca_components=pca_components)
         z = space.encode(x, config.block_size, config.num_threads)
@@ -310,18 +348,28 @@ class ContextAssignments:
     z_s: Float32Array
     c_e: StrArray
     c_s: StrArray
+    margin_e: Float64Array
+    margin_s: Float64Array
+
+    def near_border(self, tolerance: float | None = None) -> dict[str, int]:
+        """Agents whose ego / social label lies within ``tolerance`` (default ``BORDER_TOLERANCE``)
+        of a cluster border (``border_margin``): the only ones another CPU could label otherwise."""
+        tol = BORDER_TOLERANCE if tolerance is None else tolerance
+        return {"ego": int((self.margin_e < tol).sum()), "social": int((self.margin_s < tol).sum())}
 
 
 class ContextModel:
     """Fitted ego and social latent spaces for every object type of the fitting set."""
 
     def __init__(self, config: ContextConfig, ego_schema: VectorSchema, social_schema: VectorSchema,
-                 spaces: dict[str, LatentSpace], n_fit: int) -> None:
+                 spaces: dict[str, LatentSpace], n_fit: int, environment: dict[str, Any] | None = None) -> None:
         self.config = config
         self.ego_schema = ego_schema
         self.social_schema = social_schema
         self.spaces = spaces
         self.n_fit = n_fit
+        # Library versions and CPU of the fit (``provenance.build_environment``); None when unknown.
+        self.environment = environment
 
     @property
     def object_types(self) -> list[str]:
@@ -365,6 +413,8 @@ class ContextModel:
         z_s = np.zeros((n, latent), dtype=np.float32)
         c_e = np.empty(n, dtype=object)
         c_s = np.empty(n, dtype=object)
+        margin_e = np.ones(n)
+        margin_s = np.ones(n)
         fitted = set(self.object_types)
         unknown = ~np.isin(features.object_type, list(fitted))
         if unknown.any():
@@ -376,12 +426,15 @@ class ContextModel:
         _check_finite(features, np.arange(n, dtype=np.int64))
         for object_type in _ordered_types(features.object_type):
             rows = np.flatnonzero(features.object_type == object_type)
-            for axis, values, z_out, c_out in (("ego", features.ego, z_e, c_e), ("social", features.social, z_s, c_s)):
+            for axis, values, z_out, c_out, m_out in (("ego", features.ego, z_e, c_e, margin_e),
+                                                      ("social", features.social, z_s, c_s, margin_s)):
                 space = self.space(axis, object_type)
                 z = space.encode(values[rows], self.config.block_size, self.config.num_threads)
                 z_out[rows] = z
                 c_out[rows] = np.char.add(f"{object_type}/", space.assign(z).astype(str))
-        return ContextAssignments(z_e=z_e, z_s=z_s, c_e=c_e.astype(str), c_s=c_s.astype(str))
+                m_out[rows] = border_margin(z, space.centres)
+        return ContextAssignments(z_e=z_e, z_s=z_s, c_e=c_e.astype(str), c_s=c_s.astype(str),
+                                  margin_e=margin_e, margin_s=margin_s)
 
     def encode(self, features: FeatureTable) -> tuple[Float32Array, Float32Array]:
         """(N, L) ego latents z_e and (N, L) social latents z_s, float32."""
@@ -393,8 +446,13 @@ class ContextModel:
         out = self.assign(features)
         return out.c_e, out.c_s
 
-    def save(self, directory: str | os.PathLike[str]) -> Path:
-        """Write the model to ``directory`` (pickle-free: JSON and ``.npz``); returns the folder."""
+    def save(self, directory: str | os.PathLike[str], *, include_decoder: bool = True) -> Path:
+        """Write the model to ``directory`` (pickle-free: JSON and ``.npz``); returns the folder.
+
+        ``spaces.json`` records the format, the spaces and the environment that fitted the model
+        (library versions, CPU). ``include_decoder=False`` writes a labelling-only model, about
+        half the size, as shipped with a frozen benchmark.
+        """
         root = Path(directory)
         root.mkdir(parents=True, exist_ok=True)
         atomic_write_text(root / "config.json", self.config.to_json() + "\n")
@@ -403,9 +461,10 @@ class ContextModel:
         entries = []
         for i, space in enumerate(self.spaces.values()):
             folder = f"{i:02d}_{space_folder(space.axis, space.object_type)}"
-            space.save(root / folder)
+            space.save(root / folder, include_decoder=include_decoder)
             entries.append({"key": space.key, "method": space.method, "folder": folder})
-        manifest = {"format_version": MODEL_FORMAT_VERSION, "n_fit": self.n_fit, "spaces": entries}
+        manifest = {"format_version": MODEL_FORMAT_VERSION, "n_fit": self.n_fit, "spaces": entries,
+                    "decoder_included": include_decoder, "environment": self.environment}
         atomic_write_text(root / "report.json", json.dumps(self.report, indent=1, sort_keys=True) + "\n")
         # The manifest goes last: a folder with a manifest holds a complete model.
         atomic_write_text(root / _MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
@@ -419,7 +478,7 @@ class ContextModel:
         if not manifest_path.is_file():
             raise ContextModelError(f"{root} is not a saved context model: {_MANIFEST} is missing")
         manifest = json.loads(manifest_path.read_text())
-        if manifest.get("format_version") != MODEL_FORMAT_VERSION:
+        if manifest.get("format_version") not in READABLE_FORMAT_VERSIONS:
             raise ContextModelError(f"{manifest_path}: unsupported format_version {manifest.get('format_version')}")
         config = ContextConfig.from_dict(json.loads((root / "config.json").read_text()))
         ego_schema = VectorSchema.from_dict(json.loads((root / "ego_schema.json").read_text()))
@@ -428,7 +487,8 @@ class ContextModel:
         for entry in manifest["spaces"]:
             space = LatentSpace.load(root / entry["folder"], config.latent_dim, config.dropout)
             spaces[space.key] = space
-        return cls(config, ego_schema, social_schema, spaces, int(manifest["n_fit"]))
+        return cls(config, ego_schema, social_schema, spaces, int(manifest["n_fit"]),
+                   environment=manifest.get("environment"))
 
 
 def space_folder(axis: str, object_type: str) -> str:
@@ -494,4 +554,5 @@ def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = N
                 space.save(folder)
                 atomic_write_text(marker, json.dumps({"fingerprint": fingerprint}) + "\n")
         spaces[space.key] = space
-    return ContextModel(config, features.ego_schema, features.social_schema, spaces, int(rows.size))
+    return ContextModel(config, features.ego_schema, features.social_schema, spaces, int(rows.size),
+                        environment=build_environment())

@@ -12,7 +12,7 @@ from typing import Any, Final
 import numpy as np
 
 from longcomp_bench.contexts.config import ContextConfig
-from longcomp_bench.contexts.model import ContextModel, fit_contexts, json_safe
+from longcomp_bench.contexts.model import ContextAssignments, ContextModel, fit_contexts, json_safe
 from longcomp_bench.contexts.store import CONTEXTS_FILE, ContextTable, write_contexts
 from longcomp_bench.features.table import FeatureTable
 from longcomp_bench.io.atomic import atomic_write_text
@@ -81,11 +81,14 @@ def cluster_sizes(labels: StrArray) -> dict[str, int]:
     return {label: int(by_label[label]) for label in sort_labels(values)}
 
 
-def context_report(model: ContextModel, contexts: ContextTable) -> dict[str, Any]:
-    """The labelling report: silhouettes, methods, cluster sizes and the c_e x c_s co-occurrence."""
+def context_report(model: ContextModel, contexts: ContextTable,
+                   near_border: dict[str, int] | None = None) -> dict[str, Any]:
+    """The labelling report: silhouettes, methods, cluster sizes, the c_e x c_s co-occurrence and,
+    when given, the agents within rounding of a cluster border (``ContextAssignments.near_border``)."""
     return json_safe({
         "n_agents": len(contexts),
         "n_fit": model.n_fit,
+        "near_border": near_border,
         "silhouettes": model.silhouettes(),
         "methods": {key: space.method for key, space in model.spaces.items()},
         "cluster_sizes": {"ego": cluster_sizes(contexts.c_e), "social": cluster_sizes(contexts.c_s)},
@@ -96,14 +99,18 @@ def context_report(model: ContextModel, contexts: ContextTable) -> dict[str, Any
 
 def contexts_of(model: ContextModel, features: FeatureTable) -> ContextTable:
     """Labels and latents of every row of ``features``, keyed like the feature table."""
-    out = model.assign(features)
+    return _table(features, model.assign(features))
+
+
+def _table(features: FeatureTable, out: ContextAssignments) -> ContextTable:
     return ContextTable(scenario_id=features.scenario_id.astype(str), track_id=features.track_id.astype(np.int64),
                         object_type=features.object_type.astype(str), c_e=out.c_e, c_s=out.c_s,
                         z_e=out.z_e, z_s=out.z_s)
 
 
 def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config: ContextConfig = ContextConfig(),
-                *, subset: BoolArray | IntArray | None = None, progress: bool = True) -> Path:
+                *, subset: BoolArray | IntArray | None = None, progress: bool = True,
+                model: ContextModel | None = None) -> Path:
     """Fit on ``features`` (or its ``subset``), label every row, and write the outputs.
 
     Writes under ``out_dir``: ``contexts.parquet``, ``model/`` (``ContextModel.save``),
@@ -111,23 +118,36 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
     ``checkpoints/`` with a done marker, so an interrupted job resumes where it stopped, and a
     rerun with the same features and config refits nothing and rewrites the same bytes.
 
+    Args:
+        features: the feature table.
+        out_dir: output folder.
+        config: stage configuration (ignored when ``model`` is given: the model's own is used).
+        subset: rows to fit on (None = all).
+        progress: progress bar on stderr.
+        model: an already fitted model (e.g. ``load_context_model("longcomp-synth", "2")``, the
+            one shipped with a benchmark); nothing is fitted, every row is labelled with it.
+
     Returns:
         The path of ``contexts.parquet``.
     """
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
-    model = fit_contexts(features, subset=subset, config=config, progress=progress,
-                         checkpoint_dir=root / CHECKPOINT_DIR)
-    contexts = contexts_of(model, features)
+    if model is None:
+        model = fit_contexts(features, subset=subset, config=config, progress=progress,
+                             checkpoint_dir=root / CHECKPOINT_DIR)
+    assignments = model.assign(features)
+    contexts = _table(features, assignments)
     model.save(root / MODEL_DIR)
-    atomic_write_text(root / CONFIG_FILE, config.to_json() + "\n")
-    atomic_write_text(root / REPORT_FILE, json.dumps(context_report(model, contexts), indent=1) + "\n")
+    atomic_write_text(root / CONFIG_FILE, model.config.to_json() + "\n")
+    report = context_report(model, contexts, assignments.near_border())
+    atomic_write_text(root / REPORT_FILE, json.dumps(report, indent=1) + "\n")
     return write_contexts(contexts, root / CONTEXTS_FILE)
 
 
 def label_features(features_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                   config: ContextConfig = ContextConfig(), *, progress: bool = True) -> Path:
+                   config: ContextConfig = ContextConfig(), *, progress: bool = True,
+                   model: ContextModel | None = None) -> Path:
     """``label_table`` on the features parquet folder at ``features_path``; returns ``contexts.parquet``."""
     from longcomp_bench.features.store import read_features
 
-    return label_table(read_features(features_path), out_dir, config, progress=progress)
+    return label_table(read_features(features_path), out_dir, config, progress=progress, model=model)

@@ -9,7 +9,7 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.contexts.arrays import load_arrays, save_arrays
-from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray
+from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
 
 BLOCK_ROWS: Final = 65_536  # rows converted to float64 at a time
 
@@ -59,9 +59,11 @@ class Standardizer:
     def dim(self) -> int:
         return int(self.mean.shape[0])
 
-    def transform(self, x: FloatArray, block_size: int = BLOCK_ROWS) -> Float32Array:
-        """(N, D) standardized float32 copy of ``x``; unscaled columns are returned unchanged."""
-        out = np.empty(x.shape, dtype=np.float32)
+    def transform(self, x: FloatArray, block_size: int = BLOCK_ROWS,
+                  dtype: type[np.floating] = np.float32) -> FloatArray:
+        """(N, D) standardized copy of ``x`` in ``dtype`` (float32 for training, float64 for
+        latents); unscaled columns are returned unchanged. The arithmetic is float64 either way."""
+        out = np.empty(x.shape, dtype=dtype)
         for start in range(0, x.shape[0], block_size):
             block = np.asarray(x[start:start + block_size], dtype=np.float64)
             out[start:start + block_size] = (block - self.mean) / self.std

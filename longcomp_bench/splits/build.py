@@ -6,7 +6,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pyarrow as pa
@@ -16,6 +16,7 @@ from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.splits.agents import SplitAgents, read_agents
 from longcomp_bench.splits.assign import Assignment, assign_splits
 from longcomp_bench.splits.config import DEFAULT_DATASET, SETTINGS, SPLITS, SplitConfig, check_setting
+from longcomp_bench.splits.context_model import ship_context_model
 from longcomp_bench.splits.holdout import Holdout, greedy_holdout
 from longcomp_bench.splits.invariants import check_invariants
 from longcomp_bench.splits.manifest import (
@@ -38,6 +39,9 @@ from longcomp_bench.splits.registry import (
     versions,
 )
 from longcomp_bench.splits.report import split_statistics
+
+if TYPE_CHECKING:
+    from longcomp_bench.contexts.model import ContextModel
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,19 +117,26 @@ def make_card(
     sha256: str,
     source: dict[str, Any],
     command: str,
+    context_model: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The JSON card describing one manifest (see ``docs/splits.md`` for every field)."""
+    """The JSON card describing one manifest (see ``docs/splits.md`` for every field).
+
+    ``context_model`` is the entry of the shipped context model (``ship_context_model``), when
+    the build ships one.
+    """
     from longcomp_bench import __version__
+    from longcomp_bench.provenance import build_environment
 
     stats = split_statistics(built.table)
     holdout = built.holdout.summary()
     holdout["train_repairs"] = int(built.assignment.repaired.size)
-    return {
+    card: dict[str, Any] = {
         "format": CARD_FORMAT,
         "dataset": dataset,
         "setting": built.setting,
         "version": version,
         "package_version": __version__,
+        "environment": build_environment(),
         "config": config.to_dict(),
         "source": source,
         "manifest": f"{built.setting}.parquet",
@@ -138,6 +149,9 @@ def make_card(
         "invariants_checked": list(built.invariants),
         "command": command,
     }
+    if context_model is not None:
+        card["context_model"] = context_model
+    return card
 
 
 def _choose_version(out_dir: Path, dataset: str, shas: dict[str, str]) -> str:
@@ -163,6 +177,7 @@ def write_settings(
     *,
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
+    context_model: ContextModel | None = None,
 ) -> dict[str, Path]:
     """Build ``settings`` from in-memory agents and register them in the splits folder ``out_dir``.
 
@@ -177,6 +192,9 @@ def write_settings(
         dataset: dataset name of the registry entries.
         version: the version to write; None reuses the latest version when its content is
             identical and takes the next version otherwise.
+        context_model: the model that labelled ``agents``; shipped labelling-only into
+            ``<dataset>/v<version>/context_model/`` with its hashes in every card, so the labels
+            can be recomputed on any machine (``load_context_model``).
 
     Returns:
         ``{setting: manifest path}``.
@@ -220,6 +238,9 @@ def write_settings(
         "agents": len(agents),
         "scenarios": int(np.unique(agents.scenario_id).size),
     }
+    model_entry = None
+    if context_model is not None and todo:
+        model_entry = ship_context_model(context_model, out / Path(relative_paths(dataset, todo[0], v)[0]).parent)
     paths: dict[str, Path] = {}
     for s in settings:
         rel_manifest, rel_card = relative_paths(dataset, s, v)
@@ -228,7 +249,8 @@ def write_settings(
             continue
         atomic_write_bytes(out / rel_manifest, data[s])
         card = make_card(
-            built[s], dataset=dataset, version=v, config=config, sha256=shas[s], source=source, command=command
+            built[s], dataset=dataset, version=v, config=config, sha256=shas[s], source=source, command=command,
+            context_model=model_entry,
         )
         write_card(card, out / rel_card)
         register(
@@ -258,6 +280,7 @@ def build_settings(
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
     db: str | os.PathLike[str] | None = None,
+    ship_model: bool = True,
 ) -> dict[str, Path]:
     """Build settings from a feature store and context labels (``longcomp make-splits``).
 
@@ -267,6 +290,8 @@ def build_settings(
         out_dir, settings, config, db_fingerprint, command, dataset, version: as in ``write_settings``.
         db: the source ScenarioNet database; when given, every agent's scenario must be in it,
             and its fingerprint is recorded unless ``db_fingerprint`` is given.
+        ship_model: ship the context model saved beside the labels (``<contexts>/model``), as
+            ``write_settings(context_model=...)`` does; False ships none.
 
     Returns:
         ``{setting: manifest path}``.
@@ -276,6 +301,7 @@ def build_settings(
             version exists with other content.
     """
     agents = read_agents(features_path, contexts_path)
+    model = _labelling_model(contexts_path) if ship_model else None
     if db is not None:
         from longcomp_bench.io.database import database_fingerprint, read_database
 
@@ -289,5 +315,16 @@ def build_settings(
         if db_fingerprint is None:
             db_fingerprint = database_fingerprint(db)
     return write_settings(
-        agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version
+        agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version,
+        context_model=model,
     )
+
+
+def _labelling_model(contexts_path: str | os.PathLike[str]) -> ContextModel | None:
+    """The model saved by ``longcomp label`` next to ``contexts.parquet`` (``model/``), if any."""
+    from longcomp_bench.contexts.model import ContextModel
+    from longcomp_bench.contexts.pipeline import MODEL_DIR
+
+    folder = Path(contexts_path)
+    folder = folder if folder.is_dir() else folder.parent
+    return ContextModel.load(folder / MODEL_DIR) if (folder / MODEL_DIR / "spaces.json").is_file() else None

@@ -39,23 +39,44 @@ def test_full_size_defaults_are_near_the_paper(axis: str, input_dim: int, budget
     assert abs(model.num_parameters() - budget) < 0.05 * budget
 
 
-def test_encode_array_is_eval_mode_and_batch_invariant() -> None:
+def test_encode_array_is_float64_eval_mode_and_batch_invariant_to_rounding() -> None:
+    """A latent depends on its row alone, up to float64 rounding.
+
+    Matrix kernels pick their code path (and so their rounding) by the batch's size, the row's
+    position and the CPU's vector unit, so another batch may differ by a few ulps: about 1e-16
+    relative on these O(1) values. The bound 1e-12 leaves four orders of margin for that and is
+    still five orders below float32 rounding, so it fails if any step ran in single precision.
+    """
     torch.manual_seed(0)
     model = MLPAutoencoder(10, (8,), 4, 0.5)
     x = np.random.default_rng(0).normal(size=(600, 10)).astype(np.float32)
     whole = model.encode_array(x)
-    assert whole.shape == (600, 4)
+    assert whole.shape == (600, 4) and whole.dtype == np.float64
     assert model.training  # the mode is restored
-    np.testing.assert_array_equal(model.encode_array(x), whole)  # no dropout at encode
-    # Bit-identical whatever the rows are encoded with: one row, a slice, or a shuffled table.
-    np.testing.assert_array_equal(model.encode_array(x[123:124]), whole[123:124])
-    np.testing.assert_array_equal(model.encode_array(x[300:]), whole[300:])
+    np.testing.assert_array_equal(model.encode_array(x), whole)  # no dropout at encode; same batch, same bits
     order = np.random.default_rng(1).permutation(600)
-    np.testing.assert_array_equal(model.encode_array(x[order]), whole[order])
+    for got, want in ((model.encode_array(x[123:124]), whole[123:124]), (model.encode_array(x[300:]), whole[300:]),
+                      (model.encode_array(x[order]), whole[order]),
+                      (model.encode_array(x, block_rows=7), whole)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     model.eval()
     with torch.no_grad():
-        direct = model.encoder(torch.from_numpy(x)).numpy()
-    np.testing.assert_allclose(whole, direct, rtol=1e-5, atol=1e-6)
+        single = model.encoder(torch.from_numpy(x)).numpy()
+    # The float32 network computes the same function, within float32 rounding.
+    np.testing.assert_allclose(whole, single, rtol=1e-5, atol=1e-6)
+    assert np.abs(whole - single).max() > 0  # and the latents are not the float32 ones
+
+
+def test_an_encoder_only_model_encodes_but_cannot_reconstruct() -> None:
+    torch.manual_seed(0)
+    model = MLPAutoencoder(10, (8,), 4, 0.0)
+    x = np.random.default_rng(0).normal(size=(5, 10)).astype(np.float32)
+    before = model.encode_array(x)
+    model.drop_decoder()
+    assert not model.has_decoder
+    np.testing.assert_array_equal(model.encode_array(x), before)
+    with pytest.raises(RuntimeError, match="without its decoder"):
+        model(torch.from_numpy(x))
 
 
 def test_training_is_deterministic_and_leaves_torch_state_alone() -> None:

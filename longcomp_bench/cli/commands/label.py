@@ -8,8 +8,12 @@ import sys
 import warnings
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from longcomp_bench.contexts.config import SIZE_PRESETS, ContextConfig
+
+if TYPE_CHECKING:
+    from longcomp_bench.contexts.model import ContextModel
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--figures", type=Path, default=None, help="write the context figures into this folder")
     parser.add_argument("--db", type=Path, default=None,
                         help="scenario database, for the cluster example grid (with --figures)")
+    parser.add_argument("--model", default=None, metavar="BENCHMARK|FOLDER",
+                        help="label with an already fitted model instead of fitting one: a benchmark's "
+                             "shipped model (e.g. longcomp-synth/v2) or a saved model folder")
     parser.set_defaults(func=run)
 
 
@@ -36,9 +43,10 @@ def run(args: argparse.Namespace) -> int:
         print("longcomp label: --db is only used with --figures", file=sys.stderr)
         return 2
     config = replace(ContextConfig(), n_clusters=args.k, latent_dim=args.latent, seed=args.seed, size=args.size)
+    model = None if args.model is None else _load_model(args.model)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ContextFallbackWarning)
-        contexts_path = label_features(args.features, args.out, config)
+        contexts_path = label_features(args.features, args.out, config, model=model)
     for warning in caught:
         print(f"longcomp label: warning: {warning.message}", file=sys.stderr)
     report = json.loads((args.out / REPORT_FILE).read_text())
@@ -53,3 +61,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"labelled {report['n_agents']} agents into {contexts_path} (model in {args.out / 'model'}, "
           f"report {args.out / REPORT_FILE}; held-out silhouettes: {silhouettes}){figures}")
     return 0
+
+
+def _load_model(reference: str) -> ContextModel:
+    """A saved model folder, or the model shipped with a benchmark (``dataset/vN``)."""
+    from longcomp_bench.contexts.model import ContextModel
+    from longcomp_bench.splits.context_model import load_context_model, parse_model_reference
+
+    parsed = parse_model_reference(reference)
+    if parsed is None:
+        return ContextModel.load(reference)
+    dataset, version = parsed
+    return load_context_model(dataset, version)
