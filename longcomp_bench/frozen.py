@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from longcomp_bench.errors import ConfigError
+from longcomp_bench.splits.config import SplitConfig
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,10 @@ class FrozenRecipe:
         agents: focal agents characterized (``tracks_to_predict`` or ``all``).
         context_seed: seed of the context autoencoders and k-means.
         split_seed: seed of the uniform seen split.
+        closed_world_rule: ``SplitConfig.closed_world_rule`` of the build.
+        ships_context_model: whether the context model that labelled the benchmark is shipped
+            beside its manifests (every version from v2 on). Regeneration then labels with it, so
+            labels and splits reproduce on any CPU; v1 predates it and must refit.
     """
 
     dataset: str
@@ -42,21 +47,39 @@ class FrozenRecipe:
     agents: str = "tracks_to_predict"
     context_seed: int = 0
     split_seed: int = 0
+    closed_world_rule: str = "harder_half"
+    ships_context_model: bool = True
+
+    @property
+    def split_config(self) -> SplitConfig:
+        """The split configuration of the build."""
+        return SplitConfig(seed=self.split_seed, closed_world_rule=self.closed_world_rule)
 
     def commands(self, work: str = "work") -> list[str]:
         """The CLI commands that build this benchmark from nothing, in order."""
+        rule = "" if self.closed_world_rule == SplitConfig.closed_world_rule else (
+            f" --closed-world-rule {self.closed_world_rule}")
         return [
             f"longcomp synth --scenarios {self.scenarios} --seed {self.synth_seed} --out {work}/db --workers 2",
             f"longcomp characterize {work}/db --out {work}/features --agents {self.agents} --workers 2",
             f"longcomp label {work}/features --out {work}/contexts --seed {self.context_seed}",
             f"longcomp make-splits --features {work}/features --contexts {work}/contexts --setting both "
             f"--out splits --seed {self.split_seed} --dataset {self.dataset} --version {self.version} "
-            f"--db {work}/db",
+            f"--db {work}/db{rule}",
         ]
+
+    def regeneration_commands(self, work: str = "work") -> list[str]:
+        """The commands that rebuild the benchmark with its shipped context model (no refit)."""
+        commands = self.commands(work)
+        if self.ships_context_model:
+            commands[2] = (f"longcomp label {work}/features --out {work}/contexts "
+                           f"--model {self.dataset}/v{self.version}")
+        return commands
 
 
 FROZEN_RECIPES: Final = {
-    ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500),
+    ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500,
+                                          closed_world_rule="alternate", ships_context_model=False),
 }
 
 
@@ -76,6 +99,8 @@ def regenerate(
     workers: int = 2,
     scenarios: int | None = None,
     progress: bool = True,
+    refit: bool | None = None,
+    splits_dir: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Run the whole chain of ``frozen`` into ``work_dir``; returns the splits folder it wrote.
 
@@ -88,6 +113,9 @@ def regenerate(
         scenarios: generate only this many scenarios instead of the recipe's (for smoke tests;
             the result is then not comparable to the frozen manifests).
         progress: progress bars on stderr.
+        refit: fit the context model anew from the recipe's seed instead of labelling with the
+            shipped one. None (default) refits only when the benchmark ships no model (v1).
+        splits_dir: where the benchmark's shipped model is looked up (as ``load_split``).
     """
     from longcomp_bench.contexts import ContextConfig
     from longcomp_bench.contexts.pipeline import label_features
@@ -95,21 +123,25 @@ def regenerate(
     from longcomp_bench.features.pipeline import characterize_database
     from longcomp_bench.parallel import get_executor
     from longcomp_bench.splits.build import build_settings
-    from longcomp_bench.splits.config import SplitConfig
+    from longcomp_bench.splits.context_model import load_context_model
     from longcomp_bench.synth import write_synthetic_database
 
+    refit = (not frozen.ships_context_model) if refit is None else refit
+    if not refit and not frozen.ships_context_model:
+        raise ConfigError(f"{frozen.dataset} v{frozen.version} ships no context model; regenerate it with refit=True")
     work = Path(work_dir)
     executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
     db = write_synthetic_database(work / "db", scenarios or frozen.scenarios, seed=frozen.synth_seed,
                                   executor=executor)
     features = characterize_database(db, work / "features", FeatureConfig(), agents=frozen.agents,
                                      executor=executor)
+    model = None if refit else load_context_model(frozen.dataset, frozen.version, splits_dir)
     contexts = label_features(features, work / "contexts", ContextConfig(seed=frozen.context_seed),
-                              progress=progress)
+                              progress=progress, model=model)
     splits = work / "splits"
-    build_settings(features, contexts, splits, config=SplitConfig(seed=frozen.split_seed),
-                   command=" && ".join(frozen.commands(str(work))), dataset=frozen.dataset,
-                   version=frozen.version, db=db)
+    commands = frozen.commands(str(work)) if refit else frozen.regeneration_commands(str(work))
+    build_settings(features, contexts, splits, config=frozen.split_config, command=" && ".join(commands),
+                   dataset=frozen.dataset, version=frozen.version, db=db)
     return splits
 
 

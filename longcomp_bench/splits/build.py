@@ -82,7 +82,8 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
     # Canonical order first, so the holdout and the draw see the same input whatever the shard order.
     agents = agents.take(agents.canonical_order())
     holdout = greedy_holdout(
-        agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction, config.first_axis
+        agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction, config.first_axis,
+        config.closed_world_rule,
     )
     if not holdout.unseen.any():
         raise ConfigError(

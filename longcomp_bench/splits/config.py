@@ -25,6 +25,11 @@ AXES: Final = (EGO, SOCIAL)
 
 DEFAULT_DATASET: Final = "longcomp-synth"
 
+# Closed world: which half of a held-out context's partner contexts is put back (docs/splits.md).
+HARDER_HALF: Final = "harder_half"  # put back the easier half, hold out the harder half
+ALTERNATE: Final = "alternate"  # put back every second partner, easiest first (longcomp-synth v1)
+CLOSED_WORLD_RULES: Final = (HARDER_HALF, ALTERNATE)
+
 
 @dataclass(frozen=True)
 class SplitConfig:
@@ -40,6 +45,9 @@ class SplitConfig:
         seed: seeds the uniform split of the seen agents.
         first_axis: the axis the alternating greedy holdout starts with; the sheet holds out an
             ego context first, then a social one.
+        closed_world_rule: which half of a held-out context's partners the closed world puts
+            back: ``harder_half`` (default) or ``alternate`` (every second one, as longcomp-synth
+            v1 was built). ``docs/splits.md`` measures why the default is the stable one.
     """
 
     test_unseen_fraction: float = 0.15
@@ -47,6 +55,7 @@ class SplitConfig:
     test_seen_fraction: float = 0.10
     seed: int = 0
     first_axis: str = "ego"
+    closed_world_rule: str = HARDER_HALF
 
     def __post_init__(self) -> None:
         for name in ("test_unseen_fraction", "val_fraction", "test_seen_fraction"):
@@ -63,6 +72,9 @@ class SplitConfig:
             raise ConfigError(f"SplitConfig.seed must be an int in [0, 2**63), got {self.seed!r}")
         if self.first_axis not in AXES:
             raise ConfigError(f"SplitConfig.first_axis must be one of {AXES}, got {self.first_axis!r}")
+        if self.closed_world_rule not in CLOSED_WORLD_RULES:
+            raise ConfigError(f"SplitConfig.closed_world_rule must be one of {CLOSED_WORLD_RULES}, "
+                              f"got {self.closed_world_rule!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready values, as stored in a split card."""
@@ -70,12 +82,16 @@ class SplitConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> SplitConfig:
-        """The config stored in a card; unknown keys are an error so a card cannot be misread."""
+        """The config stored in a card; unknown keys are an error so a card cannot be misread.
+
+        Cards written before ``closed_world_rule`` existed (longcomp-synth v1) were built with
+        the ``alternate`` rule, so a card without the key reads as ``alternate``.
+        """
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f"unknown SplitConfig keys {unknown}; expected a subset of {sorted(known)}")
-        return cls(**values)
+        return cls(**{"closed_world_rule": ALTERNATE, **values})
 
 
 def check_setting(setting: str) -> str:

@@ -34,7 +34,15 @@ from typing import Final
 import numpy as np
 
 from longcomp_bench.errors import ConfigError
-from longcomp_bench.splits.config import AXES, EGO, OPEN_WORLD, SOCIAL, check_setting
+from longcomp_bench.splits.config import (
+    AXES,
+    CLOSED_WORLD_RULES,
+    EGO,
+    HARDER_HALF,
+    OPEN_WORLD,
+    SOCIAL,
+    check_setting,
+)
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array, StrArray
 
 UNDEFINED_DIFFICULTY: Final = -np.inf  # rank of a context without any defined Kalman difficulty
@@ -169,6 +177,7 @@ def greedy_holdout(
     setting: str,
     target_fraction: float,
     first_axis: str = EGO,
+    closed_world_rule: str = HARDER_HALF,
 ) -> Holdout:
     """Hold out context combinations greedily, hardest contexts first.
 
@@ -179,6 +188,10 @@ def greedy_holdout(
         setting: ``closed_world`` or ``open_world``.
         target_fraction: stop once this share of the N agents is held out, in (0, 1).
         first_axis: the axis of the first step.
+        closed_world_rule: which half of a held-out context's partners is put back in the closed
+            world: ``harder_half`` (the default) puts back the easier half and holds out the
+            harder one; ``alternate`` (v1) puts back every second partner, easiest first. See the
+            module docstring and ``docs/splits.md``.
 
     Returns:
         The held-out agents, pairs and the executed schedule (see the module docstring for the
@@ -187,6 +200,8 @@ def greedy_holdout(
     check_setting(setting)
     if first_axis not in AXES:
         raise ConfigError(f"first_axis must be one of {AXES}, got {first_axis!r}")
+    if closed_world_rule not in CLOSED_WORLD_RULES:
+        raise ConfigError(f"closed_world_rule must be one of {CLOSED_WORLD_RULES}, got {closed_world_rule!r}")
     if not 0.0 < target_fraction < 1.0:
         raise ConfigError(f"target_fraction must lie in (0, 1), got {target_fraction}")
     c_e = np.asarray(c_e).astype(str)
@@ -222,8 +237,11 @@ def greedy_holdout(
             put_back = partners[:0]
         else:
             ordered = easiest_first(partners, difficulty[other])
-            to_hold = ordered[1::2]
-            put_back = ordered[0::2]
+            if closed_world_rule == HARDER_HALF:
+                keep = (len(ordered) + 1) // 2
+                to_hold, put_back = ordered[keep:], ordered[:keep]
+            else:
+                to_hold, put_back = ordered[1::2], ordered[0::2]
             # A partner whose last seen pair is this one would vanish from the seen set.
             partner_seen_pairs = (view_exists & ~view_unseen)[:, to_hold].sum(axis=0)
             orphan = partner_seen_pairs <= 1

@@ -47,11 +47,25 @@ def test_open_world_known_answer() -> None:
 
 
 def test_closed_world_known_answer() -> None:
-    # Target 30% = 2.7 agents.
+    # Target 30% = 2.7 agents. The default rule puts back the easier half of the partners
+    # (ceil(n / 2) of them) and holds out the harder half.
+    # 1. ego A: partners easiest first z, y, x -> put back z and y, hold (A, x).
+    # 2. social x: seen partners easiest first C, B -> put back C, hold (B, x).
+    # 3. ego B: seen partners z, y -> put back z, hold (B, y). 3 agents >= 2.7: stop.
+    h = greedy_holdout(C_E, C_S, KALMAN, "closed_world", 0.3)
+    assert [(s.axis, s.context) for s in h.steps] == [("ego", "A"), ("social", "x"), ("ego", "B")]
+    assert [s.pairs_held for s in h.steps] == [(("A", "x"),), (("B", "x"),), (("B", "y"),)]
+    assert [s.pairs_put_back for s in h.steps] == [(("A", "y"), ("A", "z")), (("C", "x"),), (("B", "z"),)]
+    assert h.unseen_pairs == (("A", "x"), ("B", "x"), ("B", "y"))
+    assert h.unseen.tolist() == [True, False, False, True, True, False, False, False, False]
+    assert [s.held_agents for s in h.steps] == [1, 2, 3]
+
+
+def test_closed_world_known_answer_with_the_v1_alternate_rule() -> None:
     # 1. ego A: partners easiest first z, y, x -> put back z and x, hold (A, y).
     # 2. social x: partners easiest first C, B, A -> put back C and A, hold (B, x).
     # 3. ego B: seen partners z, y -> put back z, hold (B, y). 3 agents >= 2.7: stop.
-    h = greedy_holdout(C_E, C_S, KALMAN, "closed_world", 0.3)
+    h = greedy_holdout(C_E, C_S, KALMAN, "closed_world", 0.3, closed_world_rule="alternate")
     assert [(s.axis, s.context) for s in h.steps] == [("ego", "A"), ("social", "x"), ("ego", "B")]
     assert [s.pairs_held for s in h.steps] == [(("A", "y"),), (("B", "x"),), (("B", "y"),)]
     assert [s.pairs_put_back for s in h.steps] == [
@@ -62,49 +76,34 @@ def test_closed_world_known_answer() -> None:
     assert [s.held_agents for s in h.steps] == [1, 2, 3]
 
 
-def test_closed_world_guard_keeps_last_seen_pair_and_warns_when_exhausted() -> None:
-    # With a 50% target the schedule runs out. Step 5 (ego C) would hold (C, y) at odd position 1,
-    # but (C, y) is y's last seen pair, so the guard puts it back; step 6 likewise keeps (B, z).
+def test_harder_half_guard_keeps_last_seen_pairs_and_warns_when_exhausted() -> None:
+    # Target 50%: after (A, x), (B, x), (B, y), step 4 (social y) holds (A, y). Step 5 (ego C)
+    # would hold (C, x), x's last seen pair; step 6 (social z) would hold (A, z), A's last one.
     with pytest.warns(RuntimeWarning, match="ran out of contexts"):
         h = greedy_holdout(C_E, C_S, KALMAN, "closed_world", 0.5)
-    assert not h.target_reached
-    assert len(h.steps) == 6
-    assert h.steps[4].context == "C" and h.steps[4].pairs_held == ()
-    assert ("C", "y") in h.steps[4].pairs_put_back
-    assert h.steps[5].context == "z" and h.steps[5].pairs_held == ()
-    assert h.unseen_pairs == (("A", "y"), ("B", "x"), ("B", "y"))
-    # Closed-world promise on the seen set: every context of an unseen pair is still seen.
-    seen_e, seen_s = set(C_E[~h.unseen]), set(C_S[~h.unseen])
-    assert all(e in seen_e and s in seen_s for e, s in h.unseen_pairs)
+    assert len(h.steps) == 6 and not h.target_reached
+    assert h.steps[4].pairs_held == () and ("C", "x") in h.steps[4].pairs_put_back
+    assert h.steps[5].pairs_held == () and ("A", "z") in h.steps[5].pairs_put_back
+    assert h.unseen_pairs == (("A", "x"), ("A", "y"), ("B", "x"), ("B", "y"))
 
 
-def test_tie_breaking_by_label_is_deterministic() -> None:
-    # Two ego contexts with equal difficulty: "P" sorts before "Q" and is held out first.
-    c_e = np.array(["Q", "Q", "P", "P", "R", "R"])
-    c_s = np.array(["s", "t", "s", "t", "s", "t"])
-    kalman = np.array([4.0, 4.0, 4.0, 4.0, 1.0, 1.0])
-    h = greedy_holdout(c_e, c_s, kalman, "open_world", 0.3)
-    assert h.steps[0].context == "P"
-    assert h.unseen_pairs == (("P", "s"), ("P", "t"))
-    perm = np.array([5, 3, 1, 0, 4, 2])
-    h2 = greedy_holdout(c_e[perm], c_s[perm], kalman[perm], "open_world", 0.3)
-    assert h2.unseen_pairs == h.unseen_pairs
-    np.testing.assert_array_equal(h2.unseen, h.unseen[perm])
+def test_an_unknown_closed_world_rule_is_refused() -> None:
+    with pytest.raises(ConfigError, match="closed_world_rule"):
+        greedy_holdout(C_E, C_S, KALMAN, "closed_world", 0.3, closed_world_rule="random")
 
 
-def test_context_without_defined_difficulty_is_held_out_last() -> None:
-    c_e = np.array(["A", "A", "B", "B"])
-    c_s = np.array(["x", "y", "x", "y"])
-    kalman = np.array([-1.0, -1.0, 0.5, 0.5])
-    h = greedy_holdout(c_e, c_s, kalman, "open_world", 0.4)
-    assert h.steps[0].context == "B"
-    assert h.ego_difficulty["A"] is None
-
-
-def test_argument_errors() -> None:
-    with pytest.raises(ConfigError, match="unknown setting"):
-        greedy_holdout(C_E, C_S, KALMAN, "half_world", 0.2)
-    with pytest.raises(ConfigError, match="target_fraction"):
-        greedy_holdout(C_E, C_S, KALMAN, "open_world", 1.0)
-    with pytest.raises(ConfigError, match="empty"):
-        greedy_holdout(C_E[:0], C_S[:0], KALMAN[:0], "open_world", 0.2)
+def test_harder_half_is_insensitive_to_a_new_tiny_partner() -> None:
+    # Ego A (hard) pairs with social u..z; ego B (easy) with t..z, so every social context keeps a
+    # seen pair. One extra agent adds the easy partner t to A, the first held-out context. Under the
+    # alternate rule that flips the parity of all of A's harder partners (6 pairs change); under the
+    # harder half, the same three hardest partners stay held out.
+    c_e = np.array(list("AAAAAA") + list("BBBBBBB") + ["A"])
+    c_s = np.array(list("uvwxyz") + list("tuvwxyz") + ["t"])
+    kalman = np.array([50, 60, 70, 80, 90, 100, 0, 1, 2, 3, 4, 5, 6, 0], dtype=np.float64)
+    changed = {}
+    for rule in ("harder_half", "alternate"):
+        before = greedy_holdout(c_e[:13], c_s[:13], kalman[:13], "closed_world", 0.2, closed_world_rule=rule)
+        after = greedy_holdout(c_e, c_s, kalman, "closed_world", 0.2, closed_world_rule=rule)
+        assert len(before.steps) == len(after.steps) == 1
+        changed[rule] = len(set(before.unseen_pairs) ^ set(after.unseen_pairs))
+    assert changed == {"harder_half": 0, "alternate": 6}

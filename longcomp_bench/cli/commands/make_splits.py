@@ -8,7 +8,7 @@ from pathlib import Path
 
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.splits.build import build_settings
-from longcomp_bench.splits.config import SETTINGS, SplitConfig
+from longcomp_bench.splits.config import CLOSED_WORLD_RULES, SETTINGS, SplitConfig
 
 _DEFAULTS = SplitConfig()
 
@@ -32,13 +32,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"share of agents in val (default {_DEFAULTS.val_fraction})")
     p.add_argument("--test-seen", type=float, default=_DEFAULTS.test_seen_fraction,
                    help=f"share of agents in test_seen (default {_DEFAULTS.test_seen_fraction})")
+    p.add_argument("--closed-world-rule", choices=CLOSED_WORLD_RULES, default=_DEFAULTS.closed_world_rule,
+                   help="closed world: put back the easier half of a held-out context's partners "
+                        "(harder_half, default) or every second one (alternate, as v1); see docs/splits.md")
+    p.add_argument("--no-context-model", action="store_true",
+                   help="do not ship the context model saved beside the labels (<contexts>/model)")
     p.set_defaults(func=run)
 
 
 def _command(args: argparse.Namespace) -> str:
     parts = ["longcomp", "make-splits", "--features", str(args.features), "--contexts", str(args.contexts),
              "--setting", args.setting, "--out", str(args.out), "--seed", str(args.seed),
-             "--test-unseen", str(args.test_unseen), "--val", str(args.val), "--test-seen", str(args.test_seen)]
+             "--test-unseen", str(args.test_unseen), "--val", str(args.val), "--test-seen", str(args.test_seen),
+             "--closed-world-rule", args.closed_world_rule]
+    if args.no_context_model:
+        parts.append("--no-context-model")
     for flag, value in (("--dataset", args.dataset), ("--version", args.version), ("--db", args.db)):
         if value is not None:
             parts += [flag, str(value)]
@@ -47,7 +55,8 @@ def _command(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     config = SplitConfig(test_unseen_fraction=args.test_unseen, val_fraction=args.val,
-                         test_seen_fraction=args.test_seen, seed=args.seed)
+                         test_seen_fraction=args.test_seen, seed=args.seed,
+                         closed_world_rule=args.closed_world_rule)
     dataset = args.dataset
     if dataset is None and args.db is not None:
         from longcomp_bench.io.database import read_database
@@ -58,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("make-splits needs --dataset NAME, or --db DB to take the name from its scenarios")
     settings = SETTINGS if args.setting == "both" else (args.setting,)
     paths = build_settings(args.features, args.contexts, args.out, settings, config, None, _command(args),
-                           dataset=dataset, version=args.version, db=args.db)
+                           dataset=dataset, version=args.version, db=args.db, ship_model=not args.no_context_model)
     version = paths[settings[0]].parent.name
     print(f"wrote {', '.join(settings)} manifests of {dataset} {version} to {args.out}")
     return 0
