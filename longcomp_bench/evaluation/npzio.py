@@ -5,13 +5,21 @@ its CRC-32. Members written by ``np.savez`` are stored uncompressed, so their by
 offset in the file: this module reads row ranges straight into numpy buffers from there (one copy,
 like a plain ``read``). Compressed members (``np.savez_compressed``) are streamed through the zip
 layer instead. Numpy and the standard library only.
+
+Every member's CRC-32 is checked on every path: the fast path folds each block it reads into a
+running CRC-32 (``zlib.crc32``) and compares it with the archive's record before it hands out
+the member's last block, so a reader that reads a member to its end never gets the data of a
+corrupt one without a ``ValueError`` naming the member. (A reader that stops early has not read,
+and so not verified, the rest.)
 """
 
 from __future__ import annotations
 
+import io
 import os
 import struct
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Final
@@ -57,6 +65,8 @@ class NpyMember:
         with zipfile.ZipFile(self.path) as zf:
             info = zf.getinfo(f"{name}.npy")
             self._stored = info.compress_type == zipfile.ZIP_STORED
+            self._expected_crc = info.CRC
+            self._member_bytes = info.file_size
             if not self._stored:
                 with zf.open(info) as fh:
                     self.shape, self.fortran_order, self.dtype = _read_header(fh)
@@ -67,9 +77,27 @@ class NpyMember:
             if len(local) != _LOCAL_HEADER_BYTES or local[:4] != _LOCAL_HEADER:
                 raise ValueError(f"member {name}.npy has a corrupt zip header")
             name_len, extra_len = struct.unpack("<HH", local[26:30])
-            fh.seek(info.header_offset + _LOCAL_HEADER_BYTES + name_len + extra_len)
+            self._member_offset = info.header_offset + _LOCAL_HEADER_BYTES + name_len + extra_len
+            fh.seek(self._member_offset)
             self.shape, self.fortran_order, self.dtype = _read_header(fh)
             self._data_offset = fh.tell()
+            # The .npy header is part of the member: its bytes start the running CRC-32.
+            fh.seek(self._member_offset)
+            self._header_crc = zlib.crc32(fh.read(self._data_offset - self._member_offset))
+
+    def _crc_error(self, got: int) -> ValueError:
+        return ValueError(
+            f"member {self.name}.npy fails its CRC-32 check (the archive records {self._expected_crc:08x}, "
+            f"its bytes give {got:08x}): the file is corrupt"
+        )
+
+    def _read_member(self) -> bytes:
+        """The member's bytes through the zip layer, which checks the CRC-32 at the end."""
+        try:
+            with zipfile.ZipFile(self.path) as zf, zf.open(f"{self.name}.npy") as fh:
+                return fh.read()
+        except zipfile.BadZipFile as exc:
+            raise ValueError(f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt") from exc
 
     @property
     def num_rows(self) -> int:
@@ -79,19 +107,18 @@ class NpyMember:
         return int(np.prod(self.shape[1:], dtype=np.int64)) * self.dtype.itemsize
 
     def read(self) -> np.ndarray:
-        """The whole array."""
-        if self.fortran_order or not self.shape:
-            with np.load(self.path, allow_pickle=False) as archive:
-                return archive[self.name]
-        return (
-            next(self.iter_rows(max(self.num_rows, 1))) if self.num_rows else np.empty(self.shape, self.dtype)
-        )
+        """The whole array (its CRC-32 checked)."""
+        if self.fortran_order or not self.shape or not self.num_rows:
+            # Small or hand-made members: read whole through the zip layer.
+            return np.lib.format.read_array(io.BytesIO(self._read_member()), allow_pickle=False)
+        return next(self.iter_rows(self.num_rows))
 
     def iter_rows(self, batch_rows: int) -> Iterator[np.ndarray]:
         """Consecutive row blocks of at most ``batch_rows`` rows (C order; read-only for compressed members).
 
         Raises:
-            ValueError: the member is truncated.
+            ValueError: the member is truncated or fails its CRC-32 check (raised before the last
+                block is yielded).
         """
         if self.fortran_order:
             # Fortran-ordered members cannot be cut into row blocks; they come from small hand-made files.
@@ -103,22 +130,37 @@ class NpyMember:
         if self._stored:
             with open(self.path, "rb") as fh:
                 fh.seek(self._data_offset)
+                crc = self._header_crc
                 for start in range(0, self.num_rows, batch_rows):
                     count = min(batch_rows, self.num_rows - start)
                     out = np.empty((count, *self.shape[1:]), dtype=self.dtype)
-                    got = fh.readinto(memoryview(out).cast("B")) if out.nbytes else 0
+                    view = memoryview(out).cast("B") if out.nbytes else b""
+                    got = fh.readinto(view) if out.nbytes else 0
                     if got != out.nbytes:
                         raise ValueError(f"member {self.name}.npy is truncated ({got} of {out.nbytes} bytes)")
+                    crc = zlib.crc32(view, crc)
+                    if start + count == self.num_rows:
+                        # Bytes after the array data (none in files numpy writes) belong to the member too.
+                        rest = self._member_bytes - (self._data_offset - self._member_offset) - self.num_rows * row_bytes
+                        if rest > 0:
+                            crc = zlib.crc32(fh.read(rest), crc)
+                        if crc != self._expected_crc:
+                            raise self._crc_error(crc)
                     yield out
             return
-        with zipfile.ZipFile(self.path) as zf, zf.open(f"{self.name}.npy") as fh:
-            _read_header(fh)
-            for start in range(0, self.num_rows, batch_rows):
-                count = min(batch_rows, self.num_rows - start)
-                data = fh.read(count * row_bytes)
-                if len(data) != count * row_bytes:
-                    raise ValueError(f"member {self.name}.npy is truncated")
-                yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:]))
+        try:
+            with zipfile.ZipFile(self.path) as zf, zf.open(f"{self.name}.npy") as fh:
+                _read_header(fh)
+                for start in range(0, self.num_rows, batch_rows):
+                    count = min(batch_rows, self.num_rows - start)
+                    data = fh.read(count * row_bytes)
+                    if len(data) != count * row_bytes:
+                        raise ValueError(f"member {self.name}.npy is truncated")
+                    if start + count == self.num_rows:
+                        fh.read()  # to the end of the member, where the zip layer checks the CRC-32
+                    yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:]))
+        except zipfile.BadZipFile as exc:
+            raise ValueError(f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt") from exc
 
 
 def write_npz(fh, arrays: Mapping[str, np.ndarray]) -> None:  # type: ignore[no-untyped-def]
