@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import zipfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 from tqdm.auto import tqdm
 
+from longcomp_bench.core.shards import Fingerprint, marker_path, run_shard
 from longcomp_bench.errors import ManifestError
 from longcomp_bench.evaluation.constants import (
     COMPOSITION_SEPARATOR,
@@ -60,6 +62,8 @@ _STR_FIELDS: Final = ("scenario_id", "object_type", "split", "c_e", "c_s", "diff
 # cache compact and gives the evaluator integer group codes without sorting strings.
 LABEL_FIELDS: Final = ("object_type", "split", "c_e", "c_s", "difficulty_class")
 SCENARIOS_PER_SHARD: Final = 256  # scenarios per parallel extraction task
+# Version of the extraction shards of a work folder; bump it when the same inputs would give other parts.
+GT_SHARD_FORMAT: Final = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -392,44 +396,113 @@ class _ScenarioLookup:
         else:
             self._db = {s.scenario_id: s for s in db}
 
+    def _absent(self, scenario_id: str) -> ManifestError:
+        where = f" {self.path}" if self.path else ""
+        return ManifestError(f"scenario {scenario_id} of the manifest is not in the database{where}")
+
     def get(self, scenario_id: str) -> Scenario:
         try:
             scenario = self._db.get(scenario_id)
         except KeyError:
             scenario = None
         if scenario is None:
-            where = f" {self.path}" if self.path else ""
-            raise ManifestError(f"scenario {scenario_id} of the manifest is not in the database{where}")
+            raise self._absent(scenario_id)
         return scenario
 
+    def files(self, scenario_ids: Sequence[str]) -> list[Path] | None:
+        """The files holding the scenarios, when the database is backed by files (else None)."""
+        path_of = getattr(self._db, "path_of", None)
+        if path_of is None:
+            return None
+        try:
+            return [path_of(sid) for sid in scenario_ids]
+        except KeyError as exc:
+            raise self._absent(str(exc.args[0]) if exc.args else "?") from None
 
-def _extract_shard(
-    task: tuple[Any, list[str], list[np.ndarray], Path | None],
-) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    db, scenario_ids, track_lists, done_path = task
-    if done_path is not None and done_path.is_file():
-        with np.load(done_path, allow_pickle=False) as part:
-            future, valid, types, counts = part["future"], part["valid"], part["types"], part["counts"]
-        bounds = np.concatenate([[0], np.cumsum(counts)])
-        return [(future[a:b], valid[a:b], types[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
-    lookup = db if isinstance(db, _ScenarioLookup) else _ScenarioLookup(db)
-    results = [extract_futures(lookup.get(sid), tracks) for sid, tracks in zip(scenario_ids, track_lists)]
-    if done_path is not None:
+
+@dataclass(frozen=True)
+class _ShardTask:
+    """One extraction shard: its scenarios and agents, and where its part goes (None: not kept)."""
+
+    source: Any  # a database path (opened in the worker) or a _ScenarioLookup
+    scenario_ids: list[str]
+    track_lists: list[np.ndarray]
+    part: Path | None
+    manifest_sha256: str
+
+
+def _shard_fingerprint(task: _ShardTask, lookup: _ScenarioLookup) -> tuple[str, list[Scenario] | None]:
+    """What a shard's part is built from: manifest, agents, and the content of its scenarios.
+
+    A file-backed database is fingerprinted by its scenario files (streamed); other sources by
+    the arrays the extraction reads, so those scenarios are loaded here (and returned for reuse).
+    """
+    fp = Fingerprint("gt-cache-shard", GT_SHARD_FORMAT, {"future_steps": FUTURE_STEPS})
+    fp.add_text("manifest_sha256", task.manifest_sha256).add_json("scenario_ids", task.scenario_ids)
+    fp.add_array("counts", np.array([len(t) for t in task.track_lists], dtype=np.int64))
+    fp.add_array("track_ids", np.concatenate([np.asarray(t, dtype=np.int64) for t in task.track_lists]))
+    files = lookup.files(task.scenario_ids)
+    if files is not None:
+        fp.add_files(files)
+        return fp.hexdigest(), None
+    scenarios = [lookup.get(sid) for sid in task.scenario_ids]
+    for scenario in scenarios:
+        tracks = scenario.tracks
+        fp.add_json("steps", [scenario.current_time_index, scenario.num_steps])
+        fp.add_array("ids", tracks.int_ids()).add_array("types", np.asarray(tracks.object_types).astype(str))
+        fp.add_array("position", np.asarray(tracks.position[:, :, :2])).add_array("valid", tracks.valid)
+    return fp.hexdigest(), scenarios
+
+
+def _read_part(path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    arrays = {name: NpyMember(path, name).read() for name in ("future", "valid", "types", "counts")}
+    bounds = np.concatenate([[0], np.cumsum(arrays["counts"])])
+    return [
+        (arrays["future"][a:b], arrays["valid"][a:b], arrays["types"][a:b]) for a, b in zip(bounds[:-1], bounds[1:])
+    ]
+
+
+def _extract_shard(task: _ShardTask) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    lookup = task.source if isinstance(task.source, _ScenarioLookup) else _ScenarioLookup(task.source)
+    if task.part is None:
+        return [extract_futures(lookup.get(sid), tracks) for sid, tracks in zip(task.scenario_ids, task.track_lists)]
+    part = task.part
+    # Fingerprinted here, in the worker: hashing parallelizes with the extraction.
+    fingerprint, loaded = _shard_fingerprint(task, lookup)
+    results: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+    def build() -> dict[str, int]:
+        nonlocal results
+        scenarios = loaded if loaded is not None else [lookup.get(sid) for sid in task.scenario_ids]
+        results = [extract_futures(s, tracks) for s, tracks in zip(scenarios, task.track_lists)]
         arrays = {
             "future": np.concatenate([r[0] for r in results]),
             "valid": np.concatenate([r[1] for r in results]),
             "types": np.concatenate([r[2] for r in results]).astype(str),
             "counts": np.array([len(r[0]) for r in results], dtype=np.int64),
         }
-        with atomic_path(done_path) as tmp, open(tmp, "wb") as fh:
+        with atomic_path(part) as tmp, open(tmp, "wb") as fh:
             write_npz(fh, arrays)
+        return {"scenarios": len(results), "agents": int(arrays["counts"].sum())}
+
+    marker = marker_path(part)
+    run_shard(marker, fingerprint, build, outputs=[part], label=f"ground-truth part {part}")
+    if results is None:
+        try:
+            results = _read_part(part)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+            print(f"ground-truth part {part}: unreadable ({exc}); rebuilding it", file=sys.stderr, flush=True)
+            marker.unlink(missing_ok=True)
+            run_shard(marker, fingerprint, build, outputs=[part])
+    assert results is not None
     return results
 
 
 def _shard_name(
     index: int, manifest_sha256: str, scenario_ids: list[str], track_lists: list[np.ndarray]
 ) -> str:
-    # The name pins the shard's content, so a folder left by another manifest is never reused.
+    # The name pins the shard's agents, so parts of several manifests can share a work folder;
+    # the marker beside it pins the content of the scenarios too.
     digest = hashlib.sha256(manifest_sha256.encode("ascii"))
     digest.update("\x00".join(scenario_ids).encode("utf-8"))
     for tracks in track_lists:
@@ -459,7 +532,10 @@ def build_gt_cache(
             an object with ``get(scenario_id)``, a mapping from id to ``Scenario``, or scenarios.
         setting, dataset, version: recorded in the cache.
         executor: runs shards of scenarios in parallel; needs ``db`` to be a path (sequential otherwise).
-        work_dir: folder for finished shards (done markers); a rerun after an interruption skips them.
+        work_dir: folder for finished shards and their done markers. A rerun after an interruption
+            reuses a shard only when its manifest, agents and scenario content (the files of a
+            database folder, streamed; the extracted arrays of other sources) are those it was
+            built from; other shards are rebuilt, with a note on stderr.
         progress: show a progress bar on stderr.
 
     Returns:
@@ -486,8 +562,8 @@ def build_gt_cache(
     for index, start in enumerate(range(0, len(unique), SCENARIOS_PER_SHARD)):
         ids = unique[start : start + SCENARIOS_PER_SHARD].tolist()
         tracks = track_lists[start : start + SCENARIOS_PER_SHARD]
-        done = work / _shard_name(index, manifest_sha256, ids, tracks) if work is not None else None
-        tasks.append((lookup, ids, tracks, done))
+        part = work / _shard_name(index, manifest_sha256, ids, tracks) if work is not None else None
+        tasks.append(_ShardTask(lookup, ids, tracks, part, manifest_sha256))
     future = np.zeros((n, FUTURE_STEPS, 2), dtype=np.float64)
     valid = np.zeros((n, FUTURE_STEPS), dtype=bool)
     types = np.empty(n, dtype=object)

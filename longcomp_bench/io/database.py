@@ -392,6 +392,10 @@ class ScenarioDatabase(Sequence[Scenario]):
         """The scenario with id ``scenario_id``; ``KeyError`` when absent."""
         return self._load(self._entries[self.index_of(scenario_id)])
 
+    def path_of(self, scenario_id: str) -> Path:
+        """The file holding ``scenario_id`` (what a resumable job fingerprints); ``KeyError`` when absent."""
+        return self._entries[self.index_of(scenario_id)].path
+
     def load_sd(self, index: int) -> dict:
         """The raw SD dict of entry ``index``."""
         return load_sd(self._entries[index].path)

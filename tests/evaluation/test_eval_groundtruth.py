@@ -116,16 +116,70 @@ def test_from_a_database_folder_sequential_and_parallel(tmp_path):
         assert gt.extra["database"] == "db"
 
 
-def test_interrupted_extraction_resumes_from_finished_shards(tmp_path):
+def _scaled(scenarios, factor: float):
+    from dataclasses import replace
+
+    return [replace(s, tracks=replace(s.tracks, position=s.tracks.position * factor)) for s in scenarios]
+
+
+def test_interrupted_extraction_resumes_from_finished_shards(tmp_path, monkeypatch):
+    from longcomp_bench.evaluation import groundtruth
+    from longcomp_bench.io.database import write_database
+
+    db = write_database(_scenarios(), tmp_path / "db", progress=False)
     work = tmp_path / "parts"
-    first = build_gt_cache(_manifest(_rows()), SHA, _scenarios(), work_dir=work, progress=False)
+    first = build_gt_cache(_manifest(_rows()), SHA, db, work_dir=work, progress=False)
     assert len(list(work.glob("shard-*.npz"))) == 1
-    # With every shard done, the database is not read again.
-    again = build_gt_cache(_manifest(_rows()), SHA, {}, work_dir=work, progress=False)
+    # With every shard done and the database unchanged, no scenario is extracted again.
+    monkeypatch.setattr(groundtruth, "extract_futures", lambda *a: pytest.fail("a finished shard was redone"))
+    again = build_gt_cache(_manifest(_rows()), SHA, db, work_dir=work, progress=False)
     np.testing.assert_array_equal(again.future, first.future)
     # Shards of another manifest are not reused.
     with pytest.raises(ManifestError, match="not in the database"):
         build_gt_cache(_manifest(_rows()), "cd" * 32, {}, work_dir=work, progress=False)
+
+
+@pytest.mark.parametrize("kind", ["folder", "scenarios"])
+def test_resume_rebuilds_shards_built_from_another_database(tmp_path, capfd, kind):
+    """Parts built from a database scaled by 1.5, then a run on the original one with the same work folder."""
+    from longcomp_bench.io.database import write_database
+
+    scaled, original = _scaled(_scenarios(), 1.5), _scenarios()
+    if kind == "folder":
+        scaled = write_database(scaled, tmp_path / "db", progress=False)
+        build_gt_cache(_manifest(_rows()), SHA, scaled, work_dir=tmp_path / "parts", progress=False)
+        original = write_database(original, tmp_path / "db", progress=False)  # same names, new content
+    else:
+        build_gt_cache(_manifest(_rows()), SHA, scaled, work_dir=tmp_path / "parts", progress=False)
+    capfd.readouterr()
+    resumed = build_gt_cache(_manifest(_rows()), SHA, original, work_dir=tmp_path / "parts", progress=False)
+    fresh = build_gt_cache(_manifest(_rows()), SHA, _scenarios(), progress=False)
+    np.testing.assert_array_equal(resumed.future, fresh.future)
+    np.testing.assert_array_equal(resumed.future_valid, fresh.future_valid)
+    assert "rebuilding it" in capfd.readouterr().err
+
+
+def test_parallel_resume_checks_the_database_in_the_workers(tmp_path):
+    from longcomp_bench.io.database import write_database
+
+    db = write_database(_scaled(_scenarios(), 1.5), tmp_path / "db", progress=False)
+    pool = ProcessExecutor(workers=2, progress=False)
+    build_gt_cache(_manifest(_rows()), SHA, db, executor=pool, work_dir=tmp_path / "parts", progress=False)
+    write_database(_scenarios(), tmp_path / "db", progress=False)
+    resumed = build_gt_cache(_manifest(_rows()), SHA, db, executor=pool, work_dir=tmp_path / "parts")
+    np.testing.assert_array_equal(
+        resumed.future, build_gt_cache(_manifest(_rows()), SHA, _scenarios(), progress=False).future
+    )
+
+
+def test_work_folder_side_files_are_hidden_from_dataset_readers(tmp_path):
+    from longcomp_bench.io.database import write_database
+
+    db = write_database(_scenarios(), tmp_path / "db", progress=False)
+    build_gt_cache(_manifest(_rows()), SHA, db, work_dir=tmp_path / "parts", progress=False)
+    names = sorted(p.name for p in (tmp_path / "parts").iterdir())
+    assert [n for n in names if not n.startswith(("_", "."))] == [n for n in names if n.startswith("shard-")]
+    assert any(n.startswith("_shard-") and n.endswith(".done.json") for n in names)
 
 
 def test_saved_cache_bytes_are_deterministic(tmp_path):

@@ -41,9 +41,10 @@ def test_a_flipped_bit_is_named_by_file_and_member_on_every_read_path(tmp_path: 
                 write_npz(fh, {"x": values})
         np.testing.assert_array_equal(NpyMember(path, "x").read(), values)
         flip_member_byte(path, "x.npy", 0.9)
-        for read in (lambda: NpyMember(path, "x").read(), lambda: list(NpyMember(path, "x").iter_rows(64))):
-            with pytest.raises(ValueError, match=r"member x\.npy.*CRC-32"):
-                read()
+        with pytest.raises(ValueError, match=r"member x\.npy.*CRC-32"):
+            NpyMember(path, "x").read()
+        with pytest.raises(ValueError, match=r"member x\.npy.*CRC-32"):
+            list(NpyMember(path, "x").iter_rows(64))
 
 
 def test_a_corrupt_submission_is_refused_by_validate_and_evaluate(tmp_path: Path) -> None:
