@@ -687,10 +687,10 @@ class _Demo:
     def characterize(self) -> tuple[str, str, Sequence[Path]]:
         from longcomp_bench.features import FeatureConfig, characterize_database
         from longcomp_bench.features.pipeline import SCENARIOS_PER_SHARD
-        from longcomp_bench.features.store import read_features
+        from longcomp_bench.features.store import JOB_FILE, SCHEMA_FILE, read_features
 
         out = self.paths["features"]
-        reused = (out / "schema.json").is_file() and (out / "characterize.json").is_file()
+        reused = (out / SCHEMA_FILE).is_file() and (out / JOB_FILE).is_file()
         characterize_database(self.db, out, FeatureConfig(), self.agents, self.executor(),
                               scenarios_per_shard=SCENARIOS_PER_SHARD)
         table = read_features(out)

@@ -54,7 +54,7 @@ def test_every_stage_runs_and_writes_its_outputs(tiny_demo) -> None:
     assert [s.name for s in result.stages] == list(STAGES)
     assert all(s.status == "ok" for s in result.stages), result.summary()
     out = result.out
-    for rel in ("db/dataset_summary.pkl", "features/schema.json", "contexts/contexts.parquet", "splits/registry.json",
+    for rel in ("db/dataset_summary.pkl", "features/_schema.json", "contexts/contexts.parquet", "splits/registry.json",
                 "split_check.json", "results.md", "results.json", "report.html", "demo.json",
                 "figures/results.png", "figures/contexts/latent_projections.png",
                 "figures/contexts/cooccurrence.png", "figures/contexts/cluster_examples.png",
@@ -188,7 +188,7 @@ def test_user_database_with_few_tracks_to_predict(tmp_path: Path) -> None:
                       workers=1, progress=False)
     assert result.stage("synth").status == "skipped"
     assert result.dataset == "nuscenes"
-    features = json.loads((tmp_path / "out" / "features" / "characterize.json").read_text())
+    features = json.loads((tmp_path / "out" / "features" / "_characterize.json").read_text())
     assert features["agents"] == "all"  # one focal agent per window: fewer than 2 per scenario
     assert result.split_check is not None and result.split_check.status == "not_applicable"
     for stage in result.stages:

@@ -6,13 +6,15 @@ import hashlib
 import json
 import logging
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 
+from longcomp_bench.core.shards import Fingerprint, marker_path, read_marker, run_shard
 from longcomp_bench.errors import ConfigError, LongCompError, ScenarioFormatError
 from longcomp_bench.features.config import AGENT_SELECTIONS, FeatureConfig
 from longcomp_bench.features.difficulty import difficulty_class, kalman_difficulty, kalman_mean
@@ -21,10 +23,14 @@ from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.mapindex import MapIndex
 from longcomp_bench.features.social import social_vectors
 from longcomp_bench.features.store import (
-    DONE_SUFFIX,
     JOB_FILE,
+    LEGACY_JOB_FILE,
+    STORE_FORMAT,
+    FeatureStoreError,
     concat_tables,
     empty_table,
+    is_legacy_layout,
+    part_marker,
     part_name,
     write_part,
     write_schema,
@@ -39,9 +45,8 @@ from longcomp_bench.typing import Int64Array
 
 SCENARIOS_PER_SHARD: Final = 64
 
-
-
 logger = logging.getLogger(__name__)
+
 
 def select_focal_agents(scenario: Scenario, agents: str = "tracks_to_predict") -> Int64Array:
     """Rows of the focal agents of a scenario.
@@ -73,7 +78,9 @@ def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureCon
     """Ego and social vectors and Kalman difficulty of the focal agents of one scenario.
 
     Features read only the history window (``history_steps`` steps ending at the current step);
-    only the Kalman difficulty reads the future.
+    only the Kalman difficulty reads the future. A focal agent with no valid step in its history
+    window (never observed, e.g. a track that is never valid) has no features and is skipped;
+    ``characterize_database`` counts them (``characterize_report``).
 
     Args:
         scenario: the scenario.
@@ -83,19 +90,31 @@ def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureCon
             databases opened with validation on have already done it.
 
     Returns:
-        One row per focal agent, keyed by ``(scenario_id, track_id)``.
+        One row per characterized focal agent, keyed by ``(scenario_id, track_id)``.
 
     Raises:
         ScenarioFormatError: the scenario is malformed; the message names it.
     """
+    return _characterize(scenario, config, agents, validate=validate)[0]
+
+
+def _characterize(scenario: Scenario, config: FeatureConfig, agents: str, *,
+                  validate: bool) -> tuple[FeatureTable, int]:
+    """``characterize_scenario`` and the number of focal agents skipped as never observed."""
     if validate:
         validate_scenario(scenario)
     focal = select_focal_agents(scenario, agents)
     e_schema, s_schema = ego_schema(config), social_schema(config)
     if focal.size == 0:
-        return empty_table(e_schema, s_schema)
+        return empty_table(e_schema, s_schema), 0
     try:
         history = AgentHistory.from_scenario(scenario, config)
+        # All-zero features and an undefined difficulty are no description of an agent: skip it.
+        observed = history.raw_valid[focal].any(axis=1)
+        skipped = int(focal.size - observed.sum())
+        focal = focal[observed]
+        if focal.size == 0:
+            return empty_table(e_schema, s_schema), skipped
         map_index = MapIndex(scenario, config, history.start)
         ego = ego_vectors(history, focal, map_index, config)
         social = social_vectors(history, focal, config)
@@ -119,7 +138,7 @@ def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureCon
         horizons=config.kalman_horizons, process_noise=config.kalman_process_noise,
         measurement_noise=config.kalman_measurement_noise)
     n = focal.size
-    return FeatureTable(
+    table = FeatureTable(
         scenario_id=np.full(n, scenario.scenario_id, dtype=object).astype(str),
         track_id=np.array([track_id_to_int(str(t)) for t in scenario.tracks.ids[focal]], dtype=np.int64),
         object_type=scenario.tracks.object_types[focal].astype(str),
@@ -131,6 +150,7 @@ def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureCon
         ego_schema=e_schema,
         social_schema=s_schema,
     )
+    return table, skipped
 
 
 def characterize_scenarios(scenarios: Sequence[Scenario], config: FeatureConfig = FeatureConfig(),
@@ -152,18 +172,32 @@ class _ShardTask:
     agents: str
 
 
-def _run_shard(task: _ShardTask) -> int:
-    """Characterize one shard of a database and write its part file and done marker; returns rows."""
-    # The database validates every scenario it reads, so characterization need not repeat it.
-    tables = [characterize_scenario(scenario, task.config, task.agents, validate=False)
-              for scenario in task.scenarios]
-    table = concat_tables(tables, ego_schema(task.config), social_schema(task.config))
+def _shard_fingerprint(task: _ShardTask) -> str:
+    """What a part is built from: its scenario files' content (streamed), the selection, the config."""
+    fp = Fingerprint("characterize", STORE_FORMAT, {"agents": task.agents, "config": task.config.to_dict()})
+    paths = getattr(task.scenarios, "paths", None)
+    if paths is None:
+        raise ConfigError("characterize_database shards need a file-backed database (read_database)")
+    return fp.add_files(paths).hexdigest()
+
+
+def _run_shard(task: _ShardTask) -> dict[str, Any]:
+    """Characterize one shard unless a part built from the same inputs is there; returns its marker facts."""
     out = Path(task.out_dir)
-    write_part(table, out / part_name(task.shard))
-    marker = {"shard": task.shard, "rows": len(table), "scenarios": len(task.scenarios),
-              "first_index": task.first_index, "last_index": task.first_index + len(task.scenarios) - 1}
-    atomic_write_text(out / (part_name(task.shard) + DONE_SUFFIX), json.dumps(marker, sort_keys=True) + "\n")
-    return len(table)
+    part = out / part_name(task.shard)
+
+    def build() -> dict[str, Any]:
+        # The database validates every scenario it reads, so characterization need not repeat it.
+        results = [_characterize(scenario, task.config, task.agents, validate=False) for scenario in task.scenarios]
+        table = concat_tables([r[0] for r in results], ego_schema(task.config), social_schema(task.config))
+        write_part(table, part)
+        return {"shard": task.shard, "rows": len(table), "scenarios": len(task.scenarios),
+                "first_index": task.first_index, "last_index": task.first_index + len(task.scenarios) - 1,
+                "skipped_unobserved": sum(r[1] for r in results)}
+
+    # Fingerprinted here, in the worker, so hashing the scenario files parallelizes with the work.
+    return run_shard(part_marker(out, task.shard), _shard_fingerprint(task), build, outputs=[part],
+                     label=f"{part}").info
 
 
 def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
@@ -173,13 +207,17 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     """Characterize every scenario of a database into a sharded feature folder.
 
     Shards are fixed runs of ``scenarios_per_shard`` scenarios in database order, so the output
-    does not depend on the executor or the worker count. A shard with a done marker is skipped,
-    which makes an interrupted job resumable; rerunning a finished job changes nothing.
+    does not depend on the executor or the worker count. Each finished part has a done marker
+    holding the fingerprint of what it was built from: the content of its scenario files, the
+    agent selection, the config and the store format. A rerun reuses a part only when that
+    fingerprint is unchanged, and rebuilds (with a note on stderr) a part whose scenario files
+    were rewritten since; so an interrupted job resumes, and rerunning a finished job on the
+    same database changes nothing.
 
     Args:
         db_path: ScenarioNet database (see ``io.database.read_database``).
-        out_dir: output folder: ``part-*.parquet``, their done markers, ``schema.json`` and
-            ``characterize.json`` (the job: database, selection, config).
+        out_dir: output folder: ``part-*.parquet``, their done markers ``_part-*.parquet.done.json``,
+            ``_schema.json`` and ``_characterize.json`` (the job: database, selection, config).
         config: characterization constants.
         agents: ``tracks_to_predict`` or ``all``.
         executor: back end mapping shards to workers (default: sequential).
@@ -189,7 +227,9 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
         ``out_dir``.
 
     Raises:
-        ConfigError: ``out_dir`` holds a job with another database, selection, config or shard size.
+        ConfigError: ``out_dir`` holds a job with another database file list, selection, config or
+            shard size.
+        FeatureStoreError: ``out_dir`` is a feature folder of the older layout.
     """
     from longcomp_bench.io.database import read_database
 
@@ -200,6 +240,11 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     executor = executor or SequentialExecutor()
     db = read_database(db_path)
     out = Path(out_dir)
+    if is_legacy_layout(out) or (out / LEGACY_JOB_FILE).is_file():
+        raise FeatureStoreError(
+            f"{out} is a feature folder of an older layout (schema.json, {LEGACY_JOB_FILE}, *.done); it is still "
+            "read, but a job does not resume into it: characterize into a new output folder (or delete this one)"
+        )
     out.mkdir(parents=True, exist_ok=True)
     job = {
         "database": str(Path(db_path).resolve()),
@@ -211,7 +256,8 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     }
     job_path = out / JOB_FILE
     if job_path.exists():
-        # The database is identified by its file list, so a moved database still resumes.
+        # The database is identified by its file list (content is pinned per shard), so a moved
+        # database still resumes.
         previous = json.loads(job_path.read_text(encoding="utf-8"))
         previous.pop("database", None)
         current = json.loads(json.dumps({k: v for k, v in job.items() if k != "database"}))
@@ -220,11 +266,35 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     else:
         atomic_write_text(job_path, json.dumps(job, indent=1, sort_keys=True) + "\n")
     write_schema(out, ego_schema(config), social_schema(config), config)
-    tasks = []
-    for shard, first in enumerate(range(0, len(db), scenarios_per_shard)):
-        if (out / (part_name(shard) + DONE_SUFFIX)).exists() and (out / part_name(shard)).exists():
-            continue
-        tasks.append(_ShardTask(db[first: first + scenarios_per_shard], shard, first, str(out), config, agents))
-    written = sum(executor.map(_run_shard, tasks, desc="characterize"))
-    logger.debug("characterized %d agents in %d new shards of %s", written, len(tasks), out)
+    # Every shard goes to the executor: whether a part is reusable is decided in the worker,
+    # from the content of its own scenario files.
+    tasks = [_ShardTask(db[first: first + scenarios_per_shard], shard, first, str(out), config, agents)
+             for shard, first in enumerate(range(0, len(db), scenarios_per_shard))]
+    infos = list(executor.map(_run_shard, tasks, desc="characterize"))
+    skipped = sum(int(info.get("skipped_unobserved", 0)) for info in infos)
+    if skipped:
+        print(f"characterize: skipped {skipped} focal agent(s) never valid in their history window "
+              f"(no features can describe them); see characterize_report({str(out)!r})", file=sys.stderr)
+    logger.debug("characterized %d agents in %d shards of %s", sum(i.get("rows", 0) for i in infos), len(tasks), out)
     return out
+
+
+def characterize_report(out_dir: str | os.PathLike[str]) -> dict[str, int]:
+    """Totals of a finished ``characterize_database`` folder, from its done markers.
+
+    Returns:
+        ``{"shards", "scenarios", "rows", "skipped_unobserved"}``: part files, scenarios read,
+        agents characterized, and focal agents skipped because they have no valid step in their
+        history window.
+    """
+    out = Path(out_dir)
+    totals = {"shards": 0, "scenarios": 0, "rows": 0, "skipped_unobserved": 0}
+    for part in sorted(out.glob("part-*.parquet")):
+        marker = read_marker(marker_path(part))
+        if marker is None:
+            continue
+        info = marker.get("info", {})
+        totals["shards"] += 1
+        for key in ("scenarios", "rows", "skipped_unobserved"):
+            totals[key] += int(info.get(key, 0))
+    return totals

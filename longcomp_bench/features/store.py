@@ -1,10 +1,17 @@
-"""Feature folders on disk: sharded parquet ``part-*.parquet`` plus ``schema.json``.
+"""Feature folders on disk: sharded parquet ``part-*.parquet`` plus side files named ``_*``.
 
 Columns of every part file (one row per focal agent, keyed by ``(scenario_id, track_id)``):
 ``scenario_id`` (string), ``track_id`` (int64), ``object_type`` (string), ``v_e`` and ``v_s``
 (``fixed_size_list<float32>``, columns as in the schemas), ``kalman_2s``, ``kalman_4s``,
 ``kalman_6s``, ``kalman_mean`` (float64, metres, -1 = undefined) and ``difficulty_class`` (string).
-``schema.json`` holds both vector schemas and the configuration that produced them.
+``_schema.json`` holds both vector schemas and the configuration that produced them; a folder
+written by ``characterize_database`` also holds its job (``_characterize.json``) and one done
+marker per part (``_part-*.parquet.done.json``). Every side file starts with ``_``, the prefix
+pyarrow and pandas skip, so the folder is a parquet dataset: ``pd.read_parquet(folder)`` and
+``pyarrow.dataset.dataset(folder)`` read its rows.
+
+Folders of the older layout (``schema.json``, ``characterize.json``, ``part-*.parquet.done``)
+are still read; a ``characterize`` job does not resume into one.
 """
 
 from __future__ import annotations
@@ -19,19 +26,23 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from longcomp_bench.core.shards import marker_path, read_marker
 from longcomp_bench.errors import LongCompError
 from longcomp_bench.features.config import FeatureConfig
 from longcomp_bench.features.schema import VectorSchema
 from longcomp_bench.features.table import FeatureTable
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 
-SCHEMA_FILE: Final = "schema.json"
-JOB_FILE: Final = "characterize.json"
-DONE_SUFFIX: Final = ".done"
+SCHEMA_FILE: Final = "_schema.json"
+JOB_FILE: Final = "_characterize.json"
 PART_GLOB: Final = "part-*.parquet"
 KALMAN_COLUMNS: Final = ("kalman_2s", "kalman_4s", "kalman_6s")
 ROWS_PER_PART: Final = 100_000
-STORE_FORMAT: Final = 1
+STORE_FORMAT: Final = 2  # 2: side files named _*, markers pinned to the content of each shard's scenarios
+# The older layout, still read: side files that pyarrow and pandas mistook for parts.
+LEGACY_SCHEMA_FILE: Final = "schema.json"
+LEGACY_JOB_FILE: Final = "characterize.json"
+LEGACY_DONE_SUFFIX: Final = ".done"
 
 
 class FeatureStoreError(LongCompError, ValueError):
@@ -40,6 +51,17 @@ class FeatureStoreError(LongCompError, ValueError):
 
 def part_name(index: int) -> str:
     return f"part-{index:05d}.parquet"
+
+
+def part_marker(folder: str | os.PathLike[str], index: int) -> Path:
+    """The done marker of part ``index`` of a ``characterize`` folder (``_part-00000.parquet.done.json``)."""
+    return marker_path(Path(folder) / part_name(index))
+
+
+def is_legacy_layout(folder: str | os.PathLike[str]) -> bool:
+    """Whether a feature folder has the older layout (``schema.json`` instead of ``_schema.json``)."""
+    folder = Path(folder)
+    return not (folder / SCHEMA_FILE).is_file() and (folder / LEGACY_SCHEMA_FILE).is_file()
 
 
 def empty_table(ego_schema: VectorSchema, social_schema: VectorSchema) -> FeatureTable:
@@ -101,7 +123,7 @@ def write_part(table: FeatureTable, path: str | os.PathLike[str]) -> None:
 
 def write_schema(out_dir: str | os.PathLike[str], ego_schema: VectorSchema, social_schema: VectorSchema,
                  config: FeatureConfig | None = None) -> None:
-    """Write ``schema.json``: both vector schemas and the producing configuration."""
+    """Write ``_schema.json``: both vector schemas and the producing configuration."""
     payload = {
         "format": STORE_FORMAT,
         "ego": ego_schema.to_dict(),
@@ -112,8 +134,8 @@ def write_schema(out_dir: str | os.PathLike[str], ego_schema: VectorSchema, soci
 
 
 def read_schema(path: str | os.PathLike[str]) -> tuple[VectorSchema, VectorSchema, FeatureConfig | None]:
-    """Ego schema, social schema and configuration of a feature folder."""
-    schema_path = Path(path) / SCHEMA_FILE
+    """Ego schema, social schema and configuration of a feature folder (either layout)."""
+    schema_path = Path(path) / (LEGACY_SCHEMA_FILE if is_legacy_layout(path) else SCHEMA_FILE)
     if not schema_path.is_file():
         raise FeatureStoreError(f"{schema_path}: missing (not a feature folder)")
     try:
@@ -138,6 +160,7 @@ def write_features(table: FeatureTable, out_dir: str | os.PathLike[str], *,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_schema(out, table.ego_schema, table.social_schema, config)
+    (out / LEGACY_SCHEMA_FILE).unlink(missing_ok=True)  # a folder of the older layout becomes the new one
     count = max(1, -(-len(table) // rows_per_part))
     for k in range(count):
         rows = np.arange(k * rows_per_part, min((k + 1) * rows_per_part, len(table)))
@@ -154,13 +177,19 @@ def check_complete(path: str | os.PathLike[str]) -> None:
     Folders written by ``write_features`` (no job file) are complete by construction.
     """
     folder = Path(path)
-    job_path = folder / JOB_FILE
+    legacy = is_legacy_layout(folder)
+    job_path = folder / (LEGACY_JOB_FILE if legacy else JOB_FILE)
     if not job_path.is_file():
         return
     job = json.loads(job_path.read_text(encoding="utf-8"))
     shards = -(-int(job["num_scenarios"]) // int(job["scenarios_per_shard"]))
-    missing = [k for k in range(shards)
-               if not (folder / (part_name(k) + DONE_SUFFIX)).is_file() or not (folder / part_name(k)).is_file()]
+
+    def done(k: int) -> bool:
+        if legacy:
+            return (folder / (part_name(k) + LEGACY_DONE_SUFFIX)).is_file()
+        return read_marker(part_marker(folder, k)) is not None
+
+    missing = [k for k in range(shards) if not done(k) or not (folder / part_name(k)).is_file()]
     if missing:
         raise FeatureStoreError(f"{folder}: {len(missing)} of {shards} shards are not finished "
                                 f"(e.g. {part_name(missing[0])}); rerun characterize to resume")

@@ -64,7 +64,7 @@ def test_round_trip_and_parquet_types(tmp_path):
                  "difficulty_class"):
         np.testing.assert_array_equal(getattr(back, name), getattr(table, name))
     assert back.ego_schema == ego_schema() and back.social_schema == social_schema()
-    saved = json.loads((tmp_path / "f" / "schema.json").read_text())
+    saved = json.loads((tmp_path / "f" / "_schema.json").read_text())
     assert len(saved["ego"]["columns"]) == ego_schema().dim
     # Rewriting with fewer parts leaves no stale part behind.
     write_features(table, tmp_path / "f", rows_per_part=10_000)
@@ -88,7 +88,7 @@ def test_database_job_is_deterministic_and_resumable(database, tmp_path):
     assert [n for n in names if n.endswith(".parquet")] == ["part-00000.parquet", "part-00001.parquet",
                                                             "part-00002.parquet"]
     for name in names:
-        if name != "characterize.json":
+        if name != "_characterize.json":
             assert (seq / name).read_bytes() == (par / name).read_bytes(), name
     table = read_features(seq)
     direct = characterize_scenarios(scenarios(), agents="all")
@@ -97,7 +97,7 @@ def test_database_job_is_deterministic_and_resumable(database, tmp_path):
 
     # Interrupt: one shard lost its marker, another its part file. Only those are redone.
     before = {p.name: p.stat().st_mtime_ns for p in seq.glob("part-*")}
-    (seq / "part-00001.parquet.done").unlink()
+    (seq / "_part-00001.parquet.done.json").unlink()
     (seq / "part-00002.parquet").unlink()
     with pytest.raises(FeatureStoreError, match="not finished"):
         read_features(seq)
@@ -151,3 +151,98 @@ def test_cli(database, tmp_path, capsys):
     assert str(out) in last and "focal agents" in last
     assert len(read_features(out)) == len(characterize_scenarios(scenarios(), agents="all"))
     assert main(["characterize", str(database)]) == 2
+
+
+def _shifted(items, dx: float):
+    out = []
+    for scenario in items:
+        position = scenario.tracks.position.copy()
+        position[:, :, 0] += dx
+        position[:, :, 1] *= 1.5
+        out.append(replace(scenario, tracks=replace(scenario.tracks, position=position)))
+    return out
+
+
+def test_resume_rebuilds_the_shards_of_rewritten_scenario_files(tmp_path, capfd):
+    """Same file names, new content: the stale shards are rebuilt (and said so), not skipped."""
+    db = write_database(scenarios(), tmp_path / "db", progress=False)
+    out = characterize_database(db, tmp_path / "f", agents="all", executor=SequentialExecutor(progress=False),
+                                scenarios_per_shard=2)
+    first = {p.name: p.read_bytes() for p in out.glob("part-*.parquet")}
+    changed = scenarios()
+    changed[3:] = _shifted(changed[3:], 40.0)  # the scenarios of shards 1 (one of two) and 2
+    write_database(changed, db, progress=False)
+    capfd.readouterr()
+    characterize_database(db, out, agents="all", executor=SequentialExecutor(progress=False), scenarios_per_shard=2)
+    err = capfd.readouterr().err
+    assert "part-00001.parquet" in err and "part-00002.parquet" in err and "part-00000.parquet" not in err
+    assert (out / "part-00000.parquet").read_bytes() == first["part-00000.parquet"]
+    direct = characterize_scenarios(changed, agents="all")
+    got = read_features(out)
+    np.testing.assert_array_equal(got.ego, direct.ego)
+    np.testing.assert_array_equal(got.social, direct.social)
+    np.testing.assert_array_equal(got.kalman, direct.kalman)
+
+
+def test_parallel_resume_fingerprints_in_the_workers(tmp_path):
+    db = write_database(scenarios(), tmp_path / "db", progress=False)
+    pool = ProcessExecutor(workers=2, progress=False)
+    out = characterize_database(db, tmp_path / "f", agents="all", executor=pool, scenarios_per_shard=2)
+    changed = _shifted(scenarios(), 25.0)
+    write_database(changed, db, progress=False)
+    characterize_database(db, out, agents="all", executor=pool, scenarios_per_shard=2)
+    np.testing.assert_array_equal(read_features(out).ego, characterize_scenarios(changed, agents="all").ego)
+
+
+@pytest.mark.parametrize("writer", ["characterize", "write_features"])
+def test_feature_folder_is_a_parquet_dataset_for_pyarrow_and_pandas(database, tmp_path, writer):
+    import pandas as pd
+    import pyarrow.dataset as ds
+
+    if writer == "characterize":
+        out = characterize_database(database, tmp_path / "f", agents="all",
+                                    executor=SequentialExecutor(progress=False), scenarios_per_shard=2)
+    else:
+        out = write_features(characterize_scenarios(scenarios(), agents="all"), tmp_path / "f", rows_per_part=9)
+    expected = read_features(out)
+    table = ds.dataset(out, format="parquet").to_table()
+    assert table.num_rows == len(expected)
+    assert sorted(table.column("scenario_id").to_pylist()) == sorted(expected.scenario_id.tolist())
+    frame = pd.read_parquet(out)
+    assert len(frame) == len(expected) and set(frame.columns) >= {"scenario_id", "track_id", "v_e", "v_s"}
+    assert all(p.name.startswith(("_", ".")) or p.name.startswith("part-") for p in out.iterdir())
+
+
+def test_old_layout_folders_are_read_but_not_resumed(database, tmp_path):
+    out = characterize_database(database, tmp_path / "f", agents="all",
+                                executor=SequentialExecutor(progress=False), scenarios_per_shard=2)
+    expected = read_features(out)
+    # The layout before side files were hidden: schema.json, characterize.json, part-*.parquet.done.
+    (out / "_schema.json").rename(out / "schema.json")
+    (out / "_characterize.json").rename(out / "characterize.json")
+    for marker in out.glob("_part-*.done.json"):
+        marker.rename(out / marker.name[1:].removesuffix(".json"))
+    np.testing.assert_array_equal(read_features(out).ego, expected.ego)
+    with pytest.raises(FeatureStoreError, match="older layout.*new output folder"):
+        characterize_database(database, out, agents="all", scenarios_per_shard=2)
+
+
+def test_focal_agents_never_observed_are_skipped_and_counted(tmp_path, capsys):
+    base = rich_scenario()
+    valid = base.tracks.valid.copy()
+    position = base.tracks.position.copy()
+    valid[7] = False  # a focal agent (tracks_to_predict holds row 7) that is never valid
+    position[7] = np.nan
+    ghost = replace(base, scenario_id="ghost", tracks=replace(base.tracks, valid=valid, position=position))
+    table = characterize_scenario(ghost)
+    assert str(ghost.tracks.ids[7]) not in set(map(str, table.track_id.tolist()))
+    assert len(table) == len(characterize_scenario(base)) - 1
+    db = write_database([ghost, *scenarios(2)], tmp_path / "db", progress=False)
+    out = tmp_path / "f"
+    assert main(["characterize", str(db), "--out", str(out)]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "1 focal agent never valid in its history window skipped" in last
+    from longcomp_bench.features.pipeline import characterize_report
+
+    assert characterize_report(out)["skipped_unobserved"] == 1
+    assert int((read_features(out).scenario_id == "ghost").sum()) == len(table)

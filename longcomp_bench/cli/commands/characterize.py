@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "characterize", help="extract ego/social feature vectors and Kalman difficulty (sharded, resumable)")
     parser.add_argument("db", type=Path, nargs="?", help="ScenarioNet database folder")
-    parser.add_argument("--out", type=Path, default=None, help="output features folder (part-*.parquet, schema.json)")
+    parser.add_argument("--out", type=Path, default=None, help="output features folder (part-*.parquet, _schema.json)")
     parser.add_argument("--agents", choices=AGENT_SELECTIONS, default="tracks_to_predict",
                         help="focal agents: the dataset's tracks_to_predict (default) or all agents valid now "
                              "with a valid future step")
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         read_features,
         social_schema,
     )
-    from longcomp_bench.features.pipeline import SCENARIOS_PER_SHARD
+    from longcomp_bench.features.pipeline import SCENARIOS_PER_SHARD, characterize_report
     from longcomp_bench.features.schema import VectorSchema
     from longcomp_bench.features.vectors import schema_markdown
 
@@ -57,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
     out = characterize_database(args.db, args.out, FeatureConfig(), args.agents, executor_from_args(args),
                                 scenarios_per_shard=args.shard_size or SCENARIOS_PER_SHARD)
     table = read_features(out)
+    skipped = characterize_report(out)["skipped_unobserved"]
+    note = "" if not skipped else (
+        f"; {skipped} focal agent{'s' if skipped > 1 else ''} never valid in "
+        f"{'their' if skipped > 1 else 'its'} history window skipped")
     print(f"characterized {len(table)} focal agents ({args.agents}) of {len(set(table.scenario_id))} scenarios "
-          f"into {out} (v_e {table.ego_schema.dim}, v_s {table.social_schema.dim} columns)")
+          f"into {out} (v_e {table.ego_schema.dim}, v_s {table.social_schema.dim} columns){note}")
     return 0
