@@ -14,6 +14,11 @@ How ``read_database`` finds the scenarios of a folder:
        name order, recursively by the same two rules. Hidden entries are skipped.
     3. A path to a single scenario file is a database of that one scenario.
 
+An unfinished output of a sharded job is refused, never read in part: a folder holding
+``longcomp_incomplete.json`` (written by ``convert_womd`` when it starts, removed once its root
+summary is written), or a folder without a summary whose sub-folders carry a job's done marker
+(``longcomp_done.json``; a job killed before its root summary). The message says how to resume.
+
 Writing: ``write_database`` pickles each SD dict as built (``scenarionet.scenario_to_sd`` builds
 it canonical, so plain pickling is deterministic; ``dumps_sd`` gives the same bytes for any
 other object by rebuilding it first), with ``pickle_canonical``, which pickles numpy arrays
@@ -26,6 +31,7 @@ from __future__ import annotations
 import copyreg
 import hashlib
 import io
+import json
 import os
 import pickle
 import sys
@@ -51,7 +57,9 @@ from longcomp_bench.io.scenarionet import (
 from longcomp_bench.io.validate import validate_scenario
 
 __all__ = [
+    "INCOMPLETE_MARKER",
     "MAPPING_FILE",
+    "SHARD_DONE_MARKER",
     "SUMMARY_FILE",
     "ScenarioDatabase",
     "database_fingerprint",
@@ -67,6 +75,10 @@ __all__ = [
 
 SUMMARY_FILE: Final = "dataset_summary.pkl"
 MAPPING_FILE: Final = "dataset_mapping.pkl"
+# Written by a sharded job (``convert womd``) at the start, removed once its root summary is written.
+INCOMPLETE_MARKER: Final = "longcomp_incomplete.json"
+# Written last into each finished sub-database of a sharded job.
+SHARD_DONE_MARKER: Final = "longcomp_done.json"
 _HASH_CHUNK_BYTES: Final = 1 << 20
 _UNPICKLE_ERRORS: Final = (
     pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError, ValueError,
@@ -263,6 +275,32 @@ def _read_index(folder: Path) -> list[_Entry]:
     return entries
 
 
+def _unfinished(folder: Path, done: int, total: int, job: dict | None = None) -> ScenarioFormatError:
+    """The error for a sharded job's output that was interrupted before its root summary."""
+    job = job or {}
+    name = str(job.get("job", "longcomp convert womd"))
+    resume = str(job.get("resume", f"run the same `{name} ... --output {folder}` command again"))
+    return ScenarioFormatError(
+        f"{folder}: an unfinished `{name}` output (no {SUMMARY_FILE} at its root; {done} of {total} shards "
+        f"finished): it is not read in part. Resume it: {resume}"
+    )
+
+
+def _check_finished(folder: Path) -> None:
+    """Refuse a folder a sharded job is writing or was interrupted in (see the module docstring)."""
+    marker = folder / INCOMPLETE_MARKER
+    if not marker.is_file():
+        return
+    try:
+        job = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        job = {}
+    job = job if isinstance(job, dict) else {}
+    shards = [c for c in folder.iterdir() if c.is_dir() and not c.name.startswith(".")]
+    done = sum((c / SHARD_DONE_MARKER).is_file() for c in shards)
+    raise _unfinished(folder, done, int(job.get("shards", len(shards))), job)
+
+
 def _sorted_scenario_files(names: list[str]) -> list[str]:
     stems = [n[: -len(".pkl")] for n in names]
     if stems and all(s.isdigit() for s in stems):
@@ -275,6 +313,7 @@ def _scan(folder: Path, visited: set[Path]) -> list[_Entry]:
     if real in visited:  # a symlink loop
         return []
     visited.add(real)
+    _check_finished(folder)
     if (folder / SUMMARY_FILE).is_file() or (folder / MAPPING_FILE).is_file():
         return _read_index(folder)
     try:
@@ -282,6 +321,11 @@ def _scan(folder: Path, visited: set[Path]) -> list[_Entry]:
     except OSError as exc:
         raise ScenarioFormatError(f"{folder}: cannot list folder: {exc}") from exc
     visible = [c for c in children if not c.name.startswith(".")]
+    shard_dirs = [c for c in visible if c.is_dir()]
+    done = sum((folder / c.name / SHARD_DONE_MARKER).is_file() for c in shard_dirs)
+    if done:
+        # Sub-databases of a sharded job, but no root summary: the job did not finish.
+        raise _unfinished(folder, done, len(shard_dirs))
     files = _sorted_scenario_files([c.name for c in visible if c.is_file() and is_scenario_file(c.name)])
     entries = [_Entry(name, folder / name, None) for name in files]
     for child in visible:
@@ -458,6 +502,32 @@ def read_database(
 # writing
 
 
+_NAME_MAX_FALLBACK: Final = 255  # bytes per file name on the usual file systems
+# ``atomic_write_bytes`` writes ``.<name>.<8 random characters>.tmp`` first: that name must fit too.
+_TEMPORARY_NAME_EXTRA: Final = len("..") + 8 + len(".tmp")
+
+
+def _name_limit(folder: Path) -> int:
+    """The longest file name (bytes) a scenario file in ``folder`` can have, temporary name included."""
+    try:
+        name_max = int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (AttributeError, OSError, ValueError):
+        name_max = _NAME_MAX_FALLBACK
+    return name_max - _TEMPORARY_NAME_EXTRA
+
+
+def _check_name_length(name: str, scenario: Scenario, limit: int, folder: Path) -> None:
+    size = len(os.fsencode(name))
+    if size > limit:
+        sid = scenario.scenario_id
+        shown = sid if len(sid) <= 40 else f"{sid[:40]}..."
+        raise ScenarioFormatError(
+            f"scenario {shown!r} ({len(sid)} characters): its file name {name[:48]}... is {size} bytes, over "
+            f"the {limit} bytes a scenario file name can have in {folder} (the file system's limit less the "
+            "temporary name of the atomic write); shorten the scenario id"
+        )
+
+
 def write_database(
     scenarios: Iterable[Scenario],
     path: str | os.PathLike[str],
@@ -488,10 +558,12 @@ def write_database(
         ``path`` as a ``Path``.
 
     Raises:
-        ScenarioFormatError: an invalid scenario, or two scenarios with the same file name.
+        ScenarioFormatError: an invalid scenario, two scenarios with the same file name, or a
+            scenario id too long for a file name (naming the scenario).
     """
     root = Path(path)
     root.mkdir(parents=True, exist_ok=True)
+    limit = _name_limit(root)
     summary: dict[str, dict] = {}
     mapping: dict[str, str] = {}
     with relaxed_gc():
@@ -500,6 +572,7 @@ def write_database(
             if validate:
                 validate_scenario(scenario)
             name = sys.intern(sd_filename(scenario))
+            _check_name_length(name, scenario, limit, root)
             if name in summary:
                 raise ScenarioFormatError(f"{root / name}: two scenarios have the file name {name!r}")
             sd = scenario_to_sd(scenario, float_dtype=float_dtype)

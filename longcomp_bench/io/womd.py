@@ -18,11 +18,16 @@ ScenarioNet's dict keyed by track id does. Map features of a kind this schema do
 (a future ``MapFeature`` oneof member) are skipped like the unknown fields they are.
 
 Converting: ``convert_womd`` writes one ScenarioNet sub-database per input file (named after
-the file, with a done marker), then a root summary and mapping over all of them. A shard whose
-done marker matches its input is skipped, so an interrupted job resumes; each shard depends
-only on its own input, so the database is byte-identical whatever the executor or worker count.
-Each scenario is validated once, here, naming file and record; the writer then trusts it.
-A shard's files are flushed to disk together, once, before its summary and done marker.
+the file, with a done marker), then a root summary and mapping over all of them. The done
+marker pins the shard to the sha256 of its input file's content (hashed in the worker, streamed)
+and the conversion options, so a resumed job skips exactly the shards whose input is unchanged
+and rebuilds, with a note on stderr, those whose input changed. Each shard depends only on its
+own input, so the database is byte-identical whatever the executor or worker count. Until the
+root summary is written, the output holds ``longcomp_incomplete.json`` and readers
+(``read_database``, hence ``characterize``) refuse it with how to resume. An empty input (no
+records) is refused, naming it. Each scenario is validated once, here, naming file and record;
+the writer then trusts it. A shard's files are flushed to disk together, once, before its
+summary and done marker.
 """
 
 from __future__ import annotations
@@ -39,9 +44,10 @@ from typing import Any, Final
 import numpy as np
 from google.protobuf.message import DecodeError
 
+from longcomp_bench.core.shards import Fingerprint, run_shard
 from longcomp_bench.errors import ConfigError, ScenarioFormatError
 from longcomp_bench.io.atomic import atomic_write_text
-from longcomp_bench.io.database import merge_databases, write_database
+from longcomp_bench.io.database import INCOMPLETE_MARKER, SHARD_DONE_MARKER, merge_databases, write_database
 from longcomp_bench.io.objects import frozen_factory
 from longcomp_bench.io.scenario import (
     LANE_TYPES,
@@ -88,7 +94,9 @@ __all__ = [
 
 DATASET_NAME: Final = "waymo"
 DEFAULT_VERSION: Final = "v1.2"  # ScenarioNet's default WOMD version string
-DONE_MARKER: Final = "longcomp_done.json"  # written last into a finished shard folder
+DONE_MARKER: Final = SHARD_DONE_MARKER  # written last into a finished shard folder
+# Version of the shard builder; bump it when the same input would now give other files.
+SHARD_FORMAT: Final = 2
 
 # Field number -> kind, for the column decoder (numbers from womd_scenario.proto).
 _STATE_FIELDS: Final = {
@@ -581,48 +589,45 @@ class _ShardTask:
     progress: bool
 
 
-def _marker_for(source: Path, version: str, count: int) -> dict[str, Any]:
-    return {"source_file": source.name, "source_bytes": source.stat().st_size, "version": version,
-            "num_scenarios": count}
-
-
-def _shard_is_done(task: _ShardTask) -> int | None:
-    """Scenario count of a finished shard whose marker matches its input, else None."""
-    marker = Path(task.shard_dir) / DONE_MARKER
-    if not marker.is_file():
-        return None
-    try:
-        done = json.loads(marker.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    expected = _marker_for(Path(task.source), task.version, int(done.get("num_scenarios", -1)))
-    return expected["num_scenarios"] if done == expected else None
+def _shard_fingerprint(task: _ShardTask) -> str:
+    """What a shard is built from: its input file's content (streamed) and the conversion options."""
+    fp = Fingerprint("womd-shard", SHARD_FORMAT, {"version": task.version, "validate": task.validate})
+    return fp.add_file(task.source).hexdigest()
 
 
 def _convert_shard(task: _ShardTask) -> int:
-    """Convert one input file into its sub-database; returns its scenario count."""
-    done = _shard_is_done(task)
-    if done is not None:
-        return done
+    """Convert one input file into its sub-database, unless done from this very input; returns its scenario count."""
     shard = Path(task.shard_dir)
-    if shard.exists():
-        # A shard without a valid marker is a leftover of an interrupted run: start it afresh.
-        shutil.rmtree(shard)
-    count = 0
+    source = Path(task.source)
 
-    def scenarios() -> Iterator[Scenario]:
-        nonlocal count
-        for index, scenario in enumerate(read_womd_tfrecord(task.source, version=task.version)):
-            if task.validate:
-                validate_scenario(scenario, source=f"{task.source}: record {index} (scenario {scenario.scenario_id!r})")
-            count += 1
-            yield scenario
+    def build() -> dict[str, Any]:
+        if shard.exists():
+            # A shard without a valid marker is a leftover of an interrupted run: start it afresh.
+            shutil.rmtree(shard)
+        count = 0
 
-    # Validated above with the file and record named, so the writer need not check again.
-    write_database(scenarios(), shard, progress=task.progress, validate=False)
-    marker = _marker_for(Path(task.source), task.version, count)
-    atomic_write_text(shard / DONE_MARKER, json.dumps(marker, sort_keys=True, indent=1) + "\n")
-    return count
+        def scenarios() -> Iterator[Scenario]:
+            nonlocal count
+            for index, scenario in enumerate(read_womd_tfrecord(task.source, version=task.version)):
+                if task.validate:
+                    validate_scenario(scenario, source=f"{task.source}: record {index} (scenario {scenario.scenario_id!r})")
+                count += 1
+                yield scenario
+
+        # Validated above with the file and record named, so the writer need not check again.
+        try:
+            write_database(scenarios(), shard, progress=task.progress, validate=False)
+        except ScenarioFormatError as exc:
+            raise ScenarioFormatError(f"{task.source}: {exc}") from exc
+        if count == 0:
+            shutil.rmtree(shard, ignore_errors=True)
+            raise ConfigError(f"{task.source}: holds no records (not a WOMD Scenario TFRecord file?)")
+        return {"source_file": source.name, "version": task.version, "num_scenarios": count}
+
+    # Hashed here, in the worker: the inputs' content is checked in parallel, one file per shard.
+    outcome = run_shard(shard / DONE_MARKER, _shard_fingerprint(task), build, outputs=[shard],
+                        label=str(shard))
+    return int(outcome.info["num_scenarios"])
 
 
 def convert_womd(
@@ -652,7 +657,8 @@ def convert_womd(
         ``output`` as a Path.
 
     Raises:
-        ConfigError: no inputs, a missing input, or two inputs with the same file name.
+        ConfigError: no inputs, a missing or empty input (no records), or two inputs with the
+            same file name.
         TFRecordError / ScenarioFormatError: a damaged or malformed input, naming file and
             record; shards finished before it stay done, so a rerun resumes.
     """
@@ -662,12 +668,25 @@ def convert_womd(
     missing = [str(p) for p in sources if not p.is_file()]
     if missing:
         raise ConfigError(f"WOMD input files not found: {missing[:5]}")
+    empty = [str(p) for p in sources if p.stat().st_size == 0]
+    if empty:
+        more = f" (and {len(empty) - 1} more empty inputs)" if len(empty) > 1 else ""
+        raise ConfigError(f"{empty[0]}: holds no records (an empty file){more}; remove it from the inputs")
     names = [shard_dir_name(p) for p in sources]
     clashes = sorted({n for n in names if names.count(n) > 1})
     if clashes:
         raise ConfigError(f"several inputs share the file name(s) {clashes[:5]}; shard folders would collide")
     root = Path(output)
     root.mkdir(parents=True, exist_ok=True)
+    # Readers refuse the folder until the root summary is written (see io.database).
+    job = {
+        "job": "longcomp convert womd",
+        "shards": len(sources),
+        "inputs": [p.name for p in sources],
+        "resume": f"rerun the conversion of the same inputs with --output {root} "
+                  f"(`longcomp convert womd --input ... --output {root}`, or convert_womd(inputs, {str(root)!r}))",
+    }
+    atomic_write_text(root / INCOMPLETE_MARKER, json.dumps(job, indent=1, sort_keys=True) + "\n")
     executor = executor or SequentialExecutor(progress=progress)
     in_process = isinstance(executor, SequentialExecutor)
     tasks = [
@@ -676,4 +695,5 @@ def convert_womd(
     ]
     list(executor.map(_convert_shard, tasks, desc="convert womd shards"))
     merge_databases(root, [Path(t.shard_dir) for t in tasks])
+    (root / INCOMPLETE_MARKER).unlink()
     return root

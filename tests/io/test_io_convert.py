@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import pickle
 from pathlib import Path
 
@@ -11,8 +10,9 @@ import pytest
 from womd_test_protos import make_scenario_proto
 
 from longcomp_bench.cli.main import main
-from longcomp_bench.errors import ConfigError, TFRecordError
-from longcomp_bench.io.database import read_database
+from longcomp_bench.core.shards import read_marker
+from longcomp_bench.errors import ConfigError, ScenarioFormatError, TFRecordError
+from longcomp_bench.io.database import INCOMPLETE_MARKER, read_database
 from longcomp_bench.io.tfrecord import write_records
 from longcomp_bench.io.validate import scenario_differences
 from longcomp_bench.io.womd import DONE_MARKER, convert_womd, read_womd_tfrecord
@@ -63,10 +63,6 @@ def test_resume_skips_done_shards_and_redoes_unfinished_ones(tmp_path: Path) -> 
     convert_womd(inputs, out, progress=False)
     before = _tree(out)
 
-    # Damage the input of a finished shard (same size): a resumed run must not even read it.
-    raw = bytearray(inputs[0].read_bytes())
-    raw[40] ^= 0xFF
-    inputs[0].write_bytes(bytes(raw))
     # Leave shard 1 as an interrupted run would: no done marker, a stray half-written file.
     shard1 = out / inputs[1].name
     (shard1 / DONE_MARKER).unlink()
@@ -74,9 +70,92 @@ def test_resume_skips_done_shards_and_redoes_unfinished_ones(tmp_path: Path) -> 
     convert_womd(inputs, out, progress=False)
     assert _tree(out) == before
 
-    marker = json.loads((out / inputs[2].name / DONE_MARKER).read_text())
-    assert marker == {"num_scenarios": 2, "source_bytes": inputs[2].stat().st_size,
-                      "source_file": inputs[2].name, "version": "v1.2"}
+    marker = read_marker(out / inputs[2].name / DONE_MARKER)
+    assert marker is not None
+    assert marker["info"] == {"num_scenarios": 2, "source_file": inputs[2].name, "version": "v1.2"}
+
+
+def test_resume_checks_the_content_of_each_finished_input(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    inputs = _inputs(tmp_path / "raw")
+    out = tmp_path / "db"
+    convert_womd(inputs, out, progress=False)
+    # New content of the same size and name (other scenario ids): the shard is rebuilt, not reused.
+    replacement = [make_scenario_proto(f"99{i:02d}feedbeef0000", 70 + i, num_tracks=4, steps=11) for i in range(2)]
+    write_records(inputs[0], [m.SerializeToString() for m in replacement])
+    capfd.readouterr()
+    convert_womd(inputs, out, progress=False)
+    assert f"{inputs[0].name}: rebuilding it" in capfd.readouterr().err
+    assert read_database(out).scenario_ids[:2] == ["9900feedbeef0000", "9901feedbeef0000"]
+    # Bit rot in a finished shard's input (same size): the resumed run notices and names the file.
+    raw = bytearray(inputs[1].read_bytes())
+    raw[40] ^= 0xFF
+    inputs[1].write_bytes(bytes(raw))
+    with pytest.raises(TFRecordError, match=inputs[1].name):
+        convert_womd(inputs, out, progress=False)
+
+
+def test_a_killed_conversion_is_refused_by_readers_with_how_to_resume(tmp_path: Path) -> None:
+    from longcomp_bench.features.pipeline import characterize_database
+
+    inputs = _inputs(tmp_path / "raw")
+    out = tmp_path / "db"
+    convert_womd(inputs, out, progress=False)
+    # As a SIGKILL during shard 2 of a run of the version before the job marker leaves it:
+    # no root summary or mapping, one shard without its done marker and summary.
+    for name in ("dataset_summary.pkl", "dataset_mapping.pkl"):
+        (out / name).unlink()
+    for name in (DONE_MARKER, "dataset_summary.pkl", "dataset_mapping.pkl"):
+        (out / inputs[2].name / name).unlink()
+    for reader in (lambda: read_database(out), lambda: characterize_database(out, tmp_path / "features")):
+        with pytest.raises(ScenarioFormatError, match=rf"{out}.*unfinished.*2 of 3 shards.*longcomp convert womd"):
+            reader()
+    convert_womd(inputs, out, progress=False)  # resuming completes it
+    assert len(read_database(out)) == 6
+
+
+def test_a_conversion_killed_at_any_point_leaves_an_output_readers_refuse(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from longcomp_bench.io import womd
+
+    inputs = _inputs(tmp_path / "raw")
+    out = tmp_path / "db"
+    real = womd._convert_shard
+
+    def dies_on_the_last(task: object) -> object:
+        if str(getattr(task, "source", "")).endswith(inputs[2].name):
+            raise KeyboardInterrupt
+        return real(task)
+
+    monkeypatch.setattr(womd, "_convert_shard", dies_on_the_last)
+    with pytest.raises(KeyboardInterrupt):
+        convert_womd(inputs, out, progress=False)
+    with pytest.raises(ScenarioFormatError, match=rf"{out}: an unfinished `longcomp convert womd`"):
+        read_database(out)
+    monkeypatch.setattr(womd, "_convert_shard", real)
+    convert_womd(inputs, out, progress=False)
+    assert len(read_database(out)) == 6 and not (out / INCOMPLETE_MARKER).exists()
+
+
+def test_an_input_without_records_is_refused_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    inputs = _inputs(tmp_path / "raw")
+    empty = tmp_path / "raw" / "training.tfrecord-empty"
+    empty.write_bytes(b"")
+    with pytest.raises(ConfigError, match=rf"{empty.name}.*no records"):
+        convert_womd([*inputs, empty], tmp_path / "db", progress=False)
+    assert not (tmp_path / "db" / empty.name / DONE_MARKER).exists()
+    assert main(["convert", "womd", "--input", str(tmp_path / "raw" / "training.tfrecord-*"),
+                 "--output", str(tmp_path / "db2")]) == 1
+    assert empty.name in capsys.readouterr().err
+
+
+def test_a_scenario_id_too_long_for_a_file_name_is_named(tmp_path: Path) -> None:
+    path = tmp_path / "raw" / "long.tfrecord"
+    path.parent.mkdir()
+    long_id = "a" * 300
+    write_records(path, [make_scenario_proto(long_id, 1, num_tracks=4, steps=11).SerializeToString()])
+    with pytest.raises(ScenarioFormatError, match=r"long\.tfrecord.*scenario 'a{20}.*300 characters.*file name"):
+        convert_womd([path], tmp_path / "db", progress=False)
 
 
 def test_a_damaged_input_fails_naming_it_and_keeps_finished_shards(tmp_path: Path) -> None:
