@@ -693,7 +693,11 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
     if "tracks" not in sd:
         raise _fail(source, "tracks", "missing")
     tracks_sd = _require_dict(sd["tracks"], source, "tracks")
-    metadata = _require_dict(sd.get("metadata", {}), source, "metadata")
+    if "metadata" not in sd:
+        # ScenarioNet always writes it; without it the dataset name (and with it the focal
+        # agents, the frame rate, the current step) would be guessed, silently.
+        raise _fail(source, "metadata", "missing (every ScenarioNet scenario has a metadata dict)")
+    metadata = _require_dict(sd["metadata"], source, "metadata")
     steps = _num_steps(sd, metadata, tracks_sd, source)
 
     scenario_id = sd.get("id", metadata.get("id", metadata.get("scenario_id")))

@@ -443,6 +443,25 @@ def test_error_missing_tracks():
     _expect(sd, "tracks", "missing")
 
 
+def test_error_missing_metadata():
+    """Without ``metadata`` a scenario would read as dataset '' and yield no focal agent, silently."""
+    sd = minimal_sd()
+    del sd["metadata"]
+    _expect(sd, "metadata", "missing")
+
+
+def test_error_missing_metadata_names_the_file_in_a_database(tmp_path):
+    from longcomp_bench.io.database import read_database, write_database
+
+    root = write_database([full_scenario(scenario_id="nometa")], tmp_path / "db", progress=False)
+    path = next(root.glob("sd_*.pkl"))
+    sd = pickle.loads(path.read_bytes())
+    del sd["metadata"]
+    path.write_bytes(pickle.dumps(sd))
+    with pytest.raises(ScenarioFormatError, match=rf"{path.name}.*metadata.*missing"):
+        read_database(root)[0]
+
+
 def test_error_wrong_position_shape_names_track_and_field():
     sd = minimal_sd()
     sd["tracks"]["1"]["state"]["position"] = np.zeros((4, 3))
