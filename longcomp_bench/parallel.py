@@ -3,13 +3,23 @@
 Every back end returns results in input order, so a job's output does not depend on the
 back end or the worker count. Functions and items must be picklable for the process and Ray
 back ends (module-level functions, plain data).
+
+Process-pool workers end when the process that started them dies, even by SIGKILL: on Linux
+the kernel sends them SIGKILL (``prctl(PR_SET_PDEATHSIG)``, set as each worker starts), and on
+every platform a watcher thread in each worker polls the parent's pid once a second and exits
+when it changes. So an interrupted job never leaves workers running and writing behind it.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import multiprocessing as mp
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Final, Protocol, TypeVar
@@ -22,6 +32,8 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 EXECUTOR_NAMES: Final = ("sequential", "process", "ray")
+_PR_SET_PDEATHSIG: Final = 1  # from <linux/prctl.h>
+PARENT_POLL_SECONDS: Final = 1.0  # how often a pool worker checks that its parent is alive
 
 
 class Executor(Protocol):
@@ -55,7 +67,11 @@ class ProcessExecutor:
             return
         # "spawn" avoids forking a process that holds torch or Ray threads.
         ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        # The kernel's parent-death signal follows the *thread* that starts a worker: use it only
+        # when that is the main thread (workers are started here, by submit), else rely on polling.
+        on_main_thread = threading.current_thread() is threading.main_thread()
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=exit_with_parent,
+                                    initargs=(os.getpid(), on_main_thread)) as pool:
             futures = [pool.submit(fn, item) for item in items]
             with tqdm(total=len(futures), desc=desc, disable=not self.progress, leave=False) as bar:
                 for future in futures:
@@ -95,6 +111,33 @@ class RayExecutor:
                 result = ray.get(ref)
                 bar.update(1)
                 yield result
+
+
+def exit_with_parent(parent_pid: int, parent_death_signal: bool = True) -> None:
+    """Worker initializer: make this process exit as soon as ``parent_pid`` (its parent) dies.
+
+    Args:
+        parent_pid: the pid of the process that started this worker.
+        parent_death_signal: also ask Linux for SIGKILL on the parent's death (only correct
+            when the worker was started from the parent's main thread).
+    """
+    if parent_death_signal and sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl (an unusual libc): polling below still works
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="longcomp-parent-watch", daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(PARENT_POLL_SECONDS)
+        if os.getppid() != parent_pid:
+            # Reparented: the job is gone and nobody will read what this worker computes.
+            os._exit(1)
 
 
 def _apply(fn: Callable[[T], R], item: T) -> R:
