@@ -733,8 +733,10 @@ class _Demo:
         steps = tqdm(total=1 + len(SETTINGS), desc="splits", disable=not self.progress, leave=False)
         with steps, warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
+            # The demo names its rebuild like the benchmark; unless it reproduces the shipped manifests,
+            # its cards record that it shadows them, and its results and entries say so.
             build_settings(self.paths["features"], contexts, out, SETTINGS, SplitConfig(seed=self.seed), None,
-                           command, dataset=self.dataset, version=SPLIT_VERSION, db=self.db)
+                           command, dataset=self.dataset, version=SPLIT_VERSION, db=self.db, allow_shadowing=True)
             steps.update(1)
             self.split_check = self.check_splits(lambda: steps.update(1))
         atomic_write_text(self.out / "split_check.json", json.dumps(self.split_check.to_dict(), indent=1) + "\n")

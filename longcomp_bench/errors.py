@@ -41,3 +41,7 @@ class MissingDependencyError(LongCompError, ImportError):
         )
         self.package = package
         self.extra = extra
+
+
+class ShadowedSplitWarning(UserWarning):
+    """A split is used under the name of a shipped frozen benchmark but holds another manifest."""

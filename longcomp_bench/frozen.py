@@ -107,9 +107,11 @@ def regenerate(
     contexts = label_features(features, work / "contexts", ContextConfig(seed=frozen.context_seed),
                               progress=progress)
     splits = work / "splits"
+    # A regeneration is the frozen name by construction; where this CPU rounds the context
+    # training otherwise, its manifests differ, and the cards record that they shadow the shipped ones.
     build_settings(features, contexts, splits, config=SplitConfig(seed=frozen.split_seed),
                    command=" && ".join(frozen.commands(str(work))), dataset=frozen.dataset,
-                   version=frozen.version, db=db)
+                   version=frozen.version, db=db, allow_shadowing=True)
     return splits
 
 

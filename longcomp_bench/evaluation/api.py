@@ -96,11 +96,35 @@ def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader
     return out
 
 
-def _load_split(setting: str, split: str, dataset: str, version: str | None, splits_dir: Any) -> Any:
+def _load_split(
+    setting: str, split: str, dataset: str, version: str | None, splits_dir: Any, allow_shadowing: bool = False
+) -> Any:
     # Imported on use: scoring against a ground-truth cache or a given manifest needs nothing from splits.
     from longcomp_bench.splits import load_split
 
-    return load_split(setting, split, dataset=dataset, version=version, splits_dir=splits_dir)
+    return load_split(
+        setting, split, dataset=dataset, version=version, splits_dir=splits_dir, allow_shadowing=allow_shadowing
+    )
+
+
+def _with_shadow(truth: GroundTruth, record: dict[str, str] | None) -> GroundTruth:
+    """``truth`` recording that its split shadows a shipped one (kept in a saved cache's meta)."""
+    if record is None or truth.extra.get("shadowed_split") == record:
+        return truth
+    return replace(truth, extra={**truth.extra, "shadowed_split": dict(record)})
+
+
+def _check_truth_claim(truth: GroundTruth, source: str, allow_shadowing: bool) -> dict[str, str] | None:
+    """The shadowing record of a ground truth whose (dataset, setting, version) names a shipped split."""
+    from longcomp_bench.splits.registry import check_shadowing, shadow_record
+
+    recorded = truth.extra.get("shadowed_split")
+    if isinstance(recorded, dict):
+        check_shadowing(recorded, allow_shadowing=allow_shadowing, declared=True)  # built with consent: warn
+        return recorded
+    record = shadow_record(truth.dataset, truth.setting, truth.version, truth.manifest_sha256, source)
+    check_shadowing(record, allow_shadowing=allow_shadowing)
+    return record
 
 
 def _read_manifest(manifest: Any, manifest_sha256: str | None) -> tuple[pa.Table, str]:
@@ -138,6 +162,7 @@ def resolve_ground_truth(
     executor: Executor | None = None,
     work_dir: str | os.PathLike[str] | None = None,
     progress: bool = False,
+    allow_shadowing: bool = False,
 ) -> GroundTruth:
     """The ground truth of ``splits``, from a cache or extracted from a database.
 
@@ -146,29 +171,42 @@ def resolve_ground_truth(
         setting: the setting; with ``gt`` it makes the cache be checked against the frozen split's hash.
         db: scenario database (path, ScenarioDatabase, mapping or scenarios); used when ``gt`` is None.
         gt: a ``GroundTruth`` or cache file(s).
-        manifest: manifest table or parquet file, instead of the frozen split of ``setting``.
+        manifest: manifest table or parquet file, instead of the frozen split of ``setting``; given
+            with ``gt``, the cache must have been built from it (its sha256 is checked).
         manifest_sha256: the manifest's hash (computed from the file when ``manifest`` is a path).
         dataset, version, splits_dir: passed to ``load_split``.
         executor: runs the extraction from a database folder in parallel.
         work_dir: folder of finished extraction shards, so an interrupted extraction resumes.
         progress: progress bar while extracting from a database.
+        allow_shadowing: accept a split (or a cache) that claims a shipped frozen (dataset,
+            setting, version) with another manifest; the ground truth then records it in
+            ``extra["shadowed_split"]``, and results made with it say so.
 
     Raises:
         ConfigError: neither ``gt`` nor ``db``, or not enough to find the manifest.
-        ManifestError: a cache built from another manifest, or splits absent from it.
+        ManifestError: a cache built from another manifest, splits absent from it, or a split
+            that shadows a shipped one without consent.
     """
     if gt is not None:
         if isinstance(gt, GroundTruth):
-            truth = gt
+            truth, source = gt, "ground truth"
         elif isinstance(gt, (str, os.PathLike)):
-            truth = GroundTruth.load(gt)
+            truth, source = GroundTruth.load(gt), f"ground-truth cache {gt}"
         else:
             truth = concat_gt([GroundTruth.load(p) for p in gt])
+            source = f"ground-truth caches {', '.join(map(str, gt))}"
+        shadow = _check_truth_claim(truth, source, allow_shadowing)
         expected = manifest_sha256
+        if manifest is not None:
+            # Both given: the cache must be the one of that manifest (never silently ignore it).
+            _, expected = _read_manifest(manifest, manifest_sha256)
+            truth.check_manifest(expected, source=source)
         if expected is None and setting is not None:
-            expected = _load_split(setting, splits[0], dataset, version, splits_dir).sha256
+            frozen = _load_split(setting, splits[0], dataset, version, splits_dir, allow_shadowing)
+            expected, shadow = frozen.sha256, shadow or frozen.shadowed
         if expected is not None:
             truth.check_manifest(expected)
+        truth = _with_shadow(truth, shadow)
         if setting is not None and truth.setting and truth.setting != setting:
             raise ManifestError(f"ground truth is of setting {truth.setting!r}, not {setting!r}")
     elif db is not None:
@@ -185,10 +223,12 @@ def resolve_ground_truth(
                 work_dir=work_dir,
                 progress=progress,
             )
+            where = f"manifest {manifest}" if isinstance(manifest, (str, os.PathLike)) else "the manifest table"
+            truth = _with_shadow(truth, _check_truth_claim(truth, where, allow_shadowing))
         elif setting is not None:
             import pyarrow as pa
 
-            frozen = [_load_split(setting, split, dataset, version, splits_dir) for split in splits]
+            frozen = [_load_split(setting, split, dataset, version, splits_dir, allow_shadowing) for split in splits]
             for other in frozen[1:]:
                 if other.sha256 != frozen[0].sha256:
                     raise ManifestError(
@@ -206,6 +246,7 @@ def resolve_ground_truth(
                 work_dir=work_dir,
                 progress=progress,
             )
+            truth = _with_shadow(truth, frozen[0].shadowed)
         else:
             raise ConfigError("extracting ground truth from a database needs a setting (or a manifest)")
     else:
@@ -269,6 +310,7 @@ def evaluate(
     method: str | None = None,
     config: EvalConfig = EvalConfig(),
     progress: bool = False,
+    allow_shadowing: bool = False,
 ) -> EvalResult:
     """Score predictions: difficulty-stratified metrics per split, and Seen vs Unseen on a setting.
 
@@ -289,6 +331,9 @@ def evaluate(
         method: name shown in results (default: the submission's meta).
         config: evaluation options (bootstrap replicates, seed, thresholds, streaming batch size).
         progress: progress bars on stderr.
+        allow_shadowing: score on a split that claims a shipped frozen (dataset, setting,
+            version) with another manifest; it warns, and the result records it
+            (``EvalResult.shadowed_split``). Refused (``ManifestError``) otherwise.
 
     Returns:
         The result, with ``.to_dict()``, ``.to_json()`` and ``.table()``.
@@ -323,6 +368,7 @@ def evaluate(
         version=version,
         splits_dir=splits_dir,
         progress=progress,
+        allow_shadowing=allow_shadowing,
     )
     # Everything that can be checked without reading the predictions is checked first.
     for name in targets:
@@ -352,7 +398,9 @@ def evaluate(
                 )
                 evaluator.update(batch, source=source)
                 bar.update(len(batch))
-    return evaluator.compute()
+    result = evaluator.compute()
+    shadow = truth.extra.get("shadowed_split")
+    return replace(result, shadowed_split=dict(shadow)) if isinstance(shadow, dict) else result
 
 
 @dataclass(frozen=True)
@@ -365,7 +413,11 @@ class ValidationReport:
         n_agents: agents in it.
         n_shards: files it spans.
         meta: its meta.
-        keys_checked: whether its agents were compared with the split's (needs a split or ground truth).
+        keys_checked: whether its agents were compared with the split's (needs a setting, a
+            split, a ground truth or a manifest).
+        against: what the agents were compared with, e.g. ``closed_world/test_unseen of
+            longcomp-synth v1``; "" when only the format was checked.
+        shadowed_split: set when that split shadows a shipped one (``splits.registry.shadow_record``).
     """
 
     source: str
@@ -374,12 +426,18 @@ class ValidationReport:
     n_shards: int
     meta: SubmissionMeta
     keys_checked: bool
+    against: str = ""
+    shadowed_split: dict[str, str] | None = None
 
     def summary(self) -> str:
-        against = "against the split's agents" if self.keys_checked else "format only (no split given)"
+        if self.keys_checked:
+            against = f"against the agents of {self.against or 'the split'}"
+        else:
+            against = "format only: no setting, split, ground truth or manifest given to compare the agents with"
+        shadow = "; on a split that SHADOWS the shipped one, not the frozen benchmark" if self.shadowed_split else ""
         return (
             f"{self.source}: valid submission for {self.meta.setting}/{self.split} "
-            f"({self.n_agents} agents, {self.n_shards} file(s), method {self.meta.method!r}; {against})"
+            f"({self.n_agents} agents, {self.n_shards} file(s), method {self.meta.method!r}; {against}{shadow})"
         )
 
 
@@ -397,12 +455,15 @@ def validate_submission(
     allow_missing: bool = False,
     batch_agents: int = DEFAULT_BATCH_AGENTS,
     progress: bool = False,
+    allow_shadowing: bool = False,
 ) -> list[ValidationReport]:
     """Check a submission without scoring it.
 
     The agents are compared with the split's when a ground truth (``gt``), a manifest
-    (``manifest`` table or file) or a ``setting`` (frozen split) is given; otherwise only the
-    format is checked (meta, shapes, dtypes, K, finite values, probabilities, duplicates).
+    (``manifest`` table or file), a ``setting`` or a ``split`` (the frozen split; the setting,
+    when not given, is the submission meta's) is given; otherwise only the format is checked
+    (meta, shapes, dtypes, K, finite values, probabilities, duplicates). With both ``gt`` and
+    ``manifest``, the cache must be the one built from that manifest.
 
     Returns:
         One report per split found in the submission(s).
@@ -423,29 +484,46 @@ def validate_submission(
             list(readers),
             setting=setting,
             gt=gt,
+            manifest=manifest,
             manifest_sha256=manifest_sha256,
             dataset=dataset or "longcomp-synth",
             version=version,
             splits_dir=splits_dir,
+            allow_shadowing=allow_shadowing,
         )
     reports = []
     for name, reader in readers.items():
         expected_sha = manifest_sha256
         keys: tuple[AgentIndex, np.ndarray, np.ndarray] | None = None
         label = f"{setting}/{name}" if setting else name
+        against, shadow = "", None
         if truth is not None:
             part = truth.for_split(name)
             keys, expected_sha = (part.index, part.scenario_id, part.track_id), truth.manifest_sha256
             label = _split_label(truth, name)
+            against, shadow = f"{label} of the ground truth", truth.extra.get("shadowed_split")
         elif manifest is not None:
             table, expected_sha = _read_manifest(manifest, manifest_sha256)
             cols = manifest_arrays(_filter_splits(table, [name]))
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
-        elif setting is not None:
-            frozen = _load_split(setting, name, dataset or reader.meta.dataset, version, splits_dir)
+            against = f"{name} of the given manifest"
+        elif setting is not None or split is not None:
+            # A split without a setting: the setting the submission names (said in the report).
+            used = setting or reader.meta.setting
+            try:
+                frozen = _load_split(used, name, dataset or reader.meta.dataset, version, splits_dir, allow_shadowing)
+            except ManifestError as exc:
+                if setting is not None:
+                    raise
+                raise ManifestError(
+                    f"{reader.source}: validating split {name} against the frozen {used}/{name} (setting taken from "
+                    f"the submission's meta; give --setting, --gt or --manifest to choose): {exc}"
+                ) from exc
             cols = manifest_arrays(frozen.manifest)
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
-            expected_sha = frozen.sha256
+            expected_sha, label, shadow = frozen.sha256, f"{used}/{name}", frozen.shadowed
+            against = f"{label} of {frozen.dataset} v{frozen.version}" + (
+                "" if setting else " (setting taken from the submission's meta)")
         check_meta(
             reader.meta,
             reader.source,
@@ -475,7 +553,8 @@ def validate_submission(
                 bar.update(len(batch))
         reports.append(
             ValidationReport(
-                reader.source, name, reader.num_agents, len(reader.shards), reader.meta, keys is not None
+                reader.source, name, reader.num_agents, len(reader.shards), reader.meta, keys is not None,
+                against, shadow,
             )
         )
     return reports

@@ -200,6 +200,9 @@ class EvalResult:
         splits: split name -> result, in pipeline order.
         comparison: Table I comparison, or None when no Seen reference value exists.
         config: the evaluation configuration, as a dict.
+        shadowed_split: set when the split evaluated claims a shipped frozen (dataset, setting,
+            version) with another manifest (``splits.registry.shadow_record``): such a result is
+            not a result on the frozen benchmark. None (and absent from the JSON) otherwise.
     """
 
     method: str
@@ -209,6 +212,7 @@ class EvalResult:
     splits: dict[str, SplitResult]
     comparison: Comparison | None = None
     config: dict[str, Any] = field(default_factory=dict)
+    shadowed_split: dict[str, str] | None = None
 
     @property
     def headline(self) -> dict[str, float]:
@@ -224,7 +228,7 @@ class EvalResult:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict (undefined values are None)."""
-        return {
+        out = {
             "format_version": RESULT_FORMAT_VERSION,
             "method": self.method,
             "dataset": self.dataset,
@@ -234,6 +238,9 @@ class EvalResult:
             "comparison": None if self.comparison is None else self.comparison.to_dict(),
             "config": self.config,
         }
+        if self.shadowed_split is not None:
+            out["shadowed_split"] = dict(self.shadowed_split)
+        return out
 
     def to_json(self, indent: int | None = 2) -> str:
         """The result as JSON text (keys in a fixed order)."""
@@ -259,6 +266,7 @@ class EvalResult:
             splits={k: SplitResult.from_dict(v) for k, v in data["splits"].items()},
             comparison=None if comparison is None else Comparison.from_dict(comparison),
             config=dict(data.get("config", {})),
+            shadowed_split=dict(data["shadowed_split"]) if data.get("shadowed_split") else None,
         )
 
     @classmethod
@@ -281,6 +289,12 @@ class EvalResult:
             f"method {self.method or '?'} | setting {self.setting or '?'} | dataset {self.dataset or '?'} | "
             f"manifest {self.manifest_sha256[:12]}"
         ]
+        if self.shadowed_split is not None:
+            lines.append(
+                f"SHADOWED SPLIT: this manifest is not the shipped {self.shadowed_split['dataset']} "
+                f"v{self.shadowed_split['version']} ({self.shadowed_split['shipped_sha256'][:12]}); not a result "
+                "on the frozen benchmark"
+            )
         for result in self.splits.values():
             lines.append("")
             lines.extend(_split_table(result, self.config.get("confidence", 0.95)))

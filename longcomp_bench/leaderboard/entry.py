@@ -23,24 +23,25 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, Union
 
 from longcomp_bench import __version__
-from longcomp_bench.errors import ConfigError
+from longcomp_bench.errors import ConfigError, ShadowedSplitWarning
 from longcomp_bench.evaluation.constants import METRIC_NAMES, SEEN_SPLIT, UNSEEN_SPLIT
 from longcomp_bench.evaluation.result import EvalResult, SplitResult, generalization_gap, relative_change
 from longcomp_bench.evaluation.stratify import GroupStats
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.leaderboard.schema import (
     ENTRY_FORMAT,
-    METHOD_PATTERN,
+    SHADOW_FIELDS,
     VALIDATION_METRICS,
     EntryError,
     check_entry_schema,
+    is_valid_method_name,
 )
 
 ResultLike = Union[EvalResult, Mapping[str, Any], str, os.PathLike]
@@ -92,6 +93,7 @@ class SeedEvaluation:
         config: the evaluation options that can change a result.
         gap_ci: bootstrap interval of the seed's own gap, when the evaluation was its own reference.
         source: what the results came from (for messages).
+        shadowed_split: the evaluation's record of a split that shadows a shipped one, if any.
     """
 
     seen: SplitResult
@@ -103,6 +105,7 @@ class SeedEvaluation:
     config: dict[str, Any]
     gap_ci: tuple[float, float] | None
     source: str
+    shadowed_split: dict[str, str] | None = None
 
     @property
     def gap(self) -> float:
@@ -174,6 +177,7 @@ def seed_evaluation(seen: ResultLike, unseen: ResultLike | None = None) -> SeedE
         config=dict(first.config),
         gap_ci=gap_ci,
         source=source,
+        shadowed_split=first.shadowed_split or second.shadowed_split,
     )
 
 
@@ -394,7 +398,7 @@ def make_entry(
     if setting is not None and setting != first.setting:
         raise EntryError(f"{first.source}: evaluated on setting {first.setting!r}, not {setting!r}")
     name = method if method is not None else first.method
-    if not re.match(METHOD_PATTERN, name or ""):
+    if not is_valid_method_name(name or ""):
         raise EntryError(
             f"method name {name!r} is not a valid entry name (lower case letters, digits, '_', '.', '-'; "
             "it is the entry's file name): pass method="
@@ -416,6 +420,19 @@ def make_entry(
         if manifest_version is not None
         else registered_version(first.dataset, first.setting, first.manifest_sha256, splits_dir)
     )
+    shadow = next((ev.shadowed_split for ev in evals if ev.shadowed_split), None)
+    if shadow is None:
+        from longcomp_bench.splits.registry import shadow_record
+
+        shadow = shadow_record(first.dataset, first.setting, version, first.manifest_sha256, first.source)
+    if shadow is not None:
+        warnings.warn(
+            f"SHADOWED SPLIT: the entry of {name} is scored on {first.dataset} {first.setting} v{version} with "
+            f"manifest {first.manifest_sha256[:16]}..., not the shipped {shadow['shipped_sha256'][:16]}...; it "
+            "records this and `leaderboard validate` refuses it",
+            ShadowedSplitWarning,
+            stacklevel=2,
+        )
     sources = [ev.source for ev in evals]
     metrics = {
         SEEN_SPLIT: split_metrics([ev.seen for ev in evals], sources),
@@ -461,6 +478,8 @@ def make_entry(
         "command": command.strip(),
         "notes": notes or None,
     }
+    if shadow is not None:
+        entry["shadowed_split"] = {k: str(shadow[k]) for k in SHADOW_FIELDS}
     check_entry_schema(entry, f"entry {name} ({first.dataset}/{first.setting})")
     return entry
 

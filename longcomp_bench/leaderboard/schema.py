@@ -4,7 +4,8 @@
 ``schema_errors``: ``type``, ``properties``, ``required``, ``additionalProperties``, ``items``,
 ``minItems``, ``maxItems``, ``enum``, ``pattern``, ``minLength``, ``minimum`` and ``maximum``. So
 any JSON-Schema tool reads it too (``longcomp leaderboard schema`` prints it), and this module
-checks an entry without one.
+checks an entry without one. Patterns are matched with JSON Schema's (ECMA-262) semantics, where
+``$`` matches only at the very end of the string: ``"mtr\n"`` is not a valid method name.
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ DATASET_PATTERN: Final = r"^[A-Za-z0-9][A-Za-z0-9._-]*$"  # as the split registr
 SHA256_PATTERN: Final = r"^[0-9a-f]{64}$"
 VERSION_PATTERN: Final = r"^[1-9][0-9]*$"  # split versions are positive integers, written as strings
 URL_PATTERN: Final = r"^https?://[^\s<>\"']+$"  # http(s) only: the page turns links into anchors
+# An entry scored on a split that shadows a shipped one records it (and ``leaderboard validate`` refuses it).
+SHADOW_FIELDS: Final = ("dataset", "setting", "version", "manifest_sha256", "shipped_sha256")
 _MAX_SHOWN_ERRORS: Final = 20
 
 
@@ -44,6 +47,21 @@ INTERVAL: Final = {
     "minItems": 2,
     "maxItems": 2,
 }
+
+
+def json_schema_regex(pattern: str) -> re.Pattern[str]:
+    """``pattern`` compiled with JSON Schema's semantics of a final ``$``: the end of the string.
+
+    (Python's ``$`` also matches before a final newline, which would let ``"mtr\n"`` through.)
+    """
+    if pattern.endswith("$") and not pattern.endswith("\\$"):
+        pattern = pattern[:-1] + r"\Z"
+    return re.compile(pattern)
+
+
+def is_valid_method_name(name: str) -> bool:
+    """Whether ``name`` is a valid entry name (``METHOD_PATTERN``; no control character, no newline)."""
+    return bool(json_schema_regex(METHOD_PATTERN).search(name))
 
 
 def _closed_object(properties: Mapping[str, Any], required: Sequence[str] | None = None) -> dict[str, Any]:
@@ -88,61 +106,70 @@ PER_SEED: Final = _closed_object(
     }
 )
 URL_OR_NULL: Final = {"type": ["string", "null"], "pattern": URL_PATTERN}
+SHADOWED_SPLIT: Final = _closed_object(
+    {
+        "dataset": {"type": "string", "pattern": DATASET_PATTERN},
+        "setting": {"type": "string", "enum": list(SETTING_NAMES)},
+        "version": {"type": "string", "pattern": VERSION_PATTERN},
+        "manifest_sha256": {"type": "string", "pattern": SHA256_PATTERN},
+        "shipped_sha256": {"type": "string", "pattern": SHA256_PATTERN},
+    }
+)
+_ENTRY_PROPERTIES: Final = {
+    "format": {"type": "string", "enum": [ENTRY_FORMAT]},
+    "method": {"type": "string", "pattern": METHOD_PATTERN},
+    "display_name": {"type": "string", "minLength": 1},
+    "dataset": {"type": "string", "pattern": DATASET_PATTERN},
+    "setting": {"type": "string", "enum": list(SETTING_NAMES)},
+    "package_version": {"type": "string", "minLength": 1},
+    "manifest_version": {"type": "string", "pattern": VERSION_PATTERN},
+    "manifest_sha256": {"type": "string", "pattern": SHA256_PATTERN},
+    "metrics": _closed_object({s: SPLIT_METRICS for s in ENTRY_SPLITS}),
+    "gap": _closed_object(
+        {
+            "value": NUMBER_OR_NULL,
+            "ci": {**INTERVAL, "type": ["array", "null"]},
+            "std": NUMBER_OR_NULL,
+            "relative_unseen": HEADLINE,
+        }
+    ),
+    "seeds": _closed_object(
+        {"n": {"type": "integer", "minimum": 1}, "per_seed": {"type": "array", "items": PER_SEED,
+                                                               "minItems": 1}}
+    ),
+    "evaluation": {
+        "type": "object",
+        "properties": {
+            "n_bootstrap": COUNT,
+            "confidence": {"type": "number", "minimum": 0.0, "maximum": 1.0},
+            "seed": {"type": "integer"},
+        },
+        "required": ["n_bootstrap", "confidence"],
+        "additionalProperties": True,
+    },
+    "num_parameters": {"type": ["integer", "null"], "minimum": 0},
+    "validation_score": {
+        "type": ["object", "null"],
+        "properties": {
+            "metric": {"type": "string", "enum": list(VALIDATION_METRICS)},
+            "split": {"type": "string", "minLength": 1},
+            "value": {"type": "number"},
+        },
+        "required": ["metric", "split", "value"],
+        "additionalProperties": False,
+    },
+    "code_url": URL_OR_NULL,
+    "paper_url": URL_OR_NULL,
+    "external_data": {"type": "boolean"},
+    "command": {"type": "string", "minLength": 1},
+    "notes": {"type": ["string", "null"]},
+}
 
 ENTRY_SCHEMA: Final = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "longcomp_bench leaderboard entry",
-    **_closed_object(
-        {
-            "format": {"type": "string", "enum": [ENTRY_FORMAT]},
-            "method": {"type": "string", "pattern": METHOD_PATTERN},
-            "display_name": {"type": "string", "minLength": 1},
-            "dataset": {"type": "string", "pattern": DATASET_PATTERN},
-            "setting": {"type": "string", "enum": list(SETTING_NAMES)},
-            "package_version": {"type": "string", "minLength": 1},
-            "manifest_version": {"type": "string", "pattern": VERSION_PATTERN},
-            "manifest_sha256": {"type": "string", "pattern": SHA256_PATTERN},
-            "metrics": _closed_object({s: SPLIT_METRICS for s in ENTRY_SPLITS}),
-            "gap": _closed_object(
-                {
-                    "value": NUMBER_OR_NULL,
-                    "ci": {**INTERVAL, "type": ["array", "null"]},
-                    "std": NUMBER_OR_NULL,
-                    "relative_unseen": HEADLINE,
-                }
-            ),
-            "seeds": _closed_object(
-                {"n": {"type": "integer", "minimum": 1}, "per_seed": {"type": "array", "items": PER_SEED,
-                                                                       "minItems": 1}}
-            ),
-            "evaluation": {
-                "type": "object",
-                "properties": {
-                    "n_bootstrap": COUNT,
-                    "confidence": {"type": "number", "minimum": 0.0, "maximum": 1.0},
-                    "seed": {"type": "integer"},
-                },
-                "required": ["n_bootstrap", "confidence"],
-                "additionalProperties": True,
-            },
-            "num_parameters": {"type": ["integer", "null"], "minimum": 0},
-            "validation_score": {
-                "type": ["object", "null"],
-                "properties": {
-                    "metric": {"type": "string", "enum": list(VALIDATION_METRICS)},
-                    "split": {"type": "string", "minLength": 1},
-                    "value": {"type": "number"},
-                },
-                "required": ["metric", "split", "value"],
-                "additionalProperties": False,
-            },
-            "code_url": URL_OR_NULL,
-            "paper_url": URL_OR_NULL,
-            "external_data": {"type": "boolean"},
-            "command": {"type": "string", "minLength": 1},
-            "notes": {"type": ["string", "null"]},
-        }
-    ),
+    # Optional: only an entry scored on a split that shadows a shipped one has it.
+    **_closed_object({**_ENTRY_PROPERTIES, "shadowed_split": SHADOWED_SPLIT}, required=list(_ENTRY_PROPERTIES)),
 }
 
 # ------------------------------------------------------------------------------------------------
@@ -210,7 +237,7 @@ def schema_errors(value: Any, schema: Mapping[str, Any], path: str = "") -> list
     if isinstance(value, str):
         if "minLength" in schema and len(value) < schema["minLength"]:
             errors.append(f"{where}: must not be shorter than {schema['minLength']} characters")
-        if "pattern" in schema and not re.search(schema["pattern"], value):
+        if "pattern" in schema and not json_schema_regex(schema["pattern"]).search(value):
             errors.append(f"{where}: {value!r} does not match {schema['pattern']}")
     if _type_of(value) in ("integer", "number"):
         if "minimum" in schema and value < schema["minimum"]:

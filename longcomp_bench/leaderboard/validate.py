@@ -11,6 +11,10 @@ Three layers of checks, each reported per file:
 3. the split: the entry's ``manifest_sha256`` is the sha256 of the registered manifest of its
    (dataset, setting, manifest_version), loaded and verified with ``load_splits``, and each test
    split of the entry has as many agents as that split.
+
+Whatever the search path, an entry scored on a split that shadows a shipped frozen one (it
+records ``shadowed_split``, or its (dataset, setting, manifest_version) is shipped with another
+sha256) is invalid: it is not a result on the frozen benchmark.
 """
 
 from __future__ import annotations
@@ -209,6 +213,27 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
 # ------------------------------------------------------------------------------------------------
 
 
+def shadowing_errors(entry: Mapping[str, Any]) -> list[str]:
+    """An entry scored on a split that poses as a shipped frozen one (a schema-valid entry)."""
+    from longcomp_bench.splits.registry import shipped_entry
+
+    label = f"{entry['dataset']}/{entry['setting']}/v{entry['manifest_version']}"
+    recorded = entry.get("shadowed_split")
+    if recorded is not None:
+        return [
+            f"scored on a split that shadows the shipped {label} (manifest {recorded['manifest_sha256'][:16]}..., "
+            f"shipped {recorded['shipped_sha256'][:16]}...; recorded in shadowed_split): not a result on the "
+            "frozen benchmark"
+        ]
+    shipped = shipped_entry(entry["dataset"], entry["setting"], entry["manifest_version"])
+    if shipped is not None and shipped.sha256 != entry["manifest_sha256"]:
+        return [
+            f"manifest_sha256 {entry['manifest_sha256'][:16]}... is not that of the shipped {label} "
+            f"({shipped.sha256[:16]}...): the entry was scored on a split that shadows the frozen benchmark"
+        ]
+    return []
+
+
 def manifest_errors(
     entry: Mapping[str, Any], splits_dir: str | os.PathLike[str] | None = None, *, _cache: dict | None = None
 ) -> list[str]:
@@ -287,6 +312,7 @@ def validate_entry(
                 f"fields), not {Path(path).resolve().relative_to(Path(root).resolve())}"
             )
     errors.extend(consistency_errors(entry))
+    errors.extend(shadowing_errors(entry))
     if check_manifest:
         errors.extend(manifest_errors(entry, splits_dir, _cache=_cache))
     return errors

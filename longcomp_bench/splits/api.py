@@ -7,7 +7,11 @@ Where manifests are looked for, in order:
    separated), for manifests a user built for their own data;
 3. then the frozen manifests shipped with the package (``longcomp_bench.resources.splits_dir()``).
 
-The first folder whose registry holds the requested (dataset, setting[, version]) wins.
+The first folder whose registry holds the requested (dataset, setting[, version]) wins. A
+folder other than the shipped one that holds a shipped (dataset, setting, version) with another
+manifest shadows the frozen benchmark: it is refused unless ``allow_shadowing=True`` or its card
+records that its builder allowed it (``make-splits --allow-shadowing``); then a
+``ShadowedSplitWarning`` is issued and ``Split.shadowed`` describes it, so evaluations record it.
 """
 
 from __future__ import annotations
@@ -32,9 +36,12 @@ from longcomp_bench.splits.manifest import parse_manifest, read_card, sha256_byt
 from longcomp_bench.splits.registry import (
     REGISTRY_FILE,
     RegistryEntry,
+    check_shadowing,
+    is_shipped_dir,
     lookup,
     normalize_version,
     read_registry,
+    shadow_record,
 )
 
 if TYPE_CHECKING:
@@ -104,12 +111,27 @@ def load_setting(
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
     splits_dir: str | os.PathLike[str] | None = None,
+    *,
+    allow_shadowing: bool = False,
 ) -> tuple[pa.Table, dict[str, Any], Path]:
     """The whole-setting manifest, its card and its path, after checking the sha256.
 
+    Args:
+        allow_shadowing: accept a folder that holds a shipped (dataset, setting, version) with
+            another manifest (with a ``ShadowedSplitWarning``).
+
     Raises:
-        ManifestError: not found, or the file's bytes, the card and the registry disagree.
+        ManifestError: not found, the file's bytes, the card and the registry disagree, or the
+            split shadows a shipped one without consent.
     """
+    table, card, path, _ = _load_setting(setting, dataset, version, splits_dir, allow_shadowing)
+    return table, card, path
+
+
+def _load_setting(
+    setting: str, dataset: str, version: int | str | None, splits_dir: str | os.PathLike[str] | None,
+    allow_shadowing: bool,
+) -> tuple[pa.Table, dict[str, Any], Path, dict[str, str] | None]:
     check_setting(setting)
     root, entry = _resolve(dataset, setting, version, splits_dir)
     manifest_path = root / entry.manifest
@@ -130,7 +152,13 @@ def load_setting(
             f"manifest {manifest_path} was modified: its sha256 is {actual}, but its card and the registry "
             f"record {entry.sha256}; restore the file, or rebuild the split under a new version"
         )
-    return parse_manifest(data, str(manifest_path)), card, manifest_path
+    shadow = None
+    if not is_shipped_dir(root):
+        shadow = shadow_record(entry.dataset, entry.setting, entry.version, entry.sha256, f"splits folder {root}")
+    declared = isinstance(card.get("shadows"), dict) and shadow is not None and (
+        card["shadows"].get("shipped_sha256") == shadow["shipped_sha256"])
+    check_shadowing(shadow, allow_shadowing=allow_shadowing, declared=declared)
+    return parse_manifest(data, str(manifest_path)), card, manifest_path, shadow
 
 
 def load_split(
@@ -139,6 +167,8 @@ def load_split(
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
     splits_dir: str | os.PathLike[str] | None = None,
+    *,
+    allow_shadowing: bool = False,
 ) -> Split:
     """One split of one setting, verified on load.
 
@@ -148,15 +178,18 @@ def load_split(
         dataset: dataset name in the registry (the shipped benchmark is ``longcomp-synth``).
         version: a positive integer version; the latest when None.
         splits_dir: a splits folder to use instead of the search path.
+        allow_shadowing: accept a split that claims a shipped (dataset, setting, version) with
+            another manifest; it warns, and ``Split.shadowed`` records it.
 
     Returns:
         The split.
 
     Raises:
-        ManifestError: the split is not found or the manifest was tampered with.
+        ManifestError: the split is not found, the manifest was tampered with, or it shadows a
+            shipped split without consent.
     """
     check_split(split)
-    return load_splits(setting, (split,), dataset, version, splits_dir)[split]
+    return load_splits(setting, (split,), dataset, version, splits_dir, allow_shadowing=allow_shadowing)[split]
 
 
 def _open_database(db: str | os.PathLike[str] | ScenarioSource) -> ScenarioSource:
@@ -184,6 +217,8 @@ class Split:
         card: the manifest's JSON card.
         manifest: the rows of this split, sorted by ``(scenario_id, track_id)``.
         manifest_path: the manifest file.
+        shadowed: when the split claims a shipped (dataset, setting, version) with another
+            manifest (loaded with consent), how (``splits.registry.shadow_record``); else None.
     """
 
     setting: str
@@ -194,6 +229,7 @@ class Split:
     card: dict[str, Any]
     manifest: pa.Table
     manifest_path: Path
+    shadowed: dict[str, str] | None = None
 
     def __len__(self) -> int:
         return self.manifest.num_rows
@@ -351,11 +387,13 @@ def load_splits(
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
     splits_dir: str | os.PathLike[str] | None = None,
+    *,
+    allow_shadowing: bool = False,
 ) -> dict[str, Split]:
     """Several splits of one setting from one verified read of its manifest, keyed by split name."""
     for split in splits:
         check_split(split)
-    table, card, path = load_setting(setting, dataset, version, splits_dir)
+    table, card, path, shadow = _load_setting(setting, dataset, version, splits_dir, allow_shadowing)
     out = {}
     for split in splits:
         out[split] = Split(
@@ -367,5 +405,6 @@ def load_splits(
             card=card,
             manifest=table.filter(pc.equal(table.column("split"), split)),
             manifest_path=path,
+            shadowed=shadow,
         )
     return out

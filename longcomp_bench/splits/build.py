@@ -31,10 +31,13 @@ from longcomp_bench.splits.manifest import (
 from longcomp_bench.splits.registry import (
     RegistryEntry,
     check_dataset_name,
+    check_shadowing,
+    is_shipped_dir,
     lookup,
     normalize_version,
     register,
     relative_paths,
+    shadow_record,
     versions,
 )
 from longcomp_bench.splits.report import split_statistics
@@ -163,8 +166,15 @@ def write_settings(
     *,
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
+    allow_shadowing: bool = False,
 ) -> dict[str, Path]:
     """Build ``settings`` from in-memory agents and register them in the splits folder ``out_dir``.
+
+    A (dataset, setting, version) that the package ships as a frozen benchmark is written only
+    when the build reproduces its manifest byte for byte; otherwise the build is refused before
+    anything is written (use another ``dataset`` or ``version``), unless ``allow_shadowing``,
+    which warns and records the shadowing in the card (``shadows``), so every later use of the
+    split is flagged (see ``docs/reliability.md``).
 
     Args:
         agents: the focal agents.
@@ -177,12 +187,14 @@ def write_settings(
         dataset: dataset name of the registry entries.
         version: the version to write; None reuses the latest version when its content is
             identical and takes the next version otherwise.
+        allow_shadowing: write a shipped (dataset, setting, version) with other content anyway.
 
     Returns:
         ``{setting: manifest path}``.
 
     Raises:
-        ManifestError: the requested version exists with other content; nothing is written.
+        ManifestError: the requested version exists with other content, or the build would
+            shadow a shipped split; nothing is written.
     """
     out = Path(out_dir)
     check_dataset_name(dataset)
@@ -195,6 +207,13 @@ def write_settings(
     v = normalize_version(version) if version is not None else _choose_version(out, dataset, shas)
 
     # Check every setting before writing any, so a refused build leaves the folder untouched.
+    shadows = {}
+    if not is_shipped_dir(out):
+        for s in settings:
+            record = shadow_record(dataset, s, v, shas[s], f"the build of {out}")
+            check_shadowing(record, allow_shadowing=allow_shadowing)
+            if record is not None:
+                shadows[s] = {k: record[k] for k in ("dataset", "setting", "version", "shipped_sha256")}
     todo: list[str] = []
     for s in settings:
         rel_manifest, _ = relative_paths(dataset, s, v)
@@ -230,6 +249,8 @@ def write_settings(
         card = make_card(
             built[s], dataset=dataset, version=v, config=config, sha256=shas[s], source=source, command=command
         )
+        if s in shadows:
+            card["shadows"] = shadows[s]  # the builder's consent, which every later load reports
         write_card(card, out / rel_card)
         register(
             out,
@@ -258,13 +279,15 @@ def build_settings(
     dataset: str = DEFAULT_DATASET,
     version: int | str | None = None,
     db: str | os.PathLike[str] | None = None,
+    allow_shadowing: bool = False,
 ) -> dict[str, Path]:
     """Build settings from a feature store and context labels (``longcomp make-splits``).
 
     Args:
         features_path: feature store folder (``longcomp characterize`` output).
         contexts_path: ``contexts.parquet`` or its folder (``longcomp label`` output).
-        out_dir, settings, config, db_fingerprint, command, dataset, version: as in ``write_settings``.
+        out_dir, settings, config, db_fingerprint, command, dataset, version, allow_shadowing: as in
+            ``write_settings``.
         db: the source ScenarioNet database; when given, every agent's scenario must be in it,
             and its fingerprint is recorded unless ``db_fingerprint`` is given.
 
@@ -289,5 +312,6 @@ def build_settings(
         if db_fingerprint is None:
             db_fingerprint = database_fingerprint(db)
     return write_settings(
-        agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version
+        agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version,
+        allow_shadowing=allow_shadowing,
     )

@@ -9,6 +9,13 @@ Layout of a splits folder::
 Versions are positive integers, written as strings (``"1"``). A registered (dataset, setting,
 version) is immutable: registering it again with other content raises, so a changed split must
 take a new version and an old one is never overwritten.
+
+Shadowing: the registry shipped with the package (``resources.splits_dir()``) pins every frozen
+(dataset, setting, version) to the sha256 of its manifest. A registry elsewhere (a folder in
+``LONGCOMP_SPLITS``, ``splits_dir=``, a ``make-splits`` output) that claims a shipped name with
+another manifest *shadows* the frozen benchmark; ``shadow_record`` describes such a claim, and the
+stages refuse it unless told ``allow_shadowing`` (then they warn and record it; see
+``docs/reliability.md``).
 """
 
 from __future__ import annotations
@@ -16,11 +23,13 @@ from __future__ import annotations
 import json
 import os
 import re
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from longcomp_bench.errors import ManifestError
+from longcomp_bench import resources
+from longcomp_bench.errors import ManifestError, ShadowedSplitWarning
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.splits.config import check_setting
 
@@ -139,3 +148,85 @@ def register(splits_dir: str | os.PathLike[str], entry: RegistryEntry) -> bool:
             )
     _write_registry(splits_dir, [*entries, entry])
     return True
+
+
+# ------------------------------------------------------------------------------------------------
+# Shadowing the shipped frozen splits
+
+
+def is_shipped_dir(splits_dir: str | os.PathLike[str]) -> bool:
+    """Whether ``splits_dir`` is the folder of frozen manifests shipped with the package."""
+    try:
+        return Path(splits_dir).resolve() == resources.splits_dir().resolve()
+    except OSError:
+        return False
+
+
+def shipped_entry(dataset: str, setting: str, version: int | str) -> RegistryEntry | None:
+    """The shipped registry's entry of (dataset, setting, version); None when it ships none."""
+    try:
+        wanted = normalize_version(version)
+    except ManifestError:
+        return None
+    return lookup(resources.splits_dir(), dataset, setting, wanted)
+
+
+def shadow_record(
+    dataset: str, setting: str, version: int | str | None, manifest_sha256: str, source: str
+) -> dict[str, str] | None:
+    """How a split named (dataset, setting, version) with ``manifest_sha256`` shadows a shipped one.
+
+    Returns:
+        ``{"dataset", "setting", "version", "manifest_sha256", "shipped_sha256", "source"}`` when
+        the package ships that name with another manifest; None when it ships no such split or
+        the very same manifest.
+    """
+    if version in (None, ""):
+        return None
+    shipped = shipped_entry(dataset, setting, str(version))
+    if shipped is None or shipped.sha256 == manifest_sha256:
+        return None
+    return {
+        "dataset": dataset,
+        "setting": setting,
+        "version": shipped.version,
+        "manifest_sha256": manifest_sha256,
+        "shipped_sha256": shipped.sha256,
+        "source": source,
+    }
+
+
+def shadow_description(record: dict[str, str]) -> str:
+    return (
+        f"{record['source']} holds {record['dataset']} {record['setting']} v{record['version']} with manifest "
+        f"sha256 {record['manifest_sha256'][:16]}..., but the package ships that split with sha256 "
+        f"{record['shipped_sha256'][:16]}...: it would pose as the frozen benchmark"
+    )
+
+
+def check_shadowing(record: dict[str, str] | None, *, allow_shadowing: bool, declared: bool = False) -> None:
+    """Refuse a shadowing split, or (allowed or declared by its builder) warn loudly.
+
+    Args:
+        record: ``shadow_record``'s answer (None: nothing to check).
+        allow_shadowing: the caller's explicit consent.
+        declared: the split's builder consented (``make-splits --allow-shadowing``, recorded in its card).
+
+    Raises:
+        ManifestError: a shadowing split without consent.
+    """
+    if record is None:
+        return
+    if not (allow_shadowing or declared):
+        raise ManifestError(
+            f"{shadow_description(record)}. Use another dataset name or version for your own splits "
+            "(make-splits --dataset/--version), remove the folder from LONGCOMP_SPLITS, or pass "
+            "allow_shadowing=True (--allow-shadowing) to use it anyway: results and leaderboard entries then "
+            "record it, and `leaderboard validate` refuses them"
+        )
+    warnings.warn(
+        f"SHADOWED SPLIT: {shadow_description(record)}; results made with it are recorded as such and are "
+        "not results on the frozen benchmark",
+        ShadowedSplitWarning,
+        stacklevel=3,
+    )

@@ -17,6 +17,9 @@ from longcomp_bench.baselines.runner import RunConfig, predict_run, preset, read
 from longcomp_bench.cli.main import main
 from longcomp_bench.errors import ConfigError
 
+# These splits are registered under the shipped name on purpose (the CLI defaults find them).
+pytestmark = pytest.mark.filterwarnings("ignore::longcomp_bench.errors.ShadowedSplitWarning")
+
 N_SCENARIOS = 100
 
 
@@ -51,7 +54,8 @@ def world(tmp_path_factory):
     kalman = np.stack([k2, 2.2 * k2, 3.5 * k2], 1)
     agents = SplitAgents.from_arrays(sid, tid, types, np.char.add(np.char.add(types, "/"), k_e.astype(str)),
                                      np.char.add(np.char.add(types, "/"), k_s.astype(str)), kalman)
-    write_settings(agents, root / "splits", settings=("closed_world",), dataset="longcomp-synth")
+    write_settings(agents, root / "splits", settings=("closed_world",), dataset="longcomp-synth",
+                   allow_shadowing=True)  # under the benchmark's name on purpose: the CLI defaults find it
     db = write_database(scenarios, root / "db", progress=False)
     ego = VectorSchema("ego", tuple(Column("g", f"e{i}", "value", "continuous") for i in range(6)))
     social = VectorSchema("social", tuple(Column("g", f"s{i}", "value", "continuous") for i in range(5)))

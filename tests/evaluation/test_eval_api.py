@@ -145,10 +145,10 @@ def test_frozen_split_path_checks_the_cache_and_builds_from_a_database(monkeypat
     )
     calls = []
 
-    def fake_load_split(setting, split, dataset="longcomp-synth", version=None, splits_dir=None):
+    def fake_load_split(setting, split, dataset="longcomp-synth", version=None, splits_dir=None, allow_shadowing=False):
         calls.append((setting, split))
         return SimpleNamespace(
-            manifest=table, sha256=SHA, dataset=dataset, version="1", setting=setting, split=split
+            manifest=table, sha256=SHA, dataset=dataset, version="1", setting=setting, split=split, shadowed=None
         )
 
     monkeypatch.setattr(splits, "load_split", fake_load_split)
@@ -170,7 +170,7 @@ def test_frozen_split_path_checks_the_cache_and_builds_from_a_database(monkeypat
     assert headline["min_ade"] < 1e-4 and headline["min_fde"] < 1e-4 and headline["miss_rate"] == 0.0
     assert headline["brier_min_fde"] == pytest.approx((5 / 6) ** 2, abs=1e-4)
     # A cache is checked against the frozen split's hash.
-    monkeypatch.setattr(splits, "load_split", lambda *a, **k: SimpleNamespace(sha256="cd" * 32))
+    monkeypatch.setattr(splits, "load_split", lambda *a, **k: SimpleNamespace(sha256="cd" * 32, shadowed=None))
     with pytest.raises(ManifestError, match="not from this split's manifest"):
         evaluate(files.unseen, setting="closed_world", split="test_unseen", gt=files.gt, config=CONFIG)
 

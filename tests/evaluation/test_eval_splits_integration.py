@@ -15,6 +15,9 @@ from longcomp_bench.evaluation.groundtruth import GroundTruth
 from longcomp_bench.evaluation.submission import Submission
 from longcomp_bench.io.scenario import track_id_to_int
 
+# These splits are registered under the shipped name on purpose (the CLI defaults find them).
+pytestmark = pytest.mark.filterwarnings("ignore::longcomp_bench.errors.ShadowedSplitWarning")
+
 TRACKS = [str(100 + 7 * k) for k in range(6)]
 OFFSET = {"test_seen": 0.5, "test_unseen": 0.8}  # metres, on both axes
 
@@ -45,7 +48,8 @@ def world(tmp_path_factory):
         np.stack([k2, 2.2 * k2, 3.5 * k2], 1),
     )
     splits_dir = root / "splits"
-    write_settings(agents, splits_dir, settings=("closed_world",), dataset="longcomp-synth")
+    write_settings(agents, splits_dir, settings=("closed_world",), dataset="longcomp-synth",
+                   allow_shadowing=True)  # under the benchmark's name on purpose: the CLI defaults find it
     db = write_database(scenarios, root / "db", progress=False)
     return {"root": root, "splits_dir": splits_dir, "db": db, "by_id": {s.scenario_id: s for s in scenarios}}
 

@@ -62,7 +62,7 @@ def parse_page(text: str) -> PageCollector:
 def check_tables(page: PageCollector, entries: list[dict]) -> None:
     """Every board table holds every entry's headline numbers (sort value and shown text)."""
     for setting in ("closed_world", "open_world"):
-        table = page.tables[f"tbl-longcomp-synth-v1-{setting}"]
+        table = page.tables[f"tbl-toy-synth-v1-{setting}"]
         mine = {e["method"]: e for e in entries if e["setting"] == setting}
         assert sorted(m for m, _ in table["rows"]) == sorted(mine)
         for method, cells in table["rows"]:

@@ -24,7 +24,7 @@ from longcomp_bench.splits.agents import SplitAgents
 from longcomp_bench.splits.build import write_settings
 from longcomp_bench.splits.config import SplitConfig
 
-DATASET: str = "longcomp-synth"
+DATASET: str = "toy-synth"
 SETTINGS: tuple[str, ...] = ("closed_world", "open_world")
 TEST_SPLITS: tuple[str, ...] = ("test_seen", "test_unseen")
 TYPES: tuple[str, ...] = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
@@ -109,6 +109,7 @@ def evaluate_method(
         submissions(gt, method, noise, factor, seed),
         setting=gt.setting,
         gt=gt,
+        dataset=DATASET,
         splits_dir=splits_dir,
         config=EvalConfig(n_bootstrap=n_bootstrap),
     )

@@ -69,8 +69,8 @@ def test_tables_after_scripts_run(page, tmp_path):
     url = page["html"].resolve().as_uri()
     # Sort the closed-world table by Unseen Brier-minFDE6, descending, and the open-world breakdown
     # by parameters, ascending, through the URL hash the page reads on load.
-    fragment = ("#sort=tbl-longcomp-synth-v1-closed_world:unseen_brier_min_fde:desc"
-                "&sort=brk-longcomp-synth-v1-open_world:num_parameters:asc")
+    fragment = ("#sort=tbl-toy-synth-v1-closed_world:unseen_brier_min_fde:desc"
+                "&sort=brk-toy-synth-v1-open_world:num_parameters:asc")
     done = chromium(["--dump-dom", url + fragment], tmp_path / "profile")
     assert done.returncode == 0, done.stderr[-2000:]
     assert console_errors(done.stderr) == []
@@ -78,21 +78,21 @@ def test_tables_after_scripts_run(page, tmp_path):
     assert 'data-ready="1"' in dom  # the script ran to its end
     parsed = parse_page(dom)
     check_tables(parsed, page["entries"])
-    closed = parsed.tables["tbl-longcomp-synth-v1-closed_world"]["rows"]
+    closed = parsed.tables["tbl-toy-synth-v1-closed_world"]["rows"]
     values = [float(_cell(row, "unseen_brier_min_fde")["sort"]) for _, row in closed]
     assert values == sorted(values, reverse=True)
     expected = sorted((e for e in page["entries"] if e["setting"] == "closed_world"),
                       key=lambda e: -e["metrics"]["test_unseen"]["headline"]["brier_min_fde"])
     assert [m for m, _ in closed] == [e["method"] for e in expected]
     assert 'data-sorted="unseen_brier_min_fde:desc"' in dom and 'aria-sort="descending"' in dom
-    breakdown = parsed.tables["brk-longcomp-synth-v1-open_world"]["rows"]
+    breakdown = parsed.tables["brk-toy-synth-v1-open_world"]["rows"]
     params = [int(_cell(row, "num_parameters")["sort"]) for _, row in breakdown]
     assert params == sorted(params)
     # The untouched open-world main table keeps the rendered order: the reference first.
-    assert parsed.tables["tbl-longcomp-synth-v1-open_world"]["rows"][0][0] == "mtr"
+    assert parsed.tables["tbl-toy-synth-v1-open_world"]["rows"][0][0] == "mtr"
     # The heatmap selector shows exactly one method's heatmap per board.
     for board in ("closed_world", "open_world"):
-        section = dom.split(f'id="sec-longcomp-synth-v1-{board}"', 1)[1].split("</section>", 1)[0]
+        section = dom.split(f'id="sec-toy-synth-v1-{board}"', 1)[1].split("</section>", 1)[0]
         shown = [part for part in section.split('<div class="hm" ')[1:] if not part.split(">", 1)[0].endswith("hidden")
                  and 'hidden=""' not in part.split(">", 1)[0]]
         assert len(shown) == 1 and shown[0].startswith('data-method="mtr"')

@@ -49,7 +49,7 @@ def _value(x):
 def test_single_seed_copies_the_evaluation(world):
     result = world["seeds"][0]
     entry = _entry(world, [result], num_parameters=2_500_000, validation_score=1.5)
-    assert (entry["method"], entry["dataset"], entry["setting"]) == ("mtr", "longcomp-synth", "closed_world")
+    assert (entry["method"], entry["dataset"], entry["setting"]) == ("mtr", "toy-synth", "closed_world")
     assert entry["display_name"] == "MTR"
     assert entry["package_version"] == __version__
     assert entry["manifest_version"] == "1"
@@ -119,9 +119,9 @@ def test_seen_and_unseen_scored_separately(world):
     noise, factor, _ = METHODS["mtr"]
     subs = submissions(gt, "mtr", noise, factor, 0)
     config = EvalConfig(n_bootstrap=50)
-    seen = evaluate(subs[0], setting="closed_world", split="test_seen", gt=gt, splits_dir=world["splits_dir"],
+    seen = evaluate(subs[0], setting="closed_world", split="test_seen", gt=gt, splits_dir=world["splits_dir"], dataset="toy-synth",
                     config=config)
-    unseen = evaluate(subs[1], setting="closed_world", split="test_unseen", gt=gt, splits_dir=world["splits_dir"],
+    unseen = evaluate(subs[1], setting="closed_world", split="test_unseen", gt=gt, splits_dir=world["splits_dir"], dataset="toy-synth",
                       config=config)
     entry = make_entry(seen, unseen, command="x", splits_dir=world["splits_dir"])
     joint = _entry(world, [world["seeds"][0]], command="x")
@@ -134,7 +134,7 @@ def test_external_reference_gives_no_own_gap_interval(world):
     gt = world["gt"]
     noise, factor, _ = METHODS["mtr_both"]
     other = evaluate(submissions(gt, "mtr_both", noise, factor, 0), setting="closed_world", gt=gt,
-                     splits_dir=world["splits_dir"], reference=world["seeds"][0], config=EvalConfig(n_bootstrap=50))
+                     splits_dir=world["splits_dir"], dataset="toy-synth", reference=world["seeds"][0], config=EvalConfig(n_bootstrap=50))
     entry = make_entry(other, command="x", splits_dir=world["splits_dir"])
     assert entry["method"] == "mtr_both" and entry["display_name"] == "MTR + Both"
     own = np.mean([other.splits["test_unseen"].headline[m] / other.splits["test_seen"].headline[m] - 1
@@ -152,7 +152,7 @@ def test_deterministic_bytes(world, tmp_path):
 def test_write_and_read(world, tmp_path):
     entry = _entry(world, world["seeds"], seed_values=[0, 1, 2])
     path = write_entry(entry, tmp_path)
-    assert path == tmp_path / "longcomp-synth" / "closed_world" / "mtr.json" == entry_path(entry, tmp_path)
+    assert path == tmp_path / "toy-synth" / "closed_world" / "mtr.json" == entry_path(entry, tmp_path)
     assert read_entry(path) == json.loads(json.dumps(entry))
     assert sorted(p.name for p in path.parent.iterdir()) == ["mtr.json"]  # no temporary file left
     assert path.stat().st_mode & 0o044 == 0o044  # readable by others: it is published
@@ -220,7 +220,7 @@ def test_partial_submission_is_rejected(world):
         subs[1].scenario_id[5:], subs[1].track_id[5:], subs[1].trajectories[5:], subs[1].probabilities[5:],
         dataset=gt.dataset, setting=gt.setting, split="test_unseen", method="mtr", manifest_sha256=gt.manifest_sha256,
     )
-    partial = evaluate([subs[0], short], setting="closed_world", gt=gt, splits_dir=world["splits_dir"],
+    partial = evaluate([subs[0], short], setting="closed_world", gt=gt, splits_dir=world["splits_dir"], dataset="toy-synth",
                        config=EvalConfig(n_bootstrap=0, allow_missing=True))
     with pytest.raises(EntryError, match="5 agents of test_unseen were not scored"):
         make_entry(partial, command="x", splits_dir=world["splits_dir"])

@@ -49,7 +49,7 @@ def _pct(value: float) -> str:
 def test_readme_table_one_layout(world, setting):
     readme = (world["board"] / "README.md").read_text()
     title = {"closed_world": "Closed world", "open_world": "Open world"}[setting]
-    heading = f"## longcomp-synth v1 · {title}"
+    heading = f"## toy-synth v1 · {title}"
     assert heading in readme
     header = readme.split(heading, 1)[1].split("\n| ", 1)[1].split("\n", 1)[0]
     assert header.startswith("Method | Seen minADE6 | Seen minFDE6 | Seen Brier-minFDE6 | Unseen minADE6 | "
@@ -96,7 +96,7 @@ def test_render_is_deterministic(world, tmp_path):
 def test_without_reference(world, tmp_path):
     board = tmp_path / "board"
     shutil.copytree(world["board"], board)
-    (board / "longcomp-synth" / "closed_world" / "mtr.json").unlink()
+    (board / "toy-synth" / "closed_world" / "mtr.json").unlink()
     render_leaderboard(board)
     readme = (board / "README.md").read_text()
     closed = readme.split("· Closed world", 1)[1].split("· Open world", 1)[0]
@@ -113,14 +113,14 @@ def test_without_reference(world, tmp_path):
 def test_html_tables_hold_the_numbers(world):
     page = parse_page((world["board"] / "index.html").read_text())
     check_tables(page, world["entries"])
-    breakdown = page.tables["brk-longcomp-synth-v1-open_world"]
+    breakdown = page.tables["brk-toy-synth-v1-open_world"]
     entry = _entries(world, "open_world")["mtr_both"]
     cells = {c["key"]: c for m, row in breakdown["rows"] if m == "mtr_both" for c in row}
     hard = entry["metrics"]["test_unseen"]["by_difficulty"]["hard"]["brier_min_fde"]
     assert float(cells["test_unseen-by_difficulty-hard-brier_min_fde"]["sort"]) == hard
     assert cells["num_parameters"]["text"] == "2.51M" and cells["external_data"]["text"] == "no"
     # The best of each column is marked.
-    bests = [c for _, row in page.tables["tbl-longcomp-synth-v1-closed_world"]["rows"] for c in row if c["best"]]
+    bests = [c for _, row in page.tables["tbl-toy-synth-v1-closed_world"]["rows"] for c in row if c["best"]]
     assert len(bests) >= 6
 
 
@@ -140,7 +140,7 @@ def test_html_is_self_contained(world):
 def test_heatmap_cells(world):
     text = (world["board"] / "index.html").read_text()
     entry = _entries(world, "closed_world")["mtr"]
-    section = text.split('id="sec-longcomp-synth-v1-closed_world"', 1)[1].split("</section>", 1)[0]
+    section = text.split('id="sec-toy-synth-v1-closed_world"', 1)[1].split("</section>", 1)[0]
     heatmap = section.split('<div class="hm" data-method="mtr"', 1)[1].split("</div>", 1)[0]
     n_comp = sum(len(entry["metrics"][s]["by_composition"]) for s in ("test_seen", "test_unseen"))
     assert heatmap.count("<title>") == 1 + n_comp  # the figure's title and one tooltip per composition
@@ -169,7 +169,7 @@ def test_inconsistent_entry_is_refused(world, tmp_path):
     shutil.copytree(world["board"], board)
     entry = copy.deepcopy(_entries(world, "open_world")["mtr"])
     entry["metrics"]["test_seen"]["headline"]["min_ade"] = 0.1
-    path = board / "longcomp-synth" / "open_world" / "mtr.json"
+    path = board / "toy-synth" / "open_world" / "mtr.json"
     path.write_text(entry_json(entry))
     with pytest.raises(EntryError, match=re.escape(str(path))):
         render_leaderboard(board)

@@ -37,10 +37,10 @@ def run(tmp_path_factory):
                                      np.char.add(np.char.add(types, "/"), k_s.astype(str)),
                                      np.stack([k2, 2.2 * k2, 3.5 * k2], 1))
     splits_dir = root / "splits"
-    write_settings(agents, splits_dir, settings=("closed_world",))
+    write_settings(agents, splits_dir, settings=("closed_world",), dataset="toy-synth")
     db = write_database(scenarios, root / "db", progress=False)
     run_dir = root / "run_kalman"
-    run_baseline(RunConfig(method="kalman", setting="closed_world"), run_dir, db, splits_dir=splits_dir,
+    run_baseline(RunConfig(method="kalman", setting="closed_world", dataset="toy-synth"), run_dir, db, splits_dir=splits_dir,
                  progress=False)
     return {"root": root, "splits_dir": splits_dir, "run": run_dir}
 
@@ -51,7 +51,7 @@ def test_add_from_a_run_folder(run, capsys):
     rc = main(["leaderboard", "add", str(run["run"]), "--command", command, "--dir", str(board),
                "--splits-dir", str(run["splits_dir"]), "--notes", "no training"])
     assert rc == 0
-    path = board / "longcomp-synth" / "closed_world" / "kalman.json"
+    path = board / "toy-synth" / "closed_world" / "kalman.json"
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith(f"(1 seed) to {path}")
     entry = read_entry(path)
     assert (entry["method"], entry["display_name"], entry["num_parameters"]) == ("kalman", "Kalman (6 modes)", 0)

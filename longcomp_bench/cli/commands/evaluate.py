@@ -63,6 +63,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
+    p.add_argument("--allow-shadowing", action="store_true",
+                   help="accept a split that claims a shipped frozen dataset/version with another manifest "
+                        "(warns; the result records it)")
     lb = p.add_argument_group("leaderboard entry", "write a leaderboard entry too (docs/leaderboard.md)")
     lb.add_argument(
         "--leaderboard-entry",
@@ -138,6 +141,8 @@ def evaluate_command(args: argparse.Namespace) -> str:
     parts += ["--bootstrap", str(args.bootstrap), "--seed", str(args.seed)]
     if args.allow_missing:
         parts.append("--allow-missing")
+    if args.allow_shadowing:
+        parts.append("--allow-shadowing")
     parts += ["--out", str(args.out)]
     return shlex.join(parts)
 
@@ -198,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
         method=args.method,
         config=config,
         progress=True,
+        allow_shadowing=args.allow_shadowing,
     )
     result.save(args.out)
     print(result.table())

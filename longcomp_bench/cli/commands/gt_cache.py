@@ -23,6 +23,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
+    p.add_argument("--allow-shadowing", action="store_true",
+                   help="accept a split that claims a shipped frozen dataset/version with another manifest "
+                        "(warns; the result records it)")
     add_executor_args(p)
     p.set_defaults(func=run)
 
@@ -41,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         executor=executor_from_args(args),
         work_dir=work,
         progress=True,
+        allow_shadowing=args.allow_shadowing,
     )
     truth.save(args.out)
     shutil.rmtree(work, ignore_errors=True)

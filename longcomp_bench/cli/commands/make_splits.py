@@ -32,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"share of agents in val (default {_DEFAULTS.val_fraction})")
     p.add_argument("--test-seen", type=float, default=_DEFAULTS.test_seen_fraction,
                    help=f"share of agents in test_seen (default {_DEFAULTS.test_seen_fraction})")
+    p.add_argument("--allow-shadowing", action="store_true",
+                   help="write a shipped dataset/version (e.g. longcomp-synth v1) with other content anyway; "
+                        "every later use of it warns and is recorded as not the frozen benchmark")
     p.set_defaults(func=run)
 
 
@@ -42,6 +45,8 @@ def _command(args: argparse.Namespace) -> str:
     for flag, value in (("--dataset", args.dataset), ("--version", args.version), ("--db", args.db)):
         if value is not None:
             parts += [flag, str(value)]
+    if args.allow_shadowing:
+        parts.append("--allow-shadowing")
     return shlex.join(parts)
 
 
@@ -58,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("make-splits needs --dataset NAME, or --db DB to take the name from its scenarios")
     settings = SETTINGS if args.setting == "both" else (args.setting,)
     paths = build_settings(args.features, args.contexts, args.out, settings, config, None, _command(args),
-                           dataset=dataset, version=args.version, db=args.db)
+                           dataset=dataset, version=args.version, db=args.db,
+                           allow_shadowing=args.allow_shadowing)
     version = paths[settings[0]].parent.name
     print(f"wrote {', '.join(settings)} manifests of {dataset} {version} to {args.out}")
     return 0

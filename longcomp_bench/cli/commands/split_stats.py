@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     if not entries:
         raise ManifestError(f"no manifest in {args.dir} matches dataset={args.dataset} version={args.version}")
     for e in entries:
-        table, _, _ = load_setting(e.setting, e.dataset, e.version, splits_dir=args.dir)
+        table, _, _ = load_setting(e.setting, e.dataset, e.version, splits_dir=args.dir, allow_shadowing=True)
         name = f"{e.dataset}_v{e.version}_{e.setting}"
         print(format_statistics(split_statistics(table), title=f"== {e.dataset} v{e.version} {e.setting}"))
         if args.out is not None:

@@ -22,7 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="setting: compare the agents with the frozen split's",
     )
-    p.add_argument("--split", choices=SPLIT_NAMES, default=None, help="split the submission must be for")
+    p.add_argument("--split", choices=SPLIT_NAMES, default=None,
+                   help="split the submission must be for; its agents are compared with the frozen split's "
+                        "(of --setting, else of the setting the submission's meta names)")
     source = p.add_mutually_exclusive_group()
     source.add_argument(
         "--gt", type=Path, nargs="+", help="ground-truth cache(s) to take the split's agents from"
@@ -32,6 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default=None, help="dataset the submission must be for")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
+    p.add_argument("--allow-shadowing", action="store_true",
+                   help="accept a split that claims a shipped frozen dataset/version with another manifest "
+                        "(warns; the result records it)")
     p.set_defaults(func=run)
 
 
@@ -47,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
         splits_dir=args.splits_dir,
         allow_missing=args.allow_missing,
         progress=True,
+        allow_shadowing=args.allow_shadowing,
     )
     for report in reports[:-1]:
         print(report.summary())
