@@ -108,3 +108,72 @@ def test_export_av2(tmp_path, capsys):
     assert main(["export", "av2", str(sub), "--out", str(tmp_path / "av2.parquet")]) == 0
     assert capsys.readouterr().out.strip().endswith(f"to {tmp_path / 'av2.parquet'}")
     assert pq.read_table(tmp_path / "av2.parquet").num_rows == 12 * 6
+
+
+def _manifest_file(gt: GroundTruth, path) -> str:
+    """A manifest parquet of ``gt``'s agents (another file, hence another sha256 than the cache's)."""
+    pq.write_table(pa.table({
+        "scenario_id": gt.scenario_id.tolist(), "track_id": pa.array(gt.track_id, pa.int64()),
+        "object_type": gt.object_type.tolist(), "split": gt.split.tolist(), "c_e": gt.c_e.tolist(),
+        "c_s": gt.c_s.tolist(), "kalman_2s": gt.kalman[:, 0], "kalman_4s": gt.kalman[:, 1],
+        "kalman_6s": gt.kalman[:, 2], "kalman_mean": gt.kalman_mean, "difficulty_class": gt.difficulty_class.tolist(),
+    }), path)
+    return file_sha256(path)
+
+
+def test_gt_with_a_manifest_is_checked_against_it_not_ignored(tmp_path, capsys):
+    gt = make_gt(30)
+    gt_path = gt.save(tmp_path / "gt.npz")
+    sub = predictions_for(gt, "test_unseen").write(tmp_path / "s.npz")
+    _manifest_file(gt, tmp_path / "m.parquet")  # not the manifest the cache was built from
+    argv = ["evaluate", str(sub), "--split", "test_unseen", "--gt", str(gt_path), "--manifest",
+            str(tmp_path / "m.parquet"), "--bootstrap", "0", "--out", str(tmp_path / "r.json")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "ManifestError" in err and str(gt_path) in err and "not from this split's manifest" in err
+    assert not (tmp_path / "r.json").exists()
+    assert main(["validate", str(sub), "--split", "test_unseen", "--gt", str(gt_path)]) == 0
+    # The cache of that very manifest is accepted with it.
+    sha = file_sha256(tmp_path / "m.parquet")
+    from dataclasses import replace
+
+    replace(gt, manifest_sha256=sha).save(tmp_path / "gt_m.npz")
+    sub_m = predictions_for(replace(gt, manifest_sha256=sha), "test_unseen").write(tmp_path / "s_m.npz")
+    argv = ["evaluate", str(sub_m), "--split", "test_unseen", "--gt", str(tmp_path / "gt_m.npz"), "--manifest",
+            str(tmp_path / "m.parquet"), "--bootstrap", "0", "--out", str(tmp_path / "r.json")]
+    assert main(argv) == 0
+
+
+def test_validate_with_a_split_compares_with_the_split_of_the_meta_setting(tmp_path, capsys, monkeypatch):
+    """``--split S`` without ``--setting`` used to print "format only (no split given)"."""
+    from types import SimpleNamespace
+
+    import longcomp_bench.splits as splits
+
+    gt = make_gt(30)
+    sub = predictions_for(gt, "test_unseen")
+    path = sub.write(tmp_path / "s.npz")
+    table = pa.table({"scenario_id": gt.scenario_id.tolist(), "track_id": pa.array(gt.track_id, pa.int64()),
+                      "object_type": gt.object_type.tolist(), "split": gt.split.tolist(), "c_e": gt.c_e.tolist(),
+                      "c_s": gt.c_s.tolist(), "kalman_2s": gt.kalman[:, 0], "kalman_4s": gt.kalman[:, 1],
+                      "kalman_6s": gt.kalman[:, 2], "kalman_mean": gt.kalman_mean,
+                      "difficulty_class": gt.difficulty_class.tolist()})
+    asked = []
+
+    def fake_load_split(setting, split, dataset="longcomp-synth", version=None, splits_dir=None, allow_shadowing=False):
+        asked.append((setting, split, dataset))
+        part = table.filter(pa.compute.equal(table.column("split"), split))
+        return SimpleNamespace(manifest=part, sha256=gt.manifest_sha256, dataset=dataset, version="1", shadowed=None)
+
+    monkeypatch.setattr(splits, "load_split", fake_load_split)
+    assert main(["validate", str(path), "--split", "test_unseen"]) == 0
+    out = capsys.readouterr().out
+    assert asked == [("closed_world", "test_unseen", "longcomp-synth")]
+    assert "no split given" not in out
+    assert "against the agents of closed_world/test_unseen of longcomp-synth v1 (setting taken from" in out
+    short = sub.take(np.arange(1, len(sub))).write(tmp_path / "short.npz")
+    assert main(["validate", str(short), "--split", "test_unseen"]) == 1
+    assert "1 of the 15 agents of split closed_world/test_unseen are missing" in capsys.readouterr().err
+    # Nothing to compare with: the report says what was (not) checked.
+    assert main(["validate", str(path)]) == 0
+    assert "format only: no setting, split, ground truth or manifest given" in capsys.readouterr().out
