@@ -97,3 +97,21 @@ def test_one_split_cannot_make_an_entry(files, tmp_path, capsys):
     assert rc == 1
     assert "cannot be used with --allow-missing" in capsys.readouterr().err
     assert not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.parametrize("name", ["mtr\n", "mtr\x07", "MTR"])
+def test_a_bad_method_name_writes_nothing(files, tmp_path, capsys, name):
+    """The entry is checked before the results are written: a refused entry leaves no results file."""
+    out = tmp_path / "r.json"
+    rc = _evaluate(files, 0, out, "--leaderboard-entry", str(tmp_path / "board"), "--method", name)
+    assert rc == 1
+    assert "not a valid entry name" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "board").exists()
+
+
+def test_an_entry_that_fails_late_writes_nothing(files, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = _evaluate(files, 0, out, "--leaderboard-entry", str(tmp_path / "board"), "--code-url", "ftp://x")
+    assert rc == 1
+    assert "code_url" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "board").exists()

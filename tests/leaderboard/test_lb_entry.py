@@ -180,6 +180,11 @@ def test_errors(world, tmp_path):
     results = world["seeds"]
     with pytest.raises(EntryError, match="not a valid entry name"):
         _entry(world, results[:1], method="My Method")
+    for name in ("mtr\n", "mtr\x00", "m\ttr"):  # Python's "$" alone would let the first one through
+        with pytest.raises(EntryError, match="not a valid entry name"):
+            _entry(world, results[:1], method=name)
+    with pytest.raises(EntryError, match="code_url"):
+        _entry(world, results[:1], code_url="https://example.org/\n")
     with pytest.raises(EntryError, match="code_url"):
         _entry(world, results[:1], code_url="javascript:alert(1)")
     with pytest.raises(EntryError, match="2 seed values for 3"):

@@ -147,12 +147,11 @@ def evaluate_command(args: argparse.Namespace) -> str:
     return shlex.join(parts)
 
 
-def write_leaderboard_entry(result: EvalResult, args: argparse.Namespace) -> Path:
+def make_leaderboard_entry(result: EvalResult, args: argparse.Namespace) -> dict:
     """The entry of ``--leaderboard-entry``: this result (and ``--other-seeds``) through ``make_entry``."""
-    from longcomp_bench.leaderboard import check_entry_schema, entry_json, make_entry, write_entry
-    from longcomp_bench.leaderboard.entry import write_text
+    from longcomp_bench.leaderboard import make_entry
 
-    entry = make_entry(
+    return make_entry(
         result,
         command=args.entry_command or evaluate_command(args),
         other_seeds=list(args.other_seeds),
@@ -168,6 +167,13 @@ def write_leaderboard_entry(result: EvalResult, args: argparse.Namespace) -> Pat
         external_data=args.external_data,
         notes=args.notes,
     )
+
+
+def write_leaderboard_entry(entry: dict, args: argparse.Namespace) -> Path:
+    """Write an entry made by ``make_leaderboard_entry`` where ``--leaderboard-entry`` says."""
+    from longcomp_bench.leaderboard import check_entry_schema, entry_json, write_entry
+    from longcomp_bench.leaderboard.entry import write_text
+
     target = args.leaderboard_entry
     if target.suffix == ".json":
         check_entry_schema(entry, str(target))
@@ -186,6 +192,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--leaderboard-entry needs both test splits of a setting: give --setting, not --split")
     elif args.allow_missing:
         raise ConfigError("--leaderboard-entry needs every agent scored: it cannot be used with --allow-missing")
+    elif args.method is not None:
+        from longcomp_bench.leaderboard.schema import is_valid_method_name
+
+        if not is_valid_method_name(args.method):
+            raise ConfigError(
+                f"--method {args.method!r} is not a valid entry name (lower case letters, digits, '_', '.', '-', "
+                "no space, control character or newline; it is the entry's file name)"
+            )
     config = EvalConfig(
         n_bootstrap=args.bootstrap, seed=args.seed, threads=args.threads, allow_missing=args.allow_missing
     )
@@ -205,12 +219,14 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
         allow_shadowing=args.allow_shadowing,
     )
+    # The entry is made (and checked) before anything is written: a refused entry leaves no results file.
+    entry = None if args.leaderboard_entry is None else make_leaderboard_entry(result, args)
     result.save(args.out)
     print(result.table())
-    entry = "" if args.leaderboard_entry is None else f" and its leaderboard entry to {write_leaderboard_entry(result, args)}"
+    entry_note = "" if entry is None else f" and its leaderboard entry to {write_leaderboard_entry(entry, args)}"
     agents = sum(r.n_agents for r in result.splits.values())
     print(
         f"wrote results of {result.method or '?'} on {result.setting or '?'}/{'+'.join(result.splits)} "
-        f"({agents} agents) to {args.out}{entry}"
+        f"({agents} agents) to {args.out}{entry_note}"
     )
     return 0
