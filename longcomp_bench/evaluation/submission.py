@@ -39,6 +39,10 @@ if TYPE_CHECKING:
 ARRAY_NAMES: Final = ("scenario_id", "track_id", "trajectories", "probabilities")
 META_NAME: Final = "meta"  # npz member holding the JSON meta as a 0-d str array
 PARQUET_META_KEY: Final = b"longcomp_meta"  # parquet schema metadata key holding the JSON meta
+# Flat parquet trajectories (K * 80 * 2 values per agent) must declare their order under this key.
+PARQUET_LAYOUT_KEY: Final = b"longcomp_trajectories_layout"
+# The one flat order read: C order of (mode, step, xy), i.e. x0, y0, x1, y1, ... mode by mode.
+FLAT_LAYOUT: Final = "mode,step,xy"
 SHARD_PATTERN: Final = "part-{index:05d}.{suffix}"
 DEFAULT_BATCH_AGENTS: Final = 32_768  # agents per streamed batch: 126 MB of float32 trajectories
 DEFAULT_ROW_GROUP: Final = 8_192  # agents per parquet row group
@@ -542,7 +546,32 @@ def _arrow_to_numpy(array: pa.Array, source: str, name: str) -> np.ndarray:
     return values.reshape((n, *dims))
 
 
-def _parquet_to_batch(table: pa.Table, meta: SubmissionMeta, source: str) -> Submission:
+def _check_flat_layout(layout: str | None, values_per_agent: int, source: str) -> None:
+    """Refuse flat trajectories whose order is not declared as ``FLAT_LAYOUT``.
+
+    A flat list of K * 80 * 2 values per agent reads the same whether it holds x0, y0, x1, y1, ...
+    or all x then all y: nothing in the data tells the two apart, and the wrong guess scores
+    kilometres of error without a warning. So the order must be declared.
+    """
+    if layout == FLAT_LAYOUT:
+        return
+    key = PARQUET_LAYOUT_KEY.decode()
+    if layout is not None:
+        raise SubmissionError(
+            f"{source}: trajectories layout {layout!r} is not supported; flat trajectories are read only in the "
+            f"order {FLAT_LAYOUT!r} (x0, y0, x1, y1, ... for each mode in turn): reorder them, or write nested "
+            "lists of shape (6, 80, 2)"
+        )
+    raise SubmissionError(
+        f"{source}: trajectories is a flat list of {values_per_agent} values per agent, whose order cannot be "
+        "told from the data. Write nested lists of shape (6, 80, 2) per agent (modes, future steps, x/y), e.g. "
+        "pa.array(trajectories.reshape(N, 6, 80, 2).tolist()) or Submission.write(); or keep the flat list in "
+        f"the order x0, y0, x1, y1, ... mode by mode and declare it with the parquet schema metadata "
+        f"{key}={FLAT_LAYOUT!r} (docs/submission_format.md)"
+    )
+
+
+def _parquet_to_batch(table: pa.Table, meta: SubmissionMeta, source: str, layout: str | None = None) -> Submission:
     import pyarrow as pa
 
     sid_col = table.column("scenario_id").combine_chunks()
@@ -551,7 +580,8 @@ def _parquet_to_batch(table: pa.Table, meta: SubmissionMeta, source: str) -> Sub
     tid_col = table.column("track_id").combine_chunks()
     traj = _arrow_to_numpy(table.column("trajectories").combine_chunks(), source, "trajectories")
     if traj.ndim == 2 and traj.shape[1] % (FUTURE_STEPS * 2) == 0:
-        traj = traj.reshape(len(traj), -1, FUTURE_STEPS, 2)  # a flat list of K * 80 * 2 values
+        _check_flat_layout(layout, traj.shape[1], source)
+        traj = traj.reshape(len(traj), -1, FUTURE_STEPS, 2)  # a flat list of K * 80 * 2 values, declared
     return Submission(
         scenario_id=np.asarray(sid_col.to_numpy(zero_copy_only=False)).astype(str),
         track_id=tid_col.to_numpy(zero_copy_only=False),
@@ -583,6 +613,8 @@ class _ParquetShard(_Shard):
                 f"{path}: parquet schema metadata lacks the {PARQUET_META_KEY.decode()} JSON meta"
             )
         self.meta = SubmissionMeta.from_json(raw.decode("utf-8"), str(path))
+        layout = (schema.metadata or {}).get(PARQUET_LAYOUT_KEY)
+        self.layout = None if layout is None else layout.decode("utf-8", errors="replace")
         self.num_agents = self._file.metadata.num_rows
 
     def keys(self) -> tuple[StrArray, np.ndarray]:
@@ -594,7 +626,7 @@ class _ParquetShard(_Shard):
         import pyarrow as pa
 
         for record_batch in self._file.iter_batches(batch_size=batch_size, columns=list(ARRAY_NAMES)):
-            yield _parquet_to_batch(pa.Table.from_batches([record_batch]), self.meta, self.source)
+            yield _parquet_to_batch(pa.Table.from_batches([record_batch]), self.meta, self.source, self.layout)
 
 
 def _parquet_to_batch_keys(table: pa.Table, source: str) -> tuple[StrArray, np.ndarray]:

@@ -14,7 +14,9 @@ import pytest
 from eval_testdata import make_gt, predictions_for
 
 from longcomp_bench.errors import ConfigError, SubmissionError
+from longcomp_bench.evaluation.api import validate_submission
 from longcomp_bench.evaluation.submission import (
+    PARQUET_LAYOUT_KEY,
     PARQUET_META_KEY,
     Submission,
     SubmissionMeta,
@@ -154,24 +156,52 @@ def test_folder_mixing_formats_is_rejected(tmp_path, sub):
         open_submission(tmp_path / "m")
 
 
-def test_parquet_with_flat_or_variable_lists_is_accepted(tmp_path, sub):
+def _flat_table(sub, values: np.ndarray, layout: str | None) -> pa.Table:
     n = len(sub)
-    flat = pa.FixedSizeListArray.from_arrays(pa.array(sub.trajectories.reshape(-1)), 6 * 80 * 2)
+    flat = pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), 6 * 80 * 2)
     offsets = pa.array(np.arange(0, n * 6 + 1, 6, dtype=np.int32))
     probs = pa.ListArray.from_arrays(offsets, pa.array(sub.probabilities.reshape(-1).astype(np.float64)))
-    table = pa.table(
-        {
-            "scenario_id": sub.scenario_id.tolist(),
-            "track_id": sub.track_id,
-            "trajectories": flat,
-            "probabilities": probs,
-        }
-    )
-    table = table.replace_schema_metadata({PARQUET_META_KEY: sub.meta.to_json().encode()})
-    pq.write_table(table, tmp_path / "flat.parquet")
+    table = pa.table({"scenario_id": sub.scenario_id.tolist(), "track_id": sub.track_id, "trajectories": flat,
+                      "probabilities": probs})
+    metadata = {PARQUET_META_KEY: sub.meta.to_json().encode()}
+    if layout is not None:
+        metadata[PARQUET_LAYOUT_KEY] = layout.encode()
+    return table.replace_schema_metadata(metadata)
+
+
+def test_parquet_with_variable_lists_is_accepted(tmp_path, sub):
+    n = len(sub)
+    leaves = pa.array(sub.trajectories.reshape(-1))
+    xy = pa.ListArray.from_arrays(pa.array(np.arange(0, n * 960 + 1, 2, dtype=np.int32)), leaves)
+    steps = pa.ListArray.from_arrays(pa.array(np.arange(0, n * 480 + 1, 80, dtype=np.int32)), xy)
+    modes = pa.ListArray.from_arrays(pa.array(np.arange(0, n * 6 + 1, 6, dtype=np.int32)), steps)
+    table = pa.table({"scenario_id": sub.scenario_id.tolist(), "track_id": sub.track_id, "trajectories": modes,
+                      "probabilities": pa.FixedSizeListArray.from_arrays(pa.array(sub.probabilities.reshape(-1)), 6)})
+    pq.write_table(table.replace_schema_metadata({PARQUET_META_KEY: sub.meta.to_json().encode()}),
+                   tmp_path / "lists.parquet")
+    got = Submission.read(tmp_path / "lists.parquet")
+    np.testing.assert_array_equal(got.trajectories, sub.trajectories)
+
+
+def test_flat_parquet_rows_need_their_order_declared(tmp_path, sub):
+    """960 flat floats per agent: x0, y0, x1, y1, ... and x0..x79, y0..y79 cannot be told apart."""
+    pq.write_table(_flat_table(sub, sub.trajectories, "mode,step,xy"), tmp_path / "flat.parquet")
     got = Submission.read(tmp_path / "flat.parquet")
     np.testing.assert_array_equal(got.trajectories, sub.trajectories)
     np.testing.assert_allclose(got.probabilities, sub.probabilities)
+    # Undeclared: refused, with the nested form and the declaration explained.
+    pq.write_table(_flat_table(sub, sub.trajectories, None), tmp_path / "undeclared.parquet")
+    with pytest.raises(SubmissionError, match=r"undeclared\.parquet: trajectories is a flat list.*\(6, 80, 2\)"
+                                              r".*longcomp_trajectories_layout"):
+        Submission.read(tmp_path / "undeclared.parquet")
+    # xs then ys (what once scored as minADE in the thousands of metres): refused, not reordered.
+    xs_then_ys = np.ascontiguousarray(sub.trajectories.transpose(0, 1, 3, 2))
+    pq.write_table(_flat_table(sub, xs_then_ys, "mode,xy,step"), tmp_path / "xs_ys.parquet")
+    with pytest.raises(SubmissionError, match=r"layout 'mode,xy,step' is not supported.*mode,step,xy"):
+        Submission.read(tmp_path / "xs_ys.parquet")
+    pq.write_table(_flat_table(sub, xs_then_ys, None), tmp_path / "xs_ys_undeclared.parquet")
+    with pytest.raises(SubmissionError, match="flat list"):
+        validate_submission(tmp_path / "xs_ys_undeclared.parquet")
 
 
 def test_parquet_without_meta_is_rejected(tmp_path, sub):
@@ -234,3 +264,15 @@ def test_writer_copies_what_it_buffers(tmp_path, sub):
         writer.add(sub.scenario_id, sub.track_id, traj, sub.probabilities)
         traj[:] = 0.0  # the caller reuses its buffer
     np.testing.assert_array_equal(Submission.read(tmp_path / "w.npz").trajectories, sub.trajectories)
+
+
+def test_a_sharded_parquet_submission_is_a_parquet_dataset_for_pyarrow_and_pandas(tmp_path, sub):
+    import pandas as pd
+    import pyarrow.dataset as ds
+
+    folder = sub.write(tmp_path / "pq", shard_size=20, format="parquet")
+    table = ds.dataset(folder, format="parquet").to_table()
+    assert table.num_rows == len(sub)
+    assert table.column("scenario_id").to_pylist() == sub.scenario_id.tolist()
+    frame = pd.read_parquet(folder)
+    assert len(frame) == len(sub) and list(frame["track_id"]) == sub.track_id.tolist()
