@@ -242,3 +242,35 @@ def test_worker_processes_write_the_same_bytes(tmp_path):
     assert files == sorted(p.relative_to(par) for p in par.rglob("*.npy")) and len(files) > 20
     for name in files:
         assert (seq / name).read_bytes() == (par / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("kind", ["folder", "in_memory"])
+def test_resume_rebuilds_the_shards_whose_scenarios_changed(tmp_path, capfd, kind):
+    from longcomp_bench.io.database import write_database
+
+    scenarios = [make_scenario(i) for i in range(4)]
+    # Same ids and focal agents, other motion: what a rewritten database holds under the same names.
+    changed = scenarios[:2] + [make_scenario(10 + i, scenario_id=scenarios[2 + i].scenario_id) for i in range(2)]
+    sid, tid = focal_keys(scenarios)
+    assert [a.tolist() for a in focal_keys(changed)] == [sid.tolist(), tid.tolist()]
+    kalman = np.zeros((len(tid), 3))
+
+    def build(source, out):
+        return build_cache(source, sid, tid, out, config=SMALL, kalman=kalman, executor=SequentialExecutor(False))
+
+    if kind == "folder":
+        db = write_database(scenarios, tmp_path / "db", progress=False)
+        root = build(db, tmp_path / "cache")
+        write_database(changed, db, progress=False)
+        capfd.readouterr()
+        build(db, root)
+    else:
+        root = build(scenarios, tmp_path / "cache")
+        capfd.readouterr()
+        build(changed, root)
+    err = capfd.readouterr().err
+    assert "shard-00001: rebuilding it" in err and "shard-00000" not in err
+    fresh = build(changed, tmp_path / "fresh")
+    files = sorted(p.relative_to(fresh) for p in fresh.rglob("*.npy"))
+    for name in files:
+        assert (root / name).read_bytes() == (fresh / name).read_bytes(), name

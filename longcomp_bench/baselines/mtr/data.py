@@ -16,8 +16,11 @@ x along its heading then):
 The cache keeps each scenario's tracks and map pieces once and, per sample, only indices into
 them, so a split costs a few kilobytes per agent on disk and nothing in memory: each shard folder
 holds plain ``.npy`` arrays opened with ``mmap_mode="r"`` and a ``done.json`` marker, and
-``cache.json`` lists the shards. Building is resumable (finished shards are skipped) and
-deterministic (same inputs, same bytes, whatever the worker count).
+``cache.json`` lists the shards. Building is resumable and deterministic (same inputs, same
+bytes, whatever the worker count): a shard's marker pins it to its agents, their Kalman values
+and latents, the config, and the content of its scenarios (their files, hashed in the worker,
+for a database folder; the arrays the cache reads, for scenarios in memory), so a rerun reuses a
+shard only when all of that is unchanged and rebuilds it, with a note on stderr, otherwise.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ from longcomp_bench.baselines.common import (
     to_local,
     track_rows,
 )
+from longcomp_bench.core.shards import Fingerprint, run_shard
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.io.scenario import LANE_TYPES, ROAD_EDGE_TYPES, ROAD_LINE_TYPES, Scenario
@@ -418,19 +422,51 @@ def shard_name(index: int) -> str:
     return f"shard-{index:05d}"
 
 
+def _content_fingerprint(job: _ShardJob, source: ScenarioSource) -> tuple[str, list[Scenario] | None]:
+    """The job's fingerprint extended with the content of its scenarios.
+
+    Scenarios of a database are pinned by their files (streamed); other sources by the arrays the
+    cache reads (tracks, map polylines), so those scenarios are loaded here (and returned).
+    """
+    fp = Fingerprint("agent-centric-shard", CACHE_FORMAT, job.config.to_dict()).add_text("job", job.fingerprint)
+    path_of = getattr(source, "path_of", None)
+    if path_of is not None:
+        return fp.add_files(path_of(sid) for sid in job.scenario_ids).hexdigest(), None
+    scenarios = [source.get(sid) for sid in job.scenario_ids]
+    for scenario in scenarios:
+        tracks = scenario.tracks
+        fp.add_json("scenario", [scenario.scenario_id, scenario.current_time_index, scenario.num_steps])
+        for name, array in (("ids", tracks.int_ids()), ("types", np.asarray(tracks.object_types).astype(str)),
+                            ("position", tracks.position), ("velocity", tracks.velocity),
+                            ("heading", tracks.heading), ("size", tracks.size), ("valid", tracks.valid)):
+            fp.add_array(name, np.asarray(array))
+        lines, types = _map_polylines(scenario)
+        fp.add_array("map_types", np.asarray(types, dtype=np.int64))
+        for line in lines:
+            fp.add_array("map_line", np.asarray(line, dtype=np.float64))
+    return fp.hexdigest(), scenarios
+
+
 def _build_shard(job: _ShardJob) -> int:
-    """Write one shard folder atomically; return its number of samples. Skips a finished shard."""
+    """Write one shard folder atomically unless built from the same inputs; return its number of samples."""
     target = Path(job.out_dir) / shard_name(job.index)
-    done = target / "done.json"
-    if done.is_file():
-        marker = json.loads(done.read_text())
-        if marker.get("fingerprint") == job.fingerprint:
-            return int(marker["num_samples"])
     source = _resolve_source(job.source)
+    # Fingerprinted here, in the worker, so hashing the scenario files parallelizes with the work.
+    fingerprint, loaded = _content_fingerprint(job, source)
+
+    def build() -> dict[str, int]:
+        scenarios = loaded if loaded is not None else [source.get(sid) for sid in job.scenario_ids]
+        return {"num_samples": _write_shard(job, scenarios, target)}
+
+    outcome = run_shard(target / "done.json", fingerprint, build, outputs=[target], label=str(target))
+    return int(outcome.info["num_samples"])
+
+
+def _write_shard(job: _ShardJob, scenarios: list[Scenario], target: Path) -> int:
+    """Compute the samples of a shard's scenarios and write its folder atomically (temporary folder, rename)."""
     records: list[ScenarioSamples] = []
     kalman: list[np.ndarray] = []
-    for scenario_id, tids, kal in zip(job.scenario_ids, job.track_ids, job.kalman):
-        scenario = source.get(scenario_id)
+    for scenario, tids, kal in zip(scenarios, job.track_ids, job.kalman):
         records.append(scenario_samples(scenario, tids, job.config))
         kalman.append(kal if kal is not None else _kalman_for(scenario, tids))
     arrays: dict[str, np.ndarray] = {}
@@ -463,7 +499,6 @@ def _build_shard(job: _ShardJob) -> int:
         for name, array in arrays.items():
             np.save(tmp / f"{name}.npy", np.ascontiguousarray(array), allow_pickle=False)
         n = int(len(arrays["track_id"]))
-        (tmp / "done.json").write_text(json.dumps({"num_samples": n, "fingerprint": job.fingerprint}))
         if target.exists():
             shutil.rmtree(target)
         os.replace(tmp, target)
@@ -533,10 +568,7 @@ def build_cache(
     out = Path(out_dir)
     fingerprint = _fingerprint(scenario_ids, track_ids, kalman, latent, config)
     meta_path = out / "cache.json"
-    if meta_path.is_file():
-        meta = json.loads(meta_path.read_text())
-        if meta.get("fingerprint") == fingerprint:
-            return out
+    # No shortcut on cache.json: every shard checks, in its worker, that its scenarios are unchanged.
     if not isinstance(source, (str, os.PathLike)):
         source = as_source(source)
     groups = group_keys(scenario_ids, track_ids)
