@@ -8,7 +8,6 @@ whole when anything is wrong with it; it is never partially scored unless ``allo
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -17,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from longcomp_bench.core.hashing import sha256_file
 from longcomp_bench.errors import ConfigError, ManifestError, SubmissionError
 from longcomp_bench.evaluation.constants import SEEN_SPLIT, SPLIT_NAMES, UNSEEN_SPLIT
 from longcomp_bench.evaluation.evaluator import EvalConfig, Evaluator, ReferenceLike
@@ -47,13 +47,8 @@ PredictionsLike = SubmissionLike | Mapping[str, SubmissionLike] | Sequence[Submi
 GroundTruthLike = GroundTruth | str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 
 
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    """Hex sha256 of a file's bytes (how a manifest parquet file is identified)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+# How a manifest parquet file is identified: the hex sha256 of its bytes.
+file_sha256 = sha256_file
 
 
 def _split_order(split: str) -> tuple[int, str]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -14,6 +13,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from longcomp_bench.core.hashing import sha256_bytes
 from longcomp_bench.core.shards import Fingerprint, marker_path, read_marker, run_shard
 from longcomp_bench.errors import ConfigError, LongCompError, ScenarioFormatError
 from longcomp_bench.features.config import AGENT_SELECTIONS, FeatureConfig
@@ -248,7 +248,7 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     out.mkdir(parents=True, exist_ok=True)
     job = {
         "database": str(Path(db_path).resolve()),
-        "scenario_files": hashlib.sha256("\n".join(db.file_names).encode("utf-8")).hexdigest(),
+        "scenario_files": sha256_bytes("\n".join(db.file_names).encode("utf-8")),
         "num_scenarios": len(db),
         "agents": agents,
         "scenarios_per_shard": scenarios_per_shard,

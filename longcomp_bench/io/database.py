@@ -43,6 +43,7 @@ from typing import Any, Final, overload
 import numpy as np
 from tqdm.auto import tqdm
 
+from longcomp_bench.core.hashing import sha256_file
 from longcomp_bench.errors import ScenarioFormatError
 from longcomp_bench.io.atomic import atomic_write_bytes, fsync_files
 from longcomp_bench.io.objects import relaxed_gc
@@ -79,7 +80,6 @@ MAPPING_FILE: Final = "dataset_mapping.pkl"
 INCOMPLETE_MARKER: Final = "longcomp_incomplete.json"
 # Written last into each finished sub-database of a sharded job.
 SHARD_DONE_MARKER: Final = "longcomp_done.json"
-_HASH_CHUNK_BYTES: Final = 1 << 20
 _UNPICKLE_ERRORS: Final = (
     pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError, ValueError,
     MemoryError,
@@ -627,14 +627,10 @@ def merge_databases(root: str | os.PathLike[str], sub_dirs: Sequence[str | os.Pa
 
 
 def _file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
     try:
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(_HASH_CHUNK_BYTES), b""):
-                digest.update(chunk)
+        return sha256_file(path)
     except OSError as exc:
         raise ScenarioFormatError(f"{path}: cannot read scenario file: {exc}") from exc
-    return digest.hexdigest()
 
 
 def database_fingerprint(path: str | os.PathLike[str]) -> str:

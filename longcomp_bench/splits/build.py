@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from longcomp_bench.core.hashing import sha256_bytes, sha256_file
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.splits.agents import SplitAgents, read_agents
@@ -24,8 +25,6 @@ from longcomp_bench.splits.manifest import (
     content_sha256,
     manifest_bytes,
     manifest_table,
-    sha256_bytes,
-    sha256_file,
     write_card,
 )
 from longcomp_bench.splits.registry import (

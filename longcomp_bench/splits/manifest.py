@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from longcomp_bench.core.hashing import sha256_bytes, sha256_file  # noqa: F401 (sha256_file: part of this API)
 from longcomp_bench.errors import ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes, atomic_write_text
 from longcomp_bench.splits.agents import SplitAgents
@@ -91,19 +92,6 @@ def manifest_bytes(table: pa.Table) -> bytes:
     sink = pa.BufferOutputStream()
     pq.write_table(table.replace_schema_metadata(None), sink, **_WRITE_OPTIONS)
     return sink.getvalue().to_pybytes()
-
-
-def sha256_bytes(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: str | os.PathLike[str]) -> str:
-    """Hex sha256 of a file's bytes, read in 1 MiB blocks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def content_sha256(table: pa.Table) -> str:
