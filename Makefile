@@ -31,7 +31,7 @@ demo: install
 	$(VENV)/bin/longcomp demo --out $(OUT) $(if $(DATA),--db $(DATA),)
 
 docs: install
-	$(PY) -m pdoc longcomp_bench longcomp_bench.io longcomp_bench.synth longcomp_bench.features longcomp_bench.contexts longcomp_bench.splits longcomp_bench.evaluation longcomp_bench.baselines longcomp_bench.leaderboard longcomp_bench.viz longcomp_bench.parallel longcomp_bench.frozen -o build/docs
+	$(PY) -m pdoc longcomp_bench longcomp_bench.core longcomp_bench.io longcomp_bench.synth longcomp_bench.features longcomp_bench.contexts longcomp_bench.splits longcomp_bench.evaluation longcomp_bench.baselines longcomp_bench.leaderboard longcomp_bench.viz longcomp_bench.parallel longcomp_bench.frozen -o build/docs
 
 clean:
 	rm -rf build dist *.egg-info
