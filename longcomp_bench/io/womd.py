@@ -618,7 +618,9 @@ def _convert_shard(task: _ShardTask) -> int:
         try:
             write_database(scenarios(), shard, progress=task.progress, validate=False)
         except ScenarioFormatError as exc:
-            raise ScenarioFormatError(f"{task.source}: {exc}") from exc
+            if task.source in str(exc):
+                raise
+            raise ScenarioFormatError(f"{task.source}: {exc}") from exc  # the writer names the scenario only
         if count == 0:
             shutil.rmtree(shard, ignore_errors=True)
             raise ConfigError(f"{task.source}: holds no records (not a WOMD Scenario TFRecord file?)")
