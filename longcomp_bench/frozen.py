@@ -140,8 +140,10 @@ def regenerate(
                               progress=progress, model=model)
     splits = work / "splits"
     commands = frozen.commands(str(work)) if refit else frozen.regeneration_commands(str(work))
+    # A regeneration is the frozen name by construction; where it differs from the shipped
+    # manifests (a refit on another CPU), the cards record that they shadow the shipped ones.
     build_settings(features, contexts, splits, config=frozen.split_config, command=" && ".join(commands),
-                   dataset=frozen.dataset, version=frozen.version, db=db)
+                   dataset=frozen.dataset, version=frozen.version, db=db, allow_shadowing=True)
     return splits
 
 

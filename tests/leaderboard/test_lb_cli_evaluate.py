@@ -29,7 +29,7 @@ def files(tmp_path_factory):
 
 def _evaluate(files, seed: int, out, *extra: str) -> int:
     return main(["evaluate", *map(str, files["seeds"][seed]), "--setting", "open_world", "--gt", str(files["gt"]),
-                 "--splits-dir", str(files["splits_dir"]), "--bootstrap", "40", "--out", str(out), *extra])
+                 "--splits-dir", str(files["splits_dir"]), "--dataset", "toy-synth", "--bootstrap", "40", "--out", str(out), *extra])
 
 
 def test_entry_from_evaluate(files, tmp_path, capsys):
@@ -43,7 +43,7 @@ def test_entry_from_evaluate(files, tmp_path, capsys):
                    "--train-seeds", "0", "1", "--num-parameters", "2513000", "--validation-score", "1.75",
                    "--code-url", "https://example.org/code", "--notes", "cpu preset")
     assert rc == 0
-    path = board / "longcomp-synth" / "open_world" / "mtr_both.json"
+    path = board / "toy-synth" / "open_world" / "mtr_both.json"
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last.endswith(f"to {out} and its leaderboard entry to {path}")
     entry = read_entry(path)
@@ -97,3 +97,21 @@ def test_one_split_cannot_make_an_entry(files, tmp_path, capsys):
     assert rc == 1
     assert "cannot be used with --allow-missing" in capsys.readouterr().err
     assert not (tmp_path / "r.json").exists()
+
+
+@pytest.mark.parametrize("name", ["mtr\n", "mtr\x07", "MTR"])
+def test_a_bad_method_name_writes_nothing(files, tmp_path, capsys, name):
+    """The entry is checked before the results are written: a refused entry leaves no results file."""
+    out = tmp_path / "r.json"
+    rc = _evaluate(files, 0, out, "--leaderboard-entry", str(tmp_path / "board"), "--method", name)
+    assert rc == 1
+    assert "not a valid entry name" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "board").exists()
+
+
+def test_an_entry_that_fails_late_writes_nothing(files, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    rc = _evaluate(files, 0, out, "--leaderboard-entry", str(tmp_path / "board"), "--code-url", "ftp://x")
+    assert rc == 1
+    assert "code_url" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "board").exists()
