@@ -6,17 +6,27 @@ STAMP := $(VENV)/.installed
 EXTRAS ?= test,ray,umap,docs
 DATA ?=
 OUT ?= outputs
+AV2_READERS := av2==0.3.6 universal-pathlib==0.3.10 pathlib-abc==0.5.2
 
 .PHONY: install test lint pytest demo docs clean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# The CPU build of torch; an unpinned torch would pull a multi-GB CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e '.[$(EXTRAS)]'
+ifneq (,$(findstring test,$(EXTRAS)))
+	# Test only: Argoverse 2's own submission readers, to read the av2 exports back. --no-deps, so
+	# that av2 pulls neither another torch nor its sensor-data stack; its submission reader needs
+	# only numpy, pandas, pyarrow and universal-pathlib. av2 0.2.x goes to its own folder.
+	$(PY) -m pip install -q --no-deps $(AV2_READERS) \
+	  || echo "make install: could not install $(AV2_READERS); the av2 read-back tests will skip"
+	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/av2-0.2 av2==0.2.1 \
+	  || echo "make install: could not install av2==0.2.1; its read-back test will skip"
+endif
 	@touch $(STAMP)
 
 lint: install

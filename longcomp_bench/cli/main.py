@@ -2,40 +2,59 @@
 
 Each verb lives in its own module under ``longcomp_bench.cli.commands`` and exposes
 ``register(subparsers)``, which adds its parser and sets ``func`` to a callable taking the
-parsed arguments and returning an exit code. Modules are discovered, so adding a verb never
-touches this file.
+parsed arguments and returning an exit code. ``commands.VERBS`` lists the verbs with their
+one-line help, so ``longcomp --help`` imports no verb module and ``longcomp VERB ...`` imports
+only that verb's: start-up does not pay for torch or scikit-learn unless the verb needs them
+(``benchmarks/bench_cli_startup.py`` measures it).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import pkgutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 from longcomp_bench import __version__
 from longcomp_bench.cli import commands
+from longcomp_bench.cli.commands import VERBS, module_name
 from longcomp_bench.errors import LongCompError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verbs: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The ``longcomp`` parser.
+
+    Args:
+        verbs: the verbs whose modules are imported and registered in full; default all of them.
+            The others are listed in the help with their one-line description only.
+    """
     parser = argparse.ArgumentParser(
         prog="longcomp",
         description="Long-tail compositional zero-shot benchmark for trajectory prediction.",
     )
     parser.add_argument("--version", action="version", version=f"longcomp_bench {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="<verb>")
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{commands.__name__}.{info.name}")
-        module.register(subparsers)
+    for verb, help_text in VERBS.items():
+        if verbs is None or verb in verbs:
+            importlib.import_module(f"{commands.__name__}.{module_name(verb)}").register(subparsers)
+        else:
+            subparsers.add_parser(verb, help=help_text)
     return parser
 
 
+def requested_verb(argv: Sequence[str]) -> str | None:
+    """The verb of a command line: its first word that is not an option (``longcomp`` itself takes
+    no option with a value), or None."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    verb = requested_verb(argv)
+    parser = build_parser({verb} if verb in VERBS else ())
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -15,7 +15,6 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from longcomp_bench.errors import ConfigError, ManifestError, SubmissionError
 from longcomp_bench.evaluation.constants import SEEN_SPLIT, SPLIT_NAMES, UNSEEN_SPLIT
@@ -37,6 +36,7 @@ from longcomp_bench.evaluation.validation import (
     check_keys,
     check_meta,
 )
+from longcomp_bench.progress import progress_bar
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -338,7 +338,7 @@ def evaluate(
         _check_submission_keys(reader, truth, name, config.allow_missing)
     evaluator = Evaluator(truth, config, method=method or "", reference=reference)
     total = sum(readers[name].num_agents for name in targets)
-    with tqdm(total=total, desc="evaluate", unit="agent", disable=not progress, leave=False) as bar:
+    with progress_bar(enabled=progress, total=total, desc="evaluate", unit="agent", leave=False) as bar:
         for name in targets:
             reader = readers[name]
             dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
@@ -467,8 +467,8 @@ def validate_submission(
                     f"e.g. {describe_agents(sid[dup], tid[dup])}"
                 )
         dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
-        with tqdm(
-            total=reader.num_agents, desc="validate", unit="agent", disable=not progress, leave=False
+        with progress_bar(
+            enabled=progress, total=reader.num_agents, desc="validate", unit="agent", leave=False
         ) as bar:
             for source, batch in reader.iter_batches(batch_agents):
                 check_batch(batch, source, trajectory_dtypes=dtypes)

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from longcomp_bench.errors import ManifestError
 from longcomp_bench.evaluation.constants import (
@@ -496,6 +495,8 @@ def build_gt_cache(
         assert executor is not None
         results = executor.map(_extract_shard, tasks, desc="ground truth")
     else:
+        from tqdm.auto import tqdm
+
         results = (
             _extract_shard(task)
             for task in tqdm(tasks, desc="ground truth", disable=not progress, leave=False)

@@ -12,43 +12,57 @@ Typical use::
 Building a setting from a feature store and context labels: ``build_settings`` (or
 ``longcomp make-splits``). The rules are in ``holdout`` (greedy holdout), ``assign`` (uniform split
 of the seen agents and the train repair) and ``invariants``; see also ``docs/splits.md``.
+
+The names below are imported on first use, so that ``load_split`` needs only numpy and pyarrow
+(building splits and their figures load their own dependencies when called).
 """
 
 from __future__ import annotations
 
-from longcomp_bench.splits.agents import SplitAgents, read_agents
-from longcomp_bench.splits.api import (
-    SPLITS_ENV,
-    Split,
-    available_splits,
-    load_setting,
-    load_split,
-    load_splits,
-)
-from longcomp_bench.splits.assign import Assignment, assign_splits
-from longcomp_bench.splits.build import BuiltSetting, build_setting, build_settings, write_settings
-from longcomp_bench.splits.config import (
-    CLOSED_WORLD,
-    OPEN_WORLD,
-    SETTINGS,
-    SPLITS,
-    TEST_SEEN,
-    TEST_UNSEEN,
-    TRAIN,
-    VAL,
-    SplitConfig,
-)
-from longcomp_bench.splits.holdout import Holdout, HoldoutStep, greedy_holdout
-from longcomp_bench.splits.invariants import check_invariants, check_manifest_invariants
-from longcomp_bench.splits.manifest import MANIFEST_COLUMNS, MANIFEST_SCHEMA, read_manifest
-from longcomp_bench.splits.registry import RegistryEntry, read_registry
-from longcomp_bench.splits.report import (
-    compare_manifests,
-    plot_composition_matrix,
-    split_statistics,
-    write_report,
-)
-from longcomp_bench.splits.verify import verify_splits
+import importlib
+from typing import Any, Final
+
+_EXPORTS: Final = {
+    "SplitAgents": "agents",
+    "read_agents": "agents",
+    "SPLITS_ENV": "api",
+    "Split": "api",
+    "available_splits": "api",
+    "load_setting": "api",
+    "load_split": "api",
+    "load_splits": "api",
+    "Assignment": "assign",
+    "assign_splits": "assign",
+    "BuiltSetting": "build",
+    "build_setting": "build",
+    "build_settings": "build",
+    "write_settings": "build",
+    "CLOSED_WORLD": "config",
+    "OPEN_WORLD": "config",
+    "SETTINGS": "config",
+    "SPLITS": "config",
+    "TEST_SEEN": "config",
+    "TEST_UNSEEN": "config",
+    "TRAIN": "config",
+    "VAL": "config",
+    "SplitConfig": "config",
+    "Holdout": "holdout",
+    "HoldoutStep": "holdout",
+    "greedy_holdout": "holdout",
+    "check_invariants": "invariants",
+    "check_manifest_invariants": "invariants",
+    "MANIFEST_COLUMNS": "manifest",
+    "MANIFEST_SCHEMA": "manifest",
+    "read_manifest": "manifest",
+    "RegistryEntry": "registry",
+    "read_registry": "registry",
+    "compare_manifests": "report",
+    "plot_composition_matrix": "report",
+    "split_statistics": "report",
+    "write_report": "report",
+    "verify_splits": "verify",
+}
+
 
 __all__ = [
     "CLOSED_WORLD",
@@ -90,3 +104,16 @@ __all__ = [
     "write_report",
     "write_settings",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

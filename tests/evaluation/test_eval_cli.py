@@ -105,6 +105,13 @@ def test_gt_cache_from_a_manifest_and_database(tmp_path, capsys):
 
 def test_export_av2(tmp_path, capsys):
     sub = predictions_for(make_gt(12), None).write(tmp_path / "s.npz")
-    assert main(["export", "av2", str(sub), "--out", str(tmp_path / "av2.parquet")]) == 0
-    assert capsys.readouterr().out.strip().endswith(f"to {tmp_path / 'av2.parquet'}")
-    assert pq.read_table(tmp_path / "av2.parquet").num_rows == 12 * 6
+    out = tmp_path / "av2.parquet"
+    assert main(["export", "av2", str(sub), "--out", str(out), "--layout", "av2-0.2"]) == 0
+    assert capsys.readouterr().out.strip().endswith(f"to {out}")
+    assert pq.read_table(out).num_rows == 12 * 6
+    # The default av2-0.3 layout holds one probability vector per scenario: these agents differ.
+    assert main(["export", "av2", str(sub), "--out", str(tmp_path / "x.parquet")]) == 1
+    assert "layout av2-0.2" in capsys.readouterr().err
+    assert main(["export", "av2", str(sub), "--out", str(tmp_path / "x.parquet"), "--layout", "av2-0.2",
+                 "--horizon", "80"]) == 1
+    assert "exactly 60 future steps" in capsys.readouterr().err and not (tmp_path / "x.parquet").exists()

@@ -7,13 +7,14 @@ import json
 import sys
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
 from longcomp_bench.features.config import AGENT_SELECTIONS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "characterize", help="extract ego/social feature vectors and Kalman difficulty (sharded, resumable)")
+        "characterize", help=VERBS["characterize"])
     parser.add_argument("db", type=Path, nargs="?", help="ScenarioNet database folder")
     parser.add_argument("--out", type=Path, default=None, help="output features folder (part-*.parquet, schema.json)")
     parser.add_argument("--agents", choices=AGENT_SELECTIONS, default="tracks_to_predict",

@@ -7,6 +7,7 @@ import glob
 import os
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.database import read_database
@@ -33,7 +34,7 @@ def _run_womd(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("convert", help="convert a raw dataset into a ScenarioNet database")
+    parser = subparsers.add_parser("convert", help=VERBS["convert"])
     formats = parser.add_subparsers(dest="format", metavar="<format>")
     womd = formats.add_parser(
         "womd", help="raw WOMD TFRecord shards of Scenario protos (no TensorFlow needed)",

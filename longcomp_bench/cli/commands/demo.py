@@ -7,10 +7,12 @@ import shlex
 import sys
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "demo", help="run the whole pipeline (data, contexts, splits, baselines, table, figures, HTML report)",
+        "demo", help=VERBS["demo"],
         description="Without --quick or --full: the frozen benchmark's 1,500 scenarios, the splits checked against the "
                     "shipped manifests, and short-trained MTR variants (about 15 minutes on two cores).")
     parser.add_argument("--out", type=Path, required=True, help="output folder (a rerun resumes it)")

@@ -6,6 +6,7 @@ import argparse
 import shlex
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.api import evaluate
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
@@ -17,7 +18,7 @@ _DEFAULTS = EvalConfig()
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "evaluate", help="score predictions: stratified metrics, Seen vs Unseen, bootstrap CIs"
+        "evaluate", help=VERBS["evaluate"]
     )
     p.add_argument(
         "predictions",

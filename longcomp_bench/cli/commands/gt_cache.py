@@ -6,6 +6,7 @@ import argparse
 import shutil
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
 from longcomp_bench.evaluation.api import resolve_ground_truth
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
@@ -13,7 +14,7 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "gt-cache", help="write the ground-truth cache of split(s) from a scenario database"
+        "gt-cache", help=VERBS["gt-cache"]
     )
     p.add_argument("--setting", choices=SETTING_NAMES, required=True, help="setting of the split(s)")
     p.add_argument("--split", choices=SPLIT_NAMES, nargs="+", required=True, help="split(s) to include")

@@ -9,12 +9,13 @@ import warnings
 from dataclasses import replace
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.contexts.config import SIZE_PRESETS, ContextConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "label", help="fit per-type autoencoders (DEC) and k-means; write ego/social context labels")
+        "label", help=VERBS["label"])
     parser.add_argument("features", type=Path, help="features folder (longcomp characterize output)")
     parser.add_argument("--out", type=Path, required=True, help="output folder for contexts.parquet, model, report")
     parser.add_argument("--k", type=int, default=ContextConfig.n_clusters, help="clusters per space (default 11)")

@@ -7,10 +7,12 @@ import json
 import sys
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "leaderboard", help="validate leaderboard entries, render README.md and index.html, add entries from runs"
+        "leaderboard", help=VERBS["leaderboard"]
     )
     verbs = parser.add_subparsers(dest="leaderboard_command", metavar="<action>", required=True)
 

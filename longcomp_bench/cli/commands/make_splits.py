@@ -6,6 +6,7 @@ import argparse
 import shlex
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.splits.build import build_settings
 from longcomp_bench.splits.config import SETTINGS, SplitConfig
@@ -16,7 +17,7 @@ _DEFAULTS = SplitConfig()
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "make-splits",
-        help="build closed-world/open-world split manifests from a feature store and context labels",
+        help=VERBS["make-splits"],
     )
     p.add_argument("--features", type=Path, required=True, help="feature store folder (longcomp characterize)")
     p.add_argument("--contexts", type=Path, required=True, help="contexts.parquet or its folder (longcomp label)")

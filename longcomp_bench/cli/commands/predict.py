@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("predict", help="write a submission for one split with a run's trained model")
+    parser = subparsers.add_parser("predict", help=VERBS["predict"])
     parser.add_argument("--run", type=Path, required=True, help="run folder written by 'longcomp train'")
     parser.add_argument("--split", choices=("train", "val", "test_seen", "test_unseen"), required=True)
     parser.add_argument("--out", type=Path, required=True, help="submission file (.npz or .parquet)")

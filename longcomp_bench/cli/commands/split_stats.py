@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.errors import ManifestError
-from longcomp_bench.splits.api import load_setting
-from longcomp_bench.splits.registry import read_registry
-from longcomp_bench.splits.report import format_statistics, split_statistics, write_report
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("split-stats", help="print statistics of the split manifests in a splits folder")
+    p = subparsers.add_parser("split-stats", help=VERBS["split-stats"])
     p.add_argument("dir", type=Path, help="splits folder (registry.json at its root)")
     p.add_argument("--dataset", default=None, help="only this dataset")
     p.add_argument("--version", default=None, help="only this version")
@@ -21,6 +19,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.splits.api import load_setting
+    from longcomp_bench.splits.registry import read_registry
+    from longcomp_bench.splits.report import format_statistics, split_statistics, write_report
+
     entries = [e for e in read_registry(args.dir)
                if (args.dataset is None or e.dataset == args.dataset)
                and (args.version is None or e.version == str(args.version).lstrip("vV"))]

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
 from longcomp_bench.synth import SynthConfig
 from longcomp_bench.synth.database import DEFAULT_SHARD_SIZE, write_synthetic_database
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("synth", help="generate synthetic WOMD-like scenarios (ScenarioNet database)")
+    parser = subparsers.add_parser("synth", help=VERBS["synth"])
     parser.add_argument("--scenarios", type=int, required=True, help="number of scenarios")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
     parser.add_argument("--out", required=True, help="output database folder")

@@ -8,6 +8,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
 
 
@@ -15,7 +16,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     from longcomp_bench.baselines.names import METHODS, PRESETS
 
     parser = subparsers.add_parser(
-        "train", help="train a reference baseline on a setting, write test_seen/test_unseen submissions and scores")
+        "train", help=VERBS["train"])
     parser.add_argument("--model", choices=METHODS, required=True, help="baseline to run")
     parser.add_argument("--setting", choices=("closed_world", "open_world"), required=True)
     parser.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.evaluation.api import validate_submission
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "validate", help="check a submission against the format and its split, without scoring"
+        "validate", help=VERBS["validate"]
     )
     p.add_argument(
         "predictions", nargs="+", type=Path, help="submission file(s) or folder(s) (.npz / .parquet)"

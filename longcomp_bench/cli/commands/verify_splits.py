@@ -5,16 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from longcomp_bench.splits.verify import verify_splits
+from longcomp_bench.cli.commands import VERBS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("verify-splits", help="verify every split manifest registered in a splits folder")
+    p = subparsers.add_parser("verify-splits", help=VERBS["verify-splits"])
     p.add_argument("dir", type=Path, help="splits folder (registry.json at its root)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.splits.verify import verify_splits
+
     results = verify_splits(args.dir)
     for r in results:
         print(f"ok {r.dataset} {r.setting} v{r.version}: {r.agents} agents, {len(r.invariants)} invariants hold")
