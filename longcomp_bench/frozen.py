@@ -1,9 +1,11 @@
 """The recipes of the frozen benchmarks shipped under ``splits/``, and their regeneration.
 
 A frozen benchmark is fully determined by its recipe: the generator seed and size, the agents
-characterized, the context seed and the split config. ``regenerate`` runs the whole chain
-(synth -> characterize -> label -> make-splits) into a work folder, and ``compare_to_frozen``
-measures how far the result agrees with the shipped manifests.
+characterized, the context seed and the split config. ``materialize`` writes just the scenario
+database a benchmark was built from and checks its fingerprint against the split card
+(``longcomp materialize``), ``regenerate`` runs the whole chain (synth -> characterize -> label ->
+make-splits) into a work folder, and ``compare_to_frozen`` measures how far the result agrees
+with the shipped manifests.
 
 The chain is deterministic on one machine: the same recipe gives byte-identical manifests. The
 context stage trains autoencoders in float32 with torch on the CPU, and a CPU with other vector
@@ -14,11 +16,12 @@ check reports both the exact content hash and per-agent agreement of labels and 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from longcomp_bench.errors import ConfigError
+from longcomp_bench.errors import ConfigError, ManifestError
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,112 @@ def recipe(dataset: str = "longcomp-synth", version: str = "1") -> FrozenRecipe:
     except KeyError:
         known = ", ".join(f"{d} v{v}" for d, v in FROZEN_RECIPES)
         raise ConfigError(f"no frozen recipe for {dataset} v{version}; known: {known}") from None
+
+
+def benchmark_name(frozen: FrozenRecipe) -> str:
+    """``dataset/vVERSION``, how ``longcomp materialize`` names a frozen benchmark."""
+    return f"{frozen.dataset}/v{frozen.version}"
+
+
+def parse_benchmark(name: str) -> FrozenRecipe:
+    """The recipe named ``dataset/vVERSION`` (``longcomp-synth/v1``; ``dataset/VERSION`` works too).
+
+    Raises:
+        ConfigError: naming the known benchmarks.
+    """
+    dataset, _, version = name.rpartition("/")
+    return recipe(dataset or name, version.lstrip("vV") if dataset else "")
+
+
+def materialize_hint(dataset: str, version: str) -> str:
+    """How to get the database of a frozen benchmark, for error messages; empty for other datasets."""
+    frozen = FROZEN_RECIPES.get((dataset, str(version)))
+    if frozen is None:
+        return ""
+    return (f"`longcomp materialize {benchmark_name(frozen)} --out DB` writes the database "
+            f"{dataset} v{version} was built from")
+
+
+@dataclass(frozen=True)
+class Materialized:
+    """What ``materialize`` wrote.
+
+    Attributes:
+        path: the database folder.
+        scenarios: number of scenarios in it.
+        fingerprint: its ``database_fingerprint``, equal to the one the split cards record.
+        seconds: wall time of the call.
+    """
+
+    path: Path
+    scenarios: int
+    fingerprint: str
+    seconds: float
+
+
+def card_fingerprint(frozen: FrozenRecipe, splits_dir: str | os.PathLike[str] | None = None) -> str:
+    """The database fingerprint the split cards of ``frozen`` record (both settings must agree).
+
+    Raises:
+        ManifestError: a card lacks it, or the settings' cards disagree.
+    """
+    from longcomp_bench.splits.api import load_setting
+
+    found: dict[str, str] = {}
+    for setting in ("closed_world", "open_world"):
+        _, card, path = load_setting(setting, frozen.dataset, frozen.version, splits_dir)
+        value = (card.get("source") or {}).get("database_fingerprint")
+        if not value:
+            raise ManifestError(f"the card of {path} records no source database_fingerprint")
+        found[setting] = str(value)
+    if len(set(found.values())) != 1:
+        raise ManifestError(f"the cards of {benchmark_name(frozen)} record different database fingerprints: {found}")
+    return found["closed_world"]
+
+
+def materialize(
+    frozen: FrozenRecipe,
+    out: str | os.PathLike[str],
+    *,
+    workers: int = 2,
+    splits_dir: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+) -> Materialized:
+    """Write exactly the scenario database ``frozen`` was built from, and check it against its cards.
+
+    Resumable: finished shards already in ``out`` are kept, so a second call only re-checks.
+
+    Args:
+        frozen: the recipe (``recipe(dataset, version)``).
+        out: the database folder to write.
+        workers: worker processes.
+        splits_dir: where the benchmark's cards are (default: the search path of ``load_split``).
+        progress: progress bar on stderr.
+
+    Returns:
+        The database written, its fingerprint and the time it took.
+
+    Raises:
+        ManifestError: the database written does not have the fingerprint the cards record (it is
+            left in place for inspection), or the cards lack one.
+        ConfigError: ``out`` holds a synthetic database of another seed, size or config.
+    """
+    from longcomp_bench.io.database import database_fingerprint
+    from longcomp_bench.parallel import get_executor
+    from longcomp_bench.synth import write_synthetic_database
+
+    start = time.perf_counter()
+    expected = card_fingerprint(frozen, splits_dir)
+    executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
+    db = write_synthetic_database(out, frozen.scenarios, seed=frozen.synth_seed, executor=executor)
+    fingerprint = database_fingerprint(db)
+    if fingerprint != expected:
+        raise ManifestError(
+            f"database {db} has fingerprint {fingerprint}, but the split cards of {benchmark_name(frozen)} record "
+            f"{expected}: it is not the database the benchmark was built from (was it generated by another "
+            f"version of the generator?)"
+        )
+    return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start)
 
 
 def regenerate(

@@ -29,9 +29,12 @@ class _NoBar:
 
 
 def progress_bar(*, enabled: bool, **options: Any) -> Any:
-    """A ``tqdm.auto.tqdm(**options)`` bar on stderr when ``enabled``, else a no-op stand-in."""
+    """A ``tqdm.auto.tqdm(**options)`` bar on stderr when ``enabled`` (and tqdm is installed), else a
+    no-op stand-in."""
     if not enabled:
         return _NoBar()
-    from tqdm.auto import tqdm
-
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # an environment with only numpy and pyarrow: no bar rather than no result
+        return _NoBar()
     return tqdm(**options)

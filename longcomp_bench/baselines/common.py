@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Final, Protocol
 import numpy as np
 
 from longcomp_bench.errors import ManifestError, SubmissionError
+from longcomp_bench.io.database import require_scenarios
 from longcomp_bench.io.scenario import (
     FOCAL_TYPES,
     OBJECT_TYPES,
@@ -69,6 +70,11 @@ class InMemoryScenarios:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_by_id", {s.scenario_id: s for s in self.scenarios})
+
+    @property
+    def scenario_ids(self) -> list[str]:
+        """Ids of the scenarios held, in the given order."""
+        return [s.scenario_id for s in self.scenarios]
 
     def get(self, scenario_id: str) -> Scenario:
         found = self._by_id.get(scenario_id)  # type: ignore[attr-defined]
@@ -216,7 +222,20 @@ def iter_focal_agents(
         ``(positions, agents)``: the rows of the keys in the input order, and their windows.
     """
     for scenario_id, positions, tids in group_keys(scenario_ids, track_ids):
-        yield positions, extract_focal(source.get(scenario_id), tids)
+        yield positions, extract_focal(get_scenario(source, scenario_id), tids)
+
+
+def get_scenario(source: ScenarioSource, scenario_id: str) -> Scenario:
+    """``source.get(scenario_id)``, with the package's error when the scenario is absent.
+
+    Raises:
+        ManifestError: naming the scenario and the source (instead of a bare ``KeyError``).
+    """
+    try:
+        return source.get(scenario_id)
+    except KeyError:
+        where = getattr(source, "root", None) or type(source).__name__
+        raise ManifestError(f"scenario {scenario_id!r} is not in database {where}") from None
 
 
 def to_local(xy: FloatArray, origin: FloatArray, heading: FloatArray) -> Float64Array:
@@ -344,8 +363,13 @@ def predict_split(
 
     Returns:
         Predictions in the order of the given keys.
+
+    Raises:
+        ManifestError: (before any forecast) the source lacks scenarios of the keys, named.
     """
     source = as_source(source)
+    name = getattr(forecaster, "name", type(forecaster).__name__)
+    require_scenarios(source, scenario_ids, needed_by=f"the {len(track_ids)} agents given to {name}")
     n = len(track_ids)
     trajectories = np.zeros((n, NUM_MODES, T_FUT, 2), dtype=np.float32)
     probabilities = np.zeros((n, NUM_MODES), dtype=np.float32)
@@ -376,6 +400,7 @@ __all__ = [
     "as_source",
     "extract_focal",
     "focal_type_index",
+    "get_scenario",
     "group_keys",
     "iter_focal_agents",
     "last_valid_index",

@@ -257,6 +257,9 @@ def run_baseline(
 
     Returns:
         The path of ``run.json``.
+
+    Raises:
+        ManifestError: (before any work) the database lacks scenarios of the setting's splits, named.
     """
     from longcomp_bench.evaluation import evaluate
     from longcomp_bench.splits import load_splits
@@ -264,6 +267,9 @@ def run_baseline(
     run_dir = Path(out)
     run_dir.mkdir(parents=True, exist_ok=True)
     splits = load_splits(config.setting, ALL_SPLITS, config.dataset, config.version, splits_dir)
+    source = _open_source(db)
+    for split in splits.values():  # before any training: the package's error naming missing scenarios
+        split.check_database(source)
     record: dict[str, Any] = {
         "format": RUN_FORMAT, "config": config.to_dict(), "manifest_sha256": splits["train"].sha256,
         "split_version": splits["train"].version, "split_sizes": {k: len(v) for k, v in splits.items()},
@@ -276,7 +282,6 @@ def run_baseline(
     paths: dict[str, Path] = {}
     timings: dict[str, float] = {}
     if not config.learned:
-        source = _open_source(db)
         for name in TEST_SPLITS:
             start = time.perf_counter()
             predictions = _simple_predictions(config, splits[name], source)
@@ -397,6 +402,9 @@ def predict_run(
 
     Returns:
         The submission path.
+
+    Raises:
+        ManifestError: the run's manifest changed, or the database lacks scenarios of the split.
     """
     from longcomp_bench.splits import load_splits
 
@@ -409,6 +417,7 @@ def predict_run(
     if split.sha256 != record["manifest_sha256"]:
         raise ManifestError(f"run {run} was trained on manifest {record['manifest_sha256'][:12]}..., but the "
                             f"{config.setting} split found now has {split.sha256[:12]}...")
+    split.check_database(_open_source(db))
     if not config.learned:
         return _write_predictions(_simple_predictions(config, split, _open_source(db)), split, config.method,
                                   Path(out))

@@ -37,7 +37,7 @@ from typing import Any, Final, overload
 import numpy as np
 from tqdm.auto import tqdm
 
-from longcomp_bench.errors import ScenarioFormatError
+from longcomp_bench.errors import ManifestError, ScenarioFormatError
 from longcomp_bench.io.atomic import atomic_write_bytes, fsync_files
 from longcomp_bench.io.objects import relaxed_gc
 from longcomp_bench.io.scenario import Scenario
@@ -68,6 +68,7 @@ __all__ = [
 SUMMARY_FILE: Final = "dataset_summary.pkl"
 MAPPING_FILE: Final = "dataset_mapping.pkl"
 _HASH_CHUNK_BYTES: Final = 1 << 20
+_MISSING_SHOWN: Final = 10  # missing scenario ids named in an error
 _UNPICKLE_ERRORS: Final = (
     pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError, ValueError,
     MemoryError,
@@ -558,6 +559,34 @@ def _file_sha256(path: Path) -> str:
     except OSError as exc:
         raise ScenarioFormatError(f"{path}: cannot read scenario file: {exc}") from exc
     return digest.hexdigest()
+
+
+def require_scenarios(source: Any, scenario_ids: Iterable[str], *, needed_by: str, hint: str = "") -> None:
+    """Check that ``source`` holds every scenario in ``scenario_ids``, before any work starts on them.
+
+    Args:
+        source: a ``ScenarioDatabase`` or anything with a ``scenario_ids`` list (other sources are
+            not checked here; their ``get`` is trusted to raise for an absent id).
+        scenario_ids: the ids needed (repeats are fine).
+        needed_by: what needs them, for the message (``"longcomp-synth closed_world/test_seen"``).
+        hint: a sentence appended to the message (how to get the right database).
+
+    Raises:
+        ManifestError: naming how many scenarios are missing and the first few of them.
+    """
+    known = getattr(source, "scenario_ids", None)
+    if known is None or callable(known):
+        return
+    wanted = np.unique(np.asarray(list(scenario_ids), dtype=str))
+    missing = wanted[~np.isin(wanted, np.asarray(list(known), dtype=str))]
+    if missing.size:
+        shown = ", ".join(missing[:_MISSING_SHOWN].tolist())
+        more = "" if missing.size <= _MISSING_SHOWN else f", ... ({missing.size - _MISSING_SHOWN} more)"
+        where = getattr(source, "root", None) or type(source).__name__
+        raise ManifestError(
+            f"{missing.size} of {wanted.size} scenarios of {needed_by} are missing from database {where}: "
+            f"{shown}{more}{'; ' + hint if hint else ''}"
+        )
 
 
 def database_fingerprint(path: str | os.PathLike[str]) -> str:

@@ -48,7 +48,6 @@ SCENARIONET_SUMMARY: Final = "dataset_summary.pkl"
 SCENARIONET_MAPPING: Final = "dataset_mapping.pkl"
 VIRTUAL_DB_AGENTS: Final = "longcomp_split.parquet"
 _PICKLE_PROTOCOL: Final = 4  # fixed, so virtual databases are byte-identical across Python versions
-_MISSING_SHOWN: Final = 10
 
 
 class ScenarioSource(Protocol):
@@ -226,16 +225,12 @@ class Split:
         Raises:
             ManifestError: listing (the first few of) the missing scenarios.
         """
+        from longcomp_bench.frozen import materialize_hint
+        from longcomp_bench.io.database import require_scenarios
+
         database = _open_database(db)
-        wanted = np.asarray(self.scenario_ids, dtype=str)
-        missing = wanted[~np.isin(wanted, np.asarray(list(database.scenario_ids), dtype=str))]
-        if missing.size:
-            shown = ", ".join(missing[:_MISSING_SHOWN].tolist())
-            more = "" if missing.size <= _MISSING_SHOWN else f", ... ({missing.size - _MISSING_SHOWN} more)"
-            raise ManifestError(
-                f"{missing.size} of {wanted.size} scenarios of {self.dataset} {self.setting}/{self.split} are "
-                f"missing from database {_database_name(db)}: {shown}{more}"
-            )
+        require_scenarios(database, self.scenario_ids, needed_by=f"{self.dataset} {self.setting}/{self.split}",
+                          hint=materialize_hint(self.dataset, self.version))
         return database
 
     def scenarios(self, db: str | os.PathLike[str] | ScenarioSource) -> Iterator[Scenario]:

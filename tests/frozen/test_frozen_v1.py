@@ -133,3 +133,15 @@ def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(regene
     print({m: {k: round(v, 3) for k, v in h.items() if v is not None} for m, h in headline.items()})
     for metric in ("min_ade", "min_fde", "brier_min_fde"):
         assert headline["mtr"][metric] < headline["constant_velocity"][metric], metric
+
+
+@pytest.mark.slow
+def test_materialize_v1_accepts_the_regenerated_database(regenerated_v1: Path, capsys) -> None:
+    """`longcomp materialize longcomp-synth/v1` on the chain's database: every shard is already there,
+    so it only re-checks the fingerprint against the shipped cards."""
+    from longcomp_bench.cli.main import main
+    from longcomp_bench.frozen import card_fingerprint
+
+    assert main(["materialize", "longcomp-synth/v1", "--out", str(regenerated_v1 / "db")]) == 0
+    expected = card_fingerprint(recipe("longcomp-synth", "1"))
+    assert capsys.readouterr().out.strip().endswith(f"(fingerprint {expected[:16]}..., as its split cards record)")

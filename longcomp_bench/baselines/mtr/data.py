@@ -45,6 +45,7 @@ from longcomp_bench.baselines.common import (
     agent_type_index,
     as_source,
     focal_type_index,
+    get_scenario,
     group_keys,
     last_valid_index,
     time_windows,
@@ -53,6 +54,7 @@ from longcomp_bench.baselines.common import (
 )
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
+from longcomp_bench.io.database import require_scenarios
 from longcomp_bench.io.scenario import LANE_TYPES, ROAD_EDGE_TYPES, ROAD_LINE_TYPES, Scenario
 from longcomp_bench.parallel import Executor, SequentialExecutor
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
@@ -430,7 +432,7 @@ def _build_shard(job: _ShardJob) -> int:
     records: list[ScenarioSamples] = []
     kalman: list[np.ndarray] = []
     for scenario_id, tids, kal in zip(job.scenario_ids, job.track_ids, job.kalman):
-        scenario = source.get(scenario_id)
+        scenario = get_scenario(source, scenario_id)
         records.append(scenario_samples(scenario, tids, job.config))
         kalman.append(kal if kal is not None else _kalman_for(scenario, tids))
     arrays: dict[str, np.ndarray] = {}
@@ -518,6 +520,9 @@ def build_cache(
 
     Returns:
         ``out_dir``.
+
+    Raises:
+        ManifestError: (before any shard is built) the source lacks scenarios of the keys, named.
     """
     scenario_ids = np.asarray(scenario_ids).astype(str)
     track_ids = np.asarray(track_ids, dtype=np.int64)
@@ -539,6 +544,7 @@ def build_cache(
             return out
     if not isinstance(source, (str, os.PathLike)):
         source = as_source(source)
+    require_scenarios(_resolve_source(source), scenario_ids, needed_by=f"the {n} agents of cache {out}")
     groups = group_keys(scenario_ids, track_ids)
     zeros_latent = np.zeros((n, LATENT_DIM), dtype=np.float32)
     latent_all = latent if latent is not None else zeros_latent

@@ -19,6 +19,7 @@ VERBS: Final[dict[str, str]] = {
     "label": "fit per-type autoencoders (DEC) and k-means; write ego/social context labels",
     "leaderboard": "validate leaderboard entries, render README.md and index.html, add entries from runs",
     "make-splits": "build closed-world/open-world split manifests from a feature store and context labels",
+    "materialize": "write exactly the scenario database a frozen benchmark was built from, checked against its card",
     "predict": "write a submission for one split with a run's trained model",
     "split-stats": "print statistics of the split manifests in a splits folder",
     "synth": "generate synthetic WOMD-like scenarios (ScenarioNet database)",

@@ -1,0 +1,33 @@
+"""``longcomp materialize longcomp-synth/v1 --out DB``: the scenario database a frozen benchmark was built from."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from longcomp_bench.cli.commands import VERBS
+from longcomp_bench.frozen import FROZEN_RECIPES, benchmark_name
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    names = [benchmark_name(r) for r in FROZEN_RECIPES.values()]
+    parser = subparsers.add_parser(
+        "materialize", help=VERBS["materialize"],
+        description="Generates the benchmark's scenarios from its recipe (longcomp_bench/frozen.py), then checks the "
+                    "database fingerprint against the one its split cards record. Resumable. For longcomp-synth/v1: "
+                    "1,500 scenarios, about 1 to 2.5 minutes on two cores (docs/synthetic_data.md).")
+    parser.add_argument("benchmark", choices=names, metavar="BENCHMARK",
+                        help=f"the frozen benchmark, one of: {', '.join(names)}")
+    parser.add_argument("--out", type=Path, required=True, help="database folder to write")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--splits-dir", type=Path, default=None, help="splits folder holding the benchmark's cards")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.frozen import materialize, parse_benchmark
+
+    done = materialize(parse_benchmark(args.benchmark), args.out, workers=args.workers, splits_dir=args.splits_dir)
+    print(f"materialized {args.benchmark}: {done.scenarios} scenarios in {done.path} in {done.seconds:.0f} s "
+          f"(fingerprint {done.fingerprint[:16]}..., as its split cards record)")
+    return 0
