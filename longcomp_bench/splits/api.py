@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from longcomp_bench import resources
-from longcomp_bench.errors import ManifestError
+from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.io.scenario import Scenario, track_id_to_int
 from longcomp_bench.splits.config import DEFAULT_DATASET, check_setting, check_split
@@ -245,8 +245,35 @@ class Split:
         database = self.check_database(db)
         return (database.get(s) for s in self.scenario_ids)
 
-    def to_hf(self) -> datasets.Dataset:
-        """The manifest rows as a Hugging Face ``datasets.Dataset`` (one row per agent)."""
+    def to_hf(
+        self,
+        db: str | os.PathLike[str] | ScenarioSource | None = None,
+        *,
+        future: bool = False,
+        map_radius_m: float | None = None,
+        out: str | os.PathLike[str] | None = None,
+        progress: bool = False,
+    ) -> datasets.Dataset:
+        """The split as a Hugging Face ``datasets.Dataset``, one row per agent in manifest order.
+
+        Without ``db`` the rows hold the manifest columns only. With ``db`` they also hold the
+        agent's history (``history_xy`` (11, 2), ``history_velocity`` (11, 2), ``history_heading``
+        (11,), ``history_valid`` (11,)), with ``future=True`` its ground-truth future
+        (``future_xy`` (80, 2), ``future_valid`` (80,)), and with ``map_radius_m`` the map
+        polylines within that radius (``map_polylines``, ``map_polyline_type``); global frame,
+        metres. The schema is in ``longcomp_bench.splits.hf`` and ``docs/splits.md``.
+
+        Args:
+            db: the scenario database (folder or opened ``ScenarioDatabase``).
+            future: add the future (for training; never give it to a model at test time).
+            map_radius_m: add the map around each agent's current position, e.g. 50.0.
+            out: write the rows to this Arrow file and memory-map it (bounded memory); default in memory.
+            progress: progress bar on stderr.
+
+        Raises:
+            ManifestError: the database lacks scenarios of the split, named (before any is read).
+            ConfigError: ``future`` or ``map_radius_m`` without ``db``.
+        """
         import datasets
         from datasets.table import InMemoryTable
 
@@ -256,7 +283,14 @@ class Split:
                 f"agent (manifest sha256 {self.sha256})"
             )
         )
-        return datasets.Dataset(InMemoryTable(self.manifest), info=info)
+        if db is None:
+            if future or map_radius_m is not None:
+                raise ConfigError("to_hf(future=..., map_radius_m=...) reads the agents' data: pass db=")
+            return datasets.Dataset(InMemoryTable(self.manifest), info=info)
+        from longcomp_bench.splits.hf import to_hf_dataset
+
+        return to_hf_dataset(self.manifest, self.check_database(db), info, future=future,
+                             map_radius_m=map_radius_m, out=out, progress=progress)
 
     def torch_dataset(
         self,

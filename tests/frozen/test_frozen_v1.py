@@ -136,12 +136,22 @@ def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(regene
 
 
 @pytest.mark.slow
-def test_materialize_v1_accepts_the_regenerated_database(regenerated_v1: Path, capsys) -> None:
+def test_materialize_v1_checks_the_regenerated_database_against_the_cards(regenerated_v1: Path, capsys) -> None:
     """`longcomp materialize longcomp-synth/v1` on the chain's database: every shard is already there,
-    so it only re-checks the fingerprint against the shipped cards."""
+    so it only recomputes the fingerprint and compares it with the shipped cards. Where this machine's
+    generator output differs from the one v1 was built on (issue of CPU/library float differences),
+    the command must refuse, naming both fingerprints, rather than pass the database off as v1's."""
     from longcomp_bench.cli.main import main
-    from longcomp_bench.frozen import card_fingerprint
+    from longcomp_bench.errors import ManifestError
+    from longcomp_bench.frozen import card_fingerprint, materialize
+    from longcomp_bench.io.database import database_fingerprint
 
-    assert main(["materialize", "longcomp-synth/v1", "--out", str(regenerated_v1 / "db")]) == 0
-    expected = card_fingerprint(recipe("longcomp-synth", "1"))
-    assert capsys.readouterr().out.strip().endswith(f"(fingerprint {expected[:16]}..., as its split cards record)")
+    frozen = recipe("longcomp-synth", "1")
+    expected, actual = card_fingerprint(frozen), database_fingerprint(regenerated_v1 / "db")
+    if actual == expected:
+        assert main(["materialize", "longcomp-synth/v1", "--out", str(regenerated_v1 / "db")]) == 0
+        assert capsys.readouterr().out.strip().endswith(f"(fingerprint {expected[:16]}..., as its split cards record)")
+    else:
+        with pytest.raises(ManifestError, match=f"has fingerprint {actual}, but the split cards of "
+                                                f"longcomp-synth/v1 record {expected}"):
+            materialize(frozen, regenerated_v1 / "db", progress=False)
