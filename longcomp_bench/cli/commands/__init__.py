@@ -16,6 +16,7 @@ VERBS: Final[dict[str, str]] = {
     "evaluate": "score predictions: stratified metrics, Seen vs Unseen, bootstrap CIs",
     "export": "convert a submission to another benchmark's format",
     "gt-cache": "write the ground-truth cache of split(s) from a scenario database",
+    "import-predictions": "convert the prediction dump of MTR's or UniTraj's evaluation code into a submission",
     "label": "fit per-type autoencoders (DEC) and k-means; write ego/social context labels",
     "leaderboard": "validate leaderboard entries, render README.md and index.html, add entries from runs",
     "make-splits": "build closed-world/open-world split manifests from a feature store and context labels",
