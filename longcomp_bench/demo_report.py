@@ -379,12 +379,13 @@ def status_html(status: str) -> str:
 
 
 def write_report_html(path: str | os.PathLike[str], title: str, subtitle: str,
-                      sections: Sequence[ReportSection]) -> Path:
-    """Write a self-contained HTML page (inline CSS, no scripts, no external resources)."""
+                      sections: Sequence[ReportSection], *, extra_css: str = "") -> Path:
+    """Write a self-contained HTML page (inline CSS, no scripts, no external resources); ``extra_css``
+    is appended to the page's style sheet."""
     blocks = "\n".join(f"<section><h2>{html.escape(s.title)}</h2>\n{s.body}\n</section>" for s in sections)
     page = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
-            f"<title>{html.escape(title)}</title><style>{_CSS}</style></head>\n<body>"
+            f"<title>{html.escape(title)}</title><style>{_CSS}{extra_css}</style></head>\n<body>"
             f"<h1>{html.escape(title)}</h1><p class=\"meta\">{html.escape(subtitle)}</p>\n{blocks}\n</body></html>\n")
     out = Path(path)
     atomic_write_text(out, page)

@@ -273,6 +273,38 @@ class EvalResult:
         except (OSError, ValueError, KeyError) as exc:
             raise ConfigError(f"{path}: not a readable evaluation result ({exc})") from exc
 
+    def report(
+        self,
+        out_dir: str | os.PathLike[str],
+        *,
+        predictions: Any = None,
+        db: Any = None,
+        manifest: Any = None,
+        splits_dir: str | os.PathLike[str] | None = None,
+    ) -> Path:
+        """Write ``out_dir/report.html``: one self-contained page of where this submission fails.
+
+        Seen vs Unseen with intervals, bars per difficulty class and object type, the error heatmap
+        over the ``(c_e, c_s)`` compositions with their counts, and, given the ``predictions`` and
+        the scenario database ``db``, the worst compositions' agents drawn with the predicted modes
+        against the ground truth (``longcomp_bench.viz.report``).
+
+        Args:
+            out_dir: folder to write into.
+            predictions: the submission(s) this result scored.
+            db: the scenario database of the ground truth.
+            manifest: the manifest scored against (table or parquet); default the registered split
+                with this result's ``manifest_sha256``.
+            splits_dir: a splits folder to find that split in.
+
+        Returns:
+            The path of ``report.html``.
+        """
+        from longcomp_bench.viz.report import write_eval_report
+
+        return write_eval_report(self, out_dir, predictions=predictions, db=db, manifest=manifest,
+                                 splits_dir=splits_dir)
+
     # ------------------------------------------------------------------------------------ tables
 
     def table(self) -> str:

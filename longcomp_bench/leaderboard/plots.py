@@ -289,6 +289,7 @@ def composition_heatmap_svg(
     value_range: tuple[float, float],
     metric_label: str,
     title: str,
+    counts: bool = False,
 ) -> str:
     """One method's per-composition error, a panel per object type, sharing a colour scale.
 
@@ -299,6 +300,7 @@ def composition_heatmap_svg(
         value_range: the colour scale's (low, high) in the metric's unit.
         metric_label: e.g. ``Brier-minFDE6``.
         title: the figure's accessible title.
+        counts: write each cell's number of agents inside it (the tooltip always holds it).
 
     Returns:
         An ``<svg>`` element.
@@ -361,6 +363,14 @@ def composition_heatmap_svg(
                     f'<rect x="{_f(cx + inset)}" y="{_f(cy + inset)}" width="{_f(CELL_PX - 2 * inset)}" '
                     f'height="{_f(CELL_PX - 2 * inset)}" fill="{fill}" {stroke}><title>{escape(tip)}</title></rect>'
                 )
+                if counts:
+                    dark = cell.value is not None and (cell.value - lo) / span < 0.6  # viridis' dark end
+                    text = str(cell.n) if cell.n < 1000 else f"{cell.n // 1000}k"
+                    parts.append(
+                        f'<text class="count" x="{_f(cx + CELL_PX / 2)}" y="{_f(cy + CELL_PX / 2 + 2.5)}" '
+                        f'text-anchor="middle" font-size="7" fill="{"#fff" if dark else "#222"}" '
+                        f'pointer-events="none">{text}</text>'
+                    )
         parts.append(
             f'<text x="{_f(x0 + 6)}" y="{_f(head + CELL_PX * len(rows) / 2)}" fill="#555" text-anchor="middle" '
             f'transform="rotate(-90 {_f(x0 + 6)} {_f(head + CELL_PX * len(rows) / 2)})">ego context c_e</text>'

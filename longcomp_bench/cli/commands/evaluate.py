@@ -40,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--manifest", type=Path, default=None, help="manifest parquet instead of the frozen split")
     p.add_argument("--out", type=Path, required=True, help="results JSON file to write")
+    p.add_argument("--report", type=Path, default=None, metavar="DIR",
+                   help="also write DIR/report.html, a self-contained page of where the submission fails "
+                        "(with --db: the worst compositions' agents drawn)")
     p.add_argument(
         "--reference",
         type=Path,
@@ -202,6 +205,10 @@ def run(args: argparse.Namespace) -> int:
     )
     result.save(args.out)
     print(result.table())
+    if args.report is not None:
+        page = result.report(args.report, predictions=list(args.predictions), db=args.db, manifest=args.manifest,
+                             splits_dir=args.splits_dir)
+        print(f"report card in {page}")
     entry = "" if args.leaderboard_entry is None else f" and its leaderboard entry to {write_leaderboard_entry(result, args)}"
     agents = sum(r.n_agents for r in result.splits.values())
     print(
