@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
-from longcomp_bench.evaluation.api import validate_submission
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
@@ -37,6 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.evaluation.api import validate_submission
+
     reports = validate_submission(
         list(args.predictions),
         setting=args.setting,
