@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 EXTRAS ?= test,ray,umap,docs
 DATA ?=
 OUT ?= outputs
-AV2_READERS := av2==0.3.6 universal-pathlib==0.3.10 pathlib-abc==0.5.2
+AV2_READERS := av2==0.3.6
 
 .PHONY: install test lint pytest demo docs clean
 
@@ -21,7 +21,8 @@ $(STAMP): pyproject.toml Makefile
 ifneq (,$(findstring test,$(EXTRAS)))
 	# Test only: Argoverse 2's own submission readers, to read the av2 exports back. --no-deps, so
 	# that av2 pulls neither another torch nor its sensor-data stack; its submission reader needs
-	# only numpy, pandas, pyarrow and universal-pathlib. av2 0.2.x goes to its own folder.
+	# only numpy, pandas, pyarrow and universal-pathlib (in the test extra). av2 0.2.x goes to its
+	# own folder.
 	$(PY) -m pip install -q --no-deps $(AV2_READERS) \
 	  || echo "make install: could not install $(AV2_READERS); the av2 read-back tests will skip"
 	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/av2-0.2 av2==0.2.1 \
