@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from longcomp_bench.core.shards import Fingerprint, marker_path, run_shard
 from longcomp_bench.errors import ManifestError
@@ -572,6 +571,8 @@ def build_gt_cache(
         assert executor is not None
         results = executor.map(_extract_shard, tasks, desc="ground truth")
     else:
+        from tqdm.auto import tqdm
+
         results = (
             _extract_shard(task)
             for task in tqdm(tasks, desc="ground truth", disable=not progress, leave=False)

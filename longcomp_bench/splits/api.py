@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from longcomp_bench import resources
-from longcomp_bench.errors import ManifestError
+from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.io.scenario import Scenario, track_id_to_int
 from longcomp_bench.splits.config import DEFAULT_DATASET, check_setting, check_split
@@ -55,7 +55,6 @@ SCENARIONET_SUMMARY: Final = "dataset_summary.pkl"
 SCENARIONET_MAPPING: Final = "dataset_mapping.pkl"
 VIRTUAL_DB_AGENTS: Final = "longcomp_split.parquet"
 _PICKLE_PROTOCOL: Final = 4  # fixed, so virtual databases are byte-identical across Python versions
-_MISSING_SHOWN: Final = 10
 
 
 class ScenarioSource(Protocol):
@@ -262,16 +261,12 @@ class Split:
         Raises:
             ManifestError: listing (the first few of) the missing scenarios.
         """
+        from longcomp_bench.frozen import materialize_hint
+        from longcomp_bench.io.database import require_scenarios
+
         database = _open_database(db)
-        wanted = np.asarray(self.scenario_ids, dtype=str)
-        missing = wanted[~np.isin(wanted, np.asarray(list(database.scenario_ids), dtype=str))]
-        if missing.size:
-            shown = ", ".join(missing[:_MISSING_SHOWN].tolist())
-            more = "" if missing.size <= _MISSING_SHOWN else f", ... ({missing.size - _MISSING_SHOWN} more)"
-            raise ManifestError(
-                f"{missing.size} of {wanted.size} scenarios of {self.dataset} {self.setting}/{self.split} are "
-                f"missing from database {_database_name(db)}: {shown}{more}"
-            )
+        require_scenarios(database, self.scenario_ids, needed_by=f"{self.dataset} {self.setting}/{self.split}",
+                          hint=materialize_hint(self.dataset, self.version))
         return database
 
     def scenarios(self, db: str | os.PathLike[str] | ScenarioSource) -> Iterator[Scenario]:
@@ -286,8 +281,35 @@ class Split:
         database = self.check_database(db)
         return (database.get(s) for s in self.scenario_ids)
 
-    def to_hf(self) -> datasets.Dataset:
-        """The manifest rows as a Hugging Face ``datasets.Dataset`` (one row per agent)."""
+    def to_hf(
+        self,
+        db: str | os.PathLike[str] | ScenarioSource | None = None,
+        *,
+        future: bool = False,
+        map_radius_m: float | None = None,
+        out: str | os.PathLike[str] | None = None,
+        progress: bool = False,
+    ) -> datasets.Dataset:
+        """The split as a Hugging Face ``datasets.Dataset``, one row per agent in manifest order.
+
+        Without ``db`` the rows hold the manifest columns only. With ``db`` they also hold the
+        agent's history (``history_xy`` (11, 2), ``history_velocity`` (11, 2), ``history_heading``
+        (11,), ``history_valid`` (11,)), with ``future=True`` its ground-truth future
+        (``future_xy`` (80, 2), ``future_valid`` (80,)), and with ``map_radius_m`` the map
+        polylines within that radius (``map_polylines``, ``map_polyline_type``); global frame,
+        metres. The schema is in ``longcomp_bench.splits.hf`` and ``docs/splits.md``.
+
+        Args:
+            db: the scenario database (folder or opened ``ScenarioDatabase``).
+            future: add the future (for training; never give it to a model at test time).
+            map_radius_m: add the map around each agent's current position, e.g. 50.0.
+            out: write the rows to this Arrow file and memory-map it (bounded memory); default in memory.
+            progress: progress bar on stderr.
+
+        Raises:
+            ManifestError: the database lacks scenarios of the split, named (before any is read).
+            ConfigError: ``future`` or ``map_radius_m`` without ``db``.
+        """
         import datasets
         from datasets.table import InMemoryTable
 
@@ -297,7 +319,14 @@ class Split:
                 f"agent (manifest sha256 {self.sha256})"
             )
         )
-        return datasets.Dataset(InMemoryTable(self.manifest), info=info)
+        if db is None:
+            if future or map_radius_m is not None:
+                raise ConfigError("to_hf(future=..., map_radius_m=...) reads the agents' data: pass db=")
+            return datasets.Dataset(InMemoryTable(self.manifest), info=info)
+        from longcomp_bench.splits.hf import to_hf_dataset
+
+        return to_hf_dataset(self.manifest, self.check_database(db), info, future=future,
+                             map_radius_m=map_radius_m, out=out, progress=progress)
 
     def torch_dataset(
         self,

@@ -48,6 +48,7 @@ from longcomp_bench.baselines.common import (
     agent_type_index,
     as_source,
     focal_type_index,
+    get_scenario,
     group_keys,
     last_valid_index,
     time_windows,
@@ -57,6 +58,7 @@ from longcomp_bench.baselines.common import (
 from longcomp_bench.core.shards import Fingerprint, run_shard
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
+from longcomp_bench.io.database import require_scenarios
 from longcomp_bench.io.scenario import LANE_TYPES, ROAD_EDGE_TYPES, ROAD_LINE_TYPES, Scenario
 from longcomp_bench.parallel import Executor, SequentialExecutor
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
@@ -455,7 +457,7 @@ def _build_shard(job: _ShardJob) -> int:
     fingerprint, loaded = _content_fingerprint(job, source)
 
     def build() -> dict[str, int]:
-        scenarios = loaded if loaded is not None else [source.get(sid) for sid in job.scenario_ids]
+        scenarios = loaded if loaded is not None else [get_scenario(source, sid) for sid in job.scenario_ids]
         return {"num_samples": _write_shard(job, scenarios, target)}
 
     outcome = run_shard(target / "done.json", fingerprint, build, outputs=[target], label=str(target))
@@ -553,6 +555,9 @@ def build_cache(
 
     Returns:
         ``out_dir``.
+
+    Raises:
+        ManifestError: (before any shard is built) the source lacks scenarios of the keys, named.
     """
     scenario_ids = np.asarray(scenario_ids).astype(str)
     track_ids = np.asarray(track_ids, dtype=np.int64)
@@ -571,6 +576,7 @@ def build_cache(
     # No shortcut on cache.json: every shard checks, in its worker, that its scenarios are unchanged.
     if not isinstance(source, (str, os.PathLike)):
         source = as_source(source)
+    require_scenarios(_resolve_source(source), scenario_ids, needed_by=f"the {n} agents of cache {out}")
     groups = group_keys(scenario_ids, track_ids)
     zeros_latent = np.zeros((n, LATENT_DIM), dtype=np.float32)
     latent_all = latent if latent is not None else zeros_latent

@@ -6,6 +6,7 @@ import argparse
 import shlex
 from pathlib import Path
 
+from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.api import evaluate
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
@@ -17,7 +18,7 @@ _DEFAULTS = EvalConfig()
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "evaluate", help="score predictions: stratified metrics, Seen vs Unseen, bootstrap CIs"
+        "evaluate", help=VERBS["evaluate"]
     )
     p.add_argument(
         "predictions",
@@ -39,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--manifest", type=Path, default=None, help="manifest parquet instead of the frozen split")
     p.add_argument("--out", type=Path, required=True, help="results JSON file to write")
+    p.add_argument("--report", type=Path, default=None, metavar="DIR",
+                   help="also write DIR/report.html, a self-contained page of where the submission fails "
+                        "(with --db: the worst compositions' agents drawn)")
     p.add_argument(
         "--reference",
         type=Path,
@@ -223,6 +227,10 @@ def run(args: argparse.Namespace) -> int:
     entry = None if args.leaderboard_entry is None else make_leaderboard_entry(result, args)
     result.save(args.out)
     print(result.table())
+    if args.report is not None:
+        page = result.report(args.report, predictions=list(args.predictions), db=args.db, manifest=args.manifest,
+                             splits_dir=args.splits_dir)
+        print(f"report card in {page}")
     entry_note = "" if entry is None else f" and its leaderboard entry to {write_leaderboard_entry(entry, args)}"
     agents = sum(r.n_agents for r in result.splits.values())
     print(
