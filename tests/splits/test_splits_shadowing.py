@@ -21,6 +21,7 @@ from longcomp_bench.leaderboard import make_entry, validate_entry, write_entry
 from longcomp_bench.splits import SPLITS_ENV, load_setting, load_split
 from longcomp_bench.splits.agents import SplitAgents
 from longcomp_bench.splits.build import write_settings
+from longcomp_bench.splits.config import SplitConfig
 from longcomp_bench.splits.registry import shipped_entry
 
 SHIPPED = "longcomp-synth"
@@ -77,7 +78,9 @@ def test_make_splits_refuses_a_shipped_name_it_does_not_reproduce(tmp_path: Path
 
 def test_make_splits_may_write_the_shipped_name_when_it_reproduces_it(tmp_path: Path, recwarn) -> None:
     out = tmp_path / "splits"
-    paths = write_settings(_shipped_agents(), out, settings=(SETTING,), dataset=SHIPPED, version="1")
+    # Built with the shipped card's own config (v1: the alternate closed-world rule).
+    config = SplitConfig.from_dict(load_split(SETTING, "train").card["config"])
+    paths = write_settings(_shipped_agents(), out, settings=(SETTING,), config=config, dataset=SHIPPED, version="1")
     shipped = shipped_entry(SHIPPED, SETTING, "1")
     assert shipped is not None
     assert paths[SETTING].read_bytes() == (Path(load_split(SETTING, "train").manifest_path)).read_bytes()
