@@ -126,14 +126,94 @@ class Materialized:
     Attributes:
         path: the database folder.
         scenarios: number of scenarios in it.
-        fingerprint: its ``database_fingerprint``, equal to the one the split cards record.
+        fingerprint: its ``database_fingerprint``.
         seconds: wall time of the call.
+        exact: the fingerprint equals the one the split cards record (byte-identical database).
+        content: when not exact, the check of its content against the manifests
+            (``verify_database_content``); None when exact.
     """
 
     path: Path
     scenarios: int
     fingerprint: str
     seconds: float
+    exact: bool = True
+    content: ContentCheck | None = None
+
+
+# Largest difference in Kalman difficulty (m) that still counts as floating-point rounding: the
+# generator's float64 trigonometry and exponentials come from the CPU's vector math library
+# (numpy uses other kernels on AVX-512 than on AVX2), which moves positions by about 1e-12 m.
+CONTENT_TOLERANCE_M: Final = 1e-6
+
+
+@dataclass(frozen=True)
+class ContentCheck:
+    """A database compared with a benchmark's manifests, agent by agent.
+
+    Attributes:
+        agents: manifest agents checked (both settings hold the same agents).
+        scenarios: scenarios they come from.
+        kalman_max_abs_diff_m: largest difference of a defined Kalman difficulty, metres.
+        undefined_mismatches: agents whose horizons are defined in one and not in the other.
+        class_mismatches: agents whose difficulty class differs.
+    """
+
+    agents: int
+    scenarios: int
+    kalman_max_abs_diff_m: float
+    undefined_mismatches: int
+    class_mismatches: int
+
+    @property
+    def ok(self) -> bool:
+        return (self.kalman_max_abs_diff_m <= CONTENT_TOLERANCE_M and self.undefined_mismatches == 0
+                and self.class_mismatches == 0)
+
+
+def verify_database_content(db: str | os.PathLike[str], frozen: FrozenRecipe,
+                            splits_dir: str | os.PathLike[str] | None = None) -> ContentCheck:
+    """Recompute every manifest agent's Kalman difficulty from ``db`` and compare with the manifests.
+
+    A database generated on a CPU whose vector math rounds differently is not byte-identical to
+    the one a benchmark was built from, but the same scenarios, agents and trajectories up to
+    rounding; this check tells that apart from a different database.
+
+    Raises:
+        ManifestError: a scenario or agent of the manifests is not in ``db``.
+    """
+    import numpy as np
+
+    from longcomp_bench.evaluation.groundtruth import extract_futures
+    from longcomp_bench.features.difficulty import difficulty_class, kalman_difficulty
+    from longcomp_bench.io.database import read_database, require_scenarios
+    from longcomp_bench.splits.api import load_setting
+
+    table, _, _ = load_setting("closed_world", frozen.dataset, frozen.version, splits_dir)
+    sid = np.asarray(table.column("scenario_id").to_pylist(), dtype=str)
+    tid = np.asarray(table.column("track_id").to_pylist(), dtype=np.int64)
+    expected = np.stack([table.column(f"kalman_{h}s").to_numpy() for h in (2, 4, 6)], axis=1).astype(np.float64)
+    classes = np.asarray(table.column("difficulty_class").to_pylist(), dtype=str)
+    database = read_database(db)
+    require_scenarios(database, sid, needed_by=benchmark_name(frozen))
+    got = np.empty_like(expected)
+    order = np.argsort(sid, kind="stable")
+    bounds = np.flatnonzero(np.r_[True, sid[order][1:] != sid[order][:-1], True])
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        rows = order[start:stop]
+        scenario = database.get(str(sid[rows[0]]))
+        future, future_valid, _ = extract_futures(scenario, tid[rows])
+        ids = scenario.tracks.int_ids()
+        where = np.argsort(ids, kind="stable")
+        track_rows = where[np.searchsorted(ids[where], tid[rows])]
+        now = scenario.current_time_index + 1
+        got[rows] = kalman_difficulty(scenario.tracks.position[track_rows, :now, :2],
+                                      scenario.tracks.valid[track_rows, :now], future, future_valid)
+    defined = (expected >= 0) & (got >= 0)
+    diff = float(np.abs(expected - got)[defined].max(initial=0.0))
+    return ContentCheck(agents=len(sid), scenarios=len(bounds) - 1, kalman_max_abs_diff_m=diff,
+                        undefined_mismatches=int(((expected >= 0) != (got >= 0)).any(axis=1).sum()),
+                        class_mismatches=int((difficulty_class(got) != classes).sum()))
 
 
 def card_fingerprint(frozen: FrozenRecipe, splits_dir: str | os.PathLike[str] | None = None) -> str:
@@ -192,13 +272,19 @@ def materialize(
     executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
     db = write_synthetic_database(out, frozen.scenarios, seed=frozen.synth_seed, executor=executor)
     fingerprint = database_fingerprint(db)
-    if fingerprint != expected:
+    if fingerprint == expected:
+        return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start)
+    content = verify_database_content(db, frozen, splits_dir)
+    if not content.ok:
         raise ManifestError(
             f"database {db} has fingerprint {fingerprint}, but the split cards of {benchmark_name(frozen)} record "
-            f"{expected}: it is not the database the benchmark was built from (was it generated by another "
-            f"version of the generator?)"
+            f"{expected}, and its content differs from the manifests ({content.class_mismatches} difficulty "
+            f"classes and {content.undefined_mismatches} defined horizons differ; Kalman difficulty up to "
+            f"{content.kalman_max_abs_diff_m:.3g} m apart): it is not the database the benchmark was built from "
+            "(was it generated by another version of the generator?)"
         )
-    return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start)
+    return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start, exact=False,
+                        content=content)
 
 
 def regenerate(

@@ -65,14 +65,15 @@ def test_materialize_writes_the_recorded_database_and_resumes(tiny, tmp_path: Pa
     assert code == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert line.startswith(f"materialized longcomp-tiny/v1: 3 scenarios in {tmp_path / 'db'} in ")
-    assert line.endswith(f"(fingerprint {fingerprint[:16]}..., as its split cards record)")
+    assert line.endswith(f"(fingerprint {fingerprint[:16]}..., as its split cards record: byte-identical)")
+    assert done.exact and done.content is None
 
 
 def test_a_database_the_cards_do_not_record_is_refused(tiny, tmp_path: Path, capsys) -> None:
-    cards, fingerprint = tiny
+    # Another fingerprint sends materialize to the content check, and these manifests (v1's 1,500
+    # scenarios) name scenarios the 3-scenario database lacks.
     wrong = _cards_for(TINY, "0" * 64, tmp_path / "other")
-    with pytest.raises(ManifestError, match=rf"has fingerprint {fingerprint}, but the split cards of "
-                                            rf"longcomp-tiny/v1 record 0{{64}}"):
+    with pytest.raises(ManifestError, match=r"scenarios of longcomp-tiny/v1 are missing from database"):
         materialize(TINY, tmp_path / "db", workers=1, splits_dir=wrong, progress=False)
     code = main(["materialize", "longcomp-tiny/v1", "--out", str(tmp_path / "db"), "--splits-dir", str(wrong)])
     assert code == 1 and "ManifestError" in capsys.readouterr().err
@@ -97,3 +98,61 @@ def test_split_scenarios_on_a_smaller_database_names_the_missing_ones_and_the_co
     message = str(info.value)
     assert f"of {wanted} scenarios of longcomp-synth closed_world/test_seen are missing from database {reference}" in message
     assert "`longcomp materialize longcomp-synth/v1 --out DB`" in message
+
+
+SELF = FrozenRecipe(dataset="longcomp-self", version="1", scenarios=8)
+
+
+@pytest.fixture
+def self_built(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
+    """A benchmark whose manifests hold the agents of its own 8-scenario database, with their Kalman
+    difficulty computed by the characterization stage, and arbitrary context labels."""
+    import numpy as np
+
+    from longcomp_bench.features import FeatureConfig
+    from longcomp_bench.features.pipeline import characterize_database
+    from longcomp_bench.features.store import read_features
+    from longcomp_bench.splits.agents import SplitAgents
+    from longcomp_bench.splits.build import write_settings
+    from longcomp_bench.synth import write_synthetic_database
+
+    monkeypatch.setitem(frozen.FROZEN_RECIPES, (SELF.dataset, SELF.version), SELF)
+    db = write_synthetic_database(tmp_path / "reference", SELF.scenarios, seed=SELF.synth_seed)
+    table = read_features(characterize_database(db, tmp_path / "features", FeatureConfig()))
+    labels = np.arange(len(table))
+    agents = SplitAgents.from_arrays(
+        table.scenario_id, table.track_id, table.object_type,
+        np.char.add(np.char.add(table.object_type.astype(str), "/"), (labels % 4).astype(str)),
+        np.char.add(np.char.add(table.object_type.astype(str), "/"), (labels // 4 % 3).astype(str)),
+        table.kalman)
+    write_settings(agents, tmp_path / "splits", dataset=SELF.dataset, version=SELF.version,
+                   db_fingerprint="f" * 64)  # not the database's: materialize must check the content
+    return tmp_path / "splits"
+
+
+def test_a_database_equal_up_to_rounding_is_accepted_and_reported_as_not_exact(self_built, tmp_path, capsys) -> None:
+    done = materialize(SELF, tmp_path / "db", workers=1, splits_dir=self_built, progress=False)
+    assert not done.exact and done.content is not None and done.content.ok
+    assert done.content.scenarios == SELF.scenarios and done.content.kalman_max_abs_diff_m == 0.0
+    assert main(["materialize", "longcomp-self/v1", "--out", str(tmp_path / "db"), "--workers", "1",
+                 "--splits-dir", str(self_built)]) == 0
+    captured = capsys.readouterr()
+    assert "differs from its split cards'" in captured.err and "difficulty classes identical" in captured.out
+
+
+def test_a_database_whose_trajectories_differ_is_refused(self_built, tmp_path) -> None:
+    import numpy as np
+
+    from longcomp_bench.frozen import verify_database_content
+    from longcomp_bench.io.database import read_database, write_database
+
+    original = read_database(tmp_path / "reference")
+    moved = []
+    for scenario in original:
+        # Every future position 1 m further along x: trajectories a metre apart, not a rounding.
+        scenario.tracks.position[:, scenario.current_time_index + 1:, 0] += 1.0
+        moved.append(scenario)
+    write_database(moved, tmp_path / "moved")
+    check = verify_database_content(tmp_path / "moved", SELF, self_built)
+    assert not check.ok and check.kalman_max_abs_diff_m > 0.5
+    assert check.kalman_max_abs_diff_m == pytest.approx(np.sqrt(1.0), abs=0.5)

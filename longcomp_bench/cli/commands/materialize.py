@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
@@ -28,6 +29,14 @@ def run(args: argparse.Namespace) -> int:
     from longcomp_bench.frozen import materialize, parse_benchmark
 
     done = materialize(parse_benchmark(args.benchmark), args.out, workers=args.workers, splits_dir=args.splits_dir)
-    print(f"materialized {args.benchmark}: {done.scenarios} scenarios in {done.path} in {done.seconds:.0f} s "
-          f"(fingerprint {done.fingerprint[:16]}..., as its split cards record)")
+    if done.exact:
+        check = f"fingerprint {done.fingerprint[:16]}..., as its split cards record: byte-identical"
+    else:
+        assert done.content is not None
+        check = (f"fingerprint {done.fingerprint[:16]}... differs from its split cards' because this CPU's vector "
+                 f"math rounds the generator's floats differently; content verified against the manifests: "
+                 f"{done.content.agents} agents of {done.content.scenarios} scenarios, Kalman difficulty within "
+                 f"{done.content.kalman_max_abs_diff_m:.1e} m, difficulty classes identical")
+        print(f"longcomp materialize: note: {check}", file=sys.stderr)
+    print(f"materialized {args.benchmark}: {done.scenarios} scenarios in {done.path} in {done.seconds:.0f} s ({check})")
     return 0
