@@ -12,21 +12,20 @@ AV2_READERS := av2==0.3.6
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml Makefile
+$(STAMP): pyproject.toml Makefile constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# The CPU build of torch; an unpinned torch would pull a multi-GB CUDA build.
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[$(EXTRAS)]'
+	$(PY) -m pip install -q -c constraints.txt torch==2.13.0
+	# constraints.txt pins the libraries the frozen artifacts were built with.
+	$(PY) -m pip install -q -c constraints.txt -e '.[$(EXTRAS)]'
 ifneq (,$(findstring test,$(EXTRAS)))
 	# Test only: Argoverse 2's own submission readers, to read the av2 exports back. --no-deps, so
 	# that av2 pulls neither another torch nor its sensor-data stack; its submission reader needs
 	# only numpy, pandas, pyarrow and universal-pathlib (in the test extra). av2 0.2.x goes to its
 	# own folder.
-	$(PY) -m pip install -q --no-deps $(AV2_READERS) \
-	  || echo "make install: could not install $(AV2_READERS); the av2 read-back tests will skip"
-	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/av2-0.2 av2==0.2.1 \
-	  || echo "make install: could not install av2==0.2.1; its read-back test will skip"
+	$(PY) -m pip install -q --no-deps $(AV2_READERS)
+	$(PY) -m pip install -q --no-deps --upgrade --target $(VENV)/av2-0.2 av2==0.2.1
 endif
 	@touch $(STAMP)
 

@@ -15,6 +15,8 @@ from typing import Final
 
 # Distributions whose versions can change a frozen artifact's bytes or labels.
 RECORDED_DISTRIBUTIONS: Final = ("numpy", "torch", "scikit-learn", "scipy", "pyarrow")
+# numpy dispatch targets whose presence changes float64 transcendental results.
+NUMPY_SIMD_REPORTED: Final = ("AVX2", "FMA3", "AVX512F", "AVX512_SKX")
 
 
 def _distribution_version(name: str) -> str | None:
@@ -46,13 +48,23 @@ def software_versions() -> dict[str, str | None]:
 
 
 def build_environment() -> dict[str, object]:
-    """Software versions, machine architecture, CPU model and, when torch is already imported,
-    the vector instruction set its CPU kernels dispatch to (e.g. ``AVX2``, ``AVX512``)."""
+    """Software versions, machine architecture, CPU model and, for numpy and torch when already
+    imported, the vector instruction sets their kernels dispatch to (e.g. ``AVX2``, ``AVX512``)."""
     environment: dict[str, object] = {
         "software": software_versions(),
         "machine": platform.machine(),
         "cpu": cpu_model(),
     }
+    numpy = sys.modules.get("numpy")
+    if numpy is not None:
+        # numpy's float64 sin/cos/exp/log take other kernels on AVX-512 than on AVX2, so a synthetic
+        # database's bytes depend on it (docs/regenerating_splits.md).
+        try:
+            from numpy._core._multiarray_umath import __cpu_features__
+
+            environment["numpy_simd"] = [name for name in NUMPY_SIMD_REPORTED if __cpu_features__.get(name)]
+        except ImportError:
+            environment["numpy_simd"] = None
     torch = sys.modules.get("torch")
     if torch is not None:
         try:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from longcomp_bench import load_split
-from longcomp_bench.frozen import compare_to_frozen, recipe, regenerate
+from longcomp_bench.frozen import recipe
 from longcomp_bench.resources import splits_dir
 from longcomp_bench.splits.invariants import check_manifest_invariants
 
@@ -90,25 +90,42 @@ def test_wheel_ships_the_manifests_and_load_split_works_installed(tmp_path: Path
 
 @pytest.fixture(scope="module")
 def regenerated_v1(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The whole v1 chain from the generator seed, run once for the tests below (about 4 minutes)."""
+    """v1's database and features from the generator seed, run once for the tests below (about
+    2 minutes). v1 predates shipped context models, so its labels cannot be recomputed here; what
+    is checked is what the chain computes exactly or up to float64 rounding."""
+    from longcomp_bench.features import FeatureConfig
+    from longcomp_bench.features.pipeline import characterize_database
+    from longcomp_bench.frozen import materialize
+    from longcomp_bench.parallel import get_executor
+
+    frozen = recipe("longcomp-synth", "1")
     work = tmp_path_factory.mktemp("v1")
-    regenerate(recipe("longcomp-synth", "1"), work, workers=2, progress=False)
+    materialize(frozen, work / "db", workers=2, progress=False)
+    characterize_database(work / "db", work / "features", FeatureConfig(), agents=frozen.agents,
+                          executor=get_executor("process", workers=2, progress=False))
     return work
 
 
 @pytest.mark.slow
-def test_regenerating_v1_from_the_generator_seed_reproduces_the_frozen_manifests(regenerated_v1: Path) -> None:
-    """The whole chain from the seed. Keys and Kalman values must match exactly; labels and splits
-    are checked by agreement, as float32 autoencoder training may round differently on another CPU."""
-    frozen = recipe("longcomp-synth", "1")
-    report = compare_to_frozen(regenerated_v1 / "splits", frozen)
-    for setting, result in report.items():
-        assert result["same_agents"], (setting, result)
-        assert result["kalman_mean_max_abs_diff"] <= 1e-9, (setting, result)
-        assert result["difficulty_class_agreement"] == 1.0, (setting, result)
-        assert result["split_agreement"] >= 0.95, (setting, result)
-        assert result["c_e_agreement"] >= 0.95 and result["c_s_agreement"] >= 0.95, (setting, result)
-        print(setting, result)
+def test_regenerating_v1_reproduces_its_agents_and_their_difficulty(regenerated_v1: Path) -> None:
+    """The generator and the characterization from the seed: the same focal agents, their Kalman
+    difficulty within 1e-6 m (the generator's float64 trigonometry comes from the CPU's vector math
+    library, which rounds differently on AVX-512 than on AVX2) and the same difficulty classes.
+    The labels need the context model that produced them, which v1 does not ship: refitting it on
+    another CPU gives other labels (docs/regenerating_splits.md measures how far)."""
+    import pyarrow as pa
+
+    from longcomp_bench.features.store import read_features
+
+    features = read_features(regenerated_v1 / "features")
+    frozen = pa.concat_tables([load_split("closed_world", name).manifest for name in SPLITS])
+    mine = {(s, int(t)): row for row, (s, t) in enumerate(zip(features.scenario_id, features.track_id))}
+    keys = list(zip(frozen.column("scenario_id").to_pylist(), frozen.column("track_id").to_pylist()))
+    assert set(mine) == set(keys)
+    rows = np.array([mine[k] for k in keys])
+    for i, horizon in enumerate(("kalman_2s", "kalman_4s", "kalman_6s")):
+        np.testing.assert_allclose(features.kalman[rows, i], frozen.column(horizon).to_numpy(), rtol=0, atol=1e-6)
+    assert features.difficulty_class[rows].tolist() == frozen.column("difficulty_class").to_pylist()
 
 
 @pytest.mark.slow
@@ -138,20 +155,22 @@ def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(regene
 @pytest.mark.slow
 def test_materialize_v1_checks_the_regenerated_database_against_the_cards(regenerated_v1: Path, capsys) -> None:
     """`longcomp materialize longcomp-synth/v1` on the chain's database: every shard is already there,
-    so it only recomputes the fingerprint and compares it with the shipped cards. Where this machine's
-    generator output differs from the one v1 was built on (issue of CPU/library float differences),
-    the command must refuse, naming both fingerprints, rather than pass the database off as v1's."""
+    so it only checks. On a CPU whose vector math rounds the generator as v1's did, the fingerprint
+    matches; elsewhere (AVX2 against v1's AVX-512) every manifest agent's difficulty is recomputed
+    and must match up to rounding, and the command says the database is not byte-identical."""
     from longcomp_bench.cli.main import main
-    from longcomp_bench.errors import ManifestError
     from longcomp_bench.frozen import card_fingerprint, materialize
     from longcomp_bench.io.database import database_fingerprint
 
     frozen = recipe("longcomp-synth", "1")
     expected, actual = card_fingerprint(frozen), database_fingerprint(regenerated_v1 / "db")
-    if actual == expected:
-        assert main(["materialize", "longcomp-synth/v1", "--out", str(regenerated_v1 / "db")]) == 0
-        assert capsys.readouterr().out.strip().endswith(f"(fingerprint {expected[:16]}..., as its split cards record)")
+    done = materialize(frozen, regenerated_v1 / "db", progress=False)
+    assert done.exact == (actual == expected) and done.fingerprint == actual
+    assert main(["materialize", "longcomp-synth/v1", "--out", str(regenerated_v1 / "db")]) == 0
+    out = capsys.readouterr().out.strip()
+    if done.exact:
+        assert out.endswith(f"(fingerprint {expected[:16]}..., as its split cards record: byte-identical)")
     else:
-        with pytest.raises(ManifestError, match=f"has fingerprint {actual}, but the split cards of "
-                                                f"longcomp-synth/v1 record {expected}"):
-            materialize(frozen, regenerated_v1 / "db", progress=False)
+        assert done.content is not None and done.content.ok and done.content.agents == 11509
+        assert done.content.kalman_max_abs_diff_m <= 1e-6 and "difficulty classes identical" in out
+        print(f"v1 database reproduced up to rounding: Kalman within {done.content.kalman_max_abs_diff_m:.2e} m")
