@@ -19,10 +19,13 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.splits.config import SplitConfig
+
+if TYPE_CHECKING:
+    from longcomp_bench.contexts.config import ContextConfig
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,8 @@ class FrozenRecipe:
         ships_context_model: whether the context model that labelled the benchmark is shipped
             beside its manifests (every version from v2 on). Regeneration then labels with it, so
             labels and splits reproduce on any CPU; v1 predates it and must refit.
+        context_options: ``ContextConfig`` fields other than the seed that the build set,
+            as ``(name, value)`` pairs (e.g. ``(("n_fits", 3),)``).
     """
 
     dataset: str
@@ -52,6 +57,14 @@ class FrozenRecipe:
     split_seed: int = 0
     closed_world_rule: str = "harder_half"
     ships_context_model: bool = True
+    context_options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def context_config(self) -> ContextConfig:
+        """The context configuration of the build."""
+        from longcomp_bench.contexts.config import ContextConfig
+
+        return ContextConfig(seed=self.context_seed, **dict(self.context_options))
 
     @property
     def split_config(self) -> SplitConfig:
@@ -65,7 +78,8 @@ class FrozenRecipe:
         return [
             f"longcomp synth --scenarios {self.scenarios} --seed {self.synth_seed} --out {work}/db --workers 2",
             f"longcomp characterize {work}/db --out {work}/features --agents {self.agents} --workers 2",
-            f"longcomp label {work}/features --out {work}/contexts --seed {self.context_seed}",
+            f"longcomp label {work}/features --out {work}/contexts --seed {self.context_seed}"
+            + "".join(f" --{_LABEL_FLAGS[name]} {value}" for name, value in self.context_options) + " --workers 2",
             f"longcomp make-splits --features {work}/features --contexts {work}/contexts --setting both "
             f"--out splits --seed {self.split_seed} --dataset {self.dataset} --version {self.version} "
             f"--db {work}/db{rule}",
@@ -79,6 +93,10 @@ class FrozenRecipe:
                            f"--model {self.dataset}/v{self.version}")
         return commands
 
+
+# `longcomp label` flag of each ContextConfig field a recipe may set.
+_LABEL_FLAGS: Final = {"n_fits": "fits", "stability_bootstraps": "bootstraps", "max_fit_agents": "max-fit-agents",
+                       "dec_init": "dec-init", "size": "size"}
 
 FROZEN_RECIPES: Final = {
     ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500,
@@ -312,7 +330,6 @@ def regenerate(
             shipped one. None (default) refits only when the benchmark ships no model (v1).
         splits_dir: where the benchmark's shipped model is looked up (as ``load_split``).
     """
-    from longcomp_bench.contexts import ContextConfig
     from longcomp_bench.contexts.pipeline import label_features
     from longcomp_bench.features import FeatureConfig
     from longcomp_bench.features.pipeline import characterize_database
@@ -331,8 +348,8 @@ def regenerate(
     features = characterize_database(db, work / "features", FeatureConfig(), agents=frozen.agents,
                                      executor=executor)
     model = None if refit else load_context_model(frozen.dataset, frozen.version, splits_dir)
-    contexts = label_features(features, work / "contexts", ContextConfig(seed=frozen.context_seed),
-                              progress=progress, model=model)
+    contexts = label_features(features, work / "contexts", frozen.context_config, progress=progress, model=model,
+                              executor=executor)
     splits = work / "splits"
     commands = frozen.commands(str(work)) if refit else frozen.regeneration_commands(str(work))
     # A regeneration is the frozen name by construction; where it differs from the shipped

@@ -21,7 +21,7 @@ from torch import Tensor, nn
 
 from longcomp_bench.contexts.config import ContextConfig
 from longcomp_bench.contexts.dec import ClusteringLayer, kl_divergence, target_distribution
-from longcomp_bench.typing import Float32Array, Float64Array, FloatArray
+from longcomp_bench.typing import Float32Array, Float64Array, FloatArray, Int64Array, IntArray
 
 ENCODE_BLOCK_ROWS: Final = 8192  # rows per float64 encoder call, bounding memory
 
@@ -216,15 +216,45 @@ def _soft_assignments(model: MLPAutoencoder, clustering: ClusteringLayer, x: Ten
     return torch.cat([clustering(model.encoder(x[s:s + block_size])) for s in range(0, x.shape[0], block_size)])
 
 
-def kmeans_centres(z: Float64Array | Float32Array, n_clusters: int, seed: int, n_init: int) -> Float64Array:
-    """(K, L) k-means centres of latents ``z`` (N, L); sklearn Lloyd, fixed seed, ``n_init`` restarts."""
-    km = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed, algorithm="lloyd")
-    km.fit(np.asarray(z, dtype=np.float64))
+def kmeans_centres(z: Float64Array | Float32Array, n_clusters: int, seed: int, n_init: int,
+                   anchor: IntArray | None = None) -> Float64Array:
+    """(K, L) k-means centres of latents ``z`` (N, L); sklearn Lloyd.
+
+    Without ``anchor``: ``n_init`` restarts from a fixed seed. With ``anchor`` (N,) cluster ids in
+    ``[0, K)``: one Lloyd run started from the mean latent of each anchor cluster, so the result is
+    the k-means optimum nearest to that partition (see ``anchor_partition``).
+    """
+    z64 = np.asarray(z, dtype=np.float64)
+    if anchor is None:
+        km = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed, algorithm="lloyd")
+    else:
+        counts = np.bincount(anchor, minlength=n_clusters)[:, None]
+        sums = np.zeros((n_clusters, z64.shape[1]))
+        np.add.at(sums, anchor, z64)
+        start = sums / np.maximum(counts, 1)
+        km = KMeans(n_clusters=n_clusters, init=start, n_init=1, random_state=seed, algorithm="lloyd")
+    km.fit(z64)
     return km.cluster_centers_.astype(np.float64)
 
 
+def anchor_partition(x: FloatArray, n_clusters: int, n_components: int, seed: int, n_init: int) -> Int64Array:
+    """(N,) a deterministic reference partition of standardized rows ``x`` (N, D): k-means with
+    ``n_init`` restarts on their first ``n_components`` principal components (float64 SVD).
+
+    It does not depend on any network, so fits with different seeds start their clustering
+    from the same partition (``ContextConfig.dec_init = "anchor"``).
+    """
+    x64 = np.asarray(x, dtype=np.float64)
+    centred = x64 - x64.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    scores = centred @ vt[:n_components].T
+    km = KMeans(n_clusters=n_clusters, n_init=n_init, random_state=seed, algorithm="lloyd").fit(scores)
+    return km.labels_.astype(np.int64)
+
+
 def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Sequence[int],
-                          config: ContextConfig, seed: int) -> tuple[MLPAutoencoder, TrainingHistory]:
+                          config: ContextConfig, seed: int,
+                          anchor: IntArray | None = None) -> tuple[MLPAutoencoder, TrainingHistory]:
     """Fit one autoencoder: MSE pretraining, k-means init of the DEC centres, MSE + gamma KL.
 
     Pretraining stops early when the held-out MSE has not improved for ``config.patience``
@@ -238,6 +268,8 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
         hidden: encoder hidden widths.
         config: the stage configuration (latent size, k, gamma, epochs, ...).
         seed: seed of this model (``derive_seed``).
+        anchor: (N,) reference cluster of every training row; when given, the DEC centres start
+            from its clusters' mean latents instead of k-means restarts (``kmeans_centres``).
 
     Returns:
         The trained model in eval mode and its training history.
@@ -270,7 +302,7 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
 
         clustering = ClusteringLayer(config.n_clusters, config.latent_dim, config.dec_alpha)
         centres = kmeans_centres(model.encode_array(x_train), config.n_clusters, seed,
-                                 config.kmeans_n_init)
+                                 config.kmeans_n_init, anchor)
         with torch.no_grad():
             clustering.centres.copy_(torch.from_numpy(centres.astype(np.float32)))
 

@@ -11,6 +11,8 @@ from longcomp_bench.errors import ConfigError
 AXES: Final = ("ego", "social")
 SizePreset = Literal["auto", "full", "small"]
 SIZE_PRESETS: Final = ("auto", "full", "small")
+DecInit = Literal["kmeans", "anchor"]
+DEC_INITS: Final = ("kmeans", "anchor")
 
 # Parameter budgets (encoder + decoder) of the paper's autoencoders on full WOMD data.
 FULL_EGO_PARAMETERS: Final = 500_000
@@ -95,6 +97,19 @@ class ContextConfig:
         silhouette_max_samples: held-out silhouettes are computed on at most this many agents.
         num_threads: torch intra-op threads while fitting; fixed so results repeat exactly.
         block_size: agents per block when encoding, bounding memory.
+        n_fits: independent seeded fits per space; the one whose labels agree most with the
+            others (highest mean adjusted Rand index on the fitting rows) is kept, and the
+            agreement between the fits is reported as the space's stability. 1 = one fit (the
+            paper's procedure). See ``docs/contexts.md`` (Stability).
+        stability_bootstraps: further fits on bootstrap resamples of the fitting rows, for the
+            report only: their labels' agreement with the kept fit's.
+        max_fit_agents: fit each space on a seeded uniform sample of at most this many of the
+            type's fitting agents (0 = all); every agent is still labelled. The paper fits on
+            about 20% of WOMD.
+        dec_init: how the DEC centres and the final k-means start: ``kmeans`` (restarts on the
+            pretrained latent, the paper's procedure) or ``anchor`` (from the clusters of a
+            deterministic k-means on the first principal components of the fitting rows, mapped
+            into the latent; less dependent on the training seed).
     """
 
     latent_dim: int = 16
@@ -127,11 +142,24 @@ class ContextConfig:
     silhouette_max_samples: int = 10_000
     num_threads: int = 1
     block_size: int = 65_536
+    n_fits: int = 1
+    stability_bootstraps: int = 0
+    max_fit_agents: int = 0
+    dec_init: DecInit = "kmeans"
 
     def __post_init__(self) -> None:
         positive = ("latent_dim", "n_clusters", "batch_size", "target_update_steps", "min_agents_per_cluster",
                     "silhouette_max_samples", "num_threads", "block_size", "small_data_agents", "patience",
-                    "ego_parameters", "social_parameters", "small_ego_parameters", "small_social_parameters")
+                    "ego_parameters", "social_parameters", "small_ego_parameters", "small_social_parameters",
+                    "n_fits")
+        for name in ("stability_bootstraps", "max_fit_agents"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"ContextConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.dec_init not in DEC_INITS:
+            raise ConfigError(f"ContextConfig.dec_init must be one of {DEC_INITS}, got {self.dec_init!r}")
+        if 0 < self.max_fit_agents < self.fallback_threshold:
+            raise ConfigError(f"ContextConfig.max_fit_agents must be 0 or >= {self.fallback_threshold} "
+                              f"(k x min_agents_per_cluster), got {self.max_fit_agents}")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"ContextConfig.{name} must be >= 1, got {getattr(self, name)}")

@@ -16,16 +16,16 @@ import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import numpy as np
 import torch
-from sklearn.metrics import silhouette_score
-from tqdm.auto import tqdm
+from sklearn.metrics import adjusted_rand_score, silhouette_score
 
 from longcomp_bench.contexts.arrays import load_arrays, save_arrays
 from longcomp_bench.contexts.autoencoder import (
     MLPAutoencoder,
+    anchor_partition,
     derive_seed,
     fixed_threads,
     kmeans_centres,
@@ -33,6 +33,7 @@ from longcomp_bench.contexts.autoencoder import (
 )
 from longcomp_bench.contexts.config import AXES, ContextConfig
 from longcomp_bench.contexts.scaler import Standardizer
+from longcomp_bench.core.shards import marker_path, run_shard
 from longcomp_bench.errors import LongCompError
 from longcomp_bench.features.schema import VectorSchema
 from longcomp_bench.features.table import FeatureTable
@@ -49,6 +50,9 @@ from longcomp_bench.typing import (
     StrArray,
 )
 
+if TYPE_CHECKING:
+    from longcomp_bench.parallel import Executor
+
 Method = Literal["autoencoder", "pca_fallback"]
 # 2: latents computed in float64 (1: float32); format 1 models still load.
 MODEL_FORMAT_VERSION: Final = 2
@@ -58,7 +62,6 @@ READABLE_FORMAT_VERSIONS: Final = (1, 2)
 BORDER_TOLERANCE: Final = 1e-9
 _MANIFEST: Final = "spaces.json"
 _SPACE_FILE: Final = "space.json"
-_DONE_FILE: Final = "done.json"
 
 
 class ContextModelError(LongCompError, ValueError):
@@ -240,9 +243,11 @@ def _silhouette(z: FloatArray, labels: Int64Array, max_samples: int, seed: int) 
     return float(silhouette_score(z.astype(np.float64), labels, sample_size=sample, random_state=seed))
 
 
-def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, config: ContextConfig) -> LatentSpace:
-    """Fit one (axis, type) space on its fitting rows ``x`` (N, D)."""
-    seed = derive_seed(config.seed, f"{axis}/{object_type}")
+def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, config: ContextConfig,
+               seed: int | None = None, warn: bool = True) -> LatentSpace:
+    """Fit one (axis, type) space on its fitting rows ``x`` (N, D), with ``seed`` (default: the
+    space's own, ``derive_seed(config.seed, "<axis>/<type>")``)."""
+    seed = derive_seed(config.seed, f"{axis}/{object_type}") if seed is None else seed
     n = int(x.shape[0])
     scaler = Standardizer.fit(x, scaled, config.std_floor)
     x_std = scaler.transform(x)
@@ -257,11 +262,12 @@ def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, co
         k_eff = min(k, int(np.unique(z, axis=0).shape[0]))
         space.centres = (kmeans_centres(z, k_eff, seed, config.kmeans_n_init) if k_eff >= 2
                          else z.astype(np.float64).mean(axis=0, keepdims=True))
-        warnings.warn(
-            f"{axis} contexts of {object_type}: only {n} fitting agents (fewer than k x "
-            f"{config.min_agents_per_cluster} = {config.fallback_threshold}); using k-means with k={k_eff} "
-            f"on the first {n_components} principal components of the standardized features",
-            ContextFallbackWarning, stacklevel=3)
+        if warn:
+            warnings.warn(
+                f"{axis} contexts of {object_type}: only {n} fitting agents (fewer than k x "
+                f"{config.min_agents_per_cluster} = {config.fallback_threshold}); using k-means with k={k_eff} "
+                f"on the first {n_components} principal components of the standardized features",
+                ContextFallbackWarning, stacklevel=3)
         labels = space.assign(z)
         space.report = {
             "method": "pca_fallback", "n_fit": n, "n_heldout": 0, "n_clusters": k_eff,
@@ -275,11 +281,14 @@ def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, co
     n_val = min(max(1, int(round(n * config.val_fraction))), n - k)
     val_rows, train_rows = np.sort(order[:n_val]), np.sort(order[n_val:])
     hidden = config.hidden_for(axis, n, int(x.shape[1]))
-    model, history = train_dec_autoencoder(x_std[train_rows], x_std[val_rows], hidden, config, seed)
+    anchor = None
+    if config.dec_init == "anchor":
+        anchor = anchor_partition(x_std[train_rows], k, config.latent_dim, config.seed, config.kmeans_n_init)
+    model, history = train_dec_autoencoder(x_std[train_rows], x_std[val_rows], hidden, config, seed, anchor)
     space = LatentSpace(axis, object_type, "autoencoder", scaler, np.zeros((1, config.latent_dim)),
                         config.latent_dim, autoencoder=model)
     z = space.encode(x, config.block_size, config.num_threads)
-    space.centres = kmeans_centres(z[train_rows], k, seed, config.kmeans_n_init)
+    space.centres = kmeans_centres(z[train_rows], k, seed, config.kmeans_n_init, anchor)
     labels = space.assign(z)
     space.report = {
         "method": "autoencoder", "n_fit": n, "n_heldout": int(n_val), "n_clusters": k,
@@ -392,6 +401,29 @@ class ContextModel:
             "spaces": {key: space.report for key, space in self.spaces.items()},
         })
 
+    def stability(self) -> dict[str, dict[str, Any]]:
+        """Per space: how stable its clustering is, next to its silhouette.
+
+        ``ari_between_fits``: adjusted Rand index between the labels of the independent seeded
+        fits (``config.n_fits``); ``ari_bootstrap_vs_chosen``: between the kept fit's labels and
+        those of fits on bootstrap resamples (``config.stability_bootstraps``); each as
+        ``{"mean", "min", "max"}`` over the pairs, or None when not measured. A fallback space is
+        deterministic (``"deterministic": true``).
+        """
+        out: dict[str, dict[str, Any]] = {}
+        for key, space in self.spaces.items():
+            report = space.report or {}
+            stability = report.get("stability") or {}
+            out[key] = {
+                "silhouette": report.get("silhouette"),
+                "n_fits": stability.get("n_fits", 1),
+                "ari_between_fits": (stability.get("ari_between_fits") or {}).get("mean"),
+                "ari_between_fits_min": (stability.get("ari_between_fits") or {}).get("min"),
+                "ari_bootstrap": (stability.get("ari_bootstrap_vs_chosen") or {}).get("mean"),
+                "deterministic": bool(stability.get("deterministic", space.method == "pca_fallback")),
+            }
+        return json_safe(out)
+
     def silhouettes(self) -> dict[str, float]:
         """``{"ego/VEHICLE": 0.41, ...}``; NaN where undefined."""
         return {key: float(s.report["silhouette"]) if s.report and s.report["silhouette"] is not None
@@ -496,30 +528,140 @@ def space_folder(axis: str, object_type: str) -> str:
     return f"{axis}_{re.sub(r'[^A-Za-z0-9_]', '_', object_type)}"
 
 
-def space_fingerprint(config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray) -> str:
-    """sha256 identifying the fit of one space: format, config, schema and the fitting rows ``x`` (N, D)."""
+def space_fingerprint(config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray,
+                      fit: str = "") -> str:
+    """sha256 identifying one fit of one space: format, config, schema, the fit's name (``""`` for
+    the space's first seeded fit, ``"fit-2"``, ``"bootstrap-0"``, ...) and the fitting rows ``x`` (N, D)."""
     digest = hashlib.sha256()
-    for part in (str(MODEL_FORMAT_VERSION), config.to_json(), axis, object_type, json.dumps(schema.names)):
+    for part in (str(MODEL_FORMAT_VERSION), config.to_json(), axis, object_type, json.dumps(schema.names), fit):
         digest.update(part.encode("utf-8"))
         digest.update(b"\0")
     digest.update(np.ascontiguousarray(x, dtype=np.float32).tobytes())
     return digest.hexdigest()
 
 
+@dataclass(frozen=True)
+class _FitJob:
+    """One fit of one space, as a picklable task for an executor.
+
+    ``fit`` is ``("seed", j)`` for the j-th seeded fit (j = 0 is the space's own seed, so one fit
+    reproduces the single-fit procedure exactly) or ``("bootstrap", b)`` for a fit on the b-th
+    bootstrap resample of ``x``.
+    """
+
+    axis: str
+    object_type: str
+    x: np.ndarray
+    scaled: np.ndarray
+    config: ContextConfig
+    fit: tuple[str, int]
+    folder: str | None
+    fingerprint: str | None
+
+    @property
+    def name(self) -> str:
+        return f"{self.fit[0]}-{self.fit[1]}"
+
+
+def _fit_seed(config: ContextConfig, key: str, fit: tuple[str, int]) -> int:
+    kind, index = fit
+    if kind == "seed" and index == 0:
+        return derive_seed(config.seed, key)
+    return derive_seed(config.seed, f"{key}/{kind}-{index}")
+
+
+def _run_fit(job: _FitJob) -> LatentSpace:
+    """Fit (or load from its checkpoint) one space; module level, so process pools can run it."""
+    key = f"{job.axis}/{job.object_type}"
+    seed = _fit_seed(job.config, key, job.fit)
+    x = job.x
+    if job.fit[0] == "bootstrap":
+        x = x[np.random.default_rng(seed).integers(0, x.shape[0], x.shape[0])]
+
+    def fit() -> LatentSpace:
+        return _fit_space(job.axis, job.object_type, x, job.scaled, job.config, seed=seed, warn=job.fit == ("seed", 0))
+
+    if job.folder is None or job.fingerprint is None:
+        return fit()
+    folder = Path(job.folder)
+
+    def build() -> dict[str, Any]:
+        fit().save(folder)
+        return {"fit": job.name}
+
+    run_shard(marker_path(folder), job.fingerprint, build, outputs=[folder / _SPACE_FILE],
+              label=f"context space {key} ({job.name})")
+    return LatentSpace.load(folder, job.config.latent_dim, job.config.dropout)
+
+
+def _fit_sample(config: ContextConfig, key: str, n: int) -> Int64Array:
+    """Rows of the type's fitting agents a space is fitted on: all, or a seeded uniform sample."""
+    if not config.max_fit_agents or n <= config.max_fit_agents:
+        return np.arange(n, dtype=np.int64)
+    rng = np.random.default_rng(derive_seed(config.seed, f"{key}/sample"))
+    return np.sort(rng.permutation(n)[: config.max_fit_agents]).astype(np.int64)
+
+
+def pairwise_ari(labelings: list[IntArray]) -> Float64Array:
+    """(M, M) adjusted Rand index between M labelings of the same agents (1 on the diagonal)."""
+    m = len(labelings)
+    out = np.ones((m, m))
+    for i in range(m):
+        for j in range(i + 1, m):
+            out[i, j] = out[j, i] = adjusted_rand_score(labelings[i], labelings[j])
+    return out
+
+
+def _summary(values: Float64Array) -> dict[str, float] | None:
+    return None if values.size == 0 else {"mean": float(values.mean()), "min": float(values.min()),
+                                          "max": float(values.max())}
+
+
+def _select(spaces: list[LatentSpace], boots: list[LatentSpace], x: FloatArray,
+            config: ContextConfig) -> LatentSpace:
+    """The seeded fit agreeing most with the others; its report gains the space's stability."""
+    labels = [s.assign(s.encode(x, config.block_size, config.num_threads)) for s in spaces]
+    ari = pairwise_ari(labels)
+    m = len(spaces)
+    mean_to_others = (ari.sum(axis=1) - 1.0) / max(m - 1, 1)
+    chosen = int(np.argmax(mean_to_others)) if m > 1 else 0  # ties go to the lower index
+    space = spaces[chosen]
+    pairs = ari[np.triu_indices(m, 1)]
+    boot_ari = np.array([adjusted_rand_score(labels[chosen], b.assign(b.encode(x, config.block_size,
+                                                                               config.num_threads)))
+                         for b in boots])
+    assert space.report is not None
+    space.report = {**space.report, "stability": {
+        "n_fits": m, "chosen_fit": chosen, "n_agents": int(x.shape[0]),
+        "ari_between_fits": _summary(pairs), "ari_chosen_vs_others": _summary(np.delete(ari[chosen], chosen)),
+        "bootstrap_fits": len(boots), "ari_bootstrap_vs_chosen": _summary(boot_ari),
+        "deterministic": space.method == "pca_fallback",
+    }}
+    return space
+
+
 def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = None,
                  config: ContextConfig = ContextConfig(), *, progress: bool = False,
-                 checkpoint_dir: str | os.PathLike[str] | None = None) -> ContextModel:
+                 checkpoint_dir: str | os.PathLike[str] | None = None,
+                 executor: Executor | None = None) -> ContextModel:
     """Fit the ego and social latent spaces and their k-means contexts.
+
+    Every (axis, type) space is fitted ``config.n_fits`` times with different seeds (and
+    ``config.stability_bootstraps`` more times on bootstrap resamples); the seeded fit whose
+    labels agree most with the others' is kept, and the agreement is reported per space
+    (``report["spaces"][key]["stability"]``). The fits are independent tasks for ``executor``.
 
     Args:
         features: the feature table; only the ``subset`` rows are used for fitting.
         subset: (N,) boolean mask or integer row indices of the fitting set (e.g. a setting's
             train split, so that latents z_e', z_s' carry no test information); None = all rows.
         config: stage configuration.
-        progress: show a progress bar over the (axis, type) spaces on stderr.
-        checkpoint_dir: when given, every fitted space is saved there with a done marker holding
-            its fingerprint (``space_fingerprint``); a later call with the same config and
-            fitting rows loads it instead of refitting, so an interrupted job resumes.
+        progress: show a progress bar over the fits on stderr.
+        checkpoint_dir: when given, every fit is saved there with a done marker holding its
+            fingerprint (``space_fingerprint``); a later call with the same config and fitting
+            rows loads it instead of refitting, so an interrupted job resumes.
+        executor: runs the fits (``longcomp_bench.parallel``); default: one after the other in
+            this process. The result does not depend on it.
 
     Returns:
         The fitted model; ``model.predict(features)`` labels every row, fitted or not.
@@ -530,29 +672,43 @@ def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = N
     Warns:
         ContextFallbackWarning: for each (axis, type) fitted with the PCA fallback.
     """
+    from longcomp_bench.parallel import SequentialExecutor
+
     rows = _subset_rows(features, subset)
     if rows.size == 0:
         raise ContextModelError("the fitting set is empty: no agents to fit the context model on")
     _check_finite(features, rows)
     fit_types = features.object_type[rows]
-    jobs = [(axis, t) for t in _ordered_types(fit_types) for axis in AXES]
-    spaces: dict[str, LatentSpace] = {}
     schemas = {"ego": features.ego_schema, "social": features.social_schema}
-    for axis, object_type in tqdm(jobs, desc="context spaces", disable=not progress, leave=False):
-        values = features.ego if axis == "ego" else features.social
-        x = values[rows[fit_types == object_type]]
-        if checkpoint_dir is None:
-            space = _fit_space(axis, object_type, x, schemas[axis].scaled_mask(), config)
-        else:
-            folder = Path(checkpoint_dir) / space_folder(axis, object_type)
-            fingerprint = space_fingerprint(config, axis, object_type, schemas[axis], x)
-            marker = folder / _DONE_FILE
-            if marker.is_file() and json.loads(marker.read_text()).get("fingerprint") == fingerprint:
-                space = LatentSpace.load(folder, config.latent_dim, config.dropout)
-            else:
-                space = _fit_space(axis, object_type, x, schemas[axis].scaled_mask(), config)
-                space.save(folder)
-                atomic_write_text(marker, json.dumps({"fingerprint": fingerprint}) + "\n")
-        spaces[space.key] = space
+    spaces_x: dict[str, np.ndarray] = {}
+    jobs: list[_FitJob] = []
+    for object_type in _ordered_types(fit_types):
+        for axis in AXES:
+            key = f"{axis}/{object_type}"
+            values = features.ego if axis == "ego" else features.social
+            x_type = values[rows[fit_types == object_type]]
+            x = x_type[_fit_sample(config, key, x_type.shape[0])]
+            spaces_x[key] = x
+            deterministic = x.shape[0] < config.fallback_threshold  # the PCA fallback: one fit is all fits
+            fits = [("seed", j) for j in range(1 if deterministic else config.n_fits)]
+            fits += [("bootstrap", b) for b in range(config.stability_bootstraps)]
+            for fit in fits:
+                name = f"{fit[0]}-{fit[1]}"
+                folder = fingerprint = None
+                if checkpoint_dir is not None:
+                    base = Path(checkpoint_dir) / space_folder(axis, object_type)
+                    folder = str(base if fit == ("seed", 0) else base.parent / f"{base.name}.{name}")
+                    fingerprint = space_fingerprint(config, axis, object_type, schemas[axis], x,
+                                                    "" if fit == ("seed", 0) else name)
+                jobs.append(_FitJob(axis, object_type, x, schemas[axis].scaled_mask(), config, fit, folder,
+                                    fingerprint))
+    runner = executor if executor is not None else SequentialExecutor(progress=progress)
+    fitted = list(runner.map(_run_fit, jobs, desc="context fits"))
+    spaces: dict[str, LatentSpace] = {}
+    for key, x in spaces_x.items():
+        seeded = [sp for job, sp in zip(jobs, fitted) if f"{job.axis}/{job.object_type}" == key and job.fit[0] == "seed"]
+        boots = [sp for job, sp in zip(jobs, fitted) if f"{job.axis}/{job.object_type}" == key
+                 and job.fit[0] == "bootstrap"]
+        spaces[key] = _select(seeded, boots, x, config)
     return ContextModel(config, features.ego_schema, features.social_schema, spaces, int(rows.size),
                         environment=build_environment())

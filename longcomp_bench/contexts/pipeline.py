@@ -7,7 +7,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from longcomp_bench.features.table import FeatureTable
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.io.scenario import FOCAL_TYPES
 from longcomp_bench.typing import BoolArray, Int64Array, IntArray, StrArray
+
+if TYPE_CHECKING:
+    from longcomp_bench.parallel import Executor
 
 MODEL_DIR: Final = "model"
 CHECKPOINT_DIR: Final = "checkpoints"
@@ -90,6 +93,7 @@ def context_report(model: ContextModel, contexts: ContextTable,
         "n_fit": model.n_fit,
         "near_border": near_border,
         "silhouettes": model.silhouettes(),
+        "stability": model.stability(),
         "methods": {key: space.method for key, space in model.spaces.items()},
         "cluster_sizes": {"ego": cluster_sizes(contexts.c_e), "social": cluster_sizes(contexts.c_s)},
         "cooccurrence": cooccurrence(contexts.c_e, contexts.c_s).to_dict(),
@@ -110,7 +114,7 @@ def _table(features: FeatureTable, out: ContextAssignments) -> ContextTable:
 
 def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config: ContextConfig = ContextConfig(),
                 *, subset: BoolArray | IntArray | None = None, progress: bool = True,
-                model: ContextModel | None = None) -> Path:
+                model: ContextModel | None = None, executor: Executor | None = None) -> Path:
     """Fit on ``features`` (or its ``subset``), label every row, and write the outputs.
 
     Writes under ``out_dir``: ``contexts.parquet``, ``model/`` (``ContextModel.save``),
@@ -126,6 +130,7 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
         progress: progress bar on stderr.
         model: an already fitted model (e.g. ``load_context_model("longcomp-synth", "2")``, the
             one shipped with a benchmark); nothing is fitted, every row is labelled with it.
+        executor: runs the independent fits (``fit_contexts``); the outputs do not depend on it.
 
     Returns:
         The path of ``contexts.parquet``.
@@ -134,7 +139,7 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
     root.mkdir(parents=True, exist_ok=True)
     if model is None:
         model = fit_contexts(features, subset=subset, config=config, progress=progress,
-                             checkpoint_dir=root / CHECKPOINT_DIR)
+                             checkpoint_dir=root / CHECKPOINT_DIR, executor=executor)
     assignments = model.assign(features)
     contexts = _table(features, assignments)
     model.save(root / MODEL_DIR)
@@ -146,8 +151,9 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
 
 def label_features(features_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                    config: ContextConfig = ContextConfig(), *, progress: bool = True,
-                   model: ContextModel | None = None) -> Path:
+                   model: ContextModel | None = None, executor: Executor | None = None) -> Path:
     """``label_table`` on the features parquet folder at ``features_path``; returns ``contexts.parquet``."""
     from longcomp_bench.features.store import read_features
 
-    return label_table(read_features(features_path), out_dir, config, progress=progress, model=model)
+    return label_table(read_features(features_path), out_dir, config, progress=progress, model=model,
+                       executor=executor)
