@@ -40,7 +40,7 @@ class FrozenRecipe:
         agents: focal agents characterized (``tracks_to_predict`` or ``all``).
         context_seed: seed of the context autoencoders and k-means.
         split_seed: seed of the uniform seen split.
-        closed_world_rule: ``SplitConfig.closed_world_rule`` of the build.
+        closed_world_rule / final_step: ``SplitConfig`` rules of the build.
         ships_context_model: whether the context model that labelled the benchmark is shipped
             beside its manifests (every version from v2 on). Regeneration then labels with it, so
             labels and splits reproduce on any CPU; v1 predates it and must refit.
@@ -56,6 +56,7 @@ class FrozenRecipe:
     context_seed: int = 0
     split_seed: int = 0
     closed_world_rule: str = "harder_half"
+    final_step: str = "closest"
     ships_context_model: bool = True
     context_options: tuple[tuple[str, Any], ...] = ()
 
@@ -69,12 +70,14 @@ class FrozenRecipe:
     @property
     def split_config(self) -> SplitConfig:
         """The split configuration of the build."""
-        return SplitConfig(seed=self.split_seed, closed_world_rule=self.closed_world_rule)
+        return SplitConfig(seed=self.split_seed, closed_world_rule=self.closed_world_rule,
+                           final_step=self.final_step)
 
     def commands(self, work: str = "work") -> list[str]:
         """The CLI commands that build this benchmark from nothing, in order."""
         rule = "" if self.closed_world_rule == SplitConfig.closed_world_rule else (
             f" --closed-world-rule {self.closed_world_rule}")
+        rule += "" if self.final_step == SplitConfig.final_step else f" --final-step {self.final_step}"
         return [
             f"longcomp synth --scenarios {self.scenarios} --seed {self.synth_seed} --out {work}/db --workers 2",
             f"longcomp characterize {work}/db --out {work}/features --agents {self.agents} --workers 2",
@@ -100,7 +103,8 @@ _LABEL_FLAGS: Final = {"n_fits": "fits", "stability_bootstraps": "bootstraps", "
 
 FROZEN_RECIPES: Final = {
     ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500,
-                                          closed_world_rule="alternate", ships_context_model=False),
+                                          closed_world_rule="alternate", final_step="first_reaching",
+                                          ships_context_model=False),
 }
 
 

@@ -85,7 +85,7 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
     agents = agents.take(agents.canonical_order())
     holdout = greedy_holdout(
         agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction, config.first_axis,
-        config.closed_world_rule,
+        config.closed_world_rule, config.final_step,
     )
     if not holdout.unseen.any():
         raise ConfigError(

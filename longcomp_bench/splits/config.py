@@ -30,6 +30,11 @@ HARDER_HALF: Final = "harder_half"  # put back the easier half, hold out the har
 ALTERNATE: Final = "alternate"  # put back every second partner, easiest first (longcomp-synth v1)
 CLOSED_WORLD_RULES: Final = (HARDER_HALF, ALTERNATE)
 
+# The greedy holdout's last step (docs/splits.md).
+CLOSEST: Final = "closest"  # the candidate step landing closest to the target
+FIRST_REACHING: Final = "first_reaching"  # the first step reaching the target (longcomp-synth v1)
+FINAL_STEP_RULES: Final = (CLOSEST, FIRST_REACHING)
+
 
 @dataclass(frozen=True)
 class SplitConfig:
@@ -48,6 +53,9 @@ class SplitConfig:
         closed_world_rule: which half of a held-out context's partners the closed world puts
             back: ``harder_half`` (default) or ``alternate`` (every second one, as longcomp-synth
             v1 was built). ``docs/splits.md`` measures why the default is the stable one.
+        final_step: how the greedy holdout's last step is chosen: ``closest`` (default; among
+            the remaining steps, the one landing closest to ``test_unseen_fraction``, so both
+            settings reach about the same size) or ``first_reaching`` (v1).
     """
 
     test_unseen_fraction: float = 0.15
@@ -56,6 +64,7 @@ class SplitConfig:
     seed: int = 0
     first_axis: str = "ego"
     closed_world_rule: str = HARDER_HALF
+    final_step: str = CLOSEST
 
     def __post_init__(self) -> None:
         for name in ("test_unseen_fraction", "val_fraction", "test_seen_fraction"):
@@ -72,6 +81,8 @@ class SplitConfig:
             raise ConfigError(f"SplitConfig.seed must be an int in [0, 2**63), got {self.seed!r}")
         if self.first_axis not in AXES:
             raise ConfigError(f"SplitConfig.first_axis must be one of {AXES}, got {self.first_axis!r}")
+        if self.final_step not in FINAL_STEP_RULES:
+            raise ConfigError(f"SplitConfig.final_step must be one of {FINAL_STEP_RULES}, got {self.final_step!r}")
         if self.closed_world_rule not in CLOSED_WORLD_RULES:
             raise ConfigError(f"SplitConfig.closed_world_rule must be one of {CLOSED_WORLD_RULES}, "
                               f"got {self.closed_world_rule!r}")
@@ -84,14 +95,15 @@ class SplitConfig:
     def from_dict(cls, values: dict[str, Any]) -> SplitConfig:
         """The config stored in a card; unknown keys are an error so a card cannot be misread.
 
-        Cards written before ``closed_world_rule`` existed (longcomp-synth v1) were built with
-        the ``alternate`` rule, so a card without the key reads as ``alternate``.
+        Cards written before ``closed_world_rule`` and ``final_step`` existed (longcomp-synth v1)
+        were built with the ``alternate`` and ``first_reaching`` rules, so a card without a key
+        reads as that rule.
         """
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f"unknown SplitConfig keys {unknown}; expected a subset of {sorted(known)}")
-        return cls(**{"closed_world_rule": ALTERNATE, **values})
+        return cls(**{"closed_world_rule": ALTERNATE, "final_step": FIRST_REACHING, **values})
 
 
 def check_setting(setting: str) -> str:

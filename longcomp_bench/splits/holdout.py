@@ -37,7 +37,9 @@ from longcomp_bench.errors import ConfigError
 from longcomp_bench.splits.config import (
     AXES,
     CLOSED_WORLD_RULES,
+    CLOSEST,
     EGO,
+    FINAL_STEP_RULES,
     HARDER_HALF,
     OPEN_WORLD,
     SOCIAL,
@@ -94,6 +96,7 @@ class Holdout:
     target_reached: bool
     ego_difficulty: dict[str, float | None]
     social_difficulty: dict[str, float | None]
+    final_choice: dict[str, object] | None = None
 
     def summary(self) -> dict[str, object]:
         """JSON-ready description stored in the split card."""
@@ -118,7 +121,7 @@ class Holdout:
             "unseen_pairs": [list(p) for p in self.unseen_pairs],
             "ego_difficulty": self.ego_difficulty,
             "social_difficulty": self.social_difficulty,
-        }
+        } | ({} if self.final_choice is None else {"final_step": self.final_choice})
 
 
 def context_difficulty(codes: Int64Array, n_contexts: int, kalman_mean: Float64Array) -> Float64Array:
@@ -178,6 +181,7 @@ def greedy_holdout(
     target_fraction: float,
     first_axis: str = EGO,
     closed_world_rule: str = HARDER_HALF,
+    final_step: str = CLOSEST,
 ) -> Holdout:
     """Hold out context combinations greedily, hardest contexts first.
 
@@ -192,6 +196,10 @@ def greedy_holdout(
             world: ``harder_half`` (the default) puts back the easier half and holds out the
             harder one; ``alternate`` (v1) puts back every second partner, easiest first. See the
             module docstring and ``docs/splits.md``.
+        final_step: ``closest`` (the default): the step that would reach the target is chosen
+            among it and every later step of the schedule, or stopping without it, whichever
+            lands closest to the target; ``first_reaching`` (v1): stop after the first step that
+            reaches it, however far it overshoots. Either way whole pairs move, never part of one.
 
     Returns:
         The held-out agents, pairs and the executed schedule (see the module docstring for the
@@ -200,6 +208,8 @@ def greedy_holdout(
     check_setting(setting)
     if first_axis not in AXES:
         raise ConfigError(f"first_axis must be one of {AXES}, got {first_axis!r}")
+    if final_step not in FINAL_STEP_RULES:
+        raise ConfigError(f"final_step must be one of {FINAL_STEP_RULES}, got {final_step!r}")
     if closed_world_rule not in CLOSED_WORLD_RULES:
         raise ConfigError(f"closed_world_rule must be one of {CLOSED_WORLD_RULES}, got {closed_world_rule!r}")
     if not 0.0 < target_fraction < 1.0:
@@ -226,15 +236,16 @@ def greedy_holdout(
     steps: list[HoldoutStep] = []
     labels = {EGO: ego_labels, SOCIAL: social_labels}
     difficulty = {EGO: e_diff, SOCIAL: s_diff}
-    for axis, ctx in schedule(hardest_first(e_diff), hardest_first(s_diff), first_axis):
+
+    def step_pairs(axis: str, ctx: int) -> tuple[Int64Array, Int64Array, int]:
+        """Partners of ``ctx`` to hold out and to put back now, and the agents holding them out adds."""
         other = SOCIAL if axis == EGO else EGO
         # Work on the axis' view of the pair matrix: rows = this axis' contexts.
         view_exists = exists if axis == EGO else exists.T
-        view_unseen = unseen if axis == EGO else unseen.T  # a view: writes land in `unseen`
+        view_unseen = unseen if axis == EGO else unseen.T
         partners = np.flatnonzero(view_exists[ctx] & ~view_unseen[ctx]).astype(np.int64)
         if setting == OPEN_WORLD:
-            to_hold = partners
-            put_back = partners[:0]
+            to_hold, put_back = partners, partners[:0]
         else:
             ordered = easiest_first(partners, difficulty[other])
             if closed_world_rule == HARDER_HALF:
@@ -247,25 +258,43 @@ def greedy_holdout(
             orphan = partner_seen_pairs <= 1
             put_back = np.sort(np.concatenate([put_back, to_hold[orphan]]))
             to_hold = to_hold[~orphan]
-        view_unseen[ctx, to_hold] = True
         view_counts = counts if axis == EGO else counts.T
-        held += int(view_counts[ctx, to_hold].sum())
+        return to_hold, put_back, int(view_counts[ctx, to_hold].sum())
+
+    def apply(axis: str, ctx: int, to_hold: Int64Array, put_back: Int64Array, added: int) -> None:
+        nonlocal held
+        other = SOCIAL if axis == EGO else EGO
+        (unseen if axis == EGO else unseen.T)[ctx, to_hold] = True  # a view: writes land in `unseen`
+        held += added
         label = str(labels[axis][ctx])
         d = difficulty[axis][ctx]
-        steps.append(
-            HoldoutStep(
-                axis=axis,
-                context=label,
-                difficulty=None if np.isnan(d) else float(d),
-                pairs_held=_as_pairs(axis, label, labels[other][to_hold]),
-                pairs_put_back=_as_pairs(axis, label, labels[other][put_back]),
-                held_agents=held,
-            )
-        )
+        steps.append(HoldoutStep(axis=axis, context=label, difficulty=None if np.isnan(d) else float(d),
+                                 pairs_held=_as_pairs(axis, label, labels[other][to_hold]),
+                                 pairs_put_back=_as_pairs(axis, label, labels[other][put_back]),
+                                 held_agents=held))
+
+    final_choice: dict[str, object] | None = None
+    order = schedule(hardest_first(e_diff), hardest_first(s_diff), first_axis)
+    for i, (axis, ctx) in enumerate(order):
+        to_hold, put_back, added = step_pairs(axis, ctx)
+        if final_step == CLOSEST and held + added >= target_agents:
+            # The step that reaches the target: of it, every later step and stopping here, take the
+            # one whose result lands closest to the target (ties: reaching it, then harder first).
+            options = [(abs(held - target_agents), 1, -1)]
+            options += [(abs(held + step_pairs(a, c)[2] - target_agents), 0, j)
+                        for j, (a, c) in enumerate(order[i:], start=i)]
+            _, _, chosen = min(options)
+            final_choice = {"rule": CLOSEST, "candidates": len(options), "scheduled": str(labels[axis][ctx]),
+                            "chosen": None if chosen < 0 else str(labels[order[chosen][0]][order[chosen][1]])}
+            if chosen >= 0:
+                apply(order[chosen][0], order[chosen][1], *step_pairs(*order[chosen]))
+            break
+        apply(axis, ctx, to_hold, put_back, added)
         if held >= target_agents:
             break
 
-    reached = held >= target_agents
+    # Under `closest`, stopping a little short of the target when that was closest counts as reaching it.
+    reached = held >= target_agents or final_choice is not None
     if not reached:
         warnings.warn(
             f"{setting}: the greedy holdout ran out of contexts with {held} of {n} agents held out "
@@ -290,4 +319,5 @@ def greedy_holdout(
         target_reached=bool(reached),
         ego_difficulty=as_dict(ego_labels, e_diff),
         social_difficulty=as_dict(social_labels, s_diff),
+        final_choice=final_choice,
     )

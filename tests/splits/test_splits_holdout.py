@@ -107,3 +107,22 @@ def test_harder_half_is_insensitive_to_a_new_tiny_partner() -> None:
         assert len(before.steps) == len(after.steps) == 1
         changed[rule] = len(set(before.unseen_pairs) ^ set(after.unseen_pairs))
     assert changed == {"harder_half": 0, "alternate": 6}
+
+
+def test_the_last_step_lands_closest_to_the_target() -> None:
+    # Ten agents, open world, target 20% = 2 agents. Ego A is hardest but holds 6 agents: the first
+    # step already overshoots to 60%. Under `closest` the last step is chosen among A and every later
+    # scheduled step (or none): ego B (2 agents, 20%) lands on the target; v1's rule takes A.
+    c_e = np.array(list("AAAAAABBCC"))
+    c_s = np.array(list("xyxyxyzzww"))
+    kalman = np.array([50, 50, 50, 50, 50, 50, 40, 40, 1, 1], dtype=np.float64)
+    closest = greedy_holdout(c_e, c_s, kalman, "open_world", 0.2)
+    assert [(s.axis, s.context) for s in closest.steps] == [("ego", "B")]
+    assert closest.held_fraction == pytest.approx(0.2) and closest.target_reached
+    # Candidates: the 7 scheduled steps (3 ego, 4 social contexts) and stopping without one.
+    assert closest.final_choice == {"rule": "closest", "candidates": 8, "scheduled": "A", "chosen": "B"}
+    first = greedy_holdout(c_e, c_s, kalman, "open_world", 0.2, final_step="first_reaching")
+    assert [(s.axis, s.context) for s in first.steps] == [("ego", "A")]
+    assert first.held_fraction == pytest.approx(0.6) and first.final_choice is None
+    with pytest.raises(ConfigError, match="final_step"):
+        greedy_holdout(c_e, c_s, kalman, "open_world", 0.2, final_step="last")

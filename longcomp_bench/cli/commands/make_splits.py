@@ -9,7 +9,7 @@ from pathlib import Path
 from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.splits.build import build_settings
-from longcomp_bench.splits.config import CLOSED_WORLD_RULES, SETTINGS, SplitConfig
+from longcomp_bench.splits.config import CLOSED_WORLD_RULES, FINAL_STEP_RULES, SETTINGS, SplitConfig
 
 _DEFAULTS = SplitConfig()
 
@@ -36,6 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--closed-world-rule", choices=CLOSED_WORLD_RULES, default=_DEFAULTS.closed_world_rule,
                    help="closed world: put back the easier half of a held-out context's partners "
                         "(harder_half, default) or every second one (alternate, as v1); see docs/splits.md")
+    p.add_argument("--final-step", choices=FINAL_STEP_RULES, default=_DEFAULTS.final_step,
+                   help="greedy holdout's last step: the remaining step landing closest to the target "
+                        "(closest, default) or the first one reaching it (first_reaching, as v1)")
     p.add_argument("--no-context-model", action="store_true",
                    help="do not ship the context model saved beside the labels (<contexts>/model)")
     p.add_argument("--allow-shadowing", action="store_true",
@@ -48,7 +51,7 @@ def _command(args: argparse.Namespace) -> str:
     parts = ["longcomp", "make-splits", "--features", str(args.features), "--contexts", str(args.contexts),
              "--setting", args.setting, "--out", str(args.out), "--seed", str(args.seed),
              "--test-unseen", str(args.test_unseen), "--val", str(args.val), "--test-seen", str(args.test_seen),
-             "--closed-world-rule", args.closed_world_rule]
+             "--closed-world-rule", args.closed_world_rule, "--final-step", args.final_step]
     if args.no_context_model:
         parts.append("--no-context-model")
     for flag, value in (("--dataset", args.dataset), ("--version", args.version), ("--db", args.db)):
@@ -62,7 +65,7 @@ def _command(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     config = SplitConfig(test_unseen_fraction=args.test_unseen, val_fraction=args.val,
                          test_seen_fraction=args.test_seen, seed=args.seed,
-                         closed_world_rule=args.closed_world_rule)
+                         closed_world_rule=args.closed_world_rule, final_step=args.final_step)
     dataset = args.dataset
     if dataset is None and args.db is not None:
         from longcomp_bench.io.database import read_database
