@@ -98,6 +98,7 @@ def assign_splits(
     c_s: StrArray,
     unseen: BoolArray,
     config: SplitConfig,
+    group: Int64Array | None = None,
 ) -> Assignment:
     """Deal the seen agents uniformly to train/val/test_seen; the unseen ones form test_unseen.
 
@@ -108,6 +109,10 @@ def assign_splits(
         c_s: (N,) social context labels.
         unseen: (N,) held-out agents (``Holdout.unseen``).
         config: fractions and seed.
+        group: (N,) group of every agent (``splits.groups.overlap_groups``: one track of one log
+            in overlapping windows); a group is dealt, and repaired, as a whole, under the key of
+            its first member in (scenario_id, track_id) order. None = every agent its own group,
+            which is the plain per-agent draw.
 
     Returns:
         The split of every agent and the rows the train repair moved (see the module docstring).
@@ -118,12 +123,26 @@ def assign_splits(
     _, n_val, n_test_seen = seen_split_sizes(n, len(seen_rows), config)
     # Secondary sort keys make the order total even if two keys ever collided.
     sid_rank = np.unique(np.asarray(scenario_id).astype(str), return_inverse=True)[1]
-    order = seen_rows[np.lexsort((track_id[seen_rows], sid_rank[seen_rows], key[seen_rows]))]
-
     code = np.full(n, SPLIT_CODE[TEST_UNSEEN], dtype=np.int8)
-    code[order] = SPLIT_CODE[TRAIN]
-    code[order[:n_val]] = SPLIT_CODE[VAL]
-    code[order[n_val : n_val + n_test_seen]] = SPLIT_CODE[TEST_SEEN]
+    if group is None:
+        order = seen_rows[np.lexsort((track_id[seen_rows], sid_rank[seen_rows], key[seen_rows]))]
+        code[order] = SPLIT_CODE[TRAIN]
+        code[order[:n_val]] = SPLIT_CODE[VAL]
+        code[order[n_val : n_val + n_test_seen]] = SPLIT_CODE[TEST_SEEN]
+    else:
+        group = np.asarray(group, dtype=np.int64)
+        first = np.lexsort((track_id, sid_rank, group))  # rows by group, then (scenario, track)
+        is_first = np.r_[True, group[first][1:] != group[first][:-1]]
+        group_key = np.empty(int(group.max()) + 1, dtype=np.uint64)
+        group_key[group[first][is_first]] = key[first][is_first]
+        order = seen_rows[np.lexsort((track_id[seen_rows], sid_rank[seen_rows], group[seen_rows],
+                                      group_key[group[seen_rows]]))]
+        # A group goes where its first member's position in the dealing order falls.
+        starts = np.r_[True, group[order][1:] != group[order][:-1]]
+        position = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
+        dealt = np.where(position < n_val, SPLIT_CODE[VAL],
+                         np.where(position < n_val + n_test_seen, SPLIT_CODE[TEST_SEEN], SPLIT_CODE[TRAIN]))
+        code[order] = dealt.astype(np.int8)
 
     repaired: list[np.ndarray] = []
     seen = ~unseen
@@ -135,8 +154,10 @@ def assign_splits(
         if candidates.size == 0:
             continue
         by_ctx = candidates[np.lexsort((key[candidates], ctx[candidates]))]
-        _, first = np.unique(ctx[by_ctx], return_index=True)
-        moved = by_ctx[first]
+        _, first_of_ctx = np.unique(ctx[by_ctx], return_index=True)
+        moved = by_ctx[first_of_ctx]
+        if group is not None:  # the moved agents' whole groups follow them
+            moved = np.flatnonzero(np.isin(group, group[moved]) & seen & (code != SPLIT_CODE[TRAIN]))
         code[moved] = SPLIT_CODE[TRAIN]
         repaired.append(moved)
     rows = np.sort(np.concatenate(repaired)) if repaired else np.zeros(0, dtype=np.int64)

@@ -16,8 +16,15 @@ from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.splits.agents import SplitAgents, read_agents
 from longcomp_bench.splits.assign import Assignment, assign_splits
-from longcomp_bench.splits.config import DEFAULT_DATASET, SETTINGS, SPLITS, SplitConfig, check_setting
+from longcomp_bench.splits.config import (
+    DEFAULT_DATASET,
+    SETTINGS,
+    SPLITS,
+    SplitConfig,
+    check_setting,
+)
 from longcomp_bench.splits.context_model import ship_context_model
+from longcomp_bench.splits.groups import WindowSources, overlap_groups, window_sources
 from longcomp_bench.splits.holdout import Holdout, greedy_holdout
 from longcomp_bench.splits.invariants import check_invariants
 from longcomp_bench.splits.manifest import (
@@ -40,7 +47,8 @@ from longcomp_bench.splits.registry import (
     shadow_record,
     versions,
 )
-from longcomp_bench.splits.report import split_statistics
+from longcomp_bench.splits.report import settings_comparison, split_statistics
+from longcomp_bench.typing import BoolArray, Int64Array, StrArray
 
 if TYPE_CHECKING:
     from longcomp_bench.contexts.model import ContextModel
@@ -63,15 +71,21 @@ class BuiltSetting:
     holdout: Holdout
     assignment: Assignment
     invariants: tuple[str, ...]
+    overlap: dict[str, Any] | None = None
 
 
-def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = SplitConfig()) -> BuiltSetting:
+def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = SplitConfig(),
+                  sources: WindowSources | None = None) -> BuiltSetting:
     """Hold out unseen pairs, deal the seen agents uniformly, check the invariants.
 
     Args:
         agents: the N focal agents with labels and Kalman difficulty.
         setting: ``closed_world`` or ``open_world``.
         config: fractions and seed.
+        sources: where each scenario's window was cut from (``splits.groups.window_sources``).
+            With windows that share steps, the same track in overlapping windows is kept in one
+            split: groups are dealt whole, and unseen members of a group that also has seen
+            members are left out of the manifest (``splits.groups``).
 
     Returns:
         The setting; the result does not depend on the row order of ``agents``.
@@ -93,7 +107,21 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
             f"({np.unique(agents.c_e).size} ego x {np.unique(agents.c_s).size} social contexts); "
             "a compositional setting needs more context combinations"
         )
-    assignment = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, holdout.unseen, config)
+    windowed = sources is not None and sources.has_windows
+    group = overlap_groups(agents.scenario_id, agents.track_id, sources) if windowed else None
+    overlap = None
+    if group is not None:
+        keep = resolve_overlaps(group, holdout.unseen, agents.c_e, agents.c_s)
+        sizes = np.bincount(group)
+        overlap = {"rule": "same track of one log in overlapping windows: one split (docs/splits.md)",
+                   "groups_over_several_windows": int((sizes > 1).sum()),
+                   "dropped_seen": int((~keep & ~holdout.unseen).sum()),
+                   "dropped_unseen": int((~keep & holdout.unseen).sum())}
+        rows = np.flatnonzero(keep)
+        agents, group, unseen = agents.take(rows), group[rows], holdout.unseen[rows]
+    else:
+        unseen = holdout.unseen
+    assignment = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, unseen, config, group)
     split = assignment.names
     invariants = check_invariants(setting, agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, split)
     return BuiltSetting(
@@ -102,7 +130,31 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
         holdout=holdout,
         assignment=assignment,
         invariants=invariants,
+        overlap=overlap,
     )
+
+
+def resolve_overlaps(group: Int64Array, unseen: BoolArray, c_e: StrArray, c_s: StrArray) -> BoolArray:
+    """(N,) agents to keep when groups (``splits.groups``) hold both held-out and seen agents.
+
+    A group's members must share one split, and the held-out agents' pairs must stay unseen, so a
+    mixed group loses one side: its seen members (train data is the cheaper loss, and test_unseen
+    keeps every held-out agent), unless that would leave a context without any seen agent (the
+    closed world needs both contexts of every unseen pair among the seen agents, and a context
+    vanishing from the seen set would change the setting); such groups lose their held-out
+    members instead.
+    """
+    held_groups = np.unique(group[unseen])
+    seen_groups = np.unique(group[~unseen])
+    mixed = np.isin(group, np.intersect1d(held_groups, seen_groups))
+    drop = mixed & ~unseen
+    for labels in (c_e, c_s):
+        kept_seen = set(labels[~unseen & ~drop].tolist())
+        lost = np.isin(labels, list(set(labels[~unseen].tolist()) - kept_seen)) & drop
+        if lost.any():  # keep these groups' seen members; drop their held-out ones
+            saved = np.isin(group, np.unique(group[lost]))
+            drop = np.where(saved, unseen, drop)
+    return ~drop
 
 
 def inputs_sha256(agents: SplitAgents) -> str:
@@ -154,6 +206,8 @@ def make_card(
     }
     if context_model is not None:
         card["context_model"] = context_model
+    if built.overlap is not None:
+        card["overlap"] = built.overlap
     return card
 
 
@@ -182,6 +236,7 @@ def write_settings(
     version: int | str | None = None,
     context_model: ContextModel | None = None,
     allow_shadowing: bool = False,
+    sources: WindowSources | None = None,
 ) -> dict[str, Path]:
     """Build ``settings`` from in-memory agents and register them in the splits folder ``out_dir``.
 
@@ -206,6 +261,7 @@ def write_settings(
             ``<dataset>/v<version>/context_model/`` with its hashes in every card, so the labels
             can be recomputed on any machine (``load_context_model``).
         allow_shadowing: write a shipped (dataset, setting, version) with other content anyway.
+        sources: window provenance of the scenarios (``build_setting``).
 
     Returns:
         ``{setting: manifest path}``.
@@ -219,7 +275,7 @@ def write_settings(
     settings = tuple(dict.fromkeys(check_setting(s) for s in settings))
     if not settings:
         raise ManifestError("no setting requested; expected closed_world and/or open_world")
-    built = {s: build_setting(agents, s, config) for s in settings}
+    built = {s: build_setting(agents, s, config, sources) for s in settings}
     data = {s: manifest_bytes(b.table) for s, b in built.items()}
     shas = {s: sha256_bytes(d) for s, d in data.items()}
     v = normalize_version(version) if version is not None else _choose_version(out, dataset, shas)
@@ -257,6 +313,7 @@ def write_settings(
         "agents": len(agents),
         "scenarios": int(np.unique(agents.scenario_id).size),
     }
+    comparison = settings_comparison({name: b.table for name, b in built.items()})
     model_entry = None
     if context_model is not None and todo:
         model_entry = ship_context_model(context_model, out / Path(relative_paths(dataset, todo[0], v)[0]).parent)
@@ -271,6 +328,7 @@ def write_settings(
             built[s], dataset=dataset, version=v, config=config, sha256=shas[s], source=source, command=command,
             context_model=model_entry,
         )
+        card["settings_compared"] = comparison
         if s in shadows:
             card["shadows"] = shadows[s]  # the builder's consent, which every later load reports
         write_card(card, out / rel_card)
@@ -325,6 +383,7 @@ def build_settings(
     """
     agents = read_agents(features_path, contexts_path)
     model = _labelling_model(contexts_path) if ship_model else None
+    sources = None
     if db is not None:
         from longcomp_bench.io.database import database_fingerprint, read_database
 
@@ -337,10 +396,12 @@ def build_settings(
             )
         if db_fingerprint is None:
             db_fingerprint = database_fingerprint(db)
+        sources = window_sources(read_database(db), agents.scenario_id)
     return write_settings(
         agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version,
         context_model=model,
         allow_shadowing=allow_shadowing,
+        sources=sources,
     )
 
 

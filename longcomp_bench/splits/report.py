@@ -250,6 +250,42 @@ def write_report(table: pa.Table, out_dir: str | os.PathLike[str], name: str) ->
     return stats_path, fig_path
 
 
+def settings_comparison(tables: dict[str, pa.Table]) -> dict[str, dict[str, Any]]:
+    """The settings built together, side by side: test_unseen share and the test/val difficulty ratios.
+
+    The paper compares its closed and open world at about the same test/val Kalman ratio (about
+    1.2 on WOMD); this puts the two next to each other in every card and in ``split-stats``.
+
+    Returns:
+        ``{setting: {"test_unseen_fraction", "test_unseen_vs_val", "test_seen_vs_val"}}``.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for setting, table in tables.items():
+        stats = split_statistics(table)
+        total = stats["agents"]
+        out[setting] = {
+            "test_unseen_fraction": round(stats["splits"][TEST_UNSEEN]["agents"] / total, FLOAT_DIGITS) if total else None,
+            **stats["difficulty_ratio"],
+        }
+    return out
+
+
+def format_comparison(comparison: dict[str, dict[str, Any]], title: str) -> str:
+    """``settings_comparison`` as lines: each setting's test_unseen share and difficulty ratios."""
+    def pct(x: float | None) -> str:
+        return "-" if x is None else f"{x:.1%}"
+
+    def ratio(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}x"
+
+    lines = [title, f"{'setting':14s} {'test_unseen':>11s} {'Kalman test_unseen/val':>23s} {'test_seen/val':>14s}"]
+    for setting, row in comparison.items():
+        lines.append(f"{setting:14s} {pct(row['test_unseen_fraction']):>11s} "
+                     f"{ratio(row['test_unseen_vs_val']):>23s} {ratio(row['test_seen_vs_val']):>14s}")
+    lines.append("(the paper reports about 1.2x test/val on WOMD in both settings; docs/splits.md)")
+    return "\n".join(lines)
+
+
 def compare_manifests(a: pa.Table, b: pa.Table) -> dict[str, Any]:
     """How far two manifests of one setting agree, e.g. a rebuild on another machine vs the frozen one.
 
