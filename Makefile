@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-EXTRAS ?= test,ray,umap,docs
+EXTRAS ?= test,ray,umap,docs,fast
 DATA ?=
 OUT ?= outputs
 

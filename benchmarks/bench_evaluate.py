@@ -1,22 +1,34 @@
-"""Benchmark of the evaluator: agents per second and peak memory, against a memory-bandwidth floor.
+"""Benchmark of the evaluator: agents per second against the memory-read floor, in memory and streamed.
 
-Writes a random ground-truth cache and a sharded submission of N agents to a temporary folder, then,
-each in a fresh process (so that peak RSS is the evaluation's own):
+In memory (default), for each ``--agents`` count, on synthetic agents with gaps and truncated
+futures (6 modes x 80 steps), all in one process on the same arrays:
 
-* floor: one plain pass reading the prediction arrays from the shards (``np.sum`` per batch);
-* evaluate: ``evaluate(..., gt=cache)`` streaming the shards, without and with 1,000 bootstrap
-  replicates;
-* kernel: the metric kernel alone on in-memory arrays, against ``np.sum`` over the same arrays.
+* floor: ``np.sum`` over the float32 predictions (each byte read once);
+* a plain float64 numpy pass (the metrics written the obvious way, in 512-agent blocks), which is
+  also the reference the kernels' values are compared with;
+* ``agent_metrics`` with the compiled and the numpy kernel, on 1 and 2 threads;
+* ``evaluate()`` end to end (keys checked, batches validated, scored, aggregated, no bootstrap)
+  on an in-memory ``Submission`` and ``GroundTruth``, with the predictions in ground-truth order
+  and in another order; the ground-truth object is new for every run, so nothing cached by an
+  earlier run is reused.
 
-Each measurement is the best of ``--repeat`` runs (the machine may be shared); imports are not timed.
+Times are CPU seconds of this process (steady on a shared machine) and wall seconds, the best of
+``--repeat`` runs; imports and kernel compilation are not timed. The load average is printed.
 
-Usage: ``python benchmarks/bench_evaluate.py [--agents 200000] [--shard 25000] [--threads 1] [--repeat 2]``.
+``--streamed N`` also writes a ground-truth cache and a sharded submission of N agents to a
+temporary folder and times, each in a fresh process (so that peak RSS is the step's own), a
+plain pass reading the predictions from the shards and ``evaluate(..., gt=cache)`` streaming
+them, without and with 1,000 bootstrap replicates.
+
+Usage: ``python benchmarks/bench_evaluate.py [--agents 20000 200000] [--repeat 3] [--streamed 200000]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -34,7 +46,7 @@ from longcomp_bench.evaluation.submission import SubmissionMeta, SubmissionWrite
 
 SHA = "0" * 64
 CHUNK = 25_000  # agents generated at a time
-KERNEL_AGENTS = 25_000  # agents held in memory for the kernel-only measurement (one shard)
+PLAIN_BLOCK_AGENTS = 512  # agents per block of the plain numpy pass
 
 
 def _manifest(n: int, rng: np.random.Generator) -> pa.Table:
@@ -103,8 +115,6 @@ def child(task: str, folder: Path, threads: int, repeat: int) -> dict:
         return {"n": int(n), "seconds": time.perf_counter() - start, "peak_mb": _peak_mb()}
     # Imports happen before the clock starts (importing the package costs about a second).
     from longcomp_bench.evaluation.api import evaluate
-    from longcomp_bench.evaluation.groundtruth import GroundTruth
-    from longcomp_bench.evaluation.metrics import agent_metrics
 
     n = open_submission(folder / "pred").num_agents
     if task == "floor":
@@ -119,17 +129,6 @@ def child(task: str, folder: Path, threads: int, repeat: int) -> dict:
         config = EvalConfig(n_bootstrap=1000 if task == "evaluate_bootstrap" else 0, threads=threads)
         seconds = _timed(lambda: evaluate(folder / "pred", gt=folder / "gt.npz", config=config), repeat)
         return {"n": n, "seconds": seconds, "peak_mb": _peak_mb()}
-    if task == "kernel":
-        # A rate needs no more than the first KERNEL_AGENTS agents in memory.
-        _, sub = next(open_submission(folder / "pred").iter_batches(KERNEL_AGENTS))
-        gt = GroundTruth.load(folder / "gt.npz")
-        m = len(sub)
-        future, valid = gt.future[:m], gt.future_valid[:m]
-        floor = _timed(lambda: np.sum(sub.trajectories), repeat)
-        kernel = _timed(
-            lambda: agent_metrics(sub.trajectories, sub.probabilities, future, valid, threads=threads), repeat
-        )
-        return {"n": m, "seconds": kernel, "floor": floor, "peak_mb": _peak_mb()}
     raise SystemExit(f"unknown task {task}")
 
 
@@ -163,41 +162,181 @@ def _report(label: str, r: dict, floor_seconds: float | None) -> None:
     )
 
 
+# ------------------------------------------------------------------------------------------------
+# in memory: the read floor, a plain float64 numpy pass, the kernel and evaluate() on the same arrays
+
+
+def synthetic_agents(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(trajectories, probabilities, future, future_valid) of ``n`` agents, 6 modes x 80 steps.
+
+    Agents lie anywhere in a 16 km square (so float32 predictions carry WOMD-like magnitudes);
+    5% of the future steps are missing, 20% of the futures end early and 1% have no valid step.
+    """
+    rng = np.random.default_rng(seed)
+    origin = rng.uniform(-8000, 8000, size=(n, 1, 2))
+    t = (np.arange(1, 81) * 0.1)[None, :, None]
+    future = origin + rng.normal(0, 8, size=(n, 1, 2)) * t
+    valid = rng.random((n, 80)) > 0.05
+    truncated = rng.random(n) < 0.2
+    valid[truncated] &= np.arange(80)[None, :] < rng.integers(1, 80, size=(int(truncated.sum()), 1))
+    valid[rng.random(n) < 0.01] = False
+    future[~valid] = 0.0
+    traj = np.empty((n, 6, 80, 2), dtype=np.float32)
+    for s in range(0, n, CHUNK):  # the noise is drawn in chunks to bound memory
+        e = min(n, s + CHUNK)
+        traj[s:e] = future[s:e, None] + rng.normal(0, 2, size=(e - s, 6, 80, 2))
+    prob = rng.dirichlet(np.ones(6), size=n).astype(np.float32)
+    return traj, prob, future, valid
+
+
+def plain_numpy_metrics(traj: np.ndarray, prob: np.ndarray, future: np.ndarray, valid: np.ndarray,
+                        block: int = PLAIN_BLOCK_AGENTS) -> np.ndarray:
+    """The metrics written the obvious way in float64 numpy, ``block`` agents at a time (the reference)."""
+    n = len(traj)
+    out = np.full((n, 4), np.nan)
+    steps = np.arange(traj.shape[2])
+    for s in range(0, n, block):
+        e = min(n, s + block)
+        diff = traj[s:e] - future[s:e, None]  # float64 (b, K, 80, 2)
+        dist = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+        v = valid[s:e]
+        count = v.sum(axis=1)
+        ade = (dist * v[:, None, :]).sum(axis=-1) / np.maximum(count, 1)[:, None]
+        last = np.where(v, steps[None, :], -1).max(axis=1)
+        fde = dist[np.arange(e - s), :, np.maximum(last, 0)]
+        best = fde.argmin(axis=1)
+        min_fde = fde[np.arange(e - s), best]
+        rows = np.flatnonzero(count > 0) + s
+        ok = count > 0
+        out[rows, 0] = ade.min(axis=1)[ok]
+        out[rows, 1] = min_fde[ok]
+        out[rows, 2] = (min_fde + (1.0 - prob[s:e][np.arange(e - s), best].astype(np.float64)) ** 2)[ok]
+        out[rows, 3] = (min_fde > 2.0)[ok]
+    return out
+
+
+def _best(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
+    """(best CPU seconds of this process, best wall seconds) over ``repeat`` runs of ``fn``."""
+    best_cpu = best_wall = float("inf")
+    for _ in range(repeat):
+        wall, cpu = time.perf_counter(), time.process_time()
+        fn()
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+        best_wall = min(best_wall, time.perf_counter() - wall)
+    return best_cpu, best_wall
+
+
+def in_memory(n: int, repeat: int) -> None:
+    """Every in-memory measurement on one set of ``n`` agents, printed as one table."""
+    from longcomp_bench.evaluation.api import evaluate
+    from longcomp_bench.evaluation.groundtruth import GroundTruth
+    from longcomp_bench.evaluation.metrics import agent_metrics, resolve_kernel
+    from longcomp_bench.evaluation.submission import Submission, SubmissionMeta
+
+    traj, prob, future, valid = synthetic_agents(n)
+    rng = np.random.default_rng(1)
+    gt = ground_truth_from_arrays(_manifest(n, rng), SHA, future, valid, setting="closed_world",
+                                  dataset="longcomp-synth")
+    meta = SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "bench", SHA)
+    sub = Submission(gt.scenario_id, gt.track_id, traj, prob, meta)
+    # The same agents in another order than the ground truth's: every key is looked up.
+    order = rng.permutation(n)
+    shuffled_gt = gt.take(order)
+
+    def fresh(truth: GroundTruth) -> GroundTruth:
+        # A new object over the same arrays: no label encodings or key index cached from a former run.
+        return dataclasses.replace(truth)
+
+    def run_evaluate(truth: GroundTruth, threads: int, kernel: str) -> None:
+        config = EvalConfig(n_bootstrap=0, threads=threads, kernel=kernel)
+        evaluate(sub, gt=fresh(truth), config=config)
+
+    compiled = resolve_kernel("auto") == "compiled"
+    agent_metrics(traj[:8], prob[:8], future[:8], valid[:8])  # compile (or load) the kernel before timing
+    reference = plain_numpy_metrics(traj, prob, future, valid)
+    kernel_values = agent_metrics(traj, prob, future, valid).values
+    numpy_values = agent_metrics(traj, prob, future, valid, kernel="numpy").values
+    rows: list[tuple[str, tuple[float, float]]] = [
+        ("floor: np.sum over the float32 predictions", _best(lambda: np.sum(traj), repeat)),
+        (f"plain float64 numpy pass ({PLAIN_BLOCK_AGENTS}-agent blocks)",
+         _best(lambda: plain_numpy_metrics(traj, prob, future, valid), repeat)),
+    ]
+    kernels = (["compiled"] if compiled else []) + ["numpy"]
+    for kernel in kernels:
+        for threads in (1, 2):
+            rows.append((f"agent_metrics, {kernel} kernel, {threads} thread{'s' if threads > 1 else ''}",
+                         _best(lambda k=kernel, t=threads: agent_metrics(traj, prob, future, valid, kernel=k,
+                                                                         threads=t), repeat)))
+    for kernel in kernels[:1]:
+        for threads in (1, 2):
+            plural = "s" if threads > 1 else ""
+            rows.append((f"evaluate(), in ground-truth order, {threads} thread{plural}",
+                         _best(lambda t=threads, k=kernel: run_evaluate(gt, t, k), repeat)))
+            rows.append((f"evaluate(), in another order, {threads} thread{plural}",
+                         _best(lambda t=threads, k=kernel: run_evaluate(shuffled_gt, t, k), repeat)))
+    floor_cpu = rows[0][1][0]
+    kernel_cpu = dict(rows)[f"agent_metrics, {kernels[0]} kernel, 1 thread"][0]
+    print(f"\n{n:,} agents in memory ({traj.nbytes / 1e6:,.0f} MB of float32 predictions), best of {repeat}; "
+          f"load average {_load()}")
+    print(f"{'':58s} {'CPU s':>8s} {'agents/s (CPU)':>15s} {'x floor':>8s} {'x kernel':>9s} {'wall s':>8s} "
+          f"{'agents/s (wall)':>16s}")
+    for label, (cpu, wall) in rows:
+        print(f"{label:58s} {cpu:8.3f} {n / cpu:15,.0f} {cpu / floor_cpu:8.1f} {cpu / kernel_cpu:9.2f} "
+              f"{wall:8.3f} {n / wall:16,.0f}")
+    print("(threads > 1: the CPU columns add up the threads; their speed-up shows in the wall columns)")
+    ok = ~np.isnan(reference)
+    for name, values in (("kernel (auto)", kernel_values), ("numpy kernel", numpy_values)):
+        same_nan = np.array_equal(np.isnan(values), ~ok)
+        print(f"{name} vs plain float64 pass: max |difference| {np.abs(values[ok] - reference[ok]).max():.2e} m"
+              f"{'' if same_nan else ' (NaN rows differ!)'}")
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def streamed(n: int, shard: int, threads: int, repeat: int) -> None:
+    """The streamed measurements: a sharded submission on disk, each step in a fresh process."""
+    with tempfile.TemporaryDirectory(prefix="bench_evaluate_") as tmp:
+        folder = Path(tmp)
+        # Every step runs in its own process, this one included, so that each peak RSS is that step's.
+        t0 = time.perf_counter()
+        run_child(f"prepare:{n}:{shard}", folder, threads)
+        shards = len(list((folder / "pred").glob("part-*.npz")))
+        print(
+            f"\nstreamed: {n:,} agents in {shards} shards of <= {shard:,} "
+            f"({n * 6 * 80 * 2 * 4 / 1e6:,.0f} MB of float32 trajectories); "
+            f"data written in {time.perf_counter() - t0:.1f} s; threads = {threads}; load average {_load()}"
+        )
+        floor = run_child("floor", folder, threads, repeat)
+        _report("floor: np.sum over the prediction arrays", floor, None)
+        for task, label in (
+            ("evaluate", "evaluate, no bootstrap"),
+            ("evaluate_bootstrap", "evaluate, 1,000 bootstrap replicates"),
+        ):
+            _report(label, run_child(task, folder, threads, repeat), floor["seconds"])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", type=int, default=200_000)
-    parser.add_argument("--shard", type=int, default=25_000, help="agents per submission shard")
-    parser.add_argument("--threads", type=int, default=EvalConfig().threads, help="kernel and bootstrap threads")
-    parser.add_argument("--repeat", type=int, default=2, help="runs per measurement; the best is printed")
+    parser.add_argument("--agents", type=int, nargs="*", default=[20_000, 200_000],
+                        help="agent counts of the in-memory measurements")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per measurement; the best is printed")
+    parser.add_argument("--streamed", type=int, default=0, metavar="N",
+                        help="also time evaluation streamed from a sharded submission of N agents")
+    parser.add_argument("--shard", type=int, default=25_000, help="agents per submission shard (--streamed)")
+    parser.add_argument("--threads", type=int, default=EvalConfig().threads,
+                        help="kernel and bootstrap threads of the streamed measurements")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--folder", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         print(json.dumps(child(args.child, args.folder, args.threads, args.repeat)))
         return
-    with tempfile.TemporaryDirectory(prefix="bench_evaluate_") as tmp:
-        folder = Path(tmp)
-        # Every step runs in its own process, this one included, so that each peak RSS is that step's.
-        t0 = time.perf_counter()
-        run_child(f"prepare:{args.agents}:{args.shard}", folder, args.threads)
-        shards = len(list((folder / "pred").glob("part-*.npz")))
-        print(
-            f"agents: {args.agents:,} in {shards} shards of <= {args.shard:,} "
-            f"({args.agents * 6 * 80 * 2 * 4 / 1e6:,.0f} MB of float32 trajectories); "
-            f"data written in {time.perf_counter() - t0:.1f} s"
-        )
-        floor = run_child("floor", folder, args.threads, args.repeat)
-        _report("floor: np.sum over the prediction arrays", floor, None)
-        for task, label in (
-            ("evaluate", "evaluate, no bootstrap"),
-            ("evaluate_bootstrap", "evaluate, 1,000 bootstrap replicates"),
-        ):
-            _report(label, run_child(task, folder, args.threads, args.repeat), floor["seconds"])
-        k = run_child("kernel", folder, args.threads, args.repeat)
-        print(
-            f"kernel alone, {k['n']:,} agents in memory: {k['n'] / k['seconds']:,.0f} agents/s, "
-            f"{k['seconds'] / k['floor']:.1f}x an in-memory np.sum over them (threads = {args.threads})"
-        )
+    for n in args.agents:
+        in_memory(n, args.repeat)
+    if args.streamed:
+        streamed(args.streamed, args.shard, args.threads, args.repeat)
 
 
 if __name__ == "__main__":

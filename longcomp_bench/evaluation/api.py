@@ -36,6 +36,7 @@ from longcomp_bench.evaluation.validation import (
     check_batch,
     check_keys,
     check_meta,
+    rows_in_reference_order,
 )
 
 if TYPE_CHECKING:
@@ -216,8 +217,9 @@ def resolve_ground_truth(
         raise ManifestError(
             f"ground truth has no agents of split(s) {', '.join(absent)} (has {', '.join(truth.splits())})"
         )
-    keep = np.isin(truth.split, list(splits))
-    return truth if keep.all() else truth.take(keep)
+    if present <= set(splits):
+        return truth
+    return truth.take(np.isin(truth.split, list(splits)))
 
 
 def _target_splits(
@@ -236,11 +238,15 @@ def _split_label(truth: GroundTruth, split: str) -> str:
 
 def _check_submission_keys(
     reader: SubmissionReader, truth: GroundTruth, split: str, allow_missing: bool
-) -> None:
+) -> np.ndarray:
+    """Check a submission's keys against its split; returns the ground-truth row of each agent."""
     sid, tid = reader.keys()
     if tid.dtype != np.int64:
         raise SubmissionError(f"{reader.source}: track_id has dtype {tid.dtype}, expected int64")
-    check_keys(
+    in_order = rows_in_reference_order(sid, tid, truth.scenario_id, truth.track_id, truth.split == split)
+    if in_order is not None:  # the split's agents in ground-truth order: no key index needed
+        return in_order
+    return check_keys(
         sid,
         tid,
         truth.index,
@@ -325,6 +331,7 @@ def evaluate(
         progress=progress,
     )
     # Everything that can be checked without reading the predictions is checked first.
+    rows: dict[str, np.ndarray] = {}
     for name in targets:
         reader = readers[name]
         check_meta(
@@ -335,13 +342,16 @@ def evaluate(
             split=name,
             manifest_sha256=truth.manifest_sha256,
         )
-        _check_submission_keys(reader, truth, name, config.allow_missing)
+        rows[name] = _check_submission_keys(reader, truth, name, config.allow_missing)
     evaluator = Evaluator(truth, config, method=method or "", reference=reference)
     total = sum(readers[name].num_agents for name in targets)
     with tqdm(total=total, desc="evaluate", unit="agent", disable=not progress, leave=False) as bar:
         for name in targets:
             reader = readers[name]
             dtypes = TRAJECTORY_DTYPES_MEMORY if reader.in_memory else TRAJECTORY_DTYPES_FILE
+            # Batches come in the order of reader.keys(), so their rows are known from the key
+            # check above; the evaluator confirms them by comparing keys instead of a lookup.
+            offset = 0
             for source, batch in reader.iter_batches(config.batch_agents):
                 check_batch(
                     batch,
@@ -350,7 +360,10 @@ def evaluate(
                     trajectory_dtypes=dtypes,
                     check_finite=False,
                 )
-                evaluator.update(batch, source=source)
+                evaluator._update_rows(
+                    batch, rows[name][offset : offset + len(batch)], source, same_arrays=reader.in_memory
+                )
+                offset += len(batch)
                 bar.update(len(batch))
     return evaluator.compute()
 

@@ -36,7 +36,7 @@ from longcomp_bench.evaluation.constants import (
 )
 from longcomp_bench.evaluation.groundtruth import GroundTruth
 from longcomp_bench.evaluation.keys import describe_agents, repeated_rows
-from longcomp_bench.evaluation.metrics import BLOCK_AGENTS, agent_metrics
+from longcomp_bench.evaluation.metrics import BLOCK_AGENTS, KERNELS, agent_metrics
 from longcomp_bench.evaluation.result import (
     Comparison,
     EvalResult,
@@ -69,8 +69,10 @@ class EvalConfig:
         seed: bootstrap seed.
         confidence: coverage of the intervals.
         min_group_size: agents a composition needs to be eligible as the worst group.
-        block_agents: agents per metric-kernel block.
+        block_agents: agents per block of the numpy metric kernel.
         threads: threads of the metric kernel and the bootstrap (results do not depend on it).
+        kernel: metric kernel, ``auto`` (compiled when numba is installed), ``compiled`` or
+            ``numpy``; they agree within 1e-9 m (``longcomp_bench.evaluation.metrics``).
         batch_agents: agents per batch when streaming a submission from disk.
         allow_missing: score a submission that lacks some agents of the split (counted as missing)
             instead of rejecting it.
@@ -84,6 +86,7 @@ class EvalConfig:
     min_group_size: int = MIN_GROUP_SIZE
     block_agents: int = BLOCK_AGENTS
     threads: int = DEFAULT_THREADS
+    kernel: str = "auto"
     batch_agents: int = DEFAULT_BATCH_AGENTS
     allow_missing: bool = False
 
@@ -99,11 +102,13 @@ class EvalConfig:
         for name in ("block_agents", "threads", "batch_agents", "min_group_size"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.kernel not in KERNELS:
+            raise ConfigError(f"kernel must be one of {KERNELS}, got {self.kernel!r}")
 
 
 # Options that only change how fast a result is computed; left out of results so that their bytes
 # do not depend on them, and ignored when evaluators are merged.
-_EXECUTION_FIELDS: Final = ("block_agents", "threads", "batch_agents")
+_EXECUTION_FIELDS: Final = ("block_agents", "threads", "kernel", "batch_agents")
 
 ReferenceLike = EvalResult | str | os.PathLike[str] | None
 
@@ -241,7 +246,7 @@ class Evaluator:
             trajectory_dtypes=TRAJECTORY_DTYPES_MEMORY,
             check_finite=False,
         )
-        sid, tid = sub.scenario_id.astype(str), sub.track_id
+        sid, tid = sub.scenario_id.astype(str, copy=False), sub.track_id
         rows = self.gt.index.lookup(sid, tid)
         unknown = rows < 0
         if unknown.any():
@@ -255,20 +260,46 @@ class Evaluator:
                 f"{source}: {int(repeated.sum())} agents were already scored (duplicate keys), "
                 f"e.g. {describe_agents(sid[repeated], tid[repeated])}"
             )
+        self._score(sub, rows, source)
+
+    def _update_rows(self, batch: Submission, rows: np.ndarray, source: str, *, same_arrays: bool = False) -> None:
+        """``update`` for a batch that ``check_batch`` accepted and whose ground-truth rows are known.
+
+        ``evaluate`` checks the keys of a whole submission once (``check_keys``), which gives each
+        agent's row; its batches then need no lookup. The rows are confirmed by comparing the
+        batch's keys with the ground truth's, much cheaper than a lookup, unless ``same_arrays``
+        says the batch is a slice of the very arrays that were checked (an in-memory submission).
+        A batch whose keys do not match takes the full ``update``.
+        """
+        gt = self.gt
+        if (
+            len(rows) != len(batch)
+            or self._submitted[rows].any()
+            or not (same_arrays or (np.array_equal(gt.track_id[rows], batch.track_id)
+                                    and np.array_equal(gt.scenario_id[rows], batch.scenario_id)))
+        ):
+            self.update(batch, source=source)
+            return
+        self._score(batch, rows, source)
+
+    def _score(self, sub: Submission, rows: np.ndarray, source: str) -> None:
+        """Score a valid batch into ground-truth rows ``rows`` (known, distinct, not yet scored)."""
         scores = agent_metrics(
             sub.trajectories,
             sub.probabilities,
-            self.gt.future[rows],
-            self.gt.future_valid[rows],
+            self.gt.future,
+            self.gt.future_valid,
+            rows=rows,
             miss_threshold_m=self.config.miss_threshold_m,
             block_agents=self.config.block_agents,
             threads=self.config.threads,
+            kernel=self.config.kernel,
         )
         if not scores.finite.all():
             bad = ~scores.finite
             raise SubmissionError(
                 f"{source}: {int(bad.sum())} agents have non-finite trajectories (NaN or inf), "
-                f"e.g. {describe_agents(sid[bad], tid[bad])}"
+                f"e.g. {describe_agents(sub.scenario_id[bad], sub.track_id[bad])}"
             )
         self._values[rows] = scores.values
         self._submitted[rows] = True
@@ -304,7 +335,9 @@ class Evaluator:
 
     def _split_result(self, split: str) -> tuple[SplitResult, Float64Array | None]:
         gt, cfg = self.gt, self.config
-        in_split = gt.split == split
+        split_names, split_codes = gt.codes("split")  # integer codes: cheaper than comparing strings
+        code = int(np.searchsorted(split_names, split))
+        in_split = split_codes == (code if code < len(split_names) and split_names[code] == split else -1)
         missing = in_split & ~self._submitted
         if missing.any() and not cfg.allow_missing:
             label = f"{gt.setting}/{split}" if gt.setting else split

@@ -31,7 +31,7 @@ from longcomp_bench.evaluation.constants import (
     GT_FORMAT_VERSION,
     SPLIT_NAMES,
 )
-from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, key_digest
+from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, encode_labels, key_digest
 from longcomp_bench.evaluation.npzio import NpyMember, write_npz
 from longcomp_bench.io.atomic import atomic_path
 from longcomp_bench.io.scenario import Scenario
@@ -148,8 +148,7 @@ class GroundTruth:
         """Dictionary encoding of a label field: (sorted distinct values (G,), (N,) int codes into them)."""
         cache = self._codes_cache
         if name not in cache:
-            names, inverse = np.unique(np.asarray(getattr(self, name)).astype(str), return_inverse=True)
-            cache[name] = (names, inverse.reshape(-1).astype(np.int64))
+            cache[name] = encode_labels(np.asarray(getattr(self, name)).astype(str, copy=False))
         return cache[name]
 
     def composition_codes(self) -> tuple[StrArray, np.ndarray]:
@@ -159,10 +158,10 @@ class GroundTruth:
             e_names, e_codes = self.codes("c_e")
             s_names, s_codes = self.codes("c_s")
             pair = e_codes * max(len(s_names), 1) + s_codes
-            present, inverse = np.unique(pair, return_inverse=True)
+            present, inverse = encode_labels(pair)
             e_part, s_part = e_names[present // max(len(s_names), 1)], s_names[present % max(len(s_names), 1)]
             names = np.char.add(np.char.add(e_part.astype(str), COMPOSITION_SEPARATOR), s_part.astype(str))
-            cache["composition"] = (names, inverse.reshape(-1).astype(np.int64))
+            cache["composition"] = (names, inverse)
         return cache["composition"]
 
     @cached_property
@@ -170,11 +169,15 @@ class GroundTruth:
         """sha256 over the ordered agent keys; two evaluators merge only over the same ground truth."""
         return f"{self.manifest_sha256}:{key_digest(self.scenario_id, self.track_id)}"
 
-    def splits(self) -> tuple[str, ...]:
-        """Splits present, the standard ones first in pipeline order."""
-        present = set(np.unique(self.split).tolist())
+    @cached_property
+    def _split_names(self) -> tuple[str, ...]:
+        present = set(self.codes("split")[0].tolist())
         ordered = [s for s in SPLIT_NAMES if s in present]
         return tuple(ordered + sorted(present - set(ordered)))
+
+    def splits(self) -> tuple[str, ...]:
+        """Splits present, the standard ones first in pipeline order (computed once)."""
+        return self._split_names
 
     def take(self, rows: np.ndarray) -> GroundTruth:
         """A new ground truth with the given rows (indices or boolean mask)."""

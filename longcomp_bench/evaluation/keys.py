@@ -33,6 +33,48 @@ def describe_agents(scenario_id: StrArray, track_id: IntArray, limit: int = MAX_
     return ", ".join(shown) + more
 
 
+_HASH_MULTIPLIER: Final = np.uint64(0x9E3779B97F4A7C15)  # odd 64-bit constant: mixes every word
+
+
+def encode_labels(values: np.ndarray) -> tuple[np.ndarray, Int64Array]:
+    """``np.unique(values, return_inverse=True)``, fast for the few distinct labels of a manifest.
+
+    ``np.unique`` sorts all N values; for strings that costs tens of milliseconds per 100k.
+    Here each string's fixed-width buffer is hashed to a uint64 (a few passes over its words),
+    the hashes are sorted (integers: several times faster than strings) and every value is
+    checked to equal its group's representative, so a hash collision cannot merge two labels
+    (it falls back to ``np.unique``). Only the G distinct labels are sorted.
+
+    Args:
+        values: (N,) strings (numpy ``U``, or anything ``astype(str)`` takes) or integers (these
+            go to ``np.unique`` directly).
+
+    Returns:
+        (G,) sorted distinct values and (N,) int64 codes into them, exactly as ``np.unique``.
+    """
+    values = np.asarray(values)
+    if values.dtype.kind not in "iub":
+        values = values.astype(str, copy=False)
+    n = len(values)
+    width = values.dtype.itemsize
+    if values.dtype.kind in "iub" or n == 0 or width == 0:  # integers sort fast as they are
+        names, inverse = np.unique(values, return_inverse=True)
+        return names, inverse.reshape(-1).astype(np.int64)
+    digest = _string_digest(values)
+    distinct, codes = np.unique(digest, return_inverse=True)  # integers: a fast sort
+    codes = codes.reshape(-1)
+    representative = np.empty(len(distinct), dtype=np.int64)
+    representative[codes] = np.arange(n)
+    names = values[representative]
+    if not np.array_equal(names[codes], values):  # a collision: two labels share a hash
+        names, inverse = np.unique(values, return_inverse=True)
+        return names, inverse.reshape(-1).astype(np.int64)
+    order = np.argsort(names, kind="stable")
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    return names[order], rank[codes]
+
+
 def _codes(values: np.ndarray, vocabulary: np.ndarray) -> tuple[Int64Array, BoolArray]:
     """Positions of ``values`` in the sorted unique ``vocabulary`` and whether each is present."""
     if len(vocabulary) == 0:
@@ -43,8 +85,40 @@ def _codes(values: np.ndarray, vocabulary: np.ndarray) -> tuple[Int64Array, Bool
     return clipped.astype(np.int64), np.asarray(found, dtype=bool)
 
 
+def _string_digest(values: StrArray) -> np.ndarray:
+    """(N,) uint64 hash of each string's fixed-width buffer (equal strings, equal hashes)."""
+    n = len(values)
+    width = values.dtype.itemsize
+    digest = np.zeros(n, dtype=np.uint64)
+    if n == 0 or width == 0:
+        return digest
+    words = np.ascontiguousarray(values).view(np.uint8).reshape(n, width)
+    words = words.view(np.uint64) if width % 8 == 0 else words.view(np.uint32)
+    for column in words.T:  # a loop over the words of one string (a handful), not over values
+        digest *= _HASH_MULTIPLIER
+        digest += column
+    return digest
+
+
+def _key_digest(scenario_id: StrArray, track_id: Int64Array) -> np.ndarray:
+    """(N,) uint64 hash of each (scenario_id, track_id) key."""
+    digest = _string_digest(scenario_id)
+    digest *= _HASH_MULTIPLIER
+    digest += track_id.view(np.uint64)
+    # A final mix (xor-shift, multiply) so that keys of one scenario do not hash to neighbours.
+    digest ^= digest >> np.uint64(29)
+    digest *= _HASH_MULTIPLIER
+    digest ^= digest >> np.uint64(32)
+    return digest
+
+
 class AgentIndex:
     """Row lookup for a fixed set of unique agent keys (a manifest or a ground-truth cache).
+
+    Keys are hashed to uint64 and the hashes sorted, so a lookup is an integer binary search
+    plus one comparison of the found keys with the queried ones (an exact check: a hash
+    collision can never return a wrong row). Should two reference keys share a hash, the index
+    falls back to sorted integer codes of the scenario ids and track ids (exact, slower).
 
     Args:
         scenario_id: (N,) scenario ids of the reference agents.
@@ -55,25 +129,39 @@ class AgentIndex:
     """
 
     def __init__(self, scenario_id: StrArray, track_id: Int64Array) -> None:
-        scenario_id = np.asarray(scenario_id).astype(str)
+        scenario_id = np.asarray(scenario_id).astype(str, copy=False)
         track_id = np.asarray(track_id, dtype=np.int64)
-        self._scenarios = np.unique(scenario_id)
-        self._tracks = np.unique(track_id)
-        s_code, _ = _codes(scenario_id, self._scenarios)
-        t_code, _ = _codes(track_id, self._tracks)
+        self.size = len(scenario_id)
+        self._scenario_id, self._track_id = scenario_id, track_id
+        digest = _key_digest(scenario_id, track_id)
+        order = np.argsort(digest, kind="stable")
+        self._rows = order.astype(np.int64)
+        self._sorted = digest[order]
+        self._hashed = True
+        same = np.flatnonzero(self._sorted[1:] == self._sorted[:-1])
+        if same.size:
+            a, b = self._rows[same], self._rows[same + 1]
+            dup = (scenario_id[a] == scenario_id[b]) & (track_id[a] == track_id[b])
+            if dup.any():
+                rows = b[dup]
+                raise ValueError(
+                    f"{int(dup.sum())} duplicate agent keys, e.g. {describe_agents(scenario_id[rows], track_id[rows])}"
+                )
+            self._build_exact()  # distinct keys sharing a hash: exact codes instead
+
+    def _build_exact(self) -> None:
+        """Sorted composite integer codes of (scenario, track): exact, with string sorts."""
+        self._hashed = False
+        self._scenarios = np.unique(self._scenario_id)
+        self._tracks = np.unique(self._track_id)
+        s_code, _ = _codes(self._scenario_id, self._scenarios)
+        t_code, _ = _codes(self._track_id, self._tracks)
         if len(self._scenarios) * max(len(self._tracks), 1) >= 2**62:
             raise ValueError("too many distinct scenarios x track ids for 64-bit composite keys")
         composite = s_code * len(self._tracks) + t_code
         order = np.argsort(composite, kind="stable")
         self._sorted = composite[order]
         self._rows = order.astype(np.int64)
-        dup = np.flatnonzero(self._sorted[1:] == self._sorted[:-1])
-        if dup.size:
-            rows = self._rows[dup + 1]
-            raise ValueError(
-                f"{dup.size} duplicate agent keys, e.g. {describe_agents(scenario_id[rows], track_id[rows])}"
-            )
-        self.size = len(scenario_id)
 
     def __len__(self) -> int:
         return self.size
@@ -88,14 +176,26 @@ class AgentIndex:
         Returns:
             (M,) int64 row indices, -1 for unknown agents.
         """
-        scenario_id = np.asarray(scenario_id).astype(str)
+        scenario_id = np.asarray(scenario_id).astype(str, copy=False)
         track_id = np.asarray(track_id, dtype=np.int64)
-        s_code, s_found = _codes(scenario_id, self._scenarios)
-        t_code, t_found = _codes(track_id, self._tracks)
-        composite = s_code * len(self._tracks) + t_code
         rows = np.full(len(scenario_id), -1, dtype=np.int64)
         if self.size == 0:
             return rows
+        if self._hashed:
+            query = _key_digest(scenario_id, track_id)
+            pos = np.minimum(np.searchsorted(self._sorted, query), self.size - 1)
+            found = self._rows[pos]
+            # Reference hashes are distinct, so the found row is the only candidate for the key.
+            hit = (
+                (self._sorted[pos] == query)
+                & (self._track_id[found] == track_id)
+                & (self._scenario_id[found] == scenario_id)
+            )
+            rows[hit] = found[hit]
+            return rows
+        s_code, s_found = _codes(scenario_id, self._scenarios)
+        t_code, t_found = _codes(track_id, self._tracks)
+        composite = s_code * len(self._tracks) + t_code
         pos = np.minimum(np.searchsorted(self._sorted, composite), self.size - 1)
         hit = s_found & t_found & (self._sorted[pos] == composite)
         rows[hit] = self._rows[pos[hit]]

@@ -24,7 +24,7 @@ from longcomp_bench.evaluation.constants import (
     SUBMISSION_FORMAT_VERSION,
 )
 from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask, repeated_rows
-from longcomp_bench.typing import BoolArray, IntArray, StrArray
+from longcomp_bench.typing import BoolArray, Int64Array, IntArray, StrArray
 
 if TYPE_CHECKING:
     from longcomp_bench.evaluation.submission import Submission, SubmissionMeta
@@ -151,7 +151,13 @@ def check_probabilities(batch: Submission, source: str, *, tolerance: float = PR
     Raises:
         SubmissionError: with the count and the first agents at fault.
     """
-    prob = np.asarray(batch.probabilities, dtype=np.float64)
+    prob = np.asarray(batch.probabilities)
+    # One pass decides the usual case: a finite float64 row sum means every entry is finite (an
+    # inf or NaN entry makes the sum inf or NaN; float32 entries cannot overflow it).
+    total = prob.sum(axis=1, dtype=np.float64)
+    if np.isfinite(total).all() and (np.abs(total - 1.0) <= tolerance).all() and not (prob < 0).any():
+        return
+    prob = prob.astype(np.float64)
     bad = ~np.isfinite(prob).all(axis=1)
     if bad.any():
         raise SubmissionError(
@@ -173,6 +179,29 @@ def check_probabilities(batch: Submission, source: str, *, tolerance: float = PR
         )
 
 
+def rows_in_reference_order(
+    scenario_id: StrArray,
+    track_id: Int64Array,
+    expected_scenario_id: StrArray,
+    expected_track_id: IntArray,
+    eligible: BoolArray | None,
+) -> Int64Array | None:
+    """Rows of a submission listing exactly the eligible reference agents in reference order, else None.
+
+    Predictions are usually written in manifest order; recognising that takes two array
+    comparisons instead of a sorted lookup of every key.
+    """
+    rows = np.arange(len(expected_track_id), dtype=np.int64) if eligible is None else np.flatnonzero(eligible)
+    if len(rows) != len(track_id):
+        return None
+    ref_tid = np.asarray(expected_track_id)[rows]
+    if not np.array_equal(ref_tid, track_id):
+        return None
+    if not np.array_equal(np.asarray(expected_scenario_id)[rows], scenario_id):
+        return None
+    return rows
+
+
 def check_keys(
     scenario_id: StrArray,
     track_id: IntArray,
@@ -184,7 +213,7 @@ def check_keys(
     *,
     allow_missing: bool = False,
     eligible: BoolArray | None = None,
-) -> None:
+) -> IntArray:
     """Duplicates, agents outside the split and agents missing from it, with counts and first ids.
 
     Args:
@@ -196,14 +225,20 @@ def check_keys(
         allow_missing: accept a submission that covers only part of the split.
         eligible: (N,) which reference agents belong to the split (default all).
 
+    Returns:
+        (M,) the reference row of each submitted agent (all known and distinct once this returns).
+
     Raises:
         SubmissionError: for the first failing check.
     """
-    scenario_id = np.asarray(scenario_id).astype(str)
+    scenario_id = np.asarray(scenario_id).astype(str, copy=False)
     track_id = np.asarray(track_id)
     if track_id.dtype.kind not in "iu":
         raise SubmissionError(f"{source}: track_id has dtype {track_id.dtype}, expected int64")
     track_id = track_id.astype(np.int64)
+    in_order = rows_in_reference_order(scenario_id, track_id, expected_scenario_id, expected_track_id, eligible)
+    if in_order is not None:
+        return in_order  # exactly the split's agents, each once: nothing else to check
     rows = expected.lookup(scenario_id, track_id)
     known = rows >= 0
     dup = np.zeros(len(rows), dtype=bool)
@@ -223,7 +258,7 @@ def check_keys(
             f"e.g. {describe_agents(scenario_id[extra], track_id[extra])}"
         )
     if allow_missing:
-        return
+        return rows
     wanted = np.ones(len(expected), dtype=bool) if eligible is None else eligible
     covered = np.zeros(len(expected), dtype=bool)
     covered[rows] = True
@@ -234,3 +269,4 @@ def check_keys(
             f"{source}: {int(missing.sum())} of the {int(wanted.sum())} agents of split {label} are missing, "
             f"e.g. {describe_agents(ref_sid[missing], ref_tid[missing])}"
         )
+    return rows

@@ -274,3 +274,36 @@ def test_result_bytes_do_not_depend_on_threads_or_batches(files):
     one = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
     other = EvalConfig(n_bootstrap=200, threads=2, batch_agents=17, block_agents=5)
     assert evaluate([files.seen, files.unseen], gt=files.gt, config=other).to_json() == one.to_json()
+
+
+@pytest.mark.parametrize("kernel", ["numpy", "auto"])
+def test_result_bytes_do_not_depend_on_the_order_of_the_predictions(gt, kernel):
+    """In ground-truth order (rows found by comparing keys) or shuffled (rows looked up): same bytes."""
+    config = EvalConfig(n_bootstrap=200, kernel=kernel, batch_agents=37)
+    in_order = predictions_for(gt, "test_seen", noise=1.0, method="A")
+    shuffled = in_order.take(np.random.default_rng(4).permutation(len(in_order)))
+    one = evaluate(in_order, gt=gt, split="test_seen", config=config)
+    assert evaluate(shuffled, gt=gt, split="test_seen", config=config).to_json() == one.to_json()
+
+
+def test_compiled_and_numpy_kernels_give_the_same_result_within_1e9(gt):
+    pytest.importorskip("numba")
+    sub = predictions_for(gt, "test_seen", noise=1.0, method="A")
+    fast = evaluate(sub, gt=gt, split="test_seen", config=EvalConfig(n_bootstrap=0, kernel="compiled"))
+    plain = evaluate(sub, gt=gt, split="test_seen", config=EvalConfig(n_bootstrap=0, kernel="numpy"))
+    for group in ("headline", "overall"):
+        a, b = fast.to_dict()["splits"]["test_seen"][group], plain.to_dict()["splits"]["test_seen"][group]
+        for metric in METRIC_NAMES:
+            assert a[metric] == pytest.approx(b[metric], abs=1e-9)
+
+
+def test_a_batch_whose_keys_differ_from_the_checked_ones_is_looked_up_again(gt):
+    from longcomp_bench.evaluation.evaluator import Evaluator
+
+    sub = predictions_for(gt, "test_seen", noise=1.0, method="A")
+    evaluator = Evaluator(gt, EvalConfig(n_bootstrap=0))
+    wrong_rows = np.roll(np.flatnonzero(gt.split == "test_seen"), 1)  # rows that do not match the keys
+    evaluator._update_rows(sub, wrong_rows, "batch")
+    expected = Evaluator(gt, EvalConfig(n_bootstrap=0))
+    expected.update(sub)
+    np.testing.assert_array_equal(evaluator._values, expected._values)
