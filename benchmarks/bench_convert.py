@@ -1,10 +1,11 @@
-"""Throughput of the raw WOMD converter against its floor, protobuf parsing alone.
+"""Throughput of the raw WOMD converter against its floor: parsing the records plus pickling the result.
 
 Replicates one record (a real WOMD ``Scenario`` from ``--input``, or a synthetic record of
 realistic size) ``--copies`` times with distinct scenario ids into a temporary TFRecord, then
 times, in this one process:
 
-* parse alone: ``Scenario.FromString`` of the full message tree (the floor);
+* the floor: ``Scenario.FromString`` of the full message tree (parse alone), plus a plain
+  ``pickle.dumps`` of the very SD dicts the converter writes for the same records;
 * view parse: the column-wise view the decoder uses;
 * read + CRC: streaming the file with both checksums verified;
 * decode: read + CRC + parse + decode into ``Scenario`` objects;
@@ -21,6 +22,7 @@ Usage: ``python benchmarks/bench_convert.py [--input training.tfrecord-00000-of-
 from __future__ import annotations
 
 import argparse
+import os
 import pickle
 import tempfile
 import time
@@ -29,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from longcomp_bench.io import tfrecord
 from longcomp_bench.io.atomic import atomic_write_bytes, fsync_files
 from longcomp_bench.io.database import pickle_canonical, summary_entry
 from longcomp_bench.io.objects import relaxed_gc
@@ -173,6 +176,14 @@ def main() -> None:
                 SCENARIO_CLASS.FromString(p)
             return n
 
+        # The SD dicts of the same records, built once, outside every timing.
+        sds = [scenario_to_sd(scenario) for scenario in read_womd_tfrecord(path)]
+
+        def pickle_only() -> int:
+            for sd in sds:
+                pickle.dumps(sd, protocol=PICKLE_PROTOCOL)
+            return n
+
         def view_parse() -> int:
             for p in payloads:
                 SCENARIO_VIEW_CLASS.FromString(p)
@@ -200,6 +211,7 @@ def main() -> None:
 
         results = {
             "parse alone (full message tree)": rate(parse, args.repeats),
+            "pickle.dumps of the SD dicts": rate(pickle_only, args.repeats),
             "view parse (decoder's schema)": rate(view_parse, args.repeats),
             "CRC-32C of the payload": rate(crc_only, args.repeats),
             "read + both CRCs": rate(read, args.repeats),
@@ -209,17 +221,24 @@ def main() -> None:
         }
 
         steps = write_path_steps(path, Path(tmp) / "stages", args.repeats)
-    print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process")
+    crc = "google-crc32c" if tfrecord._ACCELERATED else "numpy fallback"
+    print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process; CRC-32C: {crc}; "
+          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"{'':42s} {'wall':>13s} {'':>15s} {'CPU':>13s}")
     for name, (wall, cpu) in results.items():
         print(f"{name:42s} {wall:8.1f} scen/s {1e3 / wall:7.2f} ms/scen {cpu:8.1f} scen/s {1e3 / cpu:7.2f} ms/scen")
     print("write path, step by step (ms/scenario, CPU; wall for the flush):")
     for name, ms in steps.items():
         print(f"  {name:40s} {ms:7.2f}")
-    floor_wall, floor_cpu = results["parse alone (full message tree)"]
+    # Times per scenario add up: the floor is parse + pickle.dumps, each measured on the same records.
+    parse_wall, parse_cpu = (1.0 / r for r in results["parse alone (full message tree)"])
+    pickle_wall, pickle_cpu = (1.0 / r for r in results["pickle.dumps of the SD dicts"])
+    floor_wall, floor_cpu = parse_wall + pickle_wall, parse_cpu + pickle_cpu
+    print(f"floor (parse + pickle.dumps): {floor_wall * 1e3:.2f} ms/scen wall, {floor_cpu * 1e3:.2f} ms/scen CPU")
     for label, key in (("conversion", "convert (full job)"), ("decode", "decode (read + CRC + parse + Scenario)")):
-        wall, cpu = results[key]
-        print(f"{label} / parse time: {floor_wall / wall:.1f}x wall, {floor_cpu / cpu:.1f}x CPU (target <= 2x)")
+        wall, cpu = (1.0 / r for r in results[key])
+        print(f"{label} / floor: {wall / floor_wall:.1f}x wall, {cpu / floor_cpu:.1f}x CPU (target <= 2x); "
+              f"/ parse alone: {wall / parse_wall:.1f}x wall, {cpu / parse_cpu:.1f}x CPU")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,11 @@ its byte offset. Reading stops there: a corrupt length field leaves no trustwort
 the next record, so the records after a bad one are never skipped silently; the caller learns
 that the file is damaged instead of getting a shorter dataset.
 
-CRC-32C (Castagnoli) runs in numpy. Large buffers are split into several thousand equal lanes
+CRC-32C (Castagnoli) comes from ``google-crc32c`` (Google's C library, with the SSE4.2 / ARMv8
+CRC instructions: about 20 GB/s, a few hundredths of a millisecond per WOMD record). Where that
+library is missing, or only its pure-Python build is installed, a numpy implementation gives the
+same values (tested against each other and against the standard test vectors) at about
+0.3-0.5 GB/s. Large buffers are split into several thousand equal lanes
 that are checksummed side by side, 4 bytes per step: the register of every lane is xored with
 its next word, and the two 16-bit halves of the result (read through a uint16 view, no shifts
 or masks) index two 64 Ki-entry tables whose entries xor to the new register. The lane
@@ -36,6 +40,14 @@ import numpy as np
 
 from longcomp_bench.errors import TFRecordError
 from longcomp_bench.io.atomic import atomic_path
+
+try:  # the accelerated library; its pure-Python fallback is slower than the numpy one below
+    import google_crc32c as _crc_library
+
+    _ACCELERATED: Final = _crc_library.implementation == "c"
+except ImportError:  # pragma: no cover - depends on the environment
+    _crc_library = None
+    _ACCELERATED = False
 
 CRC32C_POLY: Final = 0x82F63B78  # reflected Castagnoli polynomial
 CRC_MASK_DELTA: Final = 0xA282EAD8  # TFRecord's masking constant
@@ -166,12 +178,22 @@ def _crc32c_python(data: bytes | bytearray | memoryview) -> int:
     return register ^ _U32
 
 
-def crc32c(data: bytes | bytearray | memoryview) -> int:
-    """CRC-32C (Castagnoli) of ``data``: ``crc32c(b"123456789") == 0xE3069283``."""
+def crc32c_numpy(data: bytes | bytearray | memoryview) -> int:
+    """CRC-32C of ``data`` without the library: numpy lanes, or a byte table for short buffers."""
     view = memoryview(data).cast("B")
     if len(view) < _VECTOR_MIN_BYTES:
         return _crc32c_python(view)
     return _crc32c_vector(view)
+
+
+def crc32c(data: bytes | bytearray | memoryview) -> int:
+    """CRC-32C (Castagnoli) of ``data``: ``crc32c(b"123456789") == 0xE3069283``.
+
+    ``google-crc32c`` computes it when its compiled build is installed, else ``crc32c_numpy``.
+    """
+    if _ACCELERATED:
+        return _crc_library.value(data)  # type: ignore[union-attr]
+    return crc32c_numpy(data)
 
 
 def mask_crc(crc: int) -> int:

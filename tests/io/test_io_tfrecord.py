@@ -14,6 +14,7 @@ from longcomp_bench.errors import TFRecordError
 from longcomp_bench.io import tfrecord
 from longcomp_bench.io.tfrecord import (
     crc32c,
+    crc32c_numpy,
     encode_record,
     iter_records,
     mask_crc,
@@ -32,14 +33,37 @@ def _bitwise_crc32c(data: bytes) -> int:
     return crc ^ 0xFFFFFFFF
 
 
-def test_crc32c_known_values() -> None:
-    assert crc32c(b"123456789") == 0xE3069283
-    assert crc32c(b"") == 0
+@pytest.mark.parametrize("crc", [crc32c, crc32c_numpy], ids=["default", "numpy fallback"])
+def test_crc32c_known_values(crc) -> None:
+    assert crc(b"123456789") == 0xE3069283
+    assert crc(b"") == 0
     # RFC 3720 (iSCSI) appendix B.4 test vectors.
-    assert crc32c(bytes(32)) == 0x8A9136AA
-    assert crc32c(b"\xff" * 32) == 0x62A8AB43
-    assert crc32c(bytes(range(32))) == 0x46DD794E
-    assert crc32c(bytes(range(31, -1, -1))) == 0x113FDB5C
+    assert crc(bytes(32)) == 0x8A9136AA
+    assert crc(b"\xff" * 32) == 0x62A8AB43
+    assert crc(bytes(range(32))) == 0x46DD794E
+    assert crc(bytes(range(31, -1, -1))) == 0x113FDB5C
+    # The same vectors, long enough for the numpy lanes (a CRC over 1,024 repeats of a block).
+    assert crc(bytes(32 * 1024)) == _bitwise_crc32c(bytes(32 * 1024))
+
+
+def test_the_accelerated_library_is_used_when_installed() -> None:
+    library = pytest.importorskip("google_crc32c")
+    assert tfrecord._ACCELERATED == (library.implementation == "c")
+
+
+@pytest.mark.parametrize("size", [0, 3, 4, 511, 512, 4099, 131_073, 1_000_003])
+def test_library_and_numpy_fallback_agree(size: int) -> None:
+    data = np.random.default_rng(size + 7).integers(0, 256, size, dtype=np.uint8).tobytes()
+    assert crc32c(data) == crc32c_numpy(data) == crc32c_numpy(memoryview(data)) == crc32c(bytearray(data))
+
+
+def test_records_read_and_write_alike_without_the_library(tmp_path: Path, monkeypatch) -> None:
+    payloads = [b"", b"x", np.random.default_rng(0).integers(0, 256, 70_000, dtype=np.uint8).tobytes()]
+    with_library = write_records(tmp_path / "a.tfrecord", payloads)
+    monkeypatch.setattr(tfrecord, "_ACCELERATED", False)
+    assert write_records(tmp_path / "b.tfrecord", payloads) == with_library
+    assert (tmp_path / "a.tfrecord").read_bytes() == (tmp_path / "b.tfrecord").read_bytes()
+    assert list(iter_records(tmp_path / "a.tfrecord")) == payloads
 
 
 # Sizes around the lane layout's edges: 16-byte lanes up to 8,192 of them (131,072 bytes), then
