@@ -183,28 +183,31 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
     centre_x = to_frame(points[None], origin[:, None], h0[:, None])[..., 0]
     ranked = np.where(np.isfinite(dist), dist, np.inf)
     rows = np.arange(n)
+    # The closest instance and the closest ahead, side by side on a leading axis of 2: one pass
+    # of array operations for both (every value is computed exactly as it would be alone).
+    score = np.where(np.stack([np.ones((n, count), dtype=bool), centre_x > 0]), ranked[None], np.inf)
+    choice = score.argmin(axis=2)  # (2, N)
+    present = current_ok[None] & np.isfinite(np.take_along_axis(score, choice[..., None], axis=2)[..., 0])
+    local = to_frame(nearest[rows, choice], origin, h0)  # (2, N, 2)
+    # The history series follows the instance chosen at the current step.
+    if polygons is None:
+        history_dist = norm2(pos[None] - points[choice][:, :, None])
+    else:
+        history_dist, _ = polygon_distance(pos[None], polygons.vertices[choice][:, :, None],
+                                           polygons.vertex_valid[choice][:, :, None], closest=False)
+    history_dist = np.where(valid[None], history_dist, 0.0)
+    bearing = direction(local)
     results = []
-    for mask in (np.ones((n, count), dtype=bool), centre_x > 0):
-        score = np.where(mask, ranked, np.inf)
-        choice = score.argmin(axis=1)
-        present = current_ok & np.isfinite(score[rows, choice])
-        local = to_frame(nearest[rows, choice], origin, h0)
-        # The history series follows the instance chosen at the current step.
-        if polygons is None:
-            history_dist = norm2(pos - points[choice][:, None])
-        else:
-            history_dist, _ = polygon_distance(pos, polygons.vertices[choice][:, None],
-                                               polygons.vertex_valid[choice][:, None])
-        history_dist = np.where(valid, history_dist, 0.0)
+    for k in range(2):
         data = {
-            "distance": dist[rows, choice],
-            **direction(local),
-            **({"state": map_index.light_state[choice]} if device == "traffic_light" else {}),
-            "x": local[:, 0],
-            "y": local[:, 1],
-            "distance_history": (history_dist, valid),
+            "distance": dist[rows, choice[k]],
+            **{name: value[k] for name, value in bearing.items()},
+            **({"state": map_index.light_state[choice[k]]} if device == "traffic_light" else {}),
+            "x": local[k, :, 0],
+            "y": local[k, :, 1],
+            "distance_history": (history_dist[k], valid),
         }
-        results.append((data, present))
+        results.append((data, present[k]))
     return results[0], results[1]
 
 

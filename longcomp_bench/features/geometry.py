@@ -232,20 +232,24 @@ def point_to_polygons(points: FloatArray, vertices: FloatArray, vertex_valid: Bo
         (Q, P) distances in metres and (Q, P, 2) closest points (the query itself when inside).
         Polygons without vertices get an infinite distance.
     """
-    return polygon_distance(points[:, None, :], vertices[None], vertex_valid[None])
+    dist, closest = polygon_distance(points[:, None, :], vertices[None], vertex_valid[None])
+    assert closest is not None
+    return dist, closest
 
 
-def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray
-                     ) -> tuple[FloatArray, FloatArray]:
+def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray, *,
+                     closest: bool = True) -> tuple[FloatArray, FloatArray | None]:
     """Distance from points to filled polygons, with broadcasting over leading axes.
 
     Args:
         points: (..., 2) query points, metres.
         vertices: (..., V, 2) polygon vertices, padded; leading axes broadcast against ``points``.
         vertex_valid: (..., V) which vertices are real; real vertices come first.
+        closest: also return the closest points (skipping them saves work when only distances count).
 
     Returns:
-        (...) distances in metres (0 inside, infinite without vertices) and (..., 2) closest points.
+        (...) distances in metres (0 inside, infinite without vertices) and (..., 2) closest points
+        (None unless ``closest``).
     """
     num_vertices = vertex_valid.sum(axis=-1)
     v_idx = np.arange(vertices.shape[-2])
@@ -257,13 +261,8 @@ def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: Boo
     aq = q - a
     len2 = dot2(ab, ab)
     t = np.clip(np.where(len2 > 0, dot2(aq, ab) / np.where(len2 > 0, len2, 1.0), 0.0), 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    dist = np.where(vertex_valid, norm2(q - closest), np.inf)
-    best = dist.argmin(axis=-1)
-    min_dist = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
-    shape = np.broadcast_shapes(closest.shape[:-1], best.shape + (1,))[:-1]
-    best_point = np.take_along_axis(np.broadcast_to(closest, shape + closest.shape[-2:]),
-                                    np.broadcast_to(best, shape)[..., None, None].repeat(2, axis=-1), axis=-2)[..., 0, :]
+    nearest = a + t[..., None] * ab
+    dist = np.where(vertex_valid, norm2(q - nearest), np.inf)
     # Crossing-number test for the inside (a ray towards +x).
     qx, qy = q[..., 0], q[..., 1]
     ay, by = a[..., 1], b[..., 1]
@@ -272,6 +271,14 @@ def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: Boo
     x_cross = a[..., 0] + (qy - ay) * (b[..., 0] - a[..., 0]) / dy
     crossings = (straddle & (qx < x_cross) & vertex_valid).sum(axis=-1)
     inside = (crossings % 2 == 1) & (num_vertices >= 3)
+    if not closest:
+        # The smallest distance is the one at the first minimising vertex, as below.
+        return np.where(inside, 0.0, dist.min(axis=-1)), None
+    best = dist.argmin(axis=-1)
+    min_dist = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
+    shape = np.broadcast_shapes(nearest.shape[:-1], best.shape + (1,))[:-1]
+    best_point = np.take_along_axis(np.broadcast_to(nearest, shape + nearest.shape[-2:]),
+                                    np.broadcast_to(best, shape)[..., None, None].repeat(2, axis=-1), axis=-2)[..., 0, :]
     min_dist = np.where(inside, 0.0, min_dist)
     best_point = np.where(inside[..., None], np.broadcast_to(points, best_point.shape), best_point)
     return min_dist, best_point

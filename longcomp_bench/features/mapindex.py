@@ -284,7 +284,8 @@ class MapIndex:
         seg_b = path[:, 1:]
         seg_valid = path_valid[:, 1:]
         last_seg = total - 2
-        t_raw, _, _ = _project(points[:, :, None, :], seg_a[:, None], seg_b[:, None], clamp=False)
+        # Only the parameter is needed here: the distance is taken below, to the clamped foot point.
+        t_raw, _, _ = _segment_parameter(points[:, :, None, :], seg_a[:, None], seg_b[:, None])
         seg_index = np.arange(width - 1)
         t_lo = np.where(seg_index[None, :] == 0, -np.inf, 0.0)
         t_hi = np.where(seg_index[None, :] == last_seg[:, None], np.inf, 1.0)
@@ -387,6 +388,20 @@ def _resample(points: Float64Array, lane_of: Int64Array, spacing: float) -> tupl
     return points[origin] + frac[:, None] * seg_ext[origin], lane_of[origin]
 
 
+def _segment_parameter(p: Float64Array, a: Float64Array, b: Float64Array
+                       ) -> tuple[Float64Array, Float64Array, Float64Array]:
+    """Unclamped parameter ``t`` of the projection of points on the lines ``a -> b`` (0 for a point segment).
+
+    Returns:
+        ``t``, ``b - a`` and ``p - a`` (broadcast shapes ``(..., 2)``).
+    """
+    ab = b - a
+    ap = p - a
+    len2 = dot2(ab, ab)
+    t = np.where(len2 > 0, dot2(ap, ab) / np.where(len2 > 0, len2, 1.0), 0.0)
+    return t, ab, ap
+
+
 def _project(p: Float64Array, a: Float64Array, b: Float64Array, clamp: bool = True
              ) -> tuple[Float64Array, Float64Array, Float64Array]:
     """Project points on segments ``a -> b`` (broadcast shapes ``(..., 2)``).
@@ -395,10 +410,7 @@ def _project(p: Float64Array, a: Float64Array, b: Float64Array, clamp: bool = Tr
         Segment parameter ``t`` (clamped to [0, 1] when ``clamp``), distance to the (clamped) foot
         point and the cross product ``(b - a) x (p - a)`` (positive when ``p`` is on the left).
     """
-    ab = b - a
-    ap = p - a
-    len2 = dot2(ab, ab)
-    t = np.where(len2 > 0, dot2(ap, ab) / np.where(len2 > 0, len2, 1.0), 0.0)
+    t, ab, ap = _segment_parameter(p, a, b)
     if clamp:
         t = np.clip(t, 0.0, 1.0)
     foot = a + t[..., None] * ab

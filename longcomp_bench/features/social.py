@@ -156,32 +156,38 @@ def social_vectors(history: AgentHistory, focal: Int64Array, config: FeatureConf
                       dist[:, None, :], np.inf)
     partner = scores.argmin(axis=2)
     present = np.isfinite(np.take_along_axis(scores, partner[..., None], axis=2)[..., 0])
-    data = _pair_features(history, focal, partner, config)
+    # Only the (focal agent, geometry type) pairs that have a partner are computed (about half of
+    # them); an absent group is all zeros, as assemble_group would make it. Every feature of a
+    # pair depends on that pair alone, so its values are the same as in a full (N, G) pass.
+    pair_row, pair_type = np.nonzero(present)
+    data = _pair_features(history, focal[pair_row], partner[pair_row, pair_type], config)
+    pair_block = assemble_group(GEOMETRY_GROUPS[0], data, np.ones(pair_row.size, dtype=bool), dt)
     # The geometry groups share one layout, so the (N, G, D) block is G consecutive groups.
-    block = assemble_group(GEOMETRY_GROUPS[0], data, present, dt)
+    block = np.zeros((n, len(GEOMETRY_TYPES), pair_block.shape[-1]))
+    block[pair_row, pair_type] = pair_block
     blocks.append(block.reshape(n, -1))
     return np.concatenate(blocks, axis=1)
 
 
 def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array,
                    config: FeatureConfig) -> dict[str, object]:
-    """Features of every (focal agent, geometry type) pair, shaped (N, G) or (N, G, T).
+    """Features of (focal agent, partner) pairs, shaped (P,) or (P, T).
 
     Args:
         history: history window of every agent.
-        focal: (N,) focal rows.
-        partner: (N, G) row of the partner of each geometry type (any row where absent).
+        focal: (P,) focal row of each pair.
+        partner: (P,) partner row of each pair.
         config: characterization constants.
     """
     cur = history.num_steps - 1
-    p_i = history.position[focal][:, None]
-    v_i = history.velocity[focal][:, None]
-    h_i = history.heading[focal][:, None]
+    p_i = history.position[focal]
+    v_i = history.velocity[focal]
+    h_i = history.heading[focal]
     p_k = history.position[partner]
     v_k = history.velocity[partner]
     h_k = history.heading[partner]
-    both = history.valid[focal][:, None] & history.valid[partner]
-    both_vel = history.velocity_valid[focal][:, None] & history.velocity_valid[partner]
+    both = history.valid[focal] & history.valid[partner]
+    both_vel = history.velocity_valid[focal] & history.velocity_valid[partner]
     h0 = h_i[..., cur:cur + 1]
     r = p_k - p_i
     dv = v_k - v_i
