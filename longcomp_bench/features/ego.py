@@ -29,7 +29,8 @@ from longcomp_bench.features.vectors import (
     LANE,
     SPEED_LIMIT,
     TRAFFIC_LIGHT_STATE,
-    assemble_group,
+    GroupSpec,
+    assemble_groups,
 )
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
 
@@ -83,7 +84,8 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
         "observed_duration": np.maximum(valid.sum(axis=1) - 1, 0) * dt,
         "length": history.size[focal, 0], "width": history.size[focal, 1],
     }
-    blocks = [assemble_group(KINEMATICS, kinematics, kin_valid, dt)]
+    # Every group is assembled at the end, in one call (their series are summarised together).
+    pending: list[tuple[GroupSpec, dict, BoolArray]] = [(KINEMATICS, kinematics, kin_valid)]
 
     # Lane assignment at the final pose, Frenet coordinates of the history along the lane graph.
     assignment = map_index.assign_lanes(origin, h0)
@@ -108,21 +110,21 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
         "num_left_neighbors": map_index.num_left[lane] if has_lanes else np.zeros(n),
         "num_right_neighbors": map_index.num_right[lane] if has_lanes else np.zeros(n),
     }
-    blocks.append(assemble_group(LANE, lane_data, lane_valid, dt))
+    pending.append((LANE, lane_data, lane_valid))
 
     limit = map_index.speed_limit[lane] if has_lanes else np.full(n, np.nan)
     limit_valid = lane_valid & kin_valid & np.isfinite(limit)
     limit = np.where(limit_valid, limit, 0.0)
     compliance = speed - limit[:, None]
-    blocks.append(assemble_group(SPEED_LIMIT, {
+    pending.append((SPEED_LIMIT, {
         "limit": limit,
         "compliance": (compliance, vel_valid),
         "current_compliance": compliance[:, -1] if n else np.zeros(0),
-    }, limit_valid, dt))
+    }, limit_valid))
 
     state = map_index.lane_light_state[lane] if has_lanes else np.full(n, -1)
     state_valid = lane_valid & (state >= 0)
-    blocks.append(assemble_group(TRAFFIC_LIGHT_STATE, {"state": state}, state_valid, dt))
+    pending.append((TRAFFIC_LIGHT_STATE, {"state": state}, state_valid))
 
     # Device groups of one layout are stacked as (N, G) and assembled at once; the two signal
     # groups carry the signal's state as well.
@@ -130,8 +132,9 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
              for device in DEVICE_TYPES}
     groups = [(g, found[d][0]) for g, d in zip(DEVICE_CLOSEST, DEVICE_TYPES)] + \
              [(g, found[d][1]) for g, d in zip(DEVICE_AHEAD, DEVICE_TYPES)]
-    assembled: dict[str, Float64Array] = {}
-    for layout in dict.fromkeys(g.features for g, _ in groups):
+    layouts = list(dict.fromkeys(g.features for g, _ in groups))
+    layout_members = []
+    for layout in layouts:
         members = [(g, item) for g, item in groups if g.features == layout]
         stacked: dict[str, object] = {}
         for spec in layout:
@@ -141,7 +144,12 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
             else:
                 stacked[spec.name] = np.stack([d[spec.name] for _, (d, _) in members], axis=1)
         present = np.stack([v for _, (_, v) in members], axis=1)
-        block = assemble_group(members[0][0], stacked, present, dt)
+        pending.append((members[0][0], stacked, present))
+        layout_members.append(members)
+    done = assemble_groups(pending, dt)
+    blocks = done[: len(done) - len(layouts)]
+    assembled: dict[str, Float64Array] = {}
+    for block, members in zip(done[len(done) - len(layouts):], layout_members):
         for j, (g, _) in enumerate(members):
             assembled[g.name] = block[:, j]
     blocks.extend(assembled[g.name] for g, _ in groups)

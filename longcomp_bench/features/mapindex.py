@@ -114,17 +114,27 @@ class MapIndex:
     # ------------------------------------------------------------------ lanes
     def _build_lanes(self, lanes: list) -> None:
         self.num_lanes = len(lanes)
-        self._row_of = {lane.id: row for row, lane in enumerate(lanes)}
-        self.lane_category = np.array([_LANE_CATEGORY_OF.get(lane.lane_type, _UNDEFINED_LANE) for lane in lanes],
-                                      dtype=np.int64)
-        limit = np.array([lane.speed_limit_mph for lane in lanes], dtype=np.float64) * MPH_TO_MPS
+        self._row_of = row_of = {lane.id: row for row, lane in enumerate(lanes)}
+        # One pass over the lanes (a hundred or so) collects every per-lane attribute.
+        category, limit_mph, interpolating, num_left, num_right, successor, predecessor, counts_list = (
+            [], [], [], [], [], [], [], [])
+        for lane in lanes:
+            category.append(_LANE_CATEGORY_OF.get(lane.lane_type, _UNDEFINED_LANE))
+            limit_mph.append(lane.speed_limit_mph)
+            interpolating.append(bool(lane.interpolating))
+            num_left.append(len(lane.left_neighbors))
+            num_right.append(len(lane.right_neighbors))
+            successor.append(_first_known(lane.exit_lanes, row_of))
+            predecessor.append(_first_known(lane.entry_lanes, row_of))
+            counts_list.append(len(lane.polyline))
+        self.lane_category = np.array(category, dtype=np.int64)
+        limit = np.array(limit_mph, dtype=np.float64) * MPH_TO_MPS
         self.speed_limit = np.where(np.isfinite(limit) & (limit > 0), limit, np.nan)
-        self.interpolating = np.array([bool(lane.interpolating) for lane in lanes], dtype=bool)
-        self.num_left = np.array([len(lane.left_neighbors) for lane in lanes], dtype=np.int64)
-        self.num_right = np.array([len(lane.right_neighbors) for lane in lanes], dtype=np.int64)
-        row_of = self._row_of
-        self.successor = np.array([_first_known(lane.exit_lanes, row_of) for lane in lanes], dtype=np.int64)
-        self.predecessor = np.array([_first_known(lane.entry_lanes, row_of) for lane in lanes], dtype=np.int64)
+        self.interpolating = np.array(interpolating, dtype=bool)
+        self.num_left = np.array(num_left, dtype=np.int64)
+        self.num_right = np.array(num_right, dtype=np.int64)
+        self.successor = np.array(successor, dtype=np.int64)
+        self.predecessor = np.array(predecessor, dtype=np.int64)
         if not lanes:
             self.points = np.zeros((0, 2))
             self.lane_of_point = np.zeros(0, dtype=np.int64)
@@ -136,17 +146,21 @@ class MapIndex:
             self.key = np.zeros(0)
             self.tree = None
             return
-        raw = np.concatenate([np.asarray(lane.polyline, dtype=np.float64)[:, :2] for lane in lanes])
-        counts = np.array([np.shape(lane.polyline)[0] for lane in lanes], dtype=np.int64)
+        polylines = [lane.polyline for lane in lanes]
+        if all(type(p) is np.ndarray and p.ndim == 2 and p.shape[1] == polylines[0].shape[1] for p in polylines):
+            raw = np.concatenate(polylines)[:, :2].astype(np.float64)  # one concatenation, then the x/y columns
+        else:
+            raw = np.concatenate([np.asarray(p, dtype=np.float64)[:, :2] for p in polylines])
+        counts = np.array(counts_list, dtype=np.int64)
         lane_of = np.repeat(np.arange(len(lanes)), counts)
         # Drop repeated points so that every segment has a direction.
         step = norm2(np.diff(raw, axis=0))
-        first = np.r_[True, lane_of[1:] != lane_of[:-1]]
-        keep = first | np.r_[False, step >= _MIN_SEGMENT]
+        first = np.concatenate([[True], lane_of[1:] != lane_of[:-1]])
+        keep = first | np.concatenate([[False], step >= _MIN_SEGMENT])
         raw, lane_of = raw[keep], lane_of[keep]
         points, lane_of = _resample(raw, lane_of, self.config.lane_max_spacing)
         counts = np.bincount(lane_of, minlength=len(lanes))
-        start = np.r_[0, np.cumsum(counts)[:-1]]
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]])
         seg = np.diff(points, axis=0)
         seg_len = norm2(seg)
         same = lane_of[1:] == lane_of[:-1]

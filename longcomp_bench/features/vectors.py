@@ -14,7 +14,7 @@ concatenated in the order of ``EGO_GROUPS`` / ``SOCIAL_GROUPS``.
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Final, Literal
 
@@ -241,16 +241,62 @@ def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArra
     Returns:
         (..., D_g) float64 columns in ``group_columns(group)`` order.
     """
-    missing = [f.name for f in group.features if f.name not in data]
-    if missing:
-        raise KeyError(f"group {group.name!r} is missing features {missing}")
-    # All series of the group are summarised in one call (one pass of array operations).
-    series = [f for f in group.features if f.kind == "series"]
-    stats: Float64Array | None = None
-    if series:
+    return assemble_groups([(group, data, valid)], step_seconds)[0]
+
+
+def assemble_groups(groups: Sequence[tuple[GroupSpec, Mapping[str, object], BoolArray]],
+                    step_seconds: float) -> list[Float64Array]:
+    """``assemble_group`` of several groups, their series summarised together in one call.
+
+    ``series_stats`` works row by row over the last axis, so summarising the series of many
+    groups at once gives each the very values it would get alone, for a fraction of the calls.
+
+    Args:
+        groups: ``(group, data, valid)`` triples as ``assemble_group`` takes them; their leading
+            shapes may differ.
+        step_seconds: sampling period of the series, s.
+
+    Returns:
+        One (..., D_g) block per group, in order.
+    """
+    series_rows: list[tuple[np.ndarray, np.ndarray]] = []
+    shapes: list[tuple[int, ...] | None] = []
+    for group, data, _ in groups:
+        missing = [f.name for f in group.features if f.name not in data]
+        if missing:
+            raise KeyError(f"group {group.name!r} is missing features {missing}")
+        series = [f for f in group.features if f.kind == "series"]
+        if not series:
+            shapes.append(None)
+            continue
         values = _stack_series([data[f.name][0] for f in series], np.float64)  # type: ignore[index]
         masks = _stack_series([data[f.name][1] for f in series], bool)  # type: ignore[index]
-        stats = series_stats(values, masks, step_seconds)
+        shapes.append(values.shape[:-1])
+        series_rows.append((values.reshape(-1, values.shape[-1]), masks.reshape(-1, masks.shape[-1])))
+    all_stats: Float64Array | None = None
+    if series_rows:
+        if len(series_rows) == 1:
+            values, masks = series_rows[0]
+        else:
+            values = np.concatenate([v for v, _ in series_rows])
+            masks = np.concatenate([m for _, m in series_rows])
+        all_stats = series_stats(values, masks, step_seconds)
+    blocks: list[Float64Array] = []
+    row = 0
+    for (group, data, valid), shape in zip(groups, shapes):
+        stats = None
+        if shape is not None:
+            assert all_stats is not None
+            size = int(np.prod(shape))
+            stats = all_stats[row: row + size].reshape(shape + (all_stats.shape[-1],))
+            row += size
+        blocks.append(_assemble(group, data, valid, stats))
+    return blocks
+
+
+def _assemble(group: GroupSpec, data: Mapping[str, object], valid: BoolArray,
+              stats: Float64Array | None) -> Float64Array:
+    """One group's block from its data and the (..., S, 5) statistics of its series."""
     parts: list[Float64Array] = []
     j = 0
     for f in group.features:
