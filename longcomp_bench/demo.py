@@ -199,6 +199,8 @@ def plan_for(scale: str, methods: Sequence[str] | None = None) -> DemoPlan:
     * ``full``: 1,500 scenarios, all six methods, the reference budget: the ``cpu`` preset's own
       epochs with no step cap, and the train-split context refit at the labelling stage's budget.
 
+    Quick and default draw the context latents with PCA, full with UMAP when it is installed.
+
     Args:
         scale: one of ``SCALES``.
         methods: replaces the scale's methods.
@@ -209,7 +211,10 @@ def plan_for(scale: str, methods: Sequence[str] | None = None) -> DemoPlan:
     if scale == "quick":
         plan = DemoPlan(scale, QUICK_SCENARIOS, max_steps=QUICK_MAX_STEPS, refit_config=short_refit, projection="pca")
     elif scale == "default":
-        plan = DemoPlan(scale, BENCHMARK_SCENARIOS, max_steps=DEFAULT_MAX_STEPS, refit_config=short_refit)
+        # PCA: UMAP's first use on a fresh environment compiles numba code for 1.5 to 3 minutes
+        # (docs/quickstart.md); ``longcomp demo --projection umap`` opts in.
+        plan = DemoPlan(scale, BENCHMARK_SCENARIOS, max_steps=DEFAULT_MAX_STEPS, refit_config=short_refit,
+                        projection="pca")
     else:
         plan = DemoPlan(scale, BENCHMARK_SCENARIOS, methods=METHODS, epochs=None, max_steps=None)
     return plan if methods is None else replace(plan, methods=tuple(methods))

@@ -214,6 +214,8 @@ def test_plans_of_the_scales() -> None:
     assert config.train.max_steps == default.max_steps and config.data.max_polylines == 128
     assert "optimisation steps" in default.budget()
     assert plan_for("quick", methods=["kalman"]).methods == ("kalman",)
+    # UMAP's numba code compiles for minutes on a fresh environment: only the full scale uses it.
+    assert (quick.projection, default.projection, full.projection) == ("pca", "pca", "auto")
     with pytest.raises(ConfigError, match="scale"):
         plan_for("huge")
     with pytest.raises(ConfigError, match="methods"):
@@ -284,7 +286,11 @@ def test_cli_passes_its_arguments(tiny_demo, tmp_path: Path, monkeypatch: pytest
     assert kwargs["db"] is None and kwargs["agents"] == "auto"
     lines = capsys.readouterr().out.strip().splitlines()
     assert "Stage timings:" in lines and str(tmp_path) in lines[-1] and "report.html" in lines[-1]
+    assert kwargs["plan"] is None  # the scale's own plan
     main(["demo", "--out", str(tmp_path), "--full", "--db", str(tmp_path)])
     assert calls[-1][1] == "full" and calls[-1][2]["db"] == tmp_path
+    main(["demo", "--out", str(tmp_path), "--projection", "umap", "--methods", "kalman"])
+    plan = calls[-1][2]["plan"]
+    assert plan.projection == "umap" and plan.scale == "default" and plan.methods == ("kalman",)
     with pytest.raises(SystemExit):
         main(["demo", "--out", str(tmp_path), "--quick", "--full"])

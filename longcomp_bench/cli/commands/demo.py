@@ -28,16 +28,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "has fewer than 2 per scenario)")
     parser.add_argument("--methods", default=None,
                         help="comma-separated baselines instead of the scale's (e.g. kalman,mtr,mtr_aux)")
+    parser.add_argument("--projection", choices=("auto", "umap", "pca"), default=None,
+                        help="2-D projection of the context latents in the figures (default: PCA for --quick "
+                             "and the default scale, UMAP when installed for --full; UMAP's first use on a "
+                             "fresh environment compiles for a few minutes)")
     parser.set_defaults(func=run, scale="default")
 
 
 def run(args: argparse.Namespace) -> int:
-    from longcomp_bench.demo import run_demo
+    from dataclasses import replace
+
+    from longcomp_bench.demo import plan_for, run_demo
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()] if args.methods else None
     command = shlex.join(["longcomp", *sys.argv[1:]]) if sys.argv[1:2] == ["demo"] else None
+    plan = None if args.projection is None else replace(plan_for(args.scale, methods), projection=args.projection)
     result = run_demo(args.out, args.scale, db=args.db, workers=args.workers, seed=args.seed, agents=args.agents,
-                      methods=methods, command=command)
+                      methods=methods, plan=plan, command=command)
     print(result.summary())
     report = result.outputs.get("report")
     verdict = "finished" if result.ok else "finished with failures (see above)"
