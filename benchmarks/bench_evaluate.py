@@ -267,6 +267,13 @@ def in_memory(n: int, repeat: int) -> None:
             rows.append((f"agent_metrics, {kernel} kernel, {threads} thread{'s' if threads > 1 else ''}",
                          _best(lambda k=kernel, t=threads: agent_metrics(traj, prob, future, valid, kernel=k,
                                                                          threads=t), repeat)))
+    if compiled:
+        strict = strict_order_kernel()
+        out, finite = np.empty((n, 4)), np.empty(n, dtype=bool)
+        rows_all = np.arange(n, dtype=np.int64)
+        strict(traj[:8], prob[:8], future, valid, rows_all[:8], 2.0, out[:8], finite[:8])  # compile first
+        rows.append(("variant: compiled, strict float order (no SIMD sum)",
+                     _best(lambda: strict(traj, prob, future, valid, rows_all, 2.0, out, finite), repeat)))
     for kernel in kernels[:1]:
         for threads in (1, 2):
             plural = "s" if threads > 1 else ""
@@ -293,6 +300,22 @@ def in_memory(n: int, repeat: int) -> None:
 
 def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def strict_order_kernel() -> Callable[..., None]:
+    """The package's compiled kernel recompiled without ``fastmath``: the 80-step sums stay in
+    strict left-to-right order, so the compiler cannot spread them over SIMD lanes."""
+    import types
+
+    import numba
+
+    from longcomp_bench.evaluation import compiled_metrics
+
+    options = {"nogil": True, "error_model": "numpy"}
+    inner = numba.njit(**options)(compiled_metrics._mode_distance_sum.py_func)
+    outer = compiled_metrics.metrics_kernel.py_func
+    namespace = {**outer.__globals__, "_mode_distance_sum": inner}
+    return numba.njit(**options)(types.FunctionType(outer.__code__, namespace, outer.__name__))
 
 
 def streamed(n: int, shard: int, threads: int, repeat: int) -> None:
