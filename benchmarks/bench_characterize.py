@@ -14,6 +14,7 @@ per scenario (read, characterize, write) follows.
 
     python benchmarks/bench_characterize.py --synthetic 200 --womd PATH/TO/file.tfrecord --db PATH/TO/db
     python benchmarks/bench_characterize.py --synthetic 0 --library-synthetic 1024 --library PATH/TO/db --workers 1 2
+    python benchmarks/bench_characterize.py --synthetic 0 --library-womd PATH/TO/file.tfrecord --womd-copies 64
 """
 
 from __future__ import annotations
@@ -143,6 +144,9 @@ def main() -> None:
                         help="time characterize_database on this database (repeatable)")
     parser.add_argument("--library-synthetic", type=int, default=0, metavar="N",
                         help="time characterize_database on a temporary database of N synthetic scenarios")
+    parser.add_argument("--library-womd", type=Path, default=None, metavar="TFRECORD",
+                        help="time characterize_database on a temporary database converted from --womd-copies "
+                             "copies of this WOMD record (distinct scenario ids)")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts of the library path")
     args = parser.parse_args()
 
@@ -181,6 +185,18 @@ def main() -> None:
             write_synthetic_database(db, args.library_synthetic, seed=args.seed,
                                      executor=SequentialExecutor(progress=False))
             library(db, args.workers, f"synthetic (seed {args.seed})")
+    if args.library_womd is not None:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from bench_convert import replicate
+
+        from longcomp_bench.io.tfrecord import iter_records, write_records
+        from longcomp_bench.io.womd import convert_womd
+
+        with tempfile.TemporaryDirectory() as tmp:
+            record = Path(tmp) / "training.tfrecord-00000-of-00001"
+            write_records(record, replicate(next(iter(iter_records(args.library_womd))), args.womd_copies))
+            db = convert_womd([record], Path(tmp) / "db", SequentialExecutor(progress=False), progress=False)
+            library(db, args.workers, f"{args.womd_copies} copies of {args.library_womd.name}")
     for path in args.library:
         library(path, args.workers, path.name)
 

@@ -221,7 +221,7 @@ def main() -> None:
         }
 
         steps = write_path_steps(path, Path(tmp) / "stages", args.repeats)
-    crc = "google-crc32c" if tfrecord._ACCELERATED else "numpy fallback"
+    crc = "google-crc32c" if getattr(tfrecord, "_ACCELERATED", False) else "numpy fallback"
     print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process; CRC-32C: {crc}; "
           f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"{'':42s} {'wall':>13s} {'':>15s} {'CPU':>13s}")
