@@ -10,7 +10,9 @@ futures (6 modes x 80 steps), all in one process on the same arrays:
 * ``evaluate()`` end to end (keys checked, batches validated, scored, aggregated, no bootstrap)
   on an in-memory ``Submission`` and ``GroundTruth``, with the predictions in ground-truth order
   and in another order; the ground-truth object is new for every run, so nothing cached by an
-  earlier run is reused.
+  earlier run is reused (its label encodings and key index are built each time), and once more
+  with one ground-truth object kept across runs, as a training loop that evaluates every epoch
+  would.
 
 Times are CPU seconds of this process (steady on a shared machine) and wall seconds, the best of
 ``--repeat`` runs; imports and kernel compilation are not timed. The load average is printed.
@@ -247,9 +249,9 @@ def in_memory(n: int, repeat: int) -> None:
         # A new object over the same arrays: no label encodings or key index cached from a former run.
         return dataclasses.replace(truth)
 
-    def run_evaluate(truth: GroundTruth, threads: int, kernel: str) -> None:
+    def run_evaluate(truth: GroundTruth, threads: int, kernel: str, reuse: bool = False) -> None:
         config = EvalConfig(n_bootstrap=0, threads=threads, kernel=kernel)
-        evaluate(sub, gt=fresh(truth), config=config)
+        evaluate(sub, gt=truth if reuse else fresh(truth), config=config)
 
     compiled = resolve_kernel("auto") == "compiled"
     agent_metrics(traj[:8], prob[:8], future[:8], valid[:8])  # compile (or load) the kernel before timing
@@ -281,6 +283,9 @@ def in_memory(n: int, repeat: int) -> None:
                          _best(lambda t=threads, k=kernel: run_evaluate(gt, t, k), repeat)))
             rows.append((f"evaluate(), in another order, {threads} thread{plural}",
                          _best(lambda t=threads, k=kernel: run_evaluate(shuffled_gt, t, k), repeat)))
+        run_evaluate(gt, 1, kernel, reuse=True)  # encodes the labels once, as a kept ground truth has
+        rows.append(("evaluate(), in ground-truth order, ground truth kept, 1 thread",
+                     _best(lambda k=kernel: run_evaluate(gt, 1, k, reuse=True), repeat)))
     floor_cpu = rows[0][1][0]
     kernel_cpu = dict(rows)[f"agent_metrics, {kernels[0]} kernel, 1 thread"][0]
     print(f"\n{n:,} agents in memory ({traj.nbytes / 1e6:,.0f} MB of float32 predictions), best of {repeat}; "
@@ -356,10 +361,12 @@ def main() -> None:
     if args.child:
         print(json.dumps(child(args.child, args.folder, args.threads, args.repeat)))
         return
-    for n in args.agents:
-        in_memory(n, args.repeat)
+    # The streamed steps first: a child process inherits its parent's peak RSS on Linux, so the
+    # parent must not have held the in-memory arrays yet.
     if args.streamed:
         streamed(args.streamed, args.shard, args.threads, args.repeat)
+    for n in args.agents:
+        in_memory(n, args.repeat)
 
 
 if __name__ == "__main__":

@@ -34,16 +34,17 @@ def describe_agents(scenario_id: StrArray, track_id: IntArray, limit: int = MAX_
 
 
 _HASH_MULTIPLIER: Final = np.uint64(0x9E3779B97F4A7C15)  # odd 64-bit constant: mixes every word
+_LABEL_SAMPLE: Final = 4096  # values sampled to guess the distinct labels of a column
 
 
 def encode_labels(values: np.ndarray) -> tuple[np.ndarray, Int64Array]:
     """``np.unique(values, return_inverse=True)``, fast for the few distinct labels of a manifest.
 
     ``np.unique`` sorts all N values; for strings that costs tens of milliseconds per 100k.
-    Here each string's fixed-width buffer is hashed to a uint64 (a few passes over its words),
-    the hashes are sorted (integers: several times faster than strings) and every value is
-    checked to equal its group's representative, so a hash collision cannot merge two labels
-    (it falls back to ``np.unique``). Only the G distinct labels are sorted.
+    Labels (splits, classes, object types, contexts) take a few dozen distinct values, so the
+    distinct values of a strided sample are found first, every value is looked up among them by
+    binary search, and the values the sample missed (rare labels) are added in a second round.
+    Each value is checked to equal the label its code names, so the result is exact.
 
     Args:
         values: (N,) strings (numpy ``U``, or anything ``astype(str)`` takes) or integers (these
@@ -53,26 +54,18 @@ def encode_labels(values: np.ndarray) -> tuple[np.ndarray, Int64Array]:
         (G,) sorted distinct values and (N,) int64 codes into them, exactly as ``np.unique``.
     """
     values = np.asarray(values)
-    if values.dtype.kind not in "iub":
-        values = values.astype(str, copy=False)
     n = len(values)
-    width = values.dtype.itemsize
-    if values.dtype.kind in "iub" or n == 0 or width == 0:  # integers sort fast as they are
+    if values.dtype.kind in "iub" or n == 0:  # integers sort fast as they are
         names, inverse = np.unique(values, return_inverse=True)
-        return names, inverse.reshape(-1).astype(np.int64)
-    digest = _string_digest(values)
-    distinct, codes = np.unique(digest, return_inverse=True)  # integers: a fast sort
-    codes = codes.reshape(-1)
-    representative = np.empty(len(distinct), dtype=np.int64)
-    representative[codes] = np.arange(n)
-    names = values[representative]
-    if not np.array_equal(names[codes], values):  # a collision: two labels share a hash
-        names, inverse = np.unique(values, return_inverse=True)
-        return names, inverse.reshape(-1).astype(np.int64)
-    order = np.argsort(names, kind="stable")
-    rank = np.empty(len(order), dtype=np.int64)
-    rank[order] = np.arange(len(order))
-    return names[order], rank[codes]
+        return names, inverse.reshape(-1).astype(np.int64, copy=False)
+    values = values.astype(str, copy=False)
+    names = np.unique(values[:: max(1, n // _LABEL_SAMPLE)])
+    while True:  # at most twice: the second round knows every label
+        codes = np.minimum(np.searchsorted(names, values), len(names) - 1)
+        missed = names[codes] != values
+        if not missed.any():
+            return names, codes.astype(np.int64, copy=False)
+        names = np.union1d(names, values[missed])
 
 
 def _codes(values: np.ndarray, vocabulary: np.ndarray) -> tuple[Int64Array, BoolArray]:

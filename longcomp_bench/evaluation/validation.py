@@ -194,10 +194,12 @@ def rows_in_reference_order(
     rows = np.arange(len(expected_track_id), dtype=np.int64) if eligible is None else np.flatnonzero(eligible)
     if len(rows) != len(track_id):
         return None
-    ref_tid = np.asarray(expected_track_id)[rows]
-    if not np.array_equal(ref_tid, track_id):
+    every = len(rows) == len(expected_track_id)  # all reference agents: compare without gathering
+    ref_tid = np.asarray(expected_track_id)
+    if not np.array_equal(ref_tid if every else ref_tid[rows], track_id):
         return None
-    if not np.array_equal(np.asarray(expected_scenario_id)[rows], scenario_id):
+    ref_sid = np.asarray(expected_scenario_id)
+    if not np.array_equal(ref_sid if every else ref_sid[rows], scenario_id):
         return None
     return rows
 

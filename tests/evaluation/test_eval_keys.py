@@ -1,4 +1,4 @@
-"""Agent keys: the hashed index and the label encoding against plain numpy, collisions included."""
+"""Agent keys: the hashed index (collisions included) and the label encoding against plain numpy."""
 
 from __future__ import annotations
 
@@ -79,12 +79,13 @@ def test_encode_labels_equals_np_unique(labels):
     assert codes.dtype == np.int64
 
 
-def test_encode_labels_survives_collisions_and_takes_integers(monkeypatch):
-    values = np.array(["VEHICLE/1", "CYCLIST/1", "VEHICLE/1", "PEDESTRIAN/2"])
-    _ignore_scenarios(monkeypatch)  # every label hashes alike
+def test_encode_labels_finds_labels_the_sample_missed_and_takes_integers(monkeypatch):
+    monkeypatch.setattr(keys, "_LABEL_SAMPLE", 4)  # sample every 3rd value of 12
+    values = np.array(["VEHICLE/1", "CYCLIST/1", "VEHICLE/1", "VEHICLE/1", "PEDESTRIAN/2", "VEHICLE/1"] * 2)
     names, codes = encode_labels(values)
-    np.testing.assert_array_equal(names, ["CYCLIST/1", "PEDESTRIAN/2", "VEHICLE/1"])
-    np.testing.assert_array_equal(codes, [2, 0, 2, 1])
+    ref_names, ref_inverse = np.unique(values, return_inverse=True)
+    np.testing.assert_array_equal(names, ref_names)
+    np.testing.assert_array_equal(codes, ref_inverse)
     names, codes = encode_labels(np.array([7, 3, 7, 5]))
     np.testing.assert_array_equal(names, [3, 5, 7])
     np.testing.assert_array_equal(codes, [2, 0, 2, 1])
