@@ -96,7 +96,10 @@ def library(db: Path, workers: Sequence[int], label: str) -> None:
                 wall, cpu = time.perf_counter(), _cpu_seconds()
                 characterize_database(db, Path(tmp) / "features", agents=agents, executor=executor)
                 wall, cpu = time.perf_counter() - wall, _cpu_seconds() - cpu
-            steady = (cpu - (startup * count if count > 1 else 0.0)) / n
+            # The pool spawns at most one worker per shard of 64 scenarios, none for a single shard.
+            shards = -(-n // 64)
+            spawned = min(count, shards) if count > 1 and shards > 1 else 0
+            steady = (cpu - startup * spawned) / n
             print(f"  {agents:<17} {count} worker{'s' if count > 1 else ' '}: {n / wall:7.1f} scenarios/s wall "
                   f"({wall:6.2f} s, load {os.getloadavg()[0]:.2f}); CPU {cpu / n * 1e3:6.2f} ms/scenario, "
                   f"{steady * 1e3:6.2f} without start-up -> {2 / steady:6.1f} scenarios/s on 2 free cores")

@@ -12,6 +12,7 @@ from longcomp_bench.features.geometry import (
     finite_difference,
     last_true_index,
     point_to_polygons,
+    polygon_distance,
     second_difference,
     series_stats,
     to_frame,
@@ -105,6 +106,17 @@ def test_point_to_polygons_against_matplotlib():
             best = min(_segment_distance(points[q], a, b) for a, b in edges)
             assert abs(dist[q, p] - best) < 1e-9
             assert abs(np.linalg.norm(closest[q, p] - points[q]) - best) < 1e-9
+
+
+def test_polygon_distances_alone_equal_those_with_the_closest_points():
+    rng = np.random.default_rng(4)
+    vertices = rng.uniform(-5, 5, size=(3, 6, 2))
+    vertex_valid = np.array([[True] * 6, [True] * 4 + [False] * 2, [True] * 2 + [False] * 4])
+    points = rng.uniform(-8, 8, size=(2, 40, 1, 2))  # broadcast against (3, V, 2) as the device history does
+    with_points, closest = polygon_distance(points, vertices, vertex_valid)
+    alone, none = polygon_distance(points, vertices, vertex_valid, closest=False)
+    assert none is None and closest is not None
+    np.testing.assert_array_equal(alone, with_points)
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:

@@ -168,3 +168,40 @@ def test_every_focal_agent_is_characterized_at_once():
         np.testing.assert_array_equal(together.social[row], alone.social[0])
         np.testing.assert_array_equal(together.ego[row], alone.ego[0])
     assert present_groups(together, 1) == ["trailing", "crossing_left"]
+
+
+def test_pairs_without_a_partner_are_zero_and_the_others_as_in_a_full_grid():
+    """Only pairs with a partner are computed; that must equal assembling every (agent, type) pair."""
+    from longcomp_bench.features import social as social_module
+    from longcomp_bench.features.history import AgentHistory
+    from longcomp_bench.features.pipeline import select_focal_agents
+    from longcomp_bench.features.vectors import GEOMETRY_GROUPS, GLOBAL, assemble_group, group_columns
+    from longcomp_bench.synth import generate
+
+    config = FeatureConfig()
+    for scenario in generate(4, seed=3):
+        history = AgentHistory.from_scenario(scenario, config)
+        focal = select_focal_agents(scenario, "all")
+        got = social_module.social_vectors(history, focal, config)
+        # The full grid: every (focal agent, geometry type) pair, partner or not, assembled with its mask.
+        captured = {}
+        original = social_module._pair_features
+
+        def spy(h, f, p, c, _original=original):
+            captured["partner_rows"] = p
+            return _original(h, f, p, c)
+
+        social_module._pair_features = spy
+        try:
+            social_module.social_vectors(history, focal, config)
+        finally:
+            social_module._pair_features = original
+        n, g = len(focal), len(GEOMETRY_TYPES)
+        width = len(group_columns(GEOMETRY_GROUPS[0]))
+        present = got[:, len(group_columns(GLOBAL)):].reshape(n, g, width)[..., -1] == 1.0
+        partner = np.zeros((n, g), dtype=np.int64)
+        partner[present] = captured["partner_rows"]
+        full = assemble_group(GEOMETRY_GROUPS[0],
+                              original(history, np.repeat(focal, g), partner.reshape(-1), config),
+                              present.reshape(-1), config.step_seconds).reshape(n, -1)
+        np.testing.assert_array_equal(got[:, len(group_columns(GLOBAL)):], full)

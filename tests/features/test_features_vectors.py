@@ -9,10 +9,14 @@ import pytest
 
 from longcomp_bench.features import GEOMETRY_TYPES, ego_schema, social_schema
 from longcomp_bench.features.vectors import (
+    DEVICE_CLOSEST,
     EGO_GROUPS,
     KINEMATICS,
+    LANE,
     SOCIAL_GROUPS,
+    SPEED_LIMIT,
     assemble_group,
+    assemble_groups,
     group_columns,
     schema_markdown,
 )
@@ -64,6 +68,32 @@ def test_assemble_zero_fills_absent_rows():
     assert (block[present, -1] == 1).all() and (block[present, :-1] != 0).any(axis=1).all()
     with pytest.raises(KeyError, match="speed"):
         assemble_group(KINEMATICS, {k: v for k, v in data.items() if k != "speed"}, present, 0.1)
+
+
+def _random_group_data(group, shape, rng):
+    """Random data of every feature of ``group`` for leading shape ``shape``, series of 11 steps."""
+    data = {}
+    for f in group.features:
+        if f.kind == "series":
+            values = rng.normal(size=shape + (11,))
+            values[rng.random(values.shape) < 0.2] = np.nan  # invalid steps may hold anything
+            data[f.name] = (values, rng.random(shape + (11,)) > 0.3)
+        elif f.kind == "onehot":
+            data[f.name] = rng.integers(-1, len(f.categories), size=shape)
+        else:
+            data[f.name] = rng.normal(size=shape)
+    return data
+
+
+def test_assembling_groups_together_gives_each_its_own_bits():
+    """The ego vectors summarise all series in one call; every block must equal its lone assembly."""
+    rng = np.random.default_rng(5)
+    groups = [(KINEMATICS, (7,)), (LANE, (7,)), (SPEED_LIMIT, (7,)), (DEVICE_CLOSEST[1], (7, 2)), (KINEMATICS, (0,))]
+    items = [(g, _random_group_data(g, shape, rng), rng.random(shape) > 0.3) for g, shape in groups]
+    together = assemble_groups(items, 0.1)
+    for (group, data, valid), block in zip(items, together):
+        np.testing.assert_array_equal(block, assemble_group(group, data, valid, 0.1))
+        assert block.shape == valid.shape + (len(group_columns(group)),)
 
 
 def test_docs_list_every_column():
