@@ -13,8 +13,8 @@ Each stage runs at two sizes, ``--copies`` records per file (``--scenarios`` sce
 twice that. The per-scenario cost is the difference of the two wall times over the difference
 of the counts, so every fixed cost cancels out (the pool's spawn and imports, Ray's scheduling
 set-up, the database scan, the final merge); the fixed cost is printed as well. Back ends
-alternate, ``--repeat`` times, and the best of each is kept; the ratio Ray / process is printed
-(goal: within 20%). The peak resident memory of the pool's workers (``ru_maxrss`` of the largest
+alternate, ``--repeat`` times; the best wall time of each job is kept before the difference is
+taken. The ratio Ray / process is printed (goal: within 20%). The peak resident memory of the pool's workers (``ru_maxrss`` of the largest
 child) is the memory a worker of that stage needs.
 
 Usage: ``python benchmarks/bench_ray.py [--input WOMD.tfrecord] [--files 4] [--copies 12]
@@ -70,18 +70,21 @@ def compare(stage: str, job: Callable[[Executor, Path, int], int], sizes: tuple[
     """Per-scenario cost (difference of two job sizes) of ``job`` on each back end, and their ratio."""
     executors = {"process": ProcessExecutor(workers=workers, progress=False),
                  "ray": RayExecutor(workers=workers, progress=False)}
-    best: dict[str, tuple[float, float]] = {}
+    # Best (least disturbed) wall time of each job size and back end, then the difference.
+    walls: dict[tuple[str, int], float] = {}
+    counts: dict[int, int] = {}
     for attempt in range(repeat):
         for name, executor in executors.items():
-            walls, counts = [], []
             for size in sizes:
                 wall = time.perf_counter()
-                counts.append(job(executor, tmp / f"{stage}-{name}-{attempt}-{size}", size))
-                walls.append(time.perf_counter() - wall)
-            per_scenario = (walls[1] - walls[0]) / (counts[1] - counts[0])
-            fixed = walls[0] - counts[0] * per_scenario
-            if name not in best or per_scenario < best[name][0]:
-                best[name] = (per_scenario, fixed)
+                counts[size] = job(executor, tmp / f"{stage}-{name}-{attempt}-{size}", size)
+                wall = time.perf_counter() - wall
+                walls[name, size] = min(walls.get((name, size), float("inf")), wall)
+    small, large = sizes
+    best: dict[str, tuple[float, float]] = {}
+    for name in executors:
+        per_scenario = (walls[name, large] - walls[name, small]) / (counts[large] - counts[small])
+        best[name] = (per_scenario, walls[name, small] - counts[small] * per_scenario)
     for name, (per_scenario, fixed) in best.items():
         print(f"  {stage:<12} {name:<8} {per_scenario * 1e3:7.2f} ms/scenario ({1 / per_scenario:6.1f} scenarios/s "
               f"on {workers} workers), fixed cost per job {fixed:5.2f} s")
