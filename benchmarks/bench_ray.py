@@ -13,8 +13,10 @@ Each stage runs at two sizes, ``--copies`` records per file (``--scenarios`` sce
 twice that. The per-scenario cost is the difference of the two wall times over the difference
 of the counts, so every fixed cost cancels out (the pool's spawn and imports, Ray's scheduling
 set-up, the database scan, the final merge); the fixed cost is printed as well. Back ends
-alternate, ``--repeat`` times; the best wall time of each job is kept before the difference is
-taken. The ratio Ray / process is printed (goal: within 20%). The peak resident memory of the pool's workers (``ru_maxrss`` of the largest
+alternate, ``--repeat`` times; the best time of each job is kept before the difference is taken.
+The ratio Ray / process is printed (goal: within 20%) for wall time (what a user waits; noisy on
+a shared machine) and for CPU time (every process of the back end: the pool's workers, or the
+Ray instance's daemons and workers, plus this driver; steadier). The peak resident memory of the pool's workers (``ru_maxrss`` of the largest
 child) is the memory a worker of that stage needs.
 
 Usage: ``python benchmarks/bench_ray.py [--input WOMD.tfrecord] [--files 4] [--copies 12]
@@ -65,32 +67,74 @@ def _children_peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0  # Linux reports KiB
 
 
+def _reaped_children_cpu() -> float:
+    """CPU seconds of this process's finished children (the pool's workers, once it shut down)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _live_descendants_cpu() -> float:
+    """CPU seconds of the running descendants of this process (the Ray instance: its daemons and
+    workers), read from /proc."""
+    parent: dict[int, int] = {}
+    cpu: dict[int, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parent[int(entry)] = int(fields[1])
+        cpu[int(entry)] = (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    ours = {os.getpid()}
+    grew = True
+    while grew:
+        more = {pid for pid, ppid in parent.items() if ppid in ours and pid not in ours}
+        ours |= more
+        grew = bool(more)
+    return sum(cpu[pid] for pid in ours if pid != os.getpid())
+
+
 def compare(stage: str, job: Callable[[Executor, Path, int], int], sizes: tuple[int, int], workers: int,
             repeat: int, tmp: Path) -> None:
     """Per-scenario cost (difference of two job sizes) of ``job`` on each back end, and their ratio."""
     executors = {"process": ProcessExecutor(workers=workers, progress=False),
                  "ray": RayExecutor(workers=workers, progress=False)}
-    # Best (least disturbed) wall time of each job size and back end, then the difference.
+    # Best (least disturbed) wall and CPU time of each job size and back end, then the difference.
+    # CPU: the pool's workers (reaped when the job's pool shuts down) or the Ray instance's
+    # processes (daemons and workers), so it holds every process the back end runs.
     walls: dict[tuple[str, int], float] = {}
+    cpus: dict[tuple[str, int], float] = {}
     counts: dict[int, int] = {}
     for attempt in range(repeat):
         for name, executor in executors.items():
             for size in sizes:
-                wall = time.perf_counter()
+                probe = _reaped_children_cpu if name == "process" else _live_descendants_cpu
+                cpu, wall = probe() + time.process_time(), time.perf_counter()
                 counts[size] = job(executor, tmp / f"{stage}-{name}-{attempt}-{size}", size)
                 wall = time.perf_counter() - wall
+                cpu = probe() + time.process_time() - cpu
                 walls[name, size] = min(walls.get((name, size), float("inf")), wall)
+                cpus[name, size] = min(cpus.get((name, size), float("inf")), cpu)
     small, large = sizes
-    best: dict[str, tuple[float, float]] = {}
+    best: dict[str, tuple[float, float, float]] = {}
     for name in executors:
-        per_scenario = (walls[name, large] - walls[name, small]) / (counts[large] - counts[small])
-        best[name] = (per_scenario, walls[name, small] - counts[small] * per_scenario)
-    for name, (per_scenario, fixed) in best.items():
-        print(f"  {stage:<12} {name:<8} {per_scenario * 1e3:7.2f} ms/scenario ({1 / per_scenario:6.1f} scenarios/s "
-              f"on {workers} workers), fixed cost per job {fixed:5.2f} s")
+        span = counts[large] - counts[small]
+        per_scenario = (walls[name, large] - walls[name, small]) / span
+        cpu_per_scenario = (cpus[name, large] - cpus[name, small]) / span
+        best[name] = (per_scenario, walls[name, small] - counts[small] * per_scenario, cpu_per_scenario)
+    for name, (per_scenario, fixed, cpu_per_scenario) in best.items():
+        print(f"  {stage:<12} {name:<8} {per_scenario * 1e3:7.2f} ms/scenario wall ({1 / per_scenario:6.1f} scenarios/s "
+              f"on {workers} workers), {cpu_per_scenario * 1e3:7.2f} ms/scenario CPU, fixed cost per job {fixed:5.2f} s")
+    cpu_ratio = best["ray"][2] / best["process"][2]
+    print(f"  {stage:<12} ray / process CPU per scenario: {cpu_ratio:.2f} "
+          f"({'within' if abs(cpu_ratio - 1.0) <= 0.2 else 'NOT within'} 20%)")
     ratio = best["ray"][0] / best["process"][0]
     verdict = "within 20%" if abs(ratio - 1.0) <= 0.2 else "NOT within 20%"
-    print(f"  {stage:<12} ray / process per-scenario cost: {ratio:.2f} ({verdict}); "
+    print(f"  {stage:<12} ray / process wall per scenario: {ratio:.2f} ({verdict}); "
           f"process workers' peak RSS so far {_children_peak_mb():,.0f} MB; load average {_load()}")
 
 
