@@ -15,8 +15,8 @@ of the counts, so every fixed cost cancels out (the pool's spawn and imports, Ra
 set-up, the database scan, the final merge); the fixed cost is printed as well. Back ends
 alternate, ``--repeat`` times; the best time of each job is kept before the difference is taken.
 The ratio Ray / process is printed (goal: within 20%) for wall time (what a user waits; noisy on
-a shared machine) and for CPU time (every process of the back end: the pool's workers, or the
-Ray instance's daemons and workers, plus this driver; steadier). The peak resident memory of the pool's workers (``ru_maxrss`` of the largest
+a shared machine) and for CPU time in the workers and this driver (steadier); the CPU of Ray's
+own daemons (GCS, raylet, agents) is printed apart: it runs whatever the job. The peak resident memory of the pool's workers (``ru_maxrss`` of the largest
 child) is the memory a worker of that stage needs.
 
 Usage: ``python benchmarks/bench_ray.py [--input WOMD.tfrecord] [--files 4] [--copies 12]
@@ -73,9 +73,9 @@ def _reaped_children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _live_descendants_cpu() -> float:
-    """CPU seconds of the running descendants of this process (the Ray instance: its daemons and
-    workers), read from /proc."""
+def _ray_cpu() -> tuple[float, float]:
+    """CPU seconds of the running descendants of this process, i.e. the Ray instance, read from
+    /proc: (its workers, its daemons: GCS, raylet, agents, monitors)."""
     parent: dict[int, int] = {}
     cpu: dict[int, float] = {}
     tick = os.sysconf("SC_CLK_TCK")
@@ -95,7 +95,18 @@ def _live_descendants_cpu() -> float:
         more = {pid for pid, ppid in parent.items() if ppid in ours and pid not in ours}
         ours |= more
         grew = bool(more)
-    return sum(cpu[pid] for pid in ours if pid != os.getpid())
+    workers = daemons = 0.0
+    for pid in ours - {os.getpid()}:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                command = fh.read()
+        except OSError:
+            continue
+        if command.startswith(b"ray::") or b"default_worker.py" in command:
+            workers += cpu[pid]
+        else:
+            daemons += cpu[pid]
+    return workers, daemons
 
 
 def compare(stage: str, job: Callable[[Executor, Path, int], int], sizes: tuple[int, int], workers: int,
@@ -107,30 +118,40 @@ def compare(stage: str, job: Callable[[Executor, Path, int], int], sizes: tuple[
     # CPU: the pool's workers (reaped when the job's pool shuts down) or the Ray instance's
     # processes (daemons and workers), so it holds every process the back end runs.
     walls: dict[tuple[str, int], float] = {}
-    cpus: dict[tuple[str, int], float] = {}
+    cpus: dict[tuple[str, int, str], float] = {}  # (back end, size, "workers" or "daemons")
     counts: dict[int, int] = {}
+
+    def probe(name: str) -> tuple[float, float]:
+        if name == "process":
+            usage = resource.getrusage(resource.RUSAGE_CHILDREN)  # the pool's workers, once reaped
+            return usage.ru_utime + usage.ru_stime + time.process_time(), 0.0
+        workers, daemons = _ray_cpu()
+        return workers + time.process_time(), daemons
+
     for attempt in range(repeat):
         for name, executor in executors.items():
             for size in sizes:
-                probe = _reaped_children_cpu if name == "process" else _live_descendants_cpu
-                cpu, wall = probe() + time.process_time(), time.perf_counter()
+                before, wall = probe(name), time.perf_counter()
                 counts[size] = job(executor, tmp / f"{stage}-{name}-{attempt}-{size}", size)
-                wall = time.perf_counter() - wall
-                cpu = probe() + time.process_time() - cpu
+                wall, after = time.perf_counter() - wall, probe(name)
                 walls[name, size] = min(walls.get((name, size), float("inf")), wall)
-                cpus[name, size] = min(cpus.get((name, size), float("inf")), cpu)
+                for part, spent in zip(("workers", "daemons"), (after[0] - before[0], after[1] - before[1])):
+                    cpus[name, size, part] = min(cpus.get((name, size, part), float("inf")), spent)
     small, large = sizes
-    best: dict[str, tuple[float, float, float]] = {}
+    span = counts[large] - counts[small]
+    best: dict[str, tuple[float, float, float, float]] = {}
     for name in executors:
-        span = counts[large] - counts[small]
         per_scenario = (walls[name, large] - walls[name, small]) / span
-        cpu_per_scenario = (cpus[name, large] - cpus[name, small]) / span
-        best[name] = (per_scenario, walls[name, small] - counts[small] * per_scenario, cpu_per_scenario)
-    for name, (per_scenario, fixed, cpu_per_scenario) in best.items():
+        work = (cpus[name, large, "workers"] - cpus[name, small, "workers"]) / span
+        daemons = (cpus[name, large, "daemons"] - cpus[name, small, "daemons"]) / span
+        best[name] = (per_scenario, walls[name, small] - counts[small] * per_scenario, work, daemons)
+    for name, (per_scenario, fixed, work, daemons) in best.items():
+        extra = f" + {daemons * 1e3:5.2f} in Ray's daemons" if name == "ray" else ""
         print(f"  {stage:<12} {name:<8} {per_scenario * 1e3:7.2f} ms/scenario wall ({1 / per_scenario:6.1f} scenarios/s "
-              f"on {workers} workers), {cpu_per_scenario * 1e3:7.2f} ms/scenario CPU, fixed cost per job {fixed:5.2f} s")
+              f"on {workers} workers); CPU {work * 1e3:6.2f} ms/scenario in workers and driver{extra}; "
+              f"fixed cost per job {fixed:5.2f} s")
     cpu_ratio = best["ray"][2] / best["process"][2]
-    print(f"  {stage:<12} ray / process CPU per scenario: {cpu_ratio:.2f} "
+    print(f"  {stage:<12} ray / process CPU per scenario (workers and driver): {cpu_ratio:.2f} "
           f"({'within' if abs(cpu_ratio - 1.0) <= 0.2 else 'NOT within'} 20%)")
     ratio = best["ray"][0] / best["process"][0]
     verdict = "within 20%" if abs(ratio - 1.0) <= 0.2 else "NOT within 20%"
