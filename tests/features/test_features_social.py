@@ -187,8 +187,8 @@ def test_pairs_without_a_partner_are_zero_and_the_others_as_in_a_full_grid():
         captured = {}
         original = social_module._pair_features
 
-        def spy(h, f, p, c, _original=original):
-            captured["partner_rows"] = p
+        def spy(h, f, p, c, _original=original, _captured=captured):
+            _captured["partner_rows"] = p
             return _original(h, f, p, c)
 
         social_module._pair_features = spy
