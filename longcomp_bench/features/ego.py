@@ -29,7 +29,8 @@ from longcomp_bench.features.vectors import (
     LANE,
     SPEED_LIMIT,
     TRAFFIC_LIGHT_STATE,
-    assemble_group,
+    GroupSpec,
+    assemble_groups,
 )
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
 
@@ -83,7 +84,8 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
         "observed_duration": np.maximum(valid.sum(axis=1) - 1, 0) * dt,
         "length": history.size[focal, 0], "width": history.size[focal, 1],
     }
-    blocks = [assemble_group(KINEMATICS, kinematics, kin_valid, dt)]
+    # Every group is assembled at the end, in one call (their series are summarised together).
+    pending: list[tuple[GroupSpec, dict, BoolArray]] = [(KINEMATICS, kinematics, kin_valid)]
 
     # Lane assignment at the final pose, Frenet coordinates of the history along the lane graph.
     assignment = map_index.assign_lanes(origin, h0)
@@ -108,21 +110,21 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
         "num_left_neighbors": map_index.num_left[lane] if has_lanes else np.zeros(n),
         "num_right_neighbors": map_index.num_right[lane] if has_lanes else np.zeros(n),
     }
-    blocks.append(assemble_group(LANE, lane_data, lane_valid, dt))
+    pending.append((LANE, lane_data, lane_valid))
 
     limit = map_index.speed_limit[lane] if has_lanes else np.full(n, np.nan)
     limit_valid = lane_valid & kin_valid & np.isfinite(limit)
     limit = np.where(limit_valid, limit, 0.0)
     compliance = speed - limit[:, None]
-    blocks.append(assemble_group(SPEED_LIMIT, {
+    pending.append((SPEED_LIMIT, {
         "limit": limit,
         "compliance": (compliance, vel_valid),
         "current_compliance": compliance[:, -1] if n else np.zeros(0),
-    }, limit_valid, dt))
+    }, limit_valid))
 
     state = map_index.lane_light_state[lane] if has_lanes else np.full(n, -1)
     state_valid = lane_valid & (state >= 0)
-    blocks.append(assemble_group(TRAFFIC_LIGHT_STATE, {"state": state}, state_valid, dt))
+    pending.append((TRAFFIC_LIGHT_STATE, {"state": state}, state_valid))
 
     # Device groups of one layout are stacked as (N, G) and assembled at once; the two signal
     # groups carry the signal's state as well.
@@ -130,8 +132,9 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
              for device in DEVICE_TYPES}
     groups = [(g, found[d][0]) for g, d in zip(DEVICE_CLOSEST, DEVICE_TYPES)] + \
              [(g, found[d][1]) for g, d in zip(DEVICE_AHEAD, DEVICE_TYPES)]
-    assembled: dict[str, Float64Array] = {}
-    for layout in dict.fromkeys(g.features for g, _ in groups):
+    layouts = list(dict.fromkeys(g.features for g, _ in groups))
+    layout_members = []
+    for layout in layouts:
         members = [(g, item) for g, item in groups if g.features == layout]
         stacked: dict[str, object] = {}
         for spec in layout:
@@ -141,7 +144,12 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
             else:
                 stacked[spec.name] = np.stack([d[spec.name] for _, (d, _) in members], axis=1)
         present = np.stack([v for _, (_, v) in members], axis=1)
-        block = assemble_group(members[0][0], stacked, present, dt)
+        pending.append((members[0][0], stacked, present))
+        layout_members.append(members)
+    done = assemble_groups(pending, dt)
+    blocks = done[: len(done) - len(layouts)]
+    assembled: dict[str, Float64Array] = {}
+    for block, members in zip(done[len(done) - len(layouts):], layout_members):
         for j, (g, _) in enumerate(members):
             assembled[g.name] = block[:, j]
     blocks.extend(assembled[g.name] for g, _ in groups)
@@ -183,28 +191,31 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
     centre_x = to_frame(points[None], origin[:, None], h0[:, None])[..., 0]
     ranked = np.where(np.isfinite(dist), dist, np.inf)
     rows = np.arange(n)
+    # The closest instance and the closest ahead, side by side on a leading axis of 2: one pass
+    # of array operations for both (every value is computed exactly as it would be alone).
+    score = np.where(np.stack([np.ones((n, count), dtype=bool), centre_x > 0]), ranked[None], np.inf)
+    choice = score.argmin(axis=2)  # (2, N)
+    present = current_ok[None] & np.isfinite(np.take_along_axis(score, choice[..., None], axis=2)[..., 0])
+    local = to_frame(nearest[rows, choice], origin, h0)  # (2, N, 2)
+    # The history series follows the instance chosen at the current step.
+    if polygons is None:
+        history_dist = norm2(pos[None] - points[choice][:, :, None])
+    else:
+        history_dist, _ = polygon_distance(pos[None], polygons.vertices[choice][:, :, None],
+                                           polygons.vertex_valid[choice][:, :, None], closest=False)
+    history_dist = np.where(valid[None], history_dist, 0.0)
+    bearing = direction(local)
     results = []
-    for mask in (np.ones((n, count), dtype=bool), centre_x > 0):
-        score = np.where(mask, ranked, np.inf)
-        choice = score.argmin(axis=1)
-        present = current_ok & np.isfinite(score[rows, choice])
-        local = to_frame(nearest[rows, choice], origin, h0)
-        # The history series follows the instance chosen at the current step.
-        if polygons is None:
-            history_dist = norm2(pos - points[choice][:, None])
-        else:
-            history_dist, _ = polygon_distance(pos, polygons.vertices[choice][:, None],
-                                               polygons.vertex_valid[choice][:, None])
-        history_dist = np.where(valid, history_dist, 0.0)
+    for k in range(2):
         data = {
-            "distance": dist[rows, choice],
-            **direction(local),
-            **({"state": map_index.light_state[choice]} if device == "traffic_light" else {}),
-            "x": local[:, 0],
-            "y": local[:, 1],
-            "distance_history": (history_dist, valid),
+            "distance": dist[rows, choice[k]],
+            **{name: value[k] for name, value in bearing.items()},
+            **({"state": map_index.light_state[choice[k]]} if device == "traffic_light" else {}),
+            "x": local[k, :, 0],
+            "y": local[k, :, 1],
+            "distance_history": (history_dist[k], valid),
         }
-        results.append((data, present))
+        results.append((data, present[k]))
     return results[0], results[1]
 
 
