@@ -51,11 +51,12 @@ from tqdm.auto import tqdm
 from longcomp_bench.baselines.mtr.data import AgentCentricConfig
 from longcomp_bench.baselines.mtr.model import MTRConfig
 from longcomp_bench.baselines.names import METHODS, SIMPLE_METHODS, VARIANTS
-from longcomp_bench.baselines.runner import RunConfig, preset
+from longcomp_bench.baselines.runner import REFIT_CONTEXTS, RunConfig, preset
 from longcomp_bench.contexts.config import ContextConfig
 from longcomp_bench.demo_report import DemoTable
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.constants import SETTING_NAMES
+from longcomp_bench.frozen import recipe as frozen_recipe
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.parallel import Executor, ProcessExecutor, SequentialExecutor
 
@@ -65,6 +66,9 @@ AGENT_CHOICES: Final = ("auto", "tracks_to_predict", "all")
 
 SYNTH_DATASET: Final = "longcomp-synth"
 SPLIT_VERSION: Final = "1"  # the demo registers its own splits as version 1 of its dataset, in OUT/splits
+# The default plan rebuilds longcomp-synth v1 (1,500 scenarios, v1's context and split
+# configuration), so its manifests can be compared with the shipped ones.
+MIRRORED: Final = frozen_recipe(SYNTH_DATASET, SPLIT_VERSION)
 BENCHMARK_SCENARIOS: Final = 1500  # size of the frozen longcomp-synth v1 benchmark (seed 0)
 QUICK_SCENARIOS: Final = 200
 BENCHMARK_SEED: Final = 0
@@ -130,8 +134,8 @@ class DemoPlan:
     preset: str = "cpu"
     epochs: int | None = 1
     max_steps: int | None = DEFAULT_MAX_STEPS
-    label_config: ContextConfig = field(default_factory=ContextConfig)
-    refit_config: ContextConfig = field(default_factory=ContextConfig)
+    label_config: ContextConfig = field(default_factory=lambda: MIRRORED.context_config)
+    refit_config: ContextConfig = field(default_factory=lambda: REFIT_CONTEXTS)
     model: MTRConfig | None = None
     data: AgentCentricConfig | None = None
     projection: str = "auto"
@@ -207,7 +211,7 @@ def plan_for(scale: str, methods: Sequence[str] | None = None) -> DemoPlan:
     """
     if scale not in SCALES:
         raise ConfigError(f"unknown demo scale {scale!r}; expected one of {', '.join(SCALES)}")
-    short_refit = replace(ContextConfig(), pretrain_epochs=DEMO_REFIT_PRETRAIN_EPOCHS, dec_epochs=DEMO_REFIT_DEC_EPOCHS)
+    short_refit = replace(REFIT_CONTEXTS, pretrain_epochs=DEMO_REFIT_PRETRAIN_EPOCHS, dec_epochs=DEMO_REFIT_DEC_EPOCHS)
     if scale == "quick":
         plan = DemoPlan(scale, QUICK_SCENARIOS, max_steps=QUICK_MAX_STEPS, refit_config=short_refit, projection="pca")
     elif scale == "default":
@@ -712,7 +716,8 @@ class _Demo:
         config = replace(self.plan.label_config, seed=self.seed)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ContextFallbackWarning)
-            path = label_features(self.paths["features"], out, config, progress=self.progress)
+            path = label_features(self.paths["features"], out, config, progress=self.progress,
+                                  executor=ProcessExecutor(self.workers, self.progress) if self.workers > 1 else None)
         report = json.loads((out / REPORT_FILE).read_text(encoding="utf-8"))
         silhouettes = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} n/a"
                                 for k, v in report["silhouettes"].items())
@@ -726,7 +731,7 @@ class _Demo:
                 [out])
 
     def splits(self) -> tuple[str, str, Sequence[Path]]:
-        from longcomp_bench.splits import SETTINGS, SplitConfig, build_settings
+        from longcomp_bench.splits import SETTINGS, build_settings
         from longcomp_bench.splits.registry import lookup
 
         out = self.paths["splits"]
@@ -740,7 +745,8 @@ class _Demo:
             warnings.simplefilter("always")
             # The demo names its rebuild like the benchmark; unless it reproduces the shipped manifests,
             # its cards record that it shadows them, and its results and entries say so.
-            build_settings(self.paths["features"], contexts, out, SETTINGS, SplitConfig(seed=self.seed), None,
+            build_settings(self.paths["features"], contexts, out, SETTINGS, replace(MIRRORED.split_config, seed=self.seed),
+                           None,
                            command, dataset=self.dataset, version=SPLIT_VERSION, db=self.db, allow_shadowing=True)
             steps.update(1)
             self.split_check = self.check_splits(lambda: steps.update(1))
@@ -769,7 +775,7 @@ class _Demo:
         if self.plan.n_scenarios != BENCHMARK_SCENARIOS or self.seed != BENCHMARK_SEED:
             return SplitCheck("not_applicable", f"{self.plan.n_scenarios:,} scenarios with seed {self.seed}; the "
                               f"frozen benchmark is {BENCHMARK_SCENARIOS:,} scenarios of seed {BENCHMARK_SEED}")
-        if replace(self.plan.label_config, seed=self.seed) != ContextConfig(seed=BENCHMARK_SEED):
+        if replace(self.plan.label_config, seed=self.seed) != MIRRORED.context_config:
             return SplitCheck("not_applicable", "the labelling configuration differs from the benchmark's")
         frozen_dir = resources.splits_dir()
         settings: dict[str, dict[str, Any]] = {}

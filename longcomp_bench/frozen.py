@@ -104,7 +104,8 @@ _LABEL_FLAGS: Final = {"n_fits": "fits", "stability_bootstraps": "bootstraps", "
 FROZEN_RECIPES: Final = {
     ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500,
                                           closed_world_rule="alternate", final_step="first_reaching",
-                                          ships_context_model=False),
+                                          ships_context_model=False,
+                                          context_options=(("n_fits", 1), ("dec_init", "kmeans"))),
 }
 
 

@@ -30,7 +30,7 @@ from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation import EvalResult
 
 SETTINGS = ("closed_world", "open_world")
-FAST_CONTEXTS = replace(ContextConfig(), size="small", pretrain_epochs=3, dec_epochs=1)
+FAST_CONTEXTS = replace(ContextConfig(), size="small", pretrain_epochs=3, dec_epochs=1, n_fits=1)
 
 
 def tiny_plan(n_scenarios: int = 24, methods: tuple[str, ...] = METHODS) -> DemoPlan:
@@ -206,7 +206,10 @@ def test_plans_of_the_scales() -> None:
     quick, default, full = plan_for("quick"), plan_for("default"), plan_for("full")
     assert quick.n_scenarios < default.n_scenarios == full.n_scenarios == BENCHMARK_SCENARIOS
     assert set(full.methods) == set(METHODS) and full.max_steps is None and full.epochs is None
-    assert full.refit_config == ContextConfig() and default.label_config == ContextConfig()
+    # The default and full plans label like longcomp-synth v1 was labelled (one fit, k-means restarts);
+    # the train-split refit of the TMN variants needs one fit too.
+    v1 = ContextConfig(n_fits=1, dec_init="kmeans")
+    assert default.label_config == v1 and full.label_config == v1 and full.refit_config == ContextConfig(n_fits=1)
     assert quick.max_steps < default.max_steps
     assert {"constant_velocity", "kalman", "mtr"} <= set(default.methods)
     config = default.run_config("mtr_both", "open_world", "longcomp-synth", "1", seed=3)

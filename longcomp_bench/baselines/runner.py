@@ -42,6 +42,7 @@ from longcomp_bench.baselines.mtr.train import (
     train_model,
 )
 from longcomp_bench.baselines.names import METHODS, PRESETS, VARIANTS
+from longcomp_bench.contexts.config import ContextConfig
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.parallel import Executor
@@ -50,6 +51,10 @@ from longcomp_bench.typing import Float32Array, Float64Array, Int64Array, StrArr
 ALL_SPLITS: Final = ("train", "val", "test_seen", "test_unseen")
 TEST_SPLITS: Final = ("test_seen", "test_unseen")
 RUN_FORMAT: Final = "longcomp-run/1"
+
+# The TMN gating reads the refitted latents z_e', z_s', not their labels, so one fit serves:
+# the several fits that make labels stable (ContextConfig.n_fits) would only cost time here.
+REFIT_CONTEXTS: Final = ContextConfig(n_fits=1)
 
 
 @dataclass(frozen=True)
@@ -159,7 +164,7 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
     Raises:
         ManifestError: an agent of a split is absent from the feature store.
     """
-    from longcomp_bench.contexts import ContextConfig, ContextModel, fit_contexts
+    from longcomp_bench.contexts import ContextModel, fit_contexts
     from longcomp_bench.evaluation.keys import AgentIndex
     from longcomp_bench.features.store import read_features
 
@@ -181,7 +186,7 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
     else:
         if "train" not in rows:
             raise ConfigError("refitting the contexts needs the train split")
-        model = fit_contexts(features, subset=rows["train"], config=context_config or ContextConfig(),
+        model = fit_contexts(features, subset=rows["train"], config=context_config or REFIT_CONTEXTS,
                              progress=progress, checkpoint_dir=model_path / "spaces")
         model.save(model_path)
         atomic_write_text(done, json.dumps({"fitted_on": "train", "agents": int(len(rows["train"]))}))
@@ -252,7 +257,7 @@ def run_baseline(
         splits_dir: a splits folder instead of the shipped ones.
         cache_dir: where agent-centric caches go (default ``out/cache``).
         executor: runs cache shards.
-        context_config: ``ContextConfig`` of the train-split refit (TMN variants; default the stage's).
+        context_config: ``ContextConfig`` of the train-split refit (TMN variants; default ``REFIT_CONTEXTS``, one fit).
         progress: progress bars on stderr.
 
     Returns:

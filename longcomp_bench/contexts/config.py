@@ -100,14 +100,14 @@ class ContextConfig:
         n_fits: independent seeded fits per space; the one whose labels agree most with the
             others (highest mean adjusted Rand index on the fitting rows) is kept, and the
             agreement between the fits is reported as the space's stability. 1 = one fit (the
-            paper's procedure). See ``docs/contexts.md`` (Stability).
+            paper's procedure, and longcomp-synth v1's). See ``docs/contexts.md`` (Stability).
         stability_bootstraps: further fits on bootstrap resamples of the fitting rows, for the
             report only: their labels' agreement with the kept fit's.
         max_fit_agents: fit each space on a seeded uniform sample of at most this many of the
             type's fitting agents (0 = all); every agent is still labelled. The paper fits on
             about 20% of WOMD.
         dec_init: how the DEC centres and the final k-means start: ``kmeans`` (restarts on the
-            pretrained latent, the paper's procedure) or ``anchor`` (from the clusters of a
+            pretrained latent, the paper's procedure and v1's) or ``anchor`` (the default; from the clusters of a
             deterministic k-means on the first principal components of the fitting rows, mapped
             into the latent; less dependent on the training seed).
     """
@@ -142,10 +142,10 @@ class ContextConfig:
     silhouette_max_samples: int = 10_000
     num_threads: int = 1
     block_size: int = 65_536
-    n_fits: int = 1
+    n_fits: int = 3
     stability_bootstraps: int = 0
     max_fit_agents: int = 0
-    dec_init: DecInit = "kmeans"
+    dec_init: DecInit = "anchor"
 
     def __post_init__(self) -> None:
         positive = ("latent_dim", "n_clusters", "batch_size", "target_update_steps", "min_agents_per_cluster",

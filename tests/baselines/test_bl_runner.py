@@ -111,7 +111,7 @@ def test_learned_run_trains_predicts_and_repredicts(world, tmp_path):
 def test_tmn_variant_refits_contexts_on_train(world, tmp_path):
     from longcomp_bench.contexts import ContextConfig
 
-    small = dataclasses.replace(ContextConfig(), size="small", pretrain_epochs=2, dec_epochs=1, n_clusters=3)
+    small = dataclasses.replace(ContextConfig(), size="small", pretrain_epochs=2, dec_epochs=1, n_clusters=3, n_fits=1)
     with pytest.raises(ConfigError, match="features"):
         run_baseline(_config("mtr_both"), tmp_path / "no_features", world["db"], splits_dir=world["splits"],
                      progress=False)

@@ -33,16 +33,22 @@ try:
 except SystemExit as exc:  # --help exits
     code = exc.code
 modules = sorted(m for m in sys.modules if m.split(".")[0] in {HEAVY!r} or m.startswith("longcomp_bench.cli.commands."))
-print(json.dumps({{"code": code, "modules": modules}}))
+print(json.dumps({{"code": code, "modules": modules, "numba": "numba" in sys.modules}}))
 """
 
 
 def _run(*argv: str) -> tuple[int, list[str], list[str]]:
-    """(exit code, heavy modules, verb modules) of ``longcomp ARGV`` in a fresh interpreter."""
+    """(exit code, heavy modules, verb modules) of ``longcomp ARGV`` in a fresh interpreter.
+
+    numba (the optional ``fast`` extra behind the metric kernel) imports scipy itself whenever scipy is
+    installed, so scipy counts as heavy only where numba was not loaded: what is checked is that our own
+    code never reaches for it.
+    """
     done = subprocess.run([sys.executable, "-c", _PROBE, *argv], capture_output=True, text=True, check=True)
     result = json.loads(done.stdout.strip().splitlines()[-1])
     verbs = [m.rsplit(".", 1)[1] for m in result["modules"] if m.startswith("longcomp_bench.cli.commands.")]
-    heavy = [m for m in result["modules"] if not m.startswith("longcomp_bench.")]
+    heavy = [m for m in result["modules"] if not m.startswith("longcomp_bench.")
+             and not (result["numba"] and m.split(".")[0] == "scipy")]
     return result["code"], heavy, verbs
 
 

@@ -17,7 +17,7 @@ from longcomp_bench.contexts.autoencoder import (
 )
 from longcomp_bench.contexts.config import ContextConfig, autoencoder_parameters
 
-FAST = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=3, batch_size=32, patience=2)
+FAST = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=3, batch_size=32, patience=2, n_fits=1)
 
 
 def test_layers_and_parameter_count() -> None:

@@ -24,9 +24,9 @@ from longcomp_bench.contexts import (
 from longcomp_bench.features.table import FeatureTable
 
 K = 5
-CONFIG = ContextConfig(n_clusters=K, pretrain_epochs=25, dec_epochs=8, patience=4, batch_size=64,
+CONFIG = ContextConfig(n_clusters=K, pretrain_epochs=25, dec_epochs=8, patience=4, batch_size=64, n_fits=1,
                        ego_hidden=(64, 16), social_hidden=(64, 16))
-TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64,
+TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64, n_fits=1,
                      ego_hidden=(32, 16), social_hidden=(32, 16))
 
 
@@ -124,7 +124,7 @@ def test_load_rejects_a_folder_without_a_model(tmp_path: Path) -> None:
 def test_fallback_warns_and_handles_fewer_agents_than_k() -> None:
     planted = make_planted_features({"VEHICLE": 30, "PEDESTRIAN": 2, "CYCLIST": 1}, n_groups=3, seed=1)
     with pytest.warns(ContextFallbackWarning) as record:
-        model = fit_contexts(planted.table, config=ContextConfig(n_clusters=4))
+        model = fit_contexts(planted.table, config=ContextConfig(n_clusters=4, n_fits=1))
     messages = [str(w.message) for w in record]
     assert len(messages) == 6 and any("PEDESTRIAN" in m and "k=2" in m for m in messages)
     c_e, c_s = model.predict(planted.table)

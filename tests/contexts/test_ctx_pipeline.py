@@ -24,7 +24,7 @@ from longcomp_bench.contexts import (
 )
 from longcomp_bench.contexts import model as model_module
 
-TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64,
+TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64, n_fits=1,
                      ego_hidden=(32, 16), social_hidden=(32, 16))
 
 

@@ -18,7 +18,8 @@ from longcomp_bench.errors import ConfigError
 from longcomp_bench.parallel import ProcessExecutor
 
 K = 4
-BASE = ContextConfig(n_clusters=K, pretrain_epochs=6, dec_epochs=3, patience=3, batch_size=64,
+BASE = ContextConfig(n_clusters=K, pretrain_epochs=6, dec_epochs=3, patience=3, batch_size=64, n_fits=1,
+                     dec_init="kmeans",
                      ego_hidden=(32, 16), social_hidden=(32, 16))
 
 

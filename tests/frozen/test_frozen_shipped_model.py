@@ -33,7 +33,7 @@ from longcomp_bench.splits.context_model import CONTEXT_MODEL_DIR, load_context_
 from longcomp_bench.synth import write_synthetic_database
 
 RECIPE = FrozenRecipe(dataset="longcomp-ship", version="1", scenarios=40)
-FAST = replace(ContextConfig(), size="small", pretrain_epochs=4, dec_epochs=2)
+FAST = replace(ContextConfig(), size="small", pretrain_epochs=4, dec_epochs=2, n_fits=2)
 # Kernel paths other than this machine's default, as another CPU would take them.
 OTHER_CPUS = (
     {"ATEN_CPU_CAPABILITY": "default"},

@@ -94,7 +94,8 @@ def test_three_seeds_mean_and_std(world):
             assert block["ci"][m][0] == pytest.approx(lows.mean(), rel=1e-12)
         for key, stats in results[0].splits[split].by_composition.items():
             mean = np.mean([r.splits[split].by_composition[key].means["min_fde"] for r in results])
-            assert block["by_composition"][key]["min_fde"] == pytest.approx(mean, rel=1e-12)
+            # A composition whose agents were all excluded has n = 0 and NaN means, stored as null.
+            assert _value(block["by_composition"][key]["min_fde"]) == pytest.approx(mean, rel=1e-12, nan_ok=True)
             assert block["by_composition"][key]["n"] == stats.n
     seen, unseen = entry["metrics"]["test_seen"]["headline"], entry["metrics"]["test_unseen"]["headline"]
     gap = np.mean([unseen[m] / seen[m] - 1 for m in GAP_METRICS])

@@ -7,7 +7,7 @@ import json
 import shutil
 
 import pytest
-from lb_testdata import build_splits, build_world, evaluate_method, ground_truth, write_leaderboard
+from lb_testdata import DATASET, build_splits, build_world, evaluate_method, ground_truth, write_leaderboard
 
 from longcomp_bench.cli.main import main
 from longcomp_bench.leaderboard import (
@@ -19,6 +19,7 @@ from longcomp_bench.leaderboard import (
     validate_leaderboard,
     write_entry,
 )
+from longcomp_bench.splits import load_splits
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,13 @@ def test_entry_of_the_other_setting(world, board):
     write_entry(entry, board)
     messages = _messages(validate_leaderboard(board, splits_dir=world["world"].splits_dir))
     assert any("does not match the split" in m for m in messages)
-    assert any("n_agents" in m for m in messages)
+    # The test sets' sizes are compared too; the two settings may happen to have equal sizes.
+    splits_dir = world["world"].splits_dir
+    sizes = {s: {n: len(t) for n, t in load_splits(s, ("test_seen", "test_unseen"), DATASET, None, splits_dir).items()}
+             for s in ("closed_world", "open_world")}
+    for name in ("test_seen", "test_unseen"):
+        differs = sizes["closed_world"][name] != sizes["open_world"][name]
+        assert any(f"metrics.{name}.n_agents" in m for m in messages) == differs, (sizes, messages)
 
 
 def test_unregistered_version_and_tampered_manifest(world, board, tmp_path):
