@@ -259,7 +259,7 @@ def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tup
     path_arr = np.asarray(path_ids, dtype=np.int64)[order]
     w = np.asarray(weights)[order]
     offsets = np.searchsorted(lane_arr, np.arange(num_lanes + 1), side="left").astype(np.int64)
-    return offsets, path_arr, np.cumsum(w)
+    return offsets, path_arr, w.cumsum()
 
 
 def _pick_paths(lanes: Int64Array, u: Float64Array, csr: tuple[Int64Array, Int64Array, Float64Array]) -> Int64Array:
@@ -276,9 +276,9 @@ def _pick_paths(lanes: Int64Array, u: Float64Array, csr: tuple[Int64Array, Int64
 
 def _vehicle_sizes(rng: np.random.Generator, n: int, truck_prob: float) -> tuple[Float64Array, ...]:
     truck = rng.random(n) < truck_prob
-    length = np.where(truck, rng.uniform(7.0, 12.5, n), np.clip(rng.normal(4.65, 0.4, n), 3.6, 6.0))
-    width = np.where(truck, rng.uniform(2.3, 2.6, n), np.clip(rng.normal(1.98, 0.12, n), 1.6, 2.3))
-    height = np.where(truck, rng.uniform(2.8, 3.6, n), np.clip(rng.normal(1.62, 0.18, n), 1.3, 2.2))
+    length = np.where(truck, rng.uniform(7.0, 12.5, n), np.minimum(np.maximum(rng.normal(4.65, 0.4, n), 3.6), 6.0))
+    width = np.where(truck, rng.uniform(2.3, 2.6, n), np.minimum(np.maximum(rng.normal(1.98, 0.12, n), 1.6), 2.3))
+    height = np.where(truck, rng.uniform(2.8, 3.6, n), np.minimum(np.maximum(rng.normal(1.62, 0.18, n), 1.3), 2.2))
     return length, width, height
 
 
@@ -484,11 +484,11 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     length[n_f + n_mped: n_f + n_mped + n_park] = p_len
     width[n_f + n_mped: n_f + n_mped + n_park] = p_wid
     height[n_f + n_mped: n_f + n_mped + n_park] = p_hgt
-    ped_l = np.clip(rng.normal(0.85, 0.15, A), 0.4, 1.3)
-    ped_w = np.clip(rng.normal(0.8, 0.12, A), 0.4, 1.2)
-    ped_h = np.clip(rng.normal(1.72, 0.1, A), 1.1, 2.0)
-    cyc_l = np.clip(rng.normal(1.8, 0.12, A), 1.4, 2.2)
-    cyc_w = np.clip(rng.normal(0.8, 0.1, A), 0.5, 1.1)
+    ped_l = np.minimum(np.maximum(rng.normal(0.85, 0.15, A), 0.4), 1.3)
+    ped_w = np.minimum(np.maximum(rng.normal(0.8, 0.12, A), 0.4), 1.2)
+    ped_h = np.minimum(np.maximum(rng.normal(1.72, 0.1, A), 1.1), 2.0)
+    cyc_l = np.minimum(np.maximum(rng.normal(1.8, 0.12, A), 1.4), 2.2)
+    cyc_w = np.minimum(np.maximum(rng.normal(0.8, 0.1, A), 0.5), 1.1)
     length = np.where(is_ped, ped_l, np.where(is_cyc, cyc_l, length))
     width = np.where(is_ped, ped_w, np.where(is_cyc, cyc_w, width))
     height = np.where(is_ped, ped_h, np.where(is_cyc, ped_h, height))
@@ -595,7 +595,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     approaching = follower & (obj_type != PEDESTRIAN) & (ctrl_k >= 0) & (ctrl_dist > 5.0) & (ctrl_dist < 90.0)
     if smap.control != CONTROL_NONE and draws[5] < ecfg.red_light_running:
         eta = bcfg.warmup_steps + np.round(np.minimum(ctrl_dist, 1e4) / np.maximum(v0, 3.0) * 10.0).astype(np.int64)
-        eta = np.clip(eta, 0, steps - 1)
+        eta = np.minimum(np.maximum(eta, 0), steps - 1)
         red_at = (sig >= 0) & (signal_code[np.maximum(sig, 0), eta] == 1) if signal_code.size else np.zeros(A, bool)
         cand = np.flatnonzero(approaching & (kind == CTRL_SIGNAL) & red_at)
         if cand.size:
@@ -654,7 +654,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         centre = _route_xy(table, route[veh_rows], s[veh_rows])
         score *= np.exp(-np.sqrt((centre * centre).sum(axis=1)) / 60.0) + 0.05
     score = score * (0.3 + (v0[veh_rows] > 2.0))
-    sdc = int(veh_rows[int(np.searchsorted(np.cumsum(score), rng.random() * score.sum(), side="right").clip(0, veh_rows.size - 1))])
+    sdc = int(veh_rows[int(np.searchsorted(score.cumsum(), rng.random() * score.sum(), side="right").clip(0, veh_rows.size - 1))])
 
     sensor_range = np.where(obj_type == VEHICLE, rng.uniform(*config.sensor.vehicle_range_m),
                             rng.uniform(*config.sensor.pedestrian_range_m))
@@ -719,13 +719,13 @@ def _route_points(table: RouteTable, route: Int64Array, s: Float64Array, active:
     key = r * 1e5 + s
     keys = np.repeat(np.arange(table.num_routes), np.diff(table.offsets)) * 1e5 + table.s
     idx = np.searchsorted(keys, key, side="right") - 1
-    idx = np.clip(idx, table.offsets[r], table.offsets[r + 1] - 2)
+    idx = np.minimum(np.maximum(idx, table.offsets[r]), table.offsets[r + 1] - 2)
     return np.where(active, idx, 0)
 
 
 def _route_xy(table: RouteTable, route: Int64Array, s: Float64Array) -> Float64Array:
     idx = _route_points(table, route, s, np.ones(route.shape[0], dtype=bool))
-    w = np.clip((s - table.s[idx]) / table.seg_len[idx], 0.0, 1.0)
+    w = np.minimum(np.maximum((s - table.s[idx]) / table.seg_len[idx], 0.0), 1.0)
     return table.xy[idx] * (1 - w)[:, None] + table.xy[idx + 1] * w[:, None]
 
 
@@ -807,7 +807,7 @@ def _lane_first_point(table: RouteTable, route: Int64Array, lane: Int64Array) ->
     s0 = _lane_start_on_route(table, route, lane)
     owner = np.repeat(np.arange(table.num_routes), np.diff(table.offsets))
     at = np.searchsorted(owner * _ROUTE_KEY + table.s, route * _ROUTE_KEY + s0, side="left")
-    at = np.clip(at, table.offsets[route], table.offsets[route + 1] - 1)
+    at = np.minimum(np.maximum(at, table.offsets[route]), table.offsets[route + 1] - 1)
     found = table.lane[at] == lane
     return np.where(found, at, -1)
 
@@ -815,9 +815,9 @@ def _lane_first_point(table: RouteTable, route: Int64Array, lane: Int64Array) ->
 def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: tuple, paths: list,
                  rng: np.random.Generator) -> RouteSpec:
     """A route that leaves ``here`` at arc length ``at``, turns around and continues on ``opposite``."""
-    i = int(np.clip(np.searchsorted(here.s, at), 2, here.points.shape[0] - 3))
+    i = int(np.minimum(np.maximum(np.searchsorted(here.s, at), 2), here.points.shape[0] - 3))
     n = opposite.points.shape[0]
-    j = int(np.clip(n - 1 - i, 1, n - 3))
+    j = int(np.minimum(np.maximum(n - 1 - i, 1), n - 3))
     p0, p1 = here.points[i], opposite.points[j]
     d0 = unit(np.arctan2(*(here.points[i + 1] - here.points[i])[::-1]))
     d1 = unit(np.arctan2(*(opposite.points[j + 1] - opposite.points[j])[::-1]))
@@ -843,21 +843,21 @@ def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: t
 
 def _weighted_pick(rows: np.ndarray, weight: np.ndarray, u: float) -> int:
     """The row at quantile ``u`` of the weights' cumulative sum."""
-    cum = np.cumsum(weight)
+    cum = weight.cumsum()
     return int(rows[min(int(np.searchsorted(cum, u * cum[-1], side="right")), rows.size - 1)])
 
 
 def _strip_xy(strips: list[Strip], strip: Int64Array, s: Float64Array) -> Float64Array:
     """(N, 2) points at arc length ``s`` along each agent's strip."""
     counts = np.array([x.points.shape[0] for x in strips])
-    offsets = np.concatenate([[0], np.cumsum(counts)])
+    offsets = np.concatenate([[0], counts.cumsum()])
     pts = np.concatenate([x.points for x in strips])
     cum = np.concatenate([x.s for x in strips])
     owner = np.repeat(np.arange(len(strips)), counts)
     keys = owner * _STRIP_KEY + cum
     i = np.searchsorted(keys, strip * _STRIP_KEY + s, side="right") - 1
-    i = np.clip(i, offsets[strip], offsets[strip + 1] - 2)
-    w = np.clip((s - cum[i]) / np.maximum(cum[i + 1] - cum[i], 1e-9), 0.0, 1.0)
+    i = np.minimum(np.maximum(i, offsets[strip]), offsets[strip + 1] - 2)
+    w = np.minimum(np.maximum((s - cum[i]) / np.maximum(cum[i + 1] - cum[i], 1e-9), 0.0), 1.0)
     return pts[i] * (1.0 - w)[:, None] + pts[i + 1] * w[:, None]
 
 
@@ -865,7 +865,7 @@ def _near_centre(smap: SynthMap, candidates: np.ndarray, rng: np.random.Generato
     """A pedestrian path drawn with weight decaying with its distance to the map centre."""
     mid = np.array([smap.ped_paths[int(k)].points.mean(axis=0) for k in candidates])
     weight = np.exp(-np.sqrt((mid * mid).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
-    cum = np.cumsum(weight)
+    cum = weight.cumsum()
     return int(candidates[min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), candidates.size - 1)])
 
 
@@ -882,12 +882,12 @@ def _erratic_walk(rng: np.random.Generator, p0: Float64Array, steps: int, warmup
     # AR(1) speed, level_t = 0.9 level_{t-1} + 0.1 target_t + noise_t sqrt(dt), started at 1.4.
     drive = 0.1 * target + noise * np.sqrt(dt)
     drive[0] += 0.9 * 1.4
-    speed = np.clip(lfilter([1.0], [1.0, -0.9], drive), 0.0, 3.5)
+    speed = np.minimum(np.maximum(lfilter([1.0], [1.0, -0.9], drive), 0.0), 3.5)
     n_turns = 2 + int(rng.poisson(1.5))
     when = rng.integers(warmup, max(warmup + 1, steps - 6), n_turns)
     turns = np.zeros(steps)
     np.add.at(turns, when, rng.uniform(1.5, 3.0, n_turns) * rng.choice([-1.0, 1.0], n_turns))
-    ramp = np.convolve(np.cumsum(turns), np.ones(5) / 5.0)[:steps]
+    ramp = np.convolve(turns.cumsum(), np.ones(5) / 5.0)[:steps]
     heading = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0.0, 0.05, steps)) + ramp
     xy = p0 + np.concatenate([[[0.0, 0.0]], np.cumsum(dt * speed[:-1, None] * unit(heading[:-1]), axis=0)])
     return xy, wrap_angle(heading)

@@ -15,7 +15,10 @@ def wrap_angle(angle: Float64Array | float) -> Float64Array:
 def unit(theta: Float64Array | float) -> Float64Array:
     """(..., 2) unit vectors of angles ``theta`` (radians)."""
     theta = np.asarray(theta, dtype=np.float64)
-    return np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    out = np.empty(theta.shape + (2,))
+    out[..., 0] = np.cos(theta)
+    out[..., 1] = np.sin(theta)
+    return out
 
 
 def integrate_heading(start: Float64Array, heading: Float64Array, step: float) -> Float64Array:
@@ -57,26 +60,31 @@ def heading_profile(length: float, step: float, theta0: float, bends: Float64Arr
     if len(bends):
         b = np.asarray(bends, dtype=np.float64)
         span = np.maximum(b[:, 1] - b[:, 0], 1e-6)
-        frac = np.clip((u[None, :] - b[:, :1]) / span[:, None], 0.0, 1.0)
+        frac = np.minimum(np.maximum((u[None, :] - b[:, :1]) / span[:, None], 0.0), 1.0)
         theta = theta + (frac * b[:, 2:3]).sum(axis=0)
     return theta
 
 
 def left_normal(heading: Float64Array) -> Float64Array:
     """(..., 2) unit normals pointing left of the heading."""
-    return np.stack([-np.sin(heading), np.cos(heading)], axis=-1)
+    heading = np.asarray(heading, dtype=np.float64)
+    out = np.empty(heading.shape + (2,))
+    out[..., 0] = -np.sin(heading)
+    out[..., 1] = np.cos(heading)
+    return out
 
 
 def polyline_headings(points: Float64Array) -> Float64Array:
     """(N,) heading of each point of an (N, 2) polyline (forward difference, last repeated)."""
-    diff = np.diff(points, axis=0)
+    diff = points[1:] - points[:-1]
     theta = np.arctan2(diff[:, 1], diff[:, 0])
     return np.concatenate([theta, theta[-1:]]) if theta.size else np.zeros(points.shape[0])
 
 
 def arc_length(points: Float64Array) -> Float64Array:
     """(N,) cumulative arc length of an (N, 2) polyline, starting at 0."""
-    seg = np.hypot(*np.diff(points, axis=0).T)
+    diff = points[1:] - points[:-1]
+    seg = np.hypot(diff[:, 0], diff[:, 1])
     out = np.zeros(points.shape[0])
     np.cumsum(seg, out=out[1:])
     return out
@@ -139,7 +147,7 @@ def resample_many(curves: Float64Array, spacing: float, min_points: int = 2) -> 
     flat = curves.reshape(-1, 2)
     s0 = cum.ravel()[pos]
     s1 = cum.ravel()[pos + 1]
-    w = np.clip((target - s0) / np.maximum(s1 - s0, 1e-12), 0.0, 1.0)
+    w = np.minimum(np.maximum((target - s0) / np.maximum(s1 - s0, 1e-12), 0.0), 1.0)
     points = flat[pos] * (1.0 - w)[:, None] + flat[pos + 1] * w[:, None]
     return points, offsets
 
@@ -162,12 +170,12 @@ def smooth_ragged(points: Float64Array, offsets: Int64Array, sigma: float) -> Fl
     counts = np.diff(offsets)
     # Padded blocks: radius copies of the first point, the polyline, radius copies of the last.
     block = counts + 2 * radius
-    local = np.arange(block.sum()) - np.repeat(np.cumsum(block) - block, block)
+    local = np.arange(block.sum()) - np.repeat(block.cumsum() - block, block)
     owner = np.repeat(np.arange(counts.size), block)
-    src = offsets[owner] + np.clip(local - radius, 0, counts[owner] - 1)
+    src = offsets[owner] + np.minimum(np.maximum(local - radius, 0), counts[owner] - 1)
     padded = points[src]
     out = np.empty_like(points)
-    starts = np.cumsum(block) - block  # output k of a "valid" convolution covers padded[k : k + 2r + 1]
+    starts = block.cumsum() - block  # output k of a "valid" convolution covers padded[k : k + 2r + 1]
     take = np.repeat(starts, counts) + (np.arange(points.shape[0]) - np.repeat(offsets[:-1], counts))
     for axis in range(points.shape[1]):
         out[:, axis] = np.convolve(padded[:, axis], kernel[::-1], mode="valid")[take]
@@ -189,7 +197,7 @@ def resample_ragged(points: Float64Array, offsets: Int64Array, spacing: float
     seg = np.zeros(points.shape[0])
     seg[1:] = np.sqrt((np.diff(points, axis=0) ** 2).sum(axis=1))
     seg[offsets[:-1]] = 0.0
-    cum = np.cumsum(seg)
+    cum = seg.cumsum()
     cum -= cum[offsets[:-1]][owner]
     total = cum[offsets[1:] - 1]
     n_new = np.maximum(np.ceil(total / spacing).astype(np.int64) + 1, 2)
@@ -200,9 +208,9 @@ def resample_ragged(points: Float64Array, offsets: Int64Array, spacing: float
     target = (np.arange(new_off[-1]) - new_off[:-1][new_owner]) * step[new_owner]
     base = np.cumsum(np.concatenate([[0.0], total[:-1] + 1.0]))
     pos = np.searchsorted(cum + base[owner], target + base[new_owner], side="right") - 1
-    pos = np.clip(pos, offsets[:-1][new_owner], offsets[1:][new_owner] - 2)
+    pos = np.minimum(np.maximum(pos, offsets[:-1][new_owner]), offsets[1:][new_owner] - 2)
     s0, s1 = cum[pos], cum[pos + 1]
-    w = np.clip((target - s0) / np.maximum(s1 - s0, 1e-12), 0.0, 1.0)
+    w = np.minimum(np.maximum((target - s0) / np.maximum(s1 - s0, 1e-12), 0.0), 1.0)
     new_points = points[pos] * (1.0 - w)[:, None] + points[pos + 1] * w[:, None]
     return new_points, new_off, cum, step
 
@@ -226,10 +234,13 @@ def frame_points(ref: Float64Array, ref_heading: Float64Array, step: float,
     """
     n = ref.shape[0]
     x = np.asarray(u, dtype=np.float64) / step
-    i = np.clip(np.floor(x).astype(np.int64), 0, n - 2)
+    i = np.minimum(np.maximum(np.floor(x).astype(np.int64), 0), n - 2)
     w = x - i
     base = ref[i] * (1.0 - w)[:, None] + ref[i + 1] * w[:, None]
-    theta = np.where(x < 0, ref_heading[0], np.where(x > n - 1, ref_heading[-1], ref_heading[i] + w * wrap_angle(ref_heading[i + 1] - ref_heading[i])))
+    h0, h1 = ref_heading[i], ref_heading[i + 1]
+    theta = h0 + w * ((h1 - h0 + np.pi) % (2.0 * np.pi) - np.pi)
+    theta[x < 0] = ref_heading[0]
+    theta[x > n - 1] = ref_heading[-1]
     return base + left_normal(theta) * np.asarray(offset, dtype=np.float64)[:, None]
 
 

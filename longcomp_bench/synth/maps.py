@@ -288,7 +288,7 @@ class SynthMap:
                   + [pos[None] for pos, _ in self.stop_signs] + list(self.crosswalks) + [b[3] for b in self.speed_bumps]
                   + [d[0] for d in self.driveways])
         sizes = np.array([p.shape[0] for p in shapes], dtype=np.int64)
-        cuts = np.cumsum(sizes)[:-1]
+        cuts = sizes.cumsum()[:-1]
         glob = np.split(self.to_global3(np.concatenate(shapes)), cuts) if shapes else []
         pieces = iter(glob)
         lane_pts = [next(pieces) for _ in self.lanes]
@@ -415,7 +415,7 @@ class _Builder:
         n = road.ref.shape[0]
         lo, hi = cfg.lane_piece_m
         pieces = rng.uniform(lo, hi, size=int(road.length / lo) + 2)
-        cuts = np.cumsum(pieces)
+        cuts = pieces.cumsum()
         cuts = cuts[cuts < road.length - 0.5 * lo]
         breaks = np.unique(np.concatenate([[0], np.round(cuts / step).astype(np.int64), [n - 1]]))
         road.breaks = breaks
@@ -673,7 +673,7 @@ class _Builder:
                         out = len(out_lanes) - 1 - (n_in - 1 - k)
                     else:
                         out = k
-                    pairs.append((in_lanes[k], out_lanes[int(np.clip(out, 0, len(out_lanes) - 1))], False))
+                    pairs.append((in_lanes[k], out_lanes[min(max(out, 0), len(out_lanes) - 1)], False))
                 if movement != LEFT and bike_in and bike_out:
                     pairs.append((bike_in[0], bike_out[0], True))
                 for lane_in, lane_out, is_bike in pairs:

@@ -92,7 +92,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     # Trackers freeze parked cars but keep jittering pedestrians (WOMD standing pedestrians
     # show speeds of a few tenths of m/s).
     floor = np.where(obj == PEDESTRIAN, _PEDESTRIAN_NOISE_FLOOR, np.where(obj == CYCLIST, 0.3, 0.0))
-    scale = np.maximum(np.clip(clean_speed / _FULL_NOISE_SPEED, 0.0, 1.0), floor[:, None])
+    scale = np.maximum(np.minimum(np.maximum(clean_speed / _FULL_NOISE_SPEED, 0.0), 1.0), floor[:, None])
     vru = obj != VEHICLE
     type_scale = np.where(vru, scfg.pedestrian_noise_scale, 1.0)[:, None, None]
     white = rng.normal(0.0, scfg.position_noise_m, (na, steps, 2)) if scfg.position_noise_m > 0 else np.zeros((na, steps, 2))

@@ -256,7 +256,7 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
         # Runs of equal lane inside a route give each sequence entry.
         change = np.ones(xy.shape[0], dtype=bool)
         change[1:] = (lane[1:] != lane[:-1]) | first[1:]
-        run_id = np.cumsum(change) - 1
+        run_id = change.cumsum() - 1
         run_lane = lane[change]
         run_route = owner[change]
         run_first = np.flatnonzero(change)

@@ -209,7 +209,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         return np.concatenate([np.where(x >= 0, x + offsets[b], -1) for b, x in enumerate(vals)])[order].astype(np.int64)
 
     scn = scn_nat[order]
-    local = (np.arange(n_all) - np.concatenate([[0], np.cumsum(counts)])[scn_nat])[order]
+    local = (np.arange(n_all) - np.concatenate([[0], counts.cumsum()])[scn_nat])[order]
     obj = cat("obj_type")
     length, width = cat("length"), cat("width")
     parked = cat("parked").astype(bool)
@@ -294,10 +294,10 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             idx[moving] += 1
             moving = moving[(s[moving] >= pts[idx[moving] + 1, _S]) & (idx[moving] < idx_hi[moving])]
         here, ahead = pts[idx], pts[idx + 1]
-        w = np.clip((s - here[:, _S]) / here[:, _SEG], 0.0, 1.0)
+        w = np.minimum(np.maximum((s - here[:, _S]) / here[:, _SEG], 0.0), 1.0)
         theta = here[:, _H] + w * _wrap(ahead[:, _H] - here[:, _H])
         changing = lc_state == 1
-        tau = np.clip((t - lc_t0) * DT / lc_dur, 0.0, 1.0)
+        tau = np.minimum(np.maximum((t - lc_t0) * DT / lc_dur, 0.0), 1.0)
         d_now = np.where(changing, lc_d0 * (1.0 - tau * tau * (3.0 - 2.0 * tau)), 0.0) + bias
         base_x = here[:, _X] + w * (ahead[:, _X] - here[:, _X])
         base_y = here[:, _Y] + w * (ahead[:, _Y] - here[:, _Y])
@@ -460,7 +460,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             s_star = min_gap + np.maximum(0.0, dyn + v * (v - v_obs) / (2.0 * sqrt_ab))
             ratio = np.where(np.isfinite(gap), s_star / np.maximum(gap, 0.1), 0.0)
             inter = np.maximum(inter, ratio * ratio)
-        acc = np.clip(a_max * (1.0 - (v / v0) ** bcfg.idm_delta - inter), -max_decel, a_max)
+        acc = np.minimum(np.maximum(a_max * (1.0 - (v / v0) ** bcfg.idm_delta - inter), -max_decel), a_max)
         braking = (t >= hb_start) & (t < hb_end) & (hb_start >= 0)
         acc = np.where(braking, -hb_decel, acc)
 
@@ -583,7 +583,7 @@ def _scenario_pairs(drivers: np.ndarray, scn: np.ndarray, obstacle: np.ndarray) 
     lo, hi = bounds[scn[drivers]], bounds[scn[drivers] + 1]
     reps = hi - lo
     pair_i = np.repeat(drivers, reps)
-    within = np.arange(pair_i.shape[0]) - np.repeat(np.cumsum(reps) - reps, reps)
+    within = np.arange(pair_i.shape[0]) - np.repeat(reps.cumsum() - reps, reps)
     pair_j = members[np.repeat(lo, reps) + within]
     keep = pair_j != pair_i
     return pair_i[keep], pair_j[keep]
@@ -594,7 +594,7 @@ def _predicted_lateral(lat: np.ndarray, lon: np.ndarray, sin_rel: np.ndarray, sp
     """Lateral offset of a pedestrian or cyclist when the driver reaches it (at most
     ``_VRU_LOOKAHEAD_S`` ahead), so drivers slow for people about to step into their path;
     other road users keep their current offset."""
-    reach = np.clip(lon / np.maximum(speed_i, 1.0), 0.0, _VRU_LOOKAHEAD_S)
+    reach = np.minimum(np.maximum(lon / np.maximum(speed_i, 1.0), 0.0), _VRU_LOOKAHEAD_S)
     return np.where(vru_j, lat + speed_j * sin_rel * reach, lat)
 
 
@@ -710,7 +710,7 @@ def _try_lane_change(rt: _Routes, cand: np.ndarray, q: np.ndarray, w: np.ndarray
         target route, and their initial lateral offset from it (m, positive = left).
     """
     rb = lc_route[cand]
-    idx_b = np.clip(lc_bb[cand] + q, 0, rt.pts.shape[0] - 2)
+    idx_b = np.minimum(np.maximum(lc_bb[cand] + q, 0), rt.pts.shape[0] - 2)
     here, ahead = rt.pts[idx_b], rt.pts[idx_b + 1]
     s_b = here[:, _S] + w * (ahead[:, _S] - here[:, _S])
     bx = here[:, _X] + w * (ahead[:, _X] - here[:, _X])
