@@ -287,10 +287,11 @@ class SynthMap:
         shapes = ([rec.polyline for rec in self.lanes] + [p for _, p in self.road_lines] + [p for _, p in self.road_edges]
                   + [pos[None] for pos, _ in self.stop_signs] + list(self.crosswalks) + [b[3] for b in self.speed_bumps]
                   + [d[0] for d in self.driveways])
-        sizes = np.array([p.shape[0] for p in shapes], dtype=np.int64)
-        cuts = sizes.cumsum()[:-1]
-        glob = np.split(self.to_global3(np.concatenate(shapes)), cuts) if shapes else []
-        pieces = iter(glob)
+        bounds = [0]
+        for p in shapes:
+            bounds.append(bounds[-1] + p.shape[0])
+        glob = self.to_global3(np.concatenate(shapes)) if shapes else np.zeros((0, 3))
+        pieces = iter([glob[a:b] for a, b in zip(bounds[:-1], bounds[1:])])
         lane_pts = [next(pieces) for _ in self.lanes]
         line_pts = [next(pieces) for _ in self.road_lines]
         edge_pts = [next(pieces) for _ in self.road_edges]
@@ -306,23 +307,24 @@ class SynthMap:
             return (BoundarySegment(0, n - 1, ref[1], fid),)
 
         lanes = []
-        for rec, lid, poly in zip(self.lanes, lane_ids, lane_pts):
-            n = rec.polyline.shape[0]
+        recs = self.lanes
+        lane_id = lane_ids.__getitem__
+        for rec, lid, poly in zip(recs, lane_ids, lane_pts):
+            n = poly.shape[0]
             left_b = boundary(rec.left_boundary, rec.boundary_kind[0], n)
             right_b = boundary(rec.right_boundary, rec.boundary_kind[1], n)
             left_n: tuple[LaneNeighbor, ...] = ()
             right_n: tuple[LaneNeighbor, ...] = ()
             if rec.left_neighbor >= 0:
-                m = self.lanes[rec.left_neighbor].polyline.shape[0]
+                m = recs[rec.left_neighbor].polyline.shape[0]
                 left_n = (LaneNeighbor(lane_ids[rec.left_neighbor], 0, n - 1, 0, m - 1, left_b),)
             if rec.right_neighbor >= 0:
-                m = self.lanes[rec.right_neighbor].polyline.shape[0]
+                m = recs[rec.right_neighbor].polyline.shape[0]
                 right_n = (LaneNeighbor(lane_ids[rec.right_neighbor], 0, n - 1, 0, m - 1, right_b),)
             lanes.append(
                 Lane(
                     id=lid, lane_type=rec.lane_type, polyline=poly, speed_limit_mph=float(rec.speed_limit_mph),
-                    entry_lanes=tuple(lane_ids[k] for k in rec.entries),
-                    exit_lanes=tuple(lane_ids[k] for k in rec.exits),
+                    entry_lanes=tuple(map(lane_id, rec.entries)), exit_lanes=tuple(map(lane_id, rec.exits)),
                     left_neighbors=left_n, right_neighbors=right_n, left_boundaries=left_b,
                     right_boundaries=right_b, interpolating=rec.junction >= 0,
                 )

@@ -238,24 +238,33 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
 def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array, Float64Array]:
     """(A,) whether each track moves more than ``_MOVING_DISPLACEMENT_M`` from its current
     position, (A, A) the smallest distance of each track to each moving track from now on, and
-    (A, A) their absolute heading difference at that closest approach (rad)."""
+    (A, A) their absolute heading difference at that closest approach (rad).
+
+    Columns of tracks that do not move hold ``inf`` distances and zero heading differences:
+    only moving partners count.
+    """
     valid = tracks.valid
     xy = tracks.position[..., :2]
     rel = xy - xy[:, cur][:, None]
     disp = np.where(valid, np.sqrt((rel * rel).sum(axis=-1)), 0.0).max(axis=1)
     moving = disp > _MOVING_DISPLACEMENT_M
-    steps = np.arange(cur, xy.shape[1], _OOI_SAMPLE_STEPS)
-    p = xy[:, steps]
-    ok = valid[:, steps]
-    dx = p[:, None, :, 0] - p[None, :, :, 0]
-    dy = p[:, None, :, 1] - p[None, :, :, 1]
-    dist = np.where(ok[:, None, :] & ok[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf)
-    at = np.argmin(dist, axis=2)
-    d = np.take_along_axis(dist, at[..., None], axis=2)[..., 0]
-    h = tracks.heading[:, steps]
-    dh = np.abs(_wrap(h[:, None, :] - h[None, :, :]))
-    dh = np.take_along_axis(dh, at[..., None], axis=2)[..., 0]
-    d = np.where(moving[None, :], d, np.inf)
+    n = valid.shape[0]
+    d = np.full((n, n), np.inf)
+    dh = np.zeros((n, n))
+    cols = np.flatnonzero(moving)
+    if cols.size:
+        steps = np.arange(cur, xy.shape[1], _OOI_SAMPLE_STEPS)
+        p = xy[:, steps]
+        ok = valid[:, steps]
+        q, ok_q = p[cols], ok[cols]
+        dx = p[:, None, :, 0] - q[None, :, :, 0]
+        dy = p[:, None, :, 1] - q[None, :, :, 1]
+        dist = np.where(ok[:, None, :] & ok_q[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf)
+        at = np.argmin(dist, axis=2)
+        d[:, cols] = np.take_along_axis(dist, at[..., None], axis=2)[..., 0]
+        h = tracks.heading[:, steps]
+        rows = np.arange(n)[:, None]
+        dh[:, cols] = np.abs(_wrap(h[rows, at] - h[cols[None, :], at]))
     np.fill_diagonal(d, np.inf)
     return moving, d, dh
 

@@ -52,6 +52,10 @@ _EMERGENCY_RANGE_M: Final = 10.0  # m, anything this close ahead is an obstacle 
 _COS_SAME_DIRECTION: Final = float(np.cos(np.radians(45.0)))
 _PAIR_REFRESH_S: Final = 0.6  # s, period of the distance prefilter of perception pairs
 _PAIR_MARGIN_M: Final = 25.0  # m, prefilter radius beyond the perception range (relative motion in 0.6 s)
+_CELL_SLACK_M: Final = 1.0  # m, perception cells are this much wider than the candidate radius
+_CELL_OFFSET: Final = 1 << 19  # keeps cell indices positive (maps span far less than 2^19 cells)
+_CELL_KEY: Final = 1 << 20  # separates cell rows and scenarios in the flat cell key
+_NEIGHBOUR_KEYS: Final = np.array([dx * _CELL_KEY + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
 _MAX_ADVANCE: Final = 16  # route points an agent can pass in one step
 _X, _Y, _S, _SEG, _H = range(5)  # columns of the packed route point table
 _LC_MIN_SPEED: Final = 3.0  # m/s, no lane change below this speed
@@ -246,9 +250,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         scr_v[:, 1:] = np.sqrt((step * step).sum(axis=-1)) / DT
         scr_v[:, 0] = scr_v[:, 1]
 
-    # Perception pairs: (driver, other agent) of the same scenario; parked cars sit outside
+    # Perception candidates: (driver, other agent) of the same scenario; parked cars sit outside
     # every driving corridor, so they are never obstacles.
-    pair_i, pair_j = _scenario_pairs(d_rows, scn, ~parked)
+    obstacles = np.flatnonzero(~parked)
 
     idx, idx_hi = _seat(rt, route, s)
     route_end = rt.route_end[route] - 0.01
@@ -365,7 +369,8 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
 
         # ----- perception: any road user ahead in the driving corridor ------------------------
         cos_h, sin_h = np.cos(head), np.sin(head)
-        if t % refresh == 0 and pair_i.size:
+        if t % refresh == 0 and d_rows.size:
+            pair_i, pair_j = _grid_pairs(d_rows, obstacles, scn, pos, cone_range + _PAIR_MARGIN_M)
             gx = pos[pair_j, 0] - pos[pair_i, 0]
             gy = pos[pair_j, 1] - pos[pair_i, 1]
             near = (gx * gx + gy * gy < (cone_range + _PAIR_MARGIN_M) ** 2) & (
@@ -573,18 +578,28 @@ class _Controls:
         self.sig[rows] = np.where(ok & (rt.c_sig[r, kk] >= 0), rt.c_sig[r, kk], rt.no_signal)
 
 
-def _scenario_pairs(drivers: np.ndarray, scn: np.ndarray, obstacle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All (driver, other agent that can be an obstacle) pairs of the same scenario, grouped by driver."""
-    if drivers.size == 0:
+def _grid_pairs(drivers: np.ndarray, members: np.ndarray, scn: np.ndarray, pos: np.ndarray,
+                radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(driver, member) pairs of the same scenario that may lie within ``radius`` of each other.
+
+    Every such pair is returned (and some farther ones): agents are binned into square cells a
+    little wider than ``radius`` and each driver is paired with the members of its own and the
+    eight neighbouring cells of its scenario. A driver is never paired with itself. The caller
+    applies the exact distance test, so the result does not depend on the binning.
+    """
+    if drivers.size == 0 or members.size == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    members = np.flatnonzero(obstacle)
-    members = members[np.argsort(scn[members], kind="stable")]
-    bounds = np.searchsorted(scn[members], np.arange(scn.max() + 2))
-    lo, hi = bounds[scn[drivers]], bounds[scn[drivers] + 1]
-    reps = hi - lo
-    pair_i = np.repeat(drivers, reps)
+    cell = np.floor(pos / (radius + _CELL_SLACK_M)).astype(np.int64) + _CELL_OFFSET
+    key = (scn * _CELL_KEY + cell[:, 0]) * _CELL_KEY + cell[:, 1]
+    order = np.argsort(key[members], kind="stable")
+    m_sorted = members[order]
+    k_sorted = key[members][order]
+    query = (key[drivers][:, None] + _NEIGHBOUR_KEYS[None, :]).ravel()
+    lo = np.searchsorted(k_sorted, query, side="left")
+    reps = np.searchsorted(k_sorted, query, side="right") - lo
+    pair_i = np.repeat(np.repeat(drivers, _NEIGHBOUR_KEYS.size), reps)
     within = np.arange(pair_i.shape[0]) - np.repeat(reps.cumsum() - reps, reps)
-    pair_j = members[np.repeat(lo, reps) + within]
+    pair_j = m_sorted[np.repeat(lo, reps) + within]
     keep = pair_j != pair_i
     return pair_i[keep], pair_j[keep]
 
@@ -647,18 +662,28 @@ def _traffic_near(peds: np.ndarray, drivers: np.ndarray, scn: np.ndarray, pos: n
     """(k,) whether each waiting pedestrian sees a vehicle too close to start crossing.
 
     A vehicle of the same scenario blocks when it is within ``_PED_CLEAR_M`` or when it drives
-    towards the pedestrian and would arrive within ``_PED_GAP_S``.
+    towards the pedestrian and would arrive within ``_PED_GAP_S``. ``drivers`` are sorted by
+    scenario (followers are grouped by scenario), so each pedestrian meets its own scenario's
+    drivers only.
     """
-    drivers = drivers[np.isin(scn[drivers], scn[peds])]
-    if drivers.size == 0:
-        return np.zeros(peds.shape[0], dtype=bool)
-    dx = pos[peds, None, 0] - pos[None, drivers, 0]
-    dy = pos[peds, None, 1] - pos[None, drivers, 1]
+    d_scn = scn[drivers]
+    lo = np.searchsorted(d_scn, scn[peds], side="left")
+    reps = np.searchsorted(d_scn, scn[peds], side="right") - lo
+    out = np.zeros(peds.shape[0], dtype=bool)
+    if not reps.any():
+        return out
+    which = np.repeat(np.arange(peds.shape[0]), reps)
+    within = np.arange(which.shape[0]) - np.repeat(reps.cumsum() - reps, reps)
+    j = drivers[np.repeat(lo, reps) + within]
+    p = peds[which]
+    dx = pos[p, 0] - pos[j, 0]
+    dy = pos[p, 1] - pos[j, 1]
     dist = np.sqrt(dx * dx + dy * dy)
-    toward = dx * cos_h[drivers][None] + dy * sin_h[drivers][None]
-    speed = v[drivers][None]
+    toward = dx * cos_h[j] + dy * sin_h[j]
+    speed = v[j]
     danger = (dist < _PED_CLEAR_M) | ((toward > 0.0) & (speed > 1.0) & (dist < speed * _PED_GAP_S))
-    return (danger & (scn[peds, None] == scn[None, drivers])).any(axis=1)
+    out[which[danger]] = True
+    return out
 
 
 def _blocked(rt: _Routes, check: np.ndarray, ready: np.ndarray, kind: np.ndarray, conn: np.ndarray,
