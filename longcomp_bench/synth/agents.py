@@ -14,17 +14,21 @@ from typing import Final
 import numpy as np
 from scipy.signal import lfilter
 
+from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import MPH_TO_MPS
 from longcomp_bench.synth.config import SynthConfig
 from longcomp_bench.synth.geometry import arc_length, hermite, resample_many, unit, wrap_angle
 from longcomp_bench.synth.maps import (
     CONTROL_NONE,
+    CTRL_NONE,
     CTRL_PED_SIGNAL,
     CTRL_SIGNAL,
     CTRL_STOP,
     CTRL_STOP_MINOR,
     CTRL_YIELD,
     LEFT,
+    RIGHT,
+    STRAIGHT,
     SynthMap,
 )
 from longcomp_bench.synth.routes import (
@@ -49,6 +53,17 @@ _EVENT_CENTRE_SCALE_M: Final = 40.0  # m, distance scale of event agents' placem
 _STRIP_KEY: Final = 1.0e5  # m, separates strips in a flat search key
 _ROUTE_KEY: Final = 1.0e5  # m, separates routes in a flat search key
 _SPEEDER_ROOM_M: Final = 60.0  # m, free road ahead a speeder is drawn with
+_MANOEUVRE_SDC_SCALE_M: Final = 15.0  # m, distance scale of v2 manoeuvre agents' placement around the SDC
+_LAUNCH_ROOM_M: Final = 60.0  # m, free road ahead of a vehicle that launches
+_LAUNCH_LINE_M: Final = 40.0  # m, a vehicle this close to a stop sign (nobody between) can wait at its line
+_LAUNCH_AT_LINE_M: Final = 1.0  # m, the front bumper of a vehicle waiting at a stop line is this far from it
+_LAUNCH_MIN_LIMIT_MPS: Final = 13.0  # m/s, launches happen on roads with a limit above this (30 mph)
+_LAUNCH_HOLD_DECEL: Final = 3.0  # m/s^2, holds a waiting vehicle at a standstill until it launches
+_QUEUE_MIN_SPEED_MPS: Final = 14.0  # m/s, a late braker drives at least this fast
+_FAST_TURN_RANGE_M: Final = (8.0, 70.0)  # m, distance to the junction of a fast turner at the start
+_CYCLIST_BRAKE_DECEL: Final = (3.5, 5.0)  # m/s^2, hard braking of a fast cyclist
+_CYCLIST_BRAKE_S: Final = (1.5, 3.0)  # s, duration of that brake
+_CYCLIST_LATERAL_ACCEL: Final = (3.0, 4.0)  # m/s^2, cornering of a fast cyclist
 
 
 @dataclass
@@ -107,6 +122,8 @@ class AgentSet:
         scripted_xy / scripted_heading: (A, S, 2) / (A, S) states of scripted agents.
         sdc: row of the self-driving car.
         sensor_range: (A,) observation radius for this agent's type, m.
+        late_reaction: (A,) time headway (s) at which a late driver first notices what it must
+            stop for; 0 for attentive drivers (every agent in v1).
     """
 
     obj_type: np.ndarray
@@ -145,6 +162,7 @@ class AgentSet:
     scripted_heading: Float64Array
     sdc: int
     sensor_range: Float64Array
+    late_reaction: Float64Array
     events: list[Event] = field(default_factory=list)
 
     @property
@@ -282,8 +300,13 @@ def _vehicle_sizes(rng: np.random.Generator, n: int, truck_prob: float) -> tuple
     return length, width, height
 
 
-def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> Population:
-    """Place every agent, build their routes and plan the long-tail events of one scenario."""
+def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
+             manoeuvre_rng: np.random.Generator | None = None) -> Population:
+    """Place every agent, build their routes and plan the long-tail events of one scenario.
+
+    ``manoeuvre_rng`` draws the manoeuvres added by generator v2 (needed when the config plants
+    them); it is a stream of its own, so the draws of ``rng`` are the same as in v1.
+    """
     tcfg, bcfg, ecfg = config.traffic, config.behavior, config.events
     steps = bcfg.warmup_steps + config.num_steps
     surface = smap.layout != "freeway"
@@ -585,11 +608,20 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     near_centre = np.exp(-np.sqrt((here * here).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
     draws = rng.random(16)
     moving_veh = np.flatnonzero(follower & (obj_type == VEHICLE) & (v0 > 3.0))
-    if draws[0] < ecfg.hard_braking and moving_veh.size:
-        i = _weighted_pick(moving_veh, near_centre[moving_veh], draws[1])
-        start = bcfg.warmup_steps + int(draws[2] * (config.num_steps - 30))
+    # With the v2 manoeuvres on, hard brakes are planted with them (near the SDC).
+    if draws[0] < ecfg.hard_braking and moving_veh.size and not ecfg.plants_manoeuvres:
+        brakers = moving_veh
+        if ecfg.hard_braking_min_speed_mps > 3.0:
+            fast = moving_veh[v0[moving_veh] > ecfg.hard_braking_min_speed_mps]
+            brakers = fast if fast.size else moving_veh
+        i = _weighted_pick(brakers, near_centre[brakers], draws[1])
+        if ecfg.event_window_s is None:
+            start = bcfg.warmup_steps + int(draws[2] * (config.num_steps - 30))
+        else:
+            start = _window_step(ecfg.event_window_s, draws[2], config)
+        lo_s, hi_s = ecfg.hard_braking_duration_s
         hb_start[i] = start
-        hb_end[i] = start + int(10 + draws[3] * 15)
+        hb_end[i] = start + int(lo_s * 10 + draws[3] * ((hi_s - lo_s) * 10))
         hb_decel[i] = ecfg.hard_braking_decel[0] + draws[4] * (ecfg.hard_braking_decel[1] - ecfg.hard_braking_decel[0])
         events.append(Event("hard_braking", (i,), start, int(hb_end[i])))
     approaching = follower & (obj_type != PEDESTRIAN) & (ctrl_k >= 0) & (ctrl_dist > 5.0) & (ctrl_dist < 90.0)
@@ -656,6 +688,40 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
     score = score * (0.3 + (v0[veh_rows] > 2.0))
     sdc = int(veh_rows[int(np.searchsorted(score.cumsum(), rng.random() * score.sum(), side="right").clip(0, veh_rows.size - 1))])
 
+
+    late_reaction = np.zeros(A)
+    if ecfg.plants_manoeuvres:
+        # v2 manoeuvres go to agents the SDC will see throughout the prediction horizon: near it
+        # from the current step to the end of the horizon (both driving at their initial speed).
+        if manoeuvre_rng is None:
+            raise ConfigError("populate: this configuration plants v2 manoeuvres and needs a manoeuvre_rng")
+        now_s = (bcfg.warmup_steps + config.current_index) * _DT
+        far = np.zeros(A)
+        far_still = np.zeros(A)  # the same for an agent that waits where it starts (launches)
+        start_xy = np.zeros((A, 2))
+        start_xy[follower] = _route_xy(table, route[follower], s[follower])
+        for ahead_s in (0.0, 3.0, 6.0):
+            at = np.zeros((A, 2))
+            s_at = np.minimum(s[follower] + v0[follower] * (now_s + ahead_s), table.length[route[follower]])
+            at[follower] = _route_xy(table, route[follower], s_at)
+            gap = at - at[sdc]
+            far = np.maximum(far, np.sqrt((gap * gap).sum(axis=1)))
+            gap = start_xy - at[sdc]
+            far_still = np.maximum(far_still, np.sqrt((gap * gap).sum(axis=1)))
+        near_sdc = np.exp(-far / _MANOEUVRE_SDC_SCALE_M)
+        near_sdc_still = np.exp(-far_still / _MANOEUVRE_SDC_SCALE_M)
+        near_sdc[sdc] = near_sdc_still[sdc] = 0.0
+        plan = _Manoeuvres(
+            follower=follower, obj_type=obj_type, route=route, s=s, stop_wait=stop_wait, v0=v0, v_des=v_des,
+            v_abs=v_abs, vlim=vlim,
+            point=point, a_max=a_max, headway=headway, v_factor=v_factor, lat_scale=lat_scale, gap_accept=gap_accept,
+            hb_start=hb_start, hb_end=hb_end, hb_decel=hb_decel, late_reaction=late_reaction,
+            ctrl_dist=ctrl_dist, ctrl_k=ctrl_k, kind=kind, sig=sig, signal_code=signal_code,
+            permissive=perm_rows if smap.signals else None, near_sdc=near_sdc, near_sdc_still=near_sdc_still,
+            gap_cap=gap_cap,
+            ahead_row=np.where(np.isfinite(veh_gap_ahead), np.arange(n_veh) + 1, -1), sdc=sdc, events=events)
+        _plant_manoeuvres(plan, smap, table, config, manoeuvre_rng)
+
     sensor_range = np.where(obj_type == VEHICLE, rng.uniform(*config.sensor.vehicle_range_m),
                             rng.uniform(*config.sensor.pedestrian_range_m))
     agents = AgentSet(
@@ -667,7 +733,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> P
         ignore_signal=ignore_signal, ignore_stop=ignore_stop, gap_accept=gap_accept, stop_wait=stop_wait,
         scripted_xy=_full_scripted(scripted_xy, A, n_f + n_mped, steps),
         scripted_heading=_full_scripted(scripted_heading, A, n_f + n_mped, steps),
-        sdc=sdc, sensor_range=sensor_range, events=events,
+        sdc=sdc, sensor_range=sensor_range, late_reaction=late_reaction, events=events,
     )
     agents = agents.subset(_reachable(agents, table, np.where(np.isnan(v_des), 0.0, v_des), steps))
     conflicts, movement, major = _connector_tables(smap)
@@ -891,3 +957,225 @@ def _erratic_walk(rng: np.random.Generator, p0: Float64Array, steps: int, warmup
     heading = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0.0, 0.05, steps)) + ramp
     xy = p0 + np.concatenate([[[0.0, 0.0]], np.cumsum(dt * speed[:-1, None] * unit(heading[:-1]), axis=0)])
     return xy, wrap_angle(heading)
+
+
+# ----- manoeuvres of generator v2 ---------------------------------------------------------------
+def _window_step(window_s: tuple[float, float], u: float, config: SynthConfig) -> int:
+    """Simulated step ``window_s`` seconds (at quantile ``u`` of the range) after the current step."""
+    lo, hi = window_s
+    return config.behavior.warmup_steps + config.current_index + int(round((lo + u * (hi - lo)) / _DT))
+
+
+@dataclass
+class _Manoeuvres:
+    """The per-agent arrays (A,) that v2 manoeuvres read and change in place, as ``populate``
+    holds them after the v1 events are planted."""
+
+    follower: np.ndarray
+    obj_type: np.ndarray
+    route: Int64Array
+    s: Float64Array
+    stop_wait: Float64Array
+    v0: Float64Array
+    v_des: Float64Array
+    v_abs: Float64Array
+    vlim: Float64Array
+    point: Int64Array
+    a_max: Float64Array
+    headway: Float64Array
+    v_factor: Float64Array
+    lat_scale: Float64Array
+    gap_accept: Float64Array
+    hb_start: Int64Array
+    hb_end: Int64Array
+    hb_decel: Float64Array
+    late_reaction: Float64Array
+    ctrl_dist: Float64Array
+    ctrl_k: Int64Array
+    kind: Int64Array
+    sig: Int64Array
+    signal_code: np.ndarray  # (G, S)
+    permissive: np.ndarray | None  # (G, S)
+    near_sdc: Float64Array  # (A,) preference: decays with the largest distance to the SDC over the horizon
+    near_sdc_still: Float64Array  # (A,) the same for an agent waiting where it starts
+    gap_cap: Float64Array
+    ahead_row: Int64Array  # (n_veh,) the spawned vehicle ahead in the same lane, -1 none
+    sdc: int
+    events: list[Event]
+
+
+def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig,
+                      rng: np.random.Generator) -> None:
+    """Plant the manoeuvres of generator v2 (``docs/synthetic_data.md``), each on an agent that no
+    other event uses (nor the SDC), with a preference for agents near the SDC at the current step.
+
+    * queue braking: a fast vehicle heading for a red light or a stop sign, or for the end of a
+      queue (a stopped vehicle ahead), notices it late (``late_reaction``) and brakes hard;
+    * launch: a vehicle waiting at a stop sign's line, or on open road, pulls away hard inside
+      the prediction horizon;
+    * fast turn: a vehicle approaching a junction on a turning route corners fast;
+    * fast cyclist: a road cyclist rides fast, corners harder, and may brake hard;
+    * hard braking (v1's event, planted here with the others): a vehicle brakes hard from speed.
+    """
+    A = m.obj_type.shape[0]
+    taken = np.zeros(A, dtype=bool)
+    taken[[a for ev in m.events for a in ev.agents]] = True
+    taken[m.sdc] = True
+    for attempt in range(config.events.manoeuvre_attempts):
+        _plant_once(m, smap, table, config, rng.random(32), taken, first=attempt == 0)
+
+
+def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig, draws: Float64Array,
+                taken: np.ndarray, *, first: bool) -> None:
+    """One attempt at each v2 manoeuvre and at a hard brake, with uniforms ``draws`` (the fast
+    cyclist only on the ``first``); ``taken`` (A,) marks the agents already in an event and is updated."""
+    ecfg = config.events
+    steps = config.behavior.warmup_steps + config.num_steps
+    now_s = (config.behavior.warmup_steps + config.current_index) * _DT
+    lo_w, hi_w = ecfg.event_window_s if ecfg.event_window_s is not None else (0.0, 2.0)
+    A = m.obj_type.shape[0]
+    vehicle = m.follower & (m.obj_type == VEHICLE)
+    r = np.maximum(m.route, 0)
+    vallow = table.vallow[m.point]
+    # Movement of each scenario connector (-1: the padding entry that ctrl_conn -1 reads).
+    movement = np.array([smap.lanes[k].movement for j in smap.junctions for k in j.connectors] + [-1], dtype=np.int64)
+
+    def uniform(bounds: tuple[float, float], u: float) -> float:
+        return float(bounds[0] + u * (bounds[1] - bounds[0]))
+
+    def pick(cand: np.ndarray, u: float) -> int:
+        return _weighted_pick(cand, m.near_sdc[cand] + 1e-9, u)
+
+    # Hard braking from speed, inside the window.
+    if draws[22] < ecfg.hard_braking:
+        cand = np.flatnonzero(vehicle & ~taken & (m.v0 > ecfg.hard_braking_min_speed_mps))
+        if cand.size:
+            # Faster vehicles are likelier: braking from speed is what a forecast misses most.
+            i = _weighted_pick(cand, (m.near_sdc[cand] + 1e-9) * m.v0[cand] ** 2, draws[23])
+            start = _window_step((lo_w, hi_w), draws[24], config)
+            lo_s, hi_s = ecfg.hard_braking_duration_s
+            m.hb_start[i] = start
+            m.hb_end[i] = start + int(lo_s * 10 + draws[25] * ((hi_s - lo_s) * 10))
+            m.hb_decel[i] = uniform(ecfg.hard_braking_decel, draws[26])
+            taken[i] = True
+            m.events.append(Event("hard_braking", (i,), start, int(m.hb_end[i])))
+
+    # Queue braking.
+    if draws[0] < ecfg.queue_braking:
+        factor = uniform(ecfg.queue_braking_factor, draws[1])
+        react = uniform(ecfg.queue_braking_reaction_s, draws[2])
+        v_fast = np.minimum(m.vlim * factor, vallow * m.lat_scale)
+        eta = np.minimum(m.ctrl_dist, 1e4) / np.maximum(v_fast, 1.0)
+        at = np.minimum(config.behavior.warmup_steps + np.round(eta / _DT).astype(np.int64), steps - 1)
+        red = np.zeros(A, dtype=bool)
+        if m.signal_code.size:
+            red = (m.sig >= 0) & (m.signal_code[np.maximum(m.sig, 0), at] != 3)
+        stops = (m.ctrl_k >= 0) & (((m.kind == CTRL_SIGNAL) & red) | (m.kind == CTRL_STOP) | (m.kind == CTRL_STOP_MINOR))
+        # It notices the line ``react`` seconds before reaching it: inside the prediction horizon.
+        notice = eta - react
+        # Nothing else ahead that it would notice first (the queue at the line is fine: it is
+        # what the late driver runs into).
+        clear = m.gap_cap > np.minimum(m.ctrl_dist, v_fast * (react + 1.0))
+        ok = vehicle & ~taken & stops & clear & (v_fast > _QUEUE_MIN_SPEED_MPS) & (notice > now_s + lo_w) & (
+            notice < now_s + hi_w)
+        cand = np.flatnonzero(ok)
+        leader = -1
+        if cand.size == 0:
+            # The end of a queue: the vehicle ahead in the lane stands still, far enough ahead.
+            rows = np.flatnonzero(vehicle[: m.ahead_row.size] & ~taken[: m.ahead_row.size] & (m.ahead_row >= 0))
+            lead = m.ahead_row[rows]
+            rows, lead = rows[~taken[lead] & m.follower[lead]], lead[~taken[lead] & m.follower[lead]]
+            free = (m.gap_cap[rows] - react * v_fast[rows]) / np.maximum(v_fast[rows], 1.0)
+            fits = (v_fast[rows] > _QUEUE_MIN_SPEED_MPS) & (free > now_s + lo_w) & (free < now_s + hi_w + 1.0)
+            if fits.any():
+                k = pick(np.flatnonzero(fits), draws[3])
+                cand, leader = np.array([rows[k]]), int(lead[k])
+        if cand.size:
+            i = pick(cand, draws[4]) if leader < 0 else int(cand[0])
+            m.v_factor[i] = factor
+            m.v_des[i] = m.vlim[i] * factor
+            m.v0[i] = min(m.vlim[i] * factor, vallow[i] * m.lat_scale[i])
+            m.a_max[i] = max(m.a_max[i], 2.0)
+            m.late_reaction[i] = react
+            agents: tuple[int, ...] = (i,)
+            if leader >= 0:
+                # A vehicle stopped in the lane (the tail of a jam): it stays put.
+                m.v0[leader] = 0.0
+                m.hb_start[leader], m.hb_end[leader], m.hb_decel[leader] = 0, steps, _LAUNCH_HOLD_DECEL
+                agents = (i, leader)
+            taken[list(agents)] = True
+            m.events.append(Event("queue_braking", agents))
+
+    # Launch: first in line at a stop sign, it waits there until a step inside the window, or
+    # else it waits on open road (a car that stopped to let someone cross); then it pulls away hard.
+    if draws[5] < ecfg.launch and smap.layout != "freeway":  # nobody waits in a freeway lane
+        # Straight through the junction (turns would cap the speed it reaches).
+        at_sign = (m.ctrl_k >= 0) & ((m.kind == CTRL_STOP) | (m.kind == CTRL_STOP_MINOR)) & (
+            movement[table.ctrl_conn[r, np.maximum(m.ctrl_k, 0)]] == STRAIGHT)
+        first_in_line = (m.ctrl_dist < _LAUNCH_LINE_M) & (m.gap_cap > m.ctrl_dist)
+        cand = np.flatnonzero(vehicle & ~taken & at_sign & first_in_line)
+        room = np.minimum(m.gap_cap, m.ctrl_dist)
+        open_road = np.flatnonzero(vehicle & ~taken & (room > _LAUNCH_ROOM_M) & (m.vlim > _LAUNCH_MIN_LIMIT_MPS))
+        if cand.size or open_road.size:
+            go = _window_step((lo_w, hi_w), draws[7], config)
+            if cand.size:
+                i = _weighted_pick(cand, m.near_sdc_still[cand] + 1e-9, draws[6])
+                # At the line already, stopped: the stop sign holds it until ``go`` (then it still
+                # yields as the junction requires).
+                m.s[i] += m.ctrl_dist[i] - _LAUNCH_AT_LINE_M
+                m.stop_wait[i] = go * _DT
+            else:
+                i = _weighted_pick(open_road, m.near_sdc_still[open_road] + 1e-9, draws[6])
+                m.hb_start[i], m.hb_end[i], m.hb_decel[i] = 0, go, _LAUNCH_HOLD_DECEL
+            m.v0[i] = 0.0
+            m.a_max[i] = uniform(ecfg.launch_accel, draws[8])
+            m.v_factor[i] = max(m.v_factor[i], uniform((1.2, 1.4), draws[9]))
+            m.v_des[i] = m.vlim[i] * m.v_factor[i]
+            m.headway[i] = min(m.headway[i], 1.0)
+            taken[i] = True
+            m.events.append(Event("launch", (i,), go, go + 60))
+
+    # Fast turn.
+    if draws[10] < ecfg.fast_turn and smap.junctions:
+        conn = table.ctrl_conn[r, np.maximum(m.ctrl_k, 0)]
+        turning = (m.ctrl_k >= 0) & np.isin(movement[conn], (LEFT, RIGHT))
+        v_fast = np.maximum(m.v0, 3.0)
+        eta = np.minimum(m.ctrl_dist, 1e4) / v_fast
+        at = np.minimum(config.behavior.warmup_steps + np.round(eta / _DT).astype(np.int64), steps - 1)
+        # Through a free movement: no control, the major road's yield-free turns, or a green light.
+        free = (m.kind == CTRL_NONE) | (m.kind == CTRL_YIELD)
+        if m.signal_code.size:
+            green = (m.sig >= 0) & (m.signal_code[np.maximum(m.sig, 0), at] == 3)
+            free |= (m.kind == CTRL_SIGNAL) & green
+        near = (m.ctrl_dist > _FAST_TURN_RANGE_M[0]) & (m.ctrl_dist < _FAST_TURN_RANGE_M[1])
+        ok = vehicle & ~taken & turning & free & near & (eta < now_s + hi_w + 1.0)
+        cand = np.flatnonzero(ok)
+        if cand.size:
+            i = pick(cand, draws[11])
+            m.lat_scale[i] = np.sqrt(uniform(ecfg.fast_turn_lateral_accel, draws[12]) / REFERENCE_LATERAL_ACCEL)
+            m.v_factor[i] = max(m.v_factor[i], uniform((1.15, 1.35), draws[13]))
+            m.v_des[i] = m.vlim[i] * m.v_factor[i]
+            m.v0[i] = max(m.v0[i], min(m.v_des[i], vallow[i] * m.lat_scale[i], np.sqrt(4.0 * max(m.gap_cap[i], 0.0))))
+            m.a_max[i] = max(m.a_max[i], 2.5)
+            m.gap_accept[i] = min(m.gap_accept[i], 3.0)
+            taken[i] = True
+            m.events.append(Event("fast_turn", (i,)))
+
+    # Fast cyclist.
+    if draws[14] < ecfg.fast_cyclist and first:
+        cand = np.flatnonzero(m.follower & (m.obj_type == CYCLIST) & ~taken)
+        if cand.size:
+            i = pick(cand, draws[15])
+            m.v_abs[i] = uniform(ecfg.fast_cyclist_speed_mps, draws[16])
+            m.v_des[i] = m.v_abs[i]
+            m.lat_scale[i] = np.sqrt(uniform(_CYCLIST_LATERAL_ACCEL, draws[17]) / REFERENCE_LATERAL_ACCEL)
+            m.a_max[i] = max(m.a_max[i], 1.5)
+            m.v0[i] = max(m.v0[i], min(m.v_abs[i], vallow[i] * m.lat_scale[i], np.sqrt(4.0 * max(m.gap_cap[i], 0.0))))
+            start, end = 0, steps - 1
+            if draws[18] < ecfg.fast_cyclist_brake_prob:
+                start = _window_step((lo_w, hi_w), draws[19], config)
+                end = start + int(round(uniform(_CYCLIST_BRAKE_S, draws[20]) / _DT))
+                m.hb_start[i], m.hb_end[i] = start, end
+                m.hb_decel[i] = uniform(_CYCLIST_BRAKE_DECEL, draws[21])
+            taken[i] = True
+            m.events.append(Event("fast_cyclist", (i,), start, end))

@@ -17,7 +17,10 @@ from typing import Any, Final
 from longcomp_bench.errors import ConfigError
 
 SYNTH_DATASET: Final = "longcomp-synth"
-SYNTH_VERSION: Final = "v1.0"  # bump whenever a change alters generated scenarios
+SYNTH_VERSION: Final = "v1.0"  # the default generator's version; bump whenever a change alters its scenarios
+# Generator versions: the scenario ``version`` string of each. ``SynthConfig.preset(name)`` builds them.
+GENERATOR_VERSIONS: Final = {"v1": SYNTH_VERSION, "v2": "v2.0"}
+DEFAULT_GENERATOR: Final = "v1"
 
 LAYOUTS: Final = ("intersection4", "intersection3", "corridor", "arterial", "freeway")
 EVENT_TYPES: Final = (
@@ -30,7 +33,15 @@ EVENT_TYPES: Final = (
     "erratic_pedestrian",
     "jaywalking",
     "speeding",
+    # Manoeuvres added by generator v2 (rate 0 in v1).
+    "queue_braking",
+    "launch",
+    "fast_turn",
+    "fast_cyclist",
 )
+# Fields added after v1.0 carry this metadata. ``to_dict`` leaves them out while they hold their
+# default, so every v1 configuration keeps the dict (and fingerprint) it had before they existed.
+_SINCE_V2: Final = {"since": "v2"}
 
 
 @dataclass(frozen=True)
@@ -206,6 +217,26 @@ class EventConfig:
         speeding: a vehicle drives far above the limit.
         speeding_factor: desired speed of a speeder as a multiple of the limit.
         near_conflict_gap_s: critical gap range of a near-conflict yielder, s.
+        event_window_s: when set, the time-triggered manoeuvres (hard brakes, launches, a fast
+            cyclist's brake) start within this range of seconds after the current step, so that
+            they fall inside the prediction horizon; None (v1): anywhere in the recorded window.
+        hard_braking_duration_s: duration range of a hard brake, s (a vehicle that comes to a
+            stop stays stopped until the end, then drives on).
+        hard_braking_min_speed_mps: a hard braker is a vehicle at least this fast at the start, m/s.
+        queue_braking: a fast vehicle heading for a stop (a red light, a stop sign or the end of a
+            queue) reacts late and brakes hard.
+        queue_braking_reaction_s: time headway at which that late driver notices the stop, s.
+        queue_braking_factor: its desired speed as a multiple of the limit.
+        launch: a vehicle waiting on open road pulls away hard inside the prediction horizon.
+        launch_accel: acceleration range of a launch, m/s^2.
+        fast_turn: a vehicle approaching a junction on a turning route takes the turn fast.
+        fast_turn_lateral_accel: lateral acceleration range of that driver in curves, m/s^2.
+        fast_cyclist: a cyclist rides fast (a road cyclist), turns and brakes like one.
+        fast_cyclist_speed_mps: that cyclist's desired speed range, m/s.
+        fast_cyclist_brake_prob: probability that the fast cyclist also brakes hard.
+        manoeuvre_attempts: how many times per scenario each v2 manoeuvre is tried (each time
+            with its rate, on another agent). When v2 manoeuvres are planted, hard brakes are
+            planted with them (as many attempts, near the SDC, inside the window).
     """
 
     hard_braking: float = 0.06
@@ -220,6 +251,25 @@ class EventConfig:
     speeding: float = 0.08
     speeding_factor: tuple[float, float] = (1.3, 1.6)
     near_conflict_gap_s: tuple[float, float] = (0.8, 1.8)
+    event_window_s: tuple[float, float] | None = field(default=None, metadata=_SINCE_V2)
+    hard_braking_duration_s: tuple[float, float] = field(default=(1.0, 2.5), metadata=_SINCE_V2)
+    hard_braking_min_speed_mps: float = field(default=3.0, metadata=_SINCE_V2)
+    queue_braking: float = field(default=0.0, metadata=_SINCE_V2)
+    queue_braking_reaction_s: tuple[float, float] = field(default=(1.6, 2.4), metadata=_SINCE_V2)
+    queue_braking_factor: tuple[float, float] = field(default=(1.1, 1.35), metadata=_SINCE_V2)
+    launch: float = field(default=0.0, metadata=_SINCE_V2)
+    launch_accel: tuple[float, float] = field(default=(3.0, 4.5), metadata=_SINCE_V2)
+    fast_turn: float = field(default=0.0, metadata=_SINCE_V2)
+    fast_turn_lateral_accel: tuple[float, float] = field(default=(3.8, 5.0), metadata=_SINCE_V2)
+    fast_cyclist: float = field(default=0.0, metadata=_SINCE_V2)
+    fast_cyclist_speed_mps: tuple[float, float] = field(default=(7.5, 10.5), metadata=_SINCE_V2)
+    fast_cyclist_brake_prob: float = field(default=0.5, metadata=_SINCE_V2)
+    manoeuvre_attempts: int = field(default=1, metadata=_SINCE_V2)
+
+    @property
+    def plants_manoeuvres(self) -> bool:
+        """Whether any manoeuvre added by generator v2 can be planted."""
+        return any(getattr(self, name) > 0 for name in ("queue_braking", "launch", "fast_turn", "fast_cyclist"))
 
 
 @dataclass(frozen=True)
@@ -281,6 +331,11 @@ class SelectionConfig:
             moving agents, agents close to another moving agent, pedestrians and cyclists.
         event_weight: weight multiplier for agents named by a long-tail event.
         interaction_radius_m: agents closer than this to a moving agent interact, m.
+        manoeuvre_weight: extra weight of agents that manoeuvre (v2): a candidate's weight is
+            multiplied by ``1 + manoeuvre_weight * min(e / manoeuvre_scale_m, 1)``, where ``e`` is
+            how far a constant-velocity forecast from the current step misses its last valid
+            future position (WOMD also picks its tracks to predict for interesting behaviour).
+        manoeuvre_scale_m: constant-velocity miss at which that extra weight is full, m.
     """
 
     max_tracks_to_predict: int = 8
@@ -291,6 +346,8 @@ class SelectionConfig:
     vulnerable_weight: float = 2.0
     event_weight: float = 8.0
     interaction_radius_m: float = 10.0
+    manoeuvre_weight: float = field(default=0.0, metadata=_SINCE_V2)
+    manoeuvre_scale_m: float = field(default=30.0, metadata=_SINCE_V2)
 
 
 @dataclass(frozen=True)
@@ -301,7 +358,10 @@ class SynthConfig:
         num_steps: steps per scenario (WOMD: 91 at 10 Hz).
         current_index: index of the current step (WOMD: 10).
         batch_size: scenarios simulated together (vectorised). Blocks start at multiples of it
-            in absolute scenario index, so a scenario never depends on how a job is sharded.
+            in absolute scenario index, so a scenario never depends on how a job is sharded
+            (nor on the block size: it only trades memory for speed).
+        generator: generator version (``GENERATOR_VERSIONS``): names the scenarios' ``version``
+            and file names. ``SynthConfig.preset(name)`` gives each version's configuration.
     """
 
     num_steps: int = 91
@@ -313,8 +373,12 @@ class SynthConfig:
     events: EventConfig = field(default_factory=EventConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    generator: str = field(default=DEFAULT_GENERATOR, metadata=_SINCE_V2)
 
     def __post_init__(self) -> None:
+        if self.generator not in GENERATOR_VERSIONS:
+            raise ConfigError(f"SynthConfig: generator must be one of {sorted(GENERATOR_VERSIONS)}, "
+                              f"got {self.generator!r}")
         if self.num_steps < 2 or not 0 <= self.current_index < self.num_steps - 1:
             raise ConfigError(
                 f"SynthConfig: need 0 <= current_index < num_steps - 1, got "
@@ -335,11 +399,34 @@ class SynthConfig:
         if self.behavior.perception_period_steps < 1:
             raise ConfigError("SynthConfig: behavior.perception_period_steps must be >= 1")
         rates = dataclasses.asdict(self.events)
-        for name in EVENT_TYPES:
+        for name in EVENT_TYPES + ("fast_cyclist_brake_prob",):
             if not 0.0 <= rates[name] <= 1.0:
                 raise ConfigError(f"SynthConfig: events.{name} is a probability, got {rates[name]}")
+        window = self.events.event_window_s
+        if window is not None and not (len(window) == 2 and -1.0 <= window[0] <= window[1]
+                                       and window[1] * 10 < self.num_steps - self.current_index):
+            raise ConfigError(f"SynthConfig: events.event_window_s must be (low, high) seconds with "
+                              f"-1 <= low <= high inside the future, got {window}")
+        if min(self.events.hard_braking_decel) <= 0 or max(self.events.hard_braking_decel) >= 10.0:
+            raise ConfigError(f"SynthConfig: events.hard_braking_decel must stay within (0, 10) m/s^2, got "
+                              f"{self.events.hard_braking_decel}")
         if not 1 <= self.selection.max_tracks_to_predict:
             raise ConfigError("SynthConfig: selection.max_tracks_to_predict must be >= 1")
+
+    @property
+    def version(self) -> str:
+        """The ``version`` string of the scenarios this configuration generates."""
+        return GENERATOR_VERSIONS[self.generator]
+
+    @classmethod
+    def preset(cls, name: str) -> SynthConfig:
+        """The configuration of a generator version: ``"v1"`` (the default, frozen with
+        longcomp-synth v1) or ``"v2"`` (a real difficulty tail; see ``docs/synthetic_data.md``)."""
+        if name == "v1":
+            return cls()
+        if name == "v2":
+            return _v2_config()
+        raise ConfigError(f"SynthConfig.preset: unknown generator {name!r}; known: {', '.join(GENERATOR_VERSIONS)}")
 
     def with_events(self, **rates: float) -> SynthConfig:
         """A copy with some event rates replaced, e.g. ``config.with_events(u_turn=1.0)``."""
@@ -350,8 +437,12 @@ class SynthConfig:
         return dataclasses.replace(self, sensor=self.sensor.without_noise())
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (tuples become lists), suitable for JSON."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """Plain nested dict (tuples become lists), suitable for JSON.
+
+        Fields added after v1.0 appear only when they differ from their default, so a v1
+        configuration serialises (and fingerprints) exactly as it did before they existed.
+        """
+        return json.loads(json.dumps(_plain_dict(self)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SynthConfig:
@@ -371,7 +462,7 @@ class SynthConfig:
 
     def fingerprint(self) -> str:
         """Stable hex digest of the configuration and generator version."""
-        payload = json.dumps({"version": SYNTH_VERSION, "config": self.to_dict()}, sort_keys=True)
+        payload = json.dumps({"version": self.version, "config": self.to_dict()}, sort_keys=True)
         return hashlib.sha256(payload.encode("utf-8")).hexdigest()[:16]
 
 
@@ -383,3 +474,42 @@ def _build(kind: type, value: dict[str, Any]) -> Any:
             raise ConfigError(f"SynthConfig: unknown key {kind.__name__}.{key}")
         kwargs[key] = tuple(item) if isinstance(item, list) else item
     return kind(**kwargs)
+
+
+def _plain_dict(obj: Any) -> dict[str, Any]:
+    """``dataclasses.asdict`` without the post-v1 fields that still hold their default."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.metadata.get("since") and value == _default_of(f):
+            continue
+        out[f.name] = _plain_dict(value) if dataclasses.is_dataclass(value) else value
+    return out
+
+
+def _default_of(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory()  # type: ignore[misc]
+
+
+def _v2_config() -> SynthConfig:
+    """Generator v2: v1's maps and traffic with a real difficulty tail (``docs/synthetic_data.md``).
+
+    Every v1 event is planted more often and the time-triggered ones inside the prediction
+    horizon; four manoeuvres that a constant-velocity forecast gets badly wrong are added; the
+    focal-track selection favours agents that manoeuvre; blocks of 128 scenarios simulate faster.
+    """
+    base = SynthConfig()
+    events = dataclasses.replace(
+        base.events,
+        hard_braking=0.14, cut_in=0.2, red_light_running=0.15, stop_sign_running=0.15, u_turn=0.3,
+        near_conflict=0.1, erratic_pedestrian=0.08, jaywalking=0.12, speeding=0.15,
+        event_window_s=(-0.2, 1.2), hard_braking_duration_s=(2.5, 5.0), hard_braking_min_speed_mps=10.0,
+        queue_braking=0.8, queue_braking_reaction_s=(1.4, 2.2), launch=0.45, launch_accel=(3.5, 5.0),
+        fast_turn=1.0, fast_cyclist=0.4, fast_cyclist_speed_mps=(8.0, 11.0), fast_cyclist_brake_prob=0.8,
+        manoeuvre_attempts=5,
+    )
+    selection = dataclasses.replace(base.selection, event_weight=40.0, manoeuvre_weight=20.0)
+    maps = dataclasses.replace(base.map, layout_weights=(0.28, 0.2, 0.2, 0.17, 0.15))
+    return dataclasses.replace(base, batch_size=128, map=maps, events=events, selection=selection, generator="v2")

@@ -5,7 +5,7 @@ Layout (ScenarioNet's multi-worker layout)::
     out/
       dataset_summary.pkl, dataset_mapping.pkl   root index pointing into the shards
       synth_config.json                          seed, count, shard size, generator config
-      shard_00000/ dataset_summary.pkl, dataset_mapping.pkl, sd_longcomp-synth_v1.0_<id>.pkl ...
+      shard_00000/ dataset_summary.pkl, dataset_mapping.pkl, sd_longcomp-synth_<version>_<id>.pkl ...
       shard_00001/ ...
 
 Shard ``k`` holds scenarios ``k * shard_size ..``; its content depends only on the seed, those
@@ -26,7 +26,7 @@ from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.io.database import merge_databases, write_database
 from longcomp_bench.parallel import Executor, SequentialExecutor
-from longcomp_bench.synth.config import SYNTH_DATASET, SYNTH_VERSION, SynthConfig
+from longcomp_bench.synth.config import SYNTH_DATASET, SynthConfig
 from longcomp_bench.synth.generator import generate
 
 CONFIG_FILE: Final = "synth_config.json"
@@ -42,7 +42,7 @@ def shard_name(index: int) -> str:
 def _manifest(n_scenarios: int, seed: int, config: SynthConfig, shard_size: int, float_dtype: str) -> dict[str, Any]:
     return {
         "dataset": SYNTH_DATASET,
-        "version": SYNTH_VERSION,
+        "version": config.version,
         "seed": int(seed),
         "num_scenarios": int(n_scenarios),
         "shard_size": int(shard_size),
@@ -130,7 +130,7 @@ def write_synthetic_database(
         jobs.append({
             "folder": str(root / shard_name(k)), "seed": int(seed), "start": start,
             "count": min(shard_size, n_scenarios - start), "config": config,
-            "config_fingerprint": manifest["config_fingerprint"], "version": SYNTH_VERSION,
+            "config_fingerprint": manifest["config_fingerprint"], "version": config.version,
             "float_dtype": float_dtype,
         })
     runner = executor if executor is not None else SequentialExecutor()

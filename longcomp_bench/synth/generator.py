@@ -1,6 +1,7 @@
 """``generate``: WOMD-like scenarios, a pure function of ``(seed, index)``.
 
-Scenario ``i`` draws all of its randomness from ``np.random.default_rng([seed, i])``. Scenarios
+Scenario ``i`` draws all of its randomness from ``np.random.default_rng([seed, i])`` (and, for the
+manoeuvres of generator v2, from ``np.random.default_rng([seed, i, 2])``). Scenarios
 are simulated in blocks of ``config.batch_size`` that always start at a multiple of it in
 absolute index, so however a job is split, every scenario sees the same block layout and comes
 out bit-identical.
@@ -9,6 +10,7 @@ out bit-identical.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Final
 
 import numpy as np
 
@@ -20,17 +22,26 @@ from longcomp_bench.synth.maps import SynthMap, build_map
 from longcomp_bench.synth.observe import observe
 from longcomp_bench.synth.simulate import simulate_block
 
+_MANOEUVRE_STREAM: Final = 2  # third entropy word of the manoeuvre stream
+
 
 def scenario_rng(seed: int, index: int) -> np.random.Generator:
     """The random generator of scenario ``index`` under ``seed``."""
     return np.random.default_rng([int(seed), int(index)])
 
 
+def manoeuvre_rng(seed: int, index: int) -> np.random.Generator:
+    """The random generator of the v2 manoeuvres of scenario ``index`` under ``seed``: a stream
+    of its own, so that the draws of ``scenario_rng`` (map, traffic, noise) stay those of v1."""
+    return np.random.default_rng([int(seed), int(index), _MANOEUVRE_STREAM])
+
+
 def _prepare(seed: int, index: int, config: SynthConfig) -> tuple[SynthMap, Population, np.random.Generator]:
     rng = scenario_rng(seed, index)
     steps = config.behavior.warmup_steps + config.num_steps
     smap = build_map(rng, config.map, steps)
-    pop = populate(smap, rng, config)
+    extra = manoeuvre_rng(seed, index) if config.events.plants_manoeuvres else None
+    pop = populate(smap, rng, config, extra)
     return smap, pop, rng
 
 

@@ -19,7 +19,7 @@ from scipy.signal import lfilter
 
 from longcomp_bench.io.scenario import STEP_SECONDS, Scenario, Tracks, TrafficLight
 from longcomp_bench.synth.agents import CYCLIST, PEDESTRIAN, TYPE_NAMES, VEHICLE, Population
-from longcomp_bench.synth.config import SYNTH_DATASET, SYNTH_VERSION, SelectionConfig, SynthConfig
+from longcomp_bench.synth.config import SYNTH_DATASET, SelectionConfig, SynthConfig
 from longcomp_bench.synth.maps import SynthMap
 from longcomp_bench.synth.simulate import SimResult
 from longcomp_bench.typing import Float64Array
@@ -180,7 +180,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
         "synth_events": events,
     }
     return Scenario(
-        scenario_id=scenario_id_for(seed, index), dataset=SYNTH_DATASET, version=SYNTH_VERSION,
+        scenario_id=scenario_id_for(seed, index), dataset=SYNTH_DATASET, version=config.version,
         timestamps=np.arange(steps) * STEP_SECONDS, current_time_index=cur, tracks=tracks, map=features,
         traffic_lights=tuple(lights), sdc_index=sdc_index, tracks_to_predict=ttp,
         tracks_to_predict_difficulty=difficulty, objects_of_interest=ooi, extra_metadata=extra,
@@ -204,7 +204,10 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
         if ev.kind == "cut_in":
             start = int(sim.lc_step[a])
             end = start + int(round(sim.lc_duration[a] / STEP_SECONDS)) if start >= 0 else -1
-        elif ev.kind in ("red_light_running", "near_conflict"):
+        elif ev.kind == "queue_braking":
+            start = int(sim.alert_step[a])
+            end = start + 40 if start >= 0 else -1
+        elif ev.kind in ("red_light_running", "near_conflict", "fast_turn"):
             hit = sim.cross_step[a][sim.cross_step[a] >= 0]
             if ev.kind == "red_light_running":
                 hit = sim.cross_step[a][(sim.cross_step[a] >= 0) & (sim.cross_code[a] == 1)]
@@ -275,8 +278,8 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
 
     Candidates are pedestrians, cyclists and vehicles valid at the current step with enough
     valid history and future. They are drawn without replacement (Gumbel top-k) with weights
-    favouring moving agents, agents near another moving agent, vulnerable road users and
-    agents named by a long-tail event.
+    favouring moving agents, agents near another moving agent, vulnerable road users, agents
+    named by a long-tail event and (v2) agents whose future a constant-velocity forecast misses.
     """
     valid = tracks.valid
     focal_type = np.isin(tracks.object_types, ("VEHICLE", "PEDESTRIAN", "CYCLIST"))
@@ -288,20 +291,30 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
     weight *= np.where(interacting, sel.interacting_weight, 1.0)
     weight *= np.where(tracks.object_types != "VEHICLE", sel.vulnerable_weight, 1.0)
     weight *= np.where(np.isin(np.arange(valid.shape[0]), list(event_rows)), sel.event_weight, 1.0)
+    if sel.manoeuvre_weight > 0:
+        miss = _constant_velocity_miss(tracks, np.arange(valid.shape[0]), cur)
+        weight *= 1.0 + sel.manoeuvre_weight * np.minimum(miss / sel.manoeuvre_scale_m, 1.0)
     gumbel = -np.log(-np.log(rng.uniform(1e-12, 1.0, valid.shape[0])))
     key = np.where(cand, np.log(weight) + gumbel, -np.inf)
     k = min(sel.max_tracks_to_predict, int(cand.sum()))
     chosen = np.sort(np.argsort(-key, kind="stable")[:k]).astype(np.int64)
     # WOMD-like difficulty level: 2 when a constant-velocity forecast misses the last valid
     # future position by more than _DIFFICULT_CV_ERROR_M, else 1.
-    xy = tracks.position[chosen, :, :2]
-    last = valid.shape[1] - 1 - np.argmax(valid[chosen, ::-1], axis=1)
-    horizon = (last - cur) * STEP_SECONDS
-    guess = xy[:, cur] + tracks.velocity[chosen, cur] * horizon[:, None]
-    miss = guess - xy[np.arange(k), last]
-    err = np.sqrt((miss * miss).sum(axis=-1))
+    err = _constant_velocity_miss(tracks, chosen, cur)
     difficulty = np.where(err > _DIFFICULT_CV_ERROR_M, 2, 1).astype(np.int64)
     return chosen, difficulty
+
+
+def _constant_velocity_miss(tracks: Tracks, rows: np.ndarray, cur: int) -> Float64Array:
+    """(k,) distance (m) by which a constant-velocity forecast from the current step misses the
+    last valid position of each track in ``rows``."""
+    valid = tracks.valid
+    xy = tracks.position[rows, :, :2]
+    last = valid.shape[1] - 1 - np.argmax(valid[rows, ::-1], axis=1)
+    horizon = (last - cur) * STEP_SECONDS
+    guess = xy[:, cur] + tracks.velocity[rows, cur] * horizon[:, None]
+    miss = guess - xy[np.arange(rows.shape[0]), last]
+    return np.sqrt((miss * miss).sum(axis=-1))
 
 
 def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array, pair_dh: Float64Array,

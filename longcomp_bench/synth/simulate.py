@@ -82,6 +82,7 @@ class SimResult:
         cross_code: (A, K) light code at that moment (0 none, 1 red, 2 yellow, 3 green).
         stopped_before: (A, K) whether the agent had stopped at that stop sign.
         off_lane: (A, T) whether the agent is on a route part outside the lane graph.
+        alert_step: (A,) simulated step at which a late driver noticed what it must stop for (-1).
     """
 
     xy: Float64Array
@@ -93,6 +94,7 @@ class SimResult:
     cross_code: np.ndarray
     stopped_before: np.ndarray
     off_lane: np.ndarray
+    alert_step: np.ndarray
 
 
 @dataclass
@@ -232,6 +234,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     lc_bb = cat_routes("lc_block_b", rt.point_offset)[F]
     lc_bl = cat("lc_block_len")[F]
     hb_start, hb_end, hb_decel = cat("hb_start")[F], cat("hb_end")[F], cat("hb_decel")[F]
+    late_s = cat("late_reaction")[F]
+    late_rows = np.flatnonzero(late_s > 0.0)
+    alert_step = np.full(nf, -1, dtype=np.int64)
     ign_sig, ign_stop = cat("ignore_signal")[F].astype(bool), cat("ignore_stop")[F].astype(bool)
     gap_acc, stop_wait = cat("gap_accept")[F], cat("stop_wait")[F]
     f_len, f_wid, f_scn, f_local = length[F], width[F], scn[F], local[F]
@@ -455,6 +460,16 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         must_stop = stop_sig | stop_ped | (sign & ~cleared) | stop_yield
         must_prev = must_stop
         g_ctrl = np.where(must_stop, dist - _STOP_MARGIN_M, np.inf)
+        if late_rows.size:
+            # Late drivers ignore what is ahead until its gap falls below their reaction headway;
+            # from then on (latched) they see it like everyone else.
+            lr = late_rows
+            nearest = np.minimum(np.minimum(g_lead[lr], g_cone[lr]), g_ctrl[lr])
+            alert_step[lr[(alert_step[lr] < 0) & (nearest < late_s[lr] * v[lr] + min_gap[lr])]] = t
+            blind = lr[alert_step[lr] < 0]
+            g_lead[blind] = np.inf
+            g_cone[blind] = np.inf
+            g_ctrl[blind] = np.inf
 
         # ----- IDM ------------------------------------------------------------------------------
         v_des = np.where(np.isnan(v_abs), rt.vlim[idx] * v_factor, v_abs)
@@ -519,6 +534,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     cross_all = per_agent(cross_step, -1)
     code_all = per_agent(cross_code, 0)
     stopped_all = per_agent(stopped_before, False)
+    alert_all = per_agent(alert_step, -1)
     out = []
     start = 0
     for b in range(nb):
@@ -526,7 +542,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         start += counts[b]
         out.append(SimResult(xy=rec_xy[rows], heading=_wrap(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows], lc_duration=dur_all[rows],
                              cross_step=cross_all[rows], cross_code=code_all[rows], stopped_before=stopped_all[rows],
-                             off_lane=rec_off[rows]))
+                             off_lane=rec_off[rows], alert_step=alert_all[rows]))
     return out
 
 
