@@ -1084,7 +1084,8 @@ def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: Synth
             # The end of a queue: the vehicle ahead in the lane stands still, far enough ahead.
             rows = np.flatnonzero(vehicle[: m.ahead_row.size] & ~taken[: m.ahead_row.size] & (m.ahead_row >= 0))
             lead = m.ahead_row[rows]
-            rows, lead = rows[~taken[lead] & m.follower[lead]], lead[~taken[lead] & m.follower[lead]]
+            usable = ~taken[lead] & m.follower[lead] & (m.obj_type[lead] == VEHICLE)
+            rows, lead = rows[usable], lead[usable]
             free = (m.gap_cap[rows] - react * v_fast[rows]) / np.maximum(v_fast[rows], 1.0)
             fits = (v_fast[rows] > _QUEUE_MIN_SPEED_MPS) & (free > now_s + lo_w) & (free < now_s + hi_w + 1.0)
             if fits.any():

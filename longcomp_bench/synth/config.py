@@ -256,11 +256,11 @@ class EventConfig:
     hard_braking_min_speed_mps: float = field(default=3.0, metadata=_SINCE_V2)
     queue_braking: float = field(default=0.0, metadata=_SINCE_V2)
     queue_braking_reaction_s: tuple[float, float] = field(default=(1.6, 2.4), metadata=_SINCE_V2)
-    queue_braking_factor: tuple[float, float] = field(default=(1.1, 1.35), metadata=_SINCE_V2)
+    queue_braking_factor: tuple[float, float] = field(default=(1.05, 1.25), metadata=_SINCE_V2)
     launch: float = field(default=0.0, metadata=_SINCE_V2)
     launch_accel: tuple[float, float] = field(default=(3.0, 4.5), metadata=_SINCE_V2)
     fast_turn: float = field(default=0.0, metadata=_SINCE_V2)
-    fast_turn_lateral_accel: tuple[float, float] = field(default=(3.8, 5.0), metadata=_SINCE_V2)
+    fast_turn_lateral_accel: tuple[float, float] = field(default=(3.5, 4.5), metadata=_SINCE_V2)
     fast_cyclist: float = field(default=0.0, metadata=_SINCE_V2)
     fast_cyclist_speed_mps: tuple[float, float] = field(default=(7.5, 10.5), metadata=_SINCE_V2)
     fast_cyclist_brake_prob: float = field(default=0.5, metadata=_SINCE_V2)
@@ -508,8 +508,7 @@ def _v2_config() -> SynthConfig:
         event_window_s=(-0.2, 1.2), hard_braking_duration_s=(2.5, 5.0), hard_braking_min_speed_mps=10.0,
         queue_braking=0.8, queue_braking_reaction_s=(1.4, 2.2), launch=0.45, launch_accel=(3.5, 5.0),
         fast_turn=1.0, fast_cyclist=0.4, fast_cyclist_speed_mps=(8.0, 11.0), fast_cyclist_brake_prob=0.8,
-        manoeuvre_attempts=5,
+        manoeuvre_attempts=6,
     )
     selection = dataclasses.replace(base.selection, event_weight=40.0, manoeuvre_weight=20.0)
-    maps = dataclasses.replace(base.map, layout_weights=(0.28, 0.2, 0.2, 0.17, 0.15))
-    return dataclasses.replace(base, batch_size=128, map=maps, events=events, selection=selection, generator="v2")
+    return dataclasses.replace(base, batch_size=128, events=events, selection=selection, generator="v2")

@@ -66,7 +66,9 @@ def _write_shard(job: dict[str, Any]) -> str:
             return str(folder)
     config: SynthConfig = job["config"]
     scenarios = generate(job["count"], seed=job["seed"], config=config, start=job["start"])
-    write_database(scenarios, folder, float_dtype=_FLOAT_DTYPES[job["float_dtype"]], progress=False)
+    # Generated scenarios are valid by construction (the synth tests validate them), so the
+    # writer skips its per-scenario validation pass.
+    write_database(scenarios, folder, float_dtype=_FLOAT_DTYPES[job["float_dtype"]], progress=False, validate=False)
     atomic_write_text(marker, json.dumps(expected, sort_keys=True))
     return str(folder)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -11,19 +12,19 @@ from longcomp_bench.synth import SynthConfig, generate
 
 SEED = 11
 SMALL = SynthConfig(batch_size=8)
+SMALL_V2 = dataclasses.replace(SynthConfig.preset("v2"), batch_size=8)
 
 
 @functools.cache
 def scenarios(n: int = 24, seed: int = SEED, noise: bool = True, events: tuple[tuple[str, float], ...] = (),
-              layouts: tuple[float, ...] | None = None) -> tuple[Scenario, ...]:
-    """``n`` scenarios of ``seed`` under the small-batch config, optionally noise-free, with some
-    event rates overridden and/or other layout weights."""
-    config = SMALL if noise else SMALL.without_noise()
+              layouts: tuple[float, ...] | None = None, generator: str = "v1") -> tuple[Scenario, ...]:
+    """``n`` scenarios of ``seed`` under the small-batch config of a generator version, optionally
+    noise-free, with some event rates overridden and/or other layout weights."""
+    base = SMALL if generator == "v1" else SMALL_V2
+    config = base if noise else base.without_noise()
     if events:
         config = config.with_events(**dict(events))
     if layouts is not None:
-        import dataclasses
-
         config = dataclasses.replace(config, map=dataclasses.replace(config.map, layout_weights=layouts))
     return tuple(generate(n, seed=seed, config=config))
 

@@ -103,3 +103,17 @@ def test_two_thousand_scenarios_read_back_and_validate(tmp_path: Path) -> None:
     assert len(db) == 2000 and len(set(db.scenario_ids)) == 2000
     for scenario in db:
         validate_scenario(scenario)
+
+
+def test_cli_generator_v2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cli_v2"
+    code = main(["synth", "--scenarios", "2", "--seed", "4", "--out", str(out), "--generator", "v2",
+                 "--shard-size", "128"])
+    assert code == 0
+    assert "generator v2" in capsys.readouterr().out.strip().splitlines()[-1]
+    db = read_database(out)
+    assert len(db) == 2 and db[0].version == "v2.0"
+    meta = json.loads((out / CONFIG_FILE).read_text())
+    assert meta["version"] == "v2.0" and SynthConfig.from_dict(meta["config"]) == SynthConfig.preset("v2")
+    with pytest.raises(SystemExit):
+        main(["synth", "--scenarios", "2", "--out", str(tmp_path / "x"), "--generator", "v7"])

@@ -178,3 +178,86 @@ def test_pedestrian_events(kind: str) -> None:
             h = s.tracks.heading[row][valid]
             shown += int(np.abs(wrap(h[10:] - h[:-10])).max() > 1.0)
     assert shown >= 1, f"no observed {kind} shows its behaviour"
+
+
+# ----- generator v2 manoeuvres ------------------------------------------------------------------
+def planted_v2(kind: str, n: int = 16, layouts: tuple[float, ...] | None = None) -> list[tuple[Scenario, dict, int]]:
+    """(scenario, event, track row) of every v2 manoeuvre of ``kind`` observed at its start step,
+    in noise-free v2 scenarios with that manoeuvre forced."""
+    out = []
+    for s in scenarios(n, noise=False, events=((kind, 1.0),), layouts=layouts, generator="v2"):
+        for ev in s.extra_metadata["synth_events"]:
+            row = s.tracks.index_of(ev["track_ids"][0])
+            if ev["type"] == kind and ev["start_step"] >= 0 and s.tracks.valid[row, ev["start_step"]]:
+                assert 0 <= ev["start_step"] <= ev["end_step"] < s.num_steps
+                out.append((s, ev, row))
+    return out
+
+
+def window_accel(s: Scenario, ev: dict, row: int) -> np.ndarray:
+    """dv/dt (m/s^2) over the event's steps, where both ends are valid."""
+    speed = speed_of(s, row)
+    ok = s.tracks.valid[row, 1:] & s.tracks.valid[row, :-1]
+    window = slice(max(ev["start_step"] - 1, 0), ev["end_step"] + 1)
+    return (np.diff(speed) / 0.1)[window][ok[window]]
+
+
+def test_v2_hard_brakes_fall_inside_the_prediction_horizon() -> None:
+    hits = planted_v2("hard_braking")
+    assert len(hits) >= 10
+    cur = hits[0][0].current_time_index
+    lo, hi = SynthConfig.preset("v2").events.event_window_s
+    assert all(cur + round(lo * 10) <= ev["start_step"] <= cur + round(hi * 10) for _, ev, _ in hits)
+    strong = sum(int(window_accel(s, ev, row).min(initial=0.0) < -5.0) for s, ev, row in hits)
+    assert strong >= 0.7 * len(hits)
+
+
+def test_queue_braking_is_late_and_hard() -> None:
+    hits = planted_v2("queue_braking", n=24)
+    assert len(hits) >= 4
+    late = 0
+    for s, ev, row in hits:
+        at_alert = speed_of(s, row)[ev["start_step"]]
+        late += int(at_alert > 10.0 and window_accel(s, ev, row).min(initial=0.0) < -5.0)
+    assert late >= 0.6 * len(hits), f"{late} of {len(hits)} late brakers brake hard from speed"
+
+
+def test_launches_pull_away_hard_from_a_stop() -> None:
+    hits = planted_v2("launch")
+    assert len(hits) >= 8
+    launched = 0
+    for s, ev, row in hits:
+        speed = speed_of(s, row)
+        assert speed[max(ev["start_step"] - 1, 0)] < 1.0, "a launcher waits until its launch step"
+        launched += int(window_accel(s, ev, row).max(initial=0.0) > 3.0 and speed[ev["start_step"]:].max() > 8.0)
+    assert launched >= 0.5 * len(hits), f"{launched} of {len(hits)} launchers pulled away hard"
+
+
+def peak_lateral_accel(s: Scenario, row: int, a: int, b: int) -> float:
+    """Largest |yaw rate| x speed (m/s^2) of a track between steps ``a`` and ``b``."""
+    valid, speed = s.tracks.valid[row], speed_of(s, row)
+    ok = (valid[1:] & valid[:-1])[a:b]
+    lateral = (np.abs(wrap(np.diff(s.tracks.heading[row]))) / 0.1 * speed[1:])[a:b]
+    return float(lateral[ok].max(initial=0.0))
+
+
+def test_fast_turns_turn_at_speed() -> None:
+    hits = planted_v2("fast_turn", n=48, layouts=JUNCTIONS)
+    assert len(hits) >= 4
+    fast = 0
+    for s, ev, row in hits:
+        a, b = max(ev["start_step"] - 10, 0), min(ev["start_step"] + 30, s.num_steps - 1)
+        steps = np.flatnonzero(s.tracks.valid[row, a:b + 1]) + a
+        turned = abs(wrap(s.tracks.heading[row, steps[-1]] - s.tracks.heading[row, steps[0]])) > np.radians(30)
+        # Ordinary drivers corner at up to about 2-2.5 m/s^2 (99th percentile of v1 vehicles).
+        fast += int(turned and peak_lateral_accel(s, row, a, b) > 3.5)
+    assert fast >= 0.6 * len(hits), f"{fast} of {len(hits)} fast turners cornered hard"
+
+
+def test_fast_cyclists_ride_fast() -> None:
+    hits = planted_v2("fast_cyclist")
+    assert len(hits) >= 4
+    assert all(s.tracks.object_types[row] == "CYCLIST" for s, _, row in hits)
+    fast = sum(int(speed_of(s, row)[s.tracks.valid[row]].max() > 7.5) for s, _, row in hits)
+    assert fast >= 0.6 * len(hits)
+    assert max(speed_of(s, row)[s.tracks.valid[row]].max() for s, _, row in hits) < 12.0

@@ -4,6 +4,7 @@ vehicles inside lanes."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial import cKDTree
 from synth_helpers import event_rows, scenarios, wrap
 
@@ -108,3 +109,29 @@ def test_parked_vehicles_do_not_move_and_pedestrians_walk() -> None:
             assert np.quantile(speed[ped][tr.valid[ped]], 0.99) < 4.0
         veh = tr.object_types == "VEHICLE"
         assert np.quantile(speed[veh][tr.valid[veh]], 0.999) < 40.0
+
+
+@pytest.mark.parametrize("generator", ["v1", "v2"])
+def test_motion_stays_physically_bounded(generator: str) -> None:
+    # Exact states of both generators, v2's manoeuvres included (hard brakes, late braking into
+    # queues, launches, fast turns, U-turns): |a| under 10 m/s^2 (erratic pedestrians aside),
+    # vehicles under 40 m/s, and, above 3 m/s, lateral acceleration (yaw rate x speed) under
+    # 8 m/s^2 (about the grip of a car's tyres) and yaw rate under 2 rad/s.
+    worst = {"accel": 0.0, "speed": 0.0, "lateral": 0.0, "yaw": 0.0}
+    for s in scenarios(32, noise=False, generator=generator):
+        tr = s.tracks
+        acc, ok = second_difference_accel(s)
+        keep = np.ones(tr.num_tracks, dtype=bool)
+        keep[list(event_rows(s, ("erratic_pedestrian",)))] = False
+        if (ok & keep[:, None]).any():
+            worst["accel"] = max(worst["accel"], float(acc[ok & keep[:, None]].max()))
+        speed = np.linalg.norm(tr.velocity, axis=-1)
+        vehicle = tr.object_types == "VEHICLE"
+        worst["speed"] = max(worst["speed"], float(speed[vehicle][tr.valid[vehicle]].max()))
+        yaw = np.abs(wrap(np.diff(tr.heading, axis=1))) / DT
+        fast = tr.valid[:, 1:] & tr.valid[:, :-1] & (speed[:, 1:] > 3.0) & vehicle[:, None]
+        if fast.any():
+            worst["yaw"] = max(worst["yaw"], float(yaw[fast].max()))
+            worst["lateral"] = max(worst["lateral"], float((yaw * speed[:, 1:])[fast].max()))
+    assert worst["accel"] < 10.0 and worst["speed"] < 40.0, worst
+    assert worst["lateral"] < 8.0 and worst["yaw"] < 2.0, worst

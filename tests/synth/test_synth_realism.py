@@ -33,9 +33,10 @@ def raw_womd() -> dict[str, float]:
     return summarize(read_womd_tfrecord(shared_path("womd_raw", "motion_data_one_scenario.tfrecord")))
 
 
-@pytest.fixture(scope="module")
-def synthetic() -> dict[str, float]:
-    return summarize(scenarios(48))
+@pytest.fixture(scope="module", params=["v1", "v2"])
+def synthetic(request: pytest.FixtureRequest) -> dict[str, float]:
+    """Both generator versions face the same bands."""
+    return summarize(scenarios(48, generator=request.param))
 
 
 def within(value: float, ref: float, factor: float) -> bool:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
-from longcomp_bench.synth import SynthConfig
+from longcomp_bench.synth.config import GENERATOR_VERSIONS, SynthConfig
 from longcomp_bench.synth.database import DEFAULT_SHARD_SIZE, write_synthetic_database
 
 
@@ -17,14 +17,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE,
                         help=f"scenarios per shard (default {DEFAULT_SHARD_SIZE})")
     parser.add_argument("--float64", action="store_true", help="store float64 arrays (default float32, as WOMD)")
+    parser.add_argument("--generator", choices=sorted(GENERATOR_VERSIONS), default="v1",
+                        help="generator version (default v1, frozen with longcomp-synth v1; v2 has a real difficulty tail)")
     add_executor_args(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     out = write_synthetic_database(
-        args.out, args.scenarios, seed=args.seed, config=SynthConfig(), executor=executor_from_args(args),
+        args.out, args.scenarios, seed=args.seed, config=SynthConfig.preset(args.generator),
+        executor=executor_from_args(args),
         shard_size=args.shard_size, float_dtype="float64" if args.float64 else "float32",
     )
-    print(f"wrote {args.scenarios} synthetic scenarios (seed {args.seed}) to {out}")
+    print(f"wrote {args.scenarios} synthetic scenarios (generator {args.generator}, seed {args.seed}) to {out}")
     return 0
