@@ -36,6 +36,7 @@ import numpy as np
 
 from longcomp_bench.parallel import ProcessExecutor, SequentialExecutor
 from longcomp_bench.synth import SynthConfig, generate, write_synthetic_database
+from longcomp_bench.synth.database import SIMULATION_BLOCK
 
 TARGET = 10_000
 TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
@@ -43,7 +44,8 @@ TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
 
 def _count_block(job: tuple[int, int, int, str]) -> int:
     start, count, seed, generator = job
-    return sum(1 for _ in generate(count, seed=seed, config=SynthConfig.preset(generator), start=start))
+    return sum(1 for _ in generate(count, seed=seed, config=SynthConfig.preset(generator), start=start,
+                                   block_size=SIMULATION_BLOCK))
 
 
 def _cpu() -> float:
@@ -102,11 +104,10 @@ def check(n: int, workers: int, generator: str) -> None:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def realism(n: int, generators: list[str]) -> None:
+def realism(n: int, generators: list[str], data: Path) -> None:
     from longcomp_bench.synth.realism import markdown_table, summarize
 
     columns = {f"synthetic {g}": summarize(generate(n, seed=0, config=SynthConfig.preset(g))) for g in generators}
-    data = Path(__file__).resolve().parents[1].parent / "shared" / "data"
     raw = data / "womd_raw" / "motion_data_one_scenario.tfrecord"
     if raw.exists():
         from longcomp_bench.io.womd import read_womd_tfrecord
@@ -184,9 +185,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", type=int, default=0, help="write N scenarios, read back and validate")
     parser.add_argument("--realism", type=int, default=0, help="print the realism table over N scenarios")
     parser.add_argument("--difficulty", type=int, default=0, help="print the class mix over N scenarios")
+    parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data",
+                        help="folder of the real samples for --realism (default: ../shared/data)")
     args = parser.parse_args(argv)
     if args.realism:
-        realism(args.realism, args.generator)
+        realism(args.realism, args.generator, args.data)
         return 0
     if args.difficulty:
         difficulty(args.difficulty, args.generator, args.seed)

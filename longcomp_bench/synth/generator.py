@@ -2,9 +2,8 @@
 
 Scenario ``i`` draws all of its randomness from ``np.random.default_rng([seed, i])`` (and, for the
 manoeuvres of generator v2, from ``np.random.default_rng([seed, i, 2])``). Scenarios
-are simulated in blocks of ``config.batch_size`` that always start at a multiple of it in
-absolute index, so however a job is split, every scenario sees the same block layout and comes
-out bit-identical.
+are simulated in blocks (of ``config.batch_size`` by default); no computation mixes the
+scenarios of a block, so a scenario comes out bit-identical however a job is split or blocked.
 """
 
 from __future__ import annotations
@@ -54,7 +53,7 @@ def generate_block(seed: int, indices: range, config: SynthConfig) -> list[Scena
 
 
 def generate(n_scenarios: int, seed: int = 0, config: SynthConfig = SynthConfig(), *,
-             start: int = 0) -> Iterator[Scenario]:
+             start: int = 0, block_size: int | None = None) -> Iterator[Scenario]:
     """Yield scenarios ``start .. start + n_scenarios - 1`` of the synthetic dataset ``seed``.
 
     Args:
@@ -62,15 +61,21 @@ def generate(n_scenarios: int, seed: int = 0, config: SynthConfig = SynthConfig(
         seed: dataset seed.
         config: generator configuration.
         start: absolute index of the first scenario (for sharded jobs).
+        block_size: simulate this many consecutive scenarios together, from ``start`` on;
+            None: blocks of ``config.batch_size`` aligned to multiples of it. Every choice gives
+            the same scenarios (no computation mixes the scenarios of a block); larger blocks
+            are faster and use more memory.
 
     Yields:
         ``Scenario`` objects with ``dataset == "longcomp-synth"``, in index order.
     """
     if n_scenarios < 0 or start < 0:
         raise ConfigError(f"generate: need n_scenarios >= 0 and start >= 0, got {n_scenarios}, {start}")
+    if block_size is not None and block_size < 1:
+        raise ConfigError(f"generate: block_size must be positive, got {block_size}")
     stop = start + n_scenarios
-    size = config.batch_size
-    block = (start // size) * size
+    size = config.batch_size if block_size is None else block_size
+    block = (start // size) * size if block_size is None else start
     while block < stop:
         indices = range(block, min(block + size, stop))
         for index, scenario in zip(indices, generate_block(seed, indices, config)):
