@@ -33,6 +33,7 @@ from longcomp_bench.synth.maps import (
 )
 from longcomp_bench.synth.routes import (
     REFERENCE_LATERAL_ACCEL,
+    ROUTE_KEY_M,
     RouteSpec,
     RouteTable,
     build_routes,
@@ -51,7 +52,6 @@ _REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route foll
 _REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians
 _EVENT_CENTRE_SCALE_M: Final = 40.0  # m, distance scale of event agents' placement around the map centre
 _STRIP_KEY: Final = 1.0e5  # m, separates strips in a flat search key
-_ROUTE_KEY: Final = 1.0e5  # m, separates routes in a flat search key
 _SPEEDER_ROOM_M: Final = 60.0  # m, free road ahead a speeder is drawn with
 _MANOEUVRE_SDC_SCALE_M: Final = 15.0  # m, distance scale of v2 manoeuvre agents' placement around the SDC
 _LAUNCH_ROOM_M: Final = 60.0  # m, free road ahead of a vehicle that launches
@@ -782,9 +782,7 @@ def _full_scripted(part: Float64Array, num: int, first: int, steps: int) -> Floa
 def _route_points(table: RouteTable, route: Int64Array, s: Float64Array, active: np.ndarray) -> Int64Array:
     """Point index of each agent's position on its route (0 for inactive agents)."""
     r = np.maximum(route, 0)
-    key = r * 1e5 + s
-    keys = np.repeat(np.arange(table.num_routes), np.diff(table.offsets)) * 1e5 + table.s
-    idx = np.searchsorted(keys, key, side="right") - 1
+    idx = np.searchsorted(table.search_key, r * ROUTE_KEY_M + s, side="right") - 1
     idx = np.minimum(np.maximum(idx, table.offsets[r]), table.offsets[r + 1] - 2)
     return np.where(active, idx, 0)
 
@@ -871,8 +869,7 @@ def _lane_change_blocks(table: RouteTable, route: Int64Array, lc_route: Int64Arr
 def _lane_first_point(table: RouteTable, route: Int64Array, lane: Int64Array) -> Int64Array:
     """(N,) route point index where ``lane`` begins on ``route`` (-1 when it is not on it)."""
     s0 = _lane_start_on_route(table, route, lane)
-    owner = np.repeat(np.arange(table.num_routes), np.diff(table.offsets))
-    at = np.searchsorted(owner * _ROUTE_KEY + table.s, route * _ROUTE_KEY + s0, side="left")
+    at = np.searchsorted(table.search_key, route * ROUTE_KEY_M + s0, side="left")
     at = np.minimum(np.maximum(at, table.offsets[route]), table.offsets[route + 1] - 1)
     found = table.lane[at] == lane
     return np.where(found, at, -1)

@@ -9,6 +9,7 @@ across lane boundaries) and up to ``MAX_CONTROLS`` junction crossings with their
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Final
 
@@ -25,6 +26,7 @@ REFERENCE_LATERAL_ACCEL: Final = 2.5  # m/s^2, lateral acceleration of the store
 PROFILE_DECEL: Final = 1.5  # m/s^2, deceleration used to look ahead at curves and bumps
 _MIN_CURVATURE: Final = 1e-4  # 1/m, curvature treated as straight
 _OFF_LANE_LIMIT: Final = 15.0  # m/s, speed limit on route parts outside the lane graph
+ROUTE_KEY_M: Final = 1.0e5  # m, separates routes in a flat search key (routes are shorter)
 
 
 @dataclass
@@ -94,6 +96,11 @@ class RouteTable:
     def num_routes(self) -> int:
         return int(self.offsets.shape[0] - 1)
 
+    @functools.cached_property
+    def search_key(self) -> Float64Array:
+        """(P,) ``route * ROUTE_KEY_M + s``: sorted, so ``searchsorted`` finds a point of any route."""
+        return np.repeat(np.arange(self.num_routes), np.diff(self.offsets)) * ROUTE_KEY_M + self.s
+
 
 def enumerate_paths(smap: SynthMap, turn_weights: tuple[float, float, float]) -> list[tuple[tuple[int, ...], float]]:
     """Every lane path from a source lane (no entries) to a sink (no exits), with its probability.
@@ -111,10 +118,11 @@ def enumerate_paths(smap: SynthMap, turn_weights: tuple[float, float, float]) ->
         if not exits:
             out.append((path, prob))
             continue
-        weights = np.array([turn_weights[lanes[e].movement] if lanes[e].movement >= 0 else 1.0 for e in exits])
-        weights = weights / weights.sum()
+        # Plain floats: the same sums and quotients as numpy's for these few terms, far cheaper.
+        weights = [turn_weights[lanes[e].movement] if lanes[e].movement >= 0 else 1.0 for e in exits]
+        total = sum(weights)
         for e, w in zip(exits, weights):
-            stack.append((path + (e,), prob * float(w)))
+            stack.append((path + (e,), prob * (w / total)))
     out.sort(key=lambda item: item[0])
     return out
 
@@ -145,7 +153,6 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
     conn_of = connector_index(smap)
     pts_list: list[Float64Array] = []
     lane_list: list[Int64Array] = []
-    seq_list: list[tuple[int, ...]] = []
     ped_rows: list[np.ndarray] = []
     ped_index = np.full(len(specs), -1, dtype=np.int64)
     wait_idx = np.full(len(specs), -1, dtype=np.int64)
@@ -175,8 +182,6 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
         ext = pts[-1] + np.outer(np.arange(1, 6) * (EXTENSION_M / 5.0), tail_dir)
         pts_list.append(np.concatenate([pts, ext]))
         lane_list.append(np.concatenate([lane_of, np.full(5, -1, dtype=np.int64)]))
-        seq = _lane_sequence(lane_of)
-        seq_list.append(seq)
     counts = np.array([p.shape[0] for p in pts_list], dtype=np.int64)
     offsets = np.zeros(len(specs) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
@@ -240,10 +245,16 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
     lane_limit = np.array([rec.speed_limit_mph * MPH_TO_MPS for rec in lanes])
     vlim = np.where(on, lane_limit[np.maximum(lane, 0)], limits[owner])
 
-    # Lane sequences with their s-range on each route; per-point position in the sequence.
+    # Lane sequences with their s-range on each route (the runs of equal on-graph lane inside
+    # each route, in order); per-point position in the sequence.
+    change = np.ones(xy.shape[0], dtype=bool)
+    change[1:] = (lane[1:] != lane[:-1]) | first[1:]
+    run_lane = lane[change]
+    run_route = owner[change]
+    keep = run_lane >= 0
     lane_off = np.zeros(len(specs) + 1, dtype=np.int64)
-    np.cumsum([len(q) for q in seq_list], out=lane_off[1:])
-    lane_seq = np.array([k for q in seq_list for k in q], dtype=np.int64)
+    np.cumsum(np.bincount(run_route[keep], minlength=len(specs)), out=lane_off[1:])
+    lane_seq = run_lane[keep].astype(np.int64)
     lane_s0 = np.zeros(lane_seq.shape[0])
     lane_s1 = np.zeros(lane_seq.shape[0])
     lanepos = np.full(xy.shape[0], -1, dtype=np.int64)
@@ -253,16 +264,9 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
     ctrl_signal = np.full((len(specs), MAX_CONTROLS), -1, dtype=np.int64)
     ctrl_conn = np.full((len(specs), MAX_CONTROLS), -1, dtype=np.int64)
     if on.any():
-        # Runs of equal lane inside a route give each sequence entry.
-        change = np.ones(xy.shape[0], dtype=bool)
-        change[1:] = (lane[1:] != lane[:-1]) | first[1:]
         run_id = change.cumsum() - 1
-        run_lane = lane[change]
-        run_route = owner[change]
         run_first = np.flatnonzero(change)
         run_last = np.concatenate([run_first[1:] - 1, [xy.shape[0] - 1]])
-        keep = run_lane >= 0
-        # Sequence entries are the on-graph runs, in order, matching ``seq_list``.
         lane_s0[:] = s[run_first[keep]]
         end_pt = np.minimum(run_last[keep] + 1, offsets[1:][run_route[keep]] - 1)
         lane_s1[:] = s[end_pt]
@@ -301,13 +305,6 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
         ctrl_conn=ctrl_conn, length=length,
     )
     return table, ped_code, ped_index
-
-
-def _lane_sequence(lane_of: Int64Array) -> tuple[int, ...]:
-    change = np.ones(lane_of.shape[0], dtype=bool)
-    change[1:] = lane_of[1:] != lane_of[:-1]
-    runs = lane_of[change]
-    return tuple(int(k) for k in runs if k >= 0)
 
 
 def ped_route_spec(path: PedPath, start: int = 0) -> RouteSpec:

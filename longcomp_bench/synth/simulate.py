@@ -35,11 +35,10 @@ from longcomp_bench.synth.maps import (
     CTRL_YIELD,
     LEFT,
 )
-from longcomp_bench.synth.routes import MAX_CONTROLS
+from longcomp_bench.synth.routes import MAX_CONTROLS, ROUTE_KEY_M
 from longcomp_bench.typing import Float64Array
 
 DT: Final = 0.1  # s, simulation step (WOMD rate)
-_ROUTE_KEY: Final = 1.0e5  # m, separates routes in the flat search key (routes are < 1e5 m)
 _LANE_KEY: Final = 1.0e4  # m, separates lanes in the sorted occupancy key (lanes are < 1e4 m)
 _LOOKAHEAD_LANES: Final = 3
 _STOP_MARGIN_M: Final = 0.3  # front bumper stops this far before a stop line
@@ -106,7 +105,7 @@ class _Routes:
     lanepos: np.ndarray  # (P,) position in the route's lane sequence
     vlim: Float64Array
     vallow: Float64Array
-    key: Float64Array  # (P,) route * _ROUTE_KEY + s, sorted
+    key: Float64Array  # (P,) route * ROUTE_KEY_M + s, sorted
     start: np.ndarray  # (R,) first point
     end: np.ndarray  # (R,) one past the last point
     lane_off: np.ndarray  # (R,) first lane-sequence entry
@@ -160,7 +159,7 @@ def _block_routes(pops: list[Population], total_steps: int) -> _Routes:
         lanepos=np.concatenate([t.lanepos for t in r]),
         vlim=np.concatenate([t.vlim for t in r]),
         vallow=np.concatenate([t.vallow for t in r]),
-        key=owner * _ROUTE_KEY + s,
+        key=owner * ROUTE_KEY_M + s,
         start=np.concatenate([t.offsets[:-1] + pt_off[b] for b, t in enumerate(r)]),
         end=np.concatenate([t.offsets[1:] + pt_off[b] for b, t in enumerate(r)]),
         lane_off=np.concatenate([t.lane_off[:-1] + seq_off[b] for b, t in enumerate(r)]),
@@ -557,7 +556,7 @@ def _seat(rt: _Routes, route: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np
     whatever the route's offset in the block.
     """
     lo, hi = rt.start[route], rt.end[route] - 2
-    idx = np.clip(np.searchsorted(rt.key, route * _ROUTE_KEY + s, side="right") - 1, lo, hi)
+    idx = np.clip(np.searchsorted(rt.key, route * ROUTE_KEY_M + s, side="right") - 1, lo, hi)
     idx = idx - ((s < rt.pts[idx, _S]) & (idx > lo))
     idx = idx + ((s >= rt.pts[idx + 1, _S]) & (idx < hi))
     return idx, hi
@@ -641,14 +640,16 @@ def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np
     out = np.full(nf, -1, dtype=np.int64)
     if cand_i.size == 0:
         return out
-    ci, si = cos_h[cand_i], sin_h[cand_i]
-    dx = pos[cand_j, 0] - pos[cand_i, 0]
-    dy = pos[cand_j, 1] - pos[cand_i, 1]
-    lon = dx * ci + dy * si
-    rough = (lon > 0.0) & (lon < cone_range + 10.0)
-    ii, jj, lon, ci, si, dx, dy = cand_i[rough], cand_j[rough], lon[rough], ci[rough], si[rough], dx[rough], dy[rough]
-    if ii.size == 0:
+    px, py = pos[:, 0].copy(), pos[:, 1].copy()
+    lon = (px[cand_j] - px[cand_i]) * cos_h[cand_i] + (py[cand_j] - py[cand_i]) * sin_h[cand_i]
+    rough = np.flatnonzero((lon > 0.0) & (lon < cone_range + 10.0))
+    if rough.size == 0:
         return out
+    # Recomputing the few terms on the rough subset is cheaper than compressing them all.
+    ii, jj, lon = cand_i[rough], cand_j[rough], lon[rough]
+    ci, si = cos_h[ii], sin_h[ii]
+    dx = px[jj] - px[ii]
+    dy = py[jj] - py[ii]
     lat = -dx * si + dy * ci
     cj, sj = cos_h[jj], sin_h[jj]
     crel = ci * cj + si * sj
