@@ -79,12 +79,19 @@ def bench_write(n: int, workers: int, seed: int, generator: str, keep: Path | No
     return elapsed, cpu
 
 
+def _peak_rss_mb() -> float:
+    """Largest resident set (MB) of this process and of any finished worker so far."""
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, kids) / 1024
+
+
 def report(what: str, generator: str, n: int, workers: int, timing: tuple[float, float]) -> None:
     seconds, cpu = timing
     ms = 1000 * cpu / n
     print(f"{what:9s} {generator} n={n:6d} workers={workers}  {seconds:8.2f} s  {n / seconds:7.1f} scenarios/s  "
           f"cpu {ms:6.1f} ms/scenario  -> {TARGET * ms / 2000:6.1f} s for {TARGET:,} on 2 free cores  "
-          f"load {' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
+          f"peak rss {_peak_rss_mb():5.0f} MB  load {' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
 
 
 def check(n: int, workers: int, generator: str) -> None:
