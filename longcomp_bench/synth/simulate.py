@@ -13,6 +13,9 @@ the most constraining of three obstacles:
   with the gap to the detected obstacle updated every step),
 * a virtual stop line when a signal, stop sign, yield rule or walk signal says so.
 
+A late driver (generator v2's queue braking) sees none of the three until the nearest is closer
+than its reaction headway; from then on it sees them like everyone else.
+
 Scenarios of a block never influence each other: perception pairs and junction cells are per
 scenario, and car following is keyed by lane ids, which are distinct between scenarios.
 """

@@ -5,8 +5,10 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 from synth_helpers import SEED, SMALL, scenarios
 
+from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import FOCAL_TYPES, SIGNAL_STATES
 from longcomp_bench.io.validate import assert_scenarios_equal, validate_scenario
 from longcomp_bench.synth import SYNTH_DATASET, SYNTH_VERSION, SynthConfig, generate, scenario_id_for
@@ -115,3 +117,12 @@ def test_noise_free_config_changes_only_the_observation() -> None:
         assert c.extra_metadata["synth_layout"] == n.extra_metadata["synth_layout"]
         assert len(c.map.lanes) == len(n.map.lanes)
     assert SynthConfig().without_noise().sensor.position_noise_m == 0.0
+
+
+def test_block_size_argument_changes_nothing_but_speed() -> None:
+    # Blocks of 3 from index 1 (not aligned to the batch size) give the same scenarios.
+    blocked = list(generate(5, seed=SEED, config=SMALL, start=1, block_size=3))
+    for x, y in zip(blocked, scenarios()[1:6]):
+        assert_scenarios_equal(x, y)
+    with pytest.raises(ConfigError, match="block_size"):
+        list(generate(1, seed=SEED, config=SMALL, block_size=0))
