@@ -503,9 +503,9 @@ def _v2_config() -> SynthConfig:
     base = SynthConfig()
     events = dataclasses.replace(
         base.events,
-        hard_braking=0.14, cut_in=0.2, red_light_running=0.15, stop_sign_running=0.15, u_turn=0.3,
+        hard_braking=0.18, cut_in=0.2, red_light_running=0.15, stop_sign_running=0.15, u_turn=0.3,
         near_conflict=0.1, erratic_pedestrian=0.08, jaywalking=0.12, speeding=0.15,
-        event_window_s=(-0.2, 1.2), hard_braking_duration_s=(2.5, 5.0), hard_braking_min_speed_mps=10.0,
+        event_window_s=(-0.2, 1.2), hard_braking_duration_s=(2.5, 5.0), hard_braking_min_speed_mps=12.0,
         queue_braking=0.8, queue_braking_reaction_s=(1.4, 2.2), launch=0.45, launch_accel=(3.5, 5.0),
         fast_turn=1.0, fast_cyclist=0.4, fast_cyclist_speed_mps=(8.0, 11.0), fast_cyclist_brake_prob=0.8,
         manoeuvre_attempts=6,
