@@ -21,7 +21,7 @@ from longcomp_bench.parallel import ProcessExecutor, SequentialExecutor
 from longcomp_bench.synth import SynthConfig, generate, write_synthetic_database
 
 # Band of the class shares of focal agents over 96 scenarios (docs/synthetic_data.md gives the
-# mix over 4,096: about 4.5 % hard and 14-15 % medium; 96 scenarios spread around it).
+# mix over 4,096: 4.7 % hard and 13.9 % medium; 96 scenarios spread around it).
 V2_HARD_BAND = (0.02, 0.10)
 V2_MEDIUM_BAND = (0.09, 0.25)
 
