@@ -498,7 +498,7 @@ def _v2_config() -> SynthConfig:
 
     Every v1 event is planted more often and the time-triggered ones inside the prediction
     horizon; four manoeuvres that a constant-velocity forecast gets badly wrong are added; the
-    focal-track selection favours agents that manoeuvre; blocks of 128 scenarios simulate faster.
+    focal-track selection favours agents that manoeuvre; blocks of 64 scenarios simulate faster.
     """
     base = SynthConfig()
     events = dataclasses.replace(
@@ -511,4 +511,4 @@ def _v2_config() -> SynthConfig:
         manoeuvre_attempts=6,
     )
     selection = dataclasses.replace(base.selection, event_weight=40.0, manoeuvre_weight=20.0)
-    return dataclasses.replace(base, batch_size=128, events=events, selection=selection, generator="v2")
+    return dataclasses.replace(base, batch_size=64, events=events, selection=selection, generator="v2")

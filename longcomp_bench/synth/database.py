@@ -32,7 +32,7 @@ from longcomp_bench.synth.generator import generate
 CONFIG_FILE: Final = "synth_config.json"
 DONE_MARKER: Final = ".synth_done.json"
 DEFAULT_SHARD_SIZE: Final = 256  # scenarios per shard (a multiple of the default batch size)
-SIMULATION_BLOCK: Final = 128  # scenarios a shard simulates together (about 40 MB of working memory)
+SIMULATION_BLOCK: Final = 64  # scenarios a shard simulates together (a worker peaks near 0.3 GB)
 _FLOAT_DTYPES: Final = {"float32": np.float32, "float64": np.float64}
 
 
@@ -66,7 +66,7 @@ def _write_shard(job: dict[str, Any]) -> str:
         if done == expected:
             return str(folder)
     config: SynthConfig = job["config"]
-    # Whole shards simulate in blocks of SIMULATION_BLOCK: faster than small blocks, and the
+    # Shards simulate in blocks of SIMULATION_BLOCK: faster than small blocks, and the
     # scenarios are the same whatever the block size.
     block = max(config.batch_size, SIMULATION_BLOCK)
     scenarios = generate(job["count"], seed=job["seed"], config=config, start=job["start"], block_size=block)

@@ -108,7 +108,7 @@ def test_two_thousand_scenarios_read_back_and_validate(tmp_path: Path) -> None:
 def test_cli_generator_v2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cli_v2"
     code = main(["synth", "--scenarios", "2", "--seed", "4", "--out", str(out), "--generator", "v2",
-                 "--shard-size", "128"])
+                 "--shard-size", "64"])
     assert code == 0
     assert "generator v2" in capsys.readouterr().out.strip().splitlines()[-1]
     db = read_database(out)
