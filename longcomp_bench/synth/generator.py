@@ -1,14 +1,15 @@
 """``generate``: WOMD-like scenarios, a pure function of ``(seed, index)``.
 
-Scenario ``i`` draws all of its randomness from ``np.random.default_rng([seed, i])``. Scenarios
-are simulated in blocks of ``config.batch_size`` that always start at a multiple of it in
-absolute index, so however a job is split, every scenario sees the same block layout and comes
-out bit-identical.
+Scenario ``i`` draws all of its randomness from ``np.random.default_rng([seed, i])`` (and, for the
+manoeuvres of generator v2, from ``np.random.default_rng([seed, i, 2])``). Scenarios
+are simulated in blocks (of ``config.batch_size`` by default); no computation mixes the
+scenarios of a block, so a scenario comes out bit-identical however a job is split or blocked.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Final
 
 import numpy as np
 
@@ -20,17 +21,26 @@ from longcomp_bench.synth.maps import SynthMap, build_map
 from longcomp_bench.synth.observe import observe
 from longcomp_bench.synth.simulate import simulate_block
 
+_MANOEUVRE_STREAM: Final = 2  # third entropy word of the manoeuvre stream
+
 
 def scenario_rng(seed: int, index: int) -> np.random.Generator:
     """The random generator of scenario ``index`` under ``seed``."""
     return np.random.default_rng([int(seed), int(index)])
 
 
+def manoeuvre_rng(seed: int, index: int) -> np.random.Generator:
+    """The random generator of the v2 manoeuvres of scenario ``index`` under ``seed``: a stream
+    of its own, so that the draws of ``scenario_rng`` (map, traffic, noise) stay those of v1."""
+    return np.random.default_rng([int(seed), int(index), _MANOEUVRE_STREAM])
+
+
 def _prepare(seed: int, index: int, config: SynthConfig) -> tuple[SynthMap, Population, np.random.Generator]:
     rng = scenario_rng(seed, index)
     steps = config.behavior.warmup_steps + config.num_steps
     smap = build_map(rng, config.map, steps)
-    pop = populate(smap, rng, config)
+    extra = manoeuvre_rng(seed, index) if config.events.plants_manoeuvres else None
+    pop = populate(smap, rng, config, extra)
     return smap, pop, rng
 
 
@@ -43,7 +53,7 @@ def generate_block(seed: int, indices: range, config: SynthConfig) -> list[Scena
 
 
 def generate(n_scenarios: int, seed: int = 0, config: SynthConfig = SynthConfig(), *,
-             start: int = 0) -> Iterator[Scenario]:
+             start: int = 0, block_size: int | None = None) -> Iterator[Scenario]:
     """Yield scenarios ``start .. start + n_scenarios - 1`` of the synthetic dataset ``seed``.
 
     Args:
@@ -51,15 +61,21 @@ def generate(n_scenarios: int, seed: int = 0, config: SynthConfig = SynthConfig(
         seed: dataset seed.
         config: generator configuration.
         start: absolute index of the first scenario (for sharded jobs).
+        block_size: simulate this many consecutive scenarios together, from ``start`` on;
+            None: blocks of ``config.batch_size`` aligned to multiples of it. Every choice gives
+            the same scenarios (no computation mixes the scenarios of a block); larger blocks
+            are faster and use more memory.
 
     Yields:
         ``Scenario`` objects with ``dataset == "longcomp-synth"``, in index order.
     """
     if n_scenarios < 0 or start < 0:
         raise ConfigError(f"generate: need n_scenarios >= 0 and start >= 0, got {n_scenarios}, {start}")
+    if block_size is not None and block_size < 1:
+        raise ConfigError(f"generate: block_size must be positive, got {block_size}")
     stop = start + n_scenarios
-    size = config.batch_size
-    block = (start // size) * size
+    size = config.batch_size if block_size is None else block_size
+    block = (start // size) * size if block_size is None else start
     while block < stop:
         indices = range(block, min(block + size, stop))
         for index, scenario in zip(indices, generate_block(seed, indices, config)):

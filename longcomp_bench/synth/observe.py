@@ -19,7 +19,7 @@ from scipy.signal import lfilter
 
 from longcomp_bench.io.scenario import STEP_SECONDS, Scenario, Tracks, TrafficLight
 from longcomp_bench.synth.agents import CYCLIST, PEDESTRIAN, TYPE_NAMES, VEHICLE, Population
-from longcomp_bench.synth.config import SYNTH_DATASET, SYNTH_VERSION, SelectionConfig, SynthConfig
+from longcomp_bench.synth.config import SYNTH_DATASET, SelectionConfig, SynthConfig
 from longcomp_bench.synth.maps import SynthMap
 from longcomp_bench.synth.simulate import SimResult
 from longcomp_bench.typing import Float64Array
@@ -92,7 +92,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     # Trackers freeze parked cars but keep jittering pedestrians (WOMD standing pedestrians
     # show speeds of a few tenths of m/s).
     floor = np.where(obj == PEDESTRIAN, _PEDESTRIAN_NOISE_FLOOR, np.where(obj == CYCLIST, 0.3, 0.0))
-    scale = np.maximum(np.clip(clean_speed / _FULL_NOISE_SPEED, 0.0, 1.0), floor[:, None])
+    scale = np.maximum(np.minimum(np.maximum(clean_speed / _FULL_NOISE_SPEED, 0.0), 1.0), floor[:, None])
     vru = obj != VEHICLE
     type_scale = np.where(vru, scfg.pedestrian_noise_scale, 1.0)[:, None, None]
     white = rng.normal(0.0, scfg.position_noise_m, (na, steps, 2)) if scfg.position_noise_m > 0 else np.zeros((na, steps, 2))
@@ -180,7 +180,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
         "synth_events": events,
     }
     return Scenario(
-        scenario_id=scenario_id_for(seed, index), dataset=SYNTH_DATASET, version=SYNTH_VERSION,
+        scenario_id=scenario_id_for(seed, index), dataset=SYNTH_DATASET, version=config.version,
         timestamps=np.arange(steps) * STEP_SECONDS, current_time_index=cur, tracks=tracks, map=features,
         traffic_lights=tuple(lights), sdc_index=sdc_index, tracks_to_predict=ttp,
         tracks_to_predict_difficulty=difficulty, objects_of_interest=ooi, extra_metadata=extra,
@@ -204,7 +204,10 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
         if ev.kind == "cut_in":
             start = int(sim.lc_step[a])
             end = start + int(round(sim.lc_duration[a] / STEP_SECONDS)) if start >= 0 else -1
-        elif ev.kind in ("red_light_running", "near_conflict"):
+        elif ev.kind == "queue_braking":
+            start = int(sim.alert_step[a])
+            end = start + 40 if start >= 0 else -1
+        elif ev.kind in ("red_light_running", "near_conflict", "fast_turn"):
             hit = sim.cross_step[a][sim.cross_step[a] >= 0]
             if ev.kind == "red_light_running":
                 hit = sim.cross_step[a][(sim.cross_step[a] >= 0) & (sim.cross_code[a] == 1)]
@@ -238,24 +241,33 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
 def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array, Float64Array]:
     """(A,) whether each track moves more than ``_MOVING_DISPLACEMENT_M`` from its current
     position, (A, A) the smallest distance of each track to each moving track from now on, and
-    (A, A) their absolute heading difference at that closest approach (rad)."""
+    (A, A) their absolute heading difference at that closest approach (rad).
+
+    Columns of tracks that do not move hold ``inf`` distances and zero heading differences:
+    only moving partners count.
+    """
     valid = tracks.valid
     xy = tracks.position[..., :2]
     rel = xy - xy[:, cur][:, None]
     disp = np.where(valid, np.sqrt((rel * rel).sum(axis=-1)), 0.0).max(axis=1)
     moving = disp > _MOVING_DISPLACEMENT_M
-    steps = np.arange(cur, xy.shape[1], _OOI_SAMPLE_STEPS)
-    p = xy[:, steps]
-    ok = valid[:, steps]
-    dx = p[:, None, :, 0] - p[None, :, :, 0]
-    dy = p[:, None, :, 1] - p[None, :, :, 1]
-    dist = np.where(ok[:, None, :] & ok[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf)
-    at = np.argmin(dist, axis=2)
-    d = np.take_along_axis(dist, at[..., None], axis=2)[..., 0]
-    h = tracks.heading[:, steps]
-    dh = np.abs(_wrap(h[:, None, :] - h[None, :, :]))
-    dh = np.take_along_axis(dh, at[..., None], axis=2)[..., 0]
-    d = np.where(moving[None, :], d, np.inf)
+    n = valid.shape[0]
+    d = np.full((n, n), np.inf)
+    dh = np.zeros((n, n))
+    cols = np.flatnonzero(moving)
+    if cols.size:
+        steps = np.arange(cur, xy.shape[1], _OOI_SAMPLE_STEPS)
+        p = xy[:, steps]
+        ok = valid[:, steps]
+        q, ok_q = p[cols], ok[cols]
+        dx = p[:, None, :, 0] - q[None, :, :, 0]
+        dy = p[:, None, :, 1] - q[None, :, :, 1]
+        dist = np.where(ok[:, None, :] & ok_q[None, :, :], np.sqrt(dx * dx + dy * dy), np.inf)
+        at = np.argmin(dist, axis=2)
+        d[:, cols] = np.take_along_axis(dist, at[..., None], axis=2)[..., 0]
+        h = tracks.heading[:, steps]
+        rows = np.arange(n)[:, None]
+        dh[:, cols] = np.abs(_wrap(h[rows, at] - h[cols[None, :], at]))
     np.fill_diagonal(d, np.inf)
     return moving, d, dh
 
@@ -266,8 +278,8 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
 
     Candidates are pedestrians, cyclists and vehicles valid at the current step with enough
     valid history and future. They are drawn without replacement (Gumbel top-k) with weights
-    favouring moving agents, agents near another moving agent, vulnerable road users and
-    agents named by a long-tail event.
+    favouring moving agents, agents near another moving agent, vulnerable road users, agents
+    named by a long-tail event and (v2) agents whose future a constant-velocity forecast misses.
     """
     valid = tracks.valid
     focal_type = np.isin(tracks.object_types, ("VEHICLE", "PEDESTRIAN", "CYCLIST"))
@@ -279,20 +291,30 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
     weight *= np.where(interacting, sel.interacting_weight, 1.0)
     weight *= np.where(tracks.object_types != "VEHICLE", sel.vulnerable_weight, 1.0)
     weight *= np.where(np.isin(np.arange(valid.shape[0]), list(event_rows)), sel.event_weight, 1.0)
+    if sel.manoeuvre_weight > 0:
+        miss = _constant_velocity_miss(tracks, np.arange(valid.shape[0]), cur)
+        weight *= 1.0 + sel.manoeuvre_weight * np.minimum(miss / sel.manoeuvre_scale_m, 1.0)
     gumbel = -np.log(-np.log(rng.uniform(1e-12, 1.0, valid.shape[0])))
     key = np.where(cand, np.log(weight) + gumbel, -np.inf)
     k = min(sel.max_tracks_to_predict, int(cand.sum()))
     chosen = np.sort(np.argsort(-key, kind="stable")[:k]).astype(np.int64)
     # WOMD-like difficulty level: 2 when a constant-velocity forecast misses the last valid
     # future position by more than _DIFFICULT_CV_ERROR_M, else 1.
-    xy = tracks.position[chosen, :, :2]
-    last = valid.shape[1] - 1 - np.argmax(valid[chosen, ::-1], axis=1)
-    horizon = (last - cur) * STEP_SECONDS
-    guess = xy[:, cur] + tracks.velocity[chosen, cur] * horizon[:, None]
-    miss = guess - xy[np.arange(k), last]
-    err = np.sqrt((miss * miss).sum(axis=-1))
+    err = _constant_velocity_miss(tracks, chosen, cur)
     difficulty = np.where(err > _DIFFICULT_CV_ERROR_M, 2, 1).astype(np.int64)
     return chosen, difficulty
+
+
+def _constant_velocity_miss(tracks: Tracks, rows: np.ndarray, cur: int) -> Float64Array:
+    """(k,) distance (m) by which a constant-velocity forecast from the current step misses the
+    last valid position of each track in ``rows``."""
+    valid = tracks.valid
+    xy = tracks.position[rows, :, :2]
+    last = valid.shape[1] - 1 - np.argmax(valid[rows, ::-1], axis=1)
+    horizon = (last - cur) * STEP_SECONDS
+    guess = xy[:, cur] + tracks.velocity[rows, cur] * horizon[:, None]
+    miss = guess - xy[np.arange(rows.shape[0]), last]
+    return np.sqrt((miss * miss).sum(axis=-1))
 
 
 def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array, pair_dh: Float64Array,

@@ -13,6 +13,9 @@ the most constraining of three obstacles:
   with the gap to the detected obstacle updated every step),
 * a virtual stop line when a signal, stop sign, yield rule or walk signal says so.
 
+A late driver (generator v2's queue braking) sees none of the three until the nearest is closer
+than its reaction headway; from then on it sees them like everyone else.
+
 Scenarios of a block never influence each other: perception pairs and junction cells are per
 scenario, and car following is keyed by lane ids, which are distinct between scenarios.
 """
@@ -35,11 +38,10 @@ from longcomp_bench.synth.maps import (
     CTRL_YIELD,
     LEFT,
 )
-from longcomp_bench.synth.routes import MAX_CONTROLS
+from longcomp_bench.synth.routes import MAX_CONTROLS, ROUTE_KEY_M
 from longcomp_bench.typing import Float64Array
 
 DT: Final = 0.1  # s, simulation step (WOMD rate)
-_ROUTE_KEY: Final = 1.0e5  # m, separates routes in the flat search key (routes are < 1e5 m)
 _LANE_KEY: Final = 1.0e4  # m, separates lanes in the sorted occupancy key (lanes are < 1e4 m)
 _LOOKAHEAD_LANES: Final = 3
 _STOP_MARGIN_M: Final = 0.3  # front bumper stops this far before a stop line
@@ -52,6 +54,10 @@ _EMERGENCY_RANGE_M: Final = 10.0  # m, anything this close ahead is an obstacle 
 _COS_SAME_DIRECTION: Final = float(np.cos(np.radians(45.0)))
 _PAIR_REFRESH_S: Final = 0.6  # s, period of the distance prefilter of perception pairs
 _PAIR_MARGIN_M: Final = 25.0  # m, prefilter radius beyond the perception range (relative motion in 0.6 s)
+_CELL_SLACK_M: Final = 1.0  # m, perception cells are this much wider than the candidate radius
+_CELL_OFFSET: Final = 1 << 19  # keeps cell indices positive (maps span far less than 2^19 cells)
+_CELL_KEY: Final = 1 << 20  # separates cell rows and scenarios in the flat cell key
+_NEIGHBOUR_KEYS: Final = np.array([dx * _CELL_KEY + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
 _MAX_ADVANCE: Final = 16  # route points an agent can pass in one step
 _X, _Y, _S, _SEG, _H = range(5)  # columns of the packed route point table
 _LC_MIN_SPEED: Final = 3.0  # m/s, no lane change below this speed
@@ -78,6 +84,7 @@ class SimResult:
         cross_code: (A, K) light code at that moment (0 none, 1 red, 2 yellow, 3 green).
         stopped_before: (A, K) whether the agent had stopped at that stop sign.
         off_lane: (A, T) whether the agent is on a route part outside the lane graph.
+        alert_step: (A,) simulated step at which a late driver noticed what it must stop for (-1).
     """
 
     xy: Float64Array
@@ -89,6 +96,7 @@ class SimResult:
     cross_code: np.ndarray
     stopped_before: np.ndarray
     off_lane: np.ndarray
+    alert_step: np.ndarray
 
 
 @dataclass
@@ -100,7 +108,7 @@ class _Routes:
     lanepos: np.ndarray  # (P,) position in the route's lane sequence
     vlim: Float64Array
     vallow: Float64Array
-    key: Float64Array  # (P,) route * _ROUTE_KEY + s, sorted
+    key: Float64Array  # (P,) route * ROUTE_KEY_M + s, sorted
     start: np.ndarray  # (R,) first point
     end: np.ndarray  # (R,) one past the last point
     lane_off: np.ndarray  # (R,) first lane-sequence entry
@@ -154,7 +162,7 @@ def _block_routes(pops: list[Population], total_steps: int) -> _Routes:
         lanepos=np.concatenate([t.lanepos for t in r]),
         vlim=np.concatenate([t.vlim for t in r]),
         vallow=np.concatenate([t.vallow for t in r]),
-        key=owner * _ROUTE_KEY + s,
+        key=owner * ROUTE_KEY_M + s,
         start=np.concatenate([t.offsets[:-1] + pt_off[b] for b, t in enumerate(r)]),
         end=np.concatenate([t.offsets[1:] + pt_off[b] for b, t in enumerate(r)]),
         lane_off=np.concatenate([t.lane_off[:-1] + seq_off[b] for b, t in enumerate(r)]),
@@ -209,7 +217,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         return np.concatenate([np.where(x >= 0, x + offsets[b], -1) for b, x in enumerate(vals)])[order].astype(np.int64)
 
     scn = scn_nat[order]
-    local = (np.arange(n_all) - np.concatenate([[0], np.cumsum(counts)])[scn_nat])[order]
+    local = (np.arange(n_all) - np.concatenate([[0], counts.cumsum()])[scn_nat])[order]
     obj = cat("obj_type")
     length, width = cat("length"), cat("width")
     parked = cat("parked").astype(bool)
@@ -228,6 +236,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     lc_bb = cat_routes("lc_block_b", rt.point_offset)[F]
     lc_bl = cat("lc_block_len")[F]
     hb_start, hb_end, hb_decel = cat("hb_start")[F], cat("hb_end")[F], cat("hb_decel")[F]
+    late_s = cat("late_reaction")[F]
+    late_rows = np.flatnonzero(late_s > 0.0)
+    alert_step = np.full(nf, -1, dtype=np.int64)
     ign_sig, ign_stop = cat("ignore_signal")[F].astype(bool), cat("ignore_stop")[F].astype(bool)
     gap_acc, stop_wait = cat("gap_accept")[F], cat("stop_wait")[F]
     f_len, f_wid, f_scn, f_local = length[F], width[F], scn[F], local[F]
@@ -246,9 +257,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         scr_v[:, 1:] = np.sqrt((step * step).sum(axis=-1)) / DT
         scr_v[:, 0] = scr_v[:, 1]
 
-    # Perception pairs: (driver, other agent) of the same scenario; parked cars sit outside
+    # Perception candidates: (driver, other agent) of the same scenario; parked cars sit outside
     # every driving corridor, so they are never obstacles.
-    pair_i, pair_j = _scenario_pairs(d_rows, scn, ~parked)
+    obstacles = np.flatnonzero(~parked)
 
     idx, idx_hi = _seat(rt, route, s)
     route_end = rt.route_end[route] - 0.01
@@ -294,10 +305,10 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             idx[moving] += 1
             moving = moving[(s[moving] >= pts[idx[moving] + 1, _S]) & (idx[moving] < idx_hi[moving])]
         here, ahead = pts[idx], pts[idx + 1]
-        w = np.clip((s - here[:, _S]) / here[:, _SEG], 0.0, 1.0)
+        w = np.minimum(np.maximum((s - here[:, _S]) / here[:, _SEG], 0.0), 1.0)
         theta = here[:, _H] + w * _wrap(ahead[:, _H] - here[:, _H])
         changing = lc_state == 1
-        tau = np.clip((t - lc_t0) * DT / lc_dur, 0.0, 1.0)
+        tau = np.minimum(np.maximum((t - lc_t0) * DT / lc_dur, 0.0), 1.0)
         d_now = np.where(changing, lc_d0 * (1.0 - tau * tau * (3.0 - 2.0 * tau)), 0.0) + bias
         base_x = here[:, _X] + w * (ahead[:, _X] - here[:, _X])
         base_y = here[:, _Y] + w * (ahead[:, _Y] - here[:, _Y])
@@ -365,7 +376,8 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
 
         # ----- perception: any road user ahead in the driving corridor ------------------------
         cos_h, sin_h = np.cos(head), np.sin(head)
-        if t % refresh == 0 and pair_i.size:
+        if t % refresh == 0 and d_rows.size:
+            pair_i, pair_j = _grid_pairs(d_rows, obstacles, scn, pos, cone_range + _PAIR_MARGIN_M)
             gx = pos[pair_j, 0] - pos[pair_i, 0]
             gy = pos[pair_j, 1] - pos[pair_i, 1]
             near = (gx * gx + gy * gy < (cone_range + _PAIR_MARGIN_M) ** 2) & (
@@ -450,6 +462,16 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         must_stop = stop_sig | stop_ped | (sign & ~cleared) | stop_yield
         must_prev = must_stop
         g_ctrl = np.where(must_stop, dist - _STOP_MARGIN_M, np.inf)
+        if late_rows.size:
+            # Late drivers ignore what is ahead until its gap falls below their reaction headway;
+            # from then on (latched) they see it like everyone else.
+            lr = late_rows
+            nearest = np.minimum(np.minimum(g_lead[lr], g_cone[lr]), g_ctrl[lr])
+            alert_step[lr[(alert_step[lr] < 0) & (nearest < late_s[lr] * v[lr] + min_gap[lr])]] = t
+            blind = lr[alert_step[lr] < 0]
+            g_lead[blind] = np.inf
+            g_cone[blind] = np.inf
+            g_ctrl[blind] = np.inf
 
         # ----- IDM ------------------------------------------------------------------------------
         v_des = np.where(np.isnan(v_abs), rt.vlim[idx] * v_factor, v_abs)
@@ -460,7 +482,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             s_star = min_gap + np.maximum(0.0, dyn + v * (v - v_obs) / (2.0 * sqrt_ab))
             ratio = np.where(np.isfinite(gap), s_star / np.maximum(gap, 0.1), 0.0)
             inter = np.maximum(inter, ratio * ratio)
-        acc = np.clip(a_max * (1.0 - (v / v0) ** bcfg.idm_delta - inter), -max_decel, a_max)
+        acc = np.minimum(np.maximum(a_max * (1.0 - (v / v0) ** bcfg.idm_delta - inter), -max_decel), a_max)
         braking = (t >= hb_start) & (t < hb_end) & (hb_start >= 0)
         acc = np.where(braking, -hb_decel, acc)
 
@@ -514,6 +536,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     cross_all = per_agent(cross_step, -1)
     code_all = per_agent(cross_code, 0)
     stopped_all = per_agent(stopped_before, False)
+    alert_all = per_agent(alert_step, -1)
     out = []
     start = 0
     for b in range(nb):
@@ -521,7 +544,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         start += counts[b]
         out.append(SimResult(xy=rec_xy[rows], heading=_wrap(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows], lc_duration=dur_all[rows],
                              cross_step=cross_all[rows], cross_code=code_all[rows], stopped_before=stopped_all[rows],
-                             off_lane=rec_off[rows]))
+                             off_lane=rec_off[rows], alert_step=alert_all[rows]))
     return out
 
 
@@ -536,7 +559,7 @@ def _seat(rt: _Routes, route: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np
     whatever the route's offset in the block.
     """
     lo, hi = rt.start[route], rt.end[route] - 2
-    idx = np.clip(np.searchsorted(rt.key, route * _ROUTE_KEY + s, side="right") - 1, lo, hi)
+    idx = np.clip(np.searchsorted(rt.key, route * ROUTE_KEY_M + s, side="right") - 1, lo, hi)
     idx = idx - ((s < rt.pts[idx, _S]) & (idx > lo))
     idx = idx + ((s >= rt.pts[idx + 1, _S]) & (idx < hi))
     return idx, hi
@@ -573,18 +596,28 @@ class _Controls:
         self.sig[rows] = np.where(ok & (rt.c_sig[r, kk] >= 0), rt.c_sig[r, kk], rt.no_signal)
 
 
-def _scenario_pairs(drivers: np.ndarray, scn: np.ndarray, obstacle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All (driver, other agent that can be an obstacle) pairs of the same scenario, grouped by driver."""
-    if drivers.size == 0:
+def _grid_pairs(drivers: np.ndarray, members: np.ndarray, scn: np.ndarray, pos: np.ndarray,
+                radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(driver, member) pairs of the same scenario that may lie within ``radius`` of each other.
+
+    Every such pair is returned (and some farther ones): agents are binned into square cells a
+    little wider than ``radius`` and each driver is paired with the members of its own and the
+    eight neighbouring cells of its scenario. A driver is never paired with itself. The caller
+    applies the exact distance test, so the result does not depend on the binning.
+    """
+    if drivers.size == 0 or members.size == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    members = np.flatnonzero(obstacle)
-    members = members[np.argsort(scn[members], kind="stable")]
-    bounds = np.searchsorted(scn[members], np.arange(scn.max() + 2))
-    lo, hi = bounds[scn[drivers]], bounds[scn[drivers] + 1]
-    reps = hi - lo
-    pair_i = np.repeat(drivers, reps)
-    within = np.arange(pair_i.shape[0]) - np.repeat(np.cumsum(reps) - reps, reps)
-    pair_j = members[np.repeat(lo, reps) + within]
+    cell = np.floor(pos / (radius + _CELL_SLACK_M)).astype(np.int64) + _CELL_OFFSET
+    key = (scn * _CELL_KEY + cell[:, 0]) * _CELL_KEY + cell[:, 1]
+    order = np.argsort(key[members], kind="stable")
+    m_sorted = members[order]
+    k_sorted = key[members][order]
+    query = (key[drivers][:, None] + _NEIGHBOUR_KEYS[None, :]).ravel()
+    lo = np.searchsorted(k_sorted, query, side="left")
+    reps = np.searchsorted(k_sorted, query, side="right") - lo
+    pair_i = np.repeat(np.repeat(drivers, _NEIGHBOUR_KEYS.size), reps)
+    within = np.arange(pair_i.shape[0]) - np.repeat(reps.cumsum() - reps, reps)
+    pair_j = m_sorted[np.repeat(lo, reps) + within]
     keep = pair_j != pair_i
     return pair_i[keep], pair_j[keep]
 
@@ -594,7 +627,7 @@ def _predicted_lateral(lat: np.ndarray, lon: np.ndarray, sin_rel: np.ndarray, sp
     """Lateral offset of a pedestrian or cyclist when the driver reaches it (at most
     ``_VRU_LOOKAHEAD_S`` ahead), so drivers slow for people about to step into their path;
     other road users keep their current offset."""
-    reach = np.clip(lon / np.maximum(speed_i, 1.0), 0.0, _VRU_LOOKAHEAD_S)
+    reach = np.minimum(np.maximum(lon / np.maximum(speed_i, 1.0), 0.0), _VRU_LOOKAHEAD_S)
     return np.where(vru_j, lat + speed_j * sin_rel * reach, lat)
 
 
@@ -610,14 +643,16 @@ def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np
     out = np.full(nf, -1, dtype=np.int64)
     if cand_i.size == 0:
         return out
-    ci, si = cos_h[cand_i], sin_h[cand_i]
-    dx = pos[cand_j, 0] - pos[cand_i, 0]
-    dy = pos[cand_j, 1] - pos[cand_i, 1]
-    lon = dx * ci + dy * si
-    rough = (lon > 0.0) & (lon < cone_range + 10.0)
-    ii, jj, lon, ci, si, dx, dy = cand_i[rough], cand_j[rough], lon[rough], ci[rough], si[rough], dx[rough], dy[rough]
-    if ii.size == 0:
+    px, py = pos[:, 0].copy(), pos[:, 1].copy()
+    lon = (px[cand_j] - px[cand_i]) * cos_h[cand_i] + (py[cand_j] - py[cand_i]) * sin_h[cand_i]
+    rough = np.flatnonzero((lon > 0.0) & (lon < cone_range + 10.0))
+    if rough.size == 0:
         return out
+    # Recomputing the few terms on the rough subset is cheaper than compressing them all.
+    ii, jj, lon = cand_i[rough], cand_j[rough], lon[rough]
+    ci, si = cos_h[ii], sin_h[ii]
+    dx = px[jj] - px[ii]
+    dy = py[jj] - py[ii]
     lat = -dx * si + dy * ci
     cj, sj = cos_h[jj], sin_h[jj]
     crel = ci * cj + si * sj
@@ -647,18 +682,28 @@ def _traffic_near(peds: np.ndarray, drivers: np.ndarray, scn: np.ndarray, pos: n
     """(k,) whether each waiting pedestrian sees a vehicle too close to start crossing.
 
     A vehicle of the same scenario blocks when it is within ``_PED_CLEAR_M`` or when it drives
-    towards the pedestrian and would arrive within ``_PED_GAP_S``.
+    towards the pedestrian and would arrive within ``_PED_GAP_S``. ``drivers`` are sorted by
+    scenario (followers are grouped by scenario), so each pedestrian meets its own scenario's
+    drivers only.
     """
-    drivers = drivers[np.isin(scn[drivers], scn[peds])]
-    if drivers.size == 0:
-        return np.zeros(peds.shape[0], dtype=bool)
-    dx = pos[peds, None, 0] - pos[None, drivers, 0]
-    dy = pos[peds, None, 1] - pos[None, drivers, 1]
+    d_scn = scn[drivers]
+    lo = np.searchsorted(d_scn, scn[peds], side="left")
+    reps = np.searchsorted(d_scn, scn[peds], side="right") - lo
+    out = np.zeros(peds.shape[0], dtype=bool)
+    if not reps.any():
+        return out
+    which = np.repeat(np.arange(peds.shape[0]), reps)
+    within = np.arange(which.shape[0]) - np.repeat(reps.cumsum() - reps, reps)
+    j = drivers[np.repeat(lo, reps) + within]
+    p = peds[which]
+    dx = pos[p, 0] - pos[j, 0]
+    dy = pos[p, 1] - pos[j, 1]
     dist = np.sqrt(dx * dx + dy * dy)
-    toward = dx * cos_h[drivers][None] + dy * sin_h[drivers][None]
-    speed = v[drivers][None]
+    toward = dx * cos_h[j] + dy * sin_h[j]
+    speed = v[j]
     danger = (dist < _PED_CLEAR_M) | ((toward > 0.0) & (speed > 1.0) & (dist < speed * _PED_GAP_S))
-    return (danger & (scn[peds, None] == scn[None, drivers])).any(axis=1)
+    out[which[danger]] = True
+    return out
 
 
 def _blocked(rt: _Routes, check: np.ndarray, ready: np.ndarray, kind: np.ndarray, conn: np.ndarray,
@@ -710,7 +755,7 @@ def _try_lane_change(rt: _Routes, cand: np.ndarray, q: np.ndarray, w: np.ndarray
         target route, and their initial lateral offset from it (m, positive = left).
     """
     rb = lc_route[cand]
-    idx_b = np.clip(lc_bb[cand] + q, 0, rt.pts.shape[0] - 2)
+    idx_b = np.minimum(np.maximum(lc_bb[cand] + q, 0), rt.pts.shape[0] - 2)
     here, ahead = rt.pts[idx_b], rt.pts[idx_b + 1]
     s_b = here[:, _S] + w * (ahead[:, _S] - here[:, _S])
     bx = here[:, _X] + w * (ahead[:, _X] - here[:, _X])
