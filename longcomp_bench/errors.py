@@ -45,3 +45,8 @@ class MissingDependencyError(LongCompError, ImportError):
 
 class ShadowedSplitWarning(UserWarning):
     """A split is used under the name of a shipped frozen benchmark but holds another manifest."""
+
+
+class HeadlineClassWarning(UserWarning):
+    """A difficulty class is left out of a balanced headline, or no class qualifies for it (the
+    classes and their counts are in the message and in the result's ``class_balance``)."""

@@ -2,8 +2,9 @@
 
 The headline numbers are difficulty-balanced means, so each replicate resamples agents with
 replacement within each difficulty class (a stratified bootstrap: class sizes stay fixed, as the
-balanced mean's definition needs every non-empty class). A replicate's balanced mean is the mean of
-its class means. Resampling n agents with replacement is drawn as the multiplicity of each agent
+balanced mean's definition needs every class it averages). A replicate's balanced mean is the mean
+of its class means over the headline's classes, chosen once on the full sample
+(``stratify.choose_headline_classes``): every replicate averages the same classes. Resampling n agents with replacement is drawn as the multiplicity of each agent
 (``bincount`` of n uniform draws), then a (agents,) @ (agents, metrics) product.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Final
 
@@ -61,6 +63,7 @@ def bootstrap_balanced(
     seed: int = 0,
     stream: str = "",
     threads: int = 1,
+    classes: Sequence[str] | None = None,
 ) -> Float64Array:
     """Replicates of the difficulty-balanced means.
 
@@ -74,20 +77,24 @@ def bootstrap_balanced(
         seed: base seed.
         stream: stream name (the split), mixed into the seed.
         threads: worker threads over blocks.
+        classes: the classes every replicate averages (the headline's); None: the classes with
+            an agent in ``difficulty_class`` (the paper's rule for one split).
 
     Returns:
-        (B, M) balanced means per replicate; NaN when every class is empty.
+        (B, M) balanced means per replicate; NaN when ``classes`` is empty or one has no agent.
     """
-    classes = [values[difficulty_class == c] for c in DIFFICULTY_CLASSES if (difficulty_class == c).any()]
+    if classes is None:
+        classes = [c for c in DIFFICULTY_CLASSES if (difficulty_class == c).any()]
+    members = [values[difficulty_class == c] for c in classes]
     out = np.full((n_replicates, values.shape[1]), np.nan)
-    if not classes:
+    if not members or any(len(x) == 0 for x in members):
         return out
 
     def block(index: int) -> None:
         rng = bootstrap_rng(seed, stream, index)
         start = index * REPLICATES_PER_BLOCK
         count = min(REPLICATES_PER_BLOCK, n_replicates - start)
-        per_class = [resampled_means(x, count, rng) for x in classes]
+        per_class = [resampled_means(x, count, rng) for x in members]
         out[start : start + count] = np.mean(np.stack(per_class), axis=0)
 
     blocks = range(-(-n_replicates // REPLICATES_PER_BLOCK))

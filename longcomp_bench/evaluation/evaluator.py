@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
 
-from longcomp_bench.errors import ConfigError, SubmissionError
+from longcomp_bench.errors import ConfigError, HeadlineClassWarning, SubmissionError
 from longcomp_bench.evaluation.bootstrap import (
     CONFIDENCE,
     N_REPLICATES,
@@ -45,15 +46,21 @@ from longcomp_bench.evaluation.result import (
     relative_change,
 )
 from longcomp_bench.evaluation.stratify import (
+    BALANCE_RULES,
+    DEFAULT_BALANCE_RULE,
+    MIN_CLASS_AGENTS,
     MIN_GROUP_SIZE,
+    ClassBalance,
     balanced_means,
+    choose_headline_classes,
+    class_counts,
     coded_group_stats,
     overall_stats,
     worst_groups,
 )
 from longcomp_bench.evaluation.submission import DEFAULT_BATCH_AGENTS, Submission, SubmissionMeta
 from longcomp_bench.evaluation.validation import TRAJECTORY_DTYPES_MEMORY, check_batch
-from longcomp_bench.typing import Float64Array
+from longcomp_bench.typing import Float64Array, StrArray
 
 DEFAULT_THREADS: Final = 2  # the two cores the speed target is set for; results never depend on it
 
@@ -74,6 +81,13 @@ class EvalConfig:
         batch_agents: agents per batch when streaming a submission from disk.
         allow_missing: score a submission that lacks some agents of the split (counted as missing)
             instead of rejecting it.
+        min_class_agents: scored agents a difficulty class needs in every split compared (both
+            test splits, the reference's Seen, or the one split scored alone) to enter the
+            balanced headline; the classes below it are still reported with their counts.
+        balanced_classes: ``common`` (default): every split's headline averages the same classes,
+            those with at least ``min_class_agents`` scored agents in every split compared;
+            ``paper``: each split averages its own non-empty classes, as in the paper
+            (``docs/evaluation.md`` says why that is not the default).
     """
 
     miss_threshold_m: float = MISS_THRESHOLD_M
@@ -86,6 +100,8 @@ class EvalConfig:
     threads: int = DEFAULT_THREADS
     batch_agents: int = DEFAULT_BATCH_AGENTS
     allow_missing: bool = False
+    min_class_agents: int = MIN_CLASS_AGENTS
+    balanced_classes: str = DEFAULT_BALANCE_RULE
 
     def result_fields(self) -> dict[str, Any]:
         """The options that can change a result (execution options such as ``threads`` cannot)."""
@@ -99,6 +115,10 @@ class EvalConfig:
         for name in ("block_agents", "threads", "batch_agents", "min_group_size"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.min_class_agents < 1:
+            raise ConfigError(f"min_class_agents must be >= 1, got {self.min_class_agents}")
+        if self.balanced_classes not in BALANCE_RULES:
+            raise ConfigError(f"balanced_classes must be one of {BALANCE_RULES}, got {self.balanced_classes!r}")
 
 
 # Options that only change how fast a result is computed; left out of results so that their bytes
@@ -106,6 +126,7 @@ class EvalConfig:
 _EXECUTION_FIELDS: Final = ("block_agents", "threads", "batch_agents")
 
 ReferenceLike = EvalResult | str | os.PathLike[str] | None
+REFERENCE_LABEL: Final = f"reference {SEEN_SPLIT}"  # the reference's Seen split among the splits compared
 
 
 def _as_reference(reference: ReferenceLike) -> EvalResult | None:
@@ -194,14 +215,20 @@ class Evaluator:
             " 'splits': {split: {\n"
             "    'n_agents', 'n_scored', 'n_excluded' (no valid future), 'n_missing',\n"
             f"    'headline': {{metric: difficulty-balanced mean}} for metric in ({metrics}),\n"
+            "    'headline_classes': the difficulty classes the headline averages,\n"
             f"    'ci': {{metric: [low, high]}} ({self.config.n_bootstrap} bootstrap replicates, "
             f"{100 * self.config.confidence:g}% percentile interval),\n"
             "    'overall' / 'by_difficulty' / 'by_object_type' / 'by_composition' (key 'c_e|c_s'):\n"
             "        {'n', 'n_excluded', metric: mean},\n"
             "    'worst_group': {metric: {'group', 'value', 'n'}}}},\n"
             " 'comparison': {'reference', 'reference_seen', 'relative_seen', 'relative_unseen',\n"
-            "    'gap' (mean relative change of Unseen over minADE, minFDE, Brier-minFDE), 'gap_ci'}}\n"
-            "min_ade, min_fde and brier_min_fde are in metres; miss_rate is a fraction (minFDE > "
+            "    'gap' (mean relative change of Unseen over minADE, minFDE, Brier-minFDE), 'gap_ci'},\n"
+            " 'class_balance': {'rule', 'min_class_agents', 'counts' {split: {class: n}}, 'classes' {split: [...]},\n"
+            "    'common', 'excluded' {class: why it is left out}, 'defined'}}\n"
+            f"Headline classes: rule {self.config.balanced_classes!r}"
+            + (f", at least {self.config.min_class_agents} scored agents in every split compared.\n"
+               if self.config.balanced_classes == "common" else ", each split's own non-empty classes.\n")
+            + "min_ade, min_fde and brier_min_fde are in metres; miss_rate is a fraction (minFDE > "
             f"{self.config.miss_threshold_m:g} m). Undefined values are None."
         )
 
@@ -302,7 +329,7 @@ class Evaluator:
 
     # -------------------------------------------------------------------------------------- results
 
-    def _split_result(self, split: str) -> tuple[SplitResult, Float64Array | None]:
+    def _split_result(self, split: str) -> tuple[SplitResult, Float64Array, StrArray]:
         gt, cfg = self.gt, self.config
         in_split = gt.split == split
         missing = in_split & ~self._submitted
@@ -324,38 +351,59 @@ class Evaluator:
         ):
             groups[family] = coded_group_stats(values, codes[scored], names, codes[excluded])
         by_difficulty, by_composition = groups["difficulty_class"], groups["composition"]
-        replicates = None
-        ci = None
-        if cfg.n_bootstrap > 0:
-            replicates = bootstrap_balanced(
-                values,
-                gt.difficulty_class[scored],
-                n_replicates=cfg.n_bootstrap,
-                seed=cfg.seed,
-                stream=split,
-                threads=cfg.threads,
-            )
-            ci = {
-                m: percentile_interval(replicates[:, i], cfg.confidence) for i, m in enumerate(METRIC_NAMES)
-            }
+        # The headline and its interval wait for the class choice over every split (``compute``).
         result = SplitResult(
             split=split,
             n_agents=int(in_split.sum()),
             n_scored=int(scored.sum()),
             n_excluded=int(excluded.sum()),
             n_missing=int(missing.sum()),
-            headline=balanced_means(by_difficulty),
-            ci=ci,
+            headline={m: math.nan for m in METRIC_NAMES},
+            ci=None,
             overall=overall_stats(values, int(excluded.sum())),
             by_difficulty=by_difficulty,
             by_object_type=groups["object_type"],
             by_composition=by_composition,
             worst_group=worst_groups(by_composition, cfg.min_group_size),
         )
-        return result, replicates
+        return result, values, gt.difficulty_class[scored]
+
+    def _balanced(
+        self, result: SplitResult, values: Float64Array, difficulty_class: StrArray, classes: tuple[str, ...]
+    ) -> tuple[SplitResult, Float64Array | None]:
+        """``result`` with its headline over ``classes`` and the bootstrap interval over the same classes."""
+        cfg = self.config
+        replicates = None
+        ci = None
+        if cfg.n_bootstrap > 0:
+            replicates = bootstrap_balanced(
+                values,
+                difficulty_class,
+                n_replicates=cfg.n_bootstrap,
+                seed=cfg.seed,
+                stream=result.split,
+                threads=cfg.threads,
+                classes=classes,
+            )
+            ci = {
+                m: percentile_interval(replicates[:, i], cfg.confidence) for i, m in enumerate(METRIC_NAMES)
+            }
+        headline = balanced_means(result.by_difficulty, classes)
+        return replace(result, headline=headline, ci=ci, headline_classes=classes), replicates
+
+    def _class_balance(self, splits: Mapping[str, SplitResult]) -> ClassBalance:
+        """The classes of every split's headline, chosen over all splits compared (and the reference's Seen)."""
+        counts = {name: class_counts(r.by_difficulty) for name, r in splits.items()}
+        ref = self.reference
+        if ref is not None and SEEN_SPLIT in ref.splits:
+            counts[REFERENCE_LABEL] = class_counts(ref.splits[SEEN_SPLIT].by_difficulty)
+        return choose_headline_classes(counts, self.config.balanced_classes, self.config.min_class_agents)
 
     def _comparison(
-        self, splits: dict[str, SplitResult], replicates: dict[str, Float64Array | None]
+        self,
+        splits: dict[str, SplitResult],
+        replicates: dict[str, Float64Array | None],
+        balance: ClassBalance,
     ) -> Comparison | None:
         ref = self.reference
         if ref is not None:
@@ -367,7 +415,9 @@ class Evaluator:
                     f"{ref.manifest_sha256[:16]}..., "
                     f"not on {self.gt.manifest_sha256[:16]}..."
                 )
-            ref_name, ref_seen = ref.method, ref.splits[SEEN_SPLIT].headline
+            # The reference's Seen value over the same classes as this method's values.
+            ref_name = ref.method
+            ref_seen = balanced_means(ref.splits[SEEN_SPLIT].by_difficulty, balance.classes[REFERENCE_LABEL])
             ref_reps = None
         elif SEEN_SPLIT in splits:
             ref_name, ref_seen = self.method, splits[SEEN_SPLIT].headline
@@ -408,18 +458,24 @@ class Evaluator:
         Raises:
             SubmissionError: agents of a split are missing (unless ``allow_missing``).
         """
+        parts = {split: self._split_result(split) for split in self.gt.splits()}
+        balance = self._class_balance({name: part[0] for name, part in parts.items()})
+        message = balance.warning()
+        if message is not None:
+            warnings.warn(message, HeadlineClassWarning, stacklevel=2)
         splits: dict[str, SplitResult] = {}
         replicates: dict[str, Float64Array | None] = {}
-        for split in self.gt.splits():
-            splits[split], replicates[split] = self._split_result(split)
+        for split, (result, values, difficulty_class) in parts.items():
+            splits[split], replicates[split] = self._balanced(result, values, difficulty_class, balance.classes[split])
         return EvalResult(
             method=self.method,
             dataset=self.gt.dataset,
             setting=self.gt.setting,
             manifest_sha256=self.gt.manifest_sha256,
             splits=splits,
-            comparison=self._comparison(splits, replicates),
+            comparison=self._comparison(splits, replicates, balance),
             config=self.config.result_fields(),
+            class_balance=balance,
         )
 
     def eval(self, input_dict: Submission | Mapping[str, Any]) -> dict[str, Any]:

@@ -6,7 +6,7 @@ import json
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
@@ -19,7 +19,15 @@ from longcomp_bench.evaluation.constants import (
     SEEN_SPLIT,
     UNSEEN_SPLIT,
 )
-from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES, NO_CLASS, GroupStats, WorstGroup
+from longcomp_bench.evaluation.stratify import (
+    DIFFICULTY_CLASSES,
+    NO_CLASS,
+    ClassBalance,
+    GroupStats,
+    WorstGroup,
+    balanced_means,
+    non_empty_classes,
+)
 from longcomp_bench.io.atomic import atomic_write_text
 
 TABLE_COMPOSITIONS: Final = 10  # compositions listed in ``table()``, the largest first
@@ -58,13 +66,16 @@ class SplitResult:
         n_scored: agents scored (submitted, with a valid future step).
         n_excluded: submitted agents without a valid future step (excluded, counted).
         n_missing: agents not submitted (0 unless partial scoring was allowed).
-        headline: metric -> difficulty-balanced mean (the headline numbers).
+        headline: metric -> difficulty-balanced mean (the headline numbers) over ``headline_classes``;
+            NaN when no class qualifies.
         ci: metric -> (low, high) bootstrap interval of the headline, or None without bootstrap.
         overall: micro means over all scored agents.
         by_difficulty: ``easy`` / ``medium`` / ``hard`` / ``none`` -> stats.
         by_object_type: object type -> stats.
         by_composition: ``"c_e|c_s"`` -> stats.
         worst_group: metric -> worst composition (at least ``min_group_size`` agents), or None.
+        headline_classes: the difficulty classes ``headline`` averages (``ClassBalance``); None in
+            a result written before the classes were recorded (there: the split's non-empty classes).
     """
 
     split: str
@@ -79,6 +90,18 @@ class SplitResult:
     by_object_type: dict[str, GroupStats]
     by_composition: dict[str, GroupStats]
     worst_group: dict[str, WorstGroup | None]
+    headline_classes: tuple[str, ...] | None = None
+
+    @property
+    def averaged_classes(self) -> tuple[str, ...]:
+        """The classes ``headline`` averages (the non-empty ones for a result that did not record them)."""
+        return self.headline_classes if self.headline_classes is not None else non_empty_classes(self.by_difficulty)
+
+    @property
+    def no_class_share(self) -> float:
+        """Fraction of the scored agents of no difficulty class (no 6 s Kalman value; never balanced)."""
+        none = self.by_difficulty.get(NO_CLASS)
+        return (none.n if none is not None else 0) / self.n_scored if self.n_scored else math.nan
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -88,6 +111,7 @@ class SplitResult:
             "n_excluded": self.n_excluded,
             "n_missing": self.n_missing,
             "headline": {m: _num(self.headline[m]) for m in METRIC_NAMES},
+            "headline_classes": None if self.headline_classes is None else list(self.headline_classes),
             "ci": None
             if self.ci is None
             else {m: [_num(self.ci[m][0]), _num(self.ci[m][1])] for m in METRIC_NAMES},
@@ -104,6 +128,7 @@ class SplitResult:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SplitResult:
         ci = data.get("ci")
+        classes = data.get("headline_classes")
         return cls(
             split=str(data["split"]),
             n_agents=int(data["n_agents"]),
@@ -120,6 +145,7 @@ class SplitResult:
                 m: None if w is None else WorstGroup(str(w["group"]), _from_num(w["value"]), int(w["n"]))
                 for m, w in data.get("worst_group", {}).items()
             },
+            headline_classes=None if classes is None else tuple(str(c) for c in classes),
         )
 
 
@@ -175,6 +201,10 @@ class Comparison:
         )
 
 
+def _same(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or a == b
+
+
 def relative_change(values: Mapping[str, float], reference: Mapping[str, float]) -> dict[str, float]:
     """metric -> value / reference - 1 (NaN where the reference is 0 or undefined)."""
     out = {}
@@ -203,6 +233,9 @@ class EvalResult:
         shadowed_split: set when the split evaluated claims a shipped frozen (dataset, setting,
             version) with another manifest (``splits.registry.shadow_record``): such a result is
             not a result on the frozen benchmark. None (and absent from the JSON) otherwise.
+        class_balance: which difficulty classes the headlines average and why any was left out
+            (``stratify.choose_headline_classes``); None (and absent from the JSON) in a result
+            written before it was recorded.
     """
 
     method: str
@@ -213,6 +246,7 @@ class EvalResult:
     comparison: Comparison | None = None
     config: dict[str, Any] = field(default_factory=dict)
     shadowed_split: dict[str, str] | None = None
+    class_balance: ClassBalance | None = None
 
     @property
     def headline(self) -> dict[str, float]:
@@ -238,6 +272,8 @@ class EvalResult:
             "comparison": None if self.comparison is None else self.comparison.to_dict(),
             "config": self.config,
         }
+        if self.class_balance is not None:
+            out["class_balance"] = self.class_balance.to_dict()
         if self.shadowed_split is not None:
             out["shadowed_split"] = dict(self.shadowed_split)
         return out
@@ -267,6 +303,7 @@ class EvalResult:
             comparison=None if comparison is None else Comparison.from_dict(comparison),
             config=dict(data.get("config", {})),
             shadowed_split=dict(data["shadowed_split"]) if data.get("shadowed_split") else None,
+            class_balance=ClassBalance.from_dict(data["class_balance"]) if data.get("class_balance") else None,
         )
 
     @classmethod
@@ -280,6 +317,61 @@ class EvalResult:
             return cls.from_json(Path(path).read_text(encoding="utf-8"))
         except (OSError, ValueError, KeyError) as exc:
             raise ConfigError(f"{path}: not a readable evaluation result ({exc})") from exc
+
+    def rebalanced(self, balance: ClassBalance, labels: Mapping[str, str] | None = None) -> EvalResult:
+        """This result with each split's headline averaged over the classes ``balance`` chose for it.
+
+        For a table that sets several results side by side (methods of one setting): choose the
+        classes once over all their splits (``choose_headline_classes`` over each split's
+        ``class_counts(by_difficulty)``), then rebalance every result with that choice. A split
+        whose headline already averaged those classes keeps its values and interval; another
+        gets its headline recomputed from its per-class means and no interval (a result holds no
+        per-agent values to resample). The comparison is recomputed when the method was its own
+        reference (its gap interval kept only when both splits are unchanged), and dropped when
+        an external reference's Seen values would have to be rebalanced.
+
+        Args:
+            balance: the classes of every split.
+            labels: split name -> its label in ``balance`` (default: the split name itself).
+
+        Raises:
+            ConfigError: ``balance`` has no choice for one of the splits.
+        """
+        labels = dict(labels or {})
+        splits: dict[str, SplitResult] = {}
+        changed = False
+        for name, split in self.splits.items():
+            label = labels.get(name, name)
+            if label not in balance.classes:
+                raise ConfigError(f"the class choice covers {', '.join(balance.classes)}, not split {label!r}")
+            classes = balance.classes[label]
+            if split.averaged_classes == classes:
+                splits[name] = replace(split, headline_classes=classes)
+                continue
+            changed = True
+            splits[name] = replace(
+                split, headline=balanced_means(split.by_difficulty, classes), ci=None, headline_classes=classes
+            )
+        comparison = self.comparison
+        if changed and comparison is not None:
+            seen = self.splits.get(SEEN_SPLIT)
+            own = seen is not None and all(
+                _same(comparison.reference_seen[m], seen.headline[m]) for m in METRIC_NAMES
+            )
+            if not own:
+                comparison = None
+            else:
+                new_seen = splits[SEEN_SPLIT].headline
+                rel_unseen = relative_change(splits[UNSEEN_SPLIT].headline, new_seen) if UNSEEN_SPLIT in splits else None
+                comparison = Comparison(
+                    reference=comparison.reference,
+                    reference_seen=dict(new_seen),
+                    relative_seen=relative_change(new_seen, new_seen),
+                    relative_unseen=rel_unseen,
+                    gap=None if rel_unseen is None else generalization_gap(rel_unseen),
+                    gap_ci=None,
+                )
+        return replace(self, splits=splits, comparison=comparison, class_balance=balance)
 
     def report(
         self,
@@ -316,7 +408,7 @@ class EvalResult:
     # ------------------------------------------------------------------------------------ tables
 
     def table(self) -> str:
-        """A readable multi-line summary: each split's groups, then the Table I comparison."""
+        """A readable multi-line summary: each split's groups, the headline's classes, then Table I."""
         lines = [
             f"method {self.method or '?'} | setting {self.setting or '?'} | dataset {self.dataset or '?'} | "
             f"manifest {self.manifest_sha256[:12]}"
@@ -330,10 +422,34 @@ class EvalResult:
         for result in self.splits.values():
             lines.append("")
             lines.extend(_split_table(result, self.config.get("confidence", 0.95)))
+        lines.append("")
+        lines.extend(self._classes_lines())
         if self.comparison is not None:
             lines.append("")
             lines.extend(self._comparison_table())
         return "\n".join(lines)
+
+    def _classes_lines(self) -> list[str]:
+        """Which classes the headlines average and why, and the share of agents of no class."""
+        if self.class_balance is not None:
+            text = self.class_balance.describe()
+            lines = [f"headline classes: {text[:1].upper() + text[1:]}."]
+        else:
+            lines = [
+                "headline classes (recorded before the class rule): each split's non-empty classes, "
+                + "; ".join(f"{n}: {', '.join(r.averaged_classes) or 'none'}" for n, r in self.splits.items())
+                + "."
+            ]
+        shares = [
+            f"{name} {r.by_difficulty[NO_CLASS].n if NO_CLASS in r.by_difficulty else 0} of {r.n_scored} "
+            f"({_share(r.no_class_share)})"
+            for name, r in self.splits.items()
+        ]
+        lines.append(
+            f"agents of no difficulty class ({NO_CLASS}: no 6 s Kalman value) are scored but never balanced: "
+            + "; ".join(shares) + "."
+        )
+        return lines
 
     def _comparison_table(self) -> list[str]:
         comp = self.comparison
@@ -373,16 +489,23 @@ def _pct(value: float) -> str:
     return "nan" if not math.isfinite(value) else f"{100.0 * value:+.1f}%"
 
 
+def _share(value: float) -> str:
+    return "nan" if not math.isfinite(value) else f"{100.0 * value:.1f}%"
+
+
 def _split_table(result: SplitResult, confidence: float) -> list[str]:
     lines = [
         f"{result.split}: {result.n_agents} agents, {result.n_scored} scored, "
         f"{result.n_excluded} excluded (no valid future)"
         + (f", {result.n_missing} missing" if result.n_missing else "")
     ]
-    # Agents of no difficulty class are scored, but do not enter the balanced value.
-    in_classes = sum(result.by_difficulty[c].n for c in DIFFICULTY_CLASSES if c in result.by_difficulty)
+    # Agents of no difficulty class are scored, but do not enter the balanced value; nor do the
+    # classes left out of the headline (``ClassBalance``).
+    classes = result.averaged_classes
+    in_classes = sum(result.by_difficulty[c].n for c in classes if c in result.by_difficulty)
+    headline_label = "balanced (headline)" if classes else "balanced (headline: no class)"
     rows: list[tuple[str, str, list[str]]] = [
-        ("balanced (headline)", str(in_classes), [_fmt(result.headline[m]) for m in METRIC_NAMES])
+        (headline_label, str(in_classes), [_fmt(result.headline[m]) for m in METRIC_NAMES])
     ]
     if result.ci is not None:
         rows.append(
@@ -395,10 +518,20 @@ def _split_table(result: SplitResult, confidence: float) -> list[str]:
     rows.append(
         ("overall (micro)", str(result.overall.n), [_fmt(result.overall.means[m]) for m in METRIC_NAMES])
     )
-    for name in (*DIFFICULTY_CLASSES, NO_CLASS):
-        if name in result.by_difficulty:
-            s = result.by_difficulty[name]
-            rows.append((f"difficulty {name}", str(s.n), [_fmt(s.means[m]) for m in METRIC_NAMES]))
+    empty = GroupStats(0, {m: math.nan for m in METRIC_NAMES})
+    for name in DIFFICULTY_CLASSES:
+        s = result.by_difficulty.get(name, empty)
+        mark = "in headline" if name in classes else "left out"
+        rows.append((f"difficulty {name} ({mark})", str(s.n), [_fmt(s.means[m]) for m in METRIC_NAMES]))
+    if NO_CLASS in result.by_difficulty:
+        s = result.by_difficulty[NO_CLASS]
+        rows.append(
+            (
+                f"difficulty {NO_CLASS} (no 6 s value, {_share(result.no_class_share)})",
+                str(s.n),
+                [_fmt(s.means[m]) for m in METRIC_NAMES],
+            )
+        )
     for name, s in result.by_object_type.items():
         rows.append((f"type {name}", str(s.n), [_fmt(s.means[m]) for m in METRIC_NAMES]))
     largest = sorted(result.by_composition.items(), key=lambda kv: (-kv[1].n, kv[0]))[:TABLE_COMPOSITIONS]

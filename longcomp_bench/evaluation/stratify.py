@@ -2,17 +2,22 @@
 
 Sums run over agents in the ground truth's row order (never in submission order), so aggregates do
 not depend on how a submission was ordered, batched or sharded.
+
+The difficulty-balanced (headline) value of a split is the mean of its class means over a set of
+difficulty classes chosen by ``choose_headline_classes`` for all the splits compared at once
+(``docs/evaluation.md``, "Which classes the headline averages").
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 
+from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.constants import METRIC_NAMES
 from longcomp_bench.features.difficulty import DIFFICULTY_CLASSES as CLASS_LABELS
 from longcomp_bench.typing import Float64Array, IntArray, StrArray
@@ -22,6 +27,12 @@ from longcomp_bench.typing import Float64Array, IntArray, StrArray
 NO_CLASS: Final = CLASS_LABELS[-1]
 DIFFICULTY_CLASSES: Final = tuple(c for c in CLASS_LABELS if c != NO_CLASS)
 MIN_GROUP_SIZE: Final = 10  # agents a composition needs to be eligible as the worst group
+# Scored agents a difficulty class needs in every split compared to enter the balanced headline.
+MIN_CLASS_AGENTS: Final = 50
+# How the headline's classes are chosen: "common", the classes holding at least MIN_CLASS_AGENTS
+# scored agents in every split compared (the default); "paper", each split's own non-empty classes.
+BALANCE_RULES: Final = ("common", "paper")
+DEFAULT_BALANCE_RULE: Final = BALANCE_RULES[0]
 
 
 @dataclass(frozen=True)
@@ -113,16 +124,173 @@ def coded_group_stats(
     return out
 
 
-def balanced_means(per_class: Mapping[str, GroupStats]) -> dict[str, float]:
-    """Difficulty-balanced value: mean over the non-empty classes (easy, medium, hard) of the class means.
+def non_empty_classes(per_class: Mapping[str, GroupStats]) -> tuple[str, ...]:
+    """The difficulty classes with at least one scored agent, in ``DIFFICULTY_CLASSES`` order."""
+    return tuple(c for c in DIFFICULTY_CLASSES if c in per_class and per_class[c].n > 0)
+
+
+def class_counts(per_class: Mapping[str, GroupStats]) -> dict[str, int]:
+    """Scored agents of every difficulty class (0 for a class absent from ``per_class``)."""
+    return {c: per_class[c].n if c in per_class else 0 for c in DIFFICULTY_CLASSES}
+
+
+def balanced_means(
+    per_class: Mapping[str, GroupStats], classes: Sequence[str] | None = None
+) -> dict[str, float]:
+    """Difficulty-balanced value: the mean of the class means over ``classes``.
+
+    Args:
+        per_class: class -> stats (``by_difficulty``).
+        classes: the classes to average (``ClassBalance.classes[split]``); None: the non-empty
+            ones among easy, medium and hard (the paper's rule for one split).
 
     Returns:
-        metric name -> balanced mean; NaN when every class is empty.
+        metric name -> balanced mean; NaN when ``classes`` is empty or one of them has no scored agent.
     """
-    classes = [per_class[c] for c in DIFFICULTY_CLASSES if c in per_class and per_class[c].n > 0]
-    if not classes:
+    chosen = non_empty_classes(per_class) if classes is None else tuple(classes)
+    if not chosen or any(c not in per_class or per_class[c].n == 0 for c in chosen):
         return {m: math.nan for m in METRIC_NAMES}
-    return {m: math.fsum(c.means[m] for c in classes) / len(classes) for m in METRIC_NAMES}
+    return {m: math.fsum(per_class[c].means[m] for c in chosen) / len(chosen) for m in METRIC_NAMES}
+
+
+@dataclass(frozen=True)
+class ClassBalance:
+    """Which difficulty classes the balanced (headline) value of each compared split averages, and why.
+
+    Attributes:
+        rule: ``common`` (the classes with at least ``min_class_agents`` scored agents in every
+            split compared) or ``paper`` (each split's own non-empty classes).
+        min_class_agents: the threshold of the ``common`` rule.
+        counts: split label -> difficulty class -> scored agents, for every split compared.
+        classes: split label -> the classes its headline averages, in ``DIFFICULTY_CLASSES`` order.
+        excluded: difficulty class -> why it is left out of the headline (of some split, under
+            the paper's rule).
+    """
+
+    rule: str
+    min_class_agents: int
+    counts: dict[str, dict[str, int]]
+    classes: dict[str, tuple[str, ...]]
+    excluded: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def splits(self) -> tuple[str, ...]:
+        """The labels of the splits compared."""
+        return tuple(self.counts)
+
+    @property
+    def common(self) -> tuple[str, ...] | None:
+        """The classes every split's headline averages, or None when they differ (the paper's rule)."""
+        sets = set(self.classes.values())
+        return sets.pop() if len(sets) == 1 else None
+
+    @property
+    def defined(self) -> bool:
+        """Whether every compared split's headline averages at least one class."""
+        return bool(self.classes) and all(self.classes.values())
+
+    def describe(self) -> str:
+        """One sentence: which classes the headline averages, which are left out and why."""
+        what = (
+            f"at least {self.min_class_agents} scored agents in every split compared"
+            if self.rule == "common"
+            else "each split's own non-empty classes (the paper's rule)"
+        )
+        common = self.common
+        if not self.defined:
+            counts = "; ".join(
+                f"{split}: {', '.join(f'{c} {n}' for c, n in per.items())}" for split, per in self.counts.items()
+            )
+            return (
+                f"no difficulty class qualifies for the balanced headline ({what}; {counts}): "
+                "the headline is undefined; the per-class values are still reported"
+            )
+        if common is not None:
+            text = f"the balanced headline averages {', '.join(common)} ({what})"
+        else:
+            text = "the balanced headline averages different classes per split (" + "; ".join(
+                f"{split}: {', '.join(c)}" for split, c in self.classes.items()
+            ) + f"; {what}): the splits are not compared like with like"
+        if self.excluded:
+            text += "; left out: " + "; ".join(f"{c} ({why})" for c, why in self.excluded.items())
+        return text
+
+    def warning(self) -> str | None:
+        """The message warned on stderr when a class is left out or no class qualifies; None otherwise."""
+        if self.defined and not self.excluded:
+            return None
+        text = self.describe()
+        return text[:1].upper() + text[1:]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "rule": self.rule,
+            "min_class_agents": self.min_class_agents,
+            "counts": {s: dict(c) for s, c in self.counts.items()},
+            "classes": {s: list(c) for s, c in self.classes.items()},
+            "common": None if self.common is None else list(self.common),
+            "excluded": dict(self.excluded),
+            "defined": self.defined,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ClassBalance:
+        return cls(
+            rule=str(data["rule"]),
+            min_class_agents=int(data["min_class_agents"]),
+            counts={str(s): {str(c): int(n) for c, n in per.items()} for s, per in data["counts"].items()},
+            classes={str(s): tuple(str(c) for c in per) for s, per in data["classes"].items()},
+            excluded={str(c): str(why) for c, why in data.get("excluded", {}).items()},
+        )
+
+
+def choose_headline_classes(
+    counts: Mapping[str, Mapping[str, int]],
+    rule: str = DEFAULT_BALANCE_RULE,
+    min_class_agents: int = MIN_CLASS_AGENTS,
+) -> ClassBalance:
+    """The difficulty classes the balanced headline of each compared split averages.
+
+    Under ``common`` (the default), every split averages the same classes: those holding at least
+    ``min_class_agents`` scored agents in every split of ``counts``. Under ``paper``, each split
+    averages its own non-empty classes, as the paper does. Decided once, on the full sample: the
+    bootstrap replicates average over the same classes.
+
+    Args:
+        counts: split label -> difficulty class -> scored agents (``class_counts``), one item per
+            split compared (a single split is compared with itself alone).
+        rule: one of ``BALANCE_RULES``.
+        min_class_agents: the ``common`` rule's threshold, at least 1.
+
+    Returns:
+        The choice, with the reason every class left out of a headline was left out.
+    """
+    if rule not in BALANCE_RULES:
+        raise ConfigError(f"balanced_classes must be one of {BALANCE_RULES}, got {rule!r}")
+    if min_class_agents < 1:
+        raise ConfigError(f"min_class_agents must be >= 1, got {min_class_agents}")
+    full = {str(s): {c: int(per.get(c, 0)) for c in DIFFICULTY_CLASSES} for s, per in counts.items()}
+    excluded: dict[str, str] = {}
+
+    def tally(c: str) -> str:
+        return ", ".join(f"{per[c]} in {s}" for s, per in full.items())
+
+    if rule == "common":
+        chosen = tuple(c for c in DIFFICULTY_CLASSES if full and all(per[c] >= min_class_agents for per in full.values()))
+        classes = {s: chosen for s in full}
+        for c in DIFFICULTY_CLASSES:
+            if c not in chosen:
+                short = [s for s, per in full.items() if per[c] < min_class_agents]
+                excluded[c] = (
+                    f"scored agents: {tally(c)}; fewer than {min_class_agents} in {', '.join(short)}"
+                )
+    else:
+        classes = {s: tuple(c for c in DIFFICULTY_CLASSES if per[c] > 0) for s, per in full.items()}
+        for c in DIFFICULTY_CLASSES:
+            empty = [s for s, per in full.items() if per[c] == 0]
+            if empty and len(empty) < len(full):
+                excluded[c] = f"scored agents: {tally(c)}; averaged only where present"
+    return ClassBalance(rule, int(min_class_agents), full, classes, excluded)
 
 
 def worst_groups(

@@ -21,7 +21,8 @@ from longcomp_bench.evaluation.result import EvalResult
 from longcomp_bench.evaluation.submission import Submission
 from longcomp_bench.io.scenario import track_id_to_int
 
-CONFIG = EvalConfig(n_bootstrap=200)
+# The ground truths here hold a few dozen agents per class: a class enters the headline with 10.
+CONFIG = EvalConfig(n_bootstrap=200, min_class_agents=10)
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +108,7 @@ def test_result_json_round_trip(files):
 def test_bootstrap_is_seeded(files):
     a = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
     b = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
-    c = evaluate([files.seen, files.unseen], gt=files.gt, config=EvalConfig(n_bootstrap=200, seed=1))
+    c = evaluate([files.seen, files.unseen], gt=files.gt, config=EvalConfig(n_bootstrap=200, seed=1, min_class_agents=10))
     assert a.to_dict() == b.to_dict()
     assert a.comparison.gap_ci != c.comparison.gap_ci and a.comparison.gap == c.comparison.gap
 
@@ -215,7 +216,9 @@ def test_manifest_file_with_database_path(tmp_path):
         method="m",
         manifest_sha256=sha,
     )
-    result = evaluate(sub, split="test_unseen", db=db, manifest=tmp_path / "manifest.parquet", config=CONFIG)
+    # Three agents: each class with one agent enters the single split's headline.
+    result = evaluate(sub, split="test_unseen", db=db, manifest=tmp_path / "manifest.parquet",
+                      config=EvalConfig(n_bootstrap=200, min_class_agents=1))
     split = result.splits["test_unseen"]
     assert split.headline["min_ade"] == pytest.approx(5.0, abs=1e-4)
     assert split.headline["brier_min_fde"] == pytest.approx(5.0, abs=1e-4)  # p = 1 on the best mode
@@ -272,5 +275,5 @@ def test_real_womd_scenario(tmp_path):
 
 def test_result_bytes_do_not_depend_on_threads_or_batches(files):
     one = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
-    other = EvalConfig(n_bootstrap=200, threads=2, batch_agents=17, block_agents=5)
+    other = EvalConfig(n_bootstrap=200, threads=2, batch_agents=17, block_agents=5, min_class_agents=10)
     assert evaluate([files.seen, files.unseen], gt=files.gt, config=other).to_json() == one.to_json()

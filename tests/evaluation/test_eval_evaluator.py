@@ -15,7 +15,7 @@ from longcomp_bench.evaluation.evaluator import EvalConfig, Evaluator
 from longcomp_bench.evaluation.metrics import agent_metrics
 from longcomp_bench.evaluation.submission import Submission
 
-CONFIG = EvalConfig(n_bootstrap=50)
+CONFIG = EvalConfig(n_bootstrap=50, min_class_agents=5)  # tiny ground truth: a class enters with 5 agents
 GT = make_gt(90)
 SUB = predictions_for(GT, None, seed=2)  # every agent of both test splits
 
@@ -61,7 +61,7 @@ def test_result_is_independent_of_order_batching_and_sharding(seed, n_cuts, n_ev
     order = rng.permutation(len(SUB))
     cuts = np.sort(rng.choice(np.arange(1, len(SUB)), size=n_cuts, replace=False))
     owners = rng.integers(0, n_evaluators, size=n_cuts + 1)
-    config = EvalConfig(n_bootstrap=50, block_agents=batch_agents)
+    config = EvalConfig(n_bootstrap=50, block_agents=batch_agents, min_class_agents=5)
     evaluators = [Evaluator(GT, config) for _ in range(n_evaluators)]
     for owner, rows in zip(owners, np.split(order, cuts)):
         if len(rows):
@@ -78,7 +78,11 @@ def test_reference_values_match_the_kernel_and_a_plain_mean():
     rows = (GT.split == "test_unseen") & GT.has_future
     assert split["n_scored"] == rows.sum()
     assert split["overall"]["min_ade"] == pytest.approx(values[rows, 0].mean(), rel=1e-12)
-    classes = [c for c in ("easy", "medium", "hard") if ((GT.difficulty_class == c) & rows).any()]
+    # The classes with at least 5 scored agents in both test splits (the common rule).
+    scored = {s: (GT.split == s) & GT.has_future for s in ("test_seen", "test_unseen")}
+    classes = [c for c in ("easy", "medium", "hard") if all(((GT.difficulty_class == c) & r).sum() >= 5
+                                                            for r in scored.values())]
+    assert classes and split["headline_classes"] == classes
     balanced = np.mean([values[rows & (GT.difficulty_class == c), 2].mean() for c in classes])
     assert split["headline"]["brier_min_fde"] == pytest.approx(balanced, rel=1e-12)
     assert split["n_excluded"] == ((GT.split == "test_unseen") & ~GT.has_future).sum()
@@ -155,7 +159,7 @@ def test_merge_rejects_overlap_and_other_ground_truth():
     with pytest.raises(ConfigError, match="different configs"):
         a.merge(Evaluator(GT, EvalConfig(n_bootstrap=3)))
     # Execution options (threads, block and batch sizes) never block a merge.
-    c = Evaluator(GT, EvalConfig(n_bootstrap=50, threads=2, block_agents=7))
+    c = Evaluator(GT, EvalConfig(n_bootstrap=50, threads=2, block_agents=7, min_class_agents=5))
     c.update(SUB.take(slice(20, 30)))
     a.merge(c)
     assert a.num_submitted == 20
