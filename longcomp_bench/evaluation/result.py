@@ -433,7 +433,7 @@ class EvalResult:
         """Which classes the headlines average and why, and the share of agents of no class."""
         if self.class_balance is not None:
             text = self.class_balance.describe()
-            lines = [f"headline classes: {text[:1].upper() + text[1:]}."]
+            lines = [f"{text[:1].upper()}{text[1:]}."]
         else:
             lines = [
                 "headline classes (recorded before the class rule): each split's non-empty classes, "

@@ -136,3 +136,51 @@ def make_scenario(
         tracks_to_predict=np.arange(a, dtype=np.int64),
         tracks_to_predict_difficulty=np.zeros(a, dtype=np.int64),
     )
+
+
+def class_benchmark(
+    counts: dict[str, dict[str, int]], errors: dict[str, dict[str, float]], *, method: str = "offset"
+) -> tuple[GroundTruth, list[Submission]]:
+    """A tiny benchmark whose splits hold ``counts[split][class]`` agents, and predictions whose
+    every mode is the truth shifted by ``errors[split][class]`` metres, with all the probability
+    on mode 0: each agent's minADE, minFDE and Brier-minFDE are exactly its class's error.
+
+    Returns:
+        The ground truth (every future step valid) and one submission per split.
+    """
+    cls = np.array([c for split in counts for c, n in counts[split].items() for _ in range(n)])
+    split = np.array([s for s in counts for c, n in counts[s].items() for _ in range(n)])
+    error = np.array([errors[s][c] for s in counts for c, n in counts[s].items() for _ in range(n)])
+    n = len(cls)
+    rng = np.random.default_rng(0)
+    kalman6 = np.select([cls == "easy", cls == "medium", cls == "hard"], [10.0, 40.0, 80.0], -1.0)
+    types = np.array(TYPES)[np.arange(n) % len(TYPES)]
+    context = np.char.add(np.char.add(types, "/"), (np.arange(n) % 2).astype(str))
+    table = pa.table(
+        {
+            "scenario_id": pa.array([f"scn{i:05d}" for i in range(n)], pa.string()),
+            "track_id": pa.array(np.full(n, 7), pa.int64()),
+            "object_type": pa.array(types.tolist(), pa.string()),
+            "split": pa.array(split.tolist(), pa.string()),
+            "c_e": pa.array(context.tolist(), pa.string()),
+            "c_s": pa.array(context.tolist(), pa.string()),
+            "kalman_2s": kalman6 / 4,
+            "kalman_4s": kalman6 / 2,
+            "kalman_6s": kalman6,
+            "kalman_mean": kalman6 / 2,
+            "difficulty_class": pa.array(cls.tolist(), pa.string()),
+        }
+    )
+    future = rng.uniform(-100, 100, size=(n, 1, 2)) + np.cumsum(rng.normal(0, 1, size=(n, 80, 2)), axis=1)
+    gt = ground_truth_from_arrays(table, SHA, future, np.ones((n, 80), dtype=bool), setting=SETTING,
+                                  dataset=DATASET)
+    subs = []
+    for name in counts:
+        rows = np.flatnonzero(gt.split == name)
+        traj = np.repeat(gt.future[rows][:, None], 6, axis=1)
+        traj[..., 0] += error[rows][:, None, None]
+        subs.append(Submission.from_arrays(gt.scenario_id[rows], gt.track_id[rows], traj,
+                                           np.eye(6)[np.zeros(len(rows), dtype=int)], dataset=gt.dataset,
+                                           setting=gt.setting, split=name, method=method,
+                                           manifest_sha256=gt.manifest_sha256))
+    return gt, subs

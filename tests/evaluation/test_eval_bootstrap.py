@@ -65,3 +65,31 @@ def test_replicates_do_not_depend_on_threads():
     one = bootstrap_balanced(values, classes, n_replicates=130, seed=2, stream="s", threads=1)
     three = bootstrap_balanced(values, classes, n_replicates=130, seed=2, stream="s", threads=3)
     np.testing.assert_array_equal(one, three)
+
+
+def test_replicates_average_the_given_classes_only():
+    values, classes = _data(900)
+    chosen = ("easy", "medium")
+    reps = bootstrap_balanced(values, classes, n_replicates=300, seed=5, classes=chosen)
+    point = np.mean([values[classes == c, 1].mean() for c in chosen])
+    lo, hi = percentile_interval(reps[:, 1])
+    assert lo < point < hi
+    # A hard class far away moves every replicate of the default (its non-empty classes), not these.
+    shifted = values.copy()
+    shifted[classes == "hard"] += 100.0
+    np.testing.assert_array_equal(
+        reps, bootstrap_balanced(shifted, classes, n_replicates=300, seed=5, classes=chosen)
+    )
+    assert (bootstrap_balanced(shifted, classes, n_replicates=300, seed=5)[:, 1] > 30.0).all()
+    # The default draws exactly as the paper's rule did: the classes present, in class order.
+    np.testing.assert_array_equal(
+        bootstrap_balanced(values, classes, n_replicates=60, seed=1),
+        bootstrap_balanced(values, classes, n_replicates=60, seed=1, classes=("easy", "medium", "hard")),
+    )
+
+
+def test_a_class_without_agents_or_no_class_gives_nan():
+    values, classes = _data(200)
+    classes[classes == "hard"] = "easy"
+    assert np.isnan(bootstrap_balanced(values, classes, n_replicates=5, classes=("easy", "hard"))).all()
+    assert np.isnan(bootstrap_balanced(values, classes, n_replicates=5, classes=())).all()

@@ -12,6 +12,7 @@ from longcomp_bench.evaluation.api import evaluate
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 from longcomp_bench.evaluation.evaluator import EvalConfig
 from longcomp_bench.evaluation.result import EvalResult
+from longcomp_bench.evaluation.stratify import BALANCE_RULES
 
 _DEFAULTS = EvalConfig()
 
@@ -57,6 +58,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"bootstrap replicates, 0 to skip (default {_DEFAULTS.n_bootstrap})",
     )
     p.add_argument("--seed", type=int, default=_DEFAULTS.seed, help="bootstrap seed")
+    p.add_argument(
+        "--min-class-agents",
+        type=int,
+        default=_DEFAULTS.min_class_agents,
+        help="scored agents a difficulty class needs in every split compared to enter the balanced headline "
+        f"(default {_DEFAULTS.min_class_agents})",
+    )
+    p.add_argument(
+        "--balanced-classes",
+        choices=BALANCE_RULES,
+        default=_DEFAULTS.balanced_classes,
+        help="common: every split's headline averages the classes that qualify in all of them (default); "
+        "paper: each split averages its own non-empty classes, as in the paper",
+    )
     p.add_argument(
         "--threads",
         type=int,
@@ -143,6 +158,7 @@ def evaluate_command(args: argparse.Namespace) -> str:
     if args.gt:
         parts += ["--gt", *map(str, args.gt)]
     parts += ["--bootstrap", str(args.bootstrap), "--seed", str(args.seed)]
+    parts += ["--min-class-agents", str(args.min_class_agents), "--balanced-classes", args.balanced_classes]
     if args.allow_missing:
         parts.append("--allow-missing")
     if args.allow_shadowing:
@@ -205,7 +221,8 @@ def run(args: argparse.Namespace) -> int:
                 "no space, control character or newline; it is the entry's file name)"
             )
     config = EvalConfig(
-        n_bootstrap=args.bootstrap, seed=args.seed, threads=args.threads, allow_missing=args.allow_missing
+        n_bootstrap=args.bootstrap, seed=args.seed, threads=args.threads, allow_missing=args.allow_missing,
+        min_class_agents=args.min_class_agents, balanced_classes=args.balanced_classes,
     )
     result = evaluate(
         list(args.predictions),
