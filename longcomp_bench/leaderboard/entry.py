@@ -8,7 +8,7 @@ seeds (``docs/leaderboard.md`` describes every field):
   difficulty class, per object type, per composition). Each seed is scored on the same agents, so
   the mean of the group means is the group mean of the seed-averaged per-agent values; the
   headline's sample standard deviation over seeds sits beside it (``headline_std``, null for one
-  seed).
+  seed), and the difficulty classes the headline averages (``headline_classes``).
 * ``metrics[split].ci``: the seeds' bootstrap intervals, bound by bound averaged. For one seed this
   is that seed's interval; for several it approximates the test-set sampling interval of the mean
   (each seed's interval is over the same test agents), and the seed spread is ``headline_std``.
@@ -246,6 +246,13 @@ def split_metrics(results: Sequence[SplitResult], sources: Sequence[str]) -> dic
                     f"{source}: {first.split} has {name} {getattr(other, name)}, but {sources[0]} has "
                     f"{getattr(first, name)}; every seed must be scored on the same agents"
                 )
+    classes = first.averaged_classes
+    for other, source in zip(results[1:], sources[1:]):
+        if other.averaged_classes != classes:
+            raise EntryError(
+                f"{source}: the {first.split} headline averages {', '.join(other.averaged_classes) or 'no class'}, "
+                f"but {sources[0]}'s averages {', '.join(classes) or 'no class'}; seeds must average the same classes"
+            )
     n = len(results)
     headline = {m: _num(_mean([r.headline[m] for r in results])) for m in METRIC_NAMES}
     std = {m: _num(_std([r.headline[m] for r in results])) for m in METRIC_NAMES} if n > 1 else None
@@ -258,6 +265,7 @@ def split_metrics(results: Sequence[SplitResult], sources: Sequence[str]) -> dic
         "n_excluded": first.n_excluded,
         "n_missing": 0,
         "headline": headline,
+        "headline_classes": list(classes),
         "headline_std": std,
         "ci": ci,
         "overall": _mean_group([r.overall for r in results]),

@@ -3,7 +3,15 @@
 For every (dataset, split version, setting) the entries form one board. Each row shows the
 method's difficulty-balanced Seen and Unseen minADE6, minFDE6 and Brier-minFDE6 (the seed mean,
 ± the seed standard deviation when there are several seeds) and, in parentheses, the relative
-change from the reference method's Seen value, as in the paper's Table I. The reference is
+change from the reference method's Seen value, as in the paper's Table I.
+
+Every value of a board averages the same difficulty classes: those holding at least
+``min_class_agents`` scored agents in both test splits of every entry (``choose_headline_classes``).
+Each value is computed from the entry's own per-class means and counts; where an entry's stored
+headline averaged other classes (an entry scored under the paper's per-split rule), the value is
+restated over the board's classes and marked ``†``, without the seed spread or the interval the
+entry cannot give for it. Each board lists its per-class counts, the classes that entered, why any
+was left out, and the share of agents of no class. The reference is
 ``mtr`` by default (the paper's); a board without it compares each method with its own Seen
 values. Two gap columns follow: the gap against the reference's Seen (the paper's 2.8 % for
 MTR + Both) and the method's own gap with its bootstrap interval.
@@ -32,7 +40,14 @@ from longcomp_bench.evaluation.constants import (
     SETTING_NAMES,
     UNSEEN_SPLIT,
 )
-from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES
+from longcomp_bench.evaluation.stratify import (
+    DEFAULT_BALANCE_RULE,
+    DIFFICULTY_CLASSES,
+    MIN_CLASS_AGENTS,
+    NO_CLASS,
+    ClassBalance,
+    choose_headline_classes,
+)
 from longcomp_bench.leaderboard.entry import read_entries, write_text
 from longcomp_bench.leaderboard.plots import (
     TYPE_ORDER,
@@ -44,7 +59,14 @@ from longcomp_bench.leaderboard.plots import (
     split_composition,
 )
 from longcomp_bench.leaderboard.schema import EntryError
-from longcomp_bench.leaderboard.validate import consistency_errors, mean_or_none, relative_or_none
+from longcomp_bench.leaderboard.validate import (
+    balanced_or_none,
+    consistency_errors,
+    entry_class_counts,
+    entry_headline_classes,
+    mean_or_none,
+    relative_or_none,
+)
 
 DEFAULT_REFERENCE: Final = "mtr"  # the paper's reference method (Table I)
 TABLE_METRICS: Final = GAP_METRICS  # Table I: ADE, FDE, Brier-FDE
@@ -54,6 +76,7 @@ HTML_FILE: Final = "index.html"
 SETTING_TITLES: Final = {"closed_world": "Closed world", "open_world": "Open world"}
 SPLIT_TITLES: Final = {SEEN_SPLIT: "Seen", UNSEEN_SPLIT: "Unseen"}
 MISSING: Final = "–"
+RESTATED: Final = "†"  # a value restated over the board's classes from the entry's per-class means
 
 
 # ------------------------------------------------------------------------------------------------
@@ -63,23 +86,32 @@ MISSING: Final = "–"
 
 @dataclass(frozen=True)
 class Row:
-    """One entry on its board.
+    """One entry on its board, its values over the board's difficulty classes.
 
     Attributes:
         entry: the entry.
+        headline: split -> metric -> the balanced value over the board's classes (None: undefined).
+        restated: split -> whether the entry's stored headline averaged other classes, so that
+            ``headline`` was recomputed from its per-class means (no seed spread nor interval then).
         rel_seen: metric -> relative change of Seen from the reference's Seen; None for the
             reference itself and on a board without reference (shown as ``(-)``).
         rel_unseen: metric -> relative change of Unseen from the reference's Seen (or from the
             method's own Seen without reference).
         gap_vs_reference: mean of ``rel_unseen`` over the Table I metrics (the paper's gap).
         is_reference: whether this is the board's reference method.
+        own_gap: the method's own gap (Unseen vs its own Seen) over the board's classes.
+        own_gap_ci: the entry's bootstrap interval of ``own_gap``, when no value was restated.
     """
 
     entry: Mapping[str, Any]
+    headline: dict[str, dict[str, float | None]]
+    restated: dict[str, bool]
     rel_seen: dict[str, float | None] | None
     rel_unseen: dict[str, float | None]
     gap_vs_reference: float | None
     is_reference: bool
+    own_gap: float | None
+    own_gap_ci: Sequence[float | None] | None
 
     @property
     def method(self) -> str:
@@ -89,21 +121,37 @@ class Row:
     def name(self) -> str:
         return str(self.entry["display_name"])
 
+    @property
+    def any_restated(self) -> bool:
+        return any(self.restated.values())
+
     def value(self, split: str, metric: str) -> float | None:
-        return self.entry["metrics"][split]["headline"][metric]
+        return self.headline[split][metric]
 
     def std(self, split: str, metric: str) -> float | None:
         block = self.entry["metrics"][split]["headline_std"]
-        return None if block is None else block[metric]
+        return None if block is None or self.restated[split] else block[metric]
 
     def relative(self, split: str, metric: str) -> float | None:
         rel = self.rel_seen if split == SEEN_SPLIT else self.rel_unseen
         return None if rel is None else rel[metric]
 
+    def seed_gaps(self) -> tuple[float, ...]:
+        """The seeds' own gaps, when they are over the board's classes."""
+        if self.any_restated:
+            return ()
+        return tuple(s["gap"] for s in self.entry["seeds"]["per_seed"] if s["gap"] is not None)
+
 
 @dataclass(frozen=True)
 class Board:
-    """The entries of one (dataset, split version, setting), reference first then by Unseen Brier-minFDE6."""
+    """The entries of one (dataset, split version, setting), reference first then by Unseen Brier-minFDE6.
+
+    Attributes:
+        balance: the difficulty classes every value of the board averages, and why any is left out
+            (counts: the smallest of the entries' counts of each class in each test split).
+        no_class: split -> (agents of no difficulty class, scored agents), from the first entry.
+    """
 
     dataset: str
     setting: str
@@ -111,6 +159,8 @@ class Board:
     manifest_sha256: str
     reference: Row | None
     rows: tuple[Row, ...]
+    balance: ClassBalance
+    no_class: dict[str, tuple[int, int]]
 
     @property
     def key(self) -> str:
@@ -120,6 +170,10 @@ class Board:
     @property
     def title(self) -> str:
         return f"{self.dataset} v{self.manifest_version} · {SETTING_TITLES.get(self.setting, self.setting)}"
+
+    @property
+    def any_restated(self) -> bool:
+        return any(r.any_restated for r in self.rows)
 
 
 def _slug(text: str) -> str:
@@ -131,13 +185,49 @@ def _ranking_key(row: Row) -> tuple[bool, int, float, str]:
     return (not row.is_reference, value is None, value if value is not None else 0.0, row.method)
 
 
-def build_boards(entries: Sequence[Mapping[str, Any]], reference: str | None = DEFAULT_REFERENCE) -> list[Board]:
-    """Group entries into boards and compute the Table I relative changes.
+def board_balance(
+    entries: Sequence[Mapping[str, Any]], rule: str = DEFAULT_BALANCE_RULE, min_class_agents: int = MIN_CLASS_AGENTS
+) -> ClassBalance:
+    """The classes of a board: chosen by ``rule`` over both test splits of every entry at once."""
+    counts = {
+        split: {c: min(entry_class_counts(e, split)[c] for e in entries) for c in DIFFICULTY_CLASSES}
+        for split in (SEEN_SPLIT, UNSEEN_SPLIT)
+    }
+    return choose_headline_classes(counts, rule, min_class_agents)
+
+
+def _board_values(entry: Mapping[str, Any], balance: ClassBalance) -> tuple[dict, dict[str, bool]]:
+    """split -> metric -> value over the board's classes, and whether each split was restated."""
+    stored = entry_headline_classes(entry)
+    headline: dict[str, dict[str, float | None]] = {}
+    restated: dict[str, bool] = {}
+    for split in (SEEN_SPLIT, UNSEEN_SPLIT):
+        block = entry["metrics"][split]
+        classes = balance.classes[split]
+        restated[split] = stored[split] != classes
+        headline[split] = (
+            {m: balanced_or_none(block, classes, m) for m in block["headline"]}
+            if restated[split]
+            else dict(block["headline"])
+        )
+    return headline, restated
+
+
+def build_boards(
+    entries: Sequence[Mapping[str, Any]],
+    reference: str | None = DEFAULT_REFERENCE,
+    *,
+    min_class_agents: int = MIN_CLASS_AGENTS,
+    rule: str = DEFAULT_BALANCE_RULE,
+) -> list[Board]:
+    """Group entries into boards, choose each board's classes, and compute the Table I relative changes.
 
     Args:
         entries: schema-valid entries.
         reference: method whose Seen values the relative changes divide by; None compares each
             method with its own Seen values.
+        min_class_agents: scored agents a class needs in both test splits to enter the values.
+        rule: ``common`` (the same classes on both sides, the default) or ``paper``.
 
     Raises:
         EntryError: two entries of one setting and split version were scored on different manifests.
@@ -154,19 +244,33 @@ def build_boards(entries: Sequence[Mapping[str, Any]], reference: str | None = D
                 f"entries of {dataset}/{setting}/v{version} were scored on different manifests ({', '.join(shas)}): "
                 "run `longcomp leaderboard validate`"
             )
+        balance = board_balance(members, rule, min_class_agents)
+        values = {e["method"]: _board_values(e, balance) for e in members}
         ref = next((e for e in members if e["method"] == reference), None)
-        ref_seen = None if ref is None else ref["metrics"][SEEN_SPLIT]["headline"]
+        ref_seen = None if ref is None else values[ref["method"]][0][SEEN_SPLIT]
         rows = []
         for e in members:
-            seen, unseen = e["metrics"][SEEN_SPLIT]["headline"], e["metrics"][UNSEEN_SPLIT]["headline"]
+            headline, restated = values[e["method"]]
+            seen, unseen = headline[SEEN_SPLIT], headline[UNSEEN_SPLIT]
             base = ref_seen if ref_seen is not None else seen
             is_ref = ref is not None and e["method"] == reference
             rel_seen = None if (is_ref or ref_seen is None) else {m: relative_or_none(seen[m], base[m]) for m in seen}
             rel_unseen = {m: relative_or_none(unseen[m], base[m]) for m in unseen}
-            rows.append(Row(e, rel_seen, rel_unseen, mean_or_none([rel_unseen[m] for m in GAP_METRICS]), is_ref))
+            if any(restated.values()):
+                own = mean_or_none([relative_or_none(unseen[m], seen[m]) for m in GAP_METRICS])
+                own_ci = None
+            else:
+                own, own_ci = e["gap"]["value"], e["gap"]["ci"]
+            rows.append(Row(e, headline, restated, rel_seen, rel_unseen,
+                            mean_or_none([rel_unseen[m] for m in GAP_METRICS]), is_ref, own, own_ci))
         rows.sort(key=_ranking_key)
         ref_row = next((r for r in rows if r.is_reference), None)
-        boards.append(Board(dataset, setting, str(version), shas[0], ref_row, tuple(rows)))
+        first = rows[0].entry["metrics"]
+        no_class = {
+            split: (int(first[split]["by_difficulty"].get(NO_CLASS, {}).get("n", 0)), int(first[split]["n_scored"]))
+            for split in (SEEN_SPLIT, UNSEEN_SPLIT)
+        }
+        boards.append(Board(dataset, setting, str(version), shas[0], ref_row, tuple(rows), balance, no_class))
     return boards
 
 
@@ -202,6 +306,50 @@ def fmt_params(n: int | None) -> str:
     if n >= 1_000:
         return f"{n / 1e3:.1f}k"
     return str(n)
+
+
+def fmt_share(n: int, total: int) -> str:
+    return MISSING if total == 0 else f"{100.0 * n / total:.1f}%"
+
+
+def _mark(restated: bool) -> str:
+    return RESTATED if restated else ""
+
+
+def own_gap_text(row: Row) -> str:
+    """The own gap, its restatement mark and its interval (when the entry gives one)."""
+    ci = fmt_interval(row.own_gap_ci)
+    return fmt_pct(row.own_gap) + _mark(row.any_restated) + (f" {ci}" if ci else "")
+
+
+def classes_sentence(board: Board) -> str:
+    """Which classes the board's values average, and why any is left out."""
+    text = board.balance.describe()
+    return f"{text[:1].upper()}{text[1:]}."
+
+
+def restated_note(board: Board) -> str:
+    return (
+        f"{RESTATED} Restated over these classes from the entry's own per-class means: the entry was scored when "
+        "each split averaged its own non-empty classes (the paper's rule), and it holds neither per-seed class "
+        "values nor per-agent values, so such a value is shown without its seed spread (±) and without a "
+        "bootstrap interval; re-scoring the predictions (longcomp evaluate) gives both."
+    )
+
+
+def class_rows(board: Board) -> list[tuple[str, list[tuple[str, bool]], str]]:
+    """Per test split: its title, (count text, in the values?) per difficulty class, and the no-class share."""
+    rows = []
+    for split in (SEEN_SPLIT, UNSEEN_SPLIT):
+        counts = board.balance.counts[split]
+        classes = board.balance.classes[split]
+        none, scored = board.no_class[split]
+        rows.append((
+            f"{SPLIT_TITLES[split]} ({split})",
+            [(f"{counts[c]:,}", c in classes) for c in DIFFICULTY_CLASSES],
+            f"{none:,} ({fmt_share(none, scored)} of {scored:,})",
+        ))
+    return rows
 
 
 def _is_base(row: Row, split: str) -> bool:
@@ -254,7 +402,7 @@ def _md_code(text: str) -> str:
 
 def _md_cell(row: Row, split: str, metric: str, best: float | None) -> str:
     value, std = row.value(split, metric), row.std(split, metric)
-    text = fmt_value(value) + ("" if std is None else f" ± {fmt_value(std)}")
+    text = fmt_value(value) + _mark(row.restated[split]) + ("" if std is None else f" ± {fmt_value(std)}")
     text += " " + fmt_rel(row.relative(split, metric), _is_base(row, split))
     return f"**{text}**" if value is not None and value == best else text
 
@@ -274,24 +422,35 @@ def board_markdown(board: Board) -> list[str]:
         "Lower is better; bold is the best of a column."
     )
     if board.reference is not None:
-        ref = board.reference.entry["gap"]
-        ci = fmt_interval(ref["ci"])
+        ref = board.reference
+        ci = fmt_interval(ref.own_gap_ci)
         lines.append("")
         lines.append(
-            f"Generalization gap of the setting ({board.reference.name}, Unseen vs Seen): **{fmt_pct(ref['value'])}**"
-            + (f" {ci}" if ci else "")
+            f"Generalization gap of the setting ({ref.name}, Unseen vs Seen): **{fmt_pct(ref.own_gap)}"
+            f"{_mark(ref.any_restated)}**" + (f" {ci}" if ci else "")
         )
     lines.append("")
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|")
     for row in board.rows:
         e = row.entry
-        own = fmt_pct(e["gap"]["value"]) + (f" {fmt_interval(e['gap']['ci'])}" if e["gap"]["ci"] else "")
+        own = own_gap_text(row)
         cells = [_md_escape(row.name)]
         cells += [_md_cell(row, s, m, bests[(s, m)]) for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS]
         cells += [fmt_pct(row.gap_vs_reference), own, _seed_text(e), fmt_params(e["num_parameters"]),
                   "yes" if e["external_data"] else "no"]
         lines.append("| " + " | ".join(cells) + " |")
+    if board.any_restated:
+        lines += ["", _md_escape(restated_note(board))]
+    lines.append("")
+    lines.append(f"Difficulty classes. {_md_escape(classes_sentence(board))} Scored agents per class (bold: in the "
+                 "balanced values) and agents of no class (no 6 s Kalman value; scored, never balanced):")
+    lines.append("")
+    lines.append("| Split | " + " | ".join(DIFFICULTY_CLASSES) + f" | {NO_CLASS} (no 6 s value) |")
+    lines.append("|:---|" + "---:|" * (len(DIFFICULTY_CLASSES) + 1))
+    for title, counts, none in class_rows(board):
+        cells = [f"**{n}**" if entered else n for n, entered in counts]
+        lines.append(f"| {_md_escape(title)} | " + " | ".join(cells) + f" | {none} |")
     lines.append("")
     lines.append("Entries:")
     lines.append("")
@@ -317,16 +476,33 @@ def _md_fence(text: str) -> list[str]:
     return [fence + "bash", *text.splitlines(), fence]
 
 
-def render_markdown(boards: Sequence[Board]) -> str:
+def values_sentence(min_class_agents: int, rule: str = DEFAULT_BALANCE_RULE) -> str:
+    """What the numbers of every board are."""
+    over = (
+        f"over the classes that hold at least {min_class_agents} scored agents in both test splits, the same "
+        "classes on both sides"
+        if rule == DEFAULT_BALANCE_RULE
+        else "over each test split's own non-empty classes (the paper's rule: Seen and Unseen may average "
+        "different classes)"
+    )
+    return (
+        f"Values are difficulty-balanced means (metres): the mean of the Kalman difficulty classes' means, {over} "
+        "(each board lists its classes, their counts and the share of agents of no class); averaged over "
+        "training seeds (± their standard deviation). The own gap's interval is a 95% bootstrap interval over "
+        "test agents."
+    )
+
+
+def render_markdown(
+    boards: Sequence[Board], min_class_agents: int = MIN_CLASS_AGENTS, rule: str = DEFAULT_BALANCE_RULE
+) -> str:
     """The whole ``README.md``."""
     lines = [
         "# Leaderboard",
         "",
         "Long-tail compositional zero-shot trajectory prediction: each method is trained on a setting's train "
         "split and scored on its in-distribution test split (**Seen**, `test_seen`) and on its held-out "
-        "compositions (**Unseen**, `test_unseen`). Values are difficulty-balanced means (metres) over the "
-        "Kalman difficulty classes, averaged over training seeds (± their standard deviation); the own gap's "
-        "interval is a 95% bootstrap interval over test agents.",
+        "compositions (**Unseen**, `test_unseen`). " + values_sentence(min_class_agents, rule),
         "",
         "This file and `index.html` (sortable tables, the gap plot and per-composition heatmaps) are generated "
         "by `longcomp leaderboard render` from the JSON entries beside them; `longcomp leaderboard validate` "
@@ -349,6 +525,30 @@ def _num_attr(value: float | None) -> str:
     return "" if value is None else repr(float(value))
 
 
+def _html_mark(restated: bool) -> str:
+    if not restated:
+        return ""
+    title = "restated over the board's classes from the entry's per-class means (no seed spread, no interval)"
+    return f'<sup class="restated" title="{escape(title)}">{RESTATED}</sup>'
+
+
+def classes_html(board: Board) -> str:
+    """The board's difficulty classes: which entered and why, their counts, and the no-class share."""
+    head = "".join(f"<th>{escape(c)}</th>" for c in DIFFICULTY_CLASSES)
+    body = []
+    for title, counts, none in class_rows(board):
+        cells = "".join(f'<td class="in">{n}</td>' if entered else f'<td class="out">{n}</td>'
+                        for n, entered in counts)
+        body.append(f'<tr><th scope="row">{escape(title)}</th>{cells}<td>{escape(none)}</td></tr>')
+    return (
+        f'<p class="classes">{escape(classes_sentence(board))}</p>'
+        f'<table class="lb classes" id="cls-{board.key}"><caption>Scored agents per difficulty class (highlighted: '
+        "in the balanced values) and agents of no class (no 6 s Kalman value; scored, never balanced)</caption>"
+        f'<thead><tr><th>Split</th>{head}<th>{escape(NO_CLASS)} (no 6 s value)</th></tr></thead>'
+        f'<tbody>{"".join(body)}</tbody></table>'
+    )
+
+
 @dataclass(frozen=True)
 class Column:
     """One sortable column: its key (for ``#sort=``), header, type and cell renderer."""
@@ -364,7 +564,7 @@ def _metric_column(board: Board, split: str, metric: str) -> Column:
 
     def cell(row: Row) -> tuple[str, str, bool]:
         value, std = row.value(split, metric), row.std(split, metric)
-        inner = f'<span class="v">{fmt_value(value)}</span><br>'
+        inner = f'<span class="v">{fmt_value(value)}</span>{_html_mark(row.restated[split])}<br>'
         if std is not None:
             inner += f'<span class="sd">± {fmt_value(std)}</span> '
         inner += f'<span class="rel">{fmt_rel(row.relative(split, metric), _is_base(row, split))}</span>'
@@ -385,10 +585,10 @@ def main_columns(board: Board) -> list[Column]:
         return _num_attr(row.gap_vs_reference), fmt_pct(row.gap_vs_reference), False
 
     def own_gap(row: Row) -> tuple[str, str, bool]:
-        gap = row.entry["gap"]
-        ci = fmt_interval(gap["ci"])
-        inner = f'<span class="v">{fmt_pct(gap["value"])}</span>' + (f'<br><span class="ci">{ci}</span>' if ci else "")
-        return _num_attr(gap["value"]), inner, False
+        ci = fmt_interval(row.own_gap_ci)
+        inner = f'<span class="v">{fmt_pct(row.own_gap)}</span>{_html_mark(row.any_restated)}' + (
+            f'<br><span class="ci">{ci}</span>' if ci else "")
+        return _num_attr(row.own_gap), inner, False
 
     gap_head = f"Gap vs\n{board.reference.name} Seen" if board.reference is not None else "Gap"
     return [
@@ -450,8 +650,10 @@ def breakdown_columns(board: Board) -> list[Column]:
         return row.name, escape(row.name), False
 
     columns = [Column("method", "Method", "text", method)]
+    counts, classes = board.balance.counts[UNSEEN_SPLIT], board.balance.classes[UNSEEN_SPLIT]
     columns += [
-        _group_column(board, UNSEEN_SPLIT, "by_difficulty", c, HEATMAP_METRIC, c)
+        _group_column(board, UNSEEN_SPLIT, "by_difficulty", c, HEATMAP_METRIC,
+                      f"{c}\nn {counts[c]:,}" + ("" if c in classes else " · left out"))
         for c in DIFFICULTY_CLASSES
     ]
     columns += [
@@ -498,13 +700,12 @@ def gap_points(board: Board) -> list[GapPoint]:
     """The gap plot's rows, in table order."""
     points = []
     for row in board.rows:
-        gap = row.entry["gap"]
-        ci = gap["ci"]
-        seeds = tuple(s["gap"] for s in row.entry["seeds"]["per_seed"] if s["gap"] is not None)
+        ci = row.own_gap_ci
+        seeds = row.seed_gaps()
         points.append(
             GapPoint(
-                label=row.name,
-                gap=gap["value"],
+                label=row.name + _mark(row.any_restated),
+                gap=row.own_gap,
                 ci=None if ci is None or None in ci else (ci[0], ci[1]),
                 seeds=seeds if len(seeds) > 1 else (),
                 vs_reference=None if row.is_reference or board.reference is None else row.gap_vs_reference,
@@ -580,11 +781,12 @@ def board_html(board: Board) -> str:
     """The board's ``<section>``."""
     ref_line = ""
     if board.reference is not None:
-        ref = board.reference.entry["gap"]
+        ref = board.reference
         ref_line = (
-            f'<p class="gap">Generalization gap of the setting ({escape(board.reference.name)}, Unseen vs Seen): '
-            f'<b>{fmt_pct(ref["value"])}</b> {escape(fmt_interval(ref["ci"]))}</p>'
+            f'<p class="gap">Generalization gap of the setting ({escape(ref.name)}, Unseen vs Seen): '
+            f'<b>{fmt_pct(ref.own_gap)}{_html_mark(ref.any_restated)}</b> {escape(fmt_interval(ref.own_gap_ci))}</p>'
         )
+    note = f'<p class="note restated-note">{escape(restated_note(board))}</p>' if board.any_restated else ""
     gap_svg = gap_plot_svg(
         gap_points(board),
         title=f"Generalization gap per method, {board.title}",
@@ -598,7 +800,9 @@ def board_html(board: Board) -> str:
         "highlighted. Click a column header to sort.</p>"
         f"{ref_line}"
         + table_html(f"tbl-{board.key}", main_columns(board), board.rows,
-                     "Seen vs Unseen, difficulty-balanced (paper Table I layout)")
+                     "Seen vs Unseen, difficulty-balanced over the same classes (paper Table I layout)")
+        + note
+        + classes_html(board)
         + "<h3>Breakdown and details</h3>"
         + table_html(f"brk-{board.key}", breakdown_columns(board), board.rows,
                      f"Unseen {METRIC_LABELS[HEATMAP_METRIC]} per Kalman difficulty class and per object type; "
@@ -641,6 +845,12 @@ table.lb tbody tr:nth-child(even){background:#fafbfc}
 table.lb td.best{background:var(--best);font-weight:600}
 table.lb td code{color:var(--muted)}
 span.rel,span.sd,span.ci{color:var(--muted);font-size:11px}
+sup.restated{color:#b35900;font-weight:600;margin-left:1px}
+p.classes{margin:8px 0 2px}
+table.lb.classes td.in{background:var(--best);font-weight:600}
+table.lb.classes td.out{color:var(--muted)}
+table.lb.classes thead th{cursor:default}
+table.lb.classes thead th::after{content:none}
 div.scroll{overflow-x:auto;max-width:100%}
 table.lb thead th{vertical-align:bottom;line-height:1.25}
 span.tag{font-size:11px;background:var(--accent);color:#fff;border-radius:3px;padding:0 4px;margin-left:4px}
@@ -738,7 +948,9 @@ SCRIPT: Final = """
 """
 
 
-def render_html(boards: Sequence[Board]) -> str:
+def render_html(
+    boards: Sequence[Board], min_class_agents: int = MIN_CLASS_AGENTS, rule: str = DEFAULT_BALANCE_RULE
+) -> str:
     """The whole ``index.html``: self-contained, no external resource."""
     nav = "".join(f'<a href="#sec-{b.key}">{escape(b.title)}</a>' for b in boards)
     sections = "".join(board_html(b) for b in boards) or '<p class="empty">No entries yet.</p>'
@@ -755,8 +967,7 @@ def render_html(boards: Sequence[Board]) -> str:
         '<body data-ready="0"><header><h1>longcomp_bench leaderboard</h1>'
         "<p>Long-tail compositional zero-shot trajectory prediction. <b>Seen</b>: in-distribution test split "
         "(<code>test_seen</code>); <b>Unseen</b>: held-out context compositions (<code>test_unseen</code>). "
-        "Values are difficulty-balanced means in metres, averaged over training seeds (± their standard "
-        "deviation); intervals are 95% bootstrap intervals over test agents.</p></header>"
+        f"{escape(values_sentence(min_class_agents, rule))}</p></header>"
         f"<nav>{nav}</nav><main>{sections}</main>"
         f"<footer>Generated by <code>longcomp leaderboard render</code> (longcomp_bench {escape(__version__)}) "
         f"from {n_entries} entries. Lower is better for every metric.</footer>"
@@ -784,6 +995,8 @@ def render_leaderboard(
     out_dir: str | os.PathLike[str] | None = None,
     *,
     reference: str | None = DEFAULT_REFERENCE,
+    min_class_agents: int = MIN_CLASS_AGENTS,
+    rule: str = DEFAULT_BALANCE_RULE,
 ) -> RenderOutput:
     """Read every entry of a leaderboard folder and write ``README.md`` and ``index.html``.
 
@@ -791,6 +1004,9 @@ def render_leaderboard(
         leaderboard_dir: the entries' folder (default: the shipped leaderboard).
         out_dir: where to write (default: ``leaderboard_dir``).
         reference: the method of the relative changes (default ``mtr``); None: each method's own Seen.
+        min_class_agents: scored agents a difficulty class needs in both test splits to enter a
+            board's values (``EvalConfig.min_class_agents``).
+        rule: ``common`` (default) or ``paper`` (``EvalConfig.balanced_classes``).
 
     Returns:
         The paths written and the counts.
@@ -807,10 +1023,10 @@ def render_leaderboard(
         if problems:
             raise EntryError(f"{path}: {'; '.join(problems)} (run `longcomp leaderboard validate`)")
         entries.append(entry)
-    boards = build_boards(entries, reference)
+    boards = build_boards(entries, reference, min_class_agents=min_class_agents, rule=rule)
     out = Path(out_dir) if out_dir is not None else root
     out.mkdir(parents=True, exist_ok=True)
     readme, html = out / README_FILE, out / HTML_FILE
-    write_text(readme, render_markdown(boards))
-    write_text(html, render_html(boards))
+    write_text(readme, render_markdown(boards, min_class_agents, rule))
+    write_text(html, render_html(boards, min_class_agents, rule))
     return RenderOutput(readme, html, len(entries), len(boards))

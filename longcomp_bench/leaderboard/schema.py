@@ -17,6 +17,7 @@ from typing import Any, Final
 
 from longcomp_bench.errors import LongCompError
 from longcomp_bench.evaluation.constants import METRIC_NAMES, SEEN_SPLIT, SETTING_NAMES, UNSEEN_SPLIT
+from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES
 
 ENTRY_FORMAT: Final = "longcomp-leaderboard-entry/1"
 ENTRY_SPLITS: Final = (SEEN_SPLIT, UNSEEN_SPLIT)
@@ -79,22 +80,29 @@ def _map_of(value_schema: Mapping[str, Any]) -> dict[str, Any]:
 
 HEADLINE: Final = _closed_object({m: NUMBER_OR_NULL for m in METRIC_NAMES})
 GROUP: Final = _closed_object({"n": COUNT, "n_excluded": COUNT, **{m: NUMBER_OR_NULL for m in METRIC_NAMES}})
+_SPLIT_METRICS_PROPERTIES: Final = {
+    "n_agents": COUNT,
+    "n_scored": COUNT,
+    "n_excluded": COUNT,
+    # An entry is scored on the whole split: partial scoring (allow_missing) is not a ranking.
+    "n_missing": {"type": "integer", "enum": [0]},
+    "headline": HEADLINE,
+    "headline_std": {**HEADLINE, "type": ["object", "null"]},
+    "ci": {"type": ["object", "null"], "properties": {m: INTERVAL for m in METRIC_NAMES},
+           "required": list(METRIC_NAMES), "additionalProperties": False},
+    "overall": GROUP,
+    "by_difficulty": _map_of(GROUP),
+    "by_object_type": _map_of(GROUP),
+    "by_composition": _map_of(GROUP),
+}
 SPLIT_METRICS: Final = _closed_object(
     {
-        "n_agents": COUNT,
-        "n_scored": COUNT,
-        "n_excluded": COUNT,
-        # An entry is scored on the whole split: partial scoring (allow_missing) is not a ranking.
-        "n_missing": {"type": "integer", "enum": [0]},
-        "headline": HEADLINE,
-        "headline_std": {**HEADLINE, "type": ["object", "null"]},
-        "ci": {"type": ["object", "null"], "properties": {m: INTERVAL for m in METRIC_NAMES},
-               "required": list(METRIC_NAMES), "additionalProperties": False},
-        "overall": GROUP,
-        "by_difficulty": _map_of(GROUP),
-        "by_object_type": _map_of(GROUP),
-        "by_composition": _map_of(GROUP),
-    }
+        **_SPLIT_METRICS_PROPERTIES,
+        # Optional: the difficulty classes the headline averages. Entries made before it was
+        # recorded averaged each split's non-empty classes (the paper's rule).
+        "headline_classes": {"type": "array", "items": {"type": "string", "enum": list(DIFFICULTY_CLASSES)}},
+    },
+    required=list(_SPLIT_METRICS_PROPERTIES),
 )
 PER_SEED: Final = _closed_object(
     {

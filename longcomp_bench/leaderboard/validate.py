@@ -4,7 +4,8 @@ Three layers of checks, each reported per file:
 
 1. the schema (``longcomp_bench.leaderboard.schema``);
 2. internal consistency: the file sits at ``<dataset>/<setting>/<method>.json`` of its own fields;
-   each headline is the balanced mean of its difficulty classes; the headline is the mean of the
+   each headline is the balanced mean of the difficulty classes its evaluation's rule chose
+   (``entry_headline_classes``); the headline is the mean of the
    seeds' values and ``headline_std`` their standard deviation; the gap follows from the headlines;
    counts add up and intervals are ordered. Numbers edited by hand, or copied from another run,
    fail here;
@@ -28,7 +29,14 @@ from pathlib import Path
 from typing import Any, Final
 
 from longcomp_bench.evaluation.constants import GAP_METRICS, METRIC_NAMES
-from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES, NO_CLASS
+from longcomp_bench.errors import ConfigError
+from longcomp_bench.evaluation.stratify import (
+    BALANCE_RULES,
+    DIFFICULTY_CLASSES,
+    MIN_CLASS_AGENTS,
+    NO_CLASS,
+    choose_headline_classes,
+)
 from longcomp_bench.leaderboard.entry import ENTRY_SUFFIX, entry_path
 from longcomp_bench.leaderboard.schema import ENTRY_SPLITS, EntryError, entry_schema_errors
 
@@ -124,6 +132,49 @@ def _fmt(value: float | None) -> str:
     return "null" if value is None else repr(value)
 
 
+# Entries scored before the class rule existed record neither the rule nor the classes: their
+# headlines averaged each split's non-empty classes (the paper's rule).
+LEGACY_BALANCE_RULE: Final = "paper"
+
+
+def entry_class_counts(entry: Mapping[str, Any], split: str) -> dict[str, int]:
+    """Scored agents of each difficulty class in an entry's ``split`` (0 for a class it lacks)."""
+    groups = entry["metrics"][split]["by_difficulty"]
+    return {c: int(groups[c]["n"]) if c in groups else 0 for c in DIFFICULTY_CLASSES}
+
+
+def balanced_or_none(block: Mapping[str, Any], classes: Sequence[str], metric: str) -> float | None:
+    """The mean over ``classes`` of a ``metrics[split]`` block's class means; None when a class is
+    empty or undefined, or ``classes`` is empty."""
+    groups = block["by_difficulty"]
+    if any(c not in groups or groups[c]["n"] == 0 for c in classes):
+        return None
+    return mean_or_none([groups[c][metric] for c in classes])
+
+
+def entry_headline_classes(entry: Mapping[str, Any]) -> dict[str, tuple[str, ...]]:
+    """split -> the difficulty classes an entry's stored headlines average.
+
+    What the entry records (``metrics[split].headline_classes``) when it does; otherwise what its
+    evaluation's rule (``evaluation.balanced_classes``, the paper's for an entry that predates
+    the rule) chooses from its own per-class counts.
+
+    Raises:
+        ConfigError: the entry's evaluation names an unknown rule or threshold.
+    """
+    evaluation = entry["evaluation"]
+    rule = evaluation.get("balanced_classes", LEGACY_BALANCE_RULE)
+    if rule not in BALANCE_RULES:
+        raise ConfigError(f"evaluation.balanced_classes {rule!r} is not one of {BALANCE_RULES}")
+    counts = {split: entry_class_counts(entry, split) for split in ENTRY_SPLITS}
+    chosen = choose_headline_classes(counts, rule, int(evaluation.get("min_class_agents", MIN_CLASS_AGENTS))).classes
+    out = {}
+    for split in ENTRY_SPLITS:
+        recorded = entry["metrics"][split].get("headline_classes")
+        out[split] = chosen[split] if recorded is None else tuple(recorded)
+    return out
+
+
 def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
     """Contradictions between an entry's numbers (the entry must already pass the schema).
 
@@ -131,6 +182,16 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
         Messages naming the field and both values; empty when the entry is consistent.
     """
     errors: list[str] = []
+    try:
+        headline_classes = entry_headline_classes(entry)
+    except ConfigError as exc:
+        return [str(exc)]
+    evaluation = entry["evaluation"]
+    rule = evaluation.get("balanced_classes", LEGACY_BALANCE_RULE)
+    expected_classes = choose_headline_classes(
+        {split: entry_class_counts(entry, split) for split in ENTRY_SPLITS}, rule,
+        int(evaluation.get("min_class_agents", MIN_CLASS_AGENTS)),
+    ).classes
     per_seed = entry["seeds"]["per_seed"]
     n = entry["seeds"]["n"]
     if len(per_seed) != n:
@@ -150,13 +211,18 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
         counted = sum(g["n"] for g in classes.values())
         if counted != block["n_scored"]:
             errors.append(f"{where}.by_difficulty: classes hold {counted} agents, but n_scored = {block['n_scored']}")
-        filled = [classes[c] for c in DIFFICULTY_CLASSES if c in classes and classes[c]["n"] > 0]
+        averaged = headline_classes[split]
+        if averaged != expected_classes[split]:
+            errors.append(
+                f"{where}.headline_classes is {list(averaged)}, but the rule {rule!r} of its evaluation "
+                f"chooses {list(expected_classes[split])} from its class counts"
+            )
         for m in METRIC_NAMES:
-            balanced = mean_or_none([g[m] for g in filled])
+            balanced = balanced_or_none(block, averaged, m)
             if not _close(block["headline"][m], balanced):
                 errors.append(
                     f"{where}.headline.{m} is {_fmt(block['headline'][m])}, but the balanced mean of its "
-                    f"difficulty classes is {_fmt(balanced)}"
+                    f"difficulty classes ({', '.join(averaged) or 'none'}) is {_fmt(balanced)}"
                 )
             seeds = [s[split][m] for s in per_seed]
             if not _close(block["headline"][m], mean_or_none(seeds)):

@@ -8,12 +8,14 @@ with the agent's Kalman difficulty (more on Unseen), so methods rank in a known 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 
+from longcomp_bench.errors import HeadlineClassWarning
 from longcomp_bench.evaluation.api import evaluate
 from longcomp_bench.evaluation.evaluator import EvalConfig
 from longcomp_bench.evaluation.groundtruth import GroundTruth, ground_truth_from_arrays
@@ -101,18 +103,25 @@ def submissions(
 
 
 def evaluate_method(
-    gt: GroundTruth, splits_dir: Path, method: str, seed: int = 0, *, n_bootstrap: int = N_BOOTSTRAP
+    gt: GroundTruth, splits_dir: Path, method: str, seed: int = 0, *, n_bootstrap: int = N_BOOTSTRAP,
+    balanced_classes: str = "common",
 ) -> EvalResult:
-    """``evaluate()`` of ``method``'s noisy predictions on both test splits."""
+    """``evaluate()`` of ``method``'s noisy predictions on both test splits.
+
+    The splits hold the v1 situation: no hard agent in test_seen, a few in test_unseen, and medium
+    below 50 agents in test_seen, so the default headline averages easy alone.
+    """
     noise, factor, _ = METHODS[method]
-    return evaluate(
-        submissions(gt, method, noise, factor, seed),
-        setting=gt.setting,
-        gt=gt,
-        dataset=DATASET,
-        splits_dir=splits_dir,
-        config=EvalConfig(n_bootstrap=n_bootstrap),
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HeadlineClassWarning)
+        return evaluate(
+            submissions(gt, method, noise, factor, seed),
+            setting=gt.setting,
+            gt=gt,
+            dataset=DATASET,
+            splits_dir=splits_dir,
+            config=EvalConfig(n_bootstrap=n_bootstrap, balanced_classes=balanced_classes),
+        )
 
 
 @dataclass
@@ -124,14 +133,15 @@ class World:
     results: dict[tuple[str, str], list[EvalResult]] = field(default_factory=dict)
 
 
-def build_world(root: Path) -> World:
+def build_world(root: Path, *, balanced_classes: str = "common", settings: tuple[str, ...] = SETTINGS) -> World:
     world = World(build_splits(root / "splits"))
-    for setting in SETTINGS:
+    for setting in settings:
         gt = ground_truth(world.splits_dir, setting)
         world.gts[setting] = gt
         for method, (_, _, n_seeds) in METHODS.items():
             world.results[(setting, method)] = [
-                evaluate_method(gt, world.splits_dir, method, seed) for seed in range(n_seeds)
+                evaluate_method(gt, world.splits_dir, method, seed, balanced_classes=balanced_classes)
+                for seed in range(n_seeds)
             ]
     return world
 

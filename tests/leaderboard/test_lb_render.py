@@ -14,6 +14,7 @@ from longcomp_bench.cli.main import main
 from longcomp_bench.evaluation.constants import GAP_METRICS
 from longcomp_bench.leaderboard import EntryError, entry_json, render_leaderboard, write_entry
 from longcomp_bench.leaderboard.plots import nice_ticks, viridis
+from longcomp_bench.leaderboard.render import RESTATED, build_boards
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +85,21 @@ def test_readme_table_one_layout(world, setting):
     own = entries["mtr"]["gap"]
     assert f"(MTR, Unseen vs Seen): **{_pct(own['value'])}** [{_pct(own['ci'][0])}, {_pct(own['ci'][1])}]" in readme
     assert "longcomp train --model mtr_both --setting " + setting in readme
+    # Every value averages the classes with at least 50 agents on both sides; the board says which.
+    section = readme.split(heading, 1)[1].split("\n## ", 1)[0]
+    counts = {s: {c: entries["mtr"]["metrics"][s]["by_difficulty"].get(c, {"n": 0})["n"]
+                  for c in ("easy", "medium", "hard")} for s in ("test_seen", "test_unseen")}
+    entered = [c for c in ("easy", "medium", "hard") if all(counts[s][c] >= 50 for s in counts)]
+    assert entered == ["easy"] and counts["test_seen"]["hard"] == 0
+    assert all(e["metrics"][s]["headline_classes"] == entered for e in entries.values() for s in counts)
+    assert "The balanced headline averages easy (at least 50 scored agents" in section
+    assert (f"hard (scored agents: 0 in test\\_seen, {counts['test_unseen']['hard']} in test\\_unseen; fewer than 50"
+            in section)
+    seen_row = next(line for line in section.splitlines() if line.startswith("| Seen (test\\_seen) |"))
+    n_seen = entries["mtr"]["metrics"]["test_seen"]["n_scored"]
+    assert seen_row == (f"| Seen (test\\_seen) | **{counts['test_seen']['easy']}** | {counts['test_seen']['medium']} | 0 | "
+                        f"0 (0.0% of {n_seen}) |")
+    assert RESTATED not in section  # entries scored under the board's rule are shown as they are
 
 
 def test_render_is_deterministic(world, tmp_path):
@@ -200,3 +216,70 @@ def test_plot_helpers():
     assert nice_ticks(0.013, 0.42, 8) == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
     assert nice_ticks(-0.05, 1.6)[0] <= -0.05 and nice_ticks(-0.05, 1.6)[-1] >= 1.6
     assert nice_ticks(1.0, 1.0) == [1.0]
+
+
+@pytest.fixture(scope="module")
+def paper_board(tmp_path_factory):
+    """Closed-world entries scored under the paper's rule (Unseen averages its 6 hard agents, Seen
+    has none), some stripped of the rule's record as entries made before it were."""
+    import json
+
+    from lb_testdata import build_world
+
+    root = tmp_path_factory.mktemp("lb_paper")
+    w = build_world(root, balanced_classes="paper", settings=("closed_world",))
+    entries = write_leaderboard(w, root / "board")
+    for entry in entries:
+        if entry["method"] in ("kalman", "mtr"):
+            legacy = copy.deepcopy(entry)
+            for split in ("test_seen", "test_unseen"):
+                del legacy["metrics"][split]["headline_classes"]
+            for key in ("balanced_classes", "min_class_agents"):
+                del legacy["evaluation"][key]
+            path = root / "board" / "toy-synth" / "closed_world" / f"{entry['method']}.json"
+            path.write_text(json.dumps(legacy, indent=2) + "\n")
+    render_leaderboard(root / "board")
+    return {"board": root / "board", "entries": {e["method"]: e for e in entries}}
+
+
+def _easy(entry, split, metric):
+    return entry["metrics"][split]["by_difficulty"]["easy"][metric]
+
+
+def test_entries_of_the_papers_rule_are_restated_over_the_boards_classes(paper_board):
+    entries = paper_board["entries"]
+    mtr = entries["mtr"]
+    assert mtr["metrics"]["test_unseen"]["headline_classes"] == ["easy", "medium", "hard"]
+    assert mtr["metrics"]["test_seen"]["headline_classes"] == ["easy", "medium"]
+    readme = (paper_board["board"] / "README.md").read_text()
+    rows = {r[0]: r for r in _table_rows(readme, "## toy-synth v1 · Closed world")}
+    ref_seen = {m: _easy(mtr, "test_seen", m) for m in GAP_METRICS}
+    for method, entry in entries.items():
+        row = rows[entry["display_name"]]
+        for cell, (split, metric) in zip(row[1:7], [(s, m) for s in ("test_seen", "test_unseen") for m in GAP_METRICS]):
+            # The board's value: the entry's own easy-class mean, marked, without the seed spread.
+            value = _easy(entry, split, metric)
+            assert cell.strip("*").startswith(f"{value:.3f}{RESTATED} (") and "±" not in cell
+            if not (method == "mtr" and split == "test_seen"):
+                assert f"({_pct(value / ref_seen[metric] - 1)})" in cell
+        own = sum(_easy(entry, "test_unseen", m) / _easy(entry, "test_seen", m) - 1 for m in GAP_METRICS) / 3
+        assert row[8] == f"{_pct(own)}{RESTATED}"  # no interval: the entry's was over other classes
+    assert f"{RESTATED} Restated over these classes" in readme
+    # The paper's own rule renders the entries as they are.
+    boards = build_boards(list(entries.values()), rule="paper")
+    row = next(r for r in boards[0].rows if r.method == "mtr")
+    assert not row.any_restated and row.value("test_unseen", "min_ade") == mtr["metrics"]["test_unseen"]["headline"]["min_ade"]
+    assert row.own_gap_ci == mtr["gap"]["ci"]
+    page = (paper_board["board"] / "index.html").read_text()
+    assert 'class="restated"' in page and 'id="cls-toy-synth-v1-closed_world"' in page
+    tables = parse_page(page).tables["tbl-toy-synth-v1-closed_world"]
+    cells = {c["key"]: c for m, cells in tables["rows"] if m == "kalman" for c in cells}
+    assert float(cells["unseen_min_fde"]["sort"]) == _easy(entries["kalman"], "test_unseen", "min_fde")
+
+
+def test_a_board_without_a_qualifying_class_shows_no_number(world, tmp_path):
+    render_leaderboard(world["board"], tmp_path, min_class_agents=1000)
+    readme = (tmp_path / "README.md").read_text()
+    assert "No difficulty class qualifies for the balanced headline" in readme
+    row = _table_rows(readme, "## toy-synth v1 · Open world")[0]
+    assert row[1].startswith("–") and row[4].startswith("–") and row[8].startswith("–")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -61,5 +63,9 @@ def test_add_from_a_run_folder(run, capsys):
     from longcomp_bench.evaluation.result import EvalResult
 
     result = EvalResult.load(run["run"] / "evaluation.json")
-    assert entry["metrics"]["test_unseen"]["headline"] == result.splits["test_unseen"].headline
+    unseen = result.splits["test_unseen"]
+    # (30 scenarios hold fewer than 50 agents of any class: undefined headlines, null in the entry.)
+    assert entry["metrics"]["test_unseen"]["headline"] == {
+        m: None if math.isnan(v) else v for m, v in unseen.headline.items()}
+    assert entry["metrics"]["test_unseen"]["headline_classes"] == list(unseen.headline_classes)
     assert validate_leaderboard(board, splits_dir=run["splits_dir"]).ok

@@ -143,6 +143,25 @@ def test_numbers_edited_by_hand(world, board):
     assert {p.path for p in validate_leaderboard(board, check_manifest=False).problems} == {path}
 
 
+def test_headline_classes_must_follow_the_entrys_rule(world):
+    entry = _mtr(world)
+    assert entry["metrics"]["test_seen"]["headline_classes"] == ["easy"]  # medium has 9 agents in test_seen
+    assert entry["evaluation"]["balanced_classes"] == "common" and entry["evaluation"]["min_class_agents"] == 50
+    # Claiming another class set (even with the headline recomputed over it) is caught.
+    entry["metrics"]["test_unseen"]["headline_classes"] = ["easy", "medium"]
+    errors = consistency_errors(entry)
+    assert any("headline_classes is ['easy', 'medium'], but the rule 'common'" in e for e in errors)
+    # Without the record, the entry's evaluation rule decides; a record of a lower threshold is honoured.
+    entry = _mtr(world)
+    for split in ("test_seen", "test_unseen"):
+        del entry["metrics"][split]["headline_classes"]
+    assert consistency_errors(entry) == []
+    entry["evaluation"]["min_class_agents"] = 5  # then medium (9 and 29) would enter: the headlines disagree
+    assert any("balanced mean of its difficulty classes (easy, medium)" in e for e in consistency_errors(entry))
+    entry["evaluation"]["balanced_classes"] = "median"
+    assert consistency_errors(entry) == ["evaluation.balanced_classes 'median' is not one of ('common', 'paper')"]
+
+
 def test_agent_count_differs_from_the_split(world, board):
     entry = _mtr(world)
     entry["metrics"]["test_seen"]["n_agents"] += 1

@@ -28,6 +28,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--reference", default="mtr",
                         help="method whose Seen values the relative changes divide by (default mtr); "
                              "'none': each method's own Seen")
+    render.add_argument("--min-class-agents", type=int, default=None,
+                        help="scored agents a difficulty class needs in both test splits to enter a board's values "
+                             "(default: the evaluation's, EvalConfig.min_class_agents)")
+    render.add_argument("--balanced-classes", default=None, metavar="RULE",
+                        help="common (the same classes on both sides; default) or paper (each split's own "
+                             "non-empty classes)")
     render.set_defaults(func=run_render)
 
     add = verbs.add_parser("add", help="write an entry from `longcomp train` run folders (one per seed)")
@@ -68,7 +74,9 @@ def run_render(args: argparse.Namespace) -> int:
     from longcomp_bench.leaderboard import render_leaderboard
 
     reference = None if args.reference.lower() == "none" else args.reference
-    out = render_leaderboard(_leaderboard_dir(args.dir), args.out, reference=reference)
+    options = {k: v for k, v in (("min_class_agents", args.min_class_agents), ("rule", args.balanced_classes))
+               if v is not None}
+    out = render_leaderboard(_leaderboard_dir(args.dir), args.out, reference=reference, **options)
     print(f"rendered {out.n_entries} entries ({out.n_boards} tables) to {out.readme} and {out.html}")
     return 0
 
