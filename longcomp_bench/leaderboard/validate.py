@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from longcomp_bench.evaluation.constants import GAP_METRICS, METRIC_NAMES
 from longcomp_bench.errors import ConfigError
+from longcomp_bench.evaluation.constants import GAP_METRICS, METRIC_NAMES
 from longcomp_bench.evaluation.stratify import (
     BALANCE_RULES,
     DIFFICULTY_CLASSES,
