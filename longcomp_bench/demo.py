@@ -56,6 +56,7 @@ from longcomp_bench.contexts.config import ContextConfig
 from longcomp_bench.demo_report import DemoTable
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.constants import SETTING_NAMES
+from longcomp_bench.evaluation.stratify import MIN_CLASS_AGENTS
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.parallel import Executor, ProcessExecutor, SequentialExecutor
 
@@ -122,6 +123,8 @@ class DemoPlan:
         data: agent-centric sample geometry instead of the preset's.
         projection: 2-D projection of the context latents in the figures: ``auto`` (UMAP when
             installed, else PCA), ``umap`` or ``pca``.
+        min_class_agents: scored agents a difficulty class needs in both test splits of every
+            method of a setting to enter the table's balanced values (``EvalConfig.min_class_agents``).
     """
 
     scale: str
@@ -135,6 +138,7 @@ class DemoPlan:
     model: MTRConfig | None = None
     data: AgentCentricConfig | None = None
     projection: str = "auto"
+    min_class_agents: int = MIN_CLASS_AGENTS
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
@@ -146,6 +150,8 @@ class DemoPlan:
             raise ConfigError(f"the demo needs at least one scenario, got {self.n_scenarios}")
         if self.projection not in PROJECTIONS:
             raise ConfigError(f"projection must be one of {', '.join(PROJECTIONS)}, got {self.projection!r}")
+        if self.min_class_agents < 1:
+            raise ConfigError(f"min_class_agents must be >= 1, got {self.min_class_agents}")
 
     @property
     def learned(self) -> tuple[str, ...]:
@@ -186,7 +192,8 @@ class DemoPlan:
                 "preset": self.preset, "epochs": self.epochs, "max_steps": self.max_steps,
                 "label_config": asdict(self.label_config), "refit_config": asdict(self.refit_config),
                 "model": None if self.model is None else self.model.to_dict(),
-                "data": None if self.data is None else self.data.to_dict(), "projection": self.projection}
+                "data": None if self.data is None else self.data.to_dict(), "projection": self.projection,
+                "min_class_agents": self.min_class_agents}
 
 
 def plan_for(scale: str, methods: Sequence[str] | None = None) -> DemoPlan:
@@ -884,16 +891,27 @@ class _Demo:
     def evaluate(self) -> tuple[str, str, Sequence[Path]]:
         from longcomp_bench.demo_report import TableRow, build_table, row_from_result
         from longcomp_bench.evaluation import EvalResult
+        from longcomp_bench.evaluation.result import rebalance_together
 
         rows = []
-        for outcome in sorted(self.runs, key=lambda r: (SETTING_NAMES.index(r.setting), self.plan.methods.index(r.method))):
+        outcomes = sorted(self.runs, key=lambda r: (SETTING_NAMES.index(r.setting), self.plan.methods.index(r.method)))
+        results = {id(o): EvalResult.load(Path(o.run_dir) / "evaluation.json") for o in outcomes
+                   if o.status != "failed"}
+        # The table sets every method of a setting side by side: one choice of classes for all of them.
+        balances = {}
+        for setting in SETTING_NAMES:
+            mine = [o for o in outcomes if o.setting == setting and id(o) in results]
+            if mine:
+                balanced, balances[setting] = rebalance_together([results[id(o)] for o in mine],
+                                                                 min_class_agents=self.plan.min_class_agents)
+                results.update({id(o): r for o, r in zip(mine, balanced)})
+        for outcome in outcomes:
             if outcome.status == "failed":
                 rows.append(TableRow(setting=outcome.setting, method=outcome.method, status="failed",
                                      message=outcome.message, run_dir=outcome.run_dir))
                 continue
-            result = EvalResult.load(Path(outcome.run_dir) / "evaluation.json")
-            rows.append(row_from_result(result, outcome.run_dir))
-        self.table = build_table(rows, self.dataset, SPLIT_VERSION, budget=self.plan.budget())
+            rows.append(row_from_result(results[id(outcome)], outcome.run_dir))
+        self.table = build_table(rows, self.dataset, SPLIT_VERSION, budget=self.plan.budget(), balances=balances)
         scored = [r for r in self.table.rows if r.status == "ok"]
         if not scored:
             raise ConfigError("no run produced scores; see the baselines stage")
@@ -980,7 +998,7 @@ class _Demo:
                 _write_log(self.paths["logs"] / f"leaderboard-{row.setting}-{row.method}.log", exc)
         if not written:
             return None
-        return render_leaderboard(root).html
+        return render_leaderboard(root, min_class_agents=self.plan.min_class_agents).html
 
     def write_html(self, board: Path | None) -> Path:
         from longcomp_bench.demo_report import (

@@ -17,12 +17,13 @@ import html
 import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
 from longcomp_bench.evaluation.constants import GAP_METRICS, SEEN_SPLIT, SETTING_NAMES, UNSEEN_SPLIT
 from longcomp_bench.evaluation.result import EvalResult, generalization_gap, relative_change
+from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES, NO_CLASS, ClassBalance
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 
 REFERENCE_METHOD: Final = "mtr"  # relative changes divide by this method's Seen values (paper Table I)
@@ -51,6 +52,10 @@ def _pct(value: float | None) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{100.0 * value:+.1f}%"
 
 
+def _share(n: int, total: int) -> str:
+    return "n/a" if total == 0 else f"{100.0 * n / total:.1f}%"
+
+
 # ------------------------------------------------------------------------------------------------
 # The table
 # ------------------------------------------------------------------------------------------------
@@ -73,6 +78,7 @@ class TableRow:
         own_gap_ci: bootstrap interval of ``own_gap``.
         n_seen / n_unseen: agents scored in test_seen / test_unseen.
         run_dir: the run folder the numbers come from.
+        no_class: split -> (agents of no difficulty class, agents scored), when known.
     """
 
     setting: str
@@ -90,6 +96,7 @@ class TableRow:
     n_seen: int = 0
     n_unseen: int = 0
     run_dir: str = ""
+    no_class: dict[str, tuple[int, int]] | None = None
 
     @property
     def name(self) -> str:
@@ -110,6 +117,7 @@ class TableRow:
             "own_gap": _finite(self.own_gap),
             "own_gap_ci": None if self.own_gap_ci is None else [_finite(v) for v in self.own_gap_ci],
             "n_seen": self.n_seen, "n_unseen": self.n_unseen, "run_dir": self.run_dir,
+            "no_class": None if self.no_class is None else {k: list(v) for k, v in self.no_class.items()},
         }
 
 
@@ -125,6 +133,8 @@ def row_from_result(result: EvalResult, run_dir: str | os.PathLike[str] = "") ->
         seen_ci=dict(seen.ci) if seen and seen.ci else None, unseen_ci=dict(unseen.ci) if unseen and unseen.ci else None,
         own_gap=own_gap, own_gap_ci=comparison.gap_ci if comparison is not None else None,
         n_seen=seen.n_scored if seen else 0, n_unseen=unseen.n_scored if unseen else 0, run_dir=str(run_dir),
+        no_class={name: (s.by_difficulty[NO_CLASS].n if NO_CLASS in s.by_difficulty else 0, s.n_scored)
+                  for name, s in result.splits.items()},
     )
 
 
@@ -160,6 +170,8 @@ class DemoTable:
         references: setting -> the method whose Seen values the relative changes divide by
             (None: each method's own Seen).
         budget: one line saying what the learned methods were trained with.
+        balances: setting -> the difficulty classes every value of the setting averages
+            (``rebalance_together`` over its methods' results), when known.
     """
 
     dataset: str
@@ -167,6 +179,7 @@ class DemoTable:
     rows: tuple[TableRow, ...]
     references: dict[str, str | None]
     budget: str = ""
+    balances: dict[str, ClassBalance] = field(default_factory=dict)
 
     def settings(self) -> list[str]:
         present = {r.setting for r in self.rows}
@@ -180,6 +193,24 @@ class DemoTable:
         against = f"relative change vs {display_name(ref)}'s Seen" if ref else "relative change vs own Seen"
         return (f"{SETTING_TITLES.get(setting, setting)} ({self.dataset} v{self.version}; difficulty-balanced "
                 f"values in metres; in parentheses: {against})")
+
+    def classes_line(self, setting: str) -> str:
+        """Which classes the setting's values average and why, the per-class counts and the no-class share."""
+        balance = self.balances.get(setting)
+        if balance is None:
+            return ""
+        text = balance.describe()
+        parts = [f"Difficulty classes: {text[:1].upper()}{text[1:]}."]
+        splits = [s for s in (SEEN_SPLIT, UNSEEN_SPLIT) if s in balance.counts]
+        counts = " · ".join(f"{c} " + " / ".join(f"{balance.counts[s][c]:,}" for s in splits) for c in DIFFICULTY_CLASSES)
+        first = next((r for r in self.rows_of(setting) if r.no_class), None)
+        if first is not None and first.no_class is not None:
+            none = " / ".join(f"{first.no_class[s][0]:,} ({_share(*first.no_class[s])})" for s in splits
+                              if s in first.no_class)
+            counts += f" · {NO_CLASS} (no 6 s value, never balanced) {none}"
+        labels = " / ".join("Seen" if s == SEEN_SPLIT else "Unseen" for s in splits)
+        parts.append(f"Scored agents ({labels}): {counts}.")
+        return " ".join(parts)
 
     def _cells(self, row: TableRow) -> list[str]:
         if row.status != "ok":
@@ -221,6 +252,8 @@ class DemoTable:
             for r in rows:
                 lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() if len(r) == len(header)
                              else f"{r[0].ljust(widths[0])}  {r[1]}")
+            if self.classes_line(setting):
+                lines.append(self.classes_line(setting))
         if self.budget:
             lines += ["", self.budget]
         lines.append("Own gap: mean relative change of a method's Unseen over its own Seen values (ADE, FDE, "
@@ -239,6 +272,8 @@ class DemoTable:
                     cells = cells + [""] * (len(self.header()) - 2)
                 lines.append("| " + " | ".join([row.name, *cells]).replace("\n", " ") + " |")
             lines.append("")
+            if self.classes_line(setting):
+                lines += [self.classes_line(setting), ""]
         if self.budget:
             lines += [self.budget, ""]
         return "\n".join(lines)
@@ -258,16 +293,24 @@ class DemoTable:
                 body.append(f"<tr><th scope=\"row\">{html.escape(row.name)}</th>{tds}</tr>")
             parts.append(f"<table><caption>{html.escape(self._caption(setting))}</caption><thead><tr>{head}"
                          f"</tr></thead><tbody>{''.join(body)}</tbody></table>")
+            if self.classes_line(setting):
+                parts.append(f'<p class="classes">{html.escape(self.classes_line(setting))}</p>')
         return "\n".join(parts)
 
     def to_dict(self) -> dict[str, Any]:
         return {"dataset": self.dataset, "version": self.version, "references": dict(self.references),
-                "budget": self.budget, "rows": [r.to_dict() for r in self.rows]}
+                "budget": self.budget, "rows": [r.to_dict() for r in self.rows],
+                "classes": {s: b.to_dict() for s, b in self.balances.items()}}
 
 
 def build_table(rows: Sequence[TableRow], dataset: str, version: str, *, budget: str = "",
-                reference: str | None = REFERENCE_METHOD) -> DemoTable:
-    """Group rows by setting and fill their relative changes against ``reference``'s Seen values."""
+                reference: str | None = REFERENCE_METHOD,
+                balances: Mapping[str, ClassBalance] | None = None) -> DemoTable:
+    """Group rows by setting and fill their relative changes against ``reference``'s Seen values.
+
+    The rows of a setting must average the same difficulty classes (``rebalance_together``; the
+    choice is ``balances[setting]``), so that the relative changes compare like with like.
+    """
     out: list[TableRow] = []
     references: dict[str, str | None] = {}
     for setting in SETTING_NAMES:
@@ -275,7 +318,8 @@ def build_table(rows: Sequence[TableRow], dataset: str, version: str, *, budget:
         if filled:
             references[setting] = used
             out.extend(filled)
-    return DemoTable(dataset=dataset, version=version, rows=tuple(out), references=references, budget=budget)
+    return DemoTable(dataset=dataset, version=version, rows=tuple(out), references=references, budget=budget,
+                     balances=dict(balances or {}))
 
 
 def own_gap_of(row: TableRow) -> float | None:

@@ -37,8 +37,9 @@ def tiny_plan(n_scenarios: int = 24, methods: tuple[str, ...] = METHODS) -> Demo
     """Every stage, in seconds: a few scenarios, one training step of a very small MTR."""
     model = MTRConfig.tiny("mtr", d_model=16, encoder_ffn_dim=32, decoder_ffn_dim=32, agent_hidden=16,
                            map_hidden=16, head_hidden=16, num_decoder_layers=1, num_intention_points=8)
+    # A few dozen test agents: a difficulty class enters the table's values with one agent on each side.
     return DemoPlan("quick", n_scenarios, methods=methods, epochs=1, max_steps=1, label_config=FAST_CONTEXTS,
-                    refit_config=FAST_CONTEXTS, model=model, projection="pca",
+                    refit_config=FAST_CONTEXTS, model=model, projection="pca", min_class_agents=1,
                     data=AgentCentricConfig(max_neighbors=8, max_polylines=16, scenarios_per_shard=8))
 
 
@@ -77,21 +78,34 @@ def test_table_has_every_method_on_both_settings_with_relative_changes(tiny_demo
     assert {(r.setting, r.method) for r in table.rows} == {(s, m) for s in SETTINGS for m in METHODS}
     for setting in SETTINGS:
         assert table.references[setting] == "mtr"
-        mtr = EvalResult.load(Path(tiny_demo.out / "runs" / "quick" / setting / "mtr" / "evaluation.json"))
-        mtr_seen = mtr.splits["test_seen"].headline
+        # Every value of a setting averages the classes present (>= 1 agent) in both test splits of every run.
+        runs = {r.method: EvalResult.load(Path(r.run_dir) / "evaluation.json") for r in table.rows_of(setting)}
+        classes = [c for c in ("easy", "medium", "hard")
+                   if all(s.by_difficulty.get(c) is not None and s.by_difficulty[c].n >= 1
+                          for res in runs.values() for s in res.splits.values())]
+        balance = table.balances[setting]
+        assert classes and balance.common == tuple(classes) and balance.min_class_agents == 1
+
+        def balanced(result, split, metric):
+            return sum(result.splits[split].by_difficulty[c].means[metric] for c in classes) / len(classes)
+
+        mtr_seen = {m: balanced(runs["mtr"], "test_seen", m) for m in ("min_ade", "min_fde", "brier_min_fde")}
         for row in table.rows_of(setting):
             assert row.status == "ok" and row.n_seen > 0 and row.n_unseen > 0
-            own = EvalResult.load(Path(row.run_dir) / "evaluation.json")
+            own = runs[row.method]
             for metric in ("min_ade", "min_fde", "brier_min_fde"):
-                unseen = own.splits["test_unseen"].headline[metric]
-                assert row.unseen[metric] == unseen and math.isfinite(unseen)
+                unseen = balanced(own, "test_unseen", metric)
+                assert row.unseen[metric] == pytest.approx(unseen, rel=1e-12) and math.isfinite(unseen)
                 assert row.relative_unseen[metric] == pytest.approx(unseen / mtr_seen[metric] - 1.0)
                 assert row.relative_seen[metric] == pytest.approx(row.seen[metric] / mtr_seen[metric] - 1.0)
-            assert row.own_gap == pytest.approx(own.comparison.gap)
+            assert row.own_gap == pytest.approx(
+                sum(balanced(own, "test_unseen", m) / balanced(own, "test_seen", m) - 1
+                    for m in ("min_ade", "min_fde", "brier_min_fde")) / 3)
     text = table.text()
     for name in ("Constant velocity", "Kalman (6 modes)", "MTR + TMN-Inspired", "MTR + Auxiliary", "MTR + Both"):
         assert text.count(name) == 2  # one row per setting
     assert "Seen Brier-FDE" in text and "Unseen ADE" in text and "(-)" in text
+    assert text.count("Difficulty classes: The balanced headline averages") == 2 and "Scored agents (Seen / Unseen)" in text
     saved = json.loads((tiny_demo.out / "results.json").read_text())
     assert len(saved["rows"]) == 2 * len(METHODS)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
@@ -20,13 +20,18 @@ from longcomp_bench.evaluation.constants import (
     UNSEEN_SPLIT,
 )
 from longcomp_bench.evaluation.stratify import (
+    DEFAULT_BALANCE_RULE,
     DIFFICULTY_CLASSES,
+    MIN_CLASS_AGENTS,
     NO_CLASS,
     ClassBalance,
     GroupStats,
     WorstGroup,
     balanced_means,
+    choose_headline_classes,
+    class_counts,
     non_empty_classes,
+    smallest_counts,
 )
 from longcomp_bench.io.atomic import atomic_write_text
 
@@ -479,6 +484,24 @@ class EvalResult:
             ci = "" if comp.gap_ci is None else f"  [CI {_pct(comp.gap_ci[0])}, {_pct(comp.gap_ci[1])}]"
             lines.append(f"generalization gap: {_pct(comp.gap)}{ci}")
         return lines
+
+
+def rebalance_together(
+    results: Sequence[EvalResult],
+    rule: str = DEFAULT_BALANCE_RULE,
+    min_class_agents: int = MIN_CLASS_AGENTS,
+) -> tuple[list[EvalResult], ClassBalance]:
+    """Results set side by side in one table (methods of one setting), over one choice of classes.
+
+    The classes are chosen once over every split of every result (each class's smallest count
+    over the results, ``smallest_counts``), then each result is ``rebalanced`` with that choice.
+
+    Returns:
+        The rebalanced results, in order, and the choice.
+    """
+    counts = smallest_counts([{s: class_counts(r.by_difficulty) for s, r in res.splits.items()} for res in results])
+    balance = choose_headline_classes(counts, rule, min_class_agents)
+    return [res.rebalanced(balance) for res in results], balance
 
 
 def _fmt(value: float) -> str:

@@ -244,6 +244,20 @@ class ClassBalance:
         )
 
 
+def smallest_counts(members: Sequence[Mapping[str, Mapping[str, int]]]) -> dict[str, dict[str, int]]:
+    """split -> class -> the smallest count over ``members`` (each split -> class -> scored agents).
+
+    Results (or leaderboard entries) set side by side in one table are scored on the same agents,
+    so their counts agree; the smallest keeps a class only if it qualifies in every one of them.
+    """
+    splits: list[str] = []
+    for member in members:
+        splits += [s for s in member if s not in splits]
+    return {
+        s: {c: min(int(m[s].get(c, 0)) for m in members if s in m) for c in DIFFICULTY_CLASSES} for s in splits
+    }
+
+
 def choose_headline_classes(
     counts: Mapping[str, Mapping[str, int]],
     rule: str = DEFAULT_BALANCE_RULE,

@@ -47,6 +47,7 @@ from longcomp_bench.evaluation.stratify import (
     NO_CLASS,
     ClassBalance,
     choose_headline_classes,
+    smallest_counts,
 )
 from longcomp_bench.leaderboard.entry import read_entries, write_text
 from longcomp_bench.leaderboard.plots import (
@@ -189,10 +190,7 @@ def board_balance(
     entries: Sequence[Mapping[str, Any]], rule: str = DEFAULT_BALANCE_RULE, min_class_agents: int = MIN_CLASS_AGENTS
 ) -> ClassBalance:
     """The classes of a board: chosen by ``rule`` over both test splits of every entry at once."""
-    counts = {
-        split: {c: min(entry_class_counts(e, split)[c] for e in entries) for c in DIFFICULTY_CLASSES}
-        for split in (SEEN_SPLIT, UNSEEN_SPLIT)
-    }
+    counts = smallest_counts([{s: entry_class_counts(e, s) for s in (SEEN_SPLIT, UNSEEN_SPLIT)} for e in entries])
     return choose_headline_classes(counts, rule, min_class_agents)
 
 
