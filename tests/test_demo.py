@@ -86,7 +86,7 @@ def test_table_has_every_method_on_both_settings_with_relative_changes(tiny_demo
         balance = table.balances[setting]
         assert classes and balance.common == tuple(classes) and balance.min_class_agents == 1
 
-        def balanced(result, split, metric):
+        def balanced(result, split, metric, classes=tuple(classes)):
             return sum(result.splits[split].by_difficulty[c].means[metric] for c in classes) / len(classes)
 
         mtr_seen = {m: balanced(runs["mtr"], "test_seen", m) for m in ("min_ade", "min_fde", "brier_min_fde")}

@@ -7,6 +7,8 @@ loads numpy only, and writing a submission needs neither torch nor pyarrow):
 * ``GroundTruth``, ``build_gt_cache``, ``save_gt``, ``load_gt``: the ground-truth cache;
 * ``Evaluator``, ``EvalConfig``: the streaming, self-describing evaluator;
 * ``evaluate``, ``validate_submission``: the entry points; ``EvalResult``: what ``evaluate`` returns;
+* ``ClassBalance``: which difficulty classes the headlines average; ``rebalance_together``: one
+  choice of classes for results set side by side;
 * ``agent_metrics``: the per-agent metric kernel; ``export_av2``: the Argoverse 2 export.
 """
 
@@ -31,6 +33,8 @@ _EXPORTS: Final = {
     "EvalResult": "result",
     "SplitResult": "result",
     "Comparison": "result",
+    "rebalance_together": "result",
+    "ClassBalance": "stratify",
     "evaluate": "api",
     "validate_submission": "api",
     "ValidationReport": "api",

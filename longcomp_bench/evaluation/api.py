@@ -324,14 +324,19 @@ def evaluate(
         reference: a reference method's result (or results.json) for the relative changes and the
             gap; default the evaluated method's own Seen values.
         method: name shown in results (default: the submission's meta).
-        config: evaluation options (bootstrap replicates, seed, thresholds, streaming batch size).
+        config: evaluation options (bootstrap replicates, seed, thresholds, streaming batch size,
+            and which difficulty classes the balanced headline averages: by default those with at
+            least ``min_class_agents`` scored agents in every split scored here and in the
+            reference's Seen split, the same for all; one split scored alone uses its own).
         progress: progress bars on stderr.
         allow_shadowing: score on a split that claims a shipped frozen (dataset, setting,
             version) with another manifest; it warns, and the result records it
             (``EvalResult.shadowed_split``). Refused (``ManifestError``) otherwise.
 
     Returns:
-        The result, with ``.to_dict()``, ``.to_json()`` and ``.table()``.
+        The result, with ``.to_dict()``, ``.to_json()`` and ``.table()``; ``.class_balance`` says
+        which classes the headlines average and why any was left out (also warned on stderr as a
+        ``HeadlineClassWarning``).
 
     Raises:
         SubmissionError: anything wrong with the submission (named agents, counts).
