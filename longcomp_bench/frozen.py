@@ -26,6 +26,7 @@ from longcomp_bench.splits.config import SplitConfig
 
 if TYPE_CHECKING:
     from longcomp_bench.contexts.config import ContextConfig
+    from longcomp_bench.synth import SynthConfig
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,7 @@ class FrozenRecipe:
         version: manifest version.
         scenarios: number of synthetic scenarios generated.
         synth_seed: generator seed.
+        generator: synthetic generator version (``SynthConfig.preset``): ``v1`` or ``v2``.
         agents: focal agents characterized (``tracks_to_predict`` or ``all``).
         context_seed: seed of the context autoencoders and k-means.
         split_seed: seed of the uniform seen split.
@@ -52,6 +54,7 @@ class FrozenRecipe:
     version: str
     scenarios: int
     synth_seed: int = 0
+    generator: str = "v1"
     agents: str = "tracks_to_predict"
     context_seed: int = 0
     split_seed: int = 0
@@ -59,6 +62,13 @@ class FrozenRecipe:
     final_step: str = "closest"
     ships_context_model: bool = True
     context_options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def synth_config(self) -> SynthConfig:
+        """The generator configuration of the build."""
+        from longcomp_bench.synth import SynthConfig
+
+        return SynthConfig.preset(self.generator)
 
     @property
     def context_config(self) -> ContextConfig:
@@ -78,8 +88,10 @@ class FrozenRecipe:
         rule = "" if self.closed_world_rule == SplitConfig.closed_world_rule else (
             f" --closed-world-rule {self.closed_world_rule}")
         rule += "" if self.final_step == SplitConfig.final_step else f" --final-step {self.final_step}"
+        generator = "" if self.generator == "v1" else f" --generator {self.generator}"
         return [
-            f"longcomp synth --scenarios {self.scenarios} --seed {self.synth_seed} --out {work}/db --workers 2",
+            f"longcomp synth --scenarios {self.scenarios} --seed {self.synth_seed}{generator} --out {work}/db "
+            "--workers 2",
             f"longcomp characterize {work}/db --out {work}/features --agents {self.agents} --workers 2",
             f"longcomp label {work}/features --out {work}/contexts --seed {self.context_seed}"
             + "".join(f" --{_LABEL_FLAGS[name]} {value}" for name, value in self.context_options) + " --workers 2",
@@ -106,6 +118,13 @@ FROZEN_RECIPES: Final = {
                                           closed_world_rule="alternate", final_step="first_reaching",
                                           ships_context_model=False,
                                           context_options=(("n_fits", 1), ("dec_init", "kmeans"))),
+    # v2: generator v2's difficulty tail, sized so that every difficulty class holds at least
+    # min_class_agents scored agents in both test splits of both settings (docs/splits.md).
+    # Each space is fitted on at most 10,000 agents (the paper fits on a sample too), with the
+    # medoid of three anchored fits (docs/contexts.md, Stability of a refit).
+    ("longcomp-synth", "2"): FrozenRecipe(dataset="longcomp-synth", version="2", scenarios=10000, generator="v2",
+                                          context_options=(("n_fits", 3), ("dec_init", "anchor"),
+                                                           ("max_fit_agents", 10000))),
 }
 
 
@@ -293,7 +312,8 @@ def materialize(
     start = time.perf_counter()
     expected = card_fingerprint(frozen, splits_dir)
     executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
-    db = write_synthetic_database(out, frozen.scenarios, seed=frozen.synth_seed, executor=executor)
+    db = write_synthetic_database(out, frozen.scenarios, seed=frozen.synth_seed, config=frozen.synth_config,
+                                  executor=executor)
     fingerprint = database_fingerprint(db)
     if fingerprint == expected:
         return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start)
@@ -349,7 +369,7 @@ def regenerate(
     work = Path(work_dir)
     executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
     db = write_synthetic_database(work / "db", scenarios or frozen.scenarios, seed=frozen.synth_seed,
-                                  executor=executor)
+                                  config=frozen.synth_config, executor=executor)
     features = characterize_database(db, work / "features", FeatureConfig(), agents=frozen.agents,
                                      executor=executor)
     model = None if refit else load_context_model(frozen.dataset, frozen.version, splits_dir)

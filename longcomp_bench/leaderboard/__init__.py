@@ -1,7 +1,7 @@
 """longcomp_bench.leaderboard: entries (one JSON per method and setting), validation and rendering.
 
 * ``make_entry`` / ``entry_from_runs``: an entry from ``evaluate()`` results (one or several seeds),
-  ``write_entry`` / ``read_entry``: ``<leaderboard>/<dataset>/<setting>/<method>.json``;
+  ``write_entry`` / ``read_entry``: ``<leaderboard>/<dataset>/v<version>/<setting>/<method>.json``;
 * ``ENTRY_SCHEMA`` (a JSON Schema) and ``check_entry_schema``;
 * ``validate_leaderboard``: every entry against the schema, itself and its registered split;
 * ``render_leaderboard``: ``README.md`` in the paper's Table I layout and a static ``index.html``.

@@ -1,6 +1,6 @@
 """Building, writing and reading leaderboard entries.
 
-An entry is one JSON file, ``<leaderboard>/<dataset>/<setting>/<method>.json``, made from the
+An entry is one JSON file, ``<leaderboard>/<dataset>/v<version>/<setting>/<method>.json``, made from the
 ``evaluate()`` results of a method on both test splits of a setting, over one or several training
 seeds (``docs/leaderboard.md`` describes every field):
 
@@ -504,8 +504,12 @@ def write_text(path: str | os.PathLike[str], text: str) -> None:
 
 
 def entry_path(entry: Mapping[str, Any], leaderboard_dir: str | os.PathLike[str]) -> Path:
-    """``<leaderboard_dir>/<dataset>/<setting>/<method>.json``."""
-    return Path(leaderboard_dir) / entry["dataset"] / entry["setting"] / f"{entry['method']}{ENTRY_SUFFIX}"
+    """``<leaderboard_dir>/<dataset>/v<manifest_version>/<setting>/<method>.json``.
+
+    The split version is part of the path: one method has one entry per benchmark version.
+    """
+    return (Path(leaderboard_dir) / entry["dataset"] / f"v{entry['manifest_version']}" / entry["setting"]
+            / f"{entry['method']}{ENTRY_SUFFIX}")
 
 
 def entry_json(entry: Mapping[str, Any]) -> str:
@@ -558,9 +562,9 @@ def _reject_constant(name: str) -> float:
 
 
 def entry_files(leaderboard_dir: str | os.PathLike[str]) -> list[Path]:
-    """The entry files of a leaderboard folder, ``<dataset>/<setting>/<method>.json``, sorted."""
+    """The entry files of a leaderboard folder, ``<dataset>/v<version>/<setting>/<method>.json``, sorted."""
     root = Path(leaderboard_dir)
-    return sorted(p for p in root.glob(f"*/*/*{ENTRY_SUFFIX}") if p.is_file())
+    return sorted(p for p in root.glob(f"*/*/*/*{ENTRY_SUFFIX}") if p.is_file())
 
 
 def read_entries(leaderboard_dir: str | os.PathLike[str]) -> list[tuple[Path, dict[str, Any]]]:

@@ -3,7 +3,7 @@
 Three layers of checks, each reported per file:
 
 1. the schema (``longcomp_bench.leaderboard.schema``);
-2. internal consistency: the file sits at ``<dataset>/<setting>/<method>.json`` of its own fields;
+2. internal consistency: the file sits at ``<dataset>/v<version>/<setting>/<method>.json`` of its own fields;
    each headline is the balanced mean of the difficulty classes its evaluation's rule chose
    (``entry_headline_classes``); the headline is the mean of the
    seeds' values and ``headline_std`` their standard deviation; the gap follows from the headlines;
@@ -374,7 +374,7 @@ def validate_entry(
         expected = entry_path(entry, root)
         if Path(path).resolve() != expected.resolve():
             errors.append(
-                f"the file should be {expected.relative_to(root)} (<dataset>/<setting>/<method>.json of its "
+                f"the file should be {expected.relative_to(root)} (<dataset>/v<version>/<setting>/<method>.json of its "
                 f"fields), not {Path(path).resolve().relative_to(Path(root).resolve())}"
             )
     errors.extend(consistency_errors(entry))
@@ -414,8 +414,8 @@ def validate_leaderboard(
     problems: list[Problem] = []
     cache: dict = {}
     for path in files:
-        if len(path.relative_to(root).parts) != 3:
-            problems.append(Problem(path, "an entry must sit at <dataset>/<setting>/<method>.json"))
+        if len(path.relative_to(root).parts) != 4:
+            problems.append(Problem(path, "an entry must sit at <dataset>/v<version>/<setting>/<method>.json"))
             continue
         try:
             entry = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant)

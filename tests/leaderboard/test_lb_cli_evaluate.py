@@ -43,7 +43,7 @@ def test_entry_from_evaluate(files, tmp_path, capsys):
                    "--train-seeds", "0", "1", "--num-parameters", "2513000", "--validation-score", "1.75",
                    "--code-url", "https://example.org/code", "--notes", "cpu preset")
     assert rc == 0
-    path = board / "toy-synth" / "open_world" / "mtr_both.json"
+    path = board / "toy-synth" / "v1" / "open_world" / "mtr_both.json"
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last.endswith(f"to {out} and its leaderboard entry to {path}")
     entry = read_entry(path)

@@ -153,7 +153,7 @@ def test_deterministic_bytes(world, tmp_path):
 def test_write_and_read(world, tmp_path):
     entry = _entry(world, world["seeds"], seed_values=[0, 1, 2])
     path = write_entry(entry, tmp_path)
-    assert path == tmp_path / "toy-synth" / "closed_world" / "mtr.json" == entry_path(entry, tmp_path)
+    assert path == tmp_path / "toy-synth" / "v1" / "closed_world" / "mtr.json" == entry_path(entry, tmp_path)
     assert read_entry(path) == json.loads(json.dumps(entry))
     assert sorted(p.name for p in path.parent.iterdir()) == ["mtr.json"]  # no temporary file left
     assert path.stat().st_mode & 0o044 == 0o044  # readable by others: it is published

@@ -112,7 +112,7 @@ def test_render_is_deterministic(world, tmp_path):
 def test_without_reference(world, tmp_path):
     board = tmp_path / "board"
     shutil.copytree(world["board"], board)
-    (board / "toy-synth" / "closed_world" / "mtr.json").unlink()
+    (board / "toy-synth" / "v1" / "closed_world" / "mtr.json").unlink()
     render_leaderboard(board)
     readme = (board / "README.md").read_text()
     closed = readme.split("· Closed world", 1)[1].split("· Open world", 1)[0]
@@ -185,7 +185,7 @@ def test_inconsistent_entry_is_refused(world, tmp_path):
     shutil.copytree(world["board"], board)
     entry = copy.deepcopy(_entries(world, "open_world")["mtr"])
     entry["metrics"]["test_seen"]["headline"]["min_ade"] = 0.1
-    path = board / "toy-synth" / "open_world" / "mtr.json"
+    path = board / "toy-synth" / "v1" / "open_world" / "mtr.json"
     path.write_text(entry_json(entry))
     with pytest.raises(EntryError, match=re.escape(str(path))):
         render_leaderboard(board)
@@ -236,7 +236,7 @@ def paper_board(tmp_path_factory):
                 del legacy["metrics"][split]["headline_classes"]
             for key in ("balanced_classes", "min_class_agents"):
                 del legacy["evaluation"][key]
-            path = root / "board" / "toy-synth" / "closed_world" / f"{entry['method']}.json"
+            path = root / "board" / "toy-synth" / "v1" / "closed_world" / f"{entry['method']}.json"
             path.write_text(json.dumps(legacy, indent=2) + "\n")
     render_leaderboard(root / "board")
     return {"board": root / "board", "entries": {e["method"]: e for e in entries}}

@@ -53,7 +53,7 @@ def test_add_from_a_run_folder(run, capsys):
     rc = main(["leaderboard", "add", str(run["run"]), "--command", command, "--dir", str(board),
                "--splits-dir", str(run["splits_dir"]), "--notes", "no training"])
     assert rc == 0
-    path = board / "toy-synth" / "closed_world" / "kalman.json"
+    path = board / "toy-synth" / "v1" / "closed_world" / "kalman.json"
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith(f"(1 seed) to {path}")
     entry = read_entry(path)
     assert (entry["method"], entry["display_name"], entry["num_parameters"]) == ("kalman", "Kalman (6 modes)", 0)

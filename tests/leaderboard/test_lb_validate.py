@@ -74,7 +74,7 @@ def test_hash_mismatch_with_the_shipped_split(world, board, tmp_path):
 def test_forged_hash(world, board):
     entry = _mtr(world)
     entry["manifest_sha256"] = "0" * 64
-    path = board / "toy-synth" / "closed_world" / "mtr.json"
+    path = board / "toy-synth" / "v1" / "closed_world" / "mtr.json"
     path.write_text(entry_json(entry))
     report = validate_leaderboard(board, splits_dir=world["world"].splits_dir)
     assert [p.path for p in report.problems] == [path]
@@ -145,7 +145,7 @@ def test_numbers_edited_by_hand(world, board):
     assert any("n_scored + n_excluded + n_missing" in e for e in errors)
     assert any("ci.min_ade: low" in e for e in errors)
     assert any("seeds.n is 2" in e for e in errors)
-    path = board / "toy-synth" / "closed_world" / "mtr.json"
+    path = board / "toy-synth" / "v1" / "closed_world" / "mtr.json"
     path.write_text(entry_json(entry))
     assert {p.path for p in validate_leaderboard(board, check_manifest=False).problems} == {path}
 
@@ -180,21 +180,21 @@ def test_agent_count_differs_from_the_split(world, board):
 
 def test_files_out_of_place(world, board):
     entry = _mtr(world)
-    misplaced = board / "toy-synth" / "closed_world" / "mtr_copy.json"
+    misplaced = board / "toy-synth" / "v1" / "closed_world" / "mtr_copy.json"
     misplaced.write_text(entry_json(entry))
     shallow = board / "toy-synth" / "stray.json"
     shallow.write_text("{}")
-    broken = board / "toy-synth" / "open_world" / "broken.json"
+    broken = board / "toy-synth" / "v1" / "open_world" / "broken.json"
     broken.write_text('{"method": ')
-    invalid = board / "toy-synth" / "open_world" / "invalid.json"
+    invalid = board / "toy-synth" / "v1" / "open_world" / "invalid.json"
     invalid.write_text(json.dumps({**entry, "setting": "open_world", "method": "invalid", "external_data": "yes"}))
     report = validate_leaderboard(board, splits_dir=world["world"].splits_dir)
     by_path = {}
     for p in report.problems:
         by_path.setdefault(p.path, []).append(p.message)
     assert set(by_path) == {misplaced, shallow, broken, invalid}
-    assert "should be toy-synth/closed_world/mtr.json" in by_path[misplaced][0]
-    assert "must sit at <dataset>/<setting>/<method>.json" in by_path[shallow][0]
+    assert "should be toy-synth/v1/closed_world/mtr.json" in by_path[misplaced][0]
+    assert "must sit at <dataset>/v<version>/<setting>/<method>.json" in by_path[shallow][0]
     assert "not valid JSON" in by_path[broken][0]
     assert any("external_data" in m for m in by_path[invalid])
     assert len(report.files) == 12
@@ -215,7 +215,7 @@ def test_cli(world, board, capsys):
     assert out[-1].startswith("8 leaderboard entries") and out[-1].endswith("are valid (schema, consistency and split hashes)")
     entry = _mtr(world)
     entry["manifest_sha256"] = "1" * 64
-    (board / "toy-synth" / "closed_world" / "mtr.json").write_text(entry_json(entry))
+    (board / "toy-synth" / "v1" / "closed_world" / "mtr.json").write_text(entry_json(entry))
     assert main(["leaderboard", "validate", str(board), "--splits-dir", splits]) == 1
     captured = capsys.readouterr()
     assert "mtr.json: manifest_sha256 1111" in captured.err

@@ -91,7 +91,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         metavar="PATH",
-        help="entry to write: a .json file, or a leaderboard folder (PATH/<dataset>/<setting>/<method>.json)",
+        help="entry to write: a .json file, or a leaderboard folder (PATH/<dataset>/v<version>/<setting>/<method>.json)",
     )
     lb.add_argument(
         "--other-seeds",
