@@ -90,7 +90,12 @@ def test_simple_baselines_write_scored_submissions(world, tmp_path):
         assert result  # scored by the evaluator
     cv = json.loads((tmp_path / "constant_velocity" / "run.json").read_text())["headline"]
     kalman = json.loads((tmp_path / "kalman" / "run.json").read_text())["headline"]
-    assert cv.keys() == kalman.keys() and cv != kalman
+    assert cv.keys() == kalman.keys()
+    # The micro world holds too few agents per class for a balanced headline (it may be null), so
+    # the two methods are told apart by their plain per-agent means.
+    means = {m: json.loads((tmp_path / m / "evaluation.json").read_text())["splits"]["test_seen"]["overall"]
+             for m in ("constant_velocity", "kalman")}
+    assert means["constant_velocity"] != means["kalman"]
 
 
 def test_learned_run_trains_predicts_and_repredicts(world, tmp_path):

@@ -91,7 +91,7 @@ def test_benchmark_names_and_the_hint_come_from_the_recipes() -> None:
 def test_split_scenarios_on_a_smaller_database_names_the_missing_ones_and_the_command(tiny) -> None:
     cards, _ = tiny
     reference = cards.parent / "reference"  # the 3-scenario database: v1 needs 1,500
-    split = load_split("closed_world", "test_seen")
+    split = load_split("closed_world", "test_seen", version="1")
     wanted = len(split.scenario_ids)
     with pytest.raises(ManifestError) as info:
         split.scenarios(reference)

@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.mark.parametrize("setting", SETTINGS)
 def test_frozen_manifests_load_and_partition_the_agents(setting: str) -> None:
-    parts = {name: load_split(setting, name) for name in SPLITS}
+    parts = {name: load_split(setting, name, version="1") for name in SPLITS}
     card = parts["train"].card
     assert card["dataset"] == "longcomp-synth" and str(card["version"]) == "1"
     sizes = {name: len(split) for name, split in parts.items()}
@@ -60,7 +60,7 @@ def test_registry_lists_the_frozen_manifests_with_their_hashes() -> None:
     registry = json.loads((splits_dir() / "registry.json").read_text())
     text = json.dumps(registry)
     for setting in SETTINGS:
-        assert load_split(setting, "val").sha256 in text
+        assert load_split(setting, "val", version="1").sha256 in text
 
 
 def test_wheel_ships_the_manifests_and_load_split_works_installed(tmp_path: Path) -> None:
@@ -77,15 +77,15 @@ def test_wheel_ships_the_manifests_and_load_split_works_installed(tmp_path: Path
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
                    check=True)
     code = ("import longcomp_bench, sys; from longcomp_bench import load_split; "
-            "s = load_split('closed_world', 'test_unseen'); "
+            "s = load_split('closed_world', 'test_unseen', version='1'); "
             "assert '_data' in str(longcomp_bench.resources.splits_dir()), longcomp_bench.resources.splits_dir(); "
             "print(len(s), s.sha256)")
     env = {**os.environ, "PYTHONPATH": str(target)}
     done = subprocess.run([sys.executable, "-c", "import longcomp_bench.resources;" + code], cwd=tmp_path, env=env,
                           check=True, capture_output=True, text=True)
     n, sha = done.stdout.split()
-    assert int(n) == len(load_split("closed_world", "test_unseen"))
-    assert sha == load_split("closed_world", "test_unseen").sha256
+    assert int(n) == len(load_split("closed_world", "test_unseen", version="1"))
+    assert sha == load_split("closed_world", "test_unseen", version="1").sha256
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,7 @@ def test_regenerating_v1_reproduces_its_agents_and_their_difficulty(regenerated_
     from longcomp_bench.features.store import read_features
 
     features = read_features(regenerated_v1 / "features")
-    frozen = pa.concat_tables([load_split("closed_world", name).manifest for name in SPLITS])
+    frozen = pa.concat_tables([load_split("closed_world", name, version="1").manifest for name in SPLITS])
     mine = {(s, int(t)): row for row, (s, t) in enumerate(zip(features.scenario_id, features.track_id))}
     keys = list(zip(frozen.column("scenario_id").to_pylist(), frozen.column("track_id").to_pylist()))
     assert set(mine) == set(keys)
