@@ -350,6 +350,7 @@ def make_entry(
     paper_url: str | None = None,
     external_data: bool = False,
     notes: str | None = None,
+    budget: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A leaderboard entry from ``evaluate()`` results on ``test_seen`` and ``test_unseen``.
 
@@ -377,6 +378,9 @@ def make_entry(
         code_url, paper_url: http(s) links.
         external_data: whether the method used data beyond the setting's train split.
         notes: free text: budget, preset, anything a reader needs to interpret the numbers.
+        budget: what the runs were trained with, recorded as the entry's ``budget`` (``preset``,
+            ``epochs``, ``max_steps``, ``epochs_trained``, ``steps``, ``batch_size``, ``n_seeds``,
+            ``device``); ``n_seeds`` must equal the number of seed results. None: no such field.
 
     Returns:
         The entry, a JSON-ready dict that passes ``check_entry_schema``.
@@ -488,6 +492,10 @@ def make_entry(
     }
     if shadow is not None:
         entry["shadowed_split"] = {k: str(shadow[k]) for k in SHADOW_FIELDS}
+    if budget is not None:
+        if budget.get("n_seeds") != len(evals):
+            raise EntryError(f"budget n_seeds {budget.get('n_seeds')!r} for {len(evals)} seed results")
+        entry["budget"] = dict(budget)
     check_entry_schema(entry, f"entry {name} ({first.dataset}/{first.setting})")
     return entry
 

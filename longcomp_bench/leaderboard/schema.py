@@ -123,6 +123,19 @@ SHADOWED_SPLIT: Final = _closed_object(
         "shipped_sha256": {"type": "string", "pattern": SHA256_PATTERN},
     }
 )
+# Optional: what a trained method's runs were given (``longcomp train-references`` writes it).
+BUDGET: Final = _closed_object(
+    {
+        "preset": {"type": "string", "minLength": 1},
+        "epochs": {"type": "integer", "minimum": 1},
+        "max_steps": {"type": ["integer", "null"], "minimum": 1},
+        "epochs_trained": COUNT,
+        "steps": COUNT,
+        "batch_size": {"type": "integer", "minimum": 1},
+        "n_seeds": {"type": "integer", "minimum": 1},
+        "device": {"type": "string", "minLength": 1},
+    }
+)
 _ENTRY_PROPERTIES: Final = {
     "format": {"type": "string", "enum": [ENTRY_FORMAT]},
     "method": {"type": "string", "pattern": METHOD_PATTERN},
@@ -176,8 +189,10 @@ _ENTRY_PROPERTIES: Final = {
 ENTRY_SCHEMA: Final = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "longcomp_bench leaderboard entry",
-    # Optional: only an entry scored on a split that shadows a shipped one has it.
-    **_closed_object({**_ENTRY_PROPERTIES, "shadowed_split": SHADOWED_SPLIT}, required=list(_ENTRY_PROPERTIES)),
+    # Optional: only an entry scored on a split that shadows a shipped one has ``shadowed_split``;
+    # ``budget`` only an entry of trained runs that recorded it.
+    **_closed_object({**_ENTRY_PROPERTIES, "shadowed_split": SHADOWED_SPLIT, "budget": BUDGET},
+                     required=list(_ENTRY_PROPERTIES)),
 }
 
 # ------------------------------------------------------------------------------------------------

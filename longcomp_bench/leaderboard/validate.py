@@ -196,6 +196,9 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
     n = entry["seeds"]["n"]
     if len(per_seed) != n:
         errors.append(f"seeds.n is {n}, but seeds.per_seed has {len(per_seed)} items")
+    budget = entry.get("budget")
+    if budget is not None and budget["n_seeds"] != n:
+        errors.append(f"budget.n_seeds is {budget['n_seeds']}, but seeds.n is {n}")
     for split in ENTRY_SPLITS:
         block = entry["metrics"][split]
         where = f"metrics.{split}"

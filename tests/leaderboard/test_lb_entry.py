@@ -257,3 +257,21 @@ def test_entry_from_runs(world, tmp_path):
         entry_from_runs(runs, command="x")
     with pytest.raises(EntryError, match="not a readable run record"):
         entry_from_runs([tmp_path / "nowhere"], command="x")
+
+
+def test_budget_is_recorded_checked_and_optional(world):
+    from longcomp_bench.leaderboard import consistency_errors, entry_schema_errors
+
+    budget = {"preset": "cpu", "epochs": 10, "max_steps": None, "epochs_trained": 10, "steps": 2340,
+              "batch_size": 32, "n_seeds": 3, "device": "cpu"}
+    entry = _entry(world, world["seeds"], budget=budget)
+    assert entry["budget"] == budget and consistency_errors(entry) == []
+    assert "budget" not in _entry(world, world["seeds"])  # entries without one keep their old bytes
+    with pytest.raises(EntryError, match="n_seeds"):
+        _entry(world, world["seeds"][:1], budget=budget)
+    wrong = json.loads(entry_json(entry))
+    wrong["budget"]["n_seeds"] = 1
+    assert consistency_errors(wrong) == ["budget.n_seeds is 1, but seeds.n is 3"]
+    wrong["budget"]["steps"] = -1
+    wrong["budget"]["extra"] = 1
+    assert entry_schema_errors(wrong) == ["budget.steps: -1 is below the minimum 0", "budget: unknown field 'extra'"]

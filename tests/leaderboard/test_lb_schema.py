@@ -33,7 +33,7 @@ def test_schema_is_plain_json_schema():
     text = json.dumps(ENTRY_SCHEMA)
     assert json.loads(text) == ENTRY_SCHEMA
     assert ENTRY_SCHEMA["$schema"].startswith("https://json-schema.org/")
-    assert set(ENTRY_SCHEMA["required"]) == set(ENTRY_SCHEMA["properties"]) - {"shadowed_split"}
+    assert set(ENTRY_SCHEMA["required"]) == set(ENTRY_SCHEMA["properties"]) - {"shadowed_split", "budget"}
 
 
 def test_validator_keywords():

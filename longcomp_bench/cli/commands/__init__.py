@@ -25,6 +25,7 @@ VERBS: Final[dict[str, str]] = {
     "split-stats": "print statistics of the split manifests in a splits folder",
     "synth": "generate synthetic WOMD-like scenarios (ScenarioNet database)",
     "train": "train a reference baseline on a setting, write test_seen/test_unseen submissions and scores",
+    "train-references": "train every learned reference (4 MTR variants x 2 settings), resumably; runs, entries, curves",
     "validate": "check a submission against the format and its split, without scoring",
     "verify-splits": "verify every split manifest registered in a splits folder",
 }
