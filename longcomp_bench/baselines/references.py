@@ -183,8 +183,10 @@ class RunStats:
         status: ``trained`` (trained and scored now), ``skipped`` (finished before, inputs unchanged).
         steps: optimisation steps of the run in total; ``steps_now``: of them, trained now.
         epochs_trained: epochs in its history.
-        samples_per_s: training samples per second of the steps trained now (None without any).
-        train_s: wall seconds of the steps trained now; ``wall_s``: of the whole run now
+        samples_per_s: training samples per second of the steps trained now (None without any);
+            ``samples_per_cpu_s``: per CPU-second of the process (all its threads).
+        train_s: wall seconds of the steps trained now (``train_cpu_s``: CPU seconds of the process
+            meanwhile, all its threads); ``wall_s``: of the whole run now
             (data reuse, training, validation, prediction, scoring); ``cpu_s``: CPU seconds of
             this process meanwhile (all its threads; 0 for a skipped run).
         peak_memory_bytes: peak resident set (CPU) or ``torch.cuda.max_memory_allocated`` (GPU)
@@ -202,7 +204,9 @@ class RunStats:
     steps_now: int = 0
     epochs_trained: int = 0
     samples_per_s: float | None = None
+    samples_per_cpu_s: float | None = None
     train_s: float = 0.0
+    train_cpu_s: float = 0.0
     wall_s: float = 0.0
     cpu_s: float = 0.0
     peak_memory_bytes: int | None = None
@@ -214,7 +218,8 @@ class RunStats:
         head = f"{self.method} {self.setting} seed {self.seed}: {self.status}"
         if self.status == "skipped":
             return f"{head} ({self.steps} steps, finished before)"
-        speed = f"{self.samples_per_s:.1f} samples/s" if self.samples_per_s is not None else "no step left"
+        speed = "no step left" if self.samples_per_s is None else f"{self.samples_per_s:.1f} samples/s" + (
+            "" if self.samples_per_cpu_s is None else f" ({self.samples_per_cpu_s:.1f} per CPU-second)")
         memory = (f"peak {self.memory_kind} {self.peak_memory_bytes / 2**30:.2f} GiB"
                   if self.peak_memory_bytes is not None else "peak memory unknown")
         return (f"{head}, {self.steps_now} of {self.steps} steps now, {speed}, {memory}, wall {self.wall_s:.0f} s"
@@ -501,14 +506,18 @@ def train_one(task: _RunTask) -> RunStats:
     steps = int(history[-1]["steps"]) if history else 0
     steps_now = steps - (int(before[-1]["steps"]) if before else 0)
     train_s = float(sum(h.get("train_s", 0.0) for h in new))
-    samples_per_s = steps_now * task.config.train.batch_size / train_s if steps_now and train_s > 0 else None
+    train_cpu_s = float(sum(h.get("train_cpu_s", 0.0) for h in new))
+    samples = steps_now * task.config.train.batch_size
+    samples_per_s = samples / train_s if samples and train_s > 0 else None
+    samples_per_cpu_s = samples / train_cpu_s if samples and train_cpu_s > 0 else None
     stats = RunStats(setting=task.setting, method=task.method, seed=task.seed, run_dir=str(run_dir), status="trained",
                      steps=steps, steps_now=steps_now, epochs_trained=len(history), samples_per_s=samples_per_s,
-                     train_s=train_s, wall_s=wall, cpu_s=cpu, peak_memory_bytes=memory.peak,
+                     samples_per_cpu_s=samples_per_cpu_s,
+                     train_s=train_s, train_cpu_s=train_cpu_s, wall_s=wall, cpu_s=cpu, peak_memory_bytes=memory.peak,
                      memory_kind=memory.kind, val_brier_min_fde=_best(history))
     session = {key: value for key, value in asdict(stats).items()
                if key not in ("setting", "method", "seed", "run_dir", "status")}
-    session.update(threads=task.threads, host=platform.node(), cpus=os.cpu_count(), ended=time.time())
+    session.update(threads=task.threads, cpus=os.cpu_count(), ended=time.time())
     _write_identity(run_dir, task.identity, "done", [*sessions, session])
     return stats
 

@@ -191,17 +191,23 @@ def test_trains_every_reference_resumes_after_a_kill_and_refuses_changed_inputs(
 
 
 def test_cli_runs_side_by_side_in_processes(world, tmp_path, capsys):
+    model, data = tmp_path / "model.json", tmp_path / "data.json"
+    model.write_text(json.dumps(micro_model("mtr").to_dict()))
+    data.write_text(json.dumps({"max_neighbors": 8, "max_polylines": 16}))  # the other fields: the preset's
     out = tmp_path / "cli"
     code = main(["train-references", "--dataset", DATASET, "--version", "1", "--db", str(world["db"]),
                  "--splits-dir", str(world["splits"]), "--out", str(out), "--methods", "mtr_aux",
-                 "--epochs", "1", "--max-steps", "1", "--batch-size", "4", "--parallel", "2"])
+                 "--epochs", "1", "--max-steps", "2", "--batch-size", "8", "--parallel", "2",
+                 "--model-config", str(model), "--data-config", str(data)])
     assert code == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert "2 reference runs of tiny-synth v1 (2 trained now" in lines[-1]
-    assert all("samples/s" in line and "peak rss" in line for line in lines[:-1])
+    assert all("2 of 2 steps now" in line and "samples/s" in line and "peak rss" in line for line in lines[:-1])
     for setting in SETTINGS:
         record = json.loads((out / "runs" / setting / "mtr_aux" / "seed-0" / "run.json").read_text())
-        assert record["history"][-1]["steps"] == 1 and record["config"]["train"]["batch_size"] == 4
+        assert record["history"][-1]["steps"] == 2 and record["config"]["train"]["batch_size"] == 8
+        assert record["config"]["data"]["max_polylines"] == 16 and record["config"]["model"]["variant"] == "mtr_aux"
+        assert record["num_parameters"] < 100_000
         assert (out / "leaderboard" / DATASET / setting / "mtr_aux.json").is_file()
 
 

@@ -257,7 +257,8 @@ class TrainResult:
     Attributes:
         model: the trained model (weights of the last step, unwrapped from DDP, on its device).
         history: one dict per finished epoch (``epoch``, ``lr``, ``loss``, ``val_*``, ``steps`` in
-            total so far, ``train_s`` and ``val_s``: wall seconds of its steps and of its validation).
+            total so far, ``train_s`` and ``val_s``: wall seconds of its steps and of its validation,
+            ``train_cpu_s``: CPU seconds of the process over its steps).
         losses: the loss of every optimisation step of this process, in order (this run only).
         best_path: the checkpoint with the best validation Brier-minFDE (None without validation).
         out_dir: the run folder.
@@ -457,7 +458,7 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
         bar = tqdm(total=len(batches), desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False,
                    disable=not (progress and group.is_main), file=sys.stderr)
         running, epoch_sum, epoch_n = math.nan, 0.0, 0
-        epoch_start = time.perf_counter()
+        epoch_start, epoch_cpu = time.perf_counter(), time.process_time()
         for batch in _loader(train_ds, batches, cfg.num_workers, device):
             value = train_step(net, optimizer, to_device(batch, device), model_config, cfg)
             losses.append(value)
@@ -470,7 +471,7 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
                 stop = True
                 break
         bar.close()
-        train_s = time.perf_counter() - epoch_start
+        train_s, train_cpu_s = time.perf_counter() - epoch_start, time.process_time() - epoch_cpu
         total, count = group.all_sum([epoch_sum, epoch_n])
         record: dict[str, float] = {"epoch": epoch, "lr": lr, "loss": total / max(count, 1), "steps": steps}
         if val_ds is not None and len(val_ds):
@@ -479,8 +480,10 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
                                          amp=cfg.amp, group=group))
             record["val_s"] = time.perf_counter() - val_start
         # Wall seconds of the epoch's optimisation steps (batch loading included) and of its
-        # validation: throughput is steps * batch_size / train_s.
+        # validation: throughput is steps * batch_size / train_s. CPU seconds of this process
+        # (all its threads) over the steps: a measure that other jobs on the machine disturb less.
         record["train_s"] = train_s
+        record["train_cpu_s"] = train_cpu_s
         history.append(record)
         metric = record.get("val_brier_min_fde", math.nan)
         improved = not math.isnan(metric) and metric < best

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
@@ -43,16 +44,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="runs at a time, each in its own process on the device (default 1: in this process)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (default 1)")
     parser.add_argument("--num-workers", type=int, default=0, help="DataLoader workers per run (default 0)")
+    parser.add_argument("--model-config", type=Path, default=None,
+                        help="JSON file of MTRConfig fields replacing the preset's architecture (the variant is set "
+                             "per method)")
+    parser.add_argument("--data-config", type=Path, default=None,
+                        help="JSON file of AgentCentricConfig fields replacing the preset's sample geometry")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from longcomp_bench.baselines.mtr.data import AgentCentricConfig
+    from longcomp_bench.baselines.mtr.model import MTRConfig
     from longcomp_bench.baselines.references import ReferencePlan, train_references
+    from longcomp_bench.baselines.runner import preset
 
+    # The files' fields replace the preset's; the others keep the preset's values.
+    base = preset(args.preset, "mtr", "closed_world")
+    model = (MTRConfig.from_dict({**base.model.to_dict(), **read_json(args.model_config)})
+             if args.model_config else None)
+    data = (AgentCentricConfig.from_dict({**base.data.to_dict(), **read_json(args.data_config)})
+            if args.data_config else None)
     plan = ReferencePlan(dataset=args.dataset, version=args.version, methods=tuple(args.methods),
                          settings=tuple(args.settings), preset=args.preset, epochs=args.epochs,
                          max_steps=args.max_steps, seeds=tuple(args.seeds), device=args.device, threads=args.threads,
-                         parallel=args.parallel, num_workers=args.num_workers, batch_size=args.batch_size)
+                         parallel=args.parallel, num_workers=args.num_workers, batch_size=args.batch_size,
+                         model=model, data=data)
     result = train_references(plan, args.out, args.db, features=args.features, splits_dir=args.splits_dir,
                               cache_dir=args.cache_dir)
     for stats in result.runs:
@@ -62,3 +78,12 @@ def run(args: argparse.Namespace) -> int:
           f"{len(result.runs) - trained} finished before) in {args.out / 'runs'}; {len(result.entries)} entries in "
           f"{args.out / 'leaderboard'}; curves in {result.figure}")
     return 0
+
+
+def read_json(path: Path) -> dict:
+    from longcomp_bench.errors import ConfigError
+
+    try:
+        return dict(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, TypeError) as exc:
+        raise ConfigError(f"{path}: not a readable JSON object ({exc})") from exc
