@@ -60,6 +60,7 @@ from longcomp_bench.core.shards import Fingerprint
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.evaluation.constants import SETTING_NAMES
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
+from longcomp_bench.parallel import Executor, SequentialExecutor
 
 IDENTITY_FILE: Final = "reference.json"
 IDENTITY_FORMAT: Final = "longcomp-reference-run/1"
@@ -596,19 +597,18 @@ def plot_curves(histories: Mapping[str, Mapping[str, Sequence[Mapping[str, Any]]
 # ------------------------------------------------------------------------------------------------
 
 
-def _build_features(db: str | os.PathLike[str], out: Path, dataset: str, version: str, progress: bool) -> Path:
+def _build_features(db: str | os.PathLike[str], out: Path, dataset: str, version: str, executor: Executor) -> Path:
     """The feature store of ``db`` (for the TMN refits), with the agents its frozen recipe characterized."""
     from longcomp_bench.features import FeatureConfig, characterize_database
     from longcomp_bench.frozen import FROZEN_RECIPES
-    from longcomp_bench.parallel import SequentialExecutor
 
     frozen = FROZEN_RECIPES.get((dataset, str(version)))
     agents = frozen.agents if frozen is not None else "tracks_to_predict"
-    return characterize_database(db, out, FeatureConfig(), agents, SequentialExecutor(progress=progress))
+    return characterize_database(db, out, FeatureConfig(), agents, executor)
 
 
 def _prepare_setting(tasks: Sequence[_RunTask], splits: Mapping[str, Any], features: str | None,
-                     context_config: ContextConfig, threads: int, progress: bool) -> None:
+                     context_config: ContextConfig, threads: int, executor: Executor, progress: bool) -> None:
     """The caches of a setting's pending runs, and its train-split context refit, where ``run_baseline`` finds them.
 
     The runs of a setting share one sample geometry (the preset's), so one plain and one latent
@@ -618,11 +618,10 @@ def _prepare_setting(tasks: Sequence[_RunTask], splits: Mapping[str, Any], featu
 
     from longcomp_bench.baselines.runner import context_latents, split_cache
     from longcomp_bench.contexts.model import ContextFallbackWarning
-    from longcomp_bench.parallel import SequentialExecutor
 
     plain = next((t for t in tasks if not t.config.model.uses_tmn), None)
     latent = next((t for t in tasks if t.config.model.uses_tmn), None)
-    shards = SequentialExecutor(progress=progress)
+    shards = executor
     threads_before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -653,6 +652,7 @@ def train_references(
     features: str | os.PathLike[str] | None = None,
     splits_dir: str | os.PathLike[str] | None = None,
     cache_dir: str | os.PathLike[str] | None = None,
+    executor: Executor | None = None,
     progress: bool = True,
 ) -> ReferencesResult:
     """Train every run of ``plan`` that is not finished, then write the entries, the figure and the summary.
@@ -665,6 +665,7 @@ def train_references(
             built in ``out/features`` when a TMN variant is planned and none is given.
         splits_dir: a splits folder instead of the shipped ones.
         cache_dir: where the shared caches go (default ``out/cache``).
+        executor: builds the feature store and cache shards (default: sequential, in this process).
         progress: progress bars and per-run lines on stderr.
 
     Returns:
@@ -694,6 +695,7 @@ def train_references(
     db_fingerprint = database_fingerprint(db)
     caches = Path(cache_dir) if cache_dir is not None else root / "cache"
     refit_config = plan.refit_config
+    shards = executor if executor is not None else SequentialExecutor(progress=progress)
 
     def plan_tasks(features_fingerprint: str | None) -> list[_RunTask]:
         tasks = []
@@ -716,7 +718,7 @@ def train_references(
             check_run_folder(task.run_dir, task.label, task.identity, unknown=("features",))
         features = Path(features) if features is not None else root / "features"
         _say(f"feature store for the context refits: {features}", progress)
-        _build_features(db, features, plan.dataset, version, progress)
+        _build_features(db, features, plan.dataset, version, shards)
     tasks = plan_tasks(feature_store_fingerprint(features) if tmn and features is not None else None)
     done = {t.label: check_run_folder(t.run_dir, t.label, t.identity) for t in tasks}  # refuses before any work
     pending = [t for t in tasks if not done[t.label]]
@@ -726,7 +728,7 @@ def train_references(
             _say(f"{setting}: caches" + (" and the train-split context refit" if any(
                 t.config.model.uses_tmn for t in mine) else ""), progress)
             _prepare_setting(mine, splits[setting], None if features is None else str(features), refit_config,
-                             plan.threads, progress)
+                             plan.threads, shards, progress)
 
     stats: dict[str, RunStats] = {t.label: _skipped(t) for t in tasks if done[t.label]}
     for finished in stats.values():

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
+from longcomp_bench.cli.common import add_executor_args, executor_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -49,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "per method)")
     parser.add_argument("--data-config", type=Path, default=None,
                         help="JSON file of AgentCentricConfig fields replacing the preset's sample geometry")
+    add_executor_args(parser)  # --workers: processes building the feature store and the caches
     parser.set_defaults(func=run)
 
 
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
                          parallel=args.parallel, num_workers=args.num_workers, batch_size=args.batch_size,
                          model=model, data=data)
     result = train_references(plan, args.out, args.db, features=args.features, splits_dir=args.splits_dir,
-                              cache_dir=args.cache_dir)
+                              cache_dir=args.cache_dir, executor=executor_from_args(args))
     for stats in result.runs:
         print(stats.line())
     trained = sum(r.status == "trained" for r in result.runs)
