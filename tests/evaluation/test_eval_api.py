@@ -265,7 +265,8 @@ def test_real_womd_scenario(tmp_path):
         method="offset",
         manifest_sha256=SHA,
     )
-    result = evaluate(sub, gt=truth, config=CONFIG)
+    # The sample has a handful of tracks to predict: every class with an agent enters the headline.
+    result = evaluate(sub, gt=truth, config=EvalConfig(n_bootstrap=200, min_class_agents=1))
     headline = result.splits["test_seen"].headline
     # float32 storage of global coordinates costs at most a few millimetres.
     assert headline["min_ade"] == pytest.approx(1.0, abs=5e-3)
