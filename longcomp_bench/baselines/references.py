@@ -60,6 +60,7 @@ from longcomp_bench.core.shards import Fingerprint
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.evaluation.constants import SETTING_NAMES
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
+from longcomp_bench.leaderboard.schema import REFERENCE_EPOCHS
 from longcomp_bench.parallel import Executor, SequentialExecutor
 
 IDENTITY_FILE: Final = "reference.json"
@@ -67,9 +68,6 @@ IDENTITY_FORMAT: Final = "longcomp-reference-run/1"
 SUMMARY_FILE: Final = "references.json"
 SUMMARY_FORMAT: Final = "longcomp-references/1"
 CURVES_FIGURE: Final = "figures/validation_curves.png"
-# The budget rule of the reference entries (docs/baselines.md): at least 10 epochs of the train
-# split at the `cpu` preset; the paper's 30 at paper scale.
-REFERENCE_EPOCHS: Final = {"cpu": 10, "paper": 30}
 DEVICES: Final = ("cpu", "cuda")
 # Files a run folder of ``run_baseline`` holds once it has started training.
 _RUN_MARKS: Final = ("run.json", "train_config.json", "checkpoints")

@@ -59,7 +59,7 @@ from longcomp_bench.leaderboard.plots import (
     heatmap_panels,
     split_composition,
 )
-from longcomp_bench.leaderboard.schema import EntryError
+from longcomp_bench.leaderboard.schema import REFERENCE_EPOCHS, EntryError
 from longcomp_bench.leaderboard.validate import (
     balanced_or_none,
     consistency_errors,
@@ -78,6 +78,7 @@ SETTING_TITLES: Final = {"closed_world": "Closed world", "open_world": "Open wor
 SPLIT_TITLES: Final = {SEEN_SPLIT: "Seen", UNSEEN_SPLIT: "Unseen"}
 MISSING: Final = "–"
 RESTATED: Final = "†"  # a value restated over the board's classes from the entry's per-class means
+BELOW_BUDGET: Final = "◇"  # trained runs below the reference budget (REFERENCE_EPOCHS): not converged
 
 
 # ------------------------------------------------------------------------------------------------
@@ -125,6 +126,14 @@ class Row:
     @property
     def any_restated(self) -> bool:
         return any(self.restated.values())
+
+    @property
+    def below_budget(self) -> bool:
+        """Trained for fewer epochs than the reference budget of its preset (an entry with a budget)."""
+        budget = self.entry.get("budget")
+        if not budget:
+            return False
+        return int(budget["epochs_trained"]) < REFERENCE_EPOCHS.get(str(budget["preset"]), 0)
 
     def value(self, split: str, metric: str) -> float | None:
         return self.headline[split][metric]
@@ -320,6 +329,31 @@ def own_gap_text(row: Row) -> str:
     return fmt_pct(row.own_gap) + _mark(row.any_restated) + (f" {ci}" if ci else "")
 
 
+def budget_text(entry: Mapping[str, Any]) -> str:
+    """What an entry's runs were trained with, in words; empty without a budget."""
+    b = entry.get("budget")
+    if not b:
+        return ""
+    cap = f", capped at {b['max_steps']} steps" if b.get("max_steps") is not None else ""
+    return (f"{b['preset']} preset, {b['steps']} steps per seed ({b['epochs_trained']} of {b['epochs']} epochs"
+            f"{cap}), batch {b['batch_size']}, {b['n_seeds']} seed(s), on {b['device']}")
+
+
+def budget_note(board: Board) -> str:
+    """The note under a board that has entries below the reference budget; empty otherwise."""
+    rows = [r for r in board.rows if r.below_budget]
+    if not rows:
+        return ""
+    rule = " or ".join(f"{n} epochs at the {p} preset" for p, n in REFERENCE_EPOCHS.items())
+    listed = "; ".join(f"{r.name}: {budget_text(r.entry)}" for r in rows)
+    return (f"{BELOW_BUDGET} Trained below the reference budget ({rule}): {listed}. Such runs have not converged; "
+            "they show that the pipeline works, not how the method generalizes.")
+
+
+def _name_mark(row: Row) -> str:
+    return BELOW_BUDGET if row.below_budget else ""
+
+
 def classes_sentence(board: Board) -> str:
     """Which classes the board's values average, and why any is left out."""
     text = board.balance.describe()
@@ -433,13 +467,15 @@ def board_markdown(board: Board) -> list[str]:
     for row in board.rows:
         e = row.entry
         own = own_gap_text(row)
-        cells = [_md_escape(row.name)]
+        cells = [_md_escape(row.name) + _name_mark(row)]
         cells += [_md_cell(row, s, m, bests[(s, m)]) for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS]
         cells += [fmt_pct(row.gap_vs_reference), own, _seed_text(e), fmt_params(e["num_parameters"]),
                   "yes" if e["external_data"] else "no"]
         lines.append("| " + " | ".join(cells) + " |")
     if board.any_restated:
         lines += ["", _md_escape(restated_note(board))]
+    if budget_note(board):
+        lines += ["", _md_escape(budget_note(board))]
     lines.append("")
     lines.append(f"Difficulty classes. {_md_escape(classes_sentence(board))} Scored agents per class (bold: in the "
                  "balanced values) and agents of no class (no 6 s Kalman value; scored, never balanced):")
@@ -577,6 +613,9 @@ def main_columns(board: Board) -> list[Column]:
 
     def method(row: Row) -> tuple[str, str, bool]:
         ref = ' <span class="tag">reference</span>' if row.is_reference else ""
+        if row.below_budget:
+            ref += (f' <span class="tag budget" title="{escape(budget_text(row.entry))}">{BELOW_BUDGET} below the '
+                    "reference budget</span>")
         return row.name, f'{escape(row.name)}{ref}<br><code>{escape(row.method)}</code>', False
 
     def gap_ref(row: Row) -> tuple[str, str, bool]:
@@ -785,6 +824,8 @@ def board_html(board: Board) -> str:
             f'<b>{fmt_pct(ref.own_gap)}{_html_mark(ref.any_restated)}</b> {escape(fmt_interval(ref.own_gap_ci))}</p>'
         )
     note = f'<p class="note restated-note">{escape(restated_note(board))}</p>' if board.any_restated else ""
+    if budget_note(board):
+        note += f'<p class="note budget-note">{escape(budget_note(board))}</p>'
     gap_svg = gap_plot_svg(
         gap_points(board),
         title=f"Generalization gap per method, {board.title}",

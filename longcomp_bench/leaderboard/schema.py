@@ -123,6 +123,9 @@ SHADOWED_SPLIT: Final = _closed_object(
         "shipped_sha256": {"type": "string", "pattern": SHA256_PATTERN},
     }
 )
+# The budget of a reference entry (docs/baselines.md): at least this many epochs of the train split
+# per preset. An entry whose budget trained fewer is marked as below it on the pages.
+REFERENCE_EPOCHS: Final = {"cpu": 10, "paper": 30}
 # Optional: what a trained method's runs were given (``longcomp train-references`` writes it).
 BUDGET: Final = _closed_object(
     {

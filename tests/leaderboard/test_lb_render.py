@@ -283,3 +283,33 @@ def test_a_board_without_a_qualifying_class_shows_no_number(world, tmp_path):
     assert "No difficulty class qualifies for the balanced headline" in readme
     row = _table_rows(readme, "## toy-synth v1 · Open world")[0]
     assert row[1].startswith("–") and row[4].startswith("–") and row[8].startswith("–")
+
+
+def test_entries_below_the_reference_budget_are_marked_with_their_budget(world, tmp_path):
+    from longcomp_bench.leaderboard.render import BELOW_BUDGET
+    from longcomp_bench.leaderboard.schema import REFERENCE_EPOCHS
+
+    board = tmp_path / "board"
+    shutil.copytree(world["board"], board)
+    entries = _entries(world, "closed_world")
+    n_seeds = entries["mtr"]["seeds"]["n"]
+    short = {"preset": "cpu", "epochs": 1, "max_steps": 234, "epochs_trained": 1, "steps": 234, "batch_size": 32,
+             "n_seeds": n_seeds, "device": "cpu"}
+    full = {**short, "epochs": REFERENCE_EPOCHS["cpu"], "epochs_trained": REFERENCE_EPOCHS["cpu"], "max_steps": None,
+            "steps": 2340}
+    for method, budget in (("mtr", short), ("mtr_both", full)):
+        write_entry({**copy.deepcopy(entries[method]), "budget": budget}, board)
+    out = render_leaderboard(board)
+    readme = out.readme.read_text()
+    rows = {r[0]: r for r in _table_rows(readme, "## toy-synth v1 · Closed world")}
+    name = {m: entries[m]["display_name"] for m in ("mtr", "mtr_both", "kalman")}
+    assert f"{name['mtr']}{BELOW_BUDGET}" in rows
+    assert name["mtr_both"] in rows and name["kalman"] in rows  # at the reference budget, or untrained: unmarked
+    section = readme.split("## toy-synth v1 · Closed world", 1)[1].split("\n## ", 1)[0]
+    note = next(line for line in section.splitlines() if line.startswith(BELOW_BUDGET))
+    assert f"{name['mtr']}: cpu preset, 234 steps per seed (1 of 1 epochs, capped at 234 steps)" in note
+    assert name["mtr_both"] + ":" not in note
+    html = out.html.read_text()
+    assert html.count(f"{BELOW_BUDGET} below the reference budget") == 1 and "budget-note" in html
+    # The open world's board is untouched.
+    assert BELOW_BUDGET not in readme.split("## toy-synth v1 · Open world", 1)[1]
