@@ -154,7 +154,7 @@ def focal_classes(scenarios: Iterable) -> Iterable[tuple[str, str, str]]:
 
 
 def difficulty(n: int, generators: list[str], seed: int) -> None:
-    from longcomp_bench.features.difficulty import DIFFICULTY_CLASSES
+    from longcomp_bench.features.difficulty import DIFFICULTY_LABELS
 
     for generator in generators:
         t0 = time.perf_counter()
@@ -165,20 +165,20 @@ def difficulty(n: int, generators: list[str], seed: int) -> None:
         total = len(rows)
         print(f"\n{generator}: {n} scenarios (seed {seed}), {total} focal agents ({total / n:.2f} per scenario), "
               f"{time.perf_counter() - t0:.0f} s\n")
-        header = "| | " + " | ".join(DIFFICULTY_CLASSES) + " | total |"
-        print(header + "\n|---|" + "---|" * (len(DIFFICULTY_CLASSES) + 1))
-        print("| all | " + " | ".join(f"{by_class[c]:,} ({100 * by_class[c] / total:.1f} %)" for c in DIFFICULTY_CLASSES)
+        header = "| | " + " | ".join(DIFFICULTY_LABELS) + " | total |"
+        print(header + "\n|---|" + "---|" * (len(DIFFICULTY_LABELS) + 1))
+        print("| all | " + " | ".join(f"{by_class[c]:,} ({100 * by_class[c] / total:.1f} %)" for c in DIFFICULTY_LABELS)
               + f" | {total:,} |")
         for kind in TYPES:
-            count = sum(by_type[(kind, c)] for c in DIFFICULTY_CLASSES)
+            count = sum(by_type[(kind, c)] for c in DIFFICULTY_LABELS)
             if count:
                 print(f"| {kind} | " + " | ".join(f"{by_type[(kind, c)]:,} ({100 * by_type[(kind, c)] / count:.1f} %)"
-                                                  for c in DIFFICULTY_CLASSES) + f" | {count:,} |")
-        print("\n| focal agent's event | " + " | ".join(DIFFICULTY_CLASSES) + " | total |")
-        print("|---|" + "---|" * (len(DIFFICULTY_CLASSES) + 1))
+                                                  for c in DIFFICULTY_LABELS) + f" | {count:,} |")
+        print("\n| focal agent's event | " + " | ".join(DIFFICULTY_LABELS) + " | total |")
+        print("|---|" + "---|" * (len(DIFFICULTY_LABELS) + 1))
         events = sorted({e for _, _, e in rows}, key=lambda e: (e == "none", e))
         for event in events:
-            cells = [by_event[(event, c)] for c in DIFFICULTY_CLASSES]
+            cells = [by_event[(event, c)] for c in DIFFICULTY_LABELS]
             print(f"| {event} | " + " | ".join(f"{x:,}" for x in cells) + f" | {sum(cells):,} |")
 
 

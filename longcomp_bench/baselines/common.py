@@ -17,24 +17,19 @@ from typing import TYPE_CHECKING, Any, Final, Protocol
 
 import numpy as np
 
+from longcomp_bench.core.constants import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES, STEP_SECONDS
+from longcomp_bench.core.geometry import last_valid_index, to_global, to_local
 from longcomp_bench.errors import ManifestError, SubmissionError
 from longcomp_bench.io.database import require_scenarios
-from longcomp_bench.io.scenario import (
-    FOCAL_TYPES,
-    OBJECT_TYPES,
-    STEP_SECONDS,
-    WOMD_FUTURE_STEPS,
-    WOMD_HISTORY_STEPS,
-    Scenario,
-)
+from longcomp_bench.io.scenario import FOCAL_TYPES, OBJECT_TYPES, Scenario
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
 
 if TYPE_CHECKING:
     from longcomp_bench.evaluation.submission import Submission
 
-T_HIST: Final = WOMD_HISTORY_STEPS  # 11 history steps, the last one is "now"
-T_FUT: Final = WOMD_FUTURE_STEPS  # 80 future steps (8 s at 10 Hz)
-NUM_MODES: Final = 6  # K, the number of trajectories every submission carries
+# The baselines' short names for the kernel's facts (longcomp_bench.core.constants).
+T_HIST: Final = HISTORY_STEPS  # 11 history steps, the last one is "now"
+T_FUT: Final = FUTURE_STEPS  # 80 future steps (8 s at 10 Hz)
 DT: Final = STEP_SECONDS  # 0.1 s between steps
 AGENT_TYPES: Final = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")  # agent one-hot order; UNSET -> OTHER
 
@@ -236,42 +231,6 @@ def get_scenario(source: ScenarioSource, scenario_id: str) -> Scenario:
     except KeyError:
         where = getattr(source, "root", None) or type(source).__name__
         raise ManifestError(f"scenario {scenario_id!r} is not in database {where}") from None
-
-
-def to_local(xy: FloatArray, origin: FloatArray, heading: FloatArray) -> Float64Array:
-    """Express global points in frames centred at ``origin`` with x along ``heading``.
-
-    Args:
-        xy: (N, ..., 2) global points in metres.
-        origin: (N, 2) frame origins in metres.
-        heading: (N,) frame headings in radians.
-
-    Returns:
-        (N, ..., 2) local coordinates in metres (float64).
-    """
-    xy = np.asarray(xy, dtype=np.float64)
-    extra = (1,) * (xy.ndim - 2)
-    d = xy - np.asarray(origin, np.float64).reshape(len(origin), *extra, 2)
-    c = np.cos(heading).reshape(len(heading), *extra)
-    s = np.sin(heading).reshape(len(heading), *extra)
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
-
-
-def to_global(xy: FloatArray, origin: FloatArray, heading: FloatArray) -> Float64Array:
-    """Inverse of ``to_local``: (N, ..., 2) local points -> (N, ..., 2) global points in metres."""
-    xy = np.asarray(xy, dtype=np.float64)
-    extra = (1,) * (xy.ndim - 2)
-    c = np.cos(heading).reshape(len(heading), *extra)
-    s = np.sin(heading).reshape(len(heading), *extra)
-    rotated = np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], axis=-1)
-    return rotated + np.asarray(origin, np.float64).reshape(len(origin), *extra, 2)
-
-
-def last_valid_index(valid: BoolArray) -> Int64Array:
-    """(N,) index of the last True along the last axis of ``valid`` (N, T); -1 where none is."""
-    t = valid.shape[-1]
-    rev = np.argmax(valid[..., ::-1], axis=-1)
-    return np.where(valid.any(axis=-1), t - 1 - rev, -1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)

@@ -43,13 +43,13 @@ from longcomp_bench.baselines.mtr.train import (
 )
 from longcomp_bench.baselines.names import METHODS, PRESETS, VARIANTS
 from longcomp_bench.contexts.config import ContextConfig
+from longcomp_bench.core.constants import DEFAULT_DATASET, TEST_SPLITS
+from longcomp_bench.core.constants import SPLIT_NAMES as ALL_SPLITS
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
 from longcomp_bench.parallel import Executor
 from longcomp_bench.typing import Float32Array, Float64Array, Int64Array, StrArray
 
-ALL_SPLITS: Final = ("train", "val", "test_seen", "test_unseen")
-TEST_SPLITS: Final = ("test_seen", "test_unseen")
 RUN_FORMAT: Final = "longcomp-run/1"
 
 # The TMN gating reads the refitted latents z_e', z_s', not their labels, so one fit serves:
@@ -74,7 +74,7 @@ class RunConfig:
 
     method: str
     setting: str
-    dataset: str = "longcomp-synth"
+    dataset: str = DEFAULT_DATASET
     version: str | None = None
     data: AgentCentricConfig = field(default_factory=AgentCentricConfig)
     model: MTRConfig = field(default_factory=MTRConfig)

@@ -15,11 +15,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.core.hashing import sha256_file
 from longcomp_bench.errors import ConfigError, ManifestError, SubmissionError
 from longcomp_bench.evaluation.constants import SEEN_SPLIT, SPLIT_NAMES, UNSEEN_SPLIT
 from longcomp_bench.evaluation.evaluator import EvalConfig, Evaluator, ReferenceLike
-from longcomp_bench.evaluation.groundtruth import GroundTruth, build_gt_cache, concat_gt, manifest_arrays
+from longcomp_bench.evaluation.groundtruth import (
+    GroundTruth,
+    build_gt_cache,
+    concat_gt,
+    manifest_column_arrays,
+)
 from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask
 from longcomp_bench.evaluation.result import EvalResult
 from longcomp_bench.evaluation.submission import (
@@ -152,7 +158,7 @@ def resolve_ground_truth(
     gt: GroundTruthLike | None = None,
     manifest: Any = None,
     manifest_sha256: str | None = None,
-    dataset: str = "longcomp-synth",
+    dataset: str = DEFAULT_DATASET,
     version: str | None = None,
     splits_dir: Any = None,
     executor: Executor | None = None,
@@ -304,7 +310,7 @@ def evaluate(
     *,
     manifest: Any = None,
     manifest_sha256: str | None = None,
-    dataset: str = "longcomp-synth",
+    dataset: str = DEFAULT_DATASET,
     version: str | None = None,
     splits_dir: Any = None,
     reference: ReferenceLike = None,
@@ -499,7 +505,7 @@ def validate_submission(
             gt=gt,
             manifest=manifest,
             manifest_sha256=manifest_sha256,
-            dataset=dataset or "longcomp-synth",
+            dataset=dataset or DEFAULT_DATASET,
             version=version,
             splits_dir=splits_dir,
             allow_shadowing=allow_shadowing,
@@ -517,7 +523,7 @@ def validate_submission(
             against, shadow = f"{label} of the ground truth", truth.extra.get("shadowed_split")
         elif manifest is not None:
             table, expected_sha = _read_manifest(manifest, manifest_sha256)
-            cols = manifest_arrays(_filter_splits(table, [name]))
+            cols = manifest_column_arrays(_filter_splits(table, [name]))
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
             against = f"{name} of the given manifest"
         elif setting is not None or split is not None:
@@ -532,7 +538,7 @@ def validate_submission(
                     f"{reader.source}: validating split {name} against the frozen {used}/{name} (setting taken from "
                     f"the submission's meta; give --setting, --gt or --manifest to choose): {exc}"
                 ) from exc
-            cols = manifest_arrays(frozen.manifest)
+            cols = manifest_column_arrays(frozen.manifest)
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
             expected_sha, label, shadow = frozen.sha256, f"{used}/{name}", frozen.shadowed
             against = f"{label} of {frozen.dataset} v{frozen.version}" + (

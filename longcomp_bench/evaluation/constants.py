@@ -1,14 +1,19 @@
 """Constants of the evaluation stage (algorithms.md section 8), with their units.
 
-This module imports nothing beyond the standard library, so that writing a submission needs only numpy.
+This module imports nothing beyond the standard library and ``longcomp_bench.core.constants``, so that writing a submission needs only numpy.
 """
 
 from __future__ import annotations
 
 from typing import Final
 
-NUM_MODES: Final = 6  # K, predicted futures per agent
-FUTURE_STEPS: Final = 80  # T_fut, steps 1..80 after the current step (10 Hz, 8 s)
+# The shared facts, re-exported under the evaluation stage's names (longcomp_bench.core.constants).
+from longcomp_bench.core.constants import FUTURE_STEPS as FUTURE_STEPS  # T_fut, steps 1..80 after "now"
+from longcomp_bench.core.constants import NUM_MODES as NUM_MODES  # K, predicted futures per agent
+from longcomp_bench.core.constants import SETTING_NAMES as SETTING_NAMES
+from longcomp_bench.core.constants import SPLIT_NAMES as SPLIT_NAMES
+from longcomp_bench.core.constants import TEST_SEEN, TEST_UNSEEN
+
 MISS_THRESHOLD_M: Final = 2.0  # miss when minFDE exceeds this, metres
 PROBABILITY_TOLERANCE: Final = 1e-3  # |sum of an agent's K probabilities - 1| allowed
 SUBMISSION_FORMAT_VERSION: Final = 1
@@ -25,8 +30,6 @@ METRIC_LABELS: Final = {
 # The paper's generalization gap averages the relative change over these three (Table I).
 GAP_METRICS: Final = ("min_ade", "min_fde", "brier_min_fde")
 
-SPLIT_NAMES: Final = ("train", "val", "test_seen", "test_unseen")
-SEEN_SPLIT: Final = "test_seen"
-UNSEEN_SPLIT: Final = "test_unseen"
-SETTING_NAMES: Final = ("closed_world", "open_world")
+SEEN_SPLIT: Final = TEST_SEEN
+UNSEEN_SPLIT: Final = TEST_UNSEEN
 COMPOSITION_SEPARATOR: Final = "|"  # group key of a composition: f"{c_e}|{c_s}"

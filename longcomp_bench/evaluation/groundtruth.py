@@ -310,7 +310,7 @@ def load_gt(path: str | os.PathLike[str], expected_sha256: str | None = None) ->
     return GroundTruth.load(path, expected_sha256)
 
 
-def manifest_arrays(manifest: pa.Table, source: str = "manifest") -> dict[str, np.ndarray]:
+def manifest_column_arrays(manifest: pa.Table, source: str = "manifest") -> dict[str, np.ndarray]:
     """The manifest's columns as numpy arrays: str columns as str, ``track_id`` int64, Kalman float64.
 
     Raises:
@@ -547,7 +547,7 @@ def build_gt_cache(
         ManifestError: missing columns, repeated agents, a scenario or track absent from the database,
             or an object type that differs between manifest and scenario.
     """
-    cols = manifest_arrays(manifest_table)
+    cols = manifest_column_arrays(manifest_table)
     n = len(cols["scenario_id"])
     order = np.argsort(cols["scenario_id"], kind="stable")
     unique, starts = np.unique(cols["scenario_id"][order], return_index=True)
@@ -618,7 +618,7 @@ def ground_truth_from_arrays(
         future: (N, 80, 2) x/y in metres, global frame.
         future_valid: (N, 80) validity.
     """
-    cols = manifest_arrays(manifest_table)
+    cols = manifest_column_arrays(manifest_table)
     future = np.array(future, dtype=np.float64)
     future_valid = np.asarray(future_valid, dtype=bool)
     future[~future_valid] = 0.0
@@ -627,7 +627,7 @@ def ground_truth_from_arrays(
 
 def _ground_truth(cols: dict[str, Any], future: Float64Array, future_valid: BoolArray, manifest_sha256: str,
                   setting: str, dataset: str, version: str, extra: dict[str, Any]) -> GroundTruth:
-    """A ``GroundTruth`` from manifest columns (``manifest_arrays``) and futures in the same row order."""
+    """A ``GroundTruth`` from manifest columns (``manifest_column_arrays``) and futures in the same row order."""
     return GroundTruth(
         scenario_id=cols["scenario_id"],
         track_id=cols["track_id"],

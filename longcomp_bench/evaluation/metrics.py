@@ -35,6 +35,7 @@ from typing import Final
 
 import numpy as np
 
+from longcomp_bench.core.geometry import last_valid_index
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.constants import FUTURE_STEPS, MISS_THRESHOLD_M, NUM_MODES
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, IntArray
@@ -212,8 +213,8 @@ def agent_metrics(
                 block_rows = rows[s:e]
                 valid = future_valid[block_rows]
                 weight = valid.astype(np.float64)
-                # Index of the last valid step (0 for agents without one; their rows become NaN).
-                last = steps - 1 - np.argmax(valid[:, ::-1], axis=1)
+                # Index of the last valid step (any index for agents without one: their rows become NaN).
+                last = last_valid_index(valid, missing=steps - 1)
                 _block(trajectories[s:e], probabilities[s:e], future[block_rows], weight, last,
                        weight.sum(axis=1), miss_threshold_m, values[s:e], finite[s:e], diff, dist)
 

@@ -17,15 +17,14 @@ from typing import Any, Final
 
 import numpy as np
 
+# The classes the metrics are stratified by, and the label of agents without a 6 s value.
+from longcomp_bench.core.constants import DIFFICULTY_CLASSES as DIFFICULTY_CLASSES
+from longcomp_bench.core.constants import NO_DIFFICULTY_CLASS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.constants import METRIC_NAMES
-from longcomp_bench.features.difficulty import DIFFICULTY_CLASSES as CLASS_LABELS
 from longcomp_bench.typing import Float64Array, IntArray, StrArray
 
-# UniTraj classes by the 6 s Kalman value (easy [0, 30), medium [30, 60), hard [60, inf) m); the
-# features stage lists them in that order, followed by the label of agents without a 6 s value.
-NO_CLASS: Final = CLASS_LABELS[-1]
-DIFFICULTY_CLASSES: Final = tuple(c for c in CLASS_LABELS if c != NO_CLASS)
+NO_CLASS: Final = NO_DIFFICULTY_CLASS
 MIN_GROUP_SIZE: Final = 10  # agents a composition needs to be eligible as the worst group
 # Scored agents a difficulty class needs in every split compared to enter the balanced headline.
 MIN_CLASS_AGENTS: Final = 50

@@ -10,14 +10,17 @@ from typing import Final
 
 import numpy as np
 
-from longcomp_bench.features.geometry import last_true_index, norm2
+# The class names (easy, medium, hard, plus none for agents without a 6 s value) are the kernel's.
+from longcomp_bench.core.constants import DIFFICULTY_CLASSES as DIFFICULTY_CLASSES
+from longcomp_bench.core.constants import DIFFICULTY_LABELS as DIFFICULTY_LABELS
+from longcomp_bench.core.geometry import last_valid_index
+from longcomp_bench.features.geometry import norm2
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, StrArray
 
 HORIZONS_STEPS: Final = (20, 40, 60)  # 2, 4, 6 s at 10 Hz
 PROCESS_NOISE: Final = 1e-5  # Q, m^2
 MEASUREMENT_NOISE: Final = 1e-4  # R, m^2
 CLASS_THRESHOLDS: Final = (30.0, 60.0)  # m: easy < 30 <= medium < 60 <= hard (6 s value)
-DIFFICULTY_CLASSES: Final = ("easy", "medium", "hard", "none")
 UNDEFINED: Final = -1.0
 
 
@@ -83,7 +86,7 @@ def kalman_difficulty(history: FloatArray, history_valid: BoolArray,
         p = np.where(active, p_new, p)
         pv = np.where(active, pv_new, pv)
 
-    last_future = last_true_index(future_valid)
+    last_future = last_valid_index(future_valid)
     out = np.full((n, len(horizons)), UNDEFINED)
     defined = has_run.copy()
     num_fut = future_valid.shape[1]
@@ -120,4 +123,4 @@ def difficulty_class(kalman: FloatArray, thresholds: tuple[float, float] = CLASS
     """
     value = np.asarray(kalman, dtype=np.float64)[:, -1]
     code = np.where(value < 0, 3, np.where(value < thresholds[0], 0, np.where(value < thresholds[1], 1, 2)))
-    return np.asarray(DIFFICULTY_CLASSES, dtype=str)[code]
+    return np.asarray(DIFFICULTY_LABELS, dtype=str)[code]

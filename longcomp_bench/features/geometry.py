@@ -10,7 +10,11 @@ from typing import Final
 
 import numpy as np
 
-from longcomp_bench.typing import BoolArray, FloatArray, IntArray
+# Re-exported: the features stage has always offered these names.
+from longcomp_bench.core.geometry import rotate as rotate
+from longcomp_bench.core.geometry import to_frame as to_frame
+from longcomp_bench.core.geometry import wrap_angle as wrap_angle
+from longcomp_bench.typing import BoolArray, FloatArray
 
 SERIES_STATISTICS: Final = ("mean", "std", "min", "max", "slope")
 
@@ -23,42 +27,6 @@ def dot2(a: FloatArray, b: FloatArray) -> FloatArray:
 def norm2(a: FloatArray) -> FloatArray:
     """Euclidean norm over a last axis of size 2."""
     return np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1])
-
-
-def wrap_angle(angle: FloatArray) -> FloatArray:
-    """Angles wrapped to [-pi, pi), radians, any shape."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def rotate(vectors: FloatArray, angle: FloatArray) -> FloatArray:
-    """Rotate 2-D vectors counter-clockwise by ``angle``.
-
-    Args:
-        vectors: (..., 2) vectors.
-        angle: angles in radians, broadcastable to ``vectors.shape[:-1]``.
-
-    Returns:
-        (..., 2) rotated vectors.
-    """
-    c = np.cos(angle)
-    s = np.sin(angle)
-    x = vectors[..., 0]
-    y = vectors[..., 1]
-    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
-
-
-def to_frame(points: FloatArray, origin: FloatArray, heading: FloatArray) -> FloatArray:
-    """Express points in the frame at ``origin`` whose +x axis points along ``heading``.
-
-    Args:
-        points: (..., 2) positions in metres.
-        origin: (..., 2) frame origins, broadcastable to ``points``.
-        heading: frame headings in radians, broadcastable to ``points.shape[:-1]``.
-
-    Returns:
-        (..., 2) longitudinal and lateral coordinates (lateral positive to the left), metres.
-    """
-    return rotate(points - origin, -np.asarray(heading))
 
 
 def direction(local: FloatArray, prefix: str = "bearing") -> dict[str, FloatArray]:
@@ -207,16 +175,6 @@ def series_stats(values: FloatArray, valid: BoolArray, step_seconds: float) -> F
     denom = (t_centred**2).sum(axis=-1)
     slope = np.where(denom > 0, (t_centred * centred).sum(axis=-1) / np.where(denom > 0, denom, 1.0), 0.0)
     return np.stack([mean, std, vmin, vmax, slope], axis=-1)
-
-
-def last_true_index(mask: BoolArray) -> IntArray:
-    """(A,) index of the last True along the last axis of an (A, T) mask; -1 when none."""
-    num_steps = mask.shape[-1]
-    if num_steps == 0:
-        return np.full(mask.shape[:-1], -1, dtype=np.int64)
-    rev = np.flip(mask, axis=-1)
-    found = rev.any(axis=-1)
-    return np.where(found, num_steps - 1 - rev.argmax(axis=-1), -1)
 
 
 def point_to_polygons(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray

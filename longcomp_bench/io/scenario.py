@@ -20,13 +20,15 @@ from typing import Any, Final
 
 import numpy as np
 
+from longcomp_bench.core.constants import CURRENT_INDEX, FUTURE_STEPS, HISTORY_STEPS, NUM_STEPS
+from longcomp_bench.core.constants import STEP_SECONDS as STEP_SECONDS  # re-exported: WOMD sampling period, s
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array, StrArray
 
-STEP_SECONDS: Final = 0.1  # WOMD sampling period, s
-WOMD_NUM_STEPS: Final = 91
-WOMD_HISTORY_STEPS: Final = 11
-WOMD_FUTURE_STEPS: Final = 80
-WOMD_CURRENT_INDEX: Final = 10
+# WOMD's time base under the names the io stage has always offered (longcomp_bench.core.constants).
+WOMD_NUM_STEPS: Final = NUM_STEPS
+WOMD_HISTORY_STEPS: Final = HISTORY_STEPS
+WOMD_FUTURE_STEPS: Final = FUTURE_STEPS
+WOMD_CURRENT_INDEX: Final = CURRENT_INDEX
 
 OBJECT_TYPES: Final = ("UNSET", "VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")  # WOMD enum order
 FOCAL_TYPES: Final = ("VEHICLE", "PEDESTRIAN", "CYCLIST")

@@ -6,24 +6,26 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Final
 
+# The setting and split names and the default dataset, re-exported (longcomp_bench.core.constants).
+from longcomp_bench.core.constants import CLOSED_WORLD as CLOSED_WORLD
+from longcomp_bench.core.constants import DEFAULT_DATASET as DEFAULT_DATASET
+from longcomp_bench.core.constants import OPEN_WORLD as OPEN_WORLD
+from longcomp_bench.core.constants import SEEN_SPLITS as SEEN_SPLITS
+from longcomp_bench.core.constants import SETTING_NAMES as SETTING_NAMES
+from longcomp_bench.core.constants import SPLIT_NAMES as SPLIT_NAMES
+from longcomp_bench.core.constants import TEST_SEEN as TEST_SEEN
+from longcomp_bench.core.constants import TEST_UNSEEN as TEST_UNSEEN
+from longcomp_bench.core.constants import TRAIN as TRAIN
+from longcomp_bench.core.constants import VAL as VAL
 from longcomp_bench.errors import ConfigError
 
-CLOSED_WORLD: Final = "closed_world"
-OPEN_WORLD: Final = "open_world"
-SETTINGS: Final = (CLOSED_WORLD, OPEN_WORLD)
-
-TRAIN: Final = "train"
-VAL: Final = "val"
-TEST_SEEN: Final = "test_seen"
-TEST_UNSEEN: Final = "test_unseen"
-SPLITS: Final = (TRAIN, VAL, TEST_SEEN, TEST_UNSEEN)
-SEEN_SPLITS: Final = (TRAIN, VAL, TEST_SEEN)
+SETTINGS: Final = SETTING_NAMES
+SPLITS: Final = SPLIT_NAMES
 
 EGO: Final = "ego"
 SOCIAL: Final = "social"
 AXES: Final = (EGO, SOCIAL)
 
-DEFAULT_DATASET: Final = "longcomp-synth"
 
 # Closed world: which half of a held-out context's partner contexts is put back (docs/splits.md).
 HARDER_HALF: Final = "harder_half"  # put back the easier half, hold out the harder half

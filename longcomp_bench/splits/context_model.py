@@ -18,9 +18,9 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
+from longcomp_bench.core.hashing import sha256_file
 from longcomp_bench.errors import ManifestError
 from longcomp_bench.splits.config import CLOSED_WORLD, DEFAULT_DATASET, SETTINGS
-from longcomp_bench.splits.manifest import sha256_file
 
 if TYPE_CHECKING:
     from longcomp_bench.contexts.model import ContextModel

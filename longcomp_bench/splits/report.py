@@ -16,13 +16,13 @@ from typing import TYPE_CHECKING, Any, Final
 import numpy as np
 import pyarrow as pa
 
+from longcomp_bench.core.constants import DIFFICULTY_LABELS
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 from longcomp_bench.splits.config import SEEN_SPLITS, SPLITS, TEST_SEEN, TEST_UNSEEN, TRAIN, VAL
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-DIFFICULTY_CLASSES: Final = ("easy", "medium", "hard", "none")
 FLOAT_DIGITS: Final = 6  # statistics are rounded so that cards read cleanly and compare across machines
 
 
@@ -79,7 +79,7 @@ def split_statistics(table: pa.Table) -> dict[str, Any]:
             "pairs": int(np.unique(pair[m]).size),
             "kalman_mean": _mean_difficulty(kalman_mean[m]),
             "object_types": {str(t): int(c) for t, c in zip(types, type_counts)},
-            "difficulty_classes": {c: int((diff_class[m] == c).sum()) for c in DIFFICULTY_CLASSES},
+            "difficulty_classes": {c: int((diff_class[m] == c).sum()) for c in DIFFICULTY_LABELS},
         }
 
     seen = np.isin(split, np.asarray(SEEN_SPLITS))

@@ -14,6 +14,7 @@ from typing import Final
 import numpy as np
 from scipy.signal import lfilter
 
+from longcomp_bench.core.constants import STEP_SECONDS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import MPH_TO_MPS
 from longcomp_bench.synth.config import SynthConfig
@@ -46,7 +47,7 @@ VEHICLE: Final = 1
 PEDESTRIAN: Final = 2
 CYCLIST: Final = 3
 TYPE_NAMES: Final = {VEHICLE: "VEHICLE", PEDESTRIAN: "PEDESTRIAN", CYCLIST: "CYCLIST"}
-_DT: Final = 0.1  # s, simulation step
+_DT: Final = STEP_SECONDS  # s, simulation step (WOMD rate)
 _REACH_SAMPLES: Final = 16
 _REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route followers
 _REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians

@@ -14,9 +14,10 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Final
 
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.errors import ConfigError
 
-SYNTH_DATASET: Final = "longcomp-synth"
+SYNTH_DATASET: Final = DEFAULT_DATASET  # the generator writes the default dataset
 SYNTH_VERSION: Final = "v1.0"  # the default generator's version; bump whenever a change alters its scenarios
 # Generator versions: the scenario ``version`` string of each. ``SynthConfig.preset(name)`` builds them.
 GENERATOR_VERSIONS: Final = {"v1": SYNTH_VERSION, "v2": "v2.0"}

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from longcomp_bench.core.geometry import wrap_angle as wrap_angle  # re-exported for the map builder
 from longcomp_bench.typing import Float64Array, Int64Array
-
-
-def wrap_angle(angle: Float64Array | float) -> Float64Array:
-    """Angles wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def unit(theta: Float64Array | float) -> Float64Array:
@@ -238,7 +234,7 @@ def frame_points(ref: Float64Array, ref_heading: Float64Array, step: float,
     w = x - i
     base = ref[i] * (1.0 - w)[:, None] + ref[i + 1] * w[:, None]
     h0, h1 = ref_heading[i], ref_heading[i + 1]
-    theta = h0 + w * ((h1 - h0 + np.pi) % (2.0 * np.pi) - np.pi)
+    theta = h0 + w * wrap_angle(h1 - h0)
     theta[x < 0] = ref_heading[0]
     theta[x > n - 1] = ref_heading[-1]
     return base + left_normal(theta) * np.asarray(offset, dtype=np.float64)[:, None]

@@ -17,6 +17,7 @@ from typing import Any, Final
 import numpy as np
 from scipy.signal import lfilter
 
+from longcomp_bench.core.geometry import last_valid_index, wrap_angle
 from longcomp_bench.io.scenario import STEP_SECONDS, Scenario, Tracks, TrafficLight
 from longcomp_bench.synth.agents import CYCLIST, PEDESTRIAN, TYPE_NAMES, VEHICLE, Population
 from longcomp_bench.synth.config import SYNTH_DATASET, SelectionConfig, SynthConfig
@@ -102,7 +103,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
                        np.where(obj == CYCLIST, 3.0 * scfg.heading_noise_rad, scfg.heading_noise_rad))
     h_noise = _ar1(rng, (na, steps), _HEADING_RHO, 1.0) * h_sigma[:, None]
     h_scale = scale
-    heading_obs = _wrap(heading + h_scale * h_noise)
+    heading_obs = wrap_angle(heading + h_scale * h_noise)
 
     # Velocity: backward difference of reported positions; forward at the first valid step.
     vel = np.zeros((na, steps, 2))
@@ -128,7 +129,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     position[..., :2] = smap.to_global(xy_obs)
     position[..., 2] = smap.ground_z(xy_obs) + 0.5 * size[..., 2]
     velocity = np.stack([c * vel[..., 0] - s * vel[..., 1], s * vel[..., 0] + c * vel[..., 1]], axis=-1)
-    heading_g = _wrap(heading_obs + smap.rotation)
+    heading_g = wrap_angle(heading_obs + smap.rotation)
     mask = valid[..., None]
     position = np.where(mask, position, 0.0)
     velocity = np.where(mask, velocity, 0.0)
@@ -185,10 +186,6 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
         traffic_lights=tuple(lights), sdc_index=sdc_index, tracks_to_predict=ttp,
         tracks_to_predict_difficulty=difficulty, objects_of_interest=ooi, extra_metadata=extra,
     )
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np.ndarray, warm: int,
@@ -267,7 +264,7 @@ def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array, Float64
         d[:, cols] = np.take_along_axis(dist, at[..., None], axis=2)[..., 0]
         h = tracks.heading[:, steps]
         rows = np.arange(n)[:, None]
-        dh[:, cols] = np.abs(_wrap(h[rows, at] - h[cols[None, :], at]))
+        dh[:, cols] = np.abs(wrap_angle(h[rows, at] - h[cols[None, :], at]))
     np.fill_diagonal(d, np.inf)
     return moving, d, dh
 
@@ -310,7 +307,8 @@ def _constant_velocity_miss(tracks: Tracks, rows: np.ndarray, cur: int) -> Float
     last valid position of each track in ``rows``."""
     valid = tracks.valid
     xy = tracks.position[rows, :, :2]
-    last = valid.shape[1] - 1 - np.argmax(valid[rows, ::-1], axis=1)
+    # A track without a valid step (its miss is never used) is measured at the last step.
+    last = last_valid_index(valid[rows], missing=valid.shape[1] - 1)
     horizon = (last - cur) * STEP_SECONDS
     guess = xy[:, cur] + tracks.velocity[rows, cur] * horizon[:, None]
     miss = guess - xy[np.arange(rows.shape[0]), last]

@@ -14,6 +14,7 @@ from typing import Final
 
 import numpy as np
 
+from longcomp_bench.core.geometry import last_valid_index, wrap_angle
 from longcomp_bench.io.scenario import STEP_SECONDS, Scenario
 
 FOCAL: Final = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
@@ -60,14 +61,14 @@ def summarize(scenarios: Iterable[Scenario]) -> dict[str, float]:
                 continue
             speeds[kind].append(speed[rows][valid[rows]])
             first = np.argmax(valid[rows], axis=1)
-            last = valid.shape[1] - 1 - np.argmax(valid[rows, ::-1], axis=1)
+            last = last_valid_index(valid[rows], missing=valid.shape[1] - 1)
             seen = valid[rows].any(axis=1)
             move = tr.position[rows, last, :2] - tr.position[rows, first, :2]
             stationary[kind] += int((seen & (np.sqrt((move**2).sum(axis=-1)) < STATIONARY_M)).sum())
         veh = tr.object_types == "VEHICLE"
         fast = both & (speed[:, 1:] > MOVING_MPS) & veh[:, None]
         accel.append(np.abs(np.diff(speed, axis=1) / dt)[fast])
-        dh = (np.diff(tr.heading, axis=1) + np.pi) % (2 * np.pi) - np.pi
+        dh = wrap_angle(np.diff(tr.heading, axis=1))
         yaw.append(np.abs(dh / dt)[fast])
     out: dict[str, float] = {"scenarios": float(count)}
     focal_total = max(sum(type_count.values()), 1)

@@ -27,6 +27,8 @@ from typing import Final
 
 import numpy as np
 
+from longcomp_bench.core.constants import STEP_SECONDS
+from longcomp_bench.core.geometry import wrap_angle
 from longcomp_bench.synth.agents import PEDESTRIAN, VEHICLE, Population
 from longcomp_bench.synth.config import SynthConfig
 from longcomp_bench.synth.maps import (
@@ -41,7 +43,7 @@ from longcomp_bench.synth.maps import (
 from longcomp_bench.synth.routes import MAX_CONTROLS, ROUTE_KEY_M
 from longcomp_bench.typing import Float64Array
 
-DT: Final = 0.1  # s, simulation step (WOMD rate)
+DT: Final = STEP_SECONDS  # s, simulation step (WOMD rate)
 _LANE_KEY: Final = 1.0e4  # m, separates lanes in the sorted occupancy key (lanes are < 1e4 m)
 _LOOKAHEAD_LANES: Final = 3
 _STOP_MARGIN_M: Final = 0.3  # front bumper stops this far before a stop line
@@ -306,7 +308,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             moving = moving[(s[moving] >= pts[idx[moving] + 1, _S]) & (idx[moving] < idx_hi[moving])]
         here, ahead = pts[idx], pts[idx + 1]
         w = np.minimum(np.maximum((s - here[:, _S]) / here[:, _SEG], 0.0), 1.0)
-        theta = here[:, _H] + w * _wrap(ahead[:, _H] - here[:, _H])
+        theta = here[:, _H] + w * wrap_angle(ahead[:, _H] - here[:, _H])
         changing = lc_state == 1
         tau = np.minimum(np.maximum((t - lc_t0) * DT / lc_dur, 0.0), 1.0)
         d_now = np.where(changing, lc_d0 * (1.0 - tau * tau * (3.0 - 2.0 * tau)), 0.0) + bias
@@ -542,14 +544,10 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     for b in range(nb):
         rows = inverse[start:start + counts[b]]
         start += counts[b]
-        out.append(SimResult(xy=rec_xy[rows], heading=_wrap(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows], lc_duration=dur_all[rows],
+        out.append(SimResult(xy=rec_xy[rows], heading=wrap_angle(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows], lc_duration=dur_all[rows],
                              cross_step=cross_all[rows], cross_code=code_all[rows], stopped_before=stopped_all[rows],
                              off_lane=rec_off[rows], alert_step=alert_all[rows]))
     return out
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def _seat(rt: _Routes, route: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -760,7 +758,7 @@ def _try_lane_change(rt: _Routes, cand: np.ndarray, q: np.ndarray, w: np.ndarray
     s_b = here[:, _S] + w * (ahead[:, _S] - here[:, _S])
     bx = here[:, _X] + w * (ahead[:, _X] - here[:, _X])
     by = here[:, _Y] + w * (ahead[:, _Y] - here[:, _Y])
-    th = here[:, _H] + w * _wrap(ahead[:, _H] - here[:, _H])
+    th = here[:, _H] + w * wrap_angle(ahead[:, _H] - here[:, _H])
     lane_b = rt.lane[idx_b]
     lp_b = rt.lanepos[idx_b]
     sb_base = rt.lane_off[rb] + np.maximum(lp_b, 0)

@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Polygon as PolygonPatch
 
+from longcomp_bench.core.geometry import last_valid_index
 from longcomp_bench.errors import LongCompError
 from longcomp_bench.io.scenario import (
     LIGHT_GREEN,
@@ -94,11 +95,6 @@ def _draw_map(ax: Axes, scenario: Scenario, time_index: int) -> None:
                    c=LIGHT_COLOURS.get(state, _LIGHT_UNKNOWN_COLOUR), edgecolors="black", linewidths=0.4, zorder=4)
 
 
-def _last_valid_step(valid: np.ndarray, time_index: int) -> int:
-    steps = np.flatnonzero(valid[: time_index + 1])
-    return int(steps[-1]) if steps.size else -1
-
-
 def plot_scenario(scenario: Scenario, focal: str | int | None = None, ax: Axes | None = None,
                   time_index: int | None = None, *, view_radius: float | None = DEFAULT_VIEW_RADIUS_M,
                   title: str | None = None, legend: bool = False) -> Axes:
@@ -144,7 +140,7 @@ def plot_scenario(scenario: Scenario, focal: str | int | None = None, ax: Axes |
 
     centre = xy_now[valid_now].mean(axis=0) if valid_now.any() else np.zeros(2)
     if focal_index is not None:
-        step = _last_valid_step(tracks.valid[focal_index], t)
+        step = int(last_valid_index(tracks.valid[focal_index, : t + 1]))
         if step < 0:
             raise VizError(f"scenario {scenario.scenario_id}: focal track {tracks.ids[focal_index]} has no valid "
                            f"step up to {t}")

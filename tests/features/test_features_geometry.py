@@ -10,7 +10,6 @@ from matplotlib.path import Path as MplPath
 from longcomp_bench.features.geometry import (
     fill_gaps,
     finite_difference,
-    last_true_index,
     point_to_polygons,
     polygon_distance,
     second_difference,
@@ -78,11 +77,6 @@ def test_series_stats_match_numpy(seed: int):
             continue
         slope = np.polyfit(t[valid[a]], v, 1)[0] if v.size >= 2 else 0.0
         np.testing.assert_allclose(stats[a], [v.mean(), v.std(), v.min(), v.max(), slope], atol=1e-9)
-
-
-def test_last_true_index():
-    mask = np.array([[True, False, True, False], [False] * 4, [True] * 4])
-    assert last_true_index(mask).tolist() == [2, -1, 3]
 
 
 def test_point_to_polygons_against_matplotlib():

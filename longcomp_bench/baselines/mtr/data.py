@@ -852,7 +852,7 @@ class AgentCentricDataset(Dataset):
         valid = self.column("future_valid")
         types = self.column("focal_type").astype(np.int64)
         keep = valid.any(axis=1)
-        last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+        last = last_valid_index(valid, missing=0)
         rows = np.flatnonzero(keep)
         return future[rows, last[rows]].astype(np.float32), types[rows]
 

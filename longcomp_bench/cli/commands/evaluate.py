@@ -7,6 +7,7 @@ import shlex
 from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.api import evaluate
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
@@ -79,7 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="threads of the metric kernel and the bootstrap (results do not depend on it)",
     )
     p.add_argument("--allow-missing", action="store_true", help="score a submission lacking some agents")
-    p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
+    p.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
     p.add_argument("--allow-shadowing", action="store_true",

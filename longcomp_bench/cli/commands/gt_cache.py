@@ -8,6 +8,7 @@ from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.evaluation.api import resolve_ground_truth
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
@@ -21,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--db", type=Path, required=True, help="scenario database (ScenarioNet folder)")
     p.add_argument("--out", type=Path, required=True, help="cache file to write (.npz)")
     p.add_argument("--manifest", type=Path, default=None, help="manifest parquet instead of the frozen split")
-    p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
+    p.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
     p.add_argument("--allow-shadowing", action="store_true",

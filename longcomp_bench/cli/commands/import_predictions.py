@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 from longcomp_bench.evaluation.importers import FRAMES, IMPORT_FORMATS
 
@@ -29,18 +30,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="do not refuse forecasts that do not start near the agents' current positions")
     p.add_argument("--allow-missing", action="store_true", help="accept a dump lacking some of the split's agents")
     p.add_argument("--manifest", type=Path, default=None, help="manifest parquet instead of the frozen split")
-    p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
+    p.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from longcomp_bench.evaluation.api import file_sha256, validate_submission
+    from longcomp_bench.core.hashing import sha256_file
+    from longcomp_bench.evaluation.api import validate_submission
     from longcomp_bench.evaluation.importers import import_predictions
 
     if args.manifest is not None:
-        dataset, sha = args.dataset, file_sha256(args.manifest)
+        dataset, sha = args.dataset, sha256_file(args.manifest)
     else:
         from longcomp_bench.splits import load_split
 

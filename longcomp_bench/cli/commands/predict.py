@@ -7,12 +7,13 @@ from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
+from longcomp_bench.core.constants import SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("predict", help=VERBS["predict"])
     parser.add_argument("--run", type=Path, required=True, help="run folder written by 'longcomp train'")
-    parser.add_argument("--split", choices=("train", "val", "test_seen", "test_unseen"), required=True)
+    parser.add_argument("--split", choices=SPLIT_NAMES, required=True)
     parser.add_argument("--out", type=Path, required=True, help="submission file (.npz or .parquet)")
     parser.add_argument("--db", type=Path, default=None, help="scenario database (default: the run's)")
     parser.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the shipped ones")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
+from longcomp_bench.core.constants import DEFAULT_DATASET, SETTING_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -18,8 +19,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train", help=VERBS["train"])
     parser.add_argument("--model", choices=METHODS, required=True, help="baseline to run")
-    parser.add_argument("--setting", choices=("closed_world", "open_world"), required=True)
-    parser.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
+    parser.add_argument("--setting", choices=SETTING_NAMES, required=True)
+    parser.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     parser.add_argument("--version", default=None, help="split version (default: latest)")
     parser.add_argument("--db", type=Path, required=True, help="scenario database (ScenarioNet folder)")
     parser.add_argument("--features", type=Path, default=None,
