@@ -47,6 +47,15 @@ from longcomp_bench.io.scenario import (
     Tracks,
     TrafficLight,
 )
+from longcomp_bench.io.sdkeys import (
+    CURRENT_INDEX_FLAG_KEY,
+    GROUP_MARKER_KEY,
+    MODELLED_METADATA_KEYS,
+    SD_TOP_LEVEL_KEY,
+    SD_TRACKS_KEY,
+    TIMESTAMPS_FLAG_KEY,
+)
+from longcomp_bench.io.validate import validate_scenario
 from longcomp_bench.typing import BoolArray, Float64Array
 
 __all__ = [
@@ -71,21 +80,9 @@ KMH_PER_MPH: Final = 1.609344  # ScenarioNet's mph -> km/h factor
 NUSCENES_WINDOW_STEPS: Final = 81  # nuScenes prediction windows: 2 s history + 6 s future at 10 Hz
 NUSCENES_CURRENT_INDEX: Final = 20  # "now" of such a window (step 20 of 0..80)
 
-SD_TRACKS_KEY: Final = "sd_tracks"  # extra_metadata: {track_id: leftover SD track fields}
-SD_TOP_LEVEL_KEY: Final = "sd_top_level"  # extra_metadata: unknown top-level SD keys
-CURRENT_INDEX_FLAG_KEY: Final = "current_time_index_inferred"  # extra_metadata: rule used
-TIMESTAMPS_FLAG_KEY: Final = "timestamps_inferred"  # extra_metadata: True when ts was missing
-# SD map-feature key naming the model group when type and geometry alone would mislead a reader
-# (e.g. a road edge of type "UNKNOWN"); written only in that case, consumed on read.
-GROUP_MARKER_KEY: Final = "longcomp_group"
 
 _TOP_LEVEL_KEYS: Final = ("id", "version", "length", "tracks", "dynamic_map_states", "map_features", "metadata")
 _STATE_KEYS: Final = ("position", "heading", "velocity", "length", "width", "height", "valid")
-# Metadata keys the model represents; extra_metadata never overrides them on write.
-MODELLED_METADATA_KEYS: Final = frozenset({
-    "id", "dataset", "ts", "track_length", "current_time_index", "sdc_id", "sdc_track_index",
-    "tracks_to_predict", "objects_of_interest", "object_summary", "number_summary",
-})
 _DEFAULT_COORDINATE: Final = {"waymo": "waymo"}  # others: "right-handed" (nuScenes, synthetic)
 _LANE_KEYS: Final = frozenset({
     "type", "polyline", "speed_limit_mph", "entry_lanes", "exit_lanes", "left_neighbor",
@@ -777,8 +774,6 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
         extra_metadata=extra_metadata,
     )
     if validate:
-        from longcomp_bench.io.validate import validate_scenario
-
         validate_scenario(scenario, source=source)
     return scenario
 

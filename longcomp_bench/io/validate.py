@@ -15,7 +15,7 @@ import numpy as np
 
 from longcomp_bench.errors import ScenarioFormatError
 from longcomp_bench.io.scenario import Lane, LaneNeighbor, MapFeatures, Polygon, Polyline, Scenario, StopSign
-from longcomp_bench.io.scenarionet import GROUP_MARKER_KEY, MODELLED_METADATA_KEYS, SD_TRACKS_KEY
+from longcomp_bench.io.sdkeys import GROUP_MARKER_KEY, MODELLED_METADATA_KEYS, SD_TRACKS_KEY
 
 __all__ = ["assert_scenarios_equal", "scenario_differences", "validate_scenario"]
 
