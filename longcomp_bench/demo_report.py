@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from longcomp_bench.evaluation.constants import GAP_METRICS, SEEN_SPLIT, SETTING_NAMES, UNSEEN_SPLIT
-from longcomp_bench.evaluation.result import EvalResult, generalization_gap, relative_change
+from longcomp_bench.evaluation.result import EvalResult, relative_change
 from longcomp_bench.evaluation.stratify import DIFFICULTY_CLASSES, NO_CLASS, ClassBalance
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 
@@ -320,13 +320,6 @@ def build_table(rows: Sequence[TableRow], dataset: str, version: str, *, budget:
             out.extend(filled)
     return DemoTable(dataset=dataset, version=version, rows=tuple(out), references=references, budget=budget,
                      balances=dict(balances or {}))
-
-
-def own_gap_of(row: TableRow) -> float | None:
-    """``row.own_gap``, recomputed from the headline values when the result lacked it."""
-    if row.own_gap is not None or row.seen is None or row.unseen is None:
-        return row.own_gap
-    return generalization_gap(relative_change(row.unseen, row.seen))
 
 
 # ------------------------------------------------------------------------------------------------

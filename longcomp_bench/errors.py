@@ -31,6 +31,14 @@ class ConfigError(LongCompError, ValueError):
     """A configuration value is out of range or inconsistent."""
 
 
+class FeatureStoreError(LongCompError, ValueError):
+    """A feature folder or part file is missing, incomplete or inconsistent with its schema."""
+
+
+class AgentKeyError(LongCompError, ValueError):
+    """An agent table (manifest, ground truth, features, submission) repeats a (scenario, track) key."""
+
+
 class MissingDependencyError(LongCompError, ImportError):
     """An optional dependency (an extra) is needed but not installed."""
 

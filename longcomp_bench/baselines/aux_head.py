@@ -1,6 +1,6 @@
 """The auxiliary difficulty head: Linear(h' -> 3) regressing the 2/4/6 s Kalman difficulty.
 
-Targets are the Kalman final-displacement errors in metres (algorithms.md section 5), with -1
+Targets are the Kalman final-displacement errors in metres (``docs/features.md``, "Kalman difficulty"), with -1
 where a horizon is undefined; those entries are masked out of the MSE. The head predicts
 difficulty divided by ``target_scale_m`` (our choice, 10 m), which keeps the loss on the scale of the
 trajectory terms without changing what is regressed.

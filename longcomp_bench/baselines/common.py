@@ -44,7 +44,7 @@ def agent_type_index(object_types: StrArray) -> Int64Array:
 def focal_type_index(object_types: StrArray) -> Int64Array:
     """(N,) index into ``FOCAL_TYPES`` (vehicle 0, pedestrian 1, cyclist 2); other types count as vehicles.
 
-    Only the three focal types are ever forecast (algorithms.md section 0); a manifest never holds
+    Only the three focal types are ever forecast (``docs/features.md``, "Focal agents"); a manifest never holds
     another, so the fallback only matters for hand-built inputs.
     """
     lookup = {name: i for i, name in enumerate(FOCAL_TYPES)}

@@ -169,7 +169,7 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
     from longcomp_bench.features.store import read_features
 
     features = read_features(features_path)
-    index = AgentIndex(features.scenario_id, features.track_id)
+    index = AgentIndex(features.scenario_id, features.track_id, source="feature table")
     rows: dict[str, Int64Array] = {}
     for name, split in splits.items():
         sid, tid, _ = manifest_arrays(split)

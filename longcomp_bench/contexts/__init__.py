@@ -1,4 +1,4 @@
-"""longcomp_bench.contexts: ego and social context labels (algorithms.md section 4).
+"""longcomp_bench.contexts: ego and social context labels (``docs/contexts.md``).
 
 Per (axis, object type), an MLP autoencoder trained with MSE + gamma KL(P || Q) (DEC) maps the
 standardized feature vector to a 16-d latent z; k-means (k = 11) on z gives the context label

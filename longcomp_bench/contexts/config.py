@@ -1,4 +1,4 @@
-"""Configuration of the context discretization stage (algorithms.md section 4)."""
+"""Configuration of the context discretization stage (``docs/contexts.md``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Column standardization fitted on the fitting set only (algorithms.md section 4)."""
+"""Column standardization fitted on the fitting set only (``docs/contexts.md``)."""
 
 from __future__ import annotations
 

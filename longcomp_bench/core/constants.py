@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Final
 
-# Time base: WOMD's 9.1 s scenarios at 10 Hz (docs/data_format.md).
+# Time base: WOMD's 9.1 s scenarios at 10 Hz (docs/submission_format.md, docs/womd_conversion.md).
 SAMPLING_RATE_HZ: Final = 10  # steps per second
 STEP_SECONDS: Final = 0.1  # s between two steps, 1 / SAMPLING_RATE_HZ
 NUM_STEPS: Final = 91  # steps of a full scenario

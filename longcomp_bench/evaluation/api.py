@@ -577,8 +577,3 @@ def validate_submission(
             )
         )
     return reports
-
-
-def with_config(config: EvalConfig, **changes: Any) -> EvalConfig:
-    """A copy of ``config`` with some fields changed (for CLI flags)."""
-    return replace(config, **{k: v for k, v in changes.items() if v is not None})

@@ -1,6 +1,7 @@
-"""Constants of the evaluation stage (algorithms.md section 8), with their units.
+"""Constants of the evaluation stage (``docs/evaluation.md``), with their units.
 
-This module imports nothing beyond the standard library and ``longcomp_bench.core.constants``, so that writing a submission needs only numpy.
+This module imports nothing beyond the standard library and ``longcomp_bench.core.constants``, so
+that writing a submission needs only numpy.
 """
 
 from __future__ import annotations

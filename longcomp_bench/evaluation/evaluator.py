@@ -67,7 +67,7 @@ DEFAULT_THREADS: Final = 2  # the two cores the speed target is set for; results
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """Evaluation options; defaults from algorithms.md section 8.
+    """Evaluation options; defaults in ``docs/evaluation.md``.
 
     Attributes:
         miss_threshold_m: a miss is minFDE above this, metres.

@@ -12,6 +12,7 @@ from typing import Final
 
 import numpy as np
 
+from longcomp_bench.errors import AgentKeyError
 from longcomp_bench.typing import BoolArray, Int64Array, IntArray, StrArray
 
 MAX_NAMED_AGENTS: Final = 5  # agents quoted by name in an error message
@@ -116,16 +117,19 @@ class AgentIndex:
     Args:
         scenario_id: (N,) scenario ids of the reference agents.
         track_id: (N,) int64 track ids.
+        source: what the keys belong to (``"ground truth"``, ``"features"``, a file), for messages.
 
     Raises:
-        ValueError: if a key occurs twice (callers turn it into their own error type).
+        AgentKeyError: a key occurs twice (a ``ValueError``: callers may turn it into their own
+            error type).
     """
 
-    def __init__(self, scenario_id: StrArray, track_id: Int64Array) -> None:
+    def __init__(self, scenario_id: StrArray, track_id: Int64Array, source: str = "agent table") -> None:
         scenario_id = np.asarray(scenario_id).astype(str, copy=False)
         track_id = np.asarray(track_id, dtype=np.int64)
         self.size = len(scenario_id)
         self._scenario_id, self._track_id = scenario_id, track_id
+        self._source = source
         digest = _key_digest(scenario_id, track_id)
         order = np.argsort(digest, kind="stable")
         self._rows = order.astype(np.int64)
@@ -137,8 +141,8 @@ class AgentIndex:
             dup = (scenario_id[a] == scenario_id[b]) & (track_id[a] == track_id[b])
             if dup.any():
                 rows = b[dup]
-                raise ValueError(
-                    f"{int(dup.sum())} duplicate agent keys, e.g. {describe_agents(scenario_id[rows], track_id[rows])}"
+                raise AgentKeyError(
+                    f"{source}: {int(dup.sum())} duplicate agent keys, e.g. {describe_agents(scenario_id[rows], track_id[rows])}"
                 )
             self._build_exact()  # distinct keys sharing a hash: exact codes instead
 
@@ -150,11 +154,18 @@ class AgentIndex:
         s_code, _ = _codes(self._scenario_id, self._scenarios)
         t_code, _ = _codes(self._track_id, self._tracks)
         if len(self._scenarios) * max(len(self._tracks), 1) >= 2**62:
-            raise ValueError("too many distinct scenarios x track ids for 64-bit composite keys")
+            raise AgentKeyError(f"{self._source}: too many distinct scenarios x track ids for 64-bit composite keys")
         composite = s_code * len(self._tracks) + t_code
         order = np.argsort(composite, kind="stable")
         self._sorted = composite[order]
         self._rows = order.astype(np.int64)
+        # Equal keys are neighbours here, whatever the hashes did: the exact duplicate check.
+        repeat = self._rows[1:][self._sorted[1:] == self._sorted[:-1]]
+        if repeat.size:
+            raise AgentKeyError(
+                f"{self._source}: {repeat.size} duplicate agent keys, e.g. "
+                f"{describe_agents(self._scenario_id[repeat], self._track_id[repeat])}"
+            )
 
     def __len__(self) -> int:
         return self.size

@@ -1,6 +1,6 @@
 """Per-agent displacement metrics in float64: minADE6, minFDE6, Brier-minFDE6 and MR@2m.
 
-Definitions (algorithms.md section 8; Argoverse 2 and WOMD conventions):
+Definitions (``docs/evaluation.md``, "Metrics"; Argoverse 2 and WOMD conventions):
 
 * ADE of a mode: mean L2 distance over the valid future steps; minADE = min over the K modes.
 * FDE of a mode: L2 distance at the last valid future step; minFDE = min over the modes.
@@ -37,7 +37,7 @@ import numpy as np
 
 from longcomp_bench.core.geometry import last_valid_index
 from longcomp_bench.errors import ConfigError
-from longcomp_bench.evaluation.constants import FUTURE_STEPS, MISS_THRESHOLD_M, NUM_MODES
+from longcomp_bench.evaluation.constants import MISS_THRESHOLD_M
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, IntArray
 
 BLOCK_AGENTS: Final = 128  # agents per numpy-kernel block: ~1 MB of float64 work arrays, cache resident
@@ -221,13 +221,3 @@ def agent_metrics(
     per = -(-n // (threads * block_agents)) * block_agents if n else 1
     _parallel([(lo, min(n, lo + per)) for lo in range(0, n, per)], run_numpy, threads)
     return AgentMetrics(values=values, finite=finite)
-
-
-def expected_shapes(n: int) -> dict[str, tuple[int, ...]]:
-    """The array shapes ``agent_metrics`` takes for ``n`` agents (used in self-describing formats)."""
-    return {
-        "trajectories": (n, NUM_MODES, FUTURE_STEPS, 2),
-        "probabilities": (n, NUM_MODES),
-        "future": (n, FUTURE_STEPS, 2),
-        "future_valid": (n, FUTURE_STEPS),
-    }

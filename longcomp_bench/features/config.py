@@ -28,7 +28,7 @@ AGENT_SELECTIONS: Final = ("tracks_to_predict", "all")
 
 @dataclass(frozen=True)
 class FeatureConfig:
-    """Constants of ego/social characterization and Kalman difficulty (defaults: algorithms sheet).
+    """Constants of ego/social characterization and Kalman difficulty (defaults: ``docs/features.md``).
 
     Attributes:
         history_steps: number of history steps used, ending at the current step (WOMD: 11);

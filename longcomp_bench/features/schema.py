@@ -8,6 +8,7 @@ from typing import Final, Literal
 
 import numpy as np
 
+from longcomp_bench.errors import FeatureStoreError
 from longcomp_bench.typing import BoolArray
 
 ColumnKind = Literal["continuous", "onehot", "valid"]
@@ -50,10 +51,10 @@ class VectorSchema:
         names = [c.name for c in self.columns]
         if len(set(names)) != len(names):
             dupes = sorted({n for n in names if names.count(n) > 1})
-            raise ValueError(f"{self.axis} schema has duplicate columns: {dupes[:5]}")
+            raise FeatureStoreError(f"{self.axis} schema has duplicate columns: {dupes[:5]}")
         bad = [c.name for c in self.columns if c.kind not in COLUMN_KINDS]
         if bad:
-            raise ValueError(f"{self.axis} schema has columns of unknown kind: {bad[:5]}")
+            raise FeatureStoreError(f"{self.axis} schema has columns of unknown kind: {bad[:5]}")
 
     @property
     def dim(self) -> int:

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from longcomp_bench.core.shards import marker_path, read_marker
-from longcomp_bench.errors import LongCompError
+from longcomp_bench.errors import FeatureStoreError as FeatureStoreError  # re-exported: its old home
 from longcomp_bench.features.config import FeatureConfig
 from longcomp_bench.features.schema import VectorSchema
 from longcomp_bench.features.table import FeatureTable
@@ -43,10 +43,6 @@ STORE_FORMAT: Final = 2  # 2: side files named _*, markers pinned to the content
 LEGACY_SCHEMA_FILE: Final = "schema.json"
 LEGACY_JOB_FILE: Final = "characterize.json"
 LEGACY_DONE_SUFFIX: Final = ".done"
-
-
-class FeatureStoreError(LongCompError, ValueError):
-    """A feature folder or part file is missing, incomplete or inconsistent with its schema."""
 
 
 def part_name(index: int) -> str:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from longcomp_bench.errors import FeatureStoreError
 from longcomp_bench.features.schema import VectorSchema
 from longcomp_bench.typing import Float32Array, Float64Array, Int64Array, StrArray
 
@@ -41,11 +42,11 @@ class FeatureTable:
         n = len(self.scenario_id)
         for name in ("track_id", "object_type", "ego", "social", "kalman", "kalman_mean", "difficulty_class"):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"FeatureTable.{name} has {len(getattr(self, name))} rows, expected {n}")
+                raise FeatureStoreError(f"FeatureTable.{name} has {len(getattr(self, name))} rows, expected {n}")
         if self.ego.shape[1:] != (self.ego_schema.dim,):
-            raise ValueError(f"ego has shape {self.ego.shape}, schema has {self.ego_schema.dim} columns")
+            raise FeatureStoreError(f"ego has shape {self.ego.shape}, schema has {self.ego_schema.dim} columns")
         if self.social.shape[1:] != (self.social_schema.dim,):
-            raise ValueError(f"social has shape {self.social.shape}, schema has {self.social_schema.dim} columns")
+            raise FeatureStoreError(f"social has shape {self.social.shape}, schema has {self.social_schema.dim} columns")
 
     def __len__(self) -> int:
         return len(self.scenario_id)

@@ -326,10 +326,6 @@ def _stack_series(arrays: list, dtype: type) -> np.ndarray:
     return np.stack(arrays, axis=-2)
 
 
-def group_dim(group: GroupSpec) -> int:
-    return len(group_columns(group))
-
-
 def schema_markdown(schema: VectorSchema) -> str:
     """The schema as a Markdown table: index, group, feature, statistic, kind and unit of every column."""
     lines = ["| # | group | feature | statistic | kind | unit |", "|---:|---|---|---|---|---|"]

@@ -260,7 +260,7 @@ def decode_run(
     if count == 0:
         return FlatColumns(values, present)
     if stride < width or first < 0 or first + (count - 1) * stride + width > buffer.size:
-        raise ValueError(f"{what}: {count} elements of {width} bytes every {stride} from {first} "
+        raise ScenarioFormatError(f"{what}: {count} elements of {width} bytes every {stride} from {first} "
                          f"do not fit in {buffer.size} bytes")
     block = np.ndarray(shape=(count, width), dtype=np.uint8, buffer=buffer, offset=first, strides=(stride, 1))
     rest = _decode_block(block, np.arange(count), fields, values, present)
@@ -366,4 +366,3 @@ def _decode_with_runtime(
             value = getattr(message, name)
             values[number][row] = value.SerializeToString() if kind == "message" else value
             present[number][row] = True
-

@@ -83,7 +83,7 @@ class SplitAgents:
     ) -> SplitAgents:
         """Build from array-likes, normalising dtypes; derives the mean and class when omitted.
 
-        The derived values follow the algorithms sheet, section 5: the mean of the valid (>= 0)
+        The derived values follow ``docs/features.md``, "Kalman difficulty": the mean of the valid (>= 0)
         horizons, -1 when none is valid; the class from the 6 s value (easy < 30 m <= medium
         < 60 m <= hard; ``none`` when undefined).
         """

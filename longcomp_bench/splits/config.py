@@ -1,4 +1,4 @@
-"""Names and the configuration of the compositional settings (algorithms sheet, section 6)."""
+"""Names and the configuration of the compositional settings (``docs/splits.md``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The greedy holdout of ego/social context combinations (algorithms sheet, section 6).
+"""The greedy holdout of ego/social context combinations (``docs/splits.md``, "How a setting is built").
 
 Definitions used throughout (where the sheet leaves room, the choice is ours and fixed here):
 

@@ -170,12 +170,6 @@ def read_manifest(path: str | os.PathLike[str], expected_sha256: str | None = No
     return parse_manifest(data, str(path))
 
 
-def card_path_for(manifest_path: str | os.PathLike[str]) -> Path:
-    """``<setting>.card.json`` next to ``<setting>.parquet``."""
-    p = Path(manifest_path)
-    return p.with_name(p.name.removesuffix(".parquet") + ".card.json")
-
-
 def card_text(card: dict[str, Any]) -> str:
     """Canonical JSON of a card: sorted keys, two-space indent, trailing newline."""
     return json.dumps(card, indent=2, sort_keys=True, ensure_ascii=False, allow_nan=False) + "\n"

@@ -68,11 +68,6 @@ def check_dataset_name(dataset: str) -> str:
     return dataset
 
 
-def version_dir(splits_dir: str | os.PathLike[str], dataset: str, version: int | str) -> Path:
-    """``<splits_dir>/<dataset>/v<version>``."""
-    return Path(splits_dir) / check_dataset_name(dataset) / f"v{normalize_version(version)}"
-
-
 def relative_paths(dataset: str, setting: str, version: int | str) -> tuple[str, str]:
     """POSIX paths of the manifest and the card, relative to the splits folder."""
     base = f"{check_dataset_name(dataset)}/v{normalize_version(version)}/{check_setting(setting)}"

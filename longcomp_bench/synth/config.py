@@ -1,6 +1,6 @@
 """Configuration of the synthetic WOMD-like generator: one frozen dataclass per concern.
 
-The paper and ``algorithms.md`` say nothing about synthetic data; every default below is our
+The paper says nothing about synthetic data; every default below is our
 choice, tuned so that summary statistics fall in the range of real WOMD scenarios (see
 ``docs/synthetic_data.md`` for the side-by-side table). Ranges are ``(low, high)`` tuples drawn
 uniformly unless a docstring says otherwise.

@@ -72,7 +72,6 @@ CTRL_PED_GAP: Final = 6  # pedestrian crossing without signal: wait for a gap in
 
 _CONNECTOR_SAMPLES: Final = 48
 _PED_CORNER_SIGMA_M: Final = 1.5  # m, smoothing scale of pedestrian paths (corner radius)
-_SIGNAL_PHASES: Final = ("left", "green", "yellow", "red")
 
 
 @dataclass
@@ -181,11 +180,6 @@ class ArmRec:
 
     def stop_u(self, road: RoadRec) -> float:
         return 0.0 if self.at_start else road.length
-
-    def outward_u(self, road: RoadRec, distance: float) -> float:
-        """Arc length ``distance`` metres away from the junction along the arm."""
-        return distance if self.at_start else road.length - distance
-
 
 @dataclass
 class JunctionRec:

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from longcomp_bench.errors import AgentKeyError, LongCompError
 from longcomp_bench.evaluation import keys
 from longcomp_bench.evaluation.keys import AgentIndex, encode_labels
 
@@ -89,3 +90,14 @@ def test_encode_labels_finds_labels_the_sample_missed_and_takes_integers(monkeyp
     names, codes = encode_labels(np.array([7, 3, 7, 5]))
     np.testing.assert_array_equal(names, [3, 5, 7])
     np.testing.assert_array_equal(codes, [2, 0, 2, 1])
+
+
+@pytest.mark.parametrize("force_exact", [False, True])
+def test_a_repeated_key_is_an_agent_key_error_naming_the_table(monkeypatch, force_exact):
+    if force_exact:  # every key hashes alike: the exact fallback must find the repeat too
+        monkeypatch.setattr(keys, "_key_digest", lambda sid, tid: np.zeros(len(sid), dtype=np.uint64))
+    sid = np.array(["a", "b", "a"])
+    tid = np.array([1, 2, 1], dtype=np.int64)
+    with pytest.raises(AgentKeyError, match=r"feature table: 1 duplicate agent keys") as caught:
+        AgentIndex(sid, tid, source="feature table")
+    assert isinstance(caught.value, LongCompError) and isinstance(caught.value, ValueError)

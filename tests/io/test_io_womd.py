@@ -541,5 +541,6 @@ def test_decode_run_reads_evenly_spaced_elements_like_decode_flat(messages: list
 
 def test_decode_run_rejects_a_run_that_does_not_fit() -> None:
     buffer = np.zeros(20, dtype=np.uint8)
-    with pytest.raises(ValueError, match="do not fit"):
+    # The project's own error (the CLI shows it as a message, not a traceback), naming the field.
+    with pytest.raises(ScenarioFormatError, match="state: 3 elements .* do not fit"):
         decode_run(buffer, 2, 9, 3, 9, {1: "varint"}, OBJECT_STATE_CLASS, "state")

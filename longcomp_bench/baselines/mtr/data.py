@@ -91,7 +91,7 @@ _MAP_TYPE_INDEX: Final = {name: i for i, name in enumerate(MAP_TYPES)}
 
 @dataclass(frozen=True)
 class AgentCentricConfig:
-    """How samples are cut out of scenarios (defaults from algorithms.md section 7 and MTR).
+    """How samples are cut out of scenarios (defaults from MTR; ``docs/baselines.md``, "Agent-centric data").
 
     Attributes:
         max_neighbors: neighbouring agents kept besides the focal one.

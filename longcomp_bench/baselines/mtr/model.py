@@ -1,6 +1,6 @@
 """MTR (Motion Transformer) scaled to about 2.5M parameters, with the paper's generalization modules.
 
-Architecture (after Shi et al., MTR, and its public code; algorithms.md section 7):
+Architecture (after Shi et al., MTR, and its public code; ``docs/baselines.md``, "MTR"):
 
 * PointNet polyline encoders: agents' 11-step histories (width 256, 3 layers, as MTR) and map pieces
   (width 64, 5 layers, 3 of them before the pooled-context concatenation) -> tokens of width 96.
