@@ -188,7 +188,7 @@ class DemoPlan:
         if self.data is not None:
             config = replace(config, data=self.data)
         if self.model is not None:
-            config = replace(config, model=self.model)  # RunConfig sets the method's variant
+            config = config.replace(model=self.model)  # RunConfig sets the method's variant
         return config
 
     def to_dict(self) -> dict[str, Any]:

@@ -8,16 +8,17 @@ trajectory terms without changing what is regressed.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class AuxConfig:
+class AuxConfig(ConfigBase):
     """Settings of the auxiliary head.
 
     Attributes:
@@ -31,9 +32,6 @@ class AuxConfig:
     def __post_init__(self) -> None:
         if self.weight < 0 or self.target_scale_m <= 0:
             raise ConfigError(f"invalid AuxConfig {self}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class AuxDifficultyHead(nn.Module):

@@ -15,7 +15,7 @@ mild braking, mild acceleration, braking left and right turns, and a hard stop.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
@@ -32,6 +32,7 @@ from longcomp_bench.baselines.common import (
     last_valid_index,
     predict_split,
 )
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
 
@@ -40,7 +41,7 @@ DEFAULT_MODES: Final = ((0.0, 0.0), (-1.0, 0.0), (1.0, 0.0), (-1.0, 0.2), (-1.0,
 
 
 @dataclass(frozen=True)
-class KalmanConfig:
+class KalmanConfig(ConfigBase):
     """Settings of the Kalman baseline.
 
     Attributes:
@@ -78,9 +79,6 @@ class KalmanConfig:
         deviation = np.hypot(modes[:, 0] / self.accel_scale_mps2, modes[:, 1] / self.yaw_rate_scale_radps)
         weights = np.exp(-(deviation - deviation.min()) / self.temperature)
         return weights / weights.sum()
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _measured_velocity(history_xy: FloatArray, history_velocity: FloatArray,

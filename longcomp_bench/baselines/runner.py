@@ -17,11 +17,12 @@ Caches of agent-centric samples live under ``cache_dir`` (default ``RUN/cache``)
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
@@ -43,6 +44,7 @@ from longcomp_bench.baselines.mtr.train import (
 )
 from longcomp_bench.baselines.names import METHODS, PRESETS, VARIANTS
 from longcomp_bench.contexts.config import ContextConfig
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.core.constants import DEFAULT_DATASET, TEST_SPLITS
 from longcomp_bench.core.constants import SPLIT_NAMES as ALL_SPLITS
 from longcomp_bench.errors import ConfigError, ManifestError
@@ -58,7 +60,7 @@ REFIT_CONTEXTS: Final = ContextConfig(n_fits=1)
 
 
 @dataclass(frozen=True)
-class RunConfig:
+class RunConfig(ConfigBase):
     """Everything that defines a reference run.
 
     Attributes:
@@ -67,9 +69,13 @@ class RunConfig:
         dataset: dataset name of the frozen split.
         version: split version (latest when None).
         data: agent-centric sample geometry (learned models).
-        model: MTR hyper-parameters; its variant is set from ``method``.
+        model: MTR hyper-parameters; for a learned method its variant is the method (build
+            with ``RunConfig.create`` or ``run.replace(...)``, which set it).
         train: optimisation settings (``seed`` lives here).
         kalman: settings of the Kalman baseline.
+
+    Raises:
+        ConfigError: an unknown method, or a learned method whose ``model.variant`` is another.
     """
 
     method: str
@@ -85,7 +91,31 @@ class RunConfig:
         if self.method not in METHODS:
             raise ConfigError(f"unknown method {self.method!r}; expected one of {', '.join(METHODS)}")
         if self.method in VARIANTS and self.model.variant != self.method:
-            object.__setattr__(self, "model", self.model.with_variant(self.method))
+            raise ConfigError(
+                f"RunConfig: method {self.method!r} trains model.variant {self.method!r}, got "
+                f"{self.model.variant!r}; build it with RunConfig.create(...) or run.replace(model=...), "
+                "which set the variant from the method"
+            )
+
+    @classmethod
+    def create(cls, method: str, setting: str, **fields: Any) -> RunConfig:
+        """The configuration of ``method`` on ``setting``; ``model`` (default ``MTRConfig()``) gets the method's variant.
+
+        Args:
+            method: one of ``METHODS``.
+            setting: ``closed_world`` or ``open_world``.
+            **fields: any other field of ``RunConfig``.
+        """
+        model = fields.pop("model", None) or MTRConfig()
+        if method in VARIANTS:
+            model = model.with_variant(method)
+        return cls(method=method, setting=setting, model=model, **fields)
+
+    def replace(self, **changes: Any) -> RunConfig:
+        """A copy with ``changes``, built by ``create`` (so a new ``model`` gets the method's variant)."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        values.update(changes)
+        return RunConfig.create(**values)
 
     @property
     def learned(self) -> bool:
@@ -97,18 +127,6 @@ class RunConfig:
         if self.learned:
             out.update(data=self.data.to_dict(), model=self.model.to_dict(), train=self.train.to_dict())
         return out
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> RunConfig:
-        kalman = dict(data.get("kalman", {}))
-        if "modes" in kalman:
-            kalman["modes"] = tuple(tuple(m) for m in kalman["modes"])
-        kwargs: dict[str, Any] = dict(method=data["method"], setting=data["setting"], dataset=data["dataset"],
-                                      version=data.get("version"), kalman=KalmanConfig(**kalman))
-        if "model" in data:
-            kwargs.update(data=AgentCentricConfig.from_dict(data["data"]), model=MTRConfig.from_dict(data["model"]),
-                          train=TrainConfig.from_dict(data["train"]))
-        return cls(**kwargs)
 
 
 def preset(name: str, method: str, setting: str, **overrides: Any) -> RunConfig:
@@ -122,12 +140,11 @@ def preset(name: str, method: str, setting: str, **overrides: Any) -> RunConfig:
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
     if name == "paper":
-        config = RunConfig(method=method, setting=setting)
+        config = RunConfig.create(method, setting)
     else:
-        config = RunConfig(method=method, setting=setting,
-                           data=AgentCentricConfig(max_polylines=128, max_neighbors=32),
-                           train=TrainConfig(batch_size=32, epochs=2))
-    return replace(config, **overrides)
+        config = RunConfig.create(method, setting, data=AgentCentricConfig(max_polylines=128, max_neighbors=32),
+                                  train=TrainConfig(batch_size=32, epochs=2))
+    return config.replace(**overrides)
 
 
 # --------------------------------------------------------------------------------------------

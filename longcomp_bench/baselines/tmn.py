@@ -14,16 +14,17 @@ batched matrix product per layer (parameters of shape ``(M, in, out)``), not one
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class TMNConfig:
+class TMNConfig(ConfigBase):
     """Shape of the refinement (paper: N = 3 layers of M = 12 modules, z of 2 x 16 dims).
 
     Attributes:
@@ -50,9 +51,6 @@ class TMNConfig:
     def num_gate_outputs(self) -> int:
         """Logits of the (N - 1) M x M inter-layer weightings plus the M output weights."""
         return (self.num_layers - 1) * self.num_modules**2 + self.num_modules
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class ModuleLayer(nn.Module):

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, fields
-from typing import Any, Final, Literal
+from dataclasses import dataclass
+from typing import Final, Literal
 
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 
 AXES: Final = ("ego", "social")
@@ -58,7 +58,7 @@ def widths_for_parameters(input_dim: int, latent_dim: int, budget: int) -> tuple
 
 
 @dataclass(frozen=True)
-class ContextConfig:
+class ContextConfig(ConfigBase):
     """Everything that determines the fitted context model.
 
     Attributes:
@@ -200,18 +200,3 @@ class ContextConfig:
         else:
             budget = self.small_social_parameters if small else self.social_parameters
         return widths_for_parameters(input_dim, self.latent_dim, budget)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ContextConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"unknown ContextConfig fields: {unknown}")
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
-        return cls(**values)

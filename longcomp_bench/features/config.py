@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Final
 
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 
 GEOMETRY_TYPES: Final = (
@@ -27,7 +27,7 @@ AGENT_SELECTIONS: Final = ("tracks_to_predict", "all")
 
 
 @dataclass(frozen=True)
-class FeatureConfig:
+class FeatureConfig(ConfigBase):
     """Constants of ego/social characterization and Kalman difficulty (defaults: ``docs/features.md``).
 
     Attributes:
@@ -103,17 +103,3 @@ class FeatureConfig:
         if not 0 < lo < hi:
             raise ConfigError(f"FeatureConfig.difficulty_thresholds must satisfy 0 < easy < medium, "
                               f"got {self.difficulty_thresholds}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> FeatureConfig:
-        known = {k: v for k, v in data.items() if k in cls.__dataclass_fields__}
-        for key in ("kalman_horizons", "difficulty_thresholds"):
-            if key in known:
-                known[key] = tuple(known[key])
-        return cls(**known)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Final
 
 # The setting and split names and the default dataset, re-exported (longcomp_bench.core.constants).
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.core.constants import CLOSED_WORLD as CLOSED_WORLD
 from longcomp_bench.core.constants import DEFAULT_DATASET as DEFAULT_DATASET
 from longcomp_bench.core.constants import OPEN_WORLD as OPEN_WORLD
@@ -39,7 +41,7 @@ FINAL_STEP_RULES: Final = (CLOSEST, FIRST_REACHING)
 
 
 @dataclass(frozen=True)
-class SplitConfig:
+class SplitConfig(ConfigBase):
     """How a setting is cut. Fractions are of all agents of the input table.
 
     Attributes:
@@ -89,23 +91,16 @@ class SplitConfig:
             raise ConfigError(f"SplitConfig.closed_world_rule must be one of {CLOSED_WORLD_RULES}, "
                               f"got {self.closed_world_rule!r}")
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready values, as stored in a split card."""
-        return asdict(self)
-
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> SplitConfig:
-        """The config stored in a card; unknown keys are an error so a card cannot be misread.
+    def from_dict(cls, data: Mapping[str, Any], *, where: str | None = None) -> SplitConfig:
+        """The config stored in a card; unknown keys are a ``ConfigError`` so a card cannot be misread.
 
         Cards written before ``closed_world_rule`` and ``final_step`` existed (longcomp-synth v1)
         were built with the ``alternate`` and ``first_reaching`` rules, so a card without a key
-        reads as that rule.
+        reads as that rule (not as today's defaults).
         """
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"unknown SplitConfig keys {unknown}; expected a subset of {sorted(known)}")
-        return cls(**{"closed_world_rule": ALTERNATE, "final_step": FIRST_REACHING, **values})
+        legacy = {"closed_world_rule": ALTERNATE, "final_step": FIRST_REACHING}
+        return super().from_dict({**legacy, **data}, where=where)
 
 
 def check_setting(setting: str) -> str:

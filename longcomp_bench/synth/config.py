@@ -14,7 +14,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from longcomp_bench.core.constants import DEFAULT_DATASET
+from longcomp_bench.core.config import ConfigBase
+from longcomp_bench.core.constants import CURRENT_INDEX, DEFAULT_DATASET, NUM_STEPS
 from longcomp_bench.errors import ConfigError
 
 SYNTH_DATASET: Final = DEFAULT_DATASET  # the generator writes the default dataset
@@ -352,7 +353,7 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True)
-class SynthConfig:
+class SynthConfig(ConfigBase):
     """Everything that shapes a generated scenario.
 
     Attributes:
@@ -365,8 +366,8 @@ class SynthConfig:
             and file names. ``SynthConfig.preset(name)`` gives each version's configuration.
     """
 
-    num_steps: int = 91
-    current_index: int = 10
+    num_steps: int = NUM_STEPS
+    current_index: int = CURRENT_INDEX
     batch_size: int = 32
     map: MapConfig = field(default_factory=MapConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
@@ -445,36 +446,10 @@ class SynthConfig:
         """
         return json.loads(json.dumps(_plain_dict(self)))
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SynthConfig:
-        """Inverse of ``to_dict``; unknown keys raise ``ConfigError``."""
-        sub = {f.name: f.type for f in dataclasses.fields(cls)}
-        nested = {"map": MapConfig, "traffic": TrafficConfig, "behavior": BehaviorConfig,
-                  "events": EventConfig, "sensor": SensorConfig, "selection": SelectionConfig}
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key not in sub:
-                raise ConfigError(f"SynthConfig: unknown key {key!r}")
-            if key in nested:
-                kwargs[key] = _build(nested[key], value)
-            else:
-                kwargs[key] = value
-        return cls(**kwargs)
-
     def fingerprint(self) -> str:
         """Stable hex digest of the configuration and generator version."""
         payload = json.dumps({"version": self.version, "config": self.to_dict()}, sort_keys=True)
         return hashlib.sha256(payload.encode("utf-8")).hexdigest()[:16]
-
-
-def _build(kind: type, value: dict[str, Any]) -> Any:
-    names = {f.name: f for f in dataclasses.fields(kind)}
-    kwargs = {}
-    for key, item in value.items():
-        if key not in names:
-            raise ConfigError(f"SynthConfig: unknown key {kind.__name__}.{key}")
-        kwargs[key] = tuple(item) if isinstance(item, list) else item
-    return kind(**kwargs)
 
 
 def _plain_dict(obj: Any) -> dict[str, Any]:

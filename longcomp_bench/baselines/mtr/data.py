@@ -32,7 +32,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -55,6 +55,7 @@ from longcomp_bench.baselines.common import (
     to_local,
     track_rows,
 )
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.core.shards import Fingerprint, run_shard
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
@@ -90,7 +91,7 @@ _MAP_TYPE_INDEX: Final = {name: i for i, name in enumerate(MAP_TYPES)}
 
 
 @dataclass(frozen=True)
-class AgentCentricConfig:
+class AgentCentricConfig(ConfigBase):
     """How samples are cut out of scenarios (defaults from MTR; ``docs/baselines.md``, "Agent-centric data").
 
     Attributes:
@@ -120,15 +121,6 @@ class AgentCentricConfig:
     @property
     def num_agents(self) -> int:
         return 1 + self.max_neighbors
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> AgentCentricConfig:
-        data = dict(data)
-        data["map_center_offset_m"] = tuple(data["map_center_offset_m"])
-        return cls(**data)
 
 
 # --------------------------------------------------------------------------------------------

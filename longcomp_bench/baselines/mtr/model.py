@@ -34,7 +34,7 @@ is used (every query's endpoint, the positive query's trajectory, the six modes 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Final
 
 import numpy as np
@@ -64,6 +64,7 @@ from longcomp_bench.baselines.mtr.layers import (
 )
 from longcomp_bench.baselines.names import VARIANTS
 from longcomp_bench.baselines.tmn import TMNConfig, TMNRefiner, count_parameters
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import FOCAL_TYPES
 from longcomp_bench.typing import Float32Array, FloatArray, IntArray
@@ -97,7 +98,7 @@ def map_input_scale() -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class MTRConfig:
+class MTRConfig(ConfigBase):
     """Hyper-parameters of the model and its loss (defaults: the ~2.5M configuration).
 
     Attributes:
@@ -171,17 +172,6 @@ class MTRConfig:
 
     def with_variant(self, variant: str) -> MTRConfig:
         return replace(self, variant=variant)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MTRConfig:
-        data = dict(data)
-        data["tmn"] = TMNConfig(**data.get("tmn", {}))
-        data["aux"] = AuxConfig(**data.get("aux", {}))
-        data["log_std_range"] = tuple(data.get("log_std_range", (-1.609, 5.0)))
-        return cls(**data)
 
     @classmethod
     def tiny(cls, variant: str = "mtr", **overrides: Any) -> MTRConfig:

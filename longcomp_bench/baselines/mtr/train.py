@@ -25,7 +25,7 @@ import math
 import os
 import sys
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
@@ -39,6 +39,7 @@ from longcomp_bench.baselines.common import NUM_MODES, Predictions, to_global
 from longcomp_bench.baselines.mtr.data import AgentCentricDataset, IndexBatches
 from longcomp_bench.baselines.mtr.model import MTR, MTRConfig, fit_intention_points, mtr_loss
 from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
@@ -49,7 +50,7 @@ CPU_PREDICT_SAMPLES: Final = 32  # samples per forward pass of CPU inference
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(ConfigBase):
     """Optimisation settings (defaults: the paper's 30 epochs, batch 192, lr 1e-3, fixed step decay).
 
     Attributes:
@@ -98,15 +99,6 @@ class TrainConfig:
     def lr_at(self, epoch: int) -> float:
         """The learning rate of 0-based ``epoch``."""
         return self.lr * self.lr_decay_factor ** sum(epoch >= m for m in self.milestones())
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        data = dict(data)
-        data["lr_decay_fractions"] = tuple(data.get("lr_decay_fractions", MTR_DECAY_FRACTIONS))
-        return cls(**data)
 
 
 # --------------------------------------------------------------------------------------------
