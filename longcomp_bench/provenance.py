@@ -8,6 +8,7 @@ both lets a difference be traced to a version drift or to the hardware; see
 
 from __future__ import annotations
 
+import importlib
 import platform
 import sys
 from importlib import metadata
@@ -60,8 +61,8 @@ def build_environment() -> dict[str, object]:
         # numpy's float64 sin/cos/exp/log take other kernels on AVX-512 than on AVX2, so a synthetic
         # database's bytes depend on it (docs/regenerating_splits.md).
         try:
-            from numpy._core._multiarray_umath import __cpu_features__
-
+            # A private module (numpy >= 2), looked up by name: it has no type information.
+            __cpu_features__ = importlib.import_module("numpy._core._multiarray_umath").__cpu_features__
             environment["numpy_simd"] = [name for name in NUMPY_SIMD_REPORTED if __cpu_features__.get(name)]
         except ImportError:
             environment["numpy_simd"] = None

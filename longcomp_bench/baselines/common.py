@@ -13,7 +13,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final, Protocol, cast
 
 import numpy as np
 
@@ -86,8 +86,8 @@ def as_source(scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario
 
         return read_database(scenarios)
     if hasattr(scenarios, "get") and not isinstance(scenarios, dict):
-        return scenarios  # type: ignore[return-value]
-    return InMemoryScenarios(tuple(scenarios))  # type: ignore[arg-type]
+        return cast(ScenarioSource, scenarios)  # it has get(): a source, whatever its class
+    return InMemoryScenarios(tuple(scenarios))
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,6 +14,7 @@ import json
 import os
 import re
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final, Literal
@@ -310,17 +311,17 @@ def _subset_rows(features: FeatureTable, subset: BoolArray | IntArray | None) ->
     n = len(features)
     if subset is None:
         return np.arange(n, dtype=np.int64)
-    subset = np.asarray(subset)
-    if subset.dtype == bool:
-        if subset.shape != (n,):
-            raise ContextModelError(f"subset mask has shape {subset.shape}, expected ({n},) for the feature table")
-        return np.flatnonzero(subset).astype(np.int64)
-    if not np.issubdtype(subset.dtype, np.integer) or subset.ndim != 1:
-        raise ContextModelError(f"subset must be a boolean mask or 1-D integer row indices, got {subset.dtype} "
-                                f"with shape {subset.shape}")
-    if subset.size and (subset.min() < 0 or subset.max() >= n):
-        raise ContextModelError(f"subset row indices must lie in [0, {n}), got [{subset.min()}, {subset.max()}]")
-    return np.unique(subset).astype(np.int64)
+    chosen = np.asarray(subset)
+    if chosen.dtype == bool:
+        if chosen.shape != (n,):
+            raise ContextModelError(f"subset mask has shape {chosen.shape}, expected ({n},) for the feature table")
+        return np.flatnonzero(chosen).astype(np.int64)
+    if not np.issubdtype(chosen.dtype, np.integer) or chosen.ndim != 1:
+        raise ContextModelError(f"subset must be a boolean mask or 1-D integer row indices, got {chosen.dtype} "
+                                f"with shape {chosen.shape}")
+    if chosen.size and (chosen.min() < 0 or chosen.max() >= n):
+        raise ContextModelError(f"subset row indices must lie in [0, {n}), got [{chosen.min()}, {chosen.max()}]")
+    return np.unique(chosen).astype(np.int64)
 
 
 def _check_finite(features: FeatureTable, rows: Int64Array) -> None:
@@ -602,7 +603,7 @@ def _fit_sample(config: ContextConfig, key: str, n: int) -> Int64Array:
     return np.sort(rng.permutation(n)[: config.max_fit_agents]).astype(np.int64)
 
 
-def pairwise_ari(labelings: list[IntArray]) -> Float64Array:
+def pairwise_ari(labelings: Sequence[IntArray]) -> Float64Array:
     """(M, M) adjusted Rand index between M labelings of the same agents (1 on the diagonal)."""
     m = len(labelings)
     out = np.ones((m, m))

@@ -36,7 +36,8 @@ C = TypeVar("C", bound="ConfigBase")
 D = TypeVar("D")
 
 
-def _default_of(f: dataclasses.Field[Any]) -> Any:
+def field_default(f: dataclasses.Field[Any]) -> Any:
+    """A dataclass field's default value (its factory called), ``dataclasses.MISSING`` when it has none."""
     if f.default is not dataclasses.MISSING:
         return f.default
     if f.default_factory is not dataclasses.MISSING:
@@ -47,7 +48,7 @@ def _default_of(f: dataclasses.Field[Any]) -> Any:
 def _holds_tuple(f: dataclasses.Field[Any]) -> bool:
     """Whether the field is annotated (or defaults) as a tuple, so stored lists are tuples again."""
     annotation = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-    return "tuple" in str(annotation).lower() or isinstance(_default_of(f), tuple)
+    return "tuple" in str(annotation).lower() or isinstance(field_default(f), tuple)
 
 
 def _as_tuples(value: Any) -> Any:
@@ -84,7 +85,7 @@ def config_kwargs(cls: type, data: Mapping[str, Any], where: str | None = None) 
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         f = known[key]
-        default = _default_of(f)
+        default = field_default(f)
         if dataclasses.is_dataclass(default) and not isinstance(default, type) and isinstance(value, Mapping):
             kwargs[key] = build_config(type(default), value, f"{name}.{key}")
         elif _holds_tuple(f) and isinstance(value, list):
@@ -101,7 +102,7 @@ def build_config(cls: type[D], data: Mapping[str, Any], where: str | None = None
     (legacy defaults) is honoured when nested too.
     """
     if issubclass(cls, ConfigBase):
-        return cls.from_dict(data, where=where)  # type: ignore[return-value]  # cls is D and a ConfigBase
+        return cls.from_dict(data, where=where)
     return cls(**config_kwargs(cls, data, where))
 
 

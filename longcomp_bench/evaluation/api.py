@@ -72,6 +72,7 @@ def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader
     Returns:
         split -> reader; files of the same split are read as shards of one submission.
     """
+    items: list[tuple[str | None, Any]]
     if isinstance(predictions, Mapping):
         items = list(predictions.items())
     elif isinstance(predictions, (list, tuple)):

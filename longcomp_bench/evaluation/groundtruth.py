@@ -141,7 +141,7 @@ class GroundTruth:
     @cached_property
     def has_future(self) -> BoolArray:
         """(N,) whether an agent has at least one valid future step (others are excluded and counted)."""
-        return self.future_valid.any(axis=1)
+        return np.asarray(self.future_valid.any(axis=1))
 
     @cached_property
     def _codes_cache(self) -> dict[str, tuple[StrArray, np.ndarray]]:

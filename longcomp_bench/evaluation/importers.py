@@ -128,7 +128,7 @@ def _stack(records: list[dict[str, Any]], key: str, source: str) -> np.ndarray:
                               f"agent needs the same number of modes and steps") from exc
 
 
-def _describe(scenario_id: np.ndarray, object_id: np.ndarray, mask: np.ndarray) -> str:
+def _describe(scenario_id: np.ndarray, object_id: np.ndarray, mask: np.ndarray | np.bool_) -> str:
     rows = np.flatnonzero(mask)[:_SHOWN]
     return ", ".join(f"({scenario_id[r]}, {object_id[r]})" for r in rows)
 

@@ -22,7 +22,7 @@ import zipfile
 import zlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Final
+from typing import IO, Final
 
 import numpy as np
 
@@ -31,7 +31,7 @@ _FIXED_DATE: Final = (1980, 1, 1, 0, 0, 0)  # zip member timestamp, fixed so equ
 _LOCAL_HEADER_BYTES: Final = 30  # fixed part of a zip local file header
 
 
-def _read_header(fh) -> tuple[tuple[int, ...], bool, np.dtype]:  # type: ignore[no-untyped-def]
+def _read_header(fh: IO[bytes]) -> tuple[tuple[int, ...], bool, np.dtype]:
     version = np.lib.format.read_magic(fh)
     if version == (1, 0):
         shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
@@ -134,7 +134,7 @@ class NpyMember:
                 for start in range(0, self.num_rows, batch_rows):
                     count = min(batch_rows, self.num_rows - start)
                     out = np.empty((count, *self.shape[1:]), dtype=self.dtype)
-                    view = memoryview(out).cast("B") if out.nbytes else b""
+                    view = out.data.cast("B") if out.nbytes else b""
                     got = fh.readinto(view) if out.nbytes else 0
                     if got != out.nbytes:
                         raise ValueError(f"member {self.name}.npy is truncated ({got} of {out.nbytes} bytes)")
@@ -163,7 +163,7 @@ class NpyMember:
             raise ValueError(f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt") from exc
 
 
-def write_npz(fh, arrays: Mapping[str, np.ndarray]) -> None:  # type: ignore[no-untyped-def]
+def write_npz(fh: IO[bytes], arrays: Mapping[str, np.ndarray]) -> None:
     """Write ``arrays`` to the open binary file ``fh`` as an uncompressed ``.npz``, byte-deterministically.
 
     The same layout as ``np.savez`` (``name.npy`` members, stored, zip64), but every member gets a

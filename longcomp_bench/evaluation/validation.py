@@ -35,8 +35,10 @@ TRAJECTORY_DTYPES_MEMORY: Final[tuple[type[np.floating], ...]] = (np.float32, np
 PROBABILITY_DTYPES: Final[tuple[type[np.floating], ...]] = (np.float32, np.float64)
 
 
-def _agents(batch: Submission, mask: BoolArray) -> str:
-    return describe_agents(batch.scenario_id[mask], batch.track_id[mask])
+def _agents(batch: Submission, mask: BoolArray | np.bool_) -> str:
+    """The first agents of ``batch`` where ``mask`` (N,) holds (numpy's reductions are typed as maybe-scalar)."""
+    rows = np.asarray(mask, dtype=bool)
+    return describe_agents(batch.scenario_id[rows], batch.track_id[rows])
 
 
 def check_meta(

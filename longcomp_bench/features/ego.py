@@ -32,7 +32,7 @@ from longcomp_bench.features.vectors import (
     GroupSpec,
     assemble_groups,
 )
-from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
+from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, Int64Array
 
 
 def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
@@ -156,8 +156,8 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     return np.concatenate(blocks, axis=1)
 
 
-def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid: BoolArray,
-                     origin: Float64Array, h0: Float64Array, current_ok: BoolArray
+def _device_features(device: str, map_index: MapIndex, pos: FloatArray, valid: BoolArray,
+                     origin: FloatArray, h0: FloatArray, current_ok: BoolArray
                      ) -> tuple[tuple[dict, BoolArray], tuple[dict, BoolArray]]:
     """Closest and closest-ahead instance of one device type, for every focal agent.
 
@@ -183,6 +183,8 @@ def _device_features(device: str, map_index: MapIndex, pos: Float64Array, valid:
     if count == 0 or n == 0:
         empty = _empty_device(n, num_steps)
         return empty, empty
+    dist: FloatArray
+    nearest: FloatArray
     if polygons is None:
         nearest = np.broadcast_to(points[None], (n, count, 2))
         dist = norm2(nearest - origin[:, None])

@@ -63,9 +63,13 @@ class AgentHistory:
         # Values at invalid steps are meaningless (possibly NaN): neutralise them first.
         position = np.where(raw_valid[..., None], position, 0.0)
         heading = np.where(raw_valid, heading, 0.0)
-        position, heading, valid = fill_gaps(position, heading, raw_valid)
-        velocity, velocity_valid = finite_difference(position, valid, config.step_seconds)
-        speed = norm2(velocity)
+        filled_position, filled_heading, valid = fill_gaps(position, heading, raw_valid)
+        # float64 in, float64 out (asarray does not copy): the dtype the fields promise.
+        position = np.asarray(filled_position, dtype=np.float64)
+        heading = np.asarray(filled_heading, dtype=np.float64)
+        velocity_any, velocity_valid = finite_difference(position, valid, config.step_seconds)
+        velocity = np.asarray(velocity_any, dtype=np.float64)
+        speed = np.asarray(norm2(velocity), dtype=np.float64)
         types = np.asarray(tracks.object_types).astype(str)
         category = np.full(types.shape[0], _OTHER, dtype=np.int64)
         for code, name in enumerate(AGENT_CATEGORIES):  # a loop over 4 type names, not over agents

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from longcomp_bench.features.config import LANE_CATEGORIES, LIGHT_CATEGORIES, FeatureConfig
 from longcomp_bench.features.geometry import dot2, norm2, wrap_angle
 from longcomp_bench.io.scenario import MPH_TO_MPS, Polygon, Scenario, simplify_light_state
-from longcomp_bench.typing import BoolArray, Float64Array, Int64Array
+from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, Int64Array
 
 _LANE_CATEGORY_OF: Final = {
     "LANE_FREEWAY": LANE_CATEGORIES.index("FREEWAY"),
@@ -190,7 +190,7 @@ class MapIndex:
         # Few queries per scenario: a quick build (no balancing, larger leaves) beats a faster query.
         self.tree = cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
-    def assign_lanes(self, position: Float64Array, heading: Float64Array) -> LaneAssignment:
+    def assign_lanes(self, position: FloatArray, heading: FloatArray) -> LaneAssignment:
         """Nearest lane with heading difference and distance under the configured thresholds.
 
         Args:
@@ -242,7 +242,7 @@ class MapIndex:
             heading_error=np.where(has, heading_error[rows, best], 0.0),
         )
 
-    def frenet(self, lane: Int64Array, s_current: Float64Array, points: Float64Array,
+    def frenet(self, lane: Int64Array, s_current: Float64Array, points: FloatArray,
                points_valid: BoolArray, reach_back: Float64Array) -> tuple[Float64Array, Float64Array, BoolArray]:
         """Frenet coordinates of history points along each agent's lane and its neighbours in the graph.
 
@@ -402,7 +402,7 @@ def _resample(points: Float64Array, lane_of: Int64Array, spacing: float) -> tupl
     return points[origin] + frac[:, None] * seg_ext[origin], lane_of[origin]
 
 
-def _segment_parameter(p: Float64Array, a: Float64Array, b: Float64Array
+def _segment_parameter(p: FloatArray, a: Float64Array, b: Float64Array
                        ) -> tuple[Float64Array, Float64Array, Float64Array]:
     """Unclamped parameter ``t`` of the projection of points on the lines ``a -> b`` (0 for a point segment).
 
@@ -416,8 +416,8 @@ def _segment_parameter(p: Float64Array, a: Float64Array, b: Float64Array
     return t, ab, ap
 
 
-def _project(p: Float64Array, a: Float64Array, b: Float64Array, clamp: bool = True
-             ) -> tuple[Float64Array, Float64Array, Float64Array]:
+def _project(p: FloatArray, a: Float64Array, b: Float64Array, clamp: bool = True
+             ) -> tuple[Float64Array, FloatArray, Float64Array]:
     """Project points on segments ``a -> b`` (broadcast shapes ``(..., 2)``).
 
     Returns:

@@ -17,14 +17,14 @@ from longcomp_bench.features.config import AGENT_CATEGORIES, GEOMETRY_TYPES, Fea
 from longcomp_bench.features.geometry import direction, dot2, norm2, rotate, to_frame, wrap_angle
 from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.vectors import GEOMETRY_GROUPS, GLOBAL, assemble_group
-from longcomp_bench.typing import Float64Array, Int64Array
+from longcomp_bench.typing import Float64Array, FloatArray, Int64Array
 
 HECTARE: Final = 1e4  # m^2
 CONFLICT_TIE: Final = 1e-6  # m: separations this close to the minimum are ties (earliest time wins)
 _TYPE_INDEX: Final = {name: i for i, name in enumerate(GEOMETRY_TYPES)}
 
 
-def geometry_types(rel_x: Float64Array, rel_y: Float64Array, rel_heading: Float64Array,
+def geometry_types(rel_x: FloatArray, rel_y: FloatArray, rel_heading: FloatArray,
                    config: FeatureConfig) -> Int64Array:
     """Geometry type of agent pairs from the other agent's pose in the focal agent's frame.
 
@@ -52,8 +52,8 @@ def geometry_types(rel_x: Float64Array, rel_y: Float64Array, rel_heading: Float6
     ).astype(np.int64)
 
 
-def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k: Float64Array,
-                    config: FeatureConfig) -> dict[str, Float64Array]:
+def conflict_points(p_i: FloatArray, v_i: FloatArray, p_k: FloatArray, v_k: FloatArray,
+                    config: FeatureConfig) -> dict[str, FloatArray]:
     """Closest approach of two constant-velocity extrapolations, on the configured time grid.
 
     The separation ``|r + dv t|`` is a convex function of ``t``; on the grid

@@ -30,7 +30,7 @@ from longcomp_bench.features.config import (
 )
 from longcomp_bench.features.geometry import SERIES_STATISTICS, series_stats
 from longcomp_bench.features.schema import Column, VectorSchema
-from longcomp_bench.typing import BoolArray, Float64Array
+from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
 
 FeatureKind = Literal["series", "value", "onehot", "flag"]
 _PER_SECOND: Final = {"": "1/s", "m": "m/s", "m/s": "m/s^2", "m/s^2": "m/s^3", "rad": "rad/s",
@@ -273,7 +273,7 @@ def assemble_groups(groups: Sequence[tuple[GroupSpec, Mapping[str, object], Bool
         masks = _stack_series([data[f.name][1] for f in series], bool)  # type: ignore[index]
         shapes.append(values.shape[:-1])
         series_rows.append((values.reshape(-1, values.shape[-1]), masks.reshape(-1, masks.shape[-1])))
-    all_stats: Float64Array | None = None
+    all_stats: FloatArray | None = None
     if series_rows:
         if len(series_rows) == 1:
             values, masks = series_rows[0]
@@ -295,9 +295,9 @@ def assemble_groups(groups: Sequence[tuple[GroupSpec, Mapping[str, object], Bool
 
 
 def _assemble(group: GroupSpec, data: Mapping[str, object], valid: BoolArray,
-              stats: Float64Array | None) -> Float64Array:
+              stats: FloatArray | None) -> Float64Array:
     """One group's block from its data and the (..., S, 5) statistics of its series."""
-    parts: list[Float64Array] = []
+    parts: list[FloatArray] = []
     j = 0
     for f in group.features:
         item = data[f.name]

@@ -172,7 +172,8 @@ def _canonical(value: Any, dtypes: dict[np.dtype, np.dtype]) -> Any:
 
 # What ``ndarray.__reduce__`` returns, taken from numpy itself: the reconstructor and the dummy
 # type code, and the state layout version.
-_RECONSTRUCT, (_, _, _DUMMY_TYPECODE), (_ARRAY_STATE_VERSION, *_) = np.zeros(0).__reduce__()
+_REDUCED: Any = np.zeros(0).__reduce__()
+_RECONSTRUCT, (_, _, _DUMMY_TYPECODE), (_ARRAY_STATE_VERSION, *_) = _REDUCED
 
 
 def _reduce_array(array: np.ndarray) -> Any:

@@ -45,7 +45,7 @@ def supports_fast_construction(cls: type) -> bool:
     # The generated initializer must only assign the given fields: no init=False field, and no
     # InitVar or ClassVar pseudo-field (those are in __dataclass_fields__ but not in fields()).
     fields = dataclasses.fields(cls)
-    return all(f.init for f in fields) and len(fields) == len(cls.__dataclass_fields__)  # type: ignore[attr-defined]
+    return all(f.init for f in fields) and len(fields) == len(cls.__dataclass_fields__)
 
 
 def frozen_factory(cls: type[T]) -> Callable[..., T]:

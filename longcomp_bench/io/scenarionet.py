@@ -249,7 +249,7 @@ def _stack_state(
             stacked = stacked.reshape(count, steps)
         if key == "position" and stacked.shape == (count, steps, 2):
             stacked = np.concatenate([stacked, np.zeros((count, steps, 1), stacked.dtype)], axis=2)
-        expected = (count, steps) if width == 0 else (count, steps, width)
+        expected: tuple[int, ...] = (count, steps) if width == 0 else (count, steps, width)
         if stacked.shape == expected:
             return stacked
     # Slow path: mixed shapes across tracks; normalise one by one, naming the first bad track.
@@ -402,7 +402,9 @@ def _fast_boundary(entry: Any) -> BoundarySegment | None:
     if type(entry) is not dict:
         return None
     get = entry.get
-    start, end, fid = get("lane_start_index"), get("lane_end_index"), get("boundary_feature_id")
+    start: Any = get("lane_start_index")
+    end: Any = get("lane_end_index")
+    fid = get("boundary_feature_id")
     if type(start) not in _INDEX_TYPES or type(end) not in _INDEX_TYPES or fid is None:
         return None
     try:
@@ -419,7 +421,7 @@ def _fast_neighbor(entry: Any) -> LaneNeighbor | None:
         return None
     get = entry.get
     fid = get("feature_id")
-    indices = (get("self_start_index"), get("self_end_index"), get("neighbor_start_index"),
+    indices: tuple[Any, ...] = (get("self_start_index"), get("self_end_index"), get("neighbor_start_index"),
                get("neighbor_end_index"))
     if fid is None or any(type(i) not in _INDEX_TYPES for i in indices):
         return None

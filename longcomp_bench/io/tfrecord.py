@@ -29,25 +29,31 @@ registers). Short buffers use the classic byte table in plain Python.
 from __future__ import annotations
 
 import functools
+import importlib
 import os
 import struct
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO, Final
+from typing import Any, BinaryIO, Final
 
 import numpy as np
 
 from longcomp_bench.errors import TFRecordError
 from longcomp_bench.io.atomic import atomic_path
 
-try:  # the accelerated library; its pure-Python fallback is slower than the numpy one below
-    import google_crc32c as _crc_library
 
-    _ACCELERATED: Final = _crc_library.implementation == "c"
-except ImportError:  # pragma: no cover - depends on the environment
-    _crc_library = None
-    _ACCELERATED = False
+def _load_crc_library() -> Any:
+    """``google_crc32c`` when installed, else None."""
+    try:
+        return importlib.import_module("google_crc32c")
+    except ImportError:  # pragma: no cover - depends on the environment
+        return None
+
+
+# The accelerated library; its pure-Python fallback is slower than the numpy one below.
+_crc_library: Final = _load_crc_library()
+_ACCELERATED: Final = _crc_library is not None and _crc_library.implementation == "c"
 
 CRC32C_POLY: Final = 0x82F63B78  # reflected Castagnoli polynomial
 CRC_MASK_DELTA: Final = 0xA282EAD8  # TFRecord's masking constant
@@ -192,7 +198,7 @@ def crc32c(data: bytes | bytearray | memoryview) -> int:
     ``google-crc32c`` computes it when its compiled build is installed, else ``crc32c_numpy``.
     """
     if _ACCELERATED:
-        return _crc_library.value(data)  # type: ignore[union-attr]
+        return int(_crc_library.value(data))
     return crc32c_numpy(data)
 
 

@@ -114,7 +114,7 @@ def _window(scenario: Scenario, start: int, length: int, history: int, max_track
     tr = scenario.tracks
     steps = scenario.num_steps
     valid = tr.valid[:, start:stop]
-    keep = valid.any(axis=1)
+    keep = np.asarray(valid.any(axis=1))
     if scenario.sdc_index >= 0:
         keep[scenario.sdc_index] = True
     kept_rows = np.flatnonzero(keep)

@@ -285,7 +285,7 @@ def _decode_block(
     for _ in range(_MAX_LAYOUTS_PER_LENGTH):
         entries = _walk(block[0].tobytes())
         chosen = _effective_entries(entries, fields) if entries is not None else None
-        if chosen is None:
+        if entries is None or chosen is None:
             break
         header_cols, header_bytes, cont_cols, last_cols = _layout_check(entries, block[0])
         match = (block[:, header_cols] == header_bytes).all(axis=1)

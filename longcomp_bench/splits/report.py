@@ -11,7 +11,7 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, cast
 
 import numpy as np
 import pyarrow as pa
@@ -22,6 +22,7 @@ from longcomp_bench.splits.config import SEEN_SPLITS, SPLITS, TEST_SEEN, TEST_UN
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 FLOAT_DIGITS: Final = 6  # statistics are rounded so that cards read cleanly and compare across machines
 
@@ -244,9 +245,10 @@ def write_report(table: pa.Table, out_dir: str | os.PathLike[str], name: str) ->
     atomic_write_text(stats_path, json.dumps(split_statistics(table), indent=2, sort_keys=True) + "\n")
     ax = plot_composition_matrix(table, title=name)
     fig_path = out / f"{name}.composition.png"
+    figure = cast("Figure", ax.figure)  # an Axes made by plt.subplots sits on a Figure, not a SubFigure
     with atomic_path(fig_path) as tmp:
-        ax.figure.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-    plt.close(ax.figure)
+        figure.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+    plt.close(figure)
     return stats_path, fig_path
 
 

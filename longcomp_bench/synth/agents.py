@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from scipy.signal import lfilter
@@ -175,7 +175,7 @@ class AgentSet:
         rows = np.flatnonzero(keep)
         new_index = np.full(self.num_agents, -1, dtype=np.int64)
         new_index[rows] = np.arange(rows.size)
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, np.ndarray) and value.shape[:1] == (self.num_agents,):
@@ -267,7 +267,9 @@ def _strip_table(smap: SynthMap, strips: list[Strip]) -> _StripTable:
 
 def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tuple[Int64Array, Int64Array, Float64Array]:
     """Lane -> paths containing it: ``(offsets (L+1,), path index (E,), cumulative weight (E,))``."""
-    lane_ids, path_ids, weights = [], [], []
+    lane_ids: list[int] = []
+    path_ids: list[int] = []
+    weights: list[float] = []
     for p, (lanes, prob) in enumerate(paths):
         lane_ids.extend(lanes)
         path_ids.extend([p] * len(lanes))
@@ -371,7 +373,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     piece = (st.piece_start[f_strip] <= f_pos[:, None]).sum(axis=1) - 1
     f_lane = st.piece_lane[f_strip, piece]
     f_s_in_lane = f_pos - st.piece_start[f_strip, piece]
-    f_path = _pick_paths(f_lane, rng.random(n_f), csr)
+    f_path = _pick_paths(f_lane, np.asarray(rng.random(n_f)), csr)
 
     # Lane changes (normal and cut-in) are planned before routes are built.
     remaining = st.length[f_strip] - f_pos

@@ -14,7 +14,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from longcomp_bench.core.config import ConfigBase
+from longcomp_bench.core.config import ConfigBase, field_default
 from longcomp_bench.core.constants import CURRENT_INDEX, DEFAULT_DATASET, NUM_STEPS
 from longcomp_bench.errors import ConfigError
 
@@ -430,7 +430,7 @@ class SynthConfig(ConfigBase):
             return _v2_config()
         raise ConfigError(f"SynthConfig.preset: unknown generator {name!r}; known: {', '.join(GENERATOR_VERSIONS)}")
 
-    def with_events(self, **rates: float) -> SynthConfig:
+    def with_events(self, **rates: Any) -> SynthConfig:
         """A copy with some event rates replaced, e.g. ``config.with_events(u_turn=1.0)``."""
         return dataclasses.replace(self, events=dataclasses.replace(self.events, **rates))
 
@@ -457,16 +457,10 @@ def _plain_dict(obj: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
-        if f.metadata.get("since") and value == _default_of(f):
+        if f.metadata.get("since") and value == field_default(f):
             continue
         out[f.name] = _plain_dict(value) if dataclasses.is_dataclass(value) else value
     return out
-
-
-def _default_of(f: dataclasses.Field) -> Any:
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    return f.default_factory()  # type: ignore[misc]
 
 
 def _v2_config() -> SynthConfig:

@@ -18,6 +18,7 @@ Conventions (right-hand traffic):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -587,7 +588,7 @@ class _Builder:
 
     # ----- junctions -------------------------------------------------------------------------
     def _junction(self, center: Float64Array, arm_specs: list[tuple[dict, float, int, bool]],
-                  control: str, lengths: list[float | None]) -> JunctionRec:
+                  control: str, lengths: Sequence[float | None]) -> JunctionRec:
         """Create a junction and the roads of its arms.
 
         Args:
@@ -1018,9 +1019,9 @@ def _phase_table(junction: JunctionRec, t: Float64Array) -> tuple[np.ndarray, np
     The cycle is: group 0 left arrow, group 0 green, yellow, all red, then the same for group 1.
     """
     bounds = []
-    for group in (0, 1):
-        bounds += [(group, 0, junction.left_s), (group, 1, junction.green_s[group]),
-                   (group, 2, junction.yellow_s), (group, 3, junction.all_red_s)]
+    for g in (0, 1):
+        bounds += [(g, 0, junction.left_s), (g, 1, junction.green_s[g]),
+                   (g, 2, junction.yellow_s), (g, 3, junction.all_red_s)]
     ends = np.cumsum([b[2] for b in bounds])
     idx = np.minimum(np.searchsorted(ends, t, side="right"), len(bounds) - 1)
     group = np.array([b[0] for b in bounds])[idx]

@@ -182,7 +182,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     }
     return Scenario(
         scenario_id=scenario_id_for(seed, index), dataset=SYNTH_DATASET, version=config.version,
-        timestamps=np.arange(steps) * STEP_SECONDS, current_time_index=cur, tracks=tracks, map=features,
+        timestamps=np.arange(steps, dtype=np.float64) * STEP_SECONDS, current_time_index=cur, tracks=tracks, map=features,
         traffic_lights=tuple(lights), sdc_index=sdc_index, tracks_to_predict=ttp,
         tracks_to_predict_difficulty=difficulty, objects_of_interest=ooi, extra_metadata=extra,
     )

@@ -160,11 +160,11 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
     for r, spec in enumerate(specs):
         if spec.lanes:
             polys = [lanes[k].polyline for k in spec.lanes]
-            counts = [p.shape[0] - (1 if i else 0) for i, p in enumerate(polys)]
+            lane_points = [p.shape[0] - (1 if i else 0) for i, p in enumerate(polys)]
             pts = np.concatenate([p if i == 0 else p[1:] for i, p in enumerate(polys)])
-            lane_of = np.repeat(np.asarray(spec.lanes, dtype=np.int64), counts)
+            lane_of = np.repeat(np.asarray(spec.lanes, dtype=np.int64), lane_points)
             # A shared end point belongs to the following lane's first segment.
-            bounds = np.cumsum(counts)[:-1]
+            bounds = np.cumsum(lane_points)[:-1]
             lane_of[bounds - 1] = np.asarray(spec.lanes[1:], dtype=np.int64)
             lane_of[-1] = spec.lanes[-1]
         else:

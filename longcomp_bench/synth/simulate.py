@@ -528,7 +528,7 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     inverse = np.empty(n_all, dtype=np.int64)
     inverse[order] = np.arange(n_all)
 
-    def per_agent(values: np.ndarray, fill: int | bool) -> np.ndarray:
+    def per_agent(values: np.ndarray, fill: float) -> np.ndarray:
         full = np.full((n_all,) + values.shape[1:], fill, dtype=values.dtype)
         full[F] = values
         return full

@@ -9,14 +9,13 @@ from __future__ import annotations
 import inspect
 import io
 import os
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final, Literal, Protocol
 
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure, SubFigure
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from longcomp_bench.contexts.pipeline import Cooccurrence, cooccurrence, label_sort_key, sort_labels
@@ -283,14 +282,15 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, pat
     if not groups:
         raise VizError("no contexts to show: the contexts table is empty")
     fig = Figure(figsize=(2.6 * n_examples, 2.95 * len(groups)))
-    subfigs = np.atleast_1d(fig.subfigures(len(groups), 1, hspace=0.02))
+    made = fig.subfigures(len(groups), 1, hspace=0.02)  # one SubFigure when there is one group
+    subfigs = [made] if isinstance(made, SubFigure) else list(made.ravel())
     cache: dict[str, Scenario] = {}
     for subfig, group in zip(subfigs, groups):
         varying = "c_s" if group.fixed_axis == "ego" else "c_e"
         fixed_name = "c_e" if group.fixed_axis == "ego" else "c_s"
         subfig.suptitle(f"fixed {fixed_name} = {group.fixed_label}  ({varying} varies)", fontsize=9,
                         fontweight="bold")
-        axes: Sequence[Axes] = np.atleast_1d(subfig.subplots(1, n_examples))
+        axes: list[Axes] = list(np.atleast_1d(subfig.subplots(1, n_examples)))
         for ax, row in zip(axes, group.rows):
             scenario_id = str(contexts.scenario_id[row])
             if scenario_id not in cache:

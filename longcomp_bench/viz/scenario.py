@@ -7,7 +7,7 @@ open circle with its history trail; every other agent is a small filled marker b
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from matplotlib.collections import LineCollection
@@ -63,7 +63,7 @@ def focal_row(scenario: Scenario, focal: str | int) -> int:
     return int(hits[0])
 
 
-def _lines(ax: Axes, polylines: list[Float64Array], **style: object) -> None:
+def _lines(ax: Axes, polylines: list[Float64Array], **style: Any) -> None:
     segments = [p[:, :2] for p in polylines if p.shape[0] >= 2]
     if segments:
         ax.add_collection(LineCollection(segments, **style))

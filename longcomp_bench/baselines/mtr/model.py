@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Final
+from typing import Any, Final, cast
 
 import numpy as np
 import torch
@@ -176,7 +176,7 @@ class MTRConfig(ConfigBase):
     @classmethod
     def tiny(cls, variant: str = "mtr", **overrides: Any) -> MTRConfig:
         """A small configuration for tests and quick CPU checks (same architecture, narrow and shallow)."""
-        base = dict(variant=variant, d_model=32, num_heads=2, num_encoder_layers=1, num_decoder_layers=2,
+        base: dict[str, Any] = dict(variant=variant, d_model=32, num_heads=2, num_encoder_layers=1, num_decoder_layers=2,
                     encoder_ffn_dim=64, decoder_ffn_dim=64, num_attention_neighbors=8, agent_hidden=32,
                     map_hidden=16, head_hidden=32, num_intention_points=16, dropout=0.0,
                     tmn=TMNConfig(module_dim=8, gate_hidden=16))
@@ -260,7 +260,7 @@ class PointNetPolylineEncoder(nn.Module):
         and layer after layer over them is bound by memory traffic (blocks of about
         ``POINTNET_BLOCK_ELEMENTS`` halve the time of the map encoder, forward and backward).
         """
-        width = self.post[0].out_features
+        width = cast(nn.Linear, self.post[0]).out_features
         block = max(1, POINTNET_BLOCK_ELEMENTS // (points.shape[1] * width))
         if points.shape[0] <= block:
             return self._encode_block(points, point_valid)
@@ -277,7 +277,7 @@ class PointNetPolylineEncoder(nn.Module):
         x = self.pre(points)  # (V, P, H)
         keep = point_valid[..., None].to(x.dtype)
         pooled = point_max(x * keep)  # (V, H)
-        first = self.post[0]
+        first = cast(nn.Linear, self.post[0])
         h = x.shape[-1]
         x = nn.functional.linear(x, first.weight[:, :h], first.bias) \
             + nn.functional.linear(pooled, first.weight[:, h:])[:, None, :]
@@ -516,6 +516,11 @@ def trim_padding(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 class MTR(nn.Module):
     """The motion transformer with optional TMN-inspired refinement and auxiliary difficulty head."""
 
+    # Buffers (registered in __init__), declared for the type checker.
+    intention_points: torch.Tensor  # (3, Q, 2) per focal type, metres
+    agent_scale: torch.Tensor  # (AGENT_FEATURE_DIM,) input scale of the agent features
+    map_scale: torch.Tensor  # (MAP_FEATURE_DIM,) input scale of the map point features
+
     def __init__(self, config: MTRConfig = MTRConfig(), intention_points: FloatArray | None = None) -> None:
         super().__init__()
         self.config = c = config
@@ -694,8 +699,8 @@ class MTR(nn.Module):
         Its first layer runs as three products, the h' part once per agent instead of once per
         query (the same linear map; no (B, Q, 3D) concatenation).
         """
-        fusion = self.fusion[layer]
-        first = fusion[0]
+        fusion = cast(nn.Sequential, self.fusion[layer])
+        first = cast(nn.Linear, fusion[0])
         d = h.shape[-1]
         w = first.weight
         x = nn.functional.linear(agent_part, w[:, d:2 * d], first.bias) \
@@ -708,8 +713,8 @@ class MTR(nn.Module):
 
         Without gradient: the endpoints only steer the next layer (MTR detaches them too) and NMS.
         """
-        head = self.reg_heads[layer]
-        last = head[-1]
+        head = cast(nn.Sequential, self.reg_heads[layer])
+        last = cast(nn.Linear, head[-1])
         first_col = (self.config.future_steps - 1) * _GMM_DIM
         with torch.no_grad():
             hidden = head[:-1](features)

@@ -42,7 +42,7 @@ from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
 from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
-from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
+from longcomp_bench.typing import BoolArray, FloatArray
 
 MTR_DECAY_FRACTIONS: Final = (22 / 30, 24 / 30, 26 / 30, 28 / 30)  # MTR's milestones over 30 epochs
 CHECKPOINT_FORMAT: Final = "longcomp-mtr-checkpoint/1"
@@ -188,7 +188,7 @@ def _loader(dataset: AgentCentricDataset, batches: list[np.ndarray], num_workers
 
 
 def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, future: FloatArray,
-                         future_valid: BoolArray) -> dict[str, Float64Array]:
+                         future_valid: BoolArray) -> dict[str, np.ndarray]:
     """Per-agent minADE, minFDE and Brier-minFDE with the evaluator's own kernel (float64).
 
     The metrics are invariant to rotations and translations, so any common frame works (the
@@ -210,7 +210,7 @@ def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, fu
     values = agent_metrics(np.asarray(trajectories), np.asarray(probabilities),
                            np.asarray(future, np.float64), valid).values
     return {"min_ade": values[:, 0], "min_fde": values[:, 1], "brier_min_fde": values[:, 2],
-            "has_future": valid.any(axis=1)}
+            "has_future": np.asarray(valid.any(axis=1))}
 
 
 # --------------------------------------------------------------------------------------------
@@ -506,8 +506,8 @@ def predict_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int =
                           disable=not progress, leave=False, file=sys.stderr):
             idx = batch["index"].numpy()
             pose = batch["pose"].numpy()
-            local, probs = predict_batch(model, to_device(batch, device), amp)
-            local = local.float().cpu().numpy().astype(np.float64)
+            local_tensor, probs = predict_batch(model, to_device(batch, device), amp)
+            local = local_tensor.float().cpu().numpy().astype(np.float64)
             trajectories[idx] = to_global(local.reshape(len(idx), -1, 2), pose[:, :2], pose[:, 2]).reshape(
                 local.shape).astype(np.float32)
             probabilities[idx] = probs.float().cpu().numpy()
