@@ -100,9 +100,11 @@ class TableRow:
 
     @property
     def name(self) -> str:
+        """The method's display name."""
         return display_name(self.method)
 
     def to_dict(self) -> dict[str, Any]:
+        """The row as JSON-ready values (NaN as null)."""
         def values(d: Mapping[str, float] | None) -> dict[str, float | None] | None:
             return None if d is None else {k: _finite(v) for k, v in d.items()}
 
@@ -182,10 +184,12 @@ class DemoTable:
     balances: dict[str, ClassBalance] = field(default_factory=dict)
 
     def settings(self) -> list[str]:
+        """The settings that have rows, in the canonical order."""
         present = {r.setting for r in self.rows}
         return [s for s in SETTING_NAMES if s in present]
 
     def rows_of(self, setting: str) -> list[TableRow]:
+        """The rows of one setting, in table order."""
         return [r for r in self.rows if r.setting == setting]
 
     def _caption(self, setting: str) -> str:
@@ -232,6 +236,7 @@ class DemoTable:
 
     @staticmethod
     def header() -> list[str]:
+        """Column titles of the text and Markdown tables."""
         return ["Method", *(f"{split} {METRIC_SHORT[m]}" for split in ("Seen", "Unseen") for m in GAP_METRICS),
                 "Own gap [95% CI]"]
 
@@ -298,6 +303,7 @@ class DemoTable:
         return "\n".join(parts)
 
     def to_dict(self) -> dict[str, Any]:
+        """The table as JSON-ready values."""
         return {"dataset": self.dataset, "version": self.version, "references": dict(self.references),
                 "budget": self.budget, "rows": [r.to_dict() for r in self.rows],
                 "classes": {s: b.to_dict() for s, b in self.balances.items()}}
@@ -412,13 +418,16 @@ def html_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, raw_colu
 
 
 def status_html(status: str) -> str:
+    """A run status as an HTML badge (its CSS class is ``status-<status>``)."""
     return f'<span class="status-{html.escape(status)}">{html.escape(status)}</span>'
 
 
 def write_report_html(path: str | os.PathLike[str], title: str, subtitle: str,
                       sections: Sequence[ReportSection], *, extra_css: str = "") -> Path:
-    """Write a self-contained HTML page (inline CSS, no scripts, no external resources); ``extra_css``
-    is appended to the page's style sheet."""
+    """Write a self-contained HTML page (inline CSS, no scripts, no external resources).
+
+    ``extra_css`` is appended to the page's style sheet.
+    """
     blocks = "\n".join(f"<section><h2>{html.escape(s.title)}</h2>\n{s.body}\n</section>" for s in sections)
     page = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"

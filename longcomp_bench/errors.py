@@ -56,5 +56,7 @@ class ShadowedSplitWarning(UserWarning):
 
 
 class HeadlineClassWarning(UserWarning):
-    """A difficulty class is left out of a balanced headline, or no class qualifies for it (the
-    classes and their counts are in the message and in the result's ``class_balance``)."""
+    """A difficulty class is left out of a balanced headline, or no class qualifies for it.
+
+    The classes and their counts are in the message and in the result's ``class_balance``.
+    """

@@ -39,7 +39,9 @@ PARENT_POLL_SECONDS: Final = 1.0  # how often a pool worker checks that its pare
 class Executor(Protocol):
     """Maps a function over items and yields the results in input order."""
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T], desc: str = "") -> Iterator[R]: ...
+    def map(self, fn: Callable[[T], R], items: Sequence[T], desc: str = "") -> Iterator[R]:
+        """Results of ``fn`` over ``items``, in input order; ``desc`` labels the progress bar."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,7 @@ class SequentialExecutor:
     progress: bool = True
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], desc: str = "") -> Iterator[R]:
+        """Results of ``fn`` over ``items`` computed in this process, in input order."""
         for item in tqdm(items, desc=desc, disable=not self.progress, leave=False):
             yield fn(item)
 
@@ -61,6 +64,7 @@ class ProcessExecutor:
     progress: bool = True
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], desc: str = "") -> Iterator[R]:
+        """Results of ``fn`` over ``items`` from a process pool, in input order."""
         workers = self.workers or os.cpu_count() or 1
         if workers <= 1 or len(items) <= 1:
             yield from SequentialExecutor(self.progress).map(fn, items, desc)
@@ -94,6 +98,7 @@ class RayExecutor:
     progress: bool = True
 
     def map(self, fn: Callable[[T], R], items: Sequence[T], desc: str = "") -> Iterator[R]:
+        """Results of ``fn`` over ``items`` from Ray tasks, in input order."""
         ray = require_ray()
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}

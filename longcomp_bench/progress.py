@@ -29,8 +29,7 @@ class _NoBar:
 
 
 def progress_bar(*, enabled: bool, **options: Any) -> Any:
-    """A ``tqdm.auto.tqdm(**options)`` bar on stderr when ``enabled`` (and tqdm is installed), else a
-    no-op stand-in."""
+    """A ``tqdm.auto.tqdm(**options)`` bar on stderr when ``enabled`` (and tqdm is installed), else a no-op stand-in."""
     if not enabled:
         return _NoBar()
     try:

@@ -49,8 +49,11 @@ def software_versions() -> dict[str, str | None]:
 
 
 def build_environment() -> dict[str, object]:
-    """Software versions, machine architecture, CPU model and, for numpy and torch when already
-    imported, the vector instruction sets their kernels dispatch to (e.g. ``AVX2``, ``AVX512``)."""
+    """Software versions, machine architecture and CPU model of this process.
+
+    For numpy and torch, when already imported, also the vector instruction sets their kernels dispatch to
+    (e.g. ``AVX2``, ``AVX512``).
+    """
     environment: dict[str, object] = {
         "software": software_versions(),
         "machine": platform.machine(),

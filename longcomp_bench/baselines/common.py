@@ -54,7 +54,9 @@ def focal_type_index(object_types: StrArray) -> Int64Array:
 class ScenarioSource(Protocol):
     """Anything that returns a scenario by id (``ScenarioDatabase`` does)."""
 
-    def get(self, scenario_id: str) -> Scenario: ...
+    def get(self, scenario_id: str) -> Scenario:
+        """The scenario with id ``scenario_id`` (an error naming it when the source lacks it)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class InMemoryScenarios:
         return [s.scenario_id for s in self.scenarios]
 
     def get(self, scenario_id: str) -> Scenario:
+        """The loaded scenario with id ``scenario_id``; ``ManifestError`` naming it when absent."""
         found = self._by_id.get(scenario_id)  # type: ignore[attr-defined]
         if found is None:
             raise ManifestError(f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios")
@@ -275,6 +278,7 @@ class Predictions:
 
     @classmethod
     def empty(cls) -> Predictions:
+        """Forecasts of no agent: (0, 6, 80, 2) trajectories and (0, 6) probabilities."""
         return cls(
             scenario_id=np.zeros(0, dtype=str),
             track_id=np.zeros(0, dtype=np.int64),
@@ -283,6 +287,7 @@ class Predictions:
         )
 
     def take(self, rows: np.ndarray) -> Predictions:
+        """The forecasts of the agents at ``rows`` (indices or a boolean mask), in that order."""
         return Predictions(self.scenario_id[rows], self.track_id[rows], self.trajectories[rows],
                            self.probabilities[rows])
 

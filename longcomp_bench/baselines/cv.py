@@ -85,6 +85,7 @@ class ConstantVelocity:
     name: str = "constant_velocity"
 
     def __call__(self, agents: FocalAgents) -> tuple[Float32Array, Float32Array]:
+        """(N, 6, 80, 2) constant-velocity trajectories and (N, 6) probabilities of ``agents``."""
         return constant_velocity(agents.history_xy, agents.history_velocity, agents.history_valid)
 
     def predict(self, source: ScenarioSource, scenario_ids: StrArray, track_ids: Int64Array) -> Predictions:

@@ -209,6 +209,7 @@ class KalmanBaseline:
     name: str = "kalman"
 
     def __call__(self, agents: FocalAgents) -> tuple[Float32Array, Float32Array]:
+        """(N, 6, 80, 2) Kalman roll-outs and (N, 6) probabilities of ``agents``."""
         return kalman_forecast(agents.history_xy, agents.history_velocity, agents.history_heading,
                                agents.history_valid, self.config)
 

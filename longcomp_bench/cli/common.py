@@ -17,5 +17,6 @@ def add_executor_args(parser: argparse.ArgumentParser) -> None:
 
 
 def executor_from_args(args: argparse.Namespace) -> Executor:
+    """The executor chosen by ``--executor`` and ``--workers`` (process pool when more than one worker)."""
     name = args.executor or ("process" if args.workers > 1 else "sequential")
     return get_executor(name, workers=args.workers, address=args.address)

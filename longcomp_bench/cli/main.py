@@ -43,8 +43,10 @@ def build_parser(verbs: Collection[str] | None = None) -> argparse.ArgumentParse
 
 
 def requested_verb(argv: Sequence[str]) -> str | None:
-    """The verb of a command line: its first word that is not an option (``longcomp`` itself takes
-    no option with a value), or None."""
+    """The verb of a command line, or None.
+
+    Its first word that is not an option (``longcomp`` itself takes no option with a value).
+    """
     for word in argv:
         if not word.startswith("-"):
             return word
@@ -52,6 +54,10 @@ def requested_verb(argv: Sequence[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``longcomp``; returns the exit status.
+
+    Parses ``argv`` and runs the verb; errors of the project's types are printed as one line.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
     verb = requested_verb(argv)
     parser = build_parser({verb} if verb in VERBS else ())

@@ -105,9 +105,11 @@ class MLPAutoencoder(nn.Module):
 
     @property
     def has_decoder(self) -> bool:
+        """Whether the decoder is kept (a labelling-only model ships without it)."""
         return self.decoder is not None
 
     def num_parameters(self) -> int:
+        """Trainable parameters of the encoder and, when present, the decoder."""
         return sum(p.numel() for p in self.parameters())
 
     @torch.no_grad()
@@ -148,6 +150,7 @@ class TrainingHistory:
     dec_label_change: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
+        """The training report as JSON-ready values."""
         return {
             "pretrain_epochs": self.pretrain_epochs,
             "pretrain_best_val_mse": self.pretrain_best_val_mse,
@@ -238,8 +241,9 @@ def kmeans_centres(z: Float64Array | Float32Array, n_clusters: int, seed: int, n
 
 
 def anchor_partition(x: FloatArray, n_clusters: int, n_components: int, seed: int, n_init: int) -> Int64Array:
-    """(N,) a deterministic reference partition of standardized rows ``x`` (N, D): k-means with
-    ``n_init`` restarts on their first ``n_components`` principal components (float64 SVD).
+    """(N,) a deterministic reference partition of standardized rows ``x`` (N, D).
+
+    k-means with ``n_init`` restarts on their first ``n_components`` principal components (float64 SVD).
 
     It does not depend on any network, so fits with different seeds start their clustering
     from the same partition (``ContextConfig.dec_init = "anchor"``).

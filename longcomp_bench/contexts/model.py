@@ -149,10 +149,12 @@ class LatentSpace:
 
     @property
     def key(self) -> str:
+        """``<axis>/<object type>``, the space's name in files and reports."""
         return f"{self.axis}/{self.object_type}"
 
     @property
     def n_clusters(self) -> int:
+        """Number of contexts (k-means centres) of the space."""
         return int(self.centres.shape[0])
 
     def encode(self, x: FloatArray, block_size: int = 65_536, num_threads: int = 1) -> Float64Array:
@@ -246,8 +248,10 @@ def _silhouette(z: FloatArray, labels: Int64Array, max_samples: int, seed: int) 
 
 def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, config: ContextConfig,
                seed: int | None = None, warn: bool = True) -> LatentSpace:
-    """Fit one (axis, type) space on its fitting rows ``x`` (N, D), with ``seed`` (default: the
-    space's own, ``derive_seed(config.seed, "<axis>/<type>")``)."""
+    """Fit one (axis, type) space on its fitting rows ``x`` (N, D).
+
+    ``seed`` defaults to the space's own, ``derive_seed(config.seed, "<axis>/<type>")``.
+    """
     seed = derive_seed(config.seed, f"{axis}/{object_type}") if seed is None else seed
     n = int(x.shape[0])
     scaler = Standardizer.fit(x, scaled, config.std_floor)
@@ -362,8 +366,11 @@ class ContextAssignments:
     margin_s: Float64Array
 
     def near_border(self, tolerance: float | None = None) -> dict[str, int]:
-        """Agents whose ego / social label lies within ``tolerance`` (default ``BORDER_TOLERANCE``)
-        of a cluster border (``border_margin``): the only ones another CPU could label otherwise."""
+        """Agents whose ego / social label lies near a cluster border.
+
+        Within ``tolerance`` (default ``BORDER_TOLERANCE``) of it (``border_margin``): the only ones another
+        CPU could label otherwise.
+        """
         tol = BORDER_TOLERANCE if tolerance is None else tolerance
         return {"ego": int((self.margin_e < tol).sum()), "social": int((self.margin_s < tol).sum())}
 
@@ -387,6 +394,7 @@ class ContextModel:
         return _ordered_types(np.array([s.object_type for s in self.spaces.values()]))
 
     def space(self, axis: str, object_type: str) -> LatentSpace:
+        """The fitted space of ``axis`` and ``object_type``; ``ContextModelError`` when the model has none."""
         try:
             return self.spaces[f"{axis}/{object_type}"]
         except KeyError:
@@ -531,8 +539,11 @@ def space_folder(axis: str, object_type: str) -> str:
 
 def space_fingerprint(config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray,
                       fit: str = "") -> str:
-    """sha256 identifying one fit of one space: format, config, schema, the fit's name (``""`` for
-    the space's first seeded fit, ``"fit-2"``, ``"bootstrap-0"``, ...) and the fitting rows ``x`` (N, D)."""
+    """sha256 identifying one fit of one space.
+
+    Over the format, config, schema, the fit's name (``""`` for the space's first seeded fit, ``"fit-2"``,
+    ``"bootstrap-0"``, ...) and the fitting rows ``x`` (N, D).
+    """
     digest = hashlib.sha256()
     for part in (str(MODEL_FORMAT_VERSION), config.to_json(), axis, object_type, json.dumps(schema.names), fit):
         digest.update(part.encode("utf-8"))

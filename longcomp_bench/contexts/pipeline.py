@@ -55,6 +55,7 @@ class Cooccurrence:
     counts: Int64Array
 
     def to_dict(self) -> dict[str, Any]:
+        """The matrix as JSON-ready values (row labels, column labels, counts)."""
         return {"rows": list(self.rows), "cols": list(self.cols), "counts": self.counts.tolist()}
 
     def for_type(self, object_type: str) -> Cooccurrence:
@@ -86,8 +87,11 @@ def cluster_sizes(labels: StrArray) -> dict[str, int]:
 
 def context_report(model: ContextModel, contexts: ContextTable,
                    near_border: dict[str, int] | None = None) -> dict[str, Any]:
-    """The labelling report: silhouettes, methods, cluster sizes, the c_e x c_s co-occurrence and,
-    when given, the agents within rounding of a cluster border (``ContextAssignments.near_border``)."""
+    """The labelling report.
+
+    Silhouettes, methods, cluster sizes, the c_e x c_s co-occurrence and, when given, the agents within
+    rounding of a cluster border (``ContextAssignments.near_border``).
+    """
     return json_safe({
         "n_agents": len(contexts),
         "n_fit": model.n_fit,

@@ -68,8 +68,8 @@ def make_planted_features(agents_per_type: Mapping[str, int], n_groups: int = 11
         agents_per_type: agents of each object type, e.g. ``{"VEHICLE": 600, "CYCLIST": 40}``.
         n_groups: planted groups per (axis, type).
         seed: random seed; the same arguments give the same table.
-        ego_dim / social_dim: continuous columns of the ego / social vectors (plus a 4-way
-            one-hot and 2 valid bits each).
+        ego_dim: continuous columns of the ego vectors (plus a 4-way one-hot and 2 valid bits).
+        social_dim: continuous columns of the social vectors (plus a 4-way one-hot and 2 valid bits).
         separation: spread of group centres in units of the within-group noise.
         rank: dimension of the subspace holding the group centres.
 

@@ -57,12 +57,17 @@ class Standardizer:
 
     @property
     def dim(self) -> int:
+        """Number of columns standardized."""
         return int(self.mean.shape[0])
 
     def transform(self, x: FloatArray, block_size: int = BLOCK_ROWS,
                   dtype: type[np.floating] = np.float32) -> FloatArray:
-        """(N, D) standardized copy of ``x`` in ``dtype`` (float32 for training, float64 for
-        latents); unscaled columns are returned unchanged. The arithmetic is float64 either way."""
+        """(N, D) standardized copy of ``x`` in ``dtype``.
+
+        float32 for training, float64 for latents; unscaled columns are returned unchanged.
+
+        The arithmetic is float64 either way.
+        """
         out = np.empty(x.shape, dtype=dtype)
         for start in range(0, x.shape[0], block_size):
             block = np.asarray(x[start:start + block_size], dtype=np.float64)
@@ -74,16 +79,20 @@ class Standardizer:
         return np.asarray(x, dtype=np.float64) * self.std + self.mean
 
     def to_arrays(self) -> dict[str, np.ndarray]:
+        """The statistics as named arrays, for ``save_arrays``."""
         return {"mean": self.mean, "std": self.std, "scaled": self.scaled}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Standardizer:
+        """Inverse of ``to_arrays``."""
         return cls(mean=arrays["mean"].astype(np.float64), std=arrays["std"].astype(np.float64),
                    scaled=arrays["scaled"].astype(bool))
 
     def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the statistics to ``path`` (an ``.npz``, atomically)."""
         save_arrays(path, self.to_arrays())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Standardizer:
+        """Read statistics written by ``save``."""
         return cls.from_arrays(load_arrays(path))

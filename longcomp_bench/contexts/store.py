@@ -60,6 +60,7 @@ class ContextTable:
         return ContextTable(*(getattr(self, name)[rows] for name in CONTEXT_COLUMNS))
 
     def to_arrow(self) -> pa.Table:
+        """The table as a pyarrow Table with the documented context columns."""
         latent = self.z_e.shape[1]
         return pa.table({
             "scenario_id": pa.array(self.scenario_id.astype(str), pa.string()),
@@ -75,6 +76,7 @@ class ContextTable:
 
     @classmethod
     def from_arrow(cls, table: pa.Table, source: str = "<table>") -> ContextTable:
+        """Inverse of ``to_arrow``; ``ContextModelError`` naming ``source`` when a column is missing."""
         missing = [c for c in CONTEXT_COLUMNS if c not in table.column_names]
         if missing:
             raise ContextModelError(f"{source}: contexts table lacks columns {missing}")

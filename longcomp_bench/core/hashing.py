@@ -20,7 +20,9 @@ HASH_CHUNK_BYTES: Final = 1 << 20  # 1 MiB per read while hashing a file
 class Digest(Protocol):
     """What ``hashlib.sha256()`` offers and the ``update_*`` helpers need."""
 
-    def update(self, data: bytes, /) -> None: ...
+    def update(self, data: bytes, /) -> None:
+        """Feed ``data`` into the digest."""
+        ...
 
 
 def sha256_bytes(data: bytes | bytearray | memoryview) -> str:

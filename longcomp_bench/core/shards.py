@@ -119,14 +119,17 @@ class Fingerprint:
         return self
 
     def add_text(self, label: str, text: str) -> Fingerprint:
+        """A labelled text field (UTF-8)."""
         self._field(label, text.encode("utf-8"))
         return self
 
     def add_bytes(self, label: str, data: bytes) -> Fingerprint:
+        """A labelled field of raw bytes."""
         self._field(label, bytes(data))
         return self
 
     def add_json(self, label: str, value: Any) -> Fingerprint:
+        """A labelled field holding ``value`` as canonical JSON."""
         self._field(label, canonical_json(value).encode("ascii"))
         return self
 
@@ -138,6 +141,7 @@ class Fingerprint:
         return self
 
     def hexdigest(self) -> str:
+        """The hex sha256 over every field added so far."""
         return self._digest.hexdigest()
 
 

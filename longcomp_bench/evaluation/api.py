@@ -177,7 +177,9 @@ def resolve_ground_truth(
         manifest: manifest table or parquet file, instead of the frozen split of ``setting``; given
             with ``gt``, the cache must have been built from it (its sha256 is checked).
         manifest_sha256: the manifest's hash (computed from the file when ``manifest`` is a path).
-        dataset, version, splits_dir: passed to ``load_split``.
+        dataset: passed to ``load_split``.
+        version: passed to ``load_split``.
+        splits_dir: passed to ``load_split``.
         executor: runs the extraction from a database folder in parallel.
         work_dir: folder of finished extraction shards, so an interrupted extraction resumes.
         progress: progress bar while extracting from a database.
@@ -333,7 +335,9 @@ def evaluate(
         gt: ground-truth cache(s) (``longcomp gt-cache``), instead of ``db``.
         manifest: a manifest table or parquet file to use instead of the frozen split (with ``db``).
         manifest_sha256: the manifest's hash; checked against the cache and the submission meta.
-        dataset, version, splits_dir: which frozen split to load (``longcomp_bench.splits.load_split``).
+        dataset: the dataset of the frozen split to load (``longcomp_bench.splits.load_split``).
+        version: its version (the latest when None).
+        splits_dir: the folder to load it from (default: the search path of ``load_split``).
         reference: a reference method's result (or results.json) for the relative changes and the
             gap; default the evaluated method's own Seen values.
         method: name shown in results (default: the submission's meta).
@@ -450,6 +454,7 @@ class ValidationReport:
     shadowed_split: dict[str, str] | None = None
 
     def summary(self) -> str:
+        """One line saying what was checked and against what."""
         if self.keys_checked:
             against = f"against the agents of {self.against or 'the split'}"
         else:

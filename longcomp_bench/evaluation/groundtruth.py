@@ -532,7 +532,9 @@ def build_gt_cache(
         manifest_sha256: hex sha256 of the setting's manifest file, recorded in the cache.
         db: a ScenarioNet database folder (read with ``longcomp_bench.io.database.read_database``),
             an object with ``get(scenario_id)``, a mapping from id to ``Scenario``, or scenarios.
-        setting, dataset, version: recorded in the cache.
+        setting: recorded in the cache.
+        dataset: recorded in the cache.
+        version: recorded in the cache.
         executor: runs shards of scenarios in parallel; needs ``db`` to be a path (sequential otherwise).
         work_dir: folder for finished shards and their done markers. A rerun after an interruption
             reuses a shard only when its manifest, agents and scenario content (the files of a
@@ -617,6 +619,9 @@ def ground_truth_from_arrays(
         manifest_sha256: the manifest hash recorded in the result.
         future: (N, 80, 2) x/y in metres, global frame.
         future_valid: (N, 80) validity.
+        setting: the setting recorded in the ground truth ("" when unknown).
+        dataset: the dataset recorded in the ground truth ("" when unknown).
+        version: the split version recorded in the ground truth ("" when unknown).
     """
     cols = manifest_column_arrays(manifest_table)
     future = np.array(future, dtype=np.float64)

@@ -188,7 +188,11 @@ def import_predictions(
     Args:
         files: one dump or several (their agents are concatenated).
         fmt: ``mtr`` or ``unitraj``.
-        dataset, setting, split, method, manifest_sha256: the submission's meta (the split it predicts).
+        dataset: the submission's meta: the dataset of the split it predicts.
+        setting: the submission's meta: the setting of that split.
+        split: the submission's meta: the split predicted.
+        method: the submission's meta: the method's name.
+        manifest_sha256: the submission's meta: the sha256 of the split's manifest.
         frame: ``global`` (what both codebases dump) or ``agent`` (forecasts in each agent's frame).
         check_frame: refuse forecasts that do not start near the agents' current positions.
 

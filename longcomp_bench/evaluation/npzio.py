@@ -101,6 +101,7 @@ class NpyMember:
 
     @property
     def num_rows(self) -> int:
+        """Rows of the member: its first dimension (1 for a 0-d array)."""
         return self.shape[0] if self.shape else 1
 
     def _row_bytes(self) -> int:

@@ -109,6 +109,7 @@ class SplitResult:
         return (none.n if none is not None else 0) / self.n_scored if self.n_scored else math.nan
 
     def to_dict(self) -> dict[str, Any]:
+        """The split's results as JSON-ready values (NaN as null)."""
         return {
             "split": self.split,
             "n_agents": self.n_agents,
@@ -132,6 +133,7 @@ class SplitResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SplitResult:
+        """Inverse of ``to_dict``."""
         ci = data.get("ci")
         classes = data.get("headline_classes")
         return cls(
@@ -178,6 +180,7 @@ class Comparison:
     gap_ci: tuple[float, float] | None
 
     def to_dict(self) -> dict[str, Any]:
+        """The comparison as JSON-ready values (NaN as null)."""
         def rel(d: dict[str, float] | None) -> dict[str, float | None] | None:
             return None if d is None else {m: _num(d[m]) for m in METRIC_NAMES}
 
@@ -192,6 +195,7 @@ class Comparison:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Comparison:
+        """Inverse of ``to_dict``."""
         def rel(d: Mapping[str, Any] | None) -> dict[str, float] | None:
             return None if d is None else {m: _from_num(d.get(m)) for m in METRIC_NAMES}
 
@@ -211,7 +215,7 @@ def _same(a: float, b: float) -> bool:
 
 
 def relative_change(values: Mapping[str, float], reference: Mapping[str, float]) -> dict[str, float]:
-    """metric -> value / reference - 1 (NaN where the reference is 0 or undefined)."""
+    """Metric -> value / reference - 1 (NaN where the reference is 0 or undefined)."""
     out = {}
     for m in METRIC_NAMES:
         ref = reference[m]
@@ -294,6 +298,7 @@ class EvalResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EvalResult:
+        """Inverse of ``to_dict``; ``ConfigError`` for another ``format_version``."""
         if data.get("format_version") != RESULT_FORMAT_VERSION:
             raise ConfigError(
                 f"result format_version {data.get('format_version')} is not {RESULT_FORMAT_VERSION}"
@@ -313,6 +318,7 @@ class EvalResult:
 
     @classmethod
     def from_json(cls, text: str) -> EvalResult:
+        """Inverse of ``to_json``."""
         return cls.from_dict(json.loads(text))
 
     @classmethod

@@ -222,6 +222,7 @@ class ClassBalance:
         return text[:1].upper() + text[1:]
 
     def to_dict(self) -> dict[str, Any]:
+        """The balance as JSON-ready values."""
         return {
             "rule": self.rule,
             "min_class_agents": self.min_class_agents,
@@ -234,6 +235,7 @@ class ClassBalance:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ClassBalance:
+        """Inverse of ``to_dict``."""
         return cls(
             rule=str(data["rule"]),
             min_class_agents=int(data["min_class_agents"]),
@@ -244,7 +246,7 @@ class ClassBalance:
 
 
 def smallest_counts(members: Sequence[Mapping[str, Mapping[str, int]]]) -> dict[str, dict[str, int]]:
-    """split -> class -> the smallest count over ``members`` (each split -> class -> scored agents).
+    """Split -> class -> the smallest count over ``members`` (each split -> class -> scored agents).
 
     Results (or leaderboard entries) set side by side in one table are scored on the same agents,
     so their counts agree; the smallest keeps a class only if it qualifies in every one of them.

@@ -153,7 +153,11 @@ class Submission:
             track_id: (N,) integer track ids.
             trajectories: (N, 6, 80, 2) float x/y in metres (cast to float32).
             probabilities: (N, 6) mode probabilities (cast to float32).
-            dataset, setting, split, method, manifest_sha256: the meta fields.
+            dataset: meta field: the dataset of the frozen split.
+            setting: meta field: ``closed_world`` or ``open_world``.
+            split: meta field: the split predicted.
+            method: meta field: the method's name.
+            manifest_sha256: meta field: the sha256 of the split's manifest.
             extra: further JSON-serialisable meta fields.
         """
         track = np.asarray(track_id)

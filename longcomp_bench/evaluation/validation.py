@@ -221,9 +221,11 @@ def check_keys(
     """Duplicates, agents outside the split and agents missing from it, with counts and first ids.
 
     Args:
-        scenario_id, track_id: (M,) the submission's keys, all shards together.
+        scenario_id: (M,) the submission's scenario ids, all shards together.
+        track_id: (M,) the submission's track ids, in the same order.
         expected: index over (N,) reference agents (a split, or a ground truth of several splits).
-        expected_scenario_id, expected_track_id: (N,) the same agents, to name the missing ones.
+        expected_scenario_id: (N,) scenario ids of the expected agents, to name the missing ones.
+        expected_track_id: (N,) their track ids.
         source: submission name quoted in messages.
         label: the split, e.g. ``"closed_world/test_unseen"``.
         allow_missing: accept a submission that covers only part of the split.

@@ -164,8 +164,11 @@ def _device_features(device: str, map_index: MapIndex, pos: FloatArray, valid: B
     Args:
         device: one of ``DEVICE_TYPES``.
         map_index: the scenario's map index.
-        pos: (N, T, 2) history positions, m; valid: (N, T).
-        origin: (N, 2) final positions; h0: (N,) final headings; current_ok: (N,) final pose exists.
+        pos: (N, T, 2) history positions, m.
+        valid: (N, T) validity of each history step.
+        origin: (N, 2) final positions, m.
+        h0: (N,) final headings, rad.
+        current_ok: (N,) whether the final pose exists.
 
     Returns:
         ``(data, valid)`` of the closest instance and of the closest instance ahead.

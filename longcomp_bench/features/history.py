@@ -49,10 +49,12 @@ class AgentHistory:
 
     @property
     def num_steps(self) -> int:
+        """Steps in the history window."""
         return int(self.valid.shape[1])
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, config: FeatureConfig) -> AgentHistory:
+        """The history window of every track of ``scenario``, gaps filled, with derived velocities."""
         tracks = scenario.tracks
         current = scenario.current_time_index
         start = 0 if config.history_steps == 0 else max(0, current + 1 - config.history_steps)

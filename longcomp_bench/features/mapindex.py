@@ -59,10 +59,12 @@ class PolygonSet:
 
     @property
     def count(self) -> int:
+        """Number of polygons."""
         return int(self.vertices.shape[0])
 
     @classmethod
     def build(cls, polygons: tuple[Polygon, ...]) -> PolygonSet:
+        """The polygons' first two coordinates padded to (M, V_max, 2), with vertex validity."""
         shapes = [np.asarray(p.polygon, dtype=np.float64).reshape(-1, np.shape(p.polygon)[-1])[:, :2]
                   for p in polygons]
         shapes = [s for s in shapes if s.shape[0] > 0]

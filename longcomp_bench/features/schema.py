@@ -37,6 +37,7 @@ class Column:
 
     @property
     def name(self) -> str:
+        """``group.feature.statistic``, the column's name in feature files."""
         return f"{self.group}.{self.feature}.{self.statistic}"
 
 
@@ -58,10 +59,12 @@ class VectorSchema:
 
     @property
     def dim(self) -> int:
+        """Number of columns."""
         return len(self.columns)
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of the columns, in vector order."""
         return tuple(c.name for c in self.columns)
 
     @property
@@ -81,13 +84,16 @@ class VectorSchema:
         return slice(idx[0], idx[-1] + 1)
 
     def to_dict(self) -> dict:
+        """The schema as JSON-ready values."""
         return {"axis": self.axis, "columns": [asdict(c) for c in self.columns]}
 
     def to_json(self) -> str:
+        """``to_dict`` as JSON (one-space indent), as stored beside the features."""
         return json.dumps(self.to_dict(), indent=1)
 
     @classmethod
     def from_dict(cls, data: dict) -> VectorSchema:
+        """Inverse of ``to_dict``."""
         return cls(axis=data["axis"], columns=tuple(Column(**c) for c in data["columns"]))
 
     def describe(self) -> str:

@@ -29,7 +29,8 @@ def geometry_types(rel_x: FloatArray, rel_y: FloatArray, rel_heading: FloatArray
     """Geometry type of agent pairs from the other agent's pose in the focal agent's frame.
 
     Args:
-        rel_x, rel_y: longitudinal and lateral offset of the other agent, m (any shape).
+        rel_x: longitudinal offset of the other agent, m (any shape).
+        rel_y: lateral offset of the other agent, m (same shape).
         rel_heading: other heading minus focal heading, radians (same shape).
         config: thresholds (heading tolerance, collinear lateral half-width).
 
@@ -63,8 +64,10 @@ def conflict_points(p_i: FloatArray, v_i: FloatArray, p_k: FloatArray, v_k: Floa
     a well-defined time (and one that rounding noise from a rotation cannot move).
 
     Args:
-        p_i, v_i: (..., 2) position (m) and velocity (m/s) of the focal agent.
-        p_k, v_k: (..., 2) position and velocity of the other agent.
+        p_i: (..., 2) position of the focal agent, m.
+        v_i: (..., 2) velocity of the focal agent, m/s.
+        p_k: (..., 2) position of the other agent, m.
+        v_k: (..., 2) velocity of the other agent, m/s.
         config: horizon, grid step and speed floor.
 
     Returns:

@@ -46,6 +46,7 @@ LEGACY_DONE_SUFFIX: Final = ".done"
 
 
 def part_name(index: int) -> str:
+    """File name of part ``index`` of a feature folder."""
     return f"part-{index:05d}.parquet"
 
 

@@ -124,10 +124,12 @@ class Tracks:
 
     @property
     def num_tracks(self) -> int:
+        """Number of tracks N."""
         return int(self.ids.shape[0])
 
     @property
     def num_steps(self) -> int:
+        """Number of time steps T."""
         return int(self.valid.shape[1])
 
     def index_of(self, track_id: str) -> int:
@@ -243,6 +245,7 @@ class MapFeatures:
     other: tuple[Polygon | Polyline, ...] = ()  # kinds this model does not interpret, kept for round trips
 
     def lane_by_id(self) -> dict[str, Lane]:
+        """Lane id -> lane."""
         return {lane.id: lane for lane in self.lanes}
 
     def counts(self) -> dict[str, int]:
@@ -316,12 +319,15 @@ class Scenario:
 
     @property
     def num_steps(self) -> int:
+        """Number of time steps of the scenario."""
         return int(self.timestamps.shape[0])
 
     @property
     def num_history_steps(self) -> int:
+        """Steps up to and including the current one."""
         return self.current_time_index + 1
 
     @property
     def num_future_steps(self) -> int:
+        """Steps after the current one."""
         return self.num_steps - self.num_history_steps

@@ -1073,7 +1073,8 @@ def _object_summary(
     """MetaDrive's per-track summary, computed for all tracks at once.
 
     Args:
-        ids, types: (A,) interned track ids and type strings.
+        ids: (A,) interned track ids.
+        types: (A,) interned type strings.
         position: (A, T, 3) positions as written.
         valid: (A, T) validity.
     """

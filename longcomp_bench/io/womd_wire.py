@@ -254,7 +254,9 @@ def decode_run(
         stride: bytes from one element to the next (at least ``width``).
         count: number of elements.
         width: byte length of every element.
-        fields, message_class, what: as for ``decode_flat``.
+        fields: as for ``decode_flat``.
+        message_class: as for ``decode_flat``.
+        what: as for ``decode_flat``.
     """
     values, present = _empty_columns(count, fields)
     if count == 0:

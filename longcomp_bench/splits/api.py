@@ -61,18 +61,26 @@ class ScenarioSource(Protocol):
     """What a split needs from a scenario database (``longcomp_bench.io.database.ScenarioDatabase``)."""
 
     @property
-    def scenario_ids(self) -> list[str]: ...
+    def scenario_ids(self) -> list[str]:
+        """Ids of the scenarios the source holds."""
+        ...
 
-    def get(self, scenario_id: str) -> Scenario: ...
+    def get(self, scenario_id: str) -> Scenario:
+        """The scenario with id ``scenario_id``."""
+        ...
 
 
 class ScenarioNetSource(ScenarioSource, Protocol):
     """A scenario database backed by ScenarioNet files, as ``to_scenarionet`` needs it."""
 
     @property
-    def paths(self) -> list[Path]: ...
+    def paths(self) -> list[Path]:
+        """Paths of the scenario files."""
+        ...
 
-    def summary(self, scenario_id: str) -> dict: ...
+    def summary(self, scenario_id: str) -> dict:
+        """The summary entry of one scenario (its metadata without the arrays)."""
+        ...
 
 
 def search_dirs(splits_dir: str | os.PathLike[str] | None = None) -> list[Path]:
@@ -116,6 +124,10 @@ def load_setting(
     """The whole-setting manifest, its card and its path, after checking the sha256.
 
     Args:
+        setting: ``closed_world`` or ``open_world``.
+        dataset: the dataset name.
+        version: the split version (the latest registered when None).
+        splits_dir: the splits folder (default: ``LONGCOMP_SPLITS`` or the shipped splits).
         allow_shadowing: accept a folder that holds a shipped (dataset, setting, version) with
             another manifest (with a ``ShadowedSplitWarning``).
 

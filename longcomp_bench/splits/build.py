@@ -367,8 +367,14 @@ def build_settings(
     Args:
         features_path: feature store folder (``longcomp characterize`` output).
         contexts_path: ``contexts.parquet`` or its folder (``longcomp label`` output).
-        out_dir, settings, config, db_fingerprint, command, dataset, version, allow_shadowing: as in
-            ``write_settings``.
+        out_dir: as in ``write_settings``.
+        settings: as in ``write_settings``.
+        config: as in ``write_settings``.
+        db_fingerprint: as in ``write_settings``.
+        command: as in ``write_settings``.
+        dataset: as in ``write_settings``.
+        version: as in ``write_settings``.
+        allow_shadowing: as in ``write_settings``.
         db: the source ScenarioNet database; when given, every agent's scenario must be in it,
             and its fingerprint is recorded unless ``db_fingerprint`` is given.
         ship_model: ship the context model saved beside the labels (``<contexts>/model``), as

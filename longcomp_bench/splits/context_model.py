@@ -136,8 +136,11 @@ def load_context_model(
 
 
 def parse_model_reference(text: str) -> tuple[str, str | None] | None:
-    """``("longcomp-synth", "2")`` for ``longcomp-synth/v2`` or ``longcomp-synth/2``;
-    ``("longcomp-synth", None)`` for ``longcomp-synth``; None when ``text`` is an existing folder."""
+    """The (dataset, version) a split reference names, or None when it is a folder.
+
+    ``("longcomp-synth", "2")`` for ``longcomp-synth/v2`` or ``longcomp-synth/2``; ``("longcomp-synth",
+    None)`` for ``longcomp-synth``; None when ``text`` is an existing folder.
+    """
     if Path(text).is_dir():
         return None
     dataset, _, version = text.partition("/")

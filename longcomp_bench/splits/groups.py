@@ -41,12 +41,15 @@ class WindowSources:
 
     @property
     def has_windows(self) -> bool:
+        """Whether some scenarios are windows cut from a longer source scenario."""
         return any(self.source_id[s] != s for s in self.source_id)
 
 
 def window_sources(db: Any, scenario_ids: StrArray) -> WindowSources:
-    """The provenance of ``scenario_ids`` in the database ``db`` (a ``ScenarioDatabase``), from
-    its summary metadata (no scenario file is opened when the database has a summary)."""
+    """The provenance of ``scenario_ids`` in the database ``db`` (a ``ScenarioDatabase``).
+
+    Read from its summary metadata: no scenario file is opened when the database has a summary.
+    """
     source, start, length = {}, {}, {}
     for sid in np.unique(np.asarray(scenario_ids, dtype=str)).tolist():
         meta = db.summary(sid)

@@ -176,6 +176,7 @@ def card_text(card: dict[str, Any]) -> str:
 
 
 def write_card(card: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Write ``card`` to ``path`` as canonical JSON, atomically."""
     atomic_write_text(path, card_text(card))
 
 

@@ -61,6 +61,7 @@ def normalize_version(version: int | str) -> str:
 
 
 def check_dataset_name(dataset: str) -> str:
+    """``dataset`` when it is a valid dataset name, else ``ManifestError`` saying which characters are allowed."""
     if not _DATASET_NAME.match(dataset):
         raise ManifestError(
             f"dataset name {dataset!r} must start with a letter or digit and use only letters, digits, '.', '_', '-'"
@@ -192,6 +193,7 @@ def shadow_record(
 
 
 def shadow_description(record: dict[str, str]) -> str:
+    """One sentence naming where a shadowing split lives and what it holds."""
     return (
         f"{record['source']} holds {record['dataset']} {record['setting']} v{record['version']} with manifest "
         f"sha256 {record['manifest_sha256'][:16]}..., but the package ships that split with sha256 "

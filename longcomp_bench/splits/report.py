@@ -292,7 +292,8 @@ def compare_manifests(a: pa.Table, b: pa.Table) -> dict[str, Any]:
     """How far two manifests of one setting agree, e.g. a rebuild on another machine vs the frozen one.
 
     Args:
-        a, b: whole-setting manifests.
+        a: a whole-setting manifest.
+        b: the whole-setting manifest compared with ``a``.
 
     Returns:
         ``same_agents`` (identical key sets), ``agents`` (common agents), and over the common

@@ -82,6 +82,7 @@ class Strip:
 
     @property
     def length(self) -> float:
+        """Length of the path, metres."""
         return float(self.s[-1])
 
 
@@ -168,6 +169,7 @@ class AgentSet:
 
     @property
     def num_agents(self) -> int:
+        """Number of agents."""
         return int(self.obj_type.shape[0])
 
     def subset(self, keep: np.ndarray) -> AgentSet:
@@ -813,8 +815,10 @@ def _is_left(smap: SynthMap, table: RouteTable, route: Int64Array, ctrl_k: Int64
 
 
 def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarray]:
-    """Scenario-wide connector conflict matrix (block diagonal over junctions), and each
-    connector's movement and whether its approach has priority (minor-stop junctions)."""
+    """Scenario-wide connector conflict matrix (block diagonal over junctions).
+
+    Also each connector's movement and whether its approach has priority (minor-stop junctions).
+    """
     n = sum(len(j.connectors) for j in smap.junctions)
     conflicts = np.zeros((n, n), dtype=bool)
     movement = np.zeros(n, dtype=np.int64)
@@ -848,8 +852,10 @@ def _lane_change_blocks(table: RouteTable, route: Int64Array, lc_route: Int64Arr
 
     Args:
         table: the routes.
-        route / lc_route: (A,) current and target routes (-1: no lane change planned).
-        here_lane / target_lane: (A,) first lane piece of the road on each route.
+        route: (A,) current routes.
+        lc_route: (A,) target routes (-1: no lane change planned).
+        here_lane: (A,) first lane piece of the road on the current route.
+        target_lane: (A,) first lane piece of the road on the target route.
         block_points: (A,) points of that road.
 
     Returns:
@@ -968,8 +974,10 @@ def _window_step(window_s: tuple[float, float], u: float, config: SynthConfig) -
 
 @dataclass
 class _Manoeuvres:
-    """The per-agent arrays (A,) that v2 manoeuvres read and change in place, as ``populate``
-    holds them after the v1 events are planted."""
+    """The per-agent arrays (A,) that v2 manoeuvres read and change in place.
+
+    As ``populate`` holds them after the v1 events are planted.
+    """
 
     follower: np.ndarray
     obj_type: np.ndarray
@@ -1006,8 +1014,10 @@ class _Manoeuvres:
 
 def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig,
                       rng: np.random.Generator) -> None:
-    """Plant the manoeuvres of generator v2 (``docs/synthetic_data.md``), each on an agent that no
-    other event uses (nor the SDC), with a preference for agents near the SDC at the current step.
+    """Plant the manoeuvres of generator v2 (``docs/synthetic_data.md``).
+
+    Each goes on an agent that no other event uses (nor the SDC), with a preference for agents near the SDC
+    at the current step.
 
     * queue braking: a fast vehicle heading for a red light or a stop sign, or for the end of a
       queue (a stopped vehicle ahead), notices it late (``late_reaction``) and brakes hard;
@@ -1027,8 +1037,11 @@ def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config:
 
 def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig, draws: Float64Array,
                 taken: np.ndarray, *, first: bool) -> None:
-    """One attempt at each v2 manoeuvre and at a hard brake, with uniforms ``draws`` (the fast
-    cyclist only on the ``first``); ``taken`` (A,) marks the agents already in an event and is updated."""
+    """One attempt at each v2 manoeuvre and at a hard brake, with uniforms ``draws``.
+
+    The fast cyclist is tried only on the ``first``; ``taken`` (A,) marks the agents already in an event and
+    is updated.
+    """
     ecfg = config.events
     steps = config.behavior.warmup_steps + config.num_steps
     now_s = (config.behavior.warmup_steps + config.current_index) * _DT

@@ -422,8 +422,11 @@ class SynthConfig(ConfigBase):
 
     @classmethod
     def preset(cls, name: str) -> SynthConfig:
-        """The configuration of a generator version: ``"v1"`` (the default, frozen with
-        longcomp-synth v1) or ``"v2"`` (a real difficulty tail; see ``docs/synthetic_data.md``)."""
+        """The configuration of a generator version.
+
+        ``"v1"`` (the default, frozen with longcomp-synth v1) or ``"v2"`` (a real difficulty tail; see
+        ``docs/synthetic_data.md``).
+        """
         if name == "v1":
             return cls()
         if name == "v2":

@@ -37,6 +37,7 @@ _FLOAT_DTYPES: Final = {"float32": np.float32, "float64": np.float64}
 
 
 def shard_name(index: int) -> str:
+    """Folder name of shard ``index`` of a generated database."""
     return f"shard_{index:05d}"
 
 

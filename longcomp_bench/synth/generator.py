@@ -30,8 +30,10 @@ def scenario_rng(seed: int, index: int) -> np.random.Generator:
 
 
 def manoeuvre_rng(seed: int, index: int) -> np.random.Generator:
-    """The random generator of the v2 manoeuvres of scenario ``index`` under ``seed``: a stream
-    of its own, so that the draws of ``scenario_rng`` (map, traffic, noise) stay those of v1."""
+    """The random generator of the v2 manoeuvres of scenario ``index`` under ``seed``.
+
+    A stream of its own, so that the draws of ``scenario_rng`` (map, traffic, noise) stay those of v1.
+    """
     return np.random.default_rng([int(seed), int(index), _MANOEUVRE_STREAM])
 
 

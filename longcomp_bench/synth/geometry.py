@@ -91,8 +91,10 @@ def hermite(p0: Float64Array, d0: Float64Array, p1: Float64Array, d1: Float64Arr
     """Cubic Hermite curves, many at once.
 
     Args:
-        p0, p1: (C, 2) start and end points, m.
-        d0, d1: (C, 2) unit tangents at the ends.
+        p0: (C, 2) start points, m.
+        p1: (C, 2) end points, m.
+        d0: (C, 2) unit tangents at the start.
+        d1: (C, 2) unit tangents at the end.
         scale: (C,) tangent magnitudes, m (about the chord length for a quarter circle).
         samples: number of parameter samples per curve.
 

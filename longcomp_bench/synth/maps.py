@@ -136,6 +136,7 @@ class RoadRec:
 
     @property
     def length(self) -> float:
+        """Length of the road's reference line, metres."""
         return float((self.ref.shape[0] - 1) * self.step)
 
     def car_offsets(self, direction: int) -> Float64Array:
@@ -145,6 +146,7 @@ class RoadRec:
         return -off if direction > 0 else off
 
     def bike_offset(self, direction: int) -> float:
+        """Signed offset of the bike lane centre on the side of one direction, metres."""
         n = self.n_fwd if direction > 0 else self.n_bwd
         off = 0.5 * self.median + n * self.lane_width + 0.5 * self.bike_width
         return -off if direction > 0 else off
@@ -158,6 +160,7 @@ class RoadRec:
         return -off if direction > 0 else off
 
     def points(self, u: Float64Array, offset: Float64Array) -> Float64Array:
+        """(K, 2) points at arc lengths ``u`` and signed lateral ``offset`` from the reference line, metres."""
         return frame_points(self.ref, self.heading, self.step, u, offset)
 
 
@@ -180,10 +183,12 @@ class ArmRec:
         return -1 if self.at_start else 1
 
     def stop_u(self, road: RoadRec) -> float:
+        """Arc length along ``road`` of the arm's stop line (its junction end), metres."""
         return 0.0 if self.at_start else road.length
 
 @dataclass
 class JunctionRec:
+    """A junction under construction: centre, arms, control and signal timing."""
     center: Float64Array
     arms: list[ArmRec]
     control: str

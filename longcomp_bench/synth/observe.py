@@ -236,9 +236,11 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
 
 
 def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array, Float64Array]:
-    """(A,) whether each track moves more than ``_MOVING_DISPLACEMENT_M`` from its current
-    position, (A, A) the smallest distance of each track to each moving track from now on, and
-    (A, A) their absolute heading difference at that closest approach (rad).
+    """Motion and closest approaches of the tracks after the current step.
+
+    (A,) whether each track moves more than ``_MOVING_DISPLACEMENT_M`` from its current position, (A, A) the
+    smallest distance of each track to each moving track from now on, and (A, A) their absolute heading
+    difference at that closest approach (rad).
 
     Columns of tracks that do not move hold ``inf`` distances and zero heading differences:
     only moving partners count.
@@ -303,8 +305,10 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
 
 
 def _constant_velocity_miss(tracks: Tracks, rows: np.ndarray, cur: int) -> Float64Array:
-    """(k,) distance (m) by which a constant-velocity forecast from the current step misses the
-    last valid position of each track in ``rows``."""
+    """(k,) miss of a constant-velocity forecast from the current step, metres.
+
+    Measured at the last valid position of each track in ``rows``.
+    """
     valid = tracks.valid
     xy = tracks.position[rows, :, :2]
     # A track without a valid step (its miss is never used) is measured at the last step.
@@ -317,9 +321,13 @@ def _constant_velocity_miss(tracks: Tracks, rows: np.ndarray, cur: int) -> Float
 
 def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array, pair_dh: Float64Array,
                          sel: SelectionConfig) -> tuple[str, ...]:
-    """An interacting pair (as WOMD names one): the two moving tracks that come closest, within
-    a quarter of the interaction radius, while heading in clearly different directions (crossing,
-    merging, turning across; followers in a queue do not count). Empty when there is none."""
+    """An interacting pair (as WOMD names one).
+
+    The two moving tracks that come closest, within a quarter of the interaction radius, while heading in
+    clearly different directions (crossing, merging, turning across; followers in a queue do not count).
+
+    Empty when there is none.
+    """
     d = np.where(moving[:, None] & (pair_dh > _INTERACTION_HEADING_RAD), pair_dist, np.inf)
     if not np.isfinite(d).any():
         return ()

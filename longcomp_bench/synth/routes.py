@@ -94,6 +94,7 @@ class RouteTable:
 
     @property
     def num_routes(self) -> int:
+        """Number of routes."""
         return int(self.offsets.shape[0] - 1)
 
     @functools.cached_property

@@ -564,8 +564,10 @@ def _seat(rt: _Routes, route: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np
 
 
 class _Controls:
-    """Each follower's current junction control (stop line, exit, kind, connector, signal row),
-    refreshed only for followers whose control slot or route changed."""
+    """Each follower's current junction control (stop line, exit, kind, connector, signal row).
+
+    Refreshed only for followers whose control slot or route changed.
+    """
 
     def __init__(self, rt: _Routes, route: np.ndarray, ctrl_k: np.ndarray) -> None:
         self.rt = rt
@@ -622,9 +624,11 @@ def _grid_pairs(drivers: np.ndarray, members: np.ndarray, scn: np.ndarray, pos: 
 
 def _predicted_lateral(lat: np.ndarray, lon: np.ndarray, sin_rel: np.ndarray, speed_j: np.ndarray,
                        speed_i: np.ndarray, vru_j: np.ndarray) -> np.ndarray:
-    """Lateral offset of a pedestrian or cyclist when the driver reaches it (at most
-    ``_VRU_LOOKAHEAD_S`` ahead), so drivers slow for people about to step into their path;
-    other road users keep their current offset."""
+    """Lateral offset of a pedestrian or cyclist when the driver reaches it.
+
+    At most ``_VRU_LOOKAHEAD_S`` ahead, so drivers slow for people about to step into their path; other road
+    users keep their current offset.
+    """
     reach = np.minimum(np.maximum(lon / np.maximum(speed_i, 1.0), 0.0), _VRU_LOOKAHEAD_S)
     return np.where(vru_j, lat + speed_j * sin_rel * reach, lat)
 

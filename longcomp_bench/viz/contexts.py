@@ -46,7 +46,9 @@ _TAB20: Final = (
 class ScenarioSource(Protocol):
     """Anything that returns a scenario by id: a ``ScenarioDatabase`` or a ``dict``."""
 
-    def get(self, scenario_id: str) -> Scenario | None: ...
+    def get(self, scenario_id: str) -> Scenario | None:
+        """The scenario with id ``scenario_id``, or None."""
+        ...
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> Path:

@@ -120,6 +120,7 @@ class AgentCentricConfig(ConfigBase):
 
     @property
     def num_agents(self) -> int:
+        """Agents per sample: the focal agent and its ``max_neighbors`` neighbours."""
         return 1 + self.max_neighbors
 
 
@@ -413,6 +414,7 @@ def _kalman_for(scenario: Scenario, track_ids: Int64Array) -> Float64Array:
 
 
 def shard_name(index: int) -> str:
+    """File name of the cache's shard ``index``."""
     return f"shard-{index:05d}"
 
 

@@ -66,9 +66,11 @@ class Dropout(nn.Module):
         self.p = float(p)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` with dropout applied in training mode, unchanged in eval mode."""
         return dropout(x, self.p, self.training)
 
     def extra_repr(self) -> str:
+        """The dropout probability, for ``print(module)``."""
         return f"p={self.p}"
 
 

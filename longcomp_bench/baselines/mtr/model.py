@@ -164,13 +164,16 @@ class MTRConfig(ConfigBase):
 
     @property
     def uses_tmn(self) -> bool:
+        """Whether the variant refines h with the TMN-inspired gating."""
         return self.variant in ("mtr_tmn", "mtr_both")
 
     @property
     def uses_aux(self) -> bool:
+        """Whether the variant trains the auxiliary difficulty head."""
         return self.variant in ("mtr_aux", "mtr_both")
 
     def with_variant(self, variant: str) -> MTRConfig:
+        """A copy of this configuration for another variant (``mtr``, ``mtr_tmn``, ``mtr_aux``, ``mtr_both``)."""
         return replace(self, variant=variant)
 
     @classmethod
@@ -224,8 +227,11 @@ def sine_embedding(position: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 class PointNetPolylineEncoder(nn.Module):
-    """MTR's polyline encoder: per-point MLP, concatenation with the max-pooled polyline feature,
-    a second per-point MLP, max-pooling, and an output MLP to the token width."""
+    """MTR's polyline encoder, from points to one token per polyline.
+
+    A per-point MLP, concatenation with the max-pooled polyline feature, a second per-point MLP,
+    max-pooling, and an output MLP to the token width.
+    """
 
     def __init__(self, in_dim: int, hidden: int, num_layers: int, num_pre_layers: int, out_dim: int) -> None:
         super().__init__()
@@ -746,10 +752,13 @@ class MTR(nn.Module):
             return self._decode(layer % self.config.num_decoder_layers, features, intention)
 
     def _straight_prior(self, intention: torch.Tensor) -> torch.Tensor:
-        """(B, Q, T, 7) offsets that make every head predict a residual over a uniform-speed straight
-        path from the origin to its query's intention point (positions and velocities; 0 for the
-        Gaussian spread terms). Our choice: MTR regresses absolute positions, which converges far
-        slower from scratch on small data."""
+        """(B, Q, T, 7) offsets that make every head predict a residual over a straight path.
+
+        The path runs at uniform speed from the origin to the query's intention point (positions and
+        velocities; 0 for the Gaussian spread terms).
+
+        Our choice: MTR regresses absolute positions, which converges far slower from scratch on small data.
+        """
         c = self.config
         steps = torch.arange(1, c.future_steps + 1, device=intention.device, dtype=intention.dtype) / c.future_steps
         position = intention[:, :, None, :] * steps[None, None, :, None]

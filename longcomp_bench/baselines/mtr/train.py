@@ -126,13 +126,16 @@ class ProcessGroup:
 
     @property
     def is_main(self) -> bool:
+        """Whether this process writes checkpoints, logs and outputs (rank 0)."""
         return self.rank == 0
 
     @property
     def distributed(self) -> bool:
+        """Whether more than one process takes part."""
         return self.world_size > 1
 
     def barrier(self) -> None:
+        """Wait for every process of the group (a no-op alone)."""
         if self.distributed:
             dist.barrier()
 
@@ -165,6 +168,7 @@ def init_process_group(device_name: str = "auto") -> ProcessGroup:
 
 
 def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    """The tensors of ``batch`` on ``device`` (copied asynchronously to a GPU)."""
     non_blocking = device.type == "cuda"
     return {k: v.to(device, non_blocking=non_blocking) for k, v in batch.items()}
 
@@ -375,8 +379,10 @@ def train_model(
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    """AdamW with the run's lr and weight decay; the fused kernel updates all parameters in one pass
-    (the per-tensor loop cost ~1 % of a CPU step)."""
+    """AdamW with the run's lr and weight decay.
+
+    The fused kernel updates all parameters in one pass (the per-tensor loop cost ~1 % of a CPU step).
+    """
     return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
@@ -532,6 +538,10 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m longcomp_bench.baselines.mtr.train``; returns the exit status.
+
+    One process of a torchrun job.
+    """
     args = _parse_args(argv)
     config = MTRConfig()
     if args.model_config:

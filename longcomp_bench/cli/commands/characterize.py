@@ -13,6 +13,7 @@ from longcomp_bench.features.config import AGENT_SELECTIONS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp characterize`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser(
         "characterize", help=VERBS["characterize"])
     parser.add_argument("db", type=Path, nargs="?", help="ScenarioNet database folder")
@@ -29,6 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp characterize`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.features import (
         FeatureConfig,
         characterize_database,

@@ -34,6 +34,7 @@ def _run_womd(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp convert`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser("convert", help=VERBS["convert"])
     formats = parser.add_subparsers(dest="format", metavar="<format>")
     womd = formats.add_parser(

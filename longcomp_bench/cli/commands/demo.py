@@ -11,6 +11,7 @@ from longcomp_bench.cli.commands import VERBS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp demo`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser(
         "demo", help=VERBS["demo"],
         description="Without --quick or --full: the frozen benchmark's 1,500 scenarios, the splits checked against the "
@@ -38,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp demo`` with the parsed ``args``; returns the exit status."""
     from dataclasses import replace
 
     from longcomp_bench.demo import plan_for, run_demo

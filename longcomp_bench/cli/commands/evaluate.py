@@ -19,6 +19,7 @@ _DEFAULTS = EvalConfig()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp evaluate`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser(
         "evaluate", help=VERBS["evaluate"]
     )
@@ -205,6 +206,7 @@ def write_leaderboard_entry(entry: dict, args: argparse.Namespace) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     # Checked before scoring, so that a run that cannot make its entry writes nothing.
+    """Run ``longcomp evaluate`` with the parsed ``args``; returns the exit status."""
     if args.leaderboard_entry is None:
         given = [flag for name, flag in _ENTRY_OPTIONS.items() if getattr(args, name) not in (None, (), False)]
         if given:

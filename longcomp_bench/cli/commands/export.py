@@ -10,6 +10,7 @@ from longcomp_bench.evaluation.export import AV2_LAYOUTS, AV2_PRED_TIMESTEPS, DE
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp export`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser("export", help=VERBS["export"])
     formats = p.add_subparsers(dest="format", metavar="<format>", required=True)
     av2 = formats.add_parser(
@@ -34,6 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_av2(args: argparse.Namespace) -> int:
+    """Run ``longcomp export av2`` with the parsed ``args``; returns the exit status."""
     out = export_av2(args.predictions, args.out, layout=args.layout, horizon=args.horizon)
     print(f"wrote the Argoverse 2 {args.layout} layout of {args.predictions} ({args.horizon} steps per mode) to {out}")
     return 0

@@ -14,6 +14,7 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp gt-cache`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser(
         "gt-cache", help=VERBS["gt-cache"]
     )
@@ -34,6 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # Finished extraction shards wait beside the output, so an interrupted run resumes where it stopped.
+    """Run ``longcomp gt-cache`` with the parsed ``args``; returns the exit status."""
     work = args.out.with_name(args.out.name + ".parts")
     truth = resolve_ground_truth(
         list(args.split),

@@ -12,6 +12,7 @@ from longcomp_bench.evaluation.importers import FRAMES, IMPORT_FORMATS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp import-predictions`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser(
         "import-predictions", help=VERBS["import-predictions"],
         description="Converts the pickled prediction dicts of MTR's or UniTraj's evaluation code (global frame, "
@@ -37,6 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp import-predictions`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.core.hashing import sha256_file
     from longcomp_bench.evaluation.api import validate_submission
     from longcomp_bench.evaluation.importers import import_predictions

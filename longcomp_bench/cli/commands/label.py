@@ -18,6 +18,7 @@ if TYPE_CHECKING:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp label`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser(
         "label", help=VERBS["label"])
     parser.add_argument("features", type=Path, help="features folder (longcomp characterize output)")
@@ -49,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp label`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.contexts.model import ContextFallbackWarning
     from longcomp_bench.contexts.pipeline import REPORT_FILE, label_features
 

@@ -11,6 +11,7 @@ from longcomp_bench.cli.commands import VERBS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp leaderboard`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser(
         "leaderboard", help=VERBS["leaderboard"]
     )
@@ -60,6 +61,7 @@ def _leaderboard_dir(path: Path | None) -> Path:
 
 
 def run_validate(args: argparse.Namespace) -> int:
+    """Run ``longcomp leaderboard validate`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.leaderboard import validate_leaderboard
 
     report = validate_leaderboard(_leaderboard_dir(args.dir), splits_dir=args.splits_dir,
@@ -71,6 +73,7 @@ def run_validate(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
+    """Run ``longcomp leaderboard render`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.leaderboard import render_leaderboard
 
     reference = None if args.reference.lower() == "none" else args.reference
@@ -82,6 +85,7 @@ def run_render(args: argparse.Namespace) -> int:
 
 
 def run_add(args: argparse.Namespace) -> int:
+    """Run ``longcomp leaderboard add`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.leaderboard import entry_from_runs, write_entry
 
     options = {k: v for k, v in (("method", args.method), ("display_name", args.display_name),
@@ -97,6 +101,7 @@ def run_add(args: argparse.Namespace) -> int:
 
 
 def run_schema(args: argparse.Namespace) -> int:
+    """Run ``longcomp leaderboard schema`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.leaderboard import ENTRY_SCHEMA
 
     print(json.dumps(ENTRY_SCHEMA, indent=2))

@@ -15,6 +15,7 @@ _DEFAULTS = SplitConfig()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp make-splits`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser(
         "make-splits",
         help=VERBS["make-splits"],
@@ -63,6 +64,7 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp make-splits`` with the parsed ``args``; returns the exit status."""
     config = SplitConfig(test_unseen_fraction=args.test_unseen, val_fraction=args.val,
                          test_seen_fraction=args.test_seen, seed=args.seed,
                          closed_world_rule=args.closed_world_rule, final_step=args.final_step)

@@ -11,6 +11,7 @@ from longcomp_bench.frozen import FROZEN_RECIPES, benchmark_name
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp materialize`` sub-command and its options to ``subparsers``."""
     names = [benchmark_name(r) for r in FROZEN_RECIPES.values()]
     parser = subparsers.add_parser(
         "materialize", help=VERBS["materialize"],
@@ -26,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp materialize`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.frozen import materialize, parse_benchmark
 
     done = materialize(parse_benchmark(args.benchmark), args.out, workers=args.workers, splits_dir=args.splits_dir)

@@ -11,6 +11,7 @@ from longcomp_bench.core.constants import SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp predict`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser("predict", help=VERBS["predict"])
     parser.add_argument("--run", type=Path, required=True, help="run folder written by 'longcomp train'")
     parser.add_argument("--split", choices=SPLIT_NAMES, required=True)
@@ -24,6 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp predict`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.baselines.runner import predict_run
 
     path = predict_run(args.run, args.split, args.out, args.db, splits_dir=args.splits_dir,

@@ -10,6 +10,7 @@ from longcomp_bench.errors import ManifestError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp split-stats`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser("split-stats", help=VERBS["split-stats"])
     p.add_argument("dir", type=Path, help="splits folder (registry.json at its root)")
     p.add_argument("--dataset", default=None, help="only this dataset")
@@ -19,6 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp split-stats`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.splits.api import load_setting
     from longcomp_bench.splits.registry import read_registry
     from longcomp_bench.splits.report import (

@@ -11,6 +11,7 @@ from longcomp_bench.synth.database import DEFAULT_SHARD_SIZE, write_synthetic_da
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp synth`` sub-command and its options to ``subparsers``."""
     parser = subparsers.add_parser("synth", help=VERBS["synth"])
     parser.add_argument("--scenarios", type=int, required=True, help="number of scenarios")
     parser.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
@@ -25,6 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp synth`` with the parsed ``args``; returns the exit status."""
     out = write_synthetic_database(
         args.out, args.scenarios, seed=args.seed, config=SynthConfig.preset(args.generator),
         executor=executor_from_args(args),

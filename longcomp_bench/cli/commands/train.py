@@ -14,6 +14,7 @@ from longcomp_bench.core.constants import DEFAULT_DATASET, SETTING_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp train`` sub-command and its options to ``subparsers``."""
     from longcomp_bench.baselines.names import METHODS, PRESETS
 
     parser = subparsers.add_parser(
@@ -42,6 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp train`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.baselines.runner import preset, run_baseline
 
     config = preset(args.preset, args.model, args.setting, dataset=args.dataset, version=args.version)

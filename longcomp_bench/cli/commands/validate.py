@@ -10,6 +10,7 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp validate`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser(
         "validate", help=VERBS["validate"]
     )
@@ -41,6 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp validate`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.evaluation.api import validate_submission
 
     reports = validate_submission(

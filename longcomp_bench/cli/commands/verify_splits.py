@@ -9,12 +9,14 @@ from longcomp_bench.cli.commands import VERBS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp verify-splits`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser("verify-splits", help=VERBS["verify-splits"])
     p.add_argument("dir", type=Path, help="splits folder (registry.json at its root)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp verify-splits`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.splits.verify import verify_splits
 
     results = verify_splits(args.dir)
