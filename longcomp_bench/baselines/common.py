@@ -13,7 +13,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final, Protocol, cast
+from typing import TYPE_CHECKING, Any, Final, cast
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from longcomp_bench.core.geometry import last_valid_index, to_global, to_local
 from longcomp_bench.errors import ManifestError, SubmissionError
 from longcomp_bench.io.database import require_scenarios
 from longcomp_bench.io.scenario import FOCAL_TYPES, OBJECT_TYPES, Scenario
+from longcomp_bench.io.source import ScenarioSource
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
 
 if TYPE_CHECKING:
@@ -49,14 +50,6 @@ def focal_type_index(object_types: StrArray) -> Int64Array:
     """
     lookup = {name: i for i, name in enumerate(FOCAL_TYPES)}
     return np.array([lookup.get(str(t), 0) for t in object_types], dtype=np.int64)
-
-
-class ScenarioSource(Protocol):
-    """Anything that returns a scenario by id (``ScenarioDatabase`` does)."""
-
-    def get(self, scenario_id: str) -> Scenario:
-        """The scenario with id ``scenario_id`` (an error naming it when the source lacks it)."""
-        ...
 
 
 @dataclass(frozen=True)

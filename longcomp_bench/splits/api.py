@@ -21,7 +21,7 @@ import pickle
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 import pyarrow as pa
@@ -31,6 +31,7 @@ from longcomp_bench import resources
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.io.scenario import Scenario, track_id_to_int
+from longcomp_bench.io.source import ScenarioCatalog, ScenarioFileSource
 from longcomp_bench.splits.config import DEFAULT_DATASET, check_setting, check_split
 from longcomp_bench.splits.manifest import parse_manifest, read_card, sha256_bytes
 from longcomp_bench.splits.registry import (
@@ -55,32 +56,6 @@ SCENARIONET_SUMMARY: Final = "dataset_summary.pkl"
 SCENARIONET_MAPPING: Final = "dataset_mapping.pkl"
 VIRTUAL_DB_AGENTS: Final = "longcomp_split.parquet"
 _PICKLE_PROTOCOL: Final = 4  # fixed, so virtual databases are byte-identical across Python versions
-
-
-class ScenarioSource(Protocol):
-    """What a split needs from a scenario database (``longcomp_bench.io.database.ScenarioDatabase``)."""
-
-    @property
-    def scenario_ids(self) -> list[str]:
-        """Ids of the scenarios the source holds."""
-        ...
-
-    def get(self, scenario_id: str) -> Scenario:
-        """The scenario with id ``scenario_id``."""
-        ...
-
-
-class ScenarioNetSource(ScenarioSource, Protocol):
-    """A scenario database backed by ScenarioNet files, as ``to_scenarionet`` needs it."""
-
-    @property
-    def paths(self) -> list[Path]:
-        """Paths of the scenario files."""
-        ...
-
-    def summary(self, scenario_id: str) -> dict:
-        """The summary entry of one scenario (its metadata without the arrays)."""
-        ...
 
 
 def search_dirs(splits_dir: str | os.PathLike[str] | None = None) -> list[Path]:
@@ -203,7 +178,7 @@ def load_split(
     return load_splits(setting, (split,), dataset, version, splits_dir, allow_shadowing=allow_shadowing)[split]
 
 
-def _open_database(db: str | os.PathLike[str] | ScenarioSource) -> ScenarioSource:
+def _open_database(db: str | os.PathLike[str] | ScenarioCatalog) -> ScenarioCatalog:
     if isinstance(db, (str, os.PathLike)):
         from longcomp_bench.io.database import read_database
 
@@ -267,7 +242,7 @@ class Split:
         """Sorted ids of the scenarios with at least one agent in this split."""
         return [str(s) for s in np.unique(self.manifest.column("scenario_id").to_numpy(zero_copy_only=False))]
 
-    def check_database(self, db: str | os.PathLike[str] | ScenarioSource) -> ScenarioSource:
+    def check_database(self, db: str | os.PathLike[str] | ScenarioCatalog) -> ScenarioCatalog:
         """Open ``db`` and check it holds every scenario of the split.
 
         Raises:
@@ -281,7 +256,7 @@ class Split:
                           hint=materialize_hint(self.dataset, self.version))
         return database
 
-    def scenarios(self, db: str | os.PathLike[str] | ScenarioSource) -> Iterator[Scenario]:
+    def scenarios(self, db: str | os.PathLike[str] | ScenarioCatalog) -> Iterator[Scenario]:
         """The split's scenarios from a user's database, in ``scenario_ids`` order.
 
         Args:
@@ -295,7 +270,7 @@ class Split:
 
     def to_hf(
         self,
-        db: str | os.PathLike[str] | ScenarioSource | None = None,
+        db: str | os.PathLike[str] | ScenarioCatalog | None = None,
         *,
         future: bool = False,
         map_radius_m: float | None = None,
@@ -342,7 +317,7 @@ class Split:
 
     def torch_dataset(
         self,
-        db: str | os.PathLike[str] | ScenarioSource,
+        db: str | os.PathLike[str] | ScenarioCatalog,
         transform: Any = None,
         cache_size: int = 8,
     ) -> SplitAgentDataset:
@@ -351,7 +326,7 @@ class Split:
 
         return SplitAgentDataset(self.manifest, self.check_database(db), transform=transform, cache_size=cache_size)
 
-    def to_scenarionet(self, db: str | os.PathLike[str] | ScenarioNetSource, out: str | os.PathLike[str]) -> Path:
+    def to_scenarionet(self, db: str | os.PathLike[str] | ScenarioFileSource, out: str | os.PathLike[str]) -> Path:
         """Write a virtual ScenarioNet database of this split's scenarios into ``out``.
 
         ``out`` gets ``dataset_summary.pkl`` and ``dataset_mapping.pkl`` that point at the user's own
@@ -372,7 +347,7 @@ class Split:
         Raises:
             ManifestError: scenarios are missing, or two scenario files share a file name.
         """
-        database: ScenarioNetSource = self.check_database(db)  # type: ignore[assignment]
+        database: ScenarioFileSource = self.check_database(db)  # type: ignore[assignment]
         out_dir = Path(out)
         out_dir.mkdir(parents=True, exist_ok=True)
         path_of = dict(zip(database.scenario_ids, database.paths))

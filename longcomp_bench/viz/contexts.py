@@ -9,9 +9,10 @@ from __future__ import annotations
 import inspect
 import io
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
@@ -23,6 +24,7 @@ from longcomp_bench.contexts.store import ContextTable, read_contexts
 from longcomp_bench.errors import MissingDependencyError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.io.scenario import FOCAL_TYPES, Scenario
+from longcomp_bench.io.source import ScenarioSource
 from longcomp_bench.typing import Float64Array, FloatArray, Int64Array
 from longcomp_bench.viz.scenario import VizError, focal_row, plot_scenario
 
@@ -43,12 +45,8 @@ _TAB20: Final = (
 )
 
 
-class ScenarioSource(Protocol):
-    """Anything that returns a scenario by id: a ``ScenarioDatabase`` or a ``dict``."""
-
-    def get(self, scenario_id: str) -> Scenario | None:
-        """The scenario with id ``scenario_id``, or None."""
-        ...
+# What the figures read scenarios from: a source (``ScenarioDatabase``) or a dict of loaded ones.
+ScenarioLookup = ScenarioSource | Mapping[str, Scenario]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> Path:
@@ -254,14 +252,17 @@ def _short(name: str, width: int = 14) -> str:
     return name if len(name) <= width else name[: width - 1] + "\u2026"
 
 
-def _scenario(source: ScenarioSource, scenario_id: str) -> Scenario:
-    scenario = source.get(scenario_id)
+def _scenario(source: ScenarioLookup, scenario_id: str) -> Scenario:
+    try:
+        scenario = source.get(scenario_id)
+    except KeyError:
+        scenario = None
     if scenario is None:
         raise VizError(f"scenario {scenario_id} is not in the scenario database given for the figures")
     return scenario
 
 
-def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, path: str | os.PathLike[str], *,
+def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioLookup, path: str | os.PathLike[str], *,
                           n_contexts: int = 3, n_examples: int = 4, seed: int = 0,
                           view_radius: float = 40.0) -> Path:
     """Cluster example grids like the paper's Fig. 3.
@@ -308,7 +309,7 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, pat
 
 
 def write_context_figures(contexts: ContextTable | str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                          scenarios: ScenarioSource | str | os.PathLike[str] | None = None, *,
+                          scenarios: ScenarioLookup | str | os.PathLike[str] | None = None, *,
                           method: ProjectionMethod = "auto", seed: int = 0) -> list[Path]:
     """Write every context figure into ``out_dir``.
 
