@@ -31,6 +31,14 @@ class ConfigError(LongCompError, ValueError):
     """A configuration value is out of range or inconsistent."""
 
 
+class FeatureStoreError(LongCompError, ValueError):
+    """A feature folder or part file is missing, incomplete or inconsistent with its schema."""
+
+
+class AgentKeyError(LongCompError, ValueError):
+    """An agent table (manifest, ground truth, features, submission) repeats a (scenario, track) key."""
+
+
 class MissingDependencyError(LongCompError, ImportError):
     """An optional dependency (an extra) is needed but not installed."""
 
@@ -48,5 +56,7 @@ class ShadowedSplitWarning(UserWarning):
 
 
 class HeadlineClassWarning(UserWarning):
-    """A difficulty class is left out of a balanced headline, or no class qualifies for it (the
-    classes and their counts are in the message and in the result's ``class_balance``)."""
+    """A difficulty class is left out of a balanced headline, or no class qualifies for it.
+
+    The classes and their counts are in the message and in the result's ``class_balance``.
+    """

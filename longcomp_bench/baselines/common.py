@@ -13,28 +13,24 @@ import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final, cast
 
 import numpy as np
 
+from longcomp_bench.core.constants import FUTURE_STEPS, HISTORY_STEPS, NUM_MODES, STEP_SECONDS
+from longcomp_bench.core.geometry import last_valid_index, to_global, to_local
 from longcomp_bench.errors import ManifestError, SubmissionError
 from longcomp_bench.io.database import require_scenarios
-from longcomp_bench.io.scenario import (
-    FOCAL_TYPES,
-    OBJECT_TYPES,
-    STEP_SECONDS,
-    WOMD_FUTURE_STEPS,
-    WOMD_HISTORY_STEPS,
-    Scenario,
-)
+from longcomp_bench.io.scenario import FOCAL_TYPES, OBJECT_TYPES, Scenario
+from longcomp_bench.io.source import ScenarioSource
 from longcomp_bench.typing import BoolArray, Float32Array, Float64Array, FloatArray, Int64Array, StrArray
 
 if TYPE_CHECKING:
     from longcomp_bench.evaluation.submission import Submission
 
-T_HIST: Final = WOMD_HISTORY_STEPS  # 11 history steps, the last one is "now"
-T_FUT: Final = WOMD_FUTURE_STEPS  # 80 future steps (8 s at 10 Hz)
-NUM_MODES: Final = 6  # K, the number of trajectories every submission carries
+# The baselines' short names for the kernel's facts (longcomp_bench.core.constants).
+T_HIST: Final = HISTORY_STEPS  # 11 history steps, the last one is "now"
+T_FUT: Final = FUTURE_STEPS  # 80 future steps (8 s at 10 Hz)
 DT: Final = STEP_SECONDS  # 0.1 s between steps
 AGENT_TYPES: Final = ("VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")  # agent one-hot order; UNSET -> OTHER
 
@@ -49,17 +45,11 @@ def agent_type_index(object_types: StrArray) -> Int64Array:
 def focal_type_index(object_types: StrArray) -> Int64Array:
     """(N,) index into ``FOCAL_TYPES`` (vehicle 0, pedestrian 1, cyclist 2); other types count as vehicles.
 
-    Only the three focal types are ever forecast (algorithms.md section 0); a manifest never holds
+    Only the three focal types are ever forecast (``docs/features.md``, "Focal agents"); a manifest never holds
     another, so the fallback only matters for hand-built inputs.
     """
     lookup = {name: i for i, name in enumerate(FOCAL_TYPES)}
     return np.array([lookup.get(str(t), 0) for t in object_types], dtype=np.int64)
-
-
-class ScenarioSource(Protocol):
-    """Anything that returns a scenario by id (``ScenarioDatabase`` does)."""
-
-    def get(self, scenario_id: str) -> Scenario: ...
 
 
 @dataclass(frozen=True)
@@ -77,6 +67,7 @@ class InMemoryScenarios:
         return [s.scenario_id for s in self.scenarios]
 
     def get(self, scenario_id: str) -> Scenario:
+        """The loaded scenario with id ``scenario_id``; ``ManifestError`` naming it when absent."""
         found = self._by_id.get(scenario_id)  # type: ignore[attr-defined]
         if found is None:
             raise ManifestError(f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios")
@@ -91,8 +82,8 @@ def as_source(scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario
 
         return read_database(scenarios)
     if hasattr(scenarios, "get") and not isinstance(scenarios, dict):
-        return scenarios  # type: ignore[return-value]
-    return InMemoryScenarios(tuple(scenarios))  # type: ignore[arg-type]
+        return cast(ScenarioSource, scenarios)  # it has get(): a source, whatever its class
+    return InMemoryScenarios(tuple(scenarios))
 
 
 @dataclass(frozen=True, eq=False)
@@ -238,42 +229,6 @@ def get_scenario(source: ScenarioSource, scenario_id: str) -> Scenario:
         raise ManifestError(f"scenario {scenario_id!r} is not in database {where}") from None
 
 
-def to_local(xy: FloatArray, origin: FloatArray, heading: FloatArray) -> Float64Array:
-    """Express global points in frames centred at ``origin`` with x along ``heading``.
-
-    Args:
-        xy: (N, ..., 2) global points in metres.
-        origin: (N, 2) frame origins in metres.
-        heading: (N,) frame headings in radians.
-
-    Returns:
-        (N, ..., 2) local coordinates in metres (float64).
-    """
-    xy = np.asarray(xy, dtype=np.float64)
-    extra = (1,) * (xy.ndim - 2)
-    d = xy - np.asarray(origin, np.float64).reshape(len(origin), *extra, 2)
-    c = np.cos(heading).reshape(len(heading), *extra)
-    s = np.sin(heading).reshape(len(heading), *extra)
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
-
-
-def to_global(xy: FloatArray, origin: FloatArray, heading: FloatArray) -> Float64Array:
-    """Inverse of ``to_local``: (N, ..., 2) local points -> (N, ..., 2) global points in metres."""
-    xy = np.asarray(xy, dtype=np.float64)
-    extra = (1,) * (xy.ndim - 2)
-    c = np.cos(heading).reshape(len(heading), *extra)
-    s = np.sin(heading).reshape(len(heading), *extra)
-    rotated = np.stack([c * xy[..., 0] - s * xy[..., 1], s * xy[..., 0] + c * xy[..., 1]], axis=-1)
-    return rotated + np.asarray(origin, np.float64).reshape(len(origin), *extra, 2)
-
-
-def last_valid_index(valid: BoolArray) -> Int64Array:
-    """(N,) index of the last True along the last axis of ``valid`` (N, T); -1 where none is."""
-    t = valid.shape[-1]
-    rev = np.argmax(valid[..., ::-1], axis=-1)
-    return np.where(valid.any(axis=-1), t - 1 - rev, -1).astype(np.int64)
-
-
 @dataclass(frozen=True, eq=False)
 class Predictions:
     """Forecasts of ``N`` agents, in the dataset's global frame.
@@ -316,6 +271,7 @@ class Predictions:
 
     @classmethod
     def empty(cls) -> Predictions:
+        """Forecasts of no agent: (0, 6, 80, 2) trajectories and (0, 6) probabilities."""
         return cls(
             scenario_id=np.zeros(0, dtype=str),
             track_id=np.zeros(0, dtype=np.int64),
@@ -324,6 +280,7 @@ class Predictions:
         )
 
     def take(self, rows: np.ndarray) -> Predictions:
+        """The forecasts of the agents at ``rows`` (indices or a boolean mask), in that order."""
         return Predictions(self.scenario_id[rows], self.track_id[rows], self.trajectories[rows],
                            self.probabilities[rows])
 

@@ -14,6 +14,7 @@ import json
 import os
 import re
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final, Literal
@@ -148,10 +149,12 @@ class LatentSpace:
 
     @property
     def key(self) -> str:
+        """``<axis>/<object type>``, the space's name in files and reports."""
         return f"{self.axis}/{self.object_type}"
 
     @property
     def n_clusters(self) -> int:
+        """Number of contexts (k-means centres) of the space."""
         return int(self.centres.shape[0])
 
     def encode(self, x: FloatArray, block_size: int = 65_536, num_threads: int = 1) -> Float64Array:
@@ -245,8 +248,10 @@ def _silhouette(z: FloatArray, labels: Int64Array, max_samples: int, seed: int) 
 
 def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, config: ContextConfig,
                seed: int | None = None, warn: bool = True) -> LatentSpace:
-    """Fit one (axis, type) space on its fitting rows ``x`` (N, D), with ``seed`` (default: the
-    space's own, ``derive_seed(config.seed, "<axis>/<type>")``)."""
+    """Fit one (axis, type) space on its fitting rows ``x`` (N, D).
+
+    ``seed`` defaults to the space's own, ``derive_seed(config.seed, "<axis>/<type>")``.
+    """
     seed = derive_seed(config.seed, f"{axis}/{object_type}") if seed is None else seed
     n = int(x.shape[0])
     scaler = Standardizer.fit(x, scaled, config.std_floor)
@@ -310,17 +315,17 @@ def _subset_rows(features: FeatureTable, subset: BoolArray | IntArray | None) ->
     n = len(features)
     if subset is None:
         return np.arange(n, dtype=np.int64)
-    subset = np.asarray(subset)
-    if subset.dtype == bool:
-        if subset.shape != (n,):
-            raise ContextModelError(f"subset mask has shape {subset.shape}, expected ({n},) for the feature table")
-        return np.flatnonzero(subset).astype(np.int64)
-    if not np.issubdtype(subset.dtype, np.integer) or subset.ndim != 1:
-        raise ContextModelError(f"subset must be a boolean mask or 1-D integer row indices, got {subset.dtype} "
-                                f"with shape {subset.shape}")
-    if subset.size and (subset.min() < 0 or subset.max() >= n):
-        raise ContextModelError(f"subset row indices must lie in [0, {n}), got [{subset.min()}, {subset.max()}]")
-    return np.unique(subset).astype(np.int64)
+    chosen = np.asarray(subset)
+    if chosen.dtype == bool:
+        if chosen.shape != (n,):
+            raise ContextModelError(f"subset mask has shape {chosen.shape}, expected ({n},) for the feature table")
+        return np.flatnonzero(chosen).astype(np.int64)
+    if not np.issubdtype(chosen.dtype, np.integer) or chosen.ndim != 1:
+        raise ContextModelError(f"subset must be a boolean mask or 1-D integer row indices, got {chosen.dtype} "
+                                f"with shape {chosen.shape}")
+    if chosen.size and (chosen.min() < 0 or chosen.max() >= n):
+        raise ContextModelError(f"subset row indices must lie in [0, {n}), got [{chosen.min()}, {chosen.max()}]")
+    return np.unique(chosen).astype(np.int64)
 
 
 def _check_finite(features: FeatureTable, rows: Int64Array) -> None:
@@ -361,8 +366,11 @@ class ContextAssignments:
     margin_s: Float64Array
 
     def near_border(self, tolerance: float | None = None) -> dict[str, int]:
-        """Agents whose ego / social label lies within ``tolerance`` (default ``BORDER_TOLERANCE``)
-        of a cluster border (``border_margin``): the only ones another CPU could label otherwise."""
+        """Agents whose ego / social label lies near a cluster border.
+
+        Within ``tolerance`` (default ``BORDER_TOLERANCE``) of it (``border_margin``): the only ones another
+        CPU could label otherwise.
+        """
         tol = BORDER_TOLERANCE if tolerance is None else tolerance
         return {"ego": int((self.margin_e < tol).sum()), "social": int((self.margin_s < tol).sum())}
 
@@ -386,6 +394,7 @@ class ContextModel:
         return _ordered_types(np.array([s.object_type for s in self.spaces.values()]))
 
     def space(self, axis: str, object_type: str) -> LatentSpace:
+        """The fitted space of ``axis`` and ``object_type``; ``ContextModelError`` when the model has none."""
         try:
             return self.spaces[f"{axis}/{object_type}"]
         except KeyError:
@@ -530,8 +539,11 @@ def space_folder(axis: str, object_type: str) -> str:
 
 def space_fingerprint(config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray,
                       fit: str = "") -> str:
-    """sha256 identifying one fit of one space: format, config, schema, the fit's name (``""`` for
-    the space's first seeded fit, ``"fit-2"``, ``"bootstrap-0"``, ...) and the fitting rows ``x`` (N, D)."""
+    """sha256 identifying one fit of one space.
+
+    Over the format, config, schema, the fit's name (``""`` for the space's first seeded fit, ``"fit-2"``,
+    ``"bootstrap-0"``, ...) and the fitting rows ``x`` (N, D).
+    """
     digest = hashlib.sha256()
     for part in (str(MODEL_FORMAT_VERSION), config.to_json(), axis, object_type, json.dumps(schema.names), fit):
         digest.update(part.encode("utf-8"))
@@ -602,7 +614,7 @@ def _fit_sample(config: ContextConfig, key: str, n: int) -> Int64Array:
     return np.sort(rng.permutation(n)[: config.max_fit_agents]).astype(np.int64)
 
 
-def pairwise_ari(labelings: list[IntArray]) -> Float64Array:
+def pairwise_ari(labelings: Sequence[IntArray]) -> Float64Array:
     """(M, M) adjusted Rand index between M labelings of the same agents (1 on the diagonal)."""
     m = len(labelings)
     out = np.ones((m, m))

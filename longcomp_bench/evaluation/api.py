@@ -15,11 +15,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.core.hashing import sha256_file
 from longcomp_bench.errors import ConfigError, ManifestError, SubmissionError
 from longcomp_bench.evaluation.constants import SEEN_SPLIT, SPLIT_NAMES, UNSEEN_SPLIT
 from longcomp_bench.evaluation.evaluator import EvalConfig, Evaluator, ReferenceLike
-from longcomp_bench.evaluation.groundtruth import GroundTruth, build_gt_cache, concat_gt, manifest_arrays
+from longcomp_bench.evaluation.groundtruth import (
+    GroundTruth,
+    build_gt_cache,
+    concat_gt,
+    manifest_column_arrays,
+)
 from longcomp_bench.evaluation.keys import AgentIndex, describe_agents, duplicate_mask
 from longcomp_bench.evaluation.result import EvalResult
 from longcomp_bench.evaluation.submission import (
@@ -66,6 +72,7 @@ def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader
     Returns:
         split -> reader; files of the same split are read as shards of one submission.
     """
+    items: list[tuple[str | None, Any]]
     if isinstance(predictions, Mapping):
         items = list(predictions.items())
     elif isinstance(predictions, (list, tuple)):
@@ -152,7 +159,7 @@ def resolve_ground_truth(
     gt: GroundTruthLike | None = None,
     manifest: Any = None,
     manifest_sha256: str | None = None,
-    dataset: str = "longcomp-synth",
+    dataset: str = DEFAULT_DATASET,
     version: str | None = None,
     splits_dir: Any = None,
     executor: Executor | None = None,
@@ -170,7 +177,9 @@ def resolve_ground_truth(
         manifest: manifest table or parquet file, instead of the frozen split of ``setting``; given
             with ``gt``, the cache must have been built from it (its sha256 is checked).
         manifest_sha256: the manifest's hash (computed from the file when ``manifest`` is a path).
-        dataset, version, splits_dir: passed to ``load_split``.
+        dataset: passed to ``load_split``.
+        version: passed to ``load_split``.
+        splits_dir: passed to ``load_split``.
         executor: runs the extraction from a database folder in parallel.
         work_dir: folder of finished extraction shards, so an interrupted extraction resumes.
         progress: progress bar while extracting from a database.
@@ -304,7 +313,7 @@ def evaluate(
     *,
     manifest: Any = None,
     manifest_sha256: str | None = None,
-    dataset: str = "longcomp-synth",
+    dataset: str = DEFAULT_DATASET,
     version: str | None = None,
     splits_dir: Any = None,
     reference: ReferenceLike = None,
@@ -326,7 +335,9 @@ def evaluate(
         gt: ground-truth cache(s) (``longcomp gt-cache``), instead of ``db``.
         manifest: a manifest table or parquet file to use instead of the frozen split (with ``db``).
         manifest_sha256: the manifest's hash; checked against the cache and the submission meta.
-        dataset, version, splits_dir: which frozen split to load (``longcomp_bench.splits.load_split``).
+        dataset: the dataset of the frozen split to load (``longcomp_bench.splits.load_split``).
+        version: its version (the latest when None).
+        splits_dir: the folder to load it from (default: the search path of ``load_split``).
         reference: a reference method's result (or results.json) for the relative changes and the
             gap; default the evaluated method's own Seen values.
         method: name shown in results (default: the submission's meta).
@@ -443,6 +454,7 @@ class ValidationReport:
     shadowed_split: dict[str, str] | None = None
 
     def summary(self) -> str:
+        """One line saying what was checked and against what."""
         if self.keys_checked:
             against = f"against the agents of {self.against or 'the split'}"
         else:
@@ -499,7 +511,7 @@ def validate_submission(
             gt=gt,
             manifest=manifest,
             manifest_sha256=manifest_sha256,
-            dataset=dataset or "longcomp-synth",
+            dataset=dataset or DEFAULT_DATASET,
             version=version,
             splits_dir=splits_dir,
             allow_shadowing=allow_shadowing,
@@ -517,7 +529,7 @@ def validate_submission(
             against, shadow = f"{label} of the ground truth", truth.extra.get("shadowed_split")
         elif manifest is not None:
             table, expected_sha = _read_manifest(manifest, manifest_sha256)
-            cols = manifest_arrays(_filter_splits(table, [name]))
+            cols = manifest_column_arrays(_filter_splits(table, [name]))
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
             against = f"{name} of the given manifest"
         elif setting is not None or split is not None:
@@ -532,7 +544,7 @@ def validate_submission(
                     f"{reader.source}: validating split {name} against the frozen {used}/{name} (setting taken from "
                     f"the submission's meta; give --setting, --gt or --manifest to choose): {exc}"
                 ) from exc
-            cols = manifest_arrays(frozen.manifest)
+            cols = manifest_column_arrays(frozen.manifest)
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
             expected_sha, label, shadow = frozen.sha256, f"{used}/{name}", frozen.shadowed
             against = f"{label} of {frozen.dataset} v{frozen.version}" + (
@@ -571,8 +583,3 @@ def validate_submission(
             )
         )
     return reports
-
-
-def with_config(config: EvalConfig, **changes: Any) -> EvalConfig:
-    """A copy of ``config`` with some fields changed (for CLI flags)."""
-    return replace(config, **{k: v for k, v in changes.items() if v is not None})

@@ -128,7 +128,7 @@ def _stack(records: list[dict[str, Any]], key: str, source: str) -> np.ndarray:
                               f"agent needs the same number of modes and steps") from exc
 
 
-def _describe(scenario_id: np.ndarray, object_id: np.ndarray, mask: np.ndarray) -> str:
+def _describe(scenario_id: np.ndarray, object_id: np.ndarray, mask: np.ndarray | np.bool_) -> str:
     rows = np.flatnonzero(mask)[:_SHOWN]
     return ", ".join(f"({scenario_id[r]}, {object_id[r]})" for r in rows)
 
@@ -188,7 +188,11 @@ def import_predictions(
     Args:
         files: one dump or several (their agents are concatenated).
         fmt: ``mtr`` or ``unitraj``.
-        dataset, setting, split, method, manifest_sha256: the submission's meta (the split it predicts).
+        dataset: the submission's meta: the dataset of the split it predicts.
+        setting: the submission's meta: the setting of that split.
+        split: the submission's meta: the split predicted.
+        method: the submission's meta: the method's name.
+        manifest_sha256: the submission's meta: the sha256 of the split's manifest.
         frame: ``global`` (what both codebases dump) or ``agent`` (forecasts in each agent's frame).
         check_frame: refuse forecasts that do not start near the agents' current positions.
 

@@ -17,19 +17,20 @@ from longcomp_bench.features.config import AGENT_CATEGORIES, GEOMETRY_TYPES, Fea
 from longcomp_bench.features.geometry import direction, dot2, norm2, rotate, to_frame, wrap_angle
 from longcomp_bench.features.history import AgentHistory
 from longcomp_bench.features.vectors import GEOMETRY_GROUPS, GLOBAL, assemble_group
-from longcomp_bench.typing import Float64Array, Int64Array
+from longcomp_bench.typing import Float64Array, FloatArray, Int64Array
 
 HECTARE: Final = 1e4  # m^2
 CONFLICT_TIE: Final = 1e-6  # m: separations this close to the minimum are ties (earliest time wins)
 _TYPE_INDEX: Final = {name: i for i, name in enumerate(GEOMETRY_TYPES)}
 
 
-def geometry_types(rel_x: Float64Array, rel_y: Float64Array, rel_heading: Float64Array,
+def geometry_types(rel_x: FloatArray, rel_y: FloatArray, rel_heading: FloatArray,
                    config: FeatureConfig) -> Int64Array:
     """Geometry type of agent pairs from the other agent's pose in the focal agent's frame.
 
     Args:
-        rel_x, rel_y: longitudinal and lateral offset of the other agent, m (any shape).
+        rel_x: longitudinal offset of the other agent, m (any shape).
+        rel_y: lateral offset of the other agent, m (same shape).
         rel_heading: other heading minus focal heading, radians (same shape).
         config: thresholds (heading tolerance, collinear lateral half-width).
 
@@ -52,8 +53,8 @@ def geometry_types(rel_x: Float64Array, rel_y: Float64Array, rel_heading: Float6
     ).astype(np.int64)
 
 
-def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k: Float64Array,
-                    config: FeatureConfig) -> dict[str, Float64Array]:
+def conflict_points(p_i: FloatArray, v_i: FloatArray, p_k: FloatArray, v_k: FloatArray,
+                    config: FeatureConfig) -> dict[str, FloatArray]:
     """Closest approach of two constant-velocity extrapolations, on the configured time grid.
 
     The separation ``|r + dv t|`` is a convex function of ``t``; on the grid
@@ -63,8 +64,10 @@ def conflict_points(p_i: Float64Array, v_i: Float64Array, p_k: Float64Array, v_k
     a well-defined time (and one that rounding noise from a rotation cannot move).
 
     Args:
-        p_i, v_i: (..., 2) position (m) and velocity (m/s) of the focal agent.
-        p_k, v_k: (..., 2) position and velocity of the other agent.
+        p_i: (..., 2) position of the focal agent, m.
+        v_i: (..., 2) velocity of the focal agent, m/s.
+        p_k: (..., 2) position of the other agent, m.
+        v_k: (..., 2) velocity of the other agent, m/s.
         config: horizon, grid step and speed floor.
 
     Returns:

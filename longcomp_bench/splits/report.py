@@ -11,18 +11,19 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, cast
 
 import numpy as np
 import pyarrow as pa
 
+from longcomp_bench.core.constants import DIFFICULTY_LABELS
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
 from longcomp_bench.splits.config import SEEN_SPLITS, SPLITS, TEST_SEEN, TEST_UNSEEN, TRAIN, VAL
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
-DIFFICULTY_CLASSES: Final = ("easy", "medium", "hard", "none")
 FLOAT_DIGITS: Final = 6  # statistics are rounded so that cards read cleanly and compare across machines
 
 
@@ -79,7 +80,7 @@ def split_statistics(table: pa.Table) -> dict[str, Any]:
             "pairs": int(np.unique(pair[m]).size),
             "kalman_mean": _mean_difficulty(kalman_mean[m]),
             "object_types": {str(t): int(c) for t, c in zip(types, type_counts)},
-            "difficulty_classes": {c: int((diff_class[m] == c).sum()) for c in DIFFICULTY_CLASSES},
+            "difficulty_classes": {c: int((diff_class[m] == c).sum()) for c in DIFFICULTY_LABELS},
         }
 
     seen = np.isin(split, np.asarray(SEEN_SPLITS))
@@ -244,9 +245,10 @@ def write_report(table: pa.Table, out_dir: str | os.PathLike[str], name: str) ->
     atomic_write_text(stats_path, json.dumps(split_statistics(table), indent=2, sort_keys=True) + "\n")
     ax = plot_composition_matrix(table, title=name)
     fig_path = out / f"{name}.composition.png"
+    figure = cast("Figure", ax.figure)  # an Axes made by plt.subplots sits on a Figure, not a SubFigure
     with atomic_path(fig_path) as tmp:
-        ax.figure.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-    plt.close(ax.figure)
+        figure.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+    plt.close(figure)
     return stats_path, fig_path
 
 
@@ -290,7 +292,8 @@ def compare_manifests(a: pa.Table, b: pa.Table) -> dict[str, Any]:
     """How far two manifests of one setting agree, e.g. a rebuild on another machine vs the frozen one.
 
     Args:
-        a, b: whole-setting manifests.
+        a: a whole-setting manifest.
+        b: the whole-setting manifest compared with ``a``.
 
     Returns:
         ``same_agents`` (identical key sets), ``agents`` (common agents), and over the common

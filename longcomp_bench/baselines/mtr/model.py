@@ -1,6 +1,6 @@
 """MTR (Motion Transformer) scaled to about 2.5M parameters, with the paper's generalization modules.
 
-Architecture (after Shi et al., MTR, and its public code; algorithms.md section 7):
+Architecture (after Shi et al., MTR, and its public code; ``docs/baselines.md``, "MTR"):
 
 * PointNet polyline encoders: agents' 11-step histories (width 256, 3 layers, as MTR) and map pieces
   (width 64, 5 layers, 3 of them before the pooled-context concatenation) -> tokens of width 96.
@@ -34,8 +34,8 @@ is used (every query's endpoint, the positive query's trajectory, the six modes 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Final
+from dataclasses import dataclass, field, replace
+from typing import Any, Final, cast
 
 import numpy as np
 import torch
@@ -64,6 +64,7 @@ from longcomp_bench.baselines.mtr.layers import (
 )
 from longcomp_bench.baselines.names import VARIANTS
 from longcomp_bench.baselines.tmn import TMNConfig, TMNRefiner, count_parameters
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import FOCAL_TYPES
 from longcomp_bench.typing import Float32Array, FloatArray, IntArray
@@ -97,7 +98,7 @@ def map_input_scale() -> torch.Tensor:
 
 
 @dataclass(frozen=True)
-class MTRConfig:
+class MTRConfig(ConfigBase):
     """Hyper-parameters of the model and its loss (defaults: the ~2.5M configuration).
 
     Attributes:
@@ -163,30 +164,22 @@ class MTRConfig:
 
     @property
     def uses_tmn(self) -> bool:
+        """Whether the variant refines h with the TMN-inspired gating."""
         return self.variant in ("mtr_tmn", "mtr_both")
 
     @property
     def uses_aux(self) -> bool:
+        """Whether the variant trains the auxiliary difficulty head."""
         return self.variant in ("mtr_aux", "mtr_both")
 
     def with_variant(self, variant: str) -> MTRConfig:
+        """A copy of this configuration for another variant (``mtr``, ``mtr_tmn``, ``mtr_aux``, ``mtr_both``)."""
         return replace(self, variant=variant)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MTRConfig:
-        data = dict(data)
-        data["tmn"] = TMNConfig(**data.get("tmn", {}))
-        data["aux"] = AuxConfig(**data.get("aux", {}))
-        data["log_std_range"] = tuple(data.get("log_std_range", (-1.609, 5.0)))
-        return cls(**data)
 
     @classmethod
     def tiny(cls, variant: str = "mtr", **overrides: Any) -> MTRConfig:
         """A small configuration for tests and quick CPU checks (same architecture, narrow and shallow)."""
-        base = dict(variant=variant, d_model=32, num_heads=2, num_encoder_layers=1, num_decoder_layers=2,
+        base: dict[str, Any] = dict(variant=variant, d_model=32, num_heads=2, num_encoder_layers=1, num_decoder_layers=2,
                     encoder_ffn_dim=64, decoder_ffn_dim=64, num_attention_neighbors=8, agent_hidden=32,
                     map_hidden=16, head_hidden=32, num_intention_points=16, dropout=0.0,
                     tmn=TMNConfig(module_dim=8, gate_hidden=16))
@@ -234,8 +227,11 @@ def sine_embedding(position: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 class PointNetPolylineEncoder(nn.Module):
-    """MTR's polyline encoder: per-point MLP, concatenation with the max-pooled polyline feature,
-    a second per-point MLP, max-pooling, and an output MLP to the token width."""
+    """MTR's polyline encoder, from points to one token per polyline.
+
+    A per-point MLP, concatenation with the max-pooled polyline feature, a second per-point MLP,
+    max-pooling, and an output MLP to the token width.
+    """
 
     def __init__(self, in_dim: int, hidden: int, num_layers: int, num_pre_layers: int, out_dim: int) -> None:
         super().__init__()
@@ -270,7 +266,7 @@ class PointNetPolylineEncoder(nn.Module):
         and layer after layer over them is bound by memory traffic (blocks of about
         ``POINTNET_BLOCK_ELEMENTS`` halve the time of the map encoder, forward and backward).
         """
-        width = self.post[0].out_features
+        width = cast(nn.Linear, self.post[0]).out_features
         block = max(1, POINTNET_BLOCK_ELEMENTS // (points.shape[1] * width))
         if points.shape[0] <= block:
             return self._encode_block(points, point_valid)
@@ -287,7 +283,7 @@ class PointNetPolylineEncoder(nn.Module):
         x = self.pre(points)  # (V, P, H)
         keep = point_valid[..., None].to(x.dtype)
         pooled = point_max(x * keep)  # (V, H)
-        first = self.post[0]
+        first = cast(nn.Linear, self.post[0])
         h = x.shape[-1]
         x = nn.functional.linear(x, first.weight[:, :h], first.bias) \
             + nn.functional.linear(pooled, first.weight[:, h:])[:, None, :]
@@ -526,6 +522,11 @@ def trim_padding(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 class MTR(nn.Module):
     """The motion transformer with optional TMN-inspired refinement and auxiliary difficulty head."""
 
+    # Buffers (registered in __init__), declared for the type checker.
+    intention_points: torch.Tensor  # (3, Q, 2) per focal type, metres
+    agent_scale: torch.Tensor  # (AGENT_FEATURE_DIM,) input scale of the agent features
+    map_scale: torch.Tensor  # (MAP_FEATURE_DIM,) input scale of the map point features
+
     def __init__(self, config: MTRConfig = MTRConfig(), intention_points: FloatArray | None = None) -> None:
         super().__init__()
         self.config = c = config
@@ -704,8 +705,8 @@ class MTR(nn.Module):
         Its first layer runs as three products, the h' part once per agent instead of once per
         query (the same linear map; no (B, Q, 3D) concatenation).
         """
-        fusion = self.fusion[layer]
-        first = fusion[0]
+        fusion = cast(nn.Sequential, self.fusion[layer])
+        first = cast(nn.Linear, fusion[0])
         d = h.shape[-1]
         w = first.weight
         x = nn.functional.linear(agent_part, w[:, d:2 * d], first.bias) \
@@ -718,8 +719,8 @@ class MTR(nn.Module):
 
         Without gradient: the endpoints only steer the next layer (MTR detaches them too) and NMS.
         """
-        head = self.reg_heads[layer]
-        last = head[-1]
+        head = cast(nn.Sequential, self.reg_heads[layer])
+        last = cast(nn.Linear, head[-1])
         first_col = (self.config.future_steps - 1) * _GMM_DIM
         with torch.no_grad():
             hidden = head[:-1](features)
@@ -751,10 +752,13 @@ class MTR(nn.Module):
             return self._decode(layer % self.config.num_decoder_layers, features, intention)
 
     def _straight_prior(self, intention: torch.Tensor) -> torch.Tensor:
-        """(B, Q, T, 7) offsets that make every head predict a residual over a uniform-speed straight
-        path from the origin to its query's intention point (positions and velocities; 0 for the
-        Gaussian spread terms). Our choice: MTR regresses absolute positions, which converges far
-        slower from scratch on small data."""
+        """(B, Q, T, 7) offsets that make every head predict a residual over a straight path.
+
+        The path runs at uniform speed from the origin to the query's intention point (positions and
+        velocities; 0 for the Gaussian spread terms).
+
+        Our choice: MTR regresses absolute positions, which converges far slower from scratch on small data.
+        """
         c = self.config
         steps = torch.arange(1, c.future_steps + 1, device=intention.device, dtype=intention.dtype) / c.future_steps
         position = intention[:, :, None, :] * steps[None, None, :, None]
