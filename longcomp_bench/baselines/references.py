@@ -136,6 +136,7 @@ class ReferencePlan:
 
     @property
     def run_epochs(self) -> int:
+        """Epochs every run trains: ``epochs``, else the preset's reference budget."""
         return self.epochs if self.epochs is not None else REFERENCE_EPOCHS[self.preset]
 
     def run_config(self, method: str, setting: str, seed: int, version: str) -> RunConfig:
@@ -540,8 +541,10 @@ def _process_map(tasks: Sequence[_RunTask], parallel: int) -> Iterator[RunStats]
     from longcomp_bench.parallel import exit_with_parent
 
     on_main_thread = threading.current_thread() is threading.main_thread()
-    with cf.ProcessPoolExecutor(max_workers=parallel, mp_context=mp.get_context("spawn"), max_tasks_per_child=1,
-                                initializer=exit_with_parent, initargs=(os.getpid(), on_main_thread)) as pool:
+    # A fresh process per run returns each run's memory (Python 3.11+; on 3.10 workers are reused).
+    fresh: dict[str, Any] = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
+    with cf.ProcessPoolExecutor(parallel, mp.get_context("spawn"), exit_with_parent,
+                                (os.getpid(), on_main_thread), **fresh) as pool:
         futures = [pool.submit(train_one, task) for task in tasks]
         for future in cf.as_completed(futures):
             yield future.result()
@@ -629,7 +632,9 @@ def _prepare_setting(tasks: Sequence[_RunTask], splits: Mapping[str, Any], featu
                 for name in ALL_SPLITS:
                     split_cache(splits[name], plain.db, Path(plain.cache_dir), plain.config, None, shards)
             if latent is not None and latent.refit_dir is not None:
-                latents = context_latents(features, splits, latent.refit_dir, context_config=context_config,
+                if features is None:
+                    raise ConfigError(f"{latent.config.method} needs a feature store for its context refit")
+                latents = context_latents(features, dict(splits), latent.refit_dir, context_config=context_config,
                                           progress=progress)
                 for name in ALL_SPLITS:
                     split_cache(splits[name], latent.db, Path(latent.cache_dir), latent.config, latents[name], shards)

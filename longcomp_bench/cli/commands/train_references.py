@@ -11,6 +11,7 @@ from longcomp_bench.cli.common import add_executor_args, executor_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp train-references`` sub-command and its options to ``subparsers``."""
     from longcomp_bench.baselines.names import PRESETS, VARIANTS
 
     parser = subparsers.add_parser(
@@ -55,6 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run ``longcomp train-references`` with the parsed ``args``; returns the exit status."""
     from longcomp_bench.baselines.mtr.data import AgentCentricConfig
     from longcomp_bench.baselines.mtr.model import MTRConfig
     from longcomp_bench.baselines.references import ReferencePlan, train_references
@@ -83,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def read_json(path: Path) -> dict:
+    """The JSON object of a ``--model-config`` / ``--data-config`` file (ConfigError if it is not one)."""
     from longcomp_bench.errors import ConfigError
 
     try:
