@@ -1,6 +1,6 @@
 """The auxiliary difficulty head: Linear(h' -> 3) regressing the 2/4/6 s Kalman difficulty.
 
-Targets are the Kalman final-displacement errors in metres (algorithms.md section 5), with -1
+Targets are the Kalman final-displacement errors in metres (``docs/features.md``, "Kalman difficulty"), with -1
 where a horizon is undefined; those entries are masked out of the MSE. The head predicts
 difficulty divided by ``target_scale_m`` (our choice, 10 m), which keeps the loss on the scale of the
 trajectory terms without changing what is regressed.
@@ -8,16 +8,17 @@ trajectory terms without changing what is regressed.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class AuxConfig:
+class AuxConfig(ConfigBase):
     """Settings of the auxiliary head.
 
     Attributes:
@@ -31,9 +32,6 @@ class AuxConfig:
     def __post_init__(self) -> None:
         if self.weight < 0 or self.target_scale_m <= 0:
             raise ConfigError(f"invalid AuxConfig {self}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class AuxDifficultyHead(nn.Module):

@@ -141,7 +141,7 @@ class GroundTruth:
     @cached_property
     def has_future(self) -> BoolArray:
         """(N,) whether an agent has at least one valid future step (others are excluded and counted)."""
-        return self.future_valid.any(axis=1)
+        return np.asarray(self.future_valid.any(axis=1))
 
     @cached_property
     def _codes_cache(self) -> dict[str, tuple[StrArray, np.ndarray]]:
@@ -310,7 +310,7 @@ def load_gt(path: str | os.PathLike[str], expected_sha256: str | None = None) ->
     return GroundTruth.load(path, expected_sha256)
 
 
-def manifest_arrays(manifest: pa.Table, source: str = "manifest") -> dict[str, np.ndarray]:
+def manifest_column_arrays(manifest: pa.Table, source: str = "manifest") -> dict[str, np.ndarray]:
     """The manifest's columns as numpy arrays: str columns as str, ``track_id`` int64, Kalman float64.
 
     Raises:
@@ -532,7 +532,9 @@ def build_gt_cache(
         manifest_sha256: hex sha256 of the setting's manifest file, recorded in the cache.
         db: a ScenarioNet database folder (read with ``longcomp_bench.io.database.read_database``),
             an object with ``get(scenario_id)``, a mapping from id to ``Scenario``, or scenarios.
-        setting, dataset, version: recorded in the cache.
+        setting: recorded in the cache.
+        dataset: recorded in the cache.
+        version: recorded in the cache.
         executor: runs shards of scenarios in parallel; needs ``db`` to be a path (sequential otherwise).
         work_dir: folder for finished shards and their done markers. A rerun after an interruption
             reuses a shard only when its manifest, agents and scenario content (the files of a
@@ -547,7 +549,7 @@ def build_gt_cache(
         ManifestError: missing columns, repeated agents, a scenario or track absent from the database,
             or an object type that differs between manifest and scenario.
     """
-    cols = manifest_arrays(manifest_table)
+    cols = manifest_column_arrays(manifest_table)
     n = len(cols["scenario_id"])
     order = np.argsort(cols["scenario_id"], kind="stable")
     unique, starts = np.unique(cols["scenario_id"][order], return_index=True)
@@ -617,8 +619,11 @@ def ground_truth_from_arrays(
         manifest_sha256: the manifest hash recorded in the result.
         future: (N, 80, 2) x/y in metres, global frame.
         future_valid: (N, 80) validity.
+        setting: the setting recorded in the ground truth ("" when unknown).
+        dataset: the dataset recorded in the ground truth ("" when unknown).
+        version: the split version recorded in the ground truth ("" when unknown).
     """
-    cols = manifest_arrays(manifest_table)
+    cols = manifest_column_arrays(manifest_table)
     future = np.array(future, dtype=np.float64)
     future_valid = np.asarray(future_valid, dtype=bool)
     future[~future_valid] = 0.0
@@ -627,7 +632,7 @@ def ground_truth_from_arrays(
 
 def _ground_truth(cols: dict[str, Any], future: Float64Array, future_valid: BoolArray, manifest_sha256: str,
                   setting: str, dataset: str, version: str, extra: dict[str, Any]) -> GroundTruth:
-    """A ``GroundTruth`` from manifest columns (``manifest_arrays``) and futures in the same row order."""
+    """A ``GroundTruth`` from manifest columns (``manifest_column_arrays``) and futures in the same row order."""
     return GroundTruth(
         scenario_id=cols["scenario_id"],
         track_id=cols["track_id"],

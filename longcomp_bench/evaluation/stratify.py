@@ -17,15 +17,14 @@ from typing import Any, Final
 
 import numpy as np
 
+# The classes the metrics are stratified by, and the label of agents without a 6 s value.
+from longcomp_bench.core.constants import DIFFICULTY_CLASSES as DIFFICULTY_CLASSES
+from longcomp_bench.core.constants import NO_DIFFICULTY_CLASS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.evaluation.constants import METRIC_NAMES
-from longcomp_bench.features.difficulty import DIFFICULTY_CLASSES as CLASS_LABELS
 from longcomp_bench.typing import Float64Array, IntArray, StrArray
 
-# UniTraj classes by the 6 s Kalman value (easy [0, 30), medium [30, 60), hard [60, inf) m); the
-# features stage lists them in that order, followed by the label of agents without a 6 s value.
-NO_CLASS: Final = CLASS_LABELS[-1]
-DIFFICULTY_CLASSES: Final = tuple(c for c in CLASS_LABELS if c != NO_CLASS)
+NO_CLASS: Final = NO_DIFFICULTY_CLASS
 MIN_GROUP_SIZE: Final = 10  # agents a composition needs to be eligible as the worst group
 # Scored agents a difficulty class needs in every split compared to enter the balanced headline.
 MIN_CLASS_AGENTS: Final = 50
@@ -223,6 +222,7 @@ class ClassBalance:
         return text[:1].upper() + text[1:]
 
     def to_dict(self) -> dict[str, Any]:
+        """The balance as JSON-ready values."""
         return {
             "rule": self.rule,
             "min_class_agents": self.min_class_agents,
@@ -235,6 +235,7 @@ class ClassBalance:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ClassBalance:
+        """Inverse of ``to_dict``."""
         return cls(
             rule=str(data["rule"]),
             min_class_agents=int(data["min_class_agents"]),
@@ -245,7 +246,7 @@ class ClassBalance:
 
 
 def smallest_counts(members: Sequence[Mapping[str, Mapping[str, int]]]) -> dict[str, dict[str, int]]:
-    """split -> class -> the smallest count over ``members`` (each split -> class -> scored agents).
+    """Split -> class -> the smallest count over ``members`` (each split -> class -> scored agents).
 
     Results (or leaderboard entries) set side by side in one table are scored on the same agents,
     so their counts agree; the smallest keeps a class only if it qualifies in every one of them.

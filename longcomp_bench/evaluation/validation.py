@@ -35,8 +35,10 @@ TRAJECTORY_DTYPES_MEMORY: Final[tuple[type[np.floating], ...]] = (np.float32, np
 PROBABILITY_DTYPES: Final[tuple[type[np.floating], ...]] = (np.float32, np.float64)
 
 
-def _agents(batch: Submission, mask: BoolArray) -> str:
-    return describe_agents(batch.scenario_id[mask], batch.track_id[mask])
+def _agents(batch: Submission, mask: BoolArray | np.bool_) -> str:
+    """The first agents of ``batch`` where ``mask`` (N,) holds (numpy's reductions are typed as maybe-scalar)."""
+    rows = np.asarray(mask, dtype=bool)
+    return describe_agents(batch.scenario_id[rows], batch.track_id[rows])
 
 
 def check_meta(
@@ -219,9 +221,11 @@ def check_keys(
     """Duplicates, agents outside the split and agents missing from it, with counts and first ids.
 
     Args:
-        scenario_id, track_id: (M,) the submission's keys, all shards together.
+        scenario_id: (M,) the submission's scenario ids, all shards together.
+        track_id: (M,) the submission's track ids, in the same order.
         expected: index over (N,) reference agents (a split, or a ground truth of several splits).
-        expected_scenario_id, expected_track_id: (N,) the same agents, to name the missing ones.
+        expected_scenario_id: (N,) scenario ids of the expected agents, to name the missing ones.
+        expected_track_id: (N,) their track ids.
         source: submission name quoted in messages.
         label: the split, e.g. ``"closed_world/test_unseen"``.
         allow_missing: accept a submission that covers only part of the split.

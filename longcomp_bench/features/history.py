@@ -49,10 +49,12 @@ class AgentHistory:
 
     @property
     def num_steps(self) -> int:
+        """Steps in the history window."""
         return int(self.valid.shape[1])
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, config: FeatureConfig) -> AgentHistory:
+        """The history window of every track of ``scenario``, gaps filled, with derived velocities."""
         tracks = scenario.tracks
         current = scenario.current_time_index
         start = 0 if config.history_steps == 0 else max(0, current + 1 - config.history_steps)
@@ -63,9 +65,13 @@ class AgentHistory:
         # Values at invalid steps are meaningless (possibly NaN): neutralise them first.
         position = np.where(raw_valid[..., None], position, 0.0)
         heading = np.where(raw_valid, heading, 0.0)
-        position, heading, valid = fill_gaps(position, heading, raw_valid)
-        velocity, velocity_valid = finite_difference(position, valid, config.step_seconds)
-        speed = norm2(velocity)
+        filled_position, filled_heading, valid = fill_gaps(position, heading, raw_valid)
+        # float64 in, float64 out (asarray does not copy): the dtype the fields promise.
+        position = np.asarray(filled_position, dtype=np.float64)
+        heading = np.asarray(filled_heading, dtype=np.float64)
+        velocity_any, velocity_valid = finite_difference(position, valid, config.step_seconds)
+        velocity = np.asarray(velocity_any, dtype=np.float64)
+        speed = np.asarray(norm2(velocity), dtype=np.float64)
         types = np.asarray(tracks.object_types).astype(str)
         category = np.full(types.shape[0], _OTHER, dtype=np.int64)
         for code, name in enumerate(AGENT_CATEGORIES):  # a loop over 4 type names, not over agents

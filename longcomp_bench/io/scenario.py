@@ -20,13 +20,15 @@ from typing import Any, Final
 
 import numpy as np
 
+from longcomp_bench.core.constants import CURRENT_INDEX, FUTURE_STEPS, HISTORY_STEPS, NUM_STEPS
+from longcomp_bench.core.constants import STEP_SECONDS as STEP_SECONDS  # re-exported: WOMD sampling period, s
 from longcomp_bench.typing import BoolArray, Float64Array, Int64Array, StrArray
 
-STEP_SECONDS: Final = 0.1  # WOMD sampling period, s
-WOMD_NUM_STEPS: Final = 91
-WOMD_HISTORY_STEPS: Final = 11
-WOMD_FUTURE_STEPS: Final = 80
-WOMD_CURRENT_INDEX: Final = 10
+# WOMD's time base under the names the io stage has always offered (longcomp_bench.core.constants).
+WOMD_NUM_STEPS: Final = NUM_STEPS
+WOMD_HISTORY_STEPS: Final = HISTORY_STEPS
+WOMD_FUTURE_STEPS: Final = FUTURE_STEPS
+WOMD_CURRENT_INDEX: Final = CURRENT_INDEX
 
 OBJECT_TYPES: Final = ("UNSET", "VEHICLE", "PEDESTRIAN", "CYCLIST", "OTHER")  # WOMD enum order
 FOCAL_TYPES: Final = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
@@ -122,10 +124,12 @@ class Tracks:
 
     @property
     def num_tracks(self) -> int:
+        """Number of tracks N."""
         return int(self.ids.shape[0])
 
     @property
     def num_steps(self) -> int:
+        """Number of time steps T."""
         return int(self.valid.shape[1])
 
     def index_of(self, track_id: str) -> int:
@@ -241,6 +245,7 @@ class MapFeatures:
     other: tuple[Polygon | Polyline, ...] = ()  # kinds this model does not interpret, kept for round trips
 
     def lane_by_id(self) -> dict[str, Lane]:
+        """Lane id -> lane."""
         return {lane.id: lane for lane in self.lanes}
 
     def counts(self) -> dict[str, int]:
@@ -314,12 +319,15 @@ class Scenario:
 
     @property
     def num_steps(self) -> int:
+        """Number of time steps of the scenario."""
         return int(self.timestamps.shape[0])
 
     @property
     def num_history_steps(self) -> int:
+        """Steps up to and including the current one."""
         return self.current_time_index + 1
 
     @property
     def num_future_steps(self) -> int:
+        """Steps after the current one."""
         return self.num_steps - self.num_history_steps

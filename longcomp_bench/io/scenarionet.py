@@ -47,6 +47,15 @@ from longcomp_bench.io.scenario import (
     Tracks,
     TrafficLight,
 )
+from longcomp_bench.io.sdkeys import (
+    CURRENT_INDEX_FLAG_KEY,
+    GROUP_MARKER_KEY,
+    MODELLED_METADATA_KEYS,
+    SD_TOP_LEVEL_KEY,
+    SD_TRACKS_KEY,
+    TIMESTAMPS_FLAG_KEY,
+)
+from longcomp_bench.io.validate import validate_scenario
 from longcomp_bench.typing import BoolArray, Float64Array
 
 __all__ = [
@@ -71,21 +80,9 @@ KMH_PER_MPH: Final = 1.609344  # ScenarioNet's mph -> km/h factor
 NUSCENES_WINDOW_STEPS: Final = 81  # nuScenes prediction windows: 2 s history + 6 s future at 10 Hz
 NUSCENES_CURRENT_INDEX: Final = 20  # "now" of such a window (step 20 of 0..80)
 
-SD_TRACKS_KEY: Final = "sd_tracks"  # extra_metadata: {track_id: leftover SD track fields}
-SD_TOP_LEVEL_KEY: Final = "sd_top_level"  # extra_metadata: unknown top-level SD keys
-CURRENT_INDEX_FLAG_KEY: Final = "current_time_index_inferred"  # extra_metadata: rule used
-TIMESTAMPS_FLAG_KEY: Final = "timestamps_inferred"  # extra_metadata: True when ts was missing
-# SD map-feature key naming the model group when type and geometry alone would mislead a reader
-# (e.g. a road edge of type "UNKNOWN"); written only in that case, consumed on read.
-GROUP_MARKER_KEY: Final = "longcomp_group"
 
 _TOP_LEVEL_KEYS: Final = ("id", "version", "length", "tracks", "dynamic_map_states", "map_features", "metadata")
 _STATE_KEYS: Final = ("position", "heading", "velocity", "length", "width", "height", "valid")
-# Metadata keys the model represents; extra_metadata never overrides them on write.
-MODELLED_METADATA_KEYS: Final = frozenset({
-    "id", "dataset", "ts", "track_length", "current_time_index", "sdc_id", "sdc_track_index",
-    "tracks_to_predict", "objects_of_interest", "object_summary", "number_summary",
-})
 _DEFAULT_COORDINATE: Final = {"waymo": "waymo"}  # others: "right-handed" (nuScenes, synthetic)
 _LANE_KEYS: Final = frozenset({
     "type", "polyline", "speed_limit_mph", "entry_lanes", "exit_lanes", "left_neighbor",
@@ -252,7 +249,7 @@ def _stack_state(
             stacked = stacked.reshape(count, steps)
         if key == "position" and stacked.shape == (count, steps, 2):
             stacked = np.concatenate([stacked, np.zeros((count, steps, 1), stacked.dtype)], axis=2)
-        expected = (count, steps) if width == 0 else (count, steps, width)
+        expected: tuple[int, ...] = (count, steps) if width == 0 else (count, steps, width)
         if stacked.shape == expected:
             return stacked
     # Slow path: mixed shapes across tracks; normalise one by one, naming the first bad track.
@@ -405,7 +402,9 @@ def _fast_boundary(entry: Any) -> BoundarySegment | None:
     if type(entry) is not dict:
         return None
     get = entry.get
-    start, end, fid = get("lane_start_index"), get("lane_end_index"), get("boundary_feature_id")
+    start: Any = get("lane_start_index")
+    end: Any = get("lane_end_index")
+    fid = get("boundary_feature_id")
     if type(start) not in _INDEX_TYPES or type(end) not in _INDEX_TYPES or fid is None:
         return None
     try:
@@ -422,7 +421,7 @@ def _fast_neighbor(entry: Any) -> LaneNeighbor | None:
         return None
     get = entry.get
     fid = get("feature_id")
-    indices = (get("self_start_index"), get("self_end_index"), get("neighbor_start_index"),
+    indices: tuple[Any, ...] = (get("self_start_index"), get("self_end_index"), get("neighbor_start_index"),
                get("neighbor_end_index"))
     if fid is None or any(type(i) not in _INDEX_TYPES for i in indices):
         return None
@@ -777,8 +776,6 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
         extra_metadata=extra_metadata,
     )
     if validate:
-        from longcomp_bench.io.validate import validate_scenario
-
         validate_scenario(scenario, source=source)
     return scenario
 
@@ -1076,7 +1073,8 @@ def _object_summary(
     """MetaDrive's per-track summary, computed for all tracks at once.
 
     Args:
-        ids, types: (A,) interned track ids and type strings.
+        ids: (A,) interned track ids.
+        types: (A,) interned type strings.
         position: (A, T, 3) positions as written.
         valid: (A, T) validity.
     """

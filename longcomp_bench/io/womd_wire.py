@@ -254,13 +254,15 @@ def decode_run(
         stride: bytes from one element to the next (at least ``width``).
         count: number of elements.
         width: byte length of every element.
-        fields, message_class, what: as for ``decode_flat``.
+        fields: as for ``decode_flat``.
+        message_class: as for ``decode_flat``.
+        what: as for ``decode_flat``.
     """
     values, present = _empty_columns(count, fields)
     if count == 0:
         return FlatColumns(values, present)
     if stride < width or first < 0 or first + (count - 1) * stride + width > buffer.size:
-        raise ValueError(f"{what}: {count} elements of {width} bytes every {stride} from {first} "
+        raise ScenarioFormatError(f"{what}: {count} elements of {width} bytes every {stride} from {first} "
                          f"do not fit in {buffer.size} bytes")
     block = np.ndarray(shape=(count, width), dtype=np.uint8, buffer=buffer, offset=first, strides=(stride, 1))
     rest = _decode_block(block, np.arange(count), fields, values, present)
@@ -285,7 +287,7 @@ def _decode_block(
     for _ in range(_MAX_LAYOUTS_PER_LENGTH):
         entries = _walk(block[0].tobytes())
         chosen = _effective_entries(entries, fields) if entries is not None else None
-        if chosen is None:
+        if entries is None or chosen is None:
             break
         header_cols, header_bytes, cont_cols, last_cols = _layout_check(entries, block[0])
         match = (block[:, header_cols] == header_bytes).all(axis=1)
@@ -366,4 +368,3 @@ def _decode_with_runtime(
             value = getattr(message, name)
             values[number][row] = value.SerializeToString() if kind == "message" else value
             present[number][row] = True
-

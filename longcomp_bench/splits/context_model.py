@@ -18,9 +18,9 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
+from longcomp_bench.core.hashing import sha256_file
 from longcomp_bench.errors import ManifestError
 from longcomp_bench.splits.config import CLOSED_WORLD, DEFAULT_DATASET, SETTINGS
-from longcomp_bench.splits.manifest import sha256_file
 
 if TYPE_CHECKING:
     from longcomp_bench.contexts.model import ContextModel
@@ -136,8 +136,11 @@ def load_context_model(
 
 
 def parse_model_reference(text: str) -> tuple[str, str | None] | None:
-    """``("longcomp-synth", "2")`` for ``longcomp-synth/v2`` or ``longcomp-synth/2``;
-    ``("longcomp-synth", None)`` for ``longcomp-synth``; None when ``text`` is an existing folder."""
+    """The (dataset, version) a split reference names, or None when it is a folder.
+
+    ``("longcomp-synth", "2")`` for ``longcomp-synth/v2`` or ``longcomp-synth/2``; ``("longcomp-synth",
+    None)`` for ``longcomp-synth``; None when ``text`` is an existing folder.
+    """
     if Path(text).is_dir():
         return None
     dataset, _, version = text.partition("/")

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from scipy.signal import lfilter
 
+from longcomp_bench.core.constants import STEP_SECONDS
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.scenario import MPH_TO_MPS
 from longcomp_bench.synth.config import SynthConfig
@@ -46,7 +47,7 @@ VEHICLE: Final = 1
 PEDESTRIAN: Final = 2
 CYCLIST: Final = 3
 TYPE_NAMES: Final = {VEHICLE: "VEHICLE", PEDESTRIAN: "PEDESTRIAN", CYCLIST: "CYCLIST"}
-_DT: Final = 0.1  # s, simulation step
+_DT: Final = STEP_SECONDS  # s, simulation step (WOMD rate)
 _REACH_SAMPLES: Final = 16
 _REACH_MARGIN_M: Final = 25.0  # m, kept beyond the sensor radius for route followers
 _REACH_MARGIN_SCRIPTED_M: Final = 2.0  # m, for parked cars and standing pedestrians
@@ -81,6 +82,7 @@ class Strip:
 
     @property
     def length(self) -> float:
+        """Length of the path, metres."""
         return float(self.s[-1])
 
 
@@ -167,6 +169,7 @@ class AgentSet:
 
     @property
     def num_agents(self) -> int:
+        """Number of agents."""
         return int(self.obj_type.shape[0])
 
     def subset(self, keep: np.ndarray) -> AgentSet:
@@ -174,7 +177,7 @@ class AgentSet:
         rows = np.flatnonzero(keep)
         new_index = np.full(self.num_agents, -1, dtype=np.int64)
         new_index[rows] = np.arange(rows.size)
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, np.ndarray) and value.shape[:1] == (self.num_agents,):
@@ -266,7 +269,9 @@ def _strip_table(smap: SynthMap, strips: list[Strip]) -> _StripTable:
 
 def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tuple[Int64Array, Int64Array, Float64Array]:
     """Lane -> paths containing it: ``(offsets (L+1,), path index (E,), cumulative weight (E,))``."""
-    lane_ids, path_ids, weights = [], [], []
+    lane_ids: list[int] = []
+    path_ids: list[int] = []
+    weights: list[float] = []
     for p, (lanes, prob) in enumerate(paths):
         lane_ids.extend(lanes)
         path_ids.extend([p] * len(lanes))
@@ -370,7 +375,7 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     piece = (st.piece_start[f_strip] <= f_pos[:, None]).sum(axis=1) - 1
     f_lane = st.piece_lane[f_strip, piece]
     f_s_in_lane = f_pos - st.piece_start[f_strip, piece]
-    f_path = _pick_paths(f_lane, rng.random(n_f), csr)
+    f_path = _pick_paths(f_lane, np.asarray(rng.random(n_f)), csr)
 
     # Lane changes (normal and cut-in) are planned before routes are built.
     remaining = st.length[f_strip] - f_pos
@@ -810,8 +815,10 @@ def _is_left(smap: SynthMap, table: RouteTable, route: Int64Array, ctrl_k: Int64
 
 
 def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarray]:
-    """Scenario-wide connector conflict matrix (block diagonal over junctions), and each
-    connector's movement and whether its approach has priority (minor-stop junctions)."""
+    """Scenario-wide connector conflict matrix (block diagonal over junctions).
+
+    Also each connector's movement and whether its approach has priority (minor-stop junctions).
+    """
     n = sum(len(j.connectors) for j in smap.junctions)
     conflicts = np.zeros((n, n), dtype=bool)
     movement = np.zeros(n, dtype=np.int64)
@@ -845,8 +852,10 @@ def _lane_change_blocks(table: RouteTable, route: Int64Array, lc_route: Int64Arr
 
     Args:
         table: the routes.
-        route / lc_route: (A,) current and target routes (-1: no lane change planned).
-        here_lane / target_lane: (A,) first lane piece of the road on each route.
+        route: (A,) current routes.
+        lc_route: (A,) target routes (-1: no lane change planned).
+        here_lane: (A,) first lane piece of the road on the current route.
+        target_lane: (A,) first lane piece of the road on the target route.
         block_points: (A,) points of that road.
 
     Returns:
@@ -965,8 +974,10 @@ def _window_step(window_s: tuple[float, float], u: float, config: SynthConfig) -
 
 @dataclass
 class _Manoeuvres:
-    """The per-agent arrays (A,) that v2 manoeuvres read and change in place, as ``populate``
-    holds them after the v1 events are planted."""
+    """The per-agent arrays (A,) that v2 manoeuvres read and change in place.
+
+    As ``populate`` holds them after the v1 events are planted.
+    """
 
     follower: np.ndarray
     obj_type: np.ndarray
@@ -1003,8 +1014,10 @@ class _Manoeuvres:
 
 def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig,
                       rng: np.random.Generator) -> None:
-    """Plant the manoeuvres of generator v2 (``docs/synthetic_data.md``), each on an agent that no
-    other event uses (nor the SDC), with a preference for agents near the SDC at the current step.
+    """Plant the manoeuvres of generator v2 (``docs/synthetic_data.md``).
+
+    Each goes on an agent that no other event uses (nor the SDC), with a preference for agents near the SDC
+    at the current step.
 
     * queue braking: a fast vehicle heading for a red light or a stop sign, or for the end of a
       queue (a stopped vehicle ahead), notices it late (``late_reaction``) and brakes hard;
@@ -1024,8 +1037,11 @@ def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config:
 
 def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig, draws: Float64Array,
                 taken: np.ndarray, *, first: bool) -> None:
-    """One attempt at each v2 manoeuvre and at a hard brake, with uniforms ``draws`` (the fast
-    cyclist only on the ``first``); ``taken`` (A,) marks the agents already in an event and is updated."""
+    """One attempt at each v2 manoeuvre and at a hard brake, with uniforms ``draws``.
+
+    The fast cyclist is tried only on the ``first``; ``taken`` (A,) marks the agents already in an event and
+    is updated.
+    """
     ecfg = config.events
     steps = config.behavior.warmup_steps + config.num_steps
     now_s = (config.behavior.warmup_steps + config.current_index) * _DT

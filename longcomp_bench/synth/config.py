@@ -1,6 +1,6 @@
 """Configuration of the synthetic WOMD-like generator: one frozen dataclass per concern.
 
-The paper and ``algorithms.md`` say nothing about synthetic data; every default below is our
+The paper says nothing about synthetic data; every default below is our
 choice, tuned so that summary statistics fall in the range of real WOMD scenarios (see
 ``docs/synthetic_data.md`` for the side-by-side table). Ranges are ``(low, high)`` tuples drawn
 uniformly unless a docstring says otherwise.
@@ -14,9 +14,11 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Final
 
+from longcomp_bench.core.config import ConfigBase, field_default
+from longcomp_bench.core.constants import CURRENT_INDEX, DEFAULT_DATASET, NUM_STEPS
 from longcomp_bench.errors import ConfigError
 
-SYNTH_DATASET: Final = "longcomp-synth"
+SYNTH_DATASET: Final = DEFAULT_DATASET  # the generator writes the default dataset
 SYNTH_VERSION: Final = "v1.0"  # the default generator's version; bump whenever a change alters its scenarios
 # Generator versions: the scenario ``version`` string of each. ``SynthConfig.preset(name)`` builds them.
 GENERATOR_VERSIONS: Final = {"v1": SYNTH_VERSION, "v2": "v2.0"}
@@ -351,7 +353,7 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True)
-class SynthConfig:
+class SynthConfig(ConfigBase):
     """Everything that shapes a generated scenario.
 
     Attributes:
@@ -364,8 +366,8 @@ class SynthConfig:
             and file names. ``SynthConfig.preset(name)`` gives each version's configuration.
     """
 
-    num_steps: int = 91
-    current_index: int = 10
+    num_steps: int = NUM_STEPS
+    current_index: int = CURRENT_INDEX
     batch_size: int = 32
     map: MapConfig = field(default_factory=MapConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
@@ -420,15 +422,18 @@ class SynthConfig:
 
     @classmethod
     def preset(cls, name: str) -> SynthConfig:
-        """The configuration of a generator version: ``"v1"`` (the default, frozen with
-        longcomp-synth v1) or ``"v2"`` (a real difficulty tail; see ``docs/synthetic_data.md``)."""
+        """The configuration of a generator version.
+
+        ``"v1"`` (the default, frozen with longcomp-synth v1) or ``"v2"`` (a real difficulty tail; see
+        ``docs/synthetic_data.md``).
+        """
         if name == "v1":
             return cls()
         if name == "v2":
             return _v2_config()
         raise ConfigError(f"SynthConfig.preset: unknown generator {name!r}; known: {', '.join(GENERATOR_VERSIONS)}")
 
-    def with_events(self, **rates: float) -> SynthConfig:
+    def with_events(self, **rates: Any) -> SynthConfig:
         """A copy with some event rates replaced, e.g. ``config.with_events(u_turn=1.0)``."""
         return dataclasses.replace(self, events=dataclasses.replace(self.events, **rates))
 
@@ -444,36 +449,10 @@ class SynthConfig:
         """
         return json.loads(json.dumps(_plain_dict(self)))
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SynthConfig:
-        """Inverse of ``to_dict``; unknown keys raise ``ConfigError``."""
-        sub = {f.name: f.type for f in dataclasses.fields(cls)}
-        nested = {"map": MapConfig, "traffic": TrafficConfig, "behavior": BehaviorConfig,
-                  "events": EventConfig, "sensor": SensorConfig, "selection": SelectionConfig}
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key not in sub:
-                raise ConfigError(f"SynthConfig: unknown key {key!r}")
-            if key in nested:
-                kwargs[key] = _build(nested[key], value)
-            else:
-                kwargs[key] = value
-        return cls(**kwargs)
-
     def fingerprint(self) -> str:
         """Stable hex digest of the configuration and generator version."""
         payload = json.dumps({"version": self.version, "config": self.to_dict()}, sort_keys=True)
         return hashlib.sha256(payload.encode("utf-8")).hexdigest()[:16]
-
-
-def _build(kind: type, value: dict[str, Any]) -> Any:
-    names = {f.name: f for f in dataclasses.fields(kind)}
-    kwargs = {}
-    for key, item in value.items():
-        if key not in names:
-            raise ConfigError(f"SynthConfig: unknown key {kind.__name__}.{key}")
-        kwargs[key] = tuple(item) if isinstance(item, list) else item
-    return kind(**kwargs)
 
 
 def _plain_dict(obj: Any) -> dict[str, Any]:
@@ -481,16 +460,10 @@ def _plain_dict(obj: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
-        if f.metadata.get("since") and value == _default_of(f):
+        if f.metadata.get("since") and value == field_default(f):
             continue
         out[f.name] = _plain_dict(value) if dataclasses.is_dataclass(value) else value
     return out
-
-
-def _default_of(f: dataclasses.Field) -> Any:
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    return f.default_factory()  # type: ignore[misc]
 
 
 def _v2_config() -> SynthConfig:

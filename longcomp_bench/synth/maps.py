@@ -18,6 +18,7 @@ Conventions (right-hand traffic):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -72,7 +73,6 @@ CTRL_PED_GAP: Final = 6  # pedestrian crossing without signal: wait for a gap in
 
 _CONNECTOR_SAMPLES: Final = 48
 _PED_CORNER_SIGMA_M: Final = 1.5  # m, smoothing scale of pedestrian paths (corner radius)
-_SIGNAL_PHASES: Final = ("left", "green", "yellow", "red")
 
 
 @dataclass
@@ -136,6 +136,7 @@ class RoadRec:
 
     @property
     def length(self) -> float:
+        """Length of the road's reference line, metres."""
         return float((self.ref.shape[0] - 1) * self.step)
 
     def car_offsets(self, direction: int) -> Float64Array:
@@ -145,6 +146,7 @@ class RoadRec:
         return -off if direction > 0 else off
 
     def bike_offset(self, direction: int) -> float:
+        """Signed offset of the bike lane centre on the side of one direction, metres."""
         n = self.n_fwd if direction > 0 else self.n_bwd
         off = 0.5 * self.median + n * self.lane_width + 0.5 * self.bike_width
         return -off if direction > 0 else off
@@ -158,6 +160,7 @@ class RoadRec:
         return -off if direction > 0 else off
 
     def points(self, u: Float64Array, offset: Float64Array) -> Float64Array:
+        """(K, 2) points at arc lengths ``u`` and signed lateral ``offset`` from the reference line, metres."""
         return frame_points(self.ref, self.heading, self.step, u, offset)
 
 
@@ -180,15 +183,12 @@ class ArmRec:
         return -1 if self.at_start else 1
 
     def stop_u(self, road: RoadRec) -> float:
+        """Arc length along ``road`` of the arm's stop line (its junction end), metres."""
         return 0.0 if self.at_start else road.length
-
-    def outward_u(self, road: RoadRec, distance: float) -> float:
-        """Arc length ``distance`` metres away from the junction along the arm."""
-        return distance if self.at_start else road.length - distance
-
 
 @dataclass
 class JunctionRec:
+    """A junction under construction: centre, arms, control and signal timing."""
     center: Float64Array
     arms: list[ArmRec]
     control: str
@@ -593,7 +593,7 @@ class _Builder:
 
     # ----- junctions -------------------------------------------------------------------------
     def _junction(self, center: Float64Array, arm_specs: list[tuple[dict, float, int, bool]],
-                  control: str, lengths: list[float | None]) -> JunctionRec:
+                  control: str, lengths: Sequence[float | None]) -> JunctionRec:
         """Create a junction and the roads of its arms.
 
         Args:
@@ -1024,9 +1024,9 @@ def _phase_table(junction: JunctionRec, t: Float64Array) -> tuple[np.ndarray, np
     The cycle is: group 0 left arrow, group 0 green, yellow, all red, then the same for group 1.
     """
     bounds = []
-    for group in (0, 1):
-        bounds += [(group, 0, junction.left_s), (group, 1, junction.green_s[group]),
-                   (group, 2, junction.yellow_s), (group, 3, junction.all_red_s)]
+    for g in (0, 1):
+        bounds += [(g, 0, junction.left_s), (g, 1, junction.green_s[g]),
+                   (g, 2, junction.yellow_s), (g, 3, junction.all_red_s)]
     ends = np.cumsum([b[2] for b in bounds])
     idx = np.minimum(np.searchsorted(ends, t, side="right"), len(bounds) - 1)
     group = np.array([b[0] for b in bounds])[idx]

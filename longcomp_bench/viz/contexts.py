@@ -9,14 +9,14 @@ from __future__ import annotations
 import inspect
 import io
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure, SubFigure
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from longcomp_bench.contexts.pipeline import Cooccurrence, cooccurrence, label_sort_key, sort_labels
@@ -24,6 +24,7 @@ from longcomp_bench.contexts.store import ContextTable, read_contexts
 from longcomp_bench.errors import MissingDependencyError
 from longcomp_bench.io.atomic import atomic_write_bytes
 from longcomp_bench.io.scenario import FOCAL_TYPES, Scenario
+from longcomp_bench.io.source import ScenarioSource
 from longcomp_bench.typing import Float64Array, FloatArray, Int64Array
 from longcomp_bench.viz.scenario import VizError, focal_row, plot_scenario
 
@@ -44,10 +45,8 @@ _TAB20: Final = (
 )
 
 
-class ScenarioSource(Protocol):
-    """Anything that returns a scenario by id: a ``ScenarioDatabase`` or a ``dict``."""
-
-    def get(self, scenario_id: str) -> Scenario | None: ...
+# What the figures read scenarios from: a source (``ScenarioDatabase``) or a dict of loaded ones.
+ScenarioLookup = ScenarioSource | Mapping[str, Scenario]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = DPI) -> Path:
@@ -253,14 +252,17 @@ def _short(name: str, width: int = 14) -> str:
     return name if len(name) <= width else name[: width - 1] + "\u2026"
 
 
-def _scenario(source: ScenarioSource, scenario_id: str) -> Scenario:
-    scenario = source.get(scenario_id)
+def _scenario(source: ScenarioLookup, scenario_id: str) -> Scenario:
+    try:
+        scenario = source.get(scenario_id)
+    except KeyError:
+        scenario = None
     if scenario is None:
         raise VizError(f"scenario {scenario_id} is not in the scenario database given for the figures")
     return scenario
 
 
-def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, path: str | os.PathLike[str], *,
+def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioLookup, path: str | os.PathLike[str], *,
                           n_contexts: int = 3, n_examples: int = 4, seed: int = 0,
                           view_radius: float = 40.0) -> Path:
     """Cluster example grids like the paper's Fig. 3.
@@ -283,14 +285,15 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, pat
     if not groups:
         raise VizError("no contexts to show: the contexts table is empty")
     fig = Figure(figsize=(2.6 * n_examples, 2.95 * len(groups)))
-    subfigs = np.atleast_1d(fig.subfigures(len(groups), 1, hspace=0.02))
+    made = fig.subfigures(len(groups), 1, hspace=0.02)  # one SubFigure when there is one group
+    subfigs = [made] if isinstance(made, SubFigure) else list(made.ravel())
     cache: dict[str, Scenario] = {}
     for subfig, group in zip(subfigs, groups):
         varying = "c_s" if group.fixed_axis == "ego" else "c_e"
         fixed_name = "c_e" if group.fixed_axis == "ego" else "c_s"
         subfig.suptitle(f"fixed {fixed_name} = {group.fixed_label}  ({varying} varies)", fontsize=9,
                         fontweight="bold")
-        axes: Sequence[Axes] = np.atleast_1d(subfig.subplots(1, n_examples))
+        axes: list[Axes] = list(np.atleast_1d(subfig.subplots(1, n_examples)))
         for ax, row in zip(axes, group.rows):
             scenario_id = str(contexts.scenario_id[row])
             if scenario_id not in cache:
@@ -306,7 +309,7 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioSource, pat
 
 
 def write_context_figures(contexts: ContextTable | str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                          scenarios: ScenarioSource | str | os.PathLike[str] | None = None, *,
+                          scenarios: ScenarioLookup | str | os.PathLike[str] | None = None, *,
                           method: ProjectionMethod = "auto", seed: int = 0) -> list[Path]:
     """Write every context figure into ``out_dir``.
 

@@ -7,12 +7,13 @@ open circle with its history trail; every other agent is a small filled marker b
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Polygon as PolygonPatch
 
+from longcomp_bench.core.geometry import last_valid_index
 from longcomp_bench.errors import LongCompError
 from longcomp_bench.io.scenario import (
     LIGHT_GREEN,
@@ -62,7 +63,7 @@ def focal_row(scenario: Scenario, focal: str | int) -> int:
     return int(hits[0])
 
 
-def _lines(ax: Axes, polylines: list[Float64Array], **style: object) -> None:
+def _lines(ax: Axes, polylines: list[Float64Array], **style: Any) -> None:
     segments = [p[:, :2] for p in polylines if p.shape[0] >= 2]
     if segments:
         ax.add_collection(LineCollection(segments, **style))
@@ -92,11 +93,6 @@ def _draw_map(ax: Axes, scenario: Scenario, time_index: int) -> None:
         state = simplify_light_state(str(light.states[time_index])) if time_index < len(light.states) else ""
         ax.scatter([light.stop_point[0]], [light.stop_point[1]], marker="s", s=22,
                    c=LIGHT_COLOURS.get(state, _LIGHT_UNKNOWN_COLOUR), edgecolors="black", linewidths=0.4, zorder=4)
-
-
-def _last_valid_step(valid: np.ndarray, time_index: int) -> int:
-    steps = np.flatnonzero(valid[: time_index + 1])
-    return int(steps[-1]) if steps.size else -1
 
 
 def plot_scenario(scenario: Scenario, focal: str | int | None = None, ax: Axes | None = None,
@@ -144,7 +140,7 @@ def plot_scenario(scenario: Scenario, focal: str | int | None = None, ax: Axes |
 
     centre = xy_now[valid_now].mean(axis=0) if valid_now.any() else np.zeros(2)
     if focal_index is not None:
-        step = _last_valid_step(tracks.valid[focal_index], t)
+        step = int(last_valid_index(tracks.valid[focal_index, : t + 1]))
         if step < 0:
             raise VizError(f"scenario {scenario.scenario_id}: focal track {tracks.ids[focal_index]} has no valid "
                            f"step up to {t}")

@@ -32,7 +32,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -55,6 +55,7 @@ from longcomp_bench.baselines.common import (
     to_local,
     track_rows,
 )
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.core.shards import Fingerprint, run_shard
 from longcomp_bench.errors import ConfigError, ManifestError
 from longcomp_bench.io.atomic import atomic_write_text
@@ -90,8 +91,8 @@ _MAP_TYPE_INDEX: Final = {name: i for i, name in enumerate(MAP_TYPES)}
 
 
 @dataclass(frozen=True)
-class AgentCentricConfig:
-    """How samples are cut out of scenarios (defaults from algorithms.md section 7 and MTR).
+class AgentCentricConfig(ConfigBase):
+    """How samples are cut out of scenarios (defaults from MTR; ``docs/baselines.md``, "Agent-centric data").
 
     Attributes:
         max_neighbors: neighbouring agents kept besides the focal one.
@@ -119,16 +120,8 @@ class AgentCentricConfig:
 
     @property
     def num_agents(self) -> int:
+        """Agents per sample: the focal agent and its ``max_neighbors`` neighbours."""
         return 1 + self.max_neighbors
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> AgentCentricConfig:
-        data = dict(data)
-        data["map_center_offset_m"] = tuple(data["map_center_offset_m"])
-        return cls(**data)
 
 
 # --------------------------------------------------------------------------------------------
@@ -421,6 +414,7 @@ def _kalman_for(scenario: Scenario, track_ids: Int64Array) -> Float64Array:
 
 
 def shard_name(index: int) -> str:
+    """File name of the cache's shard ``index``."""
     return f"shard-{index:05d}"
 
 
@@ -852,7 +846,7 @@ class AgentCentricDataset(Dataset):
         valid = self.column("future_valid")
         types = self.column("focal_type").astype(np.int64)
         keep = valid.any(axis=1)
-        last = valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)
+        last = last_valid_index(valid, missing=0)
         rows = np.flatnonzero(keep)
         return future[rows, last[rows]].astype(np.float32), types[rows]
 

@@ -26,7 +26,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
@@ -40,9 +40,10 @@ from longcomp_bench.baselines.common import NUM_MODES, Predictions, to_global
 from longcomp_bench.baselines.mtr.data import AgentCentricDataset, IndexBatches
 from longcomp_bench.baselines.mtr.model import MTR, MTRConfig, fit_intention_points, mtr_loss
 from longcomp_bench.baselines.mtr.runtime import configure_cpu_allocator
+from longcomp_bench.core.config import ConfigBase
 from longcomp_bench.errors import ConfigError
 from longcomp_bench.io.atomic import atomic_path, atomic_write_text
-from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
+from longcomp_bench.typing import BoolArray, FloatArray
 
 MTR_DECAY_FRACTIONS: Final = (22 / 30, 24 / 30, 26 / 30, 28 / 30)  # MTR's milestones over 30 epochs
 CHECKPOINT_FORMAT: Final = "longcomp-mtr-checkpoint/1"
@@ -50,7 +51,7 @@ CPU_PREDICT_SAMPLES: Final = 32  # samples per forward pass of CPU inference
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(ConfigBase):
     """Optimisation settings (defaults: the paper's 30 epochs, batch 192, lr 1e-3, fixed step decay).
 
     Attributes:
@@ -100,15 +101,6 @@ class TrainConfig:
         """The learning rate of 0-based ``epoch``."""
         return self.lr * self.lr_decay_factor ** sum(epoch >= m for m in self.milestones())
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        data = dict(data)
-        data["lr_decay_fractions"] = tuple(data.get("lr_decay_fractions", MTR_DECAY_FRACTIONS))
-        return cls(**data)
-
 
 # --------------------------------------------------------------------------------------------
 # Devices and processes
@@ -135,13 +127,16 @@ class ProcessGroup:
 
     @property
     def is_main(self) -> bool:
+        """Whether this process writes checkpoints, logs and outputs (rank 0)."""
         return self.rank == 0
 
     @property
     def distributed(self) -> bool:
+        """Whether more than one process takes part."""
         return self.world_size > 1
 
     def barrier(self) -> None:
+        """Wait for every process of the group (a no-op alone)."""
         if self.distributed:
             dist.barrier()
 
@@ -174,6 +169,7 @@ def init_process_group(device_name: str = "auto") -> ProcessGroup:
 
 
 def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    """The tensors of ``batch`` on ``device`` (copied asynchronously to a GPU)."""
     non_blocking = device.type == "cuda"
     return {k: v.to(device, non_blocking=non_blocking) for k, v in batch.items()}
 
@@ -197,7 +193,7 @@ def _loader(dataset: AgentCentricDataset, batches: list[np.ndarray], num_workers
 
 
 def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, future: FloatArray,
-                         future_valid: BoolArray) -> dict[str, Float64Array]:
+                         future_valid: BoolArray) -> dict[str, np.ndarray]:
     """Per-agent minADE, minFDE and Brier-minFDE with the evaluator's own kernel (float64).
 
     The metrics are invariant to rotations and translations, so any common frame works (the
@@ -219,7 +215,7 @@ def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, fu
     values = agent_metrics(np.asarray(trajectories), np.asarray(probabilities),
                            np.asarray(future, np.float64), valid).values
     return {"min_ade": values[:, 0], "min_fde": values[:, 1], "brier_min_fde": values[:, 2],
-            "has_future": valid.any(axis=1)}
+            "has_future": np.asarray(valid.any(axis=1))}
 
 
 # --------------------------------------------------------------------------------------------
@@ -386,8 +382,10 @@ def train_model(
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    """AdamW with the run's lr and weight decay; the fused kernel updates all parameters in one pass
-    (the per-tensor loop cost ~1 % of a CPU step)."""
+    """AdamW with the run's lr and weight decay.
+
+    The fused kernel updates all parameters in one pass (the per-tensor loop cost ~1 % of a CPU step).
+    """
     return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
@@ -526,8 +524,8 @@ def predict_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int =
                           disable=not progress, leave=False, file=sys.stderr):
             idx = batch["index"].numpy()
             pose = batch["pose"].numpy()
-            local, probs = predict_batch(model, to_device(batch, device), amp)
-            local = local.float().cpu().numpy().astype(np.float64)
+            local_tensor, probs = predict_batch(model, to_device(batch, device), amp)
+            local = local_tensor.float().cpu().numpy().astype(np.float64)
             trajectories[idx] = to_global(local.reshape(len(idx), -1, 2), pose[:, :2], pose[:, 2]).reshape(
                 local.shape).astype(np.float32)
             probabilities[idx] = probs.float().cpu().numpy()
@@ -552,6 +550,10 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m longcomp_bench.baselines.mtr.train``; returns the exit status.
+
+    One process of a torchrun job.
+    """
     args = _parse_args(argv)
     config = MTRConfig()
     if args.model_config:

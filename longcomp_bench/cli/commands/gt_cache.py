@@ -8,11 +8,13 @@ from pathlib import Path
 
 from longcomp_bench.cli.commands import VERBS
 from longcomp_bench.cli.common import add_executor_args, executor_from_args
+from longcomp_bench.core.constants import DEFAULT_DATASET
 from longcomp_bench.evaluation.api import resolve_ground_truth
 from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``longcomp gt-cache`` sub-command and its options to ``subparsers``."""
     p = subparsers.add_parser(
         "gt-cache", help=VERBS["gt-cache"]
     )
@@ -21,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--db", type=Path, required=True, help="scenario database (ScenarioNet folder)")
     p.add_argument("--out", type=Path, required=True, help="cache file to write (.npz)")
     p.add_argument("--manifest", type=Path, default=None, help="manifest parquet instead of the frozen split")
-    p.add_argument("--dataset", default="longcomp-synth", help="dataset of the frozen split")
+    p.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
     p.add_argument("--allow-shadowing", action="store_true",
@@ -33,6 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # Finished extraction shards wait beside the output, so an interrupted run resumes where it stopped.
+    """Run ``longcomp gt-cache`` with the parsed ``args``; returns the exit status."""
     work = args.out.with_name(args.out.name + ".parts")
     truth = resolve_ground_truth(
         list(args.split),
