@@ -31,6 +31,7 @@ endif
 
 lint: install
 	$(VENV)/bin/ruff check longcomp_bench tests benchmarks
+	$(VENV)/bin/ruff format --check longcomp_bench tests benchmarks
 	$(VENV)/bin/mypy longcomp_bench
 
 pytest: install

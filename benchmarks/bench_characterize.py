@@ -55,10 +55,12 @@ def time_agents(scenarios: Sequence[Scenario], agents: str, repeat: int) -> tupl
 def report(name: str, scenarios: Sequence[Scenario], repeat: int) -> None:
     for agents in ("tracks_to_predict", "all"):
         count, cpu, wall = time_agents(scenarios, agents, repeat)
-        print(f"{name:<26} {agents:<17} {len(scenarios):>4} scenarios {count:>6} agents "
-              f"{cpu * 1e3 / max(len(scenarios), 1):7.2f} ms/scenario "
-              f"{count / cpu if cpu > 0 else float('nan'):7.0f} focal agents/s per core (CPU time), "
-              f"{count / wall if wall > 0 else float('nan'):7.0f} wall")
+        print(
+            f"{name:<26} {agents:<17} {len(scenarios):>4} scenarios {count:>6} agents "
+            f"{cpu * 1e3 / max(len(scenarios), 1):7.2f} ms/scenario "
+            f"{count / cpu if cpu > 0 else float('nan'):7.0f} focal agents/s per core (CPU time), "
+            f"{count / wall if wall > 0 else float('nan'):7.0f} wall"
+        )
 
 
 def _load() -> str:
@@ -87,11 +89,17 @@ def library(db: Path, workers: Sequence[int], label: str) -> None:
 
     n = len(read_database(db))
     startup = min(_startup_cpu_seconds() for _ in range(3))
-    print(f"\nlibrary path, {label}: {n} scenarios; worker start-up {startup * 1e3:.0f} ms CPU each; "
-          f"load average {_load()}")
+    print(
+        f"\nlibrary path, {label}: {n} scenarios; worker start-up {startup * 1e3:.0f} ms CPU each; "
+        f"load average {_load()}"
+    )
     for agents in _SELECTIONS:
         for count in workers:
-            executor = ProcessExecutor(workers=count, progress=False) if count > 1 else SequentialExecutor(progress=False)
+            executor = (
+                ProcessExecutor(workers=count, progress=False)
+                if count > 1
+                else SequentialExecutor(progress=False)
+            )
             with tempfile.TemporaryDirectory() as tmp:
                 wall, cpu = time.perf_counter(), _cpu_seconds()
                 characterize_database(db, Path(tmp) / "features", agents=agents, executor=executor)
@@ -100,9 +108,11 @@ def library(db: Path, workers: Sequence[int], label: str) -> None:
             shards = -(-n // 64)
             spawned = min(count, shards) if count > 1 and shards > 1 else 0
             steady = (cpu - startup * spawned) / n
-            print(f"  {agents:<17} {count} worker{'s' if count > 1 else ' '}: {n / wall:7.1f} scenarios/s wall "
-                  f"({wall:6.2f} s, load {os.getloadavg()[0]:.2f}); CPU {cpu / n * 1e3:6.2f} ms/scenario, "
-                  f"{steady * 1e3:6.2f} without start-up -> {2 / steady:6.1f} scenarios/s on 2 free cores")
+            print(
+                f"  {agents:<17} {count} worker{'s' if count > 1 else ' '}: {n / wall:7.1f} scenarios/s wall "
+                f"({wall:6.2f} s, load {os.getloadavg()[0]:.2f}); CPU {cpu / n * 1e3:6.2f} ms/scenario, "
+                f"{steady * 1e3:6.2f} without start-up -> {2 / steady:6.1f} scenarios/s on 2 free cores"
+            )
     breakdown(db)
 
 
@@ -120,37 +130,64 @@ def breakdown(db: Path) -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 for start in range(0, len(database), 64):
                     clock = time.process_time()
-                    scenarios = list(database[start: start + 64])
+                    scenarios = list(database[start : start + 64])
                     spent[0] += time.process_time() - clock
                     clock = time.process_time()
                     tables = [characterize_scenario(s, agents=agents, validate=False) for s in scenarios]
                     spent[1] += time.process_time() - clock
                     clock = time.process_time()
-                    write_part(concat_tables(tables, ego_schema(), social_schema()), Path(tmp) / f"{start}.parquet")
+                    write_part(
+                        concat_tables(tables, ego_schema(), social_schema()), Path(tmp) / f"{start}.parquet"
+                    )
                     spent[2] += time.process_time() - clock
             best = [min(b, x / len(database) * 1e3) for b, x in zip(best, spent)]
-        print(f"  one process, {agents:<17}: read {best[0]:.2f} + characterize {best[1]:.2f} + write {best[2]:.2f} "
-              f"= {sum(best):.2f} ms CPU per scenario")
+        print(
+            f"  one process, {agents:<17}: read {best[0]:.2f} + characterize {best[1]:.2f} + write {best[2]:.2f} "
+            f"= {sum(best):.2f} ms CPU per scenario"
+        )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--synthetic", type=int, default=200, help="synthetic scenarios (0 to skip)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--womd", type=Path, action="append", default=[], help="WOMD TFRecord file(s)")
     parser.add_argument("--db", type=Path, action="append", default=[], help="ScenarioNet database folder(s)")
     parser.add_argument("--repeat", type=int, default=3, help="passes per measurement (best is kept)")
-    parser.add_argument("--womd-copies", type=int, default=20,
-                        help="passes over a WOMD file per timing (a sample file may hold one scenario)")
+    parser.add_argument(
+        "--womd-copies",
+        type=int,
+        default=20,
+        help="passes over a WOMD file per timing (a sample file may hold one scenario)",
+    )
     parser.add_argument("--end-to-end", type=Path, default=None, help="also time a characterize_database job")
-    parser.add_argument("--library", type=Path, action="append", default=[],
-                        help="time characterize_database on this database (repeatable)")
-    parser.add_argument("--library-synthetic", type=int, default=0, metavar="N",
-                        help="time characterize_database on a temporary database of N synthetic scenarios")
-    parser.add_argument("--library-womd", type=Path, default=None, metavar="TFRECORD",
-                        help="time characterize_database on a temporary database converted from --womd-copies "
-                             "copies of this WOMD record (distinct scenario ids)")
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts of the library path")
+    parser.add_argument(
+        "--library",
+        type=Path,
+        action="append",
+        default=[],
+        help="time characterize_database on this database (repeatable)",
+    )
+    parser.add_argument(
+        "--library-synthetic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="time characterize_database on a temporary database of N synthetic scenarios",
+    )
+    parser.add_argument(
+        "--library-womd",
+        type=Path,
+        default=None,
+        metavar="TFRECORD",
+        help="time characterize_database on a temporary database converted from --womd-copies "
+        "copies of this WOMD record (distinct scenario ids)",
+    )
+    parser.add_argument(
+        "--workers", type=int, nargs="+", default=[1, 2], help="worker counts of the library path"
+    )
     args = parser.parse_args()
 
     print(f"vector sizes: ego {ego_schema().dim}, social {social_schema().dim}")
@@ -172,21 +209,28 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             for agents in ("tracks_to_predict", "all"):
                 start = time.perf_counter()
-                out = characterize_database(args.end_to_end, Path(tmp) / agents, agents=agents,
-                                            executor=SequentialExecutor(progress=False))
+                out = characterize_database(
+                    args.end_to_end,
+                    Path(tmp) / agents,
+                    agents=agents,
+                    executor=SequentialExecutor(progress=False),
+                )
                 seconds = time.perf_counter() - start
                 from longcomp_bench.features import read_features
 
                 count = len(read_features(out))
-                print(f"end-to-end {args.end_to_end.name[:17]:<17} {agents:<18} {count:>7} agents "
-                      f"{seconds:8.2f} s {count / seconds:9.0f} focal agents/s (read + characterize + write)")
+                print(
+                    f"end-to-end {args.end_to_end.name[:17]:<17} {agents:<18} {count:>7} agents "
+                    f"{seconds:8.2f} s {count / seconds:9.0f} focal agents/s (read + characterize + write)"
+                )
     if args.library_synthetic > 0:
         from longcomp_bench.synth.database import write_synthetic_database
 
         with tempfile.TemporaryDirectory() as tmp:
             db = Path(tmp) / "synthetic"
-            write_synthetic_database(db, args.library_synthetic, seed=args.seed,
-                                     executor=SequentialExecutor(progress=False))
+            write_synthetic_database(
+                db, args.library_synthetic, seed=args.seed, executor=SequentialExecutor(progress=False)
+            )
             library(db, args.workers, f"synthetic (seed {args.seed})")
     if args.library_womd is not None:
         sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -19,12 +19,21 @@ import subprocess
 import sys
 import time
 
-LIGHT_VERBS = ("validate", "evaluate", "split-stats", "verify-splits", "export", "import-predictions",
-               "materialize")
+LIGHT_VERBS = (
+    "validate",
+    "evaluate",
+    "split-stats",
+    "verify-splits",
+    "export",
+    "import-predictions",
+    "materialize",
+)
 HEAVY_MODULES = ("torch", "sklearn", "scipy", "matplotlib", "pandas", "datasets", "tqdm")
-_CLI = ("import sys, json; from longcomp_bench.cli.main import main\n"
-        "try:\n    main()\nexcept SystemExit:\n    pass\n"
-        f"print(json.dumps([m for m in {HEAVY_MODULES!r} if m in sys.modules]), file=sys.stderr)")
+_CLI = (
+    "import sys, json; from longcomp_bench.cli.main import main\n"
+    "try:\n    main()\nexcept SystemExit:\n    pass\n"
+    f"print(json.dumps([m for m in {HEAVY_MODULES!r} if m in sys.modules]), file=sys.stderr)"
+)
 
 
 def _run(code: str, args: list[str]) -> tuple[float, float, str]:
@@ -47,11 +56,17 @@ def _best(code: str, args: list[str], repeat: int) -> tuple[float, float, str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="runs per command (best kept)")
-    parser.add_argument("--verbs", nargs="*", default=None,
-                        help="verbs to time (default: the light ones and, for contrast, characterize and train)")
+    parser.add_argument(
+        "--verbs",
+        nargs="*",
+        default=None,
+        help="verbs to time (default: the light ones and, for contrast, characterize and train)",
+    )
     args = parser.parse_args()
     verbs = args.verbs if args.verbs is not None else [*LIGHT_VERBS, "characterize", "train"]
-    print(f"load average {os.getloadavg()[0]:.2f}; best of {args.repeat} runs; python {sys.version.split()[0]}")
+    print(
+        f"load average {os.getloadavg()[0]:.2f}; best of {args.repeat} runs; python {sys.version.split()[0]}"
+    )
     print(f"{'command':32s} {'wall s':>8s} {'CPU s':>8s}  heavy modules imported")
     for label, code in (("python -c pass", "pass"), ("python -c 'import numpy'", "import numpy")):
         wall, cpu, _ = _best(code, [], args.repeat)

@@ -37,25 +37,40 @@ VARIANTS = {"paper": {"dec_init": "kmeans"}, "anchor": {"dec_init": "anchor"}}
 def stability(args: argparse.Namespace) -> None:
     features = read_features(args.features)
     subset = np.isin(features.object_type, args.types) if args.types else None
-    executor = get_executor("process" if args.workers > 1 else "sequential", workers=args.workers, progress=False)
-    print(f"{len(features)} agents; {args.fits} seeded fits + {args.bootstraps} bootstrap fits per space; "
-          f"max_fit_agents={args.max_fit_agents or 'all'}")
-    print(f"{'variant':8s} {'space':20s} {'silhouette':>10s} {'ARI fits mean':>14s} {'min':>6s} "
-          f"{'ARI bootstrap':>14s} {'CPU min':>8s}")
+    executor = get_executor(
+        "process" if args.workers > 1 else "sequential", workers=args.workers, progress=False
+    )
+    print(
+        f"{len(features)} agents; {args.fits} seeded fits + {args.bootstraps} bootstrap fits per space; "
+        f"max_fit_agents={args.max_fit_agents or 'all'}"
+    )
+    print(
+        f"{'variant':8s} {'space':20s} {'silhouette':>10s} {'ARI fits mean':>14s} {'min':>6s} "
+        f"{'ARI bootstrap':>14s} {'CPU min':>8s}"
+    )
     for name in args.variant:
-        config = replace(ContextConfig(seed=args.seed), n_fits=args.fits, stability_bootstraps=args.bootstraps,
-                         max_fit_agents=args.max_fit_agents, **VARIANTS[name])
+        config = replace(
+            ContextConfig(seed=args.seed),
+            n_fits=args.fits,
+            stability_bootstraps=args.bootstraps,
+            max_fit_agents=args.max_fit_agents,
+            **VARIANTS[name],
+        )
         start = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ContextFallbackWarning)
             model = fit_contexts(features, subset=subset, config=config, executor=executor)
         wall = (time.perf_counter() - start) / 60
         for key, value in model.stability().items():
+
             def fmt(v: float | None) -> str:
                 return "n/a" if v is None else f"{v:.3f}"
-            print(f"{name:8s} {key:20s} {fmt(value['silhouette']):>10s} {fmt(value['ari_between_fits']):>14s} "
-                  f"{fmt(value['ari_between_fits_min']):>6s} {fmt(value['ari_bootstrap']):>14s} "
-                  f"{'det.' if value['deterministic'] else ''}")
+
+            print(
+                f"{name:8s} {key:20s} {fmt(value['silhouette']):>10s} {fmt(value['ari_between_fits']):>14s} "
+                f"{fmt(value['ari_between_fits_min']):>6s} {fmt(value['ari_bootstrap']):>14s} "
+                f"{'det.' if value['deterministic'] else ''}"
+            )
         print(f"{name:8s} fitted in {wall:.1f} min wall on {args.workers} worker(s)")
 
 
@@ -73,18 +88,26 @@ def regeneration(args: argparse.Namespace) -> None:
     features = read_features(args.features)
     assignments = model.assign(features)
     table = contexts_of(model, features)
-    mine = {(s, int(t)): (e, c) for s, t, e, c in zip(table.scenario_id, table.track_id, table.c_e, table.c_s)}
-    print(f"{dataset} v{version}: {len(features)} agents relabelled with the shipped model; "
-          f"agents within rounding of a border: {assignments.near_border()}")
+    mine = {
+        (s, int(t)): (e, c) for s, t, e, c in zip(table.scenario_id, table.track_id, table.c_e, table.c_s)
+    }
+    print(
+        f"{dataset} v{version}: {len(features)} agents relabelled with the shipped model; "
+        f"agents within rounding of a border: {assignments.near_border()}"
+    )
     for setting in SETTINGS:
-        manifest = pa.concat_tables([load_split(setting, split, dataset, version).manifest for split in SPLITS])
+        manifest = pa.concat_tables(
+            [load_split(setting, split, dataset, version).manifest for split in SPLITS]
+        )
         keys = list(zip(manifest.column("scenario_id").to_pylist(), manifest.column("track_id").to_pylist()))
         missing = sum(k not in mine for k in keys)
         got = [mine.get(k, ("", "")) for k in keys]
         c_e = np.mean([g[0] == want for g, want in zip(got, manifest.column("c_e").to_pylist())])
         c_s = np.mean([g[1] == want for g, want in zip(got, manifest.column("c_s").to_pylist())])
-        print(f"  {setting}: {len(keys)} manifest agents ({missing} not in the features); "
-              f"c_e agreement {c_e:.4%}, c_s agreement {c_s:.4%}")
+        print(
+            f"  {setting}: {len(keys)} manifest agents ({missing} not in the features); "
+            f"c_e agreement {c_e:.4%}, c_s agreement {c_s:.4%}"
+        )
 
 
 def main() -> None:
@@ -97,7 +120,9 @@ def main() -> None:
     parser.add_argument("--max-fit-agents", type=int, default=0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--benchmark", default=None, help="also check regeneration with this benchmark's model")
+    parser.add_argument(
+        "--benchmark", default=None, help="also check regeneration with this benchmark's model"
+    )
     args = parser.parse_args()
     args.variant = args.variant or ["paper"]
     if args.benchmark:

@@ -21,8 +21,12 @@ from longcomp_bench.features import FeatureConfig, ego_schema, social_schema
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--agents", type=int, default=10_000, help="vehicles (pedestrians: 1/4, cyclists: 1/10)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--agents", type=int, default=10_000, help="vehicles (pedestrians: 1/4, cyclists: 1/10)"
+    )
     parser.add_argument("--size", choices=("auto", "small", "full"), default="auto")
     parser.add_argument("--threads", type=int, default=1, help="torch threads while fitting")
     parser.add_argument("--pretrain-epochs", type=int, default=ContextConfig.pretrain_epochs)
@@ -35,10 +39,17 @@ def main() -> None:
     counts = {"VEHICLE": args.agents, "PEDESTRIAN": args.agents // 4, "CYCLIST": args.agents // 10}
     planted = make_planted_features(counts, n_groups=11, seed=0, ego_dim=ego_dim, social_dim=social_dim)
     table = planted.table
-    config = replace(ContextConfig(), size=args.size, num_threads=args.threads,
-                     pretrain_epochs=args.pretrain_epochs, dec_epochs=args.dec_epochs)
-    print(f"agents {len(table)} ({counts}), ego dim {table.ego.shape[1]}, social dim {table.social.shape[1]}, "
-          f"size {args.size}, threads {args.threads}")
+    config = replace(
+        ContextConfig(),
+        size=args.size,
+        num_threads=args.threads,
+        pretrain_epochs=args.pretrain_epochs,
+        dec_epochs=args.dec_epochs,
+    )
+    print(
+        f"agents {len(table)} ({counts}), ego dim {table.ego.shape[1]}, social dim {table.social.shape[1]}, "
+        f"size {args.size}, threads {args.threads}"
+    )
 
     start = time.perf_counter()
     with warnings.catch_warnings():
@@ -58,8 +69,10 @@ def main() -> None:
         truth = planted.ego_group if axis == "ego" else planted.social_group
         training = report.get("training", {})
         epochs = f"{training.get('pretrain_epochs', 0)}+{training.get('dec_epochs', 0)}"
-        print(f"{key:<20} {space.method:<13} {str(tuple(report.get('hidden', ()))):<12} {report['parameters']:>8} "
-              f"{epochs:>7} {report['silhouette']:>6.3f} {adjusted_rand_score(truth[rows], labels[rows]):>6.3f}")
+        print(
+            f"{key:<20} {space.method:<13} {str(tuple(report.get('hidden', ()))):<12} {report['parameters']:>8} "
+            f"{epochs:>7} {report['silhouette']:>6.3f} {adjusted_rand_score(truth[rows], labels[rows]):>6.3f}"
+        )
     print(f"fit   {fit_s:8.1f} s  {len(table) / fit_s:10.0f} agents/s")
     print(f"label {label_s:8.2f} s  {len(table) / label_s:10.0f} agents/s")
     assert np.isfinite(out.z_e).all()

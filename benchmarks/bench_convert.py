@@ -57,8 +57,18 @@ def synthetic_payload(seed: int = 0, tracks: int = 83, steps: int = 91, lanes: i
                 x, y, z, vx, vy = rng.uniform(-100, 100, 5)
                 length, width, height = rng.uniform(0.5, 5.0, 3)
                 heading = rng.uniform(-np.pi, np.pi)
-                track.states.add(center_x=x, center_y=y, center_z=z, length=length, width=width, height=height,
-                                 heading=heading, velocity_x=vx, velocity_y=vy, valid=True)
+                track.states.add(
+                    center_x=x,
+                    center_y=y,
+                    center_z=z,
+                    length=length,
+                    width=width,
+                    height=height,
+                    heading=heading,
+                    velocity_x=vx,
+                    velocity_y=vy,
+                    valid=True,
+                )
     for i in range(3):
         msg.tracks_to_predict.add(track_index=i, difficulty=i % 3)
     for j in range(lanes):
@@ -68,8 +78,9 @@ def synthetic_payload(seed: int = 0, tracks: int = 83, steps: int = 91, lanes: i
         feature.lane.type = 2
         feature.lane.speed_limit_mph = 25.0
         feature.lane.exit_lanes.extend([(j + 1) % lanes])
-        neighbor = feature.lane.left_neighbors.add(feature_id=(j + 2) % lanes, self_end_index=59,
-                                                   neighbor_end_index=59)
+        neighbor = feature.lane.left_neighbors.add(
+            feature_id=(j + 2) % lanes, self_end_index=59, neighbor_end_index=59
+        )
         neighbor.boundaries.add(lane_end_index=59, boundary_feature_id=lanes, boundary_type=1)
         feature.lane.right_boundaries.add(lane_end_index=59, boundary_feature_id=lanes + 1, boundary_type=2)
         feature.lane.left_boundaries.add(lane_end_index=59, boundary_feature_id=lanes, boundary_type=1)
@@ -119,9 +130,16 @@ def write_path_steps(path: Path, folder: Path, repeats: int) -> dict[str, float]
     memory behaves as in the job, with the collector relaxed as in the job. Best of
     ``repeats`` passes for each step; the flush is wall time (it waits for the disk).
     """
-    steps = ("validate_scenario", "scenario_to_sd", "check_sd (no type walk)",
-             "deterministic pickle (canonical dict)", "plain pickle.dumps, for comparison", "summary entry",
-             "atomic write, no flush", "flush to disk, one pass per shard")
+    steps = (
+        "validate_scenario",
+        "scenario_to_sd",
+        "check_sd (no type walk)",
+        "deterministic pickle (canonical dict)",
+        "plain pickle.dumps, for comparison",
+        "summary entry",
+        "atomic write, no flush",
+        "flush to disk, one pass per shard",
+    )
     best = dict.fromkeys(steps, float("inf"))
     for _ in range(repeats):
         spent = dict.fromkeys(steps, 0.0)
@@ -158,7 +176,9 @@ def write_path_steps(path: Path, folder: Path, repeats: int) -> dict[str, float]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--input", type=Path, default=None, help="a WOMD Scenario TFRecord; its first record is used")
+    parser.add_argument(
+        "--input", type=Path, default=None, help="a WOMD Scenario TFRecord; its first record is used"
+    )
     parser.add_argument("--copies", type=int, default=40, help="records in the benchmark file (default 40)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per measurement; the best is kept")
     args = parser.parse_args()
@@ -204,9 +224,15 @@ def main() -> None:
 
         def convert(validate: bool) -> Callable[[], int]:
             def job() -> int:
-                convert_womd([path], Path(tmp) / f"db{next(runs)}", SequentialExecutor(progress=False),
-                             validate=validate, progress=False)
+                convert_womd(
+                    [path],
+                    Path(tmp) / f"db{next(runs)}",
+                    SequentialExecutor(progress=False),
+                    validate=validate,
+                    progress=False,
+                )
                 return n
+
             return job
 
         results = {
@@ -222,11 +248,15 @@ def main() -> None:
 
         steps = write_path_steps(path, Path(tmp) / "stages", args.repeats)
     crc = "google-crc32c" if getattr(tfrecord, "_ACCELERATED", False) else "numpy fallback"
-    print(f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process; CRC-32C: {crc}; "
-          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(
+        f"input: {source}, {n} records of {len(payload) / 1e6:.2f} MB, one process; CRC-32C: {crc}; "
+        f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}"
+    )
     print(f"{'':42s} {'wall':>13s} {'':>15s} {'CPU':>13s}")
     for name, (wall, cpu) in results.items():
-        print(f"{name:42s} {wall:8.1f} scen/s {1e3 / wall:7.2f} ms/scen {cpu:8.1f} scen/s {1e3 / cpu:7.2f} ms/scen")
+        print(
+            f"{name:42s} {wall:8.1f} scen/s {1e3 / wall:7.2f} ms/scen {cpu:8.1f} scen/s {1e3 / cpu:7.2f} ms/scen"
+        )
     print("write path, step by step (ms/scenario, CPU; wall for the flush):")
     for name, ms in steps.items():
         print(f"  {name:40s} {ms:7.2f}")
@@ -234,11 +264,18 @@ def main() -> None:
     parse_wall, parse_cpu = (1.0 / r for r in results["parse alone (full message tree)"])
     pickle_wall, pickle_cpu = (1.0 / r for r in results["pickle.dumps of the SD dicts"])
     floor_wall, floor_cpu = parse_wall + pickle_wall, parse_cpu + pickle_cpu
-    print(f"floor (parse + pickle.dumps): {floor_wall * 1e3:.2f} ms/scen wall, {floor_cpu * 1e3:.2f} ms/scen CPU")
-    for label, key in (("conversion", "convert (full job)"), ("decode", "decode (read + CRC + parse + Scenario)")):
+    print(
+        f"floor (parse + pickle.dumps): {floor_wall * 1e3:.2f} ms/scen wall, {floor_cpu * 1e3:.2f} ms/scen CPU"
+    )
+    for label, key in (
+        ("conversion", "convert (full job)"),
+        ("decode", "decode (read + CRC + parse + Scenario)"),
+    ):
         wall, cpu = (1.0 / r for r in results[key])
-        print(f"{label} / floor: {wall / floor_wall:.1f}x wall, {cpu / floor_cpu:.1f}x CPU (target <= 2x); "
-              f"/ parse alone: {wall / parse_wall:.1f}x wall, {cpu / parse_cpu:.1f}x CPU")
+        print(
+            f"{label} / floor: {wall / floor_wall:.1f}x wall, {cpu / floor_cpu:.1f}x CPU (target <= 2x); "
+            f"/ parse alone: {wall / parse_wall:.1f}x wall, {cpu / parse_cpu:.1f}x CPU"
+        )
 
 
 if __name__ == "__main__":

@@ -191,8 +191,9 @@ def synthetic_agents(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.
     return traj, prob, future, valid
 
 
-def plain_numpy_metrics(traj: np.ndarray, prob: np.ndarray, future: np.ndarray, valid: np.ndarray,
-                        block: int = PLAIN_BLOCK_AGENTS) -> np.ndarray:
+def plain_numpy_metrics(
+    traj: np.ndarray, prob: np.ndarray, future: np.ndarray, valid: np.ndarray, block: int = PLAIN_BLOCK_AGENTS
+) -> np.ndarray:
     """The metrics written the obvious way in float64 numpy, ``block`` agents at a time (the reference)."""
     n = len(traj)
     out = np.full((n, 4), np.nan)
@@ -237,8 +238,9 @@ def in_memory(n: int, repeat: int) -> None:
 
     traj, prob, future, valid = synthetic_agents(n)
     rng = np.random.default_rng(1)
-    gt = ground_truth_from_arrays(_manifest(n, rng), SHA, future, valid, setting="closed_world",
-                                  dataset="longcomp-synth")
+    gt = ground_truth_from_arrays(
+        _manifest(n, rng), SHA, future, valid, setting="closed_world", dataset="longcomp-synth"
+    )
     meta = SubmissionMeta("longcomp-synth", "closed_world", "test_unseen", "bench", SHA)
     sub = Submission(gt.scenario_id, gt.track_id, traj, prob, meta)
     # The same agents in another order than the ground truth's: every key is looked up.
@@ -260,47 +262,81 @@ def in_memory(n: int, repeat: int) -> None:
     numpy_values = agent_metrics(traj, prob, future, valid, kernel="numpy").values
     rows: list[tuple[str, tuple[float, float]]] = [
         ("floor: np.sum over the float32 predictions", _best(lambda: np.sum(traj), repeat)),
-        (f"plain float64 numpy pass ({PLAIN_BLOCK_AGENTS}-agent blocks)",
-         _best(lambda: plain_numpy_metrics(traj, prob, future, valid), repeat)),
+        (
+            f"plain float64 numpy pass ({PLAIN_BLOCK_AGENTS}-agent blocks)",
+            _best(lambda: plain_numpy_metrics(traj, prob, future, valid), repeat),
+        ),
     ]
     kernels = (["compiled"] if compiled else []) + ["numpy"]
     for kernel in kernels:
         for threads in (1, 2):
-            rows.append((f"agent_metrics, {kernel} kernel, {threads} thread{'s' if threads > 1 else ''}",
-                         _best(lambda k=kernel, t=threads: agent_metrics(traj, prob, future, valid, kernel=k,
-                                                                         threads=t), repeat)))
+            rows.append(
+                (
+                    f"agent_metrics, {kernel} kernel, {threads} thread{'s' if threads > 1 else ''}",
+                    _best(
+                        lambda k=kernel, t=threads: agent_metrics(
+                            traj, prob, future, valid, kernel=k, threads=t
+                        ),
+                        repeat,
+                    ),
+                )
+            )
     if compiled:
         strict = strict_order_kernel()
         out, finite = np.empty((n, 4)), np.empty(n, dtype=bool)
         rows_all = np.arange(n, dtype=np.int64)
         strict(traj[:8], prob[:8], future, valid, rows_all[:8], 2.0, out[:8], finite[:8])  # compile first
-        rows.append(("variant: compiled, strict float order (no SIMD sum)",
-                     _best(lambda: strict(traj, prob, future, valid, rows_all, 2.0, out, finite), repeat)))
+        rows.append(
+            (
+                "variant: compiled, strict float order (no SIMD sum)",
+                _best(lambda: strict(traj, prob, future, valid, rows_all, 2.0, out, finite), repeat),
+            )
+        )
     for kernel in kernels[:1]:
         for threads in (1, 2):
             plural = "s" if threads > 1 else ""
-            rows.append((f"evaluate(), in ground-truth order, {threads} thread{plural}",
-                         _best(lambda t=threads, k=kernel: run_evaluate(gt, t, k), repeat)))
-            rows.append((f"evaluate(), in another order, {threads} thread{plural}",
-                         _best(lambda t=threads, k=kernel: run_evaluate(shuffled_gt, t, k), repeat)))
+            rows.append(
+                (
+                    f"evaluate(), in ground-truth order, {threads} thread{plural}",
+                    _best(lambda t=threads, k=kernel: run_evaluate(gt, t, k), repeat),
+                )
+            )
+            rows.append(
+                (
+                    f"evaluate(), in another order, {threads} thread{plural}",
+                    _best(lambda t=threads, k=kernel: run_evaluate(shuffled_gt, t, k), repeat),
+                )
+            )
         run_evaluate(gt, 1, kernel, reuse=True)  # encodes the labels once, as a kept ground truth has
-        rows.append(("evaluate(), in ground-truth order, ground truth kept, 1 thread",
-                     _best(lambda k=kernel: run_evaluate(gt, 1, k, reuse=True), repeat)))
+        rows.append(
+            (
+                "evaluate(), in ground-truth order, ground truth kept, 1 thread",
+                _best(lambda k=kernel: run_evaluate(gt, 1, k, reuse=True), repeat),
+            )
+        )
     floor_cpu = rows[0][1][0]
     kernel_cpu = dict(rows)[f"agent_metrics, {kernels[0]} kernel, 1 thread"][0]
-    print(f"\n{n:,} agents in memory ({traj.nbytes / 1e6:,.0f} MB of float32 predictions), best of {repeat}; "
-          f"load average {_load()}")
-    print(f"{'':58s} {'CPU s':>8s} {'agents/s (CPU)':>15s} {'x floor':>8s} {'x kernel':>9s} {'wall s':>8s} "
-          f"{'agents/s (wall)':>16s}")
+    print(
+        f"\n{n:,} agents in memory ({traj.nbytes / 1e6:,.0f} MB of float32 predictions), best of {repeat}; "
+        f"load average {_load()}"
+    )
+    print(
+        f"{'':58s} {'CPU s':>8s} {'agents/s (CPU)':>15s} {'x floor':>8s} {'x kernel':>9s} {'wall s':>8s} "
+        f"{'agents/s (wall)':>16s}"
+    )
     for label, (cpu, wall) in rows:
-        print(f"{label:58s} {cpu:8.3f} {n / cpu:15,.0f} {cpu / floor_cpu:8.1f} {cpu / kernel_cpu:9.2f} "
-              f"{wall:8.3f} {n / wall:16,.0f}")
+        print(
+            f"{label:58s} {cpu:8.3f} {n / cpu:15,.0f} {cpu / floor_cpu:8.1f} {cpu / kernel_cpu:9.2f} "
+            f"{wall:8.3f} {n / wall:16,.0f}"
+        )
     print("(threads > 1: the CPU columns add up the threads; their speed-up shows in the wall columns)")
     ok = ~np.isnan(reference)
     for name, values in (("kernel (auto)", kernel_values), ("numpy kernel", numpy_values)):
         same_nan = np.array_equal(np.isnan(values), ~ok)
-        print(f"{name} vs plain float64 pass: max |difference| {np.abs(values[ok] - reference[ok]).max():.2e} m"
-              f"{'' if same_nan else ' (NaN rows differ!)'}")
+        print(
+            f"{name} vs plain float64 pass: max |difference| {np.abs(values[ok] - reference[ok]).max():.2e} m"
+            f"{'' if same_nan else ' (NaN rows differ!)'}"
+        )
 
 
 def _load() -> str:
@@ -347,14 +383,28 @@ def streamed(n: int, shard: int, threads: int, repeat: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", type=int, nargs="*", default=[20_000, 200_000],
-                        help="agent counts of the in-memory measurements")
+    parser.add_argument(
+        "--agents",
+        type=int,
+        nargs="*",
+        default=[20_000, 200_000],
+        help="agent counts of the in-memory measurements",
+    )
     parser.add_argument("--repeat", type=int, default=3, help="runs per measurement; the best is printed")
-    parser.add_argument("--streamed", type=int, default=0, metavar="N",
-                        help="also time evaluation streamed from a sharded submission of N agents")
+    parser.add_argument(
+        "--streamed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also time evaluation streamed from a sharded submission of N agents",
+    )
     parser.add_argument("--shard", type=int, default=25_000, help="agents per submission shard (--streamed)")
-    parser.add_argument("--threads", type=int, default=EvalConfig().threads,
-                        help="kernel and bootstrap threads of the streamed measurements")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=EvalConfig().threads,
+        help="kernel and bootstrap threads of the streamed measurements",
+    )
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--folder", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -40,14 +40,23 @@ def child(method: str, points: int, panels: int) -> dict[str, float]:
         wall, cpu = time.perf_counter(), time.process_time()
         project_latents(z, method, seed=0)
         times.append((time.process_time() - cpu, time.perf_counter() - wall))
-    return {"first_cpu": times[0][0], "first_wall": times[0][1],
-            "rest_cpu": sum(t[0] for t in times[1:]), "rest_wall": sum(t[1] for t in times[1:])}
+    return {
+        "first_cpu": times[0][0],
+        "first_wall": times[0][1],
+        "rest_cpu": sum(t[0] for t in times[1:]),
+        "rest_wall": sum(t[1] for t in times[1:]),
+    }
 
 
 def run(method: str, points: int, panels: int, cache: str) -> dict[str, float]:
     env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-    out = subprocess.run([sys.executable, __file__, "--child", method, "--points", str(points),
-                          "--panels", str(panels)], capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, __file__, "--child", method, "--points", str(points), "--panels", str(panels)],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -61,13 +70,20 @@ def main() -> None:
         print(json.dumps(child(args.child, args.points, args.panels)))
         return
     load = " ".join(f"{x:.2f}" for x in os.getloadavg())
-    print(f"{args.panels} projections of {args.points} x {LATENT_DIM} latents, each process new; load average {load}")
+    print(
+        f"{args.panels} projections of {args.points} x {LATENT_DIM} latents, each process new; load average {load}"
+    )
     with tempfile.TemporaryDirectory(prefix="numba_cache_") as cache:
-        for label, method in (("UMAP, cold numba cache (fresh environment)", "umap"),
-                              ("UMAP, warm numba cache", "umap"), ("PCA", "pca")):
+        for label, method in (
+            ("UMAP, cold numba cache (fresh environment)", "umap"),
+            ("UMAP, warm numba cache", "umap"),
+            ("PCA", "pca"),
+        ):
             r = run(method, args.points, args.panels, cache)
-            print(f"{label:44s} first {r['first_cpu']:7.2f} s CPU {r['first_wall']:7.2f} s wall; "
-                  f"other {args.panels - 1}: {r['rest_cpu']:6.2f} s CPU {r['rest_wall']:6.2f} s wall")
+            print(
+                f"{label:44s} first {r['first_cpu']:7.2f} s CPU {r['first_wall']:7.2f} s wall; "
+                f"other {args.panels - 1}: {r['rest_cpu']:6.2f} s CPU {r['rest_wall']:6.2f} s wall"
+            )
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

@@ -109,11 +109,19 @@ def _ray_cpu() -> tuple[float, float]:
     return workers, daemons
 
 
-def compare(stage: str, job: Callable[[Executor, Path, int], int], sizes: tuple[int, int], workers: int,
-            repeat: int, tmp: Path) -> None:
+def compare(
+    stage: str,
+    job: Callable[[Executor, Path, int], int],
+    sizes: tuple[int, int],
+    workers: int,
+    repeat: int,
+    tmp: Path,
+) -> None:
     """Per-scenario cost (difference of two job sizes) of ``job`` on each back end, and their ratio."""
-    executors = {"process": ProcessExecutor(workers=workers, progress=False),
-                 "ray": RayExecutor(workers=workers, progress=False)}
+    executors = {
+        "process": ProcessExecutor(workers=workers, progress=False),
+        "ray": RayExecutor(workers=workers, progress=False),
+    }
     # Best (least disturbed) wall and CPU time of each job size and back end, then the difference.
     # CPU: the pool's workers (reaped when the job's pool shuts down) or the Ray instance's
     # processes (daemons and workers), so it holds every process the back end runs.
@@ -147,25 +155,37 @@ def compare(stage: str, job: Callable[[Executor, Path, int], int], sizes: tuple[
         best[name] = (per_scenario, walls[name, small] - counts[small] * per_scenario, work, daemons)
     for name, (per_scenario, fixed, work, daemons) in best.items():
         extra = f" + {daemons * 1e3:5.2f} in Ray's daemons" if name == "ray" else ""
-        print(f"  {stage:<12} {name:<8} {per_scenario * 1e3:7.2f} ms/scenario wall ({1 / per_scenario:6.1f} scenarios/s "
-              f"on {workers} workers); CPU {work * 1e3:6.2f} ms/scenario in workers and driver{extra}; "
-              f"fixed cost per job {fixed:5.2f} s")
+        print(
+            f"  {stage:<12} {name:<8} {per_scenario * 1e3:7.2f} ms/scenario wall ({1 / per_scenario:6.1f} scenarios/s "
+            f"on {workers} workers); CPU {work * 1e3:6.2f} ms/scenario in workers and driver{extra}; "
+            f"fixed cost per job {fixed:5.2f} s"
+        )
     cpu_ratio = best["ray"][2] / best["process"][2]
-    print(f"  {stage:<12} ray / process CPU per scenario (workers and driver): {cpu_ratio:.2f} "
-          f"({'within' if abs(cpu_ratio - 1.0) <= 0.2 else 'NOT within'} 20%)")
+    print(
+        f"  {stage:<12} ray / process CPU per scenario (workers and driver): {cpu_ratio:.2f} "
+        f"({'within' if abs(cpu_ratio - 1.0) <= 0.2 else 'NOT within'} 20%)"
+    )
     ratio = best["ray"][0] / best["process"][0]
     verdict = "within 20%" if abs(ratio - 1.0) <= 0.2 else "NOT within 20%"
-    print(f"  {stage:<12} ray / process wall per scenario: {ratio:.2f} ({verdict}); "
-          f"process workers' peak RSS so far {_children_peak_mb():,.0f} MB; load average {_load()}")
+    print(
+        f"  {stage:<12} ray / process wall per scenario: {ratio:.2f} ({verdict}); "
+        f"process workers' peak RSS so far {_children_peak_mb():,.0f} MB; load average {_load()}"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--input", type=Path, default=None, help="a WOMD Scenario TFRecord; its first record is used")
+    parser.add_argument(
+        "--input", type=Path, default=None, help="a WOMD Scenario TFRecord; its first record is used"
+    )
     parser.add_argument("--files", type=int, default=4, help="TFRecord files to convert (one shard each)")
     parser.add_argument("--copies", type=int, default=12, help="records per file of the smaller conversion")
-    parser.add_argument("--scenarios", type=int, default=256, help="scenarios of the smaller characterization")
-    parser.add_argument("--workers", type=int, default=2, help="processes of the pool and CPUs of the Ray instance")
+    parser.add_argument(
+        "--scenarios", type=int, default=256, help="scenarios of the smaller characterization"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes of the pool and CPUs of the Ray instance"
+    )
     parser.add_argument("--repeat", type=int, default=2, help="runs per back end; the best is kept")
     args = parser.parse_args()
 
@@ -173,8 +193,10 @@ def main() -> None:
     ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     warm = time.perf_counter()
     pids = set(RayExecutor(workers=args.workers, progress=False).map(_warm, list(range(8 * args.workers))))
-    print(f"local Ray instance with {args.workers} CPUs (ray {ray.__version__}), {len(pids)} workers up in "
-          f"{time.perf_counter() - warm:.1f} s; load average {_load()}")
+    print(
+        f"local Ray instance with {args.workers} CPUs (ray {ray.__version__}), {len(pids)} workers up in "
+        f"{time.perf_counter() - warm:.1f} s; load average {_load()}"
+    )
     payload = next(iter(iter_records(args.input))) if args.input else synthetic_payload()
     with tempfile.TemporaryDirectory(prefix="bench_ray_") as name:
         tmp = Path(name)
@@ -189,8 +211,10 @@ def main() -> None:
                 write_records(path, _renamed(replicate(payload, copies), f))
                 raw[copies].append(path)
         source = str(args.input) if args.input else "synthetic record"
-        print(f"convert: {args.files} files x {args.copies} and {2 * args.copies} records of "
-              f"{len(payload) / 1e6:.2f} MB ({source})")
+        print(
+            f"convert: {args.files} files x {args.copies} and {2 * args.copies} records of "
+            f"{len(payload) / 1e6:.2f} MB ({source})"
+        )
 
         def convert(executor: Executor, out: Path, copies: int) -> int:
             convert_womd(raw[copies], out, executor, progress=False)
@@ -199,15 +223,20 @@ def main() -> None:
         compare("convert", convert, (args.copies, 2 * args.copies), args.workers, args.repeat, tmp)
 
         for count in (args.scenarios, 2 * args.scenarios):
-            write_synthetic_database(tmp / f"synthetic{count}", count, seed=0,
-                                     executor=SequentialExecutor(progress=False))
-        print(f"characterize: {args.scenarios} and {2 * args.scenarios} synthetic scenarios, tracks_to_predict")
+            write_synthetic_database(
+                tmp / f"synthetic{count}", count, seed=0, executor=SequentialExecutor(progress=False)
+            )
+        print(
+            f"characterize: {args.scenarios} and {2 * args.scenarios} synthetic scenarios, tracks_to_predict"
+        )
 
         def characterize(executor: Executor, out: Path, count: int) -> int:
             characterize_database(tmp / f"synthetic{count}", out, executor=executor)
             return count
 
-        compare("characterize", characterize, (args.scenarios, 2 * args.scenarios), args.workers, args.repeat, tmp)
+        compare(
+            "characterize", characterize, (args.scenarios, 2 * args.scenarios), args.workers, args.repeat, tmp
+        )
     ray.shutdown()
 
 

@@ -60,12 +60,20 @@ def womd_sized_scenario(index: int, tracks: int, lanes: int, seed: int = 0) -> S
         return np.cumsum(rng.normal(0, 1, size=(points, 3)), axis=0)
 
     lane_items = tuple(
-        Lane(str(i), "LANE_SURFACE_STREET", line(int(rng.integers(5, 60))), speed_limit_mph=25.0,
-             entry_lanes=(str((i + 1) % lanes),), exit_lanes=(str((i + 2) % lanes),))
+        Lane(
+            str(i),
+            "LANE_SURFACE_STREET",
+            line(int(rng.integers(5, 60))),
+            speed_limit_mph=25.0,
+            entry_lanes=(str((i + 1) % lanes),),
+            exit_lanes=(str((i + 2) % lanes),),
+        )
         for i in range(lanes)
     )
     base = lanes
-    road_lines = tuple(Polyline(str(base + i), "ROAD_LINE_SOLID_SINGLE_WHITE", line(40)) for i in range(lanes // 4))
+    road_lines = tuple(
+        Polyline(str(base + i), "ROAD_LINE_SOLID_SINGLE_WHITE", line(40)) for i in range(lanes // 4)
+    )
     base += lanes // 4
     road_edges = tuple(Polyline(str(base + i), "ROAD_EDGE_BOUNDARY", line(60)) for i in range(lanes // 6))
     base += lanes // 6
@@ -81,7 +89,9 @@ def womd_sized_scenario(index: int, tracks: int, lanes: int, seed: int = 0) -> S
         timestamps=np.arange(steps) * 0.1,
         current_time_index=10,
         tracks=track_data,
-        map=MapFeatures(lanes=lane_items, road_lines=road_lines, road_edges=road_edges, crosswalks=crosswalks),
+        map=MapFeatures(
+            lanes=lane_items, road_lines=road_lines, road_edges=road_edges, crosswalks=crosswalks
+        ),
         traffic_lights=lights,
         sdc_index=0,
         tracks_to_predict=np.arange(min(8, tracks), dtype=np.int64),
@@ -132,11 +142,16 @@ def bench(db_path: Path, repeat: int) -> None:
     size_mb = sum(p.stat().st_size for p in paths) / 1e6
     print(f"database {db_path} ({count} scenarios, {size_mb:.1f} MB)")
     print(f"  {'':18s} {'wall':>22s} {'CPU':>22s}")
-    for name, (wall, cpu) in (("unpickle only", floor), ("read + validate", validated),
-                              ("read, no validate", unvalidated)):
+    for name, (wall, cpu) in (
+        ("unpickle only", floor),
+        ("read + validate", validated),
+        ("read, no validate", unvalidated),
+    ):
         print(f"  {name:18s} {wall:9.1f} scen/s {1e3 / wall:6.2f} ms {cpu:9.1f} scen/s {1e3 / cpu:6.2f} ms")
-    print(f"  read + validate takes {floor[1] / validated[1]:.2f}x the CPU time of unpickling alone "
-          f"({floor[0] / validated[0]:.2f}x wall)")
+    print(
+        f"  read + validate takes {floor[1] / validated[1]:.2f}x the CPU time of unpickling alone "
+        f"({floor[0] / validated[0]:.2f}x wall)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,7 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", type=int, default=200, help="generated scenarios (without --db)")
     parser.add_argument("--tracks", type=int, default=80, help="tracks per generated scenario")
     parser.add_argument("--lanes", type=int, default=200, help="lanes per generated scenario")
-    parser.add_argument("--womd", type=Path, default=None, help="a raw WOMD TFRecord; its first record is used")
+    parser.add_argument(
+        "--womd", type=Path, default=None, help="a raw WOMD TFRecord; its first record is used"
+    )
     parser.add_argument("--copies", type=int, default=20, help="replicas of the --womd record")
     parser.add_argument("--repeat", type=int, default=3, help="best of this many passes")
     args = parser.parse_args(argv)
@@ -161,8 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         wall, cpu = time.perf_counter(), time.process_time()
         out = write_database(items, Path(tmp) / "db", progress=False)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-        print(f"write: {len(items) / wall:.1f} scenarios/s wall, {len(items) / cpu:.1f} scenarios/s CPU "
-              "(float64, validated, atomic, flushed to disk)")
+        print(
+            f"write: {len(items) / wall:.1f} scenarios/s wall, {len(items) / cpu:.1f} scenarios/s CPU "
+            "(float64, validated, atomic, flushed to disk)"
+        )
         bench(out, args.repeat)
     return 0
 

@@ -42,17 +42,27 @@ def bench_characterize(root: Path, scenarios: int) -> None:
     executor = SequentialExecutor(progress=False)
     fresh = cpu_seconds(lambda: characterize_database(db, out, executor=executor))
     resumed = cpu_seconds(lambda: characterize_database(db, out, executor=executor))
-    print(f"characterize {scenarios} scenarios ({size / 1e6:.1f} MB of scenario files): fresh {fresh:.2f} s CPU, "
-          f"resumed (every part reused after hashing its files) {resumed:.2f} s CPU, ratio {resumed / fresh:.3f}")
+    print(
+        f"characterize {scenarios} scenarios ({size / 1e6:.1f} MB of scenario files): fresh {fresh:.2f} s CPU, "
+        f"resumed (every part reused after hashing its files) {resumed:.2f} s CPU, ratio {resumed / fresh:.3f}"
+    )
 
 
 def bench_npz(root: Path, agents: int, batch: int) -> None:
     rng = np.random.default_rng(0)
     traj = rng.normal(size=(agents, 6, 80, 2)).astype(np.float32)
     prob = np.full((agents, 6), 1 / 6, dtype=np.float32)
-    path = Submission.from_arrays([f"s{i}" for i in range(agents)], np.arange(agents), traj, prob, dataset="d",
-                                  setting="closed_world", split="test_seen", method="m",
-                                  manifest_sha256="0" * 64).write(root / "sub.npz")
+    path = Submission.from_arrays(
+        [f"s{i}" for i in range(agents)],
+        np.arange(agents),
+        traj,
+        prob,
+        dataset="d",
+        setting="closed_world",
+        split="test_seen",
+        method="m",
+        manifest_sha256="0" * 64,
+    ).write(root / "sub.npz")
     member = NpyMember(path, "trajectories")
     nbytes = traj.nbytes
 
@@ -72,13 +82,17 @@ def bench_npz(root: Path, agents: int, batch: int) -> None:
     checked()  # warm the page cache for both
     best_checked = min(cpu_seconds(checked) for _ in range(3))
     best_plain = min(cpu_seconds(plain) for _ in range(3))
-    print(f"npz trajectories of {agents} agents ({nbytes / 1e6:.0f} MB), batches of {batch}: with CRC-32 "
-          f"{nbytes / 1e6 / best_checked:.0f} MB/s CPU, plain read {nbytes / 1e6 / best_plain:.0f} MB/s CPU, "
-          f"ratio {best_checked / best_plain:.2f}")
+    print(
+        f"npz trajectories of {agents} agents ({nbytes / 1e6:.0f} MB), batches of {batch}: with CRC-32 "
+        f"{nbytes / 1e6 / best_checked:.0f} MB/s CPU, plain read {nbytes / 1e6 / best_plain:.0f} MB/s CPU, "
+        f"ratio {best_checked / best_plain:.2f}"
+    )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--scenarios", type=int, default=200, help="synthetic scenarios to characterize")
     parser.add_argument("--agents", type=int, default=20_000, help="agents of the .npz submission")
     parser.add_argument("--batch", type=int, default=4096, help="agents per streamed batch")

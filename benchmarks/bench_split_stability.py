@@ -31,10 +31,15 @@ def shipped_agents(dataset: str, version: str) -> tuple[SplitAgents, SplitConfig
     col = {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
     kalman = np.stack([col["kalman_2s"], col["kalman_4s"], col["kalman_6s"]], axis=1).astype(np.float64)
     agents = SplitAgents(
-        scenario_id=col["scenario_id"].astype(str), track_id=col["track_id"].astype(np.int64),
-        object_type=col["object_type"].astype(str), c_e=col["c_e"].astype(str), c_s=col["c_s"].astype(str),
-        kalman=kalman, kalman_mean=col["kalman_mean"].astype(np.float64),
-        difficulty_class=col["difficulty_class"].astype(str))
+        scenario_id=col["scenario_id"].astype(str),
+        track_id=col["track_id"].astype(np.int64),
+        object_type=col["object_type"].astype(str),
+        c_e=col["c_e"].astype(str),
+        c_s=col["c_s"].astype(str),
+        kalman=kalman,
+        kalman_mean=col["kalman_mean"].astype(np.float64),
+        difficulty_class=col["difficulty_class"].astype(str),
+    )
     return agents, SplitConfig.from_dict(tables[0].card["config"])
 
 
@@ -48,12 +53,22 @@ def perturb(agents: SplitAgents, rate: float, rng: np.random.Generator) -> tuple
         others = same_type[same_type != target[row]]
         if others.size:
             target[row] = others[rng.integers(others.size)]
-    changed = SplitAgents(agents.scenario_id, agents.track_id, agents.object_type, c_e, c_s, agents.kalman,
-                          agents.kalman_mean, agents.difficulty_class)
+    changed = SplitAgents(
+        agents.scenario_id,
+        agents.track_id,
+        agents.object_type,
+        c_e,
+        c_s,
+        agents.kalman,
+        agents.kalman_mean,
+        agents.difficulty_class,
+    )
     return changed, rows
 
 
-def split_of(agents: SplitAgents, setting: str, config: SplitConfig) -> tuple[dict[tuple[str, int], str], set]:
+def split_of(
+    agents: SplitAgents, setting: str, config: SplitConfig
+) -> tuple[dict[tuple[str, int], str], set]:
     built = build_setting(agents, setting, config)
     t = built.table
     keys = zip(t.column("scenario_id").to_pylist(), t.column("track_id").to_pylist())
@@ -67,8 +82,13 @@ def main() -> None:
     parser.add_argument("--version", default="1")
     parser.add_argument("--rates", type=float, nargs="+", default=[0.001, 0.01])
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--closed-world-rule", choices=CLOSED_WORLD_RULES, nargs="+", default=None,
-                        help="rebuild with these rules (default: the card's own)")
+    parser.add_argument(
+        "--closed-world-rule",
+        choices=CLOSED_WORLD_RULES,
+        nargs="+",
+        default=None,
+        help="rebuild with these rules (default: the card's own)",
+    )
     args = parser.parse_args()
     agents, card_config = shipped_agents(args.dataset, args.version)
     for rule in args.closed_world_rule or [card_config.closed_world_rule]:
@@ -77,8 +97,10 @@ def main() -> None:
 
 def report(agents: SplitAgents, config: SplitConfig, args: argparse.Namespace) -> None:
     print(f"{args.dataset} v{args.version}: {len(agents)} agents; split config {config.to_dict()}")
-    print("setting       rate    changed split (mean / max)   of them not perturbed   seen<->unseen   "
-          "holdout contexts changed")
+    print(
+        "setting       rate    changed split (mean / max)   of them not perturbed   seen<->unseen   "
+        "holdout contexts changed"
+    )
     for setting in SETTINGS:
         base, base_held = split_of(agents, setting, config)
         for rate in args.rates:
@@ -91,12 +113,15 @@ def report(agents: SplitAgents, config: SplitConfig, args: argparse.Namespace) -
                 perturbed = set(zip(agents.scenario_id[rows].tolist(), agents.track_id[rows].tolist()))
                 changed_share.append(len(moved) / len(base))
                 others_share.append(sum(k not in perturbed for k in moved) / len(base))
-                cross_share.append(sum((base[k] == "test_unseen") != (now[k] == "test_unseen") for k in moved)
-                                   / len(base))
+                cross_share.append(
+                    sum((base[k] == "test_unseen") != (now[k] == "test_unseen") for k in moved) / len(base)
+                )
                 held_changed += now_held != base_held
-            print(f"{setting:13s} {rate:6.3%}  {np.mean(changed_share):8.3%} / {np.max(changed_share):7.3%}"
-                  f"          {np.mean(others_share):8.3%}            {np.mean(cross_share):8.3%}      "
-                  f"{held_changed}/{args.repeats}")
+            print(
+                f"{setting:13s} {rate:6.3%}  {np.mean(changed_share):8.3%} / {np.max(changed_share):7.3%}"
+                f"          {np.mean(others_share):8.3%}            {np.mean(cross_share):8.3%}      "
+                f"{held_changed}/{args.repeats}"
+            )
 
 
 if __name__ == "__main__":

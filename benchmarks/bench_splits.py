@@ -47,14 +47,18 @@ def main() -> None:
     parser.add_argument("--agents", type=int, nargs="+", default=[100_000])
     args = parser.parse_args()
     config = SplitConfig()
-    print(f"{'agents':>9} {'setting':<13}{'holdout':>9}{'assign':>8}{'invar':>8}{'table':>8}{'parquet':>9}"
-          f"{'hash':>7}{'stats':>7}{'total s':>9}{'MB':>7}")
+    print(
+        f"{'agents':>9} {'setting':<13}{'holdout':>9}{'assign':>8}{'invar':>8}{'table':>8}{'parquet':>9}"
+        f"{'hash':>7}{'stats':>7}{'total s':>9}{'MB':>7}"
+    )
     for n in args.agents:
         agents = synthetic_agents(n)
         for setting in SETTINGS:
             times = []
             t0 = time.perf_counter()
-            h = greedy_holdout(agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction)
+            h = greedy_holdout(
+                agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction
+            )
             times.append(time.perf_counter())
             a = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, h.unseen, config)
             times.append(time.perf_counter())
@@ -69,8 +73,11 @@ def main() -> None:
             split_statistics(table)
             times.append(time.perf_counter())
             steps = np.diff([t0, *times])
-            print(f"{n:>9} {setting:<13}" + "".join(f"{s:>{w}.2f}" for s, w in zip(steps, (9, 8, 8, 8, 9, 7, 7)))
-                  + f"{times[-1] - t0:>9.2f}{len(data) / 1e6:>7.2f}")
+            print(
+                f"{n:>9} {setting:<13}"
+                + "".join(f"{s:>{w}.2f}" for s, w in zip(steps, (9, 8, 8, 8, 9, 7, 7)))
+                + f"{times[-1] - t0:>9.2f}{len(data) / 1e6:>7.2f}"
+            )
 
 
 if __name__ == "__main__":

@@ -44,8 +44,12 @@ TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
 
 def _count_block(job: tuple[int, int, int, str]) -> int:
     start, count, seed, generator = job
-    return sum(1 for _ in generate(count, seed=seed, config=SynthConfig.preset(generator), start=start,
-                                   block_size=SIMULATION_BLOCK))
+    return sum(
+        1
+        for _ in generate(
+            count, seed=seed, config=SynthConfig.preset(generator), start=start, block_size=SIMULATION_BLOCK
+        )
+    )
 
 
 def _cpu() -> float:
@@ -55,7 +59,11 @@ def _cpu() -> float:
 
 
 def _executor(workers: int) -> SequentialExecutor | ProcessExecutor:
-    return SequentialExecutor(progress=False) if workers <= 1 else ProcessExecutor(workers=workers, progress=False)
+    return (
+        SequentialExecutor(progress=False)
+        if workers <= 1
+        else ProcessExecutor(workers=workers, progress=False)
+    )
 
 
 def bench_generate(n: int, workers: int, seed: int, generator: str) -> tuple[float, float]:
@@ -89,9 +97,12 @@ def _peak_rss_mb() -> float:
 def report(what: str, generator: str, n: int, workers: int, timing: tuple[float, float]) -> None:
     seconds, cpu = timing
     ms = 1000 * cpu / n
-    print(f"{what:9s} {generator} n={n:6d} workers={workers}  {seconds:8.2f} s  {n / seconds:7.1f} scenarios/s  "
-          f"cpu {ms:6.1f} ms/scenario  -> {TARGET * ms / 2000:6.1f} s for {TARGET:,} on 2 free cores  "
-          f"peak rss {_peak_rss_mb():5.0f} MB  load {' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
+    print(
+        f"{what:9s} {generator} n={n:6d} workers={workers}  {seconds:8.2f} s  {n / seconds:7.1f} scenarios/s  "
+        f"cpu {ms:6.1f} ms/scenario  -> {TARGET * ms / 2000:6.1f} s for {TARGET:,} on 2 free cores  "
+        f"peak rss {_peak_rss_mb():5.0f} MB  load {' '.join(f'{x:.1f}' for x in os.getloadavg())}",
+        flush=True,
+    )
 
 
 def check(n: int, workers: int, generator: str) -> None:
@@ -105,8 +116,10 @@ def check(n: int, workers: int, generator: str) -> None:
         db = read_database(folder)
         for scenario in db:
             validate_scenario(scenario)
-        print(f"read back and validated {len(db)} scenarios in {time.perf_counter() - t0:.1f} s; "
-              f"{sum(p.stat().st_size for p in folder.rglob('*.pkl')) / 1e6:.0f} MB on disk")
+        print(
+            f"read back and validated {len(db)} scenarios in {time.perf_counter() - t0:.1f} s; "
+            f"{sum(p.stat().st_size for p in folder.rglob('*.pkl')) / 1e6:.0f} MB on disk"
+        )
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
@@ -114,7 +127,9 @@ def check(n: int, workers: int, generator: str) -> None:
 def realism(n: int, generators: list[str], data: Path) -> None:
     from longcomp_bench.synth.realism import markdown_table, summarize
 
-    columns = {f"synthetic {g}": summarize(generate(n, seed=0, config=SynthConfig.preset(g))) for g in generators}
+    columns = {
+        f"synthetic {g}": summarize(generate(n, seed=0, config=SynthConfig.preset(g))) for g in generators
+    }
     raw = data / "womd_raw" / "motion_data_one_scenario.tfrecord"
     if raw.exists():
         from longcomp_bench.io.womd import read_womd_tfrecord
@@ -141,9 +156,15 @@ def focal_classes(scenarios: Iterable) -> Iterable[tuple[str, str, str]]:
         # As stored: ScenarioNet files hold float32 positions.
         xy = scenario.tracks.position[rows, :, :2].astype(np.float32).astype(np.float64)
         valid = scenario.tracks.valid[rows]
-        kalman = kalman_difficulty(xy[:, start:cur + 1], valid[:, start:cur + 1], xy[:, cur + 1:], valid[:, cur + 1:],
-                                   horizons=config.kalman_horizons, process_noise=config.kalman_process_noise,
-                                   measurement_noise=config.kalman_measurement_noise)
+        kalman = kalman_difficulty(
+            xy[:, start : cur + 1],
+            valid[:, start : cur + 1],
+            xy[:, cur + 1 :],
+            valid[:, cur + 1 :],
+            horizons=config.kalman_horizons,
+            process_noise=config.kalman_process_noise,
+            measurement_noise=config.kalman_measurement_noise,
+        )
         classes = difficulty_class(kalman, config.difficulty_thresholds)
         event_of = {}
         for ev in scenario.extra_metadata["synth_events"]:
@@ -163,17 +184,28 @@ def difficulty(n: int, generators: list[str], seed: int) -> None:
         by_type = collections.Counter((t, c) for c, t, _ in rows)
         by_event = collections.Counter((e, c) for c, _, e in rows)
         total = len(rows)
-        print(f"\n{generator}: {n} scenarios (seed {seed}), {total} focal agents ({total / n:.2f} per scenario), "
-              f"{time.perf_counter() - t0:.0f} s\n")
+        print(
+            f"\n{generator}: {n} scenarios (seed {seed}), {total} focal agents ({total / n:.2f} per scenario), "
+            f"{time.perf_counter() - t0:.0f} s\n"
+        )
         header = "| | " + " | ".join(DIFFICULTY_LABELS) + " | total |"
         print(header + "\n|---|" + "---|" * (len(DIFFICULTY_LABELS) + 1))
-        print("| all | " + " | ".join(f"{by_class[c]:,} ({100 * by_class[c] / total:.1f} %)" for c in DIFFICULTY_LABELS)
-              + f" | {total:,} |")
+        print(
+            "| all | "
+            + " | ".join(f"{by_class[c]:,} ({100 * by_class[c] / total:.1f} %)" for c in DIFFICULTY_LABELS)
+            + f" | {total:,} |"
+        )
         for kind in TYPES:
             count = sum(by_type[(kind, c)] for c in DIFFICULTY_LABELS)
             if count:
-                print(f"| {kind} | " + " | ".join(f"{by_type[(kind, c)]:,} ({100 * by_type[(kind, c)] / count:.1f} %)"
-                                                  for c in DIFFICULTY_LABELS) + f" | {count:,} |")
+                print(
+                    f"| {kind} | "
+                    + " | ".join(
+                        f"{by_type[(kind, c)]:,} ({100 * by_type[(kind, c)] / count:.1f} %)"
+                        for c in DIFFICULTY_LABELS
+                    )
+                    + f" | {count:,} |"
+                )
         print("\n| focal agent's event | " + " | ".join(DIFFICULTY_LABELS) + " | total |")
         print("|---|" + "---|" * (len(DIFFICULTY_LABELS) + 1))
         events = sorted({e for _, _, e in rows}, key=lambda e: (e == "none", e))
@@ -192,8 +224,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", type=int, default=0, help="write N scenarios, read back and validate")
     parser.add_argument("--realism", type=int, default=0, help="print the realism table over N scenarios")
     parser.add_argument("--difficulty", type=int, default=0, help="print the class mix over N scenarios")
-    parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data",
-                        help="folder of the real samples for --realism (default: ../shared/data)")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=Path(__file__).resolve().parents[1].parent / "shared" / "data",
+        help="folder of the real samples for --realism (default: ../shared/data)",
+    )
     args = parser.parse_args(argv)
     if args.realism:
         realism(args.realism, args.generator, args.data)
@@ -207,11 +243,21 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for generator in args.generator:
         for workers in args.workers:
-            report("generate", generator, args.scenarios, workers,
-                   bench_generate(args.scenarios, workers, args.seed, generator))
+            report(
+                "generate",
+                generator,
+                args.scenarios,
+                workers,
+                bench_generate(args.scenarios, workers, args.seed, generator),
+            )
             if args.write:
-                report("write", generator, args.scenarios, workers,
-                       bench_write(args.scenarios, workers, args.seed, generator, None))
+                report(
+                    "write",
+                    generator,
+                    args.scenarios,
+                    workers,
+                    bench_write(args.scenarios, workers, args.seed, generator, None),
+                )
     return 0
 
 

@@ -62,8 +62,14 @@ def _best(fn, repeat: int) -> float:
     return min(times)
 
 
-def bench(dataset: AgentCentricDataset, device: torch.device, steps: int, batch_size: int, repeat: int,
-          infer_batch: int) -> dict:
+def bench(
+    dataset: AgentCentricDataset,
+    device: torch.device,
+    steps: int,
+    batch_size: int,
+    repeat: int,
+    infer_batch: int,
+) -> dict:
     endpoints, types = dataset.endpoints()
     config = MTRConfig(variant="mtr_both")
     train_config = TrainConfig(batch_size=batch_size, device=device.type)
@@ -71,7 +77,9 @@ def bench(dataset: AgentCentricDataset, device: torch.device, steps: int, batch_
     model = MTR(config, fit_intention_points(endpoints, types, config.num_intention_points)).to(device)
     optimizer = make_optimizer(model, train_config)
     rng = np.random.default_rng(0)
-    batches = [rng.choice(len(dataset), batch_size, replace=len(dataset) < batch_size) for _ in range(steps + 2)]
+    batches = [
+        rng.choice(len(dataset), batch_size, replace=len(dataset) < batch_size) for _ in range(steps + 2)
+    ]
 
     def train_steps(subset):
         model.train()
@@ -102,7 +110,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3, help="timed training steps")
     parser.add_argument("--batch-size", type=int, default=32, help="training batch (the cpu preset's: 32)")
     parser.add_argument("--infer-batch", type=int, default=64, help="inference batch")
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (one is fastest on a shared machine)")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch CPU threads (one is fastest on a shared machine)"
+    )
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--budgets", nargs="+", default=list(BUDGETS), choices=list(BUDGETS))
     args = parser.parse_args()
@@ -111,22 +121,34 @@ def main() -> None:
     scenarios = list(generate(args.scenarios, seed=0))
     sid, tid = _keys(scenarios)
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
-    print(f"{len(tid)} focal agents from {args.scenarios} synthetic scenarios; torch {torch.__version__}, "
-          f"{args.threads} CPU threads; batch {args.batch_size}, {args.steps} timed steps, best of {args.repeat}")
+    print(
+        f"{len(tid)} focal agents from {args.scenarios} synthetic scenarios; torch {torch.__version__}, "
+        f"{args.threads} CPU threads; batch {args.batch_size}, {args.steps} timed steps, best of {args.repeat}"
+    )
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         for name in args.budgets:
             start = time.perf_counter()
-            root = build_cache(scenarios, sid, tid, Path(tmp) / name, config=BUDGETS[name],
-                               executor=SequentialExecutor(progress=False))
+            root = build_cache(
+                scenarios,
+                sid,
+                tid,
+                Path(tmp) / name,
+                config=BUDGETS[name],
+                executor=SequentialExecutor(progress=False),
+            )
             build_s = time.perf_counter() - start
             dataset = AgentCentricDataset(root)
-            print(f"[{name}] cache: {len(tid) / build_s:,.0f} agents/s to build "
-                  f"({BUDGETS[name].max_polylines} map pieces, {BUDGETS[name].max_neighbors} neighbours)")
+            print(
+                f"[{name}] cache: {len(tid) / build_s:,.0f} agents/s to build "
+                f"({BUDGETS[name].max_polylines} map pieces, {BUDGETS[name].max_neighbors} neighbours)"
+            )
             for device in devices:
                 r = bench(dataset, device, args.steps, args.batch_size, args.repeat, args.infer_batch)
-                print(f"[{name}] {device.type}: train {r['train_samples_per_s']:.1f} samples/s, "
-                      f"inference {r['infer_agents_per_s']:.1f} agents/s, cache reads "
-                      f"{r['load_samples_per_s']:.0f} samples/s ({r['parameters']:,} parameters)")
+                print(
+                    f"[{name}] {device.type}: train {r['train_samples_per_s']:.1f} samples/s, "
+                    f"inference {r['infer_agents_per_s']:.1f} agents/s, cache reads "
+                    f"{r['load_samples_per_s']:.0f} samples/s ({r['parameters']:,} parameters)"
+                )
 
 
 if __name__ == "__main__":

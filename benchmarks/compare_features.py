@@ -42,8 +42,10 @@ def dump(out: Path, synthetic: int, seed: int, dbs: list[Path], womd: list[Path]
     out.mkdir(parents=True, exist_ok=True)
     for name, scenarios in sources.items():
         for agents in ("tracks_to_predict", "all"):
-            arrays: dict[str, list[np.ndarray]] = {k: [] for k in ("ego64", "social64", "ego", "social", "kalman",
-                                                                    "difficulty_class", "track_id")}
+            arrays: dict[str, list[np.ndarray]] = {
+                k: []
+                for k in ("ego64", "social64", "ego", "social", "kalman", "difficulty_class", "track_id")
+            }
             for scenario in scenarios:
                 table = characterize_scenario(scenario, config, agents, validate=False)
                 for key in ("ego", "social", "kalman", "difficulty_class", "track_id"):
@@ -69,7 +71,11 @@ def compare(a: Path, b: Path) -> int:
             continue
         x, y = np.load(path), np.load(other)
         for key in x.files:
-            same = x[key].dtype == y[key].dtype and x[key].shape == y[key].shape and np.array_equal(x[key], y[key])
+            same = (
+                x[key].dtype == y[key].dtype
+                and x[key].shape == y[key].shape
+                and np.array_equal(x[key], y[key])
+            )
             if not same:
                 differences += 1
                 detail = ""

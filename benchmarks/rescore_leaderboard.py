@@ -57,7 +57,9 @@ def _check_run(entry: dict, result: EvalResult) -> float:
         groups = entry["metrics"][split]["by_difficulty"]
         for name, stats in result.splits[split].by_difficulty.items():
             if stats.n != groups[name]["n"]:
-                raise SystemExit(f"{result.method} {split} {name}: {stats.n} agents, the entry has {groups[name]['n']}")
+                raise SystemExit(
+                    f"{result.method} {split} {name}: {stats.n} agents, the entry has {groups[name]['n']}"
+                )
             for m in GAP_METRICS:
                 worst = max(worst, abs(stats.means[m] - groups[name][m]))
     return worst
@@ -65,7 +67,9 @@ def _check_run(entry: dict, result: EvalResult) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--leaderboard", type=Path, default=None, help="entries folder (default: the shipped one)")
+    parser.add_argument(
+        "--leaderboard", type=Path, default=None, help="entries folder (default: the shipped one)"
+    )
     parser.add_argument("--min-class-agents", type=int, default=MIN_CLASS_AGENTS)
     parser.add_argument("--runs", type=Path, nargs="*", default=[], help="run folders to take intervals from")
     args = parser.parse_args()
@@ -79,7 +83,11 @@ def main() -> None:
         print("| Split | " + " | ".join(DIFFICULTY_CLASSES) + " | none (no 6 s value) |")
         print("|:---|" + "---:|" * (len(DIFFICULTY_CLASSES) + 1))
         for title, counts, none in class_rows(board):
-            print(f"| {title} | " + " | ".join(f"**{n}**" if entered else n for n, entered in counts) + f" | {none} |")
+            print(
+                f"| {title} | "
+                + " | ".join(f"**{n}**" if entered else n for n, entered in counts)
+                + f" | {none} |"
+            )
         print(f"\n{classes_sentence(board)}\n")
         head = [f"{s} {METRIC_LABELS[m]}" for s in ("Seen", "Unseen") for m in GAP_METRICS]
         print("| Method | " + " | ".join(head) + " | Gap [95% CI] | Gap, paper's rule |")
@@ -91,16 +99,22 @@ def main() -> None:
             if ci is None and run is not None:
                 diff = _check_run(dict(row.entry), run)
                 if diff > MATCH_M:
-                    raise SystemExit(f"{row.method} on {board.setting}: the run's class means differ from the "
-                                     f"entry's by {diff:.2e} m")
+                    raise SystemExit(
+                        f"{row.method} on {board.setting}: the run's class means differ from the "
+                        f"entry's by {diff:.2e} m"
+                    )
                 classes = {s: run.splits[s].averaged_classes for s in (SEEN_SPLIT, UNSEEN_SPLIT)}
                 if classes == board.balance.classes and run.comparison is not None:
                     ci = run.comparison.gap_ci
             interval = "" if ci is None else f" [{_pct(ci[0])}, {_pct(ci[1])}]"
             old = paper[board.key][row.method]
-            old_ci = "" if old.own_gap_ci is None else f" [{_pct(old.own_gap_ci[0])}, {_pct(old.own_gap_ci[1])}]"
-            print(f"| {row.name} | " + " | ".join(cells) + f" | {_pct(row.own_gap)}{interval} | "
-                  f"{_pct(old.own_gap)}{old_ci} |")
+            old_ci = (
+                "" if old.own_gap_ci is None else f" [{_pct(old.own_gap_ci[0])}, {_pct(old.own_gap_ci[1])}]"
+            )
+            print(
+                f"| {row.name} | " + " | ".join(cells) + f" | {_pct(row.own_gap)}{interval} | "
+                f"{_pct(old.own_gap)}{old_ci} |"
+            )
         print()
 
 

@@ -166,16 +166,24 @@ class DemoPlan:
         if not self.learned:
             return "Only untrained baselines were run."
         config = self.run_config(self.learned[0], SETTING_NAMES[0], SYNTH_DATASET, SPLIT_VERSION, 0)
-        steps = (f"at most {self.max_steps} optimisation steps of batch {config.train.batch_size} "
-                 f"({self.max_steps * config.train.batch_size:,} samples) in {config.train.epochs} epoch(s)"
-                 if self.max_steps is not None else
-                 f"{config.train.epochs} epoch(s) of batch {config.train.batch_size}")
-        text = (f"Learned methods: preset '{self.preset}' ({config.data.max_polylines} map pieces, "
-                f"{config.data.max_neighbors} neighbours), {steps}, {RUN_THREADS} torch thread per run")
-        if any(self.run_config(m, SETTING_NAMES[0], SYNTH_DATASET, SPLIT_VERSION, 0).model.uses_tmn
-               for m in self.learned):
-            text += (f"; TMN latents from contexts refit on each train split (pretraining <= "
-                     f"{self.refit_config.pretrain_epochs} epochs, DEC <= {self.refit_config.dec_epochs})")
+        steps = (
+            f"at most {self.max_steps} optimisation steps of batch {config.train.batch_size} "
+            f"({self.max_steps * config.train.batch_size:,} samples) in {config.train.epochs} epoch(s)"
+            if self.max_steps is not None
+            else f"{config.train.epochs} epoch(s) of batch {config.train.batch_size}"
+        )
+        text = (
+            f"Learned methods: preset '{self.preset}' ({config.data.max_polylines} map pieces, "
+            f"{config.data.max_neighbors} neighbours), {steps}, {RUN_THREADS} torch thread per run"
+        )
+        if any(
+            self.run_config(m, SETTING_NAMES[0], SYNTH_DATASET, SPLIT_VERSION, 0).model.uses_tmn
+            for m in self.learned
+        ):
+            text += (
+                f"; TMN latents from contexts refit on each train split (pretraining <= "
+                f"{self.refit_config.pretrain_epochs} epochs, DEC <= {self.refit_config.dec_epochs})"
+            )
         return text + "."
 
     def run_config(self, method: str, setting: str, dataset: str, version: str, seed: int) -> RunConfig:
@@ -192,12 +200,20 @@ class DemoPlan:
         return config
 
     def to_dict(self) -> dict[str, Any]:
-        return {"scale": self.scale, "n_scenarios": self.n_scenarios, "methods": list(self.methods),
-                "preset": self.preset, "epochs": self.epochs, "max_steps": self.max_steps,
-                "label_config": asdict(self.label_config), "refit_config": asdict(self.refit_config),
-                "model": None if self.model is None else self.model.to_dict(),
-                "data": None if self.data is None else self.data.to_dict(), "projection": self.projection,
-                "min_class_agents": self.min_class_agents}
+        return {
+            "scale": self.scale,
+            "n_scenarios": self.n_scenarios,
+            "methods": list(self.methods),
+            "preset": self.preset,
+            "epochs": self.epochs,
+            "max_steps": self.max_steps,
+            "label_config": asdict(self.label_config),
+            "refit_config": asdict(self.refit_config),
+            "model": None if self.model is None else self.model.to_dict(),
+            "data": None if self.data is None else self.data.to_dict(),
+            "projection": self.projection,
+            "min_class_agents": self.min_class_agents,
+        }
 
 
 def plan_for(scale: str, methods: Sequence[str] | None = None) -> DemoPlan:
@@ -218,14 +234,23 @@ def plan_for(scale: str, methods: Sequence[str] | None = None) -> DemoPlan:
     """
     if scale not in SCALES:
         raise ConfigError(f"unknown demo scale {scale!r}; expected one of {', '.join(SCALES)}")
-    short_refit = replace(REFIT_CONTEXTS, pretrain_epochs=DEMO_REFIT_PRETRAIN_EPOCHS, dec_epochs=DEMO_REFIT_DEC_EPOCHS)
+    short_refit = replace(
+        REFIT_CONTEXTS, pretrain_epochs=DEMO_REFIT_PRETRAIN_EPOCHS, dec_epochs=DEMO_REFIT_DEC_EPOCHS
+    )
     if scale == "quick":
-        plan = DemoPlan(scale, QUICK_SCENARIOS, max_steps=QUICK_MAX_STEPS, refit_config=short_refit, projection="pca")
+        plan = DemoPlan(
+            scale, QUICK_SCENARIOS, max_steps=QUICK_MAX_STEPS, refit_config=short_refit, projection="pca"
+        )
     elif scale == "default":
         # PCA: UMAP's first use on a fresh environment compiles numba code for 1.5 to 3 minutes
         # (docs/quickstart.md); ``longcomp demo --projection umap`` opts in.
-        plan = DemoPlan(scale, BENCHMARK_SCENARIOS, max_steps=DEFAULT_MAX_STEPS, refit_config=short_refit,
-                        projection="pca")
+        plan = DemoPlan(
+            scale,
+            BENCHMARK_SCENARIOS,
+            max_steps=DEFAULT_MAX_STEPS,
+            refit_config=short_refit,
+            projection="pca",
+        )
     else:
         plan = DemoPlan(scale, BENCHMARK_SCENARIOS, methods=METHODS, epochs=None, max_steps=None)
     return plan if methods is None else replace(plan, methods=tuple(methods))
@@ -265,8 +290,14 @@ class StageRecord:
         return self.status in ("ok", "reused")
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "title": self.title, "status": self.status, "seconds": round(self.seconds, 3),
-                "detail": self.detail, "outputs": list(self.outputs)}
+        return {
+            "name": self.name,
+            "title": self.title,
+            "status": self.status,
+            "seconds": round(self.seconds, 3),
+            "detail": self.detail,
+            "outputs": list(self.outputs),
+        }
 
 
 @dataclass(frozen=True)
@@ -293,13 +324,18 @@ class SplitCheck:
         out = [f"split check vs frozen {SYNTH_DATASET} v{SPLIT_VERSION}: {self.status} ({self.reason})"]
         for setting, s in self.settings.items():
             agreement = s.get("agreement") or {}
-            shares = ", ".join(f"{k.removesuffix('_agreement')} {100 * v:.1f}%" for k, v in agreement.items()
-                               if k.endswith("_agreement") and v is not None)
-            out.append(f"  {setting}: content sha256 {s['content_sha256'][:12]} vs frozen "
-                       f"{str(s.get('frozen_content_sha256'))[:12]} -> "
-                       f"{'match' if s.get('content_match') else 'MISMATCH'}; {agreement.get('agents', 0):,} common "
-                       f"agents, {agreement.get('only_in_a', 0)} only rebuilt, {agreement.get('only_in_b', 0)} only "
-                       f"frozen; agreement {shares or 'n/a'}")
+            shares = ", ".join(
+                f"{k.removesuffix('_agreement')} {100 * v:.1f}%"
+                for k, v in agreement.items()
+                if k.endswith("_agreement") and v is not None
+            )
+            out.append(
+                f"  {setting}: content sha256 {s['content_sha256'][:12]} vs frozen "
+                f"{str(s.get('frozen_content_sha256'))[:12]} -> "
+                f"{'match' if s.get('content_match') else 'MISMATCH'}; {agreement.get('agents', 0):,} common "
+                f"agents, {agreement.get('only_in_a', 0)} only rebuilt, {agreement.get('only_in_b', 0)} only "
+                f"frozen; agreement {shares or 'n/a'}"
+            )
         return out
 
 
@@ -450,7 +486,9 @@ def finished_run(run_dir: str | os.PathLike[str], config: RunConfig, manifest_sh
         record = json.loads(record_path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return record.get("manifest_sha256") == manifest_sha256 and _same_json(record.get("config"), config.to_dict())
+    return record.get("manifest_sha256") == manifest_sha256 and _same_json(
+        record.get("config"), config.to_dict()
+    )
 
 
 def stale_run(run_dir: str | os.PathLike[str], config: RunConfig) -> bool:
@@ -462,13 +500,16 @@ def stale_run(run_dir: str | os.PathLike[str], config: RunConfig) -> bool:
     root = Path(run_dir)
     record, trained = root / "run.json", root / "train_config.json"
     try:
-        if record.is_file() and not _same_json(json.loads(record.read_text(encoding="utf-8")).get("config"),
-                                               config.to_dict()):
+        if record.is_file() and not _same_json(
+            json.loads(record.read_text(encoding="utf-8")).get("config"), config.to_dict()
+        ):
             return True
         if trained.is_file() and config.learned:
             as_run = json.loads(trained.read_text(encoding="utf-8"))
-            return not (_same_json(as_run.get("train"), config.train.to_dict())
-                        and _same_json(as_run.get("model"), config.model.to_dict()))
+            return not (
+                _same_json(as_run.get("train"), config.train.to_dict())
+                and _same_json(as_run.get("model"), config.model.to_dict())
+            )
     except (OSError, ValueError):
         return True
     return False
@@ -484,19 +525,31 @@ def _execute_run(task: _RunTask) -> RunOutcome:
     config = task.config
 
     def outcome(status: str, message: str = "") -> RunOutcome:
-        return RunOutcome(config.method, config.setting, status, time.perf_counter() - start, message, task.run_dir)
+        return RunOutcome(
+            config.method, config.setting, status, time.perf_counter() - start, message, task.run_dir
+        )
 
     try:
         entry = lookup(task.splits_dir, config.dataset, config.setting, config.version)
         if entry is None:
-            return outcome("failed", f"no {config.dataset} {config.setting} v{config.version} in {task.splits_dir}")
+            return outcome(
+                "failed", f"no {config.dataset} {config.setting} v{config.version} in {task.splits_dir}"
+            )
         if finished_run(task.run_dir, config, entry.sha256):
             return outcome("reused")
         with _OneThread(), warnings.catch_warnings():
             # Small types of a train-split refit fall back to PCA with a warning the labelling stage reported.
             warnings.simplefilter("ignore", ContextFallbackWarning)
-            run_baseline(config, task.run_dir, task.db, features=task.features, splits_dir=task.splits_dir,
-                         cache_dir=task.cache_dir, context_config=task.context_config, progress=task.progress)
+            run_baseline(
+                config,
+                task.run_dir,
+                task.db,
+                features=task.features,
+                splits_dir=task.splits_dir,
+                cache_dir=task.cache_dir,
+                context_config=task.context_config,
+                progress=task.progress,
+            )
     except Exception as exc:  # a failed run is reported in the table, it does not stop the others
         _write_log(Path(task.run_dir) / "error.log", exc)
         return outcome("failed", _error_text(exc))
@@ -512,9 +565,15 @@ def _prepare_caches(task: _PrepareTask) -> dict[str, str | None]:
     errors: dict[str, str | None] = {}
     shards = SequentialExecutor(progress=task.progress)
     try:
-        splits = load_splits(task.setting, ALL_SPLITS, task.config.dataset, task.config.version, task.splits_dir)
+        splits = load_splits(
+            task.setting, ALL_SPLITS, task.config.dataset, task.config.version, task.splits_dir
+        )
     except Exception as exc:
-        return {kind: _error_text(exc) for kind, d in (("plain", task.plain_dir), ("latent", task.latent_dir)) if d}
+        return {
+            kind: _error_text(exc)
+            for kind, d in (("plain", task.plain_dir), ("latent", task.latent_dir))
+            if d
+        }
     with _OneThread(), warnings.catch_warnings():
         warnings.simplefilter("ignore", ContextFallbackWarning)
         if task.plain_dir is not None:
@@ -527,10 +586,17 @@ def _prepare_caches(task: _PrepareTask) -> dict[str, str | None]:
                 errors["plain"] = _error_text(exc)
         if task.latent_dir is not None and task.refit_dir is not None:
             try:
-                latents = context_latents(task.features, splits, task.refit_dir, context_config=task.context_config,
-                                          progress=task.progress)
+                latents = context_latents(
+                    task.features,
+                    splits,
+                    task.refit_dir,
+                    context_config=task.context_config,
+                    progress=task.progress,
+                )
                 for name in ALL_SPLITS:
-                    split_cache(splits[name], task.db, Path(task.latent_dir), task.config, latents[name], shards)
+                    split_cache(
+                        splits[name], task.db, Path(task.latent_dir), task.config, latents[name], shards
+                    )
                 errors["latent"] = None
             except Exception as exc:
                 _write_log(Path(task.latent_dir) / "error.log", exc)
@@ -591,8 +657,17 @@ def dataset_name(names: Sequence[str]) -> str:
 class _Demo:
     """State of one ``run_demo`` call."""
 
-    def __init__(self, out: Path, plan: DemoPlan, db: Path | None, workers: int, seed: int, agents: str,
-                 progress: bool, command: str) -> None:
+    def __init__(
+        self,
+        out: Path,
+        plan: DemoPlan,
+        db: Path | None,
+        workers: int,
+        seed: int,
+        agents: str,
+        progress: bool,
+        command: str,
+    ) -> None:
         self.out = out
         self.plan = plan
         self.user_db = db
@@ -610,9 +685,14 @@ class _Demo:
         self.table: DemoTable | None = None
         self.start = time.perf_counter()
         self.paths = {
-            "features": out / "features", "contexts": out / "contexts", "splits": out / "splits",
-            "runs": out / "runs" / plan.scale, "figures": out / "figures", "logs": out / "logs",
-            "leaderboard": out / "leaderboard", "report": out / "report.html",
+            "features": out / "features",
+            "contexts": out / "contexts",
+            "splits": out / "splits",
+            "runs": out / "runs" / plan.scale,
+            "figures": out / "figures",
+            "logs": out / "logs",
+            "leaderboard": out / "leaderboard",
+            "report": out / "report.html",
         }
 
     # -------------------------------------------------------------------------------- plumbing
@@ -632,8 +712,13 @@ class _Demo:
 
     def identity(self) -> dict[str, Any]:
         source = "synthetic" if self.user_db is None else str(self.user_db.resolve())
-        return {"source": source, "n_scenarios": self.plan.n_scenarios if self.user_db is None else None,
-                "seed": self.seed, "agents": self.agents, "label_config": asdict(self.plan.label_config)}
+        return {
+            "source": source,
+            "n_scenarios": self.plan.n_scenarios if self.user_db is None else None,
+            "seed": self.seed,
+            "agents": self.agents,
+            "label_config": asdict(self.plan.label_config),
+        }
 
     def check_folder(self) -> None:
         """Refuse an output folder that holds a demo of other data (mixing would corrupt both)."""
@@ -643,34 +728,49 @@ class _Demo:
         try:
             previous = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
-            raise ConfigError(f"{path} is unreadable ({exc}); remove it or use another output folder") from exc
+            raise ConfigError(
+                f"{path} is unreadable ({exc}); remove it or use another output folder"
+            ) from exc
         before = previous.get("identity")
         now = self.identity()
         if before is not None and not _same_json(before, now):
             changed = [k for k in now if not _same_json(before.get(k), now[k])]
             was = ", ".join(f"{k} {before.get(k)!r}" for k in changed if k != "label_config")
-            raise ConfigError(f"{self.out} holds a demo of other data ({', '.join(changed)} differ; it was run with "
-                              f"{was or 'another labelling configuration'}): use another --out, or remove the folder")
+            raise ConfigError(
+                f"{self.out} holds a demo of other data ({', '.join(changed)} differ; it was run with "
+                f"{was or 'another labelling configuration'}): use another --out, or remove the folder"
+            )
 
     def save_state(self) -> None:
-        doc = {"format": DEMO_FORMAT, "identity": self.identity(), "scale": self.plan.scale,
-               "plan": self.plan.to_dict(), "dataset": self.dataset, "command": self.command,
-               "workers": self.workers, "stages": [r.to_dict() for r in self.records.values()],
-               "runs": [r.to_dict() for r in self.runs],
-               "split_check": None if self.split_check is None else self.split_check.to_dict(),
-               "seconds": round(time.perf_counter() - self.start, 3)}
+        doc = {
+            "format": DEMO_FORMAT,
+            "identity": self.identity(),
+            "scale": self.plan.scale,
+            "plan": self.plan.to_dict(),
+            "dataset": self.dataset,
+            "command": self.command,
+            "workers": self.workers,
+            "stages": [r.to_dict() for r in self.records.values()],
+            "runs": [r.to_dict() for r in self.runs],
+            "split_check": None if self.split_check is None else self.split_check.to_dict(),
+            "seconds": round(time.perf_counter() - self.start, 3),
+        }
         atomic_write_text(self.out / "demo.json", json.dumps(doc, indent=1) + "\n")
 
-    def stage(self, name: str, fn: Callable[[], tuple[str, str, Sequence[Path]]],
-              requires: Sequence[str] = ()) -> None:
+    def stage(
+        self, name: str, fn: Callable[[], tuple[str, str, Sequence[Path]]], requires: Sequence[str] = ()
+    ) -> None:
         """Run one stage: header, timing, error capture, record."""
         index = STAGES.index(name) + 1
         missing = [r for r in requires if not self.done(r)]
         if missing:
             # Name the stage that actually failed, not the skipped ones in between.
             first = self.records.get(missing[0])
-            detail = (first.detail if first is not None and first.status == "skipped"
-                      else f"needs {STAGE_TITLES[missing[0]]}, which failed")
+            detail = (
+                first.detail
+                if first is not None and first.status == "skipped"
+                else f"needs {STAGE_TITLES[missing[0]]}, which failed"
+            )
             self.records[name] = StageRecord(name, "skipped", 0.0, detail)
             self.say(f"[{index}/{len(STAGES)}] {STAGE_TITLES[name]}: skipped ({detail})")
             self.save_state()
@@ -695,10 +795,20 @@ class _Demo:
         from longcomp_bench.synth.database import DEFAULT_SHARD_SIZE
 
         reused = (self.db / "dataset_summary.pkl").is_file()
-        write_synthetic_database(self.db, self.plan.n_scenarios, seed=self.seed, config=SynthConfig(),
-                                 executor=self.executor(), shard_size=DEFAULT_SHARD_SIZE, float_dtype="float32")
-        return ("reused" if reused else "ok",
-                f"{self.plan.n_scenarios:,} scenarios (seed {self.seed}) in {self.db}", [self.db])
+        write_synthetic_database(
+            self.db,
+            self.plan.n_scenarios,
+            seed=self.seed,
+            config=SynthConfig(),
+            executor=self.executor(),
+            shard_size=DEFAULT_SHARD_SIZE,
+            float_dtype="float32",
+        )
+        return (
+            "reused" if reused else "ok",
+            f"{self.plan.n_scenarios:,} scenarios (seed {self.seed}) in {self.db}",
+            [self.db],
+        )
 
     def characterize(self) -> tuple[str, str, Sequence[Path]]:
         from longcomp_bench.features import FeatureConfig, characterize_database
@@ -707,12 +817,21 @@ class _Demo:
 
         out = self.paths["features"]
         reused = (out / SCHEMA_FILE).is_file() and (out / JOB_FILE).is_file()
-        characterize_database(self.db, out, FeatureConfig(), self.agents, self.executor(),
-                              scenarios_per_shard=SCENARIOS_PER_SHARD)
+        characterize_database(
+            self.db,
+            out,
+            FeatureConfig(),
+            self.agents,
+            self.executor(),
+            scenarios_per_shard=SCENARIOS_PER_SHARD,
+        )
         table = read_features(out)
         n_scenarios = len(set(table.scenario_id.tolist()))
-        return ("reused" if reused else "ok",
-                f"{len(table):,} focal agents ({self.agents}) of {n_scenarios:,} scenarios in {out}", [out])
+        return (
+            "reused" if reused else "ok",
+            f"{len(table):,} focal agents ({self.agents}) of {n_scenarios:,} scenarios in {out}",
+            [out],
+        )
 
     def label(self) -> tuple[str, str, Sequence[Path]]:
         from longcomp_bench.contexts.model import ContextFallbackWarning
@@ -723,19 +842,27 @@ class _Demo:
         config = replace(self.plan.label_config, seed=self.seed)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ContextFallbackWarning)
-            path = label_features(self.paths["features"], out, config, progress=self.progress,
-                                  executor=ProcessExecutor(self.workers, self.progress) if self.workers > 1 else None)
+            path = label_features(
+                self.paths["features"],
+                out,
+                config,
+                progress=self.progress,
+                executor=ProcessExecutor(self.workers, self.progress) if self.workers > 1 else None,
+            )
         report = json.loads((out / REPORT_FILE).read_text(encoding="utf-8"))
-        silhouettes = ", ".join(f"{k} {v:.2f}" if v is not None else f"{k} n/a"
-                                for k, v in report["silhouettes"].items())
+        silhouettes = ", ".join(
+            f"{k} {v:.2f}" if v is not None else f"{k} n/a" for k, v in report["silhouettes"].items()
+        )
         fallbacks = [k for k, v in report["methods"].items() if v != "autoencoder"]
         note = f"; PCA fallback (too few agents) for {', '.join(fallbacks)}" if fallbacks else ""
         for warning in caught:
             if not issubclass(warning.category, ContextFallbackWarning):
                 warnings.warn_explicit(warning.message, warning.category, warning.filename, warning.lineno)
-        return ("reused" if reused else "ok",
-                f"{report['n_agents']:,} agents labelled into {path}; held-out silhouettes {silhouettes}{note}",
-                [out])
+        return (
+            "reused" if reused else "ok",
+            f"{report['n_agents']:,} agents labelled into {path}; held-out silhouettes {silhouettes}{note}",
+            [out],
+        )
 
     def splits(self) -> tuple[str, str, Sequence[Path]]:
         from longcomp_bench.splits import SETTINGS, build_settings
@@ -744,32 +871,68 @@ class _Demo:
         out = self.paths["splits"]
         reused = all(lookup(out, self.dataset, s, SPLIT_VERSION) is not None for s in SETTINGS)
         contexts = self.paths["contexts"] / "contexts.parquet"
-        command = shlex.join(["longcomp", "make-splits", "--features", str(self.paths["features"]), "--contexts",
-                              str(contexts), "--setting", "both", "--out", str(out), "--seed", str(self.seed),
-                              "--dataset", self.dataset, "--version", SPLIT_VERSION, "--db", str(self.db)])
+        command = shlex.join(
+            [
+                "longcomp",
+                "make-splits",
+                "--features",
+                str(self.paths["features"]),
+                "--contexts",
+                str(contexts),
+                "--setting",
+                "both",
+                "--out",
+                str(out),
+                "--seed",
+                str(self.seed),
+                "--dataset",
+                self.dataset,
+                "--version",
+                SPLIT_VERSION,
+                "--db",
+                str(self.db),
+            ]
+        )
         steps = tqdm(total=1 + len(SETTINGS), desc="splits", disable=not self.progress, leave=False)
         with steps, warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             # The demo names its rebuild like the benchmark; unless it reproduces the shipped manifests,
             # its cards record that it shadows them, and its results and entries say so.
-            build_settings(self.paths["features"], contexts, out, SETTINGS, replace(MIRRORED.split_config, seed=self.seed),
-                           None,
-                           command, dataset=self.dataset, version=SPLIT_VERSION, db=self.db, allow_shadowing=True)
+            build_settings(
+                self.paths["features"],
+                contexts,
+                out,
+                SETTINGS,
+                replace(MIRRORED.split_config, seed=self.seed),
+                None,
+                command,
+                dataset=self.dataset,
+                version=SPLIT_VERSION,
+                db=self.db,
+                allow_shadowing=True,
+            )
             steps.update(1)
             self.split_check = self.check_splits(lambda: steps.update(1))
-        atomic_write_text(self.out / "split_check.json", json.dumps(self.split_check.to_dict(), indent=1) + "\n")
+        atomic_write_text(
+            self.out / "split_check.json", json.dumps(self.split_check.to_dict(), indent=1) + "\n"
+        )
         counts = []
         for s in SETTINGS:
-            card = json.loads((out / lookup(out, self.dataset, s, SPLIT_VERSION).card).read_text(encoding="utf-8"))
+            card = json.loads(
+                (out / lookup(out, self.dataset, s, SPLIT_VERSION).card).read_text(encoding="utf-8")
+            )
             c = card["counts"]
             counts.append(f"{s} {c['train']:,}/{c['val']:,}/{c['test_seen']:,}/{c['test_unseen']:,}")
         for line in self.split_check.lines():
             self.say(f"      {line}")
         # e.g. a holdout that ran out of contexts below its target share: worth a line, not a failure.
         notes = "".join(f"; warning: {w.message}" for w in caught if issubclass(w.category, RuntimeWarning))
-        return ("reused" if reused else "ok",
-                f"{self.dataset} v{SPLIT_VERSION} in {out} (train/val/test_seen/test_unseen: {'; '.join(counts)}); "
-                f"frozen check: {self.split_check.status}{notes}", [out, self.out / "split_check.json"])
+        return (
+            "reused" if reused else "ok",
+            f"{self.dataset} v{SPLIT_VERSION} in {out} (train/val/test_seen/test_unseen: {'; '.join(counts)}); "
+            f"frozen check: {self.split_check.status}{notes}",
+            [out, self.out / "split_check.json"],
+        )
 
     def check_splits(self, tick: Callable[[], object]) -> SplitCheck:
         """Compare the demo's manifests with the frozen ones, when they are meant to be equal."""
@@ -780,32 +943,44 @@ class _Demo:
         if self.user_db is not None:
             return SplitCheck("not_applicable", "a user's database: there is no frozen manifest to match")
         if self.plan.n_scenarios != BENCHMARK_SCENARIOS or self.seed != BENCHMARK_SEED:
-            return SplitCheck("not_applicable", f"{self.plan.n_scenarios:,} scenarios with seed {self.seed}; the "
-                              f"frozen benchmark is {BENCHMARK_SCENARIOS:,} scenarios of seed {BENCHMARK_SEED}")
+            return SplitCheck(
+                "not_applicable",
+                f"{self.plan.n_scenarios:,} scenarios with seed {self.seed}; the "
+                f"frozen benchmark is {BENCHMARK_SCENARIOS:,} scenarios of seed {BENCHMARK_SEED}",
+            )
         if replace(self.plan.label_config, seed=self.seed) != MIRRORED.context_config:
             return SplitCheck("not_applicable", "the labelling configuration differs from the benchmark's")
         frozen_dir = resources.splits_dir()
         settings: dict[str, dict[str, Any]] = {}
         for setting in SETTINGS:
-            frozen = lookup(frozen_dir, SYNTH_DATASET, setting, SPLIT_VERSION) if frozen_dir.is_dir() else None
+            frozen = (
+                lookup(frozen_dir, SYNTH_DATASET, setting, SPLIT_VERSION) if frozen_dir.is_dir() else None
+            )
             if frozen is None:
-                return SplitCheck("unavailable", f"no frozen {SYNTH_DATASET} v{SPLIT_VERSION} {setting} manifest "
-                                  f"in {frozen_dir}")
+                return SplitCheck(
+                    "unavailable",
+                    f"no frozen {SYNTH_DATASET} v{SPLIT_VERSION} {setting} manifest in {frozen_dir}",
+                )
             built = lookup(self.paths["splits"], self.dataset, setting, SPLIT_VERSION)
             assert built is not None  # just written by build_settings
             mine, _, _ = load_setting(setting, self.dataset, SPLIT_VERSION, splits_dir=self.paths["splits"])
             theirs, _, _ = load_setting(setting, SYNTH_DATASET, SPLIT_VERSION, splits_dir=frozen_dir)
             settings[setting] = {
-                "content_sha256": built.content_sha256, "frozen_content_sha256": frozen.content_sha256,
+                "content_sha256": built.content_sha256,
+                "frozen_content_sha256": frozen.content_sha256,
                 "content_match": built.content_sha256 == frozen.content_sha256,
                 "bytes_match": built.sha256 == frozen.sha256,
                 "agreement": compare_manifests(mine, theirs),
             }
             tick()
         matched = all(s["content_match"] for s in settings.values())
-        return SplitCheck("match" if matched else "mismatch",
-                          "the rebuild equals the shipped manifests" if matched else
-                          "the rebuild differs from the shipped manifests (see the per-agent agreement)", settings)
+        return SplitCheck(
+            "match" if matched else "mismatch",
+            "the rebuild equals the shipped manifests"
+            if matched
+            else "the rebuild differs from the shipped manifests (see the per-agent agreement)",
+            settings,
+        )
 
     # -------------------------------------------------------------------------------- baselines
 
@@ -817,8 +992,11 @@ class _Demo:
 
         plan = self.plan
         refit_config = replace(plan.refit_config, seed=self.seed)
-        configs = {(s, m): plan.run_config(m, s, self.dataset, SPLIT_VERSION, self.seed)
-                   for s in SETTINGS for m in plan.methods}
+        configs = {
+            (s, m): plan.run_config(m, s, self.dataset, SPLIT_VERSION, self.seed)
+            for s in SETTINGS
+            for m in plan.methods
+        }
         tmn = [m for m in plan.learned if configs[(SETTINGS[0], m)].model.uses_tmn]
         plain = [m for m in plan.learned if m not in tmn]
         cache_root = self.out / "cache"
@@ -826,17 +1004,26 @@ class _Demo:
         for s in SETTINGS:
             if not plan.learned:
                 break
-            prepare.append(_PrepareTask(
-                setting=s, config=configs[(s, plan.learned[0])], db=str(self.db), features=str(self.paths["features"]),
-                splits_dir=str(self.paths["splits"]),
-                plain_dir=str(cache_root / s / "plain") if plain else None,
-                latent_dir=str(cache_root / s / f"latent-{plan.scale}") if tmn else None,
-                refit_dir=str(self.out / "refit" / plan.scale / s) if tmn else None,
-                context_config=refit_config, progress=self.progress and self.workers == 1))
+            prepare.append(
+                _PrepareTask(
+                    setting=s,
+                    config=configs[(s, plan.learned[0])],
+                    db=str(self.db),
+                    features=str(self.paths["features"]),
+                    splits_dir=str(self.paths["splits"]),
+                    plain_dir=str(cache_root / s / "plain") if plain else None,
+                    latent_dir=str(cache_root / s / f"latent-{plan.scale}") if tmn else None,
+                    refit_dir=str(self.out / "refit" / plan.scale / s) if tmn else None,
+                    context_config=refit_config,
+                    progress=self.progress and self.workers == 1,
+                )
+            )
         prepared: dict[str, dict[str, str | None]] = {}
         if prepare:
-            self.say(f"      caches for {', '.join(plan.learned)} on both settings"
-                     + (" and the train-split context refits" if tmn else ""))
+            self.say(
+                f"      caches for {', '.join(plan.learned)} on both settings"
+                + (" and the train-split context refits" if tmn else "")
+            )
             start = time.perf_counter()
             for task, errors in zip(prepare, self.executor().map(_prepare_caches, prepare, desc="caches")):
                 prepared[task.setting] = errors
@@ -857,16 +1044,27 @@ class _Demo:
                     kind = "latent" if m in tmn else "plain"
                     error = prepared.get(s, {}).get(kind)
                     if error is not None:
-                        failed.append(RunOutcome(m, s, "failed", 0.0, f"preparing its data failed: {error}",
-                                                 str(run_dir)))
+                        failed.append(
+                            RunOutcome(
+                                m, s, "failed", 0.0, f"preparing its data failed: {error}", str(run_dir)
+                            )
+                        )
                         continue
                     cache_dir = str(cache_root / s / ("plain" if kind == "plain" else f"latent-{plan.scale}"))
                     if kind == "latent":
                         self.seed_refit(Path(self.out / "refit" / plan.scale / s), run_dir / "contexts")
-                tasks.append(_RunTask(config=config, run_dir=str(run_dir), db=str(self.db),
-                                      features=str(self.paths["features"]), splits_dir=str(self.paths["splits"]),
-                                      cache_dir=cache_dir, context_config=refit_config,
-                                      progress=self.progress and self.workers == 1))
+                tasks.append(
+                    _RunTask(
+                        config=config,
+                        run_dir=str(run_dir),
+                        db=str(self.db),
+                        features=str(self.paths["features"]),
+                        splits_dir=str(self.paths["splits"]),
+                        cache_dir=cache_dir,
+                        context_config=refit_config,
+                        progress=self.progress and self.workers == 1,
+                    )
+                )
         self.runs = list(failed)
         for outcome in failed:
             self.say(f"      {outcome.method} on {outcome.setting}: failed ({outcome.message})")
@@ -874,14 +1072,19 @@ class _Demo:
         start = time.perf_counter()
         for outcome in self.executor().map(_execute_run, tasks, desc="baselines"):
             self.runs.append(outcome)
-            self.say(f"      {outcome.method} on {outcome.setting}: {outcome.status} in "
-                     f"{format_seconds(outcome.seconds)}" + (f" ({outcome.message})" if outcome.message else ""))
+            self.say(
+                f"      {outcome.method} on {outcome.setting}: {outcome.status} in "
+                f"{format_seconds(outcome.seconds)}" + (f" ({outcome.message})" if outcome.message else "")
+            )
             self.save_state()
         self.say(f"      runs done in {format_seconds(time.perf_counter() - start)}")
         n_ok = sum(r.status != "failed" for r in self.runs)
         n_reused = sum(r.status == "reused" for r in self.runs)
-        status = "failed" if n_ok == 0 else ("partial" if n_ok < len(self.runs) else
-                                              ("reused" if n_reused == len(self.runs) else "ok"))
+        status = (
+            "failed"
+            if n_ok == 0
+            else ("partial" if n_ok < len(self.runs) else ("reused" if n_reused == len(self.runs) else "ok"))
+        )
         detail = f"{n_ok} of {len(self.runs)} runs succeeded ({n_reused} reused) in {self.paths['runs']}"
         bad = [f"{r.method}/{r.setting}: {r.message}" for r in self.runs if r.status == "failed"]
         if bad:
@@ -905,32 +1108,49 @@ class _Demo:
         from longcomp_bench.evaluation.result import rebalance_together
 
         rows = []
-        outcomes = sorted(self.runs, key=lambda r: (SETTING_NAMES.index(r.setting), self.plan.methods.index(r.method)))
-        results = {id(o): EvalResult.load(Path(o.run_dir) / "evaluation.json") for o in outcomes
-                   if o.status != "failed"}
+        outcomes = sorted(
+            self.runs, key=lambda r: (SETTING_NAMES.index(r.setting), self.plan.methods.index(r.method))
+        )
+        results = {
+            id(o): EvalResult.load(Path(o.run_dir) / "evaluation.json")
+            for o in outcomes
+            if o.status != "failed"
+        }
         # The table sets every method of a setting side by side: one choice of classes for all of them.
         balances = {}
         for setting in SETTING_NAMES:
             mine = [o for o in outcomes if o.setting == setting and id(o) in results]
             if mine:
-                balanced, balances[setting] = rebalance_together([results[id(o)] for o in mine],
-                                                                 min_class_agents=self.plan.min_class_agents)
+                balanced, balances[setting] = rebalance_together(
+                    [results[id(o)] for o in mine], min_class_agents=self.plan.min_class_agents
+                )
                 results.update({id(o): r for o, r in zip(mine, balanced)})
         for outcome in outcomes:
             if outcome.status == "failed":
-                rows.append(TableRow(setting=outcome.setting, method=outcome.method, status="failed",
-                                     message=outcome.message, run_dir=outcome.run_dir))
+                rows.append(
+                    TableRow(
+                        setting=outcome.setting,
+                        method=outcome.method,
+                        status="failed",
+                        message=outcome.message,
+                        run_dir=outcome.run_dir,
+                    )
+                )
                 continue
             rows.append(row_from_result(results[id(outcome)], outcome.run_dir))
-        self.table = build_table(rows, self.dataset, SPLIT_VERSION, budget=self.plan.budget(), balances=balances)
+        self.table = build_table(
+            rows, self.dataset, SPLIT_VERSION, budget=self.plan.budget(), balances=balances
+        )
         scored = [r for r in self.table.rows if r.status == "ok"]
         if not scored:
             raise ConfigError("no run produced scores; see the baselines stage")
         agents = {r.setting: (r.n_seen, r.n_unseen) for r in scored}
         refs = ", ".join(f"{s}: {m or 'own Seen'}" for s, m in self.table.references.items())
-        detail = (f"{len(scored)} scored runs (Seen / Unseen agents: "
-                  + "; ".join(f"{s} {a:,} / {b:,}" for s, (a, b) in agents.items())
-                  + f"); relative changes vs {refs}")
+        detail = (
+            f"{len(scored)} scored runs (Seen / Unseen agents: "
+            + "; ".join(f"{s} {a:,} / {b:,}" for s, (a, b) in agents.items())
+            + f"); relative changes vs {refs}"
+        )
         return "ok", detail, [Path(r.run_dir) / "evaluation.json" for r in scored]
 
     def write_table(self) -> tuple[str, str, Sequence[Path]]:
@@ -954,14 +1174,27 @@ class _Demo:
         root = self.paths["figures"]
         jobs: list[tuple[str, Callable[[], list[Path]]]] = []
         if self.done("label"):
-            jobs.append(("context figures", lambda: write_context_figures(
-                self.paths["contexts"] / "contexts.parquet", root / "contexts", self.db,
-                method=self.plan.projection, seed=self.seed)))
+            jobs.append(
+                (
+                    "context figures",
+                    lambda: write_context_figures(
+                        self.paths["contexts"] / "contexts.parquet",
+                        root / "contexts",
+                        self.db,
+                        method=self.plan.projection,
+                        seed=self.seed,
+                    ),
+                )
+            )
         if self.done("splits"):
             for entry in read_registry(self.paths["splits"]):
+
                 def composition(e: Any = entry) -> list[Path]:
-                    table, _, _ = load_setting(e.setting, e.dataset, e.version, splits_dir=self.paths["splits"])
+                    table, _, _ = load_setting(
+                        e.setting, e.dataset, e.version, splits_dir=self.paths["splits"]
+                    )
                     return list(write_report(table, root / "splits", f"{e.dataset}_v{e.version}_{e.setting}"))
+
                 jobs.append((f"{entry.setting} composition", composition))
         if self.table is not None:
             jobs.append(("results figure", lambda: [plot_results(self.table, root / RESULTS_FIGURE)]))
@@ -976,7 +1209,9 @@ class _Demo:
                 _write_log(self.paths["logs"] / f"figures-{name.replace(' ', '_')}.log", exc)
                 problems.append(f"{name}: {_error_text(exc)}")
         status = "ok" if not problems else ("partial" if written else "failed")
-        detail = f"{len(written)} figures in {root}" + (f"; failed: {'; '.join(problems)}" if problems else "")
+        detail = f"{len(written)} figures in {root}" + (
+            f"; failed: {'; '.join(problems)}" if problems else ""
+        )
         return status, detail, written
 
     def report(self) -> tuple[str, str, Sequence[Path]]:
@@ -1001,8 +1236,9 @@ class _Demo:
             if row.status != "ok":
                 continue
             try:
-                entry = entry_from_runs([row.run_dir], command=self.command, splits_dir=self.paths["splits"],
-                                        notes=notes)
+                entry = entry_from_runs(
+                    [row.run_dir], command=self.command, splits_dir=self.paths["splits"], notes=notes
+                )
                 write_entry(entry, root)
                 written += 1
             except Exception as exc:  # the report still shows the table
@@ -1028,55 +1264,120 @@ class _Demo:
 
         sections = []
         if self.table is not None:
-            sections.append(ReportSection("Results (paper Table I layout)", self.table.html()
-                                          + f"<p>{html.escape(self.table.budget)}</p><p>Own gap: mean relative change of a "
-                                          "method's Unseen over its own Seen values (ADE, FDE, Brier-FDE), with "
-                                          "its 95% bootstrap interval.</p>"))
+            sections.append(
+                ReportSection(
+                    "Results (paper Table I layout)",
+                    self.table.html()
+                    + f"<p>{html.escape(self.table.budget)}</p><p>Own gap: mean relative change of a "
+                    "method's Unseen over its own Seen values (ADE, FDE, Brier-FDE), with "
+                    "its 95% bootstrap interval.</p>",
+                )
+            )
         else:
-            sections.append(ReportSection("Results", "<p class=\"status-failed\">No run produced scores; see the "
-                                          "stages below.</p>"))
+            sections.append(
+                ReportSection(
+                    "Results", '<p class="status-failed">No run produced scores; see the stages below.</p>'
+                )
+            )
         if self.split_check is not None:
-            rows = [[s, v["content_sha256"][:16], str(v["frozen_content_sha256"])[:16],
-                     "match" if v["content_match"] else "mismatch",
-                     ", ".join(f"{k.removesuffix('_agreement')} {100 * x:.1f}%"
-                               for k, x in v["agreement"].items() if k.endswith("_agreement") and x is not None)]
-                    for s, v in self.split_check.settings.items()]
+            rows = [
+                [
+                    s,
+                    v["content_sha256"][:16],
+                    str(v["frozen_content_sha256"])[:16],
+                    "match" if v["content_match"] else "mismatch",
+                    ", ".join(
+                        f"{k.removesuffix('_agreement')} {100 * x:.1f}%"
+                        for k, x in v["agreement"].items()
+                        if k.endswith("_agreement") and x is not None
+                    ),
+                ]
+                for s, v in self.split_check.settings.items()
+            ]
             body = f"<p>{status_html(self.split_check.status)}: {html.escape(self.split_check.reason)}</p>"
             if rows:
-                body += html_table(["setting", "content sha256 (rebuilt)", "frozen", "", "per-agent agreement"],
-                                   rows)
-            sections.append(ReportSection(f"Splits vs the frozen {SYNTH_DATASET} v{SPLIT_VERSION} manifests", body))
-        stage_rows = [[str(i), r.title, status_html(r.status), format_seconds(r.seconds), r.detail]
-                      for i, r in enumerate(self.records.values(), 1)]
-        stage_rows.append([str(len(stage_rows) + 1), STAGE_TITLES["report"], status_html("ok"), "",
-                           "this page, and the leaderboard page" if board else "this page"])
+                body += html_table(
+                    ["setting", "content sha256 (rebuilt)", "frozen", "", "per-agent agreement"], rows
+                )
+            sections.append(
+                ReportSection(f"Splits vs the frozen {SYNTH_DATASET} v{SPLIT_VERSION} manifests", body)
+            )
+        stage_rows = [
+            [str(i), r.title, status_html(r.status), format_seconds(r.seconds), r.detail]
+            for i, r in enumerate(self.records.values(), 1)
+        ]
+        stage_rows.append(
+            [
+                str(len(stage_rows) + 1),
+                STAGE_TITLES["report"],
+                status_html("ok"),
+                "",
+                "this page, and the leaderboard page" if board else "this page",
+            ]
+        )
         stage_rows.append(["", "total", "", format_seconds(time.perf_counter() - self.start), ""])
-        sections.append(ReportSection("Stages", html_table(["#", "stage", "status", "wall time", "detail"],
-                                                           stage_rows, raw_columns=(2,))))
+        sections.append(
+            ReportSection(
+                "Stages",
+                html_table(["#", "stage", "status", "wall time", "detail"], stage_rows, raw_columns=(2,)),
+            )
+        )
         if self.runs:
-            sections.append(ReportSection("Runs", html_table(
-                ["method", "setting", "status", "wall time", "folder", "message"],
-                [[r.method, r.setting, status_html(r.status), format_seconds(r.seconds), rel(r.run_dir), r.message]
-                 for r in self.runs], raw_columns=(2,))))
-        figures = sorted(self.paths["figures"].rglob("*.png"), key=_figure_order) if self.paths["figures"].is_dir() else []
+            sections.append(
+                ReportSection(
+                    "Runs",
+                    html_table(
+                        ["method", "setting", "status", "wall time", "folder", "message"],
+                        [
+                            [
+                                r.method,
+                                r.setting,
+                                status_html(r.status),
+                                format_seconds(r.seconds),
+                                rel(r.run_dir),
+                                r.message,
+                            ]
+                            for r in self.runs
+                        ],
+                        raw_columns=(2,),
+                    ),
+                )
+            )
+        figures = (
+            sorted(self.paths["figures"].rglob("*.png"), key=_figure_order)
+            if self.paths["figures"].is_dir()
+            else []
+        )
         if figures:
             sections.append(ReportSection("Figures", "\n".join(embed_png(p, rel(p)) for p in figures)))
         where = [[name, rel(path)] for name, path in self.outputs(board).items()]
-        sections.append(ReportSection("Where the outputs went", html_table(["output", f"path (under {self.out})"],
-                                                                           where)
-                                      + f"<p>Command: <code>{html.escape(self.command)}</code></p>"))
+        sections.append(
+            ReportSection(
+                "Where the outputs went",
+                html_table(["output", f"path (under {self.out})"], where)
+                + f"<p>Command: <code>{html.escape(self.command)}</code></p>",
+            )
+        )
         source = "synthetic" if self.user_db is None else str(self.user_db)
-        subtitle = (f"{self.plan.scale} scale, dataset {self.dataset} ({source}), seed {self.seed}, "
-                    f"{self.workers} worker(s), generated {time.strftime('%Y-%m-%d %H:%M:%S')}")
+        subtitle = (
+            f"{self.plan.scale} scale, dataset {self.dataset} ({source}), seed {self.seed}, "
+            f"{self.workers} worker(s), generated {time.strftime('%Y-%m-%d %H:%M:%S')}"
+        )
         return write_report_html(self.paths["report"], "longcomp demo report", subtitle, sections)
 
     def outputs(self, board: Path | None = None) -> dict[str, Path]:
         out: dict[str, Path] = {}
         if self.user_db is None:
             out["database"] = self.db
-        out.update(features=self.paths["features"], contexts=self.paths["contexts"], splits=self.paths["splits"],
-                   split_check=self.out / "split_check.json", runs=self.paths["runs"],
-                   table=self.out / "results.md", figures=self.paths["figures"])
+        out.update(
+            features=self.paths["features"],
+            contexts=self.paths["contexts"],
+            splits=self.paths["splits"],
+            split_check=self.out / "split_check.json",
+            runs=self.paths["runs"],
+            table=self.out / "results.md",
+            figures=self.paths["figures"],
+        )
         if board is not None:
             out["leaderboard"] = board
         out["report"] = self.paths["report"]
@@ -1144,10 +1445,12 @@ def run_demo(
     user_db = Path(db) if db is not None else None
     if user_db is not None and not user_db.is_dir():
         raise ConfigError(f"database {user_db} is not a folder (expected a ScenarioNet database)")
-    command = command or shlex.join(["longcomp", "demo", "--out", str(root)]
-                                    + ([f"--{plan.scale}"] if plan.scale != "default" else [])
-                                    + (["--db", str(user_db)] if user_db is not None else [])
-                                    + ["--workers", str(workers), "--seed", str(seed)])
+    command = command or shlex.join(
+        ["longcomp", "demo", "--out", str(root)]
+        + ([f"--{plan.scale}"] if plan.scale != "default" else [])
+        + (["--db", str(user_db)] if user_db is not None else [])
+        + ["--workers", str(workers), "--seed", str(seed)]
+    )
     demo = _Demo(root, plan, user_db, workers, seed, agents, progress, command)
     if user_db is not None:
         from longcomp_bench.io.database import read_database
@@ -1165,7 +1468,9 @@ def run_demo(
     demo.check_folder()
     root.mkdir(parents=True, exist_ok=True)
     source = "synthetic data" if user_db is None else f"your database {user_db} (dataset {demo.dataset})"
-    demo.say(f"longcomp demo: {plan.scale} scale on {source}, seed {seed}, {demo.workers} worker(s), into {root}")
+    demo.say(
+        f"longcomp demo: {plan.scale} scale on {source}, seed {seed}, {demo.workers} worker(s), into {root}"
+    )
     demo.say(f"  focal agents: {demo.agents} ({why}); methods: {', '.join(plan.methods)}")
 
     if user_db is None:
@@ -1185,8 +1490,15 @@ def run_demo(
     seconds = time.perf_counter() - demo.start
     demo.save_state()
     board = demo.paths["leaderboard"] / "index.html"
-    return DemoResult(out=root, plan=plan, dataset=demo.dataset, source="synthetic" if user_db is None else str(user_db),
-                      stages=tuple(demo.records[s] for s in STAGES), runs=tuple(demo.runs),
-                      split_check=demo.split_check, table=demo.table,
-                      outputs=demo.outputs(board if board.is_file() else None), seconds=seconds)
-
+    return DemoResult(
+        out=root,
+        plan=plan,
+        dataset=demo.dataset,
+        source="synthetic" if user_db is None else str(user_db),
+        stages=tuple(demo.records[s] for s in STAGES),
+        runs=tuple(demo.runs),
+        split_check=demo.split_check,
+        table=demo.table,
+        outputs=demo.outputs(board if board.is_file() else None),
+        seconds=seconds,
+    )

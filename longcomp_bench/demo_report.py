@@ -105,6 +105,7 @@ class TableRow:
 
     def to_dict(self) -> dict[str, Any]:
         """The row as JSON-ready values (NaN as null)."""
+
         def values(d: Mapping[str, float] | None) -> dict[str, float | None] | None:
             return None if d is None else {k: _finite(v) for k, v in d.items()}
 
@@ -112,13 +113,22 @@ class TableRow:
             return None if d is None else {k: [_finite(v[0]), _finite(v[1])] for k, v in d.items()}
 
         return {
-            "setting": self.setting, "method": self.method, "name": self.name, "status": self.status,
-            "message": self.message, "seen": values(self.seen), "unseen": values(self.unseen),
-            "seen_ci": intervals(self.seen_ci), "unseen_ci": intervals(self.unseen_ci),
-            "relative_seen": values(self.relative_seen), "relative_unseen": values(self.relative_unseen),
+            "setting": self.setting,
+            "method": self.method,
+            "name": self.name,
+            "status": self.status,
+            "message": self.message,
+            "seen": values(self.seen),
+            "unseen": values(self.unseen),
+            "seen_ci": intervals(self.seen_ci),
+            "unseen_ci": intervals(self.unseen_ci),
+            "relative_seen": values(self.relative_seen),
+            "relative_unseen": values(self.relative_unseen),
             "own_gap": _finite(self.own_gap),
             "own_gap_ci": None if self.own_gap_ci is None else [_finite(v) for v in self.own_gap_ci],
-            "n_seen": self.n_seen, "n_unseen": self.n_unseen, "run_dir": self.run_dir,
+            "n_seen": self.n_seen,
+            "n_unseen": self.n_unseen,
+            "run_dir": self.run_dir,
             "no_class": None if self.no_class is None else {k: list(v) for k, v in self.no_class.items()},
         }
 
@@ -130,18 +140,28 @@ def row_from_result(result: EvalResult, run_dir: str | os.PathLike[str] = "") ->
     comparison = result.comparison
     own_gap = comparison.gap if comparison is not None else None
     return TableRow(
-        setting=result.setting, method=result.method, status="ok",
-        seen=dict(seen.headline) if seen else None, unseen=dict(unseen.headline) if unseen else None,
-        seen_ci=dict(seen.ci) if seen and seen.ci else None, unseen_ci=dict(unseen.ci) if unseen and unseen.ci else None,
-        own_gap=own_gap, own_gap_ci=comparison.gap_ci if comparison is not None else None,
-        n_seen=seen.n_scored if seen else 0, n_unseen=unseen.n_scored if unseen else 0, run_dir=str(run_dir),
-        no_class={name: (s.by_difficulty[NO_CLASS].n if NO_CLASS in s.by_difficulty else 0, s.n_scored)
-                  for name, s in result.splits.items()},
+        setting=result.setting,
+        method=result.method,
+        status="ok",
+        seen=dict(seen.headline) if seen else None,
+        unseen=dict(unseen.headline) if unseen else None,
+        seen_ci=dict(seen.ci) if seen and seen.ci else None,
+        unseen_ci=dict(unseen.ci) if unseen and unseen.ci else None,
+        own_gap=own_gap,
+        own_gap_ci=comparison.gap_ci if comparison is not None else None,
+        n_seen=seen.n_scored if seen else 0,
+        n_unseen=unseen.n_scored if unseen else 0,
+        run_dir=str(run_dir),
+        no_class={
+            name: (s.by_difficulty[NO_CLASS].n if NO_CLASS in s.by_difficulty else 0, s.n_scored)
+            for name, s in result.splits.items()
+        },
     )
 
 
-def with_reference(rows: Sequence[TableRow], reference: str | None = REFERENCE_METHOD) -> tuple[list[TableRow],
-                                                                                                 str | None]:
+def with_reference(
+    rows: Sequence[TableRow], reference: str | None = REFERENCE_METHOD
+) -> tuple[list[TableRow], str | None]:
     """Fill the relative changes of one setting's rows against ``reference``'s Seen values.
 
     When the reference has no Seen values (it was not run, or failed), every row is compared
@@ -157,8 +177,13 @@ def with_reference(rows: Sequence[TableRow], reference: str | None = REFERENCE_M
         if row.status != "ok" or ref_seen is None:
             out.append(row)
             continue
-        out.append(replace(row, relative_seen=relative_change(row.seen, ref_seen) if row.seen else None,
-                           relative_unseen=relative_change(row.unseen, ref_seen) if row.unseen else None))
+        out.append(
+            replace(
+                row,
+                relative_seen=relative_change(row.seen, ref_seen) if row.seen else None,
+                relative_unseen=relative_change(row.unseen, ref_seen) if row.unseen else None,
+            )
+        )
     return out, (base.method if base is not None else None)
 
 
@@ -195,8 +220,10 @@ class DemoTable:
     def _caption(self, setting: str) -> str:
         ref = self.references.get(setting)
         against = f"relative change vs {display_name(ref)}'s Seen" if ref else "relative change vs own Seen"
-        return (f"{SETTING_TITLES.get(setting, setting)} ({self.dataset} v{self.version}; difficulty-balanced "
-                f"values in metres; in parentheses: {against})")
+        return (
+            f"{SETTING_TITLES.get(setting, setting)} ({self.dataset} v{self.version}; difficulty-balanced "
+            f"values in metres; in parentheses: {against})"
+        )
 
     def classes_line(self, setting: str) -> str:
         """Which classes the setting's values average and why, the per-class counts and the no-class share."""
@@ -206,11 +233,16 @@ class DemoTable:
         text = balance.describe()
         parts = [f"Difficulty classes: {text[:1].upper()}{text[1:]}."]
         splits = [s for s in (SEEN_SPLIT, UNSEEN_SPLIT) if s in balance.counts]
-        counts = " · ".join(f"{c} " + " / ".join(f"{balance.counts[s][c]:,}" for s in splits) for c in DIFFICULTY_CLASSES)
+        counts = " · ".join(
+            f"{c} " + " / ".join(f"{balance.counts[s][c]:,}" for s in splits) for c in DIFFICULTY_CLASSES
+        )
         first = next((r for r in self.rows_of(setting) if r.no_class), None)
         if first is not None and first.no_class is not None:
-            none = " / ".join(f"{first.no_class[s][0]:,} ({_share(*first.no_class[s])})" for s in splits
-                              if s in first.no_class)
+            none = " / ".join(
+                f"{first.no_class[s][0]:,} ({_share(*first.no_class[s])})"
+                for s in splits
+                if s in first.no_class
+            )
             counts += f" · {NO_CLASS} (no 6 s value, never balanced) {none}"
         labels = " / ".join("Seen" if s == SEEN_SPLIT else "Unseen" for s in splits)
         parts.append(f"Scored agents ({labels}): {counts}.")
@@ -221,8 +253,10 @@ class DemoTable:
             return [f"failed: {row.message}"]
         ref = self.references.get(row.setting)
         cells = []
-        for values, relative, is_seen in ((row.seen, row.relative_seen, True),
-                                          (row.unseen, row.relative_unseen, False)):
+        for values, relative, is_seen in (
+            (row.seen, row.relative_seen, True),
+            (row.unseen, row.relative_unseen, False),
+        ):
             for m in GAP_METRICS:
                 if values is None:
                     cells.append("n/a")
@@ -237,8 +271,11 @@ class DemoTable:
     @staticmethod
     def header() -> list[str]:
         """Column titles of the text and Markdown tables."""
-        return ["Method", *(f"{split} {METRIC_SHORT[m]}" for split in ("Seen", "Unseen") for m in GAP_METRICS),
-                "Own gap [95% CI]"]
+        return [
+            "Method",
+            *(f"{split} {METRIC_SHORT[m]}" for split in ("Seen", "Unseen") for m in GAP_METRICS),
+            "Own gap [95% CI]",
+        ]
 
     def text(self) -> str:
         """Plain-text table, one block per setting."""
@@ -255,22 +292,31 @@ class DemoTable:
             lines.append("  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip())
             lines.append("  ".join("-" * w for w in widths))
             for r in rows:
-                lines.append("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() if len(r) == len(header)
-                             else f"{r[0].ljust(widths[0])}  {r[1]}")
+                lines.append(
+                    "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip()
+                    if len(r) == len(header)
+                    else f"{r[0].ljust(widths[0])}  {r[1]}"
+                )
             if self.classes_line(setting):
                 lines.append(self.classes_line(setting))
         if self.budget:
             lines += ["", self.budget]
-        lines.append("Own gap: mean relative change of a method's Unseen over its own Seen values (ADE, FDE, "
-                     "Brier-FDE).")
+        lines.append(
+            "Own gap: mean relative change of a method's Unseen over its own Seen values (ADE, FDE, "
+            "Brier-FDE)."
+        )
         return "\n".join(lines)
 
     def markdown(self) -> str:
         """GitHub Markdown, one table per setting."""
         lines = [f"# Demo results: {self.dataset} v{self.version}", ""]
         for setting in self.settings():
-            lines += [f"## {self._caption(setting)}", "", "| " + " | ".join(self.header()) + " |",
-                      "|" + "---|" * len(self.header())]
+            lines += [
+                f"## {self._caption(setting)}",
+                "",
+                "| " + " | ".join(self.header()) + " |",
+                "|" + "---|" * len(self.header()),
+            ]
             for row in self.rows_of(setting):
                 cells = self._cells(row)
                 if len(cells) == 1:
@@ -292,26 +338,41 @@ class DemoTable:
             for row in self.rows_of(setting):
                 cells = self._cells(row)
                 if len(cells) == 1:
-                    tds = f'<td colspan="{len(self.header()) - 1}" class="failed">{html.escape(cells[0])}</td>'
+                    tds = (
+                        f'<td colspan="{len(self.header()) - 1}" class="failed">{html.escape(cells[0])}</td>'
+                    )
                 else:
                     tds = "".join(f"<td>{html.escape(c)}</td>" for c in cells)
-                body.append(f"<tr><th scope=\"row\">{html.escape(row.name)}</th>{tds}</tr>")
-            parts.append(f"<table><caption>{html.escape(self._caption(setting))}</caption><thead><tr>{head}"
-                         f"</tr></thead><tbody>{''.join(body)}</tbody></table>")
+                body.append(f'<tr><th scope="row">{html.escape(row.name)}</th>{tds}</tr>')
+            parts.append(
+                f"<table><caption>{html.escape(self._caption(setting))}</caption><thead><tr>{head}"
+                f"</tr></thead><tbody>{''.join(body)}</tbody></table>"
+            )
             if self.classes_line(setting):
                 parts.append(f'<p class="classes">{html.escape(self.classes_line(setting))}</p>')
         return "\n".join(parts)
 
     def to_dict(self) -> dict[str, Any]:
         """The table as JSON-ready values."""
-        return {"dataset": self.dataset, "version": self.version, "references": dict(self.references),
-                "budget": self.budget, "rows": [r.to_dict() for r in self.rows],
-                "classes": {s: b.to_dict() for s, b in self.balances.items()}}
+        return {
+            "dataset": self.dataset,
+            "version": self.version,
+            "references": dict(self.references),
+            "budget": self.budget,
+            "rows": [r.to_dict() for r in self.rows],
+            "classes": {s: b.to_dict() for s, b in self.balances.items()},
+        }
 
 
-def build_table(rows: Sequence[TableRow], dataset: str, version: str, *, budget: str = "",
-                reference: str | None = REFERENCE_METHOD,
-                balances: Mapping[str, ClassBalance] | None = None) -> DemoTable:
+def build_table(
+    rows: Sequence[TableRow],
+    dataset: str,
+    version: str,
+    *,
+    budget: str = "",
+    reference: str | None = REFERENCE_METHOD,
+    balances: Mapping[str, ClassBalance] | None = None,
+) -> DemoTable:
     """Group rows by setting and fill their relative changes against ``reference``'s Seen values.
 
     The rows of a setting must average the same difficulty classes (``rebalance_together``; the
@@ -324,8 +385,14 @@ def build_table(rows: Sequence[TableRow], dataset: str, version: str, *, budget:
         if filled:
             references[setting] = used
             out.extend(filled)
-    return DemoTable(dataset=dataset, version=version, rows=tuple(out), references=references, budget=budget,
-                     balances=dict(balances or {}))
+    return DemoTable(
+        dataset=dataset,
+        version=version,
+        rows=tuple(out),
+        references=references,
+        budget=budget,
+        balances=dict(balances or {}),
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -346,16 +413,25 @@ def plot_results(table: DemoTable, path: str | os.PathLike[str], metric: str = F
     import numpy as np
 
     settings = table.settings()
-    fig, axes = plt.subplots(1, max(len(settings), 1), figsize=(6.0 * max(len(settings), 1), 4.2), squeeze=False)
+    fig, axes = plt.subplots(
+        1, max(len(settings), 1), figsize=(6.0 * max(len(settings), 1), 4.2), squeeze=False
+    )
     for ax, setting in zip(axes[0], settings):
         rows = [r for r in table.rows_of(setting) if r.status == "ok"]
         x = np.arange(len(rows), dtype=np.float64)
         for offset, split, values_of, ci_of, color in (
-                (-0.2, "Seen", lambda r: r.seen, lambda r: r.seen_ci, "#4c72b0"),
-                (0.2, "Unseen", lambda r: r.unseen, lambda r: r.unseen_ci, "#dd8452")):
-            heights = np.array([values_of(r)[metric] if values_of(r) else np.nan for r in rows], dtype=np.float64)
-            low = np.array([heights[i] - ci_of(r)[metric][0] if ci_of(r) else 0.0 for i, r in enumerate(rows)])
-            high = np.array([ci_of(r)[metric][1] - heights[i] if ci_of(r) else 0.0 for i, r in enumerate(rows)])
+            (-0.2, "Seen", lambda r: r.seen, lambda r: r.seen_ci, "#4c72b0"),
+            (0.2, "Unseen", lambda r: r.unseen, lambda r: r.unseen_ci, "#dd8452"),
+        ):
+            heights = np.array(
+                [values_of(r)[metric] if values_of(r) else np.nan for r in rows], dtype=np.float64
+            )
+            low = np.array(
+                [heights[i] - ci_of(r)[metric][0] if ci_of(r) else 0.0 for i, r in enumerate(rows)]
+            )
+            high = np.array(
+                [ci_of(r)[metric][1] - heights[i] if ci_of(r) else 0.0 for i, r in enumerate(rows)]
+            )
             errors = np.nan_to_num(np.stack([low, high]), nan=0.0).clip(min=0.0)
             ax.bar(x + offset, heights, width=0.4, label=split, color=color, yerr=errors, capsize=3)
         ax.set_xticks(x, [r.name for r in rows], rotation=25, ha="right")
@@ -404,16 +480,23 @@ class ReportSection:
 def embed_png(path: str | os.PathLike[str], caption: str) -> str:
     """A ``<figure>`` holding the PNG at ``path`` as a base64 data URI."""
     data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
-    return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
-            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+    return (
+        f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+        f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+    )
 
 
-def html_table(header: Sequence[str], rows: Sequence[Sequence[str]], *, raw_columns: Sequence[int] = ()) -> str:
+def html_table(
+    header: Sequence[str], rows: Sequence[Sequence[str]], *, raw_columns: Sequence[int] = ()
+) -> str:
     """A plain HTML table; cells are escaped except in ``raw_columns``."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join(
-        "<tr>" + "".join(f"<td>{c if i in raw_columns else html.escape(c)}</td>" for i, c in enumerate(row)) + "</tr>"
-        for row in rows)
+        "<tr>"
+        + "".join(f"<td>{c if i in raw_columns else html.escape(c)}</td>" for i, c in enumerate(row))
+        + "</tr>"
+        for row in rows
+    )
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
@@ -422,17 +505,25 @@ def status_html(status: str) -> str:
     return f'<span class="status-{html.escape(status)}">{html.escape(status)}</span>'
 
 
-def write_report_html(path: str | os.PathLike[str], title: str, subtitle: str,
-                      sections: Sequence[ReportSection], *, extra_css: str = "") -> Path:
+def write_report_html(
+    path: str | os.PathLike[str],
+    title: str,
+    subtitle: str,
+    sections: Sequence[ReportSection],
+    *,
+    extra_css: str = "",
+) -> Path:
     """Write a self-contained HTML page (inline CSS, no scripts, no external resources).
 
     ``extra_css`` is appended to the page's style sheet.
     """
     blocks = "\n".join(f"<section><h2>{html.escape(s.title)}</h2>\n{s.body}\n</section>" for s in sections)
-    page = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
-            f"<title>{html.escape(title)}</title><style>{_CSS}{extra_css}</style></head>\n<body>"
-            f"<h1>{html.escape(title)}</h1><p class=\"meta\">{html.escape(subtitle)}</p>\n{blocks}\n</body></html>\n")
+    page = (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f'<meta name="viewport" content="width=device-width, initial-scale=1">'
+        f"<title>{html.escape(title)}</title><style>{_CSS}{extra_css}</style></head>\n<body>"
+        f'<h1>{html.escape(title)}</h1><p class="meta">{html.escape(subtitle)}</p>\n{blocks}\n</body></html>\n'
+    )
     out = Path(path)
     atomic_write_text(out, page)
     return out

@@ -80,13 +80,17 @@ class FrozenRecipe:
     @property
     def split_config(self) -> SplitConfig:
         """The split configuration of the build."""
-        return SplitConfig(seed=self.split_seed, closed_world_rule=self.closed_world_rule,
-                           final_step=self.final_step)
+        return SplitConfig(
+            seed=self.split_seed, closed_world_rule=self.closed_world_rule, final_step=self.final_step
+        )
 
     def commands(self, work: str = "work") -> list[str]:
         """The CLI commands that build this benchmark from nothing, in order."""
-        rule = "" if self.closed_world_rule == SplitConfig.closed_world_rule else (
-            f" --closed-world-rule {self.closed_world_rule}")
+        rule = (
+            ""
+            if self.closed_world_rule == SplitConfig.closed_world_rule
+            else (f" --closed-world-rule {self.closed_world_rule}")
+        )
         rule += "" if self.final_step == SplitConfig.final_step else f" --final-step {self.final_step}"
         generator = "" if self.generator == "v1" else f" --generator {self.generator}"
         return [
@@ -94,7 +98,8 @@ class FrozenRecipe:
             "--workers 2",
             f"longcomp characterize {work}/db --out {work}/features --agents {self.agents} --workers 2",
             f"longcomp label {work}/features --out {work}/contexts --seed {self.context_seed}"
-            + "".join(f" --{_LABEL_FLAGS[name]} {value}" for name, value in self.context_options) + " --workers 2",
+            + "".join(f" --{_LABEL_FLAGS[name]} {value}" for name, value in self.context_options)
+            + " --workers 2",
             f"longcomp make-splits --features {work}/features --contexts {work}/contexts --setting both "
             f"--out splits --seed {self.split_seed} --dataset {self.dataset} --version {self.version} "
             f"--db {work}/db{rule}",
@@ -104,27 +109,42 @@ class FrozenRecipe:
         """The commands that rebuild the benchmark with its shipped context model (no refit)."""
         commands = self.commands(work)
         if self.ships_context_model:
-            commands[2] = (f"longcomp label {work}/features --out {work}/contexts "
-                           f"--model {self.dataset}/v{self.version}")
+            commands[2] = (
+                f"longcomp label {work}/features --out {work}/contexts --model {self.dataset}/v{self.version}"
+            )
         return commands
 
 
 # `longcomp label` flag of each ContextConfig field a recipe may set.
-_LABEL_FLAGS: Final = {"n_fits": "fits", "stability_bootstraps": "bootstraps", "max_fit_agents": "max-fit-agents",
-                       "dec_init": "dec-init", "size": "size"}
+_LABEL_FLAGS: Final = {
+    "n_fits": "fits",
+    "stability_bootstraps": "bootstraps",
+    "max_fit_agents": "max-fit-agents",
+    "dec_init": "dec-init",
+    "size": "size",
+}
 
 FROZEN_RECIPES: Final = {
-    ("longcomp-synth", "1"): FrozenRecipe(dataset="longcomp-synth", version="1", scenarios=1500,
-                                          closed_world_rule="alternate", final_step="first_reaching",
-                                          ships_context_model=False,
-                                          context_options=(("n_fits", 1), ("dec_init", "kmeans"))),
+    ("longcomp-synth", "1"): FrozenRecipe(
+        dataset="longcomp-synth",
+        version="1",
+        scenarios=1500,
+        closed_world_rule="alternate",
+        final_step="first_reaching",
+        ships_context_model=False,
+        context_options=(("n_fits", 1), ("dec_init", "kmeans")),
+    ),
     # v2: generator v2's difficulty tail, sized so that every difficulty class holds at least
     # min_class_agents scored agents in both test splits of both settings (docs/splits.md).
     # Each space is fitted on at most 10,000 agents (the paper fits on a sample too), with the
     # medoid of three anchored fits (docs/contexts.md, Stability of a refit).
-    ("longcomp-synth", "2"): FrozenRecipe(dataset="longcomp-synth", version="2", scenarios=10000, generator="v2",
-                                          context_options=(("n_fits", 3), ("dec_init", "anchor"),
-                                                           ("max_fit_agents", 10000))),
+    ("longcomp-synth", "2"): FrozenRecipe(
+        dataset="longcomp-synth",
+        version="2",
+        scenarios=10000,
+        generator="v2",
+        context_options=(("n_fits", 3), ("dec_init", "anchor"), ("max_fit_agents", 10000)),
+    ),
 }
 
 
@@ -157,8 +177,10 @@ def materialize_hint(dataset: str, version: str) -> str:
     frozen = FROZEN_RECIPES.get((dataset, str(version)))
     if frozen is None:
         return ""
-    return (f"`longcomp materialize {benchmark_name(frozen)} --out DB` writes the database "
-            f"{dataset} v{version} was built from")
+    return (
+        f"`longcomp materialize {benchmark_name(frozen)} --out DB` writes the database "
+        f"{dataset} v{version} was built from"
+    )
 
 
 @dataclass(frozen=True)
@@ -209,12 +231,16 @@ class ContentCheck:
 
     @property
     def ok(self) -> bool:
-        return (self.kalman_max_abs_diff_m <= CONTENT_TOLERANCE_M and self.undefined_mismatches == 0
-                and self.class_mismatches == 0)
+        return (
+            self.kalman_max_abs_diff_m <= CONTENT_TOLERANCE_M
+            and self.undefined_mismatches == 0
+            and self.class_mismatches == 0
+        )
 
 
-def verify_database_content(db: str | os.PathLike[str], frozen: FrozenRecipe,
-                            splits_dir: str | os.PathLike[str] | None = None) -> ContentCheck:
+def verify_database_content(
+    db: str | os.PathLike[str], frozen: FrozenRecipe, splits_dir: str | os.PathLike[str] | None = None
+) -> ContentCheck:
     """Recompute every manifest agent's Kalman difficulty from ``db`` and compare with the manifests.
 
     A database generated on a CPU whose vector math rounds differently is not byte-identical to
@@ -234,7 +260,9 @@ def verify_database_content(db: str | os.PathLike[str], frozen: FrozenRecipe,
     table, _, _ = load_setting("closed_world", frozen.dataset, frozen.version, splits_dir)
     sid = np.asarray(table.column("scenario_id").to_pylist(), dtype=str)
     tid = np.asarray(table.column("track_id").to_pylist(), dtype=np.int64)
-    expected = np.stack([table.column(f"kalman_{h}s").to_numpy() for h in (2, 4, 6)], axis=1).astype(np.float64)
+    expected = np.stack([table.column(f"kalman_{h}s").to_numpy() for h in (2, 4, 6)], axis=1).astype(
+        np.float64
+    )
     classes = np.asarray(table.column("difficulty_class").to_pylist(), dtype=str)
     database = read_database(db)
     require_scenarios(database, sid, needed_by=benchmark_name(frozen))
@@ -249,13 +277,21 @@ def verify_database_content(db: str | os.PathLike[str], frozen: FrozenRecipe,
         where = np.argsort(ids, kind="stable")
         track_rows = where[np.searchsorted(ids[where], tid[rows])]
         now = scenario.current_time_index + 1
-        got[rows] = kalman_difficulty(scenario.tracks.position[track_rows, :now, :2],
-                                      scenario.tracks.valid[track_rows, :now], future, future_valid)
+        got[rows] = kalman_difficulty(
+            scenario.tracks.position[track_rows, :now, :2],
+            scenario.tracks.valid[track_rows, :now],
+            future,
+            future_valid,
+        )
     defined = (expected >= 0) & (got >= 0)
     diff = float(np.abs(expected - got)[defined].max(initial=0.0))
-    return ContentCheck(agents=len(sid), scenarios=len(bounds) - 1, kalman_max_abs_diff_m=diff,
-                        undefined_mismatches=int(((expected >= 0) != (got >= 0)).any(axis=1).sum()),
-                        class_mismatches=int((difficulty_class(got) != classes).sum()))
+    return ContentCheck(
+        agents=len(sid),
+        scenarios=len(bounds) - 1,
+        kalman_max_abs_diff_m=diff,
+        undefined_mismatches=int(((expected >= 0) != (got >= 0)).any(axis=1).sum()),
+        class_mismatches=int((difficulty_class(got) != classes).sum()),
+    )
 
 
 def card_fingerprint(frozen: FrozenRecipe, splits_dir: str | os.PathLike[str] | None = None) -> str:
@@ -274,7 +310,9 @@ def card_fingerprint(frozen: FrozenRecipe, splits_dir: str | os.PathLike[str] | 
             raise ManifestError(f"the card of {path} records no source database_fingerprint")
         found[setting] = str(value)
     if len(set(found.values())) != 1:
-        raise ManifestError(f"the cards of {benchmark_name(frozen)} record different database fingerprints: {found}")
+        raise ManifestError(
+            f"the cards of {benchmark_name(frozen)} record different database fingerprints: {found}"
+        )
     return found["closed_world"]
 
 
@@ -312,8 +350,9 @@ def materialize(
     start = time.perf_counter()
     expected = card_fingerprint(frozen, splits_dir)
     executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
-    db = write_synthetic_database(out, frozen.scenarios, seed=frozen.synth_seed, config=frozen.synth_config,
-                                  executor=executor)
+    db = write_synthetic_database(
+        out, frozen.scenarios, seed=frozen.synth_seed, config=frozen.synth_config, executor=executor
+    )
     fingerprint = database_fingerprint(db)
     if fingerprint == expected:
         return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start)
@@ -326,8 +365,9 @@ def materialize(
             f"{content.kalman_max_abs_diff_m:.3g} m apart): it is not the database the benchmark was built from "
             "(was it generated by another version of the generator?)"
         )
-    return Materialized(Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start, exact=False,
-                        content=content)
+    return Materialized(
+        Path(db), frozen.scenarios, fingerprint, time.perf_counter() - start, exact=False, content=content
+    )
 
 
 def regenerate(
@@ -365,22 +405,40 @@ def regenerate(
 
     refit = (not frozen.ships_context_model) if refit is None else refit
     if not refit and not frozen.ships_context_model:
-        raise ConfigError(f"{frozen.dataset} v{frozen.version} ships no context model; regenerate it with refit=True")
+        raise ConfigError(
+            f"{frozen.dataset} v{frozen.version} ships no context model; regenerate it with refit=True"
+        )
     work = Path(work_dir)
     executor = get_executor("process" if workers > 1 else "sequential", workers=workers, progress=progress)
-    db = write_synthetic_database(work / "db", scenarios or frozen.scenarios, seed=frozen.synth_seed,
-                                  config=frozen.synth_config, executor=executor)
-    features = characterize_database(db, work / "features", FeatureConfig(), agents=frozen.agents,
-                                     executor=executor)
+    db = write_synthetic_database(
+        work / "db",
+        scenarios or frozen.scenarios,
+        seed=frozen.synth_seed,
+        config=frozen.synth_config,
+        executor=executor,
+    )
+    features = characterize_database(
+        db, work / "features", FeatureConfig(), agents=frozen.agents, executor=executor
+    )
     model = None if refit else load_context_model(frozen.dataset, frozen.version, splits_dir)
-    contexts = label_features(features, work / "contexts", frozen.context_config, progress=progress, model=model,
-                              executor=executor)
+    contexts = label_features(
+        features, work / "contexts", frozen.context_config, progress=progress, model=model, executor=executor
+    )
     splits = work / "splits"
     commands = frozen.commands(str(work)) if refit else frozen.regeneration_commands(str(work))
     # A regeneration is the frozen name by construction; where it differs from the shipped
     # manifests (a refit on another CPU), the cards record that they shadow the shipped ones.
-    build_settings(features, contexts, splits, config=frozen.split_config, command=" && ".join(commands),
-                   dataset=frozen.dataset, version=frozen.version, db=db, allow_shadowing=True)
+    build_settings(
+        features,
+        contexts,
+        splits,
+        config=frozen.split_config,
+        command=" && ".join(commands),
+        dataset=frozen.dataset,
+        version=frozen.version,
+        db=db,
+        allow_shadowing=True,
+    )
     return splits
 
 
@@ -411,6 +469,8 @@ def compare_to_frozen(
 def _whole_setting(load_split: Any, setting: str, frozen: FrozenRecipe, splits_dir: Any) -> tuple[Any, str]:
     import pyarrow as pa
 
-    parts = [load_split(setting, name, frozen.dataset, frozen.version, splits_dir=splits_dir)
-             for name in ("train", "val", "test_seen", "test_unseen")]
+    parts = [
+        load_split(setting, name, frozen.dataset, frozen.version, splits_dir=splits_dir)
+        for name in ("train", "val", "test_seen", "test_unseen")
+    ]
     return pa.concat_tables([p.manifest for p in parts]), parts[0].card["content_sha256"]

@@ -74,8 +74,12 @@ class ProcessExecutor:
         # The kernel's parent-death signal follows the *thread* that starts a worker: use it only
         # when that is the main thread (workers are started here, by submit), else rely on polling.
         on_main_thread = threading.current_thread() is threading.main_thread()
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=exit_with_parent,
-                                    initargs=(os.getpid(), on_main_thread)) as pool:
+        with cf.ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=ctx,
+            initializer=exit_with_parent,
+            initargs=(os.getpid(), on_main_thread),
+        ) as pool:
             futures = [pool.submit(fn, item) for item in items]
             with tqdm(total=len(futures), desc=desc, disable=not self.progress, leave=False) as bar:
                 for future in futures:
@@ -134,7 +138,9 @@ def exit_with_parent(parent_pid: int, parent_death_signal: bool = True) -> None:
             pass
     if os.getppid() != parent_pid:  # the parent died before the signal was armed
         os._exit(1)
-    threading.Thread(target=_watch_parent, args=(parent_pid,), name="longcomp-parent-watch", daemon=True).start()
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid,), name="longcomp-parent-watch", daemon=True
+    ).start()
 
 
 def _watch_parent(parent_pid: int) -> None:

@@ -19,9 +19,12 @@ def _sources() -> list[Path]:
 
 
 def test_no_module_cites_a_reference_sheet_outside_the_repository():
-    offenders = [f"{p.relative_to(PACKAGE_ROOT)}:{i}" for p in _sources()
-                 for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
-                 if OUTSIDE_REFERENCE.search(line)]
+    offenders = [
+        f"{p.relative_to(PACKAGE_ROOT)}:{i}"
+        for p in _sources()
+        for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if OUTSIDE_REFERENCE.search(line)
+    ]
     assert offenders == []
 
 

@@ -25,7 +25,8 @@ def _module_name(path: Path) -> str:
 
 def _is_type_checking(test: ast.expr) -> bool:
     return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def _module_level_imports(tree: ast.Module) -> list[ast.Import | ast.ImportFrom]:
@@ -67,7 +68,9 @@ def import_graph() -> dict[str, set[str]]:
                     source = ".".join(anchor + ([node.module] if node.module else []))
                 else:
                     source = node.module or ""
-                targets = [f"{source}.{a.name}" if f"{source}.{a.name}" in files else source for a in node.names]
+                targets = [
+                    f"{source}.{a.name}" if f"{source}.{a.name}" in files else source for a in node.names
+                ]
             for target in targets:
                 # "import a.b.c" also runs a and a.b: the nearest known module stands for it.
                 while target and target not in files:

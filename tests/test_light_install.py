@@ -69,28 +69,64 @@ def _link_distribution(name: str, site: Path) -> None:
 def bare_python(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("hatchling")
     root = tmp_path_factory.mktemp("bare")
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
-                    str(root / "wheel"), str(REPO)], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(root / "wheel"),
+            str(REPO),
+        ],
+        check=True,
+    )
     wheel = next((root / "wheel").glob("longcomp_bench-*.whl"))
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(root / "venv")], check=True)
     python = root / "venv" / "bin" / "python"
-    site = Path(subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                               capture_output=True, text=True, check=True).stdout.strip())
+    site = Path(
+        subprocess.run(
+            [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    )
     for name in ("numpy", "pyarrow"):
         _link_distribution(name, site)
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-compile", "-q", "--target", str(site),
-                    str(wheel)], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-compile",
+            "-q",
+            "--target",
+            str(site),
+            str(wheel),
+        ],
+        check=True,
+    )
     return python
 
 
 def _run(python: Path, code: str, *args: str) -> subprocess.CompletedProcess:
     # -I: no user site, no PYTHONPATH, no current folder: only what the environment holds.
-    return subprocess.run([str(python), "-I", "-c", code, *args], capture_output=True, text=True, cwd=python.parent)
+    return subprocess.run(
+        [str(python), "-I", "-c", code, *args], capture_output=True, text=True, cwd=python.parent
+    )
 
 
 def test_the_environment_is_bare(bare_python: Path) -> None:
     for module in ("tqdm", "scipy", "torch", "pandas", "sklearn", "matplotlib", "datasets"):
-        assert _run(bare_python, f"import {module}").returncode != 0, f"{module} is importable in the bare environment"
+        assert _run(bare_python, f"import {module}").returncode != 0, (
+            f"{module} is importable in the bare environment"
+        )
     assert _run(bare_python, "import numpy, pyarrow, longcomp_bench").returncode == 0
     assert sysconfig.get_paths()["purelib"] not in _run(bare_python, "import sys; print(sys.path)").stdout
 

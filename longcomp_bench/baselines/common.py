@@ -70,12 +70,15 @@ class InMemoryScenarios:
         """The loaded scenario with id ``scenario_id``; ``ManifestError`` naming it when absent."""
         found = self._by_id.get(scenario_id)  # type: ignore[attr-defined]
         if found is None:
-            raise ManifestError(f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios")
+            raise ManifestError(
+                f"scenario {scenario_id!r} is not among the {len(self.scenarios)} given scenarios"
+            )
         return found
 
 
-def as_source(scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario] | str | os.PathLike[str],
-              ) -> ScenarioSource:
+def as_source(
+    scenarios: ScenarioSource | Sequence[Scenario] | Iterable[Scenario] | str | os.PathLike[str],
+) -> ScenarioSource:
     """A by-id view of a database folder (opened lazily), a ``ScenarioSource`` or loaded scenarios."""
     if isinstance(scenarios, (str, os.PathLike)):
         from longcomp_bench.io.database import read_database
@@ -126,7 +129,9 @@ def track_rows(scenario: Scenario, track_ids: Int64Array) -> Int64Array:
     track_ids = np.asarray(track_ids, dtype=np.int64)
     if len(ids) == 0:
         if len(track_ids):
-            raise ManifestError(f"track {int(track_ids[0])} is not in scenario {scenario.scenario_id!r} (no tracks)")
+            raise ManifestError(
+                f"track {int(track_ids[0])} is not in scenario {scenario.scenario_id!r} (no tracks)"
+            )
         return np.zeros(0, dtype=np.int64)
     order = np.argsort(ids, kind="stable")
     pos = np.clip(np.searchsorted(ids[order], track_ids), 0, len(ids) - 1)
@@ -199,7 +204,7 @@ def group_keys(scenario_ids: StrArray, track_ids: Int64Array) -> list[tuple[str,
     bounds = np.searchsorted(inverse[by_scenario], np.arange(len(unique) + 1))
     groups = []
     for u in np.argsort(first, kind="stable"):
-        positions = by_scenario[bounds[u]:bounds[u + 1]]
+        positions = by_scenario[bounds[u] : bounds[u + 1]]
         groups.append((str(unique[u]), positions, track_ids[positions]))
     return groups
 
@@ -248,7 +253,9 @@ class Predictions:
     def __post_init__(self) -> None:
         n = len(self.scenario_id)
         if self.trajectories.shape != (n, NUM_MODES, T_FUT, 2):
-            raise SubmissionError(f"trajectories have shape {self.trajectories.shape}, expected ({n}, 6, 80, 2)")
+            raise SubmissionError(
+                f"trajectories have shape {self.trajectories.shape}, expected ({n}, 6, 80, 2)"
+            )
         if self.probabilities.shape != (n, NUM_MODES):
             raise SubmissionError(f"probabilities have shape {self.probabilities.shape}, expected ({n}, 6)")
         if len(self.track_id) != n:
@@ -281,25 +288,56 @@ class Predictions:
 
     def take(self, rows: np.ndarray) -> Predictions:
         """The forecasts of the agents at ``rows`` (indices or a boolean mask), in that order."""
-        return Predictions(self.scenario_id[rows], self.track_id[rows], self.trajectories[rows],
-                           self.probabilities[rows])
+        return Predictions(
+            self.scenario_id[rows], self.track_id[rows], self.trajectories[rows], self.probabilities[rows]
+        )
 
-    def to_submission(self, *, dataset: str, setting: str, split: str, method: str, manifest_sha256: str,
-                      extra: dict[str, Any] | None = None) -> Submission:
+    def to_submission(
+        self,
+        *,
+        dataset: str,
+        setting: str,
+        split: str,
+        method: str,
+        manifest_sha256: str,
+        extra: dict[str, Any] | None = None,
+    ) -> Submission:
         """The evaluator's ``Submission`` holding these forecasts, with its meta fields."""
         from longcomp_bench.evaluation.submission import Submission
 
         return Submission.from_arrays(
-            self.scenario_id, self.track_id, self.trajectories, self.probabilities,
-            dataset=dataset, setting=setting, split=split, method=method, manifest_sha256=manifest_sha256,
+            self.scenario_id,
+            self.track_id,
+            self.trajectories,
+            self.probabilities,
+            dataset=dataset,
+            setting=setting,
+            split=split,
+            method=method,
+            manifest_sha256=manifest_sha256,
             extra=extra,
         )
 
-    def write(self, path: str | Path, *, dataset: str, setting: str, split: str, method: str,
-              manifest_sha256: str, extra: dict[str, Any] | None = None) -> Path:
+    def write(
+        self,
+        path: str | Path,
+        *,
+        dataset: str,
+        setting: str,
+        split: str,
+        method: str,
+        manifest_sha256: str,
+        extra: dict[str, Any] | None = None,
+    ) -> Path:
         """Write a submission file (``.npz`` or ``.parquet`` by suffix), replacing one already there."""
-        submission = self.to_submission(dataset=dataset, setting=setting, split=split, method=method,
-                                        manifest_sha256=manifest_sha256, extra=extra)
+        submission = self.to_submission(
+            dataset=dataset,
+            setting=setting,
+            split=split,
+            method=method,
+            manifest_sha256=manifest_sha256,
+            extra=extra,
+        )
         return submission.write(Path(path), overwrite=True)
 
 

@@ -25,8 +25,9 @@ from longcomp_bench.baselines.common import (
 from longcomp_bench.typing import BoolArray, Float32Array, FloatArray, Int64Array, StrArray
 
 
-def last_state(history_xy: FloatArray, history_velocity: FloatArray,
-               history_valid: BoolArray) -> tuple[FloatArray, FloatArray, Int64Array]:
+def last_state(
+    history_xy: FloatArray, history_velocity: FloatArray, history_valid: BoolArray
+) -> tuple[FloatArray, FloatArray, Int64Array]:
     """Position and velocity at the last valid history step of each agent.
 
     Args:
@@ -55,8 +56,9 @@ def last_state(history_xy: FloatArray, history_velocity: FloatArray,
     return position.astype(np.float64), velocity, elapsed.astype(np.int64)
 
 
-def constant_velocity(history_xy: FloatArray, history_velocity: FloatArray, history_valid: BoolArray,
-                      *, n_future: int = T_FUT) -> tuple[Float32Array, Float32Array]:
+def constant_velocity(
+    history_xy: FloatArray, history_velocity: FloatArray, history_valid: BoolArray, *, n_future: int = T_FUT
+) -> tuple[Float32Array, Float32Array]:
     """Constant-velocity forecasts of N agents at once.
 
     Args:

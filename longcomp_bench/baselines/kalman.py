@@ -81,8 +81,9 @@ class KalmanConfig(ConfigBase):
         return weights / weights.sum()
 
 
-def _measured_velocity(history_xy: FloatArray, history_velocity: FloatArray,
-                       history_valid: BoolArray) -> Float64Array:
+def _measured_velocity(
+    history_xy: FloatArray, history_velocity: FloatArray, history_valid: BoolArray
+) -> Float64Array:
     """(N, T, 2) recorded velocities, with non-finite ones replaced by backward differences of positions."""
     velocity = np.asarray(history_velocity, dtype=np.float64).copy()
     diff = np.zeros_like(velocity)
@@ -96,19 +97,28 @@ def _make_filter(config: KalmanConfig, n: int) -> KalmanFilter:
     kf = KalmanFilter(dim_x=4, dim_z=4)
     kf.F = np.array([[1, 0, DT, 0], [0, 1, 0, DT], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
     kf.H = np.eye(4)
-    r = np.array([config.position_std_m, config.position_std_m,
-                  config.velocity_std_mps, config.velocity_std_mps]) ** 2
+    r = (
+        np.array(
+            [config.position_std_m, config.position_std_m, config.velocity_std_mps, config.velocity_std_mps]
+        )
+        ** 2
+    )
     kf.R = np.diag(r)
     kf.P = np.diag(r)
     # State order is [x, y, vx, vy]; block_size=2 with order_by_dim=False interleaves to match it.
-    kf.Q = Q_discrete_white_noise(dim=2, dt=DT, var=config.accel_noise_mps2**2, block_size=2,
-                                  order_by_dim=False)
+    kf.Q = Q_discrete_white_noise(
+        dim=2, dt=DT, var=config.accel_noise_mps2**2, block_size=2, order_by_dim=False
+    )
     kf.x = np.zeros((4, n))
     return kf
 
 
-def filter_states(history_xy: FloatArray, history_velocity: FloatArray, history_valid: BoolArray,
-                  config: KalmanConfig = KalmanConfig()) -> tuple[Float64Array, Float64Array]:
+def filter_states(
+    history_xy: FloatArray,
+    history_velocity: FloatArray,
+    history_valid: BoolArray,
+    config: KalmanConfig = KalmanConfig(),
+) -> tuple[Float64Array, Float64Array]:
     """Filtered position and velocity at the current (last) history step of every agent.
 
     Args:
@@ -149,8 +159,14 @@ def filter_states(history_xy: FloatArray, history_velocity: FloatArray, history_
     return position, out[:, 2:]
 
 
-def rollout(position: FloatArray, velocity: FloatArray, heading: FloatArray,
-            modes: FloatArray, *, n_future: int = T_FUT) -> Float64Array:
+def rollout(
+    position: FloatArray,
+    velocity: FloatArray,
+    heading: FloatArray,
+    modes: FloatArray,
+    *,
+    n_future: int = T_FUT,
+) -> Float64Array:
     """Unicycle roll-outs with constant acceleration and yaw rate, for every agent and mode at once.
 
     Args:
@@ -173,9 +189,15 @@ def rollout(position: FloatArray, velocity: FloatArray, heading: FloatArray,
     return position[:, None, None, :] + np.cumsum(step, axis=2)
 
 
-def kalman_forecast(history_xy: FloatArray, history_velocity: FloatArray, history_heading: FloatArray,
-                    history_valid: BoolArray, config: KalmanConfig = KalmanConfig(),
-                    *, n_future: int = T_FUT) -> tuple[Float32Array, Float32Array]:
+def kalman_forecast(
+    history_xy: FloatArray,
+    history_velocity: FloatArray,
+    history_heading: FloatArray,
+    history_valid: BoolArray,
+    config: KalmanConfig = KalmanConfig(),
+    *,
+    n_future: int = T_FUT,
+) -> tuple[Float32Array, Float32Array]:
     """Six-mode Kalman forecasts of N agents.
 
     Args:
@@ -196,7 +218,9 @@ def kalman_forecast(history_xy: FloatArray, history_velocity: FloatArray, histor
     recorded = np.nan_to_num(np.asarray(history_heading, np.float64)[np.arange(n), last])
     moving = np.hypot(velocity[:, 0], velocity[:, 1]) >= config.min_speed_for_heading_mps
     heading = np.where(moving, np.arctan2(velocity[:, 1], velocity[:, 0]), recorded)
-    trajectories = rollout(position, velocity, heading, np.asarray(config.modes, np.float64), n_future=n_future)
+    trajectories = rollout(
+        position, velocity, heading, np.asarray(config.modes, np.float64), n_future=n_future
+    )
     probabilities = np.broadcast_to(config.mode_probabilities(), (n, NUM_MODES))
     return trajectories.astype(np.float32), probabilities.astype(np.float32)
 
@@ -210,8 +234,13 @@ class KalmanBaseline:
 
     def __call__(self, agents: FocalAgents) -> tuple[Float32Array, Float32Array]:
         """(N, 6, 80, 2) Kalman roll-outs and (N, 6) probabilities of ``agents``."""
-        return kalman_forecast(agents.history_xy, agents.history_velocity, agents.history_heading,
-                               agents.history_valid, self.config)
+        return kalman_forecast(
+            agents.history_xy,
+            agents.history_velocity,
+            agents.history_heading,
+            agents.history_valid,
+            self.config,
+        )
 
     def predict(self, source: ScenarioSource, scenario_ids: StrArray, track_ids: Int64Array) -> Predictions:
         """Forecast every agent of a split (``(N,)`` keys), streaming over its scenarios."""

@@ -115,9 +115,14 @@ class ReferencePlan:
     refit_config: ContextConfig = field(default_factory=lambda: REFIT_CONTEXTS)
 
     def __post_init__(self) -> None:
-        for name, values, allowed in (("methods", self.methods, VARIANTS), ("settings", self.settings, SETTING_NAMES)):
+        for name, values, allowed in (
+            ("methods", self.methods, VARIANTS),
+            ("settings", self.settings, SETTING_NAMES),
+        ):
             if not values or any(v not in allowed for v in values) or len(set(values)) != len(values):
-                raise ConfigError(f"{name} {list(values)}: expected distinct values among {', '.join(allowed)}")
+                raise ConfigError(
+                    f"{name} {list(values)}: expected distinct values among {', '.join(allowed)}"
+                )
         if self.preset not in PRESETS:
             raise ConfigError(f"unknown preset {self.preset!r}; expected one of {', '.join(PRESETS)}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
@@ -142,8 +147,13 @@ class ReferencePlan:
     def run_config(self, method: str, setting: str, seed: int, version: str) -> RunConfig:
         """The ``RunConfig`` of one run."""
         config = preset(self.preset, method, setting, dataset=self.dataset, version=version)
-        changes: dict[str, Any] = {"seed": seed, "epochs": self.run_epochs, "max_steps": self.max_steps,
-                                   "device": self.device, "num_workers": self.num_workers}
+        changes: dict[str, Any] = {
+            "seed": seed,
+            "epochs": self.run_epochs,
+            "max_steps": self.max_steps,
+            "device": self.device,
+            "num_workers": self.num_workers,
+        }
         if self.batch_size is not None:
             changes["batch_size"] = self.batch_size
         config = replace(config, train=replace(config.train, **changes))
@@ -153,10 +163,20 @@ class ReferencePlan:
             config = replace(config, model=self.model)  # RunConfig sets the method's variant
         return config
 
-    def command(self, db: str | os.PathLike[str], out: str | os.PathLike[str], version: str,
-                features: str | os.PathLike[str] | None = None) -> str:
+    def command(
+        self,
+        db: str | os.PathLike[str],
+        out: str | os.PathLike[str],
+        version: str,
+        features: str | os.PathLike[str] | None = None,
+    ) -> str:
         """The ``longcomp train-references`` command line of this plan (recorded in the entries)."""
-        words = ["longcomp train-references", f"--dataset {self.dataset}", f"--version {version}", f"--db {db}"]
+        words = [
+            "longcomp train-references",
+            f"--dataset {self.dataset}",
+            f"--version {version}",
+            f"--db {db}",
+        ]
         if features is not None:
             words.append(f"--features {features}")
         words += [f"--out {out}", f"--preset {self.preset}", f"--epochs {self.run_epochs}"]
@@ -164,8 +184,12 @@ class ReferencePlan:
             words.append(f"--max-steps {self.max_steps}")
         if self.batch_size is not None:
             words.append(f"--batch-size {self.batch_size}")
-        words += ["--seeds " + " ".join(map(str, self.seeds)), f"--device {self.device}",
-                  f"--threads {self.threads}", f"--parallel {self.parallel}"]
+        words += [
+            "--seeds " + " ".join(map(str, self.seeds)),
+            f"--device {self.device}",
+            f"--threads {self.threads}",
+            f"--parallel {self.parallel}",
+        ]
         if tuple(self.methods) != VARIANTS:
             words.append("--methods " + " ".join(self.methods))
         if tuple(self.settings) != SETTING_NAMES:
@@ -218,12 +242,25 @@ class RunStats:
         head = f"{self.method} {self.setting} seed {self.seed}: {self.status}"
         if self.status == "skipped":
             return f"{head} ({self.steps} steps, finished before)"
-        speed = "no step left" if self.samples_per_s is None else f"{self.samples_per_s:.1f} samples/s" + (
-            "" if self.samples_per_cpu_s is None else f" ({self.samples_per_cpu_s:.1f} per CPU-second)")
-        memory = (f"peak {self.memory_kind} {self.peak_memory_bytes / 2**30:.2f} GiB"
-                  if self.peak_memory_bytes is not None else "peak memory unknown")
-        return (f"{head}, {self.steps_now} of {self.steps} steps now, {speed}, {memory}, wall {self.wall_s:.0f} s"
-                + ("" if self.val_brier_min_fde is None else f", best val Brier-minFDE {self.val_brier_min_fde:.3f}"))
+        speed = (
+            "no step left"
+            if self.samples_per_s is None
+            else f"{self.samples_per_s:.1f} samples/s"
+            + ("" if self.samples_per_cpu_s is None else f" ({self.samples_per_cpu_s:.1f} per CPU-second)")
+        )
+        memory = (
+            f"peak {self.memory_kind} {self.peak_memory_bytes / 2**30:.2f} GiB"
+            if self.peak_memory_bytes is not None
+            else "peak memory unknown"
+        )
+        return (
+            f"{head}, {self.steps_now} of {self.steps} steps now, {speed}, {memory}, wall {self.wall_s:.0f} s"
+            + (
+                ""
+                if self.val_brier_min_fde is None
+                else f", best val Brier-minFDE {self.val_brier_min_fde:.3f}"
+            )
+        )
 
 
 @dataclass(frozen=True)
@@ -250,7 +287,9 @@ class ReferencesResult:
 # ------------------------------------------------------------------------------------------------
 
 
-def newest_version(dataset: str, settings: Sequence[str], splits_dir: str | os.PathLike[str] | None = None) -> str:
+def newest_version(
+    dataset: str, settings: Sequence[str], splits_dir: str | os.PathLike[str] | None = None
+) -> str:
     """The newest split version of ``dataset`` that ``load_split`` finds for every one of ``settings``.
 
     Raises:
@@ -260,7 +299,11 @@ def newest_version(dataset: str, settings: Sequence[str], splits_dir: str | os.P
 
     common: set[str] | None = None
     for setting in settings:
-        found = {e.version for _, e in available_splits(splits_dir) if e.dataset == dataset and e.setting == setting}
+        found = {
+            e.version
+            for _, e in available_splits(splits_dir)
+            if e.dataset == dataset and e.setting == setting
+        }
         common = found if common is None else common & found
     if not common:
         searched = ", ".join(str(d) for d in search_dirs(splits_dir))
@@ -275,17 +318,25 @@ def feature_store_fingerprint(features: str | os.PathLike[str]) -> str:
     root = Path(features)
     parts = sorted(root.glob(PART_GLOB))
     if not parts:
-        raise ConfigError(f"feature store {root} holds no {PART_GLOB} file; build it with `longcomp characterize`")
+        raise ConfigError(
+            f"feature store {root} holds no {PART_GLOB} file; build it with `longcomp characterize`"
+        )
     files = [root / SCHEMA_FILE, *parts] if (root / SCHEMA_FILE).is_file() else parts
     return Fingerprint("feature-store", 1).add_files(files).hexdigest()
 
 
-def run_identity(config: RunConfig, manifest_sha256: str, database: str, features: str | None,
-                 refit: ContextConfig | None) -> dict[str, Any]:
+def run_identity(
+    config: RunConfig, manifest_sha256: str, database: str, features: str | None, refit: ContextConfig | None
+) -> dict[str, Any]:
     """Everything a run's result depends on, as JSON (``features`` and ``refit`` only for TMN variants)."""
     uses_tmn = config.model.uses_tmn
-    return {"config": config.to_dict(), "manifest_sha256": manifest_sha256, "database": database,
-            "features": features if uses_tmn else None, "refit": asdict(refit) if uses_tmn and refit else None}
+    return {
+        "config": config.to_dict(),
+        "manifest_sha256": manifest_sha256,
+        "database": database,
+        "features": features if uses_tmn else None,
+        "refit": asdict(refit) if uses_tmn and refit else None,
+    }
 
 
 def _differences(old: Any, new: Any, path: str = "") -> list[str]:
@@ -299,7 +350,7 @@ def _differences(old: Any, new: Any, path: str = "") -> list[str]:
 
     def short(v: Any) -> str:
         text = json.dumps(v, default=str)
-        return text[:19] + "...\"" if isinstance(v, str) and len(v) > 24 else text
+        return text[:19] + '..."' if isinstance(v, str) and len(v) > 24 else text
 
     return [f"{path or 'inputs'}: {short(old)} -> {short(new)}"]
 
@@ -312,14 +363,17 @@ def read_identity(run_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"{path} is unreadable ({exc}); remove the run folder {run_dir} to start it over") from exc
+        raise ConfigError(
+            f"{path} is unreadable ({exc}); remove the run folder {run_dir} to start it over"
+        ) from exc
     if data.get("format") != IDENTITY_FORMAT:
         raise ConfigError(f"{path} has format {data.get('format')!r}, expected {IDENTITY_FORMAT!r}")
     return data
 
 
-def check_run_folder(run_dir: str | os.PathLike[str], label: str, identity: Mapping[str, Any], *,
-                     unknown: Sequence[str] = ()) -> bool:
+def check_run_folder(
+    run_dir: str | os.PathLike[str], label: str, identity: Mapping[str, Any], *, unknown: Sequence[str] = ()
+) -> bool:
     """Whether ``run_dir`` holds a finished run of exactly ``identity`` (False: new or unfinished).
 
     Args:
@@ -340,27 +394,42 @@ def check_run_folder(run_dir: str | os.PathLike[str], label: str, identity: Mapp
         if started:
             raise ConfigError(
                 f"run {label} in {root}: the folder holds a run ({', '.join(started)}) that records no inputs "
-                f"({IDENTITY_FILE}); it cannot be resumed safely: remove the folder or choose another --out")
+                f"({IDENTITY_FILE}); it cannot be resumed safely: remove the folder or choose another --out"
+            )
         return False
     if unknown:
-        changed = _differences({k: v for k, v in recorded.get("identity", {}).items() if k not in unknown},
-                               {k: v for k, v in identity.items() if k not in unknown})
+        changed = _differences(
+            {k: v for k, v in recorded.get("identity", {}).items() if k not in unknown},
+            {k: v for k, v in identity.items() if k not in unknown},
+        )
     else:
-        changed = ([] if recorded.get("fingerprint") == sha256_json(identity)
-                   else _differences(recorded.get("identity", {}), dict(identity)) or ["fingerprint differs"])
+        changed = (
+            []
+            if recorded.get("fingerprint") == sha256_json(identity)
+            else _differences(recorded.get("identity", {}), dict(identity)) or ["fingerprint differs"]
+        )
     if changed:
         shown = "; ".join(changed[:6]) + (f"; and {len(changed) - 6} more" if len(changed) > 6 else "")
         raise ConfigError(
             f"run {label} in {root} was started from other inputs ({shown}): resuming it "
             "would mix them in one model. Rerun with the original inputs, use another --out, or remove the folder "
-            "to train it afresh")
-    return recorded.get("status") == "done" and all((root / f).is_file() for f in ("run.json", "evaluation.json"))
+            "to train it afresh"
+        )
+    return recorded.get("status") == "done" and all(
+        (root / f).is_file() for f in ("run.json", "evaluation.json")
+    )
 
 
-def _write_identity(run_dir: Path, identity: Mapping[str, Any], status: str,
-                    sessions: Sequence[Mapping[str, Any]]) -> None:
-    record = {"format": IDENTITY_FORMAT, "fingerprint": sha256_json(identity), "status": status,
-              "identity": dict(identity), "sessions": list(sessions)}
+def _write_identity(
+    run_dir: Path, identity: Mapping[str, Any], status: str, sessions: Sequence[Mapping[str, Any]]
+) -> None:
+    record = {
+        "format": IDENTITY_FORMAT,
+        "fingerprint": sha256_json(identity),
+        "status": status,
+        "identity": dict(identity),
+        "sessions": list(sessions),
+    }
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / IDENTITY_FILE, json.dumps(record, indent=1, default=str))
 
@@ -461,7 +530,9 @@ def _history(run_dir: Path) -> list[dict[str, Any]]:
 
 
 def _best(history: Sequence[Mapping[str, Any]], key: str = "val_brier_min_fde") -> float | None:
-    values = [float(h[key]) for h in history if isinstance(h.get(key), (int, float)) and math.isfinite(h[key])]
+    values = [
+        float(h[key]) for h in history if isinstance(h.get(key), (int, float)) and math.isfinite(h[key])
+    ]
     return min(values) if values else None
 
 
@@ -496,13 +567,21 @@ def train_one(task: _RunTask) -> RunStats:
         with _PeakMemory(task.config.train.device) as memory, warnings.catch_warnings():
             # Small types of a train-split refit fall back to PCA with a warning the labels' build reported.
             warnings.simplefilter("ignore", ContextFallbackWarning)
-            run_baseline(task.config, run_dir, task.db, features=task.features, splits_dir=task.splits_dir,
-                         cache_dir=task.cache_dir, context_config=task.context_config, progress=task.progress)
+            run_baseline(
+                task.config,
+                run_dir,
+                task.db,
+                features=task.features,
+                splits_dir=task.splits_dir,
+                cache_dir=task.cache_dir,
+                context_config=task.context_config,
+                progress=task.progress,
+            )
     finally:
         torch.set_num_threads(threads_before)
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     history = _history(run_dir)
-    new = history[len(before):]
+    new = history[len(before) :]
     steps = int(history[-1]["steps"]) if history else 0
     steps_now = steps - (int(before[-1]["steps"]) if before else 0)
     train_s = float(sum(h.get("train_s", 0.0) for h in new))
@@ -510,13 +589,30 @@ def train_one(task: _RunTask) -> RunStats:
     samples = steps_now * task.config.train.batch_size
     samples_per_s = samples / train_s if samples and train_s > 0 else None
     samples_per_cpu_s = samples / train_cpu_s if samples and train_cpu_s > 0 else None
-    stats = RunStats(setting=task.setting, method=task.method, seed=task.seed, run_dir=str(run_dir), status="trained",
-                     steps=steps, steps_now=steps_now, epochs_trained=len(history), samples_per_s=samples_per_s,
-                     samples_per_cpu_s=samples_per_cpu_s,
-                     train_s=train_s, train_cpu_s=train_cpu_s, wall_s=wall, cpu_s=cpu, peak_memory_bytes=memory.peak,
-                     memory_kind=memory.kind, val_brier_min_fde=_best(history))
-    session = {key: value for key, value in asdict(stats).items()
-               if key not in ("setting", "method", "seed", "run_dir", "status")}
+    stats = RunStats(
+        setting=task.setting,
+        method=task.method,
+        seed=task.seed,
+        run_dir=str(run_dir),
+        status="trained",
+        steps=steps,
+        steps_now=steps_now,
+        epochs_trained=len(history),
+        samples_per_s=samples_per_s,
+        samples_per_cpu_s=samples_per_cpu_s,
+        train_s=train_s,
+        train_cpu_s=train_cpu_s,
+        wall_s=wall,
+        cpu_s=cpu,
+        peak_memory_bytes=memory.peak,
+        memory_kind=memory.kind,
+        val_brier_min_fde=_best(history),
+    )
+    session = {
+        key: value
+        for key, value in asdict(stats).items()
+        if key not in ("setting", "method", "seed", "run_dir", "status")
+    }
     session.update(threads=task.threads, cpus=os.cpu_count(), ended=time.time())
     _write_identity(run_dir, task.identity, "done", [*sessions, session])
     return stats
@@ -524,9 +620,16 @@ def train_one(task: _RunTask) -> RunStats:
 
 def _skipped(task: _RunTask) -> RunStats:
     history = _history(Path(task.run_dir))
-    return RunStats(setting=task.setting, method=task.method, seed=task.seed, run_dir=task.run_dir, status="skipped",
-                    steps=int(history[-1]["steps"]) if history else 0, epochs_trained=len(history),
-                    val_brier_min_fde=_best(history))
+    return RunStats(
+        setting=task.setting,
+        method=task.method,
+        seed=task.seed,
+        run_dir=task.run_dir,
+        status="skipped",
+        steps=int(history[-1]["steps"]) if history else 0,
+        epochs_trained=len(history),
+        val_brier_min_fde=_best(history),
+    )
 
 
 def _process_map(tasks: Sequence[_RunTask], parallel: int) -> Iterator[RunStats]:
@@ -543,8 +646,9 @@ def _process_map(tasks: Sequence[_RunTask], parallel: int) -> Iterator[RunStats]
     on_main_thread = threading.current_thread() is threading.main_thread()
     # A fresh process per run returns each run's memory (Python 3.11+; on 3.10 workers are reused).
     fresh: dict[str, Any] = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
-    with cf.ProcessPoolExecutor(parallel, mp.get_context("spawn"), exit_with_parent,
-                                (os.getpid(), on_main_thread), **fresh) as pool:
+    with cf.ProcessPoolExecutor(
+        parallel, mp.get_context("spawn"), exit_with_parent, (os.getpid(), on_main_thread), **fresh
+    ) as pool:
         futures = [pool.submit(train_one, task) for task in tasks]
         for future in cf.as_completed(futures):
             yield future.result()
@@ -555,8 +659,12 @@ def _process_map(tasks: Sequence[_RunTask], parallel: int) -> Iterator[RunStats]
 # ------------------------------------------------------------------------------------------------
 
 
-def plot_curves(histories: Mapping[str, Mapping[str, Sequence[Mapping[str, Any]]]], path: str | os.PathLike[str],
-                *, title: str = "") -> Path:
+def plot_curves(
+    histories: Mapping[str, Mapping[str, Sequence[Mapping[str, Any]]]],
+    path: str | os.PathLike[str],
+    *,
+    title: str = "",
+) -> Path:
     """Train loss and validation Brier-minFDE6 (metres) per epoch as a PNG: a row per group, a line per run.
 
     Args:
@@ -569,13 +677,16 @@ def plot_curves(histories: Mapping[str, Mapping[str, Sequence[Mapping[str, Any]]
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(max(len(histories), 1), 2, figsize=(10.0, 3.2 * max(len(histories), 1)), squeeze=False)
+    fig, axes = plt.subplots(
+        max(len(histories), 1), 2, figsize=(10.0, 3.2 * max(len(histories), 1)), squeeze=False
+    )
     for (loss_ax, val_ax), (group, runs) in zip(axes, histories.items()):
         for label, history in runs.items():
             epochs = [int(h["epoch"]) + 1 for h in history]
             loss_ax.plot(epochs, [h.get("loss", math.nan) for h in history], marker="o", ms=3, label=label)
-            val_ax.plot(epochs, [h.get("val_brier_min_fde", math.nan) for h in history], marker="o", ms=3,
-                        label=label)
+            val_ax.plot(
+                epochs, [h.get("val_brier_min_fde", math.nan) for h in history], marker="o", ms=3, label=label
+            )
         for ax, name in ((loss_ax, "mean train loss"), (val_ax, "val Brier-minFDE6 (m)")):
             ax.set_title(f"{group}: {name}", fontsize=9)
             ax.set_xlabel("epoch")
@@ -598,7 +709,9 @@ def plot_curves(histories: Mapping[str, Mapping[str, Sequence[Mapping[str, Any]]
 # ------------------------------------------------------------------------------------------------
 
 
-def _build_features(db: str | os.PathLike[str], out: Path, dataset: str, version: str, executor: Executor) -> Path:
+def _build_features(
+    db: str | os.PathLike[str], out: Path, dataset: str, version: str, executor: Executor
+) -> Path:
     """The feature store of ``db`` (for the TMN refits), with the agents its frozen recipe characterized."""
     from longcomp_bench.features import FeatureConfig, characterize_database
     from longcomp_bench.frozen import FROZEN_RECIPES
@@ -608,8 +721,15 @@ def _build_features(db: str | os.PathLike[str], out: Path, dataset: str, version
     return characterize_database(db, out, FeatureConfig(), agents, executor)
 
 
-def _prepare_setting(tasks: Sequence[_RunTask], splits: Mapping[str, Any], features: str | None,
-                     context_config: ContextConfig, threads: int, executor: Executor, progress: bool) -> None:
+def _prepare_setting(
+    tasks: Sequence[_RunTask],
+    splits: Mapping[str, Any],
+    features: str | None,
+    context_config: ContextConfig,
+    threads: int,
+    executor: Executor,
+    progress: bool,
+) -> None:
     """The caches of a setting's pending runs, and its train-split context refit, where ``run_baseline`` finds them.
 
     The runs of a setting share one sample geometry (the preset's), so one plain and one latent
@@ -634,10 +754,13 @@ def _prepare_setting(tasks: Sequence[_RunTask], splits: Mapping[str, Any], featu
             if latent is not None and latent.refit_dir is not None:
                 if features is None:
                     raise ConfigError(f"{latent.config.method} needs a feature store for its context refit")
-                latents = context_latents(features, dict(splits), latent.refit_dir, context_config=context_config,
-                                          progress=progress)
+                latents = context_latents(
+                    features, dict(splits), latent.refit_dir, context_config=context_config, progress=progress
+                )
                 for name in ALL_SPLITS:
-                    split_cache(splits[name], latent.db, Path(latent.cache_dir), latent.config, latents[name], shards)
+                    split_cache(
+                        splits[name], latent.db, Path(latent.cache_dir), latent.config, latents[name], shards
+                    )
     finally:
         torch.set_num_threads(threads_before)
 
@@ -684,15 +807,22 @@ def train_references(
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     db = str(db)
-    version = str(plan.version) if plan.version is not None else newest_version(plan.dataset, plan.settings,
-                                                                                  splits_dir)
+    version = (
+        str(plan.version)
+        if plan.version is not None
+        else newest_version(plan.dataset, plan.settings, splits_dir)
+    )
     splits = {s: load_splits(s, ALL_SPLITS, plan.dataset, version, splits_dir) for s in plan.settings}
     source = read_database(db)
     for setting_splits in splits.values():
         for split in setting_splits.values():
             split.check_database(source)
-    configs = {(s, m, seed): plan.run_config(m, s, seed, version)
-               for s in plan.settings for m in plan.methods for seed in plan.seeds}
+    configs = {
+        (s, m, seed): plan.run_config(m, s, seed, version)
+        for s in plan.settings
+        for m in plan.methods
+        for seed in plan.seeds
+    }
     tmn = any(c.model.uses_tmn for c in configs.values())
     _say(f"fingerprinting the database {db}", progress)
     db_fingerprint = database_fingerprint(db)
@@ -704,16 +834,30 @@ def train_references(
         tasks = []
         for (setting, method, seed), config in configs.items():
             uses_tmn = config.model.uses_tmn
-            tasks.append(_RunTask(
-                setting=setting, method=method, seed=seed, config=config,
-                run_dir=str(root / "runs" / setting / method / f"seed-{seed}"), db=db,
-                features=None if features is None or not uses_tmn else str(features),
-                splits_dir=None if splits_dir is None else str(splits_dir),
-                cache_dir=str(caches / setting / f"{plan.preset}-{'latent' if uses_tmn else 'plain'}"),
-                refit_dir=str(root / "refit" / setting) if uses_tmn else None, context_config=refit_config,
-                identity=run_identity(config, splits[setting]["train"].sha256, db_fingerprint, features_fingerprint,
-                                      refit_config),
-                threads=plan.threads, progress=progress and plan.parallel == 1))
+            tasks.append(
+                _RunTask(
+                    setting=setting,
+                    method=method,
+                    seed=seed,
+                    config=config,
+                    run_dir=str(root / "runs" / setting / method / f"seed-{seed}"),
+                    db=db,
+                    features=None if features is None or not uses_tmn else str(features),
+                    splits_dir=None if splits_dir is None else str(splits_dir),
+                    cache_dir=str(caches / setting / f"{plan.preset}-{'latent' if uses_tmn else 'plain'}"),
+                    refit_dir=str(root / "refit" / setting) if uses_tmn else None,
+                    context_config=refit_config,
+                    identity=run_identity(
+                        config,
+                        splits[setting]["train"].sha256,
+                        db_fingerprint,
+                        features_fingerprint,
+                        refit_config,
+                    ),
+                    threads=plan.threads,
+                    progress=progress and plan.parallel == 1,
+                )
+            )
         return tasks
 
     if tmn and (features is None or not Path(features).is_dir()):
@@ -723,80 +867,150 @@ def train_references(
         _say(f"feature store for the context refits: {features}", progress)
         _build_features(db, features, plan.dataset, version, shards)
     tasks = plan_tasks(feature_store_fingerprint(features) if tmn and features is not None else None)
-    done = {t.label: check_run_folder(t.run_dir, t.label, t.identity) for t in tasks}  # refuses before any work
+    done = {
+        t.label: check_run_folder(t.run_dir, t.label, t.identity) for t in tasks
+    }  # refuses before any work
     pending = [t for t in tasks if not done[t.label]]
     for setting in plan.settings:
         mine = [t for t in pending if t.setting == setting]
         if mine:
-            _say(f"{setting}: caches" + (" and the train-split context refit" if any(
-                t.config.model.uses_tmn for t in mine) else ""), progress)
-            _prepare_setting(mine, splits[setting], None if features is None else str(features), refit_config,
-                             plan.threads, shards, progress)
+            _say(
+                f"{setting}: caches"
+                + (
+                    " and the train-split context refit" if any(t.config.model.uses_tmn for t in mine) else ""
+                ),
+                progress,
+            )
+            _prepare_setting(
+                mine,
+                splits[setting],
+                None if features is None else str(features),
+                refit_config,
+                plan.threads,
+                shards,
+                progress,
+            )
 
     stats: dict[str, RunStats] = {t.label: _skipped(t) for t in tasks if done[t.label]}
     for finished in stats.values():
         _say(finished.line(), progress)
-    _say(f"{len(pending)} of {len(tasks)} runs to train on {plan.device}, {plan.parallel} at a time, "
-         f"{plan.threads} torch thread(s) each", progress)
-    runs = (train_one(t) for t in pending) if plan.parallel == 1 or len(pending) <= 1 else _process_map(
-        pending, min(plan.parallel, len(pending)))
+    _say(
+        f"{len(pending)} of {len(tasks)} runs to train on {plan.device}, {plan.parallel} at a time, "
+        f"{plan.threads} torch thread(s) each",
+        progress,
+    )
+    runs = (
+        (train_one(t) for t in pending)
+        if plan.parallel == 1 or len(pending) <= 1
+        else _process_map(pending, min(plan.parallel, len(pending)))
+    )
     with tqdm(total=len(pending), desc="reference runs", disable=not progress, file=sys.stderr) as bar:
         for result in runs:
             stats[f"{result.method}/{result.setting}/seed-{result.seed}"] = result
             bar.update(1)
             _say(result.line(), progress)
-            _write_summary(root, plan, version, db, features, [stats[t.label] for t in tasks if t.label in stats])
+            _write_summary(
+                root, plan, version, db, features, [stats[t.label] for t in tasks if t.label in stats]
+            )
 
     ordered = [stats[t.label] for t in tasks]
     command = plan.command(db, root, version, features if tmn else None)
     entries = _write_entries(root, plan, tasks, ordered, command, splits_dir)
-    curves = {s: {f"{t.method} seed {t.seed}": _history(Path(t.run_dir)) for t in tasks if t.setting == s}
-              for s in plan.settings}
-    figure = plot_curves(curves, root / CURVES_FIGURE, title=f"{plan.dataset} v{version}, preset {plan.preset}")
+    curves = {
+        s: {f"{t.method} seed {t.seed}": _history(Path(t.run_dir)) for t in tasks if t.setting == s}
+        for s in plan.settings
+    }
+    figure = plot_curves(
+        curves, root / CURVES_FIGURE, title=f"{plan.dataset} v{version}, preset {plan.preset}"
+    )
     _write_summary(root, plan, version, db, features, ordered, entries, figure)
-    return ReferencesResult(out=root, version=version, runs=tuple(ordered), entries=tuple(entries), figure=figure)
+    return ReferencesResult(
+        out=root, version=version, runs=tuple(ordered), entries=tuple(entries), figure=figure
+    )
 
 
-def _budget(plan: ReferencePlan, configs: Sequence[RunConfig], runs: Sequence[RunStats], device: str) -> dict[str, Any]:
+def _budget(
+    plan: ReferencePlan, configs: Sequence[RunConfig], runs: Sequence[RunStats], device: str
+) -> dict[str, Any]:
     steps = {r.steps for r in runs}
     epochs = {r.epochs_trained for r in runs}
     if len(steps) != 1 or len(epochs) != 1:
-        raise ConfigError(f"the seeds of {runs[0].method} on {runs[0].setting} trained different budgets "
-                          f"(steps {sorted(steps)}, epochs {sorted(epochs)})")
+        raise ConfigError(
+            f"the seeds of {runs[0].method} on {runs[0].setting} trained different budgets "
+            f"(steps {sorted(steps)}, epochs {sorted(epochs)})"
+        )
     train = configs[0].train
-    return {"preset": plan.preset, "epochs": train.epochs, "max_steps": train.max_steps,
-            "epochs_trained": epochs.pop(), "steps": steps.pop(), "batch_size": train.batch_size,
-            "n_seeds": len(runs), "device": device}
+    return {
+        "preset": plan.preset,
+        "epochs": train.epochs,
+        "max_steps": train.max_steps,
+        "epochs_trained": epochs.pop(),
+        "steps": steps.pop(),
+        "batch_size": train.batch_size,
+        "n_seeds": len(runs),
+        "device": device,
+    }
 
 
-def _write_entries(root: Path, plan: ReferencePlan, tasks: Sequence[_RunTask], stats: Sequence[RunStats],
-                   command: str, splits_dir: str | os.PathLike[str] | None) -> list[Path]:
+def _write_entries(
+    root: Path,
+    plan: ReferencePlan,
+    tasks: Sequence[_RunTask],
+    stats: Sequence[RunStats],
+    command: str,
+    splits_dir: str | os.PathLike[str] | None,
+) -> list[Path]:
     from longcomp_bench.leaderboard import entry_from_runs, write_entry
 
     written = []
     for setting in plan.settings:
         for method in plan.methods:
             mine = [(t, s) for t, s in zip(tasks, stats) if t.setting == setting and t.method == method]
-            records = [json.loads((Path(t.run_dir) / "run.json").read_text(encoding="utf-8")) for t, _ in mine]
-            budget = _budget(plan, [t.config for t, _ in mine], [s for _, s in mine], str(records[0].get("device")))
+            records = [
+                json.loads((Path(t.run_dir) / "run.json").read_text(encoding="utf-8")) for t, _ in mine
+            ]
+            budget = _budget(
+                plan, [t.config for t, _ in mine], [s for _, s in mine], str(records[0].get("device"))
+            )
             data = mine[0][0].config.data
-            notes = (f"longcomp train-references: preset {plan.preset} ({data.max_polylines} map pieces, "
-                     f"{data.max_neighbors} neighbours, batch {budget['batch_size']}), {budget['epochs_trained']} "
-                     f"epoch(s), {budget['steps']} steps per seed"
-                     + (f" (capped at {budget['max_steps']})" if budget["max_steps"] is not None else "")
-                     + f", {budget['n_seeds']} seed(s), on {budget['device']}; the best-validation "
-                     "Brier-minFDE checkpoint.")
-            entry = entry_from_runs([t.run_dir for t, _ in mine], command=command, splits_dir=splits_dir, notes=notes,
-                                    budget=budget)
+            notes = (
+                f"longcomp train-references: preset {plan.preset} ({data.max_polylines} map pieces, "
+                f"{data.max_neighbors} neighbours, batch {budget['batch_size']}), {budget['epochs_trained']} "
+                f"epoch(s), {budget['steps']} steps per seed"
+                + (f" (capped at {budget['max_steps']})" if budget["max_steps"] is not None else "")
+                + f", {budget['n_seeds']} seed(s), on {budget['device']}; the best-validation "
+                "Brier-minFDE checkpoint."
+            )
+            entry = entry_from_runs(
+                [t.run_dir for t, _ in mine],
+                command=command,
+                splits_dir=splits_dir,
+                notes=notes,
+                budget=budget,
+            )
             written.append(write_entry(entry, root / "leaderboard"))
     return written
 
 
-def _write_summary(root: Path, plan: ReferencePlan, version: str, db: str, features: Any,
-                   runs: Sequence[RunStats], entries: Sequence[Path] = (), figure: Path | None = None) -> None:
-    record = {"format": SUMMARY_FORMAT, "dataset": plan.dataset, "version": version, "database": db,
-              "features": None if features is None else str(features),
-              "plan": {k: v for k, v in asdict(plan).items() if k not in ("model", "data", "refit_config")},
-              "runs": [asdict(r) for r in runs], "entries": [str(p) for p in entries],
-              "figure": None if figure is None else str(figure)}
+def _write_summary(
+    root: Path,
+    plan: ReferencePlan,
+    version: str,
+    db: str,
+    features: Any,
+    runs: Sequence[RunStats],
+    entries: Sequence[Path] = (),
+    figure: Path | None = None,
+) -> None:
+    record = {
+        "format": SUMMARY_FORMAT,
+        "dataset": plan.dataset,
+        "version": version,
+        "database": db,
+        "features": None if features is None else str(features),
+        "plan": {k: v for k, v in asdict(plan).items() if k not in ("model", "data", "refit_config")},
+        "runs": [asdict(r) for r in runs],
+        "entries": [str(p) for p in entries],
+        "figure": None if figure is None else str(figure),
+    }
     atomic_write_text(root / SUMMARY_FILE, json.dumps(record, indent=1, default=str))

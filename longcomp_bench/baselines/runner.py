@@ -122,8 +122,13 @@ class RunConfig(ConfigBase):
         return self.method in VARIANTS
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"method": self.method, "setting": self.setting, "dataset": self.dataset,
-                               "version": self.version, "kalman": self.kalman.to_dict()}
+        out: dict[str, Any] = {
+            "method": self.method,
+            "setting": self.setting,
+            "dataset": self.dataset,
+            "version": self.version,
+            "kalman": self.kalman.to_dict(),
+        }
         if self.learned:
             out.update(data=self.data.to_dict(), model=self.model.to_dict(), train=self.train.to_dict())
         return out
@@ -142,8 +147,12 @@ def preset(name: str, method: str, setting: str, **overrides: Any) -> RunConfig:
     if name == "paper":
         config = RunConfig.create(method, setting)
     else:
-        config = RunConfig.create(method, setting, data=AgentCentricConfig(max_polylines=128, max_neighbors=32),
-                                  train=TrainConfig(batch_size=32, epochs=2))
+        config = RunConfig.create(
+            method,
+            setting,
+            data=AgentCentricConfig(max_polylines=128, max_neighbors=32),
+            train=TrainConfig(batch_size=32, epochs=2),
+        )
     return config.replace(**overrides)
 
 
@@ -161,14 +170,25 @@ def manifest_arrays(split: Any) -> tuple[StrArray, Int64Array, Float64Array]:
     table = split.manifest
     sid = np.asarray(table.column("scenario_id").to_pylist(), dtype=str)
     tid = table.column("track_id").to_numpy().astype(np.int64)
-    kalman = np.stack([table.column(c).to_numpy().astype(np.float64)
-                       for c in ("kalman_2s", "kalman_4s", "kalman_6s")], axis=1) if len(sid) else np.zeros((0, 3))
+    kalman = (
+        np.stack(
+            [table.column(c).to_numpy().astype(np.float64) for c in ("kalman_2s", "kalman_4s", "kalman_6s")],
+            axis=1,
+        )
+        if len(sid)
+        else np.zeros((0, 3))
+    )
     return sid, tid, kalman
 
 
-def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any],
-                    model_dir: str | os.PathLike[str], *, context_config: Any = None,
-                    progress: bool = False) -> dict[str, Float32Array]:
+def context_latents(
+    features_path: str | os.PathLike[str],
+    splits: dict[str, Any],
+    model_dir: str | os.PathLike[str],
+    *,
+    context_config: Any = None,
+    progress: bool = False,
+) -> dict[str, Float32Array]:
     """``[z_e', z_s']`` of every split's agents from contexts refit on the train split only.
 
     The refit model is saved in ``model_dir`` (reused when it is there) so that inference on a
@@ -193,8 +213,9 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
         found = index.lookup(sid, tid)
         if np.any(found < 0):
             bad = int(np.flatnonzero(found < 0)[0])
-            raise ManifestError(f"agent ({sid[bad]}, {tid[bad]}) of split {name} is not in the feature store "
-                                f"{features_path}")
+            raise ManifestError(
+                f"agent ({sid[bad]}, {tid[bad]}) of split {name} is not in the feature store {features_path}"
+            )
         rows[name] = found
     model_path = Path(model_dir)
     done = model_path / "done.json"
@@ -203,8 +224,13 @@ def context_latents(features_path: str | os.PathLike[str], splits: dict[str, Any
     else:
         if "train" not in rows:
             raise ConfigError("refitting the contexts needs the train split")
-        model = fit_contexts(features, subset=rows["train"], config=context_config or REFIT_CONTEXTS,
-                             progress=progress, checkpoint_dir=model_path / "spaces")
+        model = fit_contexts(
+            features,
+            subset=rows["train"],
+            config=context_config or REFIT_CONTEXTS,
+            progress=progress,
+            checkpoint_dir=model_path / "spaces",
+        )
         model.save(model_path)
         atomic_write_text(done, json.dumps({"fitted_on": "train", "agents": int(len(rows["train"]))}))
     out = {}
@@ -224,15 +250,34 @@ def _open_source(db: str | os.PathLike[str] | ScenarioSource) -> ScenarioSource:
     return db
 
 
-def split_cache(split: Any, db: str | os.PathLike[str] | ScenarioSource, cache_dir: Path, config: RunConfig,
-                latent: Float32Array | None, executor: Executor | None) -> Path:
+def split_cache(
+    split: Any,
+    db: str | os.PathLike[str] | ScenarioSource,
+    cache_dir: Path,
+    config: RunConfig,
+    latent: Float32Array | None,
+    executor: Executor | None,
+) -> Path:
     """Build (or reuse) the agent-centric cache of one split."""
     sid, tid, kalman = manifest_arrays(split)
     folder = cache_dir / f"{split.setting}-{split.split}"
-    return build_cache(db, sid, tid, folder, config=config.data, kalman=kalman, latent=latent,
-                       executor=executor, metadata={"setting": split.setting, "split": split.split,
-                                                    "dataset": split.dataset, "version": split.version,
-                                                    "manifest_sha256": split.sha256})
+    return build_cache(
+        db,
+        sid,
+        tid,
+        folder,
+        config=config.data,
+        kalman=kalman,
+        latent=latent,
+        executor=executor,
+        metadata={
+            "setting": split.setting,
+            "split": split.split,
+            "dataset": split.dataset,
+            "version": split.version,
+            "manifest_sha256": split.sha256,
+        },
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,8 +286,14 @@ def split_cache(split: Any, db: str | os.PathLike[str] | ScenarioSource, cache_d
 
 
 def _write_predictions(predictions: Predictions, split: Any, method: str, path: Path) -> Path:
-    return predictions.write(path, dataset=split.dataset, setting=split.setting, split=split.split,
-                             method=method, manifest_sha256=split.sha256)
+    return predictions.write(
+        path,
+        dataset=split.dataset,
+        setting=split.setting,
+        split=split.split,
+        method=method,
+        manifest_sha256=split.sha256,
+    )
 
 
 def _simple_predictions(config: RunConfig, split: Any, source: ScenarioSource) -> Predictions:
@@ -293,12 +344,19 @@ def run_baseline(
     for split in splits.values():  # before any training: the package's error naming missing scenarios
         split.check_database(source)
     record: dict[str, Any] = {
-        "format": RUN_FORMAT, "config": config.to_dict(), "manifest_sha256": splits["train"].sha256,
-        "split_version": splits["train"].version, "split_sizes": {k: len(v) for k, v in splits.items()},
+        "format": RUN_FORMAT,
+        "config": config.to_dict(),
+        "manifest_sha256": splits["train"].sha256,
+        "split_version": splits["train"].version,
+        "split_sizes": {k: len(v) for k, v in splits.items()},
         "database": str(db) if isinstance(db, (str, os.PathLike)) else type(db).__name__,
         "features": str(features) if features is not None else None,
-        "environment": {"python": platform.python_version(), "torch": torch.__version__,
-                        "numpy": np.__version__, "cpus": os.cpu_count()},
+        "environment": {
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+            "cpus": os.cpu_count(),
+        },
     }
     predictions_dir = run_dir / "predictions"
     paths: dict[str, Path] = {}
@@ -308,7 +366,9 @@ def run_baseline(
             start = time.perf_counter()
             predictions = _simple_predictions(config, splits[name], source)
             timings[f"predict_{name}_s"] = time.perf_counter() - start
-            paths[name] = _write_predictions(predictions, splits[name], config.method, predictions_dir / f"{name}.npz")
+            paths[name] = _write_predictions(
+                predictions, splits[name], config.method, predictions_dir / f"{name}.npz"
+            )
         record["num_parameters"] = 0
     else:
         caches = Path(cache_dir) if cache_dir is not None else run_dir / "cache"
@@ -318,10 +378,19 @@ def run_baseline(
         def prepare() -> dict[str, Path]:
             latents: dict[str, Float32Array | None] = dict.fromkeys(ALL_SPLITS)
             if config.model.uses_tmn:
-                latents.update(context_latents(features, splits, run_dir / "contexts",
-                                               context_config=context_config, progress=progress))
-            return {name: split_cache(splits[name], db, caches, config, latents[name], executor)
-                    for name in ALL_SPLITS}
+                latents.update(
+                    context_latents(
+                        features,
+                        splits,
+                        run_dir / "contexts",
+                        context_config=context_config,
+                        progress=progress,
+                    )
+                )
+            return {
+                name: split_cache(splits[name], db, caches, config, latents[name], executor)
+                for name in ALL_SPLITS
+            }
 
         # Under torchrun, rank 0 refits the contexts and builds the caches; the others then find
         # them finished on disk (same fingerprints) instead of racing to write them.
@@ -333,8 +402,9 @@ def run_baseline(
             cache_paths = prepare()
         timings["cache_s"] = time.perf_counter() - start
         start = time.perf_counter()
-        result = train_model(config.model, config.train, cache_paths["train"], cache_paths["val"], run_dir,
-                             progress=progress)
+        result = train_model(
+            config.model, config.train, cache_paths["train"], cache_paths["val"], run_dir, progress=progress
+        )
         if not group.is_main:
             group.barrier()  # rank 0 predicts, scores and writes the record meanwhile
             return run_dir / "run.json"
@@ -344,27 +414,52 @@ def run_baseline(
         checkpoint = result.best_path or run_dir / "checkpoints" / "last.pt"
         device = resolve_device(config.train.device)
         model = load_model(checkpoint, device)
-        record.update(num_parameters=model.num_parameters(), checkpoint=str(checkpoint.relative_to(run_dir)),
-                      history=result.history, device=str(device))
+        record.update(
+            num_parameters=model.num_parameters(),
+            checkpoint=str(checkpoint.relative_to(run_dir)),
+            history=result.history,
+            device=str(device),
+        )
         for name in TEST_SPLITS:
             dataset = AgentCentricDataset(cache_paths[name])
             start = time.perf_counter()
-            predictions = predict_cache(model, dataset, batch_size=config.train.eval_batch_size, device=device,
-                                        amp=config.train.amp, progress=progress)
+            predictions = predict_cache(
+                model,
+                dataset,
+                batch_size=config.train.eval_batch_size,
+                device=device,
+                amp=config.train.amp,
+                progress=progress,
+            )
             elapsed = time.perf_counter() - start
             timings[f"predict_{name}_s"] = elapsed
             timings[f"predict_{name}_agents_per_s"] = len(dataset) / max(elapsed, 1e-9)
-            paths[name] = _write_predictions(predictions, splits[name], config.method, predictions_dir / f"{name}.npz")
+            paths[name] = _write_predictions(
+                predictions, splits[name], config.method, predictions_dir / f"{name}.npz"
+            )
     record["timings"] = timings
     record["predictions"] = {k: str(v.relative_to(run_dir)) for k, v in paths.items()}
-    result = evaluate({k: str(v) for k, v in paths.items()}, setting=config.setting, db=db, dataset=config.dataset,
-                      version=config.version, splits_dir=splits_dir, method=config.method, progress=progress)
+    result = evaluate(
+        {k: str(v) for k, v in paths.items()},
+        setting=config.setting,
+        db=db,
+        dataset=config.dataset,
+        version=config.version,
+        splits_dir=splits_dir,
+        method=config.method,
+        progress=progress,
+    )
     result.save(run_dir / "evaluation.json")
     record["evaluation"] = "evaluation.json"
-    record["headline"] = {name: {m: _finite_or_none(v) for m, v in result.splits[name].headline.items()}
-                          for name in result.splits}
-    record["generalization_gap"] = (_finite_or_none(result.comparison.gap)
-                                    if result.comparison is not None and result.comparison.gap is not None else None)
+    record["headline"] = {
+        name: {m: _finite_or_none(v) for m, v in result.splits[name].headline.items()}
+        for name in result.splits
+    }
+    record["generalization_gap"] = (
+        _finite_or_none(result.comparison.gap)
+        if result.comparison is not None and result.comparison.gap is not None
+        else None
+    )
     run_json = run_dir / "run.json"
     atomic_write_text(run_json, json.dumps(record, indent=1, default=_json_default))
     if config.learned:
@@ -437,12 +532,15 @@ def predict_run(
     splits = load_splits(config.setting, wanted, config.dataset, config.version, splits_dir)
     split = splits[split_name]
     if split.sha256 != record["manifest_sha256"]:
-        raise ManifestError(f"run {run} was trained on manifest {record['manifest_sha256'][:12]}..., but the "
-                            f"{config.setting} split found now has {split.sha256[:12]}...")
+        raise ManifestError(
+            f"run {run} was trained on manifest {record['manifest_sha256'][:12]}..., but the "
+            f"{config.setting} split found now has {split.sha256[:12]}..."
+        )
     split.check_database(_open_source(db))
     if not config.learned:
-        return _write_predictions(_simple_predictions(config, split, _open_source(db)), split, config.method,
-                                  Path(out))
+        return _write_predictions(
+            _simple_predictions(config, split, _open_source(db)), split, config.method, Path(out)
+        )
     latent = None
     if config.model.uses_tmn:
         if record.get("features") is None:
@@ -452,6 +550,12 @@ def predict_run(
     cache = split_cache(split, db, caches, config, latent, executor)
     torch_device = resolve_device(device or config.train.device)
     model = load_model(run / record["checkpoint"], torch_device)
-    predictions = predict_cache(model, AgentCentricDataset(cache), batch_size=config.train.eval_batch_size,
-                                device=torch_device, amp=config.train.amp, progress=progress)
+    predictions = predict_cache(
+        model,
+        AgentCentricDataset(cache),
+        batch_size=config.train.eval_batch_size,
+        device=torch_device,
+        amp=config.train.amp,
+        progress=progress,
+    )
     return _write_predictions(predictions, split, config.method, Path(out))

@@ -94,10 +94,10 @@ class GatingNetwork(nn.Module):
         m = c.num_modules
         logits = self.out(torch.relu(self.hidden(z)))
         between = [
-            torch.softmax(logits[:, i * m * m:(i + 1) * m * m].reshape(-1, m, m), dim=-1)
+            torch.softmax(logits[:, i * m * m : (i + 1) * m * m].reshape(-1, m, m), dim=-1)
             for i in range(c.num_layers - 1)
         ]
-        final = torch.softmax(logits[:, (c.num_layers - 1) * m * m:], dim=-1)
+        final = torch.softmax(logits[:, (c.num_layers - 1) * m * m :], dim=-1)
         return between, final
 
 

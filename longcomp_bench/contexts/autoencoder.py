@@ -94,8 +94,10 @@ class MLPAutoencoder(nn.Module):
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """(B, D) standardized features -> ((B, L) latent z, (B, D) reconstruction)."""
         if self.decoder is None:
-            raise RuntimeError("this autoencoder was loaded without its decoder (a labelling-only model); "
-                               "it can encode but not reconstruct")
+            raise RuntimeError(
+                "this autoencoder was loaded without its decoder (a labelling-only model); "
+                "it can encode but not reconstruct"
+            )
         z = self.encoder(x)
         return z, self.decoder(z)
 
@@ -129,8 +131,8 @@ class MLPAutoencoder(nn.Module):
         n = x.shape[0]
         out = np.empty((n, self.latent_dim), dtype=np.float64)
         for start in range(0, n, block_rows):
-            block = torch.from_numpy(np.ascontiguousarray(x[start:start + block_rows], dtype=np.float64))
-            out[start:start + block_rows] = encoder(block).numpy()
+            block = torch.from_numpy(np.ascontiguousarray(x[start : start + block_rows], dtype=np.float64))
+            out[start : start + block_rows] = encoder(block).numpy()
         self.train(was_training)
         return out
 
@@ -192,19 +194,20 @@ class _EarlyStopper:
 def _batches(n: int, batch_size: int, generator: torch.Generator) -> Iterator[Tensor]:
     order = torch.randperm(n, generator=generator)
     for start in range(0, n, batch_size):
-        yield order[start:start + batch_size]
+        yield order[start : start + batch_size]
 
 
 @torch.no_grad()
-def _held_out_losses(model: MLPAutoencoder, clustering: ClusteringLayer | None, x: Tensor,
-                     dec_weight: float, block_size: int) -> tuple[float, float]:
+def _held_out_losses(
+    model: MLPAutoencoder, clustering: ClusteringLayer | None, x: Tensor, dec_weight: float, block_size: int
+) -> tuple[float, float]:
     """(mean MSE, MSE + gamma KL(P || Q) with P sharpened from the held-out Q itself)."""
     model.eval()
     sq_err = 0.0
     latents = []
     for start in range(0, x.shape[0], block_size):
-        z, recon = model(x[start:start + block_size])
-        sq_err += float((recon - x[start:start + block_size]).pow(2).sum())
+        z, recon = model(x[start : start + block_size])
+        sq_err += float((recon - x[start : start + block_size]).pow(2).sum())
         latents.append(z)
     mse = sq_err / x.numel()
     if clustering is None:
@@ -214,13 +217,18 @@ def _held_out_losses(model: MLPAutoencoder, clustering: ClusteringLayer | None, 
 
 
 @torch.no_grad()
-def _soft_assignments(model: MLPAutoencoder, clustering: ClusteringLayer, x: Tensor, block_size: int) -> Tensor:
+def _soft_assignments(
+    model: MLPAutoencoder, clustering: ClusteringLayer, x: Tensor, block_size: int
+) -> Tensor:
     model.eval()
-    return torch.cat([clustering(model.encoder(x[s:s + block_size])) for s in range(0, x.shape[0], block_size)])
+    return torch.cat(
+        [clustering(model.encoder(x[s : s + block_size])) for s in range(0, x.shape[0], block_size)]
+    )
 
 
-def kmeans_centres(z: Float64Array | Float32Array, n_clusters: int, seed: int, n_init: int,
-                   anchor: IntArray | None = None) -> Float64Array:
+def kmeans_centres(
+    z: Float64Array | Float32Array, n_clusters: int, seed: int, n_init: int, anchor: IntArray | None = None
+) -> Float64Array:
     """(K, L) k-means centres of latents ``z`` (N, L); sklearn Lloyd.
 
     Without ``anchor``: ``n_init`` restarts from a fixed seed. With ``anchor`` (N,) cluster ids in
@@ -256,9 +264,14 @@ def anchor_partition(x: FloatArray, n_clusters: int, n_components: int, seed: in
     return km.labels_.astype(np.int64)
 
 
-def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Sequence[int],
-                          config: ContextConfig, seed: int,
-                          anchor: IntArray | None = None) -> tuple[MLPAutoencoder, TrainingHistory]:
+def train_dec_autoencoder(
+    x_train: Float32Array,
+    x_val: Float32Array,
+    hidden: Sequence[int],
+    config: ContextConfig,
+    seed: int,
+    anchor: IntArray | None = None,
+) -> tuple[MLPAutoencoder, TrainingHistory]:
     """Fit one autoencoder: MSE pretraining, k-means init of the DEC centres, MSE + gamma KL.
 
     Pretraining stops early when the held-out MSE has not improved for ``config.patience``
@@ -285,8 +298,9 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
         xt = torch.from_numpy(np.ascontiguousarray(x_train, dtype=np.float32))
         xv = torch.from_numpy(np.ascontiguousarray(x_val, dtype=np.float32))
 
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate,
-                                     weight_decay=config.weight_decay)
+        optimizer = torch.optim.Adam(
+            model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
+        )
         stopper = _EarlyStopper(config.patience, config.min_delta)
         for _ in range(config.pretrain_epochs):
             model.train()
@@ -305,13 +319,17 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
         history.pretrain_best_val_mse = stopper.best
 
         clustering = ClusteringLayer(config.n_clusters, config.latent_dim, config.dec_alpha)
-        centres = kmeans_centres(model.encode_array(x_train), config.n_clusters, seed,
-                                 config.kmeans_n_init, anchor)
+        centres = kmeans_centres(
+            model.encode_array(x_train), config.n_clusters, seed, config.kmeans_n_init, anchor
+        )
         with torch.no_grad():
             clustering.centres.copy_(torch.from_numpy(centres.astype(np.float32)))
 
-        optimizer = torch.optim.Adam([*model.parameters(), *clustering.parameters()], lr=config.learning_rate,
-                                     weight_decay=config.weight_decay)
+        optimizer = torch.optim.Adam(
+            [*model.parameters(), *clustering.parameters()],
+            lr=config.learning_rate,
+            weight_decay=config.weight_decay,
+        )
         held_out_labels = _soft_assignments(model, clustering, xv, config.block_size).argmax(dim=1)
         for _ in range(config.dec_epochs):
             step = 0
@@ -323,7 +341,9 @@ def train_dec_autoencoder(x_train: Float32Array, x_val: Float32Array, hidden: Se
                     history.target_refreshes += 1
                 model.train()
                 z, recon = model(xt[idx])
-                loss = (recon - xt[idx]).pow(2).mean() + config.dec_weight * kl_divergence(target[idx], clustering(z))
+                loss = (recon - xt[idx]).pow(2).mean() + config.dec_weight * kl_divergence(
+                    target[idx], clustering(z)
+                )
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()

@@ -30,6 +30,7 @@ def autoencoder_parameters(input_dim: int, hidden: tuple[int, ...], latent_dim: 
     Linear weights and biases of encoder and decoder, plus the LayerNorm gain and bias of every
     hidden layer.
     """
+
     def mlp(widths: list[int]) -> int:
         linear = sum(a * b + b for a, b in zip(widths[:-1], widths[1:]))
         return linear + 2 * sum(widths[1:-1])
@@ -42,6 +43,7 @@ def widths_for_parameters(input_dim: int, latent_dim: int, budget: int) -> tuple
 
     ``h`` is a multiple of 16, at least 32; the second width is at least the latent size.
     """
+
     def widths(h: int) -> tuple[int, int]:
         return h, max(latent_dim, h // HIDDEN_RATIO)
 
@@ -148,18 +150,33 @@ class ContextConfig(ConfigBase):
     dec_init: DecInit = "anchor"
 
     def __post_init__(self) -> None:
-        positive = ("latent_dim", "n_clusters", "batch_size", "target_update_steps", "min_agents_per_cluster",
-                    "silhouette_max_samples", "num_threads", "block_size", "small_data_agents", "patience",
-                    "ego_parameters", "social_parameters", "small_ego_parameters", "small_social_parameters",
-                    "n_fits")
+        positive = (
+            "latent_dim",
+            "n_clusters",
+            "batch_size",
+            "target_update_steps",
+            "min_agents_per_cluster",
+            "silhouette_max_samples",
+            "num_threads",
+            "block_size",
+            "small_data_agents",
+            "patience",
+            "ego_parameters",
+            "social_parameters",
+            "small_ego_parameters",
+            "small_social_parameters",
+            "n_fits",
+        )
         for name in ("stability_bootstraps", "max_fit_agents"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"ContextConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.dec_init not in DEC_INITS:
             raise ConfigError(f"ContextConfig.dec_init must be one of {DEC_INITS}, got {self.dec_init!r}")
         if 0 < self.max_fit_agents < self.fallback_threshold:
-            raise ConfigError(f"ContextConfig.max_fit_agents must be 0 or >= {self.fallback_threshold} "
-                              f"(k x min_agents_per_cluster), got {self.max_fit_agents}")
+            raise ConfigError(
+                f"ContextConfig.max_fit_agents must be 0 or >= {self.fallback_threshold} "
+                f"(k x min_agents_per_cluster), got {self.max_fit_agents}"
+            )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"ContextConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -175,8 +192,9 @@ class ContextConfig(ConfigBase):
         if not 0.0 <= self.dec_tol < 1.0:
             raise ConfigError(f"ContextConfig.dec_tol must be in [0, 1), got {self.dec_tol}")
         if self.dec_weight < 0 or self.dec_alpha <= 0 or self.learning_rate <= 0 or self.std_floor <= 0:
-            raise ConfigError("ContextConfig.dec_weight must be >= 0 and dec_alpha, learning_rate, "
-                              "std_floor > 0")
+            raise ConfigError(
+                "ContextConfig.dec_weight must be >= 0 and dec_alpha, learning_rate, std_floor > 0"
+            )
         if self.size not in SIZE_PRESETS:
             raise ConfigError(f"ContextConfig.size must be one of {SIZE_PRESETS}, got {self.size!r}")
         for name in ("ego_hidden", "social_hidden"):

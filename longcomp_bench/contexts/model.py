@@ -167,14 +167,15 @@ class LatentSpace:
         z = np.zeros((x.shape[0], self.latent_dim), dtype=np.float64)
         with fixed_threads(num_threads):
             for start in range(0, x.shape[0], block_size):
-                x_std = self.scaler.transform(x[start:start + block_size], dtype=np.float64)
+                x_std = self.scaler.transform(x[start : start + block_size], dtype=np.float64)
                 if self.method == "autoencoder":
                     assert self.autoencoder is not None
-                    z[start:start + block_size] = self.autoencoder.encode_array(x_std)
+                    z[start : start + block_size] = self.autoencoder.encode_array(x_std)
                 else:
                     assert self.pca_mean is not None and self.pca_components is not None
-                    z[start:start + block_size, : self.pca_components.shape[0]] = (
-                        (x_std - self.pca_mean) @ self.pca_components.T)
+                    z[start : start + block_size, : self.pca_components.shape[0]] = (
+                        x_std - self.pca_mean
+                    ) @ self.pca_components.T
         return z
 
     def assign(self, z: FloatArray) -> Int64Array:
@@ -185,8 +186,11 @@ class LatentSpace:
         """Method, widths and report (strict JSON)."""
         ae = self.autoencoder
         return {
-            "axis": self.axis, "object_type": self.object_type, "method": self.method,
-            "input_dim": ae.input_dim if ae else self.scaler.dim, "hidden": list(ae.hidden) if ae else [],
+            "axis": self.axis,
+            "object_type": self.object_type,
+            "method": self.method,
+            "input_dim": ae.input_dim if ae else self.scaler.dim,
+            "hidden": list(ae.hidden) if ae else [],
             "report": json_safe(self.report),
         }
 
@@ -204,8 +208,13 @@ class LatentSpace:
         arrays: dict[str, np.ndarray] = {"centres": self.centres}
         if self.autoencoder is not None:
             state = self.autoencoder.state_dict()
-            arrays.update({f"ae.{k}": v.detach().numpy() for k, v in state.items()
-                           if include_decoder or k.startswith("encoder.")})
+            arrays.update(
+                {
+                    f"ae.{k}": v.detach().numpy()
+                    for k, v in state.items()
+                    if include_decoder or k.startswith("encoder.")
+                }
+            )
         else:
             assert self.pca_mean is not None and self.pca_components is not None
             arrays.update({"pca.mean": self.pca_mean, "pca.components": self.pca_components})
@@ -219,16 +228,25 @@ class LatentSpace:
         root = Path(folder)
         entry = json.loads((root / _SPACE_FILE).read_text())
         arrays = load_arrays(root / "weights.npz")
-        report = {k: float("nan") if k == "silhouette" and v is None else v for k, v in entry["report"].items()}
-        space = cls(entry["axis"], entry["object_type"], entry["method"], Standardizer.load(root / "scaler.npz"),
-                    arrays["centres"].astype(np.float64), latent_dim, report=report)
+        report = {
+            k: float("nan") if k == "silhouette" and v is None else v for k, v in entry["report"].items()
+        }
+        space = cls(
+            entry["axis"],
+            entry["object_type"],
+            entry["method"],
+            Standardizer.load(root / "scaler.npz"),
+            arrays["centres"].astype(np.float64),
+            latent_dim,
+            report=report,
+        )
         if entry["method"] == "autoencoder":
             model = MLPAutoencoder(entry["input_dim"], entry["hidden"], latent_dim, dropout)
             state = {k[3:]: torch.from_numpy(v) for k, v in arrays.items() if k.startswith("ae.")}
             if any(k.startswith("decoder.") for k in state):
                 model.load_state_dict(state)
             else:
-                model.encoder.load_state_dict({k[len("encoder."):]: v for k, v in state.items()})
+                model.encoder.load_state_dict({k[len("encoder.") :]: v for k, v in state.items()})
                 model.drop_decoder()
             space.autoencoder = model.eval()
         else:
@@ -246,8 +264,15 @@ def _silhouette(z: FloatArray, labels: Int64Array, max_samples: int, seed: int) 
     return float(silhouette_score(z.astype(np.float64), labels, sample_size=sample, random_state=seed))
 
 
-def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, config: ContextConfig,
-               seed: int | None = None, warn: bool = True) -> LatentSpace:
+def _fit_space(
+    axis: str,
+    object_type: str,
+    x: FloatArray,
+    scaled: BoolArray,
+    config: ContextConfig,
+    seed: int | None = None,
+    warn: bool = True,
+) -> LatentSpace:
     """Fit one (axis, type) space on its fitting rows ``x`` (N, D).
 
     ``seed`` defaults to the space's own, ``derive_seed(config.seed, "<axis>/<type>")``.
@@ -261,24 +286,44 @@ def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, co
     if n < config.fallback_threshold:
         n_components = min(config.latent_dim, n, x.shape[1])
         pca_mean, pca_components = _pca_fit(scaler.transform(x, dtype=np.float64), n_components)
-        space = LatentSpace(axis, object_type, "pca_fallback", scaler, np.zeros((1, config.latent_dim)),
-                            config.latent_dim, pca_mean=pca_mean, pca_components=pca_components)
+        space = LatentSpace(
+            axis,
+            object_type,
+            "pca_fallback",
+            scaler,
+            np.zeros((1, config.latent_dim)),
+            config.latent_dim,
+            pca_mean=pca_mean,
+            pca_components=pca_components,
+        )
         z = space.encode(x, config.block_size, config.num_threads)
         k_eff = min(k, int(np.unique(z, axis=0).shape[0]))
-        space.centres = (kmeans_centres(z, k_eff, seed, config.kmeans_n_init) if k_eff >= 2
-                         else z.astype(np.float64).mean(axis=0, keepdims=True))
+        space.centres = (
+            kmeans_centres(z, k_eff, seed, config.kmeans_n_init)
+            if k_eff >= 2
+            else z.astype(np.float64).mean(axis=0, keepdims=True)
+        )
         if warn:
             warnings.warn(
                 f"{axis} contexts of {object_type}: only {n} fitting agents (fewer than k x "
                 f"{config.min_agents_per_cluster} = {config.fallback_threshold}); using k-means with k={k_eff} "
                 f"on the first {n_components} principal components of the standardized features",
-                ContextFallbackWarning, stacklevel=3)
+                ContextFallbackWarning,
+                stacklevel=3,
+            )
         labels = space.assign(z)
         space.report = {
-            "method": "pca_fallback", "n_fit": n, "n_heldout": 0, "n_clusters": k_eff,
-            "silhouette": _silhouette(z, labels, config.silhouette_max_samples, seed), "silhouette_on": "fit",
-            "cluster_sizes": np.bincount(labels, minlength=k_eff).tolist(), "parameters": 0,
-            "hidden": [], "input_dim": int(x.shape[1]), "pca_components": n_components,
+            "method": "pca_fallback",
+            "n_fit": n,
+            "n_heldout": 0,
+            "n_clusters": k_eff,
+            "silhouette": _silhouette(z, labels, config.silhouette_max_samples, seed),
+            "silhouette_on": "fit",
+            "cluster_sizes": np.bincount(labels, minlength=k_eff).tolist(),
+            "parameters": 0,
+            "hidden": [],
+            "input_dim": int(x.shape[1]),
+            "pca_components": n_components,
         }
         return space
 
@@ -290,16 +335,29 @@ def _fit_space(axis: str, object_type: str, x: FloatArray, scaled: BoolArray, co
     if config.dec_init == "anchor":
         anchor = anchor_partition(x_std[train_rows], k, config.latent_dim, config.seed, config.kmeans_n_init)
     model, history = train_dec_autoencoder(x_std[train_rows], x_std[val_rows], hidden, config, seed, anchor)
-    space = LatentSpace(axis, object_type, "autoencoder", scaler, np.zeros((1, config.latent_dim)),
-                        config.latent_dim, autoencoder=model)
+    space = LatentSpace(
+        axis,
+        object_type,
+        "autoencoder",
+        scaler,
+        np.zeros((1, config.latent_dim)),
+        config.latent_dim,
+        autoencoder=model,
+    )
     z = space.encode(x, config.block_size, config.num_threads)
     space.centres = kmeans_centres(z[train_rows], k, seed, config.kmeans_n_init, anchor)
     labels = space.assign(z)
     space.report = {
-        "method": "autoencoder", "n_fit": n, "n_heldout": int(n_val), "n_clusters": k,
+        "method": "autoencoder",
+        "n_fit": n,
+        "n_heldout": int(n_val),
+        "n_clusters": k,
         "silhouette": _silhouette(z[val_rows], labels[val_rows], config.silhouette_max_samples, seed),
-        "silhouette_on": "heldout", "cluster_sizes": np.bincount(labels, minlength=k).tolist(),
-        "parameters": model.num_parameters(), "hidden": list(hidden), "input_dim": int(x.shape[1]),
+        "silhouette_on": "heldout",
+        "cluster_sizes": np.bincount(labels, minlength=k).tolist(),
+        "parameters": model.num_parameters(),
+        "hidden": list(hidden),
+        "input_dim": int(x.shape[1]),
         "training": history.to_dict(),
     }
     return space
@@ -318,13 +376,19 @@ def _subset_rows(features: FeatureTable, subset: BoolArray | IntArray | None) ->
     chosen = np.asarray(subset)
     if chosen.dtype == bool:
         if chosen.shape != (n,):
-            raise ContextModelError(f"subset mask has shape {chosen.shape}, expected ({n},) for the feature table")
+            raise ContextModelError(
+                f"subset mask has shape {chosen.shape}, expected ({n},) for the feature table"
+            )
         return np.flatnonzero(chosen).astype(np.int64)
     if not np.issubdtype(chosen.dtype, np.integer) or chosen.ndim != 1:
-        raise ContextModelError(f"subset must be a boolean mask or 1-D integer row indices, got {chosen.dtype} "
-                                f"with shape {chosen.shape}")
+        raise ContextModelError(
+            f"subset must be a boolean mask or 1-D integer row indices, got {chosen.dtype} "
+            f"with shape {chosen.shape}"
+        )
     if chosen.size and (chosen.min() < 0 or chosen.max() >= n):
-        raise ContextModelError(f"subset row indices must lie in [0, {n}), got [{chosen.min()}, {chosen.max()}]")
+        raise ContextModelError(
+            f"subset row indices must lie in [0, {n}), got [{chosen.min()}, {chosen.max()}]"
+        )
     return np.unique(chosen).astype(np.int64)
 
 
@@ -335,7 +399,8 @@ def _check_finite(features: FeatureTable, rows: Int64Array) -> None:
             first = rows[np.flatnonzero(bad)[0]]
             raise ContextModelError(
                 f"{int(bad.sum())} agents have non-finite {axis} features, e.g. "
-                f"({features.scenario_id[first]}, {int(features.track_id[first])})")
+                f"({features.scenario_id[first]}, {int(features.track_id[first])})"
+            )
 
 
 def json_safe(value: Any) -> Any:
@@ -378,8 +443,15 @@ class ContextAssignments:
 class ContextModel:
     """Fitted ego and social latent spaces for every object type of the fitting set."""
 
-    def __init__(self, config: ContextConfig, ego_schema: VectorSchema, social_schema: VectorSchema,
-                 spaces: dict[str, LatentSpace], n_fit: int, environment: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        config: ContextConfig,
+        ego_schema: VectorSchema,
+        social_schema: VectorSchema,
+        spaces: dict[str, LatentSpace],
+        n_fit: int,
+        environment: dict[str, Any] | None = None,
+    ) -> None:
         self.config = config
         self.ego_schema = ego_schema
         self.social_schema = social_schema
@@ -398,17 +470,21 @@ class ContextModel:
         try:
             return self.spaces[f"{axis}/{object_type}"]
         except KeyError:
-            raise ContextModelError(f"the context model has no {axis} space for object type {object_type!r}; "
-                                    f"fitted types: {self.object_types}") from None
+            raise ContextModelError(
+                f"the context model has no {axis} space for object type {object_type!r}; "
+                f"fitted types: {self.object_types}"
+            ) from None
 
     @property
     def report(self) -> dict[str, Any]:
         """Per (axis, type): method, silhouette (held-out), cluster sizes on the fitting set, sizes."""
-        return json_safe({
-            "n_fit": self.n_fit,
-            "config": self.config.to_dict(),
-            "spaces": {key: space.report for key, space in self.spaces.items()},
-        })
+        return json_safe(
+            {
+                "n_fit": self.n_fit,
+                "config": self.config.to_dict(),
+                "spaces": {key: space.report for key, space in self.spaces.items()},
+            }
+        )
 
     def stability(self) -> dict[str, dict[str, Any]]:
         """Per space: how stable its clustering is, next to its silhouette.
@@ -435,16 +511,23 @@ class ContextModel:
 
     def silhouettes(self) -> dict[str, float]:
         """``{"ego/VEHICLE": 0.41, ...}``; NaN where undefined."""
-        return {key: float(s.report["silhouette"]) if s.report and s.report["silhouette"] is not None
-                else float("nan") for key, s in self.spaces.items()}
+        return {
+            key: float(s.report["silhouette"])
+            if s.report and s.report["silhouette"] is not None
+            else float("nan")
+            for key, s in self.spaces.items()
+        }
 
     def _check_schema(self, features: FeatureTable) -> None:
-        for axis, mine, theirs in (("ego", self.ego_schema, features.ego_schema),
-                                   ("social", self.social_schema, features.social_schema)):
+        for axis, mine, theirs in (
+            ("ego", self.ego_schema, features.ego_schema),
+            ("social", self.social_schema, features.social_schema),
+        ):
             if mine.names != theirs.names:
                 raise ContextModelError(
                     f"the {axis} schema of the features ({theirs.dim} columns) differs from the one the "
-                    f"context model was fitted on ({mine.dim} columns)")
+                    f"context model was fitted on ({mine.dim} columns)"
+                )
 
     def assign(self, features: FeatureTable) -> ContextAssignments:
         """Latents and labels of every row of ``features``."""
@@ -463,19 +546,23 @@ class ContextModel:
             raise ContextModelError(
                 f"{int(unknown.sum())} agents have an object type the context model was not fitted on, e.g. "
                 f"({features.scenario_id[first]}, {int(features.track_id[first])}) of type "
-                f"{features.object_type[first]!r}; fitted types: {self.object_types}")
+                f"{features.object_type[first]!r}; fitted types: {self.object_types}"
+            )
         _check_finite(features, np.arange(n, dtype=np.int64))
         for object_type in _ordered_types(features.object_type):
             rows = np.flatnonzero(features.object_type == object_type)
-            for axis, values, z_out, c_out, m_out in (("ego", features.ego, z_e, c_e, margin_e),
-                                                      ("social", features.social, z_s, c_s, margin_s)):
+            for axis, values, z_out, c_out, m_out in (
+                ("ego", features.ego, z_e, c_e, margin_e),
+                ("social", features.social, z_s, c_s, margin_s),
+            ):
                 space = self.space(axis, object_type)
                 z = space.encode(values[rows], self.config.block_size, self.config.num_threads)
                 z_out[rows] = z
                 c_out[rows] = np.char.add(f"{object_type}/", space.assign(z).astype(str))
                 m_out[rows] = border_margin(z, space.centres)
-        return ContextAssignments(z_e=z_e, z_s=z_s, c_e=c_e.astype(str), c_s=c_s.astype(str),
-                                  margin_e=margin_e, margin_s=margin_s)
+        return ContextAssignments(
+            z_e=z_e, z_s=z_s, c_e=c_e.astype(str), c_s=c_s.astype(str), margin_e=margin_e, margin_s=margin_s
+        )
 
     def encode(self, features: FeatureTable) -> tuple[Float32Array, Float32Array]:
         """(N, L) ego latents z_e and (N, L) social latents z_s, float32."""
@@ -504,8 +591,13 @@ class ContextModel:
             folder = f"{i:02d}_{space_folder(space.axis, space.object_type)}"
             space.save(root / folder, include_decoder=include_decoder)
             entries.append({"key": space.key, "method": space.method, "folder": folder})
-        manifest = {"format_version": MODEL_FORMAT_VERSION, "n_fit": self.n_fit, "spaces": entries,
-                    "decoder_included": include_decoder, "environment": self.environment}
+        manifest = {
+            "format_version": MODEL_FORMAT_VERSION,
+            "n_fit": self.n_fit,
+            "spaces": entries,
+            "decoder_included": include_decoder,
+            "environment": self.environment,
+        }
         atomic_write_text(root / "report.json", json.dumps(self.report, indent=1, sort_keys=True) + "\n")
         # The manifest goes last: a folder with a manifest holds a complete model.
         atomic_write_text(root / _MANIFEST, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
@@ -520,7 +612,9 @@ class ContextModel:
             raise ContextModelError(f"{root} is not a saved context model: {_MANIFEST} is missing")
         manifest = json.loads(manifest_path.read_text())
         if manifest.get("format_version") not in READABLE_FORMAT_VERSIONS:
-            raise ContextModelError(f"{manifest_path}: unsupported format_version {manifest.get('format_version')}")
+            raise ContextModelError(
+                f"{manifest_path}: unsupported format_version {manifest.get('format_version')}"
+            )
         config = ContextConfig.from_dict(json.loads((root / "config.json").read_text()))
         ego_schema = VectorSchema.from_dict(json.loads((root / "ego_schema.json").read_text()))
         social_schema = VectorSchema.from_dict(json.loads((root / "social_schema.json").read_text()))
@@ -528,8 +622,14 @@ class ContextModel:
         for entry in manifest["spaces"]:
             space = LatentSpace.load(root / entry["folder"], config.latent_dim, config.dropout)
             spaces[space.key] = space
-        return cls(config, ego_schema, social_schema, spaces, int(manifest["n_fit"]),
-                   environment=manifest.get("environment"))
+        return cls(
+            config,
+            ego_schema,
+            social_schema,
+            spaces,
+            int(manifest["n_fit"]),
+            environment=manifest.get("environment"),
+        )
 
 
 def space_folder(axis: str, object_type: str) -> str:
@@ -537,15 +637,23 @@ def space_folder(axis: str, object_type: str) -> str:
     return f"{axis}_{re.sub(r'[^A-Za-z0-9_]', '_', object_type)}"
 
 
-def space_fingerprint(config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray,
-                      fit: str = "") -> str:
+def space_fingerprint(
+    config: ContextConfig, axis: str, object_type: str, schema: VectorSchema, x: FloatArray, fit: str = ""
+) -> str:
     """sha256 identifying one fit of one space.
 
     Over the format, config, schema, the fit's name (``""`` for the space's first seeded fit, ``"fit-2"``,
     ``"bootstrap-0"``, ...) and the fitting rows ``x`` (N, D).
     """
     digest = hashlib.sha256()
-    for part in (str(MODEL_FORMAT_VERSION), config.to_json(), axis, object_type, json.dumps(schema.names), fit):
+    for part in (
+        str(MODEL_FORMAT_VERSION),
+        config.to_json(),
+        axis,
+        object_type,
+        json.dumps(schema.names),
+        fit,
+    ):
         digest.update(part.encode("utf-8"))
         digest.update(b"\0")
     digest.update(np.ascontiguousarray(x, dtype=np.float32).tobytes())
@@ -591,7 +699,9 @@ def _run_fit(job: _FitJob) -> LatentSpace:
         x = x[np.random.default_rng(seed).integers(0, x.shape[0], x.shape[0])]
 
     def fit() -> LatentSpace:
-        return _fit_space(job.axis, job.object_type, x, job.scaled, job.config, seed=seed, warn=job.fit == ("seed", 0))
+        return _fit_space(
+            job.axis, job.object_type, x, job.scaled, job.config, seed=seed, warn=job.fit == ("seed", 0)
+        )
 
     if job.folder is None or job.fingerprint is None:
         return fit()
@@ -601,8 +711,13 @@ def _run_fit(job: _FitJob) -> LatentSpace:
         fit().save(folder)
         return {"fit": job.name}
 
-    run_shard(marker_path(folder), job.fingerprint, build, outputs=[folder / _SPACE_FILE],
-              label=f"context space {key} ({job.name})")
+    run_shard(
+        marker_path(folder),
+        job.fingerprint,
+        build,
+        outputs=[folder / _SPACE_FILE],
+        label=f"context space {key} ({job.name})",
+    )
     return LatentSpace.load(folder, job.config.latent_dim, job.config.dropout)
 
 
@@ -625,12 +740,16 @@ def pairwise_ari(labelings: Sequence[IntArray]) -> Float64Array:
 
 
 def _summary(values: Float64Array) -> dict[str, float] | None:
-    return None if values.size == 0 else {"mean": float(values.mean()), "min": float(values.min()),
-                                          "max": float(values.max())}
+    return (
+        None
+        if values.size == 0
+        else {"mean": float(values.mean()), "min": float(values.min()), "max": float(values.max())}
+    )
 
 
-def _select(spaces: list[LatentSpace], boots: list[LatentSpace], x: FloatArray,
-            config: ContextConfig) -> LatentSpace:
+def _select(
+    spaces: list[LatentSpace], boots: list[LatentSpace], x: FloatArray, config: ContextConfig
+) -> LatentSpace:
     """The seeded fit agreeing most with the others; its report gains the space's stability."""
     labels = [s.assign(s.encode(x, config.block_size, config.num_threads)) for s in spaces]
     ari = pairwise_ari(labels)
@@ -639,23 +758,38 @@ def _select(spaces: list[LatentSpace], boots: list[LatentSpace], x: FloatArray,
     chosen = int(np.argmax(mean_to_others)) if m > 1 else 0  # ties go to the lower index
     space = spaces[chosen]
     pairs = ari[np.triu_indices(m, 1)]
-    boot_ari = np.array([adjusted_rand_score(labels[chosen], b.assign(b.encode(x, config.block_size,
-                                                                               config.num_threads)))
-                         for b in boots])
+    boot_ari = np.array(
+        [
+            adjusted_rand_score(labels[chosen], b.assign(b.encode(x, config.block_size, config.num_threads)))
+            for b in boots
+        ]
+    )
     assert space.report is not None
-    space.report = {**space.report, "stability": {
-        "n_fits": m, "chosen_fit": chosen, "n_agents": int(x.shape[0]),
-        "ari_between_fits": _summary(pairs), "ari_chosen_vs_others": _summary(np.delete(ari[chosen], chosen)),
-        "bootstrap_fits": len(boots), "ari_bootstrap_vs_chosen": _summary(boot_ari),
-        "deterministic": space.method == "pca_fallback",
-    }}
+    space.report = {
+        **space.report,
+        "stability": {
+            "n_fits": m,
+            "chosen_fit": chosen,
+            "n_agents": int(x.shape[0]),
+            "ari_between_fits": _summary(pairs),
+            "ari_chosen_vs_others": _summary(np.delete(ari[chosen], chosen)),
+            "bootstrap_fits": len(boots),
+            "ari_bootstrap_vs_chosen": _summary(boot_ari),
+            "deterministic": space.method == "pca_fallback",
+        },
+    }
     return space
 
 
-def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = None,
-                 config: ContextConfig = ContextConfig(), *, progress: bool = False,
-                 checkpoint_dir: str | os.PathLike[str] | None = None,
-                 executor: Executor | None = None) -> ContextModel:
+def fit_contexts(
+    features: FeatureTable,
+    subset: BoolArray | IntArray | None = None,
+    config: ContextConfig = ContextConfig(),
+    *,
+    progress: bool = False,
+    checkpoint_dir: str | os.PathLike[str] | None = None,
+    executor: Executor | None = None,
+) -> ContextModel:
     """Fit the ego and social latent spaces and their k-means contexts.
 
     Every (axis, type) space is fitted ``config.n_fits`` times with different seeds (and
@@ -710,17 +844,34 @@ def fit_contexts(features: FeatureTable, subset: BoolArray | IntArray | None = N
                 if checkpoint_dir is not None:
                     base = Path(checkpoint_dir) / space_folder(axis, object_type)
                     folder = str(base if fit == ("seed", 0) else base.parent / f"{base.name}.{name}")
-                    fingerprint = space_fingerprint(config, axis, object_type, schemas[axis], x,
-                                                    "" if fit == ("seed", 0) else name)
-                jobs.append(_FitJob(axis, object_type, x, schemas[axis].scaled_mask(), config, fit, folder,
-                                    fingerprint))
+                    fingerprint = space_fingerprint(
+                        config, axis, object_type, schemas[axis], x, "" if fit == ("seed", 0) else name
+                    )
+                jobs.append(
+                    _FitJob(
+                        axis, object_type, x, schemas[axis].scaled_mask(), config, fit, folder, fingerprint
+                    )
+                )
     runner = executor if executor is not None else SequentialExecutor(progress=progress)
     fitted = list(runner.map(_run_fit, jobs, desc="context fits"))
     spaces: dict[str, LatentSpace] = {}
     for key, x in spaces_x.items():
-        seeded = [sp for job, sp in zip(jobs, fitted) if f"{job.axis}/{job.object_type}" == key and job.fit[0] == "seed"]
-        boots = [sp for job, sp in zip(jobs, fitted) if f"{job.axis}/{job.object_type}" == key
-                 and job.fit[0] == "bootstrap"]
+        seeded = [
+            sp
+            for job, sp in zip(jobs, fitted)
+            if f"{job.axis}/{job.object_type}" == key and job.fit[0] == "seed"
+        ]
+        boots = [
+            sp
+            for job, sp in zip(jobs, fitted)
+            if f"{job.axis}/{job.object_type}" == key and job.fit[0] == "bootstrap"
+        ]
         spaces[key] = _select(seeded, boots, x, config)
-    return ContextModel(config, features.ego_schema, features.social_schema, spaces, int(rows.size),
-                        environment=build_environment())
+    return ContextModel(
+        config,
+        features.ego_schema,
+        features.social_schema,
+        spaces,
+        int(rows.size),
+        environment=build_environment(),
+    )

@@ -62,8 +62,9 @@ class Cooccurrence:
         """The block of one object type (labels of different types never co-occur)."""
         r = [i for i, label in enumerate(self.rows) if label.rpartition("/")[0] == object_type]
         c = [j for j, label in enumerate(self.cols) if label.rpartition("/")[0] == object_type]
-        return Cooccurrence(tuple(self.rows[i] for i in r), tuple(self.cols[j] for j in c),
-                            self.counts[np.ix_(r, c)])
+        return Cooccurrence(
+            tuple(self.rows[i] for i in r), tuple(self.cols[j] for j in c), self.counts[np.ix_(r, c)]
+        )
 
 
 def cooccurrence(c_e: StrArray, c_s: StrArray) -> Cooccurrence:
@@ -85,24 +86,27 @@ def cluster_sizes(labels: StrArray) -> dict[str, int]:
     return {label: int(by_label[label]) for label in sort_labels(values)}
 
 
-def context_report(model: ContextModel, contexts: ContextTable,
-                   near_border: dict[str, int] | None = None) -> dict[str, Any]:
+def context_report(
+    model: ContextModel, contexts: ContextTable, near_border: dict[str, int] | None = None
+) -> dict[str, Any]:
     """The labelling report.
 
     Silhouettes, methods, cluster sizes, the c_e x c_s co-occurrence and, when given, the agents within
     rounding of a cluster border (``ContextAssignments.near_border``).
     """
-    return json_safe({
-        "n_agents": len(contexts),
-        "n_fit": model.n_fit,
-        "near_border": near_border,
-        "silhouettes": model.silhouettes(),
-        "stability": model.stability(),
-        "methods": {key: space.method for key, space in model.spaces.items()},
-        "cluster_sizes": {"ego": cluster_sizes(contexts.c_e), "social": cluster_sizes(contexts.c_s)},
-        "cooccurrence": cooccurrence(contexts.c_e, contexts.c_s).to_dict(),
-        "model": model.report,
-    })
+    return json_safe(
+        {
+            "n_agents": len(contexts),
+            "n_fit": model.n_fit,
+            "near_border": near_border,
+            "silhouettes": model.silhouettes(),
+            "stability": model.stability(),
+            "methods": {key: space.method for key, space in model.spaces.items()},
+            "cluster_sizes": {"ego": cluster_sizes(contexts.c_e), "social": cluster_sizes(contexts.c_s)},
+            "cooccurrence": cooccurrence(contexts.c_e, contexts.c_s).to_dict(),
+            "model": model.report,
+        }
+    )
 
 
 def contexts_of(model: ContextModel, features: FeatureTable) -> ContextTable:
@@ -111,14 +115,27 @@ def contexts_of(model: ContextModel, features: FeatureTable) -> ContextTable:
 
 
 def _table(features: FeatureTable, out: ContextAssignments) -> ContextTable:
-    return ContextTable(scenario_id=features.scenario_id.astype(str), track_id=features.track_id.astype(np.int64),
-                        object_type=features.object_type.astype(str), c_e=out.c_e, c_s=out.c_s,
-                        z_e=out.z_e, z_s=out.z_s)
+    return ContextTable(
+        scenario_id=features.scenario_id.astype(str),
+        track_id=features.track_id.astype(np.int64),
+        object_type=features.object_type.astype(str),
+        c_e=out.c_e,
+        c_s=out.c_s,
+        z_e=out.z_e,
+        z_s=out.z_s,
+    )
 
 
-def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config: ContextConfig = ContextConfig(),
-                *, subset: BoolArray | IntArray | None = None, progress: bool = True,
-                model: ContextModel | None = None, executor: Executor | None = None) -> Path:
+def label_table(
+    features: FeatureTable,
+    out_dir: str | os.PathLike[str],
+    config: ContextConfig = ContextConfig(),
+    *,
+    subset: BoolArray | IntArray | None = None,
+    progress: bool = True,
+    model: ContextModel | None = None,
+    executor: Executor | None = None,
+) -> Path:
     """Fit on ``features`` (or its ``subset``), label every row, and write the outputs.
 
     Writes under ``out_dir``: ``contexts.parquet``, ``model/`` (``ContextModel.save``),
@@ -142,8 +159,14 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     if model is None:
-        model = fit_contexts(features, subset=subset, config=config, progress=progress,
-                             checkpoint_dir=root / CHECKPOINT_DIR, executor=executor)
+        model = fit_contexts(
+            features,
+            subset=subset,
+            config=config,
+            progress=progress,
+            checkpoint_dir=root / CHECKPOINT_DIR,
+            executor=executor,
+        )
     assignments = model.assign(features)
     contexts = _table(features, assignments)
     model.save(root / MODEL_DIR)
@@ -153,11 +176,18 @@ def label_table(features: FeatureTable, out_dir: str | os.PathLike[str], config:
     return write_contexts(contexts, root / CONTEXTS_FILE)
 
 
-def label_features(features_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                   config: ContextConfig = ContextConfig(), *, progress: bool = True,
-                   model: ContextModel | None = None, executor: Executor | None = None) -> Path:
+def label_features(
+    features_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    config: ContextConfig = ContextConfig(),
+    *,
+    progress: bool = True,
+    model: ContextModel | None = None,
+    executor: Executor | None = None,
+) -> Path:
     """``label_table`` on the features parquet folder at ``features_path``; returns ``contexts.parquet``."""
     from longcomp_bench.features.store import read_features
 
-    return label_table(read_features(features_path), out_dir, config, progress=progress, model=model,
-                       executor=executor)
+    return label_table(
+        read_features(features_path), out_dir, config, progress=progress, model=model, executor=executor
+    )

@@ -38,12 +38,21 @@ def planted_schema(axis: str, n_continuous: int, n_onehot: int = 4) -> VectorSch
     """A schema of ``n_continuous`` continuous columns, a ``n_onehot``-way one-hot and 2 valid bits."""
     columns = [Column("signal", f"x{i:03d}", "mean", "continuous", "m") for i in range(n_continuous)]
     columns += [Column("category", "kind", f"=C{i}", "onehot") for i in range(n_onehot)]
-    columns += [Column("signal", "present", "valid", "valid"), Column("category", "present", "valid", "valid")]
+    columns += [
+        Column("signal", "present", "valid", "valid"),
+        Column("category", "present", "valid", "valid"),
+    ]
     return VectorSchema(axis=axis, columns=tuple(columns))  # type: ignore[arg-type]
 
 
-def _block(rng: np.random.Generator, groups: Int64Array, n_groups: int, schema: VectorSchema,
-           separation: float, rank: int) -> np.ndarray:
+def _block(
+    rng: np.random.Generator,
+    groups: Int64Array,
+    n_groups: int,
+    schema: VectorSchema,
+    separation: float,
+    rank: int,
+) -> np.ndarray:
     """(N, D) vectors: group centres in a random rank-``rank`` subspace, noise, mixed column units."""
     n = groups.size
     n_cont = int(schema.scaled_mask().sum())
@@ -59,9 +68,16 @@ def _block(rng: np.random.Generator, groups: Int64Array, n_groups: int, schema: 
     return np.concatenate([signal * scale + offset, np.eye(n_onehot)[category], valid], axis=1)
 
 
-def make_planted_features(agents_per_type: Mapping[str, int], n_groups: int = 11, seed: int = 0, *,
-                          ego_dim: int = 24, social_dim: int = 48, separation: float = 6.0,
-                          rank: int = 4) -> PlantedFeatures:
+def make_planted_features(
+    agents_per_type: Mapping[str, int],
+    n_groups: int = 11,
+    seed: int = 0,
+    *,
+    ego_dim: int = 24,
+    social_dim: int = 48,
+    separation: float = 6.0,
+    rank: int = 4,
+) -> PlantedFeatures:
     """A feature table whose agents fall into ``n_groups`` ego and ``n_groups`` social groups per type.
 
     Args:
@@ -102,5 +118,6 @@ def make_planted_features(agents_per_type: Mapping[str, int], n_groups: int = 11
         ego_schema=ego_schema,
         social_schema=social_schema,
     )
-    return PlantedFeatures(table, np.concatenate(ego_groups).astype(np.int64),
-                           np.concatenate(social_groups).astype(np.int64))
+    return PlantedFeatures(
+        table, np.concatenate(ego_groups).astype(np.int64), np.concatenate(social_groups).astype(np.int64)
+    )

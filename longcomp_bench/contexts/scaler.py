@@ -29,8 +29,9 @@ class Standardizer:
     scaled: BoolArray
 
     @classmethod
-    def fit(cls, x: FloatArray, scaled: BoolArray, std_floor: float = 1e-6,
-            block_size: int = BLOCK_ROWS) -> Standardizer:
+    def fit(
+        cls, x: FloatArray, scaled: BoolArray, std_floor: float = 1e-6, block_size: int = BLOCK_ROWS
+    ) -> Standardizer:
         """Fit on the fitting-set rows ``x``.
 
         Mean and (population) standard deviation are accumulated in float64 over blocks of
@@ -45,23 +46,27 @@ class Standardizer:
         n = x.shape[0]
         total = np.zeros(x.shape[1])
         for start in range(0, n, block_size):
-            total += np.asarray(x[start:start + block_size], dtype=np.float64).sum(axis=0)
+            total += np.asarray(x[start : start + block_size], dtype=np.float64).sum(axis=0)
         mean = total / n
         sq_dev = np.zeros(x.shape[1])
         for start in range(0, n, block_size):
-            sq_dev += ((np.asarray(x[start:start + block_size], dtype=np.float64) - mean) ** 2).sum(axis=0)
+            sq_dev += ((np.asarray(x[start : start + block_size], dtype=np.float64) - mean) ** 2).sum(axis=0)
         std = np.sqrt(sq_dev / n)
         scaled = np.asarray(scaled, dtype=bool)
-        return cls(mean=np.where(scaled, mean, 0.0), std=np.where(scaled, np.maximum(std, std_floor), 1.0),
-                   scaled=scaled.copy())
+        return cls(
+            mean=np.where(scaled, mean, 0.0),
+            std=np.where(scaled, np.maximum(std, std_floor), 1.0),
+            scaled=scaled.copy(),
+        )
 
     @property
     def dim(self) -> int:
         """Number of columns standardized."""
         return int(self.mean.shape[0])
 
-    def transform(self, x: FloatArray, block_size: int = BLOCK_ROWS,
-                  dtype: type[np.floating] = np.float32) -> FloatArray:
+    def transform(
+        self, x: FloatArray, block_size: int = BLOCK_ROWS, dtype: type[np.floating] = np.float32
+    ) -> FloatArray:
         """(N, D) standardized copy of ``x`` in ``dtype``.
 
         float32 for training, float64 for latents; unscaled columns are returned unchanged.
@@ -70,8 +75,8 @@ class Standardizer:
         """
         out = np.empty(x.shape, dtype=dtype)
         for start in range(0, x.shape[0], block_size):
-            block = np.asarray(x[start:start + block_size], dtype=np.float64)
-            out[start:start + block_size] = (block - self.mean) / self.std
+            block = np.asarray(x[start : start + block_size], dtype=np.float64)
+            out[start : start + block_size] = (block - self.mean) / self.std
         return out
 
     def inverse_transform(self, x: FloatArray) -> Float64Array:
@@ -85,8 +90,11 @@ class Standardizer:
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Standardizer:
         """Inverse of ``to_arrays``."""
-        return cls(mean=arrays["mean"].astype(np.float64), std=arrays["std"].astype(np.float64),
-                   scaled=arrays["scaled"].astype(bool))
+        return cls(
+            mean=arrays["mean"].astype(np.float64),
+            std=arrays["std"].astype(np.float64),
+            scaled=arrays["scaled"].astype(bool),
+        )
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the statistics to ``path`` (an ``.npz``, atomically)."""

@@ -47,10 +47,13 @@ class ContextTable:
         n = len(self.scenario_id)
         for name in CONTEXT_COLUMNS[1:]:
             if len(getattr(self, name)) != n:
-                raise ContextModelError(f"ContextTable.{name} has {len(getattr(self, name))} rows, expected {n}")
+                raise ContextModelError(
+                    f"ContextTable.{name} has {len(getattr(self, name))} rows, expected {n}"
+                )
         if self.z_e.ndim != 2 or self.z_s.shape != self.z_e.shape:
-            raise ContextModelError(f"ContextTable latents must be (N, L) alike, got {self.z_e.shape} and "
-                                    f"{self.z_s.shape}")
+            raise ContextModelError(
+                f"ContextTable latents must be (N, L) alike, got {self.z_e.shape} and {self.z_s.shape}"
+            )
 
     def __len__(self) -> int:
         return len(self.scenario_id)
@@ -62,17 +65,21 @@ class ContextTable:
     def to_arrow(self) -> pa.Table:
         """The table as a pyarrow Table with the documented context columns."""
         latent = self.z_e.shape[1]
-        return pa.table({
-            "scenario_id": pa.array(self.scenario_id.astype(str), pa.string()),
-            "track_id": pa.array(self.track_id.astype(np.int64), pa.int64()),
-            "object_type": pa.array(self.object_type.astype(str), pa.string()),
-            "c_e": pa.array(self.c_e.astype(str), pa.string()),
-            "c_s": pa.array(self.c_s.astype(str), pa.string()),
-            "z_e": pa.FixedSizeListArray.from_arrays(
-                pa.array(np.ascontiguousarray(self.z_e, dtype=np.float32).ravel(), pa.float32()), latent),
-            "z_s": pa.FixedSizeListArray.from_arrays(
-                pa.array(np.ascontiguousarray(self.z_s, dtype=np.float32).ravel(), pa.float32()), latent),
-        })
+        return pa.table(
+            {
+                "scenario_id": pa.array(self.scenario_id.astype(str), pa.string()),
+                "track_id": pa.array(self.track_id.astype(np.int64), pa.int64()),
+                "object_type": pa.array(self.object_type.astype(str), pa.string()),
+                "c_e": pa.array(self.c_e.astype(str), pa.string()),
+                "c_s": pa.array(self.c_s.astype(str), pa.string()),
+                "z_e": pa.FixedSizeListArray.from_arrays(
+                    pa.array(np.ascontiguousarray(self.z_e, dtype=np.float32).ravel(), pa.float32()), latent
+                ),
+                "z_s": pa.FixedSizeListArray.from_arrays(
+                    pa.array(np.ascontiguousarray(self.z_s, dtype=np.float32).ravel(), pa.float32()), latent
+                ),
+            }
+        )
 
     @classmethod
     def from_arrow(cls, table: pa.Table, source: str = "<table>") -> ContextTable:
@@ -84,7 +91,9 @@ class ContextTable:
         def latents(name: str) -> Float32Array:
             column = table.column(name).combine_chunks()
             if not pa.types.is_fixed_size_list(column.type):
-                raise ContextModelError(f"{source}: column {name} must be fixed_size_list<float32>, got {column.type}")
+                raise ContextModelError(
+                    f"{source}: column {name} must be fixed_size_list<float32>, got {column.type}"
+                )
             width = column.type.list_size
             return column.flatten().to_numpy(zero_copy_only=False).astype(np.float32).reshape(-1, width)
 

@@ -76,7 +76,9 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def fsync_files(paths: Iterable[str | os.PathLike[str]], folders: Iterable[str | os.PathLike[str]] = ()) -> None:
+def fsync_files(
+    paths: Iterable[str | os.PathLike[str]], folders: Iterable[str | os.PathLike[str]] = ()
+) -> None:
     """Flush ``paths`` (their data) and then ``folders`` (their entries, e.g. renames) to disk.
 
     Files written with ``atomic_write_bytes(..., fsync=False)`` are complete for readers at

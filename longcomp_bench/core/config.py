@@ -79,9 +79,11 @@ def config_kwargs(cls: type, data: Mapping[str, Any], where: str | None = None) 
     known = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(str(k) for k in data if k not in known)
     if unknown:
-        raise ConfigError(f"{name}: unknown key {unknown[0]!r}"
-                          f"{f' (and {len(unknown) - 1} more: {unknown[1:]})' if len(unknown) > 1 else ''}; "
-                          f"expected a subset of {sorted(known)}")
+        raise ConfigError(
+            f"{name}: unknown key {unknown[0]!r}"
+            f"{f' (and {len(unknown) - 1} more: {unknown[1:]})' if len(unknown) > 1 else ''}; "
+            f"expected a subset of {sorted(known)}"
+        )
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         f = known[key]

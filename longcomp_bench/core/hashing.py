@@ -30,7 +30,9 @@ def sha256_bytes(data: bytes | bytearray | memoryview) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def update_from_file(digest: Digest, path: str | os.PathLike[str], chunk_bytes: int = HASH_CHUNK_BYTES) -> int:
+def update_from_file(
+    digest: Digest, path: str | os.PathLike[str], chunk_bytes: int = HASH_CHUNK_BYTES
+) -> int:
     """Feed the bytes of the file ``path`` into ``digest``, streamed; returns the number of bytes read.
 
     Raises:

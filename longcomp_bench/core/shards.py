@@ -109,7 +109,9 @@ class Fingerprint:
         path = Path(path)
         content = hashlib.sha256()
         size = update_from_file(content, path)
-        self._field("file", f"{path.name if name is None else name}\x00{size}\x00{content.hexdigest()}".encode())
+        self._field(
+            "file", f"{path.name if name is None else name}\x00{size}\x00{content.hexdigest()}".encode()
+        )
         return self
 
     def add_files(self, paths: Iterable[str | os.PathLike[str]]) -> Fingerprint:
@@ -170,7 +172,9 @@ def read_marker(marker: str | os.PathLike[str]) -> dict[str, Any] | None:
     return data
 
 
-def write_marker(marker: str | os.PathLike[str], fingerprint: str, info: Mapping[str, Any] | None = None) -> None:
+def write_marker(
+    marker: str | os.PathLike[str], fingerprint: str, info: Mapping[str, Any] | None = None
+) -> None:
     """Write a done marker atomically (temporary file, flushed, then renamed)."""
     payload = {"format": MARKER_FORMAT, "fingerprint": fingerprint, "info": dict(info or {})}
     atomic_write_text(marker, json.dumps(payload, sort_keys=True, indent=1) + "\n")

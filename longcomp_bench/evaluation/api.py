@@ -100,13 +100,23 @@ def open_predictions(predictions: PredictionsLike) -> dict[str, SubmissionReader
 
 
 def _load_split(
-    setting: str, split: str, dataset: str, version: str | None, splits_dir: Any, allow_shadowing: bool = False
+    setting: str,
+    split: str,
+    dataset: str,
+    version: str | None,
+    splits_dir: Any,
+    allow_shadowing: bool = False,
 ) -> Any:
     # Imported on use: scoring against a ground-truth cache or a given manifest needs nothing from splits.
     from longcomp_bench.splits import load_split
 
     return load_split(
-        setting, split, dataset=dataset, version=version, splits_dir=splits_dir, allow_shadowing=allow_shadowing
+        setting,
+        split,
+        dataset=dataset,
+        version=version,
+        splits_dir=splits_dir,
+        allow_shadowing=allow_shadowing,
     )
 
 
@@ -228,12 +238,16 @@ def resolve_ground_truth(
                 work_dir=work_dir,
                 progress=progress,
             )
-            where = f"manifest {manifest}" if isinstance(manifest, (str, os.PathLike)) else "the manifest table"
+            where = (
+                f"manifest {manifest}" if isinstance(manifest, (str, os.PathLike)) else "the manifest table"
+            )
             truth = _with_shadow(truth, _check_truth_claim(truth, where, allow_shadowing))
         elif setting is not None:
             import pyarrow as pa
 
-            frozen = [_load_split(setting, split, dataset, version, splits_dir, allow_shadowing) for split in splits]
+            frozen = [
+                _load_split(setting, split, dataset, version, splits_dir, allow_shadowing) for split in splits
+            ]
             for other in frozen[1:]:
                 if other.sha256 != frozen[0].sha256:
                     raise ManifestError(
@@ -458,8 +472,14 @@ class ValidationReport:
         if self.keys_checked:
             against = f"against the agents of {self.against or 'the split'}"
         else:
-            against = "format only: no setting, split, ground truth or manifest given to compare the agents with"
-        shadow = "; on a split that SHADOWS the shipped one, not the frozen benchmark" if self.shadowed_split else ""
+            against = (
+                "format only: no setting, split, ground truth or manifest given to compare the agents with"
+            )
+        shadow = (
+            "; on a split that SHADOWS the shipped one, not the frozen benchmark"
+            if self.shadowed_split
+            else ""
+        )
         return (
             f"{self.source}: valid submission for {self.meta.setting}/{self.split} "
             f"({self.n_agents} agents, {self.n_shards} file(s), method {self.meta.method!r}; {against}{shadow})"
@@ -536,7 +556,9 @@ def validate_submission(
             # A split without a setting: the setting the submission names (said in the report).
             used = setting or reader.meta.setting
             try:
-                frozen = _load_split(used, name, dataset or reader.meta.dataset, version, splits_dir, allow_shadowing)
+                frozen = _load_split(
+                    used, name, dataset or reader.meta.dataset, version, splits_dir, allow_shadowing
+                )
             except ManifestError as exc:
                 if setting is not None:
                     raise
@@ -548,7 +570,8 @@ def validate_submission(
             keys = (AgentIndex(cols["scenario_id"], cols["track_id"]), cols["scenario_id"], cols["track_id"])
             expected_sha, label, shadow = frozen.sha256, f"{used}/{name}", frozen.shadowed
             against = f"{label} of {frozen.dataset} v{frozen.version}" + (
-                "" if setting else " (setting taken from the submission's meta)")
+                "" if setting else " (setting taken from the submission's meta)"
+            )
         check_meta(
             reader.meta,
             reader.source,
@@ -578,8 +601,14 @@ def validate_submission(
                 bar.update(len(batch))
         reports.append(
             ValidationReport(
-                reader.source, name, reader.num_agents, len(reader.shards), reader.meta, keys is not None,
-                against, shadow,
+                reader.source,
+                name,
+                reader.num_agents,
+                len(reader.shards),
+                reader.meta,
+                keys is not None,
+                against,
+                shadow,
             )
         )
     return reports

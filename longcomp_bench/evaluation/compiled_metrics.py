@@ -21,8 +21,9 @@ _FASTMATH = {"reassoc", "contract"}
 
 
 @numba.njit(nogil=True, cache=True, fastmath=_FASTMATH, error_model="numpy")
-def _mode_distance_sum(mode: np.ndarray, future_x: np.ndarray, future_y: np.ndarray,
-                       weight: np.ndarray) -> float:  # pragma: no cover - compiled
+def _mode_distance_sum(
+    mode: np.ndarray, future_x: np.ndarray, future_y: np.ndarray, weight: np.ndarray
+) -> float:  # pragma: no cover - compiled
     """Sum over steps of weight[t] * |mode[t] - future[t]|; mode is (2 T,) interleaved x/y."""
     total = 0.0
     for t in range(future_x.shape[0]):
@@ -34,9 +35,16 @@ def _mode_distance_sum(mode: np.ndarray, future_x: np.ndarray, future_y: np.ndar
 
 
 @numba.njit(nogil=True, cache=True, fastmath=_FASTMATH, error_model="numpy")
-def metrics_kernel(trajectories: np.ndarray, probabilities: np.ndarray, future: np.ndarray,
-                   future_valid: np.ndarray, rows: np.ndarray, miss_threshold_m: float,
-                   values: np.ndarray, finite: np.ndarray) -> None:  # pragma: no cover - compiled
+def metrics_kernel(
+    trajectories: np.ndarray,
+    probabilities: np.ndarray,
+    future: np.ndarray,
+    future_valid: np.ndarray,
+    rows: np.ndarray,
+    miss_threshold_m: float,
+    values: np.ndarray,
+    finite: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     """Metrics of B agents into ``values`` (B, 4) and ``finite`` (B,).
 
     Args:

@@ -123,7 +123,9 @@ class EvalConfig:
         if self.min_class_agents < 1:
             raise ConfigError(f"min_class_agents must be >= 1, got {self.min_class_agents}")
         if self.balanced_classes not in BALANCE_RULES:
-            raise ConfigError(f"balanced_classes must be one of {BALANCE_RULES}, got {self.balanced_classes!r}")
+            raise ConfigError(
+                f"balanced_classes must be one of {BALANCE_RULES}, got {self.balanced_classes!r}"
+            )
 
 
 # Options that only change how fast a result is computed; left out of results so that their bytes
@@ -231,8 +233,11 @@ class Evaluator:
             " 'class_balance': {'rule', 'min_class_agents', 'counts' {split: {class: n}}, 'classes' {split: [...]},\n"
             "    'common', 'excluded' {class: why it is left out}, 'defined'}}\n"
             f"Headline classes: rule {self.config.balanced_classes!r}"
-            + (f", at least {self.config.min_class_agents} scored agents in every split compared.\n"
-               if self.config.balanced_classes == "common" else ", each split's own non-empty classes.\n")
+            + (
+                f", at least {self.config.min_class_agents} scored agents in every split compared.\n"
+                if self.config.balanced_classes == "common"
+                else ", each split's own non-empty classes.\n"
+            )
             + "min_ade, min_fde and brier_min_fde are in metres; miss_rate is a fraction (minFDE > "
             f"{self.config.miss_threshold_m:g} m). Undefined values are None."
         )
@@ -289,7 +294,9 @@ class Evaluator:
             )
         self._score(sub, rows, source)
 
-    def _update_rows(self, batch: Submission, rows: np.ndarray, source: str, *, same_arrays: bool = False) -> None:
+    def _update_rows(
+        self, batch: Submission, rows: np.ndarray, source: str, *, same_arrays: bool = False
+    ) -> None:
         """``update`` for a batch that ``check_batch`` accepted and whose ground-truth rows are known.
 
         ``evaluate`` checks the keys of a whole submission once (``check_keys``), which gives each
@@ -302,8 +309,13 @@ class Evaluator:
         if (
             len(rows) != len(batch)
             or self._submitted[rows].any()
-            or not (same_arrays or (np.array_equal(gt.track_id[rows], batch.track_id)
-                                    and np.array_equal(gt.scenario_id[rows], batch.scenario_id)))
+            or not (
+                same_arrays
+                or (
+                    np.array_equal(gt.track_id[rows], batch.track_id)
+                    and np.array_equal(gt.scenario_id[rows], batch.scenario_id)
+                )
+            )
         ):
             self.update(batch, source=source)
             return
@@ -499,7 +511,9 @@ class Evaluator:
         splits: dict[str, SplitResult] = {}
         replicates: dict[str, Float64Array | None] = {}
         for split, (result, values, difficulty_class) in parts.items():
-            splits[split], replicates[split] = self._balanced(result, values, difficulty_class, balance.classes[split])
+            splits[split], replicates[split] = self._balanced(
+                result, values, difficulty_class, balance.classes[split]
+            )
         return EvalResult(
             method=self.method,
             dataset=self.gt.dataset,

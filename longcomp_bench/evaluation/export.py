@@ -148,7 +148,9 @@ def _av2_table(batch: Submission, probabilities: Float64Array) -> pa.Table:
     return pa.table(
         {
             "scenario_id": pa.array(np.repeat(batch.scenario_id.astype(str), NUM_MODES), type=pa.string()),
-            "track_id": pa.array(np.repeat(batch.track_id.astype(np.int64), NUM_MODES).astype(str), type=pa.string()),
+            "track_id": pa.array(
+                np.repeat(batch.track_id.astype(np.int64), NUM_MODES).astype(str), type=pa.string()
+            ),
             "probability": pa.array(prob, type=pa.float64()),
             "predicted_trajectory_x": xs,
             "predicted_trajectory_y": ys,

@@ -460,14 +460,18 @@ def _read_part(path: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     arrays = {name: NpyMember(path, name).read() for name in ("future", "valid", "types", "counts")}
     bounds = np.concatenate([[0], np.cumsum(arrays["counts"])])
     return [
-        (arrays["future"][a:b], arrays["valid"][a:b], arrays["types"][a:b]) for a, b in zip(bounds[:-1], bounds[1:])
+        (arrays["future"][a:b], arrays["valid"][a:b], arrays["types"][a:b])
+        for a, b in zip(bounds[:-1], bounds[1:])
     ]
 
 
 def _extract_shard(task: _ShardTask) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     lookup = task.source if isinstance(task.source, _ScenarioLookup) else _ScenarioLookup(task.source)
     if task.part is None:
-        return [extract_futures(lookup.get(sid), tracks) for sid, tracks in zip(task.scenario_ids, task.track_lists)]
+        return [
+            extract_futures(lookup.get(sid), tracks)
+            for sid, tracks in zip(task.scenario_ids, task.track_lists)
+        ]
     part = task.part
     # Fingerprinted here, in the worker: hashing parallelizes with the extraction.
     fingerprint, loaded = _shard_fingerprint(task, lookup)
@@ -630,8 +634,16 @@ def ground_truth_from_arrays(
     return _ground_truth(cols, future, future_valid, manifest_sha256, setting, dataset, version, {})
 
 
-def _ground_truth(cols: dict[str, Any], future: Float64Array, future_valid: BoolArray, manifest_sha256: str,
-                  setting: str, dataset: str, version: str, extra: dict[str, Any]) -> GroundTruth:
+def _ground_truth(
+    cols: dict[str, Any],
+    future: Float64Array,
+    future_valid: BoolArray,
+    manifest_sha256: str,
+    setting: str,
+    dataset: str,
+    version: str,
+    extra: dict[str, Any],
+) -> GroundTruth:
     """A ``GroundTruth`` from manifest columns (``manifest_column_arrays``) and futures in the same row order."""
     return GroundTruth(
         scenario_id=cols["scenario_id"],

@@ -60,12 +60,21 @@ IMPORT_FORMATS: Final = {
     "unitraj": "UniTraj's pickled model.pred_dicts (base_model.compute_official_evaluation, a flat list)",
 }
 FRAMES: Final = ("global", "agent")
-FRAME_CHECK_M: Final = 10.0  # metres: the first predicted step (0.1 s ahead) of a sane forecast lies this close
-GT_X, GT_Y, GT_HEADING, GT_VALID = 0, 1, 6, 9  # columns of gt_trajs (x, y, z, l, w, h, heading, vx, vy, valid)
+FRAME_CHECK_M: Final = (
+    10.0  # metres: the first predicted step (0.1 s ahead) of a sane forecast lies this close
+)
+GT_X, GT_Y, GT_HEADING, GT_VALID = (
+    0,
+    1,
+    6,
+    9,
+)  # columns of gt_trajs (x, y, z, l, w, h, heading, vx, vy, valid)
 REQUIRED_KEYS: Final = ("scenario_id", "object_id", "pred_trajs", "pred_scores")
 _SHOWN: Final = 5
 _NUMPY_GLOBALS: Final = frozenset({"_reconstruct", "ndarray", "dtype", "scalar", "_frombuffer"})
-_PLAIN_GLOBALS: Final = frozenset({("collections", "OrderedDict"), ("builtins", "slice"), ("builtins", "complex")})
+_PLAIN_GLOBALS: Final = frozenset(
+    {("collections", "OrderedDict"), ("builtins", "slice"), ("builtins", "complex")}
+)
 
 
 class _DumpUnpickler(pickle.Unpickler):
@@ -97,7 +106,9 @@ def read_dump(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, ImportError) as exc:
         raise SubmissionError(f"{source}: not a prediction dump pickle: {exc}") from exc
     if not isinstance(data, (list, tuple)):
-        raise SubmissionError(f"{source}: a prediction dump is a list of per-agent dicts, got {type(data).__name__}")
+        raise SubmissionError(
+            f"{source}: a prediction dump is a list of per-agent dicts, got {type(data).__name__}"
+        )
     flat: list[dict[str, Any]] = []
     for entry in data:  # one level of nesting: MTR's per-scene lists
         items = entry if isinstance(entry, (list, tuple)) else [entry]
@@ -108,7 +119,9 @@ def read_dump(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     for item in flat[:1]:
         missing = [k for k in REQUIRED_KEYS if k not in item]
         if missing:
-            raise SubmissionError(f"{source}: prediction dicts lack {', '.join(missing)} (have {sorted(item)})")
+            raise SubmissionError(
+                f"{source}: prediction dicts lack {', '.join(missing)} (have {sorted(item)})"
+            )
     return flat
 
 
@@ -124,8 +137,10 @@ def _stack(records: list[dict[str, Any]], key: str, source: str) -> np.ndarray:
     try:
         return np.stack([np.asarray(r[key], dtype=np.float64) for r in records])
     except (KeyError, ValueError) as exc:
-        raise SubmissionError(f"{source}: {key} of the agents cannot be stacked into one array ({exc}); every "
-                              f"agent needs the same number of modes and steps") from exc
+        raise SubmissionError(
+            f"{source}: {key} of the agents cannot be stacked into one array ({exc}); every "
+            f"agent needs the same number of modes and steps"
+        ) from exc
 
 
 def _describe(scenario_id: np.ndarray, object_id: np.ndarray, mask: np.ndarray | np.bool_) -> str:
@@ -147,8 +162,9 @@ def _agent_to_global(points: Float64Array, origin: Float64Array, heading: Float6
     return np.stack([c * x - s * y, s * x + c * y], axis=-1) + origin[:, None, None, :]
 
 
-def _check_frame(trajectories: Float64Array, position: Float64Array, known: np.ndarray, frame: str,
-                 source: str) -> None:
+def _check_frame(
+    trajectories: Float64Array, position: Float64Array, known: np.ndarray, frame: str, source: str
+) -> None:
     """Refuse a dump whose forecasts do not start at the agents' current positions."""
     if not known.any():
         return
@@ -205,7 +221,9 @@ def import_predictions(
         ConfigError: an unknown format or frame.
     """
     if fmt not in IMPORT_FORMATS:
-        raise ConfigError(f"unknown prediction dump format {fmt!r}; expected one of {', '.join(IMPORT_FORMATS)}")
+        raise ConfigError(
+            f"unknown prediction dump format {fmt!r}; expected one of {', '.join(IMPORT_FORMATS)}"
+        )
     if frame not in FRAMES:
         raise ConfigError(f"unknown frame {frame!r}; expected one of {', '.join(FRAMES)}")
     paths = [files] if isinstance(files, (str, os.PathLike)) else list(files)
@@ -221,22 +239,31 @@ def import_predictions(
     trajectories = _stack(records, "pred_trajs", source)
     scores = _stack(records, "pred_scores", source)
     if trajectories.ndim != 4 or trajectories.shape[3] < 2 or scores.shape != trajectories.shape[:2]:
-        raise SubmissionError(f"{source}: pred_trajs have shape {trajectories.shape} and pred_scores "
-                              f"{scores.shape}; expected (N, K, T, 2) and (N, K)")
+        raise SubmissionError(
+            f"{source}: pred_trajs have shape {trajectories.shape} and pred_scores "
+            f"{scores.shape}; expected (N, K, T, 2) and (N, K)"
+        )
     trajectories = trajectories[..., :2]  # x, y (a dump of the raw decoder output carries more channels)
     n, modes, steps = trajectories.shape[:3]
     if steps != FUTURE_STEPS:
         setting_hint = " (UniTraj: set future_len: 80 in its config)" if fmt == "unitraj" else ""
-        raise SubmissionError(f"{source}: the forecasts have {steps} future steps; a LongComp submission holds "
-                              f"{FUTURE_STEPS} (8 s at 10 Hz){setting_hint}")
+        raise SubmissionError(
+            f"{source}: the forecasts have {steps} future steps; a LongComp submission holds "
+            f"{FUTURE_STEPS} (8 s at 10 Hz){setting_hint}"
+        )
     if modes < NUM_MODES:
-        raise SubmissionError(f"{source}: the dump has {modes} modes per agent; a LongComp submission needs "
-                              f"{NUM_MODES}")
+        raise SubmissionError(
+            f"{source}: the dump has {modes} modes per agent; a LongComp submission needs {NUM_MODES}"
+        )
     bad = ~np.isfinite(scores).all(axis=1) | (scores < 0).any(axis=1) | ~(scores.sum(axis=1) > 0)
     if bad.any():
-        raise SubmissionError(f"{source}: {int(bad.sum())} agents have scores that are negative, non-finite or "
-                              f"all zero, e.g. {_describe(scenario_id, object_id, bad)}")
-    keep = np.argsort(-scores, axis=1, kind="stable")[:, :NUM_MODES]  # MTR's evaluation ranks modes the same way
+        raise SubmissionError(
+            f"{source}: {int(bad.sum())} agents have scores that are negative, non-finite or "
+            f"all zero, e.g. {_describe(scenario_id, object_id, bad)}"
+        )
+    keep = np.argsort(-scores, axis=1, kind="stable")[
+        :, :NUM_MODES
+    ]  # MTR's evaluation ranks modes the same way
     rows = np.arange(n)[:, None]
     trajectories, scores = trajectories[rows, keep], scores[rows, keep]
     probabilities = scores / scores.sum(axis=1, keepdims=True)
@@ -253,21 +280,34 @@ def import_predictions(
         position, heading, known = _pose(gt, current)
         if frame == "agent":
             if not known.all():
-                raise SubmissionError(f"{source}: {int((~known).sum())} agents have no valid current state in "
-                                      f"gt_trajs, so agent-frame forecasts cannot be placed, e.g. "
-                                      f"{_describe(scenario_id, object_id, ~known)}")
+                raise SubmissionError(
+                    f"{source}: {int((~known).sum())} agents have no valid current state in "
+                    f"gt_trajs, so agent-frame forecasts cannot be placed, e.g. "
+                    f"{_describe(scenario_id, object_id, ~known)}"
+                )
             trajectories = _agent_to_global(trajectories, position, heading)
         if check_frame:
             _check_frame(trajectories, position, known, frame, source)
     elif frame == "agent":
-        raise SubmissionError(f"{source}: frame='agent' needs gt_trajs (the current pose) in every prediction dict")
+        raise SubmissionError(
+            f"{source}: frame='agent' needs gt_trajs (the current pose) in every prediction dict"
+        )
     if not np.isfinite(trajectories).all():
         bad = ~np.isfinite(trajectories).all(axis=(1, 2, 3))
-        raise SubmissionError(f"{source}: {int(bad.sum())} agents have non-finite trajectories, e.g. "
-                              f"{_describe(scenario_id, object_id, bad)}")
+        raise SubmissionError(
+            f"{source}: {int(bad.sum())} agents have non-finite trajectories, e.g. "
+            f"{_describe(scenario_id, object_id, bad)}"
+        )
     track_id = np.array([track_id_to_int(t) for t in object_id], dtype=np.int64)
     return Submission.from_arrays(
-        scenario_id, track_id, trajectories, probabilities, dataset=dataset, setting=setting, split=split,
-        method=method, manifest_sha256=manifest_sha256,
+        scenario_id,
+        track_id,
+        trajectories,
+        probabilities,
+        dataset=dataset,
+        setting=setting,
+        split=split,
+        method=method,
+        manifest_sha256=manifest_sha256,
         extra={"imported_from": fmt, "frame": frame, "source_files": [Path(p).name for p in paths]},
     )

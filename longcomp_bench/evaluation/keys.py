@@ -154,7 +154,9 @@ class AgentIndex:
         s_code, _ = _codes(self._scenario_id, self._scenarios)
         t_code, _ = _codes(self._track_id, self._tracks)
         if len(self._scenarios) * max(len(self._tracks), 1) >= 2**62:
-            raise AgentKeyError(f"{self._source}: too many distinct scenarios x track ids for 64-bit composite keys")
+            raise AgentKeyError(
+                f"{self._source}: too many distinct scenarios x track ids for 64-bit composite keys"
+            )
         composite = s_code * len(self._tracks) + t_code
         order = np.argsort(composite, kind="stable")
         self._sorted = composite[order]

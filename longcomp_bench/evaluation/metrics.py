@@ -191,13 +191,25 @@ def agent_metrics(
         traj = np.ascontiguousarray(trajectories)
         if traj.dtype not in (np.float32, np.float64):
             traj = traj.astype(np.float64)
-        prob = probabilities if probabilities.dtype in (np.float32, np.float64) else probabilities.astype(np.float64)
+        prob = (
+            probabilities
+            if probabilities.dtype in (np.float32, np.float64)
+            else probabilities.astype(np.float64)
+        )
         truth = np.ascontiguousarray(future, dtype=np.float64)
         truth_valid = np.ascontiguousarray(future_valid, dtype=bool)
 
         def run_compiled(lo: int, hi: int) -> None:
-            compiled(traj[lo:hi], prob[lo:hi], truth, truth_valid, rows[lo:hi], float(miss_threshold_m),
-                     values[lo:hi], finite[lo:hi])
+            compiled(
+                traj[lo:hi],
+                prob[lo:hi],
+                truth,
+                truth_valid,
+                rows[lo:hi],
+                float(miss_threshold_m),
+                values[lo:hi],
+                finite[lo:hi],
+            )
 
         runs = [(lo, min(n, lo + COMPILED_RUN_AGENTS)) for lo in range(0, n, COMPILED_RUN_AGENTS)]
         _parallel(runs, run_compiled, threads)
@@ -215,8 +227,19 @@ def agent_metrics(
                 weight = valid.astype(np.float64)
                 # Index of the last valid step (any index for agents without one: their rows become NaN).
                 last = last_valid_index(valid, missing=steps - 1)
-                _block(trajectories[s:e], probabilities[s:e], future[block_rows], weight, last,
-                       weight.sum(axis=1), miss_threshold_m, values[s:e], finite[s:e], diff, dist)
+                _block(
+                    trajectories[s:e],
+                    probabilities[s:e],
+                    future[block_rows],
+                    weight,
+                    last,
+                    weight.sum(axis=1),
+                    miss_threshold_m,
+                    values[s:e],
+                    finite[s:e],
+                    diff,
+                    dist,
+                )
 
     per = -(-n // (threads * block_agents)) * block_agents if n else 1
     _parallel([(lo, min(n, lo + per)) for lo in range(0, n, per)], run_numpy, threads)

@@ -97,7 +97,9 @@ class NpyMember:
             with zipfile.ZipFile(self.path) as zf, zf.open(f"{self.name}.npy") as fh:
                 return fh.read()
         except zipfile.BadZipFile as exc:
-            raise ValueError(f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt") from exc
+            raise ValueError(
+                f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt"
+            ) from exc
 
     @property
     def num_rows(self) -> int:
@@ -142,7 +144,11 @@ class NpyMember:
                     crc = zlib.crc32(view, crc)
                     if start + count == self.num_rows:
                         # Bytes after the array data (none in files numpy writes) belong to the member too.
-                        rest = self._member_bytes - (self._data_offset - self._member_offset) - self.num_rows * row_bytes
+                        rest = (
+                            self._member_bytes
+                            - (self._data_offset - self._member_offset)
+                            - self.num_rows * row_bytes
+                        )
                         if rest > 0:
                             crc = zlib.crc32(fh.read(rest), crc)
                         if crc != self._expected_crc:
@@ -161,7 +167,9 @@ class NpyMember:
                         fh.read()  # to the end of the member, where the zip layer checks the CRC-32
                     yield np.frombuffer(data, dtype=self.dtype).reshape((count, *self.shape[1:]))
         except zipfile.BadZipFile as exc:
-            raise ValueError(f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt") from exc
+            raise ValueError(
+                f"member {self.name}.npy fails its CRC-32 check ({exc}): the file is corrupt"
+            ) from exc
 
 
 def write_npz(fh: IO[bytes], arrays: Mapping[str, np.ndarray]) -> None:

@@ -100,7 +100,11 @@ class SplitResult:
     @property
     def averaged_classes(self) -> tuple[str, ...]:
         """The classes ``headline`` averages (the non-empty ones for a result that did not record them)."""
-        return self.headline_classes if self.headline_classes is not None else non_empty_classes(self.by_difficulty)
+        return (
+            self.headline_classes
+            if self.headline_classes is not None
+            else non_empty_classes(self.by_difficulty)
+        )
 
     @property
     def no_class_share(self) -> float:
@@ -181,6 +185,7 @@ class Comparison:
 
     def to_dict(self) -> dict[str, Any]:
         """The comparison as JSON-ready values (NaN as null)."""
+
         def rel(d: dict[str, float] | None) -> dict[str, float | None] | None:
             return None if d is None else {m: _num(d[m]) for m in METRIC_NAMES}
 
@@ -196,6 +201,7 @@ class Comparison:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Comparison:
         """Inverse of ``to_dict``."""
+
         def rel(d: Mapping[str, Any] | None) -> dict[str, float] | None:
             return None if d is None else {m: _from_num(d.get(m)) for m in METRIC_NAMES}
 
@@ -313,7 +319,9 @@ class EvalResult:
             comparison=None if comparison is None else Comparison.from_dict(comparison),
             config=dict(data.get("config", {})),
             shadowed_split=dict(data["shadowed_split"]) if data.get("shadowed_split") else None,
-            class_balance=ClassBalance.from_dict(data["class_balance"]) if data.get("class_balance") else None,
+            class_balance=ClassBalance.from_dict(data["class_balance"])
+            if data.get("class_balance")
+            else None,
         )
 
     @classmethod
@@ -354,14 +362,19 @@ class EvalResult:
         for name, split in self.splits.items():
             label = labels.get(name, name)
             if label not in balance.classes:
-                raise ConfigError(f"the class choice covers {', '.join(balance.classes)}, not split {label!r}")
+                raise ConfigError(
+                    f"the class choice covers {', '.join(balance.classes)}, not split {label!r}"
+                )
             classes = balance.classes[label]
             if split.averaged_classes == classes:
                 splits[name] = replace(split, headline_classes=classes)
                 continue
             changed = True
             splits[name] = replace(
-                split, headline=balanced_means(split.by_difficulty, classes), ci=None, headline_classes=classes
+                split,
+                headline=balanced_means(split.by_difficulty, classes),
+                ci=None,
+                headline_classes=classes,
             )
         comparison = self.comparison
         if changed and comparison is not None:
@@ -373,7 +386,11 @@ class EvalResult:
                 comparison = None
             else:
                 new_seen = splits[SEEN_SPLIT].headline
-                rel_unseen = relative_change(splits[UNSEEN_SPLIT].headline, new_seen) if UNSEEN_SPLIT in splits else None
+                rel_unseen = (
+                    relative_change(splits[UNSEEN_SPLIT].headline, new_seen)
+                    if UNSEEN_SPLIT in splits
+                    else None
+                )
                 comparison = Comparison(
                     reference=comparison.reference,
                     reference_seen=dict(new_seen),
@@ -413,8 +430,9 @@ class EvalResult:
         """
         from longcomp_bench.viz.report import write_eval_report
 
-        return write_eval_report(self, out_dir, predictions=predictions, db=db, manifest=manifest,
-                                 splits_dir=splits_dir)
+        return write_eval_report(
+            self, out_dir, predictions=predictions, db=db, manifest=manifest, splits_dir=splits_dir
+        )
 
     # ------------------------------------------------------------------------------------ tables
 
@@ -458,7 +476,8 @@ class EvalResult:
         ]
         lines.append(
             f"agents of no difficulty class ({NO_CLASS}: no 6 s Kalman value) are scored but never balanced: "
-            + "; ".join(shares) + "."
+            + "; ".join(shares)
+            + "."
         )
         return lines
 
@@ -505,7 +524,9 @@ def rebalance_together(
     Returns:
         The rebalanced results, in order, and the choice.
     """
-    counts = smallest_counts([{s: class_counts(r.by_difficulty) for s, r in res.splits.items()} for res in results])
+    counts = smallest_counts(
+        [{s: class_counts(r.by_difficulty) for s, r in res.splits.items()} for res in results]
+    )
     balance = choose_headline_classes(counts, rule, min_class_agents)
     return [res.rebalanced(balance) for res in results], balance
 

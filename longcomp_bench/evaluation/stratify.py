@@ -198,7 +198,8 @@ class ClassBalance:
         common = self.common
         if not self.defined:
             counts = "; ".join(
-                f"{split}: {', '.join(f'{c} {n}' for c, n in per.items())}" for split, per in self.counts.items()
+                f"{split}: {', '.join(f'{c} {n}' for c, n in per.items())}"
+                for split, per in self.counts.items()
             )
             return (
                 f"no difficulty class qualifies for the balanced headline ({what}; {counts}): "
@@ -207,9 +208,11 @@ class ClassBalance:
         if common is not None:
             text = f"the balanced headline averages {', '.join(common)} ({what})"
         else:
-            text = "the balanced headline averages different classes per split (" + "; ".join(
-                f"{split}: {', '.join(c)}" for split, c in self.classes.items()
-            ) + f"; {what}): the splits are not compared like with like"
+            text = (
+                "the balanced headline averages different classes per split ("
+                + "; ".join(f"{split}: {', '.join(c)}" for split, c in self.classes.items())
+                + f"; {what}): the splits are not compared like with like"
+            )
         if self.excluded:
             text += "; left out: " + "; ".join(f"{c} ({why})" for c, why in self.excluded.items())
         return text
@@ -255,7 +258,8 @@ def smallest_counts(members: Sequence[Mapping[str, Mapping[str, int]]]) -> dict[
     for member in members:
         splits += [s for s in member if s not in splits]
     return {
-        s: {c: min(int(m[s].get(c, 0)) for m in members if s in m) for c in DIFFICULTY_CLASSES} for s in splits
+        s: {c: min(int(m[s].get(c, 0)) for m in members if s in m) for c in DIFFICULTY_CLASSES}
+        for s in splits
     }
 
 
@@ -291,7 +295,9 @@ def choose_headline_classes(
         return ", ".join(f"{per[c]} in {s}" for s, per in full.items())
 
     if rule == "common":
-        chosen = tuple(c for c in DIFFICULTY_CLASSES if full and all(per[c] >= min_class_agents for per in full.values()))
+        chosen = tuple(
+            c for c in DIFFICULTY_CLASSES if full and all(per[c] >= min_class_agents for per in full.values())
+        )
         classes = {s: chosen for s in full}
         for c in DIFFICULTY_CLASSES:
             if c not in chosen:

@@ -575,7 +575,9 @@ def _check_flat_layout(layout: str | None, values_per_agent: int, source: str) -
     )
 
 
-def _parquet_to_batch(table: pa.Table, meta: SubmissionMeta, source: str, layout: str | None = None) -> Submission:
+def _parquet_to_batch(
+    table: pa.Table, meta: SubmissionMeta, source: str, layout: str | None = None
+) -> Submission:
     import pyarrow as pa
 
     sid_col = table.column("scenario_id").combine_chunks()
@@ -630,7 +632,9 @@ class _ParquetShard(_Shard):
         import pyarrow as pa
 
         for record_batch in self._file.iter_batches(batch_size=batch_size, columns=list(ARRAY_NAMES)):
-            yield _parquet_to_batch(pa.Table.from_batches([record_batch]), self.meta, self.source, self.layout)
+            yield _parquet_to_batch(
+                pa.Table.from_batches([record_batch]), self.meta, self.source, self.layout
+            )
 
 
 def _parquet_to_batch_keys(table: pa.Table, source: str) -> tuple[StrArray, np.ndarray]:

@@ -242,7 +242,9 @@ def check_keys(
     if track_id.dtype.kind not in "iu":
         raise SubmissionError(f"{source}: track_id has dtype {track_id.dtype}, expected int64")
     track_id = track_id.astype(np.int64)
-    in_order = rows_in_reference_order(scenario_id, track_id, expected_scenario_id, expected_track_id, eligible)
+    in_order = rows_in_reference_order(
+        scenario_id, track_id, expected_scenario_id, expected_track_id, eligible
+    )
     if in_order is not None:
         return in_order  # exactly the split's agents, each once: nothing else to check
     rows = expected.lookup(scenario_id, track_id)

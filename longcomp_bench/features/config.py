@@ -82,9 +82,18 @@ class FeatureConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         positive = (
-            "step_seconds", "lane_max_heading_deg", "lane_max_lateral", "lane_max_spacing",
-            "frenet_max_reach", "social_radius", "geometry_heading_deg", "geometry_lateral", "conflict_horizon",
-            "conflict_step", "ttcp_min_speed", "kalman_measurement_noise",
+            "step_seconds",
+            "lane_max_heading_deg",
+            "lane_max_lateral",
+            "lane_max_spacing",
+            "frenet_max_reach",
+            "social_radius",
+            "geometry_heading_deg",
+            "geometry_lateral",
+            "conflict_horizon",
+            "conflict_step",
+            "ttcp_min_speed",
+            "kalman_measurement_noise",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -95,11 +104,18 @@ class FeatureConfig(ConfigBase):
             raise ConfigError(f"FeatureConfig.lane_candidates must be >= 1, got {self.lane_candidates}")
         if self.frenet_predecessors < 0 or self.frenet_successors < 0:
             raise ConfigError("FeatureConfig.frenet_predecessors/successors must be >= 0")
-        if len(self.kalman_horizons) != 3 or list(self.kalman_horizons) != sorted(self.kalman_horizons) \
-                or self.kalman_horizons[0] < 1:
-            raise ConfigError(f"FeatureConfig.kalman_horizons must be 3 increasing positive step counts, "
-                              f"got {self.kalman_horizons}")
+        if (
+            len(self.kalman_horizons) != 3
+            or list(self.kalman_horizons) != sorted(self.kalman_horizons)
+            or self.kalman_horizons[0] < 1
+        ):
+            raise ConfigError(
+                f"FeatureConfig.kalman_horizons must be 3 increasing positive step counts, "
+                f"got {self.kalman_horizons}"
+            )
         lo, hi = self.difficulty_thresholds
         if not 0 < lo < hi:
-            raise ConfigError(f"FeatureConfig.difficulty_thresholds must satisfy 0 < easy < medium, "
-                              f"got {self.difficulty_thresholds}")
+            raise ConfigError(
+                f"FeatureConfig.difficulty_thresholds must satisfy 0 < easy < medium, "
+                f"got {self.difficulty_thresholds}"
+            )

@@ -24,11 +24,16 @@ CLASS_THRESHOLDS: Final = (30.0, 60.0)  # m: easy < 30 <= medium < 60 <= hard (6
 UNDEFINED: Final = -1.0
 
 
-def kalman_difficulty(history: FloatArray, history_valid: BoolArray,
-                      future: FloatArray, future_valid: BoolArray,
-                      *, horizons: tuple[int, ...] = HORIZONS_STEPS,
-                      process_noise: float = PROCESS_NOISE,
-                      measurement_noise: float = MEASUREMENT_NOISE) -> Float64Array:
+def kalman_difficulty(
+    history: FloatArray,
+    history_valid: BoolArray,
+    future: FloatArray,
+    future_valid: BoolArray,
+    *,
+    horizons: tuple[int, ...] = HORIZONS_STEPS,
+    process_noise: float = PROCESS_NOISE,
+    measurement_noise: float = MEASUREMENT_NOISE,
+) -> Float64Array:
     """Kalman-filter final displacement error at 2, 4 and 6 s, for every agent at once.
 
     Per agent: the trailing run of consecutive valid history steps (ending at the current step)

@@ -35,8 +35,9 @@ from longcomp_bench.features.vectors import (
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray, Int64Array
 
 
-def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
-                config: FeatureConfig) -> Float64Array:
+def ego_vectors(
+    history: AgentHistory, focal: Int64Array, map_index: MapIndex, config: FeatureConfig
+) -> Float64Array:
     """The ego vectors of the focal agents.
 
     Args:
@@ -73,16 +74,22 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     steps = norm2(np.diff(pos, axis=1))
     path_length = np.where(valid[:, 1:] & valid[:, :-1], steps, 0.0).sum(axis=1)
     kinematics = {
-        "x": (local[..., 0], valid), "y": (local[..., 1], valid),
-        "vx": (local_vel[..., 0], vel_valid), "vy": (local_vel[..., 1], vel_valid),
-        "ax": (acc[..., 0], acc_valid), "ay": (acc[..., 1], acc_valid),
-        "speed": (speed, vel_valid), "speed_rate": (speed_rate, speed_rate_valid),
-        "heading": (rel_heading, valid), "yaw_rate": (yaw_rate, yaw_valid),
+        "x": (local[..., 0], valid),
+        "y": (local[..., 1], valid),
+        "vx": (local_vel[..., 0], vel_valid),
+        "vy": (local_vel[..., 1], vel_valid),
+        "ax": (acc[..., 0], acc_valid),
+        "ay": (acc[..., 1], acc_valid),
+        "speed": (speed, vel_valid),
+        "speed_rate": (speed_rate, speed_rate_valid),
+        "heading": (rel_heading, valid),
+        "yaw_rate": (yaw_rate, yaw_valid),
         "curvature": (curvature, yaw_valid & vel_valid),
         "current_speed": speed[:, -1] if n else np.zeros(0),
         "path_length": path_length,
         "observed_duration": np.maximum(valid.sum(axis=1) - 1, 0) * dt,
-        "length": history.size[focal, 0], "width": history.size[focal, 1],
+        "length": history.size[focal, 0],
+        "width": history.size[focal, 1],
     }
     # Every group is assembled at the end, in one call (their series are summarised together).
     pending: list[tuple[GroupSpec, dict, BoolArray]] = [(KINEMATICS, kinematics, kin_valid)]
@@ -97,13 +104,18 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     rows = np.flatnonzero(lane_valid)
     if rows.size:
         s_rel[rows], d_lat[rows], frenet_valid[rows] = map_index.frenet(
-            lane[rows], assignment.s[rows], pos[rows], valid[rows],
-            np.minimum(path_length[rows] + config.frenet_margin, config.frenet_max_reach))
+            lane[rows],
+            assignment.s[rows],
+            pos[rows],
+            valid[rows],
+            np.minimum(path_length[rows] + config.frenet_margin, config.frenet_max_reach),
+        )
     has_lanes = map_index.num_lanes > 0
     lane_data = {
         "lane_type": map_index.lane_category[lane] if has_lanes else np.full(n, -1),
         "interpolating": map_index.interpolating[lane] if has_lanes else np.zeros(n, dtype=bool),
-        "s": (s_rel, frenet_valid), "d": (d_lat, frenet_valid),
+        "s": (s_rel, frenet_valid),
+        "d": (d_lat, frenet_valid),
         "heading_error": assignment.heading_error,
         "lateral_offset": assignment.d,
         "distance_to_lane_end": (map_index.lane_length[lane] - assignment.s) if has_lanes else np.zeros(n),
@@ -116,11 +128,17 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     limit_valid = lane_valid & kin_valid & np.isfinite(limit)
     limit = np.where(limit_valid, limit, 0.0)
     compliance = speed - limit[:, None]
-    pending.append((SPEED_LIMIT, {
-        "limit": limit,
-        "compliance": (compliance, vel_valid),
-        "current_compliance": compliance[:, -1] if n else np.zeros(0),
-    }, limit_valid))
+    pending.append(
+        (
+            SPEED_LIMIT,
+            {
+                "limit": limit,
+                "compliance": (compliance, vel_valid),
+                "current_compliance": compliance[:, -1] if n else np.zeros(0),
+            },
+            limit_valid,
+        )
+    )
 
     state = map_index.lane_light_state[lane] if has_lanes else np.full(n, -1)
     state_valid = lane_valid & (state >= 0)
@@ -128,10 +146,13 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
 
     # Device groups of one layout are stacked as (N, G) and assembled at once; the two signal
     # groups carry the signal's state as well.
-    found = {device: _device_features(device, map_index, pos, valid, origin, h0, current_ok)
-             for device in DEVICE_TYPES}
-    groups = [(g, found[d][0]) for g, d in zip(DEVICE_CLOSEST, DEVICE_TYPES)] + \
-             [(g, found[d][1]) for g, d in zip(DEVICE_AHEAD, DEVICE_TYPES)]
+    found = {
+        device: _device_features(device, map_index, pos, valid, origin, h0, current_ok)
+        for device in DEVICE_TYPES
+    }
+    groups = [(g, found[d][0]) for g, d in zip(DEVICE_CLOSEST, DEVICE_TYPES)] + [
+        (g, found[d][1]) for g, d in zip(DEVICE_AHEAD, DEVICE_TYPES)
+    ]
     layouts = list(dict.fromkeys(g.features for g, _ in groups))
     layout_members = []
     for layout in layouts:
@@ -139,8 +160,10 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
         stacked: dict[str, object] = {}
         for spec in layout:
             if spec.kind == "series":
-                stacked[spec.name] = (np.stack([d[spec.name][0] for _, (d, _) in members], axis=1),
-                                      np.stack([d[spec.name][1] for _, (d, _) in members], axis=1))
+                stacked[spec.name] = (
+                    np.stack([d[spec.name][0] for _, (d, _) in members], axis=1),
+                    np.stack([d[spec.name][1] for _, (d, _) in members], axis=1),
+                )
             else:
                 stacked[spec.name] = np.stack([d[spec.name] for _, (d, _) in members], axis=1)
         present = np.stack([v for _, (_, v) in members], axis=1)
@@ -149,16 +172,22 @@ def ego_vectors(history: AgentHistory, focal: Int64Array, map_index: MapIndex,
     done = assemble_groups(pending, dt)
     blocks = done[: len(done) - len(layouts)]
     assembled: dict[str, Float64Array] = {}
-    for block, members in zip(done[len(done) - len(layouts):], layout_members):
+    for block, members in zip(done[len(done) - len(layouts) :], layout_members):
         for j, (g, _) in enumerate(members):
             assembled[g.name] = block[:, j]
     blocks.extend(assembled[g.name] for g, _ in groups)
     return np.concatenate(blocks, axis=1)
 
 
-def _device_features(device: str, map_index: MapIndex, pos: FloatArray, valid: BoolArray,
-                     origin: FloatArray, h0: FloatArray, current_ok: BoolArray
-                     ) -> tuple[tuple[dict, BoolArray], tuple[dict, BoolArray]]:
+def _device_features(
+    device: str,
+    map_index: MapIndex,
+    pos: FloatArray,
+    valid: BoolArray,
+    origin: FloatArray,
+    h0: FloatArray,
+    current_ok: BoolArray,
+) -> tuple[tuple[dict, BoolArray], tuple[dict, BoolArray]]:
     """Closest and closest-ahead instance of one device type, for every focal agent.
 
     Args:
@@ -206,8 +235,12 @@ def _device_features(device: str, map_index: MapIndex, pos: FloatArray, valid: B
     if polygons is None:
         history_dist = norm2(pos[None] - points[choice][:, :, None])
     else:
-        history_dist, _ = polygon_distance(pos[None], polygons.vertices[choice][:, :, None],
-                                           polygons.vertex_valid[choice][:, :, None], closest=False)
+        history_dist, _ = polygon_distance(
+            pos[None],
+            polygons.vertices[choice][:, :, None],
+            polygons.vertex_valid[choice][:, :, None],
+            closest=False,
+        )
     history_dist = np.where(valid[None], history_dist, 0.0)
     bearing = direction(local)
     results = []
@@ -226,7 +259,15 @@ def _device_features(device: str, map_index: MapIndex, pos: FloatArray, valid: B
 
 def _empty_device(n: int, num_steps: int) -> tuple[dict, BoolArray]:
     zeros = np.zeros(n)
-    return ({"distance": zeros, "bearing_cos": zeros, "bearing_sin": zeros, "x": zeros, "y": zeros,
-             "state": np.full(n, -1),
-             "distance_history": (np.zeros((n, num_steps)), np.zeros((n, num_steps), dtype=bool))},
-            np.zeros(n, dtype=bool))
+    return (
+        {
+            "distance": zeros,
+            "bearing_cos": zeros,
+            "bearing_sin": zeros,
+            "x": zeros,
+            "y": zeros,
+            "state": np.full(n, -1),
+            "distance_history": (np.zeros((n, num_steps)), np.zeros((n, num_steps), dtype=bool)),
+        },
+        np.zeros(n, dtype=bool),
+    )

@@ -36,12 +36,15 @@ def direction(local: FloatArray, prefix: str = "bearing") -> dict[str, FloatArra
     """
     norm = norm2(local)
     safe = np.where(norm > 0, norm, 1.0)
-    return {f"{prefix}_cos": np.where(norm > 0, local[..., 0] / safe, 1.0),
-            f"{prefix}_sin": np.where(norm > 0, local[..., 1] / safe, 0.0)}
+    return {
+        f"{prefix}_cos": np.where(norm > 0, local[..., 0] / safe, 1.0),
+        f"{prefix}_sin": np.where(norm > 0, local[..., 1] / safe, 0.0),
+    }
 
 
-def fill_gaps(position: FloatArray, heading: FloatArray, valid: BoolArray
-              ) -> tuple[FloatArray, FloatArray, BoolArray]:
+def fill_gaps(
+    position: FloatArray, heading: FloatArray, valid: BoolArray
+) -> tuple[FloatArray, FloatArray, BoolArray]:
     """Interpolate missing steps linearly inside each agent's valid span.
 
     Steps before an agent's first or after its last valid step stay invalid; gaps between
@@ -58,7 +61,9 @@ def fill_gaps(position: FloatArray, heading: FloatArray, valid: BoolArray
     num_agents, num_steps = valid.shape
     steps = np.arange(num_steps)
     prev_idx = np.maximum.accumulate(np.where(valid, steps, -1), axis=1)
-    next_idx = np.flip(np.minimum.accumulate(np.flip(np.where(valid, steps, num_steps), axis=1), axis=1), axis=1)
+    next_idx = np.flip(
+        np.minimum.accumulate(np.flip(np.where(valid, steps, num_steps), axis=1), axis=1), axis=1
+    )
     span = (prev_idx >= 0) & (next_idx < num_steps)
     lo = np.clip(prev_idx, 0, num_steps - 1)
     hi = np.clip(next_idx, 0, num_steps - 1)
@@ -75,8 +80,9 @@ def fill_gaps(position: FloatArray, heading: FloatArray, valid: BoolArray
     return filled_pos, filled_head, span
 
 
-def finite_difference(values: FloatArray, valid: BoolArray, step_seconds: float,
-                      angular: bool = False) -> tuple[FloatArray, BoolArray]:
+def finite_difference(
+    values: FloatArray, valid: BoolArray, step_seconds: float, angular: bool = False
+) -> tuple[FloatArray, BoolArray]:
     """Time derivative by finite differences: central inside a run, one-sided at its ends.
 
     Args:
@@ -109,7 +115,9 @@ def finite_difference(values: FloatArray, valid: BoolArray, step_seconds: float,
     return derivative, has_fwd | has_bwd
 
 
-def second_difference(values: FloatArray, valid: BoolArray, step_seconds: float) -> tuple[FloatArray, BoolArray]:
+def second_difference(
+    values: FloatArray, valid: BoolArray, step_seconds: float
+) -> tuple[FloatArray, BoolArray]:
     """Second time derivative by the central stencil ``(x[t+1] - 2 x[t] + x[t-1]) / dt^2``.
 
     The first and last steps of a run take the stencil of their inner neighbour (a one-sided
@@ -142,8 +150,9 @@ def second_difference(values: FloatArray, valid: BoolArray, step_seconds: float)
     def expand(mask: BoolArray) -> BoolArray:
         return mask.reshape(mask.shape + (1,) * extra)
 
-    result = np.where(expand(has), centre, np.where(expand(has_next), from_next,
-                                                     np.where(expand(has_prev), from_prev, 0.0)))
+    result = np.where(
+        expand(has), centre, np.where(expand(has_next), from_next, np.where(expand(has_prev), from_prev, 0.0))
+    )
     ok = valid & (has | has_next | has_prev)
     return np.where(expand(ok), result, 0.0), ok
 
@@ -177,8 +186,9 @@ def series_stats(values: FloatArray, valid: BoolArray, step_seconds: float) -> F
     return np.stack([mean, std, vmin, vmax, slope], axis=-1)
 
 
-def point_to_polygons(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray
-                      ) -> tuple[FloatArray, FloatArray]:
+def point_to_polygons(
+    points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray
+) -> tuple[FloatArray, FloatArray]:
     """Distance from points to filled polygons (0 inside) and the closest point of each polygon.
 
     Args:
@@ -195,8 +205,9 @@ def point_to_polygons(points: FloatArray, vertices: FloatArray, vertex_valid: Bo
     return dist, closest
 
 
-def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray, *,
-                     closest: bool = True) -> tuple[FloatArray, FloatArray | None]:
+def polygon_distance(
+    points: FloatArray, vertices: FloatArray, vertex_valid: BoolArray, *, closest: bool = True
+) -> tuple[FloatArray, FloatArray | None]:
     """Distance from points to filled polygons, with broadcasting over leading axes.
 
     Args:
@@ -235,8 +246,11 @@ def polygon_distance(points: FloatArray, vertices: FloatArray, vertex_valid: Boo
     best = dist.argmin(axis=-1)
     min_dist = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
     shape = np.broadcast_shapes(nearest.shape[:-1], best.shape + (1,))[:-1]
-    best_point = np.take_along_axis(np.broadcast_to(nearest, shape + nearest.shape[-2:]),
-                                    np.broadcast_to(best, shape)[..., None, None].repeat(2, axis=-1), axis=-2)[..., 0, :]
+    best_point = np.take_along_axis(
+        np.broadcast_to(nearest, shape + nearest.shape[-2:]),
+        np.broadcast_to(best, shape)[..., None, None].repeat(2, axis=-1),
+        axis=-2,
+    )[..., 0, :]
     min_dist = np.where(inside, 0.0, min_dist)
     best_point = np.where(inside[..., None], np.broadcast_to(points, best_point.shape), best_point)
     return min_dist, best_point

@@ -77,4 +77,6 @@ class AgentHistory:
         for code, name in enumerate(AGENT_CATEGORIES):  # a loop over 4 type names, not over agents
             category[types == name] = code
         size = np.where(raw_valid[:, -1:], np.asarray(tracks.size[:, current, :2], dtype=np.float64), 0.0)
-        return cls(position, heading, valid, raw_valid, velocity, velocity_valid, speed, category, size, start)
+        return cls(
+            position, heading, valid, raw_valid, velocity, velocity_valid, speed, category, size, start
+        )

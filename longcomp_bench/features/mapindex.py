@@ -65,8 +65,10 @@ class PolygonSet:
     @classmethod
     def build(cls, polygons: tuple[Polygon, ...]) -> PolygonSet:
         """The polygons' first two coordinates padded to (M, V_max, 2), with vertex validity."""
-        shapes = [np.asarray(p.polygon, dtype=np.float64).reshape(-1, np.shape(p.polygon)[-1])[:, :2]
-                  for p in polygons]
+        shapes = [
+            np.asarray(p.polygon, dtype=np.float64).reshape(-1, np.shape(p.polygon)[-1])[:, :2]
+            for p in polygons
+        ]
         shapes = [s for s in shapes if s.shape[0] > 0]
         if not shapes:
             return cls(np.zeros((0, 1, 2)), np.zeros((0, 1), dtype=bool), np.zeros((0, 2)))
@@ -98,13 +100,22 @@ class MapIndex:
         self.stop_signs = _points([s.position for s in scenario.map.stop_signs])
         self.crosswalks = PolygonSet.build(scenario.map.crosswalks)
         self.speed_bumps = PolygonSet.build(scenario.map.speed_bumps)
-        lights = [tl for tl in scenario.traffic_lights
-                  if (np.asarray(tl.states[history_start: current + 1]).astype(str) != "").any()]
+        lights = [
+            tl
+            for tl in scenario.traffic_lights
+            if (np.asarray(tl.states[history_start : current + 1]).astype(str) != "").any()
+        ]
         self.light_points = _points([tl.stop_point for tl in lights])
         # State of each such signal at the current step; no entry then counts as unknown.
         self.light_state = np.array(
-            [_LIGHT_CATEGORY_OF[simplify_light_state(str(tl.states[current]) if current < len(tl.states) else "")]
-             for tl in lights], dtype=np.int64)
+            [
+                _LIGHT_CATEGORY_OF[
+                    simplify_light_state(str(tl.states[current]) if current < len(tl.states) else "")
+                ]
+                for tl in lights
+            ],
+            dtype=np.int64,
+        )
         # State per lane row at the current step: -1 where the lane has no signal entry then.
         self.lane_light_state = np.full(self.num_lanes, -1, dtype=np.int64)
         for tl in lights:  # loop over signal-controlled lanes (a few dozen), not agents
@@ -119,7 +130,15 @@ class MapIndex:
         self._row_of = row_of = {lane.id: row for row, lane in enumerate(lanes)}
         # One pass over the lanes (a hundred or so) collects every per-lane attribute.
         category, limit_mph, interpolating, num_left, num_right, successor, predecessor, counts_list = (
-            [], [], [], [], [], [], [], [])
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
         for lane in lanes:
             category.append(_LANE_CATEGORY_OF.get(lane.lane_type, _UNDEFINED_LANE))
             limit_mph.append(lane.speed_limit_mph)
@@ -149,8 +168,12 @@ class MapIndex:
             self.tree = None
             return
         polylines = [lane.polyline for lane in lanes]
-        if all(type(p) is np.ndarray and p.ndim == 2 and p.shape[1] == polylines[0].shape[1] for p in polylines):
-            raw = np.concatenate(polylines)[:, :2].astype(np.float64)  # one concatenation, then the x/y columns
+        if all(
+            type(p) is np.ndarray and p.ndim == 2 and p.shape[1] == polylines[0].shape[1] for p in polylines
+        ):
+            raw = np.concatenate(polylines)[:, :2].astype(
+                np.float64
+            )  # one concatenation, then the x/y columns
         else:
             raw = np.concatenate([np.asarray(p, dtype=np.float64)[:, :2] for p in polylines])
         counts = np.array(counts_list, dtype=np.int64)
@@ -178,7 +201,9 @@ class MapIndex:
         # Lanes that collapsed to a single point have no direction: drop them from the graph.
         degenerate = counts < 2
         self.successor = np.where(np.isin(self.successor, np.flatnonzero(degenerate)), -1, self.successor)
-        self.predecessor = np.where(np.isin(self.predecessor, np.flatnonzero(degenerate)), -1, self.predecessor)
+        self.predecessor = np.where(
+            np.isin(self.predecessor, np.flatnonzero(degenerate)), -1, self.predecessor
+        )
         self.points = points
         self.lane_of_point = lane_of
         self.s_of_point = s_of_point
@@ -218,15 +243,21 @@ class MapIndex:
         seg_ok = np.concatenate([found, found], axis=1)
         in_range = (seg_start >= 0) & (seg_start + 1 < self.points.shape[0])
         seg_start = np.clip(seg_start, 0, max(self.points.shape[0] - 2, 0))
-        same_lane = self.lane_of_point[seg_start] == self.lane_of_point[np.minimum(seg_start + 1,
-                                                                                  self.points.shape[0] - 1)]
+        same_lane = (
+            self.lane_of_point[seg_start]
+            == self.lane_of_point[np.minimum(seg_start + 1, self.points.shape[0] - 1)]
+        )
         seg_ok &= in_range & same_lane & self._usable_point[seg_start]
         a = self.points[seg_start]
         b = self.points[np.minimum(seg_start + 1, self.points.shape[0] - 1)]
         t, dist, cross = _project(position[:, None, :], a, b)
         seg_heading = self.heading_of_point[seg_start]
         heading_error = wrap_angle(heading[:, None] - seg_heading)
-        ok = seg_ok & (np.abs(heading_error) < np.deg2rad(cfg.lane_max_heading_deg)) & (dist < cfg.lane_max_lateral)
+        ok = (
+            seg_ok
+            & (np.abs(heading_error) < np.deg2rad(cfg.lane_max_heading_deg))
+            & (dist < cfg.lane_max_lateral)
+        )
         score = np.where(ok, dist, np.inf)
         best = score.argmin(axis=1)
         rows = np.arange(n)
@@ -244,8 +275,14 @@ class MapIndex:
             heading_error=np.where(has, heading_error[rows, best], 0.0),
         )
 
-    def frenet(self, lane: Int64Array, s_current: Float64Array, points: FloatArray,
-               points_valid: BoolArray, reach_back: Float64Array) -> tuple[Float64Array, Float64Array, BoolArray]:
+    def frenet(
+        self,
+        lane: Int64Array,
+        s_current: Float64Array,
+        points: FloatArray,
+        points_valid: BoolArray,
+        reach_back: Float64Array,
+    ) -> tuple[Float64Array, Float64Array, BoolArray]:
         """Frenet coordinates of history points along each agent's lane and its neighbours in the graph.
 
         The path is the assigned lane chained with up to ``frenet_predecessors`` entry lanes and
@@ -277,7 +314,12 @@ class MapIndex:
         start = self.lane_start[c]
         end = start + self.lane_count[c]
         a = np.searchsorted(self.key, c * _KEY_STRIDE + np.maximum(local_lo, 0.0), side="left") - 1
-        b = np.searchsorted(self.key, c * _KEY_STRIDE + np.minimum(local_hi, self.lane_length[c]), side="right") + 1
+        b = (
+            np.searchsorted(
+                self.key, c * _KEY_STRIDE + np.minimum(local_hi, self.lane_length[c]), side="right"
+            )
+            + 1
+        )
         a = np.clip(a, start, end)
         b = np.clip(b, start, end)
         count = np.where(overlaps, b - a, 0)
@@ -404,8 +446,9 @@ def _resample(points: Float64Array, lane_of: Int64Array, spacing: float) -> tupl
     return points[origin] + frac[:, None] * seg_ext[origin], lane_of[origin]
 
 
-def _segment_parameter(p: FloatArray, a: Float64Array, b: Float64Array
-                       ) -> tuple[Float64Array, Float64Array, Float64Array]:
+def _segment_parameter(
+    p: FloatArray, a: Float64Array, b: Float64Array
+) -> tuple[Float64Array, Float64Array, Float64Array]:
     """Unclamped parameter ``t`` of the projection of points on the lines ``a -> b`` (0 for a point segment).
 
     Returns:
@@ -418,8 +461,9 @@ def _segment_parameter(p: FloatArray, a: Float64Array, b: Float64Array
     return t, ab, ap
 
 
-def _project(p: FloatArray, a: Float64Array, b: Float64Array, clamp: bool = True
-             ) -> tuple[Float64Array, FloatArray, Float64Array]:
+def _project(
+    p: FloatArray, a: Float64Array, b: Float64Array, clamp: bool = True
+) -> tuple[Float64Array, FloatArray, Float64Array]:
     """Project points on segments ``a -> b`` (broadcast shapes ``(..., 2)``).
 
     Returns:

@@ -65,7 +65,7 @@ def select_focal_agents(scenario: Scenario, agents: str = "tracks_to_predict") -
     focal_type = np.isin(tracks.object_types.astype(str), FOCAL_TYPES)
     if agents == "all":
         cur = scenario.current_time_index
-        ok = tracks.valid[:, cur] & tracks.valid[:, cur + 1:].any(axis=1) & focal_type
+        ok = tracks.valid[:, cur] & tracks.valid[:, cur + 1 :].any(axis=1) & focal_type
         return np.flatnonzero(ok).astype(np.int64)
     rows = np.asarray(scenario.tracks_to_predict, dtype=np.int64)
     _, first = np.unique(rows, return_index=True)
@@ -73,8 +73,13 @@ def select_focal_agents(scenario: Scenario, agents: str = "tracks_to_predict") -
     return rows[focal_type[rows]]
 
 
-def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureConfig(),
-                          agents: str = "tracks_to_predict", *, validate: bool = True) -> FeatureTable:
+def characterize_scenario(
+    scenario: Scenario,
+    config: FeatureConfig = FeatureConfig(),
+    agents: str = "tracks_to_predict",
+    *,
+    validate: bool = True,
+) -> FeatureTable:
     """Ego and social vectors and Kalman difficulty of the focal agents of one scenario.
 
     Features read only the history window (``history_steps`` steps ending at the current step);
@@ -98,8 +103,9 @@ def characterize_scenario(scenario: Scenario, config: FeatureConfig = FeatureCon
     return _characterize(scenario, config, agents, validate=validate)[0]
 
 
-def _characterize(scenario: Scenario, config: FeatureConfig, agents: str, *,
-                  validate: bool) -> tuple[FeatureTable, int]:
+def _characterize(
+    scenario: Scenario, config: FeatureConfig, agents: str, *, validate: bool
+) -> tuple[FeatureTable, int]:
     """``characterize_scenario`` and the number of focal agents skipped as never observed."""
     if validate:
         validate_scenario(scenario)
@@ -121,22 +127,29 @@ def _characterize(scenario: Scenario, config: FeatureConfig, agents: str, *,
     except LongCompError:
         raise
     except (ValueError, IndexError, TypeError, KeyError) as exc:
-        raise ScenarioFormatError(f"scenario {scenario.scenario_id!r}: cannot be characterized: "
-                                  f"{type(exc).__name__}: {exc}") from exc
+        raise ScenarioFormatError(
+            f"scenario {scenario.scenario_id!r}: cannot be characterized: {type(exc).__name__}: {exc}"
+        ) from exc
     for name, vectors in (("ego", ego), ("social", social)):
         if not np.isfinite(vectors).all():
             row, col = (int(v) for v in np.argwhere(~np.isfinite(vectors))[0])
             column = (e_schema if name == "ego" else s_schema).columns[col].name
-            raise ScenarioFormatError(f"scenario {scenario.scenario_id!r}: non-finite {name} feature {column} "
-                                      f"for track {scenario.tracks.ids[focal[row]]!r}")
+            raise ScenarioFormatError(
+                f"scenario {scenario.scenario_id!r}: non-finite {name} feature {column} "
+                f"for track {scenario.tracks.ids[focal[row]]!r}"
+            )
     cur = scenario.current_time_index
     positions = scenario.tracks.position[focal]
     valid = scenario.tracks.valid[focal]
     kalman = kalman_difficulty(
-        positions[:, history.start: cur + 1, :2], valid[:, history.start: cur + 1],
-        positions[:, cur + 1:, :2], valid[:, cur + 1:],
-        horizons=config.kalman_horizons, process_noise=config.kalman_process_noise,
-        measurement_noise=config.kalman_measurement_noise)
+        positions[:, history.start : cur + 1, :2],
+        valid[:, history.start : cur + 1],
+        positions[:, cur + 1 :, :2],
+        valid[:, cur + 1 :],
+        horizons=config.kalman_horizons,
+        process_noise=config.kalman_process_noise,
+        measurement_noise=config.kalman_measurement_noise,
+    )
     n = focal.size
     table = FeatureTable(
         scenario_id=np.full(n, scenario.scenario_id, dtype=object).astype(str),
@@ -153,8 +166,13 @@ def _characterize(scenario: Scenario, config: FeatureConfig, agents: str, *,
     return table, skipped
 
 
-def characterize_scenarios(scenarios: Sequence[Scenario], config: FeatureConfig = FeatureConfig(),
-                           agents: str = "tracks_to_predict", *, validate: bool = True) -> FeatureTable:
+def characterize_scenarios(
+    scenarios: Sequence[Scenario],
+    config: FeatureConfig = FeatureConfig(),
+    agents: str = "tracks_to_predict",
+    *,
+    validate: bool = True,
+) -> FeatureTable:
     """``characterize_scenario`` over several scenarios, rows concatenated in order."""
     tables = [characterize_scenario(s, config, agents, validate=validate) for s in scenarios]
     return concat_tables(tables, ego_schema(config), social_schema(config))
@@ -188,22 +206,35 @@ def _run_shard(task: _ShardTask) -> dict[str, Any]:
 
     def build() -> dict[str, Any]:
         # The database validates every scenario it reads, so characterization need not repeat it.
-        results = [_characterize(scenario, task.config, task.agents, validate=False) for scenario in task.scenarios]
+        results = [
+            _characterize(scenario, task.config, task.agents, validate=False) for scenario in task.scenarios
+        ]
         table = concat_tables([r[0] for r in results], ego_schema(task.config), social_schema(task.config))
         write_part(table, part)
-        return {"shard": task.shard, "rows": len(table), "scenarios": len(task.scenarios),
-                "first_index": task.first_index, "last_index": task.first_index + len(task.scenarios) - 1,
-                "skipped_unobserved": sum(r[1] for r in results)}
+        return {
+            "shard": task.shard,
+            "rows": len(table),
+            "scenarios": len(task.scenarios),
+            "first_index": task.first_index,
+            "last_index": task.first_index + len(task.scenarios) - 1,
+            "skipped_unobserved": sum(r[1] for r in results),
+        }
 
     # Fingerprinted here, in the worker, so hashing the scenario files parallelizes with the work.
-    return run_shard(part_marker(out, task.shard), _shard_fingerprint(task), build, outputs=[part],
-                     label=f"{part}").info
+    return run_shard(
+        part_marker(out, task.shard), _shard_fingerprint(task), build, outputs=[part], label=f"{part}"
+    ).info
 
 
-def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                          config: FeatureConfig = FeatureConfig(), agents: str = "tracks_to_predict",
-                          executor: Executor | None = None, *,
-                          scenarios_per_shard: int = SCENARIOS_PER_SHARD) -> Path:
+def characterize_database(
+    db_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    config: FeatureConfig = FeatureConfig(),
+    agents: str = "tracks_to_predict",
+    executor: Executor | None = None,
+    *,
+    scenarios_per_shard: int = SCENARIOS_PER_SHARD,
+) -> Path:
     """Characterize every scenario of a database into a sharded feature folder.
 
     Shards are fixed runs of ``scenarios_per_shard`` scenarios in database order, so the output
@@ -268,14 +299,21 @@ def characterize_database(db_path: str | os.PathLike[str], out_dir: str | os.Pat
     write_schema(out, ego_schema(config), social_schema(config), config)
     # Every shard goes to the executor: whether a part is reusable is decided in the worker,
     # from the content of its own scenario files.
-    tasks = [_ShardTask(db[first: first + scenarios_per_shard], shard, first, str(out), config, agents)
-             for shard, first in enumerate(range(0, len(db), scenarios_per_shard))]
+    tasks = [
+        _ShardTask(db[first : first + scenarios_per_shard], shard, first, str(out), config, agents)
+        for shard, first in enumerate(range(0, len(db), scenarios_per_shard))
+    ]
     infos = list(executor.map(_run_shard, tasks, desc="characterize"))
     skipped = sum(int(info.get("skipped_unobserved", 0)) for info in infos)
     if skipped:
-        print(f"characterize: skipped {skipped} focal agent(s) never valid in their history window "
-              f"(no features can describe them); see characterize_report({str(out)!r})", file=sys.stderr)
-    logger.debug("characterized %d agents in %d shards of %s", sum(i.get("rows", 0) for i in infos), len(tasks), out)
+        print(
+            f"characterize: skipped {skipped} focal agent(s) never valid in their history window "
+            f"(no features can describe them); see characterize_report({str(out)!r})",
+            file=sys.stderr,
+        )
+    logger.debug(
+        "characterized %d agents in %d shards of %s", sum(i.get("rows", 0) for i in infos), len(tasks), out
+    )
     return out
 
 

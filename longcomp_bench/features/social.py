@@ -24,8 +24,9 @@ CONFLICT_TIE: Final = 1e-6  # m: separations this close to the minimum are ties 
 _TYPE_INDEX: Final = {name: i for i, name in enumerate(GEOMETRY_TYPES)}
 
 
-def geometry_types(rel_x: FloatArray, rel_y: FloatArray, rel_heading: FloatArray,
-                   config: FeatureConfig) -> Int64Array:
+def geometry_types(
+    rel_x: FloatArray, rel_y: FloatArray, rel_heading: FloatArray, config: FeatureConfig
+) -> Int64Array:
     """Geometry type of agent pairs from the other agent's pose in the focal agent's frame.
 
     Args:
@@ -45,16 +46,33 @@ def geometry_types(rel_x: FloatArray, rel_y: FloatArray, rel_heading: FloatArray
     left = rel_y > 0
     t = _TYPE_INDEX
     return np.select(
-        [same & lateral_ok & (rel_x >= 0), same & lateral_ok, opposite & lateral_ok,
-         same & left, same, opposite & left, opposite, left],
-        [t["leading"], t["trailing"], t["head_on"], t["parallel_left"], t["parallel_right"],
-         t["opposite_left"], t["opposite_right"], t["crossing_left"]],
+        [
+            same & lateral_ok & (rel_x >= 0),
+            same & lateral_ok,
+            opposite & lateral_ok,
+            same & left,
+            same,
+            opposite & left,
+            opposite,
+            left,
+        ],
+        [
+            t["leading"],
+            t["trailing"],
+            t["head_on"],
+            t["parallel_left"],
+            t["parallel_right"],
+            t["opposite_left"],
+            t["opposite_right"],
+            t["crossing_left"],
+        ],
         default=t["crossing_right"],
     ).astype(np.int64)
 
 
-def conflict_points(p_i: FloatArray, v_i: FloatArray, p_k: FloatArray, v_k: FloatArray,
-                    config: FeatureConfig) -> dict[str, FloatArray]:
+def conflict_points(
+    p_i: FloatArray, v_i: FloatArray, p_k: FloatArray, v_k: FloatArray, config: FeatureConfig
+) -> dict[str, FloatArray]:
     """Closest approach of two constant-velocity extrapolations, on the configured time grid.
 
     The separation ``|r + dv t|`` is a convex function of ``t``; on the grid
@@ -136,27 +154,41 @@ def social_vectors(history: AgentHistory, focal: Int64Array, config: FeatureConf
     others = valid_now[None, :] & (np.arange(num_agents)[None, :] != focal[:, None]) & focal_ok[:, None]
     near = others & (dist <= config.social_radius)
     category = history.category
-    counts = np.stack([(near & (category[None, :] == c)).sum(axis=1) for c in range(len(AGENT_CATEGORIES))],
-                      axis=1)
+    counts = np.stack(
+        [(near & (category[None, :] == c)).sum(axis=1) for c in range(len(AGENT_CATEGORIES))], axis=1
+    )
     mean_speed = np.where(history.velocity_valid, history.speed, 0.0).sum(axis=1) / np.maximum(
-        history.velocity_valid.sum(axis=1), 1)
+        history.velocity_valid.sum(axis=1), 1
+    )
     moving = history.velocity_valid[:, cur] & (mean_speed > config.stationary_speed)
     candidate = near & moving[None, :]
     area_ha = np.pi * config.social_radius**2 / HECTARE
-    blocks = [assemble_group(GLOBAL, {
-        "count_vehicle": counts[:, 0], "count_pedestrian": counts[:, 1],
-        "count_cyclist": counts[:, 2], "count_other": counts[:, 3],
-        "count_moving": candidate.sum(axis=1),
-        "density": near.sum(axis=1) / area_ha,
-        "scene_agents": others.sum(axis=1),
-    }, focal_ok, dt)]
+    blocks = [
+        assemble_group(
+            GLOBAL,
+            {
+                "count_vehicle": counts[:, 0],
+                "count_pedestrian": counts[:, 1],
+                "count_cyclist": counts[:, 2],
+                "count_other": counts[:, 3],
+                "count_moving": candidate.sum(axis=1),
+                "density": near.sum(axis=1) / area_ha,
+                "scene_agents": others.sum(axis=1),
+            },
+            focal_ok,
+            dt,
+        )
+    ]
 
     # Closest candidate of each geometry type; the focal agent needs a velocity for the conflict point.
     rel_heading = wrap_angle(head_now[None, :] - h0[:, None])
     types = geometry_types(rel[..., 0], rel[..., 1], rel_heading, config)
     candidate &= history.velocity_valid[focal, cur][:, None]
-    scores = np.where(candidate[:, None, :] & (types[:, None, :] == np.arange(len(GEOMETRY_TYPES))[None, :, None]),
-                      dist[:, None, :], np.inf)
+    scores = np.where(
+        candidate[:, None, :] & (types[:, None, :] == np.arange(len(GEOMETRY_TYPES))[None, :, None]),
+        dist[:, None, :],
+        np.inf,
+    )
     partner = scores.argmin(axis=2)
     present = np.isfinite(np.take_along_axis(scores, partner[..., None], axis=2)[..., 0])
     # Only the (focal agent, geometry type) pairs that have a partner are computed (about half of
@@ -172,8 +204,9 @@ def social_vectors(history: AgentHistory, focal: Int64Array, config: FeatureConf
     return np.concatenate(blocks, axis=1)
 
 
-def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array,
-                   config: FeatureConfig) -> dict[str, object]:
+def _pair_features(
+    history: AgentHistory, focal: Int64Array, partner: Int64Array, config: FeatureConfig
+) -> dict[str, object]:
     """Features of (focal agent, partner) pairs, shaped (P,) or (P, T).
 
     Args:
@@ -191,7 +224,7 @@ def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array
     h_k = history.heading[partner]
     both = history.valid[focal] & history.valid[partner]
     both_vel = history.velocity_valid[focal] & history.velocity_valid[partner]
-    h0 = h_i[..., cur:cur + 1]
+    h0 = h_i[..., cur : cur + 1]
     r = p_k - p_i
     dv = v_k - v_i
     r_final = rotate(r, -h0)
@@ -205,23 +238,31 @@ def _pair_features(history: AgentHistory, focal: Int64Array, partner: Int64Array
     point_now = to_frame(conflict["point"][..., cur, :], p_i[..., cur, :], h0[..., 0])
     mttcp = np.where(both_vel, conflict["delta_ttcp"], np.inf).min(axis=-1)
     return {
-        "x": (r_final[..., 0], both), "y": (r_final[..., 1], both),
-        "vx": (dv_final[..., 0], both_vel), "vy": (dv_final[..., 1], both_vel),
-        "x_local": (r_local[..., 0], both), "y_local": (r_local[..., 1], both),
-        "vx_local": (dv_local[..., 0], both_vel), "vy_local": (dv_local[..., 1], both_vel),
-        "heading_cos": (np.cos(dh), both), "heading_sin": (np.sin(dh), both),
-        "distance": (distance, both), "closing_speed": (closing, both_vel),
+        "x": (r_final[..., 0], both),
+        "y": (r_final[..., 1], both),
+        "vx": (dv_final[..., 0], both_vel),
+        "vy": (dv_final[..., 1], both_vel),
+        "x_local": (r_local[..., 0], both),
+        "y_local": (r_local[..., 1], both),
+        "vx_local": (dv_local[..., 0], both_vel),
+        "vy_local": (dv_local[..., 1], both_vel),
+        "heading_cos": (np.cos(dh), both),
+        "heading_sin": (np.sin(dh), both),
+        "distance": (distance, both),
+        "closing_speed": (closing, both_vel),
         "current_distance": distance[..., cur],
-        "current_x": r_final[..., cur, 0], "current_y": r_final[..., cur, 1],
-        "current_heading_cos": np.cos(dh[..., cur]), "current_heading_sin": np.sin(dh[..., cur]),
+        "current_x": r_final[..., cur, 0],
+        "current_y": r_final[..., cur, 1],
+        "current_heading_cos": np.cos(dh[..., cur]),
+        "current_heading_sin": np.sin(dh[..., cur]),
         "current_speed": history.speed[partner][..., cur],
         "current_closing_speed": closing[..., cur],
         "conflict_separation": conflict["separation"][..., cur],
         "conflict_time": conflict["time"][..., cur],
-        "conflict_x": point_now[..., 0], "conflict_y": point_now[..., 1],
+        "conflict_x": point_now[..., 0],
+        "conflict_y": point_now[..., 1],
         **direction(point_now, "conflict_bearing"),
         "delta_ttcp": conflict["delta_ttcp"][..., cur],
         "mttcp": np.where(np.isfinite(mttcp), mttcp, 0.0),
         "other_type": history.category[partner],
     }
-

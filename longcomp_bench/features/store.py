@@ -64,17 +64,22 @@ def is_legacy_layout(folder: str | os.PathLike[str]) -> bool:
 def empty_table(ego_schema: VectorSchema, social_schema: VectorSchema) -> FeatureTable:
     """A table with no rows and the given schemas."""
     return FeatureTable(
-        scenario_id=np.zeros(0, dtype=str), track_id=np.zeros(0, dtype=np.int64),
+        scenario_id=np.zeros(0, dtype=str),
+        track_id=np.zeros(0, dtype=np.int64),
         object_type=np.zeros(0, dtype=str),
         ego=np.zeros((0, ego_schema.dim), dtype=np.float32),
         social=np.zeros((0, social_schema.dim), dtype=np.float32),
-        kalman=np.zeros((0, 3)), kalman_mean=np.zeros(0), difficulty_class=np.zeros(0, dtype=str),
-        ego_schema=ego_schema, social_schema=social_schema,
+        kalman=np.zeros((0, 3)),
+        kalman_mean=np.zeros(0),
+        difficulty_class=np.zeros(0, dtype=str),
+        ego_schema=ego_schema,
+        social_schema=social_schema,
     )
 
 
-def concat_tables(tables: Sequence[FeatureTable], ego_schema: VectorSchema,
-                  social_schema: VectorSchema) -> FeatureTable:
+def concat_tables(
+    tables: Sequence[FeatureTable], ego_schema: VectorSchema, social_schema: VectorSchema
+) -> FeatureTable:
     """Rows of ``tables`` in order; every table must have the given schemas."""
     for t in tables:
         if t.ego_schema != ego_schema or t.social_schema != social_schema:
@@ -87,9 +92,16 @@ def concat_tables(tables: Sequence[FeatureTable], ego_schema: VectorSchema,
         return np.concatenate([getattr(t, name) for t in tables])
 
     return FeatureTable(
-        scenario_id=cat("scenario_id").astype(str), track_id=cat("track_id"), object_type=cat("object_type").astype(str),
-        ego=cat("ego"), social=cat("social"), kalman=cat("kalman"), kalman_mean=cat("kalman_mean"),
-        difficulty_class=cat("difficulty_class").astype(str), ego_schema=ego_schema, social_schema=social_schema,
+        scenario_id=cat("scenario_id").astype(str),
+        track_id=cat("track_id"),
+        object_type=cat("object_type").astype(str),
+        ego=cat("ego"),
+        social=cat("social"),
+        kalman=cat("kalman"),
+        kalman_mean=cat("kalman_mean"),
+        difficulty_class=cat("difficulty_class").astype(str),
+        ego_schema=ego_schema,
+        social_schema=social_schema,
     )
 
 
@@ -118,8 +130,12 @@ def write_part(table: FeatureTable, path: str | os.PathLike[str]) -> None:
         pq.write_table(_arrow_table(table), tmp, compression="zstd")
 
 
-def write_schema(out_dir: str | os.PathLike[str], ego_schema: VectorSchema, social_schema: VectorSchema,
-                 config: FeatureConfig | None = None) -> None:
+def write_schema(
+    out_dir: str | os.PathLike[str],
+    ego_schema: VectorSchema,
+    social_schema: VectorSchema,
+    config: FeatureConfig | None = None,
+) -> None:
     """Write ``_schema.json``: both vector schemas and the producing configuration."""
     payload = {
         "format": STORE_FORMAT,
@@ -145,8 +161,13 @@ def read_schema(path: str | os.PathLike[str]) -> tuple[VectorSchema, VectorSchem
     return ego, social, config
 
 
-def write_features(table: FeatureTable, out_dir: str | os.PathLike[str], *,
-                   rows_per_part: int = ROWS_PER_PART, config: FeatureConfig | None = None) -> Path:
+def write_features(
+    table: FeatureTable,
+    out_dir: str | os.PathLike[str],
+    *,
+    rows_per_part: int = ROWS_PER_PART,
+    config: FeatureConfig | None = None,
+) -> Path:
     """Write a feature table as a feature folder (``part-*.parquet`` of ``rows_per_part`` rows + schema).
 
     Part files already in ``out_dir`` beyond the new ones are removed, so the folder holds exactly
@@ -188,8 +209,10 @@ def check_complete(path: str | os.PathLike[str]) -> None:
 
     missing = [k for k in range(shards) if not done(k) or not (folder / part_name(k)).is_file()]
     if missing:
-        raise FeatureStoreError(f"{folder}: {len(missing)} of {shards} shards are not finished "
-                                f"(e.g. {part_name(missing[0])}); rerun characterize to resume")
+        raise FeatureStoreError(
+            f"{folder}: {len(missing)} of {shards} shards are not finished "
+            f"(e.g. {part_name(missing[0])}); rerun characterize to resume"
+        )
 
 
 _check_complete = check_complete  # older name, kept for callers that import it
@@ -198,24 +221,39 @@ _check_complete = check_complete  # older name, kept for callers that import it
 def _column_vectors(column: pa.ChunkedArray, dim: int, path: Path, name: str) -> np.ndarray:
     arr = column.combine_chunks()
     if not pa.types.is_fixed_size_list(arr.type) or arr.type.list_size != dim:
-        raise FeatureStoreError(f"{path}: column {name} has type {arr.type}, expected fixed_size_list of {dim}")
+        raise FeatureStoreError(
+            f"{path}: column {name} has type {arr.type}, expected fixed_size_list of {dim}"
+        )
     return arr.flatten().to_numpy(zero_copy_only=False).astype(np.float32).reshape(-1, dim)
 
 
-def read_part(path: str | os.PathLike[str], ego_schema: VectorSchema, social_schema: VectorSchema) -> FeatureTable:
+def read_part(
+    path: str | os.PathLike[str], ego_schema: VectorSchema, social_schema: VectorSchema
+) -> FeatureTable:
     """One part file as a table."""
     path = Path(path)
     try:
         data = pq.read_table(path)
     except (OSError, pa.ArrowException) as exc:
         raise FeatureStoreError(f"{path}: unreadable part file: {exc}") from exc
-    needed = ("scenario_id", "track_id", "object_type", "v_e", "v_s", *KALMAN_COLUMNS, "kalman_mean",
-              "difficulty_class")
+    needed = (
+        "scenario_id",
+        "track_id",
+        "object_type",
+        "v_e",
+        "v_s",
+        *KALMAN_COLUMNS,
+        "kalman_mean",
+        "difficulty_class",
+    )
     absent = [c for c in needed if c not in data.column_names]
     if absent:
         raise FeatureStoreError(f"{path}: missing columns {absent}")
-    kalman = np.stack([data.column(c).to_numpy().astype(np.float64) for c in KALMAN_COLUMNS], axis=1) \
-        if data.num_rows else np.zeros((0, 3))
+    kalman = (
+        np.stack([data.column(c).to_numpy().astype(np.float64) for c in KALMAN_COLUMNS], axis=1)
+        if data.num_rows
+        else np.zeros((0, 3))
+    )
     return FeatureTable(
         scenario_id=np.asarray(data.column("scenario_id").to_pylist(), dtype=str).reshape(-1),
         track_id=data.column("track_id").to_numpy().astype(np.int64),

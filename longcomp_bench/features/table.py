@@ -42,11 +42,17 @@ class FeatureTable:
         n = len(self.scenario_id)
         for name in ("track_id", "object_type", "ego", "social", "kalman", "kalman_mean", "difficulty_class"):
             if len(getattr(self, name)) != n:
-                raise FeatureStoreError(f"FeatureTable.{name} has {len(getattr(self, name))} rows, expected {n}")
+                raise FeatureStoreError(
+                    f"FeatureTable.{name} has {len(getattr(self, name))} rows, expected {n}"
+                )
         if self.ego.shape[1:] != (self.ego_schema.dim,):
-            raise FeatureStoreError(f"ego has shape {self.ego.shape}, schema has {self.ego_schema.dim} columns")
+            raise FeatureStoreError(
+                f"ego has shape {self.ego.shape}, schema has {self.ego_schema.dim} columns"
+            )
         if self.social.shape[1:] != (self.social_schema.dim,):
-            raise FeatureStoreError(f"social has shape {self.social.shape}, schema has {self.social_schema.dim} columns")
+            raise FeatureStoreError(
+                f"social has shape {self.social.shape}, schema has {self.social_schema.dim} columns"
+            )
 
     def __len__(self) -> int:
         return len(self.scenario_id)

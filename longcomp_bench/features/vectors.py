@@ -33,8 +33,16 @@ from longcomp_bench.features.schema import Column, VectorSchema
 from longcomp_bench.typing import BoolArray, Float64Array, FloatArray
 
 FeatureKind = Literal["series", "value", "onehot", "flag"]
-_PER_SECOND: Final = {"": "1/s", "m": "m/s", "m/s": "m/s^2", "m/s^2": "m/s^3", "rad": "rad/s",
-                      "rad/s": "rad/s^2", "1/m": "1/(m s)", "s": ""}
+_PER_SECOND: Final = {
+    "": "1/s",
+    "m": "m/s",
+    "m/s": "m/s^2",
+    "m/s^2": "m/s^3",
+    "rad": "rad/s",
+    "rad/s": "rad/s^2",
+    "1/m": "1/(m s)",
+    "s": "",
+}
 
 
 @dataclass(frozen=True)
@@ -65,47 +73,64 @@ def _value(name: str, unit: str, description: str) -> FeatureSpec:
     return FeatureSpec(name, "value", unit, description)
 
 
-KINEMATICS: Final = GroupSpec("kinematics", (
-    _series("x", "m", "longitudinal position in the final frame"),
-    _series("y", "m", "lateral position in the final frame (left positive)"),
-    _series("vx", "m/s", "longitudinal velocity in the final frame"),
-    _series("vy", "m/s", "lateral velocity in the final frame"),
-    _series("ax", "m/s^2", "longitudinal acceleration in the final frame"),
-    _series("ay", "m/s^2", "lateral acceleration in the final frame"),
-    _series("speed", "m/s", "speed"),
-    _series("speed_rate", "m/s^2", "time derivative of the speed (tangential acceleration)"),
-    _series("heading", "rad", "heading relative to the final heading"),
-    _series("yaw_rate", "rad/s", "time derivative of the heading"),
-    _series("curvature", "1/m", "yaw rate / speed; 0 below the curvature speed guard"),
-    _value("current_speed", "m/s", "speed at the current step"),
-    _value("path_length", "m", "length of the history path"),
-    _value("observed_duration", "s", "duration of the valid history span"),
-    _value("length", "m", "box length at the current step"),
-    _value("width", "m", "box width at the current step"),
-), "focal agent's motion over the history, relative to its final pose")
+KINEMATICS: Final = GroupSpec(
+    "kinematics",
+    (
+        _series("x", "m", "longitudinal position in the final frame"),
+        _series("y", "m", "lateral position in the final frame (left positive)"),
+        _series("vx", "m/s", "longitudinal velocity in the final frame"),
+        _series("vy", "m/s", "lateral velocity in the final frame"),
+        _series("ax", "m/s^2", "longitudinal acceleration in the final frame"),
+        _series("ay", "m/s^2", "lateral acceleration in the final frame"),
+        _series("speed", "m/s", "speed"),
+        _series("speed_rate", "m/s^2", "time derivative of the speed (tangential acceleration)"),
+        _series("heading", "rad", "heading relative to the final heading"),
+        _series("yaw_rate", "rad/s", "time derivative of the heading"),
+        _series("curvature", "1/m", "yaw rate / speed; 0 below the curvature speed guard"),
+        _value("current_speed", "m/s", "speed at the current step"),
+        _value("path_length", "m", "length of the history path"),
+        _value("observed_duration", "s", "duration of the valid history span"),
+        _value("length", "m", "box length at the current step"),
+        _value("width", "m", "box width at the current step"),
+    ),
+    "focal agent's motion over the history, relative to its final pose",
+)
 
-LANE: Final = GroupSpec("lane", (
-    FeatureSpec("lane_type", "onehot", "", "type of the assigned lane", LANE_CATEGORIES),
-    FeatureSpec("interpolating", "flag", "", "the lane interpolates between others (junction)"),
-    _series("s", "m", "Frenet arc length along lane and neighbours, relative to the final position"),
-    _series("d", "m", "Frenet lateral offset (left positive)"),
-    _value("heading_error", "rad", "agent heading minus lane heading at the current step"),
-    _value("lateral_offset", "m", "signed distance to the lane centre line at the current step"),
-    _value("distance_to_lane_end", "m", "arc length left on the assigned lane"),
-    _value("num_left_neighbors", "", "same-direction neighbour lanes on the left"),
-    _value("num_right_neighbors", "", "same-direction neighbour lanes on the right"),
-), "assigned lane (heading difference < 30 deg, distance < 6.5 m)")
+LANE: Final = GroupSpec(
+    "lane",
+    (
+        FeatureSpec("lane_type", "onehot", "", "type of the assigned lane", LANE_CATEGORIES),
+        FeatureSpec("interpolating", "flag", "", "the lane interpolates between others (junction)"),
+        _series("s", "m", "Frenet arc length along lane and neighbours, relative to the final position"),
+        _series("d", "m", "Frenet lateral offset (left positive)"),
+        _value("heading_error", "rad", "agent heading minus lane heading at the current step"),
+        _value("lateral_offset", "m", "signed distance to the lane centre line at the current step"),
+        _value("distance_to_lane_end", "m", "arc length left on the assigned lane"),
+        _value("num_left_neighbors", "", "same-direction neighbour lanes on the left"),
+        _value("num_right_neighbors", "", "same-direction neighbour lanes on the right"),
+    ),
+    "assigned lane (heading difference < 30 deg, distance < 6.5 m)",
+)
 
-SPEED_LIMIT: Final = GroupSpec("speed_limit", (
-    _value("limit", "m/s", "speed limit of the assigned lane"),
-    _series("compliance", "m/s", "speed minus limit"),
-    _value("current_compliance", "m/s", "speed minus limit at the current step"),
-), "speed limit of the assigned lane; absent when no lane or no known limit")
+SPEED_LIMIT: Final = GroupSpec(
+    "speed_limit",
+    (
+        _value("limit", "m/s", "speed limit of the assigned lane"),
+        _series("compliance", "m/s", "speed minus limit"),
+        _value("current_compliance", "m/s", "speed minus limit at the current step"),
+    ),
+    "speed limit of the assigned lane; absent when no lane or no known limit",
+)
 
-TRAFFIC_LIGHT_STATE: Final = GroupSpec("traffic_light_state", (
-    FeatureSpec("state", "onehot", "", "signal state of the assigned lane at the current step",
-                LIGHT_CATEGORIES),
-), "signal of the assigned lane; absent when the lane has no signal entry at the current step")
+TRAFFIC_LIGHT_STATE: Final = GroupSpec(
+    "traffic_light_state",
+    (
+        FeatureSpec(
+            "state", "onehot", "", "signal state of the assigned lane at the current step", LIGHT_CATEGORIES
+        ),
+    ),
+    "signal of the assigned lane; absent when the lane has no signal entry at the current step",
+)
 
 DEVICE_FEATURES: Final = (
     _value("distance", "m", "distance at the current step (0 inside a polygon)"),
@@ -122,8 +147,13 @@ _DEVICE_TEXT: Final = {
     "speed_bump": "speed bump (polygon)",
 }
 LIGHT_DEVICE_FEATURES: Final = DEVICE_FEATURES + (
-    FeatureSpec("state", "onehot", "", "state of that signal at the current step (no entry: unknown)",
-                LIGHT_CATEGORIES),
+    FeatureSpec(
+        "state",
+        "onehot",
+        "",
+        "state of that signal at the current step (no entry: unknown)",
+        LIGHT_CATEGORIES,
+    ),
 )
 
 
@@ -132,21 +162,32 @@ def _device_layout(device: str) -> tuple[FeatureSpec, ...]:
 
 
 DEVICE_CLOSEST: Final = tuple(
-    GroupSpec(f"{d}_closest", _device_layout(d), f"closest {_DEVICE_TEXT[d]}") for d in DEVICE_TYPES)
+    GroupSpec(f"{d}_closest", _device_layout(d), f"closest {_DEVICE_TEXT[d]}") for d in DEVICE_TYPES
+)
 DEVICE_AHEAD: Final = tuple(
-    GroupSpec(f"{d}_ahead", _device_layout(d), f"closest {_DEVICE_TEXT[d]} ahead (positive longitudinal "
-              "coordinate of its reference point in the final frame)") for d in DEVICE_TYPES)
+    GroupSpec(
+        f"{d}_ahead",
+        _device_layout(d),
+        f"closest {_DEVICE_TEXT[d]} ahead (positive longitudinal "
+        "coordinate of its reference point in the final frame)",
+    )
+    for d in DEVICE_TYPES
+)
 EGO_GROUPS: Final = (KINEMATICS, LANE, SPEED_LIMIT, TRAFFIC_LIGHT_STATE, *DEVICE_CLOSEST, *DEVICE_AHEAD)
 
-GLOBAL: Final = GroupSpec("global", (
-    _value("count_vehicle", "", "vehicles within the social radius"),
-    _value("count_pedestrian", "", "pedestrians within the social radius"),
-    _value("count_cyclist", "", "cyclists within the social radius"),
-    _value("count_other", "", "other objects within the social radius"),
-    _value("count_moving", "", "non-stationary agents within the social radius"),
-    _value("density", "1/ha", "agents within the social radius per hectare"),
-    _value("scene_agents", "", "other agents valid at the current step in the whole scenario"),
-), "scene density around the focal agent at the current step")
+GLOBAL: Final = GroupSpec(
+    "global",
+    (
+        _value("count_vehicle", "", "vehicles within the social radius"),
+        _value("count_pedestrian", "", "pedestrians within the social radius"),
+        _value("count_cyclist", "", "cyclists within the social radius"),
+        _value("count_other", "", "other objects within the social radius"),
+        _value("count_moving", "", "non-stationary agents within the social radius"),
+        _value("density", "1/ha", "agents within the social radius per hectare"),
+        _value("scene_agents", "", "other agents valid at the current step in the whole scenario"),
+    ),
+    "scene density around the focal agent at the current step",
+)
 
 GEOMETRY_FEATURES: Final = (
     _series("x", "m", "relative position, longitudinal, in the focal agent's final frame"),
@@ -190,7 +231,9 @@ _GEOMETRY_TEXT: Final = {
     "crossing_right": "crossing, on the right",
 }
 GEOMETRY_GROUPS: Final = tuple(
-    GroupSpec(g, GEOMETRY_FEATURES, f"closest non-stationary agent {_GEOMETRY_TEXT[g]}") for g in GEOMETRY_TYPES)
+    GroupSpec(g, GEOMETRY_FEATURES, f"closest non-stationary agent {_GEOMETRY_TEXT[g]}")
+    for g in GEOMETRY_TYPES
+)
 SOCIAL_GROUPS: Final = (GLOBAL, *GEOMETRY_GROUPS)
 
 
@@ -227,8 +270,9 @@ def social_schema(config: FeatureConfig | None = None) -> VectorSchema:
     return _SOCIAL_SCHEMA
 
 
-def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArray,
-                   step_seconds: float) -> Float64Array:
+def assemble_group(
+    group: GroupSpec, data: Mapping[str, object], valid: BoolArray, step_seconds: float
+) -> Float64Array:
     """The columns of one group for every row, zero-filled where the group is absent.
 
     Args:
@@ -244,8 +288,9 @@ def assemble_group(group: GroupSpec, data: Mapping[str, object], valid: BoolArra
     return assemble_groups([(group, data, valid)], step_seconds)[0]
 
 
-def assemble_groups(groups: Sequence[tuple[GroupSpec, Mapping[str, object], BoolArray]],
-                    step_seconds: float) -> list[Float64Array]:
+def assemble_groups(
+    groups: Sequence[tuple[GroupSpec, Mapping[str, object], BoolArray]], step_seconds: float
+) -> list[Float64Array]:
     """``assemble_group`` of several groups, their series summarised together in one call.
 
     ``series_stats`` works row by row over the last axis, so summarising the series of many
@@ -288,14 +333,15 @@ def assemble_groups(groups: Sequence[tuple[GroupSpec, Mapping[str, object], Bool
         if shape is not None:
             assert all_stats is not None
             size = int(np.prod(shape))
-            stats = all_stats[row: row + size].reshape(shape + (all_stats.shape[-1],))
+            stats = all_stats[row : row + size].reshape(shape + (all_stats.shape[-1],))
             row += size
         blocks.append(_assemble(group, data, valid, stats))
     return blocks
 
 
-def _assemble(group: GroupSpec, data: Mapping[str, object], valid: BoolArray,
-              stats: FloatArray | None) -> Float64Array:
+def _assemble(
+    group: GroupSpec, data: Mapping[str, object], valid: BoolArray, stats: FloatArray | None
+) -> Float64Array:
     """One group's block from its data and the (..., S, 5) statistics of its series."""
     parts: list[FloatArray] = []
     j = 0

@@ -82,7 +82,14 @@ INCOMPLETE_MARKER: Final = "longcomp_incomplete.json"
 SHARD_DONE_MARKER: Final = "longcomp_done.json"
 _MISSING_SHOWN: Final = 10  # missing scenario ids named in an error
 _UNPICKLE_ERRORS: Final = (
-    pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError, ValueError,
+    pickle.UnpicklingError,
+    EOFError,
+    AttributeError,
+    ImportError,
+    IndexError,
+    KeyError,
+    TypeError,
+    ValueError,
     MemoryError,
 )
 
@@ -136,8 +143,10 @@ def _canonical(value: Any, dtypes: dict[np.dtype, np.dtype]) -> Any:
     if kind is str:
         return sys.intern(value)
     if kind is dict:
-        return {sys.intern(k) if type(k) is str else _canonical(k, dtypes): _canonical(v, dtypes)
-                for k, v in value.items()}
+        return {
+            sys.intern(k) if type(k) is str else _canonical(k, dtypes): _canonical(v, dtypes)
+            for k, v in value.items()
+        }
     if kind is list:
         return [_canonical(v, dtypes) for v in value]
     if kind is float or kind is int or kind is bool or value is None:
@@ -184,8 +193,11 @@ def _reduce_array(array: np.ndarray) -> Any:
     goes to numpy's reducer.
     """
     flags = array.flags
-    if type(array) is np.ndarray and flags.c_contiguous and not array.dtype.hasobject and (
-        array.ndim < 2 or not flags.f_contiguous
+    if (
+        type(array) is np.ndarray
+        and flags.c_contiguous
+        and not array.dtype.hasobject
+        and (array.ndim < 2 or not flags.f_contiguous)
     ):
         zero = 0
         return (
@@ -269,10 +281,14 @@ def _read_index(folder: Path) -> list[_Entry]:
             raise ScenarioFormatError(f"{mapping_path}: no entry for {name!r}, which the summary lists")
         rel = mapping[name]
         if not isinstance(rel, str):
-            raise ScenarioFormatError(f"{mapping_path}: entry {name!r} maps to {rel!r}, expected a folder str")
+            raise ScenarioFormatError(
+                f"{mapping_path}: entry {name!r} maps to {rel!r}, expected a folder str"
+            )
         meta = summary.get(name) if summary is not None else None
         if meta is not None and not isinstance(meta, dict):
-            raise ScenarioFormatError(f"{summary_path}: entry {name!r} is a {type(meta).__name__}, expected a dict")
+            raise ScenarioFormatError(
+                f"{summary_path}: entry {name!r} is a {type(meta).__name__}, expected a dict"
+            )
         entries.append(_Entry(name, folder / rel / name, meta))
     return entries
 
@@ -569,8 +585,9 @@ def write_database(
     summary: dict[str, dict] = {}
     mapping: dict[str, str] = {}
     with relaxed_gc():
-        for scenario in tqdm(scenarios, desc=f"writing {root.name}", unit="scenario", disable=not progress,
-                             leave=False):
+        for scenario in tqdm(
+            scenarios, desc=f"writing {root.name}", unit="scenario", disable=not progress, leave=False
+        ):
             if validate:
                 validate_scenario(scenario)
             name = sys.intern(sd_filename(scenario))
@@ -619,7 +636,11 @@ def merge_databases(root: str | os.PathLike[str], sub_dirs: Sequence[str | os.Pa
                     f"{entry.path}: file name {entry.file_name!r} is also in {origin[entry.file_name]}"
                 )
             rel = Path(os.path.relpath(entry.path.parent, root_path)).as_posix()
-            meta = entry.summary if entry.summary is not None else summary_entry(load_sd(entry.path).get("metadata", {}))
+            meta = (
+                entry.summary
+                if entry.summary is not None
+                else summary_entry(load_sd(entry.path).get("metadata", {}))
+            )
             summary[entry.file_name] = meta
             mapping[entry.file_name] = "" if rel == "." else rel
             origin[entry.file_name] = entry.path

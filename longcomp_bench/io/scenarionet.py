@@ -81,16 +81,43 @@ NUSCENES_WINDOW_STEPS: Final = 81  # nuScenes prediction windows: 2 s history + 
 NUSCENES_CURRENT_INDEX: Final = 20  # "now" of such a window (step 20 of 0..80)
 
 
-_TOP_LEVEL_KEYS: Final = ("id", "version", "length", "tracks", "dynamic_map_states", "map_features", "metadata")
+_TOP_LEVEL_KEYS: Final = (
+    "id",
+    "version",
+    "length",
+    "tracks",
+    "dynamic_map_states",
+    "map_features",
+    "metadata",
+)
 _STATE_KEYS: Final = ("position", "heading", "velocity", "length", "width", "height", "valid")
 _DEFAULT_COORDINATE: Final = {"waymo": "waymo"}  # others: "right-handed" (nuScenes, synthetic)
-_LANE_KEYS: Final = frozenset({
-    "type", "polyline", "speed_limit_mph", "entry_lanes", "exit_lanes", "left_neighbor",
-    "right_neighbor", "left_boundaries", "right_boundaries", "interpolating",
-})
+_LANE_KEYS: Final = frozenset(
+    {
+        "type",
+        "polyline",
+        "speed_limit_mph",
+        "entry_lanes",
+        "exit_lanes",
+        "left_neighbor",
+        "right_neighbor",
+        "left_boundaries",
+        "right_boundaries",
+        "interpolating",
+    }
+)
 _POLYGON_GROUPS: Final = {"CROSSWALK": "crosswalk", "SPEED_BUMP": "speed_bump", "DRIVEWAY": "driveway"}
 _ROAD_LINE_BARE_TYPES: Final = frozenset({"UNKNOWN", "UNKNOWN_LINE"})
-_GROUPS: Final = ("lane", "road_line", "road_edge", "stop_sign", "crosswalk", "speed_bump", "driveway", "other")
+_GROUPS: Final = (
+    "lane",
+    "road_line",
+    "road_edge",
+    "stop_sign",
+    "crosswalk",
+    "speed_bump",
+    "driveway",
+    "other",
+)
 _MOVING_DISTANCE_M: Final = 1.0  # MetaDrive's "moving object" threshold, m
 _MAP_HEIGHT_TARGET_M: Final = 10.0  # MetaDrive stops scanning road lines past this height range, m
 _PLAIN_SCALARS: Final = (str, bool, int, float, type(None))
@@ -277,7 +304,9 @@ def _as_valid(stacked: np.ndarray, ids: list[str], source: str) -> BoolArray:
     if stacked.dtype == np.bool_:
         return stacked
     if not np.issubdtype(stacked.dtype, np.number):
-        raise _fail(source, "tracks[*].state.valid", f"expected bool or 0/1 numbers, got dtype {stacked.dtype}")
+        raise _fail(
+            source, "tracks[*].state.valid", f"expected bool or 0/1 numbers, got dtype {stacked.dtype}"
+        )
     bad = ~((stacked == 0) | (stacked == 1))
     if bad.any():
         row = int(np.argwhere(bad)[0, 0])
@@ -320,10 +349,14 @@ def _read_tracks(
     position = _stack_state(columns["position"], ids, "position", steps, 3, source)
     heading = _stack_state(columns["heading"], ids, "heading", steps, 0, source)
     velocity = _stack_state(columns["velocity"], ids, "velocity", steps, 2, source)
-    size = np.stack(
-        [_stack_state(columns[key], ids, key, steps, 0, source) for key in ("length", "width", "height")],
-        axis=-1,
-    ) if count else np.zeros((0, steps, 3))
+    size = (
+        np.stack(
+            [_stack_state(columns[key], ids, key, steps, 0, source) for key in ("length", "width", "height")],
+            axis=-1,
+        )
+        if count
+        else np.zeros((0, steps, 3))
+    )
     valid = _as_valid(_stack_state(columns["valid"], ids, "valid", steps, 0, source), ids, source)
     for key, arr in (("position", position), ("heading", heading), ("velocity", velocity), ("size", size)):
         if arr.size and not np.issubdtype(arr.dtype, np.number):
@@ -386,7 +419,9 @@ def _neighbor(entry: Any, source: str, field: str) -> LaneNeighbor:
             feature_id=str(entry["feature_id"]),
             self_start_index=_int_field(entry["self_start_index"], source, f"{field}.self_start_index"),
             self_end_index=_int_field(entry["self_end_index"], source, f"{field}.self_end_index"),
-            neighbor_start_index=_int_field(entry["neighbor_start_index"], source, f"{field}.neighbor_start_index"),
+            neighbor_start_index=_int_field(
+                entry["neighbor_start_index"], source, f"{field}.neighbor_start_index"
+            ),
             neighbor_end_index=_int_field(entry["neighbor_end_index"], source, f"{field}.neighbor_end_index"),
             boundaries=tuple(_boundary(b, source, f"{field}.boundaries[{i}]") for i, b in enumerate(bounds)),
         )
@@ -411,8 +446,12 @@ def _fast_boundary(entry: Any) -> BoundarySegment | None:
         start, end = int(start), int(end)  # int() strips whitespace as _int_field does
     except ValueError:
         return None
-    return _make_boundary(lane_start_index=start, lane_end_index=end,
-                          boundary_type=str(get("boundary_type", "UNKNOWN")), boundary_feature_id=str(fid))
+    return _make_boundary(
+        lane_start_index=start,
+        lane_end_index=end,
+        boundary_type=str(get("boundary_type", "UNKNOWN")),
+        boundary_feature_id=str(fid),
+    )
 
 
 def _fast_neighbor(entry: Any) -> LaneNeighbor | None:
@@ -421,8 +460,12 @@ def _fast_neighbor(entry: Any) -> LaneNeighbor | None:
         return None
     get = entry.get
     fid = get("feature_id")
-    indices: tuple[Any, ...] = (get("self_start_index"), get("self_end_index"), get("neighbor_start_index"),
-               get("neighbor_end_index"))
+    indices: tuple[Any, ...] = (
+        get("self_start_index"),
+        get("self_end_index"),
+        get("neighbor_start_index"),
+        get("neighbor_end_index"),
+    )
     if fid is None or any(type(i) not in _INDEX_TYPES for i in indices):
         return None
     try:
@@ -439,8 +482,14 @@ def _fast_neighbor(entry: Any) -> LaneNeighbor | None:
         segments = tuple(parsed)  # type: ignore[arg-type]
     else:
         return None
-    return _make_neighbor(feature_id=str(fid), self_start_index=a, self_end_index=b, neighbor_start_index=c,
-                          neighbor_end_index=d, boundaries=segments)
+    return _make_neighbor(
+        feature_id=str(fid),
+        self_start_index=a,
+        self_end_index=b,
+        neighbor_start_index=c,
+        neighbor_end_index=d,
+        boundaries=segments,
+    )
 
 
 def _parse_entries(value: Any, fast: Any, parse: Any, source: str, fid: str, key: str) -> tuple[Any, ...]:
@@ -483,13 +532,18 @@ def _read_lane(fid: str, feature: dict, source: str) -> Lane:
         speed_limit_mph=mph,
         entry_lanes=_id_list(get("entry_lanes"), source, (fid, "entry_lanes")),
         exit_lanes=_id_list(get("exit_lanes"), source, (fid, "exit_lanes")),
-        left_neighbors=_parse_entries(get("left_neighbor"), _fast_neighbor, _neighbor, source, fid, "left_neighbor"),
-        right_neighbors=_parse_entries(get("right_neighbor"), _fast_neighbor, _neighbor, source, fid,
-                                       "right_neighbor"),
-        left_boundaries=_parse_entries(get("left_boundaries"), _fast_boundary, _boundary, source, fid,
-                                       "left_boundaries"),
-        right_boundaries=_parse_entries(get("right_boundaries"), _fast_boundary, _boundary, source, fid,
-                                        "right_boundaries"),
+        left_neighbors=_parse_entries(
+            get("left_neighbor"), _fast_neighbor, _neighbor, source, fid, "left_neighbor"
+        ),
+        right_neighbors=_parse_entries(
+            get("right_neighbor"), _fast_neighbor, _neighbor, source, fid, "right_neighbor"
+        ),
+        left_boundaries=_parse_entries(
+            get("left_boundaries"), _fast_boundary, _boundary, source, fid, "left_boundaries"
+        ),
+        right_boundaries=_parse_entries(
+            get("right_boundaries"), _fast_boundary, _boundary, source, fid, "right_boundaries"
+        ),
         interpolating=bool(get("interpolating", False)),
         extra=extra,
     )
@@ -530,33 +584,51 @@ def _read_map(features_sd: dict, source: str) -> MapFeatures:
         else:
             group = _default_group(kind, feature)
             if group is None:
-                raise _fail(source, f"map_features[{fid!r}]", f"feature of type {kind!r} has neither polyline nor polygon")
+                raise _fail(
+                    source,
+                    f"map_features[{fid!r}]",
+                    f"feature of type {kind!r} has neither polyline nor polygon",
+                )
         if group == "lane":
             groups["lane"].append(_read_lane(fid, feature, source))
         elif group == "stop_sign":
             if "position" not in feature:
                 raise _fail(source, (fid, "position"), "missing (required for stop signs)")
             extra = {k: v for k, v in feature.items() if k not in ("type", "position", "lane")}
-            groups["stop_sign"].append(StopSign(
-                id=fid,
-                position=_point(feature["position"], source, (fid, "position")),
-                lanes=_id_list(feature.get("lane"), source, (fid, "lane")),
-                extra=extra,
-            ))
-        elif group in ("road_line", "road_edge") or (group == "other" and feature.get("polyline") is not None):
+            groups["stop_sign"].append(
+                StopSign(
+                    id=fid,
+                    position=_point(feature["position"], source, (fid, "position")),
+                    lanes=_id_list(feature.get("lane"), source, (fid, "lane")),
+                    extra=extra,
+                )
+            )
+        elif group in ("road_line", "road_edge") or (
+            group == "other" and feature.get("polyline") is not None
+        ):
             if feature.get("polyline") is None:
                 raise _fail(source, (fid, "polyline"), "missing")
             extra = {k: v for k, v in feature.items() if k not in ("type", "polyline")}
-            groups[group].append(_make_polyline(
-                id=fid, kind=kind, polyline=_points(feature["polyline"], source, (fid, "polyline")), extra=extra
-            ))
+            groups[group].append(
+                _make_polyline(
+                    id=fid,
+                    kind=kind,
+                    polyline=_points(feature["polyline"], source, (fid, "polyline")),
+                    extra=extra,
+                )
+            )
         else:
             if feature.get("polygon") is None:
                 raise _fail(source, (fid, "polygon"), "missing")
             extra = {k: v for k, v in feature.items() if k not in ("type", "polygon")}
-            groups[group].append(_make_polygon(
-                id=fid, kind=kind, polygon=_points(feature["polygon"], source, (fid, "polygon")), extra=extra
-            ))
+            groups[group].append(
+                _make_polygon(
+                    id=fid,
+                    kind=kind,
+                    polygon=_points(feature["polygon"], source, (fid, "polygon")),
+                    extra=extra,
+                )
+            )
     return MapFeatures(
         lanes=tuple(groups["lane"]),
         road_lines=tuple(groups["road_line"]),
@@ -574,7 +646,11 @@ def _light_state(value: Any, source: str, field: str) -> str:
         return ""
     if isinstance(value, str):
         return value
-    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and 0 <= int(value) < len(SIGNAL_STATES):
+    if (
+        isinstance(value, (int, np.integer))
+        and not isinstance(value, bool)
+        and 0 <= int(value) < len(SIGNAL_STATES)
+    ):
         return SIGNAL_STATES[int(value)]  # raw WOMD enum value
     raise _fail(source, field, f"expected a state name or None, got {value!r}")
 
@@ -593,7 +669,9 @@ def _read_lights(lights_sd: dict, dataset: str, steps: int, source: str) -> tupl
         if {type(s) for s in raw_states} <= _STR_OR_NONE:
             states = ["" if s is None else s for s in raw_states]
         else:
-            states = [_light_state(s, source, f"{field}.state.object_state[{t}]") for t, s in enumerate(raw_states)]
+            states = [
+                _light_state(s, source, f"{field}.state.object_state[{t}]") for t, s in enumerate(raw_states)
+            ]
         lane = light.get("lane")
         lane_id = key if lane is None else str(lane.item() if isinstance(lane, np.generic) else lane)
         if "stop_point" not in light:
@@ -616,12 +694,14 @@ def _read_lights(lights_sd: dict, dataset: str, steps: int, source: str) -> tupl
             extra["metadata"] = meta
         if key != lane_id:
             extra["sd_key"] = key
-        lights.append(TrafficLight(
-            lane_id=lane_id,
-            stop_point=_point(light["stop_point"], source, f"{field}.stop_point"),
-            states=np.asarray(states, dtype=str) if states else np.zeros(0, dtype=str),
-            extra=extra,
-        ))
+        lights.append(
+            TrafficLight(
+                lane_id=lane_id,
+                stop_point=_point(light["stop_point"], source, f"{field}.stop_point"),
+                states=np.asarray(states, dtype=str) if states else np.zeros(0, dtype=str),
+                extra=extra,
+            )
+        )
     return tuple(lights)
 
 
@@ -643,9 +723,7 @@ def _infer_current_index(steps: int, dataset: str) -> tuple[int, str]:
     return min(WOMD_CURRENT_INDEX, steps - 1), "default_1s_history"
 
 
-def _read_tracks_to_predict(
-    value: Any, tracks: Tracks, source: str
-) -> tuple[np.ndarray, np.ndarray]:
+def _read_tracks_to_predict(value: Any, tracks: Tracks, source: str) -> tuple[np.ndarray, np.ndarray]:
     if value is None:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     if isinstance(value, (list, tuple)):  # a bare list of ids
@@ -661,7 +739,11 @@ def _read_tracks_to_predict(
             if "track_index" in entry:
                 row = _int_field(entry["track_index"], source, f"{field}.track_index")
                 if not 0 <= row < tracks.num_tracks:
-                    raise _fail(source, field, f"track {track_id!r} is not in tracks and track_index {row} is out of range")
+                    raise _fail(
+                        source,
+                        field,
+                        f"track {track_id!r} is not in tracks and track_index {row} is out of range",
+                    )
             else:
                 raise _fail(source, field, f"track {track_id!r} is not in tracks")
         else:
@@ -719,7 +801,9 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
         except (TypeError, ValueError) as exc:
             raise _fail(source, "metadata.ts", f"expected numbers, got {_describe(ts)}") from exc
         if timestamps.shape != (steps,):
-            raise _fail(source, "metadata.ts", f"expected {steps} entries (length), got {timestamps.shape[0]}")
+            raise _fail(
+                source, "metadata.ts", f"expected {steps} entries (length), got {timestamps.shape[0]}"
+            )
 
     tracks, leftovers = _read_tracks(tracks_sd, dataset, steps, source)
 
@@ -739,10 +823,16 @@ def sd_to_scenario(sd: dict, source: str = "<dict>", *, validate: bool = True) -
     elif metadata.get("sdc_track_index") is not None:
         sdc_index = _int_field(metadata["sdc_track_index"], source, "metadata.sdc_track_index")
         if not 0 <= sdc_index < tracks.num_tracks:
-            raise _fail(source, "metadata.sdc_track_index", f"{sdc_index} is out of range for {tracks.num_tracks} tracks")
+            raise _fail(
+                source,
+                "metadata.sdc_track_index",
+                f"{sdc_index} is out of range for {tracks.num_tracks} tracks",
+            )
 
     t2p, t2p_difficulty = _read_tracks_to_predict(metadata.get("tracks_to_predict"), tracks, source)
-    objects_of_interest = _id_list(metadata.get("objects_of_interest"), source, "metadata.objects_of_interest")
+    objects_of_interest = _id_list(
+        metadata.get("objects_of_interest"), source, "metadata.objects_of_interest"
+    )
 
     for key, value in metadata.items():
         if key in MODELLED_METADATA_KEYS:
@@ -878,8 +968,11 @@ def _plain(value: Any, source: str, field: str, canon: _Canon) -> Any:
 
 def sd_filename(scenario: Scenario) -> str:
     """ScenarioNet's file name ``sd_{dataset}_{version}_{scenario_id}.pkl``."""
-    for name, value in (("scenario_id", scenario.scenario_id), ("dataset", scenario.dataset),
-                        ("version", scenario.version)):
+    for name, value in (
+        ("scenario_id", scenario.scenario_id),
+        ("dataset", scenario.dataset),
+        ("version", scenario.version),
+    ):
         if "/" in value or "\\" in value or "\0" in value:
             raise ScenarioFormatError(
                 f"scenario {scenario.scenario_id!r}: {name} {value!r} cannot be part of a file name"
@@ -889,8 +982,14 @@ def sd_filename(scenario: Scenario) -> str:
     return f"sd_{scenario.dataset}_{scenario.version}_{scenario.scenario_id}.pkl"
 
 
-def _merge_extra(core: dict[str, Any], extra: Mapping[str, Any], source: str, field: str, canon: _Canon,
-                 overridable: Sequence[str] = ()) -> dict[str, Any]:
+def _merge_extra(
+    core: dict[str, Any],
+    extra: Mapping[str, Any],
+    source: str,
+    field: str,
+    canon: _Canon,
+    overridable: Sequence[str] = (),
+) -> dict[str, Any]:
     for key, value in extra.items():
         if key in core and key not in overridable:
             continue
@@ -927,9 +1026,12 @@ def _map_sd(scenario: Scenario, dtype: np.dtype, source: str, canon: _Canon) -> 
     def boundaries(items: tuple[BoundarySegment, ...]) -> list[dict[str, str]]:
         return [
             {
-                "lane_start_index": index[b.lane_start_index] if type(b.lane_start_index) is int
+                "lane_start_index": index[b.lane_start_index]
+                if type(b.lane_start_index) is int
                 else text(b.lane_start_index),
-                "lane_end_index": index[b.lane_end_index] if type(b.lane_end_index) is int else text(b.lane_end_index),
+                "lane_end_index": index[b.lane_end_index]
+                if type(b.lane_end_index) is int
+                else text(b.lane_end_index),
                 "boundary_type": strs[b.boundary_type],
                 "boundary_feature_id": strs[b.boundary_feature_id],
             }
@@ -983,8 +1085,11 @@ def _map_sd(scenario: Scenario, dtype: np.dtype, source: str, canon: _Canon) -> 
         if sign.extra:
             _merge_extra(feature, sign.extra, source, f"map_features[{sign.id!r}]", canon)
         put(sign.id, "stop_sign", feature)
-    for group, polygons in (("crosswalk", scenario.map.crosswalks), ("speed_bump", scenario.map.speed_bumps),
-                            ("driveway", scenario.map.driveways)):
+    for group, polygons in (
+        ("crosswalk", scenario.map.crosswalks),
+        ("speed_bump", scenario.map.speed_bumps),
+        ("driveway", scenario.map.driveways),
+    ):
         for poly in polygons:
             feature = {"type": strs[poly.kind], "polygon": arr(poly.polygon)}
             if poly.extra:
@@ -1016,7 +1121,9 @@ def _lights_sd(
         state: dict[str, Any] = {"object_state": [strs[s] for s in light.states.tolist()]}
         _merge_extra(state, extra.pop("state", {}), source, f"{field}.state", canon)
         meta = {"track_length": steps, "type": "TRAFFIC_LIGHT", "object_id": key, "dataset": dataset}
-        _merge_extra(meta, extra.pop("metadata", {}), source, f"{field}.metadata", canon, overridable=tuple(meta))
+        _merge_extra(
+            meta, extra.pop("metadata", {}), source, f"{field}.metadata", canon, overridable=tuple(meta)
+        )
         lane = _id_out(light.lane_id)
         entry: dict[str, Any] = {
             "type": _intern(str(extra.pop("type", "TRAFFIC_LIGHT"))),
@@ -1030,8 +1137,14 @@ def _lights_sd(
 
 
 def _tracks_sd(
-    scenario: Scenario, dataset: Any, ids: list[str], types: list[str], position: np.ndarray, dtype: np.dtype,
-    source: str, canon: _Canon,
+    scenario: Scenario,
+    dataset: Any,
+    ids: list[str],
+    types: list[str],
+    position: np.ndarray,
+    dtype: np.dtype,
+    source: str,
+    canon: _Canon,
 ) -> dict[str, dict[str, Any]]:
     """SD tracks; ``position`` is the (A, T, 3) canonical copy in ``dtype`` (also used by the summary)."""
     tr = scenario.tracks
@@ -1044,14 +1157,28 @@ def _tracks_sd(
     size = canon.array(np.array(np.moveaxis(tr.size, -1, 0), dtype=dtype, order="C"))
     valid = canon.array(np.array(tr.valid, dtype=bool, order="C"))
     out: dict[str, dict[str, Any]] = {}
-    rows = zip(ids, types, list(position), list(size[0]), list(size[1]), list(size[2]), list(heading),
-               list(velocity), list(valid))
+    rows = zip(
+        ids,
+        types,
+        list(position),
+        list(size[0]),
+        list(size[1]),
+        list(size[2]),
+        list(heading),
+        list(velocity),
+        list(valid),
+    )
     for track_id, track_type, pos, length, width, height, head, vel, val in rows:
         if track_id in out:
             raise ScenarioFormatError(f"{source}: track id {track_id!r} is used twice")
         state: dict[str, Any] = {
-            "position": pos, "length": length, "width": width, "height": height,
-            "heading": head, "velocity": vel, "valid": val,
+            "position": pos,
+            "length": length,
+            "width": width,
+            "height": height,
+            "heading": head,
+            "velocity": vel,
+            "valid": val,
         }
         meta = {"track_length": steps, "type": track_type, "object_id": track_id, "dataset": dataset}
         entry: dict[str, Any] = {"type": track_type, "state": state, "metadata": meta}
@@ -1060,8 +1187,9 @@ def _tracks_sd(
             field = f"tracks[{track_id!r}]"
             leftover = dict(leftover)
             _merge_extra(state, leftover.pop("state", {}), source, f"{field}.state", canon)
-            _merge_extra(meta, leftover.pop("metadata", {}), source, f"{field}.metadata", canon,
-                         overridable=("type",))
+            _merge_extra(
+                meta, leftover.pop("metadata", {}), source, f"{field}.metadata", canon, overridable=("type",)
+            )
             _merge_extra(entry, leftover, source, field, canon)
         out[track_id] = entry
     return out
@@ -1088,7 +1216,9 @@ def _object_summary(
     has_prev = valid & (prev >= 0)
     delta = xy - xy[np.arange(count)[:, None], np.clip(prev, 0, None)]
     # sqrt(dx*dx + dy*dy), summed in this order: the exact arithmetic of np.linalg.norm(axis=-1).
-    step_dist = np.where(has_prev, np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1]), 0.0)
+    step_dist = np.where(
+        has_prev, np.sqrt(delta[..., 0] * delta[..., 0] + delta[..., 1] * delta[..., 1]), 0.0
+    )
     moving = step_dist.sum(axis=1)
     valid_length = valid.sum(axis=1)
     first = np.where(valid.any(axis=1), valid.argmax(axis=1), steps)
@@ -1113,8 +1243,11 @@ def _object_summary(
 
 def _map_height_diff(map_sd: dict[str, dict[str, Any]]) -> float:
     """MetaDrive's ``map_height_diff``: z range over road lines, scanned in order until above 10 m."""
-    lines = [feature["polyline"] for feature in map_sd.values()
-             if str(feature["type"]).startswith("ROAD_LINE_") and "polyline" in feature]
+    lines = [
+        feature["polyline"]
+        for feature in map_sd.values()
+        if str(feature["type"]).startswith("ROAD_LINE_") and "polyline" in feature
+    ]
     zs = [np.asarray(points)[..., -1].reshape(-1) for points in lines]
     zs = [z for z in zs if z.size]
     if not zs:
@@ -1218,7 +1351,9 @@ def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64
         metadata["sdc_id"] = ids[scenario.sdc_index]
         metadata["sdc_track_index"] = int(scenario.sdc_index)
     t2p: dict[str, dict[str, Any]] = {}
-    for row, difficulty in zip(scenario.tracks_to_predict.tolist(), scenario.tracks_to_predict_difficulty.tolist()):
+    for row, difficulty in zip(
+        scenario.tracks_to_predict.tolist(), scenario.tracks_to_predict_difficulty.tolist()
+    ):
         t2p[ids[row]] = {
             "track_index": int(row),
             "track_id": ids[row],
@@ -1226,12 +1361,22 @@ def scenario_to_sd(scenario: Scenario, float_dtype: type | np.dtype = np.float64
             "object_type": types[row],
         }
     metadata["tracks_to_predict"] = t2p
-    metadata["objects_of_interest"] = [_plain(t, source, "metadata.objects_of_interest", canon)
-                                       for t in scenario.objects_of_interest]
-    extras = {k: v for k, v in scenario.extra_metadata.items()
-              if k not in (SD_TRACKS_KEY, SD_TOP_LEVEL_KEY) and k not in MODELLED_METADATA_KEYS}
-    _merge_extra(metadata, extras, source, "metadata", canon,
-                 overridable=("scenario_id", "coordinate", "metadrive_processed"))
+    metadata["objects_of_interest"] = [
+        _plain(t, source, "metadata.objects_of_interest", canon) for t in scenario.objects_of_interest
+    ]
+    extras = {
+        k: v
+        for k, v in scenario.extra_metadata.items()
+        if k not in (SD_TRACKS_KEY, SD_TOP_LEVEL_KEY) and k not in MODELLED_METADATA_KEYS
+    }
+    _merge_extra(
+        metadata,
+        extras,
+        source,
+        "metadata",
+        canon,
+        overridable=("scenario_id", "coordinate", "metadrive_processed"),
+    )
     object_summary = _object_summary(ids, types, position, np.asarray(tr.valid))
     metadata["object_summary"] = object_summary
     metadata["number_summary"] = _number_summary(types, lights_sd, map_sd, object_summary)
@@ -1278,14 +1423,20 @@ def _check_state_dict(obj: Any, steps: int, obj_id: str, source: str, field: str
     for key, value in state.items():
         if not isinstance(value, (np.ndarray, list, tuple)) or len(value) != steps:
             raise _fail(source, f"{field}.state.{key}", f"expected {steps} entries")
-        if isinstance(value, np.ndarray) and (value.ndim not in (1, 2) or (value.ndim == 2 and value.shape[1] == 0)):
-            raise _fail(source, f"{field}.state.{key}", f"expected a 1-D or (T, k>0) array, got {value.shape}")
+        if isinstance(value, np.ndarray) and (
+            value.ndim not in (1, 2) or (value.ndim == 2 and value.shape[1] == 0)
+        ):
+            raise _fail(
+                source, f"{field}.state.{key}", f"expected a 1-D or (T, k>0) array, got {value.shape}"
+            )
     meta = _require_dict(obj["metadata"], source, f"{field}.metadata")
     for key in ("type", "object_id"):
         if key not in meta:
             raise _fail(source, f"{field}.metadata.{key}", "missing")
     if meta["object_id"] != obj_id:
-        raise _fail(source, f"{field}.metadata.object_id", f"{meta['object_id']!r} differs from the key {obj_id!r}")
+        raise _fail(
+            source, f"{field}.metadata.object_id", f"{meta['object_id']!r} differs from the key {obj_id!r}"
+        )
 
 
 def check_sd(sd: dict, source: str = "<dict>", *, check_types: bool = True) -> None:
@@ -1333,4 +1484,3 @@ def check_sd(sd: dict, source: str = "<dict>", *, check_types: bool = True) -> N
             raise _fail(source, f"metadata.{key}", "missing")
     if np.shape(metadata["ts"]) != (steps,):
         raise _fail(source, "metadata.ts", f"expected shape ({steps},), got {np.shape(metadata['ts'])}")
-

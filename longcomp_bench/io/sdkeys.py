@@ -16,7 +16,18 @@ TIMESTAMPS_FLAG_KEY: Final = "timestamps_inferred"  # extra_metadata: True when 
 # (e.g. a road edge of type "UNKNOWN"); written only in that case, consumed on read.
 GROUP_MARKER_KEY: Final = "longcomp_group"
 # Metadata keys the model represents; extra_metadata never overrides them on write.
-MODELLED_METADATA_KEYS: Final = frozenset({
-    "id", "dataset", "ts", "track_length", "current_time_index", "sdc_id", "sdc_track_index",
-    "tracks_to_predict", "objects_of_interest", "object_summary", "number_summary",
-})
+MODELLED_METADATA_KEYS: Final = frozenset(
+    {
+        "id",
+        "dataset",
+        "ts",
+        "track_length",
+        "current_time_index",
+        "sdc_id",
+        "sdc_track_index",
+        "tracks_to_predict",
+        "objects_of_interest",
+        "object_summary",
+        "number_summary",
+    }
+)

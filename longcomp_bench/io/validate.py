@@ -20,10 +20,21 @@ from longcomp_bench.io.sdkeys import GROUP_MARKER_KEY, MODELLED_METADATA_KEYS, S
 __all__ = ["assert_scenarios_equal", "scenario_differences", "validate_scenario"]
 
 # Keys a feature's ``extra`` may not hold: the writer derives them from the model's fields.
-_LANE_RESERVED: Final = frozenset({
-    "type", "polyline", "speed_limit_mph", "entry_lanes", "exit_lanes", "left_neighbor", "right_neighbor",
-    "left_boundaries", "right_boundaries", "interpolating", GROUP_MARKER_KEY,
-})
+_LANE_RESERVED: Final = frozenset(
+    {
+        "type",
+        "polyline",
+        "speed_limit_mph",
+        "entry_lanes",
+        "exit_lanes",
+        "left_neighbor",
+        "right_neighbor",
+        "left_boundaries",
+        "right_boundaries",
+        "interpolating",
+        GROUP_MARKER_KEY,
+    }
+)
 _POLYLINE_RESERVED: Final = frozenset({"type", "polyline", GROUP_MARKER_KEY})
 _POLYGON_RESERVED: Final = frozenset({"type", "polygon", "polyline", GROUP_MARKER_KEY})
 _STOP_RESERVED: Final = frozenset({"type", "lane", "position", GROUP_MARKER_KEY})
@@ -34,7 +45,9 @@ def _fail(source: str, problem: str) -> ScenarioFormatError:
     return ScenarioFormatError(f"{source}: {problem}")
 
 
-def _check_array(value: Any, shape: tuple[int | None, ...], dtype_kind: str, source: str, name: str) -> np.ndarray:
+def _check_array(
+    value: Any, shape: tuple[int | None, ...], dtype_kind: str, source: str, name: str
+) -> np.ndarray:
     """``value`` must be an ndarray of ``shape`` (None = any size) and numpy kind ``dtype_kind``."""
     if not isinstance(value, np.ndarray):
         raise _fail(source, f"{name} must be a numpy array, got {type(value).__name__}")
@@ -53,11 +66,16 @@ def _check_array(value: Any, shape: tuple[int | None, ...], dtype_kind: str, sou
     return value
 
 
-def _check_points(points: Any, source: str, name: str, pending: list[tuple[str, np.ndarray]], *,
-                  min_points: int = 0) -> None:
+def _check_points(
+    points: Any, source: str, name: str, pending: list[tuple[str, np.ndarray]], *, min_points: int = 0
+) -> None:
     """``points`` must be float64 ``(N, 3)``; queued in ``pending`` for one batched finiteness check."""
-    if not (type(points) is np.ndarray and points.ndim == 2 and points.shape[1] == 3
-            and points.dtype == np.float64):
+    if not (
+        type(points) is np.ndarray
+        and points.ndim == 2
+        and points.shape[1] == 3
+        and points.dtype == np.float64
+    ):
         _check_array(points, (None, 3), "f", source, name)
     if points.shape[0] < min_points:
         raise _fail(source, f"{name} has {points.shape[0]} point(s), expected at least {min_points}")
@@ -92,8 +110,13 @@ _F64: Final = np.dtype(np.float64)
 
 
 def _points_ok(points: Any, min_points: int) -> bool:
-    return (type(points) is np.ndarray and points.ndim == 2 and points.shape[1] == 3
-            and points.dtype == _F64 and points.shape[0] >= min_points)
+    return (
+        type(points) is np.ndarray
+        and points.ndim == 2
+        and points.shape[1] == 3
+        and points.dtype == _F64
+        and points.shape[0] >= min_points
+    )
 
 
 def _extra_ok(extra: Any, reserved: frozenset[str]) -> bool:
@@ -130,8 +153,12 @@ def _map_is_clean_unchecked(features: MapFeatures) -> bool:
             if type(ref) is not str:
                 return False
         for n in lane.left_neighbors + lane.right_neighbors:
-            if (n.self_start_index < 0 or n.self_end_index < n.self_start_index
-                    or n.neighbor_start_index < 0 or n.neighbor_end_index < n.neighbor_start_index):
+            if (
+                n.self_start_index < 0
+                or n.self_end_index < n.self_start_index
+                or n.neighbor_start_index < 0
+                or n.neighbor_end_index < n.neighbor_start_index
+            ):
                 return False
         for b in lane.left_boundaries + lane.right_boundaries:
             if b.lane_start_index < 0 or b.lane_end_index < b.lane_start_index:
@@ -149,8 +176,9 @@ def _map_is_clean_unchecked(features: MapFeatures) -> bool:
         arrays.append(line.polyline)
     for sign in features.stop_signs:
         position = sign.position
-        if type(sign) is not StopSign or not (type(position) is np.ndarray and position.shape == (3,)
-                                              and position.dtype == _F64):
+        if type(sign) is not StopSign or not (
+            type(position) is np.ndarray and position.shape == (3,) and position.dtype == _F64
+        ):
             return False
         if not _extra_ok(sign.extra, _STOP_RESERVED):
             return False
@@ -199,19 +227,26 @@ def _check_map(features: MapFeatures, source: str) -> None:
             raise _fail(source, f"map.lanes[{i}] is a {type(lane).__name__}, expected Lane")
         register(lane.id, name)
         _check_points(lane.polyline, source, f"{name} polyline", pending, min_points=1)
-        if not (math.isnan(lane.speed_limit_mph) or (math.isfinite(lane.speed_limit_mph) and lane.speed_limit_mph >= 0)):
+        if not (
+            math.isnan(lane.speed_limit_mph)
+            or (math.isfinite(lane.speed_limit_mph) and lane.speed_limit_mph >= 0)
+        ):
             raise _fail(source, f"{name} has speed limit {lane.speed_limit_mph} mph")
         for ref in (*lane.entry_lanes, *lane.exit_lanes):
             if not isinstance(ref, str):
                 raise _fail(source, f"{name} references lane {ref!r}, expected a str id")
         neighbors: tuple[LaneNeighbor, ...] = (*lane.left_neighbors, *lane.right_neighbors)
         for n in neighbors:
-            _check_index_range(n.self_start_index, n.self_end_index, source, f"{name} neighbour {n.feature_id!r}")
-            _check_index_range(n.neighbor_start_index, n.neighbor_end_index, source,
-                               f"{name} neighbour {n.feature_id!r}")
+            _check_index_range(
+                n.self_start_index, n.self_end_index, source, f"{name} neighbour {n.feature_id!r}"
+            )
+            _check_index_range(
+                n.neighbor_start_index, n.neighbor_end_index, source, f"{name} neighbour {n.feature_id!r}"
+            )
         for b in (*lane.left_boundaries, *lane.right_boundaries):
-            _check_index_range(b.lane_start_index, b.lane_end_index, source,
-                               f"{name} boundary {b.boundary_feature_id!r}")
+            _check_index_range(
+                b.lane_start_index, b.lane_end_index, source, f"{name} boundary {b.boundary_feature_id!r}"
+            )
         _check_extra(lane.extra, _LANE_RESERVED, source, name)
     for group, lines in (("road line", features.road_lines), ("road edge", features.road_edges)):
         for line in lines:
@@ -230,8 +265,11 @@ def _check_map(features: MapFeatures, source: str) -> None:
         if not np.isfinite(pos).all():
             raise _fail(source, f"{name} position is not finite")
         _check_extra(sign.extra, _STOP_RESERVED, source, name)
-    for group, polygons in (("crosswalk", features.crosswalks), ("speed bump", features.speed_bumps),
-                            ("driveway", features.driveways)):
+    for group, polygons in (
+        ("crosswalk", features.crosswalks),
+        ("speed bump", features.speed_bumps),
+        ("driveway", features.driveways),
+    ):
         for poly in polygons:
             name = f"map {group} {getattr(poly, 'id', '?')!r}"
             if not isinstance(poly, Polygon):
@@ -327,7 +365,9 @@ def validate_scenario(scenario: Scenario, source: str | None = None) -> None:
     if not isinstance(sdc, (int, np.integer)) or isinstance(sdc, bool) or not -1 <= sdc < count:
         raise _fail(src, f"sdc_index {sdc!r} is outside [-1, {count})")
     t2p = _check_array(scenario.tracks_to_predict, (None,), "i", src, "tracks_to_predict")
-    _check_array(scenario.tracks_to_predict_difficulty, (t2p.shape[0],), "i", src, "tracks_to_predict_difficulty")
+    _check_array(
+        scenario.tracks_to_predict_difficulty, (t2p.shape[0],), "i", src, "tracks_to_predict_difficulty"
+    )
     if t2p.size and (t2p.min() < 0 or t2p.max() >= count):
         raise _fail(src, f"tracks_to_predict rows {t2p.tolist()} are outside [0, {count})")
     if np.unique(t2p).size != t2p.size:
@@ -347,7 +387,9 @@ def validate_scenario(scenario: Scenario, source: str | None = None) -> None:
         name = f"traffic light of lane {light.lane_id!r}"
         if not isinstance(light.lane_id, str) or not light.lane_id:
             raise _fail(src, f"{name} has an invalid lane id")
-        key = str(light.extra.get("sd_key", light.lane_id)) if isinstance(light.extra, dict) else light.lane_id
+        key = (
+            str(light.extra.get("sd_key", light.lane_id)) if isinstance(light.extra, dict) else light.lane_id
+        )
         if key in lanes_seen:
             raise _fail(src, f"{name} appears twice")
         lanes_seen.add(key)

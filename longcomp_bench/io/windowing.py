@@ -49,16 +49,16 @@ MAX_TRACKS_TO_PREDICT: Final = 8  # WOMD's cap on tracks_to_predict per scenario
 WINDOW_KEY: Final = "window"  # extra_metadata key describing the window
 
 
-def window_starts(num_steps: int, *, length: int = WOMD_NUM_STEPS, stride: int = WINDOW_STRIDE_STEPS) -> list[int]:
+def window_starts(
+    num_steps: int, *, length: int = WOMD_NUM_STEPS, stride: int = WINDOW_STRIDE_STEPS
+) -> list[int]:
     """Start steps of the full windows of a ``num_steps``-step log (none when it is shorter)."""
     if length < 1 or stride < 1:
         raise ConfigError(f"window length and stride must be >= 1, got length={length}, stride={stride}")
     return list(range(0, num_steps - length + 1, stride))
 
 
-def derive_tracks_to_predict(
-    scenario: Scenario, *, max_tracks: int = MAX_TRACKS_TO_PREDICT
-) -> Int64Array:
+def derive_tracks_to_predict(scenario: Scenario, *, max_tracks: int = MAX_TRACKS_TO_PREDICT) -> Int64Array:
     """Rows of up to ``max_tracks`` tracks to forecast when a scenario has none.
 
     Candidates: focal object types, valid at the current step and at every future step.
@@ -70,11 +70,7 @@ def derive_tracks_to_predict(
     """
     tr = scenario.tracks
     now = scenario.current_time_index
-    candidates = (
-        np.isin(tr.object_types, FOCAL_TYPES)
-        & tr.valid[:, now]
-        & tr.valid[:, now + 1:].all(axis=1)
-    )
+    candidates = np.isin(tr.object_types, FOCAL_TYPES) & tr.valid[:, now] & tr.valid[:, now + 1 :].all(axis=1)
     if scenario.num_future_steps == 0:
         candidates &= False
     rows = np.flatnonzero(candidates)
@@ -94,7 +90,7 @@ def _usable_rows(valid: BoolArray, rows: Int64Array, now: int) -> BoolArray:
     """(K,) whether each row is valid at ``now`` and at least once after it."""
     if rows.size == 0:
         return np.zeros(0, dtype=bool)
-    return valid[rows, now] & valid[rows, now + 1:].any(axis=1)
+    return valid[rows, now] & valid[rows, now + 1 :].any(axis=1)
 
 
 def _slice_state(leftover: Any, steps: int, start: int, stop: int) -> Any:
@@ -142,9 +138,13 @@ def _window(scenario: Scenario, start: int, length: int, history: int, max_track
 
     timestamps = scenario.timestamps[start:stop]
     offset = float(timestamps[0])
-    extra = {k: v for k, v in scenario.extra_metadata.items() if k not in (CURRENT_INDEX_FLAG_KEY, SD_TRACKS_KEY)}
+    extra = {
+        k: v for k, v in scenario.extra_metadata.items() if k not in (CURRENT_INDEX_FLAG_KEY, SD_TRACKS_KEY)
+    }
     leftovers = scenario.extra_metadata.get(SD_TRACKS_KEY, {})
-    kept_leftovers = {tid: _slice_state(v, steps, start, stop) for tid, v in leftovers.items() if tid in ids_kept}
+    kept_leftovers = {
+        tid: _slice_state(v, steps, start, stop) for tid, v in leftovers.items() if tid in ids_kept
+    }
     if kept_leftovers:
         extra[SD_TRACKS_KEY] = kept_leftovers
 
@@ -152,12 +152,14 @@ def _window(scenario: Scenario, start: int, length: int, history: int, max_track
     for light in scenario.traffic_lights:
         states = light.states[start:stop]
         if (states != "").any():
-            lights.append(TrafficLight(
-                lane_id=light.lane_id,
-                stop_point=light.stop_point,
-                states=states,
-                extra=_slice_state(light.extra, steps, start, stop),
-            ))
+            lights.append(
+                TrafficLight(
+                    lane_id=light.lane_id,
+                    stop_point=light.stop_point,
+                    states=states,
+                    extra=_slice_state(light.extra, steps, start, stop),
+                )
+            )
 
     window = replace(
         scenario,
@@ -174,8 +176,11 @@ def _window(scenario: Scenario, start: int, length: int, history: int, max_track
     )
     if t2p.size == 0:
         derived = derive_tracks_to_predict(window, max_tracks=max_tracks)
-        window = replace(window, tracks_to_predict=derived,
-                         tracks_to_predict_difficulty=np.zeros(derived.size, dtype=np.int64))
+        window = replace(
+            window,
+            tracks_to_predict=derived,
+            tracks_to_predict_difficulty=np.zeros(derived.size, dtype=np.int64),
+        )
         t2p_source = "derived"
     window.extra_metadata[WINDOW_KEY] = {
         "source_id": scenario.scenario_id,

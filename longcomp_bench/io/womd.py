@@ -100,10 +100,15 @@ SHARD_FORMAT: Final = 2
 
 # Field number -> kind, for the column decoder (numbers from womd_scenario.proto).
 _STATE_FIELDS: Final = {
-    2: "f8", 3: "f8", 4: "f8",  # center_x, center_y, center_z
-    5: "f4", 6: "f4", 7: "f4",  # length, width, height
+    2: "f8",
+    3: "f8",
+    4: "f8",  # center_x, center_y, center_z
+    5: "f4",
+    6: "f4",
+    7: "f4",  # length, width, height
     8: "f4",  # heading
-    9: "f4", 10: "f4",  # velocity_x, velocity_y
+    9: "f4",
+    10: "f4",  # velocity_x, velocity_y
     11: "varint",  # valid
 }
 _POINT_FIELDS: Final = {1: "f8", 2: "f8", 3: "f8"}  # MapPoint x, y, z
@@ -116,8 +121,12 @@ _POLYLINE_KINDS: Final = ("lane", "road_line", "road_edge")
 # Tag of the vertex field of each geometry kind: LaneCenter.polyline (8), RoadLine/RoadEdge.polyline
 # (2), Crosswalk/SpeedBump/Driveway.polygon (1).
 _VERTEX_TAGS: Final = {
-    "lane": (8 << 3) | WIRE_LENGTH, "road_line": (2 << 3) | WIRE_LENGTH, "road_edge": (2 << 3) | WIRE_LENGTH,
-    "crosswalk": (1 << 3) | WIRE_LENGTH, "speed_bump": (1 << 3) | WIRE_LENGTH, "driveway": (1 << 3) | WIRE_LENGTH,
+    "lane": (8 << 3) | WIRE_LENGTH,
+    "road_line": (2 << 3) | WIRE_LENGTH,
+    "road_edge": (2 << 3) | WIRE_LENGTH,
+    "crosswalk": (1 << 3) | WIRE_LENGTH,
+    "speed_bump": (1 << 3) | WIRE_LENGTH,
+    "driveway": (1 << 3) | WIRE_LENGTH,
 }
 _POLYGON_KINDS: Final = {"crosswalk": "CROSSWALK", "speed_bump": "SPEED_BUMP", "driveway": "DRIVEWAY"}
 _OBJECT_TYPE_NAMES: Final = np.array(OBJECT_TYPES)
@@ -149,7 +158,9 @@ def parse_scenario_proto(payload: bytes) -> Any:
     try:
         return SCENARIO_CLASS.FromString(payload)
     except DecodeError as exc:
-        raise ScenarioFormatError(f"record of {len(payload)} bytes is not a valid Scenario proto: {exc}") from exc
+        raise ScenarioFormatError(
+            f"record of {len(payload)} bytes is not a valid Scenario proto: {exc}"
+        ) from exc
 
 
 def decode_scenario(payload: bytes, source_file: str = "", *, version: str = DEFAULT_VERSION) -> Scenario:
@@ -259,6 +270,7 @@ def _view_to_scenario(view: Any, source_file: str, version: str) -> Scenario:
 # of different lengths, another field order) returns None, and the caller takes the
 # element-by-element path.
 
+
 def _run_start(kind: str, data: Any, serialized: bytes) -> int:
     """Offset of the first vertex in a re-serialized polyline or polygon; -1 if not as expected.
 
@@ -320,8 +332,10 @@ def _vertex_runs(geometry: list[tuple[str, Any, int]]) -> tuple[np.ndarray, int,
     if width >= 0x80 or buffer.size != stride * sum(counts):
         return None  # a long vertex, or a run cut short by the end of its feature
     headers = buffer.reshape(-1, stride)[:, :2]
-    if not ((headers[:, 0] == np.repeat(np.asarray(tags, dtype=np.uint8), counts)).all()
-            and (headers[:, 1] == width).all()):
+    if not (
+        (headers[:, 0] == np.repeat(np.asarray(tags, dtype=np.uint8), counts)).all()
+        and (headers[:, 1] == width).all()
+    ):
         return None
     return buffer, width, sum(counts)
 
@@ -378,8 +392,12 @@ def _boundaries(parts: list[bytes], src: str) -> list[BoundarySegment]:
     make = _make_boundary
     return [
         make(lane_start_index=a, lane_end_index=b, boundary_type=t, boundary_feature_id=f)
-        for a, b, t, f in zip(_int32(cols[1]), _int32(cols[2]), _enum_names(cols[4], ROAD_LINE_TYPES),
-                              cols[3].astype(str).tolist())
+        for a, b, t, f in zip(
+            _int32(cols[1]),
+            _int32(cols[2]),
+            _enum_names(cols[4], ROAD_LINE_TYPES),
+            cols[3].astype(str).tolist(),
+        )
     ]
 
 
@@ -393,10 +411,22 @@ def _lane_relations(
     per_neighbor = _split(segments[len(boundary_parts) :], [len(pieces) for pieces in cols[6]])
     make = _make_neighbor
     neighbors = [
-        make(feature_id=f, self_start_index=a, self_end_index=b, neighbor_start_index=c,
-             neighbor_end_index=d, boundaries=bounds)
-        for f, a, b, c, d, bounds in zip(cols[1].astype(str).tolist(), _int32(cols[2]), _int32(cols[3]),
-                                         _int32(cols[4]), _int32(cols[5]), per_neighbor)
+        make(
+            feature_id=f,
+            self_start_index=a,
+            self_end_index=b,
+            neighbor_start_index=c,
+            neighbor_end_index=d,
+            boundaries=bounds,
+        )
+        for f, a, b, c, d, bounds in zip(
+            cols[1].astype(str).tolist(),
+            _int32(cols[2]),
+            _int32(cols[3]),
+            _int32(cols[4]),
+            _int32(cols[5]),
+            per_neighbor,
+        )
     ]
     return neighbors, segments[: len(boundary_parts)]
 
@@ -473,34 +503,44 @@ def _decode_map(features: Any, src: str) -> MapFeatures:
     nan = float("nan")
     for kind, fid, data in items:
         if kind == "lane":
-            lanes.append(make_lane(
-                id=fid,
-                lane_type=LANE_TYPES[data.type],
-                polyline=next(shapes),
-                speed_limit_mph=float(data.speed_limit_mph) if data.HasField("speed_limit_mph") else nan,
-                entry_lanes=tuple(map(str, data.entry_lanes)),
-                exit_lanes=tuple(map(str, data.exit_lanes)),
-                left_neighbors=next(neighbor_lists),
-                right_neighbors=next(neighbor_lists),
-                left_boundaries=next(boundary_lists),
-                right_boundaries=next(boundary_lists),
-                interpolating=bool(data.interpolating),
-                extra={},
-            ))
+            lanes.append(
+                make_lane(
+                    id=fid,
+                    lane_type=LANE_TYPES[data.type],
+                    polyline=next(shapes),
+                    speed_limit_mph=float(data.speed_limit_mph) if data.HasField("speed_limit_mph") else nan,
+                    entry_lanes=tuple(map(str, data.entry_lanes)),
+                    exit_lanes=tuple(map(str, data.exit_lanes)),
+                    left_neighbors=next(neighbor_lists),
+                    right_neighbors=next(neighbor_lists),
+                    left_boundaries=next(boundary_lists),
+                    right_boundaries=next(boundary_lists),
+                    interpolating=bool(data.interpolating),
+                    extra={},
+                )
+            )
         elif kind == "road_line":
-            road_lines.append(make_polyline(id=fid, kind=ROAD_LINE_TYPES[data.type], polyline=next(shapes), extra={}))
+            road_lines.append(
+                make_polyline(id=fid, kind=ROAD_LINE_TYPES[data.type], polyline=next(shapes), extra={})
+            )
         elif kind == "road_edge":
-            road_edges.append(make_polyline(id=fid, kind=ROAD_EDGE_TYPES[data.type], polyline=next(shapes), extra={}))
+            road_edges.append(
+                make_polyline(id=fid, kind=ROAD_EDGE_TYPES[data.type], polyline=next(shapes), extra={})
+            )
         elif kind == "stop_sign":
             position = data.position
-            stop_signs.append(_make_stop_sign(
-                id=fid,
-                position=np.array([position.x, position.y, position.z], dtype=np.float64),
-                lanes=tuple(map(str, data.lane)),
-                extra={},
-            ))
+            stop_signs.append(
+                _make_stop_sign(
+                    id=fid,
+                    position=np.array([position.x, position.y, position.z], dtype=np.float64),
+                    lanes=tuple(map(str, data.lane)),
+                    extra={},
+                )
+            )
         else:
-            polygons[kind].append(make_polygon(id=fid, kind=_POLYGON_KINDS[kind], polygon=next(shapes), extra={}))
+            polygons[kind].append(
+                make_polygon(id=fid, kind=_POLYGON_KINDS[kind], polygon=next(shapes), extra={})
+            )
     return MapFeatures(
         lanes=tuple(lanes),
         road_lines=tuple(road_lines),
@@ -535,11 +575,10 @@ def _decode_traffic_lights(dynamic_states: Any, steps: int, src: str) -> tuple[T
     last entry, as ScenarioNet's converter does.
     """
     if len(dynamic_states) > steps:
-        raise ScenarioFormatError(
-            f"{src}: {len(dynamic_states)} dynamic map states for {steps} timestamps"
-        )
-    per_step = np.fromiter((len(d.lane_states) for d in dynamic_states), dtype=np.int64,
-                           count=len(dynamic_states))
+        raise ScenarioFormatError(f"{src}: {len(dynamic_states)} dynamic map states for {steps} timestamps")
+    per_step = np.fromiter(
+        (len(d.lane_states) for d in dynamic_states), dtype=np.int64, count=len(dynamic_states)
+    )
     parts = [entry for d in dynamic_states for entry in d.lane_states]
     if not parts:
         return ()
@@ -566,7 +605,12 @@ def _decode_traffic_lights(dynamic_states: Any, steps: int, src: str) -> tuple[T
     stop_points = np.array([_stop_point(parts[i], f"{what} {i}") for i in last_entry], dtype=np.float64)
     make = _make_light
     return tuple(
-        make(lane_id=str(int(unique_lanes[appearance[row]])), stop_point=stop_points[row], states=states[row], extra={})
+        make(
+            lane_id=str(int(unique_lanes[appearance[row]])),
+            stop_point=stop_points[row],
+            states=states[row],
+            extra={},
+        )
         for row in range(appearance.size)
     )
 
@@ -610,7 +654,9 @@ def _convert_shard(task: _ShardTask) -> int:
             nonlocal count
             for index, scenario in enumerate(read_womd_tfrecord(task.source, version=task.version)):
                 if task.validate:
-                    validate_scenario(scenario, source=f"{task.source}: record {index} (scenario {scenario.scenario_id!r})")
+                    validate_scenario(
+                        scenario, source=f"{task.source}: record {index} (scenario {scenario.scenario_id!r})"
+                    )
                 count += 1
                 yield scenario
 
@@ -627,8 +673,9 @@ def _convert_shard(task: _ShardTask) -> int:
         return {"source_file": source.name, "version": task.version, "num_scenarios": count}
 
     # Hashed here, in the worker: the inputs' content is checked in parallel, one file per shard.
-    outcome = run_shard(shard / DONE_MARKER, _shard_fingerprint(task), build, outputs=[shard],
-                        label=str(shard))
+    outcome = run_shard(
+        shard / DONE_MARKER, _shard_fingerprint(task), build, outputs=[shard], label=str(shard)
+    )
     return int(outcome.info["num_scenarios"])
 
 
@@ -686,7 +733,7 @@ def convert_womd(
         "shards": len(sources),
         "inputs": [p.name for p in sources],
         "resume": f"rerun the conversion of the same inputs with --output {root} "
-                  f"(`longcomp convert womd --input ... --output {root}`, or convert_womd(inputs, {str(root)!r}))",
+        f"(`longcomp convert womd --input ... --output {root}`, or convert_womd(inputs, {str(root)!r}))",
     }
     atomic_write_text(root / INCOMPLETE_MARKER, json.dumps(job, indent=1, sort_keys=True) + "\n")
     executor = executor or SequentialExecutor(progress=progress)

@@ -71,7 +71,13 @@ def _rep(name: str, number: int, ftype: int, type_name: str = "", packed: bool =
 
 
 _D, _FL, _I32, _I64, _B, _S, _BY = (
-    _F.TYPE_DOUBLE, _F.TYPE_FLOAT, _F.TYPE_INT32, _F.TYPE_INT64, _F.TYPE_BOOL, _F.TYPE_STRING, _F.TYPE_BYTES,
+    _F.TYPE_DOUBLE,
+    _F.TYPE_FLOAT,
+    _F.TYPE_INT32,
+    _F.TYPE_INT64,
+    _F.TYPE_BOOL,
+    _F.TYPE_STRING,
+    _F.TYPE_BYTES,
 )
 _E, _M = _F.TYPE_ENUM, _F.TYPE_MESSAGE
 _P = "." + OFFICIAL_PACKAGE + "."  # prefix of official type names
@@ -80,9 +86,15 @@ _P = "." + OFFICIAL_PACKAGE + "."  # prefix of official type names
 OFFICIAL_MESSAGES: Final[dict[str, tuple[_Field, ...]]] = {
     "MapPoint": (_opt("x", 1, _D), _opt("y", 2, _D), _opt("z", 3, _D)),
     "ObjectState": (
-        _opt("center_x", 2, _D), _opt("center_y", 3, _D), _opt("center_z", 4, _D),
-        _opt("length", 5, _FL), _opt("width", 6, _FL), _opt("height", 7, _FL),
-        _opt("heading", 8, _FL), _opt("velocity_x", 9, _FL), _opt("velocity_y", 10, _FL),
+        _opt("center_x", 2, _D),
+        _opt("center_y", 3, _D),
+        _opt("center_z", 4, _D),
+        _opt("length", 5, _FL),
+        _opt("width", 6, _FL),
+        _opt("height", 7, _FL),
+        _opt("heading", 8, _FL),
+        _opt("velocity_x", 9, _FL),
+        _opt("velocity_y", 10, _FL),
         _opt("valid", 11, _B),
     ),
     "Track": (
@@ -101,14 +113,17 @@ OFFICIAL_MESSAGES: Final[dict[str, tuple[_Field, ...]]] = {
         _opt("difficulty", 2, _E, _P + "RequiredPrediction.DifficultyLevel"),
     ),
     "BoundarySegment": (
-        _opt("lane_start_index", 1, _I32), _opt("lane_end_index", 2, _I32),
+        _opt("lane_start_index", 1, _I32),
+        _opt("lane_end_index", 2, _I32),
         _opt("boundary_feature_id", 3, _I64),
         _opt("boundary_type", 4, _E, _P + "RoadLine.RoadLineType"),
     ),
     "LaneNeighbor": (
         _opt("feature_id", 1, _I64),
-        _opt("self_start_index", 2, _I32), _opt("self_end_index", 3, _I32),
-        _opt("neighbor_start_index", 4, _I32), _opt("neighbor_end_index", 5, _I32),
+        _opt("self_start_index", 2, _I32),
+        _opt("self_end_index", 3, _I32),
+        _opt("neighbor_start_index", 4, _I32),
+        _opt("neighbor_end_index", 5, _I32),
         _rep("boundaries", 6, _M, _P + "BoundarySegment"),
     ),
     "LaneCenter": (
@@ -151,7 +166,15 @@ OFFICIAL_MESSAGES: Final[dict[str, tuple[_Field, ...]]] = {
         _rep("tracks_to_predict", 11, _M, _P + "RequiredPrediction"),
     ),
 }
-MAP_FEATURE_KINDS: Final = ("lane", "road_line", "road_edge", "stop_sign", "crosswalk", "speed_bump", "driveway")
+MAP_FEATURE_KINDS: Final = (
+    "lane",
+    "road_line",
+    "road_edge",
+    "stop_sign",
+    "crosswalk",
+    "speed_bump",
+    "driveway",
+)
 _ONEOFS: Final[dict[str, tuple[str, tuple[str, ...]]]] = {"MapFeature": ("feature_data", MAP_FEATURE_KINDS)}
 
 
@@ -175,19 +198,28 @@ def _view_messages() -> dict[str, tuple[_Field, ...]]:
         "Track": swap(off["Track"], {"states"}, {}),
         "LaneCenter": swap(
             off["LaneCenter"],
-            {"polyline", "left_neighbors", "right_neighbors", "left_boundaries", "right_boundaries"}, {},
+            {"polyline", "left_neighbors", "right_neighbors", "left_boundaries", "right_boundaries"},
+            {},
         ),
         "RoadLine": swap(off["RoadLine"], {"polyline"}, {}),
         "RoadEdge": swap(off["RoadEdge"], {"polyline"}, {}),
         "Polygon": swap(off["Crosswalk"], {"polygon"}, {}),
         "MapFeature": swap(
-            off["MapFeature"], set(),
-            {"lane": "LaneCenter", "road_line": "RoadLine", "road_edge": "RoadEdge",
-             "crosswalk": "Polygon", "speed_bump": "Polygon", "driveway": "Polygon"},
+            off["MapFeature"],
+            set(),
+            {
+                "lane": "LaneCenter",
+                "road_line": "RoadLine",
+                "road_edge": "RoadEdge",
+                "crosswalk": "Polygon",
+                "speed_bump": "Polygon",
+                "driveway": "Polygon",
+            },
         ),
         "DynamicMapState": swap(off["DynamicMapState"], {"lane_states"}, {}),
         "Scenario": swap(
-            off["Scenario"], set(),
+            off["Scenario"],
+            set(),
             {"tracks": "Track", "map_features": "MapFeature", "dynamic_map_states": "DynamicMapState"},
         ),
     }
@@ -227,8 +259,11 @@ def _build() -> tuple[descriptor_pool.DescriptorPool, dict[str, Any], dict[str, 
     pool = descriptor_pool.DescriptorPool()
     official_file = "longcomp_bench/io/womd_scenario.proto"
     pool.Add(_file_proto(official_file, OFFICIAL_PACKAGE, OFFICIAL_MESSAGES, True, []))
-    pool.Add(_file_proto("longcomp_bench/io/womd_view.proto", VIEW_PACKAGE, _view_messages(), False,
-                         [official_file]))
+    pool.Add(
+        _file_proto(
+            "longcomp_bench/io/womd_view.proto", VIEW_PACKAGE, _view_messages(), False, [official_file]
+        )
+    )
     official = {
         name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"{OFFICIAL_PACKAGE}.{name}"))
         for name in OFFICIAL_MESSAGES

@@ -36,7 +36,11 @@ WIRE_FIXED64: Final = 1
 WIRE_LENGTH: Final = 2
 WIRE_FIXED32: Final = 5
 KIND_WIRE_TYPE: Final = {
-    "f8": WIRE_FIXED64, "f4": WIRE_FIXED32, "varint": WIRE_VARINT, "message": WIRE_LENGTH, "messages": WIRE_LENGTH,
+    "f8": WIRE_FIXED64,
+    "f4": WIRE_FIXED32,
+    "varint": WIRE_VARINT,
+    "message": WIRE_LENGTH,
+    "messages": WIRE_LENGTH,
 }
 _MAX_VARINT_BYTES: Final = 10
 # Layouts tried per length group before the remaining elements go to the protobuf runtime.
@@ -138,7 +142,9 @@ def _effective_entries(entries: list[_Entry], fields: Mapping[int, str]) -> dict
     return chosen
 
 
-def _layout_check(entries: list[_Entry], template: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _layout_check(
+    entries: list[_Entry], template: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Columns that fix a layout: (header columns, their bytes, continuation columns, last columns)."""
     header: list[int] = []
     cont: list[int] = []
@@ -152,7 +158,12 @@ def _layout_check(entries: list[_Entry], template: np.ndarray) -> tuple[np.ndarr
             # For wire type 2 this includes the length prefix, so equal bytes mean equal lengths.
             header.extend(range(e.tag_start, e.value_start))
     header_cols = np.asarray(header, dtype=np.intp)
-    return header_cols, template[header_cols], np.asarray(cont, dtype=np.intp), np.asarray(last, dtype=np.intp)
+    return (
+        header_cols,
+        template[header_cols],
+        np.asarray(cont, dtype=np.intp),
+        np.asarray(last, dtype=np.intp),
+    )
 
 
 def _varint_values(block: np.ndarray, start: int, length: int) -> np.ndarray:
@@ -262,8 +273,10 @@ def decode_run(
     if count == 0:
         return FlatColumns(values, present)
     if stride < width or first < 0 or first + (count - 1) * stride + width > buffer.size:
-        raise ScenarioFormatError(f"{what}: {count} elements of {width} bytes every {stride} from {first} "
-                         f"do not fit in {buffer.size} bytes")
+        raise ScenarioFormatError(
+            f"{what}: {count} elements of {width} bytes every {stride} from {first} "
+            f"do not fit in {buffer.size} bytes"
+        )
     block = np.ndarray(shape=(count, width), dtype=np.uint8, buffer=buffer, offset=first, strides=(stride, 1))
     rest = _decode_block(block, np.arange(count), fields, values, present)
     if rest.size:
@@ -320,12 +333,17 @@ def _extract(
             # The value bytes of every row (a strided, possibly unaligned view: no copy), read as
             # one little-endian value per row.
             size = 8 if kind == "f8" else 4
-            values[number][rows] = block[:, entry.value_start : entry.value_start + size].view("<" + kind)[:, 0]
+            values[number][rows] = block[:, entry.value_start : entry.value_start + size].view("<" + kind)[
+                :, 0
+            ]
         elif kind == "varint":
             values[number][rows] = _varint_values(block, entry.value_start, entry.value_len)
         else:
             pieces = [
-                [row.tobytes() for row in np.ascontiguousarray(block[:, e.value_start : e.value_start + e.value_len])]
+                [
+                    row.tobytes()
+                    for row in np.ascontiguousarray(block[:, e.value_start : e.value_start + e.value_len])
+                ]
                 for e in entries
             ]
             column = values[number]

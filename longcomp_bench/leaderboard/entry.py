@@ -121,9 +121,7 @@ def _describe(result: ResultLike) -> str:
 
 
 def _same_values(a: Mapping[str, float], b: Mapping[str, float]) -> bool:
-    return all(
-        (math.isnan(a[m]) and math.isnan(b[m])) or a[m] == b[m] for m in METRIC_NAMES
-    )
+    return all((math.isnan(a[m]) and math.isnan(b[m])) or a[m] == b[m] for m in METRIC_NAMES)
 
 
 def seed_evaluation(seen: ResultLike, unseen: ResultLike | None = None) -> SeedEvaluation:
@@ -142,7 +140,9 @@ def seed_evaluation(seen: ResultLike, unseen: ResultLike | None = None) -> SeedE
     source = _describe(seen) if unseen is None else f"{_describe(seen)} + {_describe(unseen)}"
     for result, split in ((first, SEEN_SPLIT), (second, UNSEEN_SPLIT)):
         if split not in result.splits:
-            raise EntryError(f"{source}: the evaluation has no {split} split (has {', '.join(result.splits)})")
+            raise EntryError(
+                f"{source}: the evaluation has no {split} split (has {', '.join(result.splits)})"
+            )
     if second is not first:
         for name in ("dataset", "setting", "manifest_sha256"):
             if getattr(first, name) != getattr(second, name):
@@ -210,7 +210,9 @@ def own_gap(seen: Mapping[str, float], unseen: Mapping[str, float]) -> float:
     return generalization_gap(relative_change(unseen, seen))
 
 
-def _mean_groups(groups: Sequence[Mapping[str, GroupStats]], what: str, sources: Sequence[str]) -> dict[str, Any]:
+def _mean_groups(
+    groups: Sequence[Mapping[str, GroupStats]], what: str, sources: Sequence[str]
+) -> dict[str, Any]:
     keys = list(groups[0])
     for other, source in zip(groups[1:], sources[1:]):
         if list(other) != keys or any(other[k].n != groups[0][k].n for k in keys):
@@ -418,11 +420,14 @@ def make_entry(
     if seed_values is not None and len(seed_values) != len(evals):
         raise EntryError(f"{len(seed_values)} seed values for {len(evals)} seed results")
     seeds = list(seed_values) if seed_values is not None else [None] * len(evals)
-    if num_parameters is not None and (isinstance(num_parameters, bool) or int(num_parameters) != num_parameters
-                                       or num_parameters < 0):
+    if num_parameters is not None and (
+        isinstance(num_parameters, bool) or int(num_parameters) != num_parameters or num_parameters < 0
+    ):
         raise EntryError(f"num_parameters must be a non-negative integer, got {num_parameters!r}")
     if validation_metric not in VALIDATION_METRICS:
-        raise EntryError(f"validation_metric {validation_metric!r} is not one of {', '.join(VALIDATION_METRICS)}")
+        raise EntryError(
+            f"validation_metric {validation_metric!r} is not one of {', '.join(VALIDATION_METRICS)}"
+        )
     if validation_score is not None and not math.isfinite(float(validation_score)):
         raise EntryError(f"validation_score must be finite, got {validation_score!r}")
     if not command or not command.strip():
@@ -516,8 +521,13 @@ def entry_path(entry: Mapping[str, Any], leaderboard_dir: str | os.PathLike[str]
 
     The split version is part of the path: one method has one entry per benchmark version.
     """
-    return (Path(leaderboard_dir) / entry["dataset"] / f"v{entry['manifest_version']}" / entry["setting"]
-            / f"{entry['method']}{ENTRY_SUFFIX}")
+    return (
+        Path(leaderboard_dir)
+        / entry["dataset"]
+        / f"v{entry['manifest_version']}"
+        / entry["setting"]
+        / f"{entry['method']}{ENTRY_SUFFIX}"
+    )
 
 
 def entry_json(entry: Mapping[str, Any]) -> str:
@@ -618,7 +628,9 @@ def entry_from_runs(
         records.append((record, evaluation))
     methods = {r["config"]["method"] for r, _ in records}
     if len(methods) != 1:
-        raise EntryError(f"runs {', '.join(map(str, run_dirs))} are of several methods: {', '.join(sorted(methods))}")
+        raise EntryError(
+            f"runs {', '.join(map(str, run_dirs))} are of several methods: {', '.join(sorted(methods))}"
+        )
     seeds = [r["config"].get("train", {}).get("seed") for r, _ in records]
     params = {r.get("num_parameters") for r, _ in records}
     val_scores = []

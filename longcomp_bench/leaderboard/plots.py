@@ -150,14 +150,18 @@ def gap_plot_svg(points: Sequence[GapPoint], *, title: str, reference: str | Non
         legend.append(("diamond", f"gap vs {reference}'s Seen"))
     for marker, text in legend:
         if marker == "circle":
-            parts.append(f'<line x1="{_f(cursor)}" y1="16" x2="{_f(cursor + 16)}" y2="16" stroke="#2c728e" '
-                         'stroke-width="2"/>')
+            parts.append(
+                f'<line x1="{_f(cursor)}" y1="16" x2="{_f(cursor + 16)}" y2="16" stroke="#2c728e" '
+                'stroke-width="2"/>'
+            )
             parts.append(f'<circle cx="{_f(cursor + 8)}" cy="16" r="4.5" fill="#2c728e"/>')
         elif marker == "seed":
             parts.append(f'<circle cx="{_f(cursor + 8)}" cy="16" r="2.5" fill="#888"/>')
         else:
-            parts.append(f'<path d="M{_f(cursor + 8)} 11 l5 5 l-5 5 l-5 -5 z" fill="none" stroke="{UNSEEN_STROKE}" '
-                         'stroke-width="1.5"/>')
+            parts.append(
+                f'<path d="M{_f(cursor + 8)} 11 l5 5 l-5 5 l-5 -5 z" fill="none" stroke="{UNSEEN_STROKE}" '
+                'stroke-width="1.5"/>'
+            )
         parts.append(f'<text x="{_f(cursor + 22)}" y="20" fill="#222">{escape(text)}</text>')
         cursor += 22 + CHAR_PX * len(text) + 18
     plot_bottom = top + GAP_ROW_PX * max(len(points), 1)
@@ -202,8 +206,10 @@ def gap_plot_svg(points: Sequence[GapPoint], *, title: str, reference: str | Non
                     'stroke="#2c728e" stroke-width="2"/>'
                 )
         for s in p.seeds:
-            parts.append(f'<circle cx="{_f(x(s))}" cy="{_f(cy + 7)}" r="2.5" fill="#888"><title>seed: {_pct(s)}'
-                         "</title></circle>")
+            parts.append(
+                f'<circle cx="{_f(x(s))}" cy="{_f(cy + 7)}" r="2.5" fill="#888"><title>seed: {_pct(s)}'
+                "</title></circle>"
+            )
         if p.vs_reference is not None:
             xr = x(p.vs_reference)
             parts.append(
@@ -356,7 +362,9 @@ def composition_heatmap_svg(
                     f"{metric_label} {shown}"
                 )
                 stroke = (
-                    f'stroke="{UNSEEN_STROKE}" stroke-width="2"' if cell.unseen else 'stroke="#fff" stroke-width="1"'
+                    f'stroke="{UNSEEN_STROKE}" stroke-width="2"'
+                    if cell.unseen
+                    else 'stroke="#fff" stroke-width="1"'
                 )
                 inset = 1.0 if cell.unseen else 0.0
                 parts.append(
@@ -388,8 +396,12 @@ def composition_heatmap_svg(
     for t in nice_ticks(lo, hi, 6):
         if lo - 1e-12 <= t <= hi + 1e-12:
             tx = 4 + bar_w * (t - lo) / span
-            parts.append(f'<line x1="{_f(tx)}" y1="{_f(ly + 10)}" x2="{_f(tx)}" y2="{_f(ly + 14)}" stroke="#444"/>')
-            parts.append(f'<text x="{_f(tx)}" y="{_f(ly + 25)}" text-anchor="middle" fill="#444">{t:g}</text>')
+            parts.append(
+                f'<line x1="{_f(tx)}" y1="{_f(ly + 10)}" x2="{_f(tx)}" y2="{_f(ly + 14)}" stroke="#444"/>'
+            )
+            parts.append(
+                f'<text x="{_f(tx)}" y="{_f(ly + 25)}" text-anchor="middle" fill="#444">{t:g}</text>'
+            )
     parts.append(
         f'<text x="4" y="{_f(ly + 42)}" fill="#222">{escape(metric_label)} (m), mean per composition; '
         f"{lo:.3f} to {hi:.3f}</text>"
@@ -399,8 +411,12 @@ def composition_heatmap_svg(
         f'<rect x="{_f(kx)}" y="{_f(ly - 1)}" width="12" height="12" fill="#ffffff" stroke="{UNSEEN_STROKE}" '
         'stroke-width="2"/>'
     )
-    parts.append(f'<text x="{_f(kx + 18)}" y="{_f(ly + 9)}" fill="#222">Unseen composition (test_unseen)</text>')
+    parts.append(
+        f'<text x="{_f(kx + 18)}" y="{_f(ly + 9)}" fill="#222">Unseen composition (test_unseen)</text>'
+    )
     parts.append(f'<rect x="{_f(kx)}" y="{_f(ly + 17)}" width="12" height="12" fill="#f2f2f2"/>')
-    parts.append(f'<text x="{_f(kx + 18)}" y="{_f(ly + 27)}" fill="#222">composition absent from the test splits</text>')
+    parts.append(
+        f'<text x="{_f(kx + 18)}" y="{_f(ly + 27)}" fill="#222">composition absent from the test splits</text>'
+    )
     parts.append("</svg>")
     return "".join(parts)

@@ -196,10 +196,14 @@ def _ranking_key(row: Row) -> tuple[bool, int, float, str]:
 
 
 def board_balance(
-    entries: Sequence[Mapping[str, Any]], rule: str = DEFAULT_BALANCE_RULE, min_class_agents: int = MIN_CLASS_AGENTS
+    entries: Sequence[Mapping[str, Any]],
+    rule: str = DEFAULT_BALANCE_RULE,
+    min_class_agents: int = MIN_CLASS_AGENTS,
 ) -> ClassBalance:
     """The classes of a board: chosen by ``rule`` over both test splits of every entry at once."""
-    counts = smallest_counts([{s: entry_class_counts(e, s) for s in (SEEN_SPLIT, UNSEEN_SPLIT)} for e in entries])
+    counts = smallest_counts(
+        [{s: entry_class_counts(e, s) for s in (SEEN_SPLIT, UNSEEN_SPLIT)} for e in entries]
+    )
     return choose_headline_classes(counts, rule, min_class_agents)
 
 
@@ -261,20 +265,38 @@ def build_boards(
             seen, unseen = headline[SEEN_SPLIT], headline[UNSEEN_SPLIT]
             base = ref_seen if ref_seen is not None else seen
             is_ref = ref is not None and e["method"] == reference
-            rel_seen = None if (is_ref or ref_seen is None) else {m: relative_or_none(seen[m], base[m]) for m in seen}
+            rel_seen = (
+                None
+                if (is_ref or ref_seen is None)
+                else {m: relative_or_none(seen[m], base[m]) for m in seen}
+            )
             rel_unseen = {m: relative_or_none(unseen[m], base[m]) for m in unseen}
             if any(restated.values()):
                 own = mean_or_none([relative_or_none(unseen[m], seen[m]) for m in GAP_METRICS])
                 own_ci = None
             else:
                 own, own_ci = e["gap"]["value"], e["gap"]["ci"]
-            rows.append(Row(e, headline, restated, rel_seen, rel_unseen,
-                            mean_or_none([rel_unseen[m] for m in GAP_METRICS]), is_ref, own, own_ci))
+            rows.append(
+                Row(
+                    e,
+                    headline,
+                    restated,
+                    rel_seen,
+                    rel_unseen,
+                    mean_or_none([rel_unseen[m] for m in GAP_METRICS]),
+                    is_ref,
+                    own,
+                    own_ci,
+                )
+            )
         rows.sort(key=_ranking_key)
         ref_row = next((r for r in rows if r.is_reference), None)
         first = rows[0].entry["metrics"]
         no_class = {
-            split: (int(first[split]["by_difficulty"].get(NO_CLASS, {}).get("n", 0)), int(first[split]["n_scored"]))
+            split: (
+                int(first[split]["by_difficulty"].get(NO_CLASS, {}).get("n", 0)),
+                int(first[split]["n_scored"]),
+            )
             for split in (SEEN_SPLIT, UNSEEN_SPLIT)
         }
         boards.append(Board(dataset, setting, str(version), shas[0], ref_row, tuple(rows), balance, no_class))
@@ -335,8 +357,10 @@ def budget_text(entry: Mapping[str, Any]) -> str:
     if not b:
         return ""
     cap = f", capped at {b['max_steps']} steps" if b.get("max_steps") is not None else ""
-    return (f"{b['preset']} preset, {b['steps']} steps per seed ({b['epochs_trained']} of {b['epochs']} epochs"
-            f"{cap}), batch {b['batch_size']}, {b['n_seeds']} seed(s), on {b['device']}")
+    return (
+        f"{b['preset']} preset, {b['steps']} steps per seed ({b['epochs_trained']} of {b['epochs']} epochs"
+        f"{cap}), batch {b['batch_size']}, {b['n_seeds']} seed(s), on {b['device']}"
+    )
 
 
 def budget_note(board: Board) -> str:
@@ -346,8 +370,10 @@ def budget_note(board: Board) -> str:
         return ""
     rule = " or ".join(f"{n} epochs at the {p} preset" for p, n in REFERENCE_EPOCHS.items())
     listed = "; ".join(f"{r.name}: {budget_text(r.entry)}" for r in rows)
-    return (f"{BELOW_BUDGET} Trained below the reference budget ({rule}): {listed}. Such runs have not converged; "
-            "they show that the pipeline works, not how the method generalizes.")
+    return (
+        f"{BELOW_BUDGET} Trained below the reference budget ({rule}): {listed}. Such runs have not converged; "
+        "they show that the pipeline works, not how the method generalizes."
+    )
 
 
 def _name_mark(row: Row) -> str:
@@ -376,11 +402,13 @@ def class_rows(board: Board) -> list[tuple[str, list[tuple[str, bool]], str]]:
         counts = board.balance.counts[split]
         classes = board.balance.classes[split]
         none, scored = board.no_class[split]
-        rows.append((
-            f"{SPLIT_TITLES[split]} ({split})",
-            [(f"{counts[c]:,}", c in classes) for c in DIFFICULTY_CLASSES],
-            f"{none:,} ({fmt_share(none, scored)} of {scored:,})",
-        ))
+        rows.append(
+            (
+                f"{SPLIT_TITLES[split]} ({split})",
+                [(f"{counts[c]:,}", c in classes) for c in DIFFICULTY_CLASSES],
+                f"{none:,} ({fmt_share(none, scored)} of {scored:,})",
+            )
+        )
     return rows
 
 
@@ -408,7 +436,9 @@ def _validation_text(entry: Mapping[str, Any]) -> str:
 
 def _reference_note(board: Board) -> str:
     if board.reference is None:
-        return "Numbers in parentheses: relative change from each method's own Seen value (no reference entry)."
+        return (
+            "Numbers in parentheses: relative change from each method's own Seen value (no reference entry)."
+        )
     return (
         f"Numbers in parentheses: relative change from {board.reference.name}'s Seen value, as in the paper's "
         "Table I."
@@ -443,10 +473,14 @@ def board_markdown(board: Board) -> list[str]:
     """The board's section of ``README.md``."""
     gap_head = f"Gap vs {board.reference.name}" if board.reference is not None else "Gap"
     header = ["Method"]
-    header += [f"{SPLIT_TITLES[s]} {METRIC_LABELS[m]}" for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS]
+    header += [
+        f"{SPLIT_TITLES[s]} {METRIC_LABELS[m]}" for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS
+    ]
     header += [gap_head, "Own gap [95% CI]", "Seeds", "Params", "Ext. data"]
     bests = {
-        (s, m): _best(board.rows, lambda r, s=s, m=m: r.value(s, m)) for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS
+        (s, m): _best(board.rows, lambda r, s=s, m=m: r.value(s, m))
+        for s in (SEEN_SPLIT, UNSEEN_SPLIT)
+        for m in TABLE_METRICS
     }
     lines = [f"## {board.title}", ""]
     lines.append(
@@ -468,17 +502,26 @@ def board_markdown(board: Board) -> list[str]:
         e = row.entry
         own = own_gap_text(row)
         cells = [_md_escape(row.name) + _name_mark(row)]
-        cells += [_md_cell(row, s, m, bests[(s, m)]) for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS]
-        cells += [fmt_pct(row.gap_vs_reference), own, _seed_text(e), fmt_params(e["num_parameters"]),
-                  "yes" if e["external_data"] else "no"]
+        cells += [
+            _md_cell(row, s, m, bests[(s, m)]) for s in (SEEN_SPLIT, UNSEEN_SPLIT) for m in TABLE_METRICS
+        ]
+        cells += [
+            fmt_pct(row.gap_vs_reference),
+            own,
+            _seed_text(e),
+            fmt_params(e["num_parameters"]),
+            "yes" if e["external_data"] else "no",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     if board.any_restated:
         lines += ["", _md_escape(restated_note(board))]
     if budget_note(board):
         lines += ["", _md_escape(budget_note(board))]
     lines.append("")
-    lines.append(f"Difficulty classes. {_md_escape(classes_sentence(board))} Scored agents per class (bold: in the "
-                 "balanced values) and agents of no class (no 6 s Kalman value; scored, never balanced):")
+    lines.append(
+        f"Difficulty classes. {_md_escape(classes_sentence(board))} Scored agents per class (bold: in the "
+        "balanced values) and agents of no class (no 6 s Kalman value; scored, never balanced):"
+    )
     lines.append("")
     lines.append("| Split | " + " | ".join(DIFFICULTY_CLASSES) + f" | {NO_CLASS} (no 6 s value) |")
     lines.append("|:---|" + "---:|" * (len(DIFFICULTY_CLASSES) + 1))
@@ -490,7 +533,9 @@ def board_markdown(board: Board) -> list[str]:
     lines.append("")
     for row in board.rows:
         e = row.entry
-        links = [f"[{label}]({e[key]})" for key, label in (("code_url", "code"), ("paper_url", "paper")) if e[key]]
+        links = [
+            f"[{label}]({e[key]})" for key, label in (("code_url", "code"), ("paper_url", "paper")) if e[key]
+        ]
         extra = f"; {', '.join(links)}" if links else ""
         notes = f" {_md_escape(e['notes'])}" if e["notes"] else ""
         lines.append(
@@ -571,15 +616,16 @@ def classes_html(board: Board) -> str:
     head = "".join(f"<th>{escape(c)}</th>" for c in DIFFICULTY_CLASSES)
     body = []
     for title, counts, none in class_rows(board):
-        cells = "".join(f'<td class="in">{n}</td>' if entered else f'<td class="out">{n}</td>'
-                        for n, entered in counts)
+        cells = "".join(
+            f'<td class="in">{n}</td>' if entered else f'<td class="out">{n}</td>' for n, entered in counts
+        )
         body.append(f'<tr><th scope="row">{escape(title)}</th>{cells}<td>{escape(none)}</td></tr>')
     return (
         f'<p class="classes">{escape(classes_sentence(board))}</p>'
         f'<table class="lb classes" id="cls-{board.key}"><caption>Scored agents per difficulty class (highlighted: '
         "in the balanced values) and agents of no class (no 6 s Kalman value; scored, never balanced)</caption>"
-        f'<thead><tr><th>Split</th>{head}<th>{escape(NO_CLASS)} (no 6 s value)</th></tr></thead>'
-        f'<tbody>{"".join(body)}</tbody></table>'
+        f"<thead><tr><th>Split</th>{head}<th>{escape(NO_CLASS)} (no 6 s value)</th></tr></thead>"
+        f"<tbody>{''.join(body)}</tbody></table>"
     )
 
 
@@ -604,8 +650,12 @@ def _metric_column(board: Board, split: str, metric: str) -> Column:
         inner += f'<span class="rel">{fmt_rel(row.relative(split, metric), _is_base(row, split))}</span>'
         return _num_attr(value), inner, value is not None and value == best
 
-    return Column(f"{split.removeprefix('test_')}_{metric}", f"{SPLIT_TITLES[split]}\n{METRIC_LABELS[metric]}",
-                  "num", cell)
+    return Column(
+        f"{split.removeprefix('test_')}_{metric}",
+        f"{SPLIT_TITLES[split]}\n{METRIC_LABELS[metric]}",
+        "num",
+        cell,
+    )
 
 
 def main_columns(board: Board) -> list[Column]:
@@ -614,9 +664,11 @@ def main_columns(board: Board) -> list[Column]:
     def method(row: Row) -> tuple[str, str, bool]:
         ref = ' <span class="tag">reference</span>' if row.is_reference else ""
         if row.below_budget:
-            ref += (f' <span class="tag budget" title="{escape(budget_text(row.entry))}">{BELOW_BUDGET} below the '
-                    "reference budget</span>")
-        return row.name, f'{escape(row.name)}{ref}<br><code>{escape(row.method)}</code>', False
+            ref += (
+                f' <span class="tag budget" title="{escape(budget_text(row.entry))}">{BELOW_BUDGET} below the '
+                "reference budget</span>"
+            )
+        return row.name, f"{escape(row.name)}{ref}<br><code>{escape(row.method)}</code>", False
 
     def gap_ref(row: Row) -> tuple[str, str, bool]:
         return _num_attr(row.gap_vs_reference), fmt_pct(row.gap_vs_reference), False
@@ -624,7 +676,8 @@ def main_columns(board: Board) -> list[Column]:
     def own_gap(row: Row) -> tuple[str, str, bool]:
         ci = fmt_interval(row.own_gap_ci)
         inner = f'<span class="v">{fmt_pct(row.own_gap)}</span>{_html_mark(row.any_restated)}' + (
-            f'<br><span class="ci">{ci}</span>' if ci else "")
+            f'<br><span class="ci">{ci}</span>' if ci else ""
+        )
         return _num_attr(row.own_gap), inner, False
 
     gap_head = f"Gap vs\n{board.reference.name} Seen" if board.reference is not None else "Gap"
@@ -648,7 +701,11 @@ def detail_columns() -> list[Column]:
 
     def validation(row: Row) -> tuple[str, str, bool]:
         score = row.entry["validation_score"]
-        return ("", MISSING, False) if score is None else (_num_attr(score["value"]), fmt_value(score["value"]), False)
+        return (
+            ("", MISSING, False)
+            if score is None
+            else (_num_attr(score["value"]), fmt_value(score["value"]), False)
+        )
 
     def external(row: Row) -> tuple[str, str, bool]:
         flag = "yes" if row.entry["external_data"] else "no"
@@ -681,7 +738,9 @@ def breakdown_columns(board: Board) -> list[Column]:
     types: set[str] = set()
     for row in board.rows:
         types.update(row.entry["metrics"][UNSEEN_SPLIT]["by_object_type"])
-    ordered_types = sorted(types, key=lambda t: (TYPE_ORDER.index(t) if t in TYPE_ORDER else len(TYPE_ORDER), t))
+    ordered_types = sorted(
+        types, key=lambda t: (TYPE_ORDER.index(t) if t in TYPE_ORDER else len(TYPE_ORDER), t)
+    )
 
     def method(row: Row) -> tuple[str, str, bool]:
         return row.name, escape(row.name), False
@@ -689,8 +748,14 @@ def breakdown_columns(board: Board) -> list[Column]:
     columns = [Column("method", "Method", "text", method)]
     counts, classes = board.balance.counts[UNSEEN_SPLIT], board.balance.classes[UNSEEN_SPLIT]
     columns += [
-        _group_column(board, UNSEEN_SPLIT, "by_difficulty", c, HEATMAP_METRIC,
-                      f"{c}\nn {counts[c]:,}" + ("" if c in classes else " · left out"))
+        _group_column(
+            board,
+            UNSEEN_SPLIT,
+            "by_difficulty",
+            c,
+            HEATMAP_METRIC,
+            f"{c}\nn {counts[c]:,}" + ("" if c in classes else " · left out"),
+        )
         for c in DIFFICULTY_CLASSES
     ]
     columns += [
@@ -704,7 +769,9 @@ def breakdown_columns(board: Board) -> list[Column]:
             value = row.value(s, "miss_rate")
             return _num_attr(value), fmt_value(value), False
 
-        columns.append(Column(f"{split.removeprefix('test_')}_miss_rate", f"{SPLIT_TITLES[split]}\nMR@2m", "num", miss))
+        columns.append(
+            Column(f"{split.removeprefix('test_')}_miss_rate", f"{SPLIT_TITLES[split]}\nMR@2m", "num", miss)
+        )
     return columns + detail_columns()
 
 
@@ -806,7 +873,7 @@ def entries_html(board: Board) -> str:
         )
         notes = f'<p class="notes">{escape(e["notes"])}</p>' if e["notes"] else ""
         items.append(
-            f'<li><b>{escape(row.name)}</b> <code>{escape(row.method)}</code> · package {escape(e["package_version"])} '
+            f"<li><b>{escape(row.name)}</b> <code>{escape(row.method)}</code> · package {escape(e['package_version'])} "
             f"· seeds {escape(_seed_text(e))} · parameters {fmt_params(e['num_parameters'])} · validation "
             f"{escape(_validation_text(e))} · external data {'yes' if e['external_data'] else 'no'}{links}{notes}"
             f"<pre><code>{escape(e['command'])}</code></pre></li>"
@@ -821,7 +888,7 @@ def board_html(board: Board) -> str:
         ref = board.reference
         ref_line = (
             f'<p class="gap">Generalization gap of the setting ({escape(ref.name)}, Unseen vs Seen): '
-            f'<b>{fmt_pct(ref.own_gap)}{_html_mark(ref.any_restated)}</b> {escape(fmt_interval(ref.own_gap_ci))}</p>'
+            f"<b>{fmt_pct(ref.own_gap)}{_html_mark(ref.any_restated)}</b> {escape(fmt_interval(ref.own_gap_ci))}</p>"
         )
     note = f'<p class="note restated-note">{escape(restated_note(board))}</p>' if board.any_restated else ""
     if budget_note(board):
@@ -838,15 +905,23 @@ def board_html(board: Board) -> str:
         f'<p class="note">{escape(_reference_note(board))} Lower is better; the best value of a column is '
         "highlighted. Click a column header to sort.</p>"
         f"{ref_line}"
-        + table_html(f"tbl-{board.key}", main_columns(board), board.rows,
-                     "Seen vs Unseen, difficulty-balanced over the same classes (paper Table I layout)")
+        + table_html(
+            f"tbl-{board.key}",
+            main_columns(board),
+            board.rows,
+            "Seen vs Unseen, difficulty-balanced over the same classes (paper Table I layout)",
+        )
         + note
         + classes_html(board)
         + "<h3>Breakdown and details</h3>"
-        + table_html(f"brk-{board.key}", breakdown_columns(board), board.rows,
-                     f"Unseen {METRIC_LABELS[HEATMAP_METRIC]} per Kalman difficulty class and per object type; "
-                     "miss rates (MR@2m) of both test splits; seeds, parameters, validation score "
-                     "(see Entries) and external data")
+        + table_html(
+            f"brk-{board.key}",
+            breakdown_columns(board),
+            board.rows,
+            f"Unseen {METRIC_LABELS[HEATMAP_METRIC]} per Kalman difficulty class and per object type; "
+            "miss rates (MR@2m) of both test splits; seeds, parameters, validation score "
+            "(see Entries) and external data",
+        )
         + f'<div class="figs"><figure><figcaption>Generalization gap per method</figcaption>{gap_svg}</figure>'
         + f"<figure><figcaption>{METRIC_LABELS[HEATMAP_METRIC]} per composition (ego × social context)"
         + f"</figcaption>{heatmaps_html(board)}</figure></div>"

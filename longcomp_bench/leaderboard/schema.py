@@ -88,8 +88,12 @@ _SPLIT_METRICS_PROPERTIES: Final = {
     "n_missing": {"type": "integer", "enum": [0]},
     "headline": HEADLINE,
     "headline_std": {**HEADLINE, "type": ["object", "null"]},
-    "ci": {"type": ["object", "null"], "properties": {m: INTERVAL for m in METRIC_NAMES},
-           "required": list(METRIC_NAMES), "additionalProperties": False},
+    "ci": {
+        "type": ["object", "null"],
+        "properties": {m: INTERVAL for m in METRIC_NAMES},
+        "required": list(METRIC_NAMES),
+        "additionalProperties": False,
+    },
     "overall": GROUP,
     "by_difficulty": _map_of(GROUP),
     "by_object_type": _map_of(GROUP),
@@ -158,8 +162,10 @@ _ENTRY_PROPERTIES: Final = {
         }
     ),
     "seeds": _closed_object(
-        {"n": {"type": "integer", "minimum": 1}, "per_seed": {"type": "array", "items": PER_SEED,
-                                                               "minItems": 1}}
+        {
+            "n": {"type": "integer", "minimum": 1},
+            "per_seed": {"type": "array", "items": PER_SEED, "minItems": 1},
+        }
     ),
     "evaluation": {
         "type": "object",
@@ -194,8 +200,10 @@ ENTRY_SCHEMA: Final = {
     "title": "longcomp_bench leaderboard entry",
     # Optional: only an entry scored on a split that shadows a shipped one has ``shadowed_split``;
     # ``budget`` only an entry of trained runs that recorded it.
-    **_closed_object({**_ENTRY_PROPERTIES, "shadowed_split": SHADOWED_SPLIT, "budget": BUDGET},
-                     required=list(_ENTRY_PROPERTIES)),
+    **_closed_object(
+        {**_ENTRY_PROPERTIES, "shadowed_split": SHADOWED_SPLIT, "budget": BUDGET},
+        required=list(_ENTRY_PROPERTIES),
+    ),
 }
 
 # ------------------------------------------------------------------------------------------------

@@ -77,7 +77,9 @@ class LeaderboardReport:
 
     def summary(self) -> str:
         bad = len({p.path for p in self.problems})
-        against = "schema, consistency and split hashes" if self.manifest_checked else "schema and consistency"
+        against = (
+            "schema, consistency and split hashes" if self.manifest_checked else "schema and consistency"
+        )
         if self.ok:
             return f"{len(self.files)} leaderboard entries in {self.root} are valid ({against})"
         return (
@@ -167,7 +169,9 @@ def entry_headline_classes(entry: Mapping[str, Any]) -> dict[str, tuple[str, ...
     if rule not in BALANCE_RULES:
         raise ConfigError(f"evaluation.balanced_classes {rule!r} is not one of {BALANCE_RULES}")
     counts = {split: entry_class_counts(entry, split) for split in ENTRY_SPLITS}
-    chosen = choose_headline_classes(counts, rule, int(evaluation.get("min_class_agents", MIN_CLASS_AGENTS))).classes
+    chosen = choose_headline_classes(
+        counts, rule, int(evaluation.get("min_class_agents", MIN_CLASS_AGENTS))
+    ).classes
     out = {}
     for split in ENTRY_SPLITS:
         recorded = entry["metrics"][split].get("headline_classes")
@@ -189,7 +193,8 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
     evaluation = entry["evaluation"]
     rule = evaluation.get("balanced_classes", LEGACY_BALANCE_RULE)
     expected_classes = choose_headline_classes(
-        {split: entry_class_counts(entry, split) for split in ENTRY_SPLITS}, rule,
+        {split: entry_class_counts(entry, split) for split in ENTRY_SPLITS},
+        rule,
         int(evaluation.get("min_class_agents", MIN_CLASS_AGENTS)),
     ).classes
     per_seed = entry["seeds"]["per_seed"]
@@ -213,7 +218,9 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
             errors.append(f"{where}.by_difficulty: unknown classes {unknown}")
         counted = sum(g["n"] for g in classes.values())
         if counted != block["n_scored"]:
-            errors.append(f"{where}.by_difficulty: classes hold {counted} agents, but n_scored = {block['n_scored']}")
+            errors.append(
+                f"{where}.by_difficulty: classes hold {counted} agents, but n_scored = {block['n_scored']}"
+            )
         averaged = headline_classes[split]
         if averaged != expected_classes[split]:
             errors.append(
@@ -251,7 +258,10 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
                         f"{where}.headline_std.{m} is {_fmt(std[m])}, but the seeds' standard deviation is "
                         f"{_fmt(expected)}"
                     )
-    seen, unseen = entry["metrics"][ENTRY_SPLITS[0]]["headline"], entry["metrics"][ENTRY_SPLITS[1]]["headline"]
+    seen, unseen = (
+        entry["metrics"][ENTRY_SPLITS[0]]["headline"],
+        entry["metrics"][ENTRY_SPLITS[1]]["headline"],
+    )
     gap = entry["gap"]
     if not _close(gap["value"], _gap(seen, unseen)):
         errors.append(f"gap.value is {_fmt(gap['value'])}, but the headlines give {_fmt(_gap(seen, unseen))}")
@@ -264,9 +274,13 @@ def consistency_errors(entry: Mapping[str, Any]) -> list[str]:
     for i, s in enumerate(per_seed):
         expected = _gap(s[ENTRY_SPLITS[0]], s[ENTRY_SPLITS[1]])
         if not _close(s["gap"], expected):
-            errors.append(f"seeds.per_seed[{i}].gap is {_fmt(s['gap'])}, but its headlines give {_fmt(expected)}")
+            errors.append(
+                f"seeds.per_seed[{i}].gap is {_fmt(s['gap'])}, but its headlines give {_fmt(expected)}"
+            )
     if len(per_seed) > 1 and not _close(gap["std"], std_or_none([s["gap"] for s in per_seed])):
-        errors.append(f"gap.std is {_fmt(gap['std'])}, but the seeds' gaps give {_fmt(std_or_none([s['gap'] for s in per_seed]))}")
+        errors.append(
+            f"gap.std is {_fmt(gap['std'])}, but the seeds' gaps give {_fmt(std_or_none([s['gap'] for s in per_seed]))}"
+        )
     if len(per_seed) < 2 and gap["std"] is not None:
         errors.append("gap.std must be null with one seed")
     for where, interval in [("gap.ci", gap["ci"])] + [
@@ -322,8 +336,9 @@ def manifest_errors(
     cache = {} if _cache is None else _cache
     if key not in cache:
         try:
-            cache[key] = load_splits(entry["setting"], ENTRY_SPLITS, entry["dataset"], entry["manifest_version"],
-                                     splits_dir)
+            cache[key] = load_splits(
+                entry["setting"], ENTRY_SPLITS, entry["dataset"], entry["manifest_version"], splits_dir
+            )
         except ManifestError as exc:
             cache[key] = exc
     splits = cache[key]
@@ -340,7 +355,9 @@ def manifest_errors(
     for name in ENTRY_SPLITS:
         have, want = entry["metrics"][name]["n_agents"], len(splits[name])
         if have != want:
-            errors.append(f"metrics.{name}.n_agents is {have}, but the split {label}/{name} has {want} agents")
+            errors.append(
+                f"metrics.{name}.n_agents is {have}, but the split {label}/{name} has {want} agents"
+            )
     return errors
 
 
@@ -418,7 +435,9 @@ def validate_leaderboard(
     cache: dict = {}
     for path in files:
         if len(path.relative_to(root).parts) != 4:
-            problems.append(Problem(path, "an entry must sit at <dataset>/v<version>/<setting>/<method>.json"))
+            problems.append(
+                Problem(path, "an entry must sit at <dataset>/v<version>/<setting>/<method>.json")
+            )
             continue
         try:
             entry = json.loads(path.read_text(encoding="utf-8"), parse_constant=_reject_constant)

@@ -20,7 +20,13 @@ from longcomp_bench.errors import ManifestError
 from longcomp_bench.typing import Float64Array, Int64Array, StrArray
 
 FEATURE_COLUMNS: Final = (
-    "scenario_id", "track_id", "object_type", "kalman_2s", "kalman_4s", "kalman_6s", "kalman_mean",
+    "scenario_id",
+    "track_id",
+    "object_type",
+    "kalman_2s",
+    "kalman_4s",
+    "kalman_6s",
+    "kalman_mean",
     "difficulty_class",
 )
 CONTEXT_COLUMNS: Final = ("scenario_id", "track_id", "object_type", "c_e", "c_s")
@@ -62,9 +68,7 @@ class SplitAgents:
         for name in ("scenario_id", "c_e", "c_s", "object_type"):
             empty = np.flatnonzero(np.char.str_len(getattr(self, name).astype(str)) == 0)
             if empty.size:
-                raise ManifestError(
-                    f"{empty.size} agents have an empty {name}, e.g. {self._describe(empty)}"
-                )
+                raise ManifestError(f"{empty.size} agents have an empty {name}, e.g. {self._describe(empty)}")
 
     def __len__(self) -> int:
         return len(self.scenario_id)
@@ -226,7 +230,9 @@ def read_agents(features_path: str | os.PathLike[str], contexts_path: str | os.P
             f"{differ.size} agents have different object types in {features_path} and {contexts_path}, "
             f"e.g. ({f_sid[i]}, {f_tid[i]}): {f_type[differ[0]]} vs {c_type[differ[0]]}"
         )
-    kalman = np.stack([_column(feats, c).astype(np.float64) for c in ("kalman_2s", "kalman_4s", "kalman_6s")], 1)
+    kalman = np.stack(
+        [_column(feats, c).astype(np.float64) for c in ("kalman_2s", "kalman_4s", "kalman_6s")], 1
+    )
     return SplitAgents(
         scenario_id=f_sid[f_order],
         track_id=f_tid[f_order],

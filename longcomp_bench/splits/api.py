@@ -115,7 +115,10 @@ def load_setting(
 
 
 def _load_setting(
-    setting: str, dataset: str, version: int | str | None, splits_dir: str | os.PathLike[str] | None,
+    setting: str,
+    dataset: str,
+    version: int | str | None,
+    splits_dir: str | os.PathLike[str] | None,
     allow_shadowing: bool,
 ) -> tuple[pa.Table, dict[str, Any], Path, dict[str, str] | None]:
     check_setting(setting)
@@ -140,9 +143,14 @@ def _load_setting(
         )
     shadow = None
     if not is_shipped_dir(root):
-        shadow = shadow_record(entry.dataset, entry.setting, entry.version, entry.sha256, f"splits folder {root}")
-    declared = isinstance(card.get("shadows"), dict) and shadow is not None and (
-        card["shadows"].get("shipped_sha256") == shadow["shipped_sha256"])
+        shadow = shadow_record(
+            entry.dataset, entry.setting, entry.version, entry.sha256, f"splits folder {root}"
+        )
+    declared = (
+        isinstance(card.get("shadows"), dict)
+        and shadow is not None
+        and (card["shadows"].get("shipped_sha256") == shadow["shipped_sha256"])
+    )
     check_shadowing(shadow, allow_shadowing=allow_shadowing, declared=declared)
     return parse_manifest(data, str(manifest_path)), card, manifest_path, shadow
 
@@ -175,7 +183,9 @@ def load_split(
             shipped split without consent.
     """
     check_split(split)
-    return load_splits(setting, (split,), dataset, version, splits_dir, allow_shadowing=allow_shadowing)[split]
+    return load_splits(setting, (split,), dataset, version, splits_dir, allow_shadowing=allow_shadowing)[
+        split
+    ]
 
 
 def _open_database(db: str | os.PathLike[str] | ScenarioCatalog) -> ScenarioCatalog:
@@ -252,8 +262,12 @@ class Split:
         from longcomp_bench.io.database import require_scenarios
 
         database = _open_database(db)
-        require_scenarios(database, self.scenario_ids, needed_by=f"{self.dataset} {self.setting}/{self.split}",
-                          hint=materialize_hint(self.dataset, self.version))
+        require_scenarios(
+            database,
+            self.scenario_ids,
+            needed_by=f"{self.dataset} {self.setting}/{self.split}",
+            hint=materialize_hint(self.dataset, self.version),
+        )
         return database
 
     def scenarios(self, db: str | os.PathLike[str] | ScenarioCatalog) -> Iterator[Scenario]:
@@ -312,8 +326,15 @@ class Split:
             return datasets.Dataset(InMemoryTable(self.manifest), info=info)
         from longcomp_bench.splits.hf import to_hf_dataset
 
-        return to_hf_dataset(self.manifest, self.check_database(db), info, future=future,
-                             map_radius_m=map_radius_m, out=out, progress=progress)
+        return to_hf_dataset(
+            self.manifest,
+            self.check_database(db),
+            info,
+            future=future,
+            map_radius_m=map_radius_m,
+            out=out,
+            progress=progress,
+        )
 
     def torch_dataset(
         self,
@@ -324,9 +345,13 @@ class Split:
         """A map-style ``torch.utils.data.Dataset`` over the split's agents (see ``torch_data``)."""
         from longcomp_bench.splits.torch_data import SplitAgentDataset
 
-        return SplitAgentDataset(self.manifest, self.check_database(db), transform=transform, cache_size=cache_size)
+        return SplitAgentDataset(
+            self.manifest, self.check_database(db), transform=transform, cache_size=cache_size
+        )
 
-    def to_scenarionet(self, db: str | os.PathLike[str] | ScenarioFileSource, out: str | os.PathLike[str]) -> Path:
+    def to_scenarionet(
+        self, db: str | os.PathLike[str] | ScenarioFileSource, out: str | os.PathLike[str]
+    ) -> Path:
         """Write a virtual ScenarioNet database of this split's scenarios into ``out``.
 
         ``out`` gets ``dataset_summary.pkl`` and ``dataset_mapping.pkl`` that point at the user's own

@@ -135,13 +135,19 @@ def assign_splits(
         is_first = np.r_[True, group[first][1:] != group[first][:-1]]
         group_key = np.empty(int(group.max()) + 1, dtype=np.uint64)
         group_key[group[first][is_first]] = key[first][is_first]
-        order = seen_rows[np.lexsort((track_id[seen_rows], sid_rank[seen_rows], group[seen_rows],
-                                      group_key[group[seen_rows]]))]
+        order = seen_rows[
+            np.lexsort(
+                (track_id[seen_rows], sid_rank[seen_rows], group[seen_rows], group_key[group[seen_rows]])
+            )
+        ]
         # A group goes where its first member's position in the dealing order falls.
         starts = np.r_[True, group[order][1:] != group[order][:-1]]
         position = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
-        dealt = np.where(position < n_val, SPLIT_CODE[VAL],
-                         np.where(position < n_val + n_test_seen, SPLIT_CODE[TEST_SEEN], SPLIT_CODE[TRAIN]))
+        dealt = np.where(
+            position < n_val,
+            SPLIT_CODE[VAL],
+            np.where(position < n_val + n_test_seen, SPLIT_CODE[TEST_SEEN], SPLIT_CODE[TRAIN]),
+        )
         code[order] = dealt.astype(np.int8)
 
     repaired: list[np.ndarray] = []

@@ -74,8 +74,12 @@ class BuiltSetting:
     overlap: dict[str, Any] | None = None
 
 
-def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = SplitConfig(),
-                  sources: WindowSources | None = None) -> BuiltSetting:
+def build_setting(
+    agents: SplitAgents,
+    setting: str,
+    config: SplitConfig = SplitConfig(),
+    sources: WindowSources | None = None,
+) -> BuiltSetting:
     """Hold out unseen pairs, deal the seen agents uniformly, check the invariants.
 
     Args:
@@ -98,8 +102,14 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
     # Canonical order first, so the holdout and the draw see the same input whatever the shard order.
     agents = agents.take(agents.canonical_order())
     holdout = greedy_holdout(
-        agents.c_e, agents.c_s, agents.kalman_mean, setting, config.test_unseen_fraction, config.first_axis,
-        config.closed_world_rule, config.final_step,
+        agents.c_e,
+        agents.c_s,
+        agents.kalman_mean,
+        setting,
+        config.test_unseen_fraction,
+        config.first_axis,
+        config.closed_world_rule,
+        config.final_step,
     )
     if not holdout.unseen.any():
         raise ConfigError(
@@ -113,15 +123,19 @@ def build_setting(agents: SplitAgents, setting: str, config: SplitConfig = Split
     if group is not None:
         keep = resolve_overlaps(group, holdout.unseen, agents.c_e, agents.c_s)
         sizes = np.bincount(group)
-        overlap = {"rule": "same track of one log in overlapping windows: one split (docs/splits.md)",
-                   "groups_over_several_windows": int((sizes > 1).sum()),
-                   "dropped_seen": int((~keep & ~holdout.unseen).sum()),
-                   "dropped_unseen": int((~keep & holdout.unseen).sum())}
+        overlap = {
+            "rule": "same track of one log in overlapping windows: one split (docs/splits.md)",
+            "groups_over_several_windows": int((sizes > 1).sum()),
+            "dropped_seen": int((~keep & ~holdout.unseen).sum()),
+            "dropped_unseen": int((~keep & holdout.unseen).sum()),
+        }
         rows = np.flatnonzero(keep)
         agents, group, unseen = agents.take(rows), group[rows], holdout.unseen[rows]
     else:
         unseen = holdout.unseen
-    assignment = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, unseen, config, group)
+    assignment = assign_splits(
+        agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, unseen, config, group
+    )
     split = assignment.names
     invariants = check_invariants(setting, agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, split)
     return BuiltSetting(
@@ -316,7 +330,9 @@ def write_settings(
     comparison = settings_comparison({name: b.table for name, b in built.items()})
     model_entry = None
     if context_model is not None and todo:
-        model_entry = ship_context_model(context_model, out / Path(relative_paths(dataset, todo[0], v)[0]).parent)
+        model_entry = ship_context_model(
+            context_model, out / Path(relative_paths(dataset, todo[0], v)[0]).parent
+        )
     paths: dict[str, Path] = {}
     for s in settings:
         rel_manifest, rel_card = relative_paths(dataset, s, v)
@@ -325,7 +341,13 @@ def write_settings(
             continue
         atomic_write_bytes(out / rel_manifest, data[s])
         card = make_card(
-            built[s], dataset=dataset, version=v, config=config, sha256=shas[s], source=source, command=command,
+            built[s],
+            dataset=dataset,
+            version=v,
+            config=config,
+            sha256=shas[s],
+            source=source,
+            command=command,
             context_model=model_entry,
         )
         card["settings_compared"] = comparison
@@ -404,7 +426,14 @@ def build_settings(
             db_fingerprint = database_fingerprint(db)
         sources = window_sources(read_database(db), agents.scenario_id)
     return write_settings(
-        agents, out_dir, settings, config, db_fingerprint, command, dataset=dataset, version=version,
+        agents,
+        out_dir,
+        settings,
+        config,
+        db_fingerprint,
+        command,
+        dataset=dataset,
+        version=version,
         context_model=model,
         allow_shadowing=allow_shadowing,
         sources=sources,

@@ -86,10 +86,14 @@ class SplitConfig(ConfigBase):
         if self.first_axis not in AXES:
             raise ConfigError(f"SplitConfig.first_axis must be one of {AXES}, got {self.first_axis!r}")
         if self.final_step not in FINAL_STEP_RULES:
-            raise ConfigError(f"SplitConfig.final_step must be one of {FINAL_STEP_RULES}, got {self.final_step!r}")
+            raise ConfigError(
+                f"SplitConfig.final_step must be one of {FINAL_STEP_RULES}, got {self.final_step!r}"
+            )
         if self.closed_world_rule not in CLOSED_WORLD_RULES:
-            raise ConfigError(f"SplitConfig.closed_world_rule must be one of {CLOSED_WORLD_RULES}, "
-                              f"got {self.closed_world_rule!r}")
+            raise ConfigError(
+                f"SplitConfig.closed_world_rule must be one of {CLOSED_WORLD_RULES}, "
+                f"got {self.closed_world_rule!r}"
+            )
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], *, where: str | None = None) -> SplitConfig:

@@ -71,8 +71,12 @@ def ship_context_model(model: ContextModel, version_dir: str | os.PathLike[str])
     finally:
         if staging.exists():
             shutil.rmtree(staging)
-    return {"format": CONTEXT_MODEL_FORMAT, "folder": CONTEXT_MODEL_DIR, **digest,
-            "environment": model.environment}
+    return {
+        "format": CONTEXT_MODEL_FORMAT,
+        "folder": CONTEXT_MODEL_DIR,
+        **digest,
+        "environment": model.environment,
+    }
 
 
 def context_model_entry(card: dict[str, Any], card_path: Path) -> dict[str, Any]:
@@ -97,7 +101,9 @@ def verify_context_model(folder: Path, entry: dict[str, Any]) -> None:
         if name not in found:
             raise ManifestError(f"the shipped context model {folder} lacks {name}, which its card lists")
         if name not in expected:
-            raise ManifestError(f"the shipped context model {folder} holds {name}, which its card does not list")
+            raise ManifestError(
+                f"the shipped context model {folder} holds {name}, which its card does not list"
+            )
         if found[name] != expected[name]:
             raise ManifestError(
                 f"{folder / name} has sha256 {found[name]}, but its card records {expected[name]}: the shipped "

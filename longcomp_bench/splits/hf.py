@@ -134,7 +134,9 @@ def _nearby_map(
     kept_points = np.tile(points, (n, 1))[kept] if len(kept) else np.zeros((0, 2), np.float32)
     new_run = np.ones(len(kept), dtype=bool)
     if len(kept) > 1:
-        new_run[1:] = (np.diff(kept) != 1) | (line[kept][1:] != line[kept][:-1]) | (agent[kept][1:] != agent[kept][:-1])
+        new_run[1:] = (
+            (np.diff(kept) != 1) | (line[kept][1:] != line[kept][:-1]) | (agent[kept][1:] != agent[kept][:-1])
+        )
     run_starts = np.flatnonzero(new_run)
     run_offsets = np.r_[run_starts, len(kept)].astype(np.int32)
     run_agent = agent[kept][run_starts]
@@ -142,7 +144,9 @@ def _nearby_map(
     xy = pa.FixedSizeListArray.from_arrays(pa.array(kept_points.reshape(-1)), 2)
     runs = pa.ListArray.from_arrays(pa.array(run_offsets), xy)
     polylines = pa.ListArray.from_arrays(pa.array(agent_offsets), runs)
-    type_names = np.asarray(types, dtype=object)[line[kept][run_starts]] if len(run_starts) else np.zeros(0, object)
+    type_names = (
+        np.asarray(types, dtype=object)[line[kept][run_starts]] if len(run_starts) else np.zeros(0, object)
+    )
     run_types = pa.ListArray.from_arrays(pa.array(agent_offsets), pa.array(type_names.tolist(), pa.string()))
     return polylines, run_types
 
@@ -167,7 +171,9 @@ def agent_columns(
     if map_radius_m is not None:
         points, polyline, types = map_points(scenario)
         centers = np.asarray(scenario.tracks.position[rows, now, :2], dtype=np.float64)
-        out["map_polylines"], out["map_polyline_type"] = _nearby_map(points, polyline, types, centers, map_radius_m)
+        out["map_polylines"], out["map_polyline_type"] = _nearby_map(
+            points, polyline, types, centers, map_radius_m
+        )
     return out
 
 
@@ -202,12 +208,17 @@ def split_table_batches(
             last = min(first + _SCENARIOS_PER_BATCH, len(starts))
             for k in range(first, last):
                 lo, hi = int(bounds[k]), int(bounds[k + 1])
-                pieces.append(agent_columns(database.get(str(sids[lo])), tids[lo:hi], future=future,
-                                            map_radius_m=map_radius_m))
+                pieces.append(
+                    agent_columns(
+                        database.get(str(sids[lo])), tids[lo:hi], future=future, map_radius_m=map_radius_m
+                    )
+                )
                 bar.update(1)
             lo, hi = int(bounds[first]), int(bounds[last])
-            columns = {name: manifest.column(name).slice(lo, hi - lo).combine_chunks()
-                       for name in manifest.column_names}
+            columns = {
+                name: manifest.column(name).slice(lo, hi - lo).combine_chunks()
+                for name in manifest.column_names
+            }
             for name in pieces[0]:
                 columns[name] = pa.concat_arrays([p[name] for p in pieces])
             yield pa.RecordBatch.from_pydict(columns)
@@ -217,16 +228,22 @@ def empty_schema(manifest: pa.Table, *, future: bool, map_radius_m: float | None
     """The schema of the batches ``split_table_batches`` yields, for a split without agents."""
     point = pa.list_(pa.float32(), 2)
     fields = list(manifest.schema)
-    fields += [pa.field("history_xy", pa.list_(point, HF_HISTORY_STEPS)),
-               pa.field("history_velocity", pa.list_(point, HF_HISTORY_STEPS)),
-               pa.field("history_heading", pa.list_(pa.float32(), HF_HISTORY_STEPS)),
-               pa.field("history_valid", pa.list_(pa.bool_(), HF_HISTORY_STEPS))]
+    fields += [
+        pa.field("history_xy", pa.list_(point, HF_HISTORY_STEPS)),
+        pa.field("history_velocity", pa.list_(point, HF_HISTORY_STEPS)),
+        pa.field("history_heading", pa.list_(pa.float32(), HF_HISTORY_STEPS)),
+        pa.field("history_valid", pa.list_(pa.bool_(), HF_HISTORY_STEPS)),
+    ]
     if future:
-        fields += [pa.field("future_xy", pa.list_(point, HF_FUTURE_STEPS)),
-                   pa.field("future_valid", pa.list_(pa.bool_(), HF_FUTURE_STEPS))]
+        fields += [
+            pa.field("future_xy", pa.list_(point, HF_FUTURE_STEPS)),
+            pa.field("future_valid", pa.list_(pa.bool_(), HF_FUTURE_STEPS)),
+        ]
     if map_radius_m is not None:
-        fields += [pa.field("map_polylines", pa.list_(pa.list_(point))),
-                   pa.field("map_polyline_type", pa.list_(pa.string()))]
+        fields += [
+            pa.field("map_polylines", pa.list_(pa.list_(point))),
+            pa.field("map_polyline_type", pa.list_(pa.string())),
+        ]
     return pa.schema(fields)
 
 
@@ -244,12 +261,16 @@ def to_hf_dataset(
     import datasets
     from datasets.table import InMemoryTable
 
-    batches = split_table_batches(manifest, database, future=future, map_radius_m=map_radius_m,
-                                  progress=progress)
+    batches = split_table_batches(
+        manifest, database, future=future, map_radius_m=map_radius_m, progress=progress
+    )
     if out is None:
         collected = list(batches)
-        table = (pa.Table.from_batches(collected) if collected
-                 else empty_schema(manifest, future=future, map_radius_m=map_radius_m).empty_table())
+        table = (
+            pa.Table.from_batches(collected)
+            if collected
+            else empty_schema(manifest, future=future, map_radius_m=map_radius_m).empty_table()
+        )
         return datasets.Dataset(InMemoryTable(table), info=info)
     target = Path(out)
     with atomic_path(target) as tmp:
@@ -260,7 +281,9 @@ def to_hf_dataset(
                     writer = pa.ipc.new_stream(str(tmp), batch.schema)
                 writer.write_batch(batch)
             if writer is None:
-                writer = pa.ipc.new_stream(str(tmp), empty_schema(manifest, future=future, map_radius_m=map_radius_m))
+                writer = pa.ipc.new_stream(
+                    str(tmp), empty_schema(manifest, future=future, map_radius_m=map_radius_m)
+                )
         finally:
             if writer is not None:
                 writer.close()

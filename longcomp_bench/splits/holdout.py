@@ -268,10 +268,16 @@ def greedy_holdout(
         held += added
         label = str(labels[axis][ctx])
         d = difficulty[axis][ctx]
-        steps.append(HoldoutStep(axis=axis, context=label, difficulty=None if np.isnan(d) else float(d),
-                                 pairs_held=_as_pairs(axis, label, labels[other][to_hold]),
-                                 pairs_put_back=_as_pairs(axis, label, labels[other][put_back]),
-                                 held_agents=held))
+        steps.append(
+            HoldoutStep(
+                axis=axis,
+                context=label,
+                difficulty=None if np.isnan(d) else float(d),
+                pairs_held=_as_pairs(axis, label, labels[other][to_hold]),
+                pairs_put_back=_as_pairs(axis, label, labels[other][put_back]),
+                held_agents=held,
+            )
+        )
 
     final_choice: dict[str, object] | None = None
     order = schedule(hardest_first(e_diff), hardest_first(s_diff), first_axis)
@@ -281,11 +287,17 @@ def greedy_holdout(
             # The step that reaches the target: of it, every later step and stopping here, take the
             # one whose result lands closest to the target (ties: reaching it, then harder first).
             options = [(abs(held - target_agents), 1, -1)]
-            options += [(abs(held + step_pairs(a, c)[2] - target_agents), 0, j)
-                        for j, (a, c) in enumerate(order[i:], start=i)]
+            options += [
+                (abs(held + step_pairs(a, c)[2] - target_agents), 0, j)
+                for j, (a, c) in enumerate(order[i:], start=i)
+            ]
             _, _, chosen = min(options)
-            final_choice = {"rule": CLOSEST, "candidates": len(options), "scheduled": str(labels[axis][ctx]),
-                            "chosen": None if chosen < 0 else str(labels[order[chosen][0]][order[chosen][1]])}
+            final_choice = {
+                "rule": CLOSEST,
+                "candidates": len(options),
+                "scheduled": str(labels[axis][ctx]),
+                "chosen": None if chosen < 0 else str(labels[order[chosen][0]][order[chosen][1]]),
+            }
             if chosen >= 0:
                 apply(order[chosen][0], order[chosen][1], *step_pairs(*order[chosen]))
             break

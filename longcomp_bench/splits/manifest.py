@@ -127,7 +127,9 @@ def validate_manifest_table(table: pa.Table, source: str) -> None:
     for field in MANIFEST_SCHEMA:
         got = table.schema.field(field.name).type
         if got != field.type:
-            raise ManifestError(f"manifest {source}: column {field.name} has type {got}, expected {field.type}")
+            raise ManifestError(
+                f"manifest {source}: column {field.name} has type {got}, expected {field.type}"
+            )
         if table.column(field.name).null_count:
             raise ManifestError(f"manifest {source}: column {field.name} has missing values")
 

@@ -84,7 +84,11 @@ def read_registry(splits_dir: str | os.PathLike[str]) -> list[RegistryEntry]:
         raw = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"split registry {path} is not valid JSON: {exc}") from exc
-    if not isinstance(raw, dict) or raw.get("format") != REGISTRY_FORMAT or not isinstance(raw.get("entries"), list):
+    if (
+        not isinstance(raw, dict)
+        or raw.get("format") != REGISTRY_FORMAT
+        or not isinstance(raw.get("entries"), list)
+    ):
         raise ManifestError(f"{path} is not a split registry (expected format {REGISTRY_FORMAT!r})")
     try:
         entries = [RegistryEntry(**e) for e in raw["entries"]]

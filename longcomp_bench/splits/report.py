@@ -220,10 +220,15 @@ def plot_composition_matrix(table: pa.Table, ax: Axes | None = None, title: str 
     ax.set_xlabel("social context c_s")
     ax.set_ylabel("ego context c_e")
     n_unseen = int((occupied & unseen).sum())
-    ax.set_title(title if title is not None else f"{int(occupied.sum()) - n_unseen} seen / {n_unseen} unseen pairs")
+    ax.set_title(
+        title if title is not None else f"{int(occupied.sum()) - n_unseen} seen / {n_unseen} unseen pairs"
+    )
     ax.legend(
         handles=[Patch(color=blues(0.8), label="seen"), Patch(color=reds(0.8), label="unseen (test_unseen)")],
-        loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=8,
+        frameon=False,
     )
     return ax
 
@@ -266,7 +271,9 @@ def settings_comparison(tables: dict[str, pa.Table]) -> dict[str, dict[str, Any]
         stats = split_statistics(table)
         total = stats["agents"]
         out[setting] = {
-            "test_unseen_fraction": round(stats["splits"][TEST_UNSEEN]["agents"] / total, FLOAT_DIGITS) if total else None,
+            "test_unseen_fraction": round(stats["splits"][TEST_UNSEEN]["agents"] / total, FLOAT_DIGITS)
+            if total
+            else None,
             **stats["difficulty_ratio"],
         }
     return out
@@ -274,16 +281,22 @@ def settings_comparison(tables: dict[str, pa.Table]) -> dict[str, dict[str, Any]
 
 def format_comparison(comparison: dict[str, dict[str, Any]], title: str) -> str:
     """``settings_comparison`` as lines: each setting's test_unseen share and difficulty ratios."""
+
     def pct(x: float | None) -> str:
         return "-" if x is None else f"{x:.1%}"
 
     def ratio(x: float | None) -> str:
         return "-" if x is None else f"{x:.2f}x"
 
-    lines = [title, f"{'setting':14s} {'test_unseen':>11s} {'Kalman test_unseen/val':>23s} {'test_seen/val':>14s}"]
+    lines = [
+        title,
+        f"{'setting':14s} {'test_unseen':>11s} {'Kalman test_unseen/val':>23s} {'test_seen/val':>14s}",
+    ]
     for setting, row in comparison.items():
-        lines.append(f"{setting:14s} {pct(row['test_unseen_fraction']):>11s} "
-                     f"{ratio(row['test_unseen_vs_val']):>23s} {ratio(row['test_seen_vs_val']):>14s}")
+        lines.append(
+            f"{setting:14s} {pct(row['test_unseen_fraction']):>11s} "
+            f"{ratio(row['test_unseen_vs_val']):>23s} {ratio(row['test_seen_vs_val']):>14s}"
+        )
     lines.append("(the paper reports about 1.2x test/val on WOMD in both settings; docs/splits.md)")
     return "\n".join(lines)
 

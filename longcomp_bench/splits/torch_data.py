@@ -56,7 +56,11 @@ class SplitAgentDataset(Dataset):
         }
         self._track_id = manifest.column("track_id").to_numpy().astype(np.int64)
         self._kalman = np.stack(
-            [manifest.column(c).to_numpy().astype(np.float32) for c in ("kalman_2s", "kalman_4s", "kalman_6s")], 1
+            [
+                manifest.column(c).to_numpy().astype(np.float32)
+                for c in ("kalman_2s", "kalman_4s", "kalman_6s")
+            ],
+            1,
         )
         self._kalman_mean = manifest.column("kalman_mean").to_numpy().astype(np.float64)
         self._database = database

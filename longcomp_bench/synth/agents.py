@@ -185,8 +185,11 @@ class AgentSet:
             else:
                 kwargs[f.name] = value
         kwargs["sdc"] = int(new_index[self.sdc])
-        kwargs["events"] = [Event(ev.kind, tuple(int(new_index[a]) for a in ev.agents), ev.start, ev.end, ev.s_range)
-                            for ev in self.events if all(keep[a] for a in ev.agents)]
+        kwargs["events"] = [
+            Event(ev.kind, tuple(int(new_index[a]) for a in ev.agents), ev.start, ev.end, ev.s_range)
+            for ev in self.events
+            if all(keep[a] for a in ev.agents)
+        ]
         return AgentSet(**kwargs)
 
 
@@ -207,7 +210,10 @@ class Population:
 def _strips(smap: SynthMap) -> list[Strip]:
     out = []
     for road in smap.roads:
-        for direction, table, bikes in ((1, road.fwd, road.bike_fwd_lanes), (-1, road.bwd, road.bike_bwd_lanes)):
+        for direction, table, bikes in (
+            (1, road.fwd, road.bike_fwd_lanes),
+            (-1, road.bwd, road.bike_bwd_lanes),
+        ):
             rows = [(k, row) for k, row in enumerate(table)] + ([(-1, bikes)] if bikes else [])
             for k, row in rows:
                 polys = [smap.lanes[x].polyline for x in row]
@@ -253,21 +259,38 @@ def _strip_table(smap: SynthMap, strips: list[Strip]) -> _StripTable:
         piece_lane[i, : len(st.lanes)] = st.lanes
     return _StripTable(
         length=np.array([st.length for st in strips]),
-        piece_start=piece_start, piece_lane=piece_lane,
+        piece_start=piece_start,
+        piece_lane=piece_lane,
         npieces=np.array([len(st.lanes) for st in strips], dtype=np.int64),
         lane_index=np.array([st.lane_index for st in strips], dtype=np.int64),
-        inner=np.array([index.get((st.road, st.direction, st.lane_index - 1), -1) if st.lane_index > 0 else -1
-                        for st in strips], dtype=np.int64),
-        outer=np.array([index.get((st.road, st.direction, st.lane_index + 1), -1) if st.lane_index >= 0 else -1
-                        for st in strips], dtype=np.int64),
-        outermost=np.array([st.lane_index >= 0 and st.lane_index == widest[(st.road, st.direction)] for st in strips]),
-        opposite_inner=np.array([index.get((st.road, -st.direction, 0), -1) for st in strips], dtype=np.int64),
+        inner=np.array(
+            [
+                index.get((st.road, st.direction, st.lane_index - 1), -1) if st.lane_index > 0 else -1
+                for st in strips
+            ],
+            dtype=np.int64,
+        ),
+        outer=np.array(
+            [
+                index.get((st.road, st.direction, st.lane_index + 1), -1) if st.lane_index >= 0 else -1
+                for st in strips
+            ],
+            dtype=np.int64,
+        ),
+        outermost=np.array(
+            [st.lane_index >= 0 and st.lane_index == widest[(st.road, st.direction)] for st in strips]
+        ),
+        opposite_inner=np.array(
+            [index.get((st.road, -st.direction, 0), -1) for st in strips], dtype=np.int64
+        ),
         speed_limit=np.array([smap.roads[st.road].speed_limit_mph for st in strips]) * MPH_TO_MPS,
         npoints=np.array([st.points.shape[0] for st in strips], dtype=np.int64),
     )
 
 
-def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tuple[Int64Array, Int64Array, Float64Array]:
+def _lane_csr(
+    paths: list[tuple[tuple[int, ...], float]], num_lanes: int
+) -> tuple[Int64Array, Int64Array, Float64Array]:
     """Lane -> paths containing it: ``(offsets (L+1,), path index (E,), cumulative weight (E,))``."""
     lane_ids: list[int] = []
     path_ids: list[int] = []
@@ -285,7 +308,9 @@ def _lane_csr(paths: list[tuple[tuple[int, ...], float]], num_lanes: int) -> tup
     return offsets, path_arr, w.cumsum()
 
 
-def _pick_paths(lanes: Int64Array, u: Float64Array, csr: tuple[Int64Array, Int64Array, Float64Array]) -> Int64Array:
+def _pick_paths(
+    lanes: Int64Array, u: Float64Array, csr: tuple[Int64Array, Int64Array, Float64Array]
+) -> Int64Array:
     """For each lane, a path containing it, drawn by weight with uniforms ``u``; -1 if none."""
     offsets, path_arr, cum = csr
     lo, hi = offsets[lanes], offsets[lanes + 1]
@@ -299,14 +324,24 @@ def _pick_paths(lanes: Int64Array, u: Float64Array, csr: tuple[Int64Array, Int64
 
 def _vehicle_sizes(rng: np.random.Generator, n: int, truck_prob: float) -> tuple[Float64Array, ...]:
     truck = rng.random(n) < truck_prob
-    length = np.where(truck, rng.uniform(7.0, 12.5, n), np.minimum(np.maximum(rng.normal(4.65, 0.4, n), 3.6), 6.0))
-    width = np.where(truck, rng.uniform(2.3, 2.6, n), np.minimum(np.maximum(rng.normal(1.98, 0.12, n), 1.6), 2.3))
-    height = np.where(truck, rng.uniform(2.8, 3.6, n), np.minimum(np.maximum(rng.normal(1.62, 0.18, n), 1.3), 2.2))
+    length = np.where(
+        truck, rng.uniform(7.0, 12.5, n), np.minimum(np.maximum(rng.normal(4.65, 0.4, n), 3.6), 6.0)
+    )
+    width = np.where(
+        truck, rng.uniform(2.3, 2.6, n), np.minimum(np.maximum(rng.normal(1.98, 0.12, n), 1.6), 2.3)
+    )
+    height = np.where(
+        truck, rng.uniform(2.8, 3.6, n), np.minimum(np.maximum(rng.normal(1.62, 0.18, n), 1.3), 2.2)
+    )
     return length, width, height
 
 
-def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
-             manoeuvre_rng: np.random.Generator | None = None) -> Population:
+def populate(
+    smap: SynthMap,
+    rng: np.random.Generator,
+    config: SynthConfig,
+    manoeuvre_rng: np.random.Generator | None = None,
+) -> Population:
     """Place every agent, build their routes and plan the long-tail events of one scenario.
 
     ``manoeuvre_rng`` draws the manoeuvres added by generator v2 (needed when the config plants
@@ -328,14 +363,23 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
         mean_gap *= 1.6
     lengths_strip = st.length[car]
     slots = int(np.ceil(lengths_strip.max() / (4.0 + tcfg.min_spawn_gap_m))) + 2
-    size_l, size_w, size_h = (x.reshape(car.size, slots) for x in _vehicle_sizes(rng, car.size * slots, tcfg.truck_prob))
+    size_l, size_w, size_h = (
+        x.reshape(car.size, slots) for x in _vehicle_sizes(rng, car.size * slots, tcfg.truck_prob)
+    )
     # A spawn gap is the jam gap plus a time headway at the road's speed limit plus an
     # exponential extra whose mean sets the scenario's traffic density.
-    gaps = (tcfg.min_spawn_gap_m + tcfg.spawn_headway_s * st.speed_limit[car][:, None]
-            + rng.exponential(mean_gap, size=(car.size, slots)))
+    gaps = (
+        tcfg.min_spawn_gap_m
+        + tcfg.spawn_headway_s * st.speed_limit[car][:, None]
+        + rng.exponential(mean_gap, size=(car.size, slots))
+    )
     first = rng.uniform(0.0, mean_gap + 5.0, size=(car.size, 1))
     centre_step = 0.5 * (size_l[:, 1:] + size_l[:, :-1]) + gaps[:, 1:]
-    pos = first + 0.5 * size_l[:, :1] + np.concatenate([np.zeros((car.size, 1)), np.cumsum(centre_step, axis=1)], axis=1)
+    pos = (
+        first
+        + 0.5 * size_l[:, :1]
+        + np.concatenate([np.zeros((car.size, 1)), np.cumsum(centre_step, axis=1)], axis=1)
+    )
     keep = (pos + 0.5 * size_l) < (lengths_strip[:, None] - 1.0)
     si, sj = np.nonzero(keep)
     if si.size == 0:  # a map always carries at least one car: the self-driving car
@@ -368,7 +412,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     # ----- assemble followers: vehicles then cyclists ----------------------------------------
     f_strip = np.concatenate([veh_strip, cyc_strip])
     f_pos = np.concatenate([veh_pos, cyc_pos])
-    f_type = np.concatenate([np.where(convert, CYCLIST, VEHICLE), np.full(cyc_strip.shape[0], CYCLIST)]).astype(np.int8)
+    f_type = np.concatenate(
+        [np.where(convert, CYCLIST, VEHICLE), np.full(cyc_strip.shape[0], CYCLIST)]
+    ).astype(np.int8)
     n_f = f_strip.shape[0]
     f_xy = _strip_xy(strips, f_strip, f_pos)
     centrality = np.exp(-np.sqrt((f_xy * f_xy).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
@@ -380,7 +426,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     # Lane changes (normal and cut-in) are planned before routes are built.
     remaining = st.length[f_strip] - f_pos
     inner, outer = st.inner[f_strip], st.outer[f_strip]
-    neighbour_strip = np.where((rng.random(n_f) < 0.5) & (inner >= 0), inner, np.where(outer >= 0, outer, inner))
+    neighbour_strip = np.where(
+        (rng.random(n_f) < 0.5) & (inner >= 0), inner, np.where(outer >= 0, outer, inner)
+    )
     cand_lc = (f_type == VEHICLE) & (remaining > 70.0) & (neighbour_strip >= 0)
     plan_lc = cand_lc & (rng.random(n_f) < bcfg.lane_change_prob)
     lc_cutin = np.zeros(n_f, dtype=bool)
@@ -426,7 +474,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     jay_paths = np.flatnonzero(ped_kinds == "jaywalk")
     standing = rng.random(n_ped) < tcfg.standing_pedestrian_share
     crossing = (rng.random(n_ped) < tcfg.crossing_pedestrian_share) & (cross_paths.size > 0)
-    pick_cross = cross_paths[rng.integers(0, cross_paths.size, n_ped)] if cross_paths.size else np.full(n_ped, -1)
+    pick_cross = (
+        cross_paths[rng.integers(0, cross_paths.size, n_ped)] if cross_paths.size else np.full(n_ped, -1)
+    )
     pick_walk = walk_paths[rng.integers(0, walk_paths.size, n_ped)] if walk_paths.size else np.full(n_ped, -1)
     ped_path = np.where(crossing, pick_cross, pick_walk)
     ped_frac = rng.random(n_ped)
@@ -438,7 +488,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     jay_start = float(rng.uniform(0.0, 3.0)) if jaywalk else 0.0
     err_path = _near_centre(smap, walk_paths, rng) if erratic else -1
     moving_ped = np.flatnonzero(~standing & (ped_path >= 0))
-    ped_used = np.unique(np.concatenate([ped_path[moving_ped], [jay_path] if jaywalk else []]).astype(np.int64))
+    ped_used = np.unique(
+        np.concatenate([ped_path[moving_ped], [jay_path] if jaywalk else []]).astype(np.int64)
+    )
     ped_route_of = np.full(len(smap.ped_paths) + 1, -1, dtype=np.int64)
     ped_route_of[ped_used] = len(specs) + np.arange(ped_used.size)
     specs.extend(ped_route_spec(smap.ped_paths[int(p)]) for p in ped_used)
@@ -458,9 +510,18 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
 
     # ----- scripted agents: parked vehicles, standing and erratic pedestrians ------------------
     occupancy = float(rng.uniform(*tcfg.parking_occupancy))
-    spots = smap.parking[rng.random(smap.parking.shape[0]) < occupancy] if smap.parking.size else np.zeros((0, 3))
+    spots = (
+        smap.parking[rng.random(smap.parking.shape[0]) < occupancy] if smap.parking.size else np.zeros((0, 3))
+    )
     drive_park = [d for d in smap.driveways if rng.random() < tcfg.driveway_parked_prob]
-    parked_pose = np.concatenate([spots, np.array([[c[0], c[1], h + np.pi * (rng.random() < 0.5)] for _, c, h in drive_park]).reshape(-1, 3)])
+    parked_pose = np.concatenate(
+        [
+            spots,
+            np.array([[c[0], c[1], h + np.pi * (rng.random() < 0.5)] for _, c, h in drive_park]).reshape(
+                -1, 3
+            ),
+        ]
+    )
     parked_pose[:, 2] = wrap_angle(parked_pose[:, 2] + rng.normal(0.0, 0.03, parked_pose.shape[0]))
     n_park = parked_pose.shape[0]
     p_len, p_wid, p_hgt = _vehicle_sizes(rng, n_park, tcfg.truck_prob * 0.5)
@@ -476,8 +537,8 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     scripted_heading = np.zeros((n_scripted, steps))
     scripted_xy[:n_park] = parked_pose[:, None, :2]
     scripted_heading[:n_park] = parked_pose[:, None, 2]
-    scripted_xy[n_park:n_park + stand.size] = stand_xy[:, None]
-    scripted_heading[n_park:n_park + stand.size] = stand_heading[:, None]
+    scripted_xy[n_park : n_park + stand.size] = stand_xy[:, None]
+    scripted_heading[n_park : n_park + stand.size] = stand_heading[:, None]
     if erratic:
         start_pts = smap.ped_paths[err_path].points
         p0 = start_pts[int(np.argmin((start_pts * start_pts).sum(axis=1)))]
@@ -485,18 +546,24 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
 
     # ----- one array over all agents: followers, moving pedestrians, scripted -------------------
     A = n_f + n_mped + n_scripted
-    obj_type = np.concatenate([f_type, np.full(n_mped, PEDESTRIAN), np.full(n_park, VEHICLE),
-                               np.full(stand.size + int(erratic), PEDESTRIAN)]).astype(np.int8)
+    obj_type = np.concatenate(
+        [
+            f_type,
+            np.full(n_mped, PEDESTRIAN),
+            np.full(n_park, VEHICLE),
+            np.full(stand.size + int(erratic), PEDESTRIAN),
+        ]
+    ).astype(np.int8)
     follower = np.zeros(A, dtype=bool)
     follower[: n_f + n_mped] = True
     parked = np.zeros(A, dtype=bool)
-    parked[n_f + n_mped: n_f + n_mped + n_park] = True
+    parked[n_f + n_mped : n_f + n_mped + n_park] = True
     route = np.full(A, -1, dtype=np.int64)
     route[:n_f] = f_route
-    route[n_f:n_f + moving_ped.size] = ped_routes
+    route[n_f : n_f + moving_ped.size] = ped_routes
     s = np.zeros(A)
     s[:n_f] = f_s
-    s[n_f:n_f + moving_ped.size] = ped_s
+    s[n_f : n_f + moving_ped.size] = ped_s
     if jaywalk:
         route[n_f + moving_ped.size] = ped_route_of[jay_path]
         s[n_f + moving_ped.size] = jay_start
@@ -509,9 +576,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     width[:n_veh] = veh_wid
     height[:n_veh] = veh_hgt
     length[n_veh:n_f], width[n_veh:n_f], height[n_veh:n_f] = 1.8, 0.8, 1.7
-    length[n_f + n_mped: n_f + n_mped + n_park] = p_len
-    width[n_f + n_mped: n_f + n_mped + n_park] = p_wid
-    height[n_f + n_mped: n_f + n_mped + n_park] = p_hgt
+    length[n_f + n_mped : n_f + n_mped + n_park] = p_len
+    width[n_f + n_mped : n_f + n_mped + n_park] = p_wid
+    height[n_f + n_mped : n_f + n_mped + n_park] = p_hgt
     ped_l = np.minimum(np.maximum(rng.normal(0.85, 0.15, A), 0.4), 1.3)
     ped_w = np.minimum(np.maximum(rng.normal(0.8, 0.12, A), 0.4), 1.2)
     ped_h = np.minimum(np.maximum(rng.normal(1.72, 0.1, A), 1.1), 2.0)
@@ -527,8 +594,11 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     min_gap = rng.uniform(*bcfg.idm_min_gap_m, A)
     lat = rng.uniform(*bcfg.lateral_accel, A)
     v_factor = np.clip(rng.normal(1.0, bcfg.compliance_sd, A), *bcfg.compliance_range)
-    v_abs = np.where(is_ped, rng.uniform(*bcfg.pedestrian_speed_mps, A),
-                     np.where(is_cyc, rng.uniform(*bcfg.cyclist_speed_mps, A), np.nan))
+    v_abs = np.where(
+        is_ped,
+        rng.uniform(*bcfg.pedestrian_speed_mps, A),
+        np.where(is_cyc, rng.uniform(*bcfg.cyclist_speed_mps, A), np.nan),
+    )
     a_max = np.where(is_ped, 0.8 * a_max, np.where(is_cyc, 0.7 * a_max, a_max))
     min_gap = np.where(is_ped, 0.5, min_gap)
     headway = np.where(is_ped, 0.5, headway)
@@ -560,8 +630,9 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     here_lane[:n_f] = st.piece_lane[f_strip, 0]
     target_lane[:n_f] = st.piece_lane[np.maximum(neighbour_strip, 0), 0]
     block_points[:n_f] = st.npoints[f_strip]
-    lc_block_a, lc_block_b, lc_block_len = _lane_change_blocks(table, route, lc_route_all, here_lane, target_lane,
-                                                               block_points)
+    lc_block_a, lc_block_b, lc_block_len = _lane_change_blocks(
+        table, route, lc_route_all, here_lane, target_lane, block_points
+    )
 
     hb_start = np.full(A, -1, dtype=np.int64)
     hb_end = np.full(A, -1, dtype=np.int64)
@@ -591,18 +662,32 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
     ctrl_dist, ctrl_k = _next_control(table, route, s, length)
     kind = np.where(ctrl_k >= 0, table.ctrl_kind[np.maximum(route, 0), np.maximum(ctrl_k, 0)], 0)
     sig = np.where(ctrl_k >= 0, table.ctrl_signal[np.maximum(route, 0), np.maximum(ctrl_k, 0)], -1)
-    signal_code = np.concatenate([np.stack([x.code for x in smap.signals]) if smap.signals
-                                  else np.zeros((0, steps), dtype=np.int8), ped_code]).astype(np.int8)
-    red0 = (sig >= 0) & (signal_code[np.maximum(sig, 0), 0] != 3) if signal_code.size else np.zeros(A, dtype=bool)
+    signal_code = np.concatenate(
+        [
+            np.stack([x.code for x in smap.signals]) if smap.signals else np.zeros((0, steps), dtype=np.int8),
+            ped_code,
+        ]
+    ).astype(np.int8)
+    red0 = (
+        (sig >= 0) & (signal_code[np.maximum(sig, 0), 0] != 3)
+        if signal_code.size
+        else np.zeros(A, dtype=bool)
+    )
     # Agents that must stop or may have to yield at their next line start slow enough to do so
     # (as if they had been braking for it), so that no one starts out committed mid-decision.
     permissive0 = np.zeros(A, dtype=bool)
     if smap.signals:
-        perm_rows = np.concatenate([np.stack([x.permissive for x in smap.signals]),
-                                    np.zeros((ped_code.shape[0], steps), dtype=bool)])
+        perm_rows = np.concatenate(
+            [np.stack([x.permissive for x in smap.signals]), np.zeros((ped_code.shape[0], steps), dtype=bool)]
+        )
         permissive0 = (sig >= 0) & perm_rows[np.maximum(sig, 0), 0]
-    must = ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR) | (kind == CTRL_YIELD) | (kind == CTRL_PED_SIGNAL) & red0
-            | (kind == CTRL_SIGNAL) & (red0 | permissive0))
+    must = (
+        (kind == CTRL_STOP)
+        | (kind == CTRL_STOP_MINOR)
+        | (kind == CTRL_YIELD)
+        | (kind == CTRL_PED_SIGNAL) & red0
+        | (kind == CTRL_SIGNAL) & (red0 | permissive0)
+    )
     v0 = np.where(must, np.minimum(v0, np.sqrt(2.0 * 2.0 * np.maximum(ctrl_dist - 2.0, 0.0))), v0)
     v0 = np.where(follower, np.maximum(v0, 0.0), 0.0)
 
@@ -627,13 +712,21 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
         lo_s, hi_s = ecfg.hard_braking_duration_s
         hb_start[i] = start
         hb_end[i] = start + int(lo_s * 10 + draws[3] * ((hi_s - lo_s) * 10))
-        hb_decel[i] = ecfg.hard_braking_decel[0] + draws[4] * (ecfg.hard_braking_decel[1] - ecfg.hard_braking_decel[0])
+        hb_decel[i] = ecfg.hard_braking_decel[0] + draws[4] * (
+            ecfg.hard_braking_decel[1] - ecfg.hard_braking_decel[0]
+        )
         events.append(Event("hard_braking", (i,), start, int(hb_end[i])))
     approaching = follower & (obj_type != PEDESTRIAN) & (ctrl_k >= 0) & (ctrl_dist > 5.0) & (ctrl_dist < 90.0)
     if smap.control != CONTROL_NONE and draws[5] < ecfg.red_light_running:
-        eta = bcfg.warmup_steps + np.round(np.minimum(ctrl_dist, 1e4) / np.maximum(v0, 3.0) * 10.0).astype(np.int64)
+        eta = bcfg.warmup_steps + np.round(np.minimum(ctrl_dist, 1e4) / np.maximum(v0, 3.0) * 10.0).astype(
+            np.int64
+        )
         eta = np.minimum(np.maximum(eta, 0), steps - 1)
-        red_at = (sig >= 0) & (signal_code[np.maximum(sig, 0), eta] == 1) if signal_code.size else np.zeros(A, bool)
+        red_at = (
+            (sig >= 0) & (signal_code[np.maximum(sig, 0), eta] == 1)
+            if signal_code.size
+            else np.zeros(A, bool)
+        )
         cand = np.flatnonzero(approaching & (kind == CTRL_SIGNAL) & red_at)
         if cand.size:
             i = _weighted_pick(cand, near_centre[cand], draws[6])
@@ -641,16 +734,25 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
             v0[i] = max(v0[i], min(v_des[i], vallow[i]))
             events.append(Event("red_light_running", (i,)))
     if draws[7] < ecfg.stop_sign_running:
-        cand = np.flatnonzero(approaching & ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR)) & (ctrl_dist > 20.0))
+        cand = np.flatnonzero(
+            approaching & ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR)) & (ctrl_dist > 20.0)
+        )
         if cand.size:
             i = _weighted_pick(cand, near_centre[cand], draws[8])
             ignore_stop[i] = True
             v0[i] = min(v_des[i], vallow[i])
             events.append(Event("stop_sign_running", (i,)))
     if draws[9] < ecfg.near_conflict:
-        yielding = (kind == CTRL_YIELD) | (kind == CTRL_STOP_MINOR) | (kind == CTRL_STOP) | (
-            (kind == CTRL_SIGNAL) & (table.ctrl_conn[np.maximum(route, 0), np.maximum(ctrl_k, 0)] >= 0)
-            & _is_left(smap, table, route, ctrl_k))
+        yielding = (
+            (kind == CTRL_YIELD)
+            | (kind == CTRL_STOP_MINOR)
+            | (kind == CTRL_STOP)
+            | (
+                (kind == CTRL_SIGNAL)
+                & (table.ctrl_conn[np.maximum(route, 0), np.maximum(ctrl_k, 0)] >= 0)
+                & _is_left(smap, table, route, ctrl_k)
+            )
+        )
         cand = np.flatnonzero(approaching & yielding & ~ignore_stop & ~ignore_signal)
         if cand.size:
             i = _weighted_pick(cand, near_centre[cand], draws[10])
@@ -691,8 +793,15 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
         centre = _route_xy(table, route[veh_rows], s[veh_rows])
         score *= np.exp(-np.sqrt((centre * centre).sum(axis=1)) / 60.0) + 0.05
     score = score * (0.3 + (v0[veh_rows] > 2.0))
-    sdc = int(veh_rows[int(np.searchsorted(score.cumsum(), rng.random() * score.sum(), side="right").clip(0, veh_rows.size - 1))])
-
+    sdc = int(
+        veh_rows[
+            int(
+                np.searchsorted(score.cumsum(), rng.random() * score.sum(), side="right").clip(
+                    0, veh_rows.size - 1
+                )
+            )
+        ]
+    )
 
     late_reaction = np.zeros(A)
     if ecfg.plants_manoeuvres:
@@ -717,35 +826,104 @@ def populate(smap: SynthMap, rng: np.random.Generator, config: SynthConfig,
         near_sdc_still = np.exp(-far_still / _MANOEUVRE_SDC_SCALE_M)
         near_sdc[sdc] = near_sdc_still[sdc] = 0.0
         plan = _Manoeuvres(
-            follower=follower, obj_type=obj_type, route=route, s=s, stop_wait=stop_wait, v0=v0, v_des=v_des,
-            v_abs=v_abs, vlim=vlim,
-            point=point, a_max=a_max, headway=headway, v_factor=v_factor, lat_scale=lat_scale, gap_accept=gap_accept,
-            hb_start=hb_start, hb_end=hb_end, hb_decel=hb_decel, late_reaction=late_reaction,
-            ctrl_dist=ctrl_dist, ctrl_k=ctrl_k, kind=kind, sig=sig, signal_code=signal_code,
-            permissive=perm_rows if smap.signals else None, near_sdc=near_sdc, near_sdc_still=near_sdc_still,
+            follower=follower,
+            obj_type=obj_type,
+            route=route,
+            s=s,
+            stop_wait=stop_wait,
+            v0=v0,
+            v_des=v_des,
+            v_abs=v_abs,
+            vlim=vlim,
+            point=point,
+            a_max=a_max,
+            headway=headway,
+            v_factor=v_factor,
+            lat_scale=lat_scale,
+            gap_accept=gap_accept,
+            hb_start=hb_start,
+            hb_end=hb_end,
+            hb_decel=hb_decel,
+            late_reaction=late_reaction,
+            ctrl_dist=ctrl_dist,
+            ctrl_k=ctrl_k,
+            kind=kind,
+            sig=sig,
+            signal_code=signal_code,
+            permissive=perm_rows if smap.signals else None,
+            near_sdc=near_sdc,
+            near_sdc_still=near_sdc_still,
             gap_cap=gap_cap,
-            ahead_row=np.where(np.isfinite(veh_gap_ahead), np.arange(n_veh) + 1, -1), sdc=sdc, events=events)
+            ahead_row=np.where(np.isfinite(veh_gap_ahead), np.arange(n_veh) + 1, -1),
+            sdc=sdc,
+            events=events,
+        )
         _plant_manoeuvres(plan, smap, table, config, manoeuvre_rng)
 
-    sensor_range = np.where(obj_type == VEHICLE, rng.uniform(*config.sensor.vehicle_range_m),
-                            rng.uniform(*config.sensor.pedestrian_range_m))
+    sensor_range = np.where(
+        obj_type == VEHICLE,
+        rng.uniform(*config.sensor.vehicle_range_m),
+        rng.uniform(*config.sensor.pedestrian_range_m),
+    )
     agents = AgentSet(
-        obj_type=obj_type, follower=follower, parked=parked, route=route, s=s, v=v0, length=length, width=width,
-        height=height, a_max=a_max, b_comf=b_comf, headway=headway, min_gap=min_gap, lat_scale=lat_scale,
-        v_factor=v_factor, v_abs=v_abs, bias_d=bias_d, lc_route=lc_route_all, lc_step=lc_step,
-        lc_deadline=lc_deadline, lc_duration=lc_duration, lc_cutin=lc_cut, lc_block_a=lc_block_a,
-        lc_block_b=lc_block_b, lc_block_len=lc_block_len, hb_start=hb_start, hb_end=hb_end, hb_decel=hb_decel,
-        ignore_signal=ignore_signal, ignore_stop=ignore_stop, gap_accept=gap_accept, stop_wait=stop_wait,
+        obj_type=obj_type,
+        follower=follower,
+        parked=parked,
+        route=route,
+        s=s,
+        v=v0,
+        length=length,
+        width=width,
+        height=height,
+        a_max=a_max,
+        b_comf=b_comf,
+        headway=headway,
+        min_gap=min_gap,
+        lat_scale=lat_scale,
+        v_factor=v_factor,
+        v_abs=v_abs,
+        bias_d=bias_d,
+        lc_route=lc_route_all,
+        lc_step=lc_step,
+        lc_deadline=lc_deadline,
+        lc_duration=lc_duration,
+        lc_cutin=lc_cut,
+        lc_block_a=lc_block_a,
+        lc_block_b=lc_block_b,
+        lc_block_len=lc_block_len,
+        hb_start=hb_start,
+        hb_end=hb_end,
+        hb_decel=hb_decel,
+        ignore_signal=ignore_signal,
+        ignore_stop=ignore_stop,
+        gap_accept=gap_accept,
+        stop_wait=stop_wait,
         scripted_xy=_full_scripted(scripted_xy, A, n_f + n_mped, steps),
         scripted_heading=_full_scripted(scripted_heading, A, n_f + n_mped, steps),
-        sdc=sdc, sensor_range=sensor_range, late_reaction=late_reaction, events=events,
+        sdc=sdc,
+        sensor_range=sensor_range,
+        late_reaction=late_reaction,
+        events=events,
     )
     agents = agents.subset(_reachable(agents, table, np.where(np.isnan(v_des), 0.0, v_des), steps))
     conflicts, movement, major = _connector_tables(smap)
-    permissive = np.concatenate([np.stack([x.permissive for x in smap.signals]) if smap.signals
-                                 else np.zeros((0, steps), dtype=bool), np.zeros(ped_code.shape, dtype=bool)])
-    return Population(agents=agents, routes=table, signal_code=signal_code, signal_permissive=permissive,
-                      conflicts=conflicts, conn_movement=movement, conn_major=major)
+    permissive = np.concatenate(
+        [
+            np.stack([x.permissive for x in smap.signals])
+            if smap.signals
+            else np.zeros((0, steps), dtype=bool),
+            np.zeros(ped_code.shape, dtype=bool),
+        ]
+    )
+    return Population(
+        agents=agents,
+        routes=table,
+        signal_code=signal_code,
+        signal_permissive=permissive,
+        conflicts=conflicts,
+        conn_movement=movement,
+        conn_major=major,
+    )
 
 
 def _reachable(agents: AgentSet, table: RouteTable, v_des: Float64Array, steps: int) -> np.ndarray:
@@ -769,7 +947,9 @@ def _reachable(agents: AgentSet, table: RouteTable, v_des: Float64Array, steps: 
     picks = np.linspace(0, agents.scripted_xy.shape[1] - 1, _REACH_SAMPLES).astype(np.int64)
     xy = np.where(fol[:, None, None], xy, agents.scripted_xy[:, picks])
     ego = xy[agents.sdc]
-    d = np.hypot(xy[:, :, None, 0] - ego[None, None, :, 0], xy[:, :, None, 1] - ego[None, None, :, 1]).min(axis=(1, 2))
+    d = np.hypot(xy[:, :, None, 0] - ego[None, None, :, 0], xy[:, :, None, 1] - ego[None, None, :, 1]).min(
+        axis=(1, 2)
+    )
     margin = np.where(fol, _REACH_MARGIN_M, _REACH_MARGIN_SCRIPTED_M)
     keep = d < agents.sensor_range + margin
     keep[agents.sdc] = True
@@ -798,7 +978,9 @@ def _route_xy(table: RouteTable, route: Int64Array, s: Float64Array) -> Float64A
     return table.xy[idx] * (1 - w)[:, None] + table.xy[idx + 1] * w[:, None]
 
 
-def _next_control(table: RouteTable, route: Int64Array, s: Float64Array, length: Float64Array) -> tuple[Float64Array, Int64Array]:
+def _next_control(
+    table: RouteTable, route: Int64Array, s: Float64Array, length: Float64Array
+) -> tuple[Float64Array, Int64Array]:
     """Distance from the front bumper to the next junction entry, and its control slot (-1 none)."""
     r = np.maximum(route, 0)
     front = s + 0.5 * length
@@ -809,7 +991,9 @@ def _next_control(table: RouteTable, route: Int64Array, s: Float64Array, length:
 
 
 def _is_left(smap: SynthMap, table: RouteTable, route: Int64Array, ctrl_k: Int64Array) -> np.ndarray:
-    movement = np.array([smap.lanes[k].movement for j in smap.junctions for k in j.connectors] + [-1], dtype=np.int64)
+    movement = np.array(
+        [smap.lanes[k].movement for j in smap.junctions for k in j.connectors] + [-1], dtype=np.int64
+    )
     conn = table.ctrl_conn[np.maximum(route, 0), np.maximum(ctrl_k, 0)]
     return (ctrl_k >= 0) & (movement[conn] == LEFT)
 
@@ -826,10 +1010,10 @@ def _connector_tables(smap: SynthMap) -> tuple[np.ndarray, Int64Array, np.ndarra
     start = 0
     for junction in smap.junctions:
         m = len(junction.connectors)
-        conflicts[start:start + m, start:start + m] = junction.conflicts
+        conflicts[start : start + m, start : start + m] = junction.conflicts
         recs = [smap.lanes[k] for k in junction.connectors]
-        movement[start:start + m] = [rec.movement for rec in recs]
-        major[start:start + m] = [junction.arms[rec.from_arm].major for rec in recs]
+        movement[start : start + m] = [rec.movement for rec in recs]
+        major[start : start + m] = [junction.arms[rec.from_arm].major for rec in recs]
         start += m
     return conflicts, movement, major
 
@@ -846,8 +1030,14 @@ def _lane_start_on_route(table: RouteTable, route: Int64Array, lane: Int64Array)
     return np.where(hit, table.lane_s0[order][at] if keys.size else 0.0, 0.0)
 
 
-def _lane_change_blocks(table: RouteTable, route: Int64Array, lc_route: Int64Array, here_lane: Int64Array,
-                        target_lane: Int64Array, block_points: Int64Array) -> tuple[Int64Array, Int64Array, Int64Array]:
+def _lane_change_blocks(
+    table: RouteTable,
+    route: Int64Array,
+    lc_route: Int64Array,
+    here_lane: Int64Array,
+    target_lane: Int64Array,
+    block_points: Int64Array,
+) -> tuple[Int64Array, Int64Array, Int64Array]:
     """First route point of the lane-change road on the current and on the target route.
 
     Args:
@@ -884,8 +1074,9 @@ def _lane_first_point(table: RouteTable, route: Int64Array, lane: Int64Array) ->
     return np.where(found, at, -1)
 
 
-def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: tuple, paths: list,
-                 rng: np.random.Generator) -> RouteSpec:
+def _uturn_route(
+    smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: tuple, paths: list, rng: np.random.Generator
+) -> RouteSpec:
     """A route that leaves ``here`` at arc length ``at``, turns around and continues on ``opposite``."""
     i = int(np.minimum(np.maximum(np.searchsorted(here.s, at), 2), here.points.shape[0] - 3))
     n = opposite.points.shape[0]
@@ -901,7 +1092,7 @@ def _uturn_route(smap: SynthMap, here: Strip, opposite: Strip, at: float, csr: t
     pick = _pick_paths(np.array([tail_lane]), rng.random(1), csr)[0]
     if pick >= 0:
         lanes = paths[int(pick)][0]
-        suffix = list(lanes[lanes.index(tail_lane) + 1:])
+        suffix = list(lanes[lanes.index(tail_lane) + 1 :])
     pts = [here.points[: i + 1], arc[1:-1], opposite.points[j:]]
     lane_of = [here.lane_of[: i + 1], np.full(arc.shape[0] - 2, -1, dtype=np.int64), opposite.lane_of[j:]]
     for k in suffix:
@@ -938,10 +1129,14 @@ def _near_centre(smap: SynthMap, candidates: np.ndarray, rng: np.random.Generato
     mid = np.array([smap.ped_paths[int(k)].points.mean(axis=0) for k in candidates])
     weight = np.exp(-np.sqrt((mid * mid).sum(axis=1)) / _EVENT_CENTRE_SCALE_M)
     cum = weight.cumsum()
-    return int(candidates[min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), candidates.size - 1)])
+    return int(
+        candidates[min(int(np.searchsorted(cum, rng.random() * cum[-1], side="right")), candidates.size - 1)]
+    )
 
 
-def _erratic_walk(rng: np.random.Generator, p0: Float64Array, steps: int, warmup: int) -> tuple[Float64Array, Float64Array]:
+def _erratic_walk(
+    rng: np.random.Generator, p0: Float64Array, steps: int, warmup: int
+) -> tuple[Float64Array, Float64Array]:
     """(S, 2) positions and (S,) headings of an erratic pedestrian: jerky speed and sudden turns.
 
     Speed is an AR(1) process with running bursts; the heading drifts and makes at least two
@@ -1012,8 +1207,9 @@ class _Manoeuvres:
     events: list[Event]
 
 
-def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig,
-                      rng: np.random.Generator) -> None:
+def _plant_manoeuvres(
+    m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig, rng: np.random.Generator
+) -> None:
     """Plant the manoeuvres of generator v2 (``docs/synthetic_data.md``).
 
     Each goes on an agent that no other event uses (nor the SDC), with a preference for agents near the SDC
@@ -1035,8 +1231,16 @@ def _plant_manoeuvres(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config:
         _plant_once(m, smap, table, config, rng.random(32), taken, first=attempt == 0)
 
 
-def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: SynthConfig, draws: Float64Array,
-                taken: np.ndarray, *, first: bool) -> None:
+def _plant_once(
+    m: _Manoeuvres,
+    smap: SynthMap,
+    table: RouteTable,
+    config: SynthConfig,
+    draws: Float64Array,
+    taken: np.ndarray,
+    *,
+    first: bool,
+) -> None:
     """One attempt at each v2 manoeuvre and at a hard brake, with uniforms ``draws``.
 
     The fast cyclist is tried only on the ``first``; ``taken`` (A,) marks the agents already in an event and
@@ -1051,7 +1255,9 @@ def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: Synth
     r = np.maximum(m.route, 0)
     vallow = table.vallow[m.point]
     # Movement of each scenario connector (-1: the padding entry that ctrl_conn -1 reads).
-    movement = np.array([smap.lanes[k].movement for j in smap.junctions for k in j.connectors] + [-1], dtype=np.int64)
+    movement = np.array(
+        [smap.lanes[k].movement for j in smap.junctions for k in j.connectors] + [-1], dtype=np.int64
+    )
 
     def uniform(bounds: tuple[float, float], u: float) -> float:
         return float(bounds[0] + u * (bounds[1] - bounds[0]))
@@ -1083,19 +1289,30 @@ def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: Synth
         red = np.zeros(A, dtype=bool)
         if m.signal_code.size:
             red = (m.sig >= 0) & (m.signal_code[np.maximum(m.sig, 0), at] != 3)
-        stops = (m.ctrl_k >= 0) & (((m.kind == CTRL_SIGNAL) & red) | (m.kind == CTRL_STOP) | (m.kind == CTRL_STOP_MINOR))
+        stops = (m.ctrl_k >= 0) & (
+            ((m.kind == CTRL_SIGNAL) & red) | (m.kind == CTRL_STOP) | (m.kind == CTRL_STOP_MINOR)
+        )
         # It notices the line ``react`` seconds before reaching it: inside the prediction horizon.
         notice = eta - react
         # Nothing else ahead that it would notice first (the queue at the line is fine: it is
         # what the late driver runs into).
         clear = m.gap_cap > np.minimum(m.ctrl_dist, v_fast * (react + 1.0))
-        ok = vehicle & ~taken & stops & clear & (v_fast > _QUEUE_MIN_SPEED_MPS) & (notice > now_s + lo_w) & (
-            notice < now_s + hi_w)
+        ok = (
+            vehicle
+            & ~taken
+            & stops
+            & clear
+            & (v_fast > _QUEUE_MIN_SPEED_MPS)
+            & (notice > now_s + lo_w)
+            & (notice < now_s + hi_w)
+        )
         cand = np.flatnonzero(ok)
         leader = -1
         if cand.size == 0:
             # The end of a queue: the vehicle ahead in the lane stands still, far enough ahead.
-            rows = np.flatnonzero(vehicle[: m.ahead_row.size] & ~taken[: m.ahead_row.size] & (m.ahead_row >= 0))
+            rows = np.flatnonzero(
+                vehicle[: m.ahead_row.size] & ~taken[: m.ahead_row.size] & (m.ahead_row >= 0)
+            )
             lead = m.ahead_row[rows]
             usable = ~taken[lead] & m.follower[lead] & (m.obj_type[lead] == VEHICLE)
             rows, lead = rows[usable], lead[usable]
@@ -1124,12 +1341,17 @@ def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: Synth
     # else it waits on open road (a car that stopped to let someone cross); then it pulls away hard.
     if draws[5] < ecfg.launch and smap.layout != "freeway":  # nobody waits in a freeway lane
         # Straight through the junction (turns would cap the speed it reaches).
-        at_sign = (m.ctrl_k >= 0) & ((m.kind == CTRL_STOP) | (m.kind == CTRL_STOP_MINOR)) & (
-            movement[table.ctrl_conn[r, np.maximum(m.ctrl_k, 0)]] == STRAIGHT)
+        at_sign = (
+            (m.ctrl_k >= 0)
+            & ((m.kind == CTRL_STOP) | (m.kind == CTRL_STOP_MINOR))
+            & (movement[table.ctrl_conn[r, np.maximum(m.ctrl_k, 0)]] == STRAIGHT)
+        )
         first_in_line = (m.ctrl_dist < _LAUNCH_LINE_M) & (m.gap_cap > m.ctrl_dist)
         cand = np.flatnonzero(vehicle & ~taken & at_sign & first_in_line)
         room = np.minimum(m.gap_cap, m.ctrl_dist)
-        open_road = np.flatnonzero(vehicle & ~taken & (room > _LAUNCH_ROOM_M) & (m.vlim > _LAUNCH_MIN_LIMIT_MPS))
+        open_road = np.flatnonzero(
+            vehicle & ~taken & (room > _LAUNCH_ROOM_M) & (m.vlim > _LAUNCH_MIN_LIMIT_MPS)
+        )
         if cand.size or open_road.size:
             go = _window_step((lo_w, hi_w), draws[7], config)
             if cand.size:
@@ -1166,10 +1388,14 @@ def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: Synth
         cand = np.flatnonzero(ok)
         if cand.size:
             i = pick(cand, draws[11])
-            m.lat_scale[i] = np.sqrt(uniform(ecfg.fast_turn_lateral_accel, draws[12]) / REFERENCE_LATERAL_ACCEL)
+            m.lat_scale[i] = np.sqrt(
+                uniform(ecfg.fast_turn_lateral_accel, draws[12]) / REFERENCE_LATERAL_ACCEL
+            )
             m.v_factor[i] = max(m.v_factor[i], uniform((1.15, 1.35), draws[13]))
             m.v_des[i] = m.vlim[i] * m.v_factor[i]
-            m.v0[i] = max(m.v0[i], min(m.v_des[i], vallow[i] * m.lat_scale[i], np.sqrt(4.0 * max(m.gap_cap[i], 0.0))))
+            m.v0[i] = max(
+                m.v0[i], min(m.v_des[i], vallow[i] * m.lat_scale[i], np.sqrt(4.0 * max(m.gap_cap[i], 0.0)))
+            )
             m.a_max[i] = max(m.a_max[i], 2.5)
             m.gap_accept[i] = min(m.gap_accept[i], 3.0)
             taken[i] = True
@@ -1184,7 +1410,9 @@ def _plant_once(m: _Manoeuvres, smap: SynthMap, table: RouteTable, config: Synth
             m.v_des[i] = m.v_abs[i]
             m.lat_scale[i] = np.sqrt(uniform(_CYCLIST_LATERAL_ACCEL, draws[17]) / REFERENCE_LATERAL_ACCEL)
             m.a_max[i] = max(m.a_max[i], 1.5)
-            m.v0[i] = max(m.v0[i], min(m.v_abs[i], vallow[i] * m.lat_scale[i], np.sqrt(4.0 * max(m.gap_cap[i], 0.0))))
+            m.v0[i] = max(
+                m.v0[i], min(m.v_abs[i], vallow[i] * m.lat_scale[i], np.sqrt(4.0 * max(m.gap_cap[i], 0.0)))
+            )
             start, end = 0, steps - 1
             if draws[18] < ecfg.fast_cyclist_brake_prob:
                 start = _window_step((lo_w, hi_w), draws[19], config)

@@ -271,7 +271,9 @@ class EventConfig:
     @property
     def plants_manoeuvres(self) -> bool:
         """Whether any manoeuvre added by generator v2 can be planted."""
-        return any(getattr(self, name) > 0 for name in ("queue_braking", "launch", "fast_turn", "fast_cyclist"))
+        return any(
+            getattr(self, name) > 0 for name in ("queue_braking", "launch", "fast_turn", "fast_cyclist")
+        )
 
 
 @dataclass(frozen=True)
@@ -379,8 +381,9 @@ class SynthConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         if self.generator not in GENERATOR_VERSIONS:
-            raise ConfigError(f"SynthConfig: generator must be one of {sorted(GENERATOR_VERSIONS)}, "
-                              f"got {self.generator!r}")
+            raise ConfigError(
+                f"SynthConfig: generator must be one of {sorted(GENERATOR_VERSIONS)}, got {self.generator!r}"
+            )
         if self.num_steps < 2 or not 0 <= self.current_index < self.num_steps - 1:
             raise ConfigError(
                 f"SynthConfig: need 0 <= current_index < num_steps - 1, got "
@@ -396,8 +399,9 @@ class SynthConfig(ConfigBase):
         if sum(self.map.layout_weights) <= 0:
             raise ConfigError("SynthConfig: map.layout_weights must not all be zero")
         if self.behavior.max_decel >= 10.0:
-            raise ConfigError(f"SynthConfig: behavior.max_decel must stay under 10 m/s^2, got "
-                              f"{self.behavior.max_decel}")
+            raise ConfigError(
+                f"SynthConfig: behavior.max_decel must stay under 10 m/s^2, got {self.behavior.max_decel}"
+            )
         if self.behavior.perception_period_steps < 1:
             raise ConfigError("SynthConfig: behavior.perception_period_steps must be >= 1")
         rates = dataclasses.asdict(self.events)
@@ -405,13 +409,20 @@ class SynthConfig(ConfigBase):
             if not 0.0 <= rates[name] <= 1.0:
                 raise ConfigError(f"SynthConfig: events.{name} is a probability, got {rates[name]}")
         window = self.events.event_window_s
-        if window is not None and not (len(window) == 2 and -1.0 <= window[0] <= window[1]
-                                       and window[1] * 10 < self.num_steps - self.current_index):
-            raise ConfigError(f"SynthConfig: events.event_window_s must be (low, high) seconds with "
-                              f"-1 <= low <= high inside the future, got {window}")
+        if window is not None and not (
+            len(window) == 2
+            and -1.0 <= window[0] <= window[1]
+            and window[1] * 10 < self.num_steps - self.current_index
+        ):
+            raise ConfigError(
+                f"SynthConfig: events.event_window_s must be (low, high) seconds with "
+                f"-1 <= low <= high inside the future, got {window}"
+            )
         if min(self.events.hard_braking_decel) <= 0 or max(self.events.hard_braking_decel) >= 10.0:
-            raise ConfigError(f"SynthConfig: events.hard_braking_decel must stay within (0, 10) m/s^2, got "
-                              f"{self.events.hard_braking_decel}")
+            raise ConfigError(
+                f"SynthConfig: events.hard_braking_decel must stay within (0, 10) m/s^2, got "
+                f"{self.events.hard_braking_decel}"
+            )
         if not 1 <= self.selection.max_tracks_to_predict:
             raise ConfigError("SynthConfig: selection.max_tracks_to_predict must be >= 1")
 
@@ -431,7 +442,9 @@ class SynthConfig(ConfigBase):
             return cls()
         if name == "v2":
             return _v2_config()
-        raise ConfigError(f"SynthConfig.preset: unknown generator {name!r}; known: {', '.join(GENERATOR_VERSIONS)}")
+        raise ConfigError(
+            f"SynthConfig.preset: unknown generator {name!r}; known: {', '.join(GENERATOR_VERSIONS)}"
+        )
 
     def with_events(self, **rates: Any) -> SynthConfig:
         """A copy with some event rates replaced, e.g. ``config.with_events(u_turn=1.0)``."""
@@ -476,11 +489,26 @@ def _v2_config() -> SynthConfig:
     base = SynthConfig()
     events = dataclasses.replace(
         base.events,
-        hard_braking=0.18, cut_in=0.2, red_light_running=0.15, stop_sign_running=0.15, u_turn=0.3,
-        near_conflict=0.1, erratic_pedestrian=0.08, jaywalking=0.12, speeding=0.15,
-        event_window_s=(-0.2, 1.2), hard_braking_duration_s=(2.5, 5.0), hard_braking_min_speed_mps=12.0,
-        queue_braking=0.8, queue_braking_reaction_s=(1.4, 2.2), launch=0.45, launch_accel=(3.5, 5.0),
-        fast_turn=1.0, fast_cyclist=0.4, fast_cyclist_speed_mps=(8.0, 11.0), fast_cyclist_brake_prob=0.8,
+        hard_braking=0.18,
+        cut_in=0.2,
+        red_light_running=0.15,
+        stop_sign_running=0.15,
+        u_turn=0.3,
+        near_conflict=0.1,
+        erratic_pedestrian=0.08,
+        jaywalking=0.12,
+        speeding=0.15,
+        event_window_s=(-0.2, 1.2),
+        hard_braking_duration_s=(2.5, 5.0),
+        hard_braking_min_speed_mps=12.0,
+        queue_braking=0.8,
+        queue_braking_reaction_s=(1.4, 2.2),
+        launch=0.45,
+        launch_accel=(3.5, 5.0),
+        fast_turn=1.0,
+        fast_cyclist=0.4,
+        fast_cyclist_speed_mps=(8.0, 11.0),
+        fast_cyclist_brake_prob=0.8,
         manoeuvre_attempts=6,
     )
     selection = dataclasses.replace(base.selection, event_weight=40.0, manoeuvre_weight=20.0)

@@ -41,7 +41,9 @@ def shard_name(index: int) -> str:
     return f"shard_{index:05d}"
 
 
-def _manifest(n_scenarios: int, seed: int, config: SynthConfig, shard_size: int, float_dtype: str) -> dict[str, Any]:
+def _manifest(
+    n_scenarios: int, seed: int, config: SynthConfig, shard_size: int, float_dtype: str
+) -> dict[str, Any]:
     return {
         "dataset": SYNTH_DATASET,
         "version": config.version,
@@ -73,7 +75,9 @@ def _write_shard(job: dict[str, Any]) -> str:
     scenarios = generate(job["count"], seed=job["seed"], config=config, start=job["start"], block_size=block)
     # Generated scenarios are valid by construction (the synth tests validate them), so the
     # writer skips its per-scenario validation pass.
-    write_database(scenarios, folder, float_dtype=_FLOAT_DTYPES[job["float_dtype"]], progress=False, validate=False)
+    write_database(
+        scenarios, folder, float_dtype=_FLOAT_DTYPES[job["float_dtype"]], progress=False, validate=False
+    )
     atomic_write_text(marker, json.dumps(expected, sort_keys=True))
     return str(folder)
 
@@ -114,8 +118,10 @@ def write_synthetic_database(
             f"config.batch_size {config.batch_size} (so shards never split a simulated block)"
         )
     if float_dtype not in _FLOAT_DTYPES:
-        raise ConfigError(f"write_synthetic_database: float_dtype must be one of {sorted(_FLOAT_DTYPES)}, "
-                          f"got {float_dtype!r}")
+        raise ConfigError(
+            f"write_synthetic_database: float_dtype must be one of {sorted(_FLOAT_DTYPES)}, "
+            f"got {float_dtype!r}"
+        )
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     manifest = _manifest(n_scenarios, seed, config, shard_size, float_dtype)
@@ -134,12 +140,18 @@ def write_synthetic_database(
             )
     jobs = []
     for k, start in enumerate(range(0, n_scenarios, shard_size)):
-        jobs.append({
-            "folder": str(root / shard_name(k)), "seed": int(seed), "start": start,
-            "count": min(shard_size, n_scenarios - start), "config": config,
-            "config_fingerprint": manifest["config_fingerprint"], "version": config.version,
-            "float_dtype": float_dtype,
-        })
+        jobs.append(
+            {
+                "folder": str(root / shard_name(k)),
+                "seed": int(seed),
+                "start": start,
+                "count": min(shard_size, n_scenarios - start),
+                "config": config,
+                "config_fingerprint": manifest["config_fingerprint"],
+                "version": config.version,
+                "float_dtype": float_dtype,
+            }
+        )
     runner = executor if executor is not None else SequentialExecutor()
     folders = list(runner.map(_write_shard, jobs, desc=f"synth {root.name}"))
     merge_databases(root, [Path(f) for f in folders])

@@ -50,12 +50,20 @@ def generate_block(seed: int, indices: range, config: SynthConfig) -> list[Scena
     """Generate the scenarios ``indices`` (consecutive) as one simulated block."""
     prepared = [_prepare(seed, i, config) for i in indices]
     sims = simulate_block([p for _, p, _ in prepared], config)
-    return [observe(smap, pop, sim, rng, config, seed, i)
-            for i, (smap, pop, rng), sim in zip(indices, prepared, sims)]
+    return [
+        observe(smap, pop, sim, rng, config, seed, i)
+        for i, (smap, pop, rng), sim in zip(indices, prepared, sims)
+    ]
 
 
-def generate(n_scenarios: int, seed: int = 0, config: SynthConfig = SynthConfig(), *,
-             start: int = 0, block_size: int | None = None) -> Iterator[Scenario]:
+def generate(
+    n_scenarios: int,
+    seed: int = 0,
+    config: SynthConfig = SynthConfig(),
+    *,
+    start: int = 0,
+    block_size: int | None = None,
+) -> Iterator[Scenario]:
     """Yield scenarios ``start .. start + n_scenarios - 1`` of the synthetic dataset ``seed``.
 
     Args:

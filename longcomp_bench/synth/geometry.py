@@ -86,8 +86,9 @@ def arc_length(points: Float64Array) -> Float64Array:
     return out
 
 
-def hermite(p0: Float64Array, d0: Float64Array, p1: Float64Array, d1: Float64Array,
-            scale: Float64Array, samples: int) -> Float64Array:
+def hermite(
+    p0: Float64Array, d0: Float64Array, p1: Float64Array, d1: Float64Array, scale: Float64Array, samples: int
+) -> Float64Array:
     """Cubic Hermite curves, many at once.
 
     Args:
@@ -112,7 +113,9 @@ def hermite(p0: Float64Array, d0: Float64Array, p1: Float64Array, d1: Float64Arr
     return h00 * p0[:, None, :] + h10 * m0 + h01 * p1[:, None, :] + h11 * m1
 
 
-def resample_many(curves: Float64Array, spacing: float, min_points: int = 2) -> tuple[Float64Array, Int64Array]:
+def resample_many(
+    curves: Float64Array, spacing: float, min_points: int = 2
+) -> tuple[Float64Array, Int64Array]:
     """Resample many dense curves to (nearly) uniform arc-length spacing, vectorised.
 
     Args:
@@ -180,8 +183,9 @@ def smooth_ragged(points: Float64Array, offsets: Int64Array, sigma: float) -> Fl
     return out
 
 
-def resample_ragged(points: Float64Array, offsets: Int64Array, spacing: float
-                    ) -> tuple[Float64Array, Int64Array, Float64Array, Float64Array]:
+def resample_ragged(
+    points: Float64Array, offsets: Int64Array, spacing: float
+) -> tuple[Float64Array, Int64Array, Float64Array, Float64Array]:
     """Resample many polylines of different lengths to (nearly) uniform spacing, vectorised.
 
     Returns:
@@ -213,8 +217,9 @@ def resample_ragged(points: Float64Array, offsets: Int64Array, spacing: float
     return new_points, new_off, cum, step
 
 
-def frame_points(ref: Float64Array, ref_heading: Float64Array, step: float,
-                 u: Float64Array, offset: Float64Array) -> Float64Array:
+def frame_points(
+    ref: Float64Array, ref_heading: Float64Array, step: float, u: Float64Array, offset: Float64Array
+) -> Float64Array:
     """Points given by arc length ``u`` along a reference curve and a left ``offset``.
 
     Beyond either end the reference is extended along its end tangent, so junction features

@@ -186,9 +186,11 @@ class ArmRec:
         """Arc length along ``road`` of the arm's stop line (its junction end), metres."""
         return 0.0 if self.at_start else road.length
 
+
 @dataclass
 class JunctionRec:
     """A junction under construction: centre, arms, control and signal timing."""
+
     center: Float64Array
     arms: list[ArmRec]
     control: str
@@ -269,8 +271,15 @@ class SynthMap:
 
     def feature_ids(self) -> dict[str, list[str]]:
         """String ids of every feature, in ``MapFeatures`` order (lanes first)."""
-        counts = [len(self.lanes), len(self.road_lines), len(self.road_edges), len(self.stop_signs),
-                  len(self.crosswalks), len(self.speed_bumps), len(self.driveways)]
+        counts = [
+            len(self.lanes),
+            len(self.road_lines),
+            len(self.road_edges),
+            len(self.stop_signs),
+            len(self.crosswalks),
+            len(self.speed_bumps),
+            len(self.driveways),
+        ]
         names = ["lane", "road_line", "road_edge", "stop_sign", "crosswalk", "speed_bump", "driveway"]
         out: dict[str, list[str]] = {}
         start = self.id_base
@@ -284,9 +293,15 @@ class SynthMap:
         ids = ids if ids is not None else self.feature_ids()
         lane_ids, line_ids, edge_ids = ids["lane"], ids["road_line"], ids["road_edge"]
         # Transform every point of every feature at once, then hand out per-feature slices.
-        shapes = ([rec.polyline for rec in self.lanes] + [p for _, p in self.road_lines] + [p for _, p in self.road_edges]
-                  + [pos[None] for pos, _ in self.stop_signs] + list(self.crosswalks) + [b[3] for b in self.speed_bumps]
-                  + [d[0] for d in self.driveways])
+        shapes = (
+            [rec.polyline for rec in self.lanes]
+            + [p for _, p in self.road_lines]
+            + [p for _, p in self.road_edges]
+            + [pos[None] for pos, _ in self.stop_signs]
+            + list(self.crosswalks)
+            + [b[3] for b in self.speed_bumps]
+            + [d[0] for d in self.driveways]
+        )
         bounds = [0]
         for p in shapes:
             bounds.append(bounds[-1] + p.shape[0])
@@ -323,21 +338,41 @@ class SynthMap:
                 right_n = (LaneNeighbor(lane_ids[rec.right_neighbor], 0, n - 1, 0, m - 1, right_b),)
             lanes.append(
                 Lane(
-                    id=lid, lane_type=rec.lane_type, polyline=poly, speed_limit_mph=float(rec.speed_limit_mph),
-                    entry_lanes=tuple(map(lane_id, rec.entries)), exit_lanes=tuple(map(lane_id, rec.exits)),
-                    left_neighbors=left_n, right_neighbors=right_n, left_boundaries=left_b,
-                    right_boundaries=right_b, interpolating=rec.junction >= 0,
+                    id=lid,
+                    lane_type=rec.lane_type,
+                    polyline=poly,
+                    speed_limit_mph=float(rec.speed_limit_mph),
+                    entry_lanes=tuple(map(lane_id, rec.entries)),
+                    exit_lanes=tuple(map(lane_id, rec.exits)),
+                    left_neighbors=left_n,
+                    right_neighbors=right_n,
+                    left_boundaries=left_b,
+                    right_boundaries=right_b,
+                    interpolating=rec.junction >= 0,
                 )
             )
-        lines = tuple(Polyline(fid, kind, pts) for fid, (kind, _), pts in zip(line_ids, self.road_lines, line_pts))
-        edges = tuple(Polyline(fid, kind, pts) for fid, (kind, _), pts in zip(edge_ids, self.road_edges, edge_pts))
-        stops = tuple(StopSign(fid, pos, tuple(lane_ids[k] for k in lanes_))
-                      for fid, (_, lanes_), pos in zip(ids["stop_sign"], self.stop_signs, stop_pts))
+        lines = tuple(
+            Polyline(fid, kind, pts) for fid, (kind, _), pts in zip(line_ids, self.road_lines, line_pts)
+        )
+        edges = tuple(
+            Polyline(fid, kind, pts) for fid, (kind, _), pts in zip(edge_ids, self.road_edges, edge_pts)
+        )
+        stops = tuple(
+            StopSign(fid, pos, tuple(lane_ids[k] for k in lanes_))
+            for fid, (_, lanes_), pos in zip(ids["stop_sign"], self.stop_signs, stop_pts)
+        )
         crosswalks = tuple(Polygon(fid, "CROSSWALK", p) for fid, p in zip(ids["crosswalk"], cw_pts))
         bumps = tuple(Polygon(fid, "SPEED_BUMP", p) for fid, p in zip(ids["speed_bump"], bump_pts))
         driveways = tuple(Polygon(fid, "DRIVEWAY", p) for fid, p in zip(ids["driveway"], drive_pts))
-        return MapFeatures(lanes=tuple(lanes), road_lines=lines, road_edges=edges, stop_signs=stops,
-                           crosswalks=crosswalks, speed_bumps=bumps, driveways=driveways)
+        return MapFeatures(
+            lanes=tuple(lanes),
+            road_lines=lines,
+            road_edges=edges,
+            stop_signs=stops,
+            crosswalks=crosswalks,
+            speed_bumps=bumps,
+            driveways=driveways,
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -371,26 +406,52 @@ class _Builder:
         cfg, rng = self.cfg, self.rng
         if kind == "freeway":
             n = int(rng.integers(cfg.lanes_freeway[0], cfg.lanes_freeway[1] + 1))
-            return dict(kind=kind, n_fwd=n, n_bwd=n, lane_width=self._uniform(cfg.lane_width_m),
-                        bike_width=0.0, bike_fwd=False, bike_bwd=False, park_fwd=False, park_bwd=False,
-                        median=self._uniform(cfg.median_width_m),
-                        speed_limit_mph=float(rng.choice(cfg.freeway_speed_limits_mph)),
-                        lane_type="LANE_FREEWAY", sidewalk=False, sidewalk_offset=0.0, park_width=cfg.parking_width_m)
+            return dict(
+                kind=kind,
+                n_fwd=n,
+                n_bwd=n,
+                lane_width=self._uniform(cfg.lane_width_m),
+                bike_width=0.0,
+                bike_fwd=False,
+                bike_bwd=False,
+                park_fwd=False,
+                park_bwd=False,
+                median=self._uniform(cfg.median_width_m),
+                speed_limit_mph=float(rng.choice(cfg.freeway_speed_limits_mph)),
+                lane_type="LANE_FREEWAY",
+                sidewalk=False,
+                sidewalk_offset=0.0,
+                park_width=cfg.parking_width_m,
+            )
         bounds = cfg.lanes_main if kind == "main" else cfg.lanes_minor
         n = int(rng.integers(bounds[0], bounds[1] + 1))
         bike = bool(rng.random() < cfg.bike_lane_prob)
         limits = cfg.main_speed_limits_mph if kind == "main" else cfg.minor_speed_limits_mph
         park = rng.random(2) < cfg.parking_prob
-        return dict(kind=kind, n_fwd=n, n_bwd=n, lane_width=self._uniform(cfg.lane_width_m),
-                    bike_width=self._uniform(cfg.bike_lane_width_m), bike_fwd=bike, bike_bwd=bike,
-                    park_fwd=bool(park[0]), park_bwd=bool(park[1]), median=0.0,
-                    speed_limit_mph=float(rng.choice(limits)), lane_type="LANE_SURFACE_STREET",
-                    sidewalk=True, sidewalk_offset=self._uniform(cfg.sidewalk_offset_m), park_width=cfg.parking_width_m)
+        return dict(
+            kind=kind,
+            n_fwd=n,
+            n_bwd=n,
+            lane_width=self._uniform(cfg.lane_width_m),
+            bike_width=self._uniform(cfg.bike_lane_width_m),
+            bike_fwd=bike,
+            bike_bwd=bike,
+            park_fwd=bool(park[0]),
+            park_bwd=bool(park[1]),
+            median=0.0,
+            speed_limit_mph=float(rng.choice(limits)),
+            lane_type="LANE_SURFACE_STREET",
+            sidewalk=True,
+            sidewalk_offset=self._uniform(cfg.sidewalk_offset_m),
+            park_width=cfg.parking_width_m,
+        )
 
     @staticmethod
     def _half_width(spec: dict) -> float:
         n = max(spec["n_fwd"], spec["n_bwd"])
-        extra = spec["bike_width"] * spec["bike_fwd"] + spec["park_width"] * max(spec["park_fwd"], spec["park_bwd"])
+        extra = spec["bike_width"] * spec["bike_fwd"] + spec["park_width"] * max(
+            spec["park_fwd"], spec["park_bwd"]
+        )
         return 0.5 * spec["median"] + n * spec["lane_width"] + extra
 
     # ----- roads ---------------------------------------------------------------------------
@@ -403,8 +464,9 @@ class _Builder:
         span = max(abs(turn) * cfg.min_curve_radius_m, min(length - start, rng.uniform(30.0, 90.0)))
         return np.array([[start, start + span, turn]])
 
-    def _add_road(self, spec: dict, start: Float64Array, theta0: float, length: float,
-                  bends: np.ndarray) -> RoadRec:
+    def _add_road(
+        self, spec: dict, start: Float64Array, theta0: float, length: float, bends: np.ndarray
+    ) -> RoadRec:
         heading = heading_profile(length, self.step, theta0, bends)
         ref = integrate_heading(np.asarray(start, dtype=np.float64), heading, self.step)
         road = RoadRec(index=len(self.roads), ref=ref, heading=heading, step=self.step, **spec)
@@ -430,12 +492,22 @@ class _Builder:
             nlanes = offs.shape[0]
             sign = -1.0 if direction > 0 else 1.0
             for k in range(nlanes - 1):
-                positions.append((sign * (0.5 * road.median + (k + 1) * road.lane_width), "line",
-                                  "ROAD_LINE_BROKEN_SINGLE_WHITE"))
+                positions.append(
+                    (
+                        sign * (0.5 * road.median + (k + 1) * road.lane_width),
+                        "line",
+                        "ROAD_LINE_BROKEN_SINGLE_WHITE",
+                    )
+                )
             bike = road.bike_fwd if direction > 0 else road.bike_bwd
             if bike:
-                positions.append((sign * (0.5 * road.median + nlanes * road.lane_width), "line",
-                                  "ROAD_LINE_SOLID_SINGLE_WHITE"))
+                positions.append(
+                    (
+                        sign * (0.5 * road.median + nlanes * road.lane_width),
+                        "line",
+                        "ROAD_LINE_SOLID_SINGLE_WHITE",
+                    )
+                )
             positions.append((road.edge_offset(direction), "edge", "ROAD_EDGE_BOUNDARY"))
         if road.median > 0:
             positions.append((-0.5 * road.median, "edge", "ROAD_EDGE_MEDIAN"))
@@ -443,9 +515,17 @@ class _Builder:
         else:
             centre = "ROAD_LINE_SOLID_DOUBLE_YELLOW"
             if road.kind == "minor" and road.n_fwd == 1:
-                centre = str(rng.choice(["ROAD_LINE_BROKEN_SINGLE_YELLOW", "ROAD_LINE_SOLID_SINGLE_YELLOW",
-                                         "ROAD_LINE_SOLID_DOUBLE_YELLOW", "ROAD_LINE_PASSING_DOUBLE_YELLOW"],
-                                        p=[0.35, 0.25, 0.3, 0.1]))
+                centre = str(
+                    rng.choice(
+                        [
+                            "ROAD_LINE_BROKEN_SINGLE_YELLOW",
+                            "ROAD_LINE_SOLID_SINGLE_YELLOW",
+                            "ROAD_LINE_SOLID_DOUBLE_YELLOW",
+                            "ROAD_LINE_PASSING_DOUBLE_YELLOW",
+                        ],
+                        p=[0.35, 0.25, 0.3, 0.1],
+                    )
+                )
             positions.append((0.0, "line", centre))
         offsets = np.array([p[0] for p in positions])
         # All line positions of all pieces at once: (L, n, 2).
@@ -491,10 +571,18 @@ class _Builder:
                     lb, lkind = boundary_at(inner, p)
                     rb, rkind = boundary_at(outer, p)
                     rec = LaneRec(
-                        polyline=poly, lane_type="LANE_BIKE_LANE" if is_bike else road.lane_type,
-                        speed_limit_mph=speed, road=road.index, direction=direction,
-                        lane_index=k, piece=piece_no, sample_start=int(a if direction > 0 else b - 1),
-                        left_boundary=lb, right_boundary=rb, boundary_kind=(lkind, rkind), is_bike=is_bike,
+                        polyline=poly,
+                        lane_type="LANE_BIKE_LANE" if is_bike else road.lane_type,
+                        speed_limit_mph=speed,
+                        road=road.index,
+                        direction=direction,
+                        lane_index=k,
+                        piece=piece_no,
+                        sample_start=int(a if direction > 0 else b - 1),
+                        left_boundary=lb,
+                        right_boundary=rb,
+                        boundary_kind=(lkind, rkind),
+                        is_bike=is_bike,
                     )
                     row.append(len(self.lanes))
                     self.lanes.append(rec)
@@ -544,7 +632,9 @@ class _Builder:
             u_b = rng.uniform(20.0, length - 20.0)
             depth = rng.uniform(1.0, 3.0)
             w = abs(road.edge_offset(1)) + abs(road.edge_offset(-1))
-            centre = road.points(np.array([u_b]), np.array([0.5 * (road.edge_offset(1) + road.edge_offset(-1))]))[0]
+            centre = road.points(
+                np.array([u_b]), np.array([0.5 * (road.edge_offset(1) + road.edge_offset(-1))])
+            )[0]
             theta = float(np.interp(u_b, np.arange(road.heading.shape[0]) * road.step, road.heading))
             self.bumps.append((road.index, float(u_b), float(depth), rectangle(centre, theta, depth, w)))
         for direction in (1, -1):
@@ -564,8 +654,12 @@ class _Builder:
             if accepted:
                 sel = np.asarray(accepted)
                 u_sel = np.concatenate([u_d[sel], u_d[sel]])
-                off = np.concatenate([edge + sign * 0.5 * depths[sel],
-                                      np.full(sel.size, edge + sign * (road.sidewalk_offset + 5.0))])
+                off = np.concatenate(
+                    [
+                        edge + sign * 0.5 * depths[sel],
+                        np.full(sel.size, edge + sign * (road.sidewalk_offset + 5.0)),
+                    ]
+                )
                 pts = road.points(u_sel, off)
                 theta = np.interp(u_d[sel], np.arange(road.heading.shape[0]) * road.step, road.heading)
                 for k in range(sel.size):
@@ -592,8 +686,13 @@ class _Builder:
         self.crosswalks.append(road.points(u, off))
 
     # ----- junctions -------------------------------------------------------------------------
-    def _junction(self, center: Float64Array, arm_specs: list[tuple[dict, float, int, bool]],
-                  control: str, lengths: Sequence[float | None]) -> JunctionRec:
+    def _junction(
+        self,
+        center: Float64Array,
+        arm_specs: list[tuple[dict, float, int, bool]],
+        control: str,
+        lengths: Sequence[float | None],
+    ) -> JunctionRec:
         """Create a junction and the roads of its arms.
 
         Args:
@@ -615,11 +714,23 @@ class _Builder:
                 sin = abs(np.sin(angle_b - angle))
                 if sin > 0.5:
                     need = max(need, half[b] / sin + half[a] * abs(np.cos(angle_b - angle)) / sin)
-            crosswalk = control != CONTROL_NONE and spec["kind"] != "freeway" and rng.random() < cfg.crosswalk_prob
+            crosswalk = (
+                control != CONTROL_NONE and spec["kind"] != "freeway" and rng.random() < cfg.crosswalk_prob
+            )
             depth = self._uniform(cfg.crosswalk_depth_m)
             setback = need + corner + (depth + 2.0 if crosswalk else 0.5)
-            arms.append(ArmRec(road=-1, at_start=True, angle=float(angle), setback=float(setback), group=group,
-                               major=major, crosswalk=crosswalk, crosswalk_depth=depth))
+            arms.append(
+                ArmRec(
+                    road=-1,
+                    at_start=True,
+                    angle=float(angle),
+                    setback=float(setback),
+                    group=group,
+                    major=major,
+                    crosswalk=crosswalk,
+                    crosswalk_depth=depth,
+                )
+            )
         junction = JunctionRec(center=np.asarray(center, dtype=np.float64), arms=arms, control=control)
         index = len(self.junctions)
         self.junctions.append(junction)
@@ -692,18 +803,26 @@ class _Builder:
             return
         p0, p1 = np.array(starts), np.array(ends)
         chord = np.hypot(*(p1 - p0).T)
-        turn_mag = np.abs(wrap_angle(np.arctan2(np.array(dirs1)[:, 1], np.array(dirs1)[:, 0])
-                                     - np.arctan2(np.array(dirs0)[:, 1], np.array(dirs0)[:, 0])))
+        turn_mag = np.abs(
+            wrap_angle(
+                np.arctan2(np.array(dirs1)[:, 1], np.array(dirs1)[:, 0])
+                - np.arctan2(np.array(dirs0)[:, 1], np.array(dirs0)[:, 0])
+            )
+        )
         scale = chord * (1.0 + 0.15 * turn_mag / (0.5 * np.pi))
         dense = hermite(p0, np.array(dirs0), p1, np.array(dirs1), scale, _CONNECTOR_SAMPLES)
         points, offsets = resample_many(dense, self.step, min_points=3)
         for c, (lane_in, lane_out, a, b, movement, is_bike) in enumerate(meta):
             src, dst = self.lanes[lane_in], self.lanes[lane_out]
             rec = LaneRec(
-                polyline=points[offsets[c]:offsets[c + 1]],
+                polyline=points[offsets[c] : offsets[c + 1]],
                 lane_type="LANE_BIKE_LANE" if is_bike else src.lane_type,
                 speed_limit_mph=min(src.speed_limit_mph, dst.speed_limit_mph),
-                junction=jindex, movement=movement, from_arm=a, to_arm=b, is_bike=is_bike,
+                junction=jindex,
+                movement=movement,
+                from_arm=a,
+                to_arm=b,
+                is_bike=is_bike,
                 lane_index=src.lane_index,
             )
             src.exits.append(len(self.lanes))
@@ -752,8 +871,11 @@ class _Builder:
             elif control == CONTROL_ALL_STOP:
                 rec.control = CTRL_STOP
             elif control == CONTROL_MINOR_STOP:
-                rec.control = CTRL_YIELD if (arm.major and rec.movement == LEFT) else (
-                    CTRL_NONE if arm.major else CTRL_STOP_MINOR)
+                rec.control = (
+                    CTRL_YIELD
+                    if (arm.major and rec.movement == LEFT)
+                    else (CTRL_NONE if arm.major else CTRL_STOP_MINOR)
+                )
         # Stop signs on the approaches that must stop.
         if control in (CONTROL_ALL_STOP, CONTROL_MINOR_STOP):
             for arm in junction.arms:
@@ -770,7 +892,9 @@ class _Builder:
         if control != CONTROL_SIGNAL:
             return
         # Signal timing; light states over the simulated steps.
-        junction.protected_left = len(junction.arms) == 4 and bool(rng.random() < self.cfg.protected_left_prob)
+        junction.protected_left = len(junction.arms) == 4 and bool(
+            rng.random() < self.cfg.protected_left_prob
+        )
         junction.left_s = float(rng.uniform(6.0, 10.0)) if junction.protected_left else 0.0
         junction.green_s = (float(rng.uniform(15.0, 35.0)), float(rng.uniform(12.0, 28.0)))
         junction.yellow_s = float(rng.uniform(3.0, 4.0))
@@ -804,8 +928,15 @@ class _Builder:
                 raw[arrow_end] = "LANE_STATE_ARROW_CAUTION"
                 raw[code == 1] = "LANE_STATE_ARROW_STOP"
             rec.signal = len(self.signals)
-            self.signals.append(SignalRec(lane=k, stop_point=rec.polyline[0].copy(), code=code,
-                                          permissive=permissive, raw=raw.astype(str)))
+            self.signals.append(
+                SignalRec(
+                    lane=k,
+                    stop_point=rec.polyline[0].copy(),
+                    code=code,
+                    permissive=permissive,
+                    raw=raw.astype(str),
+                )
+            )
 
     def _walk_permission(self, junction: JunctionRec, arm: ArmRec) -> np.ndarray | None:
         """(S,) walk signal for crossing ``arm`` at a signalised junction; None elsewhere."""
@@ -874,8 +1005,12 @@ class _Builder:
                     lat = np.linspace(start_side, end_side, lat_n)
                     u_out = np.arange(u_c, u_c + away * tail, away * step)[1:]
                     u = np.concatenate([u_in, np.full(lat.shape, u_c), u_out])
-                    off = np.concatenate([np.full(u_in.shape, start_side), lat, np.full(u_out.shape, end_side)])
-                    frames.append((u, off, (int(u_in.shape[0]), int(u_in.shape[0] + lat_n - 1)), walk, "crossing"))
+                    off = np.concatenate(
+                        [np.full(u_in.shape, start_side), lat, np.full(u_out.shape, end_side)]
+                    )
+                    frames.append(
+                        (u, off, (int(u_in.shape[0]), int(u_in.shape[0] + lat_n - 1)), walk, "crossing")
+                    )
             # Jaywalking lines (used only by the jaywalking event).
             for _ in range(2):
                 u_j = rng.uniform(15.0, max(16.0, length - 15.0))
@@ -899,7 +1034,7 @@ class _Builder:
         smooth = smooth_ragged(np.concatenate(all_points), offsets, _PED_CORNER_SIGMA_M / step)
         even, new_off, cum, spacing = resample_ragged(smooth, offsets, step)
         for c, (_, _, (a, b), walk, kind) in enumerate(all_frames):
-            path = even[new_off[c]:new_off[c + 1]]
+            path = even[new_off[c] : new_off[c + 1]]
             wait, span = -1, (0.0, 0.0)
             if kind != "sidewalk":
                 sa, sb = cum[offsets[c] + a], cum[offsets[c] + b]
@@ -929,11 +1064,15 @@ class _Builder:
         dense = hermite(p0, np.array(d0s), p1, np.array(d1s), chord, _CONNECTOR_SAMPLES)
         points, offsets = resample_many(dense, self.step)
         for c in range(len(order)):
-            self.edges.append(("ROAD_EDGE_BOUNDARY", points[offsets[c]:offsets[c + 1]]))
+            self.edges.append(("ROAD_EDGE_BOUNDARY", points[offsets[c] : offsets[c + 1]]))
         for arm in junction.arms:
             if arm.crosswalk:
                 road = self.roads[arm.road]
-                u_c = -(1.0 + 0.5 * arm.crosswalk_depth) if arm.at_start else road.length + 1.0 + 0.5 * arm.crosswalk_depth
+                u_c = (
+                    -(1.0 + 0.5 * arm.crosswalk_depth)
+                    if arm.at_start
+                    else road.length + 1.0 + 0.5 * arm.crosswalk_depth
+                )
                 self._crosswalk(road, u_c, arm.crosswalk_depth)
 
     # ----- layouts ---------------------------------------------------------------------------
@@ -945,37 +1084,71 @@ class _Builder:
         if layout in ("intersection4", "intersection3", "corridor"):
             four = layout != "intersection3"
             p_signal = cfg.signal_prob_4way if four else cfg.signal_prob_3way
-            control = CONTROL_SIGNAL if rng.random() < p_signal else (CONTROL_ALL_STOP if four else CONTROL_MINOR_STOP)
+            control = (
+                CONTROL_SIGNAL
+                if rng.random() < p_signal
+                else (CONTROL_ALL_STOP if four else CONTROL_MINOR_STOP)
+            )
             main, cross = self._road_spec("main"), self._road_spec("minor" if rng.random() < 0.6 else "main")
             jitter = np.radians(rng.uniform(-12.0, 12.0, size=2))
             main_angles = [0.0, np.pi + jitter[0] * 0.3]
             cross_angles = [0.5 * np.pi + jitter[0], 1.5 * np.pi + jitter[1]]
             if layout == "intersection4":
-                specs = [(main, main_angles[0], 0, True), (cross, cross_angles[0], 1, False),
-                         (dict(main), main_angles[1], 0, True), (dict(cross), cross_angles[1], 1, False)]
+                specs = [
+                    (main, main_angles[0], 0, True),
+                    (cross, cross_angles[0], 1, False),
+                    (dict(main), main_angles[1], 0, True),
+                    (dict(cross), cross_angles[1], 1, False),
+                ]
                 lengths = [self._uniform(cfg.arm_length_m) for _ in specs]
                 self._junction(np.zeros(2), specs, control, lengths)
             elif layout == "intersection3":
                 stem = cross_angles[0] if rng.random() < 0.5 else cross_angles[1]
-                specs = [(main, main_angles[0], 0, True), (cross, stem, 1, False), (dict(main), main_angles[1], 0, True)]
+                specs = [
+                    (main, main_angles[0], 0, True),
+                    (cross, stem, 1, False),
+                    (dict(main), main_angles[1], 0, True),
+                ]
                 lengths = [self._uniform(cfg.arm_length_m) for _ in specs]
                 self._junction(np.zeros(2), specs, control, lengths)
             else:
                 spacing = self._uniform(cfg.corridor_spacing_m)
-                specs1 = [(main, np.pi, 0, True), (cross, cross_angles[0], 1, False), (dict(main), 0.0, 0, True),
-                          (dict(cross), cross_angles[1], 1, False)]
-                j1 = self._junction(np.zeros(2), specs1, control,
-                                    [self._uniform(cfg.arm_length_m), self._uniform(cfg.arm_length_m), None,
-                                     self._uniform(cfg.arm_length_m)])
+                specs1 = [
+                    (main, np.pi, 0, True),
+                    (cross, cross_angles[0], 1, False),
+                    (dict(main), 0.0, 0, True),
+                    (dict(cross), cross_angles[1], 1, False),
+                ]
+                j1 = self._junction(
+                    np.zeros(2),
+                    specs1,
+                    control,
+                    [
+                        self._uniform(cfg.arm_length_m),
+                        self._uniform(cfg.arm_length_m),
+                        None,
+                        self._uniform(cfg.arm_length_m),
+                    ],
+                )
                 stem_angle = (0.5 * np.pi if rng.random() < 0.5 else 1.5 * np.pi) + jitter[1] * 0.5
                 minor = self._road_spec("minor")
                 control2 = CONTROL_MINOR_STOP if rng.random() < 0.7 else CONTROL_SIGNAL
-                specs2 = [(dict(main), np.pi, 0, True), (minor, stem_angle, 1, False), (dict(main), 0.0, 0, True)]
-                j2 = self._junction(np.array([spacing, 0.0]), specs2, control2,
-                                    [None, self._uniform(cfg.arm_length_m), self._uniform(cfg.arm_length_m)])
+                specs2 = [
+                    (dict(main), np.pi, 0, True),
+                    (minor, stem_angle, 1, False),
+                    (dict(main), 0.0, 0, True),
+                ]
+                j2 = self._junction(
+                    np.array([spacing, 0.0]),
+                    specs2,
+                    control2,
+                    [None, self._uniform(cfg.arm_length_m), self._uniform(cfg.arm_length_m)],
+                )
                 start = j1.center + j1.arms[2].setback * unit(0.0)
                 stop = j2.center - j2.arms[0].setback * unit(0.0)
-                road = self._add_road(dict(main), start, 0.0, float(np.hypot(*(stop - start))), np.zeros((0, 3)))
+                road = self._add_road(
+                    dict(main), start, 0.0, float(np.hypot(*(stop - start))), np.zeros((0, 3))
+                )
                 road.start_junction, road.end_junction = 0, 1
                 j1.arms[2].road, j1.arms[2].at_start = road.index, True
                 j2.arms[0].road, j2.arms[0].at_start = road.index, False
@@ -986,7 +1159,9 @@ class _Builder:
             if rng.random() < max(cfg.bend_prob, 0.6):
                 n_b = int(rng.integers(1, 3))
                 edges_ = np.sort(rng.uniform(0.1 * length, 0.9 * length, size=2 * n_b)).reshape(n_b, 2)
-                turns = np.radians(rng.uniform(10.0, cfg.max_bend_deg, size=n_b)) * rng.choice([-1.0, 1.0], size=n_b)
+                turns = np.radians(rng.uniform(10.0, cfg.max_bend_deg, size=n_b)) * rng.choice(
+                    [-1.0, 1.0], size=n_b
+                )
                 radius = cfg.min_freeway_radius_m if layout == "freeway" else cfg.min_curve_radius_m
                 spans = np.maximum(edges_[:, 1] - edges_[:, 0], np.abs(turns) * radius * 1.5)
                 if layout == "freeway":
@@ -1008,12 +1183,24 @@ class _Builder:
         self._ped_paths()
         parking = np.concatenate(self.parking) if self.parking else np.zeros((0, 3))
         return SynthMap(
-            layout=layout, control=control, roads=self.roads, lanes=self.lanes, junctions=self.junctions,
-            signals=self.signals, road_lines=self.lines, road_edges=self.edges, stop_signs=self.stop_signs,
-            crosswalks=self.crosswalks, speed_bumps=self.bumps, driveways=self.driveways, parking=parking,
-            ped_paths=self.ped_paths, rotation=float(rng.uniform(-np.pi, np.pi)),
+            layout=layout,
+            control=control,
+            roads=self.roads,
+            lanes=self.lanes,
+            junctions=self.junctions,
+            signals=self.signals,
+            road_lines=self.lines,
+            road_edges=self.edges,
+            stop_signs=self.stop_signs,
+            crosswalks=self.crosswalks,
+            speed_bumps=self.bumps,
+            driveways=self.driveways,
+            parking=parking,
+            ped_paths=self.ped_paths,
+            rotation=float(rng.uniform(-np.pi, np.pi)),
             translation=rng.uniform(-cfg.max_offset_m, cfg.max_offset_m, size=2),
-            grade=rng.uniform(-cfg.max_grade, cfg.max_grade, size=2), z0=float(rng.uniform(-20.0, 80.0)),
+            grade=rng.uniform(-cfg.max_grade, cfg.max_grade, size=2),
+            z0=float(rng.uniform(-20.0, 80.0)),
             id_base=int(rng.integers(1, 400)),
         )
 
@@ -1025,8 +1212,12 @@ def _phase_table(junction: JunctionRec, t: Float64Array) -> tuple[np.ndarray, np
     """
     bounds = []
     for g in (0, 1):
-        bounds += [(g, 0, junction.left_s), (g, 1, junction.green_s[g]),
-                   (g, 2, junction.yellow_s), (g, 3, junction.all_red_s)]
+        bounds += [
+            (g, 0, junction.left_s),
+            (g, 1, junction.green_s[g]),
+            (g, 2, junction.yellow_s),
+            (g, 3, junction.all_red_s),
+        ]
     ends = np.cumsum([b[2] for b in bounds])
     idx = np.minimum(np.searchsorted(ends, t, side="right"), len(bounds) - 1)
     group = np.array([b[0] for b in bounds])[idx]

@@ -52,8 +52,15 @@ def _ar1(rng: np.random.Generator, shape: tuple[int, ...], rho: float, sigma: fl
     return out
 
 
-def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Generator, config: SynthConfig,
-            seed: int, index: int) -> Scenario:
+def observe(
+    smap: SynthMap,
+    pop: Population,
+    sim: SimResult,
+    rng: np.random.Generator,
+    config: SynthConfig,
+    seed: int,
+    index: int,
+) -> Scenario:
     """Build the scenario the SDC would have logged."""
     scfg, sel = config.sensor, config.selection
     agents = pop.agents
@@ -70,7 +77,9 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     lengths = rng.geometric(1.0 / max(scfg.dropout_steps, 1.0), (n, _MAX_DROPOUTS))
     t = np.arange(steps)
     active = np.arange(_MAX_DROPOUTS)[None, :] < n_drop[:, None]
-    occluded = (active[..., None] & (t >= starts[..., None]) & (t < (starts + lengths)[..., None])).any(axis=1)
+    occluded = (active[..., None] & (t >= starts[..., None]) & (t < (starts + lengths)[..., None])).any(
+        axis=1
+    )
     visible &= ~occluded
     visible[sdc] = True
     seen = np.flatnonzero(visible.any(axis=1))
@@ -96,11 +105,18 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     scale = np.maximum(np.minimum(np.maximum(clean_speed / _FULL_NOISE_SPEED, 0.0), 1.0), floor[:, None])
     vru = obj != VEHICLE
     type_scale = np.where(vru, scfg.pedestrian_noise_scale, 1.0)[:, None, None]
-    white = rng.normal(0.0, scfg.position_noise_m, (na, steps, 2)) if scfg.position_noise_m > 0 else np.zeros((na, steps, 2))
+    white = (
+        rng.normal(0.0, scfg.position_noise_m, (na, steps, 2))
+        if scfg.position_noise_m > 0
+        else np.zeros((na, steps, 2))
+    )
     drift = np.stack([_ar1(rng, (na, steps), _DRIFT_RHO, scfg.position_drift_m) for _ in range(2)], axis=-1)
     xy_obs = xy + scale[..., None] * type_scale * (white + drift)
-    h_sigma = np.where(obj == PEDESTRIAN, scfg.pedestrian_heading_noise_rad,
-                       np.where(obj == CYCLIST, 3.0 * scfg.heading_noise_rad, scfg.heading_noise_rad))
+    h_sigma = np.where(
+        obj == PEDESTRIAN,
+        scfg.pedestrian_heading_noise_rad,
+        np.where(obj == CYCLIST, 3.0 * scfg.heading_noise_rad, scfg.heading_noise_rad),
+    )
     h_noise = _ar1(rng, (na, steps), _HEADING_RHO, 1.0) * h_sigma[:, None]
     h_scale = scale
     heading_obs = wrap_angle(heading + h_scale * h_noise)
@@ -119,8 +135,11 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     vel[fwd] = fwd_val[fwd]
 
     base_size = np.stack([agents.length[rows], agents.width[rows], agents.height[rows]], axis=-1)
-    size = base_size[:, None, :] + rng.normal(0.0, scfg.size_noise_m, (na, steps, 3)) * scale[..., None] if scfg.size_noise_m > 0 \
+    size = (
+        base_size[:, None, :] + rng.normal(0.0, scfg.size_noise_m, (na, steps, 3)) * scale[..., None]
+        if scfg.size_noise_m > 0
         else np.broadcast_to(base_size[:, None, :], (na, steps, 3)).copy()
+    )
     size = np.maximum(size, 0.2)
 
     # ----- global frame -----------------------------------------------------------------------
@@ -143,7 +162,10 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     tracks = Tracks(
         ids=np.array([str(i) for i in ids]).astype(str),
         object_types=np.array([TYPE_NAMES[int(k)] for k in obj[order]]).astype(str),
-        position=position[order], heading=heading_g[order], velocity=velocity[order], size=size[order],
+        position=position[order],
+        heading=heading_g[order],
+        velocity=velocity[order],
+        size=size[order],
         valid=valid[order],
     )
     row_of_sim = {int(r): k for k, r in enumerate(sim_row)}
@@ -157,7 +179,7 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
     unknown = rng.random(len(smap.signals)) < scfg.signal_unknown_prob
     flicker = rng.random((len(smap.signals), steps)) < scfg.signal_flicker_prob
     for k, sig in enumerate(smap.signals):
-        states = sig.raw[warm:warm + steps].astype(object)
+        states = sig.raw[warm : warm + steps].astype(object)
         states[flicker[k]] = "LANE_STATE_UNKNOWN"
         if unknown[k]:
             states[:] = "LANE_STATE_UNKNOWN"
@@ -181,15 +203,25 @@ def observe(smap: SynthMap, pop: Population, sim: SimResult, rng: np.random.Gene
         "synth_events": events,
     }
     return Scenario(
-        scenario_id=scenario_id_for(seed, index), dataset=SYNTH_DATASET, version=config.version,
-        timestamps=np.arange(steps, dtype=np.float64) * STEP_SECONDS, current_time_index=cur, tracks=tracks, map=features,
-        traffic_lights=tuple(lights), sdc_index=sdc_index, tracks_to_predict=ttp,
-        tracks_to_predict_difficulty=difficulty, objects_of_interest=ooi, extra_metadata=extra,
+        scenario_id=scenario_id_for(seed, index),
+        dataset=SYNTH_DATASET,
+        version=config.version,
+        timestamps=np.arange(steps, dtype=np.float64) * STEP_SECONDS,
+        current_time_index=cur,
+        tracks=tracks,
+        map=features,
+        traffic_lights=tuple(lights),
+        sdc_index=sdc_index,
+        tracks_to_predict=ttp,
+        tracks_to_predict_difficulty=difficulty,
+        objects_of_interest=ooi,
+        extra_metadata=extra,
     )
 
 
-def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np.ndarray, warm: int,
-            steps: int) -> list[dict[str, Any]]:
+def _events(
+    pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np.ndarray, warm: int, steps: int
+) -> list[dict[str, Any]]:
     """Planted events whose agents are observed, with steps in the recorded window (-1: outside)."""
     out = []
     for ev in pop.agents.events:
@@ -230,8 +262,15 @@ def _events(pop: Population, sim: SimResult, row_of_sim: dict[int, int], ids: np
         else:
             rel_start = max(start - warm, 0)
             rel_end = min(max(end, start) - warm, steps - 1)
-        out.append({"type": ev.kind, "track_ids": [str(ids[r]) for r in rows], "start_step": int(rel_start),
-                    "end_step": int(rel_end), "track_rows": rows})
+        out.append(
+            {
+                "type": ev.kind,
+                "track_ids": [str(ids[r]) for r in rows],
+                "start_step": int(rel_start),
+                "end_step": int(rel_end),
+                "track_rows": rows,
+            }
+        )
     return out
 
 
@@ -271,8 +310,15 @@ def _motion(tracks: Tracks, cur: int) -> tuple[np.ndarray, Float64Array, Float64
     return moving, d, dh
 
 
-def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_rows: set[int], moving: np.ndarray,
-                       pair_dist: Float64Array, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _tracks_to_predict(
+    tracks: Tracks,
+    cur: int,
+    sel: SelectionConfig,
+    event_rows: set[int],
+    moving: np.ndarray,
+    pair_dist: Float64Array,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
     """Up to ``max_tracks_to_predict`` focal rows, chosen the WOMD way.
 
     Candidates are pedestrians, cyclists and vehicles valid at the current step with enough
@@ -282,8 +328,12 @@ def _tracks_to_predict(tracks: Tracks, cur: int, sel: SelectionConfig, event_row
     """
     valid = tracks.valid
     focal_type = np.isin(tracks.object_types, ("VEHICLE", "PEDESTRIAN", "CYCLIST"))
-    cand = focal_type & valid[:, cur] & (valid[:, : cur + 1].sum(axis=1) >= sel.min_history_valid) & (
-        valid[:, cur + 1:].sum(axis=1) >= sel.min_future_valid)
+    cand = (
+        focal_type
+        & valid[:, cur]
+        & (valid[:, : cur + 1].sum(axis=1) >= sel.min_history_valid)
+        & (valid[:, cur + 1 :].sum(axis=1) >= sel.min_future_valid)
+    )
     interacting = pair_dist.min(axis=1) < sel.interaction_radius_m
     weight = np.ones(valid.shape[0])
     weight *= np.where(moving, sel.moving_weight, 1.0)
@@ -319,8 +369,9 @@ def _constant_velocity_miss(tracks: Tracks, rows: np.ndarray, cur: int) -> Float
     return np.sqrt((miss * miss).sum(axis=-1))
 
 
-def _objects_of_interest(tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array, pair_dh: Float64Array,
-                         sel: SelectionConfig) -> tuple[str, ...]:
+def _objects_of_interest(
+    tracks: Tracks, moving: np.ndarray, pair_dist: Float64Array, pair_dh: Float64Array, sel: SelectionConfig
+) -> tuple[str, ...]:
     """An interacting pair (as WOMD names one).
 
     The two moving tracks that come closest, within a quarter of the interaction radius, while heading in

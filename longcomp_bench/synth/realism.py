@@ -20,7 +20,9 @@ from longcomp_bench.io.scenario import STEP_SECONDS, Scenario
 FOCAL: Final = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
 SPEED_QUANTILES: Final = (0.1, 0.25, 0.5, 0.75, 0.9, 0.99)
 MOTION_QUANTILES: Final = (0.5, 0.9, 0.99)
-STATIONARY_M: Final = 1.0  # a track moving less than this between its first and last valid state is stationary
+STATIONARY_M: Final = (
+    1.0  # a track moving less than this between its first and last valid state is stationary
+)
 MOVING_MPS: Final = 2.0  # acceleration and yaw rate are measured on vehicle steps faster than this
 MAP_KINDS: Final = ("lane", "road_line", "road_edge", "stop_sign", "crosswalk", "speed_bump", "driveway")
 
@@ -76,7 +78,9 @@ def summarize(scenarios: Iterable[Scenario]) -> dict[str, float]:
         out[f"share.{kind}"] = type_count[kind] / focal_total
         values = np.concatenate(speeds[kind]) if speeds[kind] else np.zeros(0)
         for q in SPEED_QUANTILES:
-            out[f"speed.{kind}.q{int(q * 100)}"] = float(np.quantile(values, q)) if values.size else float("nan")
+            out[f"speed.{kind}.q{int(q * 100)}"] = (
+                float(np.quantile(values, q)) if values.size else float("nan")
+            )
         out[f"stationary.{kind}"] = stationary[kind] / type_count[kind] if type_count[kind] else float("nan")
     for name, parts in (("accel", accel), ("yaw_rate", yaw)):
         values = np.concatenate(parts) if parts else np.zeros(0)
@@ -92,8 +96,10 @@ def markdown_table(columns: dict[str, dict[str, float]]) -> str:
     """A Markdown table with one row per statistic and one column per named summary."""
     names = list(columns)
     keys = [k for k in next(iter(columns.values())) if k != "scenarios"]
-    lines = ["| statistic | " + " | ".join(f"{n} ({int(columns[n]['scenarios'])} scen.)" for n in names) + " |",
-             "|---|" + "---|" * len(names)]
+    lines = [
+        "| statistic | " + " | ".join(f"{n} ({int(columns[n]['scenarios'])} scen.)" for n in names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
     for key in keys:
         cells = []
         for n in names:

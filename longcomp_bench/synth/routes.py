@@ -103,7 +103,9 @@ class RouteTable:
         return np.repeat(np.arange(self.num_routes), np.diff(self.offsets)) * ROUTE_KEY_M + self.s
 
 
-def enumerate_paths(smap: SynthMap, turn_weights: tuple[float, float, float]) -> list[tuple[tuple[int, ...], float]]:
+def enumerate_paths(
+    smap: SynthMap, turn_weights: tuple[float, float, float]
+) -> list[tuple[tuple[int, ...], float]]:
     """Every lane path from a source lane (no entries) to a sink (no exits), with its probability.
 
     At a lane with several exits the next lane is chosen with probability proportional to
@@ -111,8 +113,9 @@ def enumerate_paths(smap: SynthMap, turn_weights: tuple[float, float, float]) ->
     """
     lanes = smap.lanes
     out: list[tuple[tuple[int, ...], float]] = []
-    stack: list[tuple[tuple[int, ...], float]] = [((k,), 1.0) for k, rec in enumerate(lanes)
-                                                   if not rec.entries and rec.junction < 0]
+    stack: list[tuple[tuple[int, ...], float]] = [
+        ((k,), 1.0) for k, rec in enumerate(lanes) if not rec.entries and rec.junction < 0
+    ]
     while stack:
         path, prob = stack.pop()
         exits = lanes[path[-1]].exits
@@ -137,7 +140,9 @@ def connector_index(smap: SynthMap) -> dict[int, int]:
     return out
 
 
-def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> tuple[RouteTable, np.ndarray, np.ndarray]:
+def build_routes(
+    smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int
+) -> tuple[RouteTable, np.ndarray, np.ndarray]:
     """Flatten routes and attach speed profiles and controls.
 
     Args:
@@ -171,7 +176,9 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
         else:
             assert spec.points is not None
             pts = spec.points
-            lane_of = spec.point_lane if spec.point_lane is not None else np.full(pts.shape[0], -1, dtype=np.int64)
+            lane_of = (
+                spec.point_lane if spec.point_lane is not None else np.full(pts.shape[0], -1, dtype=np.int64)
+            )
             wait_idx[r] = spec.wait_index
             limits[r] = spec.speed_limit_mps
             if spec.walk is not None:
@@ -300,10 +307,27 @@ def build_routes(smap: SynthMap, specs: list[RouteSpec], num_sim_steps: int) -> 
     length = s[offsets[1:] - 1] - EXTENSION_M
     ped_code = np.stack(ped_rows) if ped_rows else np.zeros((0, num_sim_steps), dtype=np.int8)
     table = RouteTable(
-        offsets=offsets, xy=xy, s=s, heading=heading, seg_len=seg, lane=lane, lanepos=lanepos, road=road,
-        sample=sample, vlim=vlim, vallow=vallow, lane_off=lane_off, lane_seq=lane_seq, lane_s0=lane_s0,
-        lane_s1=lane_s1, ctrl_s=ctrl_s, ctrl_end=ctrl_end, ctrl_kind=ctrl_kind, ctrl_signal=ctrl_signal,
-        ctrl_conn=ctrl_conn, length=length,
+        offsets=offsets,
+        xy=xy,
+        s=s,
+        heading=heading,
+        seg_len=seg,
+        lane=lane,
+        lanepos=lanepos,
+        road=road,
+        sample=sample,
+        vlim=vlim,
+        vallow=vallow,
+        lane_off=lane_off,
+        lane_seq=lane_seq,
+        lane_s0=lane_s0,
+        lane_s1=lane_s1,
+        ctrl_s=ctrl_s,
+        ctrl_end=ctrl_end,
+        ctrl_kind=ctrl_kind,
+        ctrl_signal=ctrl_signal,
+        ctrl_conn=ctrl_conn,
+        length=length,
     )
     return table, ped_code, ped_index
 
@@ -312,5 +336,9 @@ def ped_route_spec(path: PedPath, start: int = 0) -> RouteSpec:
     """Route spec of a pedestrian path, optionally starting at point ``start``."""
     pts = path.points[start:]
     wait = path.wait_index - start if path.wait_index >= start else -1
-    return RouteSpec(points=pts, wait_index=wait if wait > 0 else -1, walk=path.walk if wait > 0 else None,
-                     speed_limit_mps=3.0)
+    return RouteSpec(
+        points=pts,
+        wait_index=wait if wait > 0 else -1,
+        walk=path.walk if wait > 0 else None,
+        speed_limit_mps=3.0,
+    )

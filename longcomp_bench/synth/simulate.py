@@ -59,7 +59,9 @@ _PAIR_MARGIN_M: Final = 25.0  # m, prefilter radius beyond the perception range 
 _CELL_SLACK_M: Final = 1.0  # m, perception cells are this much wider than the candidate radius
 _CELL_OFFSET: Final = 1 << 19  # keeps cell indices positive (maps span far less than 2^19 cells)
 _CELL_KEY: Final = 1 << 20  # separates cell rows and scenarios in the flat cell key
-_NEIGHBOUR_KEYS: Final = np.array([dx * _CELL_KEY + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+_NEIGHBOUR_KEYS: Final = np.array(
+    [dx * _CELL_KEY + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64
+)
 _MAX_ADVANCE: Final = 16  # route points an agent can pass in one step
 _X, _Y, _S, _SEG, _H = range(5)  # columns of the packed route point table
 _LC_MIN_SPEED: Final = 3.0  # m/s, no lane change below this speed
@@ -145,7 +147,9 @@ def _block_routes(pops: list[Population], total_steps: int) -> _Routes:
     sig_off = np.cumsum([0] + [p.signal_code.shape[0] for p in pops])
     lane_off = np.cumsum([0] + [int(p.routes.lane.max(initial=-1)) + 1 for p in pops])
     r = [p.routes for p in pops]
-    owner = np.concatenate([np.repeat(np.arange(t.num_routes) + rt_off[b], np.diff(t.offsets)) for b, t in enumerate(r)])
+    owner = np.concatenate(
+        [np.repeat(np.arange(t.num_routes) + rt_off[b], np.diff(t.offsets)) for b, t in enumerate(r)]
+    )
     s = np.concatenate([t.s for t in r])
     nb = len(pops)
     cmax = max(max(p.conflicts.shape[0] for p in pops), 1)
@@ -158,8 +162,14 @@ def _block_routes(pops: list[Population], total_steps: int) -> _Routes:
         conn_left[b, :n] = p.conn_movement == LEFT
         conn_major[b, :n] = p.conn_major
     return _Routes(
-        pts=np.column_stack([np.concatenate([t.xy for t in r]), s, np.concatenate([t.seg_len for t in r]),
-                             np.concatenate([t.heading for t in r])]),
+        pts=np.column_stack(
+            [
+                np.concatenate([t.xy for t in r]),
+                s,
+                np.concatenate([t.seg_len for t in r]),
+                np.concatenate([t.heading for t in r]),
+            ]
+        ),
         lane=np.concatenate([np.where(t.lane >= 0, t.lane + lane_off[b], -1) for b, t in enumerate(r)]),
         lanepos=np.concatenate([t.lanepos for t in r]),
         vlim=np.concatenate([t.vlim for t in r]),
@@ -177,11 +187,21 @@ def _block_routes(pops: list[Population], total_steps: int) -> _Routes:
         c_end=np.concatenate([t.ctrl_end for t in r]),
         c_kind=np.concatenate([t.ctrl_kind for t in r]),
         c_conn=np.concatenate([t.ctrl_conn for t in r]),
-        c_sig=np.concatenate([np.where(t.ctrl_signal >= 0, t.ctrl_signal + sig_off[b], -1) for b, t in enumerate(r)]),
-        sig_code=np.concatenate([p.signal_code for p in pops] + [np.full((1, total_steps), 3, dtype=np.int8)]),
-        sig_perm=np.concatenate([p.signal_permissive for p in pops] + [np.zeros((1, total_steps), dtype=bool)]),
-        conflicts=conflicts, conn_left=conn_left, conn_major=conn_major, num_lanes=int(lane_off[-1]) + 1,
-        point_offset=pt_off[:-1], route_offset=rt_off[:-1],
+        c_sig=np.concatenate(
+            [np.where(t.ctrl_signal >= 0, t.ctrl_signal + sig_off[b], -1) for b, t in enumerate(r)]
+        ),
+        sig_code=np.concatenate(
+            [p.signal_code for p in pops] + [np.full((1, total_steps), 3, dtype=np.int8)]
+        ),
+        sig_perm=np.concatenate(
+            [p.signal_permissive for p in pops] + [np.zeros((1, total_steps), dtype=bool)]
+        ),
+        conflicts=conflicts,
+        conn_left=conn_left,
+        conn_major=conn_major,
+        num_lanes=int(lane_off[-1]) + 1,
+        point_offset=pt_off[:-1],
+        route_offset=rt_off[:-1],
     )
 
 
@@ -216,7 +236,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
 
     def cat_routes(name: str, offsets: np.ndarray) -> np.ndarray:
         vals = [getattr(a, name) for a in ag]
-        return np.concatenate([np.where(x >= 0, x + offsets[b], -1) for b, x in enumerate(vals)])[order].astype(np.int64)
+        return np.concatenate([np.where(x >= 0, x + offsets[b], -1) for b, x in enumerate(vals)])[
+            order
+        ].astype(np.int64)
 
     scn = scn_nat[order]
     local = (np.arange(n_all) - np.concatenate([[0], counts.cumsum()])[scn_nat])[order]
@@ -230,7 +252,12 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     s, v = cat("s")[F], cat("v")[F]
     a_max, b_comf = cat("a_max")[F], cat("b_comf")[F]
     headway, min_gap = cat("headway")[F], cat("min_gap")[F]
-    lat_scale, v_factor, v_abs, bias = cat("lat_scale")[F], cat("v_factor")[F], cat("v_abs")[F], cat("bias_d")[F]
+    lat_scale, v_factor, v_abs, bias = (
+        cat("lat_scale")[F],
+        cat("v_factor")[F],
+        cat("v_abs")[F],
+        cat("bias_d")[F],
+    )
     lc_route = cat_routes("lc_route", rt.route_offset)[F]
     lc_step, lc_deadline = cat("lc_step")[F], cat("lc_deadline")[F]
     lc_dur, lc_cut = cat("lc_duration")[F].copy(), cat("lc_cutin")[F].astype(bool)
@@ -251,8 +278,16 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     d_rows = np.flatnonzero(drives)
     # Scripted agents, (A - F, S)
     scripted_nat = np.flatnonzero(~fol_nat)
-    scr_xy = np.concatenate([a.scripted_xy[~a.follower] for a in ag]) if scripted_nat.size else np.zeros((0, total_steps, 2))
-    scr_h = np.concatenate([a.scripted_heading[~a.follower] for a in ag]) if scripted_nat.size else np.zeros((0, total_steps))
+    scr_xy = (
+        np.concatenate([a.scripted_xy[~a.follower] for a in ag])
+        if scripted_nat.size
+        else np.zeros((0, total_steps, 2))
+    )
+    scr_h = (
+        np.concatenate([a.scripted_heading[~a.follower] for a in ag])
+        if scripted_nat.size
+        else np.zeros((0, total_steps))
+    )
     scr_v = np.zeros(scr_xy.shape[:2])
     if scripted_nat.size and total_steps > 1:
         step = np.diff(scr_xy, axis=1)
@@ -383,7 +418,8 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             gx = pos[pair_j, 0] - pos[pair_i, 0]
             gy = pos[pair_j, 1] - pos[pair_i, 1]
             near = (gx * gx + gy * gy < (cone_range + _PAIR_MARGIN_M) ** 2) & (
-                gx * cos_h[pair_i] + gy * sin_h[pair_i] > -_PAIR_MARGIN_M)
+                gx * cos_h[pair_i] + gy * sin_h[pair_i] > -_PAIR_MARGIN_M
+            )
             cand_i, cand_j = pair_i[near], pair_j[near]
         if t % period == 0:
             cone_j = _perceive(cand_i, cand_j, pos, cos_h, sin_h, speed, length, width, vru, cone_range, nf)
@@ -399,7 +435,9 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             srel = np.abs(sin_h[jj] * ci - cos_h[jj] * si)
             gap = lon - 0.5 * (length[jj] * np.abs(crel) + width[jj] * srel) - 0.5 * f_len[seen]
             corridor = 0.5 * f_wid[seen] + 0.5 * (length[jj] * srel + width[jj] * np.abs(crel)) + 0.5
-            lat_pred = _predicted_lateral(lat, lon, sin_h[jj] * ci - cos_h[jj] * si, speed[jj], v[seen], vru[jj])
+            lat_pred = _predicted_lateral(
+                lat, lon, sin_h[jj] * ci - cos_h[jj] * si, speed[jj], v[seen], vru[jj]
+            )
             still = (gap > -0.5) & ((np.abs(lat) < corridor) | (np.abs(lat_pred) < corridor))
             cone_j[seen[~still]] = -1
             g_cone[seen[still]] = gap[still]
@@ -443,7 +481,12 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
         waiting = np.flatnonzero(at_curb & ~stop_ped & (dist < _CURB_CHECK_M))
         if waiting.size and d_rows.size:
             stop_ped[waiting] = _traffic_near(waiting, d_rows, f_scn, pos, cos_h, sin_h, v)
-        yielding = before & ~committed & ((is_sig & perm & (code == 3)) | (kind == CTRL_YIELD)) & (dist < _YIELD_RANGE_M)
+        yielding = (
+            before
+            & ~committed
+            & ((is_sig & perm & (code == 3)) | (kind == CTRL_YIELD))
+            & (dist < _YIELD_RANGE_M)
+        )
         sign = before & ((kind == CTRL_STOP) | (kind == CTRL_STOP_MINOR)) & ~ign_stop
         at_line = sign & (dist < _AT_LINE_M) & (v < _STOPPED_MPS)
         was_stopped |= at_line
@@ -456,8 +499,23 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             # Released at a stop sign or committed past a yield but not yet over the line: these
             # already claim their connector.
             claiming = inside | (approaching & (cleared | committed) & (dist < _CLAIM_RANGE_M))
-            blocked = _blocked(rt, check, ready, kind, conn, claiming, approaching, dist, v, must_prev, ready_since,
-                               f_local, f_scn, gap_acc, nb)
+            blocked = _blocked(
+                rt,
+                check,
+                ready,
+                kind,
+                conn,
+                claiming,
+                approaching,
+                dist,
+                v,
+                must_prev,
+                ready_since,
+                f_local,
+                f_scn,
+                gap_acc,
+                nb,
+            )
         cleared |= ready & ~blocked
         committed |= yielding & (~blocked & (dist < 2.0) | ~can_stop_hard)
         stop_yield = yielding & blocked & ~committed
@@ -498,9 +556,25 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
             lc_state[pending[late]] = 2
             cand, q = pending[~late], q[~late]
             if cand.size:
-                go, s_b, idx_b, d0 = _try_lane_change(rt, cand, q, w[cand], base_x[cand], base_y[cand], v,
-                                                      lc_route, lc_bb, lc_cut, f_len, s_in, srt_key, srt_lane,
-                                                      srt_agent, first_on, last_on)
+                go, s_b, idx_b, d0 = _try_lane_change(
+                    rt,
+                    cand,
+                    q,
+                    w[cand],
+                    base_x[cand],
+                    base_y[cand],
+                    v,
+                    lc_route,
+                    lc_bb,
+                    lc_cut,
+                    f_len,
+                    s_in,
+                    srt_key,
+                    srt_lane,
+                    srt_agent,
+                    first_on,
+                    last_on,
+                )
                 if go.size:
                     route[go] = lc_route[go]
                     s[go] = s_b
@@ -510,8 +584,13 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
                     lc_d0[go] = d0
                     lc_t0[go] = t
                     # Slow vehicles take longer, keeping the lateral speed a fraction of the forward speed.
-                    lc_dur[go] = np.maximum(lc_dur[go], np.minimum(
-                        1.5 * np.abs(d0) / (_LC_LATERAL_RATIO * np.maximum(v[go], 1.0)), _LC_MAX_DURATION_S))
+                    lc_dur[go] = np.maximum(
+                        lc_dur[go],
+                        np.minimum(
+                            1.5 * np.abs(d0) / (_LC_LATERAL_RATIO * np.maximum(v[go], 1.0)),
+                            _LC_MAX_DURATION_S,
+                        ),
+                    )
                     lc_state[go] = 1
                     lc_done_step[go] = t
                     ctrl_k[go] = 0
@@ -542,11 +621,22 @@ def simulate_block(pops: list[Population], config: SynthConfig) -> list[SimResul
     out = []
     start = 0
     for b in range(nb):
-        rows = inverse[start:start + counts[b]]
+        rows = inverse[start : start + counts[b]]
         start += counts[b]
-        out.append(SimResult(xy=rec_xy[rows], heading=wrap_angle(rec_h[rows]), s=rec_s[rows], lc_step=lc_all[rows], lc_duration=dur_all[rows],
-                             cross_step=cross_all[rows], cross_code=code_all[rows], stopped_before=stopped_all[rows],
-                             off_lane=rec_off[rows], alert_step=alert_all[rows]))
+        out.append(
+            SimResult(
+                xy=rec_xy[rows],
+                heading=wrap_angle(rec_h[rows]),
+                s=rec_s[rows],
+                lc_step=lc_all[rows],
+                lc_duration=dur_all[rows],
+                cross_step=cross_all[rows],
+                cross_code=code_all[rows],
+                stopped_before=stopped_all[rows],
+                off_lane=rec_off[rows],
+                alert_step=alert_all[rows],
+            )
+        )
     return out
 
 
@@ -596,8 +686,9 @@ class _Controls:
         self.sig[rows] = np.where(ok & (rt.c_sig[r, kk] >= 0), rt.c_sig[r, kk], rt.no_signal)
 
 
-def _grid_pairs(drivers: np.ndarray, members: np.ndarray, scn: np.ndarray, pos: np.ndarray,
-                radius: float) -> tuple[np.ndarray, np.ndarray]:
+def _grid_pairs(
+    drivers: np.ndarray, members: np.ndarray, scn: np.ndarray, pos: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(driver, member) pairs of the same scenario that may lie within ``radius`` of each other.
 
     Every such pair is returned (and some farther ones): agents are binned into square cells a
@@ -622,8 +713,14 @@ def _grid_pairs(drivers: np.ndarray, members: np.ndarray, scn: np.ndarray, pos: 
     return pair_i[keep], pair_j[keep]
 
 
-def _predicted_lateral(lat: np.ndarray, lon: np.ndarray, sin_rel: np.ndarray, speed_j: np.ndarray,
-                       speed_i: np.ndarray, vru_j: np.ndarray) -> np.ndarray:
+def _predicted_lateral(
+    lat: np.ndarray,
+    lon: np.ndarray,
+    sin_rel: np.ndarray,
+    speed_j: np.ndarray,
+    speed_i: np.ndarray,
+    vru_j: np.ndarray,
+) -> np.ndarray:
     """Lateral offset of a pedestrian or cyclist when the driver reaches it.
 
     At most ``_VRU_LOOKAHEAD_S`` ahead, so drivers slow for people about to step into their path; other road
@@ -633,9 +730,19 @@ def _predicted_lateral(lat: np.ndarray, lon: np.ndarray, sin_rel: np.ndarray, sp
     return np.where(vru_j, lat + speed_j * sin_rel * reach, lat)
 
 
-def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np.ndarray, sin_h: np.ndarray,
-              speed: np.ndarray, length: np.ndarray, width: np.ndarray, vru: np.ndarray, cone_range: float,
-              nf: int) -> np.ndarray:
+def _perceive(
+    cand_i: np.ndarray,
+    cand_j: np.ndarray,
+    pos: np.ndarray,
+    cos_h: np.ndarray,
+    sin_h: np.ndarray,
+    speed: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    vru: np.ndarray,
+    cone_range: float,
+    nf: int,
+) -> np.ndarray:
     """(F,) nearest obstacle in each driver's corridor ahead (-1 none), over candidate pairs.
 
     An obstacle is a same-direction road user, a pedestrian or cyclist in any direction, or
@@ -666,8 +773,12 @@ def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np
     corridor = 0.5 * width[ii] + half_lat + 0.3
     lat_pred = _predicted_lateral(lat, lon, sj * ci - cj * si, speed[jj], speed[ii], vru[jj])
     inside = (np.abs(lat) < corridor) | (np.abs(lat_pred) < corridor)
-    relevant = (gap > -0.5) & (lon < cone_range) & inside & (
-        (crel > _COS_SAME_DIRECTION) | vru[jj] | (lon < _EMERGENCY_RANGE_M))
+    relevant = (
+        (gap > -0.5)
+        & (lon < cone_range)
+        & inside
+        & ((crel > _COS_SAME_DIRECTION) | vru[jj] | (lon < _EMERGENCY_RANGE_M))
+    )
     ii, jj, gap = ii[relevant], jj[relevant], gap[relevant]
     if ii.size == 0:
         return out
@@ -679,8 +790,15 @@ def _perceive(cand_i: np.ndarray, cand_j: np.ndarray, pos: np.ndarray, cos_h: np
     return out
 
 
-def _traffic_near(peds: np.ndarray, drivers: np.ndarray, scn: np.ndarray, pos: np.ndarray, cos_h: np.ndarray,
-                  sin_h: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _traffic_near(
+    peds: np.ndarray,
+    drivers: np.ndarray,
+    scn: np.ndarray,
+    pos: np.ndarray,
+    cos_h: np.ndarray,
+    sin_h: np.ndarray,
+    v: np.ndarray,
+) -> np.ndarray:
     """(k,) whether each waiting pedestrian sees a vehicle too close to start crossing.
 
     A vehicle of the same scenario blocks when it is within ``_PED_CLEAR_M`` or when it drives
@@ -708,9 +826,23 @@ def _traffic_near(peds: np.ndarray, drivers: np.ndarray, scn: np.ndarray, pos: n
     return out
 
 
-def _blocked(rt: _Routes, check: np.ndarray, ready: np.ndarray, kind: np.ndarray, conn: np.ndarray,
-             inside: np.ndarray, approaching: np.ndarray, dist: np.ndarray, v: np.ndarray, must_prev: np.ndarray,
-             ready_since: np.ndarray, local: np.ndarray, scn: np.ndarray, gap_acc: np.ndarray, nb: int) -> np.ndarray:
+def _blocked(
+    rt: _Routes,
+    check: np.ndarray,
+    ready: np.ndarray,
+    kind: np.ndarray,
+    conn: np.ndarray,
+    inside: np.ndarray,
+    approaching: np.ndarray,
+    dist: np.ndarray,
+    v: np.ndarray,
+    must_prev: np.ndarray,
+    ready_since: np.ndarray,
+    local: np.ndarray,
+    scn: np.ndarray,
+    gap_acc: np.ndarray,
+    nb: int,
+) -> np.ndarray:
     """Which yielding or stop-ready followers must keep waiting, judged per scenario connector.
 
     A waiting agent is blocked by a conflicting connector that is occupied, by a conflicting
@@ -732,8 +864,11 @@ def _blocked(rt: _Routes, check: np.ndarray, ready: np.ndarray, kind: np.ndarray
     b = scn[rows]
     row = rt.conflicts[b, conn[rows]]  # (n, C)
     k_i = kind[rows]
-    higher = np.where((k_i == CTRL_STOP_MINOR)[:, None], rt.conn_major[b],
-                      np.where((k_i == CTRL_STOP)[:, None], False, ~rt.conn_left[b]))
+    higher = np.where(
+        (k_i == CTRL_STOP_MINOR)[:, None],
+        rt.conn_major[b],
+        np.where((k_i == CTRL_STOP)[:, None], False, ~rt.conn_left[b]),
+    )
     close = tta.reshape(nb, cmax)[b] < gap_acc[rows][:, None]
     fcfs = (k_i == CTRL_STOP)[:, None] & (first_key.reshape(nb, cmax)[b] < key[rows][:, None])
     out = np.zeros(conn.shape[0], dtype=bool)
@@ -741,11 +876,25 @@ def _blocked(rt: _Routes, check: np.ndarray, ready: np.ndarray, kind: np.ndarray
     return out
 
 
-def _try_lane_change(rt: _Routes, cand: np.ndarray, q: np.ndarray, w: np.ndarray, base_x: np.ndarray,
-                     base_y: np.ndarray, v: np.ndarray, lc_route: np.ndarray, lc_bb: np.ndarray, lc_cut: np.ndarray,
-                     f_len: np.ndarray, s_in: np.ndarray, srt_key: np.ndarray, srt_lane: np.ndarray,
-                     srt_agent: np.ndarray, first_on: np.ndarray, last_on: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _try_lane_change(
+    rt: _Routes,
+    cand: np.ndarray,
+    q: np.ndarray,
+    w: np.ndarray,
+    base_x: np.ndarray,
+    base_y: np.ndarray,
+    v: np.ndarray,
+    lc_route: np.ndarray,
+    lc_bb: np.ndarray,
+    lc_cut: np.ndarray,
+    f_len: np.ndarray,
+    s_in: np.ndarray,
+    srt_key: np.ndarray,
+    srt_lane: np.ndarray,
+    srt_agent: np.ndarray,
+    first_on: np.ndarray,
+    last_on: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lane changes that find an acceptable gap now.
 
     The target route's road block matches the current one point by point, so the same point
@@ -767,9 +916,25 @@ def _try_lane_change(rt: _Routes, cand: np.ndarray, q: np.ndarray, w: np.ndarray
     lp_b = rt.lanepos[idx_b]
     sb_base = rt.lane_off[rb] + np.maximum(lp_b, 0)
     s_in_b = s_b - rt.seq_s0[sb_base]
-    lead_gap, lag_gap, lag_v = _target_gaps(lane_b, s_in_b, f_len[cand], srt_key, srt_lane, srt_agent, s_in, f_len,
-                                            v, first_on, last_on, lp_b, rt.nseq[rb], rt.seq_lane, rt.seq_s0,
-                                            rt.seq_s1, sb_base)
+    lead_gap, lag_gap, lag_v = _target_gaps(
+        lane_b,
+        s_in_b,
+        f_len[cand],
+        srt_key,
+        srt_lane,
+        srt_agent,
+        s_in,
+        f_len,
+        v,
+        first_on,
+        last_on,
+        lp_b,
+        rt.nseq[rb],
+        rt.seq_lane,
+        rt.seq_s0,
+        rt.seq_s1,
+        sb_base,
+    )
     need_lead = np.where(lc_cut[cand], 2.0, np.maximum(4.0, 0.6 * v[cand]))
     need_lag = np.where(lc_cut[cand], 1.5, np.maximum(4.0, 0.8 * lag_v))
     ok = (lane_b >= 0) & (lead_gap > need_lead) & (lag_gap > need_lag) & (v[cand] > _LC_MIN_SPEED)
@@ -777,11 +942,25 @@ def _try_lane_change(rt: _Routes, cand: np.ndarray, q: np.ndarray, w: np.ndarray
     return cand[ok], s_b[ok], idx_b[ok], d0[ok]
 
 
-def _target_gaps(lane_b: np.ndarray, s_in_b: np.ndarray, own_length: np.ndarray, srt_key: np.ndarray,
-                 srt_lane: np.ndarray, srt_agent: np.ndarray, s_in: np.ndarray, length: np.ndarray,
-                 speed: np.ndarray, first_on: np.ndarray, last_on: np.ndarray, lanepos_b: np.ndarray,
-                 nseq_b: np.ndarray, seq_lane: np.ndarray, seq_s0: np.ndarray, seq_s1: np.ndarray,
-                 seq_base: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _target_gaps(
+    lane_b: np.ndarray,
+    s_in_b: np.ndarray,
+    own_length: np.ndarray,
+    srt_key: np.ndarray,
+    srt_lane: np.ndarray,
+    srt_agent: np.ndarray,
+    s_in: np.ndarray,
+    length: np.ndarray,
+    speed: np.ndarray,
+    first_on: np.ndarray,
+    last_on: np.ndarray,
+    lanepos_b: np.ndarray,
+    nseq_b: np.ndarray,
+    seq_lane: np.ndarray,
+    seq_s0: np.ndarray,
+    seq_s1: np.ndarray,
+    seq_base: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Gaps (m) to the leader and follower an agent would have on a target lane, and the follower's speed.
 
     Both are searched on the target lane piece first, then on the next piece (leader) and the

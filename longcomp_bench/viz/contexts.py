@@ -39,9 +39,26 @@ DPI: Final = 120
 MAX_PROJECTED_POINTS: Final = 5000  # agents per panel in latent projections (random subsample)
 # 11+ distinguishable cluster colours: tab20's strong shades first, then its light shades.
 _TAB20: Final = (
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-    "#17becf", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7",
-    "#dbdb8d", "#9edae5",
+    "#1f77b4",
+    "#ff7f0e",
+    "#2ca02c",
+    "#d62728",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
+    "#aec7e8",
+    "#ffbb78",
+    "#98df8a",
+    "#ff9896",
+    "#c5b0d5",
+    "#c49c94",
+    "#f7b6d2",
+    "#c7c7c7",
+    "#dbdb8d",
+    "#9edae5",
 )
 
 
@@ -74,7 +91,9 @@ def _umap_available() -> bool:
     return True
 
 
-def project_latents(z: FloatArray, method: ProjectionMethod = "auto", seed: int = 0) -> tuple[Float64Array, str]:
+def project_latents(
+    z: FloatArray, method: ProjectionMethod = "auto", seed: int = 0
+) -> tuple[Float64Array, str]:
     """2-D projection of latents for plotting.
 
     Args:
@@ -94,9 +113,16 @@ def project_latents(z: FloatArray, method: ProjectionMethod = "auto", seed: int 
         try:
             import umap
         except ImportError:
-            raise MissingDependencyError("umap-learn", "umap", "UMAP projections of context latents") from None
-        options: dict[str, Any] = {"n_components": 2, "n_neighbors": min(15, z64.shape[0] - 1), "min_dist": 0.1,
-                                   "random_state": seed, "n_jobs": 1}
+            raise MissingDependencyError(
+                "umap-learn", "umap", "UMAP projections of context latents"
+            ) from None
+        options: dict[str, Any] = {
+            "n_components": 2,
+            "n_neighbors": min(15, z64.shape[0] - 1),
+            "min_dist": 0.1,
+            "random_state": seed,
+            "n_jobs": 1,
+        }
         if "compatibility_layout" in inspect.signature(umap.UMAP).parameters:
             # umap-learn >= 0.6 warns unless the layout pipeline is chosen; keep the seeded 0.5.x one.
             options["compatibility_layout"] = True
@@ -113,9 +139,14 @@ def project_latents(z: FloatArray, method: ProjectionMethod = "auto", seed: int 
     return proj, "pca"
 
 
-def plot_latent_projections(contexts: ContextTable, path: str | os.PathLike[str],
-                            method: ProjectionMethod = "auto", *, seed: int = 0,
-                            max_points: int = MAX_PROJECTED_POINTS) -> Path:
+def plot_latent_projections(
+    contexts: ContextTable,
+    path: str | os.PathLike[str],
+    method: ProjectionMethod = "auto",
+    *,
+    seed: int = 0,
+    max_points: int = MAX_PROJECTED_POINTS,
+) -> Path:
     """Latents projected to 2-D and coloured by cluster: one panel per (axis, object type).
 
     Rows are the ego and social axes, columns the object types. Each panel is projected on its
@@ -131,8 +162,9 @@ def plot_latent_projections(contexts: ContextTable, path: str | os.PathLike[str]
         rows = np.flatnonzero(contexts.object_type == object_type)
         if rows.size > max_points:
             rows = np.sort(rng.choice(rows, size=max_points, replace=False))
-        for row, (axis_name, z, labels) in enumerate((("ego", contexts.z_e, contexts.c_e),
-                                                      ("social", contexts.z_s, contexts.c_s))):
+        for row, (axis_name, z, labels) in enumerate(
+            (("ego", contexts.z_e, contexts.c_e), ("social", contexts.z_s, contexts.c_s))
+        ):
             ax = axes[row, col]
             proj, used_method = project_latents(z[rows], method, seed)
             used.add(used_method)
@@ -141,14 +173,32 @@ def plot_latent_projections(contexts: ContextTable, path: str | os.PathLike[str]
             ax.scatter(proj[:, 0], proj[:, 1], c=colours, s=4, linewidths=0, alpha=0.8, rasterized=True)
             for cluster in np.unique(clusters):
                 centre = np.median(proj[clusters == cluster], axis=0)
-                ax.text(centre[0], centre[1], str(cluster), fontsize=7, fontweight="bold", ha="center",
-                        va="center", bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.7,
-                                           "edgecolor": "none"})
-            ax.set_title(f"{axis_name} / {object_type} (n={rows.size}, k={np.unique(clusters).size})", fontsize=9)
+                ax.text(
+                    centre[0],
+                    centre[1],
+                    str(cluster),
+                    fontsize=7,
+                    fontweight="bold",
+                    ha="center",
+                    va="center",
+                    bbox={
+                        "boxstyle": "round,pad=0.15",
+                        "facecolor": "white",
+                        "alpha": 0.7,
+                        "edgecolor": "none",
+                    },
+                )
+            ax.set_title(
+                f"{axis_name} / {object_type} (n={rows.size}, k={np.unique(clusters).size})", fontsize=9
+            )
             ax.set_xticks([])
             ax.set_yticks([])
     name = "UMAP" if used == {"umap"} else "PCA" if used == {"pca"} else "UMAP / PCA"
-    note = " (umap-learn not installed; PCA instead)" if method == "auto" and "pca" in used and not _umap_available() else ""
+    note = (
+        " (umap-learn not installed; PCA instead)"
+        if method == "auto" and "pca" in used and not _umap_available()
+        else ""
+    )
     fig.suptitle(f"Context latents, {name} projection, coloured and numbered by cluster{note}", fontsize=10)
     return save_figure(fig, path)
 
@@ -175,13 +225,22 @@ def plot_cooccurrence(contexts: ContextTable | Cooccurrence, path: str | os.Path
         ax.set_xlabel("social context c_s", fontsize=8)
         ax.set_ylabel("ego context c_e", fontsize=8)
         seen = int((counts > 0).sum())
-        ax.set_title(f"{object_type}: {int(counts.sum())} agents, {seen}/{counts.size} pairs seen", fontsize=9)
+        ax.set_title(
+            f"{object_type}: {int(counts.sum())} agents, {seen}/{counts.size} pairs seen", fontsize=9
+        )
         if counts.size <= 16 * 16:
             for (i, j), count in np.ndenumerate(counts):
                 if count:
                     bright = norm(count) > 0.6
-                    ax.text(j, i, str(count), ha="center", va="center", fontsize=5.5,
-                            color="black" if bright else "white")
+                    ax.text(
+                        j,
+                        i,
+                        str(count),
+                        ha="center",
+                        va="center",
+                        fontsize=5.5,
+                        color="black" if bright else "white",
+                    )
         bar = fig.colorbar(image, ax=ax, shrink=0.85, pad=0.02)
         if isinstance(norm, LogNorm):
             bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
@@ -209,8 +268,9 @@ class ExampleGroup:
     rows: tuple[int, ...]
 
 
-def select_cluster_examples(contexts: ContextTable, fixed_axis: str = "ego", n_contexts: int = 3,
-                            n_examples: int = 4, seed: int = 0) -> list[ExampleGroup]:
+def select_cluster_examples(
+    contexts: ContextTable, fixed_axis: str = "ego", n_contexts: int = 3, n_examples: int = 4, seed: int = 0
+) -> list[ExampleGroup]:
     """Pick contexts and examples for a Fig. 3-style grid.
 
     Contexts with at least ``n_examples`` distinct paired contexts come first, interleaved over
@@ -224,7 +284,8 @@ def select_cluster_examples(contexts: ContextTable, fixed_axis: str = "ego", n_c
     for label in sort_labels(fixed):
         members = fixed == label
         by_type.setdefault(label.rpartition("/")[0], []).append(
-            (-np.unique(paired[members]).size, -int(members.sum()), label))
+            (-np.unique(paired[members]).size, -int(members.sum()), label)
+        )
     ranked = []
     for type_rank, candidates in enumerate(by_type.values()):
         candidates.sort(key=lambda c: (c[0], c[1], label_sort_key(c[2])))
@@ -236,7 +297,9 @@ def select_cluster_examples(contexts: ContextTable, fixed_axis: str = "ego", n_c
     for label in chosen:
         members = np.flatnonzero(fixed == label)
         partner_labels, counts = np.unique(paired[members], return_counts=True)
-        order = sorted(range(partner_labels.size), key=lambda i: (-counts[i], label_sort_key(str(partner_labels[i]))))
+        order = sorted(
+            range(partner_labels.size), key=lambda i: (-counts[i], label_sort_key(str(partner_labels[i])))
+        )
         pools = [list(rng.permutation(members[paired[members] == partner_labels[i]])) for i in order]
         picked: list[int] = []
         while len(picked) < n_examples and any(pools):
@@ -262,9 +325,16 @@ def _scenario(source: ScenarioLookup, scenario_id: str) -> Scenario:
     return scenario
 
 
-def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioLookup, path: str | os.PathLike[str], *,
-                          n_contexts: int = 3, n_examples: int = 4, seed: int = 0,
-                          view_radius: float = 40.0) -> Path:
+def plot_cluster_examples(
+    contexts: ContextTable,
+    scenarios: ScenarioLookup,
+    path: str | os.PathLike[str],
+    *,
+    n_contexts: int = 3,
+    n_examples: int = 4,
+    seed: int = 0,
+    view_radius: float = 40.0,
+) -> Path:
     """Cluster example grids like the paper's Fig. 3.
 
     The first ``n_contexts`` rows fix an ego context and vary the social one; the next rows fix
@@ -280,8 +350,9 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioLookup, pat
         seed: example selection seed.
         view_radius: half-width of each panel's view in metres.
     """
-    groups = (select_cluster_examples(contexts, "ego", n_contexts, n_examples, seed)
-              + select_cluster_examples(contexts, "social", n_contexts, n_examples, seed))
+    groups = select_cluster_examples(contexts, "ego", n_contexts, n_examples, seed) + select_cluster_examples(
+        contexts, "social", n_contexts, n_examples, seed
+    )
     if not groups:
         raise VizError("no contexts to show: the contexts table is empty")
     fig = Figure(figsize=(2.6 * n_examples, 2.95 * len(groups)))
@@ -291,8 +362,9 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioLookup, pat
     for subfig, group in zip(subfigs, groups):
         varying = "c_s" if group.fixed_axis == "ego" else "c_e"
         fixed_name = "c_e" if group.fixed_axis == "ego" else "c_s"
-        subfig.suptitle(f"fixed {fixed_name} = {group.fixed_label}  ({varying} varies)", fontsize=9,
-                        fontweight="bold")
+        subfig.suptitle(
+            f"fixed {fixed_name} = {group.fixed_label}  ({varying} varies)", fontsize=9, fontweight="bold"
+        )
         axes: list[Axes] = list(np.atleast_1d(subfig.subplots(1, n_examples)))
         for ax, row in zip(axes, group.rows):
             scenario_id = str(contexts.scenario_id[row])
@@ -301,16 +373,26 @@ def plot_cluster_examples(contexts: ContextTable, scenarios: ScenarioLookup, pat
             scenario = cache[scenario_id]
             track = str(scenario.tracks.ids[focal_row(scenario, int(contexts.track_id[row]))])
             other = contexts.c_s[row] if group.fixed_axis == "ego" else contexts.c_e[row]
-            plot_scenario(scenario, focal=int(contexts.track_id[row]), ax=ax, view_radius=view_radius,
-                          title=f"{varying} = {other}\n{_short(scenario_id)} / {_short(track)}")
-        for ax in axes[len(group.rows):]:
+            plot_scenario(
+                scenario,
+                focal=int(contexts.track_id[row]),
+                ax=ax,
+                view_radius=view_radius,
+                title=f"{varying} = {other}\n{_short(scenario_id)} / {_short(track)}",
+            )
+        for ax in axes[len(group.rows) :]:
             ax.set_axis_off()
     return save_figure(fig, path, dpi=100)
 
 
-def write_context_figures(contexts: ContextTable | str | os.PathLike[str], out_dir: str | os.PathLike[str],
-                          scenarios: ScenarioLookup | str | os.PathLike[str] | None = None, *,
-                          method: ProjectionMethod = "auto", seed: int = 0) -> list[Path]:
+def write_context_figures(
+    contexts: ContextTable | str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    scenarios: ScenarioLookup | str | os.PathLike[str] | None = None,
+    *,
+    method: ProjectionMethod = "auto",
+    seed: int = 0,
+) -> list[Path]:
     """Write every context figure into ``out_dir``.
 
     Args:
@@ -327,8 +409,10 @@ def write_context_figures(contexts: ContextTable | str | os.PathLike[str], out_d
     table = contexts if isinstance(contexts, ContextTable) else read_contexts(contexts)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written = [plot_latent_projections(table, out / LATENT_FIGURE, method, seed=seed),
-               plot_cooccurrence(table, out / COOCCURRENCE_FIGURE)]
+    written = [
+        plot_latent_projections(table, out / LATENT_FIGURE, method, seed=seed),
+        plot_cooccurrence(table, out / COOCCURRENCE_FIGURE),
+    ]
     if scenarios is not None:
         source: Any = scenarios
         if isinstance(scenarios, str | os.PathLike):
@@ -337,4 +421,3 @@ def write_context_figures(contexts: ContextTable | str | os.PathLike[str], out_d
             source = read_database(scenarios)
         written.append(plot_cluster_examples(table, source, out / EXAMPLES_FIGURE, seed=seed))
     return written
-

@@ -112,14 +112,21 @@ def headline_section(result: EvalResult) -> ReportSection:
         rows.append(row)
     body = html_table(header, rows)
     confidence = 100 * float(result.config.get("confidence", 0.95))
-    notes = [f"Difficulty-balanced means in metres (miss rate: a fraction); in brackets the {confidence:.0f}% "
-             f"bootstrap interval over agents."]
+    notes = [
+        f"Difficulty-balanced means in metres (miss rate: a fraction); in brackets the {confidence:.0f}% "
+        f"bootstrap interval over agents."
+    ]
     if comp is not None and comp.gap is not None:
         ci = "" if comp.gap_ci is None else f" [{_pct(comp.gap_ci[0])}, {_pct(comp.gap_ci[1])}]"
-        notes.append(f"Generalization gap (mean relative change of Unseen {', '.join(METRIC_LABELS[m] for m in GAP_METRICS)} "
-                     f"over {html.escape(comp.reference)}'s Seen): <strong>{_pct(comp.gap)}</strong>{ci}.")
-    counts = "; ".join(f"{_split_title(s.split)}: {s.n_agents} agents, {s.n_scored} scored, {s.n_excluded} without a "
-                       f"valid future" + (f", {s.n_missing} missing" if s.n_missing else "") for s in splits)
+        notes.append(
+            f"Generalization gap (mean relative change of Unseen {', '.join(METRIC_LABELS[m] for m in GAP_METRICS)} "
+            f"over {html.escape(comp.reference)}'s Seen): <strong>{_pct(comp.gap)}</strong>{ci}."
+        )
+    counts = "; ".join(
+        f"{_split_title(s.split)}: {s.n_agents} agents, {s.n_scored} scored, {s.n_excluded} without a "
+        f"valid future" + (f", {s.n_missing} missing" if s.n_missing else "")
+        for s in splits
+    )
     notes.append(html.escape(counts) + ".")
     return ReportSection("Seen vs Unseen", body + "".join(f'<p class="note">{n}</p>' for n in notes))
 
@@ -138,7 +145,9 @@ class Bar:
     n: int
 
 
-def bars_svg(groups: Sequence[str], bars: Mapping[str, Sequence[Bar]], *, metric_label: str, title: str) -> str:
+def bars_svg(
+    groups: Sequence[str], bars: Mapping[str, Sequence[Bar]], *, metric_label: str, title: str
+) -> str:
     """Grouped vertical bars, one group per label, one bar per split, the agent count under each bar.
 
     Args:
@@ -161,13 +170,19 @@ def bars_svg(groups: Sequence[str], bars: Mapping[str, Sequence[Bar]], *, metric
     def y(v: float) -> float:
         return y0 - plot_h * v / top
 
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="bars" width="{_f(width)}" height="{_f(height)}" '
-             f'viewBox="0 0 {_f(width)} {_f(height)}" role="img" font-family="{FONT}" font-size="10">',
-             f"<title>{html.escape(title)}</title>",
-             f'<text x="{_f(left)}" y="12" font-size="11" font-weight="600">{html.escape(metric_label)} (m)</text>']
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" class="bars" width="{_f(width)}" height="{_f(height)}" '
+        f'viewBox="0 0 {_f(width)} {_f(height)}" role="img" font-family="{FONT}" font-size="10">',
+        f"<title>{html.escape(title)}</title>",
+        f'<text x="{_f(left)}" y="12" font-size="11" font-weight="600">{html.escape(metric_label)} (m)</text>',
+    ]
     for t in ticks:
-        parts.append(f'<line x1="{_f(left)}" y1="{_f(y(t))}" x2="{_f(width - 6)}" y2="{_f(y(t))}" stroke="#eee"/>')
-        parts.append(f'<text x="{_f(left - 4)}" y="{_f(y(t) + 3.5)}" text-anchor="end" fill="#555">{t:g}</text>')
+        parts.append(
+            f'<line x1="{_f(left)}" y1="{_f(y(t))}" x2="{_f(width - 6)}" y2="{_f(y(t))}" stroke="#eee"/>'
+        )
+        parts.append(
+            f'<text x="{_f(left - 4)}" y="{_f(y(t) + 3.5)}" text-anchor="end" fill="#555">{t:g}</text>'
+        )
     parts.append(f'<line x1="{_f(left)}" y1="{_f(y0)}" x2="{_f(width - 6)}" y2="{_f(y0)}" stroke="#444"/>')
     for g, label in enumerate(groups):
         gx = left + gap / 2 + group_w * g
@@ -177,29 +192,49 @@ def bars_svg(groups: Sequence[str], bars: Mapping[str, Sequence[Bar]], *, metric
             colour = SPLIT_COLOURS.get(b.split, _OTHER_COLOUR)
             tip = f"{label} · {_split_title(b.split)} · n = {b.n} · {metric_label} {_fmt(b.value)}"
             if b.value is not None and math.isfinite(b.value):
-                parts.append(f'<rect class="bar" data-split="{html.escape(b.split)}" data-group="{html.escape(label)}" '
-                             f'x="{_f(bx + 1)}" y="{_f(y(b.value))}" width="{_f(bar_w - 2)}" '
-                             f'height="{_f(y0 - y(b.value))}" fill="{colour}"><title>{html.escape(tip)}</title></rect>')
-            parts.append(f'<text x="{_f(bx + bar_w / 2)}" y="{_f(y0 + 11)}" text-anchor="middle" font-size="8" '
-                         f'fill="#555">{b.n}</text>')
-        parts.append(f'<text x="{_f(gx + bar_w * len(splits) / 2)}" y="{_f(y0 + 26)}" text-anchor="middle">'
-                     f"{html.escape(label)}</text>")
+                parts.append(
+                    f'<rect class="bar" data-split="{html.escape(b.split)}" data-group="{html.escape(label)}" '
+                    f'x="{_f(bx + 1)}" y="{_f(y(b.value))}" width="{_f(bar_w - 2)}" '
+                    f'height="{_f(y0 - y(b.value))}" fill="{colour}"><title>{html.escape(tip)}</title></rect>'
+                )
+            parts.append(
+                f'<text x="{_f(bx + bar_w / 2)}" y="{_f(y0 + 11)}" text-anchor="middle" font-size="8" '
+                f'fill="#555">{b.n}</text>'
+            )
+        parts.append(
+            f'<text x="{_f(gx + bar_w * len(splits) / 2)}" y="{_f(y0 + 26)}" text-anchor="middle">'
+            f"{html.escape(label)}</text>"
+        )
     lx = left
     for split in splits:
-        parts.append(f'<rect x="{_f(lx)}" y="{_f(height - 12)}" width="10" height="10" '
-                     f'fill="{SPLIT_COLOURS.get(split, _OTHER_COLOUR)}"/>')
-        parts.append(f'<text x="{_f(lx + 14)}" y="{_f(height - 3)}">{html.escape(_split_title(split))}</text>')
+        parts.append(
+            f'<rect x="{_f(lx)}" y="{_f(height - 12)}" width="10" height="10" '
+            f'fill="{SPLIT_COLOURS.get(split, _OTHER_COLOUR)}"/>'
+        )
+        parts.append(
+            f'<text x="{_f(lx + 14)}" y="{_f(height - 3)}">{html.escape(_split_title(split))}</text>'
+        )
         lx += 80
     parts.append(f'<text x="{_f(lx)}" y="{_f(height - 3)}" fill="#555">(agents under each bar)</text></svg>')
     return "".join(parts)
 
 
-def _group_bars(result: EvalResult, attribute: str, order: Sequence[str], metric: str) -> tuple[list[str], dict]:
+def _group_bars(
+    result: EvalResult, attribute: str, order: Sequence[str], metric: str
+) -> tuple[list[str], dict]:
     present = {name for s in result.splits.values() for name in getattr(s, attribute)}
     groups = [g for g in order if g in present] + sorted(present - set(order))
-    bars = {g: [Bar(s.split, getattr(s, attribute)[g].means[metric] if g in getattr(s, attribute) else None,
-                    getattr(s, attribute)[g].n if g in getattr(s, attribute) else 0)
-                for s in result.splits.values()] for g in groups}
+    bars = {
+        g: [
+            Bar(
+                s.split,
+                getattr(s, attribute)[g].means[metric] if g in getattr(s, attribute) else None,
+                getattr(s, attribute)[g].n if g in getattr(s, attribute) else 0,
+            )
+            for s in result.splits.values()
+        ]
+        for g in groups
+    }
     return groups, bars
 
 
@@ -208,18 +243,29 @@ def groups_section(result: EvalResult, metric: str = REPORT_METRIC) -> ReportSec
     label = METRIC_LABELS[metric]
     classes, class_bars = _group_bars(result, "by_difficulty", (*DIFFICULTY_CLASSES, "none"), metric)
     types, type_bars = _group_bars(result, "by_object_type", TYPE_ORDER, metric)
-    figures = (bars_svg(classes, class_bars, metric_label=label, title=f"{label} per difficulty class")
-               + bars_svg(types, type_bars, metric_label=label, title=f"{label} per object type"))
+    figures = bars_svg(
+        classes, class_bars, metric_label=label, title=f"{label} per difficulty class"
+    ) + bars_svg(types, type_bars, metric_label=label, title=f"{label} per object type")
     rows = []
     for s in result.splits.values():
         for kind, groups in (("difficulty", s.by_difficulty), ("type", s.by_object_type)):
             for name, stats in groups.items():
-                rows.append([_split_title(s.split), f"{kind} {name}", str(stats.n),
-                             *(_fmt(stats.means[m]) for m in METRIC_NAMES)])
+                rows.append(
+                    [
+                        _split_title(s.split),
+                        f"{kind} {name}",
+                        str(stats.n),
+                        *(_fmt(stats.means[m]) for m in METRIC_NAMES),
+                    ]
+                )
     table = html_table(["Split", "Group", "n", *(METRIC_LABELS[m] for m in METRIC_NAMES)], rows)
-    note = ('<p class="note">Difficulty classes are the Kalman-filter error at 6 s (easy, medium, hard); the '
-            'headline balances them. "none": agents whose Kalman difficulty is undefined (scored, not balanced).</p>')
-    return ReportSection("By difficulty class and object type", f'<div class="fig-row">{figures}</div>{note}{table}')
+    note = (
+        '<p class="note">Difficulty classes are the Kalman-filter error at 6 s (easy, medium, hard); the '
+        'headline balances them. "none": agents whose Kalman difficulty is undefined (scored, not balanced).</p>'
+    )
+    return ReportSection(
+        "By difficulty class and object type", f'<div class="fig-row">{figures}</div>{note}{table}'
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -233,15 +279,21 @@ def composition_cells(result: EvalResult, metric: str = REPORT_METRIC) -> dict[t
     for s in result.splits.values():
         for key, stats in s.by_composition.items():
             value = stats.means[metric]
-            cells[split_composition(key)] = Cell(value=value if math.isfinite(value) else None, n=stats.n,
-                                                 unseen=s.split == UNSEEN_SPLIT)
+            cells[split_composition(key)] = Cell(
+                value=value if math.isfinite(value) else None, n=stats.n, unseen=s.split == UNSEEN_SPLIT
+            )
     return cells
 
 
-def worst_compositions(split: SplitResult, metric: str, min_size: int, count: int) -> list[tuple[str, float, int]]:
+def worst_compositions(
+    split: SplitResult, metric: str, min_size: int, count: int
+) -> list[tuple[str, float, int]]:
     """The ``count`` compositions of highest mean ``metric`` with at least ``min_size`` agents, worst first."""
-    eligible = [(key, stats.means[metric], stats.n) for key, stats in split.by_composition.items()
-                if stats.n >= min_size and math.isfinite(stats.means[metric])]
+    eligible = [
+        (key, stats.means[metric], stats.n)
+        for key, stats in split.by_composition.items()
+        if stats.n >= min_size and math.isfinite(stats.means[metric])
+    ]
     return sorted(eligible, key=lambda t: (-t[1], t[0]))[:count]
 
 
@@ -251,19 +303,34 @@ def compositions_section(result: EvalResult, metric: str = REPORT_METRIC) -> Rep
     if not cells:
         return ReportSection("Per composition", '<p class="note">No per-composition results.</p>')
     values = [c.value for c in cells.values() if c.value is not None]
-    svg = composition_heatmap_svg(cells, heatmap_panels(list(cells)), value_range=(min(values), max(values))
-                                  if values else (0.0, 1.0), metric_label=label,
-                                  title=f"{label} per (c_e, c_s) composition", counts=True)
+    svg = composition_heatmap_svg(
+        cells,
+        heatmap_panels(list(cells)),
+        value_range=(min(values), max(values)) if values else (0.0, 1.0),
+        metric_label=label,
+        title=f"{label} per (c_e, c_s) composition",
+        counts=True,
+    )
     min_size = int(result.config.get("min_group_size", MIN_GROUP_SIZE))
     rows = []
     for s in result.splits.values():
         for key, _, n in worst_compositions(s, metric, min_size, WORST_TABLE_ROWS):
             stats = s.by_composition[key]
-            rows.append([_split_title(s.split), key.replace(COMPOSITION_SEPARATOR, " | "), str(n),
-                         *(_fmt(stats.means[m]) for m in METRIC_NAMES)])
-    table = html_table(["Split", "Composition (c_e | c_s)", "n", *(METRIC_LABELS[m] for m in METRIC_NAMES)], rows)
-    note = (f'<p class="note">Mean {html.escape(label)} per composition; the number in each cell is its agents. '
-            f"Below: the worst compositions of each split with at least {min_size} agents.</p>")
+            rows.append(
+                [
+                    _split_title(s.split),
+                    key.replace(COMPOSITION_SEPARATOR, " | "),
+                    str(n),
+                    *(_fmt(stats.means[m]) for m in METRIC_NAMES),
+                ]
+            )
+    table = html_table(
+        ["Split", "Composition (c_e | c_s)", "n", *(METRIC_LABELS[m] for m in METRIC_NAMES)], rows
+    )
+    note = (
+        f'<p class="note">Mean {html.escape(label)} per composition; the number in each cell is its agents. '
+        f"Below: the worst compositions of each split with at least {min_size} agents.</p>"
+    )
     return ReportSection("Per composition", f'<div class="heatmap-wrap">{svg}</div>{note}{table}')
 
 
@@ -294,9 +361,13 @@ def find_manifest(result: EvalResult, splits_dir: str | os.PathLike[str] | None 
     return None
 
 
-def _wanted_agents(manifest: pa.Table, split: str, composition: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    cols = {name: manifest.column(name).to_numpy(zero_copy_only=False) for name in
-            ("scenario_id", "track_id", "split", "c_e", "c_s")}
+def _wanted_agents(
+    manifest: pa.Table, split: str, composition: str, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    cols = {
+        name: manifest.column(name).to_numpy(zero_copy_only=False)
+        for name in ("scenario_id", "track_id", "split", "c_e", "c_s")
+    }
     keys = np.char.add(np.char.add(cols["c_e"].astype(str), COMPOSITION_SEPARATOR), cols["c_s"].astype(str))
     rows = np.flatnonzero((cols["split"].astype(str) == split) & (keys == composition))
     if len(rows) > MAX_CANDIDATES:
@@ -319,8 +390,15 @@ def _predictions_of(reader: Any, scenario_id: np.ndarray, track_id: np.ndarray) 
     return trajectories, probabilities
 
 
-def draw_agent(scenario: Any, track_id: int, trajectories: np.ndarray, probabilities: np.ndarray,
-               future: np.ndarray, future_valid: np.ndarray, title: str) -> bytes:
+def draw_agent(
+    scenario: Any,
+    track_id: int,
+    trajectories: np.ndarray,
+    probabilities: np.ndarray,
+    future: np.ndarray,
+    future_valid: np.ndarray,
+    title: str,
+) -> bytes:
     """A PNG of the agent on its scenario: the six modes (width by probability) and the true future."""
     import matplotlib
 
@@ -335,12 +413,26 @@ def draw_agent(scenario: Any, track_id: int, trajectories: np.ndarray, probabili
     span = max(float(np.ptp(np.concatenate(points), axis=0).max()) / 2 + 10.0, 30.0)
     plot_scenario(scenario, focal=int(track_id), ax=ax, view_radius=span, title=title)
     for k in np.argsort(probabilities)[::-1]:
-        ax.plot(trajectories[k, :, 0], trajectories[k, :, 1], color=MODE_COLOURS[k % len(MODE_COLOURS)],
-                linewidth=0.8 + 3.0 * float(probabilities[k]), alpha=0.9, zorder=8,
-                label=f"mode {k + 1}: p = {probabilities[k]:.2f}")
+        ax.plot(
+            trajectories[k, :, 0],
+            trajectories[k, :, 1],
+            color=MODE_COLOURS[k % len(MODE_COLOURS)],
+            linewidth=0.8 + 3.0 * float(probabilities[k]),
+            alpha=0.9,
+            zorder=8,
+            label=f"mode {k + 1}: p = {probabilities[k]:.2f}",
+        )
     truth = future[future_valid]
     if len(truth):
-        ax.plot(truth[:, 0], truth[:, 1], color="black", linewidth=1.6, linestyle="--", zorder=9, label="ground truth")
+        ax.plot(
+            truth[:, 0],
+            truth[:, 1],
+            color="black",
+            linewidth=1.6,
+            linestyle="--",
+            zorder=9,
+            label="ground truth",
+        )
         ax.scatter(truth[-1:, 0], truth[-1:, 1], marker="x", color="black", s=30, zorder=9)
     ax.legend(loc="lower left", fontsize=5.5, framealpha=0.85)
     buffer = io.BytesIO()
@@ -348,13 +440,21 @@ def draw_agent(scenario: Any, track_id: int, trajectories: np.ndarray, probabili
     return buffer.getvalue()
 
 
-def worst_agents(result: EvalResult, predictions: Any, db: Any, manifest: pa.Table, *,
-                 metric: str = REPORT_METRIC, groups: int = WORST_GROUPS,
-                 per_group: int = AGENTS_PER_GROUP) -> list[Drawn]:
+def worst_agents(
+    result: EvalResult,
+    predictions: Any,
+    db: Any,
+    manifest: pa.Table,
+    *,
+    metric: str = REPORT_METRIC,
+    groups: int = WORST_GROUPS,
+    per_group: int = AGENTS_PER_GROUP,
+) -> list[Drawn]:
     """Draw the agents of largest ``metric`` in each test split's worst compositions."""
     from longcomp_bench.evaluation.api import open_predictions
     from longcomp_bench.evaluation.groundtruth import extract_futures
     from longcomp_bench.evaluation.metrics import agent_metrics
+
     readers = open_predictions(predictions)
     if isinstance(db, (str, os.PathLike)):
         from longcomp_bench.io.database import read_database
@@ -380,32 +480,50 @@ def worst_agents(result: EvalResult, predictions: Any, db: Any, manifest: pa.Tab
             known = np.isfinite(trajectories).all(axis=(1, 2, 3)) & valid.any(axis=1)
             values = np.full(len(sid), -np.inf)
             if known.any():
-                values[known] = agent_metrics(trajectories[known], probabilities[known], future[known],
-                                              valid[known]).values[:, column]
+                values[known] = agent_metrics(
+                    trajectories[known], probabilities[known], future[known], valid[known]
+                ).values[:, column]
             for r in np.argsort(-values, kind="stable")[:per_group]:
                 if not np.isfinite(values[r]):
                     continue
-                title = (f"{_split_title(split)} · {composition.replace(COMPOSITION_SEPARATOR, ' | ')}\n"
-                         f"{sid[r]} / {tid[r]} · {METRIC_LABELS[metric]} {values[r]:.2f} m")
-                png = draw_agent(scenarios[sid[r]], int(tid[r]), trajectories[r], probabilities[r], future[r],
-                                 valid[r], title)
+                title = (
+                    f"{_split_title(split)} · {composition.replace(COMPOSITION_SEPARATOR, ' | ')}\n"
+                    f"{sid[r]} / {tid[r]} · {METRIC_LABELS[metric]} {values[r]:.2f} m"
+                )
+                png = draw_agent(
+                    scenarios[sid[r]],
+                    int(tid[r]),
+                    trajectories[r],
+                    probabilities[r],
+                    future[r],
+                    valid[r],
+                    title,
+                )
                 drawn.append(Drawn(split, composition, str(sid[r]), int(tid[r]), float(values[r]), png))
     return drawn
 
 
 def drawings_section(drawn: Sequence[Drawn], reason: str = "") -> ReportSection:
     if not drawn:
-        return ReportSection("Where it fails", f'<p class="note">{html.escape(reason or "Nothing to draw.")}</p>')
+        return ReportSection(
+            "Where it fails", f'<p class="note">{html.escape(reason or "Nothing to draw.")}</p>'
+        )
     figures = []
     for d in drawn:
-        caption = (f"{_split_title(d.split)}, composition {d.composition.replace(COMPOSITION_SEPARATOR, ' | ')}: "
-                   f"scenario {d.scenario_id}, track {d.track_id}, {METRIC_LABELS[REPORT_METRIC]} {d.value:.2f} m")
+        caption = (
+            f"{_split_title(d.split)}, composition {d.composition.replace(COMPOSITION_SEPARATOR, ' | ')}: "
+            f"scenario {d.scenario_id}, track {d.track_id}, {METRIC_LABELS[REPORT_METRIC]} {d.value:.2f} m"
+        )
         data = base64.b64encode(d.png).decode("ascii")
-        figures.append(f'<figure class="worst" data-split="{html.escape(d.split)}"><img alt="{html.escape(caption)}" '
-                       f'src="data:image/png;base64,{data}"><figcaption>{html.escape(caption)}</figcaption></figure>')
-    note = (f'<p class="note">The {AGENTS_PER_GROUP} agents of largest {METRIC_LABELS[REPORT_METRIC]} in each of the '
-            f"{WORST_GROUPS} worst compositions of every test split: predicted modes in colour (wider is more "
-            f"probable), the ground-truth future dashed black, the agent's history in red.</p>")
+        figures.append(
+            f'<figure class="worst" data-split="{html.escape(d.split)}"><img alt="{html.escape(caption)}" '
+            f'src="data:image/png;base64,{data}"><figcaption>{html.escape(caption)}</figcaption></figure>'
+        )
+    note = (
+        f'<p class="note">The {AGENTS_PER_GROUP} agents of largest {METRIC_LABELS[REPORT_METRIC]} in each of the '
+        f"{WORST_GROUPS} worst compositions of every test split: predicted modes in colour (wider is more "
+        f"probable), the ground-truth future dashed black, the agent's history in red.</p>"
+    )
     return ReportSection("Where it fails", note + f'<div class="drawings">{"".join(figures)}</div>')
 
 
@@ -442,8 +560,10 @@ def write_eval_report(
     reason = ""
     drawn: list[Drawn] = []
     if predictions is None or db is None:
-        reason = "Give the submission and the scenario database (longcomp evaluate ... --db DB --report DIR) to draw " \
-                 "the worst compositions' agents."
+        reason = (
+            "Give the submission and the scenario database (longcomp evaluate ... --db DB --report DIR) to draw "
+            "the worst compositions' agents."
+        )
     else:
         if isinstance(manifest, (str, os.PathLike)):
             import pyarrow.parquet as pq
@@ -451,15 +571,19 @@ def write_eval_report(
             manifest = pq.read_table(manifest)
         table = manifest if manifest is not None else find_manifest(result, splits_dir)
         if table is None:
-            reason = f"No registered split has manifest {result.manifest_sha256[:12]}...; pass manifest= to draw."
+            reason = (
+                f"No registered split has manifest {result.manifest_sha256[:12]}...; pass manifest= to draw."
+            )
         else:
             drawn = worst_agents(result, predictions, db, table)
     sections.append(drawings_section(drawn, reason))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     title = f"Report card: {result.method or 'submission'} on {result.dataset} {result.setting}"
-    subtitle = (f"manifest {result.manifest_sha256[:16]}...; splits {', '.join(result.splits)}; "
-                f"generated by longcomp_bench")
+    subtitle = (
+        f"manifest {result.manifest_sha256[:16]}...; splits {', '.join(result.splits)}; "
+        f"generated by longcomp_bench"
+    )
     return write_report_html(out / REPORT_FILE, title, subtitle, sections, extra_css=_EXTRA_CSS)
 
 

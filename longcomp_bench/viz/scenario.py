@@ -74,30 +74,77 @@ def _draw_map(ax: Axes, scenario: Scenario, time_index: int) -> None:
     _lines(ax, [lane.polyline for lane in m.lanes], colors="#c8c8c8", linewidths=0.8, zorder=1)
     for line in m.road_lines:
         yellow = "YELLOW" in line.kind
-        _lines(ax, [line.polyline], colors="#e0c050" if yellow else "#a8a8a8", linewidths=0.7,
-               linestyles="--" if "BROKEN" in line.kind else "-", zorder=2)
+        _lines(
+            ax,
+            [line.polyline],
+            colors="#e0c050" if yellow else "#a8a8a8",
+            linewidths=0.7,
+            linestyles="--" if "BROKEN" in line.kind else "-",
+            zorder=2,
+        )
     _lines(ax, [edge.polyline for edge in m.road_edges], colors="#3c3c3c", linewidths=1.2, zorder=2)
     for crosswalk in m.crosswalks:
         if crosswalk.polygon.shape[0] >= 3:
-            ax.add_patch(PolygonPatch(crosswalk.polygon[:, :2], closed=True, facecolor="none",
-                                      edgecolor="#6f6f6f", hatch="////", linewidth=0.6, zorder=2))
+            ax.add_patch(
+                PolygonPatch(
+                    crosswalk.polygon[:, :2],
+                    closed=True,
+                    facecolor="none",
+                    edgecolor="#6f6f6f",
+                    hatch="////",
+                    linewidth=0.6,
+                    zorder=2,
+                )
+            )
     for bump in m.speed_bumps:
         if bump.polygon.shape[0] >= 3:
-            ax.add_patch(PolygonPatch(bump.polygon[:, :2], closed=True, facecolor="#ff9f40", alpha=0.5,
-                                      edgecolor="none", zorder=2))
+            ax.add_patch(
+                PolygonPatch(
+                    bump.polygon[:, :2],
+                    closed=True,
+                    facecolor="#ff9f40",
+                    alpha=0.5,
+                    edgecolor="none",
+                    zorder=2,
+                )
+            )
     if m.stop_signs:
         stops = np.array([s.position[:2] for s in m.stop_signs])
-        ax.scatter(stops[:, 0], stops[:, 1], marker="8", s=60, c="#c00000", edgecolors="white",
-                   linewidths=0.6, zorder=4, label="stop sign")
+        ax.scatter(
+            stops[:, 0],
+            stops[:, 1],
+            marker="8",
+            s=60,
+            c="#c00000",
+            edgecolors="white",
+            linewidths=0.6,
+            zorder=4,
+            label="stop sign",
+        )
     for light in scenario.traffic_lights:
         state = simplify_light_state(str(light.states[time_index])) if time_index < len(light.states) else ""
-        ax.scatter([light.stop_point[0]], [light.stop_point[1]], marker="s", s=22,
-                   c=LIGHT_COLOURS.get(state, _LIGHT_UNKNOWN_COLOUR), edgecolors="black", linewidths=0.4, zorder=4)
+        ax.scatter(
+            [light.stop_point[0]],
+            [light.stop_point[1]],
+            marker="s",
+            s=22,
+            c=LIGHT_COLOURS.get(state, _LIGHT_UNKNOWN_COLOUR),
+            edgecolors="black",
+            linewidths=0.4,
+            zorder=4,
+        )
 
 
-def plot_scenario(scenario: Scenario, focal: str | int | None = None, ax: Axes | None = None,
-                  time_index: int | None = None, *, view_radius: float | None = DEFAULT_VIEW_RADIUS_M,
-                  title: str | None = None, legend: bool = False) -> Axes:
+def plot_scenario(
+    scenario: Scenario,
+    focal: str | int | None = None,
+    ax: Axes | None = None,
+    time_index: int | None = None,
+    *,
+    view_radius: float | None = DEFAULT_VIEW_RADIUS_M,
+    title: str | None = None,
+    legend: bool = False,
+) -> Axes:
     """Draw ``scenario`` top-down at ``time_index``.
 
     Args:
@@ -135,21 +182,40 @@ def plot_scenario(scenario: Scenario, focal: str | int | None = None, ax: Axes |
     for object_type in sorted(set(types[others].tolist())):
         marker, colour = AGENT_STYLE.get(object_type, _OTHER_STYLE)
         pick = others & (types == object_type)
-        ax.scatter(xy_now[pick, 0], xy_now[pick, 1], marker=marker, s=18, c=colour, edgecolors="none",
-                   zorder=5, label=object_type.lower())
+        ax.scatter(
+            xy_now[pick, 0],
+            xy_now[pick, 1],
+            marker=marker,
+            s=18,
+            c=colour,
+            edgecolors="none",
+            zorder=5,
+            label=object_type.lower(),
+        )
 
     centre = xy_now[valid_now].mean(axis=0) if valid_now.any() else np.zeros(2)
     if focal_index is not None:
         step = int(last_valid_index(tracks.valid[focal_index, : t + 1]))
         if step < 0:
-            raise VizError(f"scenario {scenario.scenario_id}: focal track {tracks.ids[focal_index]} has no valid "
-                           f"step up to {t}")
+            raise VizError(
+                f"scenario {scenario.scenario_id}: focal track {tracks.ids[focal_index]} has no valid "
+                f"step up to {t}"
+            )
         history = tracks.valid[focal_index, : t + 1]
         trail = tracks.position[focal_index, : t + 1, :2][history]
         ax.plot(trail[:, 0], trail[:, 1], color=FOCAL_COLOUR, linewidth=1.5, zorder=6)
         centre = tracks.position[focal_index, step, :2]
-        ax.scatter([centre[0]], [centre[1]], marker="o", s=260, facecolors="none", edgecolors=FOCAL_COLOUR,
-                   linewidths=2.2, zorder=7, label="focal")
+        ax.scatter(
+            [centre[0]],
+            [centre[1]],
+            marker="o",
+            s=260,
+            facecolors="none",
+            edgecolors=FOCAL_COLOUR,
+            linewidths=2.2,
+            zorder=7,
+            label="focal",
+        )
 
     if focal_index is not None and view_radius is not None:
         ax.set_xlim(centre[0] - view_radius, centre[0] + view_radius)

@@ -16,8 +16,16 @@ MICRO_DATA = AgentCentricConfig(max_neighbors=8, max_polylines=16, scenarios_per
 
 def micro_model(variant: str = "mtr", **overrides) -> MTRConfig:
     """A very small MTR (about 27k parameters) that trains in a fraction of a second per step."""
-    base = dict(d_model=16, encoder_ffn_dim=32, decoder_ffn_dim=32, agent_hidden=16, map_hidden=16, head_hidden=16,
-                num_decoder_layers=1, num_intention_points=8)
+    base = dict(
+        d_model=16,
+        encoder_ffn_dim=32,
+        decoder_ffn_dim=32,
+        agent_hidden=16,
+        map_hidden=16,
+        head_hidden=16,
+        num_decoder_layers=1,
+        num_intention_points=8,
+    )
     base.update(overrides)
     return MTRConfig.tiny(variant, **base)
 
@@ -30,5 +38,13 @@ def micro_cache(root: Path, n_scenarios: int = 8, seed: int = 0, latent: bool = 
     kalman = rng.uniform(0, 20, (len(tid), 3))
     kalman[::5, 2] = -1.0
     z = rng.normal(size=(len(tid), 32)).astype(np.float32) if latent else None
-    return build_cache(scenarios, sid, tid, root, config=MICRO_DATA, kalman=kalman, latent=z,
-                       executor=SequentialExecutor(progress=False))
+    return build_cache(
+        scenarios,
+        sid,
+        tid,
+        root,
+        config=MICRO_DATA,
+        kalman=kalman,
+        latent=z,
+        executor=SequentialExecutor(progress=False),
+    )

@@ -32,17 +32,28 @@ SMALL = AgentCentricConfig(max_neighbors=8, max_polylines=24, scenarios_per_shar
 def _build(tmp_path, scenarios, config=SMALL, name="cache", **kwargs):
     sid, tid = focal_keys(scenarios)
     kalman = np.arange(len(tid) * 3, dtype=float).reshape(-1, 3)
-    return build_cache(scenarios, sid, tid, tmp_path / name, config=config, kalman=kalman,
-                       executor=SequentialExecutor(progress=False), **kwargs)
+    return build_cache(
+        scenarios,
+        sid,
+        tid,
+        tmp_path / name,
+        config=config,
+        kalman=kalman,
+        executor=SequentialExecutor(progress=False),
+        **kwargs,
+    )
 
 
 def test_map_pieces_resample_and_cut():
     xs = np.linspace(0.0, 100.0, 11)
     lane = Lane(id="l", lane_type="LANE_FREEWAY", polyline=np.stack([xs, np.zeros(11), np.zeros(11)], 1))
     sign = StopSign(id="s", position=np.array([5.0, 5.0, 0.0]))
-    square = Polygon(id="c", kind="CROSSWALK", polygon=np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]], float))
-    scenario = dataclasses.replace(make_scenario(0), map=MapFeatures(lanes=(lane,), stop_signs=(sign,),
-                                                                     crosswalks=(square,)))
+    square = Polygon(
+        id="c", kind="CROSSWALK", polygon=np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0]], float)
+    )
+    scenario = dataclasses.replace(
+        make_scenario(0), map=MapFeatures(lanes=(lane,), stop_signs=(sign,), crosswalks=(square,))
+    )
     pieces = map_pieces(scenario, AgentCentricConfig(point_spacing_m=0.5))
     types = [MAP_TYPES[t] for t in pieces.type_index]
     # 100 m at 0.5 m: 201 samples -> 11 pieces; the stop sign is one point; the closed 8 m outline 17 samples.
@@ -53,7 +64,9 @@ def test_map_pieces_resample_and_cut():
     np.testing.assert_allclose(lane_pts[:, 0], np.arange(201) * 0.5, atol=1e-9)
     np.testing.assert_allclose(pieces.points[11, 0], [5.0, 5.0])
     outline = pieces.points[12][pieces.valid[12]]
-    np.testing.assert_allclose(outline[[0, 4, 8, 12, 16]], [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]], atol=1e-9)
+    np.testing.assert_allclose(
+        outline[[0, 4, 8, 12, 16]], [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]], atol=1e-9
+    )
 
 
 def test_samples_are_in_the_focal_frame(tmp_path):
@@ -66,11 +79,15 @@ def test_samples_are_in_the_focal_frame(tmp_path):
     np.testing.assert_allclose(focal_now[:, 0:2], 0.0, atol=1e-4)  # at the origin ...
     np.testing.assert_allclose(focal_now[:, 6:8], [[0.0, 1.0]] * len(tid), atol=1e-6)  # ... heading along x
     agents = extract_focal(scenario, ds.track_id)
-    pose = np.stack([agents.history_xy[:, -1, 0], agents.history_xy[:, -1, 1], agents.history_heading[:, -1]], 1)
+    pose = np.stack(
+        [agents.history_xy[:, -1, 0], agents.history_xy[:, -1, 1], agents.history_heading[:, -1]], 1
+    )
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     d = agents.future_xy - pose[:, None, :2]
-    by_hand = np.stack([c[:, None] * d[..., 0] + s[:, None] * d[..., 1],
-                        -s[:, None] * d[..., 0] + c[:, None] * d[..., 1]], -1)
+    by_hand = np.stack(
+        [c[:, None] * d[..., 0] + s[:, None] * d[..., 1], -s[:, None] * d[..., 0] + c[:, None] * d[..., 1]],
+        -1,
+    )
     valid = batch["future_valid"].numpy()
     np.testing.assert_array_equal(valid, agents.future_valid)
     np.testing.assert_allclose(batch["future_xy"].numpy()[valid], by_hand[valid], atol=1e-3)
@@ -78,7 +95,9 @@ def test_samples_are_in_the_focal_frame(tmp_path):
     # Every feature is zero at invalid steps, and the timestep one-hot marks the step.
     feats, av = batch["agent_features"].numpy(), batch["agent_valid"].numpy()
     assert np.all(feats[~av] == 0)
-    np.testing.assert_array_equal(feats[..., 15:26].argmax(-1)[av], np.broadcast_to(np.arange(11), av.shape)[av])
+    np.testing.assert_array_equal(
+        feats[..., 15:26].argmax(-1)[av], np.broadcast_to(np.arange(11), av.shape)[av]
+    )
     np.testing.assert_array_equal(batch["kalman"].numpy(), np.arange(len(tid) * 3).reshape(-1, 3))
 
 
@@ -105,8 +124,12 @@ def _transform(scenario, angle, shift):
         return out
 
     t = scenario.tracks
-    tracks = dataclasses.replace(t, position=np.where(t.valid[..., None], pts(t.position), 0.0),
-                                 velocity=t.velocity @ rot.T, heading=t.heading + angle)
+    tracks = dataclasses.replace(
+        t,
+        position=np.where(t.valid[..., None], pts(t.position), 0.0),
+        velocity=t.velocity @ rot.T,
+        heading=t.heading + angle,
+    )
     m = scenario.map
     new_map = MapFeatures(
         lanes=tuple(dataclasses.replace(x, polyline=pts(x.polyline)) for x in m.lanes),
@@ -132,8 +155,12 @@ def test_rotation_and_translation_leave_samples_unchanged(tmp_path):
 
 def test_batches_do_not_depend_on_sharding_or_batching(tmp_path):
     scenarios = [make_scenario(i) for i in range(5)]
-    one = AgentCentricDataset(_build(tmp_path, scenarios, dataclasses.replace(SMALL, scenarios_per_shard=5), "one"))
-    many = AgentCentricDataset(_build(tmp_path, scenarios, dataclasses.replace(SMALL, scenarios_per_shard=2), "many"))
+    one = AgentCentricDataset(
+        _build(tmp_path, scenarios, dataclasses.replace(SMALL, scenarios_per_shard=5), "one")
+    )
+    many = AgentCentricDataset(
+        _build(tmp_path, scenarios, dataclasses.replace(SMALL, scenarios_per_shard=2), "many")
+    )
     assert len(one.shard_names) == 1 and len(many.shard_names) == 3
     idx = np.array([19, 0, 7, 12, 3])
     x, y = one[idx], many[idx]
@@ -167,7 +194,9 @@ def test_kalman_defaults_to_the_features_stage(tmp_path):
     sid, tid = focal_keys([scenario])
     root = build_cache([scenario], sid, tid, tmp_path / "k", config=SMALL, executor=SequentialExecutor(False))
     agents = extract_focal(scenario, tid)
-    expected = kalman_difficulty(agents.history_xy, agents.history_valid, agents.future_xy, agents.future_valid)
+    expected = kalman_difficulty(
+        agents.history_xy, agents.history_valid, agents.future_xy, agents.future_valid
+    )
     np.testing.assert_allclose(AgentCentricDataset(root).column("kalman"), expected, rtol=1e-6)
 
 
@@ -176,8 +205,15 @@ def test_errors_name_what_is_wrong(tmp_path):
     with pytest.raises(ManifestError, match="scn0006"):
         build_cache([scenario], ["scn0006"], [12345], tmp_path / "x", config=SMALL, kalman=np.zeros((1, 3)))
     with pytest.raises(ConfigError, match="latents"):
-        build_cache([scenario], ["scn0006"], [100], tmp_path / "y", config=SMALL, kalman=np.zeros((1, 3)),
-                    latent=np.zeros((1, 5)))
+        build_cache(
+            [scenario],
+            ["scn0006"],
+            [100],
+            tmp_path / "y",
+            config=SMALL,
+            kalman=np.zeros((1, 3)),
+            latent=np.zeros((1, 5)),
+        )
     with pytest.raises(ManifestError, match="cache.json"):
         AgentCentricDataset(tmp_path / "absent")
 
@@ -198,7 +234,9 @@ def test_index_batches_partition_the_global_batch():
     assert all(len(b) == 4 for r in ranks for b in r)
     assert set(np.concatenate(ranks[0] + ranks[1]).tolist()) == set(range(50))
     np.testing.assert_array_equal(np.sort(np.concatenate(global_batches)), np.arange(50))
-    assert not np.array_equal(np.concatenate(global_batches), np.concatenate(IndexBatches(50, 8, 3, 3).batches()))
+    assert not np.array_equal(
+        np.concatenate(global_batches), np.concatenate(IndexBatches(50, 8, 3, 3).batches())
+    )
     with pytest.raises(ConfigError):
         IndexBatches(50, 7, world_size=2).batches()
 
@@ -213,8 +251,13 @@ def test_to_local_inverts_to_global():
 
 
 @settings(max_examples=40, deadline=None)
-@given(n=st.integers(1, 200), per_rank=st.integers(1, 9), world=st.integers(1, 4), seed=st.integers(0, 9),
-       epoch=st.integers(0, 5))
+@given(
+    n=st.integers(1, 200),
+    per_rank=st.integers(1, 9),
+    world=st.integers(1, 4),
+    seed=st.integers(0, 9),
+    epoch=st.integers(0, 5),
+)
 def test_index_batches_cover_every_sample_on_every_world_size(n, per_rank, world, seed, epoch):
     batch = per_rank * world
     ranks = [IndexBatches(n, batch, seed, epoch, rank=r, world_size=world).batches() for r in range(world)]
@@ -234,10 +277,24 @@ def test_worker_processes_write_the_same_bytes(tmp_path):
     db = write_database(scenarios, tmp_path / "db", progress=False)
     sid, tid = focal_keys(scenarios)
     kalman = np.zeros((len(tid), 3))
-    seq = build_cache(db, sid, tid, tmp_path / "seq", config=SMALL, kalman=kalman,
-                      executor=SequentialExecutor(progress=False))
-    par = build_cache(db, sid, tid, tmp_path / "par", config=SMALL, kalman=kalman,
-                      executor=ProcessExecutor(workers=2, progress=False))
+    seq = build_cache(
+        db,
+        sid,
+        tid,
+        tmp_path / "seq",
+        config=SMALL,
+        kalman=kalman,
+        executor=SequentialExecutor(progress=False),
+    )
+    par = build_cache(
+        db,
+        sid,
+        tid,
+        tmp_path / "par",
+        config=SMALL,
+        kalman=kalman,
+        executor=ProcessExecutor(workers=2, progress=False),
+    )
     files = sorted(p.relative_to(seq) for p in seq.rglob("*.npy"))
     assert files == sorted(p.relative_to(par) for p in par.rglob("*.npy")) and len(files) > 20
     for name in files:
@@ -250,13 +307,17 @@ def test_resume_rebuilds_the_shards_whose_scenarios_changed(tmp_path, capfd, kin
 
     scenarios = [make_scenario(i) for i in range(4)]
     # Same ids and focal agents, other motion: what a rewritten database holds under the same names.
-    changed = scenarios[:2] + [make_scenario(10 + i, scenario_id=scenarios[2 + i].scenario_id) for i in range(2)]
+    changed = scenarios[:2] + [
+        make_scenario(10 + i, scenario_id=scenarios[2 + i].scenario_id) for i in range(2)
+    ]
     sid, tid = focal_keys(scenarios)
     assert [a.tolist() for a in focal_keys(changed)] == [sid.tolist(), tid.tolist()]
     kalman = np.zeros((len(tid), 3))
 
     def build(source, out):
-        return build_cache(source, sid, tid, out, config=SMALL, kalman=kalman, executor=SequentialExecutor(False))
+        return build_cache(
+            source, sid, tid, out, config=SMALL, kalman=kalman, executor=SequentialExecutor(False)
+        )
 
     if kind == "folder":
         db = write_database(scenarios, tmp_path / "db", progress=False)

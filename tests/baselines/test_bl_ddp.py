@@ -45,9 +45,21 @@ def test_two_gloo_processes_keep_identical_weights(tmp_path):
     script.write_text(WORKER.format(tests=os.path.dirname(__file__)))
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.pathsep.join(sys.path))
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script),
-         str(cache), str(tmp_path / "ddp")],
-        env=env, capture_output=True, text=True, timeout=240,
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            str(script),
+            str(cache),
+            str(tmp_path / "ddp"),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rank0 = torch.load(tmp_path / "ddp" / "rank0.pt", weights_only=False)
@@ -58,6 +70,12 @@ def test_two_gloo_processes_keep_identical_weights(tmp_path):
         torch.testing.assert_close(value, rank1["state"][name], rtol=0, atol=0, msg=name)
     # The two half-batch losses of the first step average to the single-process loss of the whole batch.
     torch.set_num_threads(1)
-    single = train_model(micro_model("mtr_both"), TrainConfig(epochs=1, batch_size=16, max_steps=1, device="cpu"),
-                         cache, None, tmp_path / "single", progress=False)
+    single = train_model(
+        micro_model("mtr_both"),
+        TrainConfig(epochs=1, batch_size=16, max_steps=1, device="cpu"),
+        cache,
+        None,
+        tmp_path / "single",
+        progress=False,
+    )
     assert single.losses[0] == pytest.approx((rank0["losses"][0] + rank1["losses"][0]) / 2, rel=1e-5)

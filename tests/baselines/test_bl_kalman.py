@@ -30,7 +30,9 @@ def _reference_filter(xy, vel, valid, config):
         r = np.array([config.position_std_m] * 2 + [config.velocity_std_mps] * 2) ** 2
         kf.R = np.diag(r)
         kf.P = np.diag(r)
-        kf.Q = Q_discrete_white_noise(2, dt=0.1, var=config.accel_noise_mps2**2, block_size=2, order_by_dim=False)
+        kf.Q = Q_discrete_white_noise(
+            2, dt=0.1, var=config.accel_noise_mps2**2, block_size=2, order_by_dim=False
+        )
         kf.x = np.concatenate([xy[a, steps[0]], vel[a, steps[0]]])
         for t in range(steps[0] + 1, xy.shape[1]):
             kf.predict()
@@ -61,7 +63,9 @@ def test_constant_velocity_mode_is_exact_on_constant_velocity_agents():
     for k, (s, t) in enumerate(zip(sid, tid)):
         scenario = next(x for x in scenarios if x.scenario_id == s)
         row = int(track_rows(scenario, np.array([t]))[0])
-        np.testing.assert_allclose(preds.trajectories[k, 0], scenario.tracks.position[row, 11:91, :2], atol=5e-3)
+        np.testing.assert_allclose(
+            preds.trajectories[k, 0], scenario.tracks.position[row, 11:91, :2], atol=5e-3
+        )
     np.testing.assert_allclose(preds.probabilities.sum(axis=1), 1.0, atol=1e-6)
 
 
@@ -95,9 +99,12 @@ def test_translation_equivariance():
 
     agents = extract_focal(scenario, tid)
     shift = np.array([12345.0, -6789.0])
-    a, pa = kalman_forecast(agents.history_xy, agents.history_velocity, agents.history_heading, agents.history_valid)
-    b, pb = kalman_forecast(agents.history_xy + shift, agents.history_velocity, agents.history_heading,
-                            agents.history_valid)
+    a, pa = kalman_forecast(
+        agents.history_xy, agents.history_velocity, agents.history_heading, agents.history_valid
+    )
+    b, pb = kalman_forecast(
+        agents.history_xy + shift, agents.history_velocity, agents.history_heading, agents.history_valid
+    )
     np.testing.assert_allclose(b - shift, a, atol=5e-3)
     np.testing.assert_array_equal(pa, pb)
 

@@ -45,7 +45,9 @@ def test_attention_matches_softmax_attention_and_blocks_large_batches(monkeypatc
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
     # In blocks of samples (forced small here) the result is the same.
     monkeypatch.setattr("longcomp_bench.baselines.mtr.layers.ATTENTION_BLOCK_ELEMENTS", 2 * 7 * 9 * 2)
-    torch.testing.assert_close(attention(q, k, v, mask_bias(allowed), 0.1, False), expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(
+        attention(q, k, v, mask_bias(allowed), 0.1, False), expected, rtol=1e-5, atol=1e-6
+    )
     torch.manual_seed(2)
     dropped = attention(q, k, v, mask_bias(allowed), 0.5, True)
     assert dropped.shape == expected.shape and not torch.allclose(dropped, expected)

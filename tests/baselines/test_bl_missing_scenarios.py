@@ -30,8 +30,11 @@ def test_history_baselines_name_the_missing_scenarios(small_db, forecaster) -> N
     db, scenarios = small_db
     sid, tid = focal_keys(scenarios)
     missing = sorted({scenarios[2].scenario_id, scenarios[3].scenario_id})
-    with pytest.raises(ManifestError, match=rf"2 of 4 scenarios of the {len(tid)} agents given to "
-                                            rf"{forecaster.name} are missing from database .*{missing[0]}, {missing[1]}"):
+    with pytest.raises(
+        ManifestError,
+        match=rf"2 of 4 scenarios of the {len(tid)} agents given to "
+        rf"{forecaster.name} are missing from database .*{missing[0]}, {missing[1]}",
+    ):
         forecaster.predict(db, sid, tid)
     with pytest.raises(ManifestError, match=f"{missing[0]}, {missing[1]}"):  # loaded scenarios too
         forecaster.predict(InMemoryScenarios(tuple(scenarios[:2])), sid, tid)
@@ -47,7 +50,9 @@ def test_a_source_with_only_get_gets_the_package_error_too(small_db) -> None:
             raise KeyError(scenario_id)
 
     sid, tid = focal_keys(scenarios[:1])
-    with pytest.raises(ManifestError, match=rf"scenario '{scenarios[0].scenario_id}' is not in database OnlyGet"):
+    with pytest.raises(
+        ManifestError, match=rf"scenario '{scenarios[0].scenario_id}' is not in database OnlyGet"
+    ):
         ConstantVelocity().predict(OnlyGet(), sid, tid)
 
 
@@ -55,6 +60,12 @@ def test_agent_centric_cache_refuses_before_building_any_shard(small_db, tmp_pat
     db, scenarios = small_db
     sid, tid = focal_keys(scenarios)
     with pytest.raises(ManifestError, match=r"2 of 4 scenarios of the .* agents of cache .* are missing"):
-        build_cache(db, sid, tid, tmp_path / "cache", config=AgentCentricConfig(scenarios_per_shard=1),
-                    executor=SequentialExecutor(progress=False))
+        build_cache(
+            db,
+            sid,
+            tid,
+            tmp_path / "cache",
+            config=AgentCentricConfig(scenarios_per_shard=1),
+            executor=SequentialExecutor(progress=False),
+        )
     assert not (tmp_path / "cache").exists()

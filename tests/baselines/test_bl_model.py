@@ -62,7 +62,12 @@ def test_outputs_follow_the_contract(dataset):
     batch = dataset[np.arange(len(dataset))]
     out = model(batch)
     n, q = len(dataset), model.config.num_intention_points
-    assert len(out.scores) == len(out.endpoints) == len(out.positive_trajectories) == model.config.num_decoder_layers
+    assert (
+        len(out.scores)
+        == len(out.endpoints)
+        == len(out.positive_trajectories)
+        == model.config.num_decoder_layers
+    )
     assert out.scores[-1].shape == (n, q) and out.endpoints[-1].shape == (n, q, 2)
     assert out.positive.shape == (n,) and out.positive_trajectories[-1].shape == (n, 80, 7)
     assert model.trajectories(out).shape == (n, q, 80, 7)
@@ -89,7 +94,9 @@ def test_heads_run_only_where_needed_with_the_same_values(dataset):
         for layer in range(model.config.num_decoder_layers):
             full = model.trajectories(out, layer)
             torch.testing.assert_close(out.endpoints[layer], full[:, :, -1, 0:2], rtol=0, atol=1e-4)
-            torch.testing.assert_close(out.positive_trajectories[layer], full[rows, out.positive], rtol=0, atol=1e-5)
+            torch.testing.assert_close(
+                out.positive_trajectories[layer], full[rows, out.positive], rtol=0, atol=1e-5
+            )
         full = model.trajectories(out)
         expected = batch_nms(full[..., 0:2], torch.softmax(out.scores[-1], -1), model.config.nms_dist_m, 6)
     modes, probs = model.predict(batch)
@@ -132,8 +139,9 @@ def test_the_encoder_attends_to_the_k_nearest_valid_tokens():
         expected = layer.norm1(x + layer.out_proj(expected))
         expected = layer.norm2(expected + layer.ffn(expected))
     torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
-    assert neighbors.mask.sum(-1)[valid].tolist() == [min(k, int(n)) for n in valid.sum(1).repeat_interleave(
-        valid.sum(1)).tolist()]
+    assert neighbors.mask.sum(-1)[valid].tolist() == [
+        min(k, int(n)) for n in valid.sum(1).repeat_interleave(valid.sum(1)).tolist()
+    ]
 
 
 def _reference_pointnet(encoder, points, valid):
@@ -208,19 +216,27 @@ def test_gmm_nll_matches_scipy():
     from scipy.stats import multivariate_normal
 
     rng = np.random.default_rng(1)
-    params = np.concatenate([rng.normal(0, 2, (3, 5, 2)), rng.uniform(-1, 1, (3, 5, 2)),
-                             rng.uniform(-0.4, 0.4, (3, 5, 1))], -1)
+    params = np.concatenate(
+        [rng.normal(0, 2, (3, 5, 2)), rng.uniform(-1, 1, (3, 5, 2)), rng.uniform(-0.4, 0.4, (3, 5, 1))], -1
+    )
     target = rng.normal(0, 2, (3, 5, 2))
     valid = rng.random((3, 5)) > 0.3
-    got = gmm_nll(torch.from_numpy(params), torch.from_numpy(target), torch.from_numpy(valid.astype(float)),
-                  (-1.609, 5.0), 0.5).numpy()
+    got = gmm_nll(
+        torch.from_numpy(params),
+        torch.from_numpy(target),
+        torch.from_numpy(valid.astype(float)),
+        (-1.609, 5.0),
+        0.5,
+    ).numpy()
     expected = np.zeros(3)
     for b in range(3):
         for t in np.flatnonzero(valid[b]):
             s1, s2, rho = np.exp(params[b, t, 2]), np.exp(params[b, t, 3]), params[b, t, 4]
             cov = [[s1**2, rho * s1 * s2], [rho * s1 * s2, s2**2]]
             # gmm_nll leaves out the constant log(2 pi) of the bivariate normal.
-            expected[b] += -multivariate_normal(params[b, t, :2], cov).logpdf(target[b, t]) - np.log(2 * np.pi)
+            expected[b] += -multivariate_normal(params[b, t, :2], cov).logpdf(target[b, t]) - np.log(
+                2 * np.pi
+            )
     np.testing.assert_allclose(got, expected, rtol=1e-6)
 
 
@@ -292,8 +308,9 @@ def test_without_the_score_prior_scores_are_the_heads_alone(dataset):
     assert model.score_prior_log_scale is None
     batch = dataset[np.arange(len(dataset))]
     out = model(batch, with_positive=False)
-    np.testing.assert_array_equal(out.scores[-1].detach().numpy(),
-                                  model.cls_heads[-1](out.features[-1]).squeeze(-1).detach().numpy())
+    np.testing.assert_array_equal(
+        out.scores[-1].detach().numpy(), model.cls_heads[-1](out.features[-1]).squeeze(-1).detach().numpy()
+    )
     with_prior = _model(dataset, "mtr")
     assert with_prior.num_parameters() == model.num_parameters() + len(with_prior.score_prior_log_scale)
 

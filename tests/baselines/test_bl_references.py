@@ -68,19 +68,38 @@ def world(tmp_path_factory):
     k_s = np.where(rng.random(n) < 0.5, (k_e * 3) % 7, rng.choice(7, n, p=pop / pop.sum()))
     k2 = (rng.uniform(1, 20, 7)[k_e] + rng.uniform(1, 20, 7)[k_s]) * rng.lognormal(0, 0.5, n) * 0.3
     kalman = np.stack([k2, 2.2 * k2, 3.5 * k2], 1)
-    agents = SplitAgents.from_arrays(sid, tid, types, np.char.add(np.char.add(types, "/"), k_e.astype(str)),
-                                     np.char.add(np.char.add(types, "/"), k_s.astype(str)), kalman)
+    agents = SplitAgents.from_arrays(
+        sid,
+        tid,
+        types,
+        np.char.add(np.char.add(types, "/"), k_e.astype(str)),
+        np.char.add(np.char.add(types, "/"), k_s.astype(str)),
+        kalman,
+    )
     for version in (1, 2):
-        write_settings(agents, root / "splits", settings=SETTINGS, config=SplitConfig(seed=version),
-                       dataset=DATASET, version=version)
+        write_settings(
+            agents,
+            root / "splits",
+            settings=SETTINGS,
+            config=SplitConfig(seed=version),
+            dataset=DATASET,
+            version=version,
+        )
     db = write_database(scenarios, root / "db", progress=False)
     ego = VectorSchema("ego", tuple(Column("g", f"e{i}", "value", "continuous") for i in range(6)))
     social = VectorSchema("social", tuple(Column("g", f"s{i}", "value", "continuous") for i in range(5)))
-    table = FeatureTable(scenario_id=sid, track_id=tid, object_type=types,
-                         ego=(rng.normal(size=(n, 6)) + k_e[:, None]).astype(np.float32),
-                         social=(rng.normal(size=(n, 5)) + k_s[:, None]).astype(np.float32),
-                         kalman=kalman, kalman_mean=kalman.mean(1), difficulty_class=np.full(n, "easy"),
-                         ego_schema=ego, social_schema=social)
+    table = FeatureTable(
+        scenario_id=sid,
+        track_id=tid,
+        object_type=types,
+        ego=(rng.normal(size=(n, 6)) + k_e[:, None]).astype(np.float32),
+        social=(rng.normal(size=(n, 5)) + k_s[:, None]).astype(np.float32),
+        kalman=kalman,
+        kalman_mean=kalman.mean(1),
+        difficulty_class=np.full(n, "easy"),
+        ego_schema=ego,
+        social_schema=social,
+    )
     features = write_features(table, root / "features")
     return {"root": root, "db": db, "splits": root / "splits", "features": features}
 
@@ -88,9 +107,18 @@ def world(tmp_path_factory):
 def _plan(**changes) -> ReferencePlan:
     from longcomp_bench.contexts import ContextConfig
 
-    refit = dataclasses.replace(ContextConfig(), size="small", pretrain_epochs=2, dec_epochs=1, n_clusters=3, n_fits=1)
-    plan = ReferencePlan(dataset=DATASET, epochs=1, max_steps=2, batch_size=16, data=MICRO_DATA,
-                         model=micro_model("mtr"), refit_config=refit)
+    refit = dataclasses.replace(
+        ContextConfig(), size="small", pretrain_epochs=2, dec_epochs=1, n_clusters=3, n_fits=1
+    )
+    plan = ReferencePlan(
+        dataset=DATASET,
+        epochs=1,
+        max_steps=2,
+        batch_size=16,
+        data=MICRO_DATA,
+        model=micro_model("mtr"),
+        refit_config=refit,
+    )
     return dataclasses.replace(plan, **changes)
 
 
@@ -145,20 +173,37 @@ def test_trains_every_reference_resumes_after_a_kill_and_refuses_changed_inputs(
     assert _mtimes(first) == finished_before  # the finished run was not touched
     assert _mtimes(second / "checkpoints") == trained_before  # nor retrained: it only predicted and scored
     assert runs[("closed_world", "mtr")].status == "skipped"
-    assert runs[("closed_world", "mtr_tmn")].status == "trained" and runs[("closed_world", "mtr_tmn")].steps_now == 0
+    assert (
+        runs[("closed_world", "mtr_tmn")].status == "trained"
+        and runs[("closed_world", "mtr_tmn")].steps_now == 0
+    )
     for stats in result.runs:
         run = out / "runs" / stats.setting / stats.method / "seed-0"
         assert stats.steps == 2 and stats.epochs_trained == 1
         if stats.status == "trained" and stats.steps_now:
-            assert stats.samples_per_s > 0 and stats.peak_memory_bytes > 0 and stats.memory_kind.startswith("rss")
+            assert (
+                stats.samples_per_s > 0
+                and stats.peak_memory_bytes > 0
+                and stats.memory_kind.startswith("rss")
+            )
         record = json.loads((run / "run.json").read_text())
         assert record["config"]["method"] == stats.method and record["split_version"] == "2"
         history = json.loads((run / "history.json").read_text())
-        assert [h["steps"] for h in history] == [2] and history[0]["train_s"] > 0 and "val_brier_min_fde" in history[0]
+        assert (
+            [h["steps"] for h in history] == [2]
+            and history[0]["train_s"] > 0
+            and "val_brier_min_fde" in history[0]
+        )
         assert (run / "checkpoints" / "best.pt").is_file()
         for split in ("test_seen", "test_unseen"):
-            (report,) = validate_submission(run / "predictions" / f"{split}.npz", setting=stats.setting, split=split,
-                                            dataset=DATASET, version="2", splits_dir=world["splits"])
+            (report,) = validate_submission(
+                run / "predictions" / f"{split}.npz",
+                setting=stats.setting,
+                split=split,
+                dataset=DATASET,
+                version="2",
+                splits_dir=world["splits"],
+            )
             assert report.n_agents == record["split_sizes"][split]
         assert set(EvalResult.load(run / "evaluation.json").splits) == {"test_seen", "test_unseen"}
         assert json.loads((run / IDENTITY_FILE).read_text())["status"] == "done"
@@ -167,8 +212,16 @@ def test_trains_every_reference_resumes_after_a_kill_and_refuses_changed_inputs(
     entries = read_entries(out / "leaderboard")
     assert {(e["setting"], e["method"]) for _, e in entries} == {(s, m) for s in SETTINGS for m in VARIANTS}
     for _, entry in entries:
-        assert entry["budget"] == {"preset": "cpu", "epochs": 1, "max_steps": 2, "epochs_trained": 1, "steps": 2,
-                                   "batch_size": 16, "n_seeds": 1, "device": "cpu"}
+        assert entry["budget"] == {
+            "preset": "cpu",
+            "epochs": 1,
+            "max_steps": 2,
+            "epochs_trained": 1,
+            "steps": 2,
+            "batch_size": 16,
+            "n_seeds": 1,
+            "device": "cpu",
+        }
         assert entry["manifest_version"] == "2" and entry["seeds"]["n"] == 1
         assert "--max-steps 2" in entry["command"] and "--version 2" in entry["command"]
     assert result.figure is not None and result.figure.stat().st_size > 0
@@ -195,18 +248,48 @@ def test_cli_runs_side_by_side_in_processes(world, tmp_path, capsys):
     model.write_text(json.dumps(micro_model("mtr").to_dict()))
     data.write_text(json.dumps({"max_neighbors": 8, "max_polylines": 16}))  # the other fields: the preset's
     out = tmp_path / "cli"
-    code = main(["train-references", "--dataset", DATASET, "--version", "1", "--db", str(world["db"]),
-                 "--splits-dir", str(world["splits"]), "--out", str(out), "--methods", "mtr_aux",
-                 "--epochs", "1", "--max-steps", "2", "--batch-size", "8", "--parallel", "2",
-                 "--model-config", str(model), "--data-config", str(data)])
+    code = main(
+        [
+            "train-references",
+            "--dataset",
+            DATASET,
+            "--version",
+            "1",
+            "--db",
+            str(world["db"]),
+            "--splits-dir",
+            str(world["splits"]),
+            "--out",
+            str(out),
+            "--methods",
+            "mtr_aux",
+            "--epochs",
+            "1",
+            "--max-steps",
+            "2",
+            "--batch-size",
+            "8",
+            "--parallel",
+            "2",
+            "--model-config",
+            str(model),
+            "--data-config",
+            str(data),
+        ]
+    )
     assert code == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert "2 reference runs of tiny-synth v1 (2 trained now" in lines[-1]
-    assert all("2 of 2 steps now" in line and "samples/s" in line and "peak rss" in line for line in lines[:-1])
+    assert all(
+        "2 of 2 steps now" in line and "samples/s" in line and "peak rss" in line for line in lines[:-1]
+    )
     for setting in SETTINGS:
         record = json.loads((out / "runs" / setting / "mtr_aux" / "seed-0" / "run.json").read_text())
         assert record["history"][-1]["steps"] == 2 and record["config"]["train"]["batch_size"] == 8
-        assert record["config"]["data"]["max_polylines"] == 16 and record["config"]["model"]["variant"] == "mtr_aux"
+        assert (
+            record["config"]["data"]["max_polylines"] == 16
+            and record["config"]["model"]["variant"] == "mtr_aux"
+        )
         assert record["num_parameters"] < 100_000
         assert (out / "leaderboard" / DATASET / setting / "mtr_aux.json").is_file()
 
@@ -216,7 +299,15 @@ def test_plan_checks_its_fields():
     assert ReferencePlan(preset="paper").run_config("mtr", "open_world", 2, "1").train.batch_size == 192
     config = _plan(seeds=(3,)).run_config("mtr_both", "closed_world", 3, "2")
     assert config.model.variant == "mtr_both" and config.train.seed == 3 and config.version == "2"
-    for bad in (dict(methods=("kalman",)), dict(methods=()), dict(settings=("closed_world",) * 2), dict(seeds=()),
-                dict(preset="huge"), dict(device="tpu"), dict(parallel=0), dict(epochs=0)):
+    for bad in (
+        dict(methods=("kalman",)),
+        dict(methods=()),
+        dict(settings=("closed_world",) * 2),
+        dict(seeds=()),
+        dict(preset="huge"),
+        dict(device="tpu"),
+        dict(parallel=0),
+        dict(epochs=0),
+    ):
         with pytest.raises(ConfigError):
             ReferencePlan(**bad)

@@ -52,34 +52,54 @@ def world(tmp_path_factory):
     k_s = np.where(rng.random(n) < 0.5, (k_e * 3) % 7, rng.choice(7, n, p=pop / pop.sum()))
     k2 = (rng.uniform(1, 20, 7)[k_e] + rng.uniform(1, 20, 7)[k_s]) * rng.lognormal(0, 0.5, n) * 0.3
     kalman = np.stack([k2, 2.2 * k2, 3.5 * k2], 1)
-    agents = SplitAgents.from_arrays(sid, tid, types, np.char.add(np.char.add(types, "/"), k_e.astype(str)),
-                                     np.char.add(np.char.add(types, "/"), k_s.astype(str)), kalman)
-    write_settings(agents, root / "splits", settings=("closed_world",), dataset="longcomp-synth",
-                   allow_shadowing=True)  # under the benchmark's name on purpose: the CLI defaults find it
+    agents = SplitAgents.from_arrays(
+        sid,
+        tid,
+        types,
+        np.char.add(np.char.add(types, "/"), k_e.astype(str)),
+        np.char.add(np.char.add(types, "/"), k_s.astype(str)),
+        kalman,
+    )
+    write_settings(
+        agents, root / "splits", settings=("closed_world",), dataset="longcomp-synth", allow_shadowing=True
+    )  # under the benchmark's name on purpose: the CLI defaults find it
     db = write_database(scenarios, root / "db", progress=False)
     ego = VectorSchema("ego", tuple(Column("g", f"e{i}", "value", "continuous") for i in range(6)))
     social = VectorSchema("social", tuple(Column("g", f"s{i}", "value", "continuous") for i in range(5)))
-    table = FeatureTable(scenario_id=sid, track_id=tid, object_type=types,
-                         ego=(rng.normal(size=(n, 6)) + k_e[:, None]).astype(np.float32),
-                         social=(rng.normal(size=(n, 5)) + k_s[:, None]).astype(np.float32),
-                         kalman=kalman, kalman_mean=kalman.mean(1), difficulty_class=np.full(n, "easy"),
-                         ego_schema=ego, social_schema=social)
+    table = FeatureTable(
+        scenario_id=sid,
+        track_id=tid,
+        object_type=types,
+        ego=(rng.normal(size=(n, 6)) + k_e[:, None]).astype(np.float32),
+        social=(rng.normal(size=(n, 5)) + k_s[:, None]).astype(np.float32),
+        kalman=kalman,
+        kalman_mean=kalman.mean(1),
+        difficulty_class=np.full(n, "easy"),
+        ego_schema=ego,
+        social_schema=social,
+    )
     features = write_features(table, root / "features")
     return {"root": root, "db": db, "splits": root / "splits", "features": features}
 
 
 def _config(method: str) -> RunConfig:
     variant = method if method.startswith("mtr") else "mtr"
-    return RunConfig(method=method, setting="closed_world", data=MICRO_DATA, model=micro_model(variant),
-                     train=TrainConfig(epochs=1, batch_size=16, max_steps=2, device="cpu", eval_batch_size=64))
+    return RunConfig(
+        method=method,
+        setting="closed_world",
+        data=MICRO_DATA,
+        model=micro_model(variant),
+        train=TrainConfig(epochs=1, batch_size=16, max_steps=2, device="cpu", eval_batch_size=64),
+    )
 
 
 def test_simple_baselines_write_scored_submissions(world, tmp_path):
     from longcomp_bench.evaluation import Submission
 
     for method in ("constant_velocity", "kalman"):
-        run_json = run_baseline(_config(method), tmp_path / method, world["db"], splits_dir=world["splits"],
-                                progress=False)
+        run_json = run_baseline(
+            _config(method), tmp_path / method, world["db"], splits_dir=world["splits"], progress=False
+        )
         record = json.loads(run_json.read_text())
         assert record["num_parameters"] == 0 and record["config"]["method"] == method
         result = json.loads((tmp_path / method / "evaluation.json").read_text())
@@ -93,8 +113,10 @@ def test_simple_baselines_write_scored_submissions(world, tmp_path):
     assert cv.keys() == kalman.keys()
     # The micro world holds too few agents per class for a balanced headline (it may be null), so
     # the two methods are told apart by their plain per-agent means.
-    means = {m: json.loads((tmp_path / m / "evaluation.json").read_text())["splits"]["test_seen"]["overall"]
-             for m in ("constant_velocity", "kalman")}
+    means = {
+        m: json.loads((tmp_path / m / "evaluation.json").read_text())["splits"]["test_seen"]["overall"]
+        for m in ("constant_velocity", "kalman")
+    }
     assert means["constant_velocity"] != means["kalman"]
 
 
@@ -116,14 +138,28 @@ def test_learned_run_trains_predicts_and_repredicts(world, tmp_path):
 def test_tmn_variant_refits_contexts_on_train(world, tmp_path):
     from longcomp_bench.contexts import ContextConfig
 
-    small = dataclasses.replace(ContextConfig(), size="small", pretrain_epochs=2, dec_epochs=1, n_clusters=3, n_fits=1)
+    small = dataclasses.replace(
+        ContextConfig(), size="small", pretrain_epochs=2, dec_epochs=1, n_clusters=3, n_fits=1
+    )
     with pytest.raises(ConfigError, match="features"):
-        run_baseline(_config("mtr_both"), tmp_path / "no_features", world["db"], splits_dir=world["splits"],
-                     progress=False)
+        run_baseline(
+            _config("mtr_both"),
+            tmp_path / "no_features",
+            world["db"],
+            splits_dir=world["splits"],
+            progress=False,
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # small types fall back to PCA with a warning
-        run_baseline(_config("mtr_both"), tmp_path / "both", world["db"], features=world["features"],
-                     splits_dir=world["splits"], context_config=small, progress=False)
+        run_baseline(
+            _config("mtr_both"),
+            tmp_path / "both",
+            world["db"],
+            features=world["features"],
+            splits_dir=world["splits"],
+            context_config=small,
+            progress=False,
+        )
     assert (tmp_path / "both" / "contexts" / "done.json").is_file()
     from longcomp_bench.baselines.mtr.data import AgentCentricDataset
 
@@ -133,12 +169,36 @@ def test_tmn_variant_refits_contexts_on_train(world, tmp_path):
 
 def test_cli_train_and_predict(world, tmp_path, capsys):
     out = tmp_path / "cli"
-    code = main(["train", "--model", "kalman", "--setting", "closed_world", "--db", str(world["db"]),
-                 "--splits-dir", str(world["splits"]), "--out", str(out)])
+    code = main(
+        [
+            "train",
+            "--model",
+            "kalman",
+            "--setting",
+            "closed_world",
+            "--db",
+            str(world["db"]),
+            "--splits-dir",
+            str(world["splits"]),
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     assert "evaluation.json" in capsys.readouterr().out.strip().splitlines()[-1]
-    code = main(["predict", "--run", str(out), "--split", "val", "--out", str(tmp_path / "val.npz"),
-                 "--splits-dir", str(world["splits"])])
+    code = main(
+        [
+            "predict",
+            "--run",
+            str(out),
+            "--split",
+            "val",
+            "--out",
+            str(tmp_path / "val.npz"),
+            "--splits-dir",
+            str(world["splits"]),
+        ]
+    )
     assert code == 0 and (tmp_path / "val.npz").is_file()
 
 

@@ -42,8 +42,12 @@ def _cv_min_ade(cache_path) -> float:
     scenarios = InMemoryScenarios(tuple(make_scenario(i) for i in range(8)))
     preds = ConstantVelocity().predict(scenarios, ds.scenario_id, ds.track_id)
     pose = ds.column("pose")
-    local = to_local(preds.trajectories.reshape(len(ds), -1, 2), pose[:, :2], pose[:, 2]).reshape(len(ds), 6, 80, 2)
-    metrics = displacement_metrics(local, preds.probabilities, ds.column("future_xy"), ds.column("future_valid"))
+    local = to_local(preds.trajectories.reshape(len(ds), -1, 2), pose[:, :2], pose[:, 2]).reshape(
+        len(ds), 6, 80, 2
+    )
+    metrics = displacement_metrics(
+        local, preds.probabilities, ds.column("future_xy"), ds.column("future_valid")
+    )
     return float(np.nanmean(metrics["min_ade"]))
 
 
@@ -88,7 +92,9 @@ def test_best_checkpoint_is_the_best_validation_epoch(cache, tmp_path):
     assert state["epoch"] == int(np.argmin(metrics))
     model = load_model(result.best_path)
     assert model.config.variant == "mtr_both"
-    assert evaluate_cache(model, AgentCentricDataset(cache))["val_brier_min_fde"] == pytest.approx(min(metrics))
+    assert evaluate_cache(model, AgentCentricDataset(cache))["val_brier_min_fde"] == pytest.approx(
+        min(metrics)
+    )
 
 
 def test_predictions_are_in_the_global_frame(cache, tmp_path):
@@ -110,5 +116,11 @@ def test_learning_rate_schedule_and_checks(tmp_path):
     assert TrainConfig(epochs=3).milestones() == (2, 3)
     no_latents = micro_cache(tmp_path / "plain", n_scenarios=1, latent=False)
     with pytest.raises(ConfigError, match="latents"):
-        train_model(micro_model("mtr_tmn"), TrainConfig(epochs=1, device="cpu"), no_latents, None, tmp_path / "r",
-                    progress=False)
+        train_model(
+            micro_model("mtr_tmn"),
+            TrainConfig(epochs=1, device="cpu"),
+            no_latents,
+            None,
+            tmp_path / "r",
+            progress=False,
+        )

@@ -22,13 +22,27 @@ def features_dir(tmp_path: Path) -> Path:
     return tmp_path / "features"
 
 
-def test_label_writes_contexts_report_model_and_figures(features_dir: Path, tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture[str],
-                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_label_writes_contexts_report_model_and_figures(
+    features_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setitem(sys.modules, "umap", None)  # PCA projections: fast, no numba compilation
     out = tmp_path / "contexts"
-    rc = main(["label", str(features_dir), "--out", str(out), "--k", "5", "--latent", "8", "--seed", "3",
-               "--figures", str(tmp_path / "figs")])
+    rc = main(
+        [
+            "label",
+            str(features_dir),
+            "--out",
+            str(out),
+            "--k",
+            "5",
+            "--latent",
+            "8",
+            "--seed",
+            "3",
+            "--figures",
+            str(tmp_path / "figs"),
+        ]
+    )
     assert rc == 0
     captured = capsys.readouterr()
     last = captured.out.strip().splitlines()[-1]

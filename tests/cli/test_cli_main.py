@@ -24,7 +24,15 @@ from longcomp_bench.cli.main import build_parser, requested_verb
 from longcomp_bench.resources import splits_dir
 
 HEAVY = ("torch", "sklearn", "scipy", "matplotlib")
-LIGHT_VERBS = ("validate", "evaluate", "split-stats", "verify-splits", "export", "import-predictions", "materialize")
+LIGHT_VERBS = (
+    "validate",
+    "evaluate",
+    "split-stats",
+    "verify-splits",
+    "export",
+    "import-predictions",
+    "materialize",
+)
 _PROBE = f"""
 import json, sys
 from longcomp_bench.cli.main import main
@@ -47,8 +55,11 @@ def _run(*argv: str) -> tuple[int, list[str], list[str]]:
     done = subprocess.run([sys.executable, "-c", _PROBE, *argv], capture_output=True, text=True, check=True)
     result = json.loads(done.stdout.strip().splitlines()[-1])
     verbs = [m.rsplit(".", 1)[1] for m in result["modules"] if m.startswith("longcomp_bench.cli.commands.")]
-    heavy = [m for m in result["modules"] if not m.startswith("longcomp_bench.")
-             and not (result["numba"] and m.split(".")[0] == "scipy")]
+    heavy = [
+        m
+        for m in result["modules"]
+        if not m.startswith("longcomp_bench.") and not (result["numba"] and m.split(".")[0] == "scipy")
+    ]
     return result["code"], heavy, verbs
 
 
@@ -82,29 +93,58 @@ def test_the_light_verbs_run_without_torch_sklearn_scipy_or_matplotlib(tmp_path:
     from longcomp_bench.evaluation.submission import Submission
 
     n = 12
-    manifest = pa.table({
-        "scenario_id": [f"s{i // 2}" for i in range(n)], "track_id": pa.array(np.arange(n) % 2 + 1, pa.int64()),
-        "object_type": ["VEHICLE"] * n, "split": ["test_seen", "test_unseen"] * (n // 2),
-        "c_e": ["VEHICLE/0"] * n, "c_s": [f"VEHICLE/{i % 3}" for i in range(n)],
-        "kalman_2s": [0.5] * n, "kalman_4s": [1.0] * n, "kalman_6s": np.linspace(1, 80, n),
-        "kalman_mean": [1.0] * n, "difficulty_class": ["easy", "medium", "hard"] * (n // 3),
-    })
+    manifest = pa.table(
+        {
+            "scenario_id": [f"s{i // 2}" for i in range(n)],
+            "track_id": pa.array(np.arange(n) % 2 + 1, pa.int64()),
+            "object_type": ["VEHICLE"] * n,
+            "split": ["test_seen", "test_unseen"] * (n // 2),
+            "c_e": ["VEHICLE/0"] * n,
+            "c_s": [f"VEHICLE/{i % 3}" for i in range(n)],
+            "kalman_2s": [0.5] * n,
+            "kalman_4s": [1.0] * n,
+            "kalman_6s": np.linspace(1, 80, n),
+            "kalman_mean": [1.0] * n,
+            "difficulty_class": ["easy", "medium", "hard"] * (n // 3),
+        }
+    )
     rng = np.random.default_rng(0)
     future = rng.normal(size=(n, 80, 2)).cumsum(axis=1)
-    truth = ground_truth_from_arrays(manifest, "ab" * 32, future, np.ones((n, 80), bool), setting="closed_world",
-                                     dataset="longcomp-synth")
+    truth = ground_truth_from_arrays(
+        manifest, "ab" * 32, future, np.ones((n, 80), bool), setting="closed_world", dataset="longcomp-synth"
+    )
     gt = truth.save(tmp_path / "gt.npz")
     paths = []
     for split in ("test_seen", "test_unseen"):
         rows = np.flatnonzero(truth.split == split)
-        paths.append(Submission.from_arrays(
-            truth.scenario_id[rows], truth.track_id[rows], future[rows][:, None] + rng.normal(size=(len(rows), 6, 80, 2)),
-            np.full((len(rows), 6), 1 / 6), dataset="longcomp-synth", setting="closed_world", split=split,
-            method="m", manifest_sha256="ab" * 32).write(tmp_path / f"{split}.npz"))
-    for argv in (["validate", str(paths[1]), "--gt", str(gt)],
-                 ["evaluate", *map(str, paths), "--gt", str(gt), "--out", str(tmp_path / "r.json"), "--bootstrap", "20"],
-                 ["split-stats", str(splits_dir())],
-                 ["verify-splits", str(splits_dir())],
-                 ["export", "av2", str(paths[1]), "--out", str(tmp_path / "av2.parquet"), "--layout", "av2-0.2"]):
+        paths.append(
+            Submission.from_arrays(
+                truth.scenario_id[rows],
+                truth.track_id[rows],
+                future[rows][:, None] + rng.normal(size=(len(rows), 6, 80, 2)),
+                np.full((len(rows), 6), 1 / 6),
+                dataset="longcomp-synth",
+                setting="closed_world",
+                split=split,
+                method="m",
+                manifest_sha256="ab" * 32,
+            ).write(tmp_path / f"{split}.npz")
+        )
+    for argv in (
+        ["validate", str(paths[1]), "--gt", str(gt)],
+        [
+            "evaluate",
+            *map(str, paths),
+            "--gt",
+            str(gt),
+            "--out",
+            str(tmp_path / "r.json"),
+            "--bootstrap",
+            "20",
+        ],
+        ["split-stats", str(splits_dir())],
+        ["verify-splits", str(splits_dir())],
+        ["export", "av2", str(paths[1]), "--out", str(tmp_path / "av2.parquet"), "--layout", "av2-0.2"],
+    ):
         code, heavy, verbs = _run(*argv)
         assert (code, heavy, verbs) == (0, [], [module_name(argv[0])]), argv

@@ -23,8 +23,15 @@ FAST = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=3, batch_size=3
 def test_layers_and_parameter_count() -> None:
     model = MLPAutoencoder(346, (512, 128), 16, 0.1)
     enc = [m for m in model.encoder if not isinstance(m, nn.ReLU)]
-    assert [type(m) for m in enc] == [nn.Linear, nn.LayerNorm, nn.Dropout, nn.Linear, nn.LayerNorm, nn.Dropout,
-                                      nn.Linear]
+    assert [type(m) for m in enc] == [
+        nn.Linear,
+        nn.LayerNorm,
+        nn.Dropout,
+        nn.Linear,
+        nn.LayerNorm,
+        nn.Dropout,
+        nn.Linear,
+    ]
     assert isinstance(model.decoder[-1], nn.Linear) and model.decoder[-1].out_features == 346
     linear = (346 * 512 + 512) + (512 * 128 + 128) + (128 * 16 + 16)
     linear += (16 * 128 + 128) + (128 * 512 + 512) + (512 * 346 + 346)
@@ -55,9 +62,12 @@ def test_encode_array_is_float64_eval_mode_and_batch_invariant_to_rounding() -> 
     assert model.training  # the mode is restored
     np.testing.assert_array_equal(model.encode_array(x), whole)  # no dropout at encode; same batch, same bits
     order = np.random.default_rng(1).permutation(600)
-    for got, want in ((model.encode_array(x[123:124]), whole[123:124]), (model.encode_array(x[300:]), whole[300:]),
-                      (model.encode_array(x[order]), whole[order]),
-                      (model.encode_array(x, block_rows=7), whole)):
+    for got, want in (
+        (model.encode_array(x[123:124]), whole[123:124]),
+        (model.encode_array(x[300:]), whole[300:]),
+        (model.encode_array(x[order]), whole[order]),
+        (model.encode_array(x, block_rows=7), whole),
+    ):
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     model.eval()
     with torch.no_grad():

@@ -18,11 +18,23 @@ def test_defaults_follow_the_algorithm_sheet() -> None:
     assert config.fallback_threshold == 110
 
 
-@pytest.mark.parametrize("change", [
-    {"latent_dim": 0}, {"n_clusters": 0}, {"kmeans_n_init": 5}, {"val_fraction": 0.0}, {"val_fraction": 1.0},
-    {"dropout": 1.0}, {"std_floor": 0.0}, {"size": "huge"}, {"ego_hidden": (64, 0)}, {"ego_hidden": [64]},
-    {"patience": 0}, {"pretrain_epochs": -1},
-])
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"latent_dim": 0},
+        {"n_clusters": 0},
+        {"kmeans_n_init": 5},
+        {"val_fraction": 0.0},
+        {"val_fraction": 1.0},
+        {"dropout": 1.0},
+        {"std_floor": 0.0},
+        {"size": "huge"},
+        {"ego_hidden": (64, 0)},
+        {"ego_hidden": [64]},
+        {"patience": 0},
+        {"pretrain_epochs": -1},
+    ],
+)
 def test_invalid_values_raise_config_error(change: dict) -> None:
     with pytest.raises(ConfigError):
         ContextConfig(**change)
@@ -40,7 +52,9 @@ def test_size_presets_pick_parameter_budgets() -> None:
     assert ContextConfig(ego_hidden=(64, 8)).hidden_for("ego", 10, 175) == (64, 8)
 
 
-@pytest.mark.parametrize(("input_dim", "budget"), [(346, 500_000), (1443, 800_000), (30, 100_000), (5000, 10_000)])
+@pytest.mark.parametrize(
+    ("input_dim", "budget"), [(346, 500_000), (1443, 800_000), (30, 100_000), (5000, 10_000)]
+)
 def test_widths_for_parameters_is_the_closest_candidate(input_dim: int, budget: int) -> None:
     h, h2 = widths_for_parameters(input_dim, 16, budget)
     assert h % 16 == 0 and h >= 32 and h2 == max(16, h // 4)

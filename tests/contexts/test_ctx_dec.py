@@ -30,7 +30,10 @@ def test_student_t_assignment_matches_the_formula() -> None:
 
 
 def test_general_alpha_kernel() -> None:
-    z, mu = torch.tensor([[0.0, 0.0]], dtype=torch.float64), torch.tensor([[1.0, 0.0], [0.0, 2.0]], dtype=torch.float64)
+    z, mu = (
+        torch.tensor([[0.0, 0.0]], dtype=torch.float64),
+        torch.tensor([[1.0, 0.0], [0.0, 2.0]], dtype=torch.float64),
+    )
     q = student_t_assignment(z, mu, alpha=2.0).numpy()[0]
     kernel = np.array([(1 + 1 / 2) ** -1.5, (1 + 4 / 2) ** -1.5])
     np.testing.assert_allclose(q, kernel / kernel.sum())
@@ -40,7 +43,7 @@ def test_target_distribution_sharpens_and_normalises() -> None:
     rng = np.random.default_rng(1)
     q = rng.dirichlet(np.ones(5), size=20)
     p = target_distribution(torch.from_numpy(q)).numpy()
-    weight = q ** 2 / q.sum(axis=0)
+    weight = q**2 / q.sum(axis=0)
     np.testing.assert_allclose(p, weight / weight.sum(axis=1, keepdims=True))
     np.testing.assert_allclose(p.sum(axis=1), 1.0)
     # With equal cluster frequencies, P is Q squared and renormalised: strictly sharper.

@@ -24,10 +24,26 @@ from longcomp_bench.contexts import (
 from longcomp_bench.features.table import FeatureTable
 
 K = 5
-CONFIG = ContextConfig(n_clusters=K, pretrain_epochs=25, dec_epochs=8, patience=4, batch_size=64, n_fits=1,
-                       ego_hidden=(64, 16), social_hidden=(64, 16))
-TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64, n_fits=1,
-                     ego_hidden=(32, 16), social_hidden=(32, 16))
+CONFIG = ContextConfig(
+    n_clusters=K,
+    pretrain_epochs=25,
+    dec_epochs=8,
+    patience=4,
+    batch_size=64,
+    n_fits=1,
+    ego_hidden=(64, 16),
+    social_hidden=(64, 16),
+)
+TINY = ContextConfig(
+    n_clusters=3,
+    pretrain_epochs=4,
+    dec_epochs=2,
+    patience=2,
+    batch_size=64,
+    n_fits=1,
+    ego_hidden=(32, 16),
+    social_hidden=(32, 16),
+)
 
 
 def _fit_quietly(table: FeatureTable, config: ContextConfig, subset=None) -> ContextModel:
@@ -52,7 +68,9 @@ def _labels_to_int(labels: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("object_type", ["VEHICLE", "PEDESTRIAN", "CYCLIST"])
-def test_planted_groups_are_recovered(planted: PlantedFeatures, model: ContextModel, object_type: str) -> None:
+def test_planted_groups_are_recovered(
+    planted: PlantedFeatures, model: ContextModel, object_type: str
+) -> None:
     c_e, c_s = model.predict(planted.table)
     rows = planted.table.object_type == object_type
     assert adjusted_rand_score(planted.ego_group[rows], c_e[rows]) > 0.8
@@ -75,7 +93,9 @@ def test_labels_name_the_type_and_a_cluster(planted: PlantedFeatures, model: Con
 
 def test_report_has_held_out_silhouettes_and_sizes(planted: PlantedFeatures, model: ContextModel) -> None:
     report = model.report
-    assert set(report["spaces"]) == {f"{a}/{t}" for a in ("ego", "social") for t in ("VEHICLE", "PEDESTRIAN", "CYCLIST")}
+    assert set(report["spaces"]) == {
+        f"{a}/{t}" for a in ("ego", "social") for t in ("VEHICLE", "PEDESTRIAN", "CYCLIST")
+    }
     for key, space in report["spaces"].items():
         assert -1.0 <= space["silhouette"] <= 1.0
         assert sum(space["cluster_sizes"]) == space["n_fit"]
@@ -146,7 +166,9 @@ def test_subset_fits_on_those_rows_only() -> None:
     vehicles = fit_rows[table.object_type[fit_rows] == "VEHICLE"]
     scaler = model.space("ego", "VEHICLE").scaler
     cont = table.ego_schema.scaled_mask()
-    np.testing.assert_allclose(scaler.mean[cont], table.ego[vehicles][:, cont].astype(np.float64).mean(axis=0))
+    np.testing.assert_allclose(
+        scaler.mean[cont], table.ego[vehicles][:, cont].astype(np.float64).mean(axis=0)
+    )
     # Rows outside the subset have no influence: scramble them and the model is the same.
     scrambled = table.ego.copy()
     held = np.setdiff1d(np.arange(len(table)), fit_rows)
@@ -195,8 +217,9 @@ def test_nearest_centre_matches_brute_force_and_breaks_ties_low() -> None:
 
 @settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.randoms(use_true_random=False), st.integers(1, 300))
-def test_labels_do_not_depend_on_row_order_or_blocks(planted: PlantedFeatures, model: ContextModel,
-                                                     rnd, block_size: int) -> None:
+def test_labels_do_not_depend_on_row_order_or_blocks(
+    planted: PlantedFeatures, model: ContextModel, rnd, block_size: int
+) -> None:
     table = planted.table
     order = np.array(rnd.sample(range(len(table)), len(table)))
     z_e, z_s = model.encode(table)
@@ -204,7 +227,12 @@ def test_labels_do_not_depend_on_row_order_or_blocks(planted: PlantedFeatures, m
     shuffled = model.assign(table.take(order))
     np.testing.assert_array_equal(shuffled.z_e, z_e[order])
     np.testing.assert_array_equal(shuffled.c_s, c_s[order])
-    blocked = ContextModel(replace(model.config, block_size=block_size), model.ego_schema, model.social_schema,
-                           model.spaces, model.n_fit)
+    blocked = ContextModel(
+        replace(model.config, block_size=block_size),
+        model.ego_schema,
+        model.social_schema,
+        model.spaces,
+        model.n_fit,
+    )
     np.testing.assert_array_equal(blocked.encode(table)[1], z_s)
     np.testing.assert_array_equal(blocked.predict(table)[0], c_e)

@@ -24,8 +24,16 @@ from longcomp_bench.contexts import (
 )
 from longcomp_bench.contexts import model as model_module
 
-TINY = ContextConfig(n_clusters=3, pretrain_epochs=4, dec_epochs=2, patience=2, batch_size=64, n_fits=1,
-                     ego_hidden=(32, 16), social_hidden=(32, 16))
+TINY = ContextConfig(
+    n_clusters=3,
+    pretrain_epochs=4,
+    dec_epochs=2,
+    patience=2,
+    batch_size=64,
+    n_fits=1,
+    ego_hidden=(32, 16),
+    social_hidden=(32, 16),
+)
 
 
 def test_sort_labels_orders_by_type_then_cluster_number() -> None:
@@ -49,7 +57,10 @@ def test_cooccurrence_counts_every_pair() -> None:
 
 
 def test_cluster_sizes() -> None:
-    assert cluster_sizes(np.array(["VEHICLE/1", "VEHICLE/0", "VEHICLE/1"])) == {"VEHICLE/0": 1, "VEHICLE/1": 2}
+    assert cluster_sizes(np.array(["VEHICLE/1", "VEHICLE/0", "VEHICLE/1"])) == {
+        "VEHICLE/0": 1,
+        "VEHICLE/1": 2,
+    }
 
 
 def test_label_table_writes_contexts_model_report_config(tmp_path: Path) -> None:
@@ -68,12 +79,19 @@ def test_label_table_writes_contexts_model_report_config(tmp_path: Path) -> None
     np.testing.assert_array_equal(contexts.z_e, model.encode(planted.table)[0])
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["n_agents"] == 140
-    assert set(report["silhouettes"]) == {"ego/VEHICLE", "social/VEHICLE", "ego/PEDESTRIAN", "social/PEDESTRIAN"}
+    assert set(report["silhouettes"]) == {
+        "ego/VEHICLE",
+        "social/VEHICLE",
+        "ego/PEDESTRIAN",
+        "social/PEDESTRIAN",
+    }
     assert report["methods"]["ego/PEDESTRIAN"] == "pca_fallback"
     assert sum(report["cluster_sizes"]["ego"].values()) == 140
     counts = np.array(report["cooccurrence"]["counts"])
-    assert counts.sum() == 140 and counts.shape == (len(report["cooccurrence"]["rows"]),
-                                                     len(report["cooccurrence"]["cols"]))
+    assert counts.sum() == 140 and counts.shape == (
+        len(report["cooccurrence"]["rows"]),
+        len(report["cooccurrence"]["cols"]),
+    )
     assert ContextConfig.from_dict(json.loads((tmp_path / "config.json").read_text())) == TINY
 
 
@@ -99,7 +117,9 @@ def test_rerunning_gives_byte_identical_outputs(tmp_path: Path) -> None:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
 
 
-def test_an_interrupted_job_resumes_from_its_checkpoints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_interrupted_job_resumes_from_its_checkpoints(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     planted = make_planted_features({"VEHICLE": 60, "PEDESTRIAN": 40}, n_groups=3, seed=5)
     label_table(planted.table, tmp_path / "fresh", TINY, progress=False)
     # Fit only the first space, as if the job had been killed after it.
@@ -118,7 +138,9 @@ def test_an_interrupted_job_resumes_from_its_checkpoints(tmp_path: Path, monkeyp
     assert calls == [("ego", "VEHICLE")]
     # The rerun refits the other three spaces only, and the outputs equal a fresh run's.
     refitted = []
-    monkeypatch.setattr(model_module, "_fit_space", lambda *a, **k: refitted.append(a[:2]) or original(*a, **k))
+    monkeypatch.setattr(
+        model_module, "_fit_space", lambda *a, **k: refitted.append(a[:2]) or original(*a, **k)
+    )
     label_table(planted.table, tmp_path / "resumed", TINY, progress=False)
     assert refitted == [("social", "VEHICLE"), ("ego", "PEDESTRIAN"), ("social", "PEDESTRIAN")]
     for name in ("contexts.parquet", "report.json", "model/spaces.json", "model/00_ego_VEHICLE/weights.npz"):

@@ -39,7 +39,9 @@ def test_fit_uses_only_the_rows_given() -> None:
     np.testing.assert_allclose(scaler.mean, fit_rows.mean(axis=0))
     np.testing.assert_allclose(scaler.std, fit_rows.std(axis=0))
     other = rng.normal(10.0, 1.0, size=(5, 3))
-    np.testing.assert_allclose(scaler.transform(other), (other - fit_rows.mean(0)) / fit_rows.std(0), rtol=1e-5)
+    np.testing.assert_allclose(
+        scaler.transform(other), (other - fit_rows.mean(0)) / fit_rows.std(0), rtol=1e-5
+    )
 
 
 @settings(max_examples=25, deadline=None)

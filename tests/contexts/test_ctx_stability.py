@@ -18,9 +18,17 @@ from longcomp_bench.errors import ConfigError
 from longcomp_bench.parallel import ProcessExecutor
 
 K = 4
-BASE = ContextConfig(n_clusters=K, pretrain_epochs=6, dec_epochs=3, patience=3, batch_size=64, n_fits=1,
-                     dec_init="kmeans",
-                     ego_hidden=(32, 16), social_hidden=(32, 16))
+BASE = ContextConfig(
+    n_clusters=K,
+    pretrain_epochs=6,
+    dec_epochs=3,
+    patience=3,
+    batch_size=64,
+    n_fits=1,
+    dec_init="kmeans",
+    ego_hidden=(32, 16),
+    social_hidden=(32, 16),
+)
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +64,9 @@ def test_the_kept_fit_is_the_one_agreeing_most_with_the_others(planted) -> None:
     x, scaled = _vehicle_ego(planted)
     labels = []
     for j in range(3):
-        space = _fit_space("ego", "VEHICLE", x, scaled, config, seed=_fit_seed(config, "ego/VEHICLE", ("seed", j)))
+        space = _fit_space(
+            "ego", "VEHICLE", x, scaled, config, seed=_fit_seed(config, "ego/VEHICLE", ("seed", j))
+        )
         labels.append(space.assign(space.encode(x)))
     ari = np.array([[adjusted_rand_score(a, b) for b in labels] for a in labels])
     mean_to_others = (ari.sum(axis=1) - 1) / 2
@@ -82,14 +92,17 @@ def test_one_fit_is_the_single_fit_procedure(planted) -> None:
     assert model.spaces["ego/VEHICLE"].report["stability"]["ari_between_fits"] is None
 
 
-def test_fits_do_not_depend_on_the_executor_and_resume_from_checkpoints(planted, tmp_path: Path,
-                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fits_do_not_depend_on_the_executor_and_resume_from_checkpoints(
+    planted, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     config = replace(BASE, n_fits=2, stability_bootstraps=1)
     here = _fit(planted.table, config, checkpoint_dir=tmp_path / "ck")
     pooled = _fit(planted.table, config, executor=ProcessExecutor(workers=2, progress=False))
     assert np.array_equal(here.predict(planted.table)[0], pooled.predict(planted.table)[0])
     assert here.report == pooled.report
-    monkeypatch.setattr(model_module, "_fit_space", lambda *a, **k: pytest.fail("refitted a checkpointed fit"))
+    monkeypatch.setattr(
+        model_module, "_fit_space", lambda *a, **k: pytest.fail("refitted a checkpointed fit")
+    )
     again = _fit(planted.table, config, checkpoint_dir=tmp_path / "ck")
     assert again.report == here.report
     boot = here.spaces["social/VEHICLE"].report["stability"]
@@ -124,9 +137,13 @@ def test_the_anchor_is_deterministic_and_k_means_starts_from_it(planted) -> None
     # On well separated planted groups, an anchored fit recovers them as far as the restarts do
     # (0.79 for both with six pretraining epochs; far above chance).
     separated = make_planted_features({"VEHICLE": 300}, n_groups=K, seed=4)
-    recovered = {init: adjusted_rand_score(separated.ego_group,
-                                           _fit(separated.table, replace(BASE, dec_init=init)).predict(separated.table)[0])
-                 for init in ("kmeans", "anchor")}
+    recovered = {
+        init: adjusted_rand_score(
+            separated.ego_group,
+            _fit(separated.table, replace(BASE, dec_init=init)).predict(separated.table)[0],
+        )
+        for init in ("kmeans", "anchor")
+    }
     assert recovered["anchor"] > 0.7 and recovered["anchor"] >= recovered["kmeans"] - 0.05, recovered
     with pytest.raises(ConfigError, match="dec_init"):
         replace(BASE, dec_init="random")

@@ -56,8 +56,15 @@ def test_take_and_validation() -> None:
     sub = table.take(np.array([0, 6]))
     assert len(sub) == 2 and sub.c_e.tolist() == ["VEHICLE/0", "CYCLIST/0"]
     with pytest.raises(ContextModelError, match="rows"):
-        ContextTable(table.scenario_id, table.track_id[:2], table.object_type, table.c_e, table.c_s,
-                     table.z_e, table.z_s)
+        ContextTable(
+            table.scenario_id,
+            table.track_id[:2],
+            table.object_type,
+            table.c_e,
+            table.c_s,
+            table.z_e,
+            table.z_s,
+        )
 
 
 def test_missing_file_and_columns(tmp_path: Path) -> None:

@@ -68,7 +68,9 @@ def test_missing_keys_take_the_defaults_and_lists_become_tuples_at_any_depth():
 
 
 def test_split_config_reads_a_legacy_card_as_the_legacy_rules():
-    legacy = {k: v for k, v in SplitConfig().to_dict().items() if k not in ("closed_world_rule", "final_step")}
+    legacy = {
+        k: v for k, v in SplitConfig().to_dict().items() if k not in ("closed_world_rule", "final_step")
+    }
     old = SplitConfig.from_dict(legacy)
     assert (old.closed_world_rule, old.final_step) == (ALTERNATE, FIRST_REACHING)
     assert (SplitConfig().closed_world_rule, SplitConfig().final_step) == (HARDER_HALF, CLOSEST)

@@ -37,4 +37,12 @@ def test_difficulty_class_labels_are_the_kernels():
     from longcomp_bench.features.difficulty import difficulty_class
 
     kalman_6s = np.array([0.0, 29.9, 30.0, 59.9, 60.0, 500.0, -1.0])[:, None] * np.ones(3)
-    assert difficulty_class(kalman_6s).tolist() == ["easy", "easy", "medium", "medium", "hard", "hard", "none"]
+    assert difficulty_class(kalman_6s).tolist() == [
+        "easy",
+        "easy",
+        "medium",
+        "medium",
+        "hard",
+        "hard",
+        "none",
+    ]

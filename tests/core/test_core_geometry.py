@@ -25,7 +25,9 @@ def test_rotate_matches_complex_multiplication():
     v = rng.normal(size=(7, 2))
     angle = rng.uniform(-4, 4, size=7)
     expected = (v[:, 0] + 1j * v[:, 1]) * np.exp(1j * angle)
-    np.testing.assert_allclose(rotate(v, angle), np.stack([expected.real, expected.imag], axis=-1), atol=1e-12)
+    np.testing.assert_allclose(
+        rotate(v, angle), np.stack([expected.real, expected.imag], axis=-1), atol=1e-12
+    )
 
 
 def test_to_frame_and_to_local_agree_and_to_global_inverts_them():
@@ -38,12 +40,17 @@ def test_to_frame_and_to_local_agree_and_to_global_inverts_them():
     np.testing.assert_allclose(to_global(local, origin, heading), points, atol=1e-9)
     # A point one metre along the heading is (1, 0) in its own frame.
     ahead = origin + np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-    np.testing.assert_allclose(to_local(ahead[:, None], origin, heading)[:, 0], np.tile([1.0, 0.0], (5, 1)), atol=1e-9)
+    np.testing.assert_allclose(
+        to_local(ahead[:, None], origin, heading)[:, 0], np.tile([1.0, 0.0], (5, 1)), atol=1e-9
+    )
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.lists(st.booleans(), min_size=1, max_size=9), min_size=1, max_size=6).filter(
-    lambda rows: len({len(r) for r in rows}) == 1))
+@given(
+    st.lists(st.lists(st.booleans(), min_size=1, max_size=9), min_size=1, max_size=6).filter(
+        lambda rows: len({len(r) for r in rows}) == 1
+    )
+)
 def test_last_valid_index_against_a_loop(rows):
     valid = np.array(rows, dtype=bool)
     expected = [max((i for i, v in enumerate(r) if v), default=-1) for r in rows]

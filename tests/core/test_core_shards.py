@@ -47,10 +47,14 @@ def test_fingerprint_pins_file_content_and_name_but_not_location(tmp_path: Path)
     assert Fingerprint("test", 1).hexdigest() != Fingerprint("test", 2).hexdigest()
     assert Fingerprint("test", 1).hexdigest() != Fingerprint("other", 1).hexdigest()
     # Labelled, length-prefixed fields: moving bytes between fields changes the digest.
-    assert (Fingerprint("t", 1).add_text("k", "ab").add_text("k", "c").hexdigest()
-            != Fingerprint("t", 1).add_text("k", "a").add_text("k", "bc").hexdigest())
-    assert (Fingerprint("t", 1).add_array("a", np.zeros(2)).hexdigest()
-            != Fingerprint("t", 1).add_array("a", np.zeros(3)).hexdigest())
+    assert (
+        Fingerprint("t", 1).add_text("k", "ab").add_text("k", "c").hexdigest()
+        != Fingerprint("t", 1).add_text("k", "a").add_text("k", "bc").hexdigest()
+    )
+    assert (
+        Fingerprint("t", 1).add_array("a", np.zeros(2)).hexdigest()
+        != Fingerprint("t", 1).add_array("a", np.zeros(3)).hexdigest()
+    )
 
 
 def test_run_shard_reuses_builds_and_rebuilds_with_a_note(tmp_path: Path) -> None:
@@ -65,6 +69,7 @@ def test_run_shard_reuses_builds_and_rebuilds_with_a_note(tmp_path: Path) -> Non
             calls.append(content.decode())
             out.write_bytes(content)
             return {"rows": len(content)}
+
         return run
 
     first = run_shard(marker, "f1", build(b"one"), outputs=[out], note=notes.append)
@@ -74,7 +79,9 @@ def test_run_shard_reuses_builds_and_rebuilds_with_a_note(tmp_path: Path) -> Non
     assert (again.status, again.info, calls) == ("reused", {"rows": 3}, ["one"])
     changed = run_shard(marker, "f2", build(b"three"), outputs=[out], label="shard 0", note=notes.append)
     assert (changed.status, changed.info, out.read_bytes()) == ("rebuilt", {"rows": 5}, b"three")
-    assert notes == ["shard 0: rebuilding it, as its inputs, configuration or format changed since it was built"]
+    assert notes == [
+        "shard 0: rebuilding it, as its inputs, configuration or format changed since it was built"
+    ]
     out.unlink()  # the marker matches, the output is gone: rebuilt
     assert run_shard(marker, "f2", build(b"four"), outputs=[out], note=notes.append).status == "rebuilt"
     assert "output is missing" in notes[-1]

@@ -172,15 +172,25 @@ def class_benchmark(
         }
     )
     future = rng.uniform(-100, 100, size=(n, 1, 2)) + np.cumsum(rng.normal(0, 1, size=(n, 80, 2)), axis=1)
-    gt = ground_truth_from_arrays(table, SHA, future, np.ones((n, 80), dtype=bool), setting=SETTING,
-                                  dataset=DATASET)
+    gt = ground_truth_from_arrays(
+        table, SHA, future, np.ones((n, 80), dtype=bool), setting=SETTING, dataset=DATASET
+    )
     subs = []
     for name in counts:
         rows = np.flatnonzero(gt.split == name)
         traj = np.repeat(gt.future[rows][:, None], 6, axis=1)
         traj[..., 0] += error[rows][:, None, None]
-        subs.append(Submission.from_arrays(gt.scenario_id[rows], gt.track_id[rows], traj,
-                                           np.eye(6)[np.zeros(len(rows), dtype=int)], dataset=gt.dataset,
-                                           setting=gt.setting, split=name, method=method,
-                                           manifest_sha256=gt.manifest_sha256))
+        subs.append(
+            Submission.from_arrays(
+                gt.scenario_id[rows],
+                gt.track_id[rows],
+                traj,
+                np.eye(6)[np.zeros(len(rows), dtype=int)],
+                dataset=gt.dataset,
+                setting=gt.setting,
+                split=name,
+                method=method,
+                manifest_sha256=gt.manifest_sha256,
+            )
+        )
     return gt, subs

@@ -108,7 +108,11 @@ def test_result_json_round_trip(files):
 def test_bootstrap_is_seeded(files):
     a = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
     b = evaluate([files.seen, files.unseen], gt=files.gt, config=CONFIG)
-    c = evaluate([files.seen, files.unseen], gt=files.gt, config=EvalConfig(n_bootstrap=200, seed=1, min_class_agents=10))
+    c = evaluate(
+        [files.seen, files.unseen],
+        gt=files.gt,
+        config=EvalConfig(n_bootstrap=200, seed=1, min_class_agents=10),
+    )
     assert a.to_dict() == b.to_dict()
     assert a.comparison.gap_ci != c.comparison.gap_ci and a.comparison.gap == c.comparison.gap
 
@@ -146,10 +150,18 @@ def test_frozen_split_path_checks_the_cache_and_builds_from_a_database(monkeypat
     )
     calls = []
 
-    def fake_load_split(setting, split, dataset="longcomp-synth", version=None, splits_dir=None, allow_shadowing=False):
+    def fake_load_split(
+        setting, split, dataset="longcomp-synth", version=None, splits_dir=None, allow_shadowing=False
+    ):
         calls.append((setting, split))
         return SimpleNamespace(
-            manifest=table, sha256=SHA, dataset=dataset, version="1", setting=setting, split=split, shadowed=None
+            manifest=table,
+            sha256=SHA,
+            dataset=dataset,
+            version="1",
+            setting=setting,
+            split=split,
+            shadowed=None,
         )
 
     monkeypatch.setattr(splits, "load_split", fake_load_split)
@@ -171,7 +183,9 @@ def test_frozen_split_path_checks_the_cache_and_builds_from_a_database(monkeypat
     assert headline["min_ade"] < 1e-4 and headline["min_fde"] < 1e-4 and headline["miss_rate"] == 0.0
     assert headline["brier_min_fde"] == pytest.approx((5 / 6) ** 2, abs=1e-4)
     # A cache is checked against the frozen split's hash.
-    monkeypatch.setattr(splits, "load_split", lambda *a, **k: SimpleNamespace(sha256="cd" * 32, shadowed=None))
+    monkeypatch.setattr(
+        splits, "load_split", lambda *a, **k: SimpleNamespace(sha256="cd" * 32, shadowed=None)
+    )
     with pytest.raises(ManifestError, match="not from this split's manifest"):
         evaluate(files.unseen, setting="closed_world", split="test_unseen", gt=files.gt, config=CONFIG)
 
@@ -217,8 +231,13 @@ def test_manifest_file_with_database_path(tmp_path):
         manifest_sha256=sha,
     )
     # Three agents: each class with one agent enters the single split's headline.
-    result = evaluate(sub, split="test_unseen", db=db, manifest=tmp_path / "manifest.parquet",
-                      config=EvalConfig(n_bootstrap=200, min_class_agents=1))
+    result = evaluate(
+        sub,
+        split="test_unseen",
+        db=db,
+        manifest=tmp_path / "manifest.parquet",
+        config=EvalConfig(n_bootstrap=200, min_class_agents=1),
+    )
     split = result.splits["test_unseen"]
     assert split.headline["min_ade"] == pytest.approx(5.0, abs=1e-4)
     assert split.headline["brier_min_fde"] == pytest.approx(5.0, abs=1e-4)  # p = 1 on the best mode

@@ -52,7 +52,9 @@ def test_a_class_one_side_lacks_is_left_out_of_both_and_said_so(bench):
     assert seen.headline_classes == unseen.headline_classes == ("easy", "medium")
     assert result.comparison.gap == pytest.approx(0.5, abs=1e-5)
     # The hard agents are still reported, with their count and their value.
-    assert unseen.by_difficulty["hard"].n == 4 and unseen.by_difficulty["hard"].means["min_fde"] == pytest.approx(40)
+    assert unseen.by_difficulty["hard"].n == 4 and unseen.by_difficulty["hard"].means[
+        "min_fde"
+    ] == pytest.approx(40)
     # The bootstrap averages the same classes: every class is constant, so every replicate is the headline.
     for split, value in ((seen, 2.0), (unseen, 3.0)):
         assert split.ci["min_fde"] == pytest.approx((value, value), abs=1e-5)
@@ -82,8 +84,14 @@ def test_a_class_one_side_lacks_is_left_out_of_both_and_said_so(bench):
 def test_the_papers_variant_averages_each_sides_own_classes(bench):
     result, caught = _evaluate(bench, EvalConfig(n_bootstrap=100, balanced_classes="paper"))
     seen, unseen = result.splits["test_seen"], result.splits["test_unseen"]
-    assert seen.headline_classes == ("easy", "medium") and unseen.headline_classes == ("easy", "medium", "hard")
-    assert seen.headline["min_ade"] == pytest.approx(2.0) and unseen.headline["min_ade"] == pytest.approx(46 / 3, abs=1e-5)
+    assert seen.headline_classes == ("easy", "medium") and unseen.headline_classes == (
+        "easy",
+        "medium",
+        "hard",
+    )
+    assert seen.headline["min_ade"] == pytest.approx(2.0) and unseen.headline["min_ade"] == pytest.approx(
+        46 / 3, abs=1e-5
+    )
     assert unseen.ci["min_ade"] == pytest.approx((46 / 3, 46 / 3), abs=1e-5)
     # Four hard agents carry a third of the Unseen value: the gap is 13 times the common rule's.
     assert result.comparison.gap == pytest.approx(46 / 3 / 2 - 1)
@@ -99,7 +107,10 @@ def test_no_qualifying_class_gives_no_number(bench):
         assert all(math.isnan(lo) and math.isnan(hi) for lo, hi in split.ci.values())
     assert math.isnan(result.comparison.gap) and result.comparison.gap_ci is None
     data = json.loads(result.to_json())
-    assert data["class_balance"]["defined"] is False and data["splits"]["test_seen"]["headline"]["min_ade"] is None
+    assert (
+        data["class_balance"]["defined"] is False
+        and data["splits"]["test_seen"]["headline"]["min_ade"] is None
+    )
     assert len(caught) == 1 and str(caught[0].message).startswith("No difficulty class qualifies")
     assert "balanced (headline: no class)" in result.table() and "headline is undefined" in result.table()
 
@@ -109,8 +120,9 @@ def test_one_split_alone_and_against_a_reference(bench):
     # Scored alone, a split is compared with itself: its classes of at least 50 agents.
     alone, caught = _evaluate(bench, predictions=subs[1], split="test_unseen")
     assert alone.splits["test_unseen"].headline_classes == ("easy", "medium") and len(caught) == 1
-    only_seen, _ = _evaluate(bench, EvalConfig(n_bootstrap=0, min_class_agents=55), predictions=subs[0],
-                             split="test_seen")
+    only_seen, _ = _evaluate(
+        bench, EvalConfig(n_bootstrap=0, min_class_agents=55), predictions=subs[0], split="test_seen"
+    )
     assert only_seen.splits["test_seen"].headline_classes == ("easy", "medium")
     # Against a reference, the reference's Seen split is compared too, over the same classes.
     reference, _ = _evaluate(bench)

@@ -112,19 +112,45 @@ def test_export_av2(tmp_path, capsys):
     # The default av2-0.3 layout holds one probability vector per scenario: these agents differ.
     assert main(["export", "av2", str(sub), "--out", str(tmp_path / "x.parquet")]) == 1
     assert "layout av2-0.2" in capsys.readouterr().err
-    assert main(["export", "av2", str(sub), "--out", str(tmp_path / "x.parquet"), "--layout", "av2-0.2",
-                 "--horizon", "80"]) == 1
+    assert (
+        main(
+            [
+                "export",
+                "av2",
+                str(sub),
+                "--out",
+                str(tmp_path / "x.parquet"),
+                "--layout",
+                "av2-0.2",
+                "--horizon",
+                "80",
+            ]
+        )
+        == 1
+    )
     assert "exactly 60 future steps" in capsys.readouterr().err and not (tmp_path / "x.parquet").exists()
 
 
 def _manifest_file(gt: GroundTruth, path) -> str:
     """A manifest parquet of ``gt``'s agents (another file, hence another sha256 than the cache's)."""
-    pq.write_table(pa.table({
-        "scenario_id": gt.scenario_id.tolist(), "track_id": pa.array(gt.track_id, pa.int64()),
-        "object_type": gt.object_type.tolist(), "split": gt.split.tolist(), "c_e": gt.c_e.tolist(),
-        "c_s": gt.c_s.tolist(), "kalman_2s": gt.kalman[:, 0], "kalman_4s": gt.kalman[:, 1],
-        "kalman_6s": gt.kalman[:, 2], "kalman_mean": gt.kalman_mean, "difficulty_class": gt.difficulty_class.tolist(),
-    }), path)
+    pq.write_table(
+        pa.table(
+            {
+                "scenario_id": gt.scenario_id.tolist(),
+                "track_id": pa.array(gt.track_id, pa.int64()),
+                "object_type": gt.object_type.tolist(),
+                "split": gt.split.tolist(),
+                "c_e": gt.c_e.tolist(),
+                "c_s": gt.c_s.tolist(),
+                "kalman_2s": gt.kalman[:, 0],
+                "kalman_4s": gt.kalman[:, 1],
+                "kalman_6s": gt.kalman[:, 2],
+                "kalman_mean": gt.kalman_mean,
+                "difficulty_class": gt.difficulty_class.tolist(),
+            }
+        ),
+        path,
+    )
     return file_sha256(path)
 
 
@@ -133,8 +159,20 @@ def test_gt_with_a_manifest_is_checked_against_it_not_ignored(tmp_path, capsys):
     gt_path = gt.save(tmp_path / "gt.npz")
     sub = predictions_for(gt, "test_unseen").write(tmp_path / "s.npz")
     _manifest_file(gt, tmp_path / "m.parquet")  # not the manifest the cache was built from
-    argv = ["evaluate", str(sub), "--split", "test_unseen", "--gt", str(gt_path), "--manifest",
-            str(tmp_path / "m.parquet"), "--bootstrap", "0", "--out", str(tmp_path / "r.json")]
+    argv = [
+        "evaluate",
+        str(sub),
+        "--split",
+        "test_unseen",
+        "--gt",
+        str(gt_path),
+        "--manifest",
+        str(tmp_path / "m.parquet"),
+        "--bootstrap",
+        "0",
+        "--out",
+        str(tmp_path / "r.json"),
+    ]
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert "ManifestError" in err and str(gt_path) in err and "not from this split's manifest" in err
@@ -146,8 +184,20 @@ def test_gt_with_a_manifest_is_checked_against_it_not_ignored(tmp_path, capsys):
 
     replace(gt, manifest_sha256=sha).save(tmp_path / "gt_m.npz")
     sub_m = predictions_for(replace(gt, manifest_sha256=sha), "test_unseen").write(tmp_path / "s_m.npz")
-    argv = ["evaluate", str(sub_m), "--split", "test_unseen", "--gt", str(tmp_path / "gt_m.npz"), "--manifest",
-            str(tmp_path / "m.parquet"), "--bootstrap", "0", "--out", str(tmp_path / "r.json")]
+    argv = [
+        "evaluate",
+        str(sub_m),
+        "--split",
+        "test_unseen",
+        "--gt",
+        str(tmp_path / "gt_m.npz"),
+        "--manifest",
+        str(tmp_path / "m.parquet"),
+        "--bootstrap",
+        "0",
+        "--out",
+        str(tmp_path / "r.json"),
+    ]
     assert main(argv) == 0
 
 
@@ -160,17 +210,31 @@ def test_validate_with_a_split_compares_with_the_split_of_the_meta_setting(tmp_p
     gt = make_gt(30)
     sub = predictions_for(gt, "test_unseen")
     path = sub.write(tmp_path / "s.npz")
-    table = pa.table({"scenario_id": gt.scenario_id.tolist(), "track_id": pa.array(gt.track_id, pa.int64()),
-                      "object_type": gt.object_type.tolist(), "split": gt.split.tolist(), "c_e": gt.c_e.tolist(),
-                      "c_s": gt.c_s.tolist(), "kalman_2s": gt.kalman[:, 0], "kalman_4s": gt.kalman[:, 1],
-                      "kalman_6s": gt.kalman[:, 2], "kalman_mean": gt.kalman_mean,
-                      "difficulty_class": gt.difficulty_class.tolist()})
+    table = pa.table(
+        {
+            "scenario_id": gt.scenario_id.tolist(),
+            "track_id": pa.array(gt.track_id, pa.int64()),
+            "object_type": gt.object_type.tolist(),
+            "split": gt.split.tolist(),
+            "c_e": gt.c_e.tolist(),
+            "c_s": gt.c_s.tolist(),
+            "kalman_2s": gt.kalman[:, 0],
+            "kalman_4s": gt.kalman[:, 1],
+            "kalman_6s": gt.kalman[:, 2],
+            "kalman_mean": gt.kalman_mean,
+            "difficulty_class": gt.difficulty_class.tolist(),
+        }
+    )
     asked = []
 
-    def fake_load_split(setting, split, dataset="longcomp-synth", version=None, splits_dir=None, allow_shadowing=False):
+    def fake_load_split(
+        setting, split, dataset="longcomp-synth", version=None, splits_dir=None, allow_shadowing=False
+    ):
         asked.append((setting, split, dataset))
         part = table.filter(pa.compute.equal(table.column("split"), split))
-        return SimpleNamespace(manifest=part, sha256=gt.manifest_sha256, dataset=dataset, version="1", shadowed=None)
+        return SimpleNamespace(
+            manifest=part, sha256=gt.manifest_sha256, dataset=dataset, version="1", shadowed=None
+        )
 
     monkeypatch.setattr(splits, "load_split", fake_load_split)
     assert main(["validate", str(path), "--split", "test_unseen"]) == 0

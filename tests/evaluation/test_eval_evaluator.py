@@ -80,8 +80,11 @@ def test_reference_values_match_the_kernel_and_a_plain_mean():
     assert split["overall"]["min_ade"] == pytest.approx(values[rows, 0].mean(), rel=1e-12)
     # The classes with at least 5 scored agents in both test splits (the common rule).
     scored = {s: (GT.split == s) & GT.has_future for s in ("test_seen", "test_unseen")}
-    classes = [c for c in ("easy", "medium", "hard") if all(((GT.difficulty_class == c) & r).sum() >= 5
-                                                            for r in scored.values())]
+    classes = [
+        c
+        for c in ("easy", "medium", "hard")
+        if all(((GT.difficulty_class == c) & r).sum() >= 5 for r in scored.values())
+    ]
     assert classes and split["headline_classes"] == classes
     balanced = np.mean([values[rows & (GT.difficulty_class == c), 2].mean() for c in classes])
     assert split["headline"]["brier_min_fde"] == pytest.approx(balanced, rel=1e-12)

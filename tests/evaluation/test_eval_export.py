@@ -37,7 +37,9 @@ def _av2_03():
 
 
 def _with_probabilities(sub: Submission, probabilities: np.ndarray) -> Submission:
-    return Submission(sub.scenario_id, sub.track_id, sub.trajectories, probabilities.astype(np.float32), sub.meta)
+    return Submission(
+        sub.scenario_id, sub.track_id, sub.trajectories, probabilities.astype(np.float32), sub.meta
+    )
 
 
 def _shared_per_scenario(sub: Submission, total: float = 0.9995, seed: int = 3) -> Submission:
@@ -83,7 +85,9 @@ def test_av2_0_3_refuses_scenarios_whose_agents_differ_and_writes_nothing(tmp_pa
     p = sub.probabilities.copy()
     p[7] = p[7][::-1]  # agent 7 (scenario scn00002) now disagrees with its scenario's other agents
     bad = _with_probabilities(sub, p)
-    with pytest.raises(SubmissionError, match=r"1 scenarios have agents with different probabilities.*scn00002.*av2-0\.2"):
+    with pytest.raises(
+        SubmissionError, match=r"1 scenarios have agents with different probabilities.*scn00002.*av2-0\.2"
+    ):
         export_av2(bad, tmp_path / "av2.parquet", batch_agents=4)
     assert not (tmp_path / "av2.parquet").exists() and not list(tmp_path.iterdir())
     p[8] = p[8][::-1]  # also across a batch boundary: rows 7 (batch 1) and 8 (batch 2) vs row 6
@@ -129,7 +133,9 @@ def test_av2_0_2_layout_is_rebuilt_exactly_by_av2_0_2(tmp_path):
         "print(json.dumps({'av2': av2.__file__, 'rows': rows}))\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(AV2_02_DIR), os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, env=env, check=True)
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(out)], capture_output=True, text=True, env=env, check=True
+    )
     result = json.loads(done.stdout)
     assert Path(result["av2"]).is_relative_to(AV2_02_DIR)  # av2 0.2's reader, not the installed 0.3
     probabilities, trajectories = _expected(sub)

@@ -27,7 +27,13 @@ from longcomp_bench.io.database import write_database
 from longcomp_bench.io.scenario import track_id_to_int
 from longcomp_bench.synth import generate
 
-META = dict(dataset="longcomp-synth", setting="closed_world", split="test_unseen", method="m", manifest_sha256="ab" * 32)
+META = dict(
+    dataset="longcomp-synth",
+    setting="closed_world",
+    split="test_unseen",
+    method="m",
+    manifest_sha256="ab" * 32,
+)
 
 
 @pytest.fixture(scope="module")
@@ -41,14 +47,21 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict:
         for r in s.tracks_to_predict.tolist():
             rows.append((s, r))
     n = len(rows)
-    manifest = pa.table({
-        "scenario_id": [s.scenario_id for s, _ in rows],
-        "track_id": pa.array([track_id_to_int(str(s.tracks.ids[r])) for s, r in rows], pa.int64()),
-        "object_type": [str(s.tracks.object_types[r]) for s, r in rows],
-        "split": ["test_unseen"] * n, "c_e": ["V/0"] * n, "c_s": ["V/1"] * n,
-        "kalman_2s": [0.5] * n, "kalman_4s": [1.0] * n, "kalman_6s": [2.0] * n, "kalman_mean": [1.0] * n,
-        "difficulty_class": ["easy"] * n,
-    })
+    manifest = pa.table(
+        {
+            "scenario_id": [s.scenario_id for s, _ in rows],
+            "track_id": pa.array([track_id_to_int(str(s.tracks.ids[r])) for s, r in rows], pa.int64()),
+            "object_type": [str(s.tracks.object_types[r]) for s, r in rows],
+            "split": ["test_unseen"] * n,
+            "c_e": ["V/0"] * n,
+            "c_s": ["V/1"] * n,
+            "kalman_2s": [0.5] * n,
+            "kalman_4s": [1.0] * n,
+            "kalman_6s": [2.0] * n,
+            "kalman_mean": [1.0] * n,
+            "difficulty_class": ["easy"] * n,
+        }
+    )
     pq.write_table(manifest, root / "m.parquet")
     rng = np.random.default_rng(0)
     gt = np.stack([_gt_trajs(s, r) for s, r in rows])  # (n, 91, 10) as both codebases store it
@@ -58,15 +71,30 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict:
     velocity = rng.normal(0, 5, size=(n, 8, 1, 2))
     forecasts = now[:, None, None, :] + velocity * steps + rng.normal(0, 0.05, size=(n, 8, 80, 2))
     scores = rng.random((n, 8)).astype(np.float32) * 0.3  # softmax over 64 queries, 8 kept: no unit sum
-    return {"root": root, "db": db, "rows": rows, "gt": gt, "forecasts": forecasts.astype(np.float32),
-            "scores": scores, "manifest": root / "m.parquet"}
+    return {
+        "root": root,
+        "db": db,
+        "rows": rows,
+        "gt": gt,
+        "forecasts": forecasts.astype(np.float32),
+        "scores": scores,
+        "manifest": root / "m.parquet",
+    }
 
 
 def _gt_trajs(scenario, row: int) -> np.ndarray:
     """(91, 10) [x, y, z, l, w, h, heading, vx, vy, valid] of one track, as obj_trajs_full holds it."""
     t = scenario.tracks
-    out = np.concatenate([t.position[row], t.size[row], t.heading[row][:, None], t.velocity[row],
-                          t.valid[row][:, None].astype(np.float64)], axis=1)
+    out = np.concatenate(
+        [
+            t.position[row],
+            t.size[row],
+            t.heading[row][:, None],
+            t.velocity[row],
+            t.valid[row][:, None].astype(np.float64),
+        ],
+        axis=1,
+    )
     return np.nan_to_num(out).astype(np.float32)
 
 
@@ -101,15 +129,17 @@ def mtr_dump(world: dict, path: Path, *, frame: str = "global", steps: int = 80,
     trajs = _decoder_to_world(agent, world["gt"]) if frame == "global" else agent.astype(np.float32)
     scenes: dict[str, list] = {}
     for i, (scenario, row) in enumerate(world["rows"]):
-        scenes.setdefault(scenario.scenario_id, []).append({
-            "scenario_id": np.str_(scenario.scenario_id),
-            "pred_trajs": trajs[i],
-            "pred_scores": world["scores"][i, :modes],
-            "object_id": np.int64(int(scenario.tracks.ids[row])),
-            "object_type": "TYPE_" + str(scenario.tracks.object_types[row]),
-            "gt_trajs": world["gt"][i],
-            "track_index_to_predict": np.int64(row),
-        })
+        scenes.setdefault(scenario.scenario_id, []).append(
+            {
+                "scenario_id": np.str_(scenario.scenario_id),
+                "pred_trajs": trajs[i],
+                "pred_scores": world["scores"][i, :modes],
+                "object_id": np.int64(int(scenario.tracks.ids[row])),
+                "object_type": "TYPE_" + str(scenario.tracks.object_types[row]),
+                "gt_trajs": world["gt"][i],
+                "track_index_to_predict": np.int64(row),
+            }
+        )
     path.write_bytes(pickle.dumps(list(scenes.values())))
     return path
 
@@ -117,19 +147,25 @@ def mtr_dump(world: dict, path: Path, *, frame: str = "global", steps: int = 80,
 def unitraj_dump(world: dict, path: Path, *, past_len: int = 11, future_len: int = 80) -> Path:
     n = len(world["rows"])
     gt_full = world["gt"]
-    gt = gt_full[:, 10 - (past_len - 1): 11 + future_len] if past_len <= 11 else np.pad(
-        gt_full, ((0, 0), (past_len - 11, 0), (0, 0)))[:, : past_len + future_len]
+    gt = (
+        gt_full[:, 10 - (past_len - 1) : 11 + future_len]
+        if past_len <= 11
+        else np.pad(gt_full, ((0, 0), (past_len - 11, 0), (0, 0)))[:, : past_len + future_len]
+    )
     agent = _to_agent_frame(world["forecasts"].astype(np.float64), gt_full)[:, :6, :future_len]
     trajs = _decoder_to_world(agent, gt_full, map_center=np.zeros((n, 3)))
-    pred_dicts = [{
-        "scenario_id": scenario.scenario_id,
-        "pred_trajs": trajs[i],
-        "pred_scores": world["scores"][i, :6],
-        "object_id": str(scenario.tracks.ids[row]),
-        "object_type": 1,
-        "gt_trajs": gt[i],
-        "track_index_to_predict": np.int64(row),
-    } for i, (scenario, row) in enumerate(world["rows"])]
+    pred_dicts = [
+        {
+            "scenario_id": scenario.scenario_id,
+            "pred_trajs": trajs[i],
+            "pred_scores": world["scores"][i, :6],
+            "object_id": str(scenario.tracks.ids[row]),
+            "object_type": 1,
+            "gt_trajs": gt[i],
+            "track_index_to_predict": np.int64(row),
+        }
+        for i, (scenario, row) in enumerate(world["rows"])
+    ]
     path.write_bytes(pickle.dumps(pred_dicts))
     return path
 
@@ -147,10 +183,13 @@ def test_mtr_result_pkl_becomes_the_submission(world, tmp_path: Path) -> None:
     sub = import_predictions(mtr_dump(world, tmp_path / "result.pkl"), "mtr", **META)
     trajectories, probabilities = _expected(world, 8)
     assert sub.trajectories.shape == (len(world["rows"]), 6, 80, 2) and sub.trajectories.dtype == np.float32
-    np.testing.assert_allclose(sub.trajectories, trajectories, atol=1e-3)  # float32 round trip of the transform
+    np.testing.assert_allclose(
+        sub.trajectories, trajectories, atol=1e-3
+    )  # float32 round trip of the transform
     np.testing.assert_allclose(sub.probabilities, probabilities, rtol=1e-6)
     assert [(s, int(t)) for s, t in zip(sub.scenario_id, sub.track_id)] == [
-        (s.scenario_id, int(s.tracks.ids[r])) for s, r in world["rows"]]
+        (s.scenario_id, int(s.tracks.ids[r])) for s, r in world["rows"]
+    ]
     assert sub.meta.extra["imported_from"] == "mtr"
     sub.validate()
 
@@ -196,21 +235,65 @@ def test_a_dump_cannot_run_code_or_smuggle_objects(tmp_path: Path) -> None:
 def test_cli_imports_validates_and_the_result_scores(world, tmp_path: Path, capsys) -> None:
     dump = mtr_dump(world, tmp_path / "result.pkl")
     out = tmp_path / "sub.npz"
-    args = ["import-predictions", "--from", "mtr", str(dump), "--setting", "closed_world", "--split", "test_unseen",
-            "--manifest", str(world["manifest"]), "--out", str(out), "--method", "MTR (own code)"]
+    args = [
+        "import-predictions",
+        "--from",
+        "mtr",
+        str(dump),
+        "--setting",
+        "closed_world",
+        "--split",
+        "test_unseen",
+        "--manifest",
+        str(world["manifest"]),
+        "--out",
+        str(out),
+        "--method",
+        "MTR (own code)",
+    ]
     assert main(args) == 0
     assert capsys.readouterr().out.strip().endswith(f"imported from 1 mtr dump(s) to {out}")
     results = tmp_path / "r.json"
-    assert main(["evaluate", str(out), "--setting", "closed_world", "--split", "test_unseen", "--manifest",
-                 str(world["manifest"]), "--db", str(world["db"]), "--out", str(results), "--bootstrap", "0"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                str(out),
+                "--setting",
+                "closed_world",
+                "--split",
+                "test_unseen",
+                "--manifest",
+                str(world["manifest"]),
+                "--db",
+                str(world["db"]),
+                "--out",
+                str(results),
+                "--bootstrap",
+                "0",
+            ]
+        )
+        == 0
+    )
     scored = json.loads(results.read_text())
-    assert scored["method"] == "MTR (own code)" and scored["splits"]["test_unseen"]["n_agents"] == len(world["rows"])
+    assert scored["method"] == "MTR (own code)" and scored["splits"]["test_unseen"]["n_agents"] == len(
+        world["rows"]
+    )
     # An agent missing from the dump: refused (nothing written) unless --allow-missing.
-    world_less = {**world, "rows": world["rows"][1:], "gt": world["gt"][1:], "forecasts": world["forecasts"][1:],
-                  "scores": world["scores"][1:]}
+    world_less = {
+        **world,
+        "rows": world["rows"][1:],
+        "gt": world["gt"][1:],
+        "forecasts": world["forecasts"][1:],
+        "scores": world["scores"][1:],
+    }
     partial = mtr_dump(world_less, tmp_path / "partial.pkl")
     args[3], args[-3] = str(partial), str(tmp_path / "partial.npz")
-    assert main(args) == 1 and "missing" in capsys.readouterr().err and not (tmp_path / "partial.npz").exists()
+    assert (
+        main(args) == 1 and "missing" in capsys.readouterr().err and not (tmp_path / "partial.npz").exists()
+    )
     assert main([*args, "--allow-missing"]) == 0
-    assert file_sha256(world["manifest"]) == np.load(tmp_path / "partial.npz")["meta"].item().split(
-        '"manifest_sha256":"')[1][:64]
+    assert (
+        file_sha256(world["manifest"])
+        == np.load(tmp_path / "partial.npz")["meta"].item().split('"manifest_sha256":"')[1][:64]
+    )

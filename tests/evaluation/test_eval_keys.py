@@ -14,7 +14,9 @@ from longcomp_bench.evaluation.keys import AgentIndex, encode_labels
 
 def _keys(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    scenario_id = np.array([f"{s:016x}" for s in rng.integers(0, 2**40, n // 4 + 1)])[rng.integers(0, n // 4 + 1, n)]
+    scenario_id = np.array([f"{s:016x}" for s in rng.integers(0, 2**40, n // 4 + 1)])[
+        rng.integers(0, n // 4 + 1, n)
+    ]
     track_id = rng.integers(0, 3000, n).astype(np.int64)
     unique = np.unique(np.char.add(scenario_id, track_id.astype(str)), return_index=True)[1]
     return scenario_id[np.sort(unique)], track_id[np.sort(unique)]
@@ -52,7 +54,9 @@ def test_a_hash_collision_between_reference_keys_falls_back_to_exact_codes(monke
     tid = np.array([1, 1, 1, 2], dtype=np.int64)
     index = AgentIndex(sid, tid)
     assert not index._hashed
-    np.testing.assert_array_equal(index.lookup(np.array(["c", "a", "b", "d"]), np.array([1, 2, 1, 1])), [2, 3, 1, -1])
+    np.testing.assert_array_equal(
+        index.lookup(np.array(["c", "a", "b", "d"]), np.array([1, 2, 1, 1])), [2, 3, 1, -1]
+    )
 
 
 def test_a_colliding_query_is_not_found(monkeypatch):
@@ -69,8 +73,13 @@ def test_duplicate_reference_keys_are_rejected():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.sampled_from(["", "a", "VEHICLE/0", "VEHICLE/10", "PEDESTRIAN/3", "ü/ß", "x" * 17, "b\x00c"]),
-                min_size=0, max_size=60))
+@given(
+    st.lists(
+        st.sampled_from(["", "a", "VEHICLE/0", "VEHICLE/10", "PEDESTRIAN/3", "ü/ß", "x" * 17, "b\x00c"]),
+        min_size=0,
+        max_size=60,
+    )
+)
 def test_encode_labels_equals_np_unique(labels):
     values = np.array(labels, dtype=str)
     names, codes = encode_labels(values)

@@ -180,7 +180,10 @@ def test_values_do_not_depend_on_block_size_or_threads(kernel):
     reference = agent_metrics(traj, prob, future, valid, kernel=kernel).values
     for block, threads in ((1, 1), (64, 2), (1000, 1), (17, 3)):
         np.testing.assert_array_equal(
-            agent_metrics(traj, prob, future, valid, block_agents=block, threads=threads, kernel=kernel).values, reference
+            agent_metrics(
+                traj, prob, future, valid, block_agents=block, threads=threads, kernel=kernel
+            ).values,
+            reference,
         )
     # One agent alone gives the same values as inside a batch.
     np.testing.assert_array_equal(
@@ -232,8 +235,10 @@ def test_values_do_not_depend_on_order_or_batching_with_truncated_futures(kernel
     order = np.random.default_rng(1).permutation(3000)
     shuffled = agent_metrics(traj[order], prob[order], future, valid, rows=order, kernel=kernel).values
     np.testing.assert_array_equal(shuffled, whole[order])
-    pieces = [agent_metrics(traj[a:b], prob[a:b], future[a:b], valid[a:b], kernel=kernel).values
-              for a, b in ((0, 1), (1, 999), (999, 2050), (2050, 3000))]
+    pieces = [
+        agent_metrics(traj[a:b], prob[a:b], future[a:b], valid[a:b], kernel=kernel).values
+        for a, b in ((0, 1), (1, 999), (999, 2050), (2050, 3000))
+    ]
     np.testing.assert_array_equal(np.concatenate(pieces), whole)
 
 

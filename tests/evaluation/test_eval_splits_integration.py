@@ -48,8 +48,9 @@ def world(tmp_path_factory):
         np.stack([k2, 2.2 * k2, 3.5 * k2], 1),
     )
     splits_dir = root / "splits"
-    write_settings(agents, splits_dir, settings=("closed_world",), dataset="longcomp-synth",
-                   allow_shadowing=True)  # under the benchmark's name on purpose: the CLI defaults find it
+    write_settings(
+        agents, splits_dir, settings=("closed_world",), dataset="longcomp-synth", allow_shadowing=True
+    )  # under the benchmark's name on purpose: the CLI defaults find it
     db = write_database(scenarios, root / "db", progress=False)
     return {"root": root, "splits_dir": splits_dir, "db": db, "by_id": {s.scenario_id: s for s in scenarios}}
 

@@ -78,8 +78,11 @@ def test_balanced_mean_over_given_classes():
     assert balanced_means(per_class, ("easy", "medium"))["min_fde"] == 2.0
     assert balanced_means(per_class, ("easy", "medium", "hard"))["min_fde"] == 18.0
     # A class asked for but empty or absent, or no class at all: undefined, never a mean over fewer.
-    assert math.isnan(balanced_means({"easy": _stats(10, 1.0), "medium": _stats(0, math.nan)},
-                                     ("easy", "medium"))["min_ade"])
+    assert math.isnan(
+        balanced_means({"easy": _stats(10, 1.0), "medium": _stats(0, math.nan)}, ("easy", "medium"))[
+            "min_ade"
+        ]
+    )
     assert math.isnan(balanced_means(per_class, ("easy", "hard", "medium")[:0])["min_ade"])
     assert math.isnan(balanced_means({"easy": _stats(10, 1.0)}, ("easy", "hard"))["min_ade"])
     assert class_counts(per_class) == {"easy": 100, "medium": 60, "hard": 2}
@@ -87,8 +90,10 @@ def test_balanced_mean_over_given_classes():
 
 
 # The v1 closed-world test splits (docs/evaluation.md).
-V1_CLOSED = {"test_seen": {"easy": 868, "medium": 71, "hard": 0},
-             "test_unseen": {"easy": 1361, "medium": 150, "hard": 2}}
+V1_CLOSED = {
+    "test_seen": {"easy": 868, "medium": 71, "hard": 0},
+    "test_unseen": {"easy": 1361, "medium": 150, "hard": 2},
+}
 
 
 def test_common_rule_keeps_the_classes_every_split_holds_enough_of():
@@ -125,7 +130,10 @@ def test_paper_rule_averages_each_splits_non_empty_classes():
     assert list(balance.excluded) == ["hard"]
     assert "not compared like with like" in balance.warning()
     # Classes present on both sides, or on neither: nothing to warn about.
-    same = {"test_seen": {"easy": 3, "medium": 1, "hard": 0}, "test_unseen": {"easy": 5, "medium": 2, "hard": 0}}
+    same = {
+        "test_seen": {"easy": 3, "medium": 1, "hard": 0},
+        "test_unseen": {"easy": 5, "medium": 2, "hard": 0},
+    }
     assert choose_headline_classes(same, rule="paper").warning() is None
 
 

@@ -161,8 +161,14 @@ def _flat_table(sub, values: np.ndarray, layout: str | None) -> pa.Table:
     flat = pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), 6 * 80 * 2)
     offsets = pa.array(np.arange(0, n * 6 + 1, 6, dtype=np.int32))
     probs = pa.ListArray.from_arrays(offsets, pa.array(sub.probabilities.reshape(-1).astype(np.float64)))
-    table = pa.table({"scenario_id": sub.scenario_id.tolist(), "track_id": sub.track_id, "trajectories": flat,
-                      "probabilities": probs})
+    table = pa.table(
+        {
+            "scenario_id": sub.scenario_id.tolist(),
+            "track_id": sub.track_id,
+            "trajectories": flat,
+            "probabilities": probs,
+        }
+    )
     metadata = {PARQUET_META_KEY: sub.meta.to_json().encode()}
     if layout is not None:
         metadata[PARQUET_LAYOUT_KEY] = layout.encode()
@@ -175,10 +181,18 @@ def test_parquet_with_variable_lists_is_accepted(tmp_path, sub):
     xy = pa.ListArray.from_arrays(pa.array(np.arange(0, n * 960 + 1, 2, dtype=np.int32)), leaves)
     steps = pa.ListArray.from_arrays(pa.array(np.arange(0, n * 480 + 1, 80, dtype=np.int32)), xy)
     modes = pa.ListArray.from_arrays(pa.array(np.arange(0, n * 6 + 1, 6, dtype=np.int32)), steps)
-    table = pa.table({"scenario_id": sub.scenario_id.tolist(), "track_id": sub.track_id, "trajectories": modes,
-                      "probabilities": pa.FixedSizeListArray.from_arrays(pa.array(sub.probabilities.reshape(-1)), 6)})
-    pq.write_table(table.replace_schema_metadata({PARQUET_META_KEY: sub.meta.to_json().encode()}),
-                   tmp_path / "lists.parquet")
+    table = pa.table(
+        {
+            "scenario_id": sub.scenario_id.tolist(),
+            "track_id": sub.track_id,
+            "trajectories": modes,
+            "probabilities": pa.FixedSizeListArray.from_arrays(pa.array(sub.probabilities.reshape(-1)), 6),
+        }
+    )
+    pq.write_table(
+        table.replace_schema_metadata({PARQUET_META_KEY: sub.meta.to_json().encode()}),
+        tmp_path / "lists.parquet",
+    )
     got = Submission.read(tmp_path / "lists.parquet")
     np.testing.assert_array_equal(got.trajectories, sub.trajectories)
 
@@ -191,8 +205,11 @@ def test_flat_parquet_rows_need_their_order_declared(tmp_path, sub):
     np.testing.assert_allclose(got.probabilities, sub.probabilities)
     # Undeclared: refused, with the nested form and the declaration explained.
     pq.write_table(_flat_table(sub, sub.trajectories, None), tmp_path / "undeclared.parquet")
-    with pytest.raises(SubmissionError, match=r"undeclared\.parquet: trajectories is a flat list.*\(6, 80, 2\)"
-                                              r".*longcomp_trajectories_layout"):
+    with pytest.raises(
+        SubmissionError,
+        match=r"undeclared\.parquet: trajectories is a flat list.*\(6, 80, 2\)"
+        r".*longcomp_trajectories_layout",
+    ):
         Submission.read(tmp_path / "undeclared.parquet")
     # xs then ys (what once scored as minADE in the thousands of metres): refused, not reordered.
     xs_then_ys = np.ascontiguousarray(sub.trajectories.transpose(0, 1, 3, 2))

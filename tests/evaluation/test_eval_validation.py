@@ -230,8 +230,13 @@ def test_validate_against_the_frozen_split(monkeypatch, tmp_path, gt, good):
             "difficulty_class": part.difficulty_class.tolist(),
         }
     )
-    monkeypatch.setattr(splits, "load_split", lambda *a, **k: SimpleNamespace(
-        manifest=table, sha256=SHA, dataset="longcomp-synth", version="1", shadowed=None))
+    monkeypatch.setattr(
+        splits,
+        "load_split",
+        lambda *a, **k: SimpleNamespace(
+            manifest=table, sha256=SHA, dataset="longcomp-synth", version="1", shadowed=None
+        ),
+    )
     [report] = validate_submission(good.write(tmp_path / "ok.npz"), setting="closed_world", split=SPLIT)
     assert report.keys_checked
     short = good.take(np.arange(1, len(good))).write(tmp_path / "short.npz")

@@ -47,7 +47,11 @@ class Agent:
             heading = float(np.arctan2(self.velocity[1], self.velocity[0]))
         else:
             heading = 0.0
-        return pos, np.full(NUM_STEPS, heading), np.tile(np.array(self.velocity, dtype=np.float64), (NUM_STEPS, 1))
+        return (
+            pos,
+            np.full(NUM_STEPS, heading),
+            np.tile(np.array(self.velocity, dtype=np.float64), (NUM_STEPS, 1)),
+        )
 
 
 @dataclass
@@ -60,28 +64,52 @@ class MapSpec:
     extra: dict = field(default_factory=dict)
 
 
-def straight_lane(lane_id: str, start: tuple[float, float], end: tuple[float, float], spacing: float = 0.5,
-                  lane_type: str = "LANE_SURFACE_STREET", speed_limit_mph: float = float("nan"),
-                  entry: Sequence[str] = (), exit: Sequence[str] = ()) -> Lane:
+def straight_lane(
+    lane_id: str,
+    start: tuple[float, float],
+    end: tuple[float, float],
+    spacing: float = 0.5,
+    lane_type: str = "LANE_SURFACE_STREET",
+    speed_limit_mph: float = float("nan"),
+    entry: Sequence[str] = (),
+    exit: Sequence[str] = (),
+) -> Lane:
     length = float(np.hypot(end[0] - start[0], end[1] - start[1]))
     n = max(2, int(round(length / spacing)) + 1)
     f = np.linspace(0.0, 1.0, n)
     pts = np.zeros((n, 3))
     pts[:, 0] = start[0] + f * (end[0] - start[0])
     pts[:, 1] = start[1] + f * (end[1] - start[1])
-    return Lane(id=lane_id, lane_type=lane_type, polyline=pts, speed_limit_mph=speed_limit_mph,
-                entry_lanes=tuple(entry), exit_lanes=tuple(exit))
+    return Lane(
+        id=lane_id,
+        lane_type=lane_type,
+        polyline=pts,
+        speed_limit_mph=speed_limit_mph,
+        entry_lanes=tuple(entry),
+        exit_lanes=tuple(exit),
+    )
 
 
 def square(poly_id: str, kind: str, centre: tuple[float, float], half: float) -> Polygon:
     cx, cy = centre
-    pts = np.array([[cx - half, cy - half, 0], [cx + half, cy - half, 0], [cx + half, cy + half, 0],
-                    [cx - half, cy + half, 0]], dtype=np.float64)
+    pts = np.array(
+        [
+            [cx - half, cy - half, 0],
+            [cx + half, cy - half, 0],
+            [cx + half, cy + half, 0],
+            [cx - half, cy + half, 0],
+        ],
+        dtype=np.float64,
+    )
     return Polygon(id=poly_id, kind=kind, polygon=pts)
 
 
-def make_scenario(agents: Sequence[Agent], map_spec: MapSpec | None = None, scenario_id: str = "hand",
-                  tracks_to_predict: Sequence[int] = (0,)) -> Scenario:
+def make_scenario(
+    agents: Sequence[Agent],
+    map_spec: MapSpec | None = None,
+    scenario_id: str = "hand",
+    tracks_to_predict: Sequence[int] = (0,),
+) -> Scenario:
     map_spec = map_spec or MapSpec()
     pos, head, vel = zip(*(a.states() for a in agents))
     valid = np.stack([a.valid if a.valid is not None else np.ones(NUM_STEPS, dtype=bool) for a in agents])
@@ -89,22 +117,35 @@ def make_scenario(agents: Sequence[Agent], map_spec: MapSpec | None = None, scen
     tracks = Tracks(
         ids=np.array([a.track_id for a in agents]),
         object_types=np.array([a.object_type for a in agents]),
-        position=np.stack(pos), heading=np.stack(head), velocity=np.stack(vel), size=size.astype(np.float64),
+        position=np.stack(pos),
+        heading=np.stack(head),
+        velocity=np.stack(vel),
+        size=size.astype(np.float64),
         valid=valid,
     )
-    map_features = MapFeatures(lanes=tuple(map_spec.lanes), stop_signs=tuple(map_spec.stop_signs),
-                               crosswalks=tuple(map_spec.crosswalks), speed_bumps=tuple(map_spec.speed_bumps))
+    map_features = MapFeatures(
+        lanes=tuple(map_spec.lanes),
+        stop_signs=tuple(map_spec.stop_signs),
+        crosswalks=tuple(map_spec.crosswalks),
+        speed_bumps=tuple(map_spec.speed_bumps),
+    )
     return Scenario(
-        scenario_id=scenario_id, dataset="hand", timestamps=np.arange(NUM_STEPS) * DT,
-        current_time_index=CURRENT, tracks=tracks, map=map_features, traffic_lights=tuple(map_spec.lights),
+        scenario_id=scenario_id,
+        dataset="hand",
+        timestamps=np.arange(NUM_STEPS) * DT,
+        current_time_index=CURRENT,
+        tracks=tracks,
+        map=map_features,
+        traffic_lights=tuple(map_spec.lights),
         tracks_to_predict=np.array(tracks_to_predict, dtype=np.int64),
         tracks_to_predict_difficulty=np.zeros(len(tracks_to_predict), dtype=np.int64),
     )
 
 
 def light(lane_id: str, state: str, stop: tuple[float, float]) -> TrafficLight:
-    return TrafficLight(lane_id=lane_id, stop_point=np.array([stop[0], stop[1], 0.0]),
-                        states=np.array([state] * NUM_STEPS))
+    return TrafficLight(
+        lane_id=lane_id, stop_point=np.array([stop[0], stop[1], 0.0]), states=np.array([state] * NUM_STEPS)
+    )
 
 
 def stop_sign(sign_id: str, at: tuple[float, float]) -> StopSign:
@@ -137,13 +178,18 @@ def scramble_future(scenario: Scenario, seed: int, keep_validity: bool) -> Scena
 
 
 def assert_invariant(a, b, absolute: frozenset[str] = frozenset()):
-    for axis, schema, x, y in (("ego", ego_schema(), a.ego, b.ego), ("social", social_schema(), a.social, b.social)):
+    for axis, schema, x, y in (
+        ("ego", ego_schema(), a.ego, b.ego),
+        ("social", social_schema(), a.social, b.social),
+    ):
         diff = np.abs(x.astype(np.float64) - y.astype(np.float64))
         keep = np.array([c.name not in absolute for c in schema.columns])
         worst = diff[:, keep].max(axis=0) if len(x) else np.zeros(keep.sum())
         bad = np.flatnonzero(worst > TOLERANCE)
         names = np.array(schema.names)[keep]
-        assert bad.size == 0, f"{axis} columns not invariant: {[(names[i], float(worst[i])) for i in bad[:5]]}"
+        assert bad.size == 0, (
+            f"{axis} columns not invariant: {[(names[i], float(worst[i])) for i in bad[:5]]}"
+        )
 
 
 def check_table(table: FeatureTable) -> None:
@@ -157,8 +203,11 @@ def check_table(table: FeatureTable) -> None:
             assert schema.columns[schema.group_slice(group).stop - 1].feature == "valid"
             absent = block[:, -1] == 0
             assert (block[absent] == 0).all(), f"{group} is not zero-filled where absent"
-            features = {c.feature for c in schema.columns[schema.group_slice(group)] if c.kind == "onehot"
-                        and not c.statistic == "=TRUE"}
+            features = {
+                c.feature
+                for c in schema.columns[schema.group_slice(group)]
+                if c.kind == "onehot" and not c.statistic == "=TRUE"
+            }
             for feature in features:
                 cols = [i for i, c in enumerate(schema.columns) if c.group == group and c.feature == feature]
                 assert (data[:, cols].sum(axis=1) <= 1.0).all()
@@ -190,8 +239,12 @@ def transform_scenario(scenario: Scenario, angle: float, shift: tuple[float, flo
         return p
 
     tracks = scenario.tracks
-    new_tracks = replace(tracks, position=points(tracks.position), heading=tracks.heading + angle,
-                         velocity=tracks.velocity @ rot.T)
+    new_tracks = replace(
+        tracks,
+        position=points(tracks.position),
+        heading=tracks.heading + angle,
+        velocity=tracks.velocity @ rot.T,
+    )
     m = scenario.map
     new_map = replace(
         m,

@@ -75,7 +75,9 @@ def filterpy_forecast(points: np.ndarray, horizon: int) -> np.ndarray:
     return np.array(result)
 
 
-def random_agents(rng: np.random.Generator, n: int, t_hist: int = 11, t_fut: int = 80, p_invalid: float = 0.1):
+def random_agents(
+    rng: np.random.Generator, n: int, t_hist: int = 11, t_fut: int = 80, p_invalid: float = 0.1
+):
     start = rng.uniform(-5000, 5000, size=(n, 1, 2))
     vel = rng.normal(0, 8, size=(n, 1, 2))
     acc = rng.normal(0, 1, size=(n, 1, 2))
@@ -101,8 +103,9 @@ def test_matches_per_agent_loop():
 def test_matches_loop_property(seed: int, p_invalid: float):
     rng = np.random.default_rng(seed)
     hist, hv, fut, fv = random_agents(rng, 16, p_invalid=p_invalid)
-    np.testing.assert_allclose(kalman_difficulty(hist, hv, fut, fv), reference_loop(hist, hv, fut, fv),
-                               atol=1e-3, rtol=0)
+    np.testing.assert_allclose(
+        kalman_difficulty(hist, hv, fut, fv), reference_loop(hist, hv, fut, fv), atol=1e-3, rtol=0
+    )
 
 
 def test_matches_filterpy():
@@ -151,23 +154,32 @@ def test_short_future_and_empty_inputs():
     hist[:, :, 0] = np.arange(11)
     got = kalman_difficulty(hist, np.ones((2, 11), bool), np.zeros((2, 30, 2)), np.ones((2, 30), bool))
     assert (got[:, 0] >= 0).all() and (got[:, 1:] == -1).all()
-    assert kalman_difficulty(np.zeros((0, 11, 2)), np.zeros((0, 11), bool),
-                             np.zeros((0, 80, 2)), np.zeros((0, 80), bool)).shape == (0, 3)
-    assert (kalman_difficulty(np.zeros((3, 0, 2)), np.zeros((3, 0), bool),
-                              np.zeros((3, 80, 2)), np.ones((3, 80), bool)) == -1).all()
-    assert (kalman_difficulty(hist, np.ones((2, 11), bool), np.zeros((2, 0, 2)), np.zeros((2, 0), bool)) == -1).all()
+    assert kalman_difficulty(
+        np.zeros((0, 11, 2)), np.zeros((0, 11), bool), np.zeros((0, 80, 2)), np.zeros((0, 80), bool)
+    ).shape == (0, 3)
+    assert (
+        kalman_difficulty(
+            np.zeros((3, 0, 2)), np.zeros((3, 0), bool), np.zeros((3, 80, 2)), np.ones((3, 80), bool)
+        )
+        == -1
+    ).all()
+    assert (
+        kalman_difficulty(hist, np.ones((2, 11), bool), np.zeros((2, 0, 2)), np.zeros((2, 0), bool)) == -1
+    ).all()
 
 
 def test_translation_invariant():
     rng = np.random.default_rng(2)
     hist, hv, fut, fv = random_agents(rng, 50)
     shift = np.array([1234.5, -987.25])
-    np.testing.assert_allclose(kalman_difficulty(hist + shift, hv, fut + shift, fv),
-                               kalman_difficulty(hist, hv, fut, fv), atol=1e-6)
+    np.testing.assert_allclose(
+        kalman_difficulty(hist + shift, hv, fut + shift, fv), kalman_difficulty(hist, hv, fut, fv), atol=1e-6
+    )
 
 
 def test_mean_and_class():
-    kalman = np.array([[1.0, 2.0, 3.0], [10.0, -1, -1], [-1, -1, -1], [20, 40, 59.999], [20, 40, 60.0],
-                       [5, 10, 30.0]])
+    kalman = np.array(
+        [[1.0, 2.0, 3.0], [10.0, -1, -1], [-1, -1, -1], [20, 40, 59.999], [20, 40, 60.0], [5, 10, 30.0]]
+    )
     np.testing.assert_allclose(kalman_mean(kalman), [2.0, 10.0, -1.0, (20 + 40 + 59.999) / 3, 40.0, 15.0])
     assert difficulty_class(kalman).tolist() == ["easy", "none", "none", "medium", "hard", "medium"]

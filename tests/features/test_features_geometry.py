@@ -20,8 +20,10 @@ from longcomp_bench.features.geometry import (
 
 
 def test_wrap_and_frame():
-    np.testing.assert_allclose(wrap_angle(np.array([0.0, 3 * np.pi / 2, -3 * np.pi / 2, 7.0])),
-                               [0.0, -np.pi / 2, np.pi / 2, 7.0 - 2 * np.pi])
+    np.testing.assert_allclose(
+        wrap_angle(np.array([0.0, 3 * np.pi / 2, -3 * np.pi / 2, 7.0])),
+        [0.0, -np.pi / 2, np.pi / 2, 7.0 - 2 * np.pi],
+    )
     local = to_frame(np.array([[1.0, 1.0]]), np.array([1.0, 0.0]), np.pi / 2)
     np.testing.assert_allclose(local, [[1.0, 0.0]], atol=1e-12)
 

@@ -67,4 +67,6 @@ def test_rotation_translation_invariance_real_data():
     for scenario in real_scenarios():
         base = characterize_scenario(scenario, agents="all")
         for angle, shift in ((0.7, (250.0, -1300.0)), (-2.9, (-4000.0, 75.0))):
-            assert_invariant(base, characterize_scenario(transform_scenario(scenario, angle, shift), agents="all"))
+            assert_invariant(
+                base, characterize_scenario(transform_scenario(scenario, angle, shift), agents="all")
+            )

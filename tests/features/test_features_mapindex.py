@@ -15,10 +15,18 @@ def index_of(lanes, config: FeatureConfig = FeatureConfig()) -> MapIndex:
     return MapIndex(scenario, config, history_start=0)
 
 
-@pytest.mark.parametrize(("offset", "heading_deg", "assigned"), [
-    (6.4, 0.0, True), (-6.4, 0.0, True), (6.6, 0.0, False), (0.5, 29.0, True), (0.5, -29.0, True),
-    (0.5, 31.0, False), (0.0, 180.0, False),
-])
+@pytest.mark.parametrize(
+    ("offset", "heading_deg", "assigned"),
+    [
+        (6.4, 0.0, True),
+        (-6.4, 0.0, True),
+        (6.6, 0.0, False),
+        (0.5, 29.0, True),
+        (0.5, -29.0, True),
+        (0.5, 31.0, False),
+        (0.0, 180.0, False),
+    ],
+)
 def test_assignment_thresholds(offset: float, heading_deg: float, assigned: bool):
     index = index_of([straight_lane("a", (-50, 0), (50, 0))])
     result = index.assign_lanes(np.array([[3.2, offset]]), np.array([np.deg2rad(heading_deg)]))
@@ -55,13 +63,17 @@ def test_no_lanes_means_no_assignment():
 
 def test_frenet_follows_the_predecessor_around_a_corner():
     # Lane A runs north along x = 0 into the origin; lane B leaves it eastwards.
-    lanes = [straight_lane("A", (0, -50), (0, 0), exit=("B",)), straight_lane("B", (0, 0), (50, 0), entry=("A",))]
+    lanes = [
+        straight_lane("A", (0, -50), (0, 0), exit=("B",)),
+        straight_lane("B", (0, 0), (50, 0), entry=("A",)),
+    ]
     index = index_of(lanes)
     history = np.array([[[0.0, -5.0], [0.0, -3.0], [0.2, -1.0], [1.0, 0.0], [3.0, 0.5]]])
     assignment = index.assign_lanes(history[:, -1], np.array([0.0]))
     assert assignment.lane[0] == 1 and assignment.s[0] == pytest.approx(3.0)
-    s, d, ok = index.frenet(assignment.lane, assignment.s, history, np.ones((1, 5), dtype=bool),
-                            np.array([20.0]))
+    s, d, ok = index.frenet(
+        assignment.lane, assignment.s, history, np.ones((1, 5), dtype=bool), np.array([20.0])
+    )
     assert ok.all()
     np.testing.assert_allclose(s[0], [-8.0, -6.0, -4.0, -2.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(d[0], [0.0, 0.0, -0.2, 0.0, 0.5], atol=1e-9)
@@ -71,7 +83,9 @@ def test_frenet_extends_past_the_graph_end():
     index = index_of([straight_lane("A", (0, 0), (10, 0))])
     history = np.array([[[-4.0, 1.0], [-2.0, 1.0], [1.0, 1.0]]])
     assignment = index.assign_lanes(history[:, -1], np.array([0.0]))
-    s, d, _ = index.frenet(assignment.lane, assignment.s, history, np.ones((1, 3), dtype=bool), np.array([10.0]))
+    s, d, _ = index.frenet(
+        assignment.lane, assignment.s, history, np.ones((1, 3), dtype=bool), np.array([10.0])
+    )
     np.testing.assert_allclose(s[0], [-5.0, -3.0, 0.0], atol=1e-9)
     np.testing.assert_allclose(d[0], [1.0, 1.0, 1.0], atol=1e-9)
 
@@ -82,6 +96,8 @@ def test_lane_graph_loops_do_not_repeat_lanes():
     chain, _ = index._chain(np.array([0]))
     assert (chain == 0).sum() == 1
     history = np.array([[[2.0, 0.0], [4.0, 0.0]]])
-    s, _, ok = index.frenet(np.array([0]), np.array([4.0]), history, np.ones((1, 2), dtype=bool), np.array([5.0]))
+    s, _, ok = index.frenet(
+        np.array([0]), np.array([4.0]), history, np.ones((1, 2), dtype=bool), np.array([5.0])
+    )
     assert ok.all()
     np.testing.assert_allclose(s[0], [-2.0, 0.0], atol=1e-9)

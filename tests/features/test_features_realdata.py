@@ -47,8 +47,13 @@ def test_scenarionet_samples(folder: str):
 
 def test_database_job_on_real_samples(tmp_path):
     root = shared_path("scenarionet")
-    out = characterize_database(root, tmp_path / "features", agents="all", executor=SequentialExecutor(progress=False),
-                                scenarios_per_shard=4)
+    out = characterize_database(
+        root,
+        tmp_path / "features",
+        agents="all",
+        executor=SequentialExecutor(progress=False),
+        scenarios_per_shard=4,
+    )
     table = read_features(out)
     check_table(table)
     assert set(table.scenario_id.tolist()) == set(read_database(root).scenario_ids)

@@ -29,22 +29,27 @@ def test_leader_in_the_same_lane_is_leading():
     assert social(table, "leading.other_type.=VEHICLE") == 1.0
     assert social(table, "leading.current_speed.value") == pytest.approx(10.0)
     # Closing at 2 m/s along x (the 0.3 m lateral offset barely matters).
-    assert social(table, "leading.current_closing_speed.value") == pytest.approx(2.0 * 18 / np.hypot(18, 0.3), rel=1e-5)
+    assert social(table, "leading.current_closing_speed.value") == pytest.approx(
+        2.0 * 18 / np.hypot(18, 0.3), rel=1e-5
+    )
     assert social(table, "leading.vx.mean") == pytest.approx(-2.0, abs=1e-5)
     assert social(table, "leading.x.max") == pytest.approx(20.0, abs=1e-4)  # 2 m farther 1 s ago
 
 
-@pytest.mark.parametrize(("position", "velocity", "expected"), [
-    ((-15.0, 1.0), (10.0, 0.0), "trailing"),
-    ((25.0, -0.5), (-10.0, 0.0), "head_on"),
-    ((5.0, 3.6), (10.0, 0.0), "parallel_left"),
-    ((-5.0, -3.6), (10.0, 0.5), "parallel_right"),
-    ((10.0, 4.0), (-10.0, 0.0), "opposite_left"),
-    ((10.0, -7.0), (-9.0, 1.0), "opposite_right"),
-    ((10.0, 20.0), (0.0, -10.0), "crossing_left"),
-    ((10.0, -20.0), (0.0, 10.0), "crossing_right"),
-    ((-10.0, 20.0), (5.0, 5.0), "crossing_left"),  # 45 degrees is neither parallel nor crossing-free
-])
+@pytest.mark.parametrize(
+    ("position", "velocity", "expected"),
+    [
+        ((-15.0, 1.0), (10.0, 0.0), "trailing"),
+        ((25.0, -0.5), (-10.0, 0.0), "head_on"),
+        ((5.0, 3.6), (10.0, 0.0), "parallel_left"),
+        ((-5.0, -3.6), (10.0, 0.5), "parallel_right"),
+        ((10.0, 4.0), (-10.0, 0.0), "opposite_left"),
+        ((10.0, -7.0), (-9.0, 1.0), "opposite_right"),
+        ((10.0, 20.0), (0.0, -10.0), "crossing_left"),
+        ((10.0, -20.0), (0.0, 10.0), "crossing_right"),
+        ((-10.0, 20.0), (5.0, 5.0), "crossing_left"),  # 45 degrees is neither parallel nor crossing-free
+    ],
+)
 def test_geometry_types(position, velocity, expected):
     agents = [Agent("1", (0.0, 0.0), (10.0, 0.0)), Agent("2", position, velocity)]
     table = characterize_scenario(make_scenario(agents))
@@ -86,7 +91,10 @@ def brute_force_conflict(p_i, v_i, p_k, v_k):
 
 def test_crossing_from_the_left_at_an_intersection():
     # Focal agent 20 m west of the junction heading east at 10 m/s; the other 30 m north heading south.
-    lanes = [straight_lane("EW", (-100.0, 0.0), (100.0, 0.0)), straight_lane("NS", (0.0, 100.0), (0.0, -100.0))]
+    lanes = [
+        straight_lane("EW", (-100.0, 0.0), (100.0, 0.0)),
+        straight_lane("NS", (0.0, 100.0), (0.0, -100.0)),
+    ]
     agents = [Agent("1", (-20.0, 0.0), (10.0, 0.0)), Agent("2", (0.0, 30.0), (0.0, -10.0))]
     table = characterize_scenario(make_scenario(agents, MapSpec(lanes=lanes)))
     assert present_groups(table) == ["crossing_left"]
@@ -102,12 +110,18 @@ def test_crossing_from_the_left_at_an_intersection():
     assert social(table, "crossing_left.conflict_x.value") == pytest.approx(point[0] - p_i[0], rel=1e-6)
     assert social(table, "crossing_left.conflict_y.value") == pytest.approx(point[1] - p_i[1], rel=1e-6)
     bearing = np.arctan2(2.5, 22.5)
-    assert social(table, "crossing_left.conflict_bearing_cos.value") == pytest.approx(np.cos(bearing), rel=1e-6)
-    assert social(table, "crossing_left.conflict_bearing_sin.value") == pytest.approx(np.sin(bearing), rel=1e-6)
+    assert social(table, "crossing_left.conflict_bearing_cos.value") == pytest.approx(
+        np.cos(bearing), rel=1e-6
+    )
+    assert social(table, "crossing_left.conflict_bearing_sin.value") == pytest.approx(
+        np.sin(bearing), rel=1e-6
+    )
     assert social(table, "crossing_left.delta_ttcp.value") == pytest.approx(dttcp, rel=1e-5)
     # mTTCP: the same construction from every history step, minimum.
-    per_step = [brute_force_conflict(p_i + v_i * (t - CURRENT) * DT, v_i, p_k + v_k * (t - CURRENT) * DT, v_k)[3]
-                for t in range(CURRENT + 1)]
+    per_step = [
+        brute_force_conflict(p_i + v_i * (t - CURRENT) * DT, v_i, p_k + v_k * (t - CURRENT) * DT, v_k)[3]
+        for t in range(CURRENT + 1)
+    ]
     assert social(table, "crossing_left.mttcp.value") == pytest.approx(min(per_step), rel=1e-5)
     assert social(table, "crossing_left.current_heading_sin.value") == pytest.approx(-1.0)
 
@@ -160,8 +174,11 @@ def test_standing_focal_agent_keeps_density_only():
 
 
 def test_every_focal_agent_is_characterized_at_once():
-    agents = [Agent("1", (0.0, 0.0), (10.0, 0.0)), Agent("2", (15.0, 0.0), (10.0, 0.0)),
-              Agent("3", (15.0, 30.0), (0.0, -8.0))]
+    agents = [
+        Agent("1", (0.0, 0.0), (10.0, 0.0)),
+        Agent("2", (15.0, 0.0), (10.0, 0.0)),
+        Agent("3", (15.0, 30.0), (0.0, -8.0)),
+    ]
     together = characterize_scenario(make_scenario(agents, tracks_to_predict=(0, 1, 2)))
     for row in range(3):
         alone = characterize_scenario(make_scenario(agents, tracks_to_predict=(row,)))
@@ -198,10 +215,13 @@ def test_pairs_without_a_partner_are_zero_and_the_others_as_in_a_full_grid():
             social_module._pair_features = original
         n, g = len(focal), len(GEOMETRY_TYPES)
         width = len(group_columns(GEOMETRY_GROUPS[0]))
-        present = got[:, len(group_columns(GLOBAL)):].reshape(n, g, width)[..., -1] == 1.0
+        present = got[:, len(group_columns(GLOBAL)) :].reshape(n, g, width)[..., -1] == 1.0
         partner = np.zeros((n, g), dtype=np.int64)
         partner[present] = captured["partner_rows"]
-        full = assemble_group(GEOMETRY_GROUPS[0],
-                              original(history, np.repeat(focal, g), partner.reshape(-1), config),
-                              present.reshape(-1), config.step_seconds).reshape(n, -1)
-        np.testing.assert_array_equal(got[:, len(group_columns(GLOBAL)):], full)
+        full = assemble_group(
+            GEOMETRY_GROUPS[0],
+            original(history, np.repeat(focal, g), partner.reshape(-1), config),
+            present.reshape(-1),
+            config.step_seconds,
+        ).reshape(n, -1)
+        np.testing.assert_array_equal(got[:, len(group_columns(GLOBAL)) :], full)

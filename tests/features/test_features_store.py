@@ -60,8 +60,16 @@ def test_round_trip_and_parquet_types(tmp_path):
         assert schema.field(name).type == pa.float64()
     assert schema.field("difficulty_class").type == pa.string()
     back = read_features(tmp_path / "f")
-    for name in ("scenario_id", "track_id", "object_type", "ego", "social", "kalman", "kalman_mean",
-                 "difficulty_class"):
+    for name in (
+        "scenario_id",
+        "track_id",
+        "object_type",
+        "ego",
+        "social",
+        "kalman",
+        "kalman_mean",
+        "difficulty_class",
+    ):
         np.testing.assert_array_equal(getattr(back, name), getattr(table, name))
     assert back.ego_schema == ego_schema() and back.social_schema == social_schema()
     saved = json.loads((tmp_path / "f" / "_schema.json").read_text())
@@ -79,14 +87,27 @@ def test_keys_are_unique_and_int(database):
 
 
 def test_database_job_is_deterministic_and_resumable(database, tmp_path):
-    seq = characterize_database(database, tmp_path / "seq", agents="all", executor=SequentialExecutor(progress=False),
-                                scenarios_per_shard=2)
-    par = characterize_database(database, tmp_path / "par", agents="all",
-                                executor=ProcessExecutor(workers=2, progress=False), scenarios_per_shard=2)
+    seq = characterize_database(
+        database,
+        tmp_path / "seq",
+        agents="all",
+        executor=SequentialExecutor(progress=False),
+        scenarios_per_shard=2,
+    )
+    par = characterize_database(
+        database,
+        tmp_path / "par",
+        agents="all",
+        executor=ProcessExecutor(workers=2, progress=False),
+        scenarios_per_shard=2,
+    )
     names = sorted(p.name for p in seq.iterdir())
     assert names == sorted(p.name for p in par.iterdir())
-    assert [n for n in names if n.endswith(".parquet")] == ["part-00000.parquet", "part-00001.parquet",
-                                                            "part-00002.parquet"]
+    assert [n for n in names if n.endswith(".parquet")] == [
+        "part-00000.parquet",
+        "part-00001.parquet",
+        "part-00002.parquet",
+    ]
     for name in names:
         if name != "_characterize.json":
             assert (seq / name).read_bytes() == (par / name).read_bytes(), name
@@ -101,8 +122,9 @@ def test_database_job_is_deterministic_and_resumable(database, tmp_path):
     (seq / "part-00002.parquet").unlink()
     with pytest.raises(FeatureStoreError, match="not finished"):
         read_features(seq)
-    characterize_database(database, seq, agents="all", executor=SequentialExecutor(progress=False),
-                          scenarios_per_shard=2)
+    characterize_database(
+        database, seq, agents="all", executor=SequentialExecutor(progress=False), scenarios_per_shard=2
+    )
     after = {p.name: p.stat().st_mtime_ns for p in seq.glob("part-*")}
     assert after["part-00000.parquet"] == before["part-00000.parquet"]
     assert after["part-00001.parquet"] != before["part-00001.parquet"]
@@ -113,7 +135,9 @@ def test_database_job_is_deterministic_and_resumable(database, tmp_path):
     with pytest.raises(ConfigError, match="another job"):
         characterize_database(database, seq, agents="tracks_to_predict", scenarios_per_shard=2)
     with pytest.raises(ConfigError, match="another job"):
-        characterize_database(database, seq, FeatureConfig(social_radius=40.0), agents="all", scenarios_per_shard=2)
+        characterize_database(
+            database, seq, FeatureConfig(social_radius=40.0), agents="all", scenarios_per_shard=2
+        )
 
 
 def test_malformed_scenario_is_named():
@@ -123,8 +147,12 @@ def test_malformed_scenario_is_named():
     broken = replace(bad, scenario_id="broken-one", tracks=replace(bad.tracks, position=position))
     with pytest.raises(ScenarioFormatError, match="broken-one"):
         characterize_scenario(broken)
-    wrong_rows = replace(bad, scenario_id="bad-rows", tracks_to_predict=np.array([99]),
-                         tracks_to_predict_difficulty=np.array([0]))
+    wrong_rows = replace(
+        bad,
+        scenario_id="bad-rows",
+        tracks_to_predict=np.array([99]),
+        tracks_to_predict_difficulty=np.array([0]),
+    )
     with pytest.raises(ScenarioFormatError, match="bad-rows"):
         characterize_scenario(wrong_rows)
 
@@ -166,14 +194,17 @@ def _shifted(items, dx: float):
 def test_resume_rebuilds_the_shards_of_rewritten_scenario_files(tmp_path, capfd):
     """Same file names, new content: the stale shards are rebuilt (and said so), not skipped."""
     db = write_database(scenarios(), tmp_path / "db", progress=False)
-    out = characterize_database(db, tmp_path / "f", agents="all", executor=SequentialExecutor(progress=False),
-                                scenarios_per_shard=2)
+    out = characterize_database(
+        db, tmp_path / "f", agents="all", executor=SequentialExecutor(progress=False), scenarios_per_shard=2
+    )
     first = {p.name: p.read_bytes() for p in out.glob("part-*.parquet")}
     changed = scenarios()
     changed[3:] = _shifted(changed[3:], 40.0)  # the scenarios of shards 1 (one of two) and 2
     write_database(changed, db, progress=False)
     capfd.readouterr()
-    characterize_database(db, out, agents="all", executor=SequentialExecutor(progress=False), scenarios_per_shard=2)
+    characterize_database(
+        db, out, agents="all", executor=SequentialExecutor(progress=False), scenarios_per_shard=2
+    )
     err = capfd.readouterr().err
     assert "part-00001.parquet" in err and "part-00002.parquet" in err and "part-00000.parquet" not in err
     assert (out / "part-00000.parquet").read_bytes() == first["part-00000.parquet"]
@@ -200,10 +231,17 @@ def test_feature_folder_is_a_parquet_dataset_for_pyarrow_and_pandas(database, tm
     import pyarrow.dataset as ds
 
     if writer == "characterize":
-        out = characterize_database(database, tmp_path / "f", agents="all",
-                                    executor=SequentialExecutor(progress=False), scenarios_per_shard=2)
+        out = characterize_database(
+            database,
+            tmp_path / "f",
+            agents="all",
+            executor=SequentialExecutor(progress=False),
+            scenarios_per_shard=2,
+        )
     else:
-        out = write_features(characterize_scenarios(scenarios(), agents="all"), tmp_path / "f", rows_per_part=9)
+        out = write_features(
+            characterize_scenarios(scenarios(), agents="all"), tmp_path / "f", rows_per_part=9
+        )
     expected = read_features(out)
     table = ds.dataset(out, format="parquet").to_table()
     assert table.num_rows == len(expected)
@@ -214,8 +252,13 @@ def test_feature_folder_is_a_parquet_dataset_for_pyarrow_and_pandas(database, tm
 
 
 def test_old_layout_folders_are_read_but_not_resumed(database, tmp_path):
-    out = characterize_database(database, tmp_path / "f", agents="all",
-                                executor=SequentialExecutor(progress=False), scenarios_per_shard=2)
+    out = characterize_database(
+        database,
+        tmp_path / "f",
+        agents="all",
+        executor=SequentialExecutor(progress=False),
+        scenarios_per_shard=2,
+    )
     expected = read_features(out)
     # The layout before side files were hidden: schema.json, characterize.json, part-*.parquet.done.
     (out / "_schema.json").rename(out / "schema.json")

@@ -22,4 +22,6 @@ def test_synthetic_scenarios():
     other = characterize_scenario(scramble_future(scenario, 1, keep_validity=True), agents="all")
     np.testing.assert_array_equal(base.ego, other.ego)
     np.testing.assert_array_equal(base.social, other.social)
-    assert_invariant(base, characterize_scenario(transform_scenario(scenario, 2.1, (-700.0, 3100.0)), agents="all"))
+    assert_invariant(
+        base, characterize_scenario(transform_scenario(scenario, 2.1, (-700.0, 3100.0)), agents="all")
+    )

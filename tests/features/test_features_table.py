@@ -17,10 +17,16 @@ def _schema(axis: str, dim: int) -> VectorSchema:
 
 def _table(n: int = 3, ego_dim: int = 2, **override) -> FeatureTable:
     fields = dict(
-        scenario_id=np.array([f"s{i}" for i in range(n)]), track_id=np.arange(n, dtype=np.int64),
-        object_type=np.array(["VEHICLE"] * n), ego=np.zeros((n, ego_dim), np.float32),
-        social=np.zeros((n, 1), np.float32), kalman=np.zeros((n, 3)), kalman_mean=np.zeros(n),
-        difficulty_class=np.array(["easy"] * n), ego_schema=_schema("ego", 2), social_schema=_schema("social", 1),
+        scenario_id=np.array([f"s{i}" for i in range(n)]),
+        track_id=np.arange(n, dtype=np.int64),
+        object_type=np.array(["VEHICLE"] * n),
+        ego=np.zeros((n, ego_dim), np.float32),
+        social=np.zeros((n, 1), np.float32),
+        kalman=np.zeros((n, 3)),
+        kalman_mean=np.zeros(n),
+        difficulty_class=np.array(["easy"] * n),
+        ego_schema=_schema("ego", 2),
+        social_schema=_schema("social", 1),
     )
     fields.update(override)
     return FeatureTable(**fields)

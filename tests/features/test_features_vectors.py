@@ -60,7 +60,9 @@ def test_assemble_zero_fills_absent_rows():
     rng = np.random.default_rng(0)
     data = {}
     for f in KINEMATICS.features:
-        data[f.name] = (rng.normal(size=(n, t)), np.ones((n, t), bool)) if f.kind == "series" else rng.normal(size=n)
+        data[f.name] = (
+            (rng.normal(size=(n, t)), np.ones((n, t), bool)) if f.kind == "series" else rng.normal(size=n)
+        )
     present = np.array([True, False, True, False])
     block = assemble_group(KINEMATICS, data, present, 0.1)
     assert block.shape == (n, len(group_columns(KINEMATICS)))
@@ -88,7 +90,13 @@ def _random_group_data(group, shape, rng):
 def test_assembling_groups_together_gives_each_its_own_bits():
     """The ego vectors summarise all series in one call; every block must equal its lone assembly."""
     rng = np.random.default_rng(5)
-    groups = [(KINEMATICS, (7,)), (LANE, (7,)), (SPEED_LIMIT, (7,)), (DEVICE_CLOSEST[1], (7, 2)), (KINEMATICS, (0,))]
+    groups = [
+        (KINEMATICS, (7,)),
+        (LANE, (7,)),
+        (SPEED_LIMIT, (7,)),
+        (DEVICE_CLOSEST[1], (7, 2)),
+        (KINEMATICS, (0,)),
+    ]
     items = [(g, _random_group_data(g, shape, rng), rng.random(shape) > 0.3) for g, shape in groups]
     together = assemble_groups(items, 0.1)
     for (group, data, valid), block in zip(items, together):
@@ -99,5 +107,7 @@ def test_assembling_groups_together_gives_each_its_own_bits():
 def test_docs_list_every_column():
     text = DOCS.read_text(encoding="utf-8")
     for schema in (ego_schema(), social_schema()):
-        assert schema_markdown(schema) in text, f"docs/features.md is out of date for the {schema.axis} schema"
+        assert schema_markdown(schema) in text, (
+            f"docs/features.md is out of date for the {schema.axis} schema"
+        )
     assert f"{ego_schema().dim} ego" in text and f"{social_schema().dim} social" in text

@@ -60,8 +60,18 @@ def test_materialize_writes_the_recorded_database_and_resumes(tiny, tmp_path: Pa
     assert done.fingerprint == fingerprint == database_fingerprint(tmp_path / "db")
     assert done.scenarios == 3 and done.path == tmp_path / "db" and done.seconds > 0
     capsys.readouterr()
-    code = main(["materialize", "longcomp-tiny/v1", "--out", str(tmp_path / "db"), "--workers", "1",
-                 "--splits-dir", str(cards)])
+    code = main(
+        [
+            "materialize",
+            "longcomp-tiny/v1",
+            "--out",
+            str(tmp_path / "db"),
+            "--workers",
+            "1",
+            "--splits-dir",
+            str(cards),
+        ]
+    )
     assert code == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert line.startswith(f"materialized longcomp-tiny/v1: 3 scenarios in {tmp_path / 'db'} in ")
@@ -75,7 +85,9 @@ def test_a_database_the_cards_do_not_record_is_refused(tiny, tmp_path: Path, cap
     wrong = _cards_for(TINY, "0" * 64, tmp_path / "other")
     with pytest.raises(ManifestError, match=r"scenarios of longcomp-tiny/v1 are missing from database"):
         materialize(TINY, tmp_path / "db", workers=1, splits_dir=wrong, progress=False)
-    code = main(["materialize", "longcomp-tiny/v1", "--out", str(tmp_path / "db"), "--splits-dir", str(wrong)])
+    code = main(
+        ["materialize", "longcomp-tiny/v1", "--out", str(tmp_path / "db"), "--splits-dir", str(wrong)]
+    )
     assert code == 1 and "ManifestError" in capsys.readouterr().err
 
 
@@ -96,7 +108,10 @@ def test_split_scenarios_on_a_smaller_database_names_the_missing_ones_and_the_co
     with pytest.raises(ManifestError) as info:
         split.scenarios(reference)
     message = str(info.value)
-    assert f"of {wanted} scenarios of longcomp-synth closed_world/test_seen are missing from database {reference}" in message
+    assert (
+        f"of {wanted} scenarios of longcomp-synth closed_world/test_seen are missing from database {reference}"
+        in message
+    )
     assert "`longcomp materialize longcomp-synth/v1 --out DB`" in message
 
 
@@ -121,21 +136,40 @@ def self_built(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     table = read_features(characterize_database(db, tmp_path / "features", FeatureConfig()))
     labels = np.arange(len(table))
     agents = SplitAgents.from_arrays(
-        table.scenario_id, table.track_id, table.object_type,
+        table.scenario_id,
+        table.track_id,
+        table.object_type,
         np.char.add(np.char.add(table.object_type.astype(str), "/"), (labels % 4).astype(str)),
         np.char.add(np.char.add(table.object_type.astype(str), "/"), (labels // 4 % 3).astype(str)),
-        table.kalman)
-    write_settings(agents, tmp_path / "splits", dataset=SELF.dataset, version=SELF.version,
-                   db_fingerprint="f" * 64)  # not the database's: materialize must check the content
+        table.kalman,
+    )
+    write_settings(
+        agents, tmp_path / "splits", dataset=SELF.dataset, version=SELF.version, db_fingerprint="f" * 64
+    )  # not the database's: materialize must check the content
     return tmp_path / "splits"
 
 
-def test_a_database_equal_up_to_rounding_is_accepted_and_reported_as_not_exact(self_built, tmp_path, capsys) -> None:
+def test_a_database_equal_up_to_rounding_is_accepted_and_reported_as_not_exact(
+    self_built, tmp_path, capsys
+) -> None:
     done = materialize(SELF, tmp_path / "db", workers=1, splits_dir=self_built, progress=False)
     assert not done.exact and done.content is not None and done.content.ok
     assert done.content.scenarios == SELF.scenarios and done.content.kalman_max_abs_diff_m == 0.0
-    assert main(["materialize", "longcomp-self/v1", "--out", str(tmp_path / "db"), "--workers", "1",
-                 "--splits-dir", str(self_built)]) == 0
+    assert (
+        main(
+            [
+                "materialize",
+                "longcomp-self/v1",
+                "--out",
+                str(tmp_path / "db"),
+                "--workers",
+                "1",
+                "--splits-dir",
+                str(self_built),
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     assert "differs from its split cards'" in captured.err and "difficulty classes identical" in captured.out
 
@@ -150,7 +184,7 @@ def test_a_database_whose_trajectories_differ_is_refused(self_built, tmp_path) -
     moved = []
     for scenario in original:
         # Every future position 1 m further along x: trajectories a metre apart, not a rounding.
-        scenario.tracks.position[:, scenario.current_time_index + 1:, 0] += 1.0
+        scenario.tracks.position[:, scenario.current_time_index + 1 :, 0] += 1.0
         moved.append(scenario)
     write_database(moved, tmp_path / "moved")
     check = verify_database_content(tmp_path / "moved", SELF, self_built)

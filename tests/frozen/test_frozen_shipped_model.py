@@ -52,8 +52,15 @@ def benchmark(tmp_path_factory: pytest.TempPathFactory) -> Path:
     db = write_synthetic_database(work / "db", RECIPE.scenarios, seed=RECIPE.synth_seed)
     features = characterize_database(db, work / "features", FeatureConfig(), agents=RECIPE.agents)
     contexts = label_features(features, work / "contexts", FAST, progress=False)
-    build_settings(features, contexts, work / "splits", config=RECIPE.split_config, dataset=RECIPE.dataset,
-                   version=RECIPE.version, db=db)
+    build_settings(
+        features,
+        contexts,
+        work / "splits",
+        config=RECIPE.split_config,
+        dataset=RECIPE.dataset,
+        version=RECIPE.version,
+        db=db,
+    )
     return work
 
 
@@ -65,17 +72,25 @@ def _regenerate_in_subprocess(benchmark: Path, work: Path, env: dict[str, str]) 
         "regenerate(r, sys.argv[2], workers=1, progress=False, refit=False, splits_dir=sys.argv[3])"
     )
     recipe = {"dataset": RECIPE.dataset, "version": RECIPE.version, "scenarios": RECIPE.scenarios}
-    subprocess.run([sys.executable, "-c", code, json.dumps(recipe), str(work), str(benchmark / "splits")],
-                   check=True, env={**os.environ, **env}, capture_output=True, text=True)
+    subprocess.run(
+        [sys.executable, "-c", code, json.dumps(recipe), str(work), str(benchmark / "splits")],
+        check=True,
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+    )
     return work / "splits"
 
 
 def test_the_cards_record_the_shipped_model_and_its_environment(benchmark: Path) -> None:
-    split = load_split("closed_world", "train", RECIPE.dataset, RECIPE.version, splits_dir=benchmark / "splits")
+    split = load_split(
+        "closed_world", "train", RECIPE.dataset, RECIPE.version, splits_dir=benchmark / "splits"
+    )
     entry = split.card["context_model"]
     folder = Path(split.manifest_path).parent / entry["folder"]
     assert entry["folder"] == CONTEXT_MODEL_DIR and set(entry["files"]) == {
-        p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+        p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()
+    }
     assert entry["environment"]["software"]["torch"] and split.card["environment"]["software"]["numpy"]
     # Labelling-only: encoders without decoders, a few hundred kB here.
     weights = np.load(next(folder.rglob("weights.npz")))
@@ -84,7 +99,9 @@ def test_the_cards_record_the_shipped_model_and_its_environment(benchmark: Path)
     assert entry["bytes"] == sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
-def test_the_shipped_model_labels_exactly_as_the_benchmark_was_labelled(benchmark: Path, tmp_path: Path) -> None:
+def test_the_shipped_model_labels_exactly_as_the_benchmark_was_labelled(
+    benchmark: Path, tmp_path: Path
+) -> None:
     model = load_context_model(RECIPE.dataset, RECIPE.version, splits_dir=benchmark / "splits")
     out = label_features(benchmark / "features", tmp_path / "relabelled", model=model, progress=False)
     fresh = json.loads((tmp_path / "relabelled" / "report.json").read_text())
@@ -93,8 +110,10 @@ def test_the_shipped_model_labels_exactly_as_the_benchmark_was_labelled(benchmar
     a, b = pq.read_table(out), pq.read_table(benchmark / "contexts" / "contexts.parquet")
     for column in ("c_e", "c_s"):
         assert a.column(column).to_pylist() == b.column(column).to_pylist()
-    np.testing.assert_array_equal(np.stack(a.column("z_e").to_numpy(zero_copy_only=False)),
-                                  np.stack(b.column("z_e").to_numpy(zero_copy_only=False)))  # same machine
+    np.testing.assert_array_equal(
+        np.stack(a.column("z_e").to_numpy(zero_copy_only=False)),
+        np.stack(b.column("z_e").to_numpy(zero_copy_only=False)),
+    )  # same machine
     assert fresh["near_border"] == {"ego": 0, "social": 0}
 
 
@@ -113,7 +132,8 @@ def test_a_modified_shipped_model_is_refused(benchmark: Path, tmp_path: Path) ->
 
 @pytest.mark.parametrize("env", OTHER_CPUS, ids=lambda e: ",".join(f"{k}={v}" for k, v in e.items()))
 def test_regenerating_with_the_shipped_model_reproduces_labels_and_splits_on_other_kernels(
-        benchmark: Path, tmp_path: Path, env: dict[str, str]) -> None:
+    benchmark: Path, tmp_path: Path, env: dict[str, str]
+) -> None:
     """The issue's guarantee for every frozen version: >= 99.9% of labels and >= 99.5% of split
     assignments. Labels are computed in float64, so here they match exactly."""
     regenerated = _regenerate_in_subprocess(benchmark, tmp_path / "work", env)
@@ -127,14 +147,50 @@ def test_regenerating_with_the_shipped_model_reproduces_labels_and_splits_on_oth
     assert near == {"ego": 0, "social": 0}
 
 
-def test_label_cli_takes_a_benchmark_name_or_a_model_folder(benchmark: Path, tmp_path: Path, monkeypatch,
-                                                            capsys) -> None:
+def test_label_cli_takes_a_benchmark_name_or_a_model_folder(
+    benchmark: Path, tmp_path: Path, monkeypatch, capsys
+) -> None:
     monkeypatch.setenv("LONGCOMP_SPLITS", str(benchmark / "splits"))
-    assert main(["label", str(benchmark / "features"), "--out", str(tmp_path / "a"),
-                 "--model", f"{RECIPE.dataset}/v{RECIPE.version}"]) == 0
-    assert main(["label", str(benchmark / "features"), "--out", str(tmp_path / "b"),
-                 "--model", str(benchmark / "contexts" / "model")]) == 0
-    assert (tmp_path / "a" / "contexts.parquet").read_bytes() == (tmp_path / "b" / "contexts.parquet").read_bytes()
-    assert main(["label", str(benchmark / "features"), "--out", str(tmp_path / "c"),
-                 "--model", "longcomp-synth/v1"]) == 1
+    assert (
+        main(
+            [
+                "label",
+                str(benchmark / "features"),
+                "--out",
+                str(tmp_path / "a"),
+                "--model",
+                f"{RECIPE.dataset}/v{RECIPE.version}",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "label",
+                str(benchmark / "features"),
+                "--out",
+                str(tmp_path / "b"),
+                "--model",
+                str(benchmark / "contexts" / "model"),
+            ]
+        )
+        == 0
+    )
+    assert (tmp_path / "a" / "contexts.parquet").read_bytes() == (
+        tmp_path / "b" / "contexts.parquet"
+    ).read_bytes()
+    assert (
+        main(
+            [
+                "label",
+                str(benchmark / "features"),
+                "--out",
+                str(tmp_path / "c"),
+                "--model",
+                "longcomp-synth/v1",
+            ]
+        )
+        == 1
+    )
     assert "frozen before context models were shipped" in capsys.readouterr().err

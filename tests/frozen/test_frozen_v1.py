@@ -29,16 +29,25 @@ def test_frozen_manifests_load_and_partition_the_agents(setting: str) -> None:
     assert card["dataset"] == "longcomp-synth" and str(card["version"]) == "1"
     sizes = {name: len(split) for name, split in parts.items()}
     assert sizes == {name: card["counts"][name] for name in SPLITS}
-    keys = np.concatenate([np.char.add(np.char.add(p.manifest.column("scenario_id").to_numpy(zero_copy_only=False)
-                                                   .astype(str), "/"),
-                                       p.manifest.column("track_id").to_numpy().astype(str))
-                           for p in parts.values()])
+    keys = np.concatenate(
+        [
+            np.char.add(
+                np.char.add(p.manifest.column("scenario_id").to_numpy(zero_copy_only=False).astype(str), "/"),
+                p.manifest.column("track_id").to_numpy().astype(str),
+            )
+            for p in parts.values()
+        ]
+    )
     assert len(np.unique(keys)) == len(keys) == card["source"]["agents"]
     assert check_manifest_invariants(_whole(parts), setting)
     assert sum(sizes.values()) >= 5000  # several thousand focal agents, as the benchmark promises
-    seen_pairs = {(e, s) for name in ("train", "val", "test_seen")
-                  for e, s in zip(parts[name].manifest.column("c_e").to_pylist(),
-                                  parts[name].manifest.column("c_s").to_pylist())}
+    seen_pairs = {
+        (e, s)
+        for name in ("train", "val", "test_seen")
+        for e, s in zip(
+            parts[name].manifest.column("c_e").to_pylist(), parts[name].manifest.column("c_s").to_pylist()
+        )
+    }
     unseen = parts["test_unseen"].manifest
     unseen_pairs = set(zip(unseen.column("c_e").to_pylist(), unseen.column("c_s").to_pylist()))
     assert unseen_pairs and not unseen_pairs & seen_pairs
@@ -67,22 +76,45 @@ def test_wheel_ships_the_manifests_and_load_split_works_installed(tmp_path: Path
     """Build a wheel, install it into an isolated target, and load a split from outside the repo."""
     pytest.importorskip("hatchling")
     wheel_dir = tmp_path / "wheel"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                    "-w", str(wheel_dir), str(REPO)], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(wheel_dir),
+            str(REPO),
+        ],
+        check=True,
+    )
     wheel = next(wheel_dir.glob("longcomp_bench-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     assert "longcomp_bench/_data/splits/registry.json" in names
     assert any(n.endswith("longcomp-synth/v1/closed_world.parquet") for n in names)
     target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
-                   check=True)
-    code = ("import longcomp_bench, sys; from longcomp_bench import load_split; "
-            "s = load_split('closed_world', 'test_unseen', version='1'); "
-            "assert '_data' in str(longcomp_bench.resources.splits_dir()), longcomp_bench.resources.splits_dir(); "
-            "print(len(s), s.sha256)")
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+        check=True,
+    )
+    code = (
+        "import longcomp_bench, sys; from longcomp_bench import load_split; "
+        "s = load_split('closed_world', 'test_unseen', version='1'); "
+        "assert '_data' in str(longcomp_bench.resources.splits_dir()), longcomp_bench.resources.splits_dir(); "
+        "print(len(s), s.sha256)"
+    )
     env = {**os.environ, "PYTHONPATH": str(target)}
-    done = subprocess.run([sys.executable, "-c", "import longcomp_bench.resources;" + code], cwd=tmp_path, env=env,
-                          check=True, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-c", "import longcomp_bench.resources;" + code],
+        cwd=tmp_path,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     n, sha = done.stdout.split()
     assert int(n) == len(load_split("closed_world", "test_unseen", version="1"))
     assert sha == load_split("closed_world", "test_unseen", version="1").sha256
@@ -101,8 +133,13 @@ def regenerated_v1(tmp_path_factory: pytest.TempPathFactory) -> Path:
     frozen = recipe("longcomp-synth", "1")
     work = tmp_path_factory.mktemp("v1")
     materialize(frozen, work / "db", workers=2, progress=False)
-    characterize_database(work / "db", work / "features", FeatureConfig(), agents=frozen.agents,
-                          executor=get_executor("process", workers=2, progress=False))
+    characterize_database(
+        work / "db",
+        work / "features",
+        FeatureConfig(),
+        agents=frozen.agents,
+        executor=get_executor("process", workers=2, progress=False),
+    )
     return work
 
 
@@ -124,12 +161,16 @@ def test_regenerating_v1_reproduces_its_agents_and_their_difficulty(regenerated_
     assert set(mine) == set(keys)
     rows = np.array([mine[k] for k in keys])
     for i, horizon in enumerate(("kalman_2s", "kalman_4s", "kalman_6s")):
-        np.testing.assert_allclose(features.kalman[rows, i], frozen.column(horizon).to_numpy(), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(
+            features.kalman[rows, i], frozen.column(horizon).to_numpy(), rtol=0, atol=1e-6
+        )
     assert features.difficulty_class[rows].tolist() == frozen.column("difficulty_class").to_pylist()
 
 
 @pytest.mark.slow
-def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(regenerated_v1: Path, tmp_path: Path) -> None:
+def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(
+    regenerated_v1: Path, tmp_path: Path
+) -> None:
     """The default ~2.5M-parameter MTR (cpu preset), trained 120 steps of batch 32 (about two
     minutes on two cores), against constant velocity on the frozen closed-world test_seen."""
     from dataclasses import replace
@@ -153,7 +194,9 @@ def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(regene
 
 
 @pytest.mark.slow
-def test_materialize_v1_checks_the_regenerated_database_against_the_cards(regenerated_v1: Path, capsys) -> None:
+def test_materialize_v1_checks_the_regenerated_database_against_the_cards(
+    regenerated_v1: Path, capsys
+) -> None:
     """`longcomp materialize longcomp-synth/v1` on the chain's database: every shard is already there,
     so it only checks. On a CPU whose vector math rounds the generator as v1's did, the fingerprint
     matches; elsewhere (AVX2 against v1's AVX-512) every manifest agent's difficulty is recomputed
@@ -173,4 +216,6 @@ def test_materialize_v1_checks_the_regenerated_database_against_the_cards(regene
     else:
         assert done.content is not None and done.content.ok and done.content.agents == 11509
         assert done.content.kalman_max_abs_diff_m <= 1e-6 and "difficulty classes identical" in out
-        print(f"v1 database reproduced up to rounding: Kalman within {done.content.kalman_max_abs_diff_m:.2e} m")
+        print(
+            f"v1 database reproduced up to rounding: Kalman within {done.content.kalman_max_abs_diff_m:.2e} m"
+        )

@@ -70,13 +70,17 @@ def test_the_manifests_partition_the_agents_without_leakage(setting: str) -> Non
 @pytest.mark.parametrize("setting", SETTINGS)
 @pytest.mark.parametrize("split", ("test_seen", "test_unseen"))
 def test_every_difficulty_class_holds_enough_agents_in_both_test_splits(setting: str, split: str) -> None:
-    classes = load_split(setting, split, V2.dataset, V2.version).manifest.column("difficulty_class").to_pylist()
+    classes = (
+        load_split(setting, split, V2.dataset, V2.version).manifest.column("difficulty_class").to_pylist()
+    )
     counts = {c: classes.count(c) for c in ("easy", "medium", "hard")}
     assert min(counts.values()) >= CLASS_MINIMUM, counts
 
 
 def test_the_settings_hold_out_matched_fractions() -> None:
-    fractions = {s: len(load_split(s, "test_unseen", V2.dataset, V2.version)) / len(_setting(s)) for s in SETTINGS}
+    fractions = {
+        s: len(load_split(s, "test_unseen", V2.dataset, V2.version)) / len(_setting(s)) for s in SETTINGS
+    }
     target = SplitConfig().test_unseen_fraction
     assert abs(fractions["closed_world"] - fractions["open_world"]) <= target / 5, fractions
 
@@ -87,12 +91,15 @@ def sample(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     work = tmp_path_factory.mktemp("v2_sample")
     db = write_synthetic_database(work / "db", SAMPLE_SCENARIOS, seed=V2.synth_seed, config=V2.synth_config)
     features = characterize_database(db, work / "features", FeatureConfig(), agents=V2.agents)
-    contexts = label_features(features, work / "contexts", progress=False,
-                              model=load_context_model(V2.dataset, V2.version))
+    contexts = label_features(
+        features, work / "contexts", progress=False, model=load_context_model(V2.dataset, V2.version)
+    )
     return features, contexts
 
 
-def test_a_sample_regenerates_its_agents_labels_and_splits_with_the_shipped_model(sample: tuple[Path, Path]) -> None:
+def test_a_sample_regenerates_its_agents_labels_and_splits_with_the_shipped_model(
+    sample: tuple[Path, Path],
+) -> None:
     features, contexts = sample
     labels = pq.read_table(contexts)
     mine = _keys(labels)
@@ -100,8 +107,10 @@ def test_a_sample_regenerates_its_agents_labels_and_splits_with_the_shipped_mode
     for setting in SETTINGS:
         whole = _setting(setting)
         keys = _keys(whole)
-        in_sample = np.isin(np.asarray(whole.column("scenario_id").to_pylist(), dtype=str),
-                        np.unique(np.asarray(labels.column("scenario_id").to_pylist(), dtype=str)))
+        in_sample = np.isin(
+            np.asarray(whole.column("scenario_id").to_pylist(), dtype=str),
+            np.unique(np.asarray(labels.column("scenario_id").to_pylist(), dtype=str)),
+        )
         # The same agents: the sample's scenarios contribute exactly these agents to the manifests.
         assert sorted(keys[in_sample]) == sorted(mine)
         order = {k: i for i, k in enumerate(keys)}
@@ -114,20 +123,30 @@ def test_a_sample_regenerates_its_agents_labels_and_splits_with_the_shipped_mode
         # The split an agent's regenerated composition implies (held out or seen, as the manifest
         # assigns that composition), against the split the manifest gives the agent.
         split = np.asarray(whole.column("split").to_pylist(), dtype=str)
-        pair = np.char.add(np.char.add(np.asarray(whole.column("c_e").to_pylist(), dtype=str), "|"),
-                           np.asarray(whole.column("c_s").to_pylist(), dtype=str))
+        pair = np.char.add(
+            np.char.add(np.asarray(whole.column("c_e").to_pylist(), dtype=str), "|"),
+            np.asarray(whole.column("c_s").to_pylist(), dtype=str),
+        )
         unseen_pairs = set(pair[split == "test_unseen"])
         seen_pairs = set(pair[split != "test_unseen"])
-        regenerated = np.char.add(np.char.add(np.asarray(labels.column("c_e").to_pylist(), dtype=str), "|"),
-                                  np.asarray(labels.column("c_s").to_pylist(), dtype=str))
-        implied = np.array([("test_unseen" if p in unseen_pairs else "seen" if p in seen_pairs else "?")
-                            for p in regenerated])
+        regenerated = np.char.add(
+            np.char.add(np.asarray(labels.column("c_e").to_pylist(), dtype=str), "|"),
+            np.asarray(labels.column("c_s").to_pylist(), dtype=str),
+        )
+        implied = np.array(
+            [
+                ("test_unseen" if p in unseen_pairs else "seen" if p in seen_pairs else "?")
+                for p in regenerated
+            ]
+        )
         actual = np.where(split[rows] == "test_unseen", "test_unseen", "seen")
         assert float(np.mean(implied == actual)) >= SPLIT_AGREEMENT, setting
 
 
-@pytest.mark.skipif(os.environ.get("LONGCOMP_FULL_FROZEN") != "1",
-                    reason="the whole v2 chain takes about half an hour; set LONGCOMP_FULL_FROZEN=1")
+@pytest.mark.skipif(
+    os.environ.get("LONGCOMP_FULL_FROZEN") != "1",
+    reason="the whole v2 chain takes about half an hour; set LONGCOMP_FULL_FROZEN=1",
+)
 def test_regenerating_v2_with_the_shipped_model_reproduces_the_manifests(tmp_path: Path) -> None:
     splits = regenerate(V2, tmp_path / "work", workers=2, progress=False)
     for setting, report in compare_to_frozen(splits, V2).items():
@@ -141,6 +160,9 @@ def test_the_recipe_names_the_generator_and_the_fitting_procedure() -> None:
     assert "--generator v2" in synth and "--scenarios 10000" in synth
     assert "--fits 3" in label and "--dec-init anchor" in label and "--max-fit-agents 10000" in label
     assert "--version 2" in splits
-    assert V2.regeneration_commands("work")[2] == "longcomp label work/features --out work/contexts --model longcomp-synth/v2"
+    assert (
+        V2.regeneration_commands("work")[2]
+        == "longcomp label work/features --out work/contexts --model longcomp-synth/v2"
+    )
     card = load_split("closed_world", "train", V2.dataset, V2.version).card
     assert card["source"]["scenarios"] == V2.scenarios

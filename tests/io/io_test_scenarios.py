@@ -70,7 +70,12 @@ def full_scenario(num_steps: int = 12, scenario_id: str = "full0001") -> Scenari
             polyline=np.array([[0.0, -3.0, 0.0], [9.0, -3.0, 0.0]]),
             extra={"speed_limit_kmh": 100},
         ),
-        Lane(id="lane-x", lane_type="LANE_BIKE_LANE", polyline=np.array([[20.0, 0.0, 0.0]]), speed_limit_mph=0.0),
+        Lane(
+            id="lane-x",
+            lane_type="LANE_BIKE_LANE",
+            polyline=np.array([[20.0, 0.0, 0.0]]),
+            speed_limit_mph=0.0,
+        ),
     )
     road_lines = (
         Polyline("300", "ROAD_LINE_BROKEN_SINGLE_WHITE", np.array([[0.0, 1.5, 0.0], [15.0, 1.5, 0.0]])),
@@ -124,8 +129,10 @@ def full_scenario(num_steps: int = 12, scenario_id: str = "full0001") -> Scenari
             "coordinate": "right-handed",  # differs from the writer's default for waymo
             "nested": {"a": [1, 2.5, None, True], "b": np.arange(3)},
             SD_TRACKS_KEY: {
-                "7": {"metadata": {"type": "human.pedestrian.adult", "original_id": "abc"},
-                      "state": {"steering": np.linspace(0, 1, num_steps)}},
+                "7": {
+                    "metadata": {"type": "human.pedestrian.adult", "original_id": "abc"},
+                    "state": {"steering": np.linspace(0, 1, num_steps)},
+                },
             },
             SD_TOP_LEVEL_KEY: {"converter": "hand"},
         },

@@ -34,7 +34,9 @@ def test_fsync_files_flushes_files_and_folders(tmp_path: Path, monkeypatch: pyte
     assert len(synced) == 4
 
 
-def test_database_write_flushes_every_file_before_the_summary(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_database_write_flushes_every_file_before_the_summary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     calls: list[tuple[list[Path], list[Path], bool]] = []
     real = database.fsync_files
 
@@ -53,7 +55,9 @@ def test_database_write_flushes_every_file_before_the_summary(tmp_path: Path, mo
     assert calls[-1][0] == [] and calls[-1][1] == [out]
 
 
-def test_a_scratch_database_write_never_waits_for_the_disk(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_scratch_database_write_never_waits_for_the_disk(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     def refuse(fd: int) -> None:
         raise AssertionError("fsync called with durable=False")
 

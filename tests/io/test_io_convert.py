@@ -24,8 +24,10 @@ def _inputs(folder: Path, files: int = 3, per_file: int = 2) -> list[Path]:
     paths = []
     for f in range(files):
         path = folder / f"training.tfrecord-{f:05d}-of-{files:05d}"
-        protos = [make_scenario_proto(f"{f:02d}{i:02d}feedbeef0000", 10 * f + i, num_tracks=4, steps=11)
-                  for i in range(per_file)]
+        protos = [
+            make_scenario_proto(f"{f:02d}{i:02d}feedbeef0000", 10 * f + i, num_tracks=4, steps=11)
+            for i in range(per_file)
+        ]
         write_records(path, [m.SerializeToString() for m in protos])
         paths.append(path)
     return paths
@@ -33,15 +35,20 @@ def _inputs(folder: Path, files: int = 3, per_file: int = 2) -> list[Path]:
 
 def _tree(root: Path) -> dict[str, str]:
     """Relative path -> sha256 of every file under ``root``."""
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_worker_count_does_not_change_the_bytes(tmp_path: Path) -> None:
     inputs = _inputs(tmp_path / "raw")
     one = convert_womd(inputs, tmp_path / "one", SequentialExecutor(progress=False), progress=False)
     # Inputs in another order and two processes: the same database, byte for byte.
-    two = convert_womd(inputs[::-1], tmp_path / "two", ProcessExecutor(workers=2, progress=False), progress=False)
+    two = convert_womd(
+        inputs[::-1], tmp_path / "two", ProcessExecutor(workers=2, progress=False), progress=False
+    )
     assert _tree(one) == _tree(two)
     tree = _tree(one)
     assert sum(name.endswith(DONE_MARKER) for name in tree) == 3
@@ -75,12 +82,16 @@ def test_resume_skips_done_shards_and_redoes_unfinished_ones(tmp_path: Path) -> 
     assert marker["info"] == {"num_scenarios": 2, "source_file": inputs[2].name, "version": "v1.2"}
 
 
-def test_resume_checks_the_content_of_each_finished_input(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+def test_resume_checks_the_content_of_each_finished_input(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
     inputs = _inputs(tmp_path / "raw")
     out = tmp_path / "db"
     convert_womd(inputs, out, progress=False)
     # New content of the same size and name (other scenario ids): the shard is rebuilt, not reused.
-    replacement = [make_scenario_proto(f"99{i:02d}feedbeef0000", 70 + i, num_tracks=4, steps=11) for i in range(2)]
+    replacement = [
+        make_scenario_proto(f"99{i:02d}feedbeef0000", 70 + i, num_tracks=4, steps=11) for i in range(2)
+    ]
     write_records(inputs[0], [m.SerializeToString() for m in replacement])
     capfd.readouterr()
     convert_womd(inputs, out, progress=False)
@@ -107,7 +118,9 @@ def test_a_killed_conversion_is_refused_by_readers_with_how_to_resume(tmp_path: 
     for name in (DONE_MARKER, "dataset_summary.pkl", "dataset_mapping.pkl"):
         (out / inputs[2].name / name).unlink()
     for reader in (lambda: read_database(out), lambda: characterize_database(out, tmp_path / "features")):
-        with pytest.raises(ScenarioFormatError, match=rf"{out}.*unfinished.*2 of 3 shards.*longcomp convert womd"):
+        with pytest.raises(
+            ScenarioFormatError, match=rf"{out}.*unfinished.*2 of 3 shards.*longcomp convert womd"
+        ):
             reader()
     convert_womd(inputs, out, progress=False)  # resuming completes it
     assert len(read_database(out)) == 6
@@ -137,15 +150,28 @@ def test_a_conversion_killed_at_any_point_leaves_an_output_readers_refuse(
     assert len(read_database(out)) == 6 and not (out / INCOMPLETE_MARKER).exists()
 
 
-def test_an_input_without_records_is_refused_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_input_without_records_is_refused_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     inputs = _inputs(tmp_path / "raw")
     empty = tmp_path / "raw" / "training.tfrecord-empty"
     empty.write_bytes(b"")
     with pytest.raises(ConfigError, match=rf"{empty.name}.*no records"):
         convert_womd([*inputs, empty], tmp_path / "db", progress=False)
     assert not (tmp_path / "db" / empty.name / DONE_MARKER).exists()
-    assert main(["convert", "womd", "--input", str(tmp_path / "raw" / "training.tfrecord-*"),
-                 "--output", str(tmp_path / "db2")]) == 1
+    assert (
+        main(
+            [
+                "convert",
+                "womd",
+                "--input",
+                str(tmp_path / "raw" / "training.tfrecord-*"),
+                "--output",
+                str(tmp_path / "db2"),
+            ]
+        )
+        == 1
+    )
     assert empty.name in capsys.readouterr().err
 
 
@@ -154,7 +180,9 @@ def test_a_scenario_id_too_long_for_a_file_name_is_named(tmp_path: Path) -> None
     path.parent.mkdir()
     long_id = "a" * 300
     write_records(path, [make_scenario_proto(long_id, 1, num_tracks=4, steps=11).SerializeToString()])
-    with pytest.raises(ScenarioFormatError, match=r"long\.tfrecord.*scenario 'a{20}.*300 characters.*file name"):
+    with pytest.raises(
+        ScenarioFormatError, match=r"long\.tfrecord.*scenario 'a{20}.*300 characters.*file name"
+    ):
         convert_womd([path], tmp_path / "db", progress=False)
 
 
@@ -164,7 +192,9 @@ def test_a_damaged_input_fails_naming_it_and_keeps_finished_shards(tmp_path: Pat
     raw[-10] ^= 0x01
     inputs[2].write_bytes(bytes(raw))
     out = tmp_path / "db"
-    with pytest.raises(TFRecordError, match=rf"{inputs[2].name}: record 1 at byte offset \d+: corrupt payload"):
+    with pytest.raises(
+        TFRecordError, match=rf"{inputs[2].name}: record 1 at byte offset \d+: corrupt payload"
+    ):
         convert_womd(inputs, out, progress=False)
     assert (out / inputs[0].name / DONE_MARKER).is_file()
     assert not (out / inputs[2].name / DONE_MARKER).exists()
@@ -184,8 +214,19 @@ def test_bad_input_lists(tmp_path: Path) -> None:
 def test_cli_convert_womd(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _inputs(tmp_path / "raw", files=2, per_file=1)
     out = tmp_path / "db"
-    assert main(["convert", "womd", "--input", str(tmp_path / "raw" / "training.tfrecord-*"),
-                 "--output", str(out)]) == 0
+    assert (
+        main(
+            [
+                "convert",
+                "womd",
+                "--input",
+                str(tmp_path / "raw" / "training.tfrecord-*"),
+                "--output",
+                str(out),
+            ]
+        )
+        == 0
+    )
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == f"wrote 2 scenarios from 2 WOMD file(s) to {out}"
     assert main(["convert", "womd", "--input", str(tmp_path / "nothing-*"), "--output", str(out)]) == 1

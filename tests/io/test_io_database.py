@@ -111,8 +111,11 @@ def _strip(folder: Path, *names: str) -> None:
 
 def test_read_without_summary_or_mapping(tmp_path: Path):
     items = scenarios(3)
-    for layout, removed in (("mapping_only", (SUMMARY_FILE,)), ("summary_only", (MAPPING_FILE,)),
-                            ("neither", (SUMMARY_FILE, MAPPING_FILE))):
+    for layout, removed in (
+        ("mapping_only", (SUMMARY_FILE,)),
+        ("summary_only", (MAPPING_FILE,)),
+        ("neither", (SUMMARY_FILE, MAPPING_FILE)),
+    ):
         folder = write_database(items, tmp_path / layout, progress=False)
         _strip(folder, *removed)
         db = read_database(folder)
@@ -135,9 +138,13 @@ def test_nested_sub_databases_and_scan_order(tmp_path: Path):
     root = tmp_path / "root"
     write_database(scenarios(2, "b"), root / "zeta", progress=False)
     write_database(scenarios(1, "a"), root / "alpha", progress=False)
-    write_database(scenarios(1, "c"), root / "alpha" / "inner", progress=False)  # under a database: not scanned
+    write_database(
+        scenarios(1, "c"), root / "alpha" / "inner", progress=False
+    )  # under a database: not scanned
     (root / "loose").mkdir()
-    (root / "loose" / "sd_x_y_loose1.pkl").write_bytes(dumps_sd(scenario_to_sd(full_scenario(scenario_id="l1"))))
+    (root / "loose" / "sd_x_y_loose1.pkl").write_bytes(
+        dumps_sd(scenario_to_sd(full_scenario(scenario_id="l1")))
+    )
     (root / ".hidden").mkdir()
     write_database(scenarios(1, "h"), root / ".hidden" / "db", progress=False)
     (root / "notes.txt").write_text("not a scenario")
@@ -161,8 +168,11 @@ def test_merge_databases(tmp_path: Path):
     # Layout does not change the fingerprint; content does.
     flat = write_database(list(db), tmp_path / "flat", progress=False)
     assert database_fingerprint(flat) == database_fingerprint(root)
-    changed = write_database([*list(db)[:3], full_scenario(num_steps=13, scenario_id="w0_0001")],
-                             tmp_path / "changed", progress=False)
+    changed = write_database(
+        [*list(db)[:3], full_scenario(num_steps=13, scenario_id="w0_0001")],
+        tmp_path / "changed",
+        progress=False,
+    )
     assert database_fingerprint(changed) != database_fingerprint(root)
 
 
@@ -189,7 +199,11 @@ def test_sequence_protocol(tmp_path: Path):
 
 def test_is_scenario_file():
     assert is_scenario_file("sd_waymo_v1.2_x.pkl") and is_scenario_file("12.pkl")
-    assert not is_scenario_file(SUMMARY_FILE) and not is_scenario_file("x.pkl") and not is_scenario_file("sd_x.json")
+    assert (
+        not is_scenario_file(SUMMARY_FILE)
+        and not is_scenario_file("x.pkl")
+        and not is_scenario_file("sd_x.json")
+    )
 
 
 # ------------------------------------------------------------------------------------------
@@ -260,8 +274,9 @@ def _empty(tmp_path: Path) -> Path:
 
 def test_duplicate_ids_across_folders(tmp_path: Path):
     write_database(scenarios(1), tmp_path / "root" / "a", progress=False)
-    write_database([replace(full_scenario(scenario_id="s0000"), version="v2")], tmp_path / "root" / "b",
-                   progress=False)
+    write_database(
+        [replace(full_scenario(scenario_id="s0000"), version="v2")], tmp_path / "root" / "b", progress=False
+    )
     db = read_database(tmp_path / "root")
     assert len(db) == 2
     with pytest.raises(ScenarioFormatError, match="appears in both"):

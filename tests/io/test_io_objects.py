@@ -34,17 +34,39 @@ def _fields(cls: type, **values: object) -> dict[str, object]:
     return out
 
 
-@pytest.mark.parametrize("cls, values", [
-    (BoundarySegment, {"lane_start_index": 0, "lane_end_index": 3, "boundary_type": "UNKNOWN",
-                       "boundary_feature_id": "9"}),
-    (LaneNeighbor, {"feature_id": "4", "self_start_index": 0, "self_end_index": 1, "neighbor_start_index": 2,
-                    "neighbor_end_index": 5, "boundaries": (BoundarySegment(0, 1, "UNKNOWN", "3"),)}),
-    (Lane, {"id": "1", "lane_type": "LANE_FREEWAY", "polyline": np.zeros((2, 3)), "entry_lanes": ("2",)}),
-    (Polyline, {"id": "2", "kind": "ROAD_EDGE_BOUNDARY", "polyline": np.ones((3, 3))}),
-    (Polygon, {"id": "3", "kind": "CROSSWALK", "polygon": np.ones((4, 3))}),
-    (StopSign, {"id": "4", "position": np.zeros(3), "lanes": ("1",)}),
-    (TrafficLight, {"lane_id": "5", "stop_point": np.zeros(3), "states": np.array(["", "LANE_STATE_GO"])}),
-])
+@pytest.mark.parametrize(
+    "cls, values",
+    [
+        (
+            BoundarySegment,
+            {
+                "lane_start_index": 0,
+                "lane_end_index": 3,
+                "boundary_type": "UNKNOWN",
+                "boundary_feature_id": "9",
+            },
+        ),
+        (
+            LaneNeighbor,
+            {
+                "feature_id": "4",
+                "self_start_index": 0,
+                "self_end_index": 1,
+                "neighbor_start_index": 2,
+                "neighbor_end_index": 5,
+                "boundaries": (BoundarySegment(0, 1, "UNKNOWN", "3"),),
+            },
+        ),
+        (Lane, {"id": "1", "lane_type": "LANE_FREEWAY", "polyline": np.zeros((2, 3)), "entry_lanes": ("2",)}),
+        (Polyline, {"id": "2", "kind": "ROAD_EDGE_BOUNDARY", "polyline": np.ones((3, 3))}),
+        (Polygon, {"id": "3", "kind": "CROSSWALK", "polygon": np.ones((4, 3))}),
+        (StopSign, {"id": "4", "position": np.zeros(3), "lanes": ("1",)}),
+        (
+            TrafficLight,
+            {"lane_id": "5", "stop_point": np.zeros(3), "states": np.array(["", "LANE_STATE_GO"])},
+        ),
+    ],
+)
 def test_factory_builds_what_the_constructor_builds(cls: type, values: dict[str, object]) -> None:
     fields = _fields(cls, **values)
     fast, slow = frozen_factory(cls)(**fields), cls(**fields)

@@ -24,23 +24,42 @@ class _SubArray(np.ndarray):
 def _arrays() -> list[np.ndarray]:
     square = np.arange(12.0).reshape(4, 3)
     return [
-        np.arange(5.0), np.zeros((0, 3)), np.zeros(0), np.array(3.5), np.ones((1, 3)), square,
-        np.asfortranarray(square), square[:, 1], square[::2], square.astype(np.float32), square > 4,
-        np.arange(6, dtype=">f8"), np.zeros(3, dtype=[("a", "<i4"), ("b", "<f8")]),
-        np.arange(4, dtype=np.int64), np.arange(3.0).view(_SubArray), np.array([None, 1], dtype=object),
+        np.arange(5.0),
+        np.zeros((0, 3)),
+        np.zeros(0),
+        np.array(3.5),
+        np.ones((1, 3)),
+        square,
+        np.asfortranarray(square),
+        square[:, 1],
+        square[::2],
+        square.astype(np.float32),
+        square > 4,
+        np.arange(6, dtype=">f8"),
+        np.zeros(3, dtype=[("a", "<i4"), ("b", "<f8")]),
+        np.arange(4, dtype=np.int64),
+        np.arange(3.0).view(_SubArray),
+        np.array([None, 1], dtype=object),
         pickle.loads(pickle.dumps(square)),  # a dtype instance of its own, as unpickled arrays have
     ]
 
 
 def test_fast_reducer_gives_numpys_reduction() -> None:
     for array in _arrays():
-        assert pickle.dumps(_reduce_array(array), protocol=4) == pickle.dumps(array.__reduce_ex__(4), protocol=4)
+        assert pickle.dumps(_reduce_array(array), protocol=4) == pickle.dumps(
+            array.__reduce_ex__(4), protocol=4
+        )
 
 
 def test_pickle_canonical_is_plain_pickle_byte_for_byte() -> None:
     arrays = _arrays()
     shared = np.arange(3.0)
-    for obj in (arrays, {"a": arrays, "again": arrays[:3]}, [shared, shared, {"x": shared}], {"s": "x" * 300}):
+    for obj in (
+        arrays,
+        {"a": arrays, "again": arrays[:3]},
+        [shared, shared, {"x": shared}],
+        {"s": "x" * 300},
+    ):
         assert pickle_canonical(obj) == pickle.dumps(obj, protocol=4)
 
 
@@ -49,11 +68,20 @@ def _shared_objects_scenario():
     base = full_scenario(num_steps=12, scenario_id="shared01")
     line = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
     same_id = "".join(["2", "10"])  # equal to a literal elsewhere, but another str object
-    lanes = (*base.map.lanes, Lane(id="210", lane_type="LANE_SURFACE_STREET", polyline=line),
-             Lane(id="211", lane_type="LANE_SURFACE_STREET", polyline=line, entry_lanes=(same_id,)))
+    lanes = (
+        *base.map.lanes,
+        Lane(id="210", lane_type="LANE_SURFACE_STREET", polyline=line),
+        Lane(id="211", lane_type="LANE_SURFACE_STREET", polyline=line, entry_lanes=(same_id,)),
+    )
     extra = dict(base.extra_metadata)
-    extra["numpy_values"] = {"text": np.str_("abc"), "number": np.float64(2.5), "flag": np.bool_(True),
-                             "pair": (np.int64(3), "abc"), "labels": {"b", "a"}, "other_dtype": _arrays()[-1]}
+    extra["numpy_values"] = {
+        "text": np.str_("abc"),
+        "number": np.float64(2.5),
+        "flag": np.bool_(True),
+        "pair": (np.int64(3), "abc"),
+        "labels": {"b", "a"},
+        "other_dtype": _arrays()[-1],
+    }
     return replace(base, map=replace(base.map, lanes=lanes), extra_metadata=extra)
 
 
@@ -74,11 +102,18 @@ def test_scenario_to_sd_is_canonical(case: int, float_dtype: type) -> None:
     summary = {sys.intern(sd_filename(scenario)): summary_entry(sd["metadata"])}
     assert pickle_canonical(summary) == dumps_sd(summary)
 
+
 def test_canonical_sd_holds_no_numpy_scalars_or_str_subclasses() -> None:
     sd = scenario_to_sd(_shared_objects_scenario())
     values = sd["metadata"]["numpy_values"]
-    assert values == {"text": "abc", "number": 2.5, "flag": True, "pair": [3, "abc"], "labels": ["a", "b"],
-                      "other_dtype": values["other_dtype"]}
+    assert values == {
+        "text": "abc",
+        "number": 2.5,
+        "flag": True,
+        "pair": [3, "abc"],
+        "labels": ["a", "b"],
+        "other_dtype": values["other_dtype"],
+    }
     assert [type(v) for v in (values["text"], values["number"], values["flag"])] == [str, float, bool]
     copied = plain_copy({"k": np.str_("v"), "t": ("a", np.int32(1))})
     assert copied == {"k": "v", "t": ["a", 1]} and type(copied["k"]) is str
@@ -123,4 +158,9 @@ def test_index_strings_are_spelled_by_str_whatever_was_converted_before() -> Non
         return sd["map_features"][lane.id]["left_boundaries"][0]
 
     assert [with_boundary(v)["lane_start_index"] for v in (True, 1.0, np.int64(1), 1, True)] == [
-        "True", "1.0", "1", "1", "True"]
+        "True",
+        "1.0",
+        "1",
+        "1",
+        "True",
+    ]

@@ -92,8 +92,13 @@ def minimal_sd(steps: int = 5, **overrides) -> dict:
             "11": {"type": "ROAD_LINE_SOLID_SINGLE_WHITE", "polyline": np.zeros((2, 3), f32)},
         },
         "metadata": {
-            "id": "abc", "scenario_id": "abc", "dataset": "waymo", "coordinate": "waymo",
-            "metadrive_processed": False, "ts": np.arange(steps, dtype=f32) / 10, "sdc_id": "1",
+            "id": "abc",
+            "scenario_id": "abc",
+            "dataset": "waymo",
+            "coordinate": "waymo",
+            "metadrive_processed": False,
+            "ts": np.arange(steps, dtype=f32) / 10,
+            "sdc_id": "1",
             "current_time_index": 2,
         },
     }
@@ -143,14 +148,27 @@ def test_float32_output_rounds_to_float32():
 def test_sd_layout_follows_scenarionet_womd_converter():
     scenario = full_scenario(num_steps=12)
     sd = scenario_to_sd(scenario)
-    assert list(sd) == ["id", "version", "length", "tracks", "dynamic_map_states", "map_features", "metadata",
-                        "converter"]
+    assert list(sd) == [
+        "id",
+        "version",
+        "length",
+        "tracks",
+        "dynamic_map_states",
+        "map_features",
+        "metadata",
+        "converter",
+    ]
     assert sd["length"] == 12 and sd["id"] == "full0001" and sd["version"] == "v1.2"
     track = sd["tracks"]["101"]
     assert set(track) == {"type", "state", "metadata"}
     assert track["state"]["length"].shape == (12,) and track["state"]["valid"].dtype == np.bool_
     assert track["state"]["position"].shape == (12, 3) and track["state"]["velocity"].shape == (12, 2)
-    assert track["metadata"] == {"track_length": 12, "type": "VEHICLE", "object_id": "101", "dataset": "waymo"}
+    assert track["metadata"] == {
+        "track_length": 12,
+        "type": "VEHICLE",
+        "object_id": "101",
+        "dataset": "waymo",
+    }
     # Leftover track fields are merged back in SD shape.
     assert sd["tracks"]["7"]["metadata"]["type"] == "human.pedestrian.adult"
     assert sd["tracks"]["7"]["metadata"]["original_id"] == "abc"
@@ -159,8 +177,10 @@ def test_sd_layout_follows_scenarionet_womd_converter():
     assert lane["entry_lanes"] == [201] and lane["exit_lanes"] == [202, "lane-x"]
     assert lane["speed_limit_mph"] == 25.0 and lane["speed_limit_kmh"] == 25.0 * KMH_PER_MPH
     assert lane["left_boundaries"][0] == {
-        "lane_start_index": "0", "lane_end_index": "3",
-        "boundary_type": "ROAD_LINE_BROKEN_SINGLE_WHITE", "boundary_feature_id": "300",
+        "lane_start_index": "0",
+        "lane_end_index": "3",
+        "boundary_type": "ROAD_LINE_BROKEN_SINGLE_WHITE",
+        "boundary_feature_id": "300",
     }
     assert lane["left_neighbor"][0]["neighbor_end_index"] == "4"
     assert "speed_limit_mph" not in sd["map_features"]["201"]
@@ -220,12 +240,18 @@ def test_summaries_match_independent_computation():
     assert numbers["num_moving_objects"] == moving
     assert numbers["num_traffic_lights"] == 2
     assert numbers["num_traffic_light_each_step"] == {
-        "LANE_STATE_STOP": 4, "LANE_STATE_GO": 4, "TRAFFIC_LIGHT_RED": 12,
+        "LANE_STATE_STOP": 4,
+        "LANE_STATE_GO": 4,
+        "TRAFFIC_LIGHT_RED": 12,
     }
     assert numbers["num_map_features"] == len(sd["map_features"])
-    line_z = np.concatenate([
-        np.asarray(f["polyline"])[:, 2] for f in sd["map_features"].values() if f["type"].startswith("ROAD_LINE_")
-    ])
+    line_z = np.concatenate(
+        [
+            np.asarray(f["polyline"])[:, 2]
+            for f in sd["map_features"].values()
+            if f["type"].startswith("ROAD_LINE_")
+        ]
+    )
     assert numbers["map_height_diff"] == float(line_z.max() - line_z.min())
 
 
@@ -343,9 +369,13 @@ def test_mixed_size_shapes_across_tracks():
 
 @pytest.mark.parametrize(
     ("steps", "dataset", "expected", "rule"),
-    [(91, "nuscenes", 10, "womd_91_step_window"), (81, "nuscenes", 20, "nuscenes_81_step_window"),
-     (81, "waymo", 10, "default_1s_history"), (199, "nuscenes", 10, "default_1s_history"),
-     (5, "nuscenes", 4, "default_1s_history")],
+    [
+        (91, "nuscenes", 10, "womd_91_step_window"),
+        (81, "nuscenes", 20, "nuscenes_81_step_window"),
+        (81, "waymo", 10, "default_1s_history"),
+        (199, "nuscenes", 10, "default_1s_history"),
+        (5, "nuscenes", 4, "default_1s_history"),
+    ],
 )
 def test_missing_current_time_index_default(steps, dataset, expected, rule):
     sd = minimal_sd(steps)
@@ -392,10 +422,19 @@ def test_unknown_fields_survive_sd_scenario_sd():
     sd["tracks"]["1"]["metadata"]["original_id"] = "inst-1"
     sd["tracks"]["1"]["state"]["throttle_brake"] = np.zeros((5, 1))
     sd["dynamic_map_states"] = {
-        "10": {"type": "TRAFFIC_LIGHT", "lane": 10, "stop_point": np.zeros(3, np.float32),
-               "state": {"object_state": ["LANE_STATE_GO", None, None, 4, "LANE_STATE_STOP"]},
-               "metadata": {"track_length": 5, "type": "TRAFFIC_LIGHT", "object_id": "10", "dataset": "waymo",
-                            "camera": "front"}},
+        "10": {
+            "type": "TRAFFIC_LIGHT",
+            "lane": 10,
+            "stop_point": np.zeros(3, np.float32),
+            "state": {"object_state": ["LANE_STATE_GO", None, None, 4, "LANE_STATE_STOP"]},
+            "metadata": {
+                "track_length": 5,
+                "type": "TRAFFIC_LIGHT",
+                "object_id": "10",
+                "dataset": "waymo",
+                "camera": "front",
+            },
+        },
     }
     sd["extra_top"] = {"k": 1}
     out = scenario_to_sd(sd_to_scenario(sd))
@@ -406,7 +445,13 @@ def test_unknown_fields_survive_sd_scenario_sd():
     assert out["tracks"]["1"]["metadata"]["original_id"] == "inst-1"
     assert out["tracks"]["1"]["state"]["throttle_brake"].shape == (5, 1)
     light = out["dynamic_map_states"]["10"]
-    assert light["state"]["object_state"] == ["LANE_STATE_GO", None, None, "LANE_STATE_STOP", "LANE_STATE_STOP"]
+    assert light["state"]["object_state"] == [
+        "LANE_STATE_GO",
+        None,
+        None,
+        "LANE_STATE_STOP",
+        "LANE_STATE_STOP",
+    ]
     assert light["metadata"]["camera"] == "front"
     assert out["extra_top"] == {"k": 1}
 
@@ -414,8 +459,11 @@ def test_unknown_fields_survive_sd_scenario_sd():
 def test_derived_kmh_is_not_kept_but_a_lone_kmh_is():
     sd = minimal_sd()
     sd["map_features"]["10"].update(speed_limit_mph=40.0, speed_limit_kmh=40.0 * KMH_PER_MPH)
-    sd["map_features"]["12"] = {"type": "LANE_SURFACE_UNSTRUCTURE", "polyline": np.zeros((2, 3)),
-                                "speed_limit_kmh": 100}
+    sd["map_features"]["12"] = {
+        "type": "LANE_SURFACE_UNSTRUCTURE",
+        "polyline": np.zeros((2, 3)),
+        "speed_limit_kmh": 100,
+    }
     scenario = sd_to_scenario(sd)
     lane, connector = scenario.map.lanes
     assert lane.speed_limit_mph == 40.0 and "speed_limit_kmh" not in lane.extra
@@ -512,14 +560,21 @@ def test_error_feature_without_geometry():
 
 def test_error_light_states_length():
     sd = minimal_sd()
-    sd["dynamic_map_states"] = {"10": {"lane": 10, "stop_point": np.zeros(3), "state": {"object_state": [None]}}}
+    sd["dynamic_map_states"] = {
+        "10": {"lane": 10, "stop_point": np.zeros(3), "state": {"object_state": [None]}}
+    }
     _expect(sd, "dynamic_map_states['10'].state.object_state", "expected 5 entries")
 
 
 def test_error_non_numeric_boundary_index():
     sd = minimal_sd()
     sd["map_features"]["10"]["left_boundaries"] = [
-        {"lane_start_index": "x", "lane_end_index": "1", "boundary_type": "UNKNOWN", "boundary_feature_id": "11"}
+        {
+            "lane_start_index": "x",
+            "lane_end_index": "1",
+            "boundary_type": "UNKNOWN",
+            "boundary_feature_id": "11",
+        }
     ]
     _expect(sd, "map_features['10'].left_boundaries[0].lane_start_index")
 
@@ -608,14 +663,22 @@ def test_real_nuscenes_variants():
     assert scenario.dataset == "nuscenes" and scenario.num_steps == 191
     assert scenario.current_time_index == 10
     assert scenario.extra_metadata[CURRENT_INDEX_FLAG_KEY] == "default_1s_history"
-    assert scenario.extra_metadata["sample_rate"] == 0.1 and scenario.extra_metadata["map"] == "singapore-onenorth"
+    assert (
+        scenario.extra_metadata["sample_rate"] == 0.1
+        and scenario.extra_metadata["map"] == "singapore-onenorth"
+    )
     assert scenario.tracks.ids[scenario.sdc_index] == "ego"
     ego = raw["tracks"]["ego"]["state"]
     np.testing.assert_array_equal(scenario.tracks.size[scenario.sdc_index, :, 0], ego["length"][:, 0])
     np.testing.assert_array_equal(scenario.tracks.valid[scenario.sdc_index], ego["valid"] == 1)
-    assert scenario.extra_metadata[SD_TRACKS_KEY]["ego"]["metadata"]["type"] == raw["tracks"]["ego"]["metadata"]["type"]
+    assert (
+        scenario.extra_metadata[SD_TRACKS_KEY]["ego"]["metadata"]["type"]
+        == raw["tracks"]["ego"]["metadata"]["type"]
+    )
     # 2-D road lines padded with z = 0.
-    assert all(line.polyline.shape[1] == 3 and not line.polyline[:, 2].any() for line in scenario.map.road_lines)
+    assert all(
+        line.polyline.shape[1] == 3 and not line.polyline[:, 2].any() for line in scenario.map.road_lines
+    )
 
 
 def test_real_unitraj_window_defaults():
@@ -650,7 +713,9 @@ def test_lane_references_are_int_only_for_canonical_decimals():
 
 
 _INDEX_SPELLINGS = st.one_of(
-    st.integers(-3, 300), st.integers(-3, 300).map(str), st.integers(0, 99).map(lambda i: f" {i}\t"),
+    st.integers(-3, 300),
+    st.integers(-3, 300).map(str),
+    st.integers(0, 99).map(lambda i: f" {i}\t"),
     st.sampled_from(["+4", "1_0", "x", "", "2.0", None, True, 2.0, 2.5, np.int64(4)]),
 )
 
@@ -658,8 +723,11 @@ _INDEX_SPELLINGS = st.one_of(
 def _boundary_entries():
     entry = st.fixed_dictionaries(
         {"lane_start_index": _INDEX_SPELLINGS, "lane_end_index": _INDEX_SPELLINGS},
-        optional={"boundary_type": st.sampled_from(["UNKNOWN", "ROAD_LINE_SOLID_SINGLE_WHITE", 3]),
-                  "boundary_feature_id": st.sampled_from(["11", 12, None]), "extra_key": st.just(1)},
+        optional={
+            "boundary_type": st.sampled_from(["UNKNOWN", "ROAD_LINE_SOLID_SINGLE_WHITE", 3]),
+            "boundary_feature_id": st.sampled_from(["11", 12, None]),
+            "extra_key": st.just(1),
+        },
     )
     return st.one_of(entry, st.sampled_from([None, "not a dict", 5]))
 
@@ -667,11 +735,18 @@ def _boundary_entries():
 def _neighbor_entries():
     return st.one_of(
         st.fixed_dictionaries(
-            {"feature_id": st.sampled_from(["7", 8]), "self_start_index": _INDEX_SPELLINGS,
-             "self_end_index": _INDEX_SPELLINGS, "neighbor_start_index": _INDEX_SPELLINGS,
-             "neighbor_end_index": _INDEX_SPELLINGS},
-            optional={"boundaries": st.one_of(st.none(), st.lists(_boundary_entries(), max_size=3),
-                                              st.tuples(_boundary_entries()))},
+            {
+                "feature_id": st.sampled_from(["7", 8]),
+                "self_start_index": _INDEX_SPELLINGS,
+                "self_end_index": _INDEX_SPELLINGS,
+                "neighbor_start_index": _INDEX_SPELLINGS,
+                "neighbor_end_index": _INDEX_SPELLINGS,
+            },
+            optional={
+                "boundaries": st.one_of(
+                    st.none(), st.lists(_boundary_entries(), max_size=3), st.tuples(_boundary_entries())
+                )
+            },
         ),
         st.just("not a dict"),
     )
@@ -695,7 +770,10 @@ def _fast(fast, parse, entries):
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.lists(_boundary_entries(), min_size=1, max_size=4), st.lists(_neighbor_entries(), min_size=1, max_size=3))
+@given(
+    st.lists(_boundary_entries(), min_size=1, max_size=4),
+    st.lists(_neighbor_entries(), min_size=1, max_size=3),
+)
 def test_fast_entry_parsing_equals_the_field_naming_parse(boundaries, neighbors):
     from longcomp_bench.io.scenarionet import _boundary, _fast_boundary, _fast_neighbor, _neighbor
 
@@ -720,9 +798,17 @@ def _height_reference(map_sd: dict) -> float:
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(["ROAD_LINE_SOLID_SINGLE_WHITE", "LANE_FREEWAY", "ROAD_EDGE_BOUNDARY"]),
-                          st.lists(st.floats(-30, 30, width=32), max_size=5), st.booleans()), max_size=8),
-       st.booleans())
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["ROAD_LINE_SOLID_SINGLE_WHITE", "LANE_FREEWAY", "ROAD_EDGE_BOUNDARY"]),
+            st.lists(st.floats(-30, 30, width=32), max_size=5),
+            st.booleans(),
+        ),
+        max_size=8,
+    ),
+    st.booleans(),
+)
 def test_map_height_matches_metadrives_scan(lines, with_nan):
     from longcomp_bench.io.scenarionet import _map_height_diff
 

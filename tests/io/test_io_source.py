@@ -28,8 +28,9 @@ def test_a_missing_scenario_is_a_viz_error_from_a_dict_or_a_database(tmp_path):
     from longcomp_bench.viz.contexts import _scenario
     from longcomp_bench.viz.scenario import VizError
 
-    db = read_database(write_database([full_scenario(num_steps=12, scenario_id="s0000")], tmp_path / "db",
-                                      progress=False))
+    db = read_database(
+        write_database([full_scenario(num_steps=12, scenario_id="s0000")], tmp_path / "db", progress=False)
+    )
     for source in ({}, db):
         with pytest.raises(VizError, match="scenario nope is not in the scenario database"):
             _scenario(source, "nope")
@@ -41,7 +42,8 @@ def test_no_other_module_defines_a_scenario_source_protocol():
         f"{path.relative_to(root)}:{node.name}"
         for path in root.rglob("*.py")
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
-        if isinstance(node, ast.ClassDef) and "Source" in node.name
+        if isinstance(node, ast.ClassDef)
+        and "Source" in node.name
         and any(isinstance(b, ast.Name) and b.id == "Protocol" for b in node.bases)
     )
     assert defined == ["io/source.py:ScenarioFileSource", "io/source.py:ScenarioSource"]

@@ -68,8 +68,9 @@ def test_records_read_and_write_alike_without_the_library(tmp_path: Path, monkey
 
 # Sizes around the lane layout's edges: 16-byte lanes up to 8,192 of them (131,072 bytes), then
 # longer lanes, a lane count that is not a power of two, and a WOMD-sized record.
-@pytest.mark.parametrize("size", [4, 5, 511, 512, 513, 1000, 4096, 4099, 65537, 131_072, 131_073, 200_003,
-                                  1_000_003])
+@pytest.mark.parametrize(
+    "size", [4, 5, 511, 512, 513, 1000, 4096, 4099, 65537, 131_072, 131_073, 200_003, 1_000_003]
+)
 def test_vector_path_equals_bitwise_reference(size: int) -> None:
     data = np.random.default_rng(size).integers(0, 256, size, dtype=np.uint8).tobytes()
     expected = _bitwise_crc32c(data) if size <= 5000 else tfrecord._crc32c_python(data)
@@ -102,7 +103,7 @@ def test_round_trip(tmp_path: Path) -> None:
     # The framing is the documented one: length, masked CRC of the length, payload, masked CRC.
     raw = path.read_bytes()
     assert struct.unpack_from("<QI", raw, 0) == (0, masked_crc32c(struct.pack("<Q", 0)))
-    assert raw[16:16 + 16 + 1] == encode_record(b"x")
+    assert raw[16 : 16 + 16 + 1] == encode_record(b"x")
 
 
 def test_empty_file_has_no_records(tmp_path: Path) -> None:
@@ -126,7 +127,9 @@ def test_corrupt_payload_names_file_and_offset_and_stops(tmp_path: Path) -> None
     bad = tmp_path / "bad.tfrecord"
     bad.write_bytes(bytes(raw))
     seen = []
-    with pytest.raises(TFRecordError, match=rf"bad\.tfrecord: record 1 at byte offset {offsets[1]}: corrupt payload"):
+    with pytest.raises(
+        TFRecordError, match=rf"bad\.tfrecord: record 1 at byte offset {offsets[1]}: corrupt payload"
+    ):
         for payload in iter_records(bad):
             seen.append(payload)
     # Records before the damage are delivered; the ones after are not skipped silently.
@@ -158,7 +161,9 @@ def test_truncated_record(tmp_path: Path, cut: int) -> None:
     path, payloads, offsets = _three_records(tmp_path)
     raw = path.read_bytes()
     path.write_bytes(raw[:-cut])
-    with pytest.raises(TFRecordError, match=rf"three\.tfrecord: record 2 at byte offset {offsets[2]}: truncated record"):
+    with pytest.raises(
+        TFRecordError, match=rf"three\.tfrecord: record 2 at byte offset {offsets[2]}: truncated record"
+    ):
         list(iter_records(path))
     with pytest.raises(TFRecordError, match="truncated record"):
         list(iter_records(path, check_crc=False))
@@ -168,7 +173,9 @@ def test_truncated_header(tmp_path: Path) -> None:
     path, payloads, offsets = _three_records(tmp_path)
     raw = path.read_bytes()
     path.write_bytes(raw[: offsets[2] + 7])
-    with pytest.raises(TFRecordError, match=rf"record 2 at byte offset {offsets[2]}: truncated header \(7 of 12"):
+    with pytest.raises(
+        TFRecordError, match=rf"record 2 at byte offset {offsets[2]}: truncated header \(7 of 12"
+    ):
         list(iter_records(path))
 
 

@@ -61,22 +61,45 @@ def _bad_cases():
         ("non-finite", _tracks(position=position_nan), "track '7' has a non-finite position at valid step 5"),
         ("negative size", _tracks(size=size_negative), "negative box size"),
         ("sdc", replace(base, sdc_index=4), "sdc_index"),
-        ("t2p range", replace(base, tracks_to_predict=np.array([0, 9]),
-                              tracks_to_predict_difficulty=np.array([0, 0])), "outside"),
-        ("t2p dup", replace(base, tracks_to_predict=np.array([1, 1]),
-                            tracks_to_predict_difficulty=np.array([0, 0])), "not unique"),
-        ("t2p difficulty", replace(base, tracks_to_predict_difficulty=np.array([0])), "tracks_to_predict_difficulty"),
+        (
+            "t2p range",
+            replace(base, tracks_to_predict=np.array([0, 9]), tracks_to_predict_difficulty=np.array([0, 0])),
+            "outside",
+        ),
+        (
+            "t2p dup",
+            replace(base, tracks_to_predict=np.array([1, 1]), tracks_to_predict_difficulty=np.array([0, 0])),
+            "not unique",
+        ),
+        (
+            "t2p difficulty",
+            replace(base, tracks_to_predict_difficulty=np.array([0])),
+            "tracks_to_predict_difficulty",
+        ),
         ("t2p dtype", replace(base, tracks_to_predict=np.array([0, 1], dtype=np.int32)), "int64"),
         ("interest", replace(base, objects_of_interest=("nobody",)), "objects_of_interest"),
-        ("map id dup", _map(road_lines=(*base.map.road_lines, Polyline("200", "UNKNOWN", np.zeros((1, 3))))),
-         "'200' is used by both"),
-        ("polyline 2-D", _map(lanes=(replace(lane, polyline=lane.polyline[:, :2].copy()),)), "polyline has shape"),
+        (
+            "map id dup",
+            _map(road_lines=(*base.map.road_lines, Polyline("200", "UNKNOWN", np.zeros((1, 3))))),
+            "'200' is used by both",
+        ),
+        (
+            "polyline 2-D",
+            _map(lanes=(replace(lane, polyline=lane.polyline[:, :2].copy()),)),
+            "polyline has shape",
+        ),
         ("empty lane", _map(lanes=(replace(lane, polyline=np.zeros((0, 3))),)), "at least 1"),
-        ("lane extra", _map(lanes=(Lane("9", "LANE_FREEWAY", np.zeros((1, 3)), extra={"polyline": 1}),)),
-         "extra holds keys"),
+        (
+            "lane extra",
+            _map(lanes=(Lane("9", "LANE_FREEWAY", np.zeros((1, 3)), extra={"polyline": 1}),)),
+            "extra holds keys",
+        ),
         ("speed", _map(lanes=(replace(lane, speed_limit_mph=-3.0),)), "speed limit"),
-        ("light states", replace(base, traffic_lights=(TrafficLight("200", np.zeros(3), np.array(["x"])),)),
-         "states has shape"),
+        (
+            "light states",
+            replace(base, traffic_lights=(TrafficLight("200", np.zeros(3), np.array(["x"])),)),
+            "states has shape",
+        ),
         ("light dup", replace(base, traffic_lights=(base.traffic_lights[0],) * 2), "appears twice"),
         ("extra reserved", replace(base, extra_metadata={"tracks_to_predict": {}}), "already represents"),
         ("leftover track", replace(base, extra_metadata={"sd_tracks": {"ghost": {}}}), "ghost"),
@@ -123,15 +146,32 @@ def test_real_samples_validate():
 
 def _map_variants():
     base = full_scenario()
-    lane, line, sign, poly = base.map.lanes[0], base.map.road_lines[0], base.map.stop_signs[0], base.map.crosswalks[0]
+    lane, line, sign, poly = (
+        base.map.lanes[0],
+        base.map.road_lines[0],
+        base.map.stop_signs[0],
+        base.map.crosswalks[0],
+    )
     neighbor = lane.left_neighbors[0]
     bad_point = lane.polyline.copy()
     bad_point[1, 2] = np.inf
     return base.map, [
-        ("bad neighbour range", {"lanes": (replace(lane, left_neighbors=(replace(neighbor, self_end_index=-1),)),)}),
-        ("bad neighbour start", {"lanes": (replace(lane, right_neighbors=(replace(neighbor, neighbor_start_index=-2),)),)}),
-        ("bad boundary range", {"lanes": (replace(lane, left_boundaries=(replace(lane.left_boundaries[0],
-                                                                                 lane_end_index=-5),)),)}),
+        (
+            "bad neighbour range",
+            {"lanes": (replace(lane, left_neighbors=(replace(neighbor, self_end_index=-1),)),)},
+        ),
+        (
+            "bad neighbour start",
+            {"lanes": (replace(lane, right_neighbors=(replace(neighbor, neighbor_start_index=-2),)),)},
+        ),
+        (
+            "bad boundary range",
+            {
+                "lanes": (
+                    replace(lane, left_boundaries=(replace(lane.left_boundaries[0], lane_end_index=-5),)),
+                )
+            },
+        ),
         ("int reference", {"lanes": (replace(lane, exit_lanes=(202,)),)}),
         ("inf speed", {"lanes": (replace(lane, speed_limit_mph=float("inf")),)}),
         ("non-finite polyline", {"lanes": (replace(lane, polyline=bad_point),)}),

@@ -31,7 +31,7 @@ def long_log(steps: int = 199) -> Scenario:
     base = full_scenario(num_steps=steps, scenario_id="log1")
     tr = base.tracks
     late_valid = np.zeros((1, steps), dtype=bool)
-    late_valid[0, steps - 30:] = True
+    late_valid[0, steps - 30 :] = True
     tracks = replace(
         tr,
         ids=np.append(tr.ids, "late"),
@@ -46,8 +46,13 @@ def long_log(steps: int = 199) -> Scenario:
         TrafficLight("200", np.zeros(3), np.array(["LANE_STATE_GO"] * 100 + [""] * (steps - 100))),
         TrafficLight("201", np.ones(3), np.array([""] * 150 + ["LANE_STATE_STOP"] * (steps - 150))),
     )
-    return replace(base, tracks=tracks, traffic_lights=lights, current_time_index=0,
-                   extra_metadata={**base.extra_metadata, CURRENT_INDEX_FLAG_KEY: "default_1s_history"})
+    return replace(
+        base,
+        tracks=tracks,
+        traffic_lights=lights,
+        current_time_index=0,
+        extra_metadata={**base.extra_metadata, CURRENT_INDEX_FLAG_KEY: "default_1s_history"},
+    )
 
 
 def test_window_starts():
@@ -65,21 +70,27 @@ def test_windows_slice_everything():
     for w, start in zip(windows, (0, 54, 108)):
         validate_scenario(w)
         assert w.num_steps == 91 and w.current_time_index == 10 and w.num_future_steps == 80
-        np.testing.assert_allclose(w.timestamps, log.timestamps[start:start + 91] - log.timestamps[start])
+        np.testing.assert_allclose(w.timestamps, log.timestamps[start : start + 91] - log.timestamps[start])
         assert w.extra_metadata[WINDOW_KEY] == {
-            "source_id": "log1", "start": start, "source_num_steps": 199,
-            "time_offset_s": float(log.timestamps[start]), "tracks_to_predict": "source",
+            "source_id": "log1",
+            "start": start,
+            "source_num_steps": 199,
+            "time_offset_s": float(log.timestamps[start]),
+            "tracks_to_predict": "source",
         }
         assert CURRENT_INDEX_FLAG_KEY not in w.extra_metadata
         for row, track_id in enumerate(w.tracks.ids.tolist()):
             src = log.tracks.index_of(track_id)
-            np.testing.assert_array_equal(w.tracks.position[row], log.tracks.position[src, start:start + 91])
-            np.testing.assert_array_equal(w.tracks.valid[row], log.tracks.valid[src, start:start + 91])
+            np.testing.assert_array_equal(
+                w.tracks.position[row], log.tracks.position[src, start : start + 91]
+            )
+            np.testing.assert_array_equal(w.tracks.valid[row], log.tracks.valid[src, start : start + 91])
         assert w.map is log.map
         assert w.tracks.ids[w.sdc_index] == "ego"
         steering = w.extra_metadata[SD_TRACKS_KEY]["7"]["state"]["steering"]
-        np.testing.assert_array_equal(steering, log.extra_metadata[SD_TRACKS_KEY]["7"]["state"]["steering"][
-            start:start + 91])
+        np.testing.assert_array_equal(
+            steering, log.extra_metadata[SD_TRACKS_KEY]["7"]["state"]["steering"][start : start + 91]
+        )
     # "late" is valid only in steps 169..198: absent from the first two windows.
     assert "late" not in windows[0].tracks.ids and "late" in windows[2].tracks.ids
     # Lights without any state in a window are dropped; the others are sliced.
@@ -101,8 +112,12 @@ def test_tracks_to_predict_dropped_when_unusable_and_derived_when_none():
     valid = log.tracks.valid.copy()
     valid[0, :] = False
     valid[0, 150:] = True  # "101" not observed at the first window's current step
-    log = replace(log, tracks=replace(log.tracks, valid=valid), tracks_to_predict=np.array([0], dtype=np.int64),
-                  tracks_to_predict_difficulty=np.array([1], dtype=np.int64))
+    log = replace(
+        log,
+        tracks=replace(log.tracks, valid=valid),
+        tracks_to_predict=np.array([0], dtype=np.int64),
+        tracks_to_predict_difficulty=np.array([1], dtype=np.int64),
+    )
     first = window_scenario(log)[0]
     assert first.extra_metadata[WINDOW_KEY]["tracks_to_predict"] == "derived"
     chosen = first.tracks.ids[first.tracks_to_predict].tolist()
@@ -161,7 +176,7 @@ def test_real_overpass_log_windows(tmp_path: Path):
         # Every kept track is valid somewhere in the window; every dropped one nowhere.
         kept = set(w.tracks.ids.tolist())
         for row, track_id in enumerate(log.tracks.ids.tolist()):
-            in_window = log.tracks.valid[row, start:start + 91].any()
+            in_window = log.tracks.valid[row, start : start + 91].any()
             assert (track_id in kept) == bool(in_window or row == log.sdc_index)
         assert w.tracks.ids[w.sdc_index] == "51"
         assert all(len(light.states) == 91 for light in w.traffic_lights)

@@ -71,13 +71,24 @@ def assert_matches_reference(scenario: Scenario, ref: dict) -> None:
         return (b.lane_start_index, b.lane_end_index, b.boundary_type, b.boundary_feature_id)
 
     def neighbor(n: object) -> tuple:
-        return (n.feature_id, n.self_start_index, n.self_end_index, n.neighbor_start_index,
-                n.neighbor_end_index, tuple(boundary(b) for b in n.boundaries))
+        return (
+            n.feature_id,
+            n.self_start_index,
+            n.self_end_index,
+            n.neighbor_start_index,
+            n.neighbor_end_index,
+            tuple(boundary(b) for b in n.boundaries),
+        )
 
     assert len(scenario.map.lanes) == len(ref["lanes"])
     for lane, want in zip(scenario.map.lanes, ref["lanes"]):
         assert (lane.id, lane.lane_type, lane.entry_lanes, lane.exit_lanes, lane.interpolating) == (
-            want["id"], want["type"], want["entry"], want["exit"], want["interpolating"])
+            want["id"],
+            want["type"],
+            want["entry"],
+            want["exit"],
+            want["interpolating"],
+        )
         np.testing.assert_array_equal(lane.polyline, want["polyline"])
         if want["speed"] is None:
             assert np.isnan(lane.speed_limit_mph)
@@ -85,8 +96,13 @@ def assert_matches_reference(scenario: Scenario, ref: dict) -> None:
             assert lane.speed_limit_mph == want["speed"]
         for side in ("left", "right"):
             assert tuple(neighbor(n) for n in getattr(lane, f"{side}_neighbors")) == want[f"{side}_neighbors"]
-            assert tuple(boundary(b) for b in getattr(lane, f"{side}_boundaries")) == want[f"{side}_boundaries"]
-    for got_lines, want_lines in ((scenario.map.road_lines, ref["lines"]), (scenario.map.road_edges, ref["edges"])):
+            assert (
+                tuple(boundary(b) for b in getattr(lane, f"{side}_boundaries")) == want[f"{side}_boundaries"]
+            )
+    for got_lines, want_lines in (
+        (scenario.map.road_lines, ref["lines"]),
+        (scenario.map.road_edges, ref["edges"]),
+    ):
         assert [(x.id, x.kind) for x in got_lines] == [(w[0], w[1]) for w in want_lines]
         for x, w in zip(got_lines, want_lines):
             np.testing.assert_array_equal(x.polyline, w[2])
@@ -127,14 +143,24 @@ def test_real_sample_counts(womd_tfrecord: Path) -> None:
     assert (s.dataset, s.version) == ("waymo", "v1.2")
     assert s.num_steps == 91 and s.current_time_index == 10
     assert s.tracks.num_tracks == 83
-    assert collections.Counter(s.tracks.object_types.tolist()) == {"VEHICLE": 70, "PEDESTRIAN": 10, "CYCLIST": 3}
+    assert collections.Counter(s.tracks.object_types.tolist()) == {
+        "VEHICLE": 70,
+        "PEDESTRIAN": 10,
+        "CYCLIST": 3,
+    }
     assert s.sdc_index == 82
     assert s.tracks_to_predict.tolist() == [72, 43, 42]
     assert s.tracks_to_predict_difficulty.tolist() == [1, 1, 2]
     assert s.objects_of_interest == ()
     counts = s.map.counts()
-    assert (counts["lane"], counts["road_line"], counts["road_edge"], counts["stop_sign"],
-            counts["crosswalk"], counts["speed_bump"]) == (199, 59, 28, 8, 4, 3)
+    assert (
+        counts["lane"],
+        counts["road_line"],
+        counts["road_edge"],
+        counts["stop_sign"],
+        counts["crosswalk"],
+        counts["speed_bump"],
+    ) == (199, 59, 28, 8, 4, 3)
     assert s.traffic_lights and all(light.states.shape == (91,) for light in s.traffic_lights)
     assert s.extra_metadata["source_file"] == womd_tfrecord.name
     # Positions keep float64 precision: some coordinates are kilometres from the origin.
@@ -161,11 +187,23 @@ def test_real_sample_type_strings_follow_scenarionet(real_payload: bytes) -> Non
     ours |= {p.kind for p in (*s.map.crosswalks, *s.map.speed_bumps)}
     # Both files are real WOMD scenes; the kinds they share must be spelled identically.
     shared = ours & theirs
-    assert {"LANE_SURFACE_STREET", "ROAD_LINE_SOLID_SINGLE_WHITE", "ROAD_LINE_BROKEN_SINGLE_WHITE",
-            "ROAD_LINE_SOLID_SINGLE_YELLOW", "ROAD_EDGE_BOUNDARY", "ROAD_EDGE_MEDIAN", "CROSSWALK",
-            "SPEED_BUMP", "STOP_SIGN"} <= shared
-    vocabulary = set(LANE_TYPES) | set(ROAD_LINE_TYPES) | set(ROAD_EDGE_TYPES) | {
-        "STOP_SIGN", "CROSSWALK", "SPEED_BUMP", "DRIVEWAY"}
+    assert {
+        "LANE_SURFACE_STREET",
+        "ROAD_LINE_SOLID_SINGLE_WHITE",
+        "ROAD_LINE_BROKEN_SINGLE_WHITE",
+        "ROAD_LINE_SOLID_SINGLE_YELLOW",
+        "ROAD_EDGE_BOUNDARY",
+        "ROAD_EDGE_MEDIAN",
+        "CROSSWALK",
+        "SPEED_BUMP",
+        "STOP_SIGN",
+    } <= shared
+    vocabulary = (
+        set(LANE_TYPES)
+        | set(ROAD_LINE_TYPES)
+        | set(ROAD_EDGE_TYPES)
+        | {"STOP_SIGN", "CROSSWALK", "SPEED_BUMP", "DRIVEWAY"}
+    )
     assert ours <= vocabulary and theirs <= vocabulary
     assert their_tracks <= set(s.tracks.object_types.tolist())
     ours_states = {str(v) for light in s.traffic_lights for v in light.states}
@@ -253,7 +291,9 @@ def test_malformed_records_raise_scenario_format_error(tmp_path: Path) -> None:
         decode_scenario(b"\x0a\x00")  # a tf.Example-like record: field 1 length-delimited
     msg = make_scenario_proto("abc", 0, num_tracks=2, steps=3)
     msg.tracks[1].states.add()
-    with pytest.raises(ScenarioFormatError, match=r"track '101' has 4 states, expected one per timestamp \(3\)"):
+    with pytest.raises(
+        ScenarioFormatError, match=r"track '101' has 4 states, expected one per timestamp \(3\)"
+    ):
         decode_scenario(msg.SerializeToString())
     msg = make_scenario_proto("abc", 0, num_tracks=2, steps=3)
     msg.tracks_to_predict.add().track_index = 7
@@ -306,7 +346,9 @@ _STATE_LAYOUT = {2: 1, 3: 1, 4: 1, 5: 5, 6: 5, 7: 5, 8: 5, 9: 5, 10: 5, 11: 0}
 def _entry(draw: st.DrawFn) -> tuple[int, int, object]:
     field = draw(st.sampled_from([2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 11, 1, 15, 20, 300]))
     expected = _STATE_LAYOUT.get(field)
-    wire_type = expected if expected is not None and draw(st.integers(0, 5)) else draw(st.sampled_from([0, 1, 2, 5]))
+    wire_type = (
+        expected if expected is not None and draw(st.integers(0, 5)) else draw(st.sampled_from([0, 1, 2, 5]))
+    )
     if wire_type == 0:
         value: object = draw(st.integers(0, 2**64 - 1) | st.integers(0, 3))
     elif wire_type == 1:
@@ -325,7 +367,9 @@ def _state_messages(draw: st.DrawFn) -> list[bytes]:
     for _ in range(draw(st.integers(1, 30))):
         layout = draw(st.sampled_from(layouts))
         # Same layout, new values where the wire type allows it: exercises the grouped fast path.
-        messages.append(_encode([(f, w, draw(st.floats(allow_nan=False)) if w == 1 else v) for f, w, v in layout]))
+        messages.append(
+            _encode([(f, w, draw(st.floats(allow_nan=False)) if w == 1 else v) for f, w, v in layout])
+        )
     return messages
 
 
@@ -349,9 +393,16 @@ def test_column_decoder_agrees_with_runtime(messages: list[bytes]) -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.integers(-(2**63), 2**63 - 1), st.integers(0, 12), st.booleans(), st.booleans()),
-                min_size=1, max_size=20))
-def test_signal_decoder_handles_long_varints_and_submessages(items: list[tuple[int, int, bool, bool]]) -> None:
+@given(
+    st.lists(
+        st.tuples(st.integers(-(2**63), 2**63 - 1), st.integers(0, 12), st.booleans(), st.booleans()),
+        min_size=1,
+        max_size=20,
+    )
+)
+def test_signal_decoder_handles_long_varints_and_submessages(
+    items: list[tuple[int, int, bool, bool]],
+) -> None:
     parts = []
     for lane, state, with_stop, twice in items:
         entries: list[tuple[int, int, object]] = [(1, 0, lane), (2, 0, state)]
@@ -367,7 +418,9 @@ def test_signal_decoder_handles_long_varints_and_submessages(items: list[tuple[i
         assert int(cols.values[1][row]) == ref.lane
         code = int(cols.values[2][row])
         assert (code if 0 <= code < len(SIGNAL_STATES) else 0) == ref.state
-        assert cols.values[3][row] == (ref.stop_point.SerializeToString() if ref.HasField("stop_point") else b"")
+        assert cols.values[3][row] == (
+            ref.stop_point.SerializeToString() if ref.HasField("stop_point") else b""
+        )
 
 
 def test_column_decoder_reports_malformed_elements() -> None:
@@ -398,9 +451,14 @@ def _proto_text_fields() -> dict[str, dict[str, tuple[str, str, int]]]:
 def test_proto_text_and_runtime_descriptors_agree() -> None:
     from google.protobuf.descriptor import FieldDescriptor
 
-    scalar = {FieldDescriptor.TYPE_DOUBLE: "double", FieldDescriptor.TYPE_FLOAT: "float",
-              FieldDescriptor.TYPE_INT32: "int32", FieldDescriptor.TYPE_INT64: "int64",
-              FieldDescriptor.TYPE_BOOL: "bool", FieldDescriptor.TYPE_STRING: "string"}
+    scalar = {
+        FieldDescriptor.TYPE_DOUBLE: "double",
+        FieldDescriptor.TYPE_FLOAT: "float",
+        FieldDescriptor.TYPE_INT32: "int32",
+        FieldDescriptor.TYPE_INT64: "int64",
+        FieldDescriptor.TYPE_BOOL: "bool",
+        FieldDescriptor.TYPE_STRING: "string",
+    }
     text = _proto_text_fields()
     assert set(text) == set(OFFICIAL)
     for name, cls in OFFICIAL.items():
@@ -437,9 +495,15 @@ def _decode_without_fast_paths(payload: bytes, monkeypatch: pytest.MonkeyPatch) 
     """The same record through the element-by-element path and the plain dataclass constructors."""
     with monkeypatch.context() as patch:
         patch.setattr(womd, "_vertex_runs", lambda geometry: None)
-        for name, cls in (("_make_boundary", BoundarySegment), ("_make_neighbor", LaneNeighbor), ("_make_lane", Lane),
-                          ("_make_polyline", Polyline), ("_make_polygon", Polygon), ("_make_stop_sign", StopSign),
-                          ("_make_light", TrafficLight)):
+        for name, cls in (
+            ("_make_boundary", BoundarySegment),
+            ("_make_neighbor", LaneNeighbor),
+            ("_make_lane", Lane),
+            ("_make_polyline", Polyline),
+            ("_make_polygon", Polygon),
+            ("_make_stop_sign", StopSign),
+            ("_make_light", TrafficLight),
+        ):
             patch.setattr(womd, name, cls)
         return decode_scenario(payload, "x")
 
@@ -499,9 +563,13 @@ def _proto_with_odd_vertices(case: str) -> object:
     return msg
 
 
-@pytest.mark.parametrize("case", ["missing_z", "unknown_in_lane", "unknown_in_vertex", "empty_geometry",
-                                  "empty_vertices", "no_scalars"])
-def test_vertex_fast_path_and_fallback_agree_with_the_reference(case: str, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(
+    "case",
+    ["missing_z", "unknown_in_lane", "unknown_in_vertex", "empty_geometry", "empty_vertices", "no_scalars"],
+)
+def test_vertex_fast_path_and_fallback_agree_with_the_reference(
+    case: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     msg = _proto_with_odd_vertices(case)
     payload = msg.SerializeToString()
     located = womd._vertex_runs(_geometry(payload))
@@ -519,14 +587,20 @@ def test_stop_points_follow_protobuf_merging_and_malformed_ones_are_named() -> N
     last.MergeFromString(b"\x1a" + bytes([len(point)]) + point)
     scenario = decode_scenario(msg.SerializeToString())
     expected = SIGNAL_STATE_CLASS.FromString(last.SerializeToString()).stop_point
-    assert scenario.traffic_lights[0].stop_point.tolist() == [expected.x, expected.y, expected.z] == [12.0, -7.0, 0.5]
+    assert (
+        scenario.traffic_lights[0].stop_point.tolist()
+        == [expected.x, expected.y, expected.z]
+        == [12.0, -7.0, 0.5]
+    )
     with pytest.raises(ScenarioFormatError, match=r"traffic signal state \d+: malformed protobuf"):
         womd._stop_point(b"\x1a\x05\x09\x00", "scenario 'sp': traffic signal state 3")
 
 
 @settings(max_examples=40, deadline=None)
 @given(_state_messages(), st.integers(0, 3), st.integers(0, 5))
-def test_decode_run_reads_evenly_spaced_elements_like_decode_flat(messages: list[bytes], gap: int, lead: int) -> None:
+def test_decode_run_reads_evenly_spaced_elements_like_decode_flat(
+    messages: list[bytes], gap: int, lead: int
+) -> None:
     width = len(messages[0])
     parts = [m for m in messages if len(m) == width]
     fields = {2: "f8", 3: "f8", 5: "f4", 11: "varint"}

@@ -149,14 +149,19 @@ def reference_decode(msg: Any) -> dict[str, Any]:
         "timestamps": np.array(list(msg.timestamps_seconds)),
         "ids": [str(t.id) for t in tracks],
         "types": [OBJECT_TYPES[t.object_type] for t in tracks],
-        "position": np.array([[[s.center_x, s.center_y, s.center_z] for s in t.states] for t in tracks]).reshape(
-            len(tracks), steps, 3),
+        "position": np.array(
+            [[[s.center_x, s.center_y, s.center_z] for s in t.states] for t in tracks]
+        ).reshape(len(tracks), steps, 3),
         "size": np.array([[[s.length, s.width, s.height] for s in t.states] for t in tracks]).reshape(
-            len(tracks), steps, 3),
+            len(tracks), steps, 3
+        ),
         "heading": np.array([[s.heading for s in t.states] for t in tracks]).reshape(len(tracks), steps),
         "velocity": np.array([[[s.velocity_x, s.velocity_y] for s in t.states] for t in tracks]).reshape(
-            len(tracks), steps, 2),
-        "valid": np.array([[s.valid for s in t.states] for t in tracks], dtype=bool).reshape(len(tracks), steps),
+            len(tracks), steps, 2
+        ),
+        "valid": np.array([[s.valid for s in t.states] for t in tracks], dtype=bool).reshape(
+            len(tracks), steps
+        ),
         "sdc": msg.sdc_track_index if msg.HasField("sdc_track_index") else -1,
         "ttp": [p.track_index for p in msg.tracks_to_predict],
         "difficulty": [p.difficulty for p in msg.tracks_to_predict],
@@ -164,11 +169,22 @@ def reference_decode(msg: Any) -> dict[str, Any]:
     }
 
     def boundary(b: Any) -> tuple:
-        return (b.lane_start_index, b.lane_end_index, ROAD_LINE_TYPES[b.boundary_type], str(b.boundary_feature_id))
+        return (
+            b.lane_start_index,
+            b.lane_end_index,
+            ROAD_LINE_TYPES[b.boundary_type],
+            str(b.boundary_feature_id),
+        )
 
     def neighbor(n: Any) -> tuple:
-        return (str(n.feature_id), n.self_start_index, n.self_end_index, n.neighbor_start_index,
-                n.neighbor_end_index, tuple(boundary(b) for b in n.boundaries))
+        return (
+            str(n.feature_id),
+            n.self_start_index,
+            n.self_end_index,
+            n.neighbor_start_index,
+            n.neighbor_end_index,
+            tuple(boundary(b) for b in n.boundaries),
+        )
 
     def points(pts: Any) -> np.ndarray:
         return np.array([[p.x, p.y, p.z] for p in pts], dtype=np.float64).reshape(-1, 3)
@@ -178,16 +194,21 @@ def reference_decode(msg: Any) -> dict[str, Any]:
         kind = f.WhichOneof("feature_data")
         if kind == "lane":
             la = f.lane
-            lanes.append({
-                "id": str(f.id), "type": LANE_TYPES[la.type], "polyline": points(la.polyline),
-                "speed": la.speed_limit_mph if la.HasField("speed_limit_mph") else None,
-                "entry": tuple(str(i) for i in la.entry_lanes), "exit": tuple(str(i) for i in la.exit_lanes),
-                "left_neighbors": tuple(neighbor(n) for n in la.left_neighbors),
-                "right_neighbors": tuple(neighbor(n) for n in la.right_neighbors),
-                "left_boundaries": tuple(boundary(b) for b in la.left_boundaries),
-                "right_boundaries": tuple(boundary(b) for b in la.right_boundaries),
-                "interpolating": la.interpolating,
-            })
+            lanes.append(
+                {
+                    "id": str(f.id),
+                    "type": LANE_TYPES[la.type],
+                    "polyline": points(la.polyline),
+                    "speed": la.speed_limit_mph if la.HasField("speed_limit_mph") else None,
+                    "entry": tuple(str(i) for i in la.entry_lanes),
+                    "exit": tuple(str(i) for i in la.exit_lanes),
+                    "left_neighbors": tuple(neighbor(n) for n in la.left_neighbors),
+                    "right_neighbors": tuple(neighbor(n) for n in la.right_neighbors),
+                    "left_boundaries": tuple(boundary(b) for b in la.left_boundaries),
+                    "right_boundaries": tuple(boundary(b) for b in la.right_boundaries),
+                    "interpolating": la.interpolating,
+                }
+            )
         elif kind == "road_line":
             lines.append((str(f.id), ROAD_LINE_TYPES[f.road_line.type], points(f.road_line.polyline)))
         elif kind == "road_edge":

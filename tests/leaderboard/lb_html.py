@@ -37,7 +37,12 @@ class PageCollector(HTMLParser):
             self._row = []
             self.tables[self._table]["rows"].append((a["data-method"], self._row))
         elif tag == "td" and self._row is not None:
-            self._cell = {"key": a.get("data-key"), "sort": a.get("data-sort"), "text": "", "best": a.get("class") == "best"}
+            self._cell = {
+                "key": a.get("data-key"),
+                "sort": a.get("data-sort"),
+                "text": "",
+                "best": a.get("class") == "best",
+            }
             self._row.append(self._cell)
 
     def handle_endtag(self, tag):

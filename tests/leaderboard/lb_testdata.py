@@ -81,7 +81,12 @@ def ground_truth(splits_dir: Path, setting: str, *, seed: int = 0) -> GroundTrut
 
 
 def submissions(
-    gt: GroundTruth, method: str, noise: float, unseen_factor: float, seed: int, splits: tuple[str, ...] = TEST_SPLITS
+    gt: GroundTruth,
+    method: str,
+    noise: float,
+    unseen_factor: float,
+    seed: int,
+    splits: tuple[str, ...] = TEST_SPLITS,
 ) -> list[Submission]:
     """One noisy submission per split; the noise grows with the 6 s Kalman difficulty."""
     rng = np.random.default_rng([seed, *map(ord, method)])  # a stream per (method, seed), stable across runs
@@ -95,15 +100,27 @@ def submissions(
         prob /= prob.sum(axis=1, keepdims=True)
         out.append(
             Submission.from_arrays(
-                gt.scenario_id[rows], gt.track_id[rows], traj, prob, dataset=gt.dataset, setting=gt.setting,
-                split=split, method=method, manifest_sha256=gt.manifest_sha256,
+                gt.scenario_id[rows],
+                gt.track_id[rows],
+                traj,
+                prob,
+                dataset=gt.dataset,
+                setting=gt.setting,
+                split=split,
+                method=method,
+                manifest_sha256=gt.manifest_sha256,
             )
         )
     return out
 
 
 def evaluate_method(
-    gt: GroundTruth, splits_dir: Path, method: str, seed: int = 0, *, n_bootstrap: int = N_BOOTSTRAP,
+    gt: GroundTruth,
+    splits_dir: Path,
+    method: str,
+    seed: int = 0,
+    *,
+    n_bootstrap: int = N_BOOTSTRAP,
     balanced_classes: str = "common",
 ) -> EvalResult:
     """``evaluate()`` of ``method``'s noisy predictions on both test splits.
@@ -133,7 +150,9 @@ class World:
     results: dict[tuple[str, str], list[EvalResult]] = field(default_factory=dict)
 
 
-def build_world(root: Path, *, balanced_classes: str = "common", settings: tuple[str, ...] = SETTINGS) -> World:
+def build_world(
+    root: Path, *, balanced_classes: str = "common", settings: tuple[str, ...] = SETTINGS
+) -> World:
     world = World(build_splits(root / "splits"))
     for setting in settings:
         gt = ground_truth(world.splits_dir, setting)

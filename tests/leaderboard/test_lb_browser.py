@@ -17,7 +17,9 @@ from lb_testdata import build_world, write_leaderboard
 from longcomp_bench.leaderboard import render_leaderboard
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)"
+)
 
 # Offline and quiet: no sandbox (CI runs as root), no GPU, nothing fetched in the background.
 FLAGS = (
@@ -69,8 +71,10 @@ def test_tables_after_scripts_run(page, tmp_path):
     url = page["html"].resolve().as_uri()
     # Sort the closed-world table by Unseen Brier-minFDE6, descending, and the open-world breakdown
     # by parameters, ascending, through the URL hash the page reads on load.
-    fragment = ("#sort=tbl-toy-synth-v1-closed_world:unseen_brier_min_fde:desc"
-                "&sort=brk-toy-synth-v1-open_world:num_parameters:asc")
+    fragment = (
+        "#sort=tbl-toy-synth-v1-closed_world:unseen_brier_min_fde:desc"
+        "&sort=brk-toy-synth-v1-open_world:num_parameters:asc"
+    )
     done = chromium(["--dump-dom", url + fragment], tmp_path / "profile")
     assert done.returncode == 0, done.stderr[-2000:]
     assert console_errors(done.stderr) == []
@@ -81,8 +85,10 @@ def test_tables_after_scripts_run(page, tmp_path):
     closed = parsed.tables["tbl-toy-synth-v1-closed_world"]["rows"]
     values = [float(_cell(row, "unseen_brier_min_fde")["sort"]) for _, row in closed]
     assert values == sorted(values, reverse=True)
-    expected = sorted((e for e in page["entries"] if e["setting"] == "closed_world"),
-                      key=lambda e: -e["metrics"]["test_unseen"]["headline"]["brier_min_fde"])
+    expected = sorted(
+        (e for e in page["entries"] if e["setting"] == "closed_world"),
+        key=lambda e: -e["metrics"]["test_unseen"]["headline"]["brier_min_fde"],
+    )
     assert [m for m, _ in closed] == [e["method"] for e in expected]
     assert 'data-sorted="unseen_brier_min_fde:desc"' in dom and 'aria-sort="descending"' in dom
     breakdown = parsed.tables["brk-toy-synth-v1-open_world"]["rows"]
@@ -93,15 +99,20 @@ def test_tables_after_scripts_run(page, tmp_path):
     # The heatmap selector shows exactly one method's heatmap per board.
     for board in ("closed_world", "open_world"):
         section = dom.split(f'id="sec-toy-synth-v1-{board}"', 1)[1].split("</section>", 1)[0]
-        shown = [part for part in section.split('<div class="hm" ')[1:] if not part.split(">", 1)[0].endswith("hidden")
-                 and 'hidden=""' not in part.split(">", 1)[0]]
+        shown = [
+            part
+            for part in section.split('<div class="hm" ')[1:]
+            if not part.split(">", 1)[0].endswith("hidden") and 'hidden=""' not in part.split(">", 1)[0]
+        ]
         assert len(shown) == 1 and shown[0].startswith('data-method="mtr"')
 
 
 def test_screenshot(page, tmp_path):
     shot = tmp_path / "page.png"
-    done = chromium([f"--screenshot={shot}", f"--window-size={WINDOW[0]},{WINDOW[1]}", page["html"].resolve().as_uri()],
-                    tmp_path / "profile")
+    done = chromium(
+        [f"--screenshot={shot}", f"--window-size={WINDOW[0]},{WINDOW[1]}", page["html"].resolve().as_uri()],
+        tmp_path / "profile",
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert console_errors(done.stderr) == []
     data = shot.read_bytes()

@@ -22,14 +22,34 @@ def files(tmp_path_factory):
     noise, factor, _ = METHODS["mtr_both"]
     seeds = []
     for seed in range(2):
-        paths = [s.write(root / f"seed{seed}_{s.meta.split}.npz") for s in submissions(gt, "mtr_both", noise, factor, seed)]
+        paths = [
+            s.write(root / f"seed{seed}_{s.meta.split}.npz")
+            for s in submissions(gt, "mtr_both", noise, factor, seed)
+        ]
         seeds.append(paths)
     return {"root": root, "splits_dir": splits_dir, "gt": gt_path, "seeds": seeds}
 
 
 def _evaluate(files, seed: int, out, *extra: str) -> int:
-    return main(["evaluate", *map(str, files["seeds"][seed]), "--setting", "open_world", "--gt", str(files["gt"]),
-                 "--splits-dir", str(files["splits_dir"]), "--dataset", "toy-synth", "--bootstrap", "40", "--out", str(out), *extra])
+    return main(
+        [
+            "evaluate",
+            *map(str, files["seeds"][seed]),
+            "--setting",
+            "open_world",
+            "--gt",
+            str(files["gt"]),
+            "--splits-dir",
+            str(files["splits_dir"]),
+            "--dataset",
+            "toy-synth",
+            "--bootstrap",
+            "40",
+            "--out",
+            str(out),
+            *extra,
+        ]
+    )
 
 
 def test_entry_from_evaluate(files, tmp_path, capsys):
@@ -39,9 +59,26 @@ def test_entry_from_evaluate(files, tmp_path, capsys):
     capsys.readouterr()
     board = tmp_path / "board"
     out = tmp_path / "seed0.json"
-    rc = _evaluate(files, 0, out, "--leaderboard-entry", str(board), "--other-seeds", str(other),
-                   "--train-seeds", "0", "1", "--num-parameters", "2513000", "--validation-score", "1.75",
-                   "--code-url", "https://example.org/code", "--notes", "cpu preset")
+    rc = _evaluate(
+        files,
+        0,
+        out,
+        "--leaderboard-entry",
+        str(board),
+        "--other-seeds",
+        str(other),
+        "--train-seeds",
+        "0",
+        "1",
+        "--num-parameters",
+        "2513000",
+        "--validation-score",
+        "1.75",
+        "--code-url",
+        "https://example.org/code",
+        "--notes",
+        "cpu preset",
+    )
     assert rc == 0
     path = board / "toy-synth" / "v1" / "open_world" / "mtr_both.json"
     last = capsys.readouterr().out.strip().splitlines()[-1]
@@ -52,9 +89,17 @@ def test_entry_from_evaluate(files, tmp_path, capsys):
     assert entry["code_url"] == "https://example.org/code" and entry["notes"] == "cpu preset"
     assert entry["manifest_version"] == "1" and entry["evaluation"]["n_bootstrap"] == 40
     # The same entry as the library makes from the two results files.
-    library = make_entry(EvalResult.load(out), other_seeds=[other], seed_values=[0, 1], num_parameters=2_513_000,
-                         validation_score=1.75, code_url="https://example.org/code", notes="cpu preset",
-                         splits_dir=files["splits_dir"], command=entry["command"])
+    library = make_entry(
+        EvalResult.load(out),
+        other_seeds=[other],
+        seed_values=[0, 1],
+        num_parameters=2_513_000,
+        validation_score=1.75,
+        code_url="https://example.org/code",
+        notes="cpu preset",
+        splits_dir=files["splits_dir"],
+        command=entry["command"],
+    )
     assert library == entry
     # The default command is this evaluation, every scoring option spelled out; rerunning it
     # reproduces the results file.
@@ -70,8 +115,20 @@ def test_entry_from_evaluate(files, tmp_path, capsys):
 
 def test_entry_file_and_command(files, tmp_path, capsys):
     target = tmp_path / "submission" / "my_entry.json"
-    rc = _evaluate(files, 0, tmp_path / "r.json", "--leaderboard-entry", str(target), "--method", "my-model",
-                   "--display-name", "My model", "--external-data", "--command", "python train.py --seed 0")
+    rc = _evaluate(
+        files,
+        0,
+        tmp_path / "r.json",
+        "--leaderboard-entry",
+        str(target),
+        "--method",
+        "my-model",
+        "--display-name",
+        "My model",
+        "--external-data",
+        "--command",
+        "python train.py --seed 0",
+    )
     assert rc == 0
     entry = json.loads(target.read_text())
     assert (entry["method"], entry["display_name"], entry["external_data"]) == ("my-model", "My model", True)
@@ -80,20 +137,42 @@ def test_entry_file_and_command(files, tmp_path, capsys):
 
 
 def test_entry_options_need_the_entry(files, tmp_path, capsys):
-    assert _evaluate(files, 0, tmp_path / "r.json", "--num-parameters", "5", "--external-data", "--command", "x") == 1
+    assert (
+        _evaluate(files, 0, tmp_path / "r.json", "--num-parameters", "5", "--external-data", "--command", "x")
+        == 1
+    )
     err = capsys.readouterr().err
     assert "--num-parameters, --external-data, --command describe a leaderboard entry" in err
     assert not (tmp_path / "r.json").exists()
 
 
 def test_one_split_cannot_make_an_entry(files, tmp_path, capsys):
-    rc = main(["evaluate", str(files["seeds"][0][1]), "--setting", "open_world", "--split", "test_unseen",
-               "--gt", str(files["gt"]), "--splits-dir", str(files["splits_dir"]), "--bootstrap", "0",
-               "--out", str(tmp_path / "r.json"), "--leaderboard-entry", str(tmp_path / "board")])
+    rc = main(
+        [
+            "evaluate",
+            str(files["seeds"][0][1]),
+            "--setting",
+            "open_world",
+            "--split",
+            "test_unseen",
+            "--gt",
+            str(files["gt"]),
+            "--splits-dir",
+            str(files["splits_dir"]),
+            "--bootstrap",
+            "0",
+            "--out",
+            str(tmp_path / "r.json"),
+            "--leaderboard-entry",
+            str(tmp_path / "board"),
+        ]
+    )
     assert rc == 1
     assert "needs both test splits of a setting" in capsys.readouterr().err
     assert not (tmp_path / "board").exists() and not (tmp_path / "r.json").exists()
-    rc = _evaluate(files, 0, tmp_path / "r.json", "--allow-missing", "--leaderboard-entry", str(tmp_path / "board"))
+    rc = _evaluate(
+        files, 0, tmp_path / "r.json", "--allow-missing", "--leaderboard-entry", str(tmp_path / "board")
+    )
     assert rc == 1
     assert "cannot be used with --allow-missing" in capsys.readouterr().err
     assert not (tmp_path / "r.json").exists()

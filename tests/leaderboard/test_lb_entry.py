@@ -57,17 +57,25 @@ def test_single_seed_copies_the_evaluation(world):
     for split in SPLITS:
         want, got = result.splits[split], entry["metrics"][split]
         assert (got["n_agents"], got["n_scored"], got["n_excluded"], got["n_missing"]) == (
-            want.n_agents, want.n_scored, want.n_excluded, 0)
+            want.n_agents,
+            want.n_scored,
+            want.n_excluded,
+            0,
+        )
         assert got["headline"] == want.headline
         assert got["headline_std"] is None
         assert got["ci"] == {m: list(want.ci[m]) for m in METRIC_NAMES}
-        for group, stats in (("by_difficulty", want.by_difficulty), ("by_object_type", want.by_object_type),
-                             ("by_composition", want.by_composition)):
+        for group, stats in (
+            ("by_difficulty", want.by_difficulty),
+            ("by_object_type", want.by_object_type),
+            ("by_composition", want.by_composition),
+        ):
             assert list(got[group]) == list(stats)
             for key, s in stats.items():
                 assert got[group][key]["n"] == s.n
                 assert [_value(got[group][key][m]) for m in METRIC_NAMES] == pytest.approx(
-                    [s.means[m] for m in METRIC_NAMES], nan_ok=True, rel=0, abs=0)
+                    [s.means[m] for m in METRIC_NAMES], nan_ok=True, rel=0, abs=0
+                )
     # Self-referenced evaluation: the evaluator's gap and interval are the method's own.
     assert entry["gap"]["value"] == pytest.approx(result.comparison.gap, rel=1e-12)
     assert entry["gap"]["ci"] == list(result.comparison.gap_ci)
@@ -95,7 +103,9 @@ def test_three_seeds_mean_and_std(world):
         for key, stats in results[0].splits[split].by_composition.items():
             mean = np.mean([r.splits[split].by_composition[key].means["min_fde"] for r in results])
             # A composition whose agents were all excluded has n = 0 and NaN means, stored as null.
-            assert _value(block["by_composition"][key]["min_fde"]) == pytest.approx(mean, rel=1e-12, nan_ok=True)
+            assert _value(block["by_composition"][key]["min_fde"]) == pytest.approx(
+                mean, rel=1e-12, nan_ok=True
+            )
             assert block["by_composition"][key]["n"] == stats.n
     seen, unseen = entry["metrics"]["test_seen"]["headline"], entry["metrics"]["test_unseen"]["headline"]
     gap = np.mean([unseen[m] / seen[m] - 1 for m in GAP_METRICS])
@@ -103,7 +113,9 @@ def test_three_seeds_mean_and_std(world):
     seed_gaps = [r.comparison.gap for r in results]
     assert [s["gap"] for s in entry["seeds"]["per_seed"]] == pytest.approx(seed_gaps, rel=1e-12)
     assert entry["gap"]["std"] == pytest.approx(np.std(seed_gaps, ddof=1), rel=1e-9)
-    assert entry["gap"]["ci"][0] == pytest.approx(np.mean([r.comparison.gap_ci[0] for r in results]), rel=1e-12)
+    assert entry["gap"]["ci"][0] == pytest.approx(
+        np.mean([r.comparison.gap_ci[0] for r in results]), rel=1e-12
+    )
 
 
 def test_result_forms_give_the_same_entry(world, tmp_path):
@@ -120,10 +132,24 @@ def test_seen_and_unseen_scored_separately(world):
     noise, factor, _ = METHODS["mtr"]
     subs = submissions(gt, "mtr", noise, factor, 0)
     config = EvalConfig(n_bootstrap=50)
-    seen = evaluate(subs[0], setting="closed_world", split="test_seen", gt=gt, splits_dir=world["splits_dir"], dataset="toy-synth",
-                    config=config)
-    unseen = evaluate(subs[1], setting="closed_world", split="test_unseen", gt=gt, splits_dir=world["splits_dir"], dataset="toy-synth",
-                      config=config)
+    seen = evaluate(
+        subs[0],
+        setting="closed_world",
+        split="test_seen",
+        gt=gt,
+        splits_dir=world["splits_dir"],
+        dataset="toy-synth",
+        config=config,
+    )
+    unseen = evaluate(
+        subs[1],
+        setting="closed_world",
+        split="test_unseen",
+        gt=gt,
+        splits_dir=world["splits_dir"],
+        dataset="toy-synth",
+        config=config,
+    )
     entry = make_entry(seen, unseen, command="x", splits_dir=world["splits_dir"])
     joint = _entry(world, [world["seeds"][0]], command="x")
     assert entry["metrics"] == joint["metrics"]
@@ -134,12 +160,23 @@ def test_seen_and_unseen_scored_separately(world):
 def test_external_reference_gives_no_own_gap_interval(world):
     gt = world["gt"]
     noise, factor, _ = METHODS["mtr_both"]
-    other = evaluate(submissions(gt, "mtr_both", noise, factor, 0), setting="closed_world", gt=gt,
-                     splits_dir=world["splits_dir"], dataset="toy-synth", reference=world["seeds"][0], config=EvalConfig(n_bootstrap=50))
+    other = evaluate(
+        submissions(gt, "mtr_both", noise, factor, 0),
+        setting="closed_world",
+        gt=gt,
+        splits_dir=world["splits_dir"],
+        dataset="toy-synth",
+        reference=world["seeds"][0],
+        config=EvalConfig(n_bootstrap=50),
+    )
     entry = make_entry(other, command="x", splits_dir=world["splits_dir"])
     assert entry["method"] == "mtr_both" and entry["display_name"] == "MTR + Both"
-    own = np.mean([other.splits["test_unseen"].headline[m] / other.splits["test_seen"].headline[m] - 1
-                   for m in GAP_METRICS])
+    own = np.mean(
+        [
+            other.splits["test_unseen"].headline[m] / other.splits["test_seen"].headline[m] - 1
+            for m in GAP_METRICS
+        ]
+    )
     assert entry["gap"]["value"] == pytest.approx(own, rel=1e-12)
     assert entry["gap"]["ci"] is None
 
@@ -197,8 +234,13 @@ def test_errors(world, tmp_path):
     with pytest.raises(EntryError, match="setting 'closed_world', not 'open_world'"):
         _entry(world, results[:1], setting="open_world")
     # One split only.
-    single = EvalResult.from_dict({**results[0].to_dict(), "splits": {"test_seen": results[0].splits["test_seen"].to_dict()},
-                                   "comparison": None})
+    single = EvalResult.from_dict(
+        {
+            **results[0].to_dict(),
+            "splits": {"test_seen": results[0].splits["test_seen"].to_dict()},
+            "comparison": None,
+        }
+    )
     with pytest.raises(EntryError, match="no test_unseen split"):
         _entry(world, [single])
     # Seeds of another setting or manifest, or evaluated with other bootstrap options.
@@ -223,11 +265,24 @@ def test_partial_submission_is_rejected(world):
     noise, factor, _ = METHODS["mtr"]
     subs = submissions(gt, "mtr", noise, factor, 0)
     short = type(subs[1]).from_arrays(
-        subs[1].scenario_id[5:], subs[1].track_id[5:], subs[1].trajectories[5:], subs[1].probabilities[5:],
-        dataset=gt.dataset, setting=gt.setting, split="test_unseen", method="mtr", manifest_sha256=gt.manifest_sha256,
+        subs[1].scenario_id[5:],
+        subs[1].track_id[5:],
+        subs[1].trajectories[5:],
+        subs[1].probabilities[5:],
+        dataset=gt.dataset,
+        setting=gt.setting,
+        split="test_unseen",
+        method="mtr",
+        manifest_sha256=gt.manifest_sha256,
     )
-    partial = evaluate([subs[0], short], setting="closed_world", gt=gt, splits_dir=world["splits_dir"], dataset="toy-synth",
-                       config=EvalConfig(n_bootstrap=0, allow_missing=True))
+    partial = evaluate(
+        [subs[0], short],
+        setting="closed_world",
+        gt=gt,
+        splits_dir=world["splits_dir"],
+        dataset="toy-synth",
+        config=EvalConfig(n_bootstrap=0, allow_missing=True),
+    )
     with pytest.raises(EntryError, match="5 agents of test_unseen were not scored"):
         make_entry(partial, command="x", splits_dir=world["splits_dir"])
 
@@ -238,14 +293,27 @@ def test_entry_from_runs(world, tmp_path):
         run = tmp_path / f"run{seed}"
         run.mkdir()
         result.save(run / "evaluation.json")
-        history = [{"epoch": 0, "val_brier_min_fde": 3.0 + seed}, {"epoch": 1, "val_brier_min_fde": 2.0 + seed},
-                   {"epoch": 2, "val_brier_min_fde": 2.5 + seed}, {"epoch": 3, "val_brier_min_fde": math.nan}]
-        record = {"format": "longcomp-run/1", "config": {"method": "mtr", "train": {"seed": 10 + seed}},
-                  "num_parameters": 2_468_000, "history": history, "evaluation": "evaluation.json"}
+        history = [
+            {"epoch": 0, "val_brier_min_fde": 3.0 + seed},
+            {"epoch": 1, "val_brier_min_fde": 2.0 + seed},
+            {"epoch": 2, "val_brier_min_fde": 2.5 + seed},
+            {"epoch": 3, "val_brier_min_fde": math.nan},
+        ]
+        record = {
+            "format": "longcomp-run/1",
+            "config": {"method": "mtr", "train": {"seed": 10 + seed}},
+            "num_parameters": 2_468_000,
+            "history": history,
+            "evaluation": "evaluation.json",
+        }
         (run / "run.json").write_text(json.dumps(record))
         runs.append(run)
-    entry = entry_from_runs(runs, command="for s in 10 11 12; do longcomp train ...; done",
-                            splits_dir=world["splits_dir"], notes="cpu preset, 2 epochs")
+    entry = entry_from_runs(
+        runs,
+        command="for s in 10 11 12; do longcomp train ...; done",
+        splits_dir=world["splits_dir"],
+        notes="cpu preset, 2 epochs",
+    )
     assert entry["method"] == "mtr" and entry["seeds"]["n"] == 3
     assert [s["seed"] for s in entry["seeds"]["per_seed"]] == [10, 11, 12]
     assert entry["num_parameters"] == 2_468_000
@@ -262,8 +330,16 @@ def test_entry_from_runs(world, tmp_path):
 def test_budget_is_recorded_checked_and_optional(world):
     from longcomp_bench.leaderboard import consistency_errors, entry_schema_errors
 
-    budget = {"preset": "cpu", "epochs": 10, "max_steps": None, "epochs_trained": 10, "steps": 2340,
-              "batch_size": 32, "n_seeds": 3, "device": "cpu"}
+    budget = {
+        "preset": "cpu",
+        "epochs": 10,
+        "max_steps": None,
+        "epochs_trained": 10,
+        "steps": 2340,
+        "batch_size": 32,
+        "n_seeds": 3,
+        "device": "cpu",
+    }
     entry = _entry(world, world["seeds"], budget=budget)
     assert entry["budget"] == budget and consistency_errors(entry) == []
     assert "budget" not in _entry(world, world["seeds"])  # entries without one keep their old bytes
@@ -274,4 +350,7 @@ def test_budget_is_recorded_checked_and_optional(world):
     assert consistency_errors(wrong) == ["budget.n_seeds is 1, but seeds.n is 3"]
     wrong["budget"]["steps"] = -1
     wrong["budget"]["extra"] = 1
-    assert entry_schema_errors(wrong) == ["budget.steps: -1 is below the minimum 0", "budget: unknown field 'extra'"]
+    assert entry_schema_errors(wrong) == [
+        "budget.steps: -1 is below the minimum 0",
+        "budget: unknown field 'extra'",
+    ]

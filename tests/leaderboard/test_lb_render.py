@@ -53,15 +53,19 @@ def test_readme_table_one_layout(world, setting):
     heading = f"## toy-synth v1 · {title}"
     assert heading in readme
     header = readme.split(heading, 1)[1].split("\n| ", 1)[1].split("\n", 1)[0]
-    assert header.startswith("Method | Seen minADE6 | Seen minFDE6 | Seen Brier-minFDE6 | Unseen minADE6 | "
-                             "Unseen minFDE6 | Unseen Brier-minFDE6 | Gap vs MTR | Own gap [95% CI]")
+    assert header.startswith(
+        "Method | Seen minADE6 | Seen minFDE6 | Seen Brier-minFDE6 | Unseen minADE6 | "
+        "Unseen minFDE6 | Unseen Brier-minFDE6 | Gap vs MTR | Own gap [95% CI]"
+    )
     entries = _entries(world, setting)
     ref_seen = entries["mtr"]["metrics"]["test_seen"]["headline"]
     rows = _table_rows(readme, heading)
     assert rows[0][0] == "MTR"  # the reference first, as in the paper
     # Then the others by Unseen Brier-minFDE6.
-    others = sorted((m for m in entries if m != "mtr"),
-                    key=lambda m: entries[m]["metrics"]["test_unseen"]["headline"]["brier_min_fde"])
+    others = sorted(
+        (m for m in entries if m != "mtr"),
+        key=lambda m: entries[m]["metrics"]["test_unseen"]["headline"]["brier_min_fde"],
+    )
     assert [r[0] for r in rows[1:]] == [entries[m]["display_name"] for m in others]
     by_name = {e["display_name"]: e for e in entries.values()}
     columns = [(s, m) for s in ("test_seen", "test_unseen") for m in GAP_METRICS]
@@ -83,22 +87,34 @@ def test_readme_table_one_layout(world, setting):
         assert row[8].startswith(_pct(entry["gap"]["value"]))
         assert row[9].startswith(str(entry["seeds"]["n"]))
     own = entries["mtr"]["gap"]
-    assert f"(MTR, Unseen vs Seen): **{_pct(own['value'])}** [{_pct(own['ci'][0])}, {_pct(own['ci'][1])}]" in readme
+    assert (
+        f"(MTR, Unseen vs Seen): **{_pct(own['value'])}** [{_pct(own['ci'][0])}, {_pct(own['ci'][1])}]"
+        in readme
+    )
     assert "longcomp train --model mtr_both --setting " + setting in readme
     # Every value averages the classes with at least 50 agents on both sides; the board says which.
     section = readme.split(heading, 1)[1].split("\n## ", 1)[0]
-    counts = {s: {c: entries["mtr"]["metrics"][s]["by_difficulty"].get(c, {"n": 0})["n"]
-                  for c in ("easy", "medium", "hard")} for s in ("test_seen", "test_unseen")}
+    counts = {
+        s: {
+            c: entries["mtr"]["metrics"][s]["by_difficulty"].get(c, {"n": 0})["n"]
+            for c in ("easy", "medium", "hard")
+        }
+        for s in ("test_seen", "test_unseen")
+    }
     entered = [c for c in ("easy", "medium", "hard") if all(counts[s][c] >= 50 for s in counts)]
     assert entered == ["easy"] and counts["test_seen"]["hard"] == 0
     assert all(e["metrics"][s]["headline_classes"] == entered for e in entries.values() for s in counts)
     assert "The balanced headline averages easy (at least 50 scored agents" in section
-    assert (f"hard (scored agents: 0 in test\\_seen, {counts['test_unseen']['hard']} in test\\_unseen; fewer than 50"
-            in section)
+    assert (
+        f"hard (scored agents: 0 in test\\_seen, {counts['test_unseen']['hard']} in test\\_unseen; fewer than 50"
+        in section
+    )
     seen_row = next(line for line in section.splitlines() if line.startswith("| Seen (test\\_seen) |"))
     n_seen = entries["mtr"]["metrics"]["test_seen"]["n_scored"]
-    assert seen_row == (f"| Seen (test\\_seen) | **{counts['test_seen']['easy']}** | {counts['test_seen']['medium']} | 0 | "
-                        f"0 (0.0% of {n_seen}) |")
+    assert seen_row == (
+        f"| Seen (test\\_seen) | **{counts['test_seen']['easy']}** | {counts['test_seen']['medium']} | 0 | "
+        f"0 (0.0% of {n_seen}) |"
+    )
     assert RESTATED not in section  # entries scored under the board's rule are shown as they are
 
 
@@ -123,7 +139,10 @@ def test_without_reference(world, tmp_path):
     assert f"{unseen['min_ade']:.3f} ({_pct(unseen['min_ade'] / seen['min_ade'] - 1)})" in closed
     # The reference can be any method, or none at all.
     render_leaderboard(world["board"], tmp_path / "ref_kalman", reference="kalman")
-    assert "relative change from Kalman (6 modes)'s Seen value" in (tmp_path / "ref_kalman" / "README.md").read_text()
+    assert (
+        "relative change from Kalman (6 modes)'s Seen value"
+        in (tmp_path / "ref_kalman" / "README.md").read_text()
+    )
 
 
 def test_html_tables_hold_the_numbers(world):
@@ -149,7 +168,9 @@ def test_html_is_self_contained(world):
         assert url.startswith("#") or (tag == "a" and url in allowed), (tag, key, url)
     assert "<link" not in text and "@import" not in text and "url(" not in text
     assert "default-src 'none'" in text
-    assert page.tags.get("svg", 0) == 2 * (1 + len(METHODS))  # a gap plot and one heatmap per method, per board
+    assert page.tags.get("svg", 0) == 2 * (
+        1 + len(METHODS)
+    )  # a gap plot and one heatmap per method, per board
     assert page.tags.get("script", 0) == 1
 
 
@@ -163,15 +184,18 @@ def test_heatmap_cells(world):
     assert heatmap.count("· Unseen ·") == len(entry["metrics"]["test_unseen"]["by_composition"])
     key, stats = next(iter(entry["metrics"]["test_unseen"]["by_composition"].items()))
     c_e, c_s = key.split("|")
-    assert f"{c_e} | {c_s} · Unseen · n = {stats['n']} · Brier-minFDE6 {stats['brier_min_fde']:.3f}" in heatmap
+    assert (
+        f"{c_e} | {c_s} · Unseen · n = {stats['n']} · Brier-minFDE6 {stats['brier_min_fde']:.3f}" in heatmap
+    )
 
 
 def test_names_are_escaped(world, tmp_path):
     board = tmp_path / "board"
     shutil.copytree(world["board"], board)
     entry = copy.deepcopy(_entries(world, "closed_world")["kalman"])
-    entry.update(method="evil", display_name="<script>alert(1)</script>", notes="a | b *c*",
-                 command="echo `x` | tee y")
+    entry.update(
+        method="evil", display_name="<script>alert(1)</script>", notes="a | b *c*", command="echo `x` | tee y"
+    )
     write_entry(entry, board)
     render_leaderboard(board)
     html = (board / "index.html").read_text()
@@ -203,10 +227,24 @@ def test_empty_leaderboard(tmp_path):
 def test_cli_render(world, tmp_path, capsys):
     assert main(["leaderboard", "render", str(world["board"]), "--out", str(tmp_path)]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
-    assert last == (f"rendered 8 entries (2 tables) to {tmp_path / 'README.md'} and {tmp_path / 'index.html'}")
+    assert last == (
+        f"rendered 8 entries (2 tables) to {tmp_path / 'README.md'} and {tmp_path / 'index.html'}"
+    )
     assert (tmp_path / "index.html").read_bytes() == (world["board"] / "index.html").read_bytes()
-    assert main(["leaderboard", "render", str(world["board"]), "--out", str(tmp_path / "none"),
-                 "--reference", "none"]) == 0
+    assert (
+        main(
+            [
+                "leaderboard",
+                "render",
+                str(world["board"]),
+                "--out",
+                str(tmp_path / "none"),
+                "--reference",
+                "none",
+            ]
+        )
+        == 0
+    )
     assert "own Seen value" in (tmp_path / "none" / "README.md").read_text()
 
 
@@ -256,7 +294,9 @@ def test_entries_of_the_papers_rule_are_restated_over_the_boards_classes(paper_b
     ref_seen = {m: _easy(mtr, "test_seen", m) for m in GAP_METRICS}
     for method, entry in entries.items():
         row = rows[entry["display_name"]]
-        for cell, (split, metric) in zip(row[1:7], [(s, m) for s in ("test_seen", "test_unseen") for m in GAP_METRICS]):
+        for cell, (split, metric) in zip(
+            row[1:7], [(s, m) for s in ("test_seen", "test_unseen") for m in GAP_METRICS]
+        ):
             # The board's value: the entry's own easy-class mean, marked, without the seed spread.
             value = _easy(entry, split, metric)
             assert cell.strip("*").startswith(f"{value:.3f}{RESTATED} (") and "±" not in cell
@@ -268,7 +308,10 @@ def test_entries_of_the_papers_rule_are_restated_over_the_boards_classes(paper_b
     # The paper's own rule renders the entries as they are.
     boards = build_boards(list(entries.values()), rule="paper")
     row = next(r for r in boards[0].rows if r.method == "mtr")
-    assert not row.any_restated and row.value("test_unseen", "min_ade") == mtr["metrics"]["test_unseen"]["headline"]["min_ade"]
+    assert (
+        not row.any_restated
+        and row.value("test_unseen", "min_ade") == mtr["metrics"]["test_unseen"]["headline"]["min_ade"]
+    )
     assert row.own_gap_ci == mtr["gap"]["ci"]
     page = (paper_board["board"] / "index.html").read_text()
     assert 'class="restated"' in page and 'id="cls-toy-synth-v1-closed_world"' in page
@@ -293,10 +336,23 @@ def test_entries_below_the_reference_budget_are_marked_with_their_budget(world, 
     shutil.copytree(world["board"], board)
     entries = _entries(world, "closed_world")
     n_seeds = entries["mtr"]["seeds"]["n"]
-    short = {"preset": "cpu", "epochs": 1, "max_steps": 234, "epochs_trained": 1, "steps": 234, "batch_size": 32,
-             "n_seeds": n_seeds, "device": "cpu"}
-    full = {**short, "epochs": REFERENCE_EPOCHS["cpu"], "epochs_trained": REFERENCE_EPOCHS["cpu"], "max_steps": None,
-            "steps": 2340}
+    short = {
+        "preset": "cpu",
+        "epochs": 1,
+        "max_steps": 234,
+        "epochs_trained": 1,
+        "steps": 234,
+        "batch_size": 32,
+        "n_seeds": n_seeds,
+        "device": "cpu",
+    }
+    full = {
+        **short,
+        "epochs": REFERENCE_EPOCHS["cpu"],
+        "epochs_trained": REFERENCE_EPOCHS["cpu"],
+        "max_steps": None,
+        "steps": 2340,
+    }
     for method, budget in (("mtr", short), ("mtr_both", full)):
         write_entry({**copy.deepcopy(entries[method]), "budget": budget}, board)
     out = render_leaderboard(board)
@@ -304,7 +360,9 @@ def test_entries_below_the_reference_budget_are_marked_with_their_budget(world, 
     rows = {r[0]: r for r in _table_rows(readme, "## toy-synth v1 · Closed world")}
     name = {m: entries[m]["display_name"] for m in ("mtr", "mtr_both", "kalman")}
     assert f"{name['mtr']}{BELOW_BUDGET}" in rows
-    assert name["mtr_both"] in rows and name["kalman"] in rows  # at the reference budget, or untrained: unmarked
+    assert (
+        name["mtr_both"] in rows and name["kalman"] in rows
+    )  # at the reference budget, or untrained: unmarked
     section = readme.split("## toy-synth v1 · Closed world", 1)[1].split("\n## ", 1)[0]
     note = next(line for line in section.splitlines() if line.startswith(BELOW_BUDGET))
     assert f"{name['mtr']}: cpu preset, 234 steps per seed (1 of 1 epochs, capped at 234 steps)" in note

@@ -24,9 +24,16 @@ def entry(tmp_path_factory):
     splits_dir = build_splits(tmp_path_factory.mktemp("lb_schema") / "splits")
     gt = ground_truth(splits_dir, "closed_world")
     results = [evaluate_method(gt, splits_dir, "mtr", seed) for seed in range(2)]
-    return make_entry(results[0], other_seeds=results[1:], seed_values=[0, 1], splits_dir=splits_dir,
-                      command="longcomp train --model mtr", num_parameters=2_500_000, validation_score=1.5,
-                      code_url="https://example.org/code")
+    return make_entry(
+        results[0],
+        other_seeds=results[1:],
+        seed_values=[0, 1],
+        splits_dir=splits_dir,
+        command="longcomp train --model mtr",
+        num_parameters=2_500_000,
+        validation_score=1.5,
+        code_url="https://example.org/code",
+    )
 
 
 def test_schema_is_plain_json_schema():

@@ -41,20 +41,28 @@ def test_shipped_headlines_average_the_classes_both_sides_hold_50_agents_of():
     page = parse_page((root / "index.html").read_text(encoding="utf-8"))
     for _, entry in entries:
         metrics = entry["metrics"]
-        classes = [c for c in ("easy", "medium", "hard")
-                   if all(metrics[s]["by_difficulty"].get(c, {"n": 0})["n"] >= 50 for s in metrics)]
+        classes = [
+            c
+            for c in ("easy", "medium", "hard")
+            if all(metrics[s]["by_difficulty"].get(c, {"n": 0})["n"] >= 50 for s in metrics)
+        ]
         assert classes, entry["method"]
         key = f"{entry['dataset']}-v{entry['manifest_version']}-{entry['setting']}"
-        cells = {c["key"]: c for m, row in page.tables[f"tbl-{key}"]["rows"] if m == entry["method"] for c in row}
+        cells = {
+            c["key"]: c for m, row in page.tables[f"tbl-{key}"]["rows"] if m == entry["method"] for c in row
+        }
         title = {"closed_world": "Closed world", "open_world": "Open world"}[entry["setting"]]
         section = readme.split(f"v{entry['manifest_version']} · {title}", 1)[1].split("\n## ", 1)[0]
         line = next(x for x in section.splitlines() if x.startswith(f"| {entry['display_name']} |"))
         value = {}
         for split in ("test_seen", "test_unseen"):
             for metric in GAP_METRICS:
-                value[split, metric] = sum(metrics[split]["by_difficulty"][c][metric] for c in classes) / len(classes)
+                value[split, metric] = sum(metrics[split]["by_difficulty"][c][metric] for c in classes) / len(
+                    classes
+                )
                 assert float(cells[f"{split.removeprefix('test_')}_{metric}"]["sort"]) == pytest.approx(
-                    value[split, metric], rel=1e-12)
+                    value[split, metric], rel=1e-12
+                )
                 assert f"{value[split, metric]:.3f}" in line
         gap = sum(value["test_unseen", m] / value["test_seen", m] - 1 for m in GAP_METRICS) / 3
         assert float(cells["own_gap"]["sort"]) == pytest.approx(gap, rel=1e-12)

@@ -39,7 +39,9 @@ def board(world, tmp_path):
 
 
 def _mtr(world) -> dict:
-    return copy.deepcopy(next(e for e in world["entries"] if e["method"] == "mtr" and e["setting"] == "closed_world"))
+    return copy.deepcopy(
+        next(e for e in world["entries"] if e["method"] == "mtr" and e["setting"] == "closed_world")
+    )
 
 
 def _messages(report) -> list[str]:
@@ -59,8 +61,9 @@ def test_hash_mismatch_with_the_shipped_split(world, board, tmp_path):
     other_dir = build_splits(tmp_path / "other_splits", seed=1)
     gt = ground_truth(other_dir, "closed_world")
     assert gt.manifest_sha256 != world["world"].gts["closed_world"].manifest_sha256
-    entry = make_entry(evaluate_method(gt, other_dir, "mtr"), method="mtr_elsewhere", splits_dir=other_dir,
-                       command="x")
+    entry = make_entry(
+        evaluate_method(gt, other_dir, "mtr"), method="mtr_elsewhere", splits_dir=other_dir, command="x"
+    )
     assert entry["manifest_version"] == "1"
     path = write_entry(entry, board)
     report = validate_leaderboard(board, splits_dir=world["world"].splits_dir)
@@ -84,7 +87,9 @@ def test_forged_hash(world, board):
 
 
 def test_entry_of_the_other_setting(world, board):
-    entry = copy.deepcopy(next(e for e in world["entries"] if e["method"] == "kalman" and e["setting"] == "open_world"))
+    entry = copy.deepcopy(
+        next(e for e in world["entries"] if e["method"] == "kalman" and e["setting"] == "open_world")
+    )
     entry["setting"] = "closed_world"
     entry["method"] = "kalman_moved"
     write_entry(entry, board)
@@ -92,8 +97,13 @@ def test_entry_of_the_other_setting(world, board):
     assert any("does not match the split" in m for m in messages)
     # The test sets' sizes are compared too; the two settings may happen to have equal sizes.
     splits_dir = world["world"].splits_dir
-    sizes = {s: {n: len(t) for n, t in load_splits(s, ("test_seen", "test_unseen"), DATASET, None, splits_dir).items()}
-             for s in ("closed_world", "open_world")}
+    sizes = {
+        s: {
+            n: len(t)
+            for n, t in load_splits(s, ("test_seen", "test_unseen"), DATASET, None, splits_dir).items()
+        }
+        for s in ("closed_world", "open_world")
+    }
     for name in ("test_seen", "test_unseen"):
         differs = sizes["closed_world"][name] != sizes["open_world"][name]
         assert any(f"metrics.{name}.n_agents" in m for m in messages) == differs, (sizes, messages)
@@ -102,8 +112,10 @@ def test_entry_of_the_other_setting(world, board):
 def test_unregistered_version_and_tampered_manifest(world, board, tmp_path):
     entry = _mtr(world)
     entry["manifest_version"] = "7"
-    assert any("cannot be loaded" in m and "v7" in m
-               for m in validate_entry(entry, splits_dir=world["world"].splits_dir))
+    assert any(
+        "cannot be loaded" in m and "v7" in m
+        for m in validate_entry(entry, splits_dir=world["world"].splits_dir)
+    )
     splits = tmp_path / "tampered"
     shutil.copytree(world["world"].splits_dir, splits)
     manifest = next(splits.rglob("closed_world.parquet"))
@@ -153,7 +165,9 @@ def test_numbers_edited_by_hand(world, board):
 def test_headline_classes_must_follow_the_entrys_rule(world):
     entry = _mtr(world)
     assert entry["metrics"]["test_seen"]["headline_classes"] == ["easy"]  # medium has 9 agents in test_seen
-    assert entry["evaluation"]["balanced_classes"] == "common" and entry["evaluation"]["min_class_agents"] == 50
+    assert (
+        entry["evaluation"]["balanced_classes"] == "common" and entry["evaluation"]["min_class_agents"] == 50
+    )
     # Claiming another class set (even with the headline recomputed over it) is caught.
     entry["metrics"]["test_unseen"]["headline_classes"] = ["easy", "medium"]
     errors = consistency_errors(entry)
@@ -164,9 +178,13 @@ def test_headline_classes_must_follow_the_entrys_rule(world):
         del entry["metrics"][split]["headline_classes"]
     assert consistency_errors(entry) == []
     entry["evaluation"]["min_class_agents"] = 5  # then medium (9 and 29) would enter: the headlines disagree
-    assert any("balanced mean of its difficulty classes (easy, medium)" in e for e in consistency_errors(entry))
+    assert any(
+        "balanced mean of its difficulty classes (easy, medium)" in e for e in consistency_errors(entry)
+    )
     entry["evaluation"]["balanced_classes"] = "median"
-    assert consistency_errors(entry) == ["evaluation.balanced_classes 'median' is not one of ('common', 'paper')"]
+    assert consistency_errors(entry) == [
+        "evaluation.balanced_classes 'median' is not one of ('common', 'paper')"
+    ]
 
 
 def test_agent_count_differs_from_the_split(world, board):
@@ -187,7 +205,9 @@ def test_files_out_of_place(world, board):
     broken = board / "toy-synth" / "v1" / "open_world" / "broken.json"
     broken.write_text('{"method": ')
     invalid = board / "toy-synth" / "v1" / "open_world" / "invalid.json"
-    invalid.write_text(json.dumps({**entry, "setting": "open_world", "method": "invalid", "external_data": "yes"}))
+    invalid.write_text(
+        json.dumps({**entry, "setting": "open_world", "method": "invalid", "external_data": "yes"})
+    )
     report = validate_leaderboard(board, splits_dir=world["world"].splits_dir)
     by_path = {}
     for p in report.problems:
@@ -212,7 +232,9 @@ def test_cli(world, board, capsys):
     splits = str(world["world"].splits_dir)
     assert main(["leaderboard", "validate", str(board), "--splits-dir", splits]) == 0
     out = capsys.readouterr().out.strip().splitlines()
-    assert out[-1].startswith("8 leaderboard entries") and out[-1].endswith("are valid (schema, consistency and split hashes)")
+    assert out[-1].startswith("8 leaderboard entries") and out[-1].endswith(
+        "are valid (schema, consistency and split hashes)"
+    )
     entry = _mtr(world)
     entry["manifest_sha256"] = "1" * 64
     (board / "toy-synth" / "v1" / "closed_world" / "mtr.json").write_text(entry_json(entry))

@@ -17,7 +17,9 @@ TYPES = ("VEHICLE", "PEDESTRIAN", "CYCLIST")
 TYPE_WEIGHTS = (0.7, 0.2, 0.1)
 
 
-def make_agents(n_scenarios: int = 300, agents_per_scenario: int = 8, n_clusters: int = 11, seed: int = 0) -> SplitAgents:
+def make_agents(
+    n_scenarios: int = 300, agents_per_scenario: int = 8, n_clusters: int = 11, seed: int = 0
+) -> SplitAgents:
     """Agents whose ego/social clusters co-occur unevenly and whose difficulty depends on them.
 
     Difficulty: a lognormal around a per-(type, cluster) scale, so context averages differ; about
@@ -31,7 +33,9 @@ def make_agents(n_scenarios: int = 300, agents_per_scenario: int = 8, n_clusters
     # Zipf-like cluster popularity and a preferred social cluster per ego cluster.
     pop = 1.0 / np.arange(1, n_clusters + 1)
     k_e = rng.choice(n_clusters, size=n, p=pop / pop.sum())
-    k_s = np.where(rng.random(n) < 0.5, (k_e * 3) % n_clusters, rng.choice(n_clusters, size=n, p=pop / pop.sum()))
+    k_s = np.where(
+        rng.random(n) < 0.5, (k_e * 3) % n_clusters, rng.choice(n_clusters, size=n, p=pop / pop.sum())
+    )
     c_e = np.char.add(np.char.add(otype, "/"), k_e.astype(str))
     c_s = np.char.add(np.char.add(otype, "/"), k_s.astype(str))
     scale_e = rng.uniform(1.0, 20.0, size=n_clusters)
@@ -44,7 +48,9 @@ def make_agents(n_scenarios: int = 300, agents_per_scenario: int = 8, n_clusters
     return SplitAgents.from_arrays(scenario_id, track_id, otype, c_e, c_s, kalman)
 
 
-def write_inputs(agents: SplitAgents, root: Path, n_parts: int = 3, shuffle_seed: int = 1) -> tuple[Path, Path]:
+def write_inputs(
+    agents: SplitAgents, root: Path, n_parts: int = 3, shuffle_seed: int = 1
+) -> tuple[Path, Path]:
     """Write a feature store (``part-*.parquet``, shuffled rows) and ``contexts.parquet`` as the
     upstream stages do; returns ``(features_dir, contexts_file)``."""
     rng = np.random.default_rng(shuffle_seed)
@@ -108,8 +114,13 @@ def make_scenario(scenario_id: str, track_ids: list[int]) -> Scenario:
         size=np.ones((a, T, 3)),
         valid=valid,
     )
-    return Scenario(scenario_id=scenario_id, dataset="toy", timestamps=np.arange(T) * 0.1,
-                    current_time_index=CURRENT, tracks=tracks)
+    return Scenario(
+        scenario_id=scenario_id,
+        dataset="toy",
+        timestamps=np.arange(T) * 0.1,
+        current_time_index=CURRENT,
+        tracks=tracks,
+    )
 
 
 class FakeDatabase:

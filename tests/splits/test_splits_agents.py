@@ -21,7 +21,16 @@ def test_read_agents_joins_shuffled_shards(agents: SplitAgents, tmp_path: Path) 
     feats, ctx = write_inputs(agents, tmp_path)
     got = read_agents(feats, ctx.parent)  # the folder of contexts.parquet works too
     ref = agents.take(agents.canonical_order())
-    for name in ("scenario_id", "track_id", "object_type", "c_e", "c_s", "kalman", "kalman_mean", "difficulty_class"):
+    for name in (
+        "scenario_id",
+        "track_id",
+        "object_type",
+        "c_e",
+        "c_s",
+        "kalman",
+        "kalman_mean",
+        "difficulty_class",
+    ):
         np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
 
 
@@ -66,15 +75,26 @@ def test_reads_the_files_of_the_real_upstream_writers(agents: SplitAgents, tmp_p
     ego, social = features.ego_schema(), features.social_schema()
     n = len(agents)
     table = features.FeatureTable(
-        scenario_id=agents.scenario_id, track_id=agents.track_id, object_type=agents.object_type,
-        ego=np.zeros((n, ego.dim), np.float32), social=np.zeros((n, social.dim), np.float32),
-        kalman=agents.kalman, kalman_mean=agents.kalman_mean, difficulty_class=agents.difficulty_class,
-        ego_schema=ego, social_schema=social,
+        scenario_id=agents.scenario_id,
+        track_id=agents.track_id,
+        object_type=agents.object_type,
+        ego=np.zeros((n, ego.dim), np.float32),
+        social=np.zeros((n, social.dim), np.float32),
+        kalman=agents.kalman,
+        kalman_mean=agents.kalman_mean,
+        difficulty_class=agents.difficulty_class,
+        ego_schema=ego,
+        social_schema=social,
     )
     feats = features.write_features(table, tmp_path / "features", rows_per_part=37)
     contexts = ctx_store.ContextTable(
-        scenario_id=agents.scenario_id[::-1], track_id=agents.track_id[::-1], object_type=agents.object_type[::-1],
-        c_e=agents.c_e[::-1], c_s=agents.c_s[::-1], z_e=np.zeros((n, 16), np.float32), z_s=np.zeros((n, 16), np.float32),
+        scenario_id=agents.scenario_id[::-1],
+        track_id=agents.track_id[::-1],
+        object_type=agents.object_type[::-1],
+        c_e=agents.c_e[::-1],
+        c_s=agents.c_s[::-1],
+        z_e=np.zeros((n, 16), np.float32),
+        z_s=np.zeros((n, 16), np.float32),
     )
     ctx = ctx_store.write_contexts(contexts, tmp_path / "labels")
     got = read_agents(feats, ctx)

@@ -40,7 +40,12 @@ def test_load_split_basics(built) -> None:
     splits = load_splits("closed_world", SPLITS, dataset="toy", splits_dir=root)
     assert sum(len(s) for s in splits.values()) == len(agents)
     test = load_split("closed_world", "test_unseen", dataset="toy", splits_dir=root)
-    assert (test.setting, test.split, test.dataset, test.version) == ("closed_world", "test_unseen", "toy", "1")
+    assert (test.setting, test.split, test.dataset, test.version) == (
+        "closed_world",
+        "test_unseen",
+        "toy",
+        "1",
+    )
     assert set(test.manifest.column("split").to_pylist()) == {"test_unseen"}
     assert test.sha256 == test.card["sha256"] and len(test.sha256) == 64
     assert len(test.keys) == len(test) and isinstance(test.keys[0], tuple)
@@ -99,7 +104,9 @@ def test_scenarios_and_missing_ones(built, db: FakeDatabase) -> None:
     got = [s.scenario_id for s in split.scenarios(db)]
     assert got == split.scenario_ids
     db.scenario_ids = [s for s in db.scenario_ids if s not in split.scenario_ids[:2]]
-    with pytest.raises(ManifestError, match=rf"2 of {len(split.scenario_ids)} scenarios .* missing.*{split.scenario_ids[0]}"):
+    with pytest.raises(
+        ManifestError, match=rf"2 of {len(split.scenario_ids)} scenarios .* missing.*{split.scenario_ids[0]}"
+    ):
         split.scenarios(db)
 
 
@@ -133,7 +140,9 @@ def test_torch_dataset_items(built, db: FakeDatabase) -> None:
     assert item["history"].dtype == torch.float32 and item["future_valid"].dtype == torch.bool
     scenario = db.get(sid)
     row = scenario.tracks.ids.tolist().index(str(tid))
-    np.testing.assert_allclose(item["future"].numpy(), scenario.tracks.position[row, CURRENT + 1 :, :2], rtol=1e-6)
+    np.testing.assert_allclose(
+        item["future"].numpy(), scenario.tracks.position[row, CURRENT + 1 :, :2], rtol=1e-6
+    )
     assert item["kalman"].shape == (3,)
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4)))
     assert batch["history"].shape == (4, CURRENT + 1, 2) and len(batch["c_e"]) == 4

@@ -64,10 +64,17 @@ def test_row_order_does_not_matter_and_seed_does() -> None:
     a = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, unseen, SplitConfig())
     perm = np.random.default_rng(3).permutation(len(agents))
     b = assign_splits(
-        agents.scenario_id[perm], agents.track_id[perm], agents.c_e[perm], agents.c_s[perm], unseen[perm], SplitConfig()
+        agents.scenario_id[perm],
+        agents.track_id[perm],
+        agents.c_e[perm],
+        agents.c_s[perm],
+        unseen[perm],
+        SplitConfig(),
     )
     np.testing.assert_array_equal(b.code, a.code[perm])
-    c = assign_splits(agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, unseen, SplitConfig(seed=7))
+    c = assign_splits(
+        agents.scenario_id, agents.track_id, agents.c_e, agents.c_s, unseen, SplitConfig(seed=7)
+    )
     assert not np.array_equal(c.code, a.code)
 
 

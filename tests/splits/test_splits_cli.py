@@ -20,8 +20,21 @@ def inputs(tmp_path_factory) -> tuple[Path, Path]:
 def test_make_verify_and_stats(inputs, tmp_path: Path, capsys) -> None:
     feats, ctx = inputs
     out = tmp_path / "splits"
-    argv = ["make-splits", "--features", str(feats), "--contexts", str(ctx), "--setting", "both",
-            "--out", str(out), "--seed", "0", "--dataset", "toy"]
+    argv = [
+        "make-splits",
+        "--features",
+        str(feats),
+        "--contexts",
+        str(ctx),
+        "--setting",
+        "both",
+        "--out",
+        str(out),
+        "--seed",
+        "0",
+        "--dataset",
+        "toy",
+    ]
     assert main(argv) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == f"wrote closed_world, open_world manifests of toy v1 to {out}"
@@ -37,7 +50,10 @@ def test_make_verify_and_stats(inputs, tmp_path: Path, capsys) -> None:
     assert main(["split-stats", str(out), "--out", str(tmp_path / "report")]) == 0
     text = capsys.readouterr().out
     assert "== toy v1 closed_world" in text and "test_unseen" in text
-    assert text.strip().splitlines()[-1] == f"statistics of 2 manifests in {out}; reports in {tmp_path / 'report'}"
+    assert (
+        text.strip().splitlines()[-1]
+        == f"statistics of 2 manifests in {out}; reports in {tmp_path / 'report'}"
+    )
     assert (tmp_path / "report" / "toy_v1_open_world.composition.png").is_file()
 
     # Same inputs again: no new version; another seed: version 2.
@@ -55,7 +71,19 @@ def test_errors_exit_with_one(inputs, tmp_path: Path, capsys) -> None:
     assert "--dataset" in capsys.readouterr().err
     assert main(["verify-splits", str(tmp_path / "empty")]) == 1
     assert "registers no manifest" in capsys.readouterr().err
-    main(["make-splits", "--features", str(feats), "--contexts", str(ctx), "--out", str(out), "--dataset", "toy"])
+    main(
+        [
+            "make-splits",
+            "--features",
+            str(feats),
+            "--contexts",
+            str(ctx),
+            "--out",
+            str(out),
+            "--dataset",
+            "toy",
+        ]
+    )
     target = out / "toy" / "v1" / "open_world.parquet"
     data = bytearray(target.read_bytes())
     data[len(data) // 2] ^= 0xFF
@@ -69,9 +97,18 @@ def test_db_gives_dataset_and_fingerprint(inputs, tmp_path: Path, capsys) -> Non
     database = pytest.importorskip("longcomp_bench.io.database")
     feats, ctx = inputs
     ids = sorted(set(pq.read_table(ctx, columns=["scenario_id"]).column("scenario_id").to_pylist()))
-    base = ["make-splits", "--features", str(feats), "--contexts", str(ctx), "--out", str(tmp_path / "splits")]
-    partial = database.write_database([make_scenario(s, [100]) for s in ids[:-3]], tmp_path / "partial",
-                                      progress=False)
+    base = [
+        "make-splits",
+        "--features",
+        str(feats),
+        "--contexts",
+        str(ctx),
+        "--out",
+        str(tmp_path / "splits"),
+    ]
+    partial = database.write_database(
+        [make_scenario(s, [100]) for s in ids[:-3]], tmp_path / "partial", progress=False
+    )
     assert main([*base, "--db", str(partial)]) == 1
     assert f"3 of {len(ids)} scenarios" in capsys.readouterr().err
     db = database.write_database([make_scenario(s, [100]) for s in ids], tmp_path / "db", progress=False)

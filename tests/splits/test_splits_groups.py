@@ -40,18 +40,26 @@ def test_without_windows_the_build_is_the_per_agent_one(tmp_path: Path) -> None:
     n = 400
     sid = np.char.add("s", (np.arange(n) // 8).astype(str))
     tid = (np.arange(n) % 8).astype(np.int64)
-    agents = SplitAgents.from_arrays(sid, tid, np.full(n, "VEHICLE"), np.char.add("VEHICLE/", rng.integers(0, 5, n).astype(str)),
-                                     np.char.add("VEHICLE/", rng.integers(0, 5, n).astype(str)),
-                                     rng.uniform(0, 80, (n, 3)))
+    agents = SplitAgents.from_arrays(
+        sid,
+        tid,
+        np.full(n, "VEHICLE"),
+        np.char.add("VEHICLE/", rng.integers(0, 5, n).astype(str)),
+        np.char.add("VEHICLE/", rng.integers(0, 5, n).astype(str)),
+        rng.uniform(0, 80, (n, 3)),
+    )
     plain = write_settings(agents, tmp_path / "a", dataset="toy", version="1")
-    own = WindowSources({s: s for s in np.unique(sid)}, {s: 0 for s in np.unique(sid)}, {s: 91 for s in np.unique(sid)})
+    own = WindowSources(
+        {s: s for s in np.unique(sid)}, {s: 0 for s in np.unique(sid)}, {s: 91 for s in np.unique(sid)}
+    )
     same = write_settings(agents, tmp_path / "b", dataset="toy", version="1", sources=own)
     for setting in SETTINGS:
         assert plain[setting].read_bytes() == same[setting].read_bytes()
 
 
-def test_the_real_20_s_log_windowed_with_stride_20_keeps_each_track_in_one_split(scenarionet_root: Path,
-                                                                                 tmp_path: Path) -> None:
+def test_the_real_20_s_log_windowed_with_stride_20_keeps_each_track_in_one_split(
+    scenarionet_root: Path, tmp_path: Path
+) -> None:
     """The ScenarioNet overpass log (199 steps) cut into six 91-step windows 20 steps apart. Labels
     here depend on the window, so one track gets different contexts at different times, as real
     labels do; without grouping its windows would land in different splits."""
@@ -68,8 +76,9 @@ def test_the_real_20_s_log_windowed_with_stride_20_keeps_each_track_in_one_split
     sources = window_sources(read_database(db), table.scenario_id)
     assert sources.has_windows and set(sources.source_id.values()) == {source.scenario_id}
     config = SplitConfig(test_unseen_fraction=0.2)
-    grouped = write_settings(agents, tmp_path / "grouped", dataset="overpass", version="1", config=config,
-                             sources=sources)
+    grouped = write_settings(
+        agents, tmp_path / "grouped", dataset="overpass", version="1", config=config, sources=sources
+    )
     ungrouped = write_settings(agents, tmp_path / "plain", dataset="overpass", version="1", config=config)
 
     def splits_per_track(folder: Path, setting: str) -> dict[int, set[str]]:

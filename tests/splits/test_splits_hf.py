@@ -31,9 +31,15 @@ def _scenario(scenario_id: str, track_ids: list[int]) -> Scenario:
     position = np.cumsum(rng.normal(size=(a, steps, 3)), axis=1) * 3
     valid = rng.random((a, steps)) > 0.2
     position[~valid] = np.nan  # values at invalid steps are meaningless
-    tracks = Tracks(ids=np.array(ids), object_types=np.array(["VEHICLE"] * a), position=position,
-                    heading=rng.normal(size=(a, steps)), velocity=rng.normal(size=(a, steps, 2)),
-                    size=np.ones((a, steps, 3)), valid=valid)
+    tracks = Tracks(
+        ids=np.array(ids),
+        object_types=np.array(["VEHICLE"] * a),
+        position=position,
+        heading=rng.normal(size=(a, steps)),
+        velocity=rng.normal(size=(a, steps, 2)),
+        size=np.ones((a, steps, 3)),
+        valid=valid,
+    )
     line = np.stack([np.linspace(-80, 80, 33), np.linspace(-20, 20, 33), np.zeros(33)], 1)
     square = np.array([[5.0, 5, 0], [9, 5, 0], [9, 9, 0], [5, 9, 0]])
     features = MapFeatures(
@@ -42,8 +48,14 @@ def _scenario(scenario_id: str, track_ids: list[int]) -> Scenario:
         stop_signs=(StopSign("s1", np.array([2.0, -3.0, 0.0])),),
         crosswalks=(Polygon("c1", "CROSSWALK", square),),
     )
-    return Scenario(scenario_id=scenario_id, dataset="toy", timestamps=np.arange(steps) * 0.1,
-                    current_time_index=current, tracks=tracks, map=features)
+    return Scenario(
+        scenario_id=scenario_id,
+        dataset="toy",
+        timestamps=np.arange(steps) * 0.1,
+        current_time_index=current,
+        tracks=tracks,
+        map=features,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +84,9 @@ def _expected_window(scenario: Scenario, row: int, first: int, steps: int) -> tu
 def _expected_map(scenario: Scenario, center: np.ndarray) -> list[tuple[str, np.ndarray]]:
     """The map pieces within RADIUS of ``center``, polyline by polyline, point by point."""
     f = scenario.map
-    lines = [(lane.lane_type, lane.polyline) for lane in f.lanes] + [(e.kind, e.polyline) for e in f.road_edges]
+    lines = [(lane.lane_type, lane.polyline) for lane in f.lanes] + [
+        (e.kind, e.polyline) for e in f.road_edges
+    ]
     lines += [("STOP_SIGN", s.position[None]) for s in f.stop_signs]
     lines += [(c.kind, np.concatenate([c.polygon, c.polygon[:1]])) for c in f.crosswalks]
     pieces = []
@@ -94,7 +108,9 @@ def test_rows_hold_history_future_and_map_as_computed_by_hand(built) -> None:
     split = load_split("closed_world", "train", dataset="toy", splits_dir=splits_dir)
     ds = split.to_hf(db, future=True, map_radius_m=RADIUS)
     assert isinstance(ds, datasets.Dataset) and ds.num_rows == len(split)
-    assert {"history_xy", "history_valid", "future_xy", "map_polylines", "c_e", "kalman_6s"} <= set(ds.column_names)
+    assert {"history_xy", "history_valid", "future_xy", "map_polylines", "c_e", "kalman_6s"} <= set(
+        ds.column_names
+    )
     assert ds.features["history_xy"].length == 11 and ds.features["future_valid"].length == 80
     rows = ds.with_format("numpy")
     for k, (sid, tid) in enumerate(split.keys):
@@ -128,16 +144,25 @@ def test_it_behaves_as_a_dataset_filtered_saved_and_memory_mapped(built, tmp_pat
     mapped = split.to_hf(db, out=tmp_path / "val.arrow")
     assert (tmp_path / "val.arrow").is_file() and mapped.num_rows == len(split)
     assert mapped.with_format("numpy")[:]["history_xy"].shape == (len(split), 11, 2)
-    np.testing.assert_array_equal(mapped.with_format("numpy")[:]["history_xy"],
-                                  in_memory.with_format("numpy")[:]["history_xy"])
+    np.testing.assert_array_equal(
+        mapped.with_format("numpy")[:]["history_xy"], in_memory.with_format("numpy")[:]["history_xy"]
+    )
     some = mapped.filter(lambda r: r["object_type"] == "VEHICLE")
     assert some.num_rows == sum(t == "VEHICLE" for t in split.manifest.column("object_type").to_pylist())
     mapped.save_to_disk(str(tmp_path / "saved"))
     reloaded = datasets.load_from_disk(str(tmp_path / "saved"))
-    assert reloaded.column_names == mapped.column_names and reloaded[0]["history_valid"] == mapped[0]["history_valid"]
+    assert (
+        reloaded.column_names == mapped.column_names
+        and reloaded[0]["history_valid"] == mapped[0]["history_valid"]
+    )
     torch = pytest.importorskip("torch")
-    batch = next(iter(torch.utils.data.DataLoader(in_memory.with_format("torch", columns=["history_xy", "track_id"]),
-                                                  batch_size=2)))
+    batch = next(
+        iter(
+            torch.utils.data.DataLoader(
+                in_memory.with_format("torch", columns=["history_xy", "track_id"]), batch_size=2
+            )
+        )
+    )
     assert batch["history_xy"].shape == (2, 11, 2) and batch["history_xy"].dtype == torch.float32
 
 

@@ -31,7 +31,12 @@ def test_orders_break_ties_by_label_and_put_undefined_at_the_easy_end() -> None:
     diff = np.array([3.0, np.nan, 5.0, 3.0])
     assert hardest_first(diff).tolist() == [2, 0, 3, 1]
     assert easiest_first(np.array([0, 1, 2, 3]), diff).tolist() == [1, 0, 3, 2]
-    assert schedule(np.array([5, 6, 7]), np.array([1]), "ego") == [("ego", 5), ("social", 1), ("ego", 6), ("ego", 7)]
+    assert schedule(np.array([5, 6, 7]), np.array([1]), "ego") == [
+        ("ego", 5),
+        ("social", 1),
+        ("ego", 6),
+        ("ego", 7),
+    ]
     assert schedule(np.array([5]), np.array([1, 2]), "social") == [("social", 1), ("ego", 5), ("social", 2)]
 
 
@@ -69,7 +74,9 @@ def test_closed_world_known_answer_with_the_v1_alternate_rule() -> None:
     assert [(s.axis, s.context) for s in h.steps] == [("ego", "A"), ("social", "x"), ("ego", "B")]
     assert [s.pairs_held for s in h.steps] == [(("A", "y"),), (("B", "x"),), (("B", "y"),)]
     assert [s.pairs_put_back for s in h.steps] == [
-        (("A", "x"), ("A", "z")), (("A", "x"), ("C", "x")), (("B", "z"),)
+        (("A", "x"), ("A", "z")),
+        (("A", "x"), ("C", "x")),
+        (("B", "z"),),
     ]
     assert h.unseen_pairs == (("A", "y"), ("B", "x"), ("B", "y"))
     assert h.unseen.tolist() == [False, True, False, True, True, False, False, False, False]

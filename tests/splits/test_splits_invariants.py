@@ -54,7 +54,9 @@ def test_pair_in_seen_and_unseen_raises() -> None:
 
 def test_closed_world_context_only_in_val_raises() -> None:
     # Unseen (B, y): y occurs among the seen agents, but only in val, never in train.
-    with pytest.raises(SplitInvariantError, match=r"closed_world: unseen pair \(B, y\) has context y absent from train"):
+    with pytest.raises(
+        SplitInvariantError, match=r"closed_world: unseen pair \(B, y\) has context y absent from train"
+    ):
         run(
             "closed_world",
             ["A", "A", "B", "B", "A", "B"],
@@ -74,7 +76,9 @@ def test_closed_world_new_context_raises() -> None:
 
 
 def test_open_world_pair_of_known_contexts_raises() -> None:
-    with pytest.raises(SplitInvariantError, match=r"open_world: unseen pair \(A, y\) has both contexts in train"):
+    with pytest.raises(
+        SplitInvariantError, match=r"open_world: unseen pair \(A, y\) has both contexts in train"
+    ):
         run(
             "open_world",
             ["A", "B", "A", "B", "A", "B"],

@@ -54,8 +54,13 @@ def test_manifest_table_is_sorted_and_typed(agents) -> None:
 
 def test_written_files_are_byte_identical_and_cards_complete(agents, tmp_path: Path) -> None:
     paths_a = write_settings(agents, tmp_path / "a", command="cmd", db_fingerprint="f" * 64, dataset="toy")
-    paths_b = write_settings(agents.take(np.arange(len(agents))[::-1]), tmp_path / "b", command="cmd",
-                             db_fingerprint="f" * 64, dataset="toy")
+    paths_b = write_settings(
+        agents.take(np.arange(len(agents))[::-1]),
+        tmp_path / "b",
+        command="cmd",
+        db_fingerprint="f" * 64,
+        dataset="toy",
+    )
     for setting in ("closed_world", "open_world"):
         pa_, pb = paths_a[setting], paths_b[setting]
         assert pa_.read_bytes() == pb.read_bytes()
@@ -87,7 +92,9 @@ def test_content_hash_ignores_the_encoding(agents, tmp_path: Path) -> None:
     reread = pq.read_table(other).replace_schema_metadata(None)
     assert reread.num_rows == table.num_rows and reread.column("track_id").num_chunks > 1
     assert content_sha256(reread) == content_sha256(table)
-    assert content_sha256(table.slice(10, 50)) == content_sha256(pa.Table.from_pylist(table.slice(10, 50).to_pylist(), schema=MANIFEST_SCHEMA))
+    assert content_sha256(table.slice(10, 50)) == content_sha256(
+        pa.Table.from_pylist(table.slice(10, 50).to_pylist(), schema=MANIFEST_SCHEMA)
+    )
     assert content_sha256(table.slice(0, 0)) != content_sha256(table)
     changed = table.set_column(4, "c_e", pa.array(["X"] * table.num_rows))
     assert content_sha256(changed) != content_sha256(table)
@@ -97,8 +104,9 @@ def test_schema_errors_name_the_source(agents) -> None:
     table = build_setting(agents, "open_world").table
     with pytest.raises(ManifestError, match="columns"):
         manifest_bytes(table.drop_columns(["c_e"]))
-    wrong = table.set_column(1, pa.field("track_id", pa.int32(), nullable=False),
-                             table.column("track_id").cast(pa.int32()))
+    wrong = table.set_column(
+        1, pa.field("track_id", pa.int32(), nullable=False), table.column("track_id").cast(pa.int32())
+    )
     with pytest.raises(ManifestError, match="track_id has type int32"):
         manifest_bytes(wrong)
     with pytest.raises(ManifestError, match="not a readable parquet file"):

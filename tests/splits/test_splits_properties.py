@@ -45,9 +45,13 @@ def independent_check(setting: str, table) -> None:
             assert e not in train_e or s not in train_s
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow]
+)
 @given(agents=agent_tables(), setting=st.sampled_from(["closed_world", "open_world"]), data=st.data())
-def test_built_settings_satisfy_invariants_and_ignore_row_order(agents: SplitAgents, setting: str, data) -> None:
+def test_built_settings_satisfy_invariants_and_ignore_row_order(
+    agents: SplitAgents, setting: str, data
+) -> None:
     try:
         built = build_setting(agents, setting)
     except ConfigError:

@@ -66,8 +66,15 @@ def test_unregistered_file_is_not_overwritten(agents, tmp_path: Path) -> None:
 
 
 def test_register_rules(tmp_path: Path) -> None:
-    entry = RegistryEntry("toy", "open_world", "1", "toy/v1/open_world.parquet", "toy/v1/open_world.card.json",
-                          "a" * 64, "b" * 64)
+    entry = RegistryEntry(
+        "toy",
+        "open_world",
+        "1",
+        "toy/v1/open_world.parquet",
+        "toy/v1/open_world.card.json",
+        "a" * 64,
+        "b" * 64,
+    )
     assert register(tmp_path, entry) is True
     assert register(tmp_path, entry) is False
     with pytest.raises(ManifestError, match="already registered"):

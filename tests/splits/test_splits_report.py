@@ -20,7 +20,9 @@ from longcomp_bench.splits.report import (
 
 @pytest.fixture(scope="module")
 def table():
-    return build_setting(make_agents(n_scenarios=100, agents_per_scenario=6, n_clusters=5), "open_world").table
+    return build_setting(
+        make_agents(n_scenarios=100, agents_per_scenario=6, n_clusters=5), "open_world"
+    ).table
 
 
 def test_statistics_match_an_independent_pandas_computation(table) -> None:

@@ -37,7 +37,9 @@ def _foreign() -> SplitAgents:
     def relabel(labels: np.ndarray) -> np.ndarray:
         return np.char.add("VEHICLE/", np.array([x.split("/")[1] for x in labels.tolist()]))
 
-    return SplitAgents.from_arrays(a.scenario_id, a.track_id, vehicle, relabel(a.c_e), relabel(a.c_s), a.kalman)
+    return SplitAgents.from_arrays(
+        a.scenario_id, a.track_id, vehicle, relabel(a.c_e), relabel(a.c_s), a.kalman
+    )
 
 
 def _scenarios(agents: SplitAgents) -> list:
@@ -61,14 +63,21 @@ def _undeclared_shadow(out: Path) -> Path:
 def _shipped_agents() -> SplitAgents:
     table, _, _ = load_setting(SETTING)
     c = {n: table.column(n).to_numpy(zero_copy_only=False) for n in table.column_names}
-    return SplitAgents.from_arrays(c["scenario_id"].astype(str), c["track_id"], c["object_type"].astype(str),
-                                   c["c_e"].astype(str), c["c_s"].astype(str),
-                                   np.stack([c["kalman_2s"], c["kalman_4s"], c["kalman_6s"]], axis=1))
+    return SplitAgents.from_arrays(
+        c["scenario_id"].astype(str),
+        c["track_id"],
+        c["object_type"].astype(str),
+        c["c_e"].astype(str),
+        c["c_s"].astype(str),
+        np.stack([c["kalman_2s"], c["kalman_4s"], c["kalman_6s"]], axis=1),
+    )
 
 
 def test_make_splits_refuses_a_shipped_name_it_does_not_reproduce(tmp_path: Path) -> None:
     out = tmp_path / "splits"
-    with pytest.raises(ManifestError, match=r"longcomp-synth closed_world v1 .*ships that split.*another dataset"):
+    with pytest.raises(
+        ManifestError, match=r"longcomp-synth closed_world v1 .*ships that split.*another dataset"
+    ):
         write_settings(_foreign(), out, settings=(SETTING,), dataset=SHIPPED)
     assert not list(out.rglob("*.parquet")) and not (out / "registry.json").exists()
     # Under a version the package does not ship, the same build is fine.
@@ -80,7 +89,9 @@ def test_make_splits_may_write_the_shipped_name_when_it_reproduces_it(tmp_path: 
     out = tmp_path / "splits"
     # Built with the shipped card's own config (v1: the alternate closed-world rule).
     config = SplitConfig.from_dict(load_split(SETTING, "train").card["config"])
-    paths = write_settings(_shipped_agents(), out, settings=(SETTING,), config=config, dataset=SHIPPED, version="1")
+    paths = write_settings(
+        _shipped_agents(), out, settings=(SETTING,), config=config, dataset=SHIPPED, version="1"
+    )
     shipped = shipped_entry(SHIPPED, SETTING, "1")
     assert shipped is not None
     assert paths[SETTING].read_bytes() == (Path(load_split(SETTING, "train").manifest_path)).read_bytes()
@@ -91,8 +102,19 @@ def test_make_splits_may_write_the_shipped_name_when_it_reproduces_it(tmp_path: 
 
 def test_cli_make_splits_refuses_unless_allowed_and_then_the_card_records_it(tmp_path: Path, capsys) -> None:
     feats, ctx = write_inputs(_foreign(), tmp_path / "inputs")
-    base = ["make-splits", "--features", str(feats), "--contexts", str(ctx), "--setting", SETTING,
-            "--dataset", SHIPPED, "--out", str(tmp_path / "splits")]
+    base = [
+        "make-splits",
+        "--features",
+        str(feats),
+        "--contexts",
+        str(ctx),
+        "--setting",
+        SETTING,
+        "--dataset",
+        SHIPPED,
+        "--out",
+        str(tmp_path / "splits"),
+    ]
     assert main(base) == 1
     assert "would pose as the frozen benchmark" in capsys.readouterr().err
     with pytest.warns(ShadowedSplitWarning, match="SHADOWED SPLIT"):
@@ -102,7 +124,9 @@ def test_cli_make_splits_refuses_unless_allowed_and_then_the_card_records_it(tmp
 
 
 @pytest.mark.parametrize("how", ["env", "splits_dir"])
-def test_a_folder_shadowing_a_shipped_split_is_refused_unless_allowed(tmp_path: Path, monkeypatch, how) -> None:
+def test_a_folder_shadowing_a_shipped_split_is_refused_unless_allowed(
+    tmp_path: Path, monkeypatch, how
+) -> None:
     out = _undeclared_shadow(tmp_path / "splits")
     kwargs = {}
     if how == "env":
@@ -123,9 +147,17 @@ def test_a_folder_shadowing_a_shipped_split_is_refused_unless_allowed(tmp_path: 
 def _perfect(truth: GroundTruth, split: str) -> Submission:
     rows = np.flatnonzero(truth.split == split)
     traj = np.repeat(truth.future[rows][:, None], 6, axis=1)
-    return Submission.from_arrays(truth.scenario_id[rows], truth.track_id[rows], traj, np.full((len(rows), 6), 1 / 6),
-                                  dataset=truth.dataset, setting=truth.setting, split=split, method="perfect",
-                                  manifest_sha256=truth.manifest_sha256)
+    return Submission.from_arrays(
+        truth.scenario_id[rows],
+        truth.track_id[rows],
+        traj,
+        np.full((len(rows), 6), 1 / 6),
+        dataset=truth.dataset,
+        setting=truth.setting,
+        split=split,
+        method="perfect",
+        manifest_sha256=truth.manifest_sha256,
+    )
 
 
 def test_a_shadowed_split_is_recorded_in_results_and_entries_and_refused_by_validate(
@@ -144,7 +176,9 @@ def test_a_shadowed_split_is_recorded_in_results_and_entries_and_refused_by_vali
     with pytest.raises(ManifestError, match="pose as the frozen benchmark"):
         evaluate(subs, setting=SETTING, db=db, config=EvalConfig(n_bootstrap=0))
     with pytest.warns(ShadowedSplitWarning):
-        result = evaluate(subs, setting=SETTING, db=db, config=EvalConfig(n_bootstrap=0), allow_shadowing=True)
+        result = evaluate(
+            subs, setting=SETTING, db=db, config=EvalConfig(n_bootstrap=0), allow_shadowing=True
+        )
     assert result.shadowed_split["shipped_sha256"] == shipped_entry(SHIPPED, SETTING, "1").sha256
     saved = EvalResult.load(result.save(tmp_path / "results.json"))
     assert saved.shadowed_split == result.shadowed_split and "SHADOWED SPLIT" in result.table()
@@ -161,8 +195,10 @@ def test_a_shadowed_split_is_recorded_in_results_and_entries_and_refused_by_vali
     with pytest.warns(ShadowedSplitWarning):
         entry = make_entry(result, command="longcomp evaluate ...")
     assert entry["shadowed_split"]["manifest_sha256"] == result.manifest_sha256
-    assert any("shadows the shipped longcomp-synth/closed_world/v1" in m
-               for m in validate_entry(entry, check_manifest=False))
+    assert any(
+        "shadows the shipped longcomp-synth/closed_world/v1" in m
+        for m in validate_entry(entry, check_manifest=False)
+    )
     board = tmp_path / "board"
     write_entry(entry, board)
     assert main(["leaderboard", "validate", str(board)]) == 1
@@ -174,14 +210,35 @@ def test_a_shadowed_split_is_recorded_in_results_and_entries_and_refused_by_vali
 def test_a_cache_claiming_a_shipped_split_with_another_manifest_is_refused(tmp_path: Path) -> None:
     from longcomp_bench.evaluation.groundtruth import ground_truth_from_arrays
 
-    table = pa.table({"scenario_id": ["a"], "track_id": pa.array([1], pa.int64()), "object_type": ["VEHICLE"],
-                      "split": ["test_unseen"], "c_e": ["VEHICLE/0"], "c_s": ["VEHICLE/0"], "kalman_2s": [1.0],
-                      "kalman_4s": [2.0], "kalman_6s": [3.0], "kalman_mean": [2.0], "difficulty_class": ["easy"]})
-    truth = ground_truth_from_arrays(table, "ab" * 32, np.zeros((1, 80, 2)), np.ones((1, 80), bool),
-                                     setting=SETTING, dataset=SHIPPED, version="1")
+    table = pa.table(
+        {
+            "scenario_id": ["a"],
+            "track_id": pa.array([1], pa.int64()),
+            "object_type": ["VEHICLE"],
+            "split": ["test_unseen"],
+            "c_e": ["VEHICLE/0"],
+            "c_s": ["VEHICLE/0"],
+            "kalman_2s": [1.0],
+            "kalman_4s": [2.0],
+            "kalman_6s": [3.0],
+            "kalman_mean": [2.0],
+            "difficulty_class": ["easy"],
+        }
+    )
+    truth = ground_truth_from_arrays(
+        table,
+        "ab" * 32,
+        np.zeros((1, 80, 2)),
+        np.ones((1, 80), bool),
+        setting=SETTING,
+        dataset=SHIPPED,
+        version="1",
+    )
     cache = truth.save(tmp_path / "gt.npz")
     sub = _perfect(truth, "test_unseen")
-    with pytest.raises(ManifestError, match=rf"ground-truth cache {cache} holds longcomp-synth closed_world v1"):
+    with pytest.raises(
+        ManifestError, match=rf"ground-truth cache {cache} holds longcomp-synth closed_world v1"
+    ):
         evaluate(sub, gt=cache, config=EvalConfig(n_bootstrap=0))
     with pytest.warns(ShadowedSplitWarning):
         assert evaluate(sub, gt=cache, config=EvalConfig(n_bootstrap=0), allow_shadowing=True).shadowed_split

@@ -16,8 +16,14 @@ SMALL_V2 = dataclasses.replace(SynthConfig.preset("v2"), batch_size=8)
 
 
 @functools.cache
-def scenarios(n: int = 24, seed: int = SEED, noise: bool = True, events: tuple[tuple[str, float], ...] = (),
-              layouts: tuple[float, ...] | None = None, generator: str = "v1") -> tuple[Scenario, ...]:
+def scenarios(
+    n: int = 24,
+    seed: int = SEED,
+    noise: bool = True,
+    events: tuple[tuple[str, float], ...] = (),
+    layouts: tuple[float, ...] | None = None,
+    generator: str = "v1",
+) -> tuple[Scenario, ...]:
     """``n`` scenarios of ``seed`` under the small-batch config of a generator version, optionally
     noise-free, with some event rates overridden and/or other layout weights."""
     base = SMALL if generator == "v1" else SMALL_V2

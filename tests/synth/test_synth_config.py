@@ -27,8 +27,9 @@ def test_womd_layout_defaults() -> None:
     rates = dataclasses.asdict(config.events)
     v2_only = ("queue_braking", "launch", "fast_turn", "fast_cyclist")
     assert set(v2_only) <= set(EVENT_TYPES)
-    assert all(0.0 < rates[name] <= 0.15 for name in EVENT_TYPES if name not in v2_only), \
+    assert all(0.0 < rates[name] <= 0.15 for name in EVENT_TYPES if name not in v2_only), (
         "long-tail events are rare by default"
+    )
     assert all(rates[name] == 0.0 for name in v2_only), "the default (v1) generator plants no v2 manoeuvre"
 
 

@@ -27,9 +27,12 @@ def files(root: Path) -> dict[str, bytes]:
 
 
 def test_identical_files_whatever_the_worker_count(tmp_path: Path) -> None:
-    one = write_synthetic_database(tmp_path / "one", 10, SEED, TINY, SequentialExecutor(progress=False), shard_size=4)
-    two = write_synthetic_database(tmp_path / "two", 10, SEED, TINY, ProcessExecutor(workers=2, progress=False),
-                                   shard_size=4)
+    one = write_synthetic_database(
+        tmp_path / "one", 10, SEED, TINY, SequentialExecutor(progress=False), shard_size=4
+    )
+    two = write_synthetic_database(
+        tmp_path / "two", 10, SEED, TINY, ProcessExecutor(workers=2, progress=False), shard_size=4
+    )
     a, b = files(one), files(two)
     assert a == b
     assert sum(name.endswith(".pkl") and "/sd_" in name for name in a) == 10
@@ -98,7 +101,9 @@ def test_cli_writes_a_database(tmp_path: Path, capsys: pytest.CaptureFixture[str
 @pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("LONGCOMP_SLOW") != "1", reason="2,000 scenarios; set LONGCOMP_SLOW=1")
 def test_two_thousand_scenarios_read_back_and_validate(tmp_path: Path) -> None:
-    out = write_synthetic_database(tmp_path / "big", 2000, 0, SynthConfig(), ProcessExecutor(workers=2, progress=False))
+    out = write_synthetic_database(
+        tmp_path / "big", 2000, 0, SynthConfig(), ProcessExecutor(workers=2, progress=False)
+    )
     db = read_database(out)
     assert len(db) == 2000 and len(set(db.scenario_ids)) == 2000
     for scenario in db:
@@ -107,8 +112,21 @@ def test_two_thousand_scenarios_read_back_and_validate(tmp_path: Path) -> None:
 
 def test_cli_generator_v2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cli_v2"
-    code = main(["synth", "--scenarios", "2", "--seed", "4", "--out", str(out), "--generator", "v2",
-                 "--shard-size", "64"])
+    code = main(
+        [
+            "synth",
+            "--scenarios",
+            "2",
+            "--seed",
+            "4",
+            "--out",
+            str(out),
+            "--generator",
+            "v2",
+            "--shard-size",
+            "64",
+        ]
+    )
     assert code == 0
     assert "generator v2" in capsys.readouterr().out.strip().splitlines()[-1]
     db = read_database(out)

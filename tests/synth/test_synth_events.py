@@ -14,7 +14,9 @@ from longcomp_bench.synth import EVENT_TYPES, SynthConfig
 JUNCTIONS = (0.5, 0.3, 0.2, 0.0, 0.0)  # layout weights: intersections and corridors only
 
 
-def planted(kind: str, n: int = 16, layouts: tuple[float, ...] | None = None) -> list[tuple[Scenario, dict, int]]:
+def planted(
+    kind: str, n: int = 16, layouts: tuple[float, ...] | None = None
+) -> list[tuple[Scenario, dict, int]]:
     """(scenario, event, track row) of every observed event of ``kind`` in forced-rate scenarios."""
     out = []
     for s in scenarios(n, noise=False, events=((kind, 1.0),), layouts=layouts):
@@ -58,7 +60,9 @@ def test_speeding() -> None:
 def test_hard_braking_is_observed() -> None:
     hits = planted("hard_braking")
     assert hits
-    assert any(np.diff(speed_of(s, row))[ev["start_step"]:ev["end_step"]].min() / 0.1 < -5.0 for s, ev, row in hits)
+    assert any(
+        np.diff(speed_of(s, row))[ev["start_step"] : ev["end_step"]].min() / 0.1 < -5.0 for s, ev, row in hits
+    )
 
 
 def test_u_turns_reverse_the_heading() -> None:
@@ -111,7 +115,11 @@ def test_red_light_runners_cross_on_red() -> None:
         stop = np.array([light.stop_point[:2] for light in s.traffic_lights])
         k = int(np.argmin(np.linalg.norm(stop - p, axis=1)))
         assert np.linalg.norm(stop[k] - p) < 10.0
-        states = {light.states[t] for light in s.traffic_lights if np.linalg.norm(light.stop_point[:2] - stop[k]) < 0.5}
+        states = {
+            light.states[t]
+            for light in s.traffic_lights
+            if np.linalg.norm(light.stop_point[:2] - stop[k]) < 0.5
+        }
         assert states & {"LANE_STATE_STOP", "LANE_STATE_ARROW_STOP"}
     assert checked
 
@@ -181,7 +189,9 @@ def test_pedestrian_events(kind: str) -> None:
 
 
 # ----- generator v2 manoeuvres ------------------------------------------------------------------
-def planted_v2(kind: str, n: int = 16, layouts: tuple[float, ...] | None = None) -> list[tuple[Scenario, dict, int]]:
+def planted_v2(
+    kind: str, n: int = 16, layouts: tuple[float, ...] | None = None
+) -> list[tuple[Scenario, dict, int]]:
     """(scenario, event, track row) of every v2 manoeuvre of ``kind`` observed at its start step,
     in noise-free v2 scenarios with that manoeuvre forced."""
     out = []
@@ -229,7 +239,9 @@ def test_launches_pull_away_hard_from_a_stop() -> None:
     for s, ev, row in hits:
         speed = speed_of(s, row)
         assert speed[max(ev["start_step"] - 1, 0)] < 1.0, "a launcher waits until its launch step"
-        launched += int(window_accel(s, ev, row).max(initial=0.0) > 3.0 and speed[ev["start_step"]:].max() > 8.0)
+        launched += int(
+            window_accel(s, ev, row).max(initial=0.0) > 3.0 and speed[ev["start_step"] :].max() > 8.0
+        )
     assert launched >= 0.5 * len(hits), f"{launched} of {len(hits)} launchers pulled away hard"
 
 
@@ -247,8 +259,10 @@ def test_fast_turns_turn_at_speed() -> None:
     fast = 0
     for s, ev, row in hits:
         a, b = max(ev["start_step"] - 10, 0), min(ev["start_step"] + 30, s.num_steps - 1)
-        steps = np.flatnonzero(s.tracks.valid[row, a:b + 1]) + a
-        turned = abs(wrap(s.tracks.heading[row, steps[-1]] - s.tracks.heading[row, steps[0]])) > np.radians(30)
+        steps = np.flatnonzero(s.tracks.valid[row, a : b + 1]) + a
+        turned = abs(wrap(s.tracks.heading[row, steps[-1]] - s.tracks.heading[row, steps[0]])) > np.radians(
+            30
+        )
         # Ordinary drivers corner at up to about 2-2.5 m/s^2 (99th percentile of v1 vehicles).
         fast += int(turned and peak_lateral_accel(s, row, a, b) > 3.5)
     assert fast >= 0.6 * len(hits), f"{fast} of {len(hits)} fast turners cornered hard"

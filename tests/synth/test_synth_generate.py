@@ -48,11 +48,13 @@ def test_tracks_to_predict_are_chosen_the_womd_way() -> None:
         assert np.unique(ttp).size == ttp.size
         valid = s.tracks.valid
         assert valid[ttp, s.current_time_index].all()
-        assert (valid[ttp, s.current_time_index + 1:].sum(axis=1) >= 40).all()
+        assert (valid[ttp, s.current_time_index + 1 :].sum(axis=1) >= 40).all()
         assert set(s.tracks_to_predict_difficulty.tolist()) <= {1, 2}
         xy = s.tracks.position[..., :2]
-        disp = np.where(valid, np.linalg.norm(xy - xy[:, s.current_time_index][:, None], axis=-1), 0).max(axis=1)
-        cand = valid[:, s.current_time_index] & (valid[:, s.current_time_index + 1:].sum(axis=1) >= 40)
+        disp = np.where(valid, np.linalg.norm(xy - xy[:, s.current_time_index][:, None], axis=-1), 0).max(
+            axis=1
+        )
+        cand = valid[:, s.current_time_index] & (valid[:, s.current_time_index + 1 :].sum(axis=1) >= 40)
         chosen_moving.append((disp[ttp] > 2.0).mean())
         all_moving.append((disp[cand] > 2.0).mean())
         assert len(s.objects_of_interest) in (0, 2)
@@ -65,7 +67,11 @@ def test_type_mix_sizes_and_speed_limits() -> None:
     assert {"VEHICLE", "PEDESTRIAN", "CYCLIST"} <= set(types)
     for s in scenarios():
         tr = s.tracks
-        for kind, (lo, hi) in {"VEHICLE": (3.4, 13.0), "PEDESTRIAN": (0.3, 1.5), "CYCLIST": (1.3, 2.3)}.items():
+        for kind, (lo, hi) in {
+            "VEHICLE": (3.4, 13.0),
+            "PEDESTRIAN": (0.3, 1.5),
+            "CYCLIST": (1.3, 2.3),
+        }.items():
             rows = tr.object_types == kind
             if rows.any():
                 length = tr.size[rows, :, 0][tr.valid[rows]]

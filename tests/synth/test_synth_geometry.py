@@ -62,11 +62,11 @@ def test_ragged_helpers_match_per_polyline_references(lengths: list[int], seed: 
     radius = int(3 * sigma) + 1
     for c, part in enumerate(parts):
         ref = gaussian_filter1d(part, sigma, axis=0, mode="nearest", truncate=radius / sigma)
-        assert np.allclose(smooth[offsets[c]:offsets[c + 1]], ref, atol=1e-9)
+        assert np.allclose(smooth[offsets[c] : offsets[c + 1]], ref, atol=1e-9)
     even, new_off, cum, step = resample_ragged(flat, offsets, 0.5)
     for c, part in enumerate(parts):
         one, _ = resample_many(part[None], 0.5)
-        assert np.allclose(even[new_off[c]:new_off[c + 1]], one, atol=1e-9)
-        assert np.allclose(cum[offsets[c]:offsets[c + 1]], arc_length(part))
+        assert np.allclose(even[new_off[c] : new_off[c + 1]], one, atol=1e-9)
+        assert np.allclose(cum[offsets[c] : offsets[c + 1]], arc_length(part))
         gaps = np.linalg.norm(np.diff(one, axis=0), axis=1)
         assert gaps.max() <= step[c] + 1e-9

@@ -40,14 +40,19 @@ def test_lane_graph_is_consistent(layout: str) -> None:
                 assert np.allclose(lane.polyline[-1], lanes[nxt].polyline[0], atol=1e-6)
             for prv in lane.entry_lanes:
                 assert lane.id in lanes[prv].exit_lanes
-            for side, other_side in (("left_neighbors", "right_neighbors"), ("right_neighbors", "left_neighbors")):
+            for side, other_side in (
+                ("left_neighbors", "right_neighbors"),
+                ("right_neighbors", "left_neighbors"),
+            ):
                 for nb in getattr(lane, side):
                     other = lanes[nb.feature_id]
                     assert lane.id in [n.feature_id for n in getattr(other, other_side)]
                     assert nb.self_end_index == lane.polyline.shape[0] - 1
                     assert nb.neighbor_end_index == other.polyline.shape[0] - 1
                     # Same direction, side by side.
-                    dh = wrap_angle(polyline_headings(lane.polyline[:, :2]) - polyline_headings(other.polyline[:, :2]))
+                    dh = wrap_angle(
+                        polyline_headings(lane.polyline[:, :2]) - polyline_headings(other.polyline[:, :2])
+                    )
                     assert np.abs(dh).max() < np.radians(20)
                     gap = np.linalg.norm(lane.polyline[:, :2] - other.polyline[:, :2], axis=1)
                     assert 1.0 < gap.min() and gap.max() < 4.5
@@ -132,7 +137,11 @@ def test_polygons_and_road_lines() -> None:
                 polygons += 1
             kinds_seen |= {p.kind for p in feats.road_lines} | {p.kind for p in feats.road_edges}
     assert polygons > 0
-    assert {"ROAD_LINE_BROKEN_SINGLE_WHITE", "ROAD_LINE_SOLID_DOUBLE_YELLOW", "ROAD_EDGE_BOUNDARY"} <= kinds_seen
+    assert {
+        "ROAD_LINE_BROKEN_SINGLE_WHITE",
+        "ROAD_LINE_SOLID_DOUBLE_YELLOW",
+        "ROAD_EDGE_BOUNDARY",
+    } <= kinds_seen
 
 
 def test_global_frame_is_rotated_and_translated() -> None:
@@ -144,4 +153,6 @@ def test_global_frame_is_rotated_and_translated() -> None:
     back = smap.to_global(local)
     assert np.allclose(back, feats.lanes[0].polyline[:, :2])
     # Distances are preserved by the transform.
-    assert np.allclose(np.linalg.norm(np.diff(back, axis=0), axis=1), np.linalg.norm(np.diff(local, axis=0), axis=1))
+    assert np.allclose(
+        np.linalg.norm(np.diff(back, axis=0), axis=1), np.linalg.norm(np.diff(local, axis=0), axis=1)
+    )

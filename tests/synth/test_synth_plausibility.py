@@ -68,7 +68,9 @@ def test_headings_follow_velocity() -> None:
             diffs.append(np.abs(wrap(tr.heading - vel_dir))[moving])
         d = np.degrees(np.concatenate(diffs))
         assert d.size > 1000
-        assert np.mean(d < limit_deg) > share, f"noise={noise}: {np.quantile(d, 0.99):.1f} deg at the 99th percentile"
+        assert np.mean(d < limit_deg) > share, (
+            f"noise={noise}: {np.quantile(d, 0.99):.1f} deg at the 99th percentile"
+        )
 
 
 def test_moving_vehicles_stay_within_lane_bounds() -> None:
@@ -97,7 +99,9 @@ def test_moving_vehicles_stay_within_lane_bounds() -> None:
             inside += int((dist < 2.6).sum())
             total += dist.size
     assert total > 1000
-    assert inside / total > 0.995, f"{total - inside} of {total} moving-vehicle positions are outside every lane"
+    assert inside / total > 0.995, (
+        f"{total - inside} of {total} moving-vehicle positions are outside every lane"
+    )
 
 
 def test_parked_vehicles_do_not_move_and_pedestrians_walk() -> None:

@@ -28,14 +28,50 @@ V2_MEDIUM_BAND = (0.09, 0.25)
 # v1 pinned: (scenario id, tracks, tracks_to_predict, event types, lanes, sum of x and of y of the
 # valid positions relative to the SDC at the current step, sum of |velocity|, sum of headings).
 V1_PIN = (
-    ("74d0f222487c7933", 28, (0, 1, 4, 7, 9, 10, 12, 13), (), 148,
-     7041.0474320016465, 32348.85419019885, 7042.4518825334435, 848.9892216902201),
-    ("1f74523a74afc826", 61, (3, 5, 15, 16, 27, 28, 45, 55), (), 102,
-     92070.70908826808, 93030.90762423165, 32449.926906881185, -259.35937367387766),
-    ("39af40f576a81a3f", 48, (6, 15, 16, 21, 25, 37, 38, 43), (), 80,
-     -62365.7845312686, 10782.346941634694, 6973.175575383521, 3073.9022723903727),
-    ("b1320e1980c23b7c", 97, (6, 16, 18, 24, 27, 29, 70, 90), ("cut_in",), 78,
-     -110328.32825542023, 167592.1312154203, 28905.51608866547, 1264.3227478580113),
+    (
+        "74d0f222487c7933",
+        28,
+        (0, 1, 4, 7, 9, 10, 12, 13),
+        (),
+        148,
+        7041.0474320016465,
+        32348.85419019885,
+        7042.4518825334435,
+        848.9892216902201,
+    ),
+    (
+        "1f74523a74afc826",
+        61,
+        (3, 5, 15, 16, 27, 28, 45, 55),
+        (),
+        102,
+        92070.70908826808,
+        93030.90762423165,
+        32449.926906881185,
+        -259.35937367387766,
+    ),
+    (
+        "39af40f576a81a3f",
+        48,
+        (6, 15, 16, 21, 25, 37, 38, 43),
+        (),
+        80,
+        -62365.7845312686,
+        10782.346941634694,
+        6973.175575383521,
+        3073.9022723903727,
+    ),
+    (
+        "b1320e1980c23b7c",
+        97,
+        (6, 16, 18, 24, 27, 29, 70, 90),
+        ("cut_in",),
+        78,
+        -110328.32825542023,
+        167592.1312154203,
+        28905.51608866547,
+        1264.3227478580113,
+    ),
 )
 
 
@@ -49,8 +85,13 @@ def focal_classes(scenarios_: tuple[Scenario, ...]) -> collections.Counter:
         rows = s.tracks_to_predict
         xy = s.tracks.position[rows, :, :2]
         valid = s.tracks.valid[rows]
-        kalman = kalman_difficulty(xy[:, start:cur + 1], valid[:, start:cur + 1], xy[:, cur + 1:], valid[:, cur + 1:],
-                                   horizons=config.kalman_horizons)
+        kalman = kalman_difficulty(
+            xy[:, start : cur + 1],
+            valid[:, start : cur + 1],
+            xy[:, cur + 1 :],
+            valid[:, cur + 1 :],
+            horizons=config.kalman_horizons,
+        )
         counts.update(difficulty_class(kalman, config.difficulty_thresholds).tolist())
     return counts
 
@@ -59,12 +100,21 @@ def test_v1_output_is_pinned() -> None:
     # The default generator must not move: the frozen longcomp-synth v1 benchmark is regenerated
     # from it. Tolerances allow last-bit rounding only (1e-5 m over ~10^4 positions).
     for s, (sid, n, ttp, kinds, lanes, sx, sy, sv, sh) in zip(generate(4, seed=0), V1_PIN):
-        assert (s.scenario_id, s.tracks.num_tracks, tuple(s.tracks_to_predict.tolist()), len(s.map.lanes)) == (
-            sid, n, ttp, lanes)
+        assert (
+            s.scenario_id,
+            s.tracks.num_tracks,
+            tuple(s.tracks_to_predict.tolist()),
+            len(s.map.lanes),
+        ) == (sid, n, ttp, lanes)
         assert tuple(sorted(e["type"] for e in s.extra_metadata["synth_events"])) == kinds
         v = s.tracks.valid
         rel = s.tracks.position[..., :2] - s.tracks.position[s.sdc_index, s.current_time_index, :2]
-        got = (rel[..., 0][v].sum(), rel[..., 1][v].sum(), np.abs(s.tracks.velocity[v]).sum(), s.tracks.heading[v].sum())
+        got = (
+            rel[..., 0][v].sum(),
+            rel[..., 1][v].sum(),
+            np.abs(s.tracks.velocity[v]).sum(),
+            s.tracks.heading[v].sum(),
+        )
         np.testing.assert_allclose(got, (sx, sy, sv, sh), rtol=1e-10, atol=1e-6)
         assert s.version == "v1.0"
 
@@ -89,7 +139,9 @@ def test_v2_hard_agents_come_from_several_manoeuvres() -> None:
         rows = s.tracks_to_predict
         xy, valid = s.tracks.position[rows, :, :2], s.tracks.valid[rows]
         start = cur + 1 - config.history_steps
-        kalman = kalman_difficulty(xy[:, start:cur + 1], valid[:, start:cur + 1], xy[:, cur + 1:], valid[:, cur + 1:])
+        kalman = kalman_difficulty(
+            xy[:, start : cur + 1], valid[:, start : cur + 1], xy[:, cur + 1 :], valid[:, cur + 1 :]
+        )
         hard = set(rows[difficulty_class(kalman) == "hard"].tolist())
         for ev in s.extra_metadata["synth_events"]:
             row = s.tracks.index_of(ev["track_ids"][0])
@@ -97,7 +149,9 @@ def test_v2_hard_agents_come_from_several_manoeuvres() -> None:
                 by_event[ev["type"]] += 1
                 hard.discard(row)
     assert len(by_event) >= 3, by_event
-    assert max(by_event.values()) < 0.7 * sum(by_event.values()), f"hard agents concentrated in one event: {by_event}"
+    assert max(by_event.values()) < 0.7 * sum(by_event.values()), (
+        f"hard agents concentrated in one event: {by_event}"
+    )
 
 
 def test_v2_scenarios_are_valid_and_named_v2() -> None:
@@ -128,9 +182,12 @@ def test_v2_does_not_depend_on_blocks_or_shards() -> None:
 
 def test_v2_database_is_identical_with_one_or_two_workers(tmp_path: Path) -> None:
     tiny = dataclasses.replace(SMALL_V2, batch_size=4)
-    one = write_synthetic_database(tmp_path / "one", 10, SEED, tiny, SequentialExecutor(progress=False), shard_size=4)
-    two = write_synthetic_database(tmp_path / "two", 10, SEED, tiny, ProcessExecutor(workers=2, progress=False),
-                                   shard_size=4)
+    one = write_synthetic_database(
+        tmp_path / "one", 10, SEED, tiny, SequentialExecutor(progress=False), shard_size=4
+    )
+    two = write_synthetic_database(
+        tmp_path / "two", 10, SEED, tiny, ProcessExecutor(workers=2, progress=False), shard_size=4
+    )
     files = {p.relative_to(one): p.read_bytes() for p in sorted(one.rglob("*")) if p.is_file()}
     assert files == {p.relative_to(two): p.read_bytes() for p in sorted(two.rglob("*")) if p.is_file()}
     assert database_fingerprint(one) == database_fingerprint(two)

@@ -48,8 +48,10 @@ def _contexts(n_per_type: int = 120, k: int = 4) -> ContextTable:
 
 
 def _scenarios(contexts: ContextTable) -> dict:
-    return {sid: make_scene(sid, contexts.track_id[contexts.scenario_id == sid].tolist(), seed=i)
-            for i, sid in enumerate(sorted(set(contexts.scenario_id.tolist())))}
+    return {
+        sid: make_scene(sid, contexts.track_id[contexts.scenario_id == sid].tolist(), seed=i)
+        for i, sid in enumerate(sorted(set(contexts.scenario_id.tolist())))
+    }
 
 
 def _assert_png(path: Path) -> None:
@@ -73,7 +75,9 @@ def test_umap_is_used_when_installed_and_required_when_asked(monkeypatch: pytest
     calls = {}
 
     class FakeUMAP:
-        def __init__(self, n_components: int, n_neighbors: int, min_dist: float, random_state: int, n_jobs: int):
+        def __init__(
+            self, n_components: int, n_neighbors: int, min_dist: float, random_state: int, n_jobs: int
+        ):
             calls.update(n_components=n_components, random_state=random_state, n_neighbors=n_neighbors)
 
         def fit_transform(self, z: np.ndarray) -> np.ndarray:
@@ -113,7 +117,9 @@ def test_example_selection_varies_the_paired_context() -> None:
             assert len(rows) == 4 and np.unique(rows).size == 4
             assert (fixed[rows] == group.fixed_label).all()
             assert np.unique(paired[rows]).size == 4  # every example has a different paired context
-    assert select_cluster_examples(contexts, "ego", seed=0) == select_cluster_examples(contexts, "ego", seed=0)
+    assert select_cluster_examples(contexts, "ego", seed=0) == select_cluster_examples(
+        contexts, "ego", seed=0
+    )
 
 
 def test_example_grid_figure(tmp_path: Path) -> None:
@@ -129,8 +135,11 @@ def test_write_context_figures_from_a_parquet(tmp_path: Path, monkeypatch: pytes
     contexts = _contexts(n_per_type=40)
     write_contexts(contexts, tmp_path / "ctx")
     written = write_context_figures(tmp_path / "ctx", tmp_path / "figs", _scenarios(contexts))
-    assert [p.name for p in written] == [viz_contexts.LATENT_FIGURE, viz_contexts.COOCCURRENCE_FIGURE,
-                                         viz_contexts.EXAMPLES_FIGURE]
+    assert [p.name for p in written] == [
+        viz_contexts.LATENT_FIGURE,
+        viz_contexts.COOCCURRENCE_FIGURE,
+        viz_contexts.EXAMPLES_FIGURE,
+    ]
     for path in written:
         _assert_png(path)
     assert len(write_context_figures(contexts, tmp_path / "figs2")) == 2  # no scenarios: no example grid

@@ -27,10 +27,21 @@ from longcomp_bench.synth import generate
 from longcomp_bench.viz.report import AGENTS_PER_GROUP, WORST_GROUPS, worst_compositions
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-logging=stderr", "--v=0")
-needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
+FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--enable-logging=stderr",
+    "--v=0",
+)
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)"
+)
 
 
 @pytest.fixture(scope="module")
@@ -47,29 +58,71 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict:
     k_e, k_s = rng.integers(0, 3, n), rng.integers(0, 3, n)
     split = np.where((k_e == 2) & (k_s == 1), "test_unseen", "test_seen")
     kalman = rng.uniform(0, 90, n)
-    manifest = pa.table({
-        "scenario_id": [s.scenario_id for s, _ in rows],
-        "track_id": pa.array([track_id_to_int(str(s.tracks.ids[r])) for s, r in rows], pa.int64()),
-        "object_type": types.tolist(), "split": split.tolist(),
-        "c_e": np.char.add(np.char.add(types, "/"), k_e.astype(str)).tolist(),
-        "c_s": np.char.add(np.char.add(types, "/"), k_s.astype(str)).tolist(),
-        "kalman_2s": kalman / 4, "kalman_4s": kalman / 2, "kalman_6s": kalman, "kalman_mean": kalman / 2,
-        "difficulty_class": np.where(kalman < 30, "easy", np.where(kalman < 60, "medium", "hard")).tolist(),
-    })
+    manifest = pa.table(
+        {
+            "scenario_id": [s.scenario_id for s, _ in rows],
+            "track_id": pa.array([track_id_to_int(str(s.tracks.ids[r])) for s, r in rows], pa.int64()),
+            "object_type": types.tolist(),
+            "split": split.tolist(),
+            "c_e": np.char.add(np.char.add(types, "/"), k_e.astype(str)).tolist(),
+            "c_s": np.char.add(np.char.add(types, "/"), k_s.astype(str)).tolist(),
+            "kalman_2s": kalman / 4,
+            "kalman_4s": kalman / 2,
+            "kalman_6s": kalman,
+            "kalman_mean": kalman / 2,
+            "difficulty_class": np.where(
+                kalman < 30, "easy", np.where(kalman < 60, "medium", "hard")
+            ).tolist(),
+        }
+    )
     pq.write_table(manifest, root / "m.parquet")
     sha = file_sha256(root / "m.parquet")
     paths = []
     for name in ("test_seen", "test_unseen"):
         rows_of = split == name
-        paths.append(KalmanBaseline().predict(db, manifest.column("scenario_id").to_numpy(zero_copy_only=False)[rows_of],
-                                              manifest.column("track_id").to_numpy()[rows_of]).write(
-            root / f"{name}.npz", dataset="longcomp-synth", setting="closed_world", split=name, method="kalman",
-            manifest_sha256=sha))
-    code = main(["evaluate", *map(str, paths), "--setting", "closed_world", "--manifest", str(root / "m.parquet"),
-                 "--db", str(db), "--out", str(root / "r.json"), "--bootstrap", "50", "--report", str(root / "report")])
+        paths.append(
+            KalmanBaseline()
+            .predict(
+                db,
+                manifest.column("scenario_id").to_numpy(zero_copy_only=False)[rows_of],
+                manifest.column("track_id").to_numpy()[rows_of],
+            )
+            .write(
+                root / f"{name}.npz",
+                dataset="longcomp-synth",
+                setting="closed_world",
+                split=name,
+                method="kalman",
+                manifest_sha256=sha,
+            )
+        )
+    code = main(
+        [
+            "evaluate",
+            *map(str, paths),
+            "--setting",
+            "closed_world",
+            "--manifest",
+            str(root / "m.parquet"),
+            "--db",
+            str(db),
+            "--out",
+            str(root / "r.json"),
+            "--bootstrap",
+            "50",
+            "--report",
+            str(root / "report"),
+        ]
+    )
     assert code == 0
-    return {"root": root, "db": db, "manifest": manifest, "paths": paths, "page": root / "report" / "report.html",
-            "result": EvalResult.load(root / "r.json")}
+    return {
+        "root": root,
+        "db": db,
+        "manifest": manifest,
+        "paths": paths,
+        "page": root / "report" / "report.html",
+        "result": EvalResult.load(root / "r.json"),
+    }
 
 
 class Page(HTMLParser):
@@ -131,8 +184,12 @@ def test_headline_groups_and_compositions_show_the_results_numbers(world) -> Non
             lo, hi = s.ci[m]
             assert f"{s.headline[m]:.3f} [{lo:.3f}, {hi:.3f}]" in page.cells
     assert f"{100 * result.comparison.gap:+.1f}%" in world["page"].read_text(encoding="utf-8")
-    bars = Counter((a["data-group"], a["data-split"]) for t, a in page.tags if t == "rect" and a.get("class") == "bar")
-    expected = Counter((g, s.split) for s in result.splits.values() for g in (*s.by_difficulty, *s.by_object_type))
+    bars = Counter(
+        (a["data-group"], a["data-split"]) for t, a in page.tags if t == "rect" and a.get("class") == "bar"
+    )
+    expected = Counter(
+        (g, s.split) for s in result.splits.values() for g in (*s.by_difficulty, *s.by_object_type)
+    )
     assert bars == expected
     heat = [t for t in page.titles if t.count("|") == 1 and "· n = " in t]
     compositions = {(k, s.split): st.n for s in result.splits.values() for k, st in s.by_composition.items()}
@@ -157,12 +214,17 @@ def test_the_drawn_agents_are_the_worst_of_the_worst_compositions(world) -> None
     figures = [a for t, a in page.tags if t == "figure" and a.get("class") == "worst"]
     captions = [a["alt"] for t, a in page.tags if t == "img" and "alt" in a]
     db, manifest = read_database(world["db"]), world["manifest"]
-    cols = {c: manifest.column(c).to_numpy(zero_copy_only=False).astype(str) for c in ("scenario_id", "split", "c_e", "c_s")}
+    cols = {
+        c: manifest.column(c).to_numpy(zero_copy_only=False).astype(str)
+        for c in ("scenario_id", "split", "c_e", "c_s")
+    }
     tid_all = manifest.column("track_id").to_numpy()
     expected_captions = []
     for split, path in zip(("test_seen", "test_unseen"), world["paths"]):
         sub = np.load(path)
-        keys = {(s, int(t)): i for i, (s, t) in enumerate(zip(sub["scenario_id"].astype(str), sub["track_id"]))}
+        keys = {
+            (s, int(t)): i for i, (s, t) in enumerate(zip(sub["scenario_id"].astype(str), sub["track_id"]))
+        }
         for composition, _, _ in worst_compositions(result.splits[split], "brier_min_fde", 10, WORST_GROUPS):
             c_e, c_s = composition.split("|")
             rows = np.flatnonzero((cols["split"] == split) & (cols["c_e"] == c_e) & (cols["c_s"] == c_s))
@@ -176,13 +238,17 @@ def test_the_drawn_agents_are_the_worst_of_the_worst_compositions(world) -> None
                     continue
                 future = np.nan_to_num(scenario.tracks.position[row, now + 1 : now + 81, :2])
                 i = keys[(cols["scenario_id"][r], int(tid_all[r]))]
-                scored.append((-_brier_min_fde(sub["trajectories"][i], sub["probabilities"][i], future, valid), r))
+                scored.append(
+                    (-_brier_min_fde(sub["trajectories"][i], sub["probabilities"][i], future, valid), r)
+                )
             for value, r in sorted(scored)[:AGENTS_PER_GROUP]:
                 title = "Seen" if split == "test_seen" else "Unseen"
-                expected_captions.append(f"{title}, composition {c_e} | {c_s}: scenario {cols['scenario_id'][r]}, "
-                                         f"track {tid_all[r]}, Brier-minFDE6 {-value:.2f} m")
+                expected_captions.append(
+                    f"{title}, composition {c_e} | {c_s}: scenario {cols['scenario_id'][r]}, "
+                    f"track {tid_all[r]}, Brier-minFDE6 {-value:.2f} m"
+                )
     assert expected_captions and len(figures) == len(expected_captions)
-    assert captions[-len(expected_captions):] == expected_captions
+    assert captions[-len(expected_captions) :] == expected_captions
 
 
 def test_without_a_database_the_page_says_how_to_get_the_drawings(world, tmp_path: Path) -> None:
@@ -193,8 +259,13 @@ def test_without_a_database_the_page_says_how_to_get_the_drawings(world, tmp_pat
 
 
 def _chromium(args: list[str], profile: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *args], capture_output=True, text=True,
-                          timeout=120, check=False)
+    return subprocess.run(
+        [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
 
 
 def _console_errors(stderr: str) -> list[str]:
@@ -209,10 +280,16 @@ def test_the_page_in_headless_chromium(world, tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr[-2000:]
     assert _console_errors(done.stderr) == []
     dom = done.stdout
-    for title in ("Seen vs Unseen", "By difficulty class and object type", "Per composition", "Where it fails"):
+    for title in (
+        "Seen vs Unseen",
+        "By difficulty class and object type",
+        "Per composition",
+        "Where it fails",
+    ):
         assert f"<h2>{title}</h2>" in dom
-    assert dom.count('class="worst"') == len([a for t, a in _parse(world["page"]).tags
-                                               if t == "figure" and a.get("class") == "worst"])
+    assert dom.count('class="worst"') == len(
+        [a for t, a in _parse(world["page"]).tags if t == "figure" and a.get("class") == "worst"]
+    )
     shot = tmp_path / "page.png"
     done = _chromium([f"--screenshot={shot}", "--window-size=1280,2400", url], tmp_path / "profile")
     assert done.returncode == 0, done.stderr[-2000:]

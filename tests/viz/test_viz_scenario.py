@@ -29,13 +29,18 @@ def test_focal_is_a_large_open_circle_at_the_current_position() -> None:
     marker = _focal_marker(ax)
     np.testing.assert_allclose(marker.get_offsets()[0], scene.tracks.position[0, CURRENT, :2])
     assert marker.get_facecolors().size == 0 or marker.get_facecolors()[0][3] == 0  # open
-    others = [c for c in ax.collections if isinstance(c, PathCollection) and c.get_label() in
-              ("vehicle", "pedestrian", "cyclist")]
+    others = [
+        c
+        for c in ax.collections
+        if isinstance(c, PathCollection) and c.get_label() in ("vehicle", "pedestrian", "cyclist")
+    ]
     assert sum(len(c.get_offsets()) for c in others) == 3
     assert marker.get_sizes()[0] > 5 * max(c.get_sizes()[0] for c in others)
     # The view is centred on the focal agent.
     centre = scene.tracks.position[0, CURRENT, :2]
-    assert np.mean(ax.get_xlim()) == pytest.approx(centre[0]) and np.mean(ax.get_ylim()) == pytest.approx(centre[1])
+    assert np.mean(ax.get_xlim()) == pytest.approx(centre[0]) and np.mean(ax.get_ylim()) == pytest.approx(
+        centre[1]
+    )
 
 
 def test_map_elements_are_drawn() -> None:

@@ -31,13 +31,21 @@ def junction_map() -> MapFeatures:
         Lane("l2", "LANE_SURFACE_STREET", _line((2, -60), (2, 60))),
         Lane("l3", "LANE_SURFACE_STREET", _line((-2, 60), (-2, -60))),
     )
-    edges = tuple(Polyline(f"e{i}", "ROAD_EDGE_BOUNDARY", _line(a, b)) for i, (a, b) in enumerate(
-        [((-60, -5), (-5, -5)), ((5, -5), (60, -5)), ((-60, 5), (-5, 5)), ((5, 5), (60, 5))]))
-    lines = (Polyline("r0", "ROAD_LINE_SOLID_DOUBLE_YELLOW", _line((-60, 0), (-6, 0))),
-             Polyline("r1", "ROAD_LINE_BROKEN_SINGLE_WHITE", _line((6, 0), (60, 0))))
+    edges = tuple(
+        Polyline(f"e{i}", "ROAD_EDGE_BOUNDARY", _line(a, b))
+        for i, (a, b) in enumerate(
+            [((-60, -5), (-5, -5)), ((5, -5), (60, -5)), ((-60, 5), (-5, 5)), ((5, 5), (60, 5))]
+        )
+    )
+    lines = (
+        Polyline("r0", "ROAD_LINE_SOLID_DOUBLE_YELLOW", _line((-60, 0), (-6, 0))),
+        Polyline("r1", "ROAD_LINE_BROKEN_SINGLE_WHITE", _line((6, 0), (60, 0))),
+    )
     crosswalk = np.array([[-9.0, -5, 0], [-6, -5, 0], [-6, 5, 0], [-9, 5, 0]])
     return MapFeatures(
-        lanes=lanes, road_lines=lines, road_edges=edges,
+        lanes=lanes,
+        road_lines=lines,
+        road_edges=edges,
         stop_signs=(StopSign("s0", np.array([-7.0, -6.0, 0.0]), lanes=("l0",)),),
         crosswalks=(Polygon("c0", "CROSSWALK", crosswalk),),
         speed_bumps=(Polygon("b0", "SPEED_BUMP", crosswalk + np.array([30.0, 0, 0])),),
@@ -67,9 +75,17 @@ def make_scene(scenario_id: str, track_ids: list[int], seed: int = 0) -> Scenari
         size=np.tile(np.array([4.5, 2.0, 1.5]), (n, T, 1)),
         valid=valid,
     )
-    lights = (TrafficLight("l2", np.array([2.0, -6.0, 0.0]), np.array(["LANE_STATE_STOP"] * T)),
-              TrafficLight("l3", np.array([-2.0, 6.0, 0.0]), np.array(["LANE_STATE_GO"] * T)))
+    lights = (
+        TrafficLight("l2", np.array([2.0, -6.0, 0.0]), np.array(["LANE_STATE_STOP"] * T)),
+        TrafficLight("l3", np.array([-2.0, 6.0, 0.0]), np.array(["LANE_STATE_GO"] * T)),
+    )
     return Scenario(
-        scenario_id=scenario_id, dataset="test", timestamps=t, current_time_index=CURRENT, tracks=tracks,
-        map=junction_map(), traffic_lights=lights, tracks_to_predict=np.arange(min(n, 2), dtype=np.int64),
+        scenario_id=scenario_id,
+        dataset="test",
+        timestamps=t,
+        current_time_index=CURRENT,
+        tracks=tracks,
+        map=junction_map(),
+        traffic_lights=lights,
+        tracks_to_predict=np.arange(min(n, 2), dtype=np.int64),
     )

@@ -165,8 +165,11 @@ def _map_polylines(scenario: Scenario) -> tuple[list[np.ndarray], list[int]]:
     for sign in scenario.map.stop_signs:
         lines.append(np.asarray(sign.position, np.float64).reshape(1, -1)[:, :2])
         types.append(_MAP_TYPE_INDEX["STOP_SIGN"])
-    for kind, polygons in (("CROSSWALK", scenario.map.crosswalks), ("SPEED_BUMP", scenario.map.speed_bumps),
-                           ("DRIVEWAY", scenario.map.driveways)):
+    for kind, polygons in (
+        ("CROSSWALK", scenario.map.crosswalks),
+        ("SPEED_BUMP", scenario.map.speed_bumps),
+        ("DRIVEWAY", scenario.map.driveways),
+    ):
         for polygon in polygons:
             outline = polygon.polygon[:, :2]
             lines.append(np.concatenate([outline, outline[:1]], axis=0))  # closed outline
@@ -214,7 +217,9 @@ def map_pieces(scenario: Scenario, config: AgentCentricConfig = AgentCentricConf
     sampled = points[lo] + np.clip(frac, 0.0, 1.0)[:, None] * (points[hi] - points[lo])
 
     pieces_per_feature = -(-n_samples // p)
-    piece_of_sample = np.repeat(np.cumsum(pieces_per_feature) - pieces_per_feature, n_samples) + sample_rank // p
+    piece_of_sample = (
+        np.repeat(np.cumsum(pieces_per_feature) - pieces_per_feature, n_samples) + sample_rank // p
+    )
     slot = sample_rank % p
     n_pieces = int(pieces_per_feature.sum())
     out = np.zeros((n_pieces, p, 2))
@@ -261,8 +266,9 @@ class ScenarioSamples:
     track_id: Int64Array  # (F,)
 
 
-def scenario_samples(scenario: Scenario, track_ids: Int64Array,
-                     config: AgentCentricConfig = AgentCentricConfig()) -> ScenarioSamples:
+def scenario_samples(
+    scenario: Scenario, track_ids: Int64Array, config: AgentCentricConfig = AgentCentricConfig()
+) -> ScenarioSamples:
     """Cut the samples of the focal tracks ``track_ids`` (F,) out of one scenario, vectorized over them.
 
     Raises:
@@ -278,12 +284,15 @@ def scenario_samples(scenario: Scenario, track_ids: Int64Array,
     no_history = last[focal_rows] < 0
     if np.any(no_history):
         bad = int(track_ids[np.flatnonzero(no_history)[0]])
-        raise ManifestError(f"focal track {bad} of scenario {scenario.scenario_id!r} has no valid history step")
+        raise ManifestError(
+            f"focal track {bad} of scenario {scenario.scenario_id!r} has no valid history step"
+        )
     rows_all = np.arange(tracks.num_tracks)
     last_xy = xy[rows_all, np.maximum(last, 0)]  # (A, 2)
     f_last = last[focal_rows]
-    pose = np.concatenate([last_xy[focal_rows],
-                           tracks.heading[focal_rows, h_steps[f_last]][:, None].astype(np.float64)], axis=1)
+    pose = np.concatenate(
+        [last_xy[focal_rows], tracks.heading[focal_rows, h_steps[f_last]][:, None].astype(np.float64)], axis=1
+    )
     pose[:, 2] = np.nan_to_num(pose[:, 2])
 
     # Neighbours: the nearest other tracks with a valid history step, by their last valid position.
@@ -294,7 +303,9 @@ def scenario_samples(scenario: Scenario, track_ids: Int64Array,
     chosen = np.take_along_axis(dist, order, axis=1)
     neighbors = np.where(np.isfinite(chosen), order, -1)
     if neighbors.shape[1] < config.max_neighbors:
-        neighbors = np.pad(neighbors, ((0, 0), (0, config.max_neighbors - neighbors.shape[1])), constant_values=-1)
+        neighbors = np.pad(
+            neighbors, ((0, 0), (0, config.max_neighbors - neighbors.shape[1])), constant_values=-1
+        )
 
     # Map: pieces nearest to the point ahead of each focal agent.
     pieces_all = map_pieces(scenario, config)
@@ -320,8 +331,11 @@ def scenario_samples(scenario: Scenario, track_ids: Int64Array,
     future_xy = tracks.position[focal_rows][:, f_steps, :2].astype(np.float64)
     future_valid = tracks.valid[focal_rows][:, f_steps] & f_inside[None, :]
     future_local = to_local(future_xy, pose[:, :2], pose[:, 2])
-    future_vel = to_local(tracks.velocity[focal_rows][:, f_steps, :2].astype(np.float64),
-                          np.zeros((len(focal_rows), 2)), pose[:, 2])
+    future_vel = to_local(
+        tracks.velocity[focal_rows][:, f_steps, :2].astype(np.float64),
+        np.zeros((len(focal_rows), 2)),
+        pose[:, 2],
+    )
     future_local = np.where(future_valid[..., None], future_local, 0.0)
     future_vel = np.where(future_valid[..., None] & np.isfinite(future_vel), future_vel, 0.0)
 
@@ -331,8 +345,9 @@ def scenario_samples(scenario: Scenario, track_ids: Int64Array,
     return ScenarioSamples(
         origin=origin,
         track_xy=np.where(t_valid[..., None], xy[u] - origin, 0.0).astype(np.float32),
-        track_velocity=np.where(t_valid[..., None], np.nan_to_num(tracks.velocity[u][:, h_steps, :2]),
-                                0.0).astype(np.float32),
+        track_velocity=np.where(
+            t_valid[..., None], np.nan_to_num(tracks.velocity[u][:, h_steps, :2]), 0.0
+        ).astype(np.float32),
         track_heading=np.where(t_valid, np.nan_to_num(tracks.heading[u][:, h_steps]), 0.0).astype(np.float32),
         track_size=np.where(t_valid[..., None], np.nan_to_num(size), 0.0).astype(np.float32),
         track_type=agent_type_index(tracks.object_types[u]).astype(np.int8),
@@ -354,8 +369,9 @@ def scenario_samples(scenario: Scenario, track_ids: Int64Array,
     )
 
 
-def focal_windows(scenario: Scenario, track_ids: Int64Array) -> tuple[Float64Array, BoolArray,
-                                                                         Float64Array, BoolArray]:
+def focal_windows(
+    scenario: Scenario, track_ids: Int64Array
+) -> tuple[Float64Array, BoolArray, Float64Array, BoolArray]:
     """History and future positions (global frame) of focal tracks, for the Kalman difficulty.
 
     Returns:
@@ -364,8 +380,12 @@ def focal_windows(scenario: Scenario, track_ids: Int64Array) -> tuple[Float64Arr
     rows = track_rows(scenario, np.asarray(track_ids, np.int64))
     h_steps, h_inside, f_steps, f_inside = time_windows(scenario)
     tracks = scenario.tracks
-    return (tracks.position[rows][:, h_steps, :2], tracks.valid[rows][:, h_steps] & h_inside[None, :],
-            tracks.position[rows][:, f_steps, :2], tracks.valid[rows][:, f_steps] & f_inside[None, :])
+    return (
+        tracks.position[rows][:, h_steps, :2],
+        tracks.valid[rows][:, h_steps] & h_inside[None, :],
+        tracks.position[rows][:, f_steps, :2],
+        tracks.valid[rows][:, f_steps] & f_inside[None, :],
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -373,11 +393,30 @@ def focal_windows(scenario: Scenario, track_ids: Int64Array) -> tuple[Float64Arr
 # --------------------------------------------------------------------------------------------
 
 # Per-scenario arrays are concatenated per shard; sample arrays index into the concatenation.
-_TRACK_FIELDS: Final = ("track_xy", "track_velocity", "track_heading", "track_size", "track_type", "track_valid")
+_TRACK_FIELDS: Final = (
+    "track_xy",
+    "track_velocity",
+    "track_heading",
+    "track_size",
+    "track_type",
+    "track_valid",
+)
 _PIECE_FIELDS: Final = ("piece_xy", "piece_valid", "piece_type")
-_SAMPLE_FIELDS: Final = ("focal_track", "neighbors", "pieces", "pose", "future_xy", "future_velocity",
-                         "future_valid", "focal_type", "scenario_id", "track_id", "kalman", "latent",
-                         "scenario_index")
+_SAMPLE_FIELDS: Final = (
+    "focal_track",
+    "neighbors",
+    "pieces",
+    "pose",
+    "future_xy",
+    "future_velocity",
+    "future_valid",
+    "focal_type",
+    "scenario_id",
+    "track_id",
+    "kalman",
+    "latent",
+    "scenario_index",
+)
 
 
 @dataclass(frozen=True)
@@ -424,7 +463,9 @@ def _content_fingerprint(job: _ShardJob, source: ScenarioSource) -> tuple[str, l
     Scenarios of a database are pinned by their files (streamed); other sources by the arrays the
     cache reads (tracks, map polylines), so those scenarios are loaded here (and returned).
     """
-    fp = Fingerprint("agent-centric-shard", CACHE_FORMAT, job.config.to_dict()).add_text("job", job.fingerprint)
+    fp = Fingerprint("agent-centric-shard", CACHE_FORMAT, job.config.to_dict()).add_text(
+        "job", job.fingerprint
+    )
     path_of = getattr(source, "path_of", None)
     if path_of is not None:
         return fp.add_files(path_of(sid) for sid in job.scenario_ids).hexdigest(), None
@@ -432,9 +473,15 @@ def _content_fingerprint(job: _ShardJob, source: ScenarioSource) -> tuple[str, l
     for scenario in scenarios:
         tracks = scenario.tracks
         fp.add_json("scenario", [scenario.scenario_id, scenario.current_time_index, scenario.num_steps])
-        for name, array in (("ids", tracks.int_ids()), ("types", np.asarray(tracks.object_types).astype(str)),
-                            ("position", tracks.position), ("velocity", tracks.velocity),
-                            ("heading", tracks.heading), ("size", tracks.size), ("valid", tracks.valid)):
+        for name, array in (
+            ("ids", tracks.int_ids()),
+            ("types", np.asarray(tracks.object_types).astype(str)),
+            ("position", tracks.position),
+            ("velocity", tracks.velocity),
+            ("heading", tracks.heading),
+            ("size", tracks.size),
+            ("valid", tracks.valid),
+        ):
             fp.add_array(name, np.asarray(array))
         lines, types = _map_polylines(scenario)
         fp.add_array("map_types", np.asarray(types, dtype=np.int64))
@@ -473,14 +520,17 @@ def _write_shard(job: _ShardJob, scenarios: list[Scenario], target: Path) -> int
     arrays["scenario_origin"] = np.stack([r.origin for r in records]).astype(np.float64)
     arrays["focal_track"] = np.concatenate([r.focal_track + track_base[i] for i, r in enumerate(records)])
     arrays["neighbors"] = np.concatenate(
-        [np.where(r.neighbors >= 0, r.neighbors + track_base[i], -1) for i, r in enumerate(records)])
+        [np.where(r.neighbors >= 0, r.neighbors + track_base[i], -1) for i, r in enumerate(records)]
+    )
     arrays["pieces"] = np.concatenate(
-        [np.where(r.pieces >= 0, r.pieces + piece_base[i], -1) for i, r in enumerate(records)])
+        [np.where(r.pieces >= 0, r.pieces + piece_base[i], -1) for i, r in enumerate(records)]
+    )
     for name in ("pose", "future_xy", "future_velocity", "future_valid", "focal_type", "track_id"):
         arrays[name] = np.concatenate([getattr(r, name) for r in records])
     arrays["scenario_id"] = np.concatenate([r.scenario_id for r in records]).astype(str)
     arrays["scenario_index"] = np.concatenate(
-        [np.full(len(r.track_id), i, dtype=np.int32) for i, r in enumerate(records)])
+        [np.full(len(r.track_id), i, dtype=np.int32) for i, r in enumerate(records)]
+    )
     arrays["kalman"] = np.concatenate(kalman).astype(np.float32).reshape(-1, NUM_KALMAN)
     arrays["latent"] = np.concatenate(job.latent).astype(np.float32).reshape(-1, LATENT_DIM)
     arrays["focal_track"] = arrays["focal_track"].astype(np.int32)
@@ -504,8 +554,13 @@ def _write_shard(job: _ShardJob, scenarios: list[Scenario], target: Path) -> int
     return n
 
 
-def _fingerprint(scenario_ids: StrArray, track_ids: Int64Array, kalman: np.ndarray | None,
-                 latent: np.ndarray | None, config: AgentCentricConfig) -> str:
+def _fingerprint(
+    scenario_ids: StrArray,
+    track_ids: Int64Array,
+    kalman: np.ndarray | None,
+    latent: np.ndarray | None,
+    config: AgentCentricConfig,
+) -> str:
     digest = hashlib.sha256()
     digest.update(CACHE_FORMAT.encode())
     digest.update(json.dumps(config.to_dict(), sort_keys=True).encode())
@@ -577,18 +632,20 @@ def build_cache(
     jobs = []
     per = config.scenarios_per_shard
     for shard, start in enumerate(range(0, len(groups), per)):
-        block = groups[start:start + per]
-        jobs.append(_ShardJob(
-            index=shard,
-            out_dir=str(out),
-            source=source,
-            scenario_ids=tuple(g[0] for g in block),
-            track_ids=tuple(g[2] for g in block),
-            kalman=tuple(None if kalman is None else kalman[g[1]] for g in block),
-            latent=tuple(latent_all[g[1]] for g in block),
-            config=config,
-            fingerprint=f"{fingerprint}:{shard}",
-        ))
+        block = groups[start : start + per]
+        jobs.append(
+            _ShardJob(
+                index=shard,
+                out_dir=str(out),
+                source=source,
+                scenario_ids=tuple(g[0] for g in block),
+                track_ids=tuple(g[2] for g in block),
+                kalman=tuple(None if kalman is None else kalman[g[1]] for g in block),
+                latent=tuple(latent_all[g[1]] for g in block),
+                config=config,
+                fingerprint=f"{fingerprint}:{shard}",
+            )
+        )
     executor = executor or SequentialExecutor()
     counts = list(executor.map(_build_shard, jobs, desc=f"cache {out.name}"))
     meta = {
@@ -613,8 +670,15 @@ def build_cache(
 # --------------------------------------------------------------------------------------------
 
 
-def agent_features(xy: FloatArray, velocity: FloatArray, heading: FloatArray, size: FloatArray,
-                   type_index: np.ndarray, valid: BoolArray, pose: FloatArray) -> Float32Array:
+def agent_features(
+    xy: FloatArray,
+    velocity: FloatArray,
+    heading: FloatArray,
+    size: FloatArray,
+    type_index: np.ndarray,
+    valid: BoolArray,
+    pose: FloatArray,
+) -> Float32Array:
     """Per-step agent features in the focal frames, for a batch at once.
 
     Args:
@@ -639,14 +703,20 @@ def agent_features(xy: FloatArray, velocity: FloatArray, heading: FloatArray, si
     rel_heading = heading - pose[:, None, None, 2]
     type_onehot = np.eye(len(AGENT_TYPES), dtype=np.float64)[type_index]  # (B, A, 4)
     time_onehot = np.eye(t, dtype=np.float64)
-    features = np.concatenate([
-        local_xy, local_v, accel,
-        np.sin(rel_heading)[..., None], np.cos(rel_heading)[..., None],
-        size,
-        np.broadcast_to(type_onehot[:, :, None, :], (b, a, t, len(AGENT_TYPES))),
-        np.broadcast_to(time_onehot, (b, a, t, t)),
-        np.ones((b, a, t, 1)),
-    ], axis=-1)
+    features = np.concatenate(
+        [
+            local_xy,
+            local_v,
+            accel,
+            np.sin(rel_heading)[..., None],
+            np.cos(rel_heading)[..., None],
+            size,
+            np.broadcast_to(type_onehot[:, :, None, :], (b, a, t, len(AGENT_TYPES))),
+            np.broadcast_to(time_onehot, (b, a, t, t)),
+            np.ones((b, a, t, 1)),
+        ],
+        axis=-1,
+    )
     return np.where(valid[..., None], features, 0.0).astype(np.float32)
 
 
@@ -670,7 +740,9 @@ def map_point_features(points: torch.Tensor, valid: torch.Tensor, type_index: to
     prev[..., 1:, :] = delta[..., :-1, :]
     has_prev = torch.zeros_like(valid)
     has_prev[..., 1:] = has_next[..., :-1]
-    direction = torch.where(has_next[..., None], delta, torch.where(has_prev[..., None], prev, torch.zeros_like(delta)))
+    direction = torch.where(
+        has_next[..., None], delta, torch.where(has_prev[..., None], prev, torch.zeros_like(delta))
+    )
     direction = direction / direction.norm(dim=-1, keepdim=True).clamp_min(1e-6)
     onehot = torch.nn.functional.one_hot(type_index.clamp_min(0), len(MAP_TYPES)).to(points.dtype)
     onehot = onehot[:, :, None, :].expand(*points.shape[:-1], len(MAP_TYPES))
@@ -701,7 +773,9 @@ class AgentCentricDataset(Dataset):
             raise ManifestError(f"{meta_path} not found: build the cache with build_cache first")
         self.meta: dict[str, Any] = json.loads(meta_path.read_text())
         if self.meta.get("format") != CACHE_FORMAT:
-            raise ManifestError(f"{meta_path} has format {self.meta.get('format')!r}, expected {CACHE_FORMAT!r}")
+            raise ManifestError(
+                f"{meta_path} has format {self.meta.get('format')!r}, expected {CACHE_FORMAT!r}"
+            )
         self.config = AgentCentricConfig.from_dict(self.meta["config"])
         self.shard_names: list[str] = [s["name"] for s in self.meta["shards"]]
         counts = np.array([s["num_samples"] for s in self.meta["shards"]], dtype=np.int64)
@@ -723,7 +797,9 @@ class AgentCentricDataset(Dataset):
             folder = self.root / self.shard_names[index]
             if not (folder / "done.json").is_file():
                 raise ManifestError(f"cache shard {folder} is incomplete: rebuild the cache")
-            arrays = {p.stem: np.load(p, mmap_mode="r", allow_pickle=False) for p in sorted(folder.glob("*.npy"))}
+            arrays = {
+                p.stem: np.load(p, mmap_mode="r", allow_pickle=False) for p in sorted(folder.glob("*.npy"))
+            }
             self._arrays[index] = arrays
         return arrays
 
@@ -780,8 +856,13 @@ class AgentCentricDataset(Dataset):
         rows_sorted = rows[order]
         pose = np.asarray(arr["pose"][rows_sorted])[inverse]
         origin = np.asarray(arr["scenario_origin"])[np.asarray(arr["scenario_index"][rows_sorted])[inverse]]
-        agent_rows = np.concatenate([np.asarray(arr["focal_track"][rows_sorted])[inverse][:, None],
-                                     np.asarray(arr["neighbors"][rows_sorted])[inverse]], axis=1)
+        agent_rows = np.concatenate(
+            [
+                np.asarray(arr["focal_track"][rows_sorted])[inverse][:, None],
+                np.asarray(arr["neighbors"][rows_sorted])[inverse],
+            ],
+            axis=1,
+        )
         agent_ok = agent_rows >= 0
         safe = np.where(agent_ok, agent_rows, 0)
         flat = safe.reshape(-1)
@@ -793,10 +874,15 @@ class AgentCentricDataset(Dataset):
 
         valid = gather_tracks("track_valid") & agent_ok[..., None]
         xy = gather_tracks("track_xy").astype(np.float64) + origin[:, None, None, :]
-        feats = agent_features(xy, gather_tracks("track_velocity").astype(np.float64),
-                               gather_tracks("track_heading").astype(np.float64),
-                               gather_tracks("track_size").astype(np.float64),
-                               gather_tracks("track_type").astype(np.int64), valid, pose)
+        feats = agent_features(
+            xy,
+            gather_tracks("track_velocity").astype(np.float64),
+            gather_tracks("track_heading").astype(np.float64),
+            gather_tracks("track_size").astype(np.float64),
+            gather_tracks("track_type").astype(np.int64),
+            valid,
+            pose,
+        )
         last = last_valid_index(valid.reshape(-1, valid.shape[-1])).reshape(valid.shape[:2])
         position = np.take_along_axis(feats[..., :2], np.maximum(last, 0)[..., None, None], axis=2)[:, :, 0]
 
@@ -871,8 +957,9 @@ class IndexBatches:
     def batches(self) -> list[Int64Array]:
         """The index arrays of this rank, in order."""
         if self.batch_size < 1 or self.batch_size % self.world_size:
-            raise ConfigError(f"batch size {self.batch_size} is not a positive multiple of "
-                              f"{self.world_size} processes")
+            raise ConfigError(
+                f"batch size {self.batch_size} is not a positive multiple of {self.world_size} processes"
+            )
         if self.shuffle:
             perm = np.random.default_rng([self.seed, self.epoch]).permutation(self.num_samples)
         else:
@@ -880,8 +967,8 @@ class IndexBatches:
         n_batches = -(-self.num_samples // self.batch_size)
         if self.world_size > 1 and self.num_samples:
             perm = np.resize(perm, n_batches * self.batch_size)
-        chunks = [perm[b * self.batch_size:(b + 1) * self.batch_size] for b in range(n_batches)]
-        return [c[self.rank::self.world_size].astype(np.int64) for c in chunks]
+        chunks = [perm[b * self.batch_size : (b + 1) * self.batch_size] for b in range(n_batches)]
+        return [c[self.rank :: self.world_size].astype(np.int64) for c in chunks]
 
     def __iter__(self) -> Iterator[Int64Array]:
         return iter(self.batches())

@@ -74,8 +74,14 @@ class Dropout(nn.Module):
         return f"p={self.p}"
 
 
-def attention(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, bias: torch.Tensor | None,
-              dropout_p: float, training: bool) -> torch.Tensor:
+def attention(
+    query: torch.Tensor,
+    key: torch.Tensor,
+    value: torch.Tensor,
+    bias: torch.Tensor | None,
+    dropout_p: float,
+    training: bool,
+) -> torch.Tensor:
     """Scaled dot-product attention with an additive mask and dropout on the attention weights.
 
     Args:
@@ -103,13 +109,16 @@ def attention(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, bias:
         return _cpu_attention(query, key, value, bias, p)
     parts = []
     for i in range(0, b, group):
-        part_bias = bias[i:i + group] if bias is not None and bias.shape[0] > 1 else bias
-        parts.append(_cpu_attention(query[i:i + group], key[i:i + group], value[i:i + group], part_bias, p))
+        part_bias = bias[i : i + group] if bias is not None and bias.shape[0] > 1 else bias
+        parts.append(
+            _cpu_attention(query[i : i + group], key[i : i + group], value[i : i + group], part_bias, p)
+        )
     return torch.cat(parts)
 
 
-def _cpu_attention(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, bias: torch.Tensor | None,
-                   p: float) -> torch.Tensor:
+def _cpu_attention(
+    query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, bias: torch.Tensor | None, p: float
+) -> torch.Tensor:
     scores = torch.matmul(query * (1.0 / math.sqrt(query.shape[-1])), key.transpose(-1, -2))
     if bias is not None:
         scores = scores.add_(bias)
@@ -153,8 +162,13 @@ class MultiheadAttention(nn.Module):
         nn.init.zeros_(self.in_proj_bias)
         nn.init.zeros_(self.out_proj.bias)
 
-    def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor,
-                key_valid: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        query: torch.Tensor,
+        key: torch.Tensor,
+        value: torch.Tensor,
+        key_valid: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Attend from (B, Lq, D) queries to (B, Lk, D) keys and values.
 
         Args:
@@ -172,9 +186,15 @@ class MultiheadAttention(nn.Module):
             q, k = F.linear(query, w[: 2 * d], b[: 2 * d]).chunk(2, dim=-1)
         else:
             q = F.linear(query, w[:d], b[:d])
-            k = F.linear(key, w[d: 2 * d], b[d: 2 * d])
-        v = F.linear(value, w[2 * d:], b[2 * d:])
+            k = F.linear(key, w[d : 2 * d], b[d : 2 * d])
+        v = F.linear(value, w[2 * d :], b[2 * d :])
         bias = mask_bias(key_valid[:, None, None, :]) if key_valid is not None else None
-        out = attention(split_heads(q, self.num_heads), split_heads(k, self.num_heads),
-                        split_heads(v, self.num_heads), bias, self.dropout, self.training)
+        out = attention(
+            split_heads(q, self.num_heads),
+            split_heads(k, self.num_heads),
+            split_heads(v, self.num_heads),
+            bias,
+            self.dropout,
+            self.training,
+        )
         return self.out_proj(merge_heads(out))

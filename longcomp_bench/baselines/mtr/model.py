@@ -154,13 +154,17 @@ class MTRConfig(ConfigBase):
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
-            raise ConfigError(f"unknown model variant {self.variant!r}; expected one of {', '.join(VARIANTS)}")
+            raise ConfigError(
+                f"unknown model variant {self.variant!r}; expected one of {', '.join(VARIANTS)}"
+            )
         if self.d_model % self.num_heads:
             raise ConfigError(f"d_model {self.d_model} is not divisible by {self.num_heads} heads")
         if self.num_intention_points < NUM_MODES:
             raise ConfigError(f"need at least {NUM_MODES} intention points, got {self.num_intention_points}")
         if self.tmn.latent_dim != LATENT_DIM:
-            raise ConfigError(f"TMN latent_dim must be {LATENT_DIM} ([z_e', z_s']), got {self.tmn.latent_dim}")
+            raise ConfigError(
+                f"TMN latent_dim must be {LATENT_DIM} ([z_e', z_s']), got {self.tmn.latent_dim}"
+            )
 
     @property
     def uses_tmn(self) -> bool:
@@ -179,10 +183,22 @@ class MTRConfig(ConfigBase):
     @classmethod
     def tiny(cls, variant: str = "mtr", **overrides: Any) -> MTRConfig:
         """A small configuration for tests and quick CPU checks (same architecture, narrow and shallow)."""
-        base: dict[str, Any] = dict(variant=variant, d_model=32, num_heads=2, num_encoder_layers=1, num_decoder_layers=2,
-                    encoder_ffn_dim=64, decoder_ffn_dim=64, num_attention_neighbors=8, agent_hidden=32,
-                    map_hidden=16, head_hidden=32, num_intention_points=16, dropout=0.0,
-                    tmn=TMNConfig(module_dim=8, gate_hidden=16))
+        base: dict[str, Any] = dict(
+            variant=variant,
+            d_model=32,
+            num_heads=2,
+            num_encoder_layers=1,
+            num_decoder_layers=2,
+            encoder_ffn_dim=64,
+            decoder_ffn_dim=64,
+            num_attention_neighbors=8,
+            agent_hidden=32,
+            map_hidden=16,
+            head_hidden=32,
+            num_intention_points=16,
+            dropout=0.0,
+            tmn=TMNConfig(module_dim=8, gate_hidden=16),
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -270,8 +286,12 @@ class PointNetPolylineEncoder(nn.Module):
         block = max(1, POINTNET_BLOCK_ELEMENTS // (points.shape[1] * width))
         if points.shape[0] <= block:
             return self._encode_block(points, point_valid)
-        return torch.cat([self._encode_block(points[i:i + block], point_valid[i:i + block])
-                          for i in range(0, points.shape[0], block)])
+        return torch.cat(
+            [
+                self._encode_block(points[i : i + block], point_valid[i : i + block])
+                for i in range(0, points.shape[0], block)
+            ]
+        )
 
     def _encode_block(self, points: torch.Tensor, point_valid: torch.Tensor) -> torch.Tensor:
         """``encode_polylines`` on one block.
@@ -285,8 +305,10 @@ class PointNetPolylineEncoder(nn.Module):
         pooled = point_max(x * keep)  # (V, H)
         first = cast(nn.Linear, self.post[0])
         h = x.shape[-1]
-        x = nn.functional.linear(x, first.weight[:, :h], first.bias) \
+        x = (
+            nn.functional.linear(x, first.weight[:, :h], first.bias)
             + nn.functional.linear(pooled, first.weight[:, h:])[:, None, :]
+        )
         x = self.post[1:](x)
         return self.out(point_max(x * keep))
 
@@ -332,8 +354,9 @@ class LocalAttentionLayer(nn.Module):
         self.k_proj = nn.Linear(d_model, d_model)
         self.v_proj = nn.Linear(d_model, d_model)
         self.out_proj = nn.Linear(d_model, d_model)
-        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(inplace=True), Dropout(dropout),
-                                 nn.Linear(ffn_dim, d_model))
+        self.ffn = nn.Sequential(
+            nn.Linear(d_model, ffn_dim), nn.ReLU(inplace=True), Dropout(dropout), nn.Linear(ffn_dim, d_model)
+        )
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.dropout = Dropout(dropout)
@@ -355,8 +378,11 @@ class LocalAttentionLayer(nn.Module):
             (N, D) updated tokens.
         """
         d = x.shape[-1]
-        qk = nn.functional.linear(x + pos, torch.cat([self.q_proj.weight, self.k_proj.weight]),
-                                  torch.cat([self.q_proj.bias, self.k_proj.bias]))
+        qk = nn.functional.linear(
+            x + pos,
+            torch.cat([self.q_proj.weight, self.k_proj.weight]),
+            torch.cat([self.q_proj.bias, self.k_proj.bias]),
+        )
         qkv = torch.cat([qk, self.v_proj(x)], dim=-1)  # (N, 3D)
         b, n_slots = neighbors.shape
         slots = qkv.new_zeros(b * n_slots, 3 * d).index_copy(0, neighbors.rows, qkv).view(b, n_slots, 3 * d)
@@ -417,15 +443,22 @@ class DecoderLayer(nn.Module):
         super().__init__()
         self.self_attn = MultiheadAttention(d_model, num_heads, dropout)
         self.cross_attn = MultiheadAttention(d_model, num_heads, dropout)
-        self.ffn = nn.Sequential(nn.Linear(d_model, ffn_dim), nn.ReLU(inplace=True), Dropout(dropout),
-                                 nn.Linear(ffn_dim, d_model))
+        self.ffn = nn.Sequential(
+            nn.Linear(d_model, ffn_dim), nn.ReLU(inplace=True), Dropout(dropout), nn.Linear(ffn_dim, d_model)
+        )
         self.norm1 = nn.LayerNorm(d_model)
         self.norm2 = nn.LayerNorm(d_model)
         self.norm3 = nn.LayerNorm(d_model)
         self.dropout = Dropout(dropout)
 
-    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory_key: torch.Tensor,
-                memory: torch.Tensor, memory_valid: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        query: torch.Tensor,
+        query_pos: torch.Tensor,
+        memory_key: torch.Tensor,
+        memory: torch.Tensor,
+        memory_valid: torch.Tensor,
+    ) -> torch.Tensor:
         """(B, Q, D) queries attend to (B, L, D) memory with validity (B, L); returns (B, Q, D).
 
         ``memory_key`` is the memory plus its position embedding (computed once for all layers).
@@ -476,8 +509,9 @@ class MTROutput:
     positive_trajectories: list[torch.Tensor] = field(default_factory=list)
 
 
-def positive_query(intention: torch.Tensor, future_xy: torch.Tensor,
-                   future_valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def positive_query(
+    intention: torch.Tensor, future_xy: torch.Tensor, future_valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """MTR's positive query: the one whose intention point is nearest to the ground-truth endpoint.
 
     Args:
@@ -510,8 +544,10 @@ def trim_padding(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     that no sample of this batch fills (most of them when scenes are small).
     """
     out = dict(batch)
-    for mask_name, names in (("agent_mask", ("agent_features", "agent_valid", "agent_position", "agent_mask")),
-                             ("map_mask", ("map_points", "map_valid", "map_type", "map_mask"))):
+    for mask_name, names in (
+        ("agent_mask", ("agent_features", "agent_valid", "agent_position", "agent_mask")),
+        ("map_mask", ("map_points", "map_valid", "map_type", "map_mask")),
+    ):
         used = batch[mask_name].any(dim=0)
         keep = int(used.nonzero().max()) + 1 if bool(used.any()) else 1
         for name in names:
@@ -531,12 +567,15 @@ class MTR(nn.Module):
         super().__init__()
         self.config = c = config
         d = c.d_model
-        self.agent_encoder = PointNetPolylineEncoder(AGENT_FEATURE_DIM, c.agent_hidden, c.agent_layers,
-                                                     c.agent_pre_layers, d)
-        self.map_encoder = PointNetPolylineEncoder(MAP_FEATURE_DIM, c.map_hidden, c.map_layers,
-                                                   c.map_pre_layers, d)
+        self.agent_encoder = PointNetPolylineEncoder(
+            AGENT_FEATURE_DIM, c.agent_hidden, c.agent_layers, c.agent_pre_layers, d
+        )
+        self.map_encoder = PointNetPolylineEncoder(
+            MAP_FEATURE_DIM, c.map_hidden, c.map_layers, c.map_pre_layers, d
+        )
         self.encoder = nn.ModuleList(
-            LocalAttentionLayer(d, c.num_heads, c.encoder_ffn_dim, c.dropout) for _ in range(c.num_encoder_layers)
+            LocalAttentionLayer(d, c.num_heads, c.encoder_ffn_dim, c.dropout)
+            for _ in range(c.num_encoder_layers)
         )
         self.tmn = TMNRefiner(d, c.tmn) if c.uses_tmn else None
         self.aux_head = AuxDifficultyHead(d, c.aux) if c.uses_aux else None
@@ -556,7 +595,8 @@ class MTR(nn.Module):
             for _ in range(c.num_decoder_layers)
         )
         self.cls_heads = nn.ModuleList(
-            mlp([d, c.head_hidden, c.head_hidden, 1], last_activation=False) for _ in range(c.num_decoder_layers)
+            mlp([d, c.head_hidden, c.head_hidden, 1], last_activation=False)
+            for _ in range(c.num_decoder_layers)
         )
         points = np.zeros((len(FOCAL_TYPES), c.num_intention_points, 2), np.float32)
         if intention_points is not None:
@@ -567,7 +607,8 @@ class MTR(nn.Module):
         self.register_buffer("intention_points", torch.from_numpy(points.copy()))
         if c.score_prior_scale_m is not None:
             self.score_prior_log_scale = nn.Parameter(
-                torch.full((len(FOCAL_TYPES),), math.log(c.score_prior_scale_m)))
+                torch.full((len(FOCAL_TYPES),), math.log(c.score_prior_scale_m))
+            )
         else:
             self.register_parameter("score_prior_log_scale", None)
         self.register_buffer("agent_scale", agent_input_scale(), persistent=False)
@@ -587,19 +628,23 @@ class MTR(nn.Module):
         c = self.config
         batch = trim_padding(batch)
         agent_mask = batch["agent_mask"]
-        agent_tokens = self.agent_encoder(batch["agent_features"] * self.agent_scale.to(batch["agent_features"].dtype),
-                                          batch["agent_valid"])
+        agent_tokens = self.agent_encoder(
+            batch["agent_features"] * self.agent_scale.to(batch["agent_features"].dtype), batch["agent_valid"]
+        )
         map_valid = batch["map_valid"]
         map_mask = batch["map_mask"]
         # Map point features are made for the used pieces only (padding is most of a batch).
         used = map_valid.any(dim=-1)
         piece_valid = map_valid[used]
-        piece_features = map_point_features(batch["map_points"][used][None], piece_valid[None],
-                                            batch["map_type"][used][None])[0]
+        piece_features = map_point_features(
+            batch["map_points"][used][None], piece_valid[None], batch["map_type"][used][None]
+        )[0]
         piece_features = piece_features * self.map_scale.to(piece_features.dtype)
         pieces = self.map_encoder.encode_polylines(piece_features, piece_valid)
         map_tokens = pieces.new_zeros(*used.shape, pieces.shape[-1]).masked_scatter(used[..., None], pieces)
-        map_pos = (batch["map_points"] * map_valid[..., None]).sum(-2) / map_valid.sum(-1, keepdim=True).clamp_min(1)
+        map_pos = (batch["map_points"] * map_valid[..., None]).sum(-2) / map_valid.sum(
+            -1, keepdim=True
+        ).clamp_min(1)
         agent_pos = batch["agent_position"]
         tokens = torch.cat([agent_tokens, map_tokens], dim=1)
         position = torch.cat([agent_pos, map_pos], dim=1)
@@ -607,8 +652,9 @@ class MTR(nn.Module):
         neighbors = knn_neighbors(position, valid, c.num_attention_neighbors)
         b, n_slots, d = tokens.shape
         stacked = tokens.reshape(b * n_slots, d).index_select(0, neighbors.rows)
-        pos_emb = sine_embedding(position.reshape(b * n_slots, 2).index_select(0, neighbors.rows),
-                                 c.d_model).to(stacked.dtype)
+        pos_emb = sine_embedding(
+            position.reshape(b * n_slots, 2).index_select(0, neighbors.rows), c.d_model
+        ).to(stacked.dtype)
         for layer in self.encoder:
             stacked = layer(stacked, pos_emb, neighbors)
         tokens = stacked.new_zeros(b * n_slots, d).index_copy(0, neighbors.rows, stacked).view(b, n_slots, d)
@@ -648,10 +694,16 @@ class MTR(nn.Module):
         intention = self.intention_points[focal_type]  # (B, Q, 2)
         prior = self.score_prior(batch, intention)
         # Query embeddings depend on the object type only: made for the types' points, then picked.
-        query_pos = self.query_pos_mlp(sine_embedding(self.intention_points, c.d_model).to(h.dtype))[focal_type]
-        output = MTROutput(scores=[], endpoints=[], features=[], intention_points=intention, difficulty=difficulty)
+        query_pos = self.query_pos_mlp(sine_embedding(self.intention_points, c.d_model).to(h.dtype))[
+            focal_type
+        ]
+        output = MTROutput(
+            scores=[], endpoints=[], features=[], intention_points=intention, difficulty=difficulty
+        )
         if with_positive and "future_xy" in batch and "future_valid" in batch:
-            output.positive, output.has_future = positive_query(intention, batch["future_xy"], batch["future_valid"])
+            output.positive, output.has_future = positive_query(
+                intention, batch["future_xy"], batch["future_valid"]
+            )
         # Queries start from their intention embedding, not from zeros as in MTR: with the map
         # cross-attention over all pieces (no per-query polyline collection), zero-initialised
         # queries differ only through attention weights and collapse to one another.
@@ -675,7 +727,8 @@ class MTR(nn.Module):
                 if output.positive is not None:
                     index = output.positive[:, None]
                     output.positive_trajectories.append(
-                        self._decode(i, _take(features, index), _take(intention, index))[:, 0])
+                        self._decode(i, _take(features, index), _take(intention, index))[:, 0]
+                    )
             anchor = output.endpoints[-1]
         return output
 
@@ -699,7 +752,9 @@ class MTR(nn.Module):
         distance2 = (intention.float() - endpoint[:, None, :]).square().sum(-1)
         return -0.5 * distance2 / scale[:, None].square()
 
-    def _fuse(self, layer: int, h: torch.Tensor, agent_part: torch.Tensor, map_part: torch.Tensor) -> torch.Tensor:
+    def _fuse(
+        self, layer: int, h: torch.Tensor, agent_part: torch.Tensor, map_part: torch.Tensor
+    ) -> torch.Tensor:
         """The fusion MLP on ``[h', agent result, map result]`` (B, Q, 3D) -> (B, Q, D).
 
         Its first layer runs as three products, the h' part once per agent instead of once per
@@ -709,9 +764,11 @@ class MTR(nn.Module):
         first = cast(nn.Linear, fusion[0])
         d = h.shape[-1]
         w = first.weight
-        x = nn.functional.linear(agent_part, w[:, d:2 * d], first.bias) \
-            + nn.functional.linear(map_part, w[:, 2 * d:]) \
+        x = (
+            nn.functional.linear(agent_part, w[:, d : 2 * d], first.bias)
+            + nn.functional.linear(map_part, w[:, 2 * d :])
             + nn.functional.linear(h, w[:, :d])[:, None, :]
+        )
         return fusion[1:](x)
 
     def _endpoints(self, layer: int, features: torch.Tensor, intention: torch.Tensor) -> torch.Tensor:
@@ -725,8 +782,12 @@ class MTR(nn.Module):
         with torch.no_grad():
             hidden = head[:-1](features)
             # The straight-path prior ends at the intention point itself.
-            return nn.functional.linear(hidden, last.weight[first_col:first_col + 2],
-                                        last.bias[first_col:first_col + 2]) + intention.float()
+            return (
+                nn.functional.linear(
+                    hidden, last.weight[first_col : first_col + 2], last.bias[first_col : first_col + 2]
+                )
+                + intention.float()
+            )
 
     def _decode(self, layer: int, features: torch.Tensor, intention: torch.Tensor) -> torch.Tensor:
         """(B, K, T, 7) trajectories of the queries with head inputs (B, K, D) and intention points (B, K, 2)."""
@@ -734,7 +795,9 @@ class MTR(nn.Module):
         raw = self.reg_heads[layer](features).view(b, k, self.config.future_steps, _GMM_DIM)
         return raw + self._straight_prior(intention.float())
 
-    def trajectories(self, output: MTROutput, layer: int = -1, queries: torch.Tensor | None = None) -> torch.Tensor:
+    def trajectories(
+        self, output: MTROutput, layer: int = -1, queries: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Decode queries of one decoder layer.
 
         Args:
@@ -760,7 +823,10 @@ class MTR(nn.Module):
         Our choice: MTR regresses absolute positions, which converges far slower from scratch on small data.
         """
         c = self.config
-        steps = torch.arange(1, c.future_steps + 1, device=intention.device, dtype=intention.dtype) / c.future_steps
+        steps = (
+            torch.arange(1, c.future_steps + 1, device=intention.device, dtype=intention.dtype)
+            / c.future_steps
+        )
         position = intention[:, :, None, :] * steps[None, None, :, None]
         velocity = (intention / (c.future_steps * DT))[:, :, None, :].expand_as(position)
         spread = intention.new_zeros(*position.shape[:-1], 3)
@@ -776,13 +842,18 @@ class MTR(nn.Module):
             trajectories (B, 6, T, 2) in metres and probabilities (B, 6) summing to 1.
         """
         output = self.forward(batch, with_positive=False)
-        chosen, probabilities = nms_select(output.endpoints[-1].float(), torch.softmax(output.scores[-1].float(), -1),
-                                           self.config.nms_dist_m, NUM_MODES)
+        chosen, probabilities = nms_select(
+            output.endpoints[-1].float(),
+            torch.softmax(output.scores[-1].float(), -1),
+            self.config.nms_dist_m,
+            NUM_MODES,
+        )
         return self.trajectories(output, -1, chosen)[..., 0:2].float(), probabilities
 
 
-def nms_select(endpoints: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float,
-               num_modes: int = NUM_MODES) -> tuple[torch.Tensor, torch.Tensor]:
+def nms_select(
+    endpoints: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float, num_modes: int = NUM_MODES
+) -> tuple[torch.Tensor, torch.Tensor]:
     """MTR's endpoint NMS, vectorized over agents (the loop runs over the 6 picks).
 
     Repeatedly takes the highest-scoring query and suppresses those whose endpoint lies within
@@ -820,8 +891,9 @@ def nms_select(endpoints: torch.Tensor, scores: torch.Tensor, dist_thresh_m: flo
     return order.gather(1, chosen), probs
 
 
-def batch_nms(trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float,
-              num_modes: int = NUM_MODES) -> tuple[torch.Tensor, torch.Tensor]:
+def batch_nms(
+    trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: float, num_modes: int = NUM_MODES
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``nms_select`` on the endpoints of whole trajectories.
 
     Args:
@@ -842,8 +914,13 @@ def batch_nms(trajectories: torch.Tensor, scores: torch.Tensor, dist_thresh_m: f
 # --------------------------------------------------------------------------------------------
 
 
-def gmm_nll(trajectory: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
-            log_std_range: tuple[float, float], rho_limit: float) -> torch.Tensor:
+def gmm_nll(
+    trajectory: torch.Tensor,
+    target: torch.Tensor,
+    valid: torch.Tensor,
+    log_std_range: tuple[float, float],
+    rho_limit: float,
+) -> torch.Tensor:
     """Bivariate Gaussian negative log-likelihood summed over valid steps (MTR's ``nll_loss_gmm_direct``).
 
     Args:
@@ -897,8 +974,10 @@ def mtr_loss(output: MTROutput, batch: dict[str, torch.Tensor], config: MTRConfi
             ``with_positive=False``).
     """
     if output.positive is None or output.has_future is None:
-        raise ConfigError("the model output has no positive query: run the forward pass on a batch with "
-                          "future_xy and future_valid, and with_positive=True")
+        raise ConfigError(
+            "the model output has no positive query: run the forward pass on a batch with "
+            "future_xy and future_valid, and with_positive=True"
+        )
     target = batch["future_xy"].float()
     target_vel = batch["future_velocity"].float()
     weight = batch["future_valid"].float()
@@ -931,8 +1010,9 @@ def mtr_loss(output: MTROutput, batch: dict[str, torch.Tensor], config: MTRConfi
 # --------------------------------------------------------------------------------------------
 
 
-def fit_intention_points(endpoints: FloatArray, types: IntArray, num_points: int = 64,
-                         seed: int = 0) -> Float32Array:
+def fit_intention_points(
+    endpoints: FloatArray, types: IntArray, num_points: int = 64, seed: int = 0
+) -> Float32Array:
     """k-means intention points per focal type from ground-truth endpoints in the agent frame.
 
     A type with fewer distinct endpoints than ``num_points`` borrows the endpoints of all types;
@@ -967,8 +1047,13 @@ def fit_intention_points(endpoints: FloatArray, types: IntArray, num_points: int
             extra = num_points - k
             ring = np.arange(extra) // k + 1
             angle = 2 * np.pi * (np.arange(extra) % k) / max(k, 1) + ring
-            centers = np.concatenate([centers, centers[np.arange(extra) % k]
-                                      + 0.5 * ring[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1)])
+            centers = np.concatenate(
+                [
+                    centers,
+                    centers[np.arange(extra) % k]
+                    + 0.5 * ring[:, None] * np.stack([np.cos(angle), np.sin(angle)], 1),
+                ]
+            )
         key = np.lexsort((np.hypot(centers[:, 0], centers[:, 1]), np.arctan2(centers[:, 1], centers[:, 0])))
         out[t] = centers[key]
     return out

@@ -20,7 +20,9 @@ from typing import Final
 _M_TRIM_THRESHOLD: Final = -1
 _M_MMAP_THRESHOLD: Final = -3
 MMAP_THRESHOLD_BYTES: Final = 32 << 20  # glibc's ceiling for M_MMAP_THRESHOLD on 64-bit systems
-TRIM_THRESHOLD_BYTES: Final = (1 << 31) - 1  # free heap kept before it is returned to the system (mallopt takes an int)
+TRIM_THRESHOLD_BYTES: Final = (
+    1 << 31
+) - 1  # free heap kept before it is returned to the system (mallopt takes an int)
 
 
 @functools.cache

@@ -144,8 +144,9 @@ class ProcessGroup:
         """Sum float values over processes (identity without distribution)."""
         if not self.distributed:
             return list(values)
-        tensor = torch.tensor(list(values), dtype=torch.float64,
-                              device=self.device if self.device.type == "cuda" else "cpu")
+        tensor = torch.tensor(
+            list(values), dtype=torch.float64, device=self.device if self.device.type == "cuda" else "cpu"
+        )
         dist.all_reduce(tensor)
         return tensor.tolist()
 
@@ -180,10 +181,17 @@ def _autocast(device: torch.device, enabled: bool) -> contextlib.AbstractContext
     return contextlib.nullcontext()
 
 
-def _loader(dataset: AgentCentricDataset, batches: list[np.ndarray], num_workers: int,
-            device: torch.device) -> Iterator[dict[str, torch.Tensor]]:
-    loader = DataLoader(dataset, sampler=batches, batch_size=None, num_workers=num_workers,
-                        pin_memory=device.type == "cuda", persistent_workers=False)
+def _loader(
+    dataset: AgentCentricDataset, batches: list[np.ndarray], num_workers: int, device: torch.device
+) -> Iterator[dict[str, torch.Tensor]]:
+    loader = DataLoader(
+        dataset,
+        sampler=batches,
+        batch_size=None,
+        num_workers=num_workers,
+        pin_memory=device.type == "cuda",
+        persistent_workers=False,
+    )
     return iter(loader)
 
 
@@ -192,8 +200,9 @@ def _loader(dataset: AgentCentricDataset, batches: list[np.ndarray], num_workers
 # --------------------------------------------------------------------------------------------
 
 
-def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, future: FloatArray,
-                         future_valid: BoolArray) -> dict[str, np.ndarray]:
+def displacement_metrics(
+    trajectories: FloatArray, probabilities: FloatArray, future: FloatArray, future_valid: BoolArray
+) -> dict[str, np.ndarray]:
     """Per-agent minADE, minFDE and Brier-minFDE with the evaluator's own kernel (float64).
 
     The metrics are invariant to rotations and translations, so any common frame works (the
@@ -212,10 +221,15 @@ def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, fu
     from longcomp_bench.evaluation.metrics import agent_metrics
 
     valid = np.asarray(future_valid, bool)
-    values = agent_metrics(np.asarray(trajectories), np.asarray(probabilities),
-                           np.asarray(future, np.float64), valid).values
-    return {"min_ade": values[:, 0], "min_fde": values[:, 1], "brier_min_fde": values[:, 2],
-            "has_future": np.asarray(valid.any(axis=1))}
+    values = agent_metrics(
+        np.asarray(trajectories), np.asarray(probabilities), np.asarray(future, np.float64), valid
+    ).values
+    return {
+        "min_ade": values[:, 0],
+        "min_fde": values[:, 1],
+        "brier_min_fde": values[:, 2],
+        "has_future": np.asarray(valid.any(axis=1)),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -225,8 +239,12 @@ def displacement_metrics(trajectories: FloatArray, probabilities: FloatArray, fu
 
 def save_checkpoint(path: Path, model: MTR, **extra: Any) -> None:
     """Write a checkpoint atomically: the model's config and weights (intention points included)."""
-    state = {"format": CHECKPOINT_FORMAT, "model_config": model.config.to_dict(),
-             "state_dict": model.state_dict(), **extra}
+    state = {
+        "format": CHECKPOINT_FORMAT,
+        "model_config": model.config.to_dict(),
+        "state_dict": model.state_dict(),
+        **extra,
+    }
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
 
@@ -267,8 +285,9 @@ class TrainResult:
     out_dir: Path
 
 
-def _intention_points(out_dir: Path, train: AgentCentricDataset, model_config: MTRConfig, seed: int,
-                      group: ProcessGroup) -> np.ndarray:
+def _intention_points(
+    out_dir: Path, train: AgentCentricDataset, model_config: MTRConfig, seed: int, group: ProcessGroup
+) -> np.ndarray:
     path = out_dir / "intention_points.npy"
     if path.is_file():
         points = np.load(path)
@@ -283,7 +302,9 @@ def _intention_points(out_dir: Path, train: AgentCentricDataset, model_config: M
     return points
 
 
-def predict_batch(model: MTR, batch: dict[str, torch.Tensor], amp: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+def predict_batch(
+    model: MTR, batch: dict[str, torch.Tensor], amp: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``model.predict`` on a batch already on the model's device (bfloat16 autocast on CUDA when ``amp``).
 
     On the CPU the batch goes through the network ``CPU_PREDICT_SAMPLES`` samples at a time:
@@ -298,14 +319,22 @@ def predict_batch(model: MTR, batch: dict[str, torch.Tensor], amp: bool = True) 
     if device.type != "cpu" or n <= CPU_PREDICT_SAMPLES:
         with _autocast(device, amp):
             return model.predict(batch)
-    parts = [model.predict({k: v[i:i + CPU_PREDICT_SAMPLES] for k, v in batch.items()})
-             for i in range(0, n, CPU_PREDICT_SAMPLES)]
+    parts = [
+        model.predict({k: v[i : i + CPU_PREDICT_SAMPLES] for k, v in batch.items()})
+        for i in range(0, n, CPU_PREDICT_SAMPLES)
+    ]
     return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
 
 
-def evaluate_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int = 256,
-                   device: torch.device | None = None, amp: bool = True, group: ProcessGroup = ProcessGroup(),
-                   ) -> dict[str, float]:
+def evaluate_cache(
+    model: MTR,
+    dataset: AgentCentricDataset,
+    *,
+    batch_size: int = 256,
+    device: torch.device | None = None,
+    amp: bool = True,
+    group: ProcessGroup = ProcessGroup(),
+) -> dict[str, float]:
     """Mean minADE, minFDE and Brier-minFDE of ``model`` over a cache (sharded over processes).
 
     Returns:
@@ -317,15 +346,23 @@ def evaluate_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int 
     model.eval()
     sums = np.zeros(4)
     mine = np.arange(group.rank, len(dataset), group.world_size)  # each process scores its own slice
-    batches = [mine[i:i + batch_size] for i in range(0, len(mine), batch_size)]
+    batches = [mine[i : i + batch_size] for i in range(0, len(mine), batch_size)]
     with torch.no_grad():
         for batch in _loader(dataset, batches, 0, device):
             trajectories, probabilities = predict_batch(model, to_device(batch, device), amp)
-            m = displacement_metrics(trajectories.float().cpu().numpy(), probabilities.float().cpu().numpy(),
-                                     batch["future_xy"].numpy(), batch["future_valid"].numpy())
+            m = displacement_metrics(
+                trajectories.float().cpu().numpy(),
+                probabilities.float().cpu().numpy(),
+                batch["future_xy"].numpy(),
+                batch["future_valid"].numpy(),
+            )
             use = m["has_future"]
-            sums += [np.sum(m["min_ade"][use]), np.sum(m["min_fde"][use]), np.sum(m["brier_min_fde"][use]),
-                     use.sum()]
+            sums += [
+                np.sum(m["min_ade"][use]),
+                np.sum(m["min_fde"][use]),
+                np.sum(m["brier_min_fde"][use]),
+                use.sum(),
+            ]
     model.train(was_training)
     total = group.all_sum(sums.tolist())
     n = total[3]
@@ -366,8 +403,10 @@ def train_model(
     train_ds = AgentCentricDataset(train_cache)
     val_ds = AgentCentricDataset(val_cache) if val_cache is not None else None
     if model_config.uses_tmn and not train_ds.has_latent:
-        raise ConfigError(f"variant {model_config.variant} needs context latents, but the cache "
-                          f"{train_cache} was built without them")
+        raise ConfigError(
+            f"variant {model_config.variant} needs context latents, but the cache "
+            f"{train_cache} was built without them"
+        )
     if len(train_ds) == 0:
         raise ConfigError(f"the train cache {train_cache} is empty")
     out.mkdir(parents=True, exist_ok=True)
@@ -389,8 +428,13 @@ def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Adam
     return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
-def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: dict[str, torch.Tensor],
-               model_config: MTRConfig, cfg: TrainConfig) -> float:
+def train_step(
+    net: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    batch: dict[str, torch.Tensor],
+    model_config: MTRConfig,
+    cfg: TrainConfig,
+) -> float:
     """One optimisation step: forward (autocast on CUDA), loss, backward, gradient clipping, AdamW.
 
     Args:
@@ -414,9 +458,16 @@ def train_step(net: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: di
     return loss.parts["total"]
 
 
-def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricDataset,
-           val_ds: AgentCentricDataset | None, out: Path, group: ProcessGroup, progress: bool,
-           resume: bool) -> TrainResult:
+def _train(
+    model_config: MTRConfig,
+    cfg: TrainConfig,
+    train_ds: AgentCentricDataset,
+    val_ds: AgentCentricDataset | None,
+    out: Path,
+    group: ProcessGroup,
+    progress: bool,
+    resume: bool,
+) -> TrainResult:
     device = group.device
     points = _intention_points(out, train_ds, model_config, cfg.intention_seed, group)
     torch.manual_seed(cfg.seed)  # identical initial weights on every rank
@@ -435,11 +486,22 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
     net: torch.nn.Module = model
     if group.distributed:
         net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
     if group.is_main:
-        atomic_write_text(out / "train_config.json", json.dumps(
-            {"train": cfg.to_dict(), "model": model_config.to_dict(), "num_parameters": model.num_parameters(),
-             "world_size": group.world_size, "train_samples": len(train_ds)}, indent=1))
+        atomic_write_text(
+            out / "train_config.json",
+            json.dumps(
+                {
+                    "train": cfg.to_dict(),
+                    "model": model_config.to_dict(),
+                    "num_parameters": model.num_parameters(),
+                    "world_size": group.world_size,
+                    "train_samples": len(train_ds),
+                },
+                indent=1,
+            ),
+        )
     losses: list[float] = []
     stop = cfg.max_steps is not None and steps >= cfg.max_steps
     for epoch in range(start_epoch, cfg.epochs):
@@ -451,10 +513,21 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
         for param_group in optimizer.param_groups:
             param_group["lr"] = lr
         net.train()
-        batches = IndexBatches(len(train_ds), cfg.batch_size, seed=cfg.seed, epoch=epoch, rank=group.rank,
-                               world_size=group.world_size).batches()
-        bar = tqdm(total=len(batches), desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False,
-                   disable=not (progress and group.is_main), file=sys.stderr)
+        batches = IndexBatches(
+            len(train_ds),
+            cfg.batch_size,
+            seed=cfg.seed,
+            epoch=epoch,
+            rank=group.rank,
+            world_size=group.world_size,
+        ).batches()
+        bar = tqdm(
+            total=len(batches),
+            desc=f"epoch {epoch + 1}/{cfg.epochs}",
+            leave=False,
+            disable=not (progress and group.is_main),
+            file=sys.stderr,
+        )
         running, epoch_sum, epoch_n = math.nan, 0.0, 0
         epoch_start, epoch_cpu = time.perf_counter(), time.process_time()
         for batch in _loader(train_ds, batches, cfg.num_workers, device):
@@ -474,8 +547,11 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
         record: dict[str, float] = {"epoch": epoch, "lr": lr, "loss": total / max(count, 1), "steps": steps}
         if val_ds is not None and len(val_ds):
             val_start = time.perf_counter()
-            record.update(evaluate_cache(model, val_ds, batch_size=cfg.eval_batch_size, device=device,
-                                         amp=cfg.amp, group=group))
+            record.update(
+                evaluate_cache(
+                    model, val_ds, batch_size=cfg.eval_batch_size, device=device, amp=cfg.amp, group=group
+                )
+            )
             record["val_s"] = time.perf_counter() - val_start
         # Wall seconds of the epoch's optimisation steps (batch loading included) and of its
         # validation: throughput is steps * batch_size / train_s. CPU seconds of this process
@@ -494,8 +570,13 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
                 save_checkpoint(best_path, model, **extra)
             atomic_write_text(out / "history.json", json.dumps(history, indent=1))
         group.barrier()
-    return TrainResult(model=model, history=history, losses=losses,
-                       best_path=best_path if best_path.is_file() else None, out_dir=out)
+    return TrainResult(
+        model=model,
+        history=history,
+        losses=losses,
+        best_path=best_path if best_path.is_file() else None,
+        out_dir=out,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -503,9 +584,15 @@ def _train(model_config: MTRConfig, cfg: TrainConfig, train_ds: AgentCentricData
 # --------------------------------------------------------------------------------------------
 
 
-def predict_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int = 256,
-                  device: str | torch.device | None = None, amp: bool = True,
-                  progress: bool = False) -> Predictions:
+def predict_cache(
+    model: MTR,
+    dataset: AgentCentricDataset,
+    *,
+    batch_size: int = 256,
+    device: str | torch.device | None = None,
+    amp: bool = True,
+    progress: bool = False,
+) -> Predictions:
     """Six-mode forecasts of every sample of a cache, in the dataset's global frame.
 
     Returns:
@@ -520,20 +607,31 @@ def predict_cache(model: MTR, dataset: AgentCentricDataset, *, batch_size: int =
     probabilities = np.zeros((n, NUM_MODES), dtype=np.float32)
     batches = IndexBatches(n, batch_size, shuffle=False).batches()
     with torch.no_grad():
-        for batch in tqdm(_loader(dataset, batches, 0, device), total=len(batches), desc="predict",
-                          disable=not progress, leave=False, file=sys.stderr):
+        for batch in tqdm(
+            _loader(dataset, batches, 0, device),
+            total=len(batches),
+            desc="predict",
+            disable=not progress,
+            leave=False,
+            file=sys.stderr,
+        ):
             idx = batch["index"].numpy()
             pose = batch["pose"].numpy()
             local_tensor, probs = predict_batch(model, to_device(batch, device), amp)
             local = local_tensor.float().cpu().numpy().astype(np.float64)
-            trajectories[idx] = to_global(local.reshape(len(idx), -1, 2), pose[:, :2], pose[:, 2]).reshape(
-                local.shape).astype(np.float32)
+            trajectories[idx] = (
+                to_global(local.reshape(len(idx), -1, 2), pose[:, :2], pose[:, 2])
+                .reshape(local.shape)
+                .astype(np.float32)
+            )
             probabilities[idx] = probs.float().cpu().numpy()
     return Predictions(dataset.scenario_id, dataset.track_id, trajectories, probabilities)
 
 
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Train an MTR baseline on agent-centric caches (torchrun-able).")
+    parser = argparse.ArgumentParser(
+        description="Train an MTR baseline on agent-centric caches (torchrun-able)."
+    )
     parser.add_argument("--train-cache", required=True)
     parser.add_argument("--val-cache", default=None)
     parser.add_argument("--out", required=True)
@@ -560,13 +658,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = MTRConfig.from_dict(json.loads(Path(args.model_config).read_text()))
     if args.variant:
         config = config.with_variant(args.variant)
-    train_config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                               max_steps=args.max_steps, device=args.device)
-    result = train_model(config, train_config, args.train_cache, args.val_cache, args.out,
-                         progress=not args.no_progress)
+    train_config = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        max_steps=args.max_steps,
+        device=args.device,
+    )
+    result = train_model(
+        config, train_config, args.train_cache, args.val_cache, args.out, progress=not args.no_progress
+    )
     if int(os.environ.get("RANK", "0")) == 0:
-        print(f"trained {config.variant} ({result.model.num_parameters()} parameters) for "
-              f"{len(result.history)} epochs; checkpoints in {Path(args.out) / 'checkpoints'}")
+        print(
+            f"trained {config.variant} ({result.model.num_parameters()} parameters) for "
+            f"{len(result.history)} epochs; checkpoints in {Path(args.out) / 'checkpoints'}"
+        )
     if dist.is_initialized():
         dist.destroy_process_group()
     return 0

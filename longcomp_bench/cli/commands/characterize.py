@@ -14,17 +14,28 @@ from longcomp_bench.features.config import AGENT_SELECTIONS
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``longcomp characterize`` sub-command and its options to ``subparsers``."""
-    parser = subparsers.add_parser(
-        "characterize", help=VERBS["characterize"])
+    parser = subparsers.add_parser("characterize", help=VERBS["characterize"])
     parser.add_argument("db", type=Path, nargs="?", help="ScenarioNet database folder")
-    parser.add_argument("--out", type=Path, default=None, help="output features folder (part-*.parquet, _schema.json)")
-    parser.add_argument("--agents", choices=AGENT_SELECTIONS, default="tracks_to_predict",
-                        help="focal agents: the dataset's tracks_to_predict (default) or all agents valid now "
-                             "with a valid future step")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="output features folder (part-*.parquet, _schema.json)"
+    )
+    parser.add_argument(
+        "--agents",
+        choices=AGENT_SELECTIONS,
+        default="tracks_to_predict",
+        help="focal agents: the dataset's tracks_to_predict (default) or all agents valid now "
+        "with a valid future step",
+    )
     parser.add_argument("--shard-size", type=int, default=None, help="scenarios per part file (default 64)")
-    parser.add_argument("--schema", action="store_true", help="print the ego and social vector schemas and exit")
-    parser.add_argument("--format", choices=("text", "markdown", "json"), default="text",
-                        help="schema output format (with --schema; default text)")
+    parser.add_argument(
+        "--schema", action="store_true", help="print the ego and social vector schemas and exit"
+    )
+    parser.add_argument(
+        "--format",
+        choices=("text", "markdown", "json"),
+        default="text",
+        help="schema output format (with --schema; default text)",
+    )
     add_executor_args(parser)
     parser.set_defaults(func=run)
 
@@ -57,13 +68,26 @@ def run(args: argparse.Namespace) -> int:
     if args.db is None or args.out is None:
         print("longcomp characterize: DB and --out are required (or use --schema)", file=sys.stderr)
         return 2
-    out = characterize_database(args.db, args.out, FeatureConfig(), args.agents, executor_from_args(args),
-                                scenarios_per_shard=args.shard_size or SCENARIOS_PER_SHARD)
+    out = characterize_database(
+        args.db,
+        args.out,
+        FeatureConfig(),
+        args.agents,
+        executor_from_args(args),
+        scenarios_per_shard=args.shard_size or SCENARIOS_PER_SHARD,
+    )
     table = read_features(out)
     skipped = characterize_report(out)["skipped_unobserved"]
-    note = "" if not skipped else (
-        f"; {skipped} focal agent{'s' if skipped > 1 else ''} never valid in "
-        f"{'their' if skipped > 1 else 'its'} history window skipped")
-    print(f"characterized {len(table)} focal agents ({args.agents}) of {len(set(table.scenario_id))} scenarios "
-          f"into {out} (v_e {table.ego_schema.dim}, v_s {table.social_schema.dim} columns){note}")
+    note = (
+        ""
+        if not skipped
+        else (
+            f"; {skipped} focal agent{'s' if skipped > 1 else ''} never valid in "
+            f"{'their' if skipped > 1 else 'its'} history window skipped"
+        )
+    )
+    print(
+        f"characterized {len(table)} focal agents ({args.agents}) of {len(set(table.scenario_id))} scenarios "
+        f"into {out} (v_e {table.ego_schema.dim}, v_s {table.social_schema.dim} columns){note}"
+    )
     return 0

@@ -26,8 +26,13 @@ def _expand(patterns: list[str]) -> list[Path]:
 
 def _run_womd(args: argparse.Namespace) -> int:
     files = _expand(args.input)
-    out = convert_womd(files, args.output, executor_from_args(args), version=args.dataset_version,
-                       validate=not args.no_validate)
+    out = convert_womd(
+        files,
+        args.output,
+        executor_from_args(args),
+        version=args.dataset_version,
+        validate=not args.no_validate,
+    )
     count = len(read_database(out, validate=False, check_files=False))
     print(f"wrote {count} scenarios from {len(files)} WOMD file(s) to {out}")
     return 0
@@ -38,15 +43,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("convert", help=VERBS["convert"])
     formats = parser.add_subparsers(dest="format", metavar="<format>")
     womd = formats.add_parser(
-        "womd", help="raw WOMD TFRecord shards of Scenario protos (no TensorFlow needed)",
+        "womd",
+        help="raw WOMD TFRecord shards of Scenario protos (no TensorFlow needed)",
         description="One sub-database per input file (resumable: finished shards are skipped), "
-                    "then a merged root summary and mapping.",
+        "then a merged root summary and mapping.",
     )
-    womd.add_argument("--input", action="append", required=True, metavar="GLOB",
-                      help="input file or quoted glob, e.g. 'DIR/training.tfrecord-*' (repeatable)")
+    womd.add_argument(
+        "--input",
+        action="append",
+        required=True,
+        metavar="GLOB",
+        help="input file or quoted glob, e.g. 'DIR/training.tfrecord-*' (repeatable)",
+    )
     womd.add_argument("--output", required=True, type=Path, help="database folder to write")
-    womd.add_argument("--dataset-version", default=DEFAULT_VERSION,
-                      help=f"version string stored in the scenarios (default {DEFAULT_VERSION})")
+    womd.add_argument(
+        "--dataset-version",
+        default=DEFAULT_VERSION,
+        help=f"version string stored in the scenarios (default {DEFAULT_VERSION})",
+    )
     womd.add_argument("--no-validate", action="store_true", help="skip validate_scenario on each scenario")
     add_executor_args(womd)
     womd.set_defaults(func=_run_womd)

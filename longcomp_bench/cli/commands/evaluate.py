@@ -20,9 +20,7 @@ _DEFAULTS = EvalConfig()
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``longcomp evaluate`` sub-command and its options to ``subparsers``."""
-    p = subparsers.add_parser(
-        "evaluate", help=VERBS["evaluate"]
-    )
+    p = subparsers.add_parser("evaluate", help=VERBS["evaluate"])
     p.add_argument(
         "predictions",
         nargs="+",
@@ -43,9 +41,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--manifest", type=Path, default=None, help="manifest parquet instead of the frozen split")
     p.add_argument("--out", type=Path, required=True, help="results JSON file to write")
-    p.add_argument("--report", type=Path, default=None, metavar="DIR",
-                   help="also write DIR/report.html, a self-contained page of where the submission fails "
-                        "(with --db: the worst compositions' agents drawn)")
+    p.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write DIR/report.html, a self-contained page of where the submission fails "
+        "(with --db: the worst compositions' agents drawn)",
+    )
     p.add_argument(
         "--reference",
         type=Path,
@@ -84,9 +87,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
-    p.add_argument("--allow-shadowing", action="store_true",
-                   help="accept a split that claims a shipped frozen dataset/version with another manifest "
-                        "(warns; the result records it)")
+    p.add_argument(
+        "--allow-shadowing",
+        action="store_true",
+        help="accept a split that claims a shipped frozen dataset/version with another manifest "
+        "(warns; the result records it)",
+    )
     lb = p.add_argument_group("leaderboard entry", "write a leaderboard entry too (docs/leaderboard.md)")
     lb.add_argument(
         "--leaderboard-entry",
@@ -104,11 +110,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="results JSON of the same method trained with other seeds: the entry reports the mean and std",
     )
     lb.add_argument(
-        "--train-seeds", type=int, nargs="+", default=None, help="training seed of each result, this one first"
+        "--train-seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="training seed of each result, this one first",
     )
     lb.add_argument("--num-parameters", type=int, default=None, help="trainable parameters of the model")
     lb.add_argument(
-        "--validation-score", type=float, default=None, help="validation Brier-minFDE6 of the selected checkpoint"
+        "--validation-score",
+        type=float,
+        default=None,
+        help="validation Brier-minFDE6 of the selected checkpoint",
     )
     lb.add_argument("--display-name", default=None, help="name shown in the leaderboard tables")
     lb.add_argument("--code-url", default=None, help="link to the code")
@@ -208,13 +221,21 @@ def run(args: argparse.Namespace) -> int:
     # Checked before scoring, so that a run that cannot make its entry writes nothing.
     """Run ``longcomp evaluate`` with the parsed ``args``; returns the exit status."""
     if args.leaderboard_entry is None:
-        given = [flag for name, flag in _ENTRY_OPTIONS.items() if getattr(args, name) not in (None, (), False)]
+        given = [
+            flag for name, flag in _ENTRY_OPTIONS.items() if getattr(args, name) not in (None, (), False)
+        ]
         if given:
-            raise ConfigError(f"{', '.join(given)} describe a leaderboard entry: add --leaderboard-entry PATH")
+            raise ConfigError(
+                f"{', '.join(given)} describe a leaderboard entry: add --leaderboard-entry PATH"
+            )
     elif args.split is not None or args.setting is None:
-        raise ConfigError("--leaderboard-entry needs both test splits of a setting: give --setting, not --split")
+        raise ConfigError(
+            "--leaderboard-entry needs both test splits of a setting: give --setting, not --split"
+        )
     elif args.allow_missing:
-        raise ConfigError("--leaderboard-entry needs every agent scored: it cannot be used with --allow-missing")
+        raise ConfigError(
+            "--leaderboard-entry needs every agent scored: it cannot be used with --allow-missing"
+        )
     elif args.method is not None:
         from longcomp_bench.leaderboard.schema import is_valid_method_name
 
@@ -224,8 +245,12 @@ def run(args: argparse.Namespace) -> int:
                 "no space, control character or newline; it is the entry's file name)"
             )
     config = EvalConfig(
-        n_bootstrap=args.bootstrap, seed=args.seed, threads=args.threads, allow_missing=args.allow_missing,
-        min_class_agents=args.min_class_agents, balanced_classes=args.balanced_classes,
+        n_bootstrap=args.bootstrap,
+        seed=args.seed,
+        threads=args.threads,
+        allow_missing=args.allow_missing,
+        min_class_agents=args.min_class_agents,
+        balanced_classes=args.balanced_classes,
     )
     result = evaluate(
         list(args.predictions),
@@ -248,10 +273,17 @@ def run(args: argparse.Namespace) -> int:
     result.save(args.out)
     print(result.table())
     if args.report is not None:
-        page = result.report(args.report, predictions=list(args.predictions), db=args.db, manifest=args.manifest,
-                             splits_dir=args.splits_dir)
+        page = result.report(
+            args.report,
+            predictions=list(args.predictions),
+            db=args.db,
+            manifest=args.manifest,
+            splits_dir=args.splits_dir,
+        )
         print(f"report card in {page}")
-    entry_note = "" if entry is None else f" and its leaderboard entry to {write_leaderboard_entry(entry, args)}"
+    entry_note = (
+        "" if entry is None else f" and its leaderboard entry to {write_leaderboard_entry(entry, args)}"
+    )
     agents = sum(r.n_agents for r in result.splits.values())
     print(
         f"wrote results of {result.method or '?'} on {result.setting or '?'}/{'+'.join(result.splits)} "

@@ -15,9 +15,7 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``longcomp gt-cache`` sub-command and its options to ``subparsers``."""
-    p = subparsers.add_parser(
-        "gt-cache", help=VERBS["gt-cache"]
-    )
+    p = subparsers.add_parser("gt-cache", help=VERBS["gt-cache"])
     p.add_argument("--setting", choices=SETTING_NAMES, required=True, help="setting of the split(s)")
     p.add_argument("--split", choices=SPLIT_NAMES, nargs="+", required=True, help="split(s) to include")
     p.add_argument("--db", type=Path, required=True, help="scenario database (ScenarioNet folder)")
@@ -26,9 +24,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default=DEFAULT_DATASET, help="dataset of the frozen split")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
-    p.add_argument("--allow-shadowing", action="store_true",
-                   help="accept a split that claims a shipped frozen dataset/version with another manifest "
-                        "(warns; the result records it)")
+    p.add_argument(
+        "--allow-shadowing",
+        action="store_true",
+        help="accept a split that claims a shipped frozen dataset/version with another manifest "
+        "(warns; the result records it)",
+    )
     add_executor_args(p)
     p.set_defaults(func=run)
 

@@ -15,7 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("dir", type=Path, help="splits folder (registry.json at its root)")
     p.add_argument("--dataset", default=None, help="only this dataset")
     p.add_argument("--version", default=None, help="only this version")
-    p.add_argument("--out", type=Path, default=None, help="also write <name>.stats.json and composition figures here")
+    p.add_argument(
+        "--out", type=Path, default=None, help="also write <name>.stats.json and composition figures here"
+    )
     p.set_defaults(func=run)
 
 
@@ -31,11 +33,16 @@ def run(args: argparse.Namespace) -> int:
         write_report,
     )
 
-    entries = [e for e in read_registry(args.dir)
-               if (args.dataset is None or e.dataset == args.dataset)
-               and (args.version is None or e.version == str(args.version).lstrip("vV"))]
+    entries = [
+        e
+        for e in read_registry(args.dir)
+        if (args.dataset is None or e.dataset == args.dataset)
+        and (args.version is None or e.version == str(args.version).lstrip("vV"))
+    ]
     if not entries:
-        raise ManifestError(f"no manifest in {args.dir} matches dataset={args.dataset} version={args.version}")
+        raise ManifestError(
+            f"no manifest in {args.dir} matches dataset={args.dataset} version={args.version}"
+        )
     by_version: dict[tuple[str, str], dict[str, object]] = {}
     for e in entries:
         table, _, _ = load_setting(e.setting, e.dataset, e.version, splits_dir=args.dir, allow_shadowing=True)
@@ -46,7 +53,11 @@ def run(args: argparse.Namespace) -> int:
             write_report(table, args.out, name)
     for (dataset, version), tables in by_version.items():
         if len(tables) > 1:
-            print(format_comparison(settings_comparison(tables), title=f"== {dataset} v{version}: settings compared"))
+            print(
+                format_comparison(
+                    settings_comparison(tables), title=f"== {dataset} v{version}: settings compared"
+                )
+            )
     where = f"; reports in {args.out}" if args.out is not None else ""
     print(f"statistics of {len(entries)} manifests in {args.dir}{where}")
     return 0

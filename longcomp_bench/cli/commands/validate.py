@@ -11,9 +11,7 @@ from longcomp_bench.evaluation.constants import SETTING_NAMES, SPLIT_NAMES
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``longcomp validate`` sub-command and its options to ``subparsers``."""
-    p = subparsers.add_parser(
-        "validate", help=VERBS["validate"]
-    )
+    p = subparsers.add_parser("validate", help=VERBS["validate"])
     p.add_argument(
         "predictions", nargs="+", type=Path, help="submission file(s) or folder(s) (.npz / .parquet)"
     )
@@ -23,9 +21,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="setting: compare the agents with the frozen split's",
     )
-    p.add_argument("--split", choices=SPLIT_NAMES, default=None,
-                   help="split the submission must be for; its agents are compared with the frozen split's "
-                        "(of --setting, else of the setting the submission's meta names)")
+    p.add_argument(
+        "--split",
+        choices=SPLIT_NAMES,
+        default=None,
+        help="split the submission must be for; its agents are compared with the frozen split's "
+        "(of --setting, else of the setting the submission's meta names)",
+    )
     source = p.add_mutually_exclusive_group()
     source.add_argument(
         "--gt", type=Path, nargs="+", help="ground-truth cache(s) to take the split's agents from"
@@ -35,9 +37,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", default=None, help="dataset the submission must be for")
     p.add_argument("--version", default=None, help="split version (default: latest)")
     p.add_argument("--splits-dir", type=Path, default=None, help="splits folder instead of the search path")
-    p.add_argument("--allow-shadowing", action="store_true",
-                   help="accept a split that claims a shipped frozen dataset/version with another manifest "
-                        "(warns; the result records it)")
+    p.add_argument(
+        "--allow-shadowing",
+        action="store_true",
+        help="accept a split that claims a shipped frozen dataset/version with another manifest "
+        "(warns; the result records it)",
+    )
     p.set_defaults(func=run)
 
 

@@ -21,6 +21,8 @@ def run(args: argparse.Namespace) -> int:
 
     results = verify_splits(args.dir)
     for r in results:
-        print(f"ok {r.dataset} {r.setting} v{r.version}: {r.agents} agents, {len(r.invariants)} invariants hold")
+        print(
+            f"ok {r.dataset} {r.setting} v{r.version}: {r.agents} agents, {len(r.invariants)} invariants hold"
+        )
     print(f"verified {len(results)} manifests in {args.dir}")
     return 0
