@@ -14,7 +14,7 @@ one leaderboard entry per (setting, method)::
       runs/<setting>/<method>/seed-<s>/ a run folder of ``run_baseline`` (checkpoints, history.json,
                                         predictions, evaluation.json, run.json), plus
                                         reference.json: what the run is built from, and its sessions
-      leaderboard/<dataset>/<setting>/<method>.json   the entry over the method's seeds
+      leaderboard/<dataset>/v<version>/<setting>/<method>.json   the entry over the method's seeds
       figures/validation_curves.png     every run's train loss and validation Brier-minFDE per epoch
 
 Resuming: every run records in ``reference.json`` the fingerprint of its inputs (its ``RunConfig``,
@@ -160,7 +160,7 @@ class ReferencePlan:
         if self.data is not None:
             config = replace(config, data=self.data)
         if self.model is not None:
-            config = replace(config, model=self.model)  # RunConfig sets the method's variant
+            config = config.replace(model=self.model)  # sets the method's variant
         return config
 
     def command(
