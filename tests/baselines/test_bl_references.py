@@ -291,7 +291,9 @@ def test_cli_runs_side_by_side_in_processes(world, tmp_path, capsys):
             and record["config"]["model"]["variant"] == "mtr_aux"
         )
         assert record["num_parameters"] < 100_000
-        assert (out / "leaderboard" / DATASET / f"v{record['split_version']}" / setting / "mtr_aux.json").is_file()
+        assert (
+            out / "leaderboard" / DATASET / f"v{record['split_version']}" / setting / "mtr_aux.json"
+        ).is_file()
 
 
 def test_plan_checks_its_fields():
