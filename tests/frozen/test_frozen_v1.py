@@ -181,7 +181,7 @@ def test_briefly_trained_default_mtr_beats_constant_velocity_on_test_seen(
     db = regenerated_v1 / "db"
     headline, record = {}, {}
     for method in ("constant_velocity", "mtr"):
-        config = preset("cpu", method, "closed_world")
+        config = preset("cpu", method, "closed_world", version="1")
         config = replace(config, train=replace(config.train, epochs=1, max_steps=120, device="cpu"))
         run_json = run_baseline(config, tmp_path / method, db, progress=False)
         record[method] = json.loads(run_json.read_text())
