@@ -53,7 +53,12 @@ def test_shipped_headlines_average_the_classes_both_sides_hold_50_agents_of():
         }
         title = {"closed_world": "Closed world", "open_world": "Open world"}[entry["setting"]]
         section = readme.split(f"v{entry['manifest_version']} · {title}", 1)[1].split("\n## ", 1)[0]
-        line = next(x for x in section.splitlines() if x.startswith(f"| {entry['display_name']} |"))
+        # The name may carry the below-budget mark.
+        line = next(
+            x
+            for x in section.splitlines()
+            if x.startswith(f"| {entry['display_name']} |") or x.startswith(f"| {entry['display_name']}◇ |")
+        )
         value = {}
         for split in ("test_seen", "test_unseen"):
             for metric in GAP_METRICS:

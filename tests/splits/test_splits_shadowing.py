@@ -61,7 +61,7 @@ def _undeclared_shadow(out: Path) -> Path:
 
 
 def _shipped_agents() -> SplitAgents:
-    table, _, _ = load_setting(SETTING)
+    table, _, _ = load_setting(SETTING, version="1")
     c = {n: table.column(n).to_numpy(zero_copy_only=False) for n in table.column_names}
     return SplitAgents.from_arrays(
         c["scenario_id"].astype(str),
@@ -88,13 +88,16 @@ def test_make_splits_refuses_a_shipped_name_it_does_not_reproduce(tmp_path: Path
 def test_make_splits_may_write_the_shipped_name_when_it_reproduces_it(tmp_path: Path, recwarn) -> None:
     out = tmp_path / "splits"
     # Built with the shipped card's own config (v1: the alternate closed-world rule).
-    config = SplitConfig.from_dict(load_split(SETTING, "train").card["config"])
+    config = SplitConfig.from_dict(load_split(SETTING, "train", version="1").card["config"])
     paths = write_settings(
         _shipped_agents(), out, settings=(SETTING,), config=config, dataset=SHIPPED, version="1"
     )
     shipped = shipped_entry(SHIPPED, SETTING, "1")
     assert shipped is not None
-    assert paths[SETTING].read_bytes() == (Path(load_split(SETTING, "train").manifest_path)).read_bytes()
+    assert (
+        paths[SETTING].read_bytes()
+        == (Path(load_split(SETTING, "train", version="1").manifest_path)).read_bytes()
+    )
     split = load_split(SETTING, "test_unseen", splits_dir=out)
     assert split.shadowed is None and split.sha256 == shipped.sha256
     assert not [w for w in recwarn if issubclass(w.category, ShadowedSplitWarning)]

@@ -110,6 +110,9 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict:
             str(root / "r.json"),
             "--bootstrap",
             "50",
+            # A tiny benchmark: every class with a couple of agents on both sides enters the headline.
+            "--min-class-agents",
+            "2",
             "--report",
             str(root / "report"),
         ]
