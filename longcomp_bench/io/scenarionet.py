@@ -50,6 +50,7 @@ from longcomp_bench.io.scenario import (
 from longcomp_bench.io.sdkeys import (
     CURRENT_INDEX_FLAG_KEY,
     GROUP_MARKER_KEY,
+    LANE_KEYS,
     MODELLED_METADATA_KEYS,
     SD_TOP_LEVEL_KEY,
     SD_TRACKS_KEY,
@@ -92,20 +93,6 @@ _TOP_LEVEL_KEYS: Final = (
 )
 _STATE_KEYS: Final = ("position", "heading", "velocity", "length", "width", "height", "valid")
 _DEFAULT_COORDINATE: Final = {"waymo": "waymo"}  # others: "right-handed" (nuScenes, synthetic)
-_LANE_KEYS: Final = frozenset(
-    {
-        "type",
-        "polyline",
-        "speed_limit_mph",
-        "entry_lanes",
-        "exit_lanes",
-        "left_neighbor",
-        "right_neighbor",
-        "left_boundaries",
-        "right_boundaries",
-        "interpolating",
-    }
-)
 _POLYGON_GROUPS: Final = {"CROSSWALK": "crosswalk", "SPEED_BUMP": "speed_bump", "DRIVEWAY": "driveway"}
 _ROAD_LINE_BARE_TYPES: Final = frozenset({"UNKNOWN", "UNKNOWN_LINE"})
 _GROUPS: Final = (
@@ -512,7 +499,7 @@ def _parse_entries(value: Any, fast: Any, parse: Any, source: str, fid: str, key
 def _read_lane(fid: str, feature: dict, source: str) -> Lane:
     if "polyline" not in feature:
         raise _fail(source, (fid, "polyline"), "missing (required for lanes)")
-    extra = {k: v for k, v in feature.items() if k not in _LANE_KEYS}
+    extra = {k: v for k, v in feature.items() if k not in LANE_KEYS}
     mph_raw = feature.get("speed_limit_mph")
     mph = math.nan
     if mph_raw is not None:

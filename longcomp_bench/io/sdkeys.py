@@ -31,3 +31,18 @@ MODELLED_METADATA_KEYS: Final = frozenset(
         "number_summary",
     }
 )
+# The SD lane fields the model represents; any other key of a lane is kept as an extra.
+LANE_KEYS: Final = frozenset(
+    {
+        "type",
+        "polyline",
+        "speed_limit_mph",
+        "entry_lanes",
+        "exit_lanes",
+        "left_neighbor",
+        "right_neighbor",
+        "left_boundaries",
+        "right_boundaries",
+        "interpolating",
+    }
+)

@@ -15,26 +15,12 @@ import numpy as np
 
 from longcomp_bench.errors import ScenarioFormatError
 from longcomp_bench.io.scenario import Lane, LaneNeighbor, MapFeatures, Polygon, Polyline, Scenario, StopSign
-from longcomp_bench.io.sdkeys import GROUP_MARKER_KEY, MODELLED_METADATA_KEYS, SD_TRACKS_KEY
+from longcomp_bench.io.sdkeys import GROUP_MARKER_KEY, LANE_KEYS, MODELLED_METADATA_KEYS, SD_TRACKS_KEY
 
 __all__ = ["assert_scenarios_equal", "scenario_differences", "validate_scenario"]
 
 # Keys a feature's ``extra`` may not hold: the writer derives them from the model's fields.
-_LANE_RESERVED: Final = frozenset(
-    {
-        "type",
-        "polyline",
-        "speed_limit_mph",
-        "entry_lanes",
-        "exit_lanes",
-        "left_neighbor",
-        "right_neighbor",
-        "left_boundaries",
-        "right_boundaries",
-        "interpolating",
-        GROUP_MARKER_KEY,
-    }
-)
+_LANE_RESERVED: Final = LANE_KEYS | {GROUP_MARKER_KEY}
 _POLYLINE_RESERVED: Final = frozenset({"type", "polyline", GROUP_MARKER_KEY})
 _POLYGON_RESERVED: Final = frozenset({"type", "polygon", "polyline", GROUP_MARKER_KEY})
 _STOP_RESERVED: Final = frozenset({"type", "lane", "position", GROUP_MARKER_KEY})
